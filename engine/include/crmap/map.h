@@ -1,0 +1,144 @@
+// The CRM map: per-voxel beliefs over the occupancy level m ∈ [0, 1] (crm.md §1), stored sparsely.
+//
+// Storage (architecture.md): an OpenVDB Int32 grid holds the topology, its active value is a slot
+// index into a paged pool of N float32 masses per voxel; the mean and variance of every belief are
+// cached in separate arrays so that a ray pass reads 4 bytes per step, not 4·N. Voxels are created
+// with the prior the first time a ray crosses them; voxels never crossed report the prior and take
+// no memory. Voxel (i, j, k) is centred at (i, j, k) · voxel_size_m (OpenVDB's cell-centred index
+// convention), so it covers [(i − ½) s, (i + ½) s) along x, and likewise along y and z.
+//
+// Threading contract: const member functions (queries, save, iteration) may run concurrently with
+// each other. Nothing may run concurrently with a non-const call (integration, load, assignment).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "crmap/geometry.h"
+
+namespace crmap {
+
+namespace detail {
+struct MapImpl;
+struct MapAccess;
+}  // namespace detail
+
+/// How beliefs are classified for planners (crm.md §5). P = P(m > 0.5), with half the mass of a level
+/// at exactly 0.5 (odd N) counted on each side, so the uniform prior has P = 0.5 for every N.
+struct StateThresholds {
+    double occupied_probability = 0.8;  ///< occupied when P ≥ this
+    double free_probability = 0.2;      ///< free when P ≤ this
+    double unknown_std_fraction = 0.9;  ///< unknown, whatever P, while σ > this × the prior's σ
+
+    /// Throws ConfigError unless 0 ≤ free < occupied ≤ 1 and 0 < unknown_std_fraction ≤ 1.
+    void validate() const;
+};
+
+/// Everything a map is made with. Defaults are the ISER setting (crm.md §1).
+struct MapOptions {
+    double voxel_size_m = 0.1;  ///< voxel edge length s (m), > 0
+    int levels = 50;            ///< N, number of occupancy levels m_j = j/(N − 1), 2..256
+    double prior_mean = 0.5;    ///< μ of the prior; 0.5 with strength 2 is the uniform prior
+    double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
+    StateThresholds state;      ///< default thresholds of Map::state()
+
+    /// Throws ConfigError naming the first invalid field and its value.
+    void validate() const;
+};
+
+/// Planner state of a voxel (crm.md §5).
+enum class VoxelState : std::uint8_t { Unknown = 0, Free = 1, Occupied = 2 };
+
+/// Integer voxel coordinates.
+struct VoxelIndex {
+    std::int32_t i = 0;
+    std::int32_t j = 0;
+    std::int32_t k = 0;
+    bool operator==(const VoxelIndex& o) const { return i == o.i && j == o.j && k == o.k; }
+};
+
+/// A stored voxel as seen during iteration. `belief` points at `levels` masses that stay valid until
+/// the map is next modified.
+struct VoxelView {
+    VoxelIndex index;
+    float mean = 0.0f;
+    float std = 0.0f;
+    const float* belief = nullptr;
+};
+
+class Map {
+public:
+    /// Creates an empty map. Throws ConfigError if `options` is invalid.
+    explicit Map(const MapOptions& options = MapOptions{});
+    ~Map();
+    Map(const Map& other);
+    Map& operator=(const Map& other);
+    Map(Map&& other) noexcept;
+    Map& operator=(Map&& other) noexcept;
+
+    const MapOptions& options() const;
+    double voxel_size_m() const;
+    int levels() const;
+
+    /// Number of stored (ever crossed) voxels.
+    std::size_t num_voxels() const;
+    /// Bytes held by the map: index grid, belief pool pages, mean and variance caches.
+    std::size_t memory_bytes() const;
+
+    /// The prior belief (levels masses), its mean and its standard deviation (crm.md §1, §5).
+    const std::vector<float>& prior_belief() const;
+    float prior_mean() const;
+    float prior_std() const;
+    /// The occupancy levels m_j = j/(N − 1) as float.
+    const std::vector<float>& level_values() const;
+
+    /// The voxel that contains a world point (floor(p/s + ½) per axis). Throws ConfigError if the
+    /// point is not finite or lies outside the ±2^30-voxel index range.
+    VoxelIndex index_of(const Vec3& p_world) const;
+    /// The centre of a voxel in world coordinates (m).
+    Vec3 center_of(const VoxelIndex& index) const;
+    /// Whether the voxel is stored (has been crossed by a ray).
+    bool contains(const VoxelIndex& index) const;
+
+    // Batched point queries. `out` has room for points.size() values (belief: size × levels,
+    // row-major). Points in never-seen voxels report the prior. Throws ConfigError, writing nothing,
+    // if a point is not finite or out of range.
+
+    /// Mean occupancy m̂ of the voxel containing each point.
+    void mean(const PointSpan& points_world, float* out) const;
+    /// Standard deviation σ of the belief (the raw histogram std, crm.md §5).
+    void std(const PointSpan& points_world, float* out) const;
+    /// The whole belief: levels masses per point.
+    void belief(const PointSpan& points_world, float* out) const;
+    /// Planner state with the map's default thresholds (options().state).
+    void state(const PointSpan& points_world, VoxelState* out) const;
+    /// Planner state with explicit thresholds.
+    void state(const PointSpan& points_world, VoxelState* out, const StateThresholds& thresholds) const;
+
+    /// Classifies one belief (levels masses) with the given thresholds.
+    VoxelState classify(const float* belief, float std, const StateThresholds& thresholds) const;
+
+    /// Calls fn once per stored voxel, in a deterministic order (OpenVDB leaf order).
+    void for_each_voxel(const std::function<void(const VoxelView&)>& fn) const;
+
+    /// Writes the map to one OpenVDB file: float grids `occupancy_mean` and `occupancy_std`, one
+    /// float grid `belief_NNN` per level (same topology and transform), metadata with the options,
+    /// and a checksum trailer. The file is written beside `path` under a temporary name and renamed
+    /// over it, so a failed save leaves any previous file intact. Throws IoError.
+    void save(const std::string& path) const;
+
+    /// Reads a map written by save(), restoring every belief bit for bit. The checksum is verified
+    /// before the file is parsed. Throws IoError if it cannot be read, FormatError (with the reason)
+    /// if it is truncated, corrupt, foreign or inconsistent; no partially loaded map is returned.
+    static Map load(const std::string& path);
+
+private:
+    friend struct detail::MapAccess;
+    std::unique_ptr<detail::MapImpl> impl_;
+};
+
+}  // namespace crmap

@@ -1,0 +1,234 @@
+#include "crmap/map.h"
+
+#include <cmath>
+#include <cstring>
+#include <mutex>
+#include <sstream>
+
+#include "crmap/errors.h"
+#include "crmap/kernels/crm_math.h"
+#include "map_impl.h"
+
+namespace crmap {
+
+namespace {
+
+void ensure_openvdb_initialized() {
+    static std::once_flag once;
+    std::call_once(once, [] { openvdb::initialize(); });
+}
+
+std::string describe(double v) {
+    std::ostringstream s;
+    s.precision(17);
+    s << v;
+    return s.str();
+}
+
+}  // namespace
+
+void StateThresholds::validate() const {
+    if (!(free_probability >= 0.0 && free_probability < occupied_probability && occupied_probability <= 1.0))
+        throw ConfigError("state thresholds: need 0 <= free_probability < occupied_probability <= 1, got free=" +
+                          describe(free_probability) + " occupied=" + describe(occupied_probability));
+    if (!(unknown_std_fraction > 0.0 && unknown_std_fraction <= 1.0))
+        throw ConfigError("state thresholds: unknown_std_fraction must be in (0, 1], got " +
+                          describe(unknown_std_fraction));
+}
+
+void MapOptions::validate() const {
+    if (!(std::isfinite(voxel_size_m) && voxel_size_m > 0.0))
+        throw ConfigError("voxel_size_m must be finite and > 0, got " + describe(voxel_size_m));
+    if (levels < 2 || levels > CRM_MAX_LEVELS)
+        throw ConfigError("levels must be in [2, " + std::to_string(CRM_MAX_LEVELS) + "], got " +
+                          std::to_string(levels));
+    if (!(prior_mean > 0.0 && prior_mean < 1.0))
+        throw ConfigError("prior_mean must be in (0, 1), got " + describe(prior_mean));
+    if (!(std::isfinite(prior_strength) && prior_strength > 0.0))
+        throw ConfigError("prior_strength must be finite and > 0, got " + describe(prior_strength));
+    state.validate();
+}
+
+namespace detail {
+
+BeliefPool::BeliefPool(const BeliefPool& o) : levels_(o.levels_), size_(o.size_) {
+    const std::size_t page_floats = kPageVoxels * std::size_t(levels_);
+    pages_.reserve(o.pages_.size());
+    for (const auto& page : o.pages_) {
+        pages_.emplace_back(new float[page_floats]);
+        std::memcpy(pages_.back().get(), page.get(), page_floats * sizeof(float));
+    }
+}
+
+BeliefPool& BeliefPool::operator=(const BeliefPool& o) {
+    if (this != &o) *this = BeliefPool(o);
+    return *this;
+}
+
+std::size_t BeliefPool::append(const float* init) {
+    if (size_ == pages_.size() * kPageVoxels)
+        pages_.emplace_back(new float[kPageVoxels * std::size_t(levels_)]);
+    const std::size_t slot = size_++;
+    std::memcpy(record(slot), init, std::size_t(levels_) * sizeof(float));
+    return slot;
+}
+
+MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels) {
+    ensure_openvdb_initialized();
+    index = openvdb::Int32Grid::create(-1);
+    index->setTransform(openvdb::math::Transform::createLinearTransform(o.voxel_size_m));
+    index->setName("slot");
+    prior = make_prior(o.levels, o.prior_mean, o.prior_strength);
+    levels.resize(std::size_t(o.levels));
+    for (int j = 0; j < o.levels; ++j) levels[std::size_t(j)] = crm_level(j, o.levels);
+    crm_belief_stats(prior.data(), levels.data(), o.levels, &prior_mean, &prior_var);
+}
+
+MapImpl::MapImpl(const MapImpl& o)
+    : options(o.options),
+      index(o.index->deepCopy()),
+      pool(o.pool),
+      mean(o.mean),
+      var(o.var),
+      prior(o.prior),
+      levels(o.levels),
+      prior_mean(o.prior_mean),
+      prior_var(o.prior_var) {}
+
+std::int32_t MapImpl::create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::Accessor& acc) {
+    if (pool.size() >= std::size_t(INT32_MAX))
+        throw ConfigError("map is full: more than 2^31 - 1 voxels");
+    const auto slot = std::int32_t(pool.append(prior.data()));
+    mean.push_back(prior_mean);
+    var.push_back(prior_var);
+    acc.setValue(ijk, slot);
+    return slot;
+}
+
+}  // namespace detail
+
+using detail::MapImpl;
+
+Map::Map(const MapOptions& options) {
+    options.validate();
+    impl_ = std::make_unique<MapImpl>(options);
+}
+
+Map::~Map() = default;
+Map::Map(const Map& other) : impl_(std::make_unique<MapImpl>(*other.impl_)) {}
+Map& Map::operator=(const Map& other) {
+    if (this != &other) impl_ = std::make_unique<MapImpl>(*other.impl_);
+    return *this;
+}
+Map::Map(Map&& other) noexcept = default;
+Map& Map::operator=(Map&& other) noexcept = default;
+
+const MapOptions& Map::options() const { return impl_->options; }
+double Map::voxel_size_m() const { return impl_->options.voxel_size_m; }
+int Map::levels() const { return impl_->options.levels; }
+std::size_t Map::num_voxels() const { return impl_->pool.size(); }
+
+std::size_t Map::memory_bytes() const {
+    return impl_->index->memUsage() + impl_->pool.capacity_bytes() +
+           (impl_->mean.capacity() + impl_->var.capacity()) * sizeof(float) + sizeof(MapImpl);
+}
+
+const std::vector<float>& Map::prior_belief() const { return impl_->prior; }
+float Map::prior_mean() const { return impl_->prior_mean; }
+float Map::prior_std() const { return std::sqrt(impl_->prior_var); }
+const std::vector<float>& Map::level_values() const { return impl_->levels; }
+
+VoxelIndex Map::index_of(const Vec3& p) const {
+    const double inv = 1.0 / impl_->options.voxel_size_m;
+    const double u[3] = {detail::shifted_index_coordinate(p.x, inv), detail::shifted_index_coordinate(p.y, inv),
+                         detail::shifted_index_coordinate(p.z, inv)};
+    for (double v : u)
+        if (!(std::fabs(v) < detail::kMaxIndex)) {
+            std::ostringstream msg;
+            msg << "point (" << p.x << ", " << p.y << ", " << p.z << ") is not finite or outside the map's index range";
+            throw ConfigError(msg.str());
+        }
+    return {std::int32_t(std::floor(u[0])), std::int32_t(std::floor(u[1])), std::int32_t(std::floor(u[2]))};
+}
+
+Vec3 Map::center_of(const VoxelIndex& v) const {
+    const double s = impl_->options.voxel_size_m;
+    return {v.i * s, v.j * s, v.k * s};
+}
+
+bool Map::contains(const VoxelIndex& v) const { return impl_->index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k)); }
+
+namespace {
+
+// Resolves every point to its slot (−1 for never-seen voxels) before any output is written, so a bad
+// point throws with nothing written.
+std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const PointSpan& points) {
+    std::vector<std::int32_t> slots(points.size());
+    auto acc = impl.index->getConstAccessor();
+    for (std::size_t n = 0; n < points.size(); ++n) {
+        const VoxelIndex v = map.index_of(points[n]);
+        slots[n] = acc.getValue(openvdb::Coord(v.i, v.j, v.k));
+    }
+    return slots;
+}
+
+}  // namespace
+
+void Map::mean(const PointSpan& points, float* out) const {
+    const auto slots = slots_of(*this, *impl_, points);
+    for (std::size_t n = 0; n < slots.size(); ++n)
+        out[n] = slots[n] < 0 ? impl_->prior_mean : impl_->mean[std::size_t(slots[n])];
+}
+
+void Map::std(const PointSpan& points, float* out) const {
+    const auto slots = slots_of(*this, *impl_, points);
+    for (std::size_t n = 0; n < slots.size(); ++n)
+        out[n] = std::sqrt(slots[n] < 0 ? impl_->prior_var : impl_->var[std::size_t(slots[n])]);
+}
+
+void Map::belief(const PointSpan& points, float* out) const {
+    const auto slots = slots_of(*this, *impl_, points);
+    const std::size_t n_levels = std::size_t(levels());
+    for (std::size_t n = 0; n < slots.size(); ++n) {
+        const float* src = slots[n] < 0 ? impl_->prior.data() : impl_->pool.record(std::size_t(slots[n]));
+        std::memcpy(out + n * n_levels, src, n_levels * sizeof(float));
+    }
+}
+
+VoxelState Map::classify(const float* belief, float std, const StateThresholds& t) const {
+    if (std > t.unknown_std_fraction * prior_std()) return VoxelState::Unknown;
+    const double p = detail::probability_above_half(belief, levels());
+    if (p >= t.occupied_probability) return VoxelState::Occupied;
+    if (p <= t.free_probability) return VoxelState::Free;
+    return VoxelState::Unknown;
+}
+
+void Map::state(const PointSpan& points, VoxelState* out) const { state(points, out, impl_->options.state); }
+
+void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds& t) const {
+    t.validate();
+    const auto slots = slots_of(*this, *impl_, points);
+    for (std::size_t n = 0; n < slots.size(); ++n) {
+        if (slots[n] < 0) {
+            out[n] = VoxelState::Unknown;  // never observed (crm.md §1)
+            continue;
+        }
+        const auto s = std::size_t(slots[n]);
+        out[n] = classify(impl_->pool.record(s), std::sqrt(impl_->var[s]), t);
+    }
+}
+
+void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const {
+    for (auto it = impl_->index->tree().cbeginValueOn(); it; ++it) {
+        const openvdb::Coord c = it.getCoord();
+        const auto s = std::size_t(*it);
+        VoxelView v;
+        v.index = {c.x(), c.y(), c.z()};
+        v.mean = impl_->mean[s];
+        v.std = std::sqrt(impl_->var[s]);
+        v.belief = impl_->pool.record(s);
+        fn(v);
+    }
+}
+
+}  // namespace crmap

@@ -1,0 +1,350 @@
+// Saving and loading maps (architecture.md, Map storage): one OpenVDB file that standard tools open,
+// restoring every belief bit for bit, written atomically and verified before it is parsed.
+//
+// File = an ordinary OpenVDB file (float grids `occupancy_mean`, `occupancy_std`, `belief_000` …,
+// file metadata with the map's options) followed by a 24-byte trailer: the magic "crmapCK1", the
+// little-endian byte length of the VDB part and its Checksum64. OpenVDB readers stop at the end of
+// their own data and ignore the trailer; crmap verifies it before handing the file to OpenVDB, so a
+// truncated or corrupted file is rejected without being parsed.
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <sstream>
+
+#include "checksum.h"
+#include "crmap/errors.h"
+#include "crmap/kernels/crm_math.h"
+#include "crmap/map.h"
+#include "map_impl.h"
+
+namespace crmap {
+
+namespace {
+
+constexpr char kTrailerMagic[8] = {'c', 'r', 'm', 'a', 'p', 'C', 'K', '1'};
+constexpr std::size_t kTrailerSize = 24;
+constexpr const char* kFormatName = "crmap-map";
+constexpr int kFormatVersion = 1;
+
+std::string belief_grid_name(int j) {
+    std::string digits = std::to_string(j);
+    return "belief_" + std::string(digits.size() < 3 ? 3 - digits.size() : 0, '0') + digits;
+}
+
+std::string errno_text() { return std::strerror(errno); }
+
+// Owns a POSIX file descriptor.
+class Fd {
+public:
+    Fd(const std::string& path, int flags) : fd_(::open(path.c_str(), flags | O_CLOEXEC)) {}
+    ~Fd() {
+        if (fd_ >= 0) ::close(fd_);
+    }
+    Fd(const Fd&) = delete;
+    Fd& operator=(const Fd&) = delete;
+    int get() const { return fd_; }
+    bool ok() const { return fd_ >= 0; }
+    int release() {
+        const int f = fd_;
+        fd_ = -1;
+        return f;
+    }
+
+private:
+    int fd_;
+};
+
+// Reads exactly `size` bytes at `offset`; false on a short read or error.
+bool read_at(int fd, void* buf, std::size_t size, off_t offset) {
+    auto* p = static_cast<char*>(buf);
+    while (size > 0) {
+        const ssize_t got = ::pread(fd, p, size, offset);
+        if (got <= 0) {
+            if (got < 0 && errno == EINTR) continue;
+            return false;
+        }
+        p += got;
+        size -= std::size_t(got);
+        offset += got;
+    }
+    return true;
+}
+
+bool write_all(int fd, const void* buf, std::size_t size) {
+    const auto* p = static_cast<const char*>(buf);
+    while (size > 0) {
+        const ssize_t put = ::write(fd, p, size);
+        if (put < 0) {
+            if (errno == EINTR) continue;
+            return false;
+        }
+        p += put;
+        size -= std::size_t(put);
+    }
+    return true;
+}
+
+// Checksum of the first `length` bytes of fd; throws with `what` on a read error.
+std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& what) {
+    detail::Checksum64 sum;
+    std::vector<char> buf(std::size_t(1) << 20);
+    std::uint64_t done = 0;
+    while (done < length) {
+        const std::size_t n = std::size_t(std::min<std::uint64_t>(buf.size(), length - done));
+        if (!read_at(fd, buf.data(), n, off_t(done))) throw IoError(what + ": read failed at byte " + std::to_string(done));
+        sum.update(buf.data(), n);
+        done += n;
+    }
+    return sum.finish();
+}
+
+void put_le64(unsigned char* p, std::uint64_t v) {
+    for (int i = 0; i < 8; ++i) p[i] = static_cast<unsigned char>(v >> (8 * i));
+}
+
+std::uint64_t get_le64(const unsigned char* p) {
+    std::uint64_t v = 0;
+    for (int i = 7; i >= 0; --i) v = (v << 8) | p[i];
+    return v;
+}
+
+std::string temporary_path_for(const std::string& path) {
+    static std::atomic<unsigned> counter{0};
+    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+}
+
+openvdb::FloatGrid::Ptr topology_grid(const openvdb::Int32Grid& index, float background, const std::string& name) {
+    auto tree = std::make_shared<openvdb::FloatTree>(index.tree(), background, openvdb::TopologyCopy());
+    auto grid = openvdb::FloatGrid::create(tree);
+    grid->setTransform(index.transform().copy());
+    grid->setName(name);
+    grid->setSaveFloatAsHalf(false);
+    return grid;
+}
+
+}  // namespace
+
+void Map::save(const std::string& path) const {
+    const detail::MapImpl& impl = *impl_;
+    const int n = impl.options.levels;
+    // One grid per channel, all with the index grid's topology (architecture.md).
+    auto mean_grid = topology_grid(*impl.index, impl.prior_mean, "occupancy_mean");
+    auto std_grid = topology_grid(*impl.index, std::sqrt(impl.prior_var), "occupancy_std");
+    mean_grid->insertMeta("description", openvdb::StringMetadata("CRM mean occupancy level in [0, 1]"));
+    std_grid->insertMeta("description", openvdb::StringMetadata("CRM belief standard deviation (raw, crm.md 5)"));
+    std::vector<openvdb::FloatGrid::Ptr> belief_grids;
+    for (int j = 0; j < n; ++j)
+        belief_grids.push_back(topology_grid(*impl.index, impl.prior[std::size_t(j)], belief_grid_name(j)));
+
+    std::vector<openvdb::FloatTree::LeafNodeType*> leaves(std::size_t(n) + 2);
+    for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) {
+        const openvdb::Coord origin = leaf->origin();
+        leaves[0] = mean_grid->tree().probeLeaf(origin);
+        leaves[1] = std_grid->tree().probeLeaf(origin);
+        for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2] = belief_grids[std::size_t(j)]->tree().probeLeaf(origin);
+        for (auto v = leaf->cbeginValueOn(); v; ++v) {
+            const auto offset = v.pos();
+            const auto slot = std::size_t(*v);
+            leaves[0]->setValueOnly(offset, impl.mean[slot]);
+            leaves[1]->setValueOnly(offset, std::sqrt(impl.var[slot]));
+            const float* b = impl.pool.record(slot);
+            for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[j]);
+        }
+    }
+
+    openvdb::MetaMap meta;
+    meta.insertMeta("crmap_format", openvdb::StringMetadata(kFormatName));
+    meta.insertMeta("crmap_format_version", openvdb::Int32Metadata(kFormatVersion));
+    meta.insertMeta("levels", openvdb::Int32Metadata(n));
+    meta.insertMeta("voxel_size_m", openvdb::DoubleMetadata(impl.options.voxel_size_m));
+    meta.insertMeta("prior_mean", openvdb::DoubleMetadata(impl.options.prior_mean));
+    meta.insertMeta("prior_strength", openvdb::DoubleMetadata(impl.options.prior_strength));
+    meta.insertMeta("state_occupied_probability", openvdb::DoubleMetadata(impl.options.state.occupied_probability));
+    meta.insertMeta("state_free_probability", openvdb::DoubleMetadata(impl.options.state.free_probability));
+    meta.insertMeta("state_unknown_std_fraction", openvdb::DoubleMetadata(impl.options.state.unknown_std_fraction));
+
+    openvdb::GridCPtrVec grids{mean_grid, std_grid};
+    for (const auto& g : belief_grids) grids.push_back(g);
+
+    const std::string tmp = temporary_path_for(path);
+    try {
+        {
+            openvdb::io::File file(tmp);
+            file.write(grids, meta);
+            file.close();
+        }
+        Fd fd(tmp, O_RDWR);
+        if (!fd.ok()) throw IoError("save " + path + ": cannot reopen " + tmp + ": " + errno_text());
+        struct stat st;
+        if (::fstat(fd.get(), &st) != 0) throw IoError("save " + path + ": fstat failed: " + errno_text());
+        const auto length = std::uint64_t(st.st_size);
+        unsigned char trailer[kTrailerSize];
+        std::memcpy(trailer, kTrailerMagic, 8);
+        put_le64(trailer + 8, length);
+        put_le64(trailer + 16, checksum_prefix(fd.get(), length, "save " + path));
+        if (::lseek(fd.get(), 0, SEEK_END) < 0 || !write_all(fd.get(), trailer, kTrailerSize))
+            throw IoError("save " + path + ": cannot write " + tmp + ": " + errno_text());
+        if (::fsync(fd.get()) != 0) throw IoError("save " + path + ": fsync failed: " + errno_text());
+        if (::close(fd.release()) != 0) throw IoError("save " + path + ": close failed: " + errno_text());
+        if (std::rename(tmp.c_str(), path.c_str()) != 0)
+            throw IoError("save " + path + ": cannot rename " + tmp + " over it: " + errno_text());
+    } catch (const openvdb::Exception& e) {
+        std::remove(tmp.c_str());
+        throw IoError("save " + path + ": " + e.what());
+    } catch (...) {
+        std::remove(tmp.c_str());
+        throw;
+    }
+}
+
+namespace {
+
+// Checks the trailer and the checksum of the whole VDB part before OpenVDB sees the file.
+void verify_file(const std::string& path) {
+    Fd fd(path, O_RDONLY);
+    if (!fd.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
+    struct stat st;
+    if (::fstat(fd.get(), &st) != 0) throw IoError("load " + path + ": fstat failed: " + errno_text());
+    if (!S_ISREG(st.st_mode)) throw IoError("load " + path + ": not a regular file");
+    const auto size = std::uint64_t(st.st_size);
+    unsigned char trailer[kTrailerSize];
+    if (size < kTrailerSize || !read_at(fd.get(), trailer, kTrailerSize, off_t(size - kTrailerSize)) ||
+        std::memcmp(trailer, kTrailerMagic, 8) != 0)
+        throw FormatError("load " + path +
+                          ": no crmap checksum trailer at the end of the file (it is truncated, or was not written "
+                          "by crmap)");
+    const std::uint64_t length = get_le64(trailer + 8);
+    if (length != size - kTrailerSize)
+        throw FormatError("load " + path + ": the trailer records " + std::to_string(length) + " bytes of map data but " +
+                          std::to_string(size - kTrailerSize) + " are present");
+    if (checksum_prefix(fd.get(), length, "load " + path) != get_le64(trailer + 16))
+        throw FormatError("load " + path + ": checksum mismatch: the file is corrupt");
+}
+
+template <class MetaT, class T>
+T required_meta(const openvdb::MetaMap& meta, const char* key, const std::string& path) {
+    auto m = meta.getMetadata<MetaT>(key);
+    if (!m) throw FormatError("load " + path + ": missing or mistyped metadata '" + key + "'");
+    return m->value();
+}
+
+openvdb::FloatGrid::Ptr read_float_grid(openvdb::io::File& file, const std::string& name, const std::string& path) {
+    if (!file.hasGrid(name)) throw FormatError("load " + path + ": missing grid '" + name + "'");
+    auto grid = openvdb::gridPtrCast<openvdb::FloatGrid>(file.readGrid(name));
+    if (!grid) throw FormatError("load " + path + ": grid '" + name + "' is not a float grid");
+    return grid;
+}
+
+}  // namespace
+
+Map Map::load(const std::string& path) {
+    verify_file(path);
+    try {
+        openvdb::initialize();
+        openvdb::io::File file(path);
+        file.open(false);
+        const openvdb::MetaMap::Ptr meta = file.getMetadata();
+        if (required_meta<openvdb::StringMetadata, std::string>(*meta, "crmap_format", path) != kFormatName)
+            throw FormatError("load " + path + ": not a crmap map (crmap_format metadata)");
+        const int version = required_meta<openvdb::Int32Metadata, int>(*meta, "crmap_format_version", path);
+        if (version != kFormatVersion)
+            throw FormatError("load " + path + ": format version " + std::to_string(version) + " is not supported (this build reads " +
+                              std::to_string(kFormatVersion) + ")");
+        MapOptions o;
+        o.levels = required_meta<openvdb::Int32Metadata, int>(*meta, "levels", path);
+        o.voxel_size_m = required_meta<openvdb::DoubleMetadata, double>(*meta, "voxel_size_m", path);
+        o.prior_mean = required_meta<openvdb::DoubleMetadata, double>(*meta, "prior_mean", path);
+        o.prior_strength = required_meta<openvdb::DoubleMetadata, double>(*meta, "prior_strength", path);
+        o.state.occupied_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_occupied_probability", path);
+        o.state.free_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_free_probability", path);
+        o.state.unknown_std_fraction = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_unknown_std_fraction", path);
+        try {
+            o.validate();
+        } catch (const ConfigError& e) {
+            throw FormatError("load " + path + ": invalid options in metadata: " + e.what());
+        }
+
+        auto mean_grid = read_float_grid(file, "occupancy_mean", path);
+        auto std_grid = read_float_grid(file, "occupancy_std", path);
+        std::vector<openvdb::FloatGrid::Ptr> belief_grids;
+        for (int j = 0; j < o.levels; ++j) belief_grids.push_back(read_float_grid(file, belief_grid_name(j), path));
+        file.close();
+
+        const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
+        auto check_grid = [&](const openvdb::FloatGrid& g) {
+            if (g.transform() != expected)
+                throw FormatError("load " + path + ": grid '" + g.getName() + "' does not have the map's linear transform");
+            if (g.tree().activeTileCount() != 0)
+                throw FormatError("load " + path + ": grid '" + g.getName() + "' has active tiles");
+            if (!g.tree().hasSameTopology(mean_grid->tree()))
+                throw FormatError("load " + path + ": grid '" + g.getName() + "' does not share occupancy_mean's topology");
+        };
+        check_grid(*mean_grid);
+        check_grid(*std_grid);
+        for (const auto& g : belief_grids) check_grid(*g);
+
+        auto impl = std::make_unique<detail::MapImpl>(o);
+        impl->index = openvdb::Int32Grid::create(
+            std::make_shared<openvdb::Int32Tree>(mean_grid->tree(), -1, openvdb::TopologyCopy()));
+        impl->index->setTransform(expected.copy());
+        impl->index->setName("slot");
+        const std::size_t n = std::size_t(o.levels);
+        std::vector<float> belief(n);
+        std::vector<const openvdb::FloatTree::LeafNodeType*> leaves(n);
+        for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf) {
+            const openvdb::Coord origin = leaf->origin();
+            const auto* mean_leaf = mean_grid->tree().probeConstLeaf(origin);
+            const auto* std_leaf = std_grid->tree().probeConstLeaf(origin);
+            for (std::size_t j = 0; j < n; ++j) leaves[j] = belief_grids[j]->tree().probeConstLeaf(origin);
+            for (auto v = leaf->beginValueOn(); v; ++v) {
+                const auto offset = v.pos();
+                double total = 0.0;
+                for (std::size_t j = 0; j < n; ++j) {
+                    belief[j] = leaves[j]->getValue(offset);
+                    if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) {
+                        std::ostringstream msg;
+                        msg << "load " << path << ": belief mass " << j << " of voxel " << v.getCoord() << " is " << belief[j];
+                        throw FormatError(msg.str());
+                    }
+                    total += belief[j];
+                }
+                if (!(std::fabs(total - 1.0) < 1e-3)) {
+                    std::ostringstream msg;
+                    msg << "load " << path << ": belief of voxel " << v.getCoord() << " sums to " << total;
+                    throw FormatError(msg.str());
+                }
+                const auto slot = std::int32_t(impl->pool.append(belief.data()));
+                float m, var;
+                crm_belief_stats(belief.data(), impl->levels.data(), o.levels, &m, &var);
+                if (m != mean_leaf->getValue(offset) || std::sqrt(var) != std_leaf->getValue(offset)) {
+                    std::ostringstream msg;
+                    msg << "load " << path << ": occupancy_mean/occupancy_std of voxel " << v.getCoord()
+                        << " disagree with its belief";
+                    throw FormatError(msg.str());
+                }
+                impl->mean.push_back(m);
+                impl->var.push_back(var);
+                v.setValue(slot);
+            }
+        }
+        Map map(o);
+        map.impl_ = std::move(impl);
+        return map;
+    } catch (const Error&) {
+        throw;
+    } catch (const openvdb::Exception& e) {
+        throw FormatError("load " + path + ": " + e.what());
+    } catch (const std::bad_alloc&) {
+        throw FormatError("load " + path + ": out of memory while reading (corrupt sizes?)");
+    } catch (const std::exception& e) {
+        throw FormatError("load " + path + ": " + e.what());
+    }
+}
+
+}  // namespace crmap

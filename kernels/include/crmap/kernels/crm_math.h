@@ -1,0 +1,277 @@
+/*
+ * crm_math.h: the one place where crmap's confidence-rich mapping math lives.
+ *
+ * This header is compiled twice from the same text: as C++ for the host backends (`sequential`, `cpu`)
+ * and as OpenCL C by the OpenCL driver (PoCL on CPUs, a GPU driver elsewhere). Every rule of
+ * ../shared/design/crm.md §2 and §4 that touches a belief or a ray is written here once:
+ *
+ *   K1  crm_ray_factors()   one ray: cause prior, forward model, cause posterior, one linear factor
+ *                           f(m) ∝ a·m + b per voxel crossed (crm.md §2 steps 1–5, §3).
+ *   K2  crm_apply_factor()  one voxel: multiply the belief by one factor and renormalise.
+ *       crm_belief_stats()  one voxel: the cached mean and variance (crm.md §1).
+ *
+ * Determinism (crm.md §4): floating-point contraction is off on both sides (the build passes
+ * -ffp-contract=off, the OpenCL side has the pragma below), every fused multiply-add is written as
+ * one, the only transcendental function (exp) is implemented here from +, ×, fma and an exact power
+ * of two, and divisions that matter are done in double, whose division is correctly rounded on every
+ * OpenCL device that has fp64. The ray pass runs in double (cl_khr_fp64 is required); beliefs are
+ * float32. With that, the host compilers and PoCL produce bit-identical beliefs.
+ *
+ * Nothing here allocates, prints or branches on the platform beyond the few macros below.
+ */
+#ifndef CRMAP_KERNELS_CRM_MATH_H
+#define CRMAP_KERNELS_CRM_MATH_H
+
+#if defined(__OPENCL_VERSION__)
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#pragma OPENCL FP_CONTRACT OFF
+#define CRM_GLOBAL __global
+#define CRM_FN static inline
+#define CRM_M(f) f
+typedef uint crm_u32;
+typedef int crm_i32;
+#else
+#include <cmath>
+#include <cstdint>
+#define CRM_GLOBAL
+#define CRM_FN static inline
+#define CRM_M(f) std::f
+typedef std::uint32_t crm_u32;
+typedef std::int32_t crm_i32;
+#endif
+
+/* Largest number of occupancy levels a map may have (crm.md §1: N is a map parameter). Bounded so a
+ * kernel can keep one belief in a private array. */
+#define CRM_MAX_LEVELS 256
+
+/* (ours) No mass is ever stored below this value. A level at exactly zero could never regain mass
+ * (every update is multiplicative), so evidence against it would become irreversible; and a floor
+ * above FLT_MIN keeps subnormal numbers out of the beliefs, so devices that flush them agree with
+ * those that do not. The floor adds at most N·1e-30 to a belief whose sum is 1. */
+#define CRM_MASS_FLOOR 1e-30f
+
+/* Kinds of ray measurement (crm.md §2 step 2). */
+#define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
+#define CRM_RAY_NO_RETURN 1 /* nothing came back within range: only c = ∞ explains it */
+
+/* One ray's measurement and forward model, evaluated on the host by the sensors layer (crm.md §3).
+ * For CRM_RAY_RANGE: p(z | c = l) = gauss_scale · exp(−(z − r_l)² · inv_two_var) + spurious and
+ * p(z | c = ∞) = spurious, where gauss_scale = (1 − ε)/(σ_eff √(2π)), inv_two_var = 1/(2 σ_eff²),
+ * spurious = ε / z_max. The layout is shared with OpenCL buffers: doubles first, no implicit padding. */
+typedef struct crm_ray {
+    double z;           /* the measurement: range from the sensor (m) */
+    double inv_two_var; /* 1 / (2 σ_eff²) (1/m²) */
+    double gauss_scale; /* (1 − ε) / (σ_eff √(2π)) (1/m) */
+    double spurious;    /* ε / z_max (1/m) */
+    crm_u32 step_begin; /* index of this ray's first voxel in the step array */
+    crm_u32 step_count; /* number of voxels the ray crosses */
+    crm_i32 kind;       /* CRM_RAY_RANGE or CRM_RAY_NO_RETURN */
+    crm_i32 reserved;   /* zero; keeps the struct a multiple of 8 bytes */
+} crm_ray;
+
+/* One voxel crossed by a ray: where its belief lives and the distance from the sensor to the
+ * projection of the voxel's centre on the ray (crm.md §2: r_l). */
+typedef struct crm_step {
+    crm_i32 slot; /* the voxel's slot in the belief pool and in the mean cache */
+    float r_m;    /* r_l (m) */
+} crm_step;
+
+/* One multiplicative update f(m) = max(0, a·m + b) of a belief (crm.md §2 step 5), scaled so that
+ * max(f(0), f(1)) = 1. The scale is irrelevant: beliefs are renormalised after every factor. */
+typedef struct crm_factor {
+    float a;
+    float b;
+} crm_factor;
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Levels and exp                                                                                  */
+
+/* Occupancy level m_j = j/(N − 1) of a belief with n levels (crm.md §1), rounded once to float. */
+CRM_FN float crm_level(int j, int n) { return (float)((double)j / (double)(n - 1)); }
+
+/* exp(x) for x ≤ 0 from +, ×, fma and ldexp only, so that the host and every OpenCL driver agree
+ * bit for bit (their own exp come from different libraries). Range reduction x = k·ln2 + r with a
+ * two-part ln2 (fdlibm's split), then the Taylor series of e^r to degree 13 for |r| ≤ ln2/2: the
+ * truncation error r^14/14! < 4e-18 is below half an ulp. Returns 0 below −708, where e^x would be
+ * subnormal; callers only need relative precision against terms that are far larger. */
+CRM_FN double crm_exp_nonpositive(double x)
+{
+    if (x < -708.0) return 0.0;
+    const double k = CRM_M(floor)(x * 0x1.71547652b82fep+0 + 0.5); /* round(x / ln2) */
+    double r = CRM_M(fma)(-k, 0x1.62e42fee00000p-1, x);             /* x − k·ln2_hi (exact) */
+    r = CRM_M(fma)(-k, 0x1.a39ef35793c76p-33, r);                  /*   − k·ln2_lo */
+    double p = 0x1.6124613a86d09p-33;                               /* 1/13! */
+    p = CRM_M(fma)(p, r, 0x1.1eed8eff8d898p-29);                    /* 1/12! */
+    p = CRM_M(fma)(p, r, 0x1.ae64567f544e4p-26);                    /* 1/11! */
+    p = CRM_M(fma)(p, r, 0x1.27e4fb7789f5cp-22);                    /* 1/10! */
+    p = CRM_M(fma)(p, r, 0x1.71de3a556c734p-19);                    /* 1/9! */
+    p = CRM_M(fma)(p, r, 0x1.a01a01a01a01ap-16);                    /* 1/8! */
+    p = CRM_M(fma)(p, r, 0x1.a01a01a01a01ap-13);                    /* 1/7! */
+    p = CRM_M(fma)(p, r, 0x1.6c16c16c16c17p-10);                    /* 1/6! */
+    p = CRM_M(fma)(p, r, 0x1.1111111111111p-7);                     /* 1/5! */
+    p = CRM_M(fma)(p, r, 0x1.5555555555555p-5);                     /* 1/4! */
+    p = CRM_M(fma)(p, r, 0x1.5555555555555p-3);                     /* 1/3! */
+    p = CRM_M(fma)(p, r, 0.5);                                      /* 1/2! */
+    p = CRM_M(fma)(p, r, 1.0);
+    p = CRM_M(fma)(p, r, 1.0);
+    return CRM_M(ldexp)(p, (int)k); /* exact: the result is a normal number */
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* K1: the ray pass (crm.md §2 steps 1–4 and the factor of step 5)                                */
+
+/* p(z | c = l) for a voxel whose centre projects at r_l on the ray (crm.md §3, LiDAR model). The
+ * Gaussian term is skipped where it is below e^-700 of its peak: the spurious term dominates it by
+ * hundreds of orders of magnitude there. */
+CRM_FN double crm_cause_likelihood(crm_ray ray, double r_l)
+{
+    const double d = ray.z - r_l;
+    const double e = d * d * ray.inv_two_var;
+    const double g = (e < 700.0) ? ray.gauss_scale * crm_exp_nonpositive(-e) : 0.0;
+    return g + ray.spurious;
+}
+
+/* Turns the cause posterior of one voxel into its factor (crm.md §2 steps 4–5):
+ *   a = (1 − m̂) P_on − m̂ P_aft,   b = m̂ (1 − m̂) P_bef + m̂ P_aft,
+ * scaled by 1 / max(f(0), f(1)) = 1 / max(b, a + b). With the mass floor m̂ is never 0 or 1, so a
+ * and b do not vanish together; if they do anyway the identity factor is returned. */
+CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_aft)
+{
+    const double a = (1.0 - m) * p_on - m * p_aft;
+    const double b = m * (1.0 - m) * p_bef + m * p_aft;
+    const double f1 = a + b;
+    const double scale = (b > f1) ? b : f1;
+    crm_factor f;
+    if (scale > 0.0) {
+        f.a = (float)(a / scale);
+        f.b = (float)(b / scale);
+    } else {
+        f.a = 0.0f;
+        f.b = 1.0f;
+    }
+    return f;
+}
+
+/* K1 for one ray: computes the factor of every voxel the ray crosses from the current means.
+ *
+ *   steps   the step array; this ray's steps are steps[ray.step_begin .. + ray.step_count)
+ *   mean    the mean cache, indexed by slot
+ *   scratch 2 doubles per step, same indexing as steps (the forward pass's weights and prefixes)
+ *   out     where factors go: out[dest[s]] for step s, or out[s] when dest is 0
+ *
+ * Forward pass: w_l = p(z|l) · m̂_l · ∏_{j<l}(1 − m̂_j) (crm.md §2 step 1–3, unnormalised) and the
+ * exclusive prefix Σ_{j<l} w_j; w_∞ = p(z|∞) · ∏_j (1 − m̂_j); η = Σ w + w_∞. Backward pass: the
+ * suffix P_aft = (Σ_{j>l} w_j + w_∞)/η is accumulated from the far end, never as "total minus
+ * prefix" (crm.md §4). Products run in double: the reach product through K unknown voxels is 2^-K,
+ * which double holds for K < 1074 and which only matters while it is within ~2^-60 of the leading
+ * weights anyway.
+ *
+ * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case
+ * nothing is written and the caller skips the ray's updates and counts them (crm.md §4). */
+CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
+                           CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out,
+                           const CRM_GLOBAL crm_u32* dest)
+{
+    const crm_u32 begin = ray.step_begin;
+    const crm_u32 count = ray.step_count;
+    crm_u32 l;
+    if (ray.kind == CRM_RAY_NO_RETURN) {
+        /* Every voxel cause has likelihood 0 and c = ∞ has 1: P_on = P_bef = 0, P_aft = 1, and the
+         * factor is (1 − m) exactly, whatever the means (crm.md §2). */
+        crm_factor f;
+        f.a = -1.0f;
+        f.b = 1.0f;
+        for (l = 0; l < count; ++l) out[dest ? dest[begin + l] : begin + l] = f;
+        return 1;
+    }
+    double reach = 1.0;
+    double prefix = 0.0;
+    for (l = 0; l < count; ++l) {
+        const crm_step s = steps[begin + l];
+        const double m = (double)mean[s.slot];
+        const double w = crm_cause_likelihood(ray, (double)s.r_m) * m * reach;
+        scratch[2 * (begin + l)] = w;
+        scratch[2 * (begin + l) + 1] = prefix;
+        prefix += w;
+        reach *= 1.0 - m;
+    }
+    const double w_inf = ray.spurious * reach;
+    const double eta = prefix + w_inf;
+    if (!(eta > 0.0) || !(eta < 1.0e300)) return 0;
+    const double inv_eta = 1.0 / eta;
+    double suffix = w_inf;
+    for (l = count; l-- > 0;) {
+        const crm_step s = steps[begin + l];
+        const double w = scratch[2 * (begin + l)];
+        const double p_bef = scratch[2 * (begin + l) + 1] * inv_eta;
+        const crm_factor f = crm_make_factor((double)mean[s.slot], w * inv_eta, p_bef, suffix * inv_eta);
+        out[dest ? dest[begin + l] : begin + l] = f;
+        suffix += w;
+    }
+    return 1;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* K2: the belief update (crm.md §2 step 5, §4)                                                    */
+
+/* Sums of n values, written as 8 independent partial sums combined in a fixed tree so that a
+ * work-item vectorises the loop (architecture.md, PoCL notes) and the order, hence the result, is
+ * the same on every backend. */
+#define CRM_SUM8(acc) (((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])))
+
+/* The factor's value at level m, clamped at 0 (a·m + b ≥ 0 on [0, 1] in exact arithmetic; rounding
+ * may leave −1 ulp where it vanishes). */
+CRM_FN float crm_factor_at(crm_factor f, float m)
+{
+    const float v = CRM_M(fma)(f.a, m, f.b);
+    return v > 0.0f ? v : 0.0f;
+}
+
+/* Multiplies the belief p (n masses, levels m_j in `level`) by f(m_j) and renormalises:
+ *   p_j ← max(p_j · f(m_j) / Σ_k p_k f(m_k), CRM_MASS_FLOOR).
+ * Returns 1 when applied; 0 when the sum is not positive and finite, leaving p unchanged (crm.md
+ * §4: skip the update and count it). The reciprocal is taken in double and rounded once, since
+ * OpenCL's float division is not correctly rounded. */
+CRM_FN int crm_apply_factor(float* p, const float* level, int n, crm_factor f)
+{
+    float acc[8] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+    int j0, k;
+    for (j0 = 0; j0 + 8 <= n; j0 += 8)
+        for (k = 0; k < 8; ++k) acc[k] = CRM_M(fma)(p[j0 + k], crm_factor_at(f, level[j0 + k]), acc[k]);
+    for (k = 0; j0 + k < n; ++k) acc[k] = CRM_M(fma)(p[j0 + k], crm_factor_at(f, level[j0 + k]), acc[k]);
+    const float s = CRM_SUM8(acc);
+    if (!(s > 0.0f) || !(s < 3.0e38f)) return 0;
+    const float inv = (float)(1.0 / (double)s);
+    for (k = 0; k < n; ++k) {
+        const float v = p[k] * (crm_factor_at(f, level[k]) * inv);
+        p[k] = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
+    }
+    return 1;
+}
+
+/* Mean m̂ = Σ m_j p_j and variance σ² = Σ p_j (m_j − m̂)² of a normalised belief (crm.md §1). The
+ * variance is taken about the mean (two passes) rather than as E[m²] − m̂², which cancels badly once
+ * a voxel is confident. */
+CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* mean_out, float* var_out)
+{
+    float acc[8] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+    int j0, k;
+    for (j0 = 0; j0 + 8 <= n; j0 += 8)
+        for (k = 0; k < 8; ++k) acc[k] = CRM_M(fma)(p[j0 + k], level[j0 + k], acc[k]);
+    for (k = 0; j0 + k < n; ++k) acc[k] = CRM_M(fma)(p[j0 + k], level[j0 + k], acc[k]);
+    const float mean = CRM_SUM8(acc);
+    for (k = 0; k < 8; ++k) acc[k] = 0.0f;
+    for (j0 = 0; j0 + 8 <= n; j0 += 8)
+        for (k = 0; k < 8; ++k) {
+            const float d = level[j0 + k] - mean;
+            acc[k] = CRM_M(fma)(p[j0 + k], d * d, acc[k]);
+        }
+    for (k = 0; j0 + k < n; ++k) {
+        const float d = level[j0 + k] - mean;
+        acc[k] = CRM_M(fma)(p[j0 + k], d * d, acc[k]);
+    }
+    *mean_out = mean;
+    *var_out = CRM_SUM8(acc);
+}
+
+#endif /* CRMAP_KERNELS_CRM_MATH_H */

@@ -1,0 +1,44 @@
+// The HKU LiDAR keyframe sequence of ../shared/data/lidar3d_hku1 (FAST-LIO2 + SC-PGO keyframes of a
+// Livox Avia): scans in the body (IMU) frame, body → world poses as KITTI-style 3×4 rows.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "crmap/geometry.h"
+#include "crmap/sensors/pcd.h"
+
+namespace crmap {
+namespace sensors {
+
+struct LidarKeyframe {
+    std::string scan_path;  ///< Scans/NNNNNN.pcd
+    Pose T_world_body;      ///< body (IMU) → world
+    Vec3 origin_world;      ///< the LiDAR's origin: T_world_body applied to the LiDAR-in-IMU extrinsic
+    double time_s = 0.0;    ///< UNIX time of the keyframe
+};
+
+class HkuSequence {
+public:
+    /// The LiDAR origin in the body frame (fast_lio_config_avia.yaml extrinsic_T; extrinsic R = I).
+    static constexpr double kLidarInBody[3] = {0.04165, 0.02326, -0.0284};
+
+    /// Reads `dir`/optimized_poses.txt (or odom_poses.txt when use_odometry), `dir`/times.txt and lists
+    /// `dir`/Scans. Throws IoError if a file is missing, FormatError naming file and line otherwise.
+    static HkuSequence open(const std::string& dir, bool use_odometry = false);
+
+    std::size_t size() const { return keyframes_.size(); }
+    const LidarKeyframe& operator[](std::size_t i) const { return keyframes_[i]; }
+
+    /// The points of keyframe i transformed to the world frame (packed float xyz).
+    PointCloudXYZ points_world(std::size_t i) const;
+
+private:
+    std::vector<LidarKeyframe> keyframes_;
+};
+
+/// Reads a pose file of 3×4 row-major [R | t] rows, one per line. Throws FormatError naming the line.
+std::vector<Pose> read_kitti_poses(const std::string& path);
+
+}  // namespace sensors
+}  // namespace crmap

@@ -1,0 +1,22 @@
+// A reader for PCD point-cloud files (PCL's format, v0.5–0.7), DATA ascii or binary, without PCL.
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace crmap {
+namespace sensors {
+
+/// The x, y, z of every point of a PCD file, packed as float triples (metres, the file's frame).
+struct PointCloudXYZ {
+    std::vector<float> xyz;
+    std::size_t size() const { return xyz.size() / 3; }
+};
+
+/// Reads the x, y, z fields (TYPE F, SIZE 4 or 8) of a PCD file with DATA ascii or binary; other fields
+/// are skipped. Throws IoError if the file cannot be read and FormatError naming the file and the
+/// line (header, ascii data) or byte offset (binary data) where it departs from the format.
+PointCloudXYZ read_pcd(const std::string& path);
+
+}  // namespace sensors
+}  // namespace crmap

@@ -1,0 +1,112 @@
+#include "crmap/sensors/lidar.h"
+
+#include <cmath>
+#include <sstream>
+
+#include "crmap/errors.h"
+
+namespace crmap {
+namespace sensors {
+
+namespace {
+
+std::string str(double v) {
+    std::ostringstream s;
+    s.precision(17);
+    s << v;
+    return s.str();
+}
+
+constexpr double kSqrtTwoPi = 2.5066282746310002;
+
+}  // namespace
+
+void LidarModel::validate() const {
+    if (!(std::isfinite(sigma_m) && sigma_m > 0.0)) throw ConfigError("LidarModel.sigma_m must be finite and > 0, got " + str(sigma_m));
+    if (!(std::isfinite(sigma_per_m) && sigma_per_m >= 0.0))
+        throw ConfigError("LidarModel.sigma_per_m must be finite and >= 0, got " + str(sigma_per_m));
+    if (!(std::isfinite(max_range_m) && max_range_m > 0.0))
+        throw ConfigError("LidarModel.max_range_m must be finite and > 0, got " + str(max_range_m));
+    if (!(spurious_rate > 0.0 && spurious_rate < 1.0))
+        throw ConfigError("LidarModel.spurious_rate must be in (0, 1), got " + str(spurious_rate));
+}
+
+double LidarModel::sigma_eff_m(double range_m, double s) const {
+    const double sigma = sigma_m + sigma_per_m * range_m;
+    return std::sqrt(sigma * sigma + s * s / 12.0);
+}
+
+crm_ray LidarModel::return_model(double range_m, double s) const {
+    const double sigma = sigma_eff_m(range_m, s);
+    crm_ray r{};
+    r.kind = CRM_RAY_RANGE;
+    r.z = range_m;
+    r.inv_two_var = 1.0 / (2.0 * sigma * sigma);
+    r.gauss_scale = (1.0 - spurious_rate) / (sigma * kSqrtTwoPi);
+    r.spurious = spurious_rate / max_range_m;
+    return r;
+}
+
+double LidarModel::return_extent_m(double range_m, double s) const {
+    return std::fmin(max_range_m, range_m + 4.0 * sigma_eff_m(range_m, s) + s * std::sqrt(3.0));
+}
+
+std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& points, const Vec3& origin,
+                                 double voxel_size_m, std::size_t* skipped) {
+    model.validate();
+    if (!(std::isfinite(origin.x) && std::isfinite(origin.y) && std::isfinite(origin.z)))
+        throw ConfigError("origin_world is not finite");
+    if (points.empty()) throw ConfigError("points: the cloud is empty");
+    std::vector<RayInput> rays;
+    rays.reserve(points.size());
+    std::size_t n_skipped = 0;
+    for (std::size_t n = 0; n < points.size(); ++n) {
+        const Vec3 p = points[n];
+        const double dx = p.x - origin.x, dy = p.y - origin.y, dz = p.z - origin.z;
+        const double range = std::sqrt(dx * dx + dy * dy + dz * dz);
+        if (!std::isfinite(range) || !(range > 0.0)) {
+            ++n_skipped;
+            continue;
+        }
+        RayInput ray;
+        ray.origin_world = origin;
+        ray.direction_world = {dx / range, dy / range, dz / range};
+        if (range >= model.max_range_m) {
+            ray.model.kind = CRM_RAY_NO_RETURN;
+            ray.model.z = model.max_range_m;
+            ray.model.spurious = model.spurious_rate / model.max_range_m;
+            ray.extent_m = model.max_range_m;
+        } else {
+            ray.model = model.return_model(range, voxel_size_m);
+            ray.extent_m = model.return_extent_m(range, voxel_size_m);
+        }
+        rays.push_back(ray);
+    }
+    if (skipped) *skipped = n_skipped;
+    return rays;
+}
+
+IntegrationStats integrate_points(Integrator& integrator, const PointSpan& points_world, const Vec3& origin_world,
+                                  const LidarModel& model) {
+    std::size_t skipped = 0;
+    const auto rays = lidar_rays(model, points_world, origin_world, integrator.map().voxel_size_m(), &skipped);
+    IntegrationStats stats = integrator.integrate(rays);
+    stats.points_skipped += skipped;
+    return stats;
+}
+
+IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_sensor, const Pose& T_world_sensor,
+                                const LidarModel& model) {
+    T_world_sensor.validate("T_world_sensor");
+    std::vector<double> world(points_sensor.size() * 3);
+    for (std::size_t n = 0; n < points_sensor.size(); ++n) {
+        const Vec3 p = T_world_sensor.apply(points_sensor[n]);
+        world[3 * n] = p.x;
+        world[3 * n + 1] = p.y;
+        world[3 * n + 2] = p.z;
+    }
+    return integrate_points(integrator, PointSpan(world.data(), points_sensor.size()), T_world_sensor.t, model);
+}
+
+}  // namespace sensors
+}  // namespace crmap

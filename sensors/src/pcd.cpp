@@ -1,0 +1,182 @@
+#include "crmap/sensors/pcd.h"
+
+#include <cstring>
+#include <fstream>
+#include <iterator>
+#include <sstream>
+
+#include "crmap/errors.h"
+#include "text_parse.h"
+
+namespace crmap {
+namespace sensors {
+
+namespace {
+
+struct Field {
+    std::string name;
+    std::size_t size = 4;
+    char type = 'F';
+    std::size_t count = 1;
+    std::size_t offset = 0;
+};
+
+[[noreturn]] void fail_line(const std::string& path, std::size_t line, const std::string& what) {
+    throw FormatError(path + ":" + std::to_string(line) + ": " + what);
+}
+
+float read_float_field(const char* p, std::size_t size) {
+    if (size == 4) {
+        float f;
+        std::memcpy(&f, p, 4);
+        return f;
+    }
+    double d;
+    std::memcpy(&d, p, 8);
+    return static_cast<float>(d);
+}
+
+}  // namespace
+
+PointCloudXYZ read_pcd(const std::string& path) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) throw IoError(path + ": cannot open for reading");
+    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (in.bad()) throw IoError(path + ": read error");
+
+    std::vector<Field> fields;
+    unsigned long long width = 0, height = 1, points = 0;
+    bool have_points = false, have_width = false;
+    std::string data_kind;
+    std::size_t pos = 0, line_no = 0;
+    std::vector<std::string> sizes, types, counts;
+    std::size_t sizes_line = 0, types_line = 0, counts_line = 0;
+    while (data_kind.empty()) {
+        if (pos >= bytes.size()) fail_line(path, line_no + 1, "end of file before the DATA line");
+        const std::size_t eol = bytes.find('\n', pos);
+        const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
+        pos = eol == std::string::npos ? bytes.size() : eol + 1;
+        ++line_no;
+        const auto tok = detail::split_ws(line);
+        if (tok.empty() || tok[0][0] == '#') continue;
+        const std::string& key = tok[0];
+        if (key == "VERSION" || key == "VIEWPOINT") continue;
+        if (key == "FIELDS") {
+            for (std::size_t i = 1; i < tok.size(); ++i) fields.push_back(Field{tok[i]});
+            if (fields.empty()) fail_line(path, line_no, "FIELDS lists no field");
+        } else if (key == "SIZE") {
+            sizes.assign(tok.begin() + 1, tok.end());
+            sizes_line = line_no;
+        } else if (key == "TYPE") {
+            types.assign(tok.begin() + 1, tok.end());
+            types_line = line_no;
+        } else if (key == "COUNT") {
+            counts.assign(tok.begin() + 1, tok.end());
+            counts_line = line_no;
+        } else if (key == "WIDTH" || key == "HEIGHT" || key == "POINTS") {
+            unsigned long long v = 0;
+            if (tok.size() != 2 || !detail::parse_count(tok[1], 1ull << 40, &v))
+                fail_line(path, line_no, key + " needs one non-negative integer");
+            if (key == "WIDTH") {
+                width = v;
+                have_width = true;
+            } else if (key == "HEIGHT") {
+                height = v;
+            } else {
+                points = v;
+                have_points = true;
+            }
+        } else if (key == "DATA") {
+            if (tok.size() != 2) fail_line(path, line_no, "DATA needs one of ascii, binary");
+            data_kind = tok[1];
+            if (data_kind == "binary_compressed")
+                fail_line(path, line_no, "DATA binary_compressed is not supported (save the cloud as binary or ascii)");
+            if (data_kind != "ascii" && data_kind != "binary")
+                fail_line(path, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii or binary)");
+        } else {
+            fail_line(path, line_no, "unknown header key '" + key + "'");
+        }
+    }
+    if (fields.empty()) fail_line(path, line_no, "no FIELDS line before DATA");
+    if (sizes.size() != fields.size()) fail_line(path, sizes_line ? sizes_line : line_no, "SIZE must list one size per field");
+    if (types.size() != fields.size()) fail_line(path, types_line ? types_line : line_no, "TYPE must list one type per field");
+    if (!counts.empty() && counts.size() != fields.size()) fail_line(path, counts_line, "COUNT must list one count per field");
+    std::size_t record = 0;
+    for (std::size_t i = 0; i < fields.size(); ++i) {
+        unsigned long long size = 0, count = 1;
+        if (!detail::parse_count(sizes[i], 8, &size) || (size != 1 && size != 2 && size != 4 && size != 8))
+            fail_line(path, sizes_line, "field '" + fields[i].name + "' has invalid SIZE '" + sizes[i] + "'");
+        if (types[i].size() != 1 || std::strchr("FIU", types[i][0]) == nullptr)
+            fail_line(path, types_line, "field '" + fields[i].name + "' has invalid TYPE '" + types[i] + "'");
+        if (!counts.empty() && (!detail::parse_count(counts[i], 1u << 20, &count) || count == 0))
+            fail_line(path, counts_line, "field '" + fields[i].name + "' has invalid COUNT '" + counts[i] + "'");
+        fields[i].size = std::size_t(size);
+        fields[i].type = types[i][0];
+        fields[i].count = std::size_t(count);
+        fields[i].offset = record;
+        record += fields[i].size * fields[i].count;
+    }
+    const Field* xyz[3] = {nullptr, nullptr, nullptr};
+    for (const Field& f : fields)
+        for (int a = 0; a < 3; ++a)
+            if (f.name == std::string(1, char('x' + a))) xyz[a] = &f;
+    for (int a = 0; a < 3; ++a) {
+        const std::string axis(1, char('x' + a));
+        if (!xyz[a]) fail_line(path, line_no, "no '" + axis + "' field");
+        if (xyz[a]->type != 'F' || (xyz[a]->size != 4 && xyz[a]->size != 8) || xyz[a]->count != 1)
+            fail_line(path, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
+    }
+    if (!have_points) points = width * height;
+    if (have_width && points != width * height)
+        fail_line(path, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " +
+                                     std::to_string(width * height));
+
+    PointCloudXYZ cloud;
+    if (data_kind == "binary") {
+        const unsigned long long need = points * record;
+        if (bytes.size() - pos < need)
+            throw FormatError(path + ": binary point data at byte offset " + std::to_string(pos) + " is truncated: " +
+                              std::to_string(points) + " points of " + std::to_string(record) + " bytes need " +
+                              std::to_string(need) + " bytes, the file has " + std::to_string(bytes.size() - pos));
+        cloud.xyz.resize(std::size_t(points) * 3);
+        const char* base = bytes.data() + pos;
+        for (std::size_t n = 0; n < points; ++n)
+            for (int a = 0; a < 3; ++a)
+                cloud.xyz[3 * n + std::size_t(a)] = read_float_field(base + n * record + xyz[a]->offset, xyz[a]->size);
+        return cloud;
+    }
+    // ascii: one point per line, one token per field element.
+    std::size_t tokens_per_point = 0;
+    std::size_t token_index[3] = {0, 0, 0};
+    for (const Field& f : fields) {
+        for (int a = 0; a < 3; ++a)
+            if (&f == xyz[a]) token_index[a] = tokens_per_point;
+        tokens_per_point += f.count;
+    }
+    if (points > bytes.size()) fail_line(path, line_no, "POINTS exceeds what the file can hold");
+    cloud.xyz.reserve(std::size_t(points) * 3);
+    std::size_t got = 0;
+    while (got < points) {
+        if (pos >= bytes.size())
+            fail_line(path, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(points) + " points");
+        const std::size_t eol = bytes.find('\n', pos);
+        const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
+        pos = eol == std::string::npos ? bytes.size() : eol + 1;
+        ++line_no;
+        const auto tok = detail::split_ws(line);
+        if (tok.empty()) continue;
+        if (tok.size() != tokens_per_point)
+            fail_line(path, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
+        for (int a = 0; a < 3; ++a) {
+            double v;
+            if (!detail::parse_double(tok[token_index[a]], &v))
+                fail_line(path, line_no, "'" + tok[token_index[a]] + "' is not a number");
+            cloud.xyz.push_back(static_cast<float>(v));
+        }
+        ++got;
+    }
+    return cloud;
+}
+
+}  // namespace sensors
+}  // namespace crmap

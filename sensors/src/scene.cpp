@@ -1,0 +1,132 @@
+#include "crmap/sensors/scene.h"
+
+#include <cmath>
+#include <limits>
+#include <random>
+
+namespace crmap {
+namespace sensors {
+
+namespace {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+bool inside(const Box& b, const Vec3& p) {
+    return p.x >= b.min.x && p.x <= b.max.x && p.y >= b.min.y && p.y <= b.max.y && p.z >= b.min.z && p.z <= b.max.z;
+}
+
+// Entry distance of the ray into a solid box (0 if the origin is inside), or +inf.
+double ray_box(const Box& b, const Vec3& o, const Vec3& d) {
+    double t0 = 0.0, t1 = kInf;
+    const double lo[3] = {b.min.x, b.min.y, b.min.z}, hi[3] = {b.max.x, b.max.y, b.max.z};
+    const double oo[3] = {o.x, o.y, o.z}, dd[3] = {d.x, d.y, d.z};
+    for (int a = 0; a < 3; ++a) {
+        if (dd[a] == 0.0) {
+            if (oo[a] < lo[a] || oo[a] > hi[a]) return kInf;
+            continue;
+        }
+        double ta = (lo[a] - oo[a]) / dd[a], tb = (hi[a] - oo[a]) / dd[a];
+        if (ta > tb) std::swap(ta, tb);
+        t0 = std::fmax(t0, ta);
+        t1 = std::fmin(t1, tb);
+        if (t0 > t1) return kInf;
+    }
+    return t0;
+}
+
+// Distance at which the ray leaves the room's interior box (where the walls begin).
+double ray_exit(const Box& b, const Vec3& o, const Vec3& d) {
+    double t = kInf;
+    const double lo[3] = {b.min.x, b.min.y, b.min.z}, hi[3] = {b.max.x, b.max.y, b.max.z};
+    const double oo[3] = {o.x, o.y, o.z}, dd[3] = {d.x, d.y, d.z};
+    for (int a = 0; a < 3; ++a) {
+        if (dd[a] > 0.0) t = std::fmin(t, (hi[a] - oo[a]) / dd[a]);
+        if (dd[a] < 0.0) t = std::fmin(t, (lo[a] - oo[a]) / dd[a]);
+    }
+    return std::fmax(t, 0.0);
+}
+
+double ray_cylinder(const Cylinder& c, const Vec3& o, const Vec3& d) {
+    double best = kInf;
+    const double ox = o.x - c.x, oy = o.y - c.y;
+    const double a = d.x * d.x + d.y * d.y;
+    const double b = 2.0 * (ox * d.x + oy * d.y);
+    const double cc = ox * ox + oy * oy - c.radius * c.radius;
+    if (cc <= 0.0 && o.z >= c.z_min && o.z <= c.z_max) return 0.0;  // origin inside
+    if (a > 0.0) {
+        const double disc = b * b - 4.0 * a * cc;
+        if (disc >= 0.0) {
+            const double t = (-b - std::sqrt(disc)) / (2.0 * a);
+            const double z = o.z + t * d.z;
+            if (t >= 0.0 && z >= c.z_min && z <= c.z_max) best = t;
+        }
+    }
+    if (d.z != 0.0)  // the caps
+        for (double zc : {c.z_min, c.z_max}) {
+            const double t = (zc - o.z) / d.z;
+            const double x = ox + t * d.x, y = oy + t * d.y;
+            if (t >= 0.0 && x * x + y * y <= c.radius * c.radius) best = std::fmin(best, t);
+        }
+    return best;
+}
+
+}  // namespace
+
+Scene Scene::box_room_with_pillar() {
+    Scene s;
+    // Every face lies halfway between multiples of 0.1 m, i.e. on voxel faces of a 0.1 m map, so each
+    // voxel of such a map is entirely solid or entirely free (CRM's m is the blocked fraction).
+    s.interior = {{-4.95, -3.95, -0.05}, {4.95, 3.95, 2.95}};
+    s.wall_thickness_m = 0.3;
+    s.boxes.push_back({{1.15, -0.35, -0.05}, {1.85, 0.35, 2.95}});
+    s.boxes.push_back({{-3.05, 0.95, -0.05}, {-2.35, 1.95, 0.75}});  // a low crate
+    return s;
+}
+
+std::optional<double> Scene::raycast(const Vec3& o, const Vec3& d, double max_range_m) const {
+    double t = ray_exit(interior, o, d);
+    for (const Box& b : boxes) t = std::fmin(t, ray_box(b, o, d));
+    for (const Cylinder& c : cylinders) t = std::fmin(t, ray_cylinder(c, o, d));
+    if (t > max_range_m) return std::nullopt;
+    return t;
+}
+
+bool Scene::occupied(const Vec3& p) const {
+    const double w = wall_thickness_m;
+    const Box outer{{interior.min.x - w, interior.min.y - w, interior.min.z - w},
+                    {interior.max.x + w, interior.max.y + w, interior.max.z + w}};
+    if (inside(outer, p) && !inside(interior, p)) return true;
+    for (const Box& b : boxes)
+        if (inside(b, p)) return true;
+    for (const Cylinder& c : cylinders) {
+        const double dx = p.x - c.x, dy = p.y - c.y;
+        if (dx * dx + dy * dy <= c.radius * c.radius && p.z >= c.z_min && p.z <= c.z_max) return true;
+    }
+    return false;
+}
+
+std::vector<double> SimulatedLidar::scan(const Scene& scene, const Vec3& o, std::uint64_t seed) const {
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> noise(0.0, range_sigma_m);
+    std::vector<double> points;
+    points.reserve(std::size_t(rays_azimuth) * std::size_t(rays_elevation) * 3);
+    const double two_pi = 6.283185307179586;
+    for (int e = 0; e < rays_elevation; ++e) {
+        const double el = rays_elevation == 1
+                              ? 0.5 * (elevation_min_rad + elevation_max_rad)
+                              : elevation_min_rad + (elevation_max_rad - elevation_min_rad) * e / (rays_elevation - 1);
+        for (int a = 0; a < rays_azimuth; ++a) {
+            const double az = two_pi * a / rays_azimuth;
+            const Vec3 d{std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el)};
+            const auto hit = scene.raycast(o, d, max_range_m);
+            const double range = hit ? std::fmax(0.0, *hit + noise(rng)) : max_range_m;
+            points.push_back(o.x + range * d.x);
+            points.push_back(o.y + range * d.y);
+            points.push_back(o.z + range * d.z);
+        }
+    }
+    return points;
+}
+
+}  // namespace sensors
+}  // namespace crmap

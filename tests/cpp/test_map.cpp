@@ -1,0 +1,288 @@
+// Map storage, queries and files: conventions, validation, bit-exact save/load, and rejection of bad
+// files without a crash or a half-loaded map.
+#include <gtest/gtest.h>
+#include <openvdb/openvdb.h>
+
+#include <cmath>
+#include <cstdio>
+#include <dirent.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <fstream>
+#include <iterator>
+#include <random>
+
+#include "crmap/errors.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "test_support.h"
+
+namespace {
+
+using crmap::ConfigError;
+using crmap::FormatError;
+using crmap::IoError;
+using crmap::Map;
+using crmap::MapOptions;
+using crmap::PointSpan;
+using crmap::VoxelState;
+
+// A small mapped room: a few scans of the analytic scene.
+Map mapped_room(int levels = 50, double voxel = 0.1) {
+    MapOptions o;
+    o.levels = levels;
+    o.voxel_size_m = voxel;
+    Map map(o);
+    crmap::Integrator integ(map);
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar;
+    lidar.rays_azimuth = 120;
+    lidar.rays_elevation = 8;
+    crmap::sensors::LidarModel model;
+    for (int k = 0; k < 3; ++k) {
+        const crmap::Vec3 o{-1.0 + 0.5 * k, -1.0, 1.2};
+        const auto pts = lidar.scan(scene, o, std::uint64_t(k));
+        crmap::sensors::integrate_points(integ, PointSpan(pts.data(), pts.size() / 3), o, model);
+    }
+    return map;
+}
+
+std::string read_bytes(const std::string& path) {
+    std::ifstream in(path, std::ios::binary);
+    return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+void write_bytes(const std::string& path, const std::string& bytes) {
+    std::ofstream out(path, std::ios::binary | std::ios::trunc);
+    out.write(bytes.data(), std::streamsize(bytes.size()));
+}
+
+std::size_t files_in(const std::string& dir) {
+    std::size_t n = 0;
+    if (DIR* d = ::opendir(dir.c_str())) {
+        while (dirent* e = ::readdir(d))
+            if (std::string(e->d_name) != "." && std::string(e->d_name) != "..") ++n;
+        ::closedir(d);
+    }
+    return n;
+}
+
+TEST(MapOptions, RejectsBadValuesByName) {
+    auto expect_bad = [](MapOptions o, const char* name) {
+        try {
+            Map m(o);
+            ADD_FAILURE() << "accepted bad " << name;
+        } catch (const ConfigError& e) {
+            EXPECT_NE(std::string(e.what()).find(name), std::string::npos) << e.what();
+        }
+    };
+    MapOptions o;
+    o.voxel_size_m = 0.0;
+    expect_bad(o, "voxel_size_m");
+    o.voxel_size_m = std::nan("");
+    expect_bad(o, "voxel_size_m");
+    o = MapOptions{};
+    o.levels = 1;
+    expect_bad(o, "levels");
+    o.levels = 257;
+    expect_bad(o, "levels");
+    o = MapOptions{};
+    o.prior_mean = 1.0;
+    expect_bad(o, "prior_mean");
+    o = MapOptions{};
+    o.prior_strength = -1.0;
+    expect_bad(o, "prior_strength");
+    o = MapOptions{};
+    o.state.free_probability = 0.9;
+    expect_bad(o, "free_probability");
+}
+
+TEST(Map, CellCentredIndexConvention) {
+    MapOptions o;
+    o.voxel_size_m = 0.1;
+    Map map(o);
+    // Voxel i covers [(i − ½)s, (i + ½)s).
+    EXPECT_EQ(map.index_of({0.0, 0.0499, -0.0499}), (crmap::VoxelIndex{0, 0, 0}));
+    EXPECT_EQ(map.index_of({0.05, -0.0501, 0.1}), (crmap::VoxelIndex{1, -1, 1}));
+    const auto c = map.center_of({3, -2, 7});
+    EXPECT_DOUBLE_EQ(c.x, 0.30000000000000004);
+    EXPECT_DOUBLE_EQ(c.y, -0.2);
+    EXPECT_DOUBLE_EQ(c.z, 0.7000000000000001);
+    EXPECT_THROW(map.index_of({std::nan(""), 0, 0}), ConfigError);
+    EXPECT_THROW(map.index_of({1e12, 0, 0}), ConfigError);
+}
+
+TEST(Map, NeverSeenSpaceReportsThePrior) {
+    Map map;
+    const double pts[] = {1.0, 2.0, 3.0, -100.0, 5.0, 0.0};
+    float mean[2], std_[2];
+    VoxelState st[2];
+    std::vector<float> belief(2 * 50);
+    map.mean(PointSpan(pts, 2), mean);
+    map.std(PointSpan(pts, 2), std_);
+    map.state(PointSpan(pts, 2), st);
+    map.belief(PointSpan(pts, 2), belief.data());
+    for (int n = 0; n < 2; ++n) {
+        EXPECT_EQ(mean[n], map.prior_mean());
+        EXPECT_EQ(std_[n], map.prior_std());
+        EXPECT_EQ(st[n], VoxelState::Unknown);
+    }
+    for (float v : belief) EXPECT_EQ(v, 0.02f);
+    EXPECT_EQ(map.num_voxels(), 0u);
+}
+
+TEST(Map, BadQueryPointsThrowAndWriteNothing) {
+    Map map;
+    const double pts[] = {0.0, 0.0, 0.0, 1.0, std::numeric_limits<double>::infinity(), 0.0};
+    float out[2] = {-1.0f, -1.0f};
+    EXPECT_THROW(map.mean(PointSpan(pts, 2), out), ConfigError);
+    EXPECT_EQ(out[0], -1.0f);
+}
+
+TEST(Map, CopyIsDeep) {
+    Map a = mapped_room();
+    Map b = a;
+    const auto before = crmap_test::snapshot(a);
+    crmap::Integrator integ(b);
+    crmap::sensors::LidarModel model;
+    const double p[] = {0.5, 0.0, 1.2};
+    crmap::sensors::integrate_points(integ, PointSpan(p, 1), {0.0, 0.0, 1.2}, model);
+    EXPECT_TRUE(crmap_test::snapshot(a) == before);
+    EXPECT_FALSE(crmap_test::snapshot(b) == before);
+}
+
+TEST(Map, MemoryAccountingCoversThePool) {
+    Map map = mapped_room();
+    EXPECT_GT(map.num_voxels(), 1000u);
+    // At least the beliefs themselves, at most a page of slack plus index and caches.
+    EXPECT_GE(map.memory_bytes(), map.num_voxels() * 50 * sizeof(float));
+}
+
+TEST(MapFile, SaveLoadIsBitExact) {
+    const std::string dir = crmap_test::temp_dir("roundtrip");
+    for (int levels : {50, 7}) {
+        MapOptions o;
+        Map map = mapped_room(levels, 0.15);
+        const std::string path = dir + "/map.vdb";
+        map.save(path);
+        const Map back = Map::load(path);
+        EXPECT_EQ(back.levels(), levels);
+        EXPECT_EQ(back.voxel_size_m(), 0.15);
+        EXPECT_EQ(back.num_voxels(), map.num_voxels());
+        EXPECT_TRUE(crmap_test::snapshot(back) == crmap_test::snapshot(map));
+        EXPECT_EQ(back.prior_belief(), map.prior_belief());
+        // Saving again over the same path replaces the file atomically and leaves no temporary file.
+        back.save(path);
+        EXPECT_EQ(files_in(dir), 1u);
+        std::remove(path.c_str());
+    }
+}
+
+TEST(MapFile, StandardOpenVdbReadersSeeMeanAndStd) {
+    const std::string dir = crmap_test::temp_dir("vdb");
+    const Map map = mapped_room();
+    const std::string path = dir + "/map.vdb";
+    map.save(path);
+    openvdb::initialize();
+    openvdb::io::File file(path);
+    file.open(false);
+    auto mean = openvdb::gridPtrCast<openvdb::FloatGrid>(file.readGrid("occupancy_mean"));
+    auto sd = openvdb::gridPtrCast<openvdb::FloatGrid>(file.readGrid("occupancy_std"));
+    ASSERT_TRUE(mean && sd);
+    EXPECT_EQ(mean->activeVoxelCount(), map.num_voxels());
+    EXPECT_DOUBLE_EQ(mean->voxelSize()[0], 0.1);
+    auto acc = mean->getConstAccessor();
+    auto sacc = sd->getConstAccessor();
+    map.for_each_voxel([&](const crmap::VoxelView& v) {
+        const openvdb::Coord c(v.index.i, v.index.j, v.index.k);
+        EXPECT_EQ(acc.getValue(c), v.mean);
+        EXPECT_EQ(sacc.getValue(c), v.std);
+    });
+    std::remove(path.c_str());
+}
+
+TEST(MapFile, TruncatedOrCorruptFilesAreRejected) {
+    const std::string dir = crmap_test::temp_dir("corrupt");
+    const std::string good = dir + "/good.vdb", bad = dir + "/bad.vdb";
+    mapped_room(7).save(good);
+    const std::string bytes = read_bytes(good);
+    std::mt19937_64 rng(4);
+    // Truncations everywhere, including inside the trailer.
+    for (std::size_t cut : {std::size_t(0), std::size_t(1), std::size_t(8), std::size_t(100), bytes.size() / 3,
+                            bytes.size() / 2, bytes.size() - 25, bytes.size() - 24, bytes.size() - 1}) {
+        write_bytes(bad, bytes.substr(0, cut));
+        EXPECT_THROW(Map::load(bad), FormatError) << "cut at " << cut;
+    }
+    // Single flipped bits anywhere.
+    for (int trial = 0; trial < 60; ++trial) {
+        std::string b = bytes;
+        const std::size_t at = std::size_t(rng() % b.size());
+        b[at] = char(b[at] ^ char(1 << (rng() % 8)));
+        write_bytes(bad, b);
+        EXPECT_THROW(Map::load(bad), FormatError) << "flip at " << at;
+    }
+    // Extra bytes.
+    write_bytes(bad, bytes + "x");
+    EXPECT_THROW(Map::load(bad), FormatError);
+    // Not a file, not there.
+    EXPECT_THROW(Map::load(dir + "/missing.vdb"), IoError);
+    EXPECT_THROW(Map::load(dir), IoError);
+}
+
+TEST(MapFile, ForeignVdbFilesAreRejected) {
+    const std::string dir = crmap_test::temp_dir("foreign");
+    openvdb::initialize();
+    auto grid = openvdb::FloatGrid::create(0.0f);
+    grid->setName("density");
+    grid->tree().setValue(openvdb::Coord(1, 2, 3), 1.0f);
+    const std::string path = dir + "/foreign.vdb";
+    openvdb::io::File(path).write({grid});
+    try {
+        Map::load(path);
+        ADD_FAILURE() << "foreign file accepted";
+    } catch (const FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("trailer"), std::string::npos) << e.what();
+    }
+}
+
+TEST(MapFile, SaveIntoAMissingDirectoryFailsCleanly) {
+    const Map map = mapped_room(7);
+    EXPECT_THROW(map.save("/nonexistent-dir/x/map.vdb"), IoError);
+}
+
+TEST(MapFile, KillDuringSaveLeavesAWholeMap) {
+    // A child process saves over the file in a loop and is killed with SIGKILL while a temporary file
+    // is being written; the file must then hold a whole map, the old one or a complete new one.
+    const std::string dir = crmap_test::temp_dir("kill");
+    const std::string path = dir + "/map.vdb";
+    const Map old_map = mapped_room(7);
+    old_map.save(path);
+    const Map new_map = mapped_room(50);
+    const auto old_snap = crmap_test::snapshot(old_map), new_snap = crmap_test::snapshot(new_map);
+    const pid_t child = ::fork();
+    ASSERT_GE(child, 0);
+    if (child == 0) {
+        for (;;) new_map.save(path);
+    }
+    bool killed_mid_write = false;
+    for (int waited_ms = 0; waited_ms < 20000 && !killed_mid_write; ++waited_ms) {
+        if (files_in(dir) > 1) {  // a temporary file exists: the child is writing
+            ::usleep(2000);
+            ::kill(child, SIGKILL);
+            killed_mid_write = files_in(dir) > 1;
+            break;
+        }
+        ::usleep(1000);
+    }
+    ::kill(child, SIGKILL);
+    int status = 0;
+    ::waitpid(child, &status, 0);
+    EXPECT_TRUE(killed_mid_write) << "the child was not caught writing";
+    const auto snap = crmap_test::snapshot(Map::load(path));
+    EXPECT_TRUE(snap == old_snap || snap == new_snap);
+}
+
+}  // namespace
