@@ -25,7 +25,7 @@ include(GNUInstallDirs)
 # Flags for crmap's own code: warnings are errors; no floating-point contraction, so that the host
 # compiles kernels/crm_math.h exactly as written, as the OpenCL side does (crm.md §4).
 add_library(crmap_flags INTERFACE)
-target_compile_options(crmap_flags INTERFACE -Wall -Wextra -Wpedantic -Werror -ffp-contract=off)
+target_compile_options(crmap_flags INTERFACE -Wall -Wextra -Wpedantic -Werror -Wno-psabi -ffp-contract=off)
 if(CRMAP_NATIVE_ARCH)
   target_compile_options(crmap_flags INTERFACE -march=native)
 endif()

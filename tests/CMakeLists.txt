@@ -11,3 +11,14 @@ target_link_libraries(crmap_tests PRIVATE crmap crmap_flags GTest::gtest_main Op
 target_include_directories(crmap_tests PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
 target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(crmap_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
+
+# Python tests, against the module in build/python and Debian's interpreter.
+if(CRMAP_BUILD_PYTHON)
+  add_test(NAME python COMMAND ${CRMAP_PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/python)
+  set_tests_properties(python PROPERTIES TIMEOUT 900
+    ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;CRMAP_TOOL=$<TARGET_FILE:crmap_cli>")
+endif()
+
+# A project outside the tree builds and runs against the installed package (CMake and pkg-config).
+add_test(NAME install_consumer COMMAND ${PROJECT_SOURCE_DIR}/scripts/test-install ${PROJECT_BINARY_DIR})
+set_tests_properties(install_consumer PROPERTIES TIMEOUT 600)

@@ -5,6 +5,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "crmap/kernels/crm_math.h"
 #include "map_impl.h"
 #include "traversal.h"
 

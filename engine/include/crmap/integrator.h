@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "crmap/geometry.h"
-#include "crmap/kernels/crm_math.h"
+#include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
 
 namespace crmap {

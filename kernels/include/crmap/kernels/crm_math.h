@@ -12,9 +12,9 @@
  *
  * Determinism (crm.md §4): floating-point contraction is off on both sides (the build passes
  * -ffp-contract=off, the OpenCL side has the pragma below), every fused multiply-add is written as
- * one, the only transcendental function (exp) is implemented here from +, ×, fma and an exact power
- * of two, and divisions that matter are done in double, whose division is correctly rounded on every
- * OpenCL device that has fp64. The ray pass runs in double (cl_khr_fp64 is required); beliefs are
+ * one (and the belief loops use none), the only transcendental function (exp) is implemented here
+ * from +, ×, fma and an exact power of two, and divisions that matter are done in double, whose
+ * division is correctly rounded on every OpenCL device that has fp64. The ray pass runs in double (cl_khr_fp64 is required); beliefs are
  * float32. With that, the host compilers and PoCL produce bit-identical beliefs.
  *
  * Nothing here allocates, prints or branches on the platform beyond the few macros below.
@@ -28,60 +28,34 @@
 #define CRM_GLOBAL __global
 #define CRM_FN static inline
 #define CRM_M(f) f
-typedef uint crm_u32;
-typedef int crm_i32;
+/* Eight float lanes: OpenCL's float8 here, a GCC/Clang vector on the host (below). Only lane-wise
+ * +, ×, comparison and selection are used, each correctly rounded on both sides. */
+typedef float8 crm_f8;
+#define CRM_F8_LOAD(ptr) vload8(0, (ptr))
+#define CRM_F8_STORE(v, ptr) vstore8((v), 0, (ptr))
+#define CRM_F8_SPLAT(x) ((float8)(x))
+#define CRM_F8_SUM(v) ((((v).s0 + (v).s1) + ((v).s2 + (v).s3)) + (((v).s4 + (v).s5) + ((v).s6 + (v).s7)))
 #else
 #include <cmath>
-#include <cstdint>
+#include <cstring>
 #define CRM_GLOBAL
 #define CRM_FN static inline
 #define CRM_M(f) std::f
-typedef std::uint32_t crm_u32;
-typedef std::int32_t crm_i32;
+/* Vector arguments and returns of these static inline functions never cross an ABI boundary. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
+typedef float crm_f8 __attribute__((vector_size(32)));
+static inline crm_f8 crm_f8_load(const float* p) { crm_f8 v; std::memcpy(&v, p, sizeof v); return v; }
+static inline void crm_f8_store(crm_f8 v, float* p) { std::memcpy(p, &v, sizeof v); }
+#define CRM_F8_LOAD(ptr) crm_f8_load(ptr)
+#define CRM_F8_STORE(v, ptr) crm_f8_store((v), (ptr))
+#define CRM_F8_SPLAT(x) (crm_f8{} + (x))
+#define CRM_F8_SUM(v) ((((v)[0] + (v)[1]) + ((v)[2] + (v)[3])) + (((v)[4] + (v)[5]) + ((v)[6] + (v)[7])))
 #endif
 
-/* Largest number of occupancy levels a map may have (crm.md §1: N is a map parameter). Bounded so a
- * kernel can keep one belief in a private array. */
-#define CRM_MAX_LEVELS 256
-
-/* (ours) No mass is ever stored below this value. A level at exactly zero could never regain mass
- * (every update is multiplicative), so evidence against it would become irreversible; and a floor
- * above FLT_MIN keeps subnormal numbers out of the beliefs, so devices that flush them agree with
- * those that do not. The floor adds at most N·1e-30 to a belief whose sum is 1. */
-#define CRM_MASS_FLOOR 1e-30f
-
-/* Kinds of ray measurement (crm.md §2 step 2). */
-#define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
-#define CRM_RAY_NO_RETURN 1 /* nothing came back within range: only c = ∞ explains it */
-
-/* One ray's measurement and forward model, evaluated on the host by the sensors layer (crm.md §3).
- * For CRM_RAY_RANGE: p(z | c = l) = gauss_scale · exp(−(z − r_l)² · inv_two_var) + spurious and
- * p(z | c = ∞) = spurious, where gauss_scale = (1 − ε)/(σ_eff √(2π)), inv_two_var = 1/(2 σ_eff²),
- * spurious = ε / z_max. The layout is shared with OpenCL buffers: doubles first, no implicit padding. */
-typedef struct crm_ray {
-    double z;           /* the measurement: range from the sensor (m) */
-    double inv_two_var; /* 1 / (2 σ_eff²) (1/m²) */
-    double gauss_scale; /* (1 − ε) / (σ_eff √(2π)) (1/m) */
-    double spurious;    /* ε / z_max (1/m) */
-    crm_u32 step_begin; /* index of this ray's first voxel in the step array */
-    crm_u32 step_count; /* number of voxels the ray crosses */
-    crm_i32 kind;       /* CRM_RAY_RANGE or CRM_RAY_NO_RETURN */
-    crm_i32 reserved;   /* zero; keeps the struct a multiple of 8 bytes */
-} crm_ray;
-
-/* One voxel crossed by a ray: where its belief lives and the distance from the sensor to the
- * projection of the voxel's centre on the ray (crm.md §2: r_l). */
-typedef struct crm_step {
-    crm_i32 slot; /* the voxel's slot in the belief pool and in the mean cache */
-    float r_m;    /* r_l (m) */
-} crm_step;
-
-/* One multiplicative update f(m) = max(0, a·m + b) of a belief (crm.md §2 step 5), scaled so that
- * max(f(0), f(1)) = 1. The scale is irrelevant: beliefs are renormalised after every factor. */
-typedef struct crm_factor {
-    float a;
-    float b;
-} crm_factor;
+#include "crm_types.h"
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Levels and exp                                                                                  */
@@ -214,37 +188,51 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
 /* ---------------------------------------------------------------------------------------------- */
 /* K2: the belief update (crm.md §2 step 5, §4)                                                    */
 
-/* Sums of n values, written as 8 independent partial sums combined in a fixed tree so that a
- * work-item vectorises the loop (architecture.md, PoCL notes) and the order, hence the result, is
- * the same on every backend. */
-#define CRM_SUM8(acc) (((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])))
+/* Loops over the n levels run on 8-lane vectors over whole blocks of 8 levels, then one level at a
+ * time over the remaining n mod 8; a sum is 8 lane sums combined in a fixed tree, plus the running
+ * sum of the remainder. That vectorises inside one work-item (architecture.md, PoCL notes) and fixes
+ * the order of every operation, hence the result, on every backend. The loops use no fma: products
+ * and sums are each rounded once on both sides. */
 
 /* The factor's value at level m, clamped at 0 (a·m + b ≥ 0 on [0, 1] in exact arithmetic; rounding
  * may leave −1 ulp where it vanishes). */
 CRM_FN float crm_factor_at(crm_factor f, float m)
 {
-    const float v = CRM_M(fma)(f.a, m, f.b);
+    const float v = f.a * m + f.b;
     return v > 0.0f ? v : 0.0f;
 }
 
+CRM_FN crm_f8 crm_factor_at8(crm_f8 a, crm_f8 b, crm_f8 m)
+{
+    const crm_f8 zero = CRM_F8_SPLAT(0.0f);
+    const crm_f8 v = a * m + b;
+    return v > zero ? v : zero;
+}
+
 /* Multiplies the belief p (n masses, levels m_j in `level`) by f(m_j) and renormalises:
- *   p_j ← max(p_j · f(m_j) / Σ_k p_k f(m_k), CRM_MASS_FLOOR).
+ *   p_j ← max(p_j · (f(m_j) · 1/Σ_k p_k f(m_k)), CRM_MASS_FLOOR).
  * Returns 1 when applied; 0 when the sum is not positive and finite, leaving p unchanged (crm.md
  * §4: skip the update and count it). The reciprocal is taken in double and rounded once, since
  * OpenCL's float division is not correctly rounded. */
 CRM_FN int crm_apply_factor(float* p, const float* level, int n, crm_factor f)
 {
-    float acc[8] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
-    int j0, k;
-    for (j0 = 0; j0 + 8 <= n; j0 += 8)
-        for (k = 0; k < 8; ++k) acc[k] = CRM_M(fma)(p[j0 + k], crm_factor_at(f, level[j0 + k]), acc[k]);
-    for (k = 0; j0 + k < n; ++k) acc[k] = CRM_M(fma)(p[j0 + k], crm_factor_at(f, level[j0 + k]), acc[k]);
-    const float s = CRM_SUM8(acc);
+    const crm_f8 a8 = CRM_F8_SPLAT(f.a), b8 = CRM_F8_SPLAT(f.b);
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    int j = 0;
+    for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j) * crm_factor_at8(a8, b8, CRM_F8_LOAD(level + j));
+    for (; j < n; ++j) tail = tail + p[j] * crm_factor_at(f, level[j]);
+    const float s = CRM_F8_SUM(acc) + tail;
     if (!(s > 0.0f) || !(s < 3.0e38f)) return 0;
     const float inv = (float)(1.0 / (double)s);
-    for (k = 0; k < n; ++k) {
-        const float v = p[k] * (crm_factor_at(f, level[k]) * inv);
-        p[k] = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
+    const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
+    for (j = 0; j + 8 <= n; j += 8) {
+        const crm_f8 v = CRM_F8_LOAD(p + j) * (crm_factor_at8(a8, b8, CRM_F8_LOAD(level + j)) * inv8);
+        CRM_F8_STORE(v > floor8 ? v : floor8, p + j);
+    }
+    for (; j < n; ++j) {
+        const float v = p[j] * (crm_factor_at(f, level[j]) * inv);
+        p[j] = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
     }
     return 1;
 }
@@ -254,24 +242,29 @@ CRM_FN int crm_apply_factor(float* p, const float* level, int n, crm_factor f)
  * a voxel is confident. */
 CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* mean_out, float* var_out)
 {
-    float acc[8] = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
-    int j0, k;
-    for (j0 = 0; j0 + 8 <= n; j0 += 8)
-        for (k = 0; k < 8; ++k) acc[k] = CRM_M(fma)(p[j0 + k], level[j0 + k], acc[k]);
-    for (k = 0; j0 + k < n; ++k) acc[k] = CRM_M(fma)(p[j0 + k], level[j0 + k], acc[k]);
-    const float mean = CRM_SUM8(acc);
-    for (k = 0; k < 8; ++k) acc[k] = 0.0f;
-    for (j0 = 0; j0 + 8 <= n; j0 += 8)
-        for (k = 0; k < 8; ++k) {
-            const float d = level[j0 + k] - mean;
-            acc[k] = CRM_M(fma)(p[j0 + k], d * d, acc[k]);
-        }
-    for (k = 0; j0 + k < n; ++k) {
-        const float d = level[j0 + k] - mean;
-        acc[k] = CRM_M(fma)(p[j0 + k], d * d, acc[k]);
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    int j = 0;
+    for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j) * CRM_F8_LOAD(level + j);
+    for (; j < n; ++j) tail = tail + p[j] * level[j];
+    const float mean = CRM_F8_SUM(acc) + tail;
+    const crm_f8 mean8 = CRM_F8_SPLAT(mean);
+    acc = CRM_F8_SPLAT(0.0f);
+    tail = 0.0f;
+    for (j = 0; j + 8 <= n; j += 8) {
+        const crm_f8 d = CRM_F8_LOAD(level + j) - mean8;
+        acc = acc + CRM_F8_LOAD(p + j) * (d * d);
+    }
+    for (; j < n; ++j) {
+        const float d = level[j] - mean;
+        tail = tail + p[j] * (d * d);
     }
     *mean_out = mean;
-    *var_out = CRM_SUM8(acc);
+    *var_out = CRM_F8_SUM(acc) + tail;
 }
+
+#if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 
 #endif /* CRMAP_KERNELS_CRM_MATH_H */

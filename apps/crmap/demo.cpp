@@ -1,0 +1,208 @@
+#include "demo.h"
+
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/hku.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "png.h"
+#include "slice.h"
+
+namespace crmap_cli {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+bool is_dir(const std::string& p) {
+    struct stat st;
+    return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
+}
+
+std::uint64_t file_size(const std::string& p) {
+    struct stat st;
+    return ::stat(p.c_str(), &st) == 0 ? std::uint64_t(st.st_size) : 0;
+}
+
+std::string human_bytes(double b) {
+    const char* unit[] = {"B", "KiB", "MiB", "GiB", "TiB"};
+    int u = 0;
+    while (b >= 1024.0 && u < 4) {
+        b /= 1024.0;
+        ++u;
+    }
+    char s[32];
+    std::snprintf(s, sizeof s, u == 0 ? "%.0f %s" : "%.2f %s", b, unit[u]);
+    return s;
+}
+
+std::string grouped(std::uint64_t v) {
+    std::string s = std::to_string(v);
+    for (int i = int(s.size()) - 3; i > 0; i -= 3) s.insert(std::size_t(i), ",");
+    return s;
+}
+
+double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+struct Frame {
+    std::vector<float> points_world;  // packed xyz
+    crmap::Vec3 origin_world;
+};
+
+// The synthetic fallback: the analytic room, scanned from a loop of 40 poses.
+std::vector<Frame> synthetic_frames() {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar;
+    lidar.rays_azimuth = 720;
+    lidar.rays_elevation = 32;
+    lidar.elevation_min_rad = -0.7;
+    lidar.elevation_max_rad = 0.7;
+    std::vector<Frame> frames;
+    for (int k = 0; k < 40; ++k) {
+        const double a = 6.283185307179586 * k / 40.0;
+        Frame f;
+        f.origin_world = {-0.5 + 3.0 * std::cos(a), 2.5 * std::sin(a), 1.2};
+        const auto pts = lidar.scan(scene, f.origin_world, std::uint64_t(k));
+        f.points_world.assign(pts.begin(), pts.end());
+        frames.push_back(std::move(f));
+    }
+    return frames;
+}
+
+}  // namespace
+
+int run_demo(const DemoOptions& opt) {
+    const auto t_start = Clock::now();
+    std::string data_dir = opt.data_dir;
+    if (data_dir.empty()) {
+        const char* env = std::getenv("CRMAP_DATA");
+        data_dir = (env && *env) ? env : "../shared/data";
+    }
+    const std::string hku_dir = data_dir + "/lidar3d_hku1";
+    const bool real = !opt.synthetic && is_dir(hku_dir);
+    if (!opt.synthetic && !real)
+        std::printf("crmap demo: no real data at %s (set CRMAP_DATA or --data to the folder holding lidar3d_hku1/);\n"
+                    "            mapping the built-in synthetic room instead.\n",
+                    hku_dir.c_str());
+
+    crmap::MapOptions mo;
+    mo.voxel_size_m = opt.voxel_size_m;
+    mo.levels = opt.levels;
+    mo.prior_mean = opt.prior_mean;
+    crmap::Map map(mo);
+    crmap::IntegratorOptions io;
+    io.backend = crmap::backend_from_string(opt.backend);
+    crmap::Integrator integrator(map, io);
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = opt.sigma_m;
+    lidar.max_range_m = opt.max_range_m;
+    lidar.spurious_rate = opt.spurious_rate;
+    lidar.validate();
+
+    crmap::sensors::HkuSequence seq;
+    std::vector<Frame> synthetic;
+    std::size_t n_frames = 0;
+    if (real) {
+        seq = crmap::sensors::HkuSequence::open(hku_dir);
+        n_frames = seq.size();
+    } else {
+        synthetic = synthetic_frames();
+        n_frames = synthetic.size();
+    }
+    if (opt.max_keyframes > 0) n_frames = std::min(n_frames, std::size_t(opt.max_keyframes));
+    std::printf("crmap demo: %s, %zu %s, %.2f m voxels, %d levels, prior mean %.2f, backend %s\n",
+                real ? "HKU MARS lab LiDAR keyframes (Livox Avia; FAST-LIO2 + SC-PGO poses)" : "synthetic room",
+                n_frames, real ? "keyframes" : "scans", opt.voxel_size_m, opt.levels, opt.prior_mean, opt.backend.c_str());
+    std::fflush(stdout);
+
+    crmap::IntegrationStats total;
+    double read_s = 0.0;
+    std::vector<double> origin_z;
+    std::size_t next_report = 0;
+    const auto t_map = Clock::now();
+    for (std::size_t i = 0; i < n_frames; ++i) {
+        const auto t_read = Clock::now();
+        Frame f;
+        if (real) {
+            f.points_world = seq.points_world(i).xyz;
+            f.origin_world = seq[i].origin_world;
+        } else {
+            f = synthetic[i];
+        }
+        read_s += seconds_since(t_read);
+        origin_z.push_back(f.origin_world.z);
+        total += crmap::sensors::integrate_points(
+            integrator, crmap::PointSpan(f.points_world.data(), f.points_world.size() / 3), f.origin_world, lidar);
+        if (i + 1 >= next_report || i + 1 == n_frames) {
+            std::printf("  [%4zu/%zu] %3.0f%%  rays %-11s voxels %-11s %7.0f rays/s\n", i + 1, n_frames,
+                        100.0 * double(i + 1) / double(n_frames), grouped(total.rays).c_str(),
+                        grouped(map.num_voxels()).c_str(), double(total.rays) / total.seconds);
+            std::fflush(stdout);
+            next_report = i + 1 + std::max<std::size_t>(1, n_frames / 10);
+        }
+    }
+    const double map_s = seconds_since(t_map);
+
+    ::mkdir(opt.out_dir.c_str(), 0755);
+    const std::string stem = opt.out_dir + (real ? "/hku_map" : "/synthetic_map");
+    const auto t_save = Clock::now();
+    map.save(stem + ".vdb");
+    const double save_s = seconds_since(t_save);
+    std::sort(origin_z.begin(), origin_z.end());
+    const double slice_z = origin_z.empty() ? 0.0 : origin_z[origin_z.size() / 2];
+    const int scale = std::max(1, int(std::lround(0.1 / opt.voxel_size_m * 2.0)));
+    write_png(stem + "_slice.png", render_slice(map, slice_z, scale));
+
+    const double voxels = double(map.num_voxels());
+    const double rays_per_s = double(total.rays) / total.seconds;
+    std::printf("\nsummary\n");
+    std::printf("  data         %s\n", real ? hku_dir.c_str() : "built-in synthetic room (sensors::Scene::box_room_with_pillar)");
+    std::printf("  rays         %s (%s returns, %s no-returns, %s points skipped)\n", grouped(total.rays).c_str(),
+                grouped(total.returns).c_str(), grouped(total.no_returns).c_str(), grouped(total.points_skipped).c_str());
+    std::printf("  voxels       %s stored, %s (%.0f B per voxel)\n", grouped(map.num_voxels()).c_str(),
+                human_bytes(double(map.memory_bytes())).c_str(), voxels > 0 ? double(map.memory_bytes()) / voxels : 0.0);
+    std::printf("  integration  %.2f s, %.0f rays/s, %.2f M voxel updates/s (%s updates skipped)\n", total.seconds,
+                rays_per_s, double(total.voxel_updates) / total.seconds / 1e6, grouped(total.updates_skipped).c_str());
+    std::printf("  reading      %.2f s; mapping loop %.2f s; saving %.2f s\n", read_s, map_s, save_s);
+    std::printf("  map file     %s (%s)\n", (stem + ".vdb").c_str(), human_bytes(double(file_size(stem + ".vdb"))).c_str());
+    std::printf("  slice        %s (z = %.2f m: mean occupancy left, std right)\n", (stem + "_slice.png").c_str(), slice_z);
+    std::printf("  total        %.2f s\n", seconds_since(t_start));
+
+    nlohmann::json j;
+    j["data"] = real ? hku_dir : "synthetic";
+    j["frames"] = n_frames;
+    j["voxel_size_m"] = opt.voxel_size_m;
+    j["levels"] = opt.levels;
+    j["prior_mean"] = opt.prior_mean;
+    j["backend"] = opt.backend;
+    j["rays"] = total.rays;
+    j["returns"] = total.returns;
+    j["no_returns"] = total.no_returns;
+    j["points_skipped"] = total.points_skipped;
+    j["voxel_updates"] = total.voxel_updates;
+    j["updates_skipped"] = total.updates_skipped;
+    j["voxels"] = map.num_voxels();
+    j["memory_bytes"] = map.memory_bytes();
+    j["integration_s"] = total.seconds;
+    j["rays_per_s"] = rays_per_s;
+    j["map_file"] = stem + ".vdb";
+    j["map_file_bytes"] = file_size(stem + ".vdb");
+    j["slice_png"] = stem + "_slice.png";
+    j["slice_z_m"] = slice_z;
+    j["total_s"] = seconds_since(t_start);
+    std::ofstream(opt.out_dir + "/summary.json") << j.dump(2) << "\n";
+    return 0;
+}
+
+}  // namespace crmap_cli

@@ -1,0 +1,26 @@
+// `crmap demo`: maps the real HKU LiDAR keyframes (or a synthetic room when they are absent) and writes
+// a .vdb map, a PNG slice and a summary.
+#pragma once
+
+#include <string>
+
+namespace crmap_cli {
+
+struct DemoOptions {
+    std::string data_dir;  // holds lidar3d_hku1/; empty: $CRMAP_DATA, else ../shared/data
+    std::string out_dir = "build/demo";
+    double voxel_size_m = 0.2;
+    int levels = 50;
+    double prior_mean = 0.1;  // see README: the uniform prior maps outward from the sensor only
+    double sigma_m = 0.03;
+    double max_range_m = 30.0;
+    double spurious_rate = 0.01;
+    int max_keyframes = 0;  // 0: all
+    std::string backend = "sequential";
+    bool synthetic = false;  // force the built-in synthetic scene
+};
+
+/// Runs the demo, printing progress and the summary to stdout. Returns the process exit code.
+int run_demo(const DemoOptions& options);
+
+}  // namespace crmap_cli

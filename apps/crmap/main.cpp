@@ -1,0 +1,66 @@
+// crmap: the command-line tool. Parses arguments, calls the library, prints; errors become a message
+// and a non-zero exit code.
+#include <CLI/CLI.hpp>
+
+#include <cmath>
+#include <cstdio>
+
+#include "crmap/errors.h"
+#include "crmap/map.h"
+#include "demo.h"
+
+namespace {
+
+int run_info(const std::string& path) {
+    const crmap::Map map = crmap::Map::load(path);
+    const auto& o = map.options();
+    std::size_t occupied = 0, free_ = 0;
+    map.for_each_voxel([&](const crmap::VoxelView& v) {
+        const auto s = map.classify(v.belief, v.std, o.state);
+        occupied += s == crmap::VoxelState::Occupied;
+        free_ += s == crmap::VoxelState::Free;
+    });
+    std::printf("%s\n  voxel size   %.4g m\n  levels       %d\n  prior        mean %.4g (strength %.4g), std %.4f\n"
+                "  voxels       %zu stored: %zu occupied, %zu free, %zu unknown\n  memory       %zu bytes\n",
+                path.c_str(), o.voxel_size_m, o.levels, o.prior_mean, o.prior_strength, double(map.prior_std()),
+                map.num_voxels(), occupied, free_, map.num_voxels() - occupied - free_, map.memory_bytes());
+    return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+    CLI::App app{"crmap: confidence-rich 3D mapping"};
+    app.require_subcommand(1);
+
+    crmap_cli::DemoOptions demo;
+    auto* demo_cmd = app.add_subcommand("demo", "Map the real HKU LiDAR keyframes; write a .vdb map, a PNG slice and a summary");
+    demo_cmd->add_option("--data", demo.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
+    demo_cmd->add_option("--out", demo.out_dir, "Output folder")->capture_default_str();
+    demo_cmd->add_option("--voxel-size", demo.voxel_size_m, "Voxel edge length (m)")->capture_default_str();
+    demo_cmd->add_option("--levels", demo.levels, "Occupancy levels per voxel")->capture_default_str();
+    demo_cmd->add_option("--prior-mean", demo.prior_mean, "Prior mean occupancy (0.5: uniform prior)")->capture_default_str();
+    demo_cmd->add_option("--sigma", demo.sigma_m, "LiDAR range noise sigma (m)")->capture_default_str();
+    demo_cmd->add_option("--max-range", demo.max_range_m, "LiDAR maximum range (m)")->capture_default_str();
+    demo_cmd->add_option("--spurious-rate", demo.spurious_rate, "Share of spurious returns")->capture_default_str();
+    demo_cmd->add_option("--keyframes", demo.max_keyframes, "Map only the first N keyframes (0: all)")->capture_default_str();
+    demo_cmd->add_option("--backend", demo.backend, "Integration backend")->capture_default_str();
+    demo_cmd->add_flag("--synthetic", demo.synthetic, "Map the built-in synthetic room even if real data is present");
+
+    std::string info_path;
+    auto* info_cmd = app.add_subcommand("info", "Print what a saved map holds");
+    info_cmd->add_option("map", info_path, "A .vdb map written by crmap")->required();
+
+    CLI11_PARSE(app, argc, argv);
+    try {
+        if (*demo_cmd) return crmap_cli::run_demo(demo);
+        if (*info_cmd) return run_info(info_path);
+    } catch (const crmap::Error& e) {
+        std::fprintf(stderr, "crmap: %s\n", e.what());
+        return 1;
+    } catch (const std::exception& e) {
+        std::fprintf(stderr, "crmap: unexpected error: %s\n", e.what());
+        return 2;
+    }
+    return 0;
+}

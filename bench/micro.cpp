@@ -1,0 +1,99 @@
+// Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel, the DDA per
+// step, and sequential integration of one simulated sweep. Items processed are reported so Google
+// Benchmark prints rates (steps/s, voxel updates/s, rays/s).
+#include <benchmark/benchmark.h>
+
+#include <random>
+#include <vector>
+
+#include "crmap/integrator.h"
+#include "crmap/kernels/crm_math.h"
+#include "crmap/map.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "traversal.h"
+
+namespace {
+
+void BM_RayFactors(benchmark::State& state) {
+    const int steps = int(state.range(0));
+    const auto count = static_cast<std::size_t>(steps);
+    std::vector<crm_step> st(count);
+    std::vector<float> mean(count);
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<float> u(0.01f, 0.99f);
+    for (int l = 0; l < steps; ++l) {
+        st[std::size_t(l)] = crm_step{l, 0.1f * float(l)};
+        mean[std::size_t(l)] = u(rng);
+    }
+    std::vector<double> scratch(2 * count);
+    std::vector<crm_factor> out(count);
+    crmap::sensors::LidarModel lidar;
+    crm_ray ray = lidar.return_model(0.1 * steps * 0.9, 0.1);
+    ray.step_count = crm_u32(steps);
+    for (auto _ : state) {
+        benchmark::DoNotOptimize(crm_ray_factors(ray, st.data(), mean.data(), scratch.data(), out.data(), nullptr));
+        benchmark::ClobberMemory();
+    }
+    state.SetItemsProcessed(state.iterations() * steps);
+}
+BENCHMARK(BM_RayFactors)->Arg(100)->Arg(300);
+
+void BM_ApplyFactorAndStats(benchmark::State& state) {
+    const int n = int(state.range(0));
+    const std::size_t voxels = 4096;  // 800 KB of beliefs at N = 50: cache-resident, compute-bound
+    const auto levels = static_cast<std::size_t>(n);
+    std::vector<float> level(levels), p(voxels * levels, 1.0f / float(n)), m(voxels), v(voxels);
+    for (int j = 0; j < n; ++j) level[std::size_t(j)] = crm_level(j, n);
+    std::size_t i = 0;
+    int parity = 0;
+    for (auto _ : state) {
+        float* b = &p[i * std::size_t(n)];
+        const crm_factor f = (parity ^= 1) ? crm_factor{-1.0f, 1.0f} : crm_factor{1.0f, 0.2f};
+        crm_apply_factor(b, level.data(), n, f);
+        crm_belief_stats(b, level.data(), n, &m[i], &v[i]);
+        i = (i + 1) % voxels;
+    }
+    state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_ApplyFactorAndStats)->Arg(50)->Arg(101);
+
+void BM_Traversal(benchmark::State& state) {
+    std::mt19937_64 rng(2);
+    std::normal_distribution<double> g(0.0, 1.0);
+    std::vector<crmap::Vec3> dirs(1024);
+    for (auto& d : dirs) {
+        d = {g(rng), g(rng), g(rng)};
+        const double n = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+        d = {d.x / n, d.y / n, d.z / n};
+    }
+    std::size_t k = 0, steps = 0;
+    for (auto _ : state) {
+        crmap::detail::traverse_voxels({0.01, 0.02, 0.03}, dirs[k++ % dirs.size()], 10.0, 0.1,
+                                       [&](const openvdb::Coord& c, double r) {
+                                           benchmark::DoNotOptimize(c);
+                                           benchmark::DoNotOptimize(r);
+                                           ++steps;
+                                       });
+    }
+    state.SetItemsProcessed(std::int64_t(steps));
+}
+BENCHMARK(BM_Traversal);
+
+void BM_SequentialSweep(benchmark::State& state) {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar sim;
+    const crmap::Vec3 o{0.0, -1.0, 1.2};
+    const auto pts = sim.scan(scene, o, 1);
+    crmap::sensors::LidarModel lidar;
+    crmap::Map map;
+    crmap::Integrator integ(map);
+    std::size_t rays = 0;
+    for (auto _ : state) rays += crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), o, lidar).rays;
+    state.SetItemsProcessed(std::int64_t(rays));
+}
+BENCHMARK(BM_SequentialSweep)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,41 @@
+"""crmap: confidence-rich 3D mapping (CRM) on OpenVDB.
+
+Every voxel keeps a belief over its occupancy level m in [0, 1] (a histogram of `levels` masses), so it
+reports a mean *and* a standard deviation. See README.md and ../shared/design/crm.md for the model.
+
+    m = crmap.Map(voxel_size_m=0.1, levels=50)
+    lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=30.0, spurious_rate=0.01)
+    m.integrate_points(points_world, origin_world, lidar, backend="sequential")  # (N,3), (3,)
+    m.integrate_scan(points_sensor, T_world_sensor, lidar)                      # (N,3), (4,4)
+    m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
+    m.save("map.vdb"); crmap.Map.load("map.vdb")
+"""
+from ._crmap import (  # noqa: F401
+    BackendError,
+    ConfigError,
+    Error,
+    FormatError,
+    FREE,
+    IntegrationStats,
+    IoError,
+    LidarModel,
+    Map,
+    OCCUPIED,
+    UNKNOWN,
+    __version__,
+)
+
+__all__ = [
+    "Map",
+    "LidarModel",
+    "IntegrationStats",
+    "UNKNOWN",
+    "FREE",
+    "OCCUPIED",
+    "Error",
+    "ConfigError",
+    "IoError",
+    "FormatError",
+    "BackendError",
+    "__version__",
+]

@@ -1,0 +1,60 @@
+/*
+ * crm_types.h: the plain data that crosses between the host and the kernels of crm_math.h (rays,
+ * steps, factors), with one layout for C++ and OpenCL C. Public: the engine's API forms crm_ray values.
+ */
+#ifndef CRMAP_KERNELS_CRM_TYPES_H
+#define CRMAP_KERNELS_CRM_TYPES_H
+
+#if defined(__OPENCL_VERSION__)
+typedef uint crm_u32;
+typedef int crm_i32;
+#else
+#include <cstdint>
+typedef std::uint32_t crm_u32;
+typedef std::int32_t crm_i32;
+#endif
+
+/* Largest number of occupancy levels a map may have (crm.md §1: N is a map parameter). Bounded so a
+ * kernel can keep one belief in a private array. */
+#define CRM_MAX_LEVELS 256
+
+/* (ours) No mass is ever stored below this value. A level at exactly zero could never regain mass
+ * (every update is multiplicative), so evidence against it would become irreversible; and a floor
+ * above FLT_MIN keeps subnormal numbers out of the beliefs, so devices that flush them agree with
+ * those that do not. The floor adds at most N·1e-30 to a belief whose sum is 1. */
+#define CRM_MASS_FLOOR 1e-30f
+
+/* Kinds of ray measurement (crm.md §2 step 2). */
+#define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
+#define CRM_RAY_NO_RETURN 1 /* nothing came back within range: only c = ∞ explains it */
+
+/* One ray's measurement and forward model, evaluated on the host by the sensors layer (crm.md §3).
+ * For CRM_RAY_RANGE: p(z | c = l) = gauss_scale · exp(−(z − r_l)² · inv_two_var) + spurious and
+ * p(z | c = ∞) = spurious, where gauss_scale = (1 − ε)/(σ_eff √(2π)), inv_two_var = 1/(2 σ_eff²),
+ * spurious = ε / z_max. The layout is shared with OpenCL buffers: doubles first, no implicit padding. */
+typedef struct crm_ray {
+    double z;           /* the measurement: range from the sensor (m) */
+    double inv_two_var; /* 1 / (2 σ_eff²) (1/m²) */
+    double gauss_scale; /* (1 − ε) / (σ_eff √(2π)) (1/m) */
+    double spurious;    /* ε / z_max (1/m) */
+    crm_u32 step_begin; /* index of this ray's first voxel in the step array */
+    crm_u32 step_count; /* number of voxels the ray crosses */
+    crm_i32 kind;       /* CRM_RAY_RANGE or CRM_RAY_NO_RETURN */
+    crm_i32 reserved;   /* zero; keeps the struct a multiple of 8 bytes */
+} crm_ray;
+
+/* One voxel crossed by a ray: where its belief lives and the distance from the sensor to the
+ * projection of the voxel's centre on the ray (crm.md §2: r_l). */
+typedef struct crm_step {
+    crm_i32 slot; /* the voxel's slot in the belief pool and in the mean cache */
+    float r_m;    /* r_l (m) */
+} crm_step;
+
+/* One multiplicative update f(m) = max(0, a·m + b) of a belief (crm.md §2 step 5), scaled so that
+ * max(f(0), f(1)) = 1. The scale is irrelevant: beliefs are renormalised after every factor. */
+typedef struct crm_factor {
+    float a;
+    float b;
+} crm_factor;
+
+#endif /* CRMAP_KERNELS_CRM_TYPES_H */

@@ -1,0 +1,80 @@
+"""The crmap tool: the demo's outputs (map, PNG slice, summary), `crmap info`, and real data."""
+import json
+import struct
+import subprocess
+import zlib
+
+import numpy as np
+import pytest
+
+import crmap
+
+
+def png_size(path):
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    length, kind = struct.unpack(">I4s", data[8:16])
+    assert kind == b"IHDR" and length == 13
+    w, h = struct.unpack(">II", data[16:24])
+    assert zlib.crc32(data[12:29]) == struct.unpack(">I", data[29:33])[0]
+    return w, h
+
+
+def test_demo_on_the_synthetic_room(tmp_path, crmap_tool):
+    out = subprocess.run(
+        [str(crmap_tool), "demo", "--synthetic", "--out", str(tmp_path), "--voxel-size", "0.1"],
+        capture_output=True, text=True, check=True,
+    ).stdout
+    assert "summary" in out and "rays/s" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["data"] == "synthetic" and summary["frames"] == 40 and summary["rays"] == 40 * 720 * 32
+    m = crmap.Map.load(tmp_path / "synthetic_map.vdb")
+    assert m.num_voxels == summary["voxels"] > 100000
+    # The analytic room (sensors::Scene::box_room_with_pillar): the pillar's face, two walls and the
+    # floor are occupied, open floor space is free, the pillar's inside and beyond the walls unknown.
+    probes = np.array([[1.2, 0.2, 1.0], [0.0, -4.0, 1.2], [-5.0, 0.0, 1.2], [0.0, 0.0, -0.1],
+                       [0.0, -1.5, 1.2], [1.5, 0.0, 1.2], [7.0, 0.0, 1.0]])
+    O, F, U = crmap.OCCUPIED, crmap.FREE, crmap.UNKNOWN
+    assert m.state(probes).tolist() == [O, O, O, O, F, U, U]
+    w, h = png_size(tmp_path / "synthetic_map_slice.png")
+    assert w > 2 * h * 0.8 and h > 50  # two panels side by side
+
+    info = subprocess.run([str(crmap_tool), "info", str(tmp_path / "synthetic_map.vdb")],
+                          capture_output=True, text=True, check=True).stdout
+    assert f"{summary['voxels']} stored" in info
+
+
+def test_tool_reports_bad_files_without_crashing(tmp_path, crmap_tool):
+    bad = tmp_path / "bad.vdb"
+    bad.write_bytes(b"\0" * 100)
+    r = subprocess.run([str(crmap_tool), "info", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 1 and "trailer" in r.stderr
+
+
+def read_pcd_xyz(path):
+    """An independent minimal PCD reader (binary, float32 x y z intensity) for the HKU keyframes."""
+    data = path.read_bytes()
+    header_end = data.index(b"DATA binary\n") + len(b"DATA binary\n")
+    header = data[:header_end].decode()
+    n = int(next(l.split()[1] for l in header.splitlines() if l.startswith("POINTS")))
+    return np.frombuffer(data[header_end:header_end + 16 * n], dtype="<f4").reshape(n, 4)[:, :3]
+
+
+def test_real_keyframes_integrate_in_the_body_frame(hku_dir):
+    poses = np.loadtxt(hku_dir / "optimized_poses.txt").reshape(-1, 3, 4)
+    m = crmap.Map(voxel_size_m=0.2)
+    lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=30.0)
+    extrinsic = np.array([0.04165, 0.02326, -0.0284])  # LiDAR in the IMU/body frame
+    total = 0
+    for i in range(3):
+        pts = read_pcd_xyz(hku_dir / "Scans" / f"{i:06d}.pcd")
+        T = np.eye(4)
+        T[:3, :] = poses[i]
+        T_world_lidar = T.copy()
+        T_world_lidar[:3, 3] = T[:3, :3] @ extrinsic + T[:3, 3]
+        s = m.integrate_scan(pts - extrinsic, T_world_lidar, lidar)
+        assert s.rays + s.points_skipped == len(pts)
+        total += s.rays
+    assert m.num_voxels > 10000
+    v = m.voxels()
+    assert (v["std"] <= m.prior_std * 1.0001).all() and (v["std"] < 0.9 * m.prior_std).any()
