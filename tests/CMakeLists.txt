@@ -13,7 +13,7 @@ target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURC
 gtest_discover_tests(crmap_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 
 # Python tests, against the module in build/python and Debian's interpreter.
-if(CRMAP_BUILD_PYTHON)
+if(CRMAP_HAVE_PYTHON AND TARGET crmap_cli)
   add_test(NAME python COMMAND ${CRMAP_PYTHON_EXECUTABLE} -m pytest -q -p no:cacheprovider ${CMAKE_CURRENT_SOURCE_DIR}/python)
   set_tests_properties(python PROPERTIES TIMEOUT 900
     ENVIRONMENT "PYTHONPATH=${PROJECT_BINARY_DIR}/python;CRMAP_TOOL=$<TARGET_FILE:crmap_cli>")

@@ -1,8 +1,15 @@
 # The Python module `crmap` (a package wrapping the _crmap extension), built for CRMAP_PYTHON_EXECUTABLE
 # (Debian's /usr/bin/python3 by default) into build/python/crmap.
+# Optional: without pybind11, NumPy or the Python headers the module is skipped and the rest builds.
 set(Python3_EXECUTABLE ${CRMAP_PYTHON_EXECUTABLE})
-find_package(Python3 REQUIRED COMPONENTS Interpreter Development.Module NumPy)
-find_package(pybind11 CONFIG REQUIRED)
+find_package(Python3 COMPONENTS Interpreter Development.Module NumPy)
+find_package(pybind11 CONFIG QUIET)
+if(NOT Python3_FOUND OR NOT Python3_NumPy_FOUND OR NOT pybind11_FOUND)
+  message(STATUS "crmap: Python module not built (need ${CRMAP_PYTHON_EXECUTABLE} with NumPy, its headers and pybind11)")
+  set(CRMAP_HAVE_PYTHON OFF PARENT_SCOPE)
+  return()
+endif()
+set(CRMAP_HAVE_PYTHON ON PARENT_SCOPE)
 pybind11_add_module(_crmap MODULE _crmap.cpp)
 target_link_libraries(_crmap PRIVATE crmap crmap_flags)
 set(CRMAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python/crmap)
