@@ -13,6 +13,7 @@ option(CRMAP_BUILD_APPS "Build the crmap command-line tool" ON)
 option(CRMAP_BUILD_TESTS "Build the tests" ON)
 option(CRMAP_BUILD_BENCH "Build the Google Benchmark micro-benchmarks (needs libbenchmark-dev)" ON)
 option(CRMAP_BUILD_PYTHON "Build the Python module (needs pybind11 and NumPy)" ON)
+option(CRMAP_WITH_OPENCL "Build the opencl backend when OpenCL headers and an ICD loader are found" ON)
 option(CRMAP_NATIVE_ARCH "Compile for this machine's CPU (-march=native); results are identical either way" OFF)
 set(CRMAP_PYTHON_EXECUTABLE "/usr/bin/python3" CACHE FILEPATH "Python interpreter the bindings are built for")
 
@@ -38,6 +39,15 @@ foreach(dir /usr/lib/${CMAKE_LIBRARY_ARCHITECTURE}/cmake/OpenVDB /usr/lib/cmake/
 endforeach()
 find_package(OpenVDB REQUIRED)
 find_package(TBB REQUIRED)
+set(CRMAP_HAVE_OPENCL OFF)
+if(CRMAP_WITH_OPENCL)
+  find_package(OpenCL)
+  if(OpenCL_FOUND)
+    set(CRMAP_HAVE_OPENCL ON)
+  else()
+    message(STATUS "crmap: OpenCL not found; the opencl backend will report that it is unavailable")
+  endif()
+endif()
 
 add_subdirectory(kernels)
 add_subdirectory(engine)
@@ -47,6 +57,9 @@ add_subdirectory(sensors)
 add_library(crmap SHARED $<TARGET_OBJECTS:crmap_engine> $<TARGET_OBJECTS:crmap_sensors>)
 add_library(crmap::crmap ALIAS crmap)
 target_link_libraries(crmap PUBLIC crmap_kernels PRIVATE OpenVDB::openvdb TBB::tbb)
+if(CRMAP_HAVE_OPENCL)
+  target_link_libraries(crmap PRIVATE OpenCL::OpenCL)
+endif()
 target_include_directories(crmap PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/engine/include>
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/sensors/include>

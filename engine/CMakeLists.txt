@@ -1,12 +1,31 @@
-# Map storage, integration, map I/O. Links down to the kernels only.
+# Map storage, integration (sequential, cpu, opencl), map I/O. Links down to the kernels only.
+set(CRMAP_KERNEL_DIR ${PROJECT_SOURCE_DIR}/kernels)
+set(CRMAP_KERNEL_SOURCE_CPP ${CMAKE_CURRENT_BINARY_DIR}/kernel_source.cpp)
+add_custom_command(
+  OUTPUT ${CRMAP_KERNEL_SOURCE_CPP}
+  COMMAND ${CMAKE_COMMAND} -DTYPES=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h
+          -DMATH=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h -DCL=${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl
+          -DOUT=${CRMAP_KERNEL_SOURCE_CPP} -P ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
+  DEPENDS ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h
+          ${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
+  COMMENT "Embedding the OpenCL kernel sources")
+
 add_library(crmap_engine OBJECT
   src/checksum.cpp
   src/geometry.cpp
   src/integrator.cpp
   src/map.cpp
   src/map_io.cpp
+  src/pipeline.cpp
   src/prior.cpp)
 target_include_directories(crmap_engine
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(crmap_engine PUBLIC crmap_kernels PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb)
+
+if(CRMAP_HAVE_OPENCL)
+  target_sources(crmap_engine PRIVATE src/opencl_backend.cpp ${CRMAP_KERNEL_SOURCE_CPP})
+  target_link_libraries(crmap_engine PRIVATE OpenCL::OpenCL)
+else()
+  target_sources(crmap_engine PRIVATE src/opencl_unavailable.cpp)
+endif()

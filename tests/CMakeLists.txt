@@ -3,6 +3,7 @@ include(GoogleTest)
 
 # C++ unit and behaviour tests. They may include engine internals (engine/src) to test them directly.
 add_executable(crmap_tests
+  cpp/test_backends.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp
   cpp/test_math.cpp

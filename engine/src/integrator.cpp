@@ -5,9 +5,9 @@
 #include <sstream>
 
 #include "crmap/errors.h"
-#include "crmap/kernels/crm_math.h"
 #include "map_impl.h"
-#include "traversal.h"
+#include "opencl_backend.h"
+#include "pipeline.h"
 
 namespace crmap {
 
@@ -20,23 +20,55 @@ IntegrationStats& IntegrationStats::operator+=(const IntegrationStats& o) {
     updates_skipped += o.updates_skipped;
     voxels_created += o.voxels_created;
     seconds += o.seconds;
+    traverse_s += o.traverse_s;
+    allocate_s += o.allocate_s;
+    bucket_s += o.bucket_s;
+    ray_pass_s += o.ray_pass_s;
+    belief_pass_s += o.belief_pass_s;
     return *this;
 }
 
 Backend backend_from_string(const std::string& name) {
     if (name == "sequential") return Backend::Sequential;
-    throw ConfigError("backend: unknown name '" + name + "' (known: sequential)");
+    if (name == "cpu") return Backend::Cpu;
+    if (name == "opencl") return Backend::OpenCL;
+    if (name == "auto") return Backend::Auto;
+    throw ConfigError("backend: unknown name '" + name + "' (known: sequential, cpu, opencl, auto)");
 }
 
 std::string to_string(Backend backend) {
     switch (backend) {
         case Backend::Sequential:
             return "sequential";
+        case Backend::Cpu:
+            return "cpu";
+        case Backend::OpenCL:
+            return "opencl";
+        case Backend::Auto:
+            return "auto";
     }
     return "unknown";
 }
 
-Integrator::Integrator(Map& map, IntegratorOptions options) : map_(map), options_(options) {}
+Integrator::Integrator(Map& map, IntegratorOptions options)
+    : map_(map), options_(std::move(options)), batch_(std::make_unique<detail::Batch>()) {
+    backend_ = options_.backend;
+    if (backend_ == Backend::OpenCL) {
+        opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
+    } else if (backend_ == Backend::Auto) {
+        try {
+            opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
+            backend_ = Backend::OpenCL;
+        } catch (const BackendError& e) {
+            backend_ = Backend::Cpu;
+            fallback_reason_ = e.what();
+        }
+    }
+}
+
+Integrator::~Integrator() = default;
+
+std::string Integrator::device_name() const { return opencl_ ? opencl_->device_name() : std::string(); }
 
 namespace {
 
@@ -69,56 +101,45 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
 
 }  // namespace
 
-// Sequential CRM (crm.md §2): each ray is traversed, its new voxels are created with the prior, K1
-// computes its factors from the current means and K2 applies them, before the next ray starts.
 IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
     const auto t0 = std::chrono::steady_clock::now();
     auto& impl = detail::MapAccess::impl(map_);
-    const double s = impl.options.voxel_size_m;
-    for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, s);
+    for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);
 
     IntegrationStats stats;
-    const int n_levels = impl.options.levels;
-    auto acc = impl.index->getAccessor();
-    std::vector<crm_step> steps;
-    std::vector<double> scratch;
-    std::vector<crm_factor> factors;
-    for (const RayInput& in : rays) {
-        steps.clear();
-        detail::traverse_voxels(in.origin_world, in.direction_world, in.extent_m, s,
-                                [&](const openvdb::Coord& c, double r) {
-                                    std::int32_t slot;
-                                    if (!acc.probeValue(c, slot)) {
-                                        slot = impl.create_voxel(c, acc);
-                                        ++stats.voxels_created;
-                                    }
-                                    steps.push_back(crm_step{slot, float(r)});
-                                });
-        crm_ray ray = in.model;
-        ray.step_begin = 0;
-        ray.step_count = crm_u32(steps.size());
-        scratch.resize(2 * steps.size());
-        factors.resize(steps.size());
-        ++stats.rays;
-        if (ray.kind == CRM_RAY_NO_RETURN)
-            ++stats.no_returns;
-        else
-            ++stats.returns;
-        if (!crm_ray_factors(ray, steps.data(), impl.mean.data(), scratch.data(), factors.data(), nullptr)) {
-            stats.updates_skipped += steps.size();
-            continue;
+    for (const RayInput& r : rays) (r.model.kind == CRM_RAY_NO_RETURN ? stats.no_returns : stats.returns)++;
+    stats.rays = rays.size();
+
+    const bool sequential = backend_ == Backend::Sequential;
+    const std::size_t per_batch =
+        sequential ? 1 : (options_.max_rays_per_batch ? options_.max_rays_per_batch : kDefaultMaxRaysPerBatch);
+    detail::Batch& batch = *batch_;
+    detail::BatchCounts counts;
+    auto lap = [last = std::chrono::steady_clock::now()](double& into) mutable {
+        const auto now = std::chrono::steady_clock::now();
+        into += std::chrono::duration<double>(now - last).count();
+        last = now;
+    };
+    for (std::size_t begin = 0; begin < rays.size(); begin += per_batch) {
+        const std::size_t count = std::min(per_batch, rays.size() - begin);
+        detail::traverse_batch(impl, rays.data() + begin, count, !sequential, batch);
+        lap(stats.traverse_s);
+        detail::allocate_new_voxels(impl, batch, counts);
+        lap(stats.allocate_s);
+        detail::bucket_by_voxel(batch, !sequential);
+        lap(stats.bucket_s);
+        if (opencl_) {
+            opencl_->run(impl, batch, counts);
+        } else {
+            detail::ray_pass_host(impl, batch, !sequential);
+            lap(stats.ray_pass_s);
+            detail::belief_pass_host(impl, batch, !sequential, counts);
         }
-        for (std::size_t l = 0; l < steps.size(); ++l) {
-            const auto slot = std::size_t(steps[l].slot);
-            float* belief = impl.pool.record(slot);
-            if (crm_apply_factor(belief, impl.levels.data(), n_levels, factors[l])) {
-                crm_belief_stats(belief, impl.levels.data(), n_levels, &impl.mean[slot], &impl.var[slot]);
-                ++stats.voxel_updates;
-            } else {
-                ++stats.updates_skipped;
-            }
-        }
+        lap(stats.belief_pass_s);
     }
+    stats.voxel_updates = counts.voxel_updates;
+    stats.updates_skipped = counts.updates_skipped;
+    stats.voxels_created = counts.voxels_created;
     stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     return stats;
 }

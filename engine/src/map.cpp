@@ -95,7 +95,7 @@ MapImpl::MapImpl(const MapImpl& o)
       prior_mean(o.prior_mean),
       prior_var(o.prior_var) {}
 
-std::int32_t MapImpl::create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::Accessor& acc) {
+std::int32_t MapImpl::create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::UnsafeAccessor& acc) {
     if (pool.size() >= std::size_t(INT32_MAX))
         throw ConfigError("map is full: more than 2^31 - 1 voxels");
     const auto slot = std::int32_t(pool.append(prior.data()));
@@ -164,7 +164,7 @@ namespace {
 // point throws with nothing written.
 std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const PointSpan& points) {
     std::vector<std::int32_t> slots(points.size());
-    auto acc = impl.index->getConstAccessor();
+    auto acc = impl.index->getConstUnsafeAccessor();
     for (std::size_t n = 0; n < points.size(); ++n) {
         const VoxelIndex v = map.index_of(points[n]);
         slots[n] = acc.getValue(openvdb::Coord(v.i, v.j, v.k));

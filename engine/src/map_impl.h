@@ -59,7 +59,7 @@ struct MapImpl {
     MapImpl(const MapImpl& o);
 
     /// Creates a voxel with the prior belief and returns its slot.
-    std::int32_t create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::Accessor& acc);
+    std::int32_t create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::UnsafeAccessor& acc);
 };
 
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.

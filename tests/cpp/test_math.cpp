@@ -120,7 +120,7 @@ TEST(RayFactors, NoReturnIsOneMinusM) {
     }
 }
 
-TEST(RayFactors, VanishingEvidenceIsReportedNotWritten) {
+TEST(RayFactors, VanishingEvidenceIsReportedAndMarkedSkipped) {
     RandomRay r;
     r.mean = {0.5f};
     r.steps = {crm_step{0, 1.0f}};
@@ -134,7 +134,15 @@ TEST(RayFactors, VanishingEvidenceIsReportedNotWritten) {
     std::vector<double> scratch(2);
     crm_factor f{7.0f, 7.0f};
     EXPECT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), &f, nullptr), 0);
-    EXPECT_EQ(f.a, 7.0f);
+    EXPECT_EQ(f.b, CRM_SKIP_B);
+    // K2 skips the marker and counts it, leaving the belief as it was.
+    const std::vector<float> level = {0.0f, 0.5f, 1.0f};
+    float p[3] = {0.25f, 0.5f, 0.25f}, mean, var;
+    const crm_u32 order = 0;
+    EXPECT_EQ(crm_update_voxel(p, level.data(), 3, &f, &order, 1, &mean, &var), 1);
+    EXPECT_EQ(p[0], 0.25f);
+    EXPECT_EQ(p[1], 0.5f);
+    EXPECT_EQ(mean, 0.5f);
 }
 
 std::vector<float> levels_of(int n) {

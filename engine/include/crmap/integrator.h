@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstddef>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -15,16 +16,32 @@
 
 namespace crmap {
 
-/// Compute backends. `Sequential` is the reference: exact sequential CRM, one ray at a time, each
-/// ray applied to the map the previous ray left (crm.md §2).
-enum class Backend { Sequential };
+/// Compute backends (crm.md §2, architecture.md):
+///  - Sequential: the reference, exact sequential CRM: one ray at a time, each applied to the map the
+///    previous ray left; one thread.
+///  - Cpu: batched CRM on all cores (TBB): every factor of a batch is computed from the means before
+///    the batch, then each voxel multiplies its factors in ray order. A batch of one ray is
+///    sequential CRM bit for bit.
+///  - OpenCL: the same batched pipeline with K1 and K2 compiled by the OpenCL driver from the same
+///    header; bit-identical to Cpu.
+///  - Auto: OpenCL when a usable device exists, else Cpu (Integrator::backend() tells which).
+enum class Backend { Sequential, Cpu, OpenCL, Auto };
 
-/// "sequential" → Backend::Sequential. Throws ConfigError listing the known names.
+/// "sequential", "cpu", "opencl", "auto" → Backend. Throws ConfigError listing the known names.
 Backend backend_from_string(const std::string& name);
 std::string to_string(Backend backend);
 
+/// Default cap on rays per batch: a whole sweep or frame of most sensors (architecture.md).
+constexpr std::size_t kDefaultMaxRaysPerBatch = 16384;
+
 struct IntegratorOptions {
     Backend backend = Backend::Sequential;
+    /// Rays per batch for the batched backends (Cpu, OpenCL); 0 means kDefaultMaxRaysPerBatch. The
+    /// sequential backend always integrates one ray at a time.
+    std::size_t max_rays_per_batch = 0;
+    /// OpenCL device: "" picks $CRMAP_OPENCL_DEVICE, else the first GPU, else the first device. A value
+    /// is "P:D" (platform and device indices) or a case-insensitive substring of "platform / device".
+    std::string opencl_device;
 };
 
 /// One ray as the sensors layer forms it: where it starts, where it points, how far to walk, and
@@ -47,17 +64,37 @@ struct IntegrationStats {
     std::size_t updates_skipped = 0;  ///< factors skipped because an evidence sum vanished (crm.md §4)
     std::size_t voxels_created = 0;   ///< voxels allocated with the prior
     double seconds = 0.0;             ///< wall time of the call
+    /// Wall time by pipeline stage (architecture.md): voxel traversal, voxel allocation, grouping of
+    /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl: K1 + K2 on the device with
+    /// their transfers, counted as belief_pass_s; ray_pass_s is then 0).
+    double traverse_s = 0.0, allocate_s = 0.0, bucket_s = 0.0, ray_pass_s = 0.0, belief_pass_s = 0.0;
 
     IntegrationStats& operator+=(const IntegrationStats& o);
 };
 
+namespace detail {
+class OpenClBackend;
+struct Batch;
+}
+
 class Integrator {
 public:
-    /// Binds to `map`, which must outlive the integrator. Throws ConfigError on bad options.
+    /// Binds to `map`, which must outlive the integrator. Throws ConfigError on bad options and
+    /// BackendError if Backend::OpenCL was asked for and no usable OpenCL device exists (Auto then
+    /// falls back to Cpu, and fallback_reason() says why).
     explicit Integrator(Map& map, IntegratorOptions options = IntegratorOptions{});
+    ~Integrator();
+    Integrator(const Integrator&) = delete;
+    Integrator& operator=(const Integrator&) = delete;
 
     const IntegratorOptions& options() const { return options_; }
     Map& map() { return map_; }
+    /// The backend that runs (Auto resolved).
+    Backend backend() const { return backend_; }
+    /// Why Auto did not pick OpenCL ("" otherwise).
+    const std::string& fallback_reason() const { return fallback_reason_; }
+    /// The OpenCL platform and device in use ("" for host backends).
+    std::string device_name() const;
 
     /// Integrates `rays` in order. Every ray is validated first (finite origin inside the index
     /// range, unit direction, finite non-negative extent, a known kind with finite positive model
@@ -67,6 +104,10 @@ public:
 private:
     Map& map_;
     IntegratorOptions options_;
+    Backend backend_ = Backend::Sequential;
+    std::string fallback_reason_;
+    std::unique_ptr<detail::OpenClBackend> opencl_;
+    std::unique_ptr<detail::Batch> batch_;  // the pipeline's arrays, reused from call to call
 };
 
 }  // namespace crmap

@@ -129,7 +129,7 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
 /* K1 for one ray: computes the factor of every voxel the ray crosses from the current means.
  *
  *   steps   the step array; this ray's steps are steps[ray.step_begin .. + ray.step_count)
- *   mean    the mean cache, indexed by slot
+ *   mean    means indexed by step.slot (the mean cache, or means gathered per step)
  *   scratch 2 doubles per step, same indexing as steps (the forward pass's weights and prefixes)
  *   out     where factors go: out[dest[s]] for step s, or out[s] when dest is 0
  *
@@ -140,8 +140,8 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
  * which double holds for K < 1074 and which only matters while it is within ~2^-60 of the leading
  * weights anyway.
  *
- * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case
- * nothing is written and the caller skips the ray's updates and counts them (crm.md §4). */
+ * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case every
+ * factor of the ray is written as the skip marker (crm.md §4: skip the update and count it). */
 CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
                            CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out,
                            const CRM_GLOBAL crm_u32* dest)
@@ -149,10 +149,10 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
     const crm_u32 begin = ray.step_begin;
     const crm_u32 count = ray.step_count;
     crm_u32 l;
+    crm_factor f;
     if (ray.kind == CRM_RAY_NO_RETURN) {
         /* Every voxel cause has likelihood 0 and c = ∞ has 1: P_on = P_bef = 0, P_aft = 1, and the
          * factor is (1 − m) exactly, whatever the means (crm.md §2). */
-        crm_factor f;
         f.a = -1.0f;
         f.b = 1.0f;
         for (l = 0; l < count; ++l) out[dest ? dest[begin + l] : begin + l] = f;
@@ -171,14 +171,19 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
     }
     const double w_inf = ray.spurious * reach;
     const double eta = prefix + w_inf;
-    if (!(eta > 0.0) || !(eta < 1.0e300)) return 0;
+    if (!(eta > 0.0) || !(eta < 1.0e300)) {
+        f.a = 0.0f;
+        f.b = CRM_SKIP_B;
+        for (l = 0; l < count; ++l) out[dest ? dest[begin + l] : begin + l] = f;
+        return 0;
+    }
     const double inv_eta = 1.0 / eta;
     double suffix = w_inf;
     for (l = count; l-- > 0;) {
         const crm_step s = steps[begin + l];
         const double w = scratch[2 * (begin + l)];
         const double p_bef = scratch[2 * (begin + l) + 1] * inv_eta;
-        const crm_factor f = crm_make_factor((double)mean[s.slot], w * inv_eta, p_bef, suffix * inv_eta);
+        f = crm_make_factor((double)mean[s.slot], w * inv_eta, p_bef, suffix * inv_eta);
         out[dest ? dest[begin + l] : begin + l] = f;
         suffix += w;
     }
@@ -261,6 +266,23 @@ CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* m
     }
     *mean_out = mean;
     *var_out = CRM_F8_SUM(acc) + tail;
+}
+
+/* K2 for one voxel: applies the factors factors[order[k]], k = 0 .. count − 1, in that order
+ * (skipping skip markers and factors whose evidence vanished, crm.md §4), then refreshes the cached
+ * mean and variance. Returns the number of factors skipped. Batched CRM (crm.md §2) calls this once
+ * per voxel with all of a batch's factors for it, in ray order; sequential CRM with one factor. */
+CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBAL crm_factor* factors,
+                            const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
+{
+    int skipped = 0;
+    int k;
+    for (k = 0; k < count; ++k) {
+        const crm_factor f = factors[order[k]];
+        if (f.b < 0.0f || !crm_apply_factor(p, level, n, f)) ++skipped;
+    }
+    crm_belief_stats(p, level, n, mean_out, var_out);
+    return skipped;
 }
 
 #if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)

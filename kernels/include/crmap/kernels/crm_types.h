@@ -51,7 +51,10 @@ typedef struct crm_step {
 } crm_step;
 
 /* One multiplicative update f(m) = max(0, a·m + b) of a belief (crm.md §2 step 5), scaled so that
- * max(f(0), f(1)) = 1. The scale is irrelevant: beliefs are renormalised after every factor. */
+ * max(f(0), f(1)) = 1. The scale is irrelevant: beliefs are renormalised after every factor. A factor
+ * with b = CRM_SKIP_B (impossible for a real factor, whose b ≥ 0) marks an update to skip: its ray's
+ * evidence vanished (crm.md §4). */
+#define CRM_SKIP_B (-1.0f)
 typedef struct crm_factor {
     float a;
     float b;

@@ -1,0 +1,37 @@
+// The OpenCL backend: K1 and K2 of the batched pipeline on an OpenCL device, compiled by its driver
+// from the embedded kernels/ sources (PoCL on CPUs; PoCL's CUDA driver or a vendor driver on GPUs).
+// Internal to the engine. In a build without OpenCL the constructor throws BackendError.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "pipeline.h"
+
+namespace crmap {
+namespace detail {
+
+class OpenClBackend {
+public:
+    /// Picks a device (see IntegratorOptions::opencl_device), builds the program for `levels` levels.
+    /// Throws BackendError with the driver's message (and build log) on any failure, including a
+    /// device without fp64 (the ray pass needs cl_khr_fp64).
+    OpenClBackend(const std::string& device_spec, int levels);
+    ~OpenClBackend();
+    OpenClBackend(const OpenClBackend&) = delete;
+    OpenClBackend& operator=(const OpenClBackend&) = delete;
+
+    /// "platform / device".
+    std::string device_name() const;
+
+    /// K1 and K2 of one bucketed batch on the device; beliefs, means and variances written back.
+    void run(MapImpl& map, const Batch& batch, BatchCounts& counts);
+
+    struct State;
+
+private:
+    std::unique_ptr<State> s_;
+};
+
+}  // namespace detail
+}  // namespace crmap

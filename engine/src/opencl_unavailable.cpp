@@ -1,0 +1,19 @@
+// The OpenCL backend of a build configured without OpenCL (CRMAP_WITH_OPENCL off or no OpenCL SDK).
+#include "crmap/errors.h"
+#include "opencl_backend.h"
+
+namespace crmap {
+namespace detail {
+
+struct OpenClBackend::State {};
+
+OpenClBackend::OpenClBackend(const std::string&, int) {
+    throw BackendError("opencl backend: this build of crmap has no OpenCL support (configure with OpenCL "
+                       "headers and an ICD loader, e.g. Debian's ocl-icd-opencl-dev and opencl-headers)");
+}
+OpenClBackend::~OpenClBackend() = default;
+std::string OpenClBackend::device_name() const { return {}; }
+void OpenClBackend::run(MapImpl&, const Batch&, BatchCounts&) {}
+
+}  // namespace detail
+}  // namespace crmap

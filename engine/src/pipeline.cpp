@@ -1,0 +1,197 @@
+#include "pipeline.h"
+
+#include <tbb/blocked_range.h>
+#include <tbb/combinable.h>
+#include <tbb/parallel_for.h>
+
+#include <algorithm>
+#include <numeric>
+
+#include "crmap/errors.h"
+#include "crmap/kernels/crm_math.h"
+#include "traversal.h"
+
+namespace crmap {
+namespace detail {
+
+namespace {
+
+constexpr std::size_t kRayGrain = 32;
+constexpr std::size_t kVoxelGrain = 256;
+
+template <class Body>
+void for_range(std::size_t n, std::size_t grain, bool parallel, Body&& body) {
+    if (!parallel || n <= grain) {
+        body(std::size_t(0), n);
+        return;
+    }
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, n, grain),
+                      [&](const tbb::blocked_range<std::size_t>& r) { body(r.begin(), r.end()); });
+}
+
+}  // namespace
+
+void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, bool parallel, Batch& b) {
+    const double s = map.options.voxel_size_m;
+    b.rays.resize(count);
+    b.step_offset.assign(count + 1, 0);
+    // Pass 1: steps per ray. Pass 2: the steps themselves at their ray's offset. Running the DDA twice
+    // (12 ns a step) is cheaper than merging per-thread buffers, and keeps the output in ray order
+    // whatever the partitioning.
+    for_range(count, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        for (std::size_t i = begin; i < end; ++i) {
+            crm_u32 n = 0;
+            traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
+                            [&](const openvdb::Coord&, double) { ++n; });
+            b.step_offset[i + 1] = n;
+        }
+    });
+    for (std::size_t i = 0; i < count; ++i) {
+        if (std::uint64_t(b.step_offset[i]) + b.step_offset[i + 1] > std::uint64_t(UINT32_MAX))
+            throw ConfigError("a batch crosses more than 2^32 voxel steps; lower max_rays_per_batch");
+        b.step_offset[i + 1] += b.step_offset[i];
+    }
+    const std::size_t total = b.step_offset[count];
+    b.keys.resize(total);
+    b.steps.resize(total);
+    for_range(count, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        // One read-only accessor per task; unregistered, since the tree does not change while it lives.
+        auto acc = map.index->getConstUnsafeAccessor();
+        for (std::size_t i = begin; i < end; ++i) {
+            crm_u32 at = b.step_offset[i];
+            traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
+                            [&](const openvdb::Coord& c, double r) {
+                                b.keys[at] = c;
+                                b.steps[at] = crm_step{acc.getValue(c), float(r)};
+                                ++at;
+                            });
+            crm_ray ray = in[i].model;
+            ray.step_begin = b.step_offset[i];
+            ray.step_count = b.step_offset[i + 1] - b.step_offset[i];
+            b.rays[i] = ray;
+        }
+    });
+}
+
+void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts) {
+    // Serial, in first-touch (ray) order: the voxels a ray creates are consecutive along it and mostly
+    // share a leaf, so they land next to each other in the pool; a later step of the same new voxel
+    // finds it through the accessor.
+    auto acc = map.index->getUnsafeAccessor();
+    for (std::size_t n = 0; n < b.steps.size(); ++n) {
+        crm_step& step = b.steps[n];
+        if (step.slot >= 0) continue;
+        if (!acc.probeValue(b.keys[n], step.slot)) {
+            step.slot = map.create_voxel(b.keys[n], acc);
+            ++counts.voxels_created;
+        }
+    }
+}
+
+namespace {
+
+// One stable LSD radix pass over 64-bit keys by the 11-bit digit at `shift`, parallel over chunks:
+// each chunk counts its digits, chunk c's share of digit d starts after every earlier digit and after
+// digit d of chunks before c, so the scatter keeps the input order within a digit.
+void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel) {
+    constexpr std::size_t kDigits = 2048;
+    const std::size_t n = in.size();
+    const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
+    std::vector<std::uint32_t> count(chunks * kDigits, 0u);
+    auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
+    auto each_chunk = [&](auto&& body) {
+        if (chunks == 1) {
+            body(std::size_t(0));
+        } else {
+            tbb::parallel_for(std::size_t(0), chunks, [&](std::size_t c) { body(c); });
+        }
+    };
+    each_chunk([&](std::size_t c) {
+        std::uint32_t* h = &count[c * kDigits];
+        const auto [lo, hi] = chunk_range(c);
+        for (std::size_t k = lo; k < hi; ++k) ++h[(in[k] >> shift) & (kDigits - 1)];
+    });
+    std::uint32_t sum = 0;
+    for (std::size_t d = 0; d < kDigits; ++d)
+        for (std::size_t c = 0; c < chunks; ++c) {
+            const std::uint32_t v = count[c * kDigits + d];
+            count[c * kDigits + d] = sum;
+            sum += v;
+        }
+    each_chunk([&](std::size_t c) {
+        std::uint32_t* h = &count[c * kDigits];
+        const auto [lo, hi] = chunk_range(c);
+        for (std::size_t k = lo; k < hi; ++k) out[h[(in[k] >> shift) & (kDigits - 1)]++] = in[k];
+    });
+}
+
+}  // namespace
+
+void bucket_by_voxel(Batch& b, bool parallel) {
+    const std::size_t n = b.steps.size();
+    b.scratch.resize(2 * n);
+    b.factors.resize(n);
+    b.order.resize(n);
+    b.voxel_slot.clear();
+    b.voxel_begin.clear();
+    if (b.rays.size() == 1) {
+        // One ray crosses each voxel once (crm.md §2): ray order is already a grouping by voxel.
+        for (std::size_t k = 0; k < n; ++k) {
+            b.order[k] = crm_u32(k);
+            b.voxel_slot.push_back(b.steps[k].slot);
+            b.voxel_begin.push_back(crm_u32(k));
+        }
+        b.voxel_begin.push_back(crm_u32(n));
+        return;
+    }
+    // Stable sort of (slot, step index) pairs packed in 64 bits by slot, 11 bits a pass, as many
+    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order.
+    std::int32_t max_slot = 0;
+    for (const crm_step& s : b.steps) max_slot = std::max(max_slot, s.slot);
+    b.sort_keys.resize(n);
+    b.sort_tmp.resize(n);
+    for (std::size_t k = 0; k < n; ++k) b.sort_keys[k] = (std::uint64_t(std::uint32_t(b.steps[k].slot)) << 32) | k;
+    for (int shift = 32; shift < 64 && (std::uint64_t(std::uint32_t(max_slot)) >> (shift - 32)) != 0; shift += 11) {
+        radix_pass(b.sort_keys, b.sort_tmp, shift, parallel);
+        b.sort_keys.swap(b.sort_tmp);
+    }
+    for (std::size_t k = 0; k < n; ++k) {
+        const std::uint64_t key = b.sort_keys[k];
+        b.order[k] = crm_u32(key);
+        const auto slot = std::int32_t(key >> 32);
+        if (k == 0 || slot != b.voxel_slot.back()) {
+            b.voxel_slot.push_back(slot);
+            b.voxel_begin.push_back(crm_u32(k));
+        }
+    }
+    b.voxel_begin.push_back(crm_u32(n));
+}
+
+void ray_pass_host(const MapImpl& map, Batch& b, bool parallel) {
+    for_range(b.rays.size(), kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        for (std::size_t i = begin; i < end; ++i)
+            crm_ray_factors(b.rays[i], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data(), nullptr);
+    });
+}
+
+void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& counts) {
+    const int n_levels = map.options.levels;
+    tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
+    for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        std::size_t skipped = 0;
+        for (std::size_t v = begin; v < end; ++v) {
+            const auto slot = std::size_t(b.voxel_slot[v]);
+            skipped += std::size_t(crm_update_voxel(map.pool.record(slot), map.levels.data(), n_levels, b.factors.data(),
+                                                    b.order.data() + b.voxel_begin[v],
+                                                    int(b.voxel_begin[v + 1] - b.voxel_begin[v]), &map.mean[slot],
+                                                    &map.var[slot]));
+        }
+        skipped_total.local() += skipped;
+    });
+    const std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());
+    counts.updates_skipped += skipped;
+    counts.voxel_updates += b.steps.size() - skipped;
+}
+
+}  // namespace detail
+}  // namespace crmap

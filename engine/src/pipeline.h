@@ -1,0 +1,63 @@
+// The integration pipeline of architecture.md, as stages over one batch of rays. Every backend runs
+// the same stages on the host (traversal, allocation, bucketing) and the same K1/K2 math
+// (kernels/crm_math.h); they differ only in where K1 and K2 run.
+#pragma once
+
+#include <openvdb/openvdb.h>
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "crmap/integrator.h"
+#include "crmap/kernels/crm_types.h"
+#include "map_impl.h"
+
+namespace crmap {
+namespace detail {
+
+/// One batch's arrays, reused from batch to batch.
+struct Batch {
+    std::vector<crm_ray> rays;           // per ray: forward model and step range
+    std::vector<crm_u32> step_offset;    // per ray + 1: where its steps start
+    std::vector<openvdb::Coord> keys;    // per step: voxel
+    std::vector<crm_step> steps;         // per step: slot (−1 until allocated) and r_l
+    std::vector<double> scratch;         // per step: 2 doubles for K1
+    std::vector<crm_factor> factors;     // per step: its voxel's factor (K1's output)
+    std::vector<crm_u32> order;          // step indices grouped by voxel, ray order within a voxel
+    std::vector<std::int32_t> voxel_slot;  // per touched voxel, ascending slot order
+    std::vector<crm_u32> voxel_begin;    // per touched voxel + 1: its range in `order`
+    std::vector<std::uint64_t> sort_keys;  // radix-sort buffers: (slot << 32) | step index
+    std::vector<std::uint64_t> sort_tmp;
+
+    std::size_t num_steps() const { return steps.size(); }
+    std::size_t num_voxels() const { return voxel_slot.size(); }
+};
+
+/// Counters a batch adds to.
+struct BatchCounts {
+    std::size_t voxel_updates = 0;
+    std::size_t updates_skipped = 0;
+    std::size_t voxels_created = 0;
+};
+
+/// Traverses rays [begin, end) (crm.md §2: each voxel once per ray, in order), filling rays, keys and
+/// steps with the slots of voxels that exist (−1 for new ones). Parallel over rays when `parallel`.
+void traverse_batch(const MapImpl& map, const RayInput* rays, std::size_t count, bool parallel, Batch& batch);
+
+/// Creates the voxels of steps with slot −1 (each once, with the prior, in first-touch order) and
+/// fills in every step's slot.
+void allocate_new_voxels(MapImpl& map, Batch& batch, BatchCounts& counts);
+
+/// Groups the steps by voxel: a stable sort by slot, so each voxel's factors stay in ray order.
+/// Fills order, voxel_slot and voxel_begin, and sizes scratch and factors.
+void bucket_by_voxel(Batch& batch, bool parallel);
+
+/// K1 on the host: every ray's factors from the means before the batch.
+void ray_pass_host(const MapImpl& map, Batch& batch, bool parallel);
+
+/// K2 on the host: every touched voxel's factors applied in order, mean and variance refreshed.
+void belief_pass_host(MapImpl& map, const Batch& batch, bool parallel, BatchCounts& counts);
+
+}  // namespace detail
+}  // namespace crmap

@@ -1,0 +1,156 @@
+// Every backend against the others: cpu and opencl bit-identical, cpu with one ray per batch equal to
+// sequential, rays that share no voxel equal to sequential at any batch size, clear backend errors.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdlib>
+#include <random>
+
+#include "crmap/errors.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "test_support.h"
+
+namespace {
+
+using crmap::Backend;
+using crmap::Map;
+using crmap::PointSpan;
+using crmap::Vec3;
+
+struct Sweep {
+    Vec3 origin;
+    std::vector<double> points;
+};
+
+std::vector<Sweep> room_sweeps(int n, int rays_azimuth = 360) {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar;
+    lidar.rays_azimuth = rays_azimuth;
+    std::vector<Sweep> out;
+    for (int k = 0; k < n; ++k) {
+        const Vec3 o{-2.0 + 0.8 * k, -1.0 + 0.4 * k, 1.0 + 0.1 * k};
+        out.push_back({o, lidar.scan(scene, o, std::uint64_t(k))});
+    }
+    // One sweep with NaNs, no-returns and a point at the origin mixed in.
+    Sweep odd = out.back();
+    odd.points[3] = std::nan("");
+    odd.points[9] = odd.origin.x + 100.0;
+    odd.points[12] = odd.origin.x, odd.points[13] = odd.origin.y, odd.points[14] = odd.origin.z;
+    out.push_back(odd);
+    return out;
+}
+
+bool have_opencl() {
+    try {
+        Map m;
+        crmap::IntegratorOptions o;
+        o.backend = Backend::OpenCL;
+        crmap::Integrator integ(m, o);
+        return true;
+    } catch (const crmap::BackendError&) {
+        return false;
+    }
+}
+
+crmap_test::MapSnapshot run(Backend backend, std::size_t per_batch, const std::vector<Sweep>& sweeps,
+                            crmap::IntegrationStats* total = nullptr) {
+    Map map;
+    crmap::IntegratorOptions o;
+    o.backend = backend;
+    o.max_rays_per_batch = per_batch;
+    crmap::Integrator integ(map, o);
+    crmap::sensors::LidarModel lidar;
+    crmap::IntegrationStats sum;
+    for (const Sweep& s : sweeps)
+        sum += crmap::sensors::integrate_points(integ, PointSpan(s.points.data(), s.points.size() / 3), s.origin, lidar);
+    if (total) *total = sum;
+    return crmap_test::snapshot(map);
+}
+
+TEST(Backends, CpuWithOneRayPerBatchIsSequentialBitForBit) {
+    const auto sweeps = room_sweeps(3, 180);
+    EXPECT_TRUE(run(Backend::Cpu, 1, sweeps) == run(Backend::Sequential, 0, sweeps));
+}
+
+TEST(Backends, OpenClEqualsCpuBitForBit) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    const auto sweeps = room_sweeps(4), small = room_sweeps(2, 36);
+    for (std::size_t per_batch : {std::size_t(1), std::size_t(64), std::size_t(1000), std::size_t(0)}) {
+        // One ray per launch costs a kernel launch per ray: use fewer rays there.
+        const auto& sweeps_here = per_batch == 1 ? small : sweeps;
+        crmap::IntegrationStats a, b;
+        const auto cpu = run(Backend::Cpu, per_batch, sweeps_here, &a);
+        const auto cl = run(Backend::OpenCL, per_batch, sweeps_here, &b);
+        EXPECT_TRUE(cpu == cl) << "max_rays_per_batch = " << per_batch;
+        EXPECT_EQ(a.voxel_updates, b.voxel_updates);
+        EXPECT_EQ(a.updates_skipped, b.updates_skipped);
+        EXPECT_EQ(a.voxels_created, b.voxels_created);
+    }
+}
+
+TEST(Backends, RaysThatShareNoVoxelAreSequentialAtAnyBatchSize) {
+    // Each ray has a 20 m cell of space to itself, so batching cannot change what any ray sees.
+    std::mt19937_64 rng(8);
+    std::uniform_real_distribution<double> u(-1.0, 1.0);
+    std::vector<crmap::RayInput> rays;
+    crmap::sensors::LidarModel lidar;
+    for (int k = 0; k < 500; ++k) {
+        crmap::RayInput r;
+        r.origin_world = {20.0 * (k % 25), 20.0 * (k / 25), 0.3 * u(rng)};
+        Vec3 d{u(rng), u(rng), 0.3 * u(rng)};
+        const double n = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+        r.direction_world = {d.x / n, d.y / n, d.z / n};
+        const double z = 2.0 + 5.0 * std::fabs(u(rng));
+        r.model = lidar.return_model(z, 0.1);
+        r.extent_m = lidar.return_extent_m(z, 0.1);
+        if (k % 7 == 0) {
+            r.model.kind = CRM_RAY_NO_RETURN;
+            r.extent_m = 8.0;
+        }
+        rays.push_back(r);
+    }
+    auto go = [&](Backend b, std::size_t per_batch) {
+        Map map;
+        crmap::IntegratorOptions o;
+        o.backend = b;
+        o.max_rays_per_batch = per_batch;
+        crmap::Integrator integ(map, o);
+        integ.integrate(rays);
+        integ.integrate(rays);  // twice: the second pass sees the first pass's means
+        return crmap_test::snapshot(map);
+    };
+    const auto reference = go(Backend::Sequential, 0);
+    for (std::size_t per_batch : {std::size_t(7), std::size_t(100), std::size_t(0)}) {
+        EXPECT_TRUE(go(Backend::Cpu, per_batch) == reference) << per_batch;
+        if (have_opencl()) {
+            EXPECT_TRUE(go(Backend::OpenCL, per_batch) == reference) << per_batch;
+        }
+    }
+}
+
+TEST(Backends, BatchedDiffersFromSequentialWhenRaysShareVoxels) {
+    // Batched CRM is an approximation (crm.md §2): the test documents that it is not silently the
+    // same computation as sequential CRM once rays overlap.
+    const auto sweeps = room_sweeps(2, 180);
+    EXPECT_FALSE(run(Backend::Cpu, 0, sweeps) == run(Backend::Sequential, 0, sweeps));
+}
+
+TEST(Backends, NamesAndErrors) {
+    EXPECT_EQ(crmap::backend_from_string("cpu"), Backend::Cpu);
+    EXPECT_EQ(crmap::to_string(Backend::OpenCL), "opencl");
+    EXPECT_THROW(crmap::backend_from_string("gpu"), crmap::ConfigError);
+    Map map;
+    crmap::IntegratorOptions o;
+    o.backend = Backend::OpenCL;
+    o.opencl_device = "no-such-device-anywhere";
+    EXPECT_THROW(crmap::Integrator(map, o), crmap::BackendError);
+    o.backend = Backend::Auto;
+    crmap::Integrator fallback(map, o);
+    EXPECT_EQ(fallback.backend(), Backend::Cpu);
+    EXPECT_NE(fallback.fallback_reason().find("no-such-device-anywhere"), std::string::npos) << fallback.fallback_reason();
+}
+
+}  // namespace
