@@ -32,7 +32,7 @@ void BM_RayFactors(benchmark::State& state) {
     crm_ray ray = lidar.return_model(0.1 * steps * 0.9, 0.1);
     ray.step_count = crm_u32(steps);
     for (auto _ : state) {
-        benchmark::DoNotOptimize(crm_ray_factors(ray, st.data(), mean.data(), scratch.data(), out.data(), nullptr));
+        benchmark::DoNotOptimize(crm_ray_factors(ray, st.data(), mean.data(), scratch.data(), out.data()));
         benchmark::ClobberMemory();
     }
     state.SetItemsProcessed(state.iterations() * steps);

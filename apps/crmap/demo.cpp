@@ -3,9 +3,8 @@
 #include <sys/stat.h>
 
 #include <algorithm>
-#include <chrono>
+#include <cmath>
 #include <cstdio>
-#include <cstdlib>
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -16,49 +15,13 @@
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
+#include "common.h"
 #include "png.h"
 #include "slice.h"
 
 namespace crmap_cli {
 
 namespace {
-
-using Clock = std::chrono::steady_clock;
-
-bool is_dir(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
-}
-
-std::uint64_t file_size(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 ? std::uint64_t(st.st_size) : 0;
-}
-
-std::string human_bytes(double b) {
-    const char* unit[] = {"B", "KiB", "MiB", "GiB", "TiB"};
-    int u = 0;
-    while (b >= 1024.0 && u < 4) {
-        b /= 1024.0;
-        ++u;
-    }
-    char s[32];
-    std::snprintf(s, sizeof s, u == 0 ? "%.0f %s" : "%.2f %s", b, unit[u]);
-    return s;
-}
-
-std::string grouped(std::uint64_t v) {
-    std::string s = std::to_string(v);
-    for (int i = int(s.size()) - 3; i > 0; i -= 3) s.insert(std::size_t(i), ",");
-    return s;
-}
-
-double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
-
-struct Frame {
-    std::vector<float> points_world;  // packed xyz
-    crmap::Vec3 origin_world;
-};
 
 // The synthetic fallback: the analytic room, scanned from a loop of 40 poses.
 std::vector<Frame> synthetic_frames() {
@@ -84,11 +47,7 @@ std::vector<Frame> synthetic_frames() {
 
 int run_demo(const DemoOptions& opt) {
     const auto t_start = Clock::now();
-    std::string data_dir = opt.data_dir;
-    if (data_dir.empty()) {
-        const char* env = std::getenv("CRMAP_DATA");
-        data_dir = (env && *env) ? env : "../shared/data";
-    }
+    const std::string data_dir = resolve_data_dir(opt.data_dir);
     const std::string hku_dir = data_dir + "/lidar3d_hku1";
     const bool real = !opt.synthetic && is_dir(hku_dir);
     if (!opt.synthetic && !real)
@@ -121,6 +80,8 @@ int run_demo(const DemoOptions& opt) {
         n_frames = synthetic.size();
     }
     if (opt.max_keyframes > 0) n_frames = std::min(n_frames, std::size_t(opt.max_keyframes));
+    if (!integrator.fallback_reason().empty())
+        std::printf("crmap demo: backend auto uses cpu: %s\n", integrator.fallback_reason().c_str());
     std::printf("crmap demo: %s, %zu %s, %.2f m voxels, %d levels, prior mean %.2f, backend %s\n",
                 real ? "HKU MARS lab LiDAR keyframes (Livox Avia; FAST-LIO2 + SC-PGO poses)" : "synthetic room",
                 n_frames, real ? "keyframes" : "scans", opt.voxel_size_m, opt.levels, opt.prior_mean, opt.backend.c_str());

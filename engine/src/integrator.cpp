@@ -19,6 +19,7 @@ IntegrationStats& IntegrationStats::operator+=(const IntegrationStats& o) {
     voxel_updates += o.voxel_updates;
     updates_skipped += o.updates_skipped;
     voxels_created += o.voxels_created;
+    voxels_touched += o.voxels_touched;
     seconds += o.seconds;
     traverse_s += o.traverse_s;
     allocate_s += o.allocate_s;
@@ -124,9 +125,10 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
         const std::size_t count = std::min(per_batch, rays.size() - begin);
         detail::traverse_batch(impl, rays.data() + begin, count, !sequential, batch);
         lap(stats.traverse_s);
-        detail::allocate_new_voxels(impl, batch, counts);
+        detail::allocate_new_voxels(impl, batch, counts, !sequential);
         lap(stats.allocate_s);
         detail::bucket_by_voxel(batch, !sequential);
+        stats.voxels_touched += batch.num_voxels();
         lap(stats.bucket_s);
         if (opencl_) {
             opencl_->run(impl, batch, counts);

@@ -1,5 +1,8 @@
 #include "crmap/map.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -66,11 +69,16 @@ BeliefPool& BeliefPool::operator=(const BeliefPool& o) {
 }
 
 std::size_t BeliefPool::append(const float* init) {
-    if (size_ == pages_.size() * kPageVoxels)
-        pages_.emplace_back(new float[kPageVoxels * std::size_t(levels_)]);
-    const std::size_t slot = size_++;
+    const std::size_t slot = grow(1);
     std::memcpy(record(slot), init, std::size_t(levels_) * sizeof(float));
     return slot;
+}
+
+std::size_t BeliefPool::grow(std::size_t count) {
+    const std::size_t first = size_;
+    while (pages_.size() * kPageVoxels < first + count) pages_.emplace_back(new float[kPageVoxels * std::size_t(levels_)]);
+    size_ += count;
+    return first;
 }
 
 MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels) {
@@ -95,14 +103,19 @@ MapImpl::MapImpl(const MapImpl& o)
       prior_mean(o.prior_mean),
       prior_var(o.prior_var) {}
 
-std::int32_t MapImpl::create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::UnsafeAccessor& acc) {
-    if (pool.size() >= std::size_t(INT32_MAX))
-        throw ConfigError("map is full: more than 2^31 - 1 voxels");
-    const auto slot = std::int32_t(pool.append(prior.data()));
-    mean.push_back(prior_mean);
-    var.push_back(prior_var);
-    acc.setValue(ijk, slot);
-    return slot;
+void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
+    const std::size_t first = pool.grow(count);
+    mean.resize(first + count, prior_mean);
+    var.resize(first + count, prior_var);
+    const std::size_t bytes = prior.size() * sizeof(float);
+    auto fill = [&](std::size_t lo, std::size_t hi) {
+        for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.record(s), prior.data(), bytes);
+    };
+    if (parallel && count > 4096)
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(first, first + count, 1024),
+                          [&](const tbb::blocked_range<std::size_t>& r) { fill(r.begin(), r.end()); });
+    else
+        fill(first, first + count);
 }
 
 }  // namespace detail

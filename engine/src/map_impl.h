@@ -36,6 +36,8 @@ public:
     }
     /// Appends a record initialised from `init` (levels floats) and returns its slot.
     std::size_t append(const float* init);
+    /// Appends `count` records, uninitialised, and returns the first new slot.
+    std::size_t grow(std::size_t count);
     std::size_t capacity_bytes() const { return pages_.size() * kPageVoxels * std::size_t(levels_) * sizeof(float); }
 
 private:
@@ -58,8 +60,10 @@ struct MapImpl {
     explicit MapImpl(const MapOptions& o);
     MapImpl(const MapImpl& o);
 
-    /// Creates a voxel with the prior belief and returns its slot.
-    std::int32_t create_voxel(const openvdb::Coord& ijk, openvdb::Int32Grid::UnsafeAccessor& acc);
+    /// Appends `count` voxels with the prior belief, mean and variance to the pool and caches (slots
+    /// pool.size() onwards; the caller has written them into the index grid). Fills the records in
+    /// parallel when asked.
+    void add_prior_voxels(std::size_t count, bool parallel);
 };
 
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.

@@ -19,6 +19,21 @@ namespace {
 constexpr std::size_t kRayGrain = 32;
 constexpr std::size_t kVoxelGrain = 256;
 
+// Asks the cache for the `bytes` at p ahead of use (a hint: no effect on results). Beliefs are read at
+// random slots, 4·N bytes each, so without it every update waits for DRAM.
+inline void prefetch(const void* p, std::size_t bytes) {
+#if defined(__GNUC__)
+    const char* c = static_cast<const char*>(p);
+    for (std::size_t off = 0; off < bytes; off += 64) __builtin_prefetch(c + off, 1, 3);
+    __builtin_prefetch(c + bytes - 1, 1, 3);
+#else
+    (void)p;
+    (void)bytes;
+#endif
+}
+
+constexpr std::size_t kPrefetchAhead = 6;
+
 template <class Body>
 void for_range(std::size_t n, std::size_t grain, bool parallel, Body&& body) {
     if (!parallel || n <= grain) {
@@ -73,28 +88,37 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
     });
 }
 
-void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts) {
-    // Serial, in first-touch (ray) order: the voxels a ray creates are consecutive along it and mostly
-    // share a leaf, so they land next to each other in the pool; a later step of the same new voxel
-    // finds it through the accessor.
-    auto acc = map.index->getUnsafeAccessor();
-    for (std::size_t n = 0; n < b.steps.size(); ++n) {
-        crm_step& step = b.steps[n];
-        if (step.slot >= 0) continue;
-        if (!acc.probeValue(b.keys[n], step.slot)) {
-            step.slot = map.create_voxel(b.keys[n], acc);
-            ++counts.voxels_created;
+void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool parallel) {
+    // Slots are handed out serially in first-touch (ray) order: the voxels a ray creates are
+    // consecutive along it and mostly share a leaf, so they land next to each other in the pool; a
+    // later step of the same new voxel finds it through the accessor. Only the index grid is written
+    // here; the new records are filled with the prior afterwards, in parallel.
+    const std::size_t first = map.pool.size();
+    std::size_t next = first;
+    {
+        auto acc = map.index->getUnsafeAccessor();
+        for (std::size_t n = 0; n < b.steps.size(); ++n) {
+            crm_step& step = b.steps[n];
+            if (step.slot >= 0) continue;
+            if (!acc.probeValue(b.keys[n], step.slot)) {
+                if (next >= std::size_t(INT32_MAX)) throw ConfigError("map is full: more than 2^31 - 1 voxels");
+                step.slot = std::int32_t(next++);
+                acc.setValue(b.keys[n], step.slot);
+            }
         }
     }
+    if (next == first) return;
+    counts.voxels_created += next - first;
+    map.add_prior_voxels(next - first, parallel);
 }
 
 namespace {
 
-// One stable LSD radix pass over 64-bit keys by the 11-bit digit at `shift`, parallel over chunks:
+// One stable LSD radix pass over 64-bit keys by the 12-bit digit at `shift`, parallel over chunks:
 // each chunk counts its digits, chunk c's share of digit d starts after every earlier digit and after
 // digit d of chunks before c, so the scatter keeps the input order within a digit.
 void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel) {
-    constexpr std::size_t kDigits = 2048;
+    constexpr std::size_t kDigits = 4096;
     const std::size_t n = in.size();
     const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
     std::vector<std::uint32_t> count(chunks * kDigits, 0u);
@@ -144,14 +168,15 @@ void bucket_by_voxel(Batch& b, bool parallel) {
         b.voxel_begin.push_back(crm_u32(n));
         return;
     }
-    // Stable sort of (slot, step index) pairs packed in 64 bits by slot, 11 bits a pass, as many
-    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order.
+    // Stable sort of (slot, step index) pairs packed in 64 bits by slot, 12 bits a pass (two passes up
+    // to 16 M voxels), as many passes as the largest slot needs. Stability keeps each voxel's steps in
+    // ray order.
     std::int32_t max_slot = 0;
     for (const crm_step& s : b.steps) max_slot = std::max(max_slot, s.slot);
     b.sort_keys.resize(n);
     b.sort_tmp.resize(n);
     for (std::size_t k = 0; k < n; ++k) b.sort_keys[k] = (std::uint64_t(std::uint32_t(b.steps[k].slot)) << 32) | k;
-    for (int shift = 32; shift < 64 && (std::uint64_t(std::uint32_t(max_slot)) >> (shift - 32)) != 0; shift += 11) {
+    for (int shift = 32; shift < 64 && (std::uint64_t(std::uint32_t(max_slot)) >> (shift - 32)) != 0; shift += 12) {
         radix_pass(b.sort_keys, b.sort_tmp, shift, parallel);
         b.sort_keys.swap(b.sort_tmp);
     }
@@ -170,7 +195,7 @@ void bucket_by_voxel(Batch& b, bool parallel) {
 void ray_pass_host(const MapImpl& map, Batch& b, bool parallel) {
     for_range(b.rays.size(), kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
         for (std::size_t i = begin; i < end; ++i)
-            crm_ray_factors(b.rays[i], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data(), nullptr);
+            crm_ray_factors(b.rays[i], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
     });
 }
 
@@ -179,7 +204,16 @@ void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& 
     tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
     for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
+        const std::size_t record_bytes = std::size_t(n_levels) * sizeof(float);
+        for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v)
+            prefetch(map.pool.record(std::size_t(b.voxel_slot[v])), record_bytes);
         for (std::size_t v = begin; v < end; ++v) {
+            if (v + kPrefetchAhead < end) {
+                const auto ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
+                prefetch(map.pool.record(ahead), record_bytes);
+                prefetch(&map.mean[ahead], sizeof(float));
+                prefetch(&map.var[ahead], sizeof(float));
+            }
             const auto slot = std::size_t(b.voxel_slot[v]);
             skipped += std::size_t(crm_update_voxel(map.pool.record(slot), map.levels.data(), n_levels, b.factors.data(),
                                                     b.order.data() + b.voxel_begin[v],

@@ -47,7 +47,7 @@ void traverse_batch(const MapImpl& map, const RayInput* rays, std::size_t count,
 
 /// Creates the voxels of steps with slot −1 (each once, with the prior, in first-touch order) and
 /// fills in every step's slot.
-void allocate_new_voxels(MapImpl& map, Batch& batch, BatchCounts& counts);
+void allocate_new_voxels(MapImpl& map, Batch& batch, BatchCounts& counts, bool parallel);
 
 /// Groups the steps by voxel: a stable sort by slot, so each voxel's factors stay in ray order.
 /// Fills order, voxel_slot and voxel_begin, and sizes scratch and factors.

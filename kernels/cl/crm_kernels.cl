@@ -13,7 +13,7 @@ __kernel void crm_k1(__global const crm_ray* rays, const uint n_rays, __global c
 {
     const size_t i = get_global_id(0);
     if (i >= n_rays) return;
-    crm_ray_factors(rays[i], steps, step_mean, scratch, factors, 0);
+    crm_ray_factors(rays[i], steps, step_mean, scratch, factors);
 }
 
 /* K2: one work-item per touched voxel: load its belief once, apply its factors (order[begin..end),

@@ -91,7 +91,7 @@ TEST(RayFactors, MatchBruteForceMeanFieldLikelihood) {
         const RandomRay r = random_ray(rng, 1 + int(rng() % 60));
         std::vector<double> scratch(2 * r.steps.size());
         std::vector<crm_factor> f(r.steps.size());
-        ASSERT_EQ(crm_ray_factors(kernel_ray(r), r.steps.data(), r.mean.data(), scratch.data(), f.data(), nullptr), 1);
+        ASSERT_EQ(crm_ray_factors(kernel_ray(r), r.steps.data(), r.mean.data(), scratch.data(), f.data()), 1);
         for (std::size_t i = 0; i < r.steps.size(); ++i) {
             // The factor is the likelihood as a function of m_i, up to scale: compare shapes.
             const long double b0 = brute_likelihood(r, i, 0.0L), b1 = brute_likelihood(r, i, 1.0L);
@@ -113,7 +113,7 @@ TEST(RayFactors, NoReturnIsOneMinusM) {
     k.kind = CRM_RAY_NO_RETURN;
     std::vector<double> scratch(2 * r.steps.size());
     std::vector<crm_factor> f(r.steps.size());
-    ASSERT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), f.data(), nullptr), 1);
+    ASSERT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), f.data()), 1);
     for (const crm_factor& x : f) {
         EXPECT_EQ(x.a, -1.0f);
         EXPECT_EQ(x.b, 1.0f);
@@ -133,7 +133,7 @@ TEST(RayFactors, VanishingEvidenceIsReportedAndMarkedSkipped) {
     k.step_count = 1;
     std::vector<double> scratch(2);
     crm_factor f{7.0f, 7.0f};
-    EXPECT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), &f, nullptr), 0);
+    EXPECT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), &f), 0);
     EXPECT_EQ(f.b, CRM_SKIP_B);
     // K2 skips the marker and counts it, leaving the belief as it was.
     const std::vector<float> level = {0.0f, 0.5f, 1.0f};

@@ -63,6 +63,7 @@ struct IntegrationStats {
     std::size_t voxel_updates = 0;    ///< factors applied to beliefs
     std::size_t updates_skipped = 0;  ///< factors skipped because an evidence sum vanished (crm.md §4)
     std::size_t voxels_created = 0;   ///< voxels allocated with the prior
+    std::size_t voxels_touched = 0;   ///< Σ over batches of distinct voxels updated (K2 work items)
     double seconds = 0.0;             ///< wall time of the call
     /// Wall time by pipeline stage (architecture.md): voxel traversal, voxel allocation, grouping of
     /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl: K1 + K2 on the device with

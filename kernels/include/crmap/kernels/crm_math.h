@@ -131,7 +131,7 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
  *   steps   the step array; this ray's steps are steps[ray.step_begin .. + ray.step_count)
  *   mean    means indexed by step.slot (the mean cache, or means gathered per step)
  *   scratch 2 doubles per step, same indexing as steps (the forward pass's weights and prefixes)
- *   out     where factors go: out[dest[s]] for step s, or out[s] when dest is 0
+ *   out     the factors, same indexing as steps
  *
  * Forward pass: w_l = p(z|l) · m̂_l · ∏_{j<l}(1 − m̂_j) (crm.md §2 step 1–3, unnormalised) and the
  * exclusive prefix Σ_{j<l} w_j; w_∞ = p(z|∞) · ∏_j (1 − m̂_j); η = Σ w + w_∞. Backward pass: the
@@ -143,8 +143,7 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
  * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case every
  * factor of the ray is written as the skip marker (crm.md §4: skip the update and count it). */
 CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
-                           CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out,
-                           const CRM_GLOBAL crm_u32* dest)
+                           CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out)
 {
     const crm_u32 begin = ray.step_begin;
     const crm_u32 count = ray.step_count;
@@ -155,7 +154,7 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
          * factor is (1 − m) exactly, whatever the means (crm.md §2). */
         f.a = -1.0f;
         f.b = 1.0f;
-        for (l = 0; l < count; ++l) out[dest ? dest[begin + l] : begin + l] = f;
+        for (l = 0; l < count; ++l) out[begin + l] = f;
         return 1;
     }
     double reach = 1.0;
@@ -174,7 +173,7 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
     if (!(eta > 0.0) || !(eta < 1.0e300)) {
         f.a = 0.0f;
         f.b = CRM_SKIP_B;
-        for (l = 0; l < count; ++l) out[dest ? dest[begin + l] : begin + l] = f;
+        for (l = 0; l < count; ++l) out[begin + l] = f;
         return 0;
     }
     const double inv_eta = 1.0 / eta;
@@ -184,7 +183,7 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
         const double w = scratch[2 * (begin + l)];
         const double p_bef = scratch[2 * (begin + l) + 1] * inv_eta;
         f = crm_make_factor((double)mean[s.slot], w * inv_eta, p_bef, suffix * inv_eta);
-        out[dest ? dest[begin + l] : begin + l] = f;
+        out[begin + l] = f;
         suffix += w;
     }
     return 1;
@@ -214,32 +213,85 @@ CRM_FN crm_f8 crm_factor_at8(crm_f8 a, crm_f8 b, crm_f8 m)
     return v > zero ? v : zero;
 }
 
-/* Multiplies the belief p (n masses, levels m_j in `level`) by f(m_j) and renormalises:
- *   p_j ← max(p_j · (f(m_j) · 1/Σ_k p_k f(m_k)), CRM_MASS_FLOOR).
- * Returns 1 when applied; 0 when the sum is not positive and finite, leaving p unchanged (crm.md
- * §4: skip the update and count it). The reciprocal is taken in double and rounded once, since
- * OpenCL's float division is not correctly rounded. */
-CRM_FN int crm_apply_factor(float* p, const float* level, int n, crm_factor f)
+/* Up to CRM_GROUP factors are multiplied into a belief between renormalisations (crm.md §4:
+ * "renormalise after every few factors"). Each factor is at most 1 and at least ~1/N where the belief
+ * has mass, so a product of four cannot underflow the float32 range before it is renormalised. */
+#define CRM_GROUP 4
+
+/* The product of g[0 .. count) at level m, factor by factor in order. */
+CRM_FN float crm_group_at(const crm_factor* g, int count, float m)
 {
-    const crm_f8 a8 = CRM_F8_SPLAT(f.a), b8 = CRM_F8_SPLAT(f.b);
+    float v = crm_factor_at(g[0], m);
+    for (int k = 1; k < count; ++k) v = v * crm_factor_at(g[k], m);
+    return v;
+}
+
+CRM_FN crm_f8 crm_group_at8(const crm_factor* g, int count, crm_f8 m)
+{
+    crm_f8 v = crm_factor_at8(CRM_F8_SPLAT(g[0].a), CRM_F8_SPLAT(g[0].b), m);
+    for (int k = 1; k < count; ++k) v = v * crm_factor_at8(CRM_F8_SPLAT(g[k].a), CRM_F8_SPLAT(g[k].b), m);
+    return v;
+}
+
+/* Multiplies the belief p (n masses, levels m_j in `level`) by the product F(m_j) of the `count`
+ * factors g (1 ≤ count ≤ CRM_GROUP) and renormalises:
+ *   p_j ← max(p_j · (F(m_j) · 1/Σ_k p_k F(m_k)), CRM_MASS_FLOOR).
+ * When mean_out is not 0 it also receives Σ m_j p_j of the result, summed exactly as
+ * crm_belief_stats sums it (one pass over the belief saved). Returns 1 when applied; 0 when the sum
+ * is not positive and finite, leaving p unchanged (crm.md §4: skip and count). The reciprocal is
+ * taken in double and rounded once, since OpenCL's float division is not correctly rounded. */
+CRM_FN int crm_apply_group(float* p, const float* level, int n, const crm_factor* g, int count, float* mean_out)
+{
     crm_f8 acc = CRM_F8_SPLAT(0.0f);
     float tail = 0.0f;
     int j = 0;
-    for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j) * crm_factor_at8(a8, b8, CRM_F8_LOAD(level + j));
-    for (; j < n; ++j) tail = tail + p[j] * crm_factor_at(f, level[j]);
+    for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j) * crm_group_at8(g, count, CRM_F8_LOAD(level + j));
+    for (; j < n; ++j) tail = tail + p[j] * crm_group_at(g, count, level[j]);
     const float s = CRM_F8_SUM(acc) + tail;
     if (!(s > 0.0f) || !(s < 3.0e38f)) return 0;
     const float inv = (float)(1.0 / (double)s);
     const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
+    acc = CRM_F8_SPLAT(0.0f);
+    tail = 0.0f;
     for (j = 0; j + 8 <= n; j += 8) {
-        const crm_f8 v = CRM_F8_LOAD(p + j) * (crm_factor_at8(a8, b8, CRM_F8_LOAD(level + j)) * inv8);
-        CRM_F8_STORE(v > floor8 ? v : floor8, p + j);
+        const crm_f8 l = CRM_F8_LOAD(level + j);
+        crm_f8 v = CRM_F8_LOAD(p + j) * (crm_group_at8(g, count, l) * inv8);
+        v = v > floor8 ? v : floor8;
+        CRM_F8_STORE(v, p + j);
+        acc = acc + v * l;
     }
     for (; j < n; ++j) {
-        const float v = p[j] * (crm_factor_at(f, level[j]) * inv);
-        p[j] = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
+        float v = p[j] * (crm_group_at(g, count, level[j]) * inv);
+        v = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
+        p[j] = v;
+        tail = tail + v * level[j];
     }
+    if (mean_out) *mean_out = CRM_F8_SUM(acc) + tail;
     return 1;
+}
+
+/* One factor: crm_apply_group with a group of one. */
+CRM_FN int crm_apply_factor(float* p, const float* level, int n, crm_factor f)
+{
+    return crm_apply_group(p, level, n, &f, 1, 0);
+}
+
+/* Σ p_j (m_j − mean)² in the fixed lane order. */
+CRM_FN float crm_belief_var(const float* p, const float* level, int n, float mean)
+{
+    const crm_f8 mean8 = CRM_F8_SPLAT(mean);
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    int j = 0;
+    for (; j + 8 <= n; j += 8) {
+        const crm_f8 d = CRM_F8_LOAD(level + j) - mean8;
+        acc = acc + CRM_F8_LOAD(p + j) * (d * d);
+    }
+    for (; j < n; ++j) {
+        const float d = level[j] - mean;
+        tail = tail + p[j] * (d * d);
+    }
+    return CRM_F8_SUM(acc) + tail;
 }
 
 /* Mean m̂ = Σ m_j p_j and variance σ² = Σ p_j (m_j − m̂)² of a normalised belief (crm.md §1). The
@@ -253,35 +305,58 @@ CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* m
     for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j) * CRM_F8_LOAD(level + j);
     for (; j < n; ++j) tail = tail + p[j] * level[j];
     const float mean = CRM_F8_SUM(acc) + tail;
-    const crm_f8 mean8 = CRM_F8_SPLAT(mean);
-    acc = CRM_F8_SPLAT(0.0f);
-    tail = 0.0f;
-    for (j = 0; j + 8 <= n; j += 8) {
-        const crm_f8 d = CRM_F8_LOAD(level + j) - mean8;
-        acc = acc + CRM_F8_LOAD(p + j) * (d * d);
-    }
-    for (; j < n; ++j) {
-        const float d = level[j] - mean;
-        tail = tail + p[j] * (d * d);
-    }
     *mean_out = mean;
-    *var_out = CRM_F8_SUM(acc) + tail;
+    *var_out = crm_belief_var(p, level, n, mean);
 }
 
-/* K2 for one voxel: applies the factors factors[order[k]], k = 0 .. count − 1, in that order
- * (skipping skip markers and factors whose evidence vanished, crm.md §4), then refreshes the cached
- * mean and variance. Returns the number of factors skipped. Batched CRM (crm.md §2) calls this once
- * per voxel with all of a batch's factors for it, in ray order; sequential CRM with one factor. */
+/* K2 for one voxel: applies the factors factors[order[k]], k = 0 .. count − 1, in that order,
+ * CRM_GROUP at a time between renormalisations, skipping skip markers (crm.md §4); then writes the
+ * mean and variance of the result (crm.md §1), the mean taken on the way through the last group, so
+ * the cached statistics are exactly crm_belief_stats of the belief. A group whose sum vanishes is
+ * retried one factor at a time, and only the factors that still vanish are skipped. Returns the
+ * number of factors skipped. Batched CRM (crm.md §2) calls this once per voxel with all of a batch's
+ * factors for it, in ray order; sequential CRM with one factor. */
 CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBAL crm_factor* factors,
                             const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
 {
     int skipped = 0;
-    int k;
-    for (k = 0; k < count; ++k) {
-        const crm_factor f = factors[order[k]];
-        if (f.b < 0.0f || !crm_apply_factor(p, level, n, f)) ++skipped;
+    int have_mean = 0;
+    float mean = 0.0f;
+    int k = 0;
+    int remaining = 0; /* factors that are not skip markers, not yet taken into a group */
+    for (k = 0; k < count; ++k) remaining += factors[order[k]].b < 0.0f ? 0 : 1;
+    k = 0;
+    while (k < count) {
+        crm_factor g[CRM_GROUP];
+        int size = 0;
+        for (; k < count && size < CRM_GROUP; ++k) {
+            const crm_factor f = factors[order[k]];
+            if (f.b < 0.0f)
+                ++skipped;
+            else
+                g[size++] = f;
+        }
+        if (size == 0) continue;
+        remaining -= size;
+        const int rest = remaining; /* 0: this is the last group that can apply */
+        float* want_mean = rest == 0 ? &mean : 0;
+        if (crm_apply_group(p, level, n, g, size, want_mean)) {
+            have_mean = rest == 0;
+            continue;
+        }
+        for (int i = 0; i < size; ++i) {
+            if (crm_apply_group(p, level, n, &g[i], 1, want_mean))
+                have_mean = rest == 0;
+            else
+                ++skipped;
+        }
     }
-    crm_belief_stats(p, level, n, mean_out, var_out);
+    if (have_mean) {
+        *mean_out = mean;
+        *var_out = crm_belief_var(p, level, n, mean);
+    } else {
+        crm_belief_stats(p, level, n, mean_out, var_out);
+    }
     return skipped;
 }
 

@@ -1,0 +1,38 @@
+// `crmap bench` (throughput against OctoMap on the HKU keyframes) and `crmap divergence` (batched
+// against sequential CRM on the same data).
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace crmap_cli {
+
+struct BenchOptions {
+    std::string data_dir;  // holds lidar3d_hku1/; empty: $CRMAP_DATA, else ../shared/data
+    std::vector<double> voxel_sizes_m{0.1, 0.2};
+    std::vector<std::string> backends{"sequential", "cpu", "opencl", "octomap"};
+    int keyframes = 0;  // 0: all
+    double max_range_m = 30.0;
+    double sigma_m = 0.03;
+    double prior_mean = 0.1;
+    std::size_t max_rays_per_batch = 0;
+    std::string json_path;      // "" : none
+    std::string markdown_path;  // "" : none
+};
+
+int run_bench(const BenchOptions& options);
+
+struct DivergenceOptions {
+    std::string data_dir;
+    double voxel_size_m = 0.1;
+    int keyframes = 60;
+    std::vector<std::size_t> batches{1, 64, 1024, 0};  // 0: a whole keyframe
+    double max_range_m = 30.0;
+    double sigma_m = 0.03;
+    double prior_mean = 0.1;
+    std::string json_path;
+};
+
+int run_divergence(const DivergenceOptions& options);
+
+}  // namespace crmap_cli

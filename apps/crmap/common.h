@@ -1,0 +1,35 @@
+// Helpers shared by the tool's commands.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "crmap/geometry.h"
+
+namespace crmap_cli {
+
+using Clock = std::chrono::steady_clock;
+inline double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+/// --data if given, else $CRMAP_DATA, else ../shared/data.
+std::string resolve_data_dir(const std::string& option);
+bool is_dir(const std::string& path);
+std::uint64_t file_size(const std::string& path);
+std::string human_bytes(double bytes);
+std::string grouped(std::uint64_t v);
+
+/// One sweep ready to integrate: world-frame points (packed xyz) and the sensor origin.
+struct Frame {
+    std::vector<float> points_world;
+    crmap::Vec3 origin_world;
+};
+
+/// The first `max_frames` (0: all) keyframes of the HKU sequence in `hku_dir`, in the world frame.
+std::vector<Frame> load_hku_frames(const std::string& hku_dir, int max_frames);
+
+/// The process's peak resident memory (bytes), from /proc/self/status (VmHWM); 0 if unavailable.
+std::uint64_t peak_resident_bytes();
+
+}  // namespace crmap_cli
