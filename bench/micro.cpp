@@ -1,11 +1,13 @@
 // Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel, the DDA per
-// step, and sequential integration of one simulated sweep. Items processed are reported so Google
+// step, and integration of one simulated sweep per backend. Items processed are reported so Google
 // Benchmark prints rates (steps/s, voxel updates/s, rays/s).
 #include <benchmark/benchmark.h>
 
+#include <memory>
 #include <random>
 #include <vector>
 
+#include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
@@ -80,19 +82,48 @@ void BM_Traversal(benchmark::State& state) {
 }
 BENCHMARK(BM_Traversal);
 
-void BM_SequentialSweep(benchmark::State& state) {
+// K2 with the factors of a batch: four factors per voxel, one renormalisation group.
+void BM_UpdateVoxelFourFactors(benchmark::State& state) {
+    const int n = 50;
+    const std::size_t voxels = 4096;
+    std::vector<float> level(50), p(voxels * 50, 1.0f / 50.0f), m(voxels), v(voxels);
+    for (int j = 0; j < n; ++j) level[std::size_t(j)] = crm_level(j, n);
+    const crm_factor f[4] = {{-1.0f, 1.0f}, {-1.0f, 1.0f}, {1.0f, 0.3f}, {-0.5f, 1.0f}};
+    const crm_u32 order[4] = {0, 1, 2, 3};
+    std::size_t i = 0;
+    for (auto _ : state) {
+        crm_update_voxel(&p[i * 50], level.data(), n, f, order, 4, &m[i], &v[i]);
+        i = (i + 1) % voxels;
+    }
+    state.SetItemsProcessed(state.iterations() * 4);
+}
+BENCHMARK(BM_UpdateVoxelFourFactors);
+
+// Integration of one simulated 5,760-ray sweep per backend (0: sequential, 1: cpu, 2: opencl),
+// rays per second.
+void BM_Sweep(benchmark::State& state) {
+    const crmap::Backend backends[] = {crmap::Backend::Sequential, crmap::Backend::Cpu, crmap::Backend::OpenCL};
     const auto scene = crmap::sensors::Scene::box_room_with_pillar();
     crmap::sensors::SimulatedLidar sim;
     const crmap::Vec3 o{0.0, -1.0, 1.2};
     const auto pts = sim.scan(scene, o, 1);
     crmap::sensors::LidarModel lidar;
     crmap::Map map;
-    crmap::Integrator integ(map);
+    crmap::IntegratorOptions io;
+    io.backend = backends[state.range(0)];
+    std::unique_ptr<crmap::Integrator> integ;
+    try {
+        integ = std::make_unique<crmap::Integrator>(map, io);
+    } catch (const crmap::BackendError& e) {
+        state.SkipWithError(e.what());
+        return;
+    }
     std::size_t rays = 0;
-    for (auto _ : state) rays += crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), o, lidar).rays;
+    for (auto _ : state) rays += crmap::sensors::integrate_points(*integ, crmap::PointSpan(pts.data(), pts.size() / 3), o, lidar).rays;
     state.SetItemsProcessed(std::int64_t(rays));
+    state.SetLabel(crmap::to_string(io.backend));
 }
-BENCHMARK(BM_SequentialSweep)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_Sweep)->Arg(0)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 

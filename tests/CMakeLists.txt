@@ -23,3 +23,9 @@ endif()
 # A project outside the tree builds and runs against the installed package (CMake and pkg-config).
 add_test(NAME install_consumer COMMAND ${PROJECT_SOURCE_DIR}/scripts/test-install ${PROJECT_BINARY_DIR})
 set_tests_properties(install_consumer PROPERTIES TIMEOUT 600)
+
+# Benchmarks are not tests: a smoke run only checks that every micro-benchmark runs.
+if(TARGET crmap_micro)
+  add_test(NAME micro_benchmarks_smoke COMMAND crmap_micro --benchmark_min_time=0.001)
+  set_tests_properties(micro_benchmarks_smoke PROPERTIES TIMEOUT 300)
+endif()

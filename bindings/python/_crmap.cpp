@@ -103,25 +103,28 @@ crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, 
     return t;
 }
 
-crmap::IntegrationStats integrate_points(crmap::Map& map, const py::handle& points, const py::handle& origin,
-                                         const crmap::sensors::LidarModel& sensor, const std::string& backend) {
-    const py::array pts = float_array(points, "points_world", -1, 3);
-    const crmap::Vec3 o = vec3_arg(origin, "origin_world");
+crmap::IntegratorOptions integrator_options(const std::string& backend, std::size_t max_rays_per_batch,
+                                            const std::string& device) {
     crmap::IntegratorOptions io;
     io.backend = crmap::backend_from_string(backend);
+    io.max_rays_per_batch = max_rays_per_batch;
+    io.opencl_device = device;
+    return io;
+}
+
+crmap::IntegrationStats integrate_points(crmap::Integrator& integ, const py::handle& points, const py::handle& origin,
+                                         const crmap::sensors::LidarModel& sensor) {
+    const py::array pts = float_array(points, "points_world", -1, 3);
+    const crmap::Vec3 o = vec3_arg(origin, "origin_world");
     py::gil_scoped_release release;
-    crmap::Integrator integ(map, io);
     return crmap::sensors::integrate_points(integ, span_of(pts), o, sensor);
 }
 
-crmap::IntegrationStats integrate_scan(crmap::Map& map, const py::handle& points, const py::handle& T,
-                                       const crmap::sensors::LidarModel& sensor, const std::string& backend) {
+crmap::IntegrationStats integrate_scan(crmap::Integrator& integ, const py::handle& points, const py::handle& T,
+                                       const crmap::sensors::LidarModel& sensor) {
     const py::array pts = float_array(points, "points_sensor", -1, 3);
     const crmap::Pose pose = pose_arg(T, "T_world_sensor");
-    crmap::IntegratorOptions io;
-    io.backend = crmap::backend_from_string(backend);
     py::gil_scoped_release release;
-    crmap::Integrator integ(map, io);
     return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor);
 }
 
@@ -202,6 +205,7 @@ PYBIND11_MODULE(_crmap, m) {
         .def_readonly("voxel_updates", &crmap::IntegrationStats::voxel_updates)
         .def_readonly("updates_skipped", &crmap::IntegrationStats::updates_skipped)
         .def_readonly("voxels_created", &crmap::IntegrationStats::voxels_created)
+        .def_readonly("voxels_touched", &crmap::IntegrationStats::voxels_touched)
         .def_readonly("seconds", &crmap::IntegrationStats::seconds)
         .def("__repr__", [](const crmap::IntegrationStats& s) {
             std::ostringstream o;
@@ -237,12 +241,26 @@ PYBIND11_MODULE(_crmap, m) {
         .def_property_readonly("prior_std", &crmap::Map::prior_std)
         .def_property_readonly("prior_belief", [](const crmap::Map& map) { return py::array_t<float>(py::ssize_t(map.levels()), map.prior_belief().data()); })
         .def_property_readonly("level_values", [](const crmap::Map& map) { return py::array_t<float>(py::ssize_t(map.levels()), map.level_values().data()); })
-        .def("integrate_points", &integrate_points, py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"),
-             py::arg("backend") = "sequential",
+        .def("integrate_points",
+             [](crmap::Map& map, const py::handle& points, const py::handle& origin, const crmap::sensors::LidarModel& sensor,
+                const std::string& backend, std::size_t max_rays_per_batch) {
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
+                 return integrate_points(integ, points, origin, sensor);
+             },
+             py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"), py::arg("backend") = "sequential",
+             py::arg("max_rays_per_batch") = 0,
              "Integrates (N, 3) world points measured from origin_world (3,). Points at or beyond the sensor's "
-             "max range carve free space to it; non-finite points are skipped and counted.")
-        .def("integrate_scan", &integrate_scan, py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"),
-             py::arg("backend") = "sequential",
+             "max range carve free space to it; non-finite points are skipped and counted. backend: 'sequential', "
+             "'cpu', 'opencl' or 'auto' (for repeated calls on one backend, a crmap.Integrator avoids setting it "
+             "up each time).")
+        .def("integrate_scan",
+             [](crmap::Map& map, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
+                const std::string& backend, std::size_t max_rays_per_batch) {
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
+                 return integrate_scan(integ, points, T, sensor);
+             },
+             py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("backend") = "sequential",
+             py::arg("max_rays_per_batch") = 0,
              "Integrates (N, 3) points in the sensor frame taken at the (4, 4) pose T_world_sensor.")
         .def("mean", [](const crmap::Map& map, const py::handle& xyz) {
                  return per_point(map, xyz, [](const crmap::Map& mp, const crmap::PointSpan& s, float* o) { mp.mean(s, o); });
@@ -328,4 +346,19 @@ PYBIND11_MODULE(_crmap, m) {
               << ", num_voxels=" << map.num_voxels() << ")";
             return s.str();
         });
+
+    py::class_<crmap::Integrator>(m, "Integrator",
+                                  "A backend bound to one map, set up once (OpenCL builds its program here) and "
+                                  "reused by every call. The map must not be used from another thread meanwhile.")
+        .def(py::init([](crmap::Map& map, const std::string& backend, std::size_t max_rays_per_batch,
+                         const std::string& device) {
+                 return std::make_unique<crmap::Integrator>(map, integrator_options(backend, max_rays_per_batch, device));
+             }),
+             py::arg("map"), py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
+             py::arg("opencl_device") = "", py::keep_alive<1, 2>())
+        .def_property_readonly("backend", [](const crmap::Integrator& i) { return crmap::to_string(i.backend()); })
+        .def_property_readonly("fallback_reason", &crmap::Integrator::fallback_reason)
+        .def_property_readonly("device_name", &crmap::Integrator::device_name)
+        .def("integrate_points", &integrate_points, py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"))
+        .def("integrate_scan", &integrate_scan, py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"));
 }

@@ -78,3 +78,23 @@ def test_real_keyframes_integrate_in_the_body_frame(hku_dir):
     assert m.num_voxels > 10000
     v = m.voxels()
     assert (v["std"] <= m.prior_std * 1.0001).all() and (v["std"] < 0.9 * m.prior_std).any()
+
+
+def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
+    """A tiny run of each: every backend and OctoMap produce figures; batches of one ray are exact."""
+    data = str(hku_dir.parent)
+    out = tmp_path / "bench.json"
+    subprocess.run([str(crmap_tool), "bench", "--data", data, "--keyframes", "2", "--voxel-sizes", "0.3",
+                    "--json", str(out), "--markdown", str(tmp_path / "bench.md")], check=True, capture_output=True)
+    runs = {r["backend"]: r for r in json.loads(out.read_text())["runs"]}
+    assert set(runs) == {"sequential", "cpu", "opencl", "octomap"}
+    for name in ("sequential", "cpu", "octomap"):
+        assert runs[name]["ok"] and runs[name]["rays_per_s"] > 0 and runs[name]["stored_voxels"] > 0
+    assert runs["sequential"]["voxel_updates"] == runs["cpu"]["voxel_updates"]
+    assert "| 0.3 m | cpu |" in (tmp_path / "bench.md").read_text()
+    div = tmp_path / "div.json"
+    subprocess.run([str(crmap_tool), "divergence", "--data", data, "--keyframes", "2", "--voxel-size", "0.3",
+                    "--batches", "1", "0", "--json", str(div)], check=True, capture_output=True)
+    batches = json.loads(div.read_text())["batches"]
+    assert batches[0]["max_abs_dmean"] == 0.0 and batches[0]["state_differs_fraction"] == 0.0
+    assert batches[1]["max_abs_dmean"] > 0.0

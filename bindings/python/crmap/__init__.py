@@ -6,6 +6,8 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
     m = crmap.Map(voxel_size_m=0.1, levels=50)
     lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=30.0, spurious_rate=0.01)
     m.integrate_points(points_world, origin_world, lidar, backend="sequential")  # (N,3), (3,)
+    integ = crmap.Integrator(m, backend="cpu")  # or "opencl", "auto"; set up once, reused
+    integ.integrate_points(points_world, origin_world, lidar)
     m.integrate_scan(points_sensor, T_world_sensor, lidar)                      # (N,3), (4,4)
     m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
     m.save("map.vdb"); crmap.Map.load("map.vdb")
@@ -17,6 +19,7 @@ from ._crmap import (  # noqa: F401
     FormatError,
     FREE,
     IntegrationStats,
+    Integrator,
     IoError,
     LidarModel,
     Map,
@@ -29,6 +32,7 @@ __all__ = [
     "Map",
     "LidarModel",
     "IntegrationStats",
+    "Integrator",
     "UNKNOWN",
     "FREE",
     "OCCUPIED",

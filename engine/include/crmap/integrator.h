@@ -31,8 +31,10 @@ enum class Backend { Sequential, Cpu, OpenCL, Auto };
 Backend backend_from_string(const std::string& name);
 std::string to_string(Backend backend);
 
-/// Default cap on rays per batch: a whole sweep or frame of most sensors (architecture.md).
-constexpr std::size_t kDefaultMaxRaysPerBatch = 16384;
+/// Default cap on rays per batch, chosen from `crmap divergence` on the HKU keyframes at 0.1 m
+/// (README): 1,024 rays differ from sequential CRM in the state of 0.68 % of voxels against 1.25 %
+/// for whole keyframes, at 97 % of their throughput.
+constexpr std::size_t kDefaultMaxRaysPerBatch = 1024;
 
 struct IntegratorOptions {
     Backend backend = Backend::Sequential;

@@ -218,18 +218,23 @@ CRM_FN crm_f8 crm_factor_at8(crm_f8 a, crm_f8 b, crm_f8 m)
  * has mass, so a product of four cannot underflow the float32 range before it is renormalised. */
 #define CRM_GROUP 4
 
-/* The product of g[0 .. count) at level m, factor by factor in order. */
+/* The product of g[0 .. count) at level m, factor by factor in order (count ≤ CRM_GROUP; written out
+ * so that compilers hoist the tests out of the level loops). */
 CRM_FN float crm_group_at(const crm_factor* g, int count, float m)
 {
     float v = crm_factor_at(g[0], m);
-    for (int k = 1; k < count; ++k) v = v * crm_factor_at(g[k], m);
+    if (count > 1) v = v * crm_factor_at(g[1], m);
+    if (count > 2) v = v * crm_factor_at(g[2], m);
+    if (count > 3) v = v * crm_factor_at(g[3], m);
     return v;
 }
 
 CRM_FN crm_f8 crm_group_at8(const crm_factor* g, int count, crm_f8 m)
 {
     crm_f8 v = crm_factor_at8(CRM_F8_SPLAT(g[0].a), CRM_F8_SPLAT(g[0].b), m);
-    for (int k = 1; k < count; ++k) v = v * crm_factor_at8(CRM_F8_SPLAT(g[k].a), CRM_F8_SPLAT(g[k].b), m);
+    if (count > 1) v = v * crm_factor_at8(CRM_F8_SPLAT(g[1].a), CRM_F8_SPLAT(g[1].b), m);
+    if (count > 2) v = v * crm_factor_at8(CRM_F8_SPLAT(g[2].a), CRM_F8_SPLAT(g[2].b), m);
+    if (count > 3) v = v * crm_factor_at8(CRM_F8_SPLAT(g[3].a), CRM_F8_SPLAT(g[3].b), m);
     return v;
 }
 
