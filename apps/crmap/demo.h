@@ -16,7 +16,7 @@ struct DemoOptions {
     double max_range_m = 30.0;
     double spurious_rate = 0.01;
     int max_keyframes = 0;  // 0: all
-    std::string backend = "sequential";
+    std::string backend = "cpu";
     bool synthetic = false;  // force the built-in synthetic scene
 };
 
