@@ -152,15 +152,18 @@ std::string fmt(const char* f, double v) {
     return b;
 }
 
+// The HKU keyframes both commands measure on; throws IoError naming the folder when they are absent.
+std::vector<Frame> hku_frames(const std::string& data_option, int keyframes, std::string* hku_dir) {
+    *hku_dir = resolve_data_dir(data_option) + "/lidar3d_hku1";
+    if (!is_dir(*hku_dir)) throw crmap::IoError("no HKU data at " + *hku_dir + " (set CRMAP_DATA or --data)");
+    return load_hku_frames(*hku_dir, keyframes);
+}
+
 }  // namespace
 
 int run_bench(const BenchOptions& opt) {
-    const std::string hku_dir = resolve_data_dir(opt.data_dir) + "/lidar3d_hku1";
-    if (!is_dir(hku_dir)) {
-        std::fprintf(stderr, "crmap bench: no HKU data at %s (set CRMAP_DATA or --data)\n", hku_dir.c_str());
-        return 1;
-    }
-    const auto frames = load_hku_frames(hku_dir, opt.keyframes);
+    std::string hku_dir;
+    const auto frames = hku_frames(opt.data_dir, opt.keyframes, &hku_dir);
     std::size_t points = 0;
     for (const Frame& f : frames) points += f.points_world.size() / 3;
     std::printf("crmap bench: %zu HKU keyframes, %zu points; max range %.0f m, %zu threads\n", frames.size(), points,
@@ -239,12 +242,8 @@ int run_bench(const BenchOptions& opt) {
 }
 
 int run_divergence(const DivergenceOptions& opt) {
-    const std::string hku_dir = resolve_data_dir(opt.data_dir) + "/lidar3d_hku1";
-    if (!is_dir(hku_dir)) {
-        std::fprintf(stderr, "crmap divergence: no HKU data at %s (set CRMAP_DATA or --data)\n", hku_dir.c_str());
-        return 1;
-    }
-    const auto frames = load_hku_frames(hku_dir, opt.keyframes);
+    std::string hku_dir;
+    const auto frames = hku_frames(opt.data_dir, opt.keyframes, &hku_dir);
     crmap::MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;
     mo.prior_mean = opt.prior_mean;
