@@ -39,6 +39,8 @@ foreach(dir /usr/lib/${CMAKE_LIBRARY_ARCHITECTURE}/cmake/OpenVDB /usr/lib/cmake/
 endforeach()
 find_package(OpenVDB REQUIRED)
 find_package(TBB REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(BZip2 REQUIRED)
 set(CRMAP_HAVE_OPENCL OFF)
 if(CRMAP_WITH_OPENCL)
   find_package(OpenCL)
@@ -49,6 +51,39 @@ if(CRMAP_WITH_OPENCL)
   endif()
 endif()
 
+option(CRMAP_WITH_OCTOMAP "Use OctoMap (liboctomap-dev) for .bt import/export and as the benchmark peer" ON)
+option(CRMAP_WITH_OPENCV "Use OpenCV's StereoSGBM (libopencv-calib3d-dev) for the stereo matcher" ON)
+set(CRMAP_HAVE_OCTOMAP OFF)
+if(CRMAP_WITH_OCTOMAP)
+  find_package(octomap CONFIG QUIET)
+  if(octomap_FOUND)
+    set(CRMAP_HAVE_OCTOMAP ON)
+  else()
+    message(STATUS "crmap: OctoMap not found: no .bt import/export, crmap bench skips it")
+  endif()
+endif()
+set(CRMAP_HAVE_OPENCV OFF)
+if(CRMAP_WITH_OPENCV)
+  find_package(OpenCV QUIET COMPONENTS core imgproc calib3d)
+  if(NOT OpenCV_FOUND)
+    # Debian's per-module packages (libopencv-calib3d-dev ...) ship no CMake config: find them directly.
+    find_path(CRMAP_OPENCV_INCLUDE opencv2/calib3d.hpp PATH_SUFFIXES opencv4)
+    find_library(CRMAP_OPENCV_CALIB3D opencv_calib3d)
+    find_library(CRMAP_OPENCV_IMGPROC opencv_imgproc)
+    find_library(CRMAP_OPENCV_CORE opencv_core)
+    if(CRMAP_OPENCV_INCLUDE AND CRMAP_OPENCV_CALIB3D AND CRMAP_OPENCV_IMGPROC AND CRMAP_OPENCV_CORE)
+      set(OpenCV_FOUND ON)
+      set(OpenCV_INCLUDE_DIRS ${CRMAP_OPENCV_INCLUDE})
+      set(OpenCV_LIBS ${CRMAP_OPENCV_CALIB3D} ${CRMAP_OPENCV_IMGPROC} ${CRMAP_OPENCV_CORE})
+    endif()
+  endif()
+  if(OpenCV_FOUND)
+    set(CRMAP_HAVE_OPENCV ON)
+  else()
+    message(STATUS "crmap: OpenCV not found: no SGBM stereo matcher")
+  endif()
+endif()
+
 add_subdirectory(kernels)
 add_subdirectory(engine)
 add_subdirectory(sensors)
@@ -56,15 +91,23 @@ add_subdirectory(sensors)
 # The library users link: engine and sensors in one shared object.
 add_library(crmap SHARED $<TARGET_OBJECTS:crmap_engine> $<TARGET_OBJECTS:crmap_sensors>)
 add_library(crmap::crmap ALIAS crmap)
-target_link_libraries(crmap PUBLIC crmap_kernels PRIVATE OpenVDB::openvdb TBB::tbb)
+target_link_libraries(crmap PUBLIC crmap_kernels PRIVATE OpenVDB::openvdb TBB::tbb ZLIB::ZLIB BZip2::BZip2)
 if(CRMAP_HAVE_OPENCL)
   target_link_libraries(crmap PRIVATE OpenCL::OpenCL)
+endif()
+if(CRMAP_HAVE_OCTOMAP)
+  target_link_libraries(crmap PRIVATE ${OCTOMAP_LIBRARIES})
+endif()
+if(CRMAP_HAVE_OPENCV)
+  target_link_libraries(crmap PRIVATE ${OpenCV_LIBS})
 endif()
 target_include_directories(crmap PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/engine/include>
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/sensors/include>
   $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 set_target_properties(crmap PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
+
+add_subdirectory(eval)
 
 if(CRMAP_BUILD_APPS)
   add_subdirectory(apps)
@@ -81,9 +124,9 @@ if(CRMAP_BUILD_TESTS)
 endif()
 
 # --- install: headers, the shared library, a CMake package and a pkg-config file ---
-install(DIRECTORY engine/include/crmap sensors/include/crmap kernels/include/crmap
+install(DIRECTORY engine/include/crmap sensors/include/crmap kernels/include/crmap eval/include/crmap
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(TARGETS crmap crmap_kernels EXPORT crmapTargets
+install(TARGETS crmap crmap_kernels crmap_eval EXPORT crmapTargets
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

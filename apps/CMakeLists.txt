@@ -2,23 +2,23 @@
 find_package(CLI11 CONFIG REQUIRED)
 find_package(nlohmann_json CONFIG REQUIRED)
 find_package(ZLIB REQUIRED)
-find_package(octomap CONFIG QUIET)
 add_executable(crmap_cli
   crmap/main.cpp
   crmap/bench.cpp
   crmap/common.cpp
   crmap/demo.cpp
+  crmap/experiments.cpp
+  crmap/map_cmd.cpp
   crmap/png.cpp
   crmap/slice.cpp)
 set_target_properties(crmap_cli PROPERTIES OUTPUT_NAME crmap)
-target_link_libraries(crmap_cli PRIVATE crmap crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
+target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
 # OctoMap is the peer `crmap bench` measures against; without it the bench says so and skips it.
-if(octomap_FOUND)
+if(CRMAP_HAVE_OCTOMAP)
   target_include_directories(crmap_cli SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
   target_link_libraries(crmap_cli PRIVATE ${OCTOMAP_LIBRARIES})
   target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OCTOMAP=1)
 else()
-  message(STATUS "crmap: OctoMap not found; crmap bench will skip it")
   target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OCTOMAP=0)
 endif()
 install(TARGETS crmap_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

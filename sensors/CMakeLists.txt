@@ -1,10 +1,28 @@
 # Forward models, frontends, readers and simulated sensors. Links down to the engine.
 add_library(crmap_sensors OBJECT
+  src/camera.cpp
+  src/datasets.cpp
   src/hku.cpp
+  src/image.cpp
   src/lidar.cpp
   src/pcd.cpp
   src/scene.cpp)
 target_include_directories(crmap_sensors
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(crmap_sensors PUBLIC crmap_engine PRIVATE crmap_flags)
+target_link_libraries(crmap_sensors PUBLIC crmap_engine PRIVATE crmap_flags ZLIB::ZLIB BZip2::BZip2)
+target_sources(crmap_sensors PRIVATE src/octomap_io.cpp src/filters.cpp src/stereo_match.cpp)
+
+# Optional peers: OctoMap for .bt import/export, OpenCV (calib3d) for the SGBM stereo matcher.
+if(CRMAP_HAVE_OCTOMAP)
+  target_include_directories(crmap_sensors SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_OCTOMAP=1)
+else()
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_OCTOMAP=0)
+endif()
+if(CRMAP_HAVE_OPENCV)
+  target_include_directories(crmap_sensors SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_OPENCV=1)
+else()
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_OPENCV=0)
+endif()

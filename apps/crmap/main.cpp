@@ -9,6 +9,8 @@
 #include "crmap/map.h"
 #include "bench.h"
 #include "demo.h"
+#include "experiments.h"
+#include "map_cmd.h"
 
 namespace {
 
@@ -73,12 +75,29 @@ int main(int argc, char** argv) {
     div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy")->capture_default_str();
     div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
 
+    crmap_cli::MapCommandOptions mapc;
+    auto* map_cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
+    map_cmd->add_option("--format", mapc.format, "hku, pcd, xyz, graph, carmen, tum, middlebury, bt");
+    map_cmd->add_option("inputs", mapc.inputs, "Input files or folders");
+    map_cmd->add_option("--config", mapc.config_path, "JSON settings (see --print-config for every default)");
+    map_cmd->add_option("--out", mapc.out_path, "Output map: .vdb, or .bt for an OctoMap tree");
+    map_cmd->add_flag("--print-config", mapc.print_config, "Print the default settings and exit");
+
+    crmap_cli::ExperimentOptions exp;
+    auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU)");
+    exp_cmd->add_option("name", exp.name, "stereo, tum, fusion or veiling")->required();
+    exp_cmd->add_option("--data", exp.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
+    exp_cmd->add_option("--backend", exp.backend, "Integration backend")->capture_default_str();
+    exp_cmd->add_option("--json", exp.json_path, "Write the results as JSON here");
+
     CLI11_PARSE(app, argc, argv);
     try {
         if (*demo_cmd) return crmap_cli::run_demo(demo);
         if (*info_cmd) return run_info(info_path);
         if (*bench_cmd) return crmap_cli::run_bench(bench);
         if (*div_cmd) return crmap_cli::run_divergence(div);
+        if (*exp_cmd) return crmap_cli::run_experiment(exp);
+        if (*map_cmd) return crmap_cli::run_map_command(mapc);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
         return 1;

@@ -14,7 +14,13 @@
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/datasets.h"
+#include "crmap/sensors/filters.h"
+#include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
+#include "crmap/sensors/octomap_io.h"
+#include "crmap/sensors/stereo_match.h"
 
 namespace py = pybind11;
 
@@ -126,6 +132,91 @@ crmap::IntegrationStats integrate_scan(crmap::Integrator& integ, const py::handl
     const crmap::Pose pose = pose_arg(T, "T_world_sensor");
     py::gil_scoped_release release;
     return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor);
+}
+
+// A (H, W) float image, C-contiguous float32 (converted from float64 if needed).
+py::array_t<float, py::array::c_style> image_arg(const py::handle& obj, const char* name) {
+    py::array a = py::array::ensure(obj);
+    if (!a) throw py::type_error(std::string(name) + ": expected a NumPy array");
+    if (!a.dtype().is(py::dtype::of<float>()) && !a.dtype().is(py::dtype::of<double>()))
+        throw py::type_error(std::string(name) + ": dtype " + std::string(py::str(a.dtype())) + " is not supported; pass float32 or float64");
+    if (a.ndim() != 2) throw py::value_error(std::string(name) + ": expected shape (H, W), got " + shape_of(a));
+    return py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(a);
+}
+
+crmap::sensors::DepthImageOptions depth_options(int stride, const std::string& invalid) {
+    crmap::sensors::DepthImageOptions o;
+    o.stride = stride;
+    if (invalid == "skip")
+        o.invalid = crmap::sensors::InvalidPixels::Skip;
+    else if (invalid == "no_return")
+        o.invalid = crmap::sensors::InvalidPixels::NoReturn;
+    else
+        throw crmap::ConfigError("invalid: must be 'skip' or 'no_return', got '" + invalid + "'");
+    return o;
+}
+
+crmap::IntegrationStats integrate_depth(crmap::Integrator& integ, const py::handle& depth, const py::handle& K,
+                                        const py::handle& T, const py::object& sensor, int stride, const std::string& invalid) {
+    const auto img = image_arg(depth, "depth_m");
+    const auto k = as_doubles(float_array(K, "K", 3, 3));
+    const auto intr = crmap::sensors::PinholeIntrinsics::from_matrix3(k.data());
+    const crmap::Pose pose = pose_arg(T, "T_world_camera");
+    const auto opt = depth_options(stride, invalid);
+    const crmap::sensors::DepthImageView view{img.data(), int(img.shape(1)), int(img.shape(0)), 0};
+    if (py::isinstance<crmap::sensors::StereoModel>(sensor)) {
+        const auto m = sensor.cast<crmap::sensors::StereoModel>();
+        py::gil_scoped_release release;
+        return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
+    }
+    if (py::isinstance<crmap::sensors::LidarModel>(sensor)) {
+        const auto m = sensor.cast<crmap::sensors::LidarModel>();
+        py::gil_scoped_release release;
+        return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
+    }
+    throw py::type_error("sensor: expected a crmap.StereoModel or crmap.LidarModel");
+}
+
+crmap::sensors::FloatImage float_image(const py::handle& obj, const char* name) {
+    const auto a = image_arg(obj, name);
+    crmap::sensors::FloatImage img;
+    img.height = int(a.shape(0));
+    img.width = int(a.shape(1));
+    img.pixels.assign(a.data(), a.data() + a.size());
+    return img;
+}
+
+crmap::IntegrationStats integrate_disparity(crmap::Integrator& integ, const py::handle& disparity,
+                                            const crmap::sensors::StereoCalibration& calib, const py::handle& T,
+                                            const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid) {
+    const auto img = float_image(disparity, "disparity_px");
+    const crmap::Pose pose = pose_arg(T, "T_world_camera");
+    const auto opt = depth_options(stride, invalid);
+    py::gil_scoped_release release;
+    return crmap::sensors::integrate_disparity_image(integ, img, calib, pose, sensor, opt);
+}
+
+py::array_t<float> cloud_array(const crmap::sensors::PointCloudXYZ& c) {
+    py::array_t<float> out({py::ssize_t(c.size()), py::ssize_t(3)});
+    std::memcpy(out.mutable_data(), c.xyz.data(), c.xyz.size() * sizeof(float));
+    return out;
+}
+
+py::array_t<double> pose_array(const crmap::Pose& p) {
+    py::array_t<double> out({py::ssize_t(4), py::ssize_t(4)});
+    double* m = out.mutable_data();
+    for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) m[4 * r + c] = p.R[std::size_t(3 * r + c)];
+    }
+    m[3] = p.t.x, m[7] = p.t.y, m[11] = p.t.z;
+    m[12] = m[13] = m[14] = 0.0, m[15] = 1.0;
+    return out;
+}
+
+py::array_t<float> image_array(const crmap::sensors::FloatImage& img) {
+    py::array_t<float> out({py::ssize_t(img.height), py::ssize_t(img.width)});
+    std::memcpy(out.mutable_data(), img.pixels.data(), img.pixels.size() * sizeof(float));
+    return out;
 }
 
 template <class Fill>
@@ -262,6 +353,29 @@ PYBIND11_MODULE(_crmap, m) {
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("backend") = "sequential",
              py::arg("max_rays_per_batch") = 0,
              "Integrates (N, 3) points in the sensor frame taken at the (4, 4) pose T_world_sensor.")
+        .def("integrate_depth_image",
+             [](crmap::Map& map, const py::handle& depth, const py::handle& K, const py::handle& T, const py::object& sensor,
+                int stride, const std::string& invalid, const std::string& backend, std::size_t max_rays_per_batch) {
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
+                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid);
+             },
+             py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
+             py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
+             "Integrates a (H, W) depth image (metres along the optical axis; 0 or NaN invalid) taken with "
+             "intrinsics K (3, 3) at T_world_camera (4, 4, optical frame), one ray per pixel, through a "
+             "crmap.StereoModel (depth and stereo cameras) or a crmap.LidarModel (time of flight). "
+             "invalid: 'skip' or 'no_return'.")
+        .def("integrate_disparity_image",
+             [](crmap::Map& map, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib, const py::handle& T,
+                const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid, const std::string& backend,
+                std::size_t max_rays_per_batch) {
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
+                 return integrate_disparity(integ, disparity, calib, T, sensor, stride, invalid);
+             },
+             py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
+             py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
+             "Integrates a (H, W) disparity image of a rectified pair with the Middlebury conventions: depth = "
+             "b f / (d + doffs); f and b come from calib, σ_d and ranges from the sensor.")
         .def("mean", [](const crmap::Map& map, const py::handle& xyz) {
                  return per_point(map, xyz, [](const crmap::Map& mp, const crmap::PointSpan& s, float* o) { mp.mean(s, o); });
              }, py::arg("xyz"), "Mean occupancy of the voxel containing each (N, 3) point; the prior where unseen.")
@@ -360,5 +474,160 @@ PYBIND11_MODULE(_crmap, m) {
         .def_property_readonly("fallback_reason", &crmap::Integrator::fallback_reason)
         .def_property_readonly("device_name", &crmap::Integrator::device_name)
         .def("integrate_points", &integrate_points, py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"))
-        .def("integrate_scan", &integrate_scan, py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"));
+        .def("integrate_scan", &integrate_scan, py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"))
+        .def("integrate_depth_image", &integrate_depth, py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"),
+             py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip")
+        .def("integrate_disparity_image", &integrate_disparity, py::arg("disparity_px"), py::arg("calib"),
+             py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip");
+
+    py::class_<crmap::sensors::StereoModel>(m, "StereoModel",
+                                            "Stereo / structured-light camera forward model of crm.md §3, in disparity "
+                                            "space: N(z_d; f·b/depth, σ_d²) mixed with ε/d_max, d_max = f·b/min_range_m.")
+        .def(py::init([](double focal_px, double baseline_m, double sigma_disparity_px, double max_range_m,
+                         double spurious_rate, double min_range_m) {
+                 crmap::sensors::StereoModel s;
+                 s.focal_px = focal_px;
+                 s.baseline_m = baseline_m;
+                 s.sigma_disparity_px = sigma_disparity_px;
+                 s.max_range_m = max_range_m;
+                 s.spurious_rate = spurious_rate;
+                 s.min_range_m = min_range_m;
+                 s.validate();
+                 return s;
+             }),
+             py::arg("focal_px") = 525.0, py::arg("baseline_m") = 0.075, py::arg("sigma_disparity_px") = 0.5,
+             py::arg("max_range_m") = 8.0, py::arg("spurious_rate") = 0.01, py::arg("min_range_m") = 0.2)
+        .def_readonly("focal_px", &crmap::sensors::StereoModel::focal_px)
+        .def_readonly("baseline_m", &crmap::sensors::StereoModel::baseline_m)
+        .def_readonly("sigma_disparity_px", &crmap::sensors::StereoModel::sigma_disparity_px)
+        .def_readonly("max_range_m", &crmap::sensors::StereoModel::max_range_m)
+        .def_readonly("spurious_rate", &crmap::sensors::StereoModel::spurious_rate)
+        .def_readonly("min_range_m", &crmap::sensors::StereoModel::min_range_m)
+        .def("sigma_depth_m", &crmap::sensors::StereoModel::sigma_depth_m, py::arg("depth_m"),
+             "depth² σ_d / (f b): the depth σ the disparity noise implies.");
+
+    py::class_<crmap::sensors::StereoCalibration>(m, "StereoCalibration", "Rectified stereo calibration (Middlebury 2014 conventions).")
+        .def_static("read_middlebury", &crmap::sensors::StereoCalibration::read_middlebury, py::arg("path"))
+        .def_readonly("focal_px", &crmap::sensors::StereoCalibration::focal_px)
+        .def_readonly("cx", &crmap::sensors::StereoCalibration::cx)
+        .def_readonly("cy", &crmap::sensors::StereoCalibration::cy)
+        .def_readonly("baseline_m", &crmap::sensors::StereoCalibration::baseline_m)
+        .def_readonly("doffs_px", &crmap::sensors::StereoCalibration::doffs_px)
+        .def_readonly("width", &crmap::sensors::StereoCalibration::width)
+        .def_readonly("height", &crmap::sensors::StereoCalibration::height)
+        .def_readonly("ndisp", &crmap::sensors::StereoCalibration::ndisp)
+        .def_property_readonly("K", [](const crmap::sensors::StereoCalibration& c) {
+            py::array_t<double> k({py::ssize_t(3), py::ssize_t(3)});
+            double* p = k.mutable_data();
+            const double v[9] = {c.focal_px, 0, c.cx, 0, c.focal_px, c.cy, 0, 0, 1};
+            std::memcpy(p, v, sizeof v);
+            return k;
+        });
+
+    // Readers: numpy out, the library's errors (IoError / FormatError naming file and line or byte).
+    m.def("read_pcd", [](const py::object& path) { return cloud_array(crmap::sensors::read_pcd(fspath(path))); }, py::arg("path"),
+          "x, y, z of a PCD file (ascii, binary, binary_compressed) as (N, 3) float32.");
+    m.def("read_xyz", [](const py::object& path) { return cloud_array(crmap::sensors::read_xyz(fspath(path))); }, py::arg("path"),
+          "Points of an 'x y z' text file (or .bz2) as (N, 3) float32.");
+    m.def("read_kitti_poses", [](const py::object& path) {
+              py::list out;
+              for (const auto& p : crmap::sensors::read_kitti_poses(fspath(path))) out.append(pose_array(p));
+              return out;
+          }, py::arg("path"), "Poses of a 3×4-per-line file as a list of (4, 4) arrays.");
+    m.def("read_scan_graph", [](const py::object& path) {
+              py::list out;
+              for (const auto& n : crmap::sensors::read_scan_graph(fspath(path)))
+                  out.append(py::make_tuple(cloud_array(n.points_sensor), pose_array(n.T_world_sensor), n.id));
+              return out;
+          }, py::arg("path"), "An OctoMap ScanGraph as a list of (points_sensor (N, 3), T_world_sensor (4, 4), id).");
+    m.def("read_carmen", [](const py::object& path, double no_return_at_m, double max_range_m) {
+              py::list out;
+              for (const auto& s : crmap::sensors::read_carmen(fspath(path))) {
+                  const auto pts = s.points_world(no_return_at_m, max_range_m);
+                  py::array_t<double> a({py::ssize_t(pts.size() / 3), py::ssize_t(3)});
+                  std::memcpy(a.mutable_data(), pts.data(), pts.size() * sizeof(double));
+                  py::dict d;
+                  d["points_world"] = a;
+                  d["origin_world"] = py::make_tuple(s.x_m, s.y_m, 0.0);
+                  d["theta_rad"] = s.theta_rad;
+                  d["time_s"] = s.time_s;
+                  d["ranges_m"] = py::array_t<double>(py::ssize_t(s.ranges_m.size()), s.ranges_m.data());
+                  out.append(d);
+              }
+              return out;
+          }, py::arg("path"), py::arg("no_return_at_m") = 81.0, py::arg("max_range_m") = 40.0,
+          "The FLASER scans of a CARMEN log (plain or .gz): dicts with points_world (N, 3) in the plane z = 0 "
+          "(readings at or beyond no_return_at_m placed at max_range_m), origin_world, theta_rad, time_s, ranges_m.");
+    m.def("read_png", [](const py::object& path) {
+              const auto img = crmap::sensors::read_png(fspath(path));
+              std::vector<py::ssize_t> shape{py::ssize_t(img.height), py::ssize_t(img.width)};
+              if (img.channels > 1) shape.push_back(img.channels);
+              if (img.bit_depth == 16) {
+                  py::array_t<std::uint16_t> a(shape);
+                  std::memcpy(a.mutable_data(), img.samples.data(), img.samples.size() * 2);
+                  return py::array(a);
+              }
+              py::array_t<std::uint8_t> a(shape);
+              auto* p = a.mutable_data();
+              for (std::size_t k = 0; k < img.samples.size(); ++k) p[k] = std::uint8_t(img.samples[k]);
+              return py::array(a);
+          }, py::arg("path"), "A PNG as uint8 or uint16, (H, W) or (H, W, C).");
+    m.def("read_pfm", [](const py::object& path) { return image_array(crmap::sensors::read_pfm(fspath(path))); }, py::arg("path"),
+          "A one-channel PFM as (H, W) float32, top row first.");
+    m.def("match_stereo_sgbm", [](const py::object& left, const py::object& right, int ndisp) {
+              return image_array(crmap::sensors::match_stereo_sgbm(fspath(left), fspath(right), ndisp));
+          }, py::arg("left_png"), py::arg("right_png"), py::arg("ndisp"),
+          "Disparity (px) of the left view by OpenCV's StereoSGBM, NaN where unmatched.");
+    m.def("find_veiling_points", [](const py::handle& points) {
+              const py::array pts = float_array(points, "points_sensor", -1, 3);
+              const auto flags = crmap::sensors::find_veiling_points(span_of(pts));
+              py::array_t<bool> out(py::ssize_t(flags.size()));
+              for (std::size_t k = 0; k < flags.size(); ++k) out.mutable_data()[k] = flags[k];
+              return out;
+          }, py::arg("points_sensor"), "Veiling (mixed-pixel) returns of one scan in its sensor frame, as a bool mask.");
+    m.def("import_bt", [](const py::object& path, int levels) {
+              crmap::sensors::BtImportOptions o;
+              o.levels = levels;
+              return crmap::sensors::import_bt(fspath(path), o);
+          }, py::arg("path"), py::arg("levels") = 50, "An OctoMap .bt file as a crmap.Map at its resolution.");
+    m.def("export_bt", [](const crmap::Map& map, const py::object& path) {
+              const auto s = crmap::sensors::export_bt(map, fspath(path));
+              py::dict d;
+              d["occupied"] = s.occupied;
+              d["free"] = s.free;
+              d["unknown_skipped"] = s.unknown_skipped;
+              d["out_of_range"] = s.out_of_range;
+              return d;
+          }, py::arg("map"), py::arg("path"), "Writes the occupied and free voxels as an OctoMap .bt.");
+
+    py::class_<crmap::sensors::TumSequence>(m, "TumSequence", "TUM RGB-D frames with depth images present and mocap poses.")
+        .def(py::init([](const py::object& dir) { return crmap::sensors::TumSequence::open(fspath(dir)); }), py::arg("dir"))
+        .def("__len__", [](const crmap::sensors::TumSequence& s) { return s.frames.size(); })
+        .def("depth_m", [](const crmap::sensors::TumSequence& s, std::size_t i) {
+                 if (i >= s.frames.size()) throw py::index_error("frame index out of range");
+                 return image_array(s.depth_m(i));
+             }, py::arg("i"))
+        .def("T_world_camera", [](const crmap::sensors::TumSequence& s, std::size_t i) {
+                 if (i >= s.frames.size()) throw py::index_error("frame index out of range");
+                 return pose_array(s.frames[i].T_world_camera);
+             }, py::arg("i"))
+        .def_property_readonly("K", [](const crmap::sensors::TumSequence& s) {
+            py::array_t<double> k({py::ssize_t(3), py::ssize_t(3)});
+            const double v[9] = {s.intrinsics.fx, 0, s.intrinsics.cx, 0, s.intrinsics.fy, s.intrinsics.cy, 0, 0, 1};
+            std::memcpy(k.mutable_data(), v, sizeof v);
+            return k;
+        });
+
+    py::class_<crmap::sensors::MiddleburyScene>(m, "MiddleburyScene", "A Middlebury 2014 scene: calibration, true disparity, mask.")
+        .def(py::init([](const py::object& dir) { return crmap::sensors::MiddleburyScene::open(fspath(dir)); }), py::arg("dir"))
+        .def_readonly("calib", &crmap::sensors::MiddleburyScene::calib)
+        .def_readonly("left_path", &crmap::sensors::MiddleburyScene::left_path)
+        .def_readonly("right_path", &crmap::sensors::MiddleburyScene::right_path)
+        .def_property_readonly("disparity_gt", [](const crmap::sensors::MiddleburyScene& s) { return image_array(s.disparity_gt); })
+        .def_property_readonly("mask_nonoccluded", [](const crmap::sensors::MiddleburyScene& s) {
+            py::array_t<std::uint8_t> a({py::ssize_t(s.mask_nonoccluded.height), py::ssize_t(s.mask_nonoccluded.width)});
+            for (std::size_t k = 0; k < std::size_t(a.size()); ++k)
+                a.mutable_data()[k] = std::uint8_t(s.mask_nonoccluded.samples[k * std::size_t(s.mask_nonoccluded.channels)]);
+            return a;
+        });
 }

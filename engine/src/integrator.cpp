@@ -93,8 +93,10 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
             fail("the ray leaves the map's index range");
     const crm_ray& m = ray.model;
     if (m.kind == CRM_RAY_NO_RETURN) return;
-    if (m.kind != CRM_RAY_RANGE) fail("model.kind is not a known ray kind");
-    if (!(std::isfinite(m.z) && m.z >= 0.0)) fail("model.z is not a finite range");
+    if (m.kind != CRM_RAY_RANGE && m.kind != CRM_RAY_DISPARITY) fail("model.kind is not a known ray kind");
+    if (!(std::isfinite(m.z) && m.z >= 0.0)) fail("model.z is not a finite, non-negative measurement");
+    if (m.kind == CRM_RAY_DISPARITY && !(std::isfinite(m.focal_baseline) && m.focal_baseline > 0.0))
+        fail("model.focal_baseline is not finite and > 0");
     if (!(std::isfinite(m.inv_two_var) && m.inv_two_var > 0.0)) fail("model.inv_two_var is not finite and > 0");
     if (!(std::isfinite(m.gauss_scale) && m.gauss_scale >= 0.0)) fail("model.gauss_scale is not finite and >= 0");
     if (!(std::isfinite(m.spurious) && m.spurious > 0.0)) fail("model.spurious is not finite and > 0");

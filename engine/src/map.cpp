@@ -3,6 +3,7 @@
 #include <tbb/blocked_range.h>
 #include <tbb/parallel_for.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -228,6 +229,38 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
         }
         const auto s = std::size_t(slots[n]);
         out[n] = classify(impl_->pool.record(s), std::sqrt(impl_->var[s]), t);
+    }
+}
+
+void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief) {
+    const int n = levels();
+    double total = 0.0;
+    for (int j = 0; j < n; ++j) {
+        if (!(std::isfinite(belief[j]) && belief[j] >= 0.0f))
+            throw ConfigError("set_belief: mass " + std::to_string(j) + " is not finite and >= 0");
+        total += belief[j];
+    }
+    if (!(total > 0.0)) throw ConfigError("set_belief: the masses sum to 0");
+    for (const VoxelIndex& v : voxels)
+        if (!(std::abs(double(v.i)) < detail::kMaxIndex && std::abs(double(v.j)) < detail::kMaxIndex &&
+              std::abs(double(v.k)) < detail::kMaxIndex))
+            throw ConfigError("set_belief: voxel outside the map's index range");
+    std::vector<float> p(static_cast<std::size_t>(n));
+    for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);
+    float m, var;
+    crm_belief_stats(p.data(), impl_->levels.data(), n, &m, &var);
+    auto acc = impl_->index->getUnsafeAccessor();
+    for (const VoxelIndex& v : voxels) {
+        const openvdb::Coord c(v.i, v.j, v.k);
+        std::int32_t slot;
+        if (!acc.probeValue(c, slot)) {
+            slot = std::int32_t(impl_->pool.size());
+            impl_->add_prior_voxels(1, false);
+            acc.setValue(c, slot);
+        }
+        std::memcpy(impl_->pool.record(std::size_t(slot)), p.data(), std::size_t(n) * sizeof(float));
+        impl_->mean[std::size_t(slot)] = m;
+        impl_->var[std::size_t(slot)] = var;
     }
 }
 

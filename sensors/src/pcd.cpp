@@ -36,6 +36,42 @@ float read_float_field(const char* p, std::size_t size) {
     return static_cast<float>(d);
 }
 
+// LZF decompression (liblzf's format, which PCL uses): a control byte below 32 starts a run of
+// ctrl + 1 literal bytes; otherwise it is a back reference of length (ctrl >> 5) + 2 (a length field
+// of 7 continues in the next byte) at distance ((ctrl & 31) << 8 | next byte) + 1.
+std::string lzf_decompress(const char* in, std::size_t in_size, std::size_t out_size, const std::string& path,
+                           std::size_t file_offset) {
+    std::string out;
+    out.reserve(out_size);
+    std::size_t i = 0;
+    auto fail = [&](const char* what) {
+        throw FormatError(path + ": byte " + std::to_string(file_offset + i) + ": corrupt LZF data (" + what + ")");
+    };
+    while (i < in_size) {
+        const unsigned ctrl = static_cast<unsigned char>(in[i++]);
+        if (ctrl < 32) {
+            const std::size_t run = ctrl + 1;
+            if (i + run > in_size || out.size() + run > out_size) fail("literal run past the end");
+            out.append(in + i, run);
+            i += run;
+            continue;
+        }
+        std::size_t len = ctrl >> 5;
+        if (len == 7) {
+            if (i >= in_size) fail("missing length byte");
+            len += static_cast<unsigned char>(in[i++]);
+        }
+        len += 2;
+        if (i >= in_size) fail("missing offset byte");
+        const std::size_t back = ((std::size_t(ctrl & 31) << 8) | static_cast<unsigned char>(in[i++])) + 1;
+        if (back > out.size() || out.size() + len > out_size) fail("reference outside the data");
+        const std::size_t from = out.size() - back;
+        for (std::size_t k = 0; k < len; ++k) out.push_back(out[from + k]);
+    }
+    if (out.size() != out_size) fail("decompressed size differs from the header");
+    return out;
+}
+
 }  // namespace
 
 PointCloudXYZ read_pcd(const std::string& path) {
@@ -89,10 +125,8 @@ PointCloudXYZ read_pcd(const std::string& path) {
         } else if (key == "DATA") {
             if (tok.size() != 2) fail_line(path, line_no, "DATA needs one of ascii, binary");
             data_kind = tok[1];
-            if (data_kind == "binary_compressed")
-                fail_line(path, line_no, "DATA binary_compressed is not supported (save the cloud as binary or ascii)");
-            if (data_kind != "ascii" && data_kind != "binary")
-                fail_line(path, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii or binary)");
+            if (data_kind != "ascii" && data_kind != "binary" && data_kind != "binary_compressed")
+                fail_line(path, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii, binary or binary_compressed)");
         } else {
             fail_line(path, line_no, "unknown header key '" + key + "'");
         }
@@ -132,6 +166,27 @@ PointCloudXYZ read_pcd(const std::string& path) {
                                      std::to_string(width * height));
 
     PointCloudXYZ cloud;
+    if (data_kind == "binary_compressed") {
+        // PCL's layout: uint32 compressed size, uint32 raw size, LZF data; the raw data holds each field
+        // for all points in turn (x of every point, then y, ...).
+        if (bytes.size() - pos < 8) throw FormatError(path + ": byte " + std::to_string(pos) + ": truncated compressed header");
+        std::uint32_t packed = 0, raw = 0;
+        std::memcpy(&packed, bytes.data() + pos, 4);
+        std::memcpy(&raw, bytes.data() + pos + 4, 4);
+        if (std::uint64_t(raw) != points * record)
+            throw FormatError(path + ": byte " + std::to_string(pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
+                              std::to_string(points) + " points of " + std::to_string(record) + " bytes");
+        if (bytes.size() - pos - 8 < packed)
+            throw FormatError(path + ": byte " + std::to_string(pos + 8) + ": compressed data truncated");
+        const std::string soa = lzf_decompress(bytes.data() + pos + 8, packed, raw, path, pos + 8);
+        cloud.xyz.resize(std::size_t(points) * 3);
+        for (int a = 0; a < 3; ++a) {
+            const std::size_t base = std::size_t(points) * xyz[a]->offset;  // field blocks follow each other
+            for (std::size_t n = 0; n < points; ++n)
+                cloud.xyz[3 * n + std::size_t(a)] = read_float_field(soa.data() + base + n * xyz[a]->size, xyz[a]->size);
+        }
+        return cloud;
+    }
     if (data_kind == "binary") {
         const unsigned long long need = points * record;
         if (bytes.size() - pos < need)

@@ -128,5 +128,43 @@ std::vector<double> SimulatedLidar::scan(const Scene& scene, const Vec3& o, std:
     return points;
 }
 
+std::vector<float> SimulatedDepthCamera::render(const Scene& scene, const Pose& T, std::uint64_t seed) const {
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> noise(0.0, sigma_disparity_px);
+    const double fb = fx * baseline_m;
+    std::vector<float> depth(std::size_t(width) * std::size_t(height), 0.0f);
+    for (int v = 0; v < height; ++v)
+        for (int u = 0; u < width; ++u) {
+            const double x = (u - cx) / fx, y = (v - cy) / fy, n = std::sqrt(x * x + y * y + 1.0);
+            const Vec3 dc{x / n, y / n, 1.0 / n};
+            const Vec3 dw{T.R[0] * dc.x + T.R[1] * dc.y + T.R[2] * dc.z, T.R[3] * dc.x + T.R[4] * dc.y + T.R[5] * dc.z,
+                          T.R[6] * dc.x + T.R[7] * dc.y + T.R[8] * dc.z};
+            const auto hit = scene.raycast(T.t, dw, max_range_m * n);
+            if (!hit) continue;
+            const double z = *hit / n;  // depth along the optical axis
+            const double d = fb / z + noise(rng);
+            if (d > 0.0 && fb / d < max_range_m) depth[std::size_t(v) * std::size_t(width) + std::size_t(u)] = float(fb / d);
+        }
+    return depth;
+}
+
+Pose look_at(const Vec3& p, const Vec3& forward, const Vec3& up) {
+    auto norm = [](Vec3 a) {
+        const double n = std::sqrt(a.x * a.x + a.y * a.y + a.z * a.z);
+        return Vec3{a.x / n, a.y / n, a.z / n};
+    };
+    auto cross = [](const Vec3& a, const Vec3& b) {
+        return Vec3{a.y * b.z - a.z * b.y, a.z * b.x - a.x * b.z, a.x * b.y - a.y * b.x};
+    };
+    const Vec3 z = norm(forward);
+    const Vec3 x = norm(cross(z, up));  // right
+    const Vec3 y = cross(z, x);         // down
+    Pose T;
+    T.R = {x.x, y.x, z.x, x.y, y.y, z.y, x.z, y.z, z.z};  // columns: the optical axes in the world
+    T.t = p;
+    T.validate("look_at");
+    return T;
+}
+
 }  // namespace sensors
 }  // namespace crmap

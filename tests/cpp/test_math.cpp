@@ -35,6 +35,7 @@ struct RandomRay {
     std::vector<float> mean;  // by slot = step index
     std::vector<crm_step> steps;
     double z = 0, sigma = 0, eps = 0, z_max = 0;
+    double focal_baseline = 0;  // > 0: a disparity measurement z = fb / depth (crm.md §3)
 };
 
 RandomRay random_ray(std::mt19937_64& rng, int count) {
@@ -63,7 +64,10 @@ long double brute_likelihood(const RandomRay& r, std::size_t i, long double x) {
     long double reach = 1.0L, total = 0.0L;
     for (std::size_t l = 0; l < r.steps.size(); ++l) {
         const long double m = l == i ? x : (long double)r.mean[l];
-        const long double d = (long double)r.z - (long double)r.steps[l].r_m;
+        const long double r_l = (long double)r.steps[l].r_m;
+        // Stereo: the expected disparity of a voxel at r_l is fb / r_l (none, for r_l ≤ 0).
+        const long double d = r.focal_baseline > 0 ? (r_l > 0 ? (long double)r.z - r.focal_baseline / r_l : 1e30L)
+                                                   : (long double)r.z - r_l;
         const long double gauss = std::exp(-d * d / (2.0L * r.sigma * r.sigma)) / (r.sigma * std::sqrt(2.0L * pi_));
         const long double lik = (1.0L - r.eps) * gauss + r.eps / r.z_max;
         total += lik * m * reach;
@@ -74,7 +78,8 @@ long double brute_likelihood(const RandomRay& r, std::size_t i, long double x) {
 
 crm_ray kernel_ray(const RandomRay& r) {
     crm_ray k{};
-    k.kind = CRM_RAY_RANGE;
+    k.kind = r.focal_baseline > 0 ? CRM_RAY_DISPARITY : CRM_RAY_RANGE;
+    k.focal_baseline = r.focal_baseline;
     k.z = r.z;
     k.inv_two_var = 1.0 / (2.0 * r.sigma * r.sigma);
     k.gauss_scale = (1.0 - r.eps) / (r.sigma * std::sqrt(2.0 * M_PI));
@@ -87,8 +92,15 @@ crm_ray kernel_ray(const RandomRay& r) {
 TEST(RayFactors, MatchBruteForceMeanFieldLikelihood) {
     std::mt19937_64 rng(7);
     int checked = 0;
-    for (int trial = 0; trial < 300; ++trial) {
-        const RandomRay r = random_ray(rng, 1 + int(rng() % 60));
+    for (int trial = 0; trial < 600; ++trial) {
+        RandomRay r = random_ray(rng, 1 + int(rng() % 60));
+        if (trial % 2) {
+            // The same ray measured as a disparity by a camera with f·b = 50 px·m at 20° off axis.
+            r.focal_baseline = 50.0 / std::cos(0.35);
+            r.z = r.focal_baseline / std::max(0.05, r.z);
+            r.sigma = 0.2 + 2.0 * std::uniform_real_distribution<double>(0.0, 1.0)(rng);
+            r.z_max = 300.0;  // d_max
+        }
         std::vector<double> scratch(2 * r.steps.size());
         std::vector<crm_factor> f(r.steps.size());
         ASSERT_EQ(crm_ray_factors(kernel_ray(r), r.steps.data(), r.mean.data(), scratch.data(), f.data()), 1);

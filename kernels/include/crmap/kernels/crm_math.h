@@ -94,12 +94,19 @@ CRM_FN double crm_exp_nonpositive(double x)
 /* ---------------------------------------------------------------------------------------------- */
 /* K1: the ray pass (crm.md §2 steps 1–4 and the factor of step 5)                                */
 
-/* p(z | c = l) for a voxel whose centre projects at r_l on the ray (crm.md §3, LiDAR model). The
- * Gaussian term is skipped where it is below e^-700 of its peak: the spurious term dominates it by
- * hundreds of orders of magnitude there. */
+/* p(z | c = l) for a voxel whose centre projects at r_l on the ray (crm.md §3): in range for LiDARs,
+ * in disparity for stereo and depth cameras, whose expected disparity of a voxel at r_l is fb / r_l
+ * (voxels at or behind the camera, r_l ≤ 0, expect an infinite disparity: only the spurious term).
+ * The Gaussian term is skipped where it is below e^-700 of its peak: the spurious term dominates it
+ * by hundreds of orders of magnitude there. */
 CRM_FN double crm_cause_likelihood(crm_ray ray, double r_l)
 {
-    const double d = ray.z - r_l;
+    double expected = r_l;
+    if (ray.kind == CRM_RAY_DISPARITY) {
+        if (!(r_l > 0.0)) return ray.spurious;
+        expected = ray.focal_baseline / r_l;
+    }
+    const double d = ray.z - expected;
     const double e = d * d * ray.inv_two_var;
     const double g = (e < 700.0) ? ray.gauss_scale * crm_exp_nonpositive(-e) : 0.0;
     return g + ray.spurious;

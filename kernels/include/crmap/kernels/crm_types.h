@@ -27,21 +27,31 @@ typedef std::int32_t crm_i32;
 /* Kinds of ray measurement (crm.md §2 step 2). */
 #define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
 #define CRM_RAY_NO_RETURN 1 /* nothing came back within range: only c = ∞ explains it */
+#define CRM_RAY_DISPARITY 2 /* a stereo or depth-camera return measured as disparity (crm.md §3) */
 
 /* One ray's measurement and forward model, evaluated on the host by the sensors layer (crm.md §3).
- * For CRM_RAY_RANGE: p(z | c = l) = gauss_scale · exp(−(z − r_l)² · inv_two_var) + spurious and
- * p(z | c = ∞) = spurious, where gauss_scale = (1 − ε)/(σ_eff √(2π)), inv_two_var = 1/(2 σ_eff²),
- * spurious = ε / z_max. The layout is shared with OpenCL buffers: doubles first, no implicit padding. */
+ * p(z | c = l) = gauss_scale · exp(−(z − μ_l)² · inv_two_var) + spurious, p(z | c = ∞) = spurious,
+ * where gauss_scale = (1 − ε)/(σ √(2π)), inv_two_var = 1/(2 σ²) and spurious = ε / z_max, all in the
+ * measurement's own space:
+ *   CRM_RAY_RANGE      z is the range (m), μ_l = r_l, σ = σ_eff (m);
+ *   CRM_RAY_DISPARITY  z is the disparity (px), μ_l = focal_baseline / r_l, σ in px: the camera sees
+ *                      fb / depth, and depth = r · cos θ along a ray at θ from the optical axis, so the
+ *                      host passes focal_baseline = f·b / cos θ (px·m).
+ * The layout is shared with OpenCL buffers: doubles first, no implicit padding. */
 typedef struct crm_ray {
-    double z;           /* the measurement: range from the sensor (m) */
-    double inv_two_var; /* 1 / (2 σ_eff²) (1/m²) */
-    double gauss_scale; /* (1 − ε) / (σ_eff √(2π)) (1/m) */
-    double spurious;    /* ε / z_max (1/m) */
+    double z;           /* the measurement: range (m) or disparity (px) */
+    double inv_two_var; /* 1 / (2 σ²), in the measurement's units */
+    double gauss_scale; /* (1 − ε) / (σ √(2π)) */
+    double spurious;    /* ε / z_max (or ε / d_max for disparity) */
+    double focal_baseline; /* f·b / cos θ (px·m) for CRM_RAY_DISPARITY; 0 otherwise */
     crm_u32 step_begin; /* index of this ray's first voxel in the step array */
     crm_u32 step_count; /* number of voxels the ray crosses */
     crm_i32 kind;       /* CRM_RAY_RANGE or CRM_RAY_NO_RETURN */
     crm_i32 reserved;   /* zero; keeps the struct a multiple of 8 bytes */
 } crm_ray;
+#if !defined(__OPENCL_VERSION__)
+static_assert(sizeof(crm_ray) == 56, "crm_ray must have the same layout on the host and in OpenCL");
+#endif
 
 /* One voxel crossed by a ray: where its belief lives and the distance from the sensor to the
  * projection of the voxel's centre on the ray (crm.md §2: r_l). */

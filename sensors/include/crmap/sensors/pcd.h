@@ -1,4 +1,4 @@
-// A reader for PCD point-cloud files (PCL's format, v0.5–0.7), DATA ascii or binary, without PCL.
+// A reader for PCD point-cloud files (PCL's format, v0.5–0.7), DATA ascii, binary or binary_compressed, without PCL.
 #pragma once
 
 #include <string>
@@ -13,8 +13,8 @@ struct PointCloudXYZ {
     std::size_t size() const { return xyz.size() / 3; }
 };
 
-/// Reads the x, y, z fields (TYPE F, SIZE 4 or 8) of a PCD file with DATA ascii or binary; other fields
-/// are skipped. Throws IoError if the file cannot be read and FormatError naming the file and the
+/// Reads the x, y, z fields (TYPE F, SIZE 4 or 8) of a PCD file with DATA ascii, binary or
+/// binary_compressed (LZF, as PCL writes it); other fields are skipped. No PCL needed. Throws IoError if the file cannot be read and FormatError naming the file and the
 /// line (header, ascii data) or byte offset (binary data) where it departs from the format.
 PointCloudXYZ read_pcd(const std::string& path);
 

@@ -59,5 +59,25 @@ struct SimulatedLidar {
     std::vector<double> scan(const Scene& scene, const Vec3& origin_world, std::uint64_t seed) const;
 };
 
+/// A simulated stereo or depth camera: renders the scene's depth (along the optical axis) for every
+/// pixel and adds Gaussian noise in disparity, d = f·b / depth + N(0, σ_d²), as a real stereo camera
+/// errs (crm.md §3); pixels beyond max_range_m or without a surface read 0 (invalid).
+struct SimulatedDepthCamera {
+    int width = 160;
+    int height = 120;
+    double fx = 140.0, fy = 140.0, cx = 79.5, cy = 59.5;
+    double baseline_m = 0.1;
+    double sigma_disparity_px = 0.5;
+    double max_range_m = 8.0;
+
+    /// The depth image (metres, row-major) seen from T_world_camera (optical frame: x right, y down,
+    /// z forward). Deterministic for a given seed.
+    std::vector<float> render(const Scene& scene, const Pose& T_world_camera, std::uint64_t seed) const;
+};
+
+/// The pose of a camera at `position` looking along `forward` with `up` roughly up (world frame), as an
+/// optical frame (x right, y down, z forward).
+Pose look_at(const Vec3& position, const Vec3& forward, const Vec3& up = {0.0, 0.0, 1.0});
+
 }  // namespace sensors
 }  // namespace crmap

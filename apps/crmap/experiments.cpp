@@ -1,0 +1,365 @@
+#include "experiments.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <set>
+#include <sstream>
+#include <tuple>
+
+#include "common.h"
+#include "crmap/errors.h"
+#include "crmap/eval/logodds.h"
+#include "crmap/eval/metrics.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/datasets.h"
+#include "crmap/sensors/filters.h"
+#include "crmap/sensors/hku.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "crmap/sensors/stereo_match.h"
+
+namespace crmap_cli {
+
+namespace {
+
+using nlohmann::json;
+using crmap::PointSpan;
+using crmap::Vec3;
+using crmap::VoxelIndex;
+
+std::string f3(double v) {
+    char b[32];
+    std::snprintf(b, sizeof b, "%.3f", v);
+    return b;
+}
+
+std::string f4(double v) {
+    char b[32];
+    std::snprintf(b, sizeof b, "%.4f", v);
+    return b;
+}
+
+json stats_json(const crmap::eval::ErrorStats& s) {
+    return {{"voxels", s.voxels}, {"mae", s.mae}, {"pearson_abs_error_std", s.pearson_abs_error_std},
+            {"ic1", s.ic1}, {"ic2", s.ic2}, {"ic1_per_voxel", s.ic1_per_voxel}, {"ic2_per_voxel", s.ic2_per_voxel}};
+}
+
+double median_of(std::vector<double> v) {
+    if (v.empty()) return 0.0;
+    std::nth_element(v.begin(), v.begin() + long(v.size() / 2), v.end());
+    return v[v.size() / 2];
+}
+
+using Key = std::tuple<int, int, int>;
+Key key_of(const VoxelIndex& v) { return {v.i, v.j, v.k}; }
+
+crmap::IntegratorOptions integrator(const std::string& backend) {
+    crmap::IntegratorOptions io;
+    io.backend = crmap::backend_from_string(backend);
+    return io;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Real stereo: Middlebury pairs matched with SGBM; σ_d from the matching errors against ground truth;
+// CRM and OctoMap maps from the same rays against the ground-truth surface.
+
+json stereo(const std::string& data, const std::string& backend, std::ostringstream& md) {
+    const double voxel = 0.02;
+    const int stride = 2;
+    json out;
+    md << "| scene | σ_d (px) | outliers ε | voxels compared | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | "
+          "Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel OctoMap |\n|---|---|---|---|---|---|---|---|---|---|\n";
+    for (const char* name : {"Adirondack", "Motorcycle", "Piano"}) {
+        const auto scene = crmap::sensors::MiddleburyScene::open(data + "/stereo_middlebury/" + name);
+        const auto& c = scene.calib;
+        const auto matched = crmap::sensors::match_stereo_sgbm(scene.left_path, scene.right_path, c.ndisp);
+        // σ_d: robust spread (1.4826 · MAD) of matched − true disparity over non-occluded pixels;
+        // ε: the share of errors beyond 4σ (the spurious term covers them, crm.md §3).
+        std::vector<double> err;
+        for (std::size_t k = 0; k < matched.pixels.size(); ++k) {
+            const double a = matched.pixels[k], g = scene.disparity_gt.pixels[k];
+            if (std::isfinite(a) && std::isfinite(g) && scene.mask_nonoccluded.samples[k] == 255) err.push_back(a - g);
+        }
+        const double med = median_of(err);
+        std::vector<double> dev;
+        for (double e : err) dev.push_back(std::fabs(e - med));
+        const double sigma_d = std::max(0.05, 1.4826 * median_of(dev));
+        std::size_t outliers = 0;
+        for (double e : err) outliers += std::fabs(e - med) > 4.0 * sigma_d;
+        const double eps = std::clamp(double(outliers) / double(std::max<std::size_t>(1, err.size())), 0.005, 0.5);
+
+        double max_depth = 0.0;
+        std::set<Key> truth;
+        crmap::Map map(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        const double fb = c.focal_px * c.baseline_m;
+        for (int y = 0; y < scene.disparity_gt.height; ++y)
+            for (int x = 0; x < scene.disparity_gt.width; ++x) {
+                const double d = double(scene.disparity_gt.at(x, y)) + c.doffs_px;
+                if (!std::isfinite(d) || d <= 0.0) continue;
+                const double z = fb / d;
+                max_depth = std::max(max_depth, z);
+                const Vec3 p{(x - c.cx) / c.focal_px * z, (y - c.cy) / c.focal_px * z, z};
+                truth.insert(key_of(map.index_of(p)));
+            }
+        crmap::sensors::StereoModel model;
+        model.sigma_disparity_px = sigma_d;
+        model.spurious_rate = eps;
+        model.max_range_m = 1.2 * max_depth;
+        model.min_range_m = 0.5;
+        crmap::Integrator integ(map, integrator(backend));
+        crmap::sensors::FloatImage strided = matched;
+        for (int y = 0; y < strided.height; ++y)
+            for (int x = 0; x < strided.width; ++x)
+                if (x % stride || y % stride) strided.at(x, y) = std::nanf("");
+        const auto st = crmap::sensors::integrate_disparity_image(integ, strided, c, crmap::Pose{}, model);
+        // The log-odds map gets the same rays: the matched points of the same pixels.
+        auto octo = crmap::eval::make_octomap(voxel);
+        std::vector<double> pts;
+        for (int y = 0; y < matched.height; y += stride)
+            for (int x = 0; x < matched.width; x += stride) {
+                const double d = double(matched.at(x, y)) + c.doffs_px;
+                if (!std::isfinite(d) || d <= 0.0 || fb / d >= model.max_range_m) continue;
+                const double z = fb / d;
+                pts.insert(pts.end(), {(x - c.cx) / c.focal_px * z, (y - c.cy) / c.focal_px * z, z});
+            }
+        octo->insert_points(PointSpan(pts.data(), pts.size() / 3), {0, 0, 0}, model.max_range_m);
+        const auto crm_view = crmap::eval::view_of(map);
+        const auto voxels = crmap::eval::common_known_voxels({crm_view.get(), octo.get()});
+        auto truth_fn = [&](const VoxelIndex& v) { return truth.count(key_of(v)) ? 1.0 : 0.0; };
+        const auto a = crmap::eval::error_stats(*crm_view, voxels, truth_fn);
+        const auto b = crmap::eval::error_stats(*octo, voxels, truth_fn);
+        out[name] = {{"sigma_disparity_px", sigma_d}, {"outlier_rate", eps}, {"matched_pixels", err.size()},
+                     {"rays", st.rays}, {"crm", stats_json(a)}, {"octomap", stats_json(b)}, {"voxel_size_m", voxel}};
+        md << "| " << name << " | " << f3(sigma_d) << " | " << f3(eps) << " | " << a.voxels << " | " << f4(a.mae) << " | "
+           << f4(b.mae) << " | " << f3(a.pearson_abs_error_std) << " | " << f3(b.pearson_abs_error_std) << " | "
+           << f4(a.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
+    }
+    return out;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Real depth camera: 9 TUM frames mapped, ray consistency of the 10th, CRM and OctoMap.
+
+std::vector<double> depth_points_world(const crmap::sensors::FloatImage& depth, const crmap::sensors::PinholeIntrinsics& K,
+                                       const crmap::Pose& T, int stride, double max_range) {
+    std::vector<double> pts;
+    for (int v = 0; v < depth.height; v += stride)
+        for (int u = 0; u < depth.width; u += stride) {
+            const double z = depth.at(u, v);
+            if (!(z > 0.0) || z >= max_range) continue;
+            const Vec3 p = T.apply({(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z});
+            pts.insert(pts.end(), {p.x, p.y, p.z});
+        }
+    return pts;
+}
+
+json tum(const std::string& data, const std::string& backend, std::ostringstream& md) {
+    const auto seq = crmap::sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
+    const double voxel = 0.05;
+    const int stride = 2;
+    crmap::sensors::StereoModel kinect;  // Kinect v1: f = 525 px, b = 7.5 cm
+    kinect.focal_px = 525.0;
+    kinect.baseline_m = 0.075;
+    kinect.sigma_disparity_px = 0.2;
+    kinect.max_range_m = 6.0;
+    kinect.min_range_m = 0.5;
+    crmap::Map map(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
+    crmap::Integrator integ(map, integrator(backend));
+    auto octo = crmap::eval::make_octomap(voxel);
+    const std::size_t n = seq.frames.size();
+    crmap::sensors::DepthImageOptions opt;
+    opt.stride = stride;
+    for (std::size_t i = 0; i + 1 < n; ++i) {
+        const auto depth = seq.depth_m(i);
+        crmap::sensors::integrate_depth_image(integ, {depth.pixels.data(), depth.width, depth.height, 0}, seq.intrinsics,
+                                              seq.frames[i].T_world_camera, kinect, opt);
+        const auto pts = depth_points_world(depth, seq.intrinsics, seq.frames[i].T_world_camera, stride, kinect.max_range_m);
+        octo->insert_points(PointSpan(pts.data(), pts.size() / 3), seq.frames[i].T_world_camera.t, kinect.max_range_m);
+    }
+    const auto held = seq.depth_m(n - 1);
+    const auto pts = depth_points_world(held, seq.intrinsics, seq.frames[n - 1].T_world_camera, 4, kinect.max_range_m);
+    const auto crm_view = crmap::eval::view_of(map);
+    const double rc_crm = crmap::eval::ray_consistency(*crm_view, PointSpan(pts.data(), pts.size() / 3),
+                                                       seq.frames[n - 1].T_world_camera.t, kinect.max_range_m);
+    const double rc_octo = crmap::eval::ray_consistency(*octo, PointSpan(pts.data(), pts.size() / 3),
+                                                        seq.frames[n - 1].T_world_camera.t, kinect.max_range_m);
+    md << "| frames mapped | held-out rays | ray consistency CRM | ray consistency OctoMap |\n|---|---|---|---|\n"
+       << "| " << n - 1 << " | " << pts.size() / 3 << " | " << f4(rc_crm) << " | " << f4(rc_octo) << " |\n";
+    return {{"frames_mapped", n - 1}, {"held_out_rays", pts.size() / 3}, {"voxel_size_m", voxel},
+            {"ray_consistency_crm", rc_crm}, {"ray_consistency_octomap", rc_octo}};
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Fusion on the analytic room: a precise short-range LiDAR and a far-reaching stereo camera.
+
+json fusion(const std::string& backend, std::ostringstream& md) {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar_sim;
+    lidar_sim.range_sigma_m = 0.02;
+    lidar_sim.rays_azimuth = 720;
+    lidar_sim.rays_elevation = 32;
+    lidar_sim.elevation_min_rad = -0.6;
+    lidar_sim.elevation_max_rad = 0.6;
+    lidar_sim.max_range_m = 3.0;  // short-range: the far walls are the camera's alone
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = 0.02;
+    lidar.max_range_m = 3.0;
+    crmap::sensors::SimulatedDepthCamera cam_sim;
+    cam_sim.sigma_disparity_px = 0.5;
+    crmap::sensors::StereoModel cam;
+    cam.focal_px = cam_sim.fx;
+    cam.baseline_m = cam_sim.baseline_m;
+    cam.sigma_disparity_px = cam_sim.sigma_disparity_px;
+    cam.max_range_m = cam_sim.max_range_m;
+    cam.min_range_m = 0.3;
+    const crmap::sensors::PinholeIntrinsics K{cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
+    const std::vector<Vec3> path = {{-3.0, -2.0, 1.2}, {-1.0, -2.5, 1.2}, {1.0, -2.0, 1.2}, {3.0, -2.5, 1.2},
+                                    {3.5, 0.0, 1.2},   {2.5, 2.5, 1.2},   {0.0, 2.5, 1.2},  {-3.0, 2.0, 1.2}};
+    auto make = [&](bool use_lidar, bool use_cam) {
+        crmap::Map map(crmap::MapOptions{0.1, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        crmap::Integrator integ(map, integrator(backend));
+        for (int round = 0; round < 3; ++round)
+            for (std::size_t k = 0; k < path.size(); ++k) {
+                const std::uint64_t seed = 1000 * std::uint64_t(round) + k;
+                if (use_lidar) {
+                    const auto pts = lidar_sim.scan(scene, path[k], seed);
+                    crmap::sensors::integrate_points(integ, PointSpan(pts.data(), pts.size() / 3), path[k], lidar);
+                }
+                if (use_cam)
+                    for (int view = 0; view < 4; ++view) {
+                        const double a = 1.5707963 * view + 0.3 * round;
+                        const crmap::Pose T = crmap::sensors::look_at(path[k], {std::cos(a), std::sin(a), -0.15});
+                        const auto depth = cam_sim.render(scene, T, seed * 7 + std::uint64_t(view));
+                        crmap::sensors::integrate_depth_image(integ, {depth.data(), cam_sim.width, cam_sim.height, 0}, K, T, cam);
+                    }
+            }
+        return map;
+    };
+    const crmap::Map lidar_map = make(true, false), cam_map = make(false, true), fused = make(true, true);
+    const auto lv = crmap::eval::view_of(lidar_map, "LiDAR"), cv = crmap::eval::view_of(cam_map, "camera"),
+               fv = crmap::eval::view_of(fused, "fused");
+    const auto voxels = crmap::eval::common_known_voxels({lv.get(), cv.get(), fv.get()});
+    auto truth = [&](const VoxelIndex& v) { return scene.occupied(fused.center_of(v)) ? 1.0 : 0.0; };
+    // Every map updates voxels behind surfaces with near-identity factors (the ray extent reaches 4σ
+    // past the return, crm.md §4): they stay at the prior, which says nothing about fusion. Compare
+    // over the voxels each map observed, σ below 95 % of the prior's, as well as over all updated ones.
+    std::vector<VoxelIndex> observed;
+    for (const VoxelIndex& v : voxels) {
+        bool all = true;
+        for (const crmap::Map* m : {&lidar_map, &cam_map, &fused}) {
+            const Vec3 c = m->center_of(v);
+            float sd;
+            m->std(PointSpan(&c.x, 1), &sd);
+            all = all && sd < 0.95f * m->prior_std();
+        }
+        if (all) observed.push_back(v);
+    }
+    const auto a = crmap::eval::error_stats(*lv, observed, truth), b = crmap::eval::error_stats(*cv, observed, truth),
+               c = crmap::eval::error_stats(*fv, observed, truth);
+    const auto a_all = crmap::eval::error_stats(*lv, voxels, truth), b_all = crmap::eval::error_stats(*cv, voxels, truth),
+               c_all = crmap::eval::error_stats(*fv, voxels, truth);
+    // σ in the fused map where only the camera saw against where the LiDAR saw too.
+    std::vector<double> cam_only, with_lidar;
+    fused.for_each_voxel([&](const crmap::VoxelView& v) {
+        (lidar_map.contains(v.index) ? with_lidar : cam_only).push_back(v.std);
+    });
+    const double std_cam_only = median_of(cam_only), std_with_lidar = median_of(with_lidar);
+    md << "| map | voxels observed by all three | MAE | Pearson r(abs e, σ) | Ic(γ=1)/voxel | MAE over all "
+       << voxels.size() << " updated by all three |\n|---|---|---|---|---|---|\n";
+    const std::pair<const char*, const crmap::eval::ErrorStats*> rows[] = {
+        {"LiDAR (σ = 2 cm, 3 m)", &a}, {"stereo camera (σ_d = 0.5 px, 8 m)", &b}, {"fused", &c}};
+    const crmap::eval::ErrorStats* all_rows[] = {&a_all, &b_all, &c_all};
+    for (int k = 0; k < 3; ++k)
+        md << "| " << rows[k].first << " | " << rows[k].second->voxels << " | " << f4(rows[k].second->mae) << " | "
+           << f3(rows[k].second->pearson_abs_error_std) << " | " << f4(rows[k].second->ic1_per_voxel) << " | "
+           << f4(all_rows[k]->mae) << " |\n";
+    md << "\nMedian σ of the fused map: " << f4(std_cam_only) << " where only the camera saw (" << cam_only.size()
+       << " voxels), " << f4(std_with_lidar) << " where the LiDAR saw too (" << with_lidar.size() << ").\n";
+    return {{"lidar", stats_json(a)}, {"camera", stats_json(b)}, {"fused", stats_json(c)},
+            {"lidar_all_updated", stats_json(a_all)}, {"camera_all_updated", stats_json(b_all)},
+            {"fused_all_updated", stats_json(c_all)},
+            {"median_std_camera_only", std_cam_only}, {"median_std_with_lidar", std_with_lidar},
+            {"voxels_camera_only", cam_only.size()}, {"voxels_with_lidar", with_lidar.size()}};
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Veiling filter on real LiDAR data: held-out keyframes' ray consistency with and without it.
+
+json veiling(const std::string& data, const std::string& backend, std::ostringstream& md) {
+    const auto seq = crmap::sensors::HkuSequence::open(data + "/lidar3d_hku1");
+    const std::size_t mapped = 60, held = 10;
+    crmap::sensors::LidarModel lidar;
+    std::size_t points = 0, removed = 0;
+    auto build = [&](bool filter) {
+        crmap::Map map(crmap::MapOptions{0.1, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        crmap::Integrator integ(map, integrator(backend));
+        for (std::size_t i = 0; i < mapped; ++i) {
+            const auto cloud = crmap::sensors::read_pcd(seq[i].scan_path);
+            std::vector<double> body(cloud.xyz.begin(), cloud.xyz.end());
+            // Sensor frame = body frame shifted by the extrinsic (R = I).
+            for (std::size_t k = 0; k < body.size(); k += 3)
+                for (int a = 0; a < 3; ++a) body[k + std::size_t(a)] -= crmap::sensors::HkuSequence::kLidarInBody[a];
+            if (filter) {
+                std::size_t r = 0;
+                body = crmap::sensors::remove_veiling_points(PointSpan(body.data(), body.size() / 3), {}, &r);
+                removed += r;
+                points += cloud.size();
+            }
+            crmap::Pose T = seq[i].T_world_body;
+            T.t = seq[i].origin_world;
+            crmap::sensors::integrate_scan(integ, PointSpan(body.data(), body.size() / 3), T, lidar);
+        }
+        return map;
+    };
+    const crmap::Map plain = build(false), filtered = build(true);
+    const auto pv = crmap::eval::view_of(plain), fv = crmap::eval::view_of(filtered);
+    // Held-out keyframes: the share of their rays that pass through a voxel either map calls occupied
+    // (phantom obstacles), and ray consistency (crm.md §6).
+    double rc_plain = 0, rc_filtered = 0, x_plain = 0, x_filtered = 0;
+    std::size_t frames = 0;
+    for (std::size_t i = mapped; i < mapped + held && i < seq.size(); ++i, ++frames) {
+        const auto pts = seq.points_world(i);
+        const PointSpan span(pts.xyz.data(), pts.size());
+        rc_plain += crmap::eval::ray_consistency(*pv, span, seq[i].origin_world, lidar.max_range_m);
+        rc_filtered += crmap::eval::ray_consistency(*fv, span, seq[i].origin_world, lidar.max_range_m);
+        x_plain += crmap::eval::ray_contradiction(*pv, span, seq[i].origin_world, lidar.max_range_m);
+        x_filtered += crmap::eval::ray_contradiction(*fv, span, seq[i].origin_world, lidar.max_range_m);
+    }
+    for (double* v : {&rc_plain, &rc_filtered, &x_plain, &x_filtered}) *v /= double(frames);
+    md << "| keyframes mapped | points removed by the filter | held-out keyframes | held-out rays through an occupied voxel, "
+          "without / with filter | ray consistency, without / with |\n|---|---|---|---|---|\n| "
+       << mapped << " | " << removed << " of " << points << " (" << f3(100.0 * double(removed) / double(points)) << " %) | "
+       << frames << " | " << f4(x_plain) << " / " << f4(x_filtered) << " | " << f4(rc_plain) << " / " << f4(rc_filtered) << " |\n";
+    return {{"keyframes_mapped", mapped}, {"points", points}, {"removed", removed}, {"held_out_keyframes", frames},
+            {"ray_consistency_without", rc_plain}, {"ray_consistency_with", rc_filtered},
+            {"contradicted_rays_without", x_plain}, {"contradicted_rays_with", x_filtered}};
+}
+
+}  // namespace
+
+int run_experiment(const ExperimentOptions& opt) {
+    const std::string data = resolve_data_dir(opt.data_dir);
+    std::ostringstream md;
+    json j;
+    if (opt.name == "stereo")
+        j = stereo(data, opt.backend, md);
+    else if (opt.name == "tum")
+        j = tum(data, opt.backend, md);
+    else if (opt.name == "fusion")
+        j = fusion(opt.backend, md);
+    else if (opt.name == "veiling")
+        j = veiling(data, opt.backend, md);
+    else
+        throw crmap::ConfigError("experiment: unknown name '" + opt.name + "' (known: stereo, tum, fusion, veiling)");
+    std::printf("%s", md.str().c_str());
+    if (!opt.json_path.empty()) std::ofstream(opt.json_path) << j.dump(2) << "\n";
+    return 0;
+}
+
+}  // namespace crmap_cli

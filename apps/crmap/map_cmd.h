@@ -1,0 +1,19 @@
+// `crmap map`: builds a map from any supported input and writes it as .vdb (or .bt).
+#pragma once
+
+#include <string>
+#include <vector>
+
+namespace crmap_cli {
+
+struct MapCommandOptions {
+    std::string format;  // hku, pcd, xyz, graph, carmen, tum, middlebury, bt
+    std::vector<std::string> inputs;
+    std::string config_path;  // JSON; "" : defaults
+    std::string out_path;     // .vdb (or .bt to export an OctoMap tree)
+    bool print_config = false;
+};
+
+int run_map_command(const MapCommandOptions& options);
+
+}  // namespace crmap_cli

@@ -1,0 +1,14 @@
+# Measures of a map (crm.md §6) and the log-odds baseline: consumes the public API only.
+add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp)
+add_library(crmap::eval ALIAS crmap_eval)
+target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+                                             $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
+target_link_libraries(crmap_eval PUBLIC crmap PRIVATE crmap_flags)
+if(CRMAP_HAVE_OCTOMAP)
+  target_include_directories(crmap_eval SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
+  target_link_libraries(crmap_eval PRIVATE ${OCTOMAP_LIBRARIES})
+  target_compile_definitions(crmap_eval PRIVATE CRMAP_HAVE_OCTOMAP=1)
+else()
+  target_compile_definitions(crmap_eval PRIVATE CRMAP_HAVE_OCTOMAP=0)
+endif()
+set_target_properties(crmap_eval PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})

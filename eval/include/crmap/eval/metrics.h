@@ -1,0 +1,71 @@
+// Measures of a map (crm.md §6), for CRM maps and for log-odds maps in the same harness. Evaluation
+// code: it consumes the public API and stays out of the engine.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "crmap/geometry.h"
+#include "crmap/map.h"
+
+namespace crmap {
+namespace eval {
+
+/// What a map says about one voxel: whether it was ever updated, its mean occupancy (CRM m̂, or a
+/// log-odds map's occupancy probability), its std (CRM σ, or the Bernoulli std √(p(1 − p)) of a
+/// log-odds map, crm.md §5) and its planner state.
+struct VoxelReport {
+    bool known = false;
+    double mean = 0.5;
+    double std = 0.5;
+    VoxelState state = VoxelState::Unknown;
+};
+
+/// A map to evaluate, looked up per voxel of a common grid (voxel (i, j, k) centred at (i, j, k)·s).
+class OccupancyView {
+public:
+    virtual ~OccupancyView() = default;
+    virtual std::string name() const = 0;
+    virtual double voxel_size_m() const = 0;
+    virtual VoxelReport at(const VoxelIndex& v) const = 0;
+    /// Every voxel the map updated.
+    virtual void for_each_known(const std::function<void(const VoxelIndex&)>& fn) const = 0;
+};
+
+/// A CRM map (raw histogram std, crm.md §5; state with the map's thresholds).
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name = "CRM");
+
+/// e = truth − mean over `voxels` (crm.md §6): MAE, Pearson r(|e|, σ) and Ic(γ) = Σ max(0, |e| − γσ)
+/// for γ = 1 and 2 (also per voxel, to compare maps of different extent).
+struct ErrorStats {
+    std::size_t voxels = 0;
+    double mae = 0.0;
+    double pearson_abs_error_std = 0.0;
+    double ic1 = 0.0, ic2 = 0.0;
+    double ic1_per_voxel = 0.0, ic2_per_voxel = 0.0;
+};
+
+/// `truth(v)` is 1 for an occupied voxel, 0 for a free one.
+ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
+                       const std::function<double(const VoxelIndex&)>& truth);
+
+/// The voxels every view updated (crm.md §6: compare methods over voxels both updated), sorted.
+std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyView*>& views);
+
+/// Ray consistency (crm.md §6): the fraction of held-out rays (origin to each finite point closer than
+/// max_range_m) for which every voxel before the hit voxel is free and the hit voxel occupied.
+double ray_consistency(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
+                       double max_range_m);
+
+/// The fraction of held-out rays that the map contradicts: some voxel classified occupied lies on the
+/// ray more than `margin_voxels` voxels before its return (a phantom obstacle the ray passed through).
+double ray_contradiction(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
+                         double max_range_m, int margin_voxels = 2);
+
+/// Pearson correlation of two equally long series (0 if either is constant).
+double pearson(const std::vector<double>& x, const std::vector<double>& y);
+
+}  // namespace eval
+}  // namespace crmap

@@ -1,0 +1,165 @@
+#include "crmap/eval/metrics.h"
+
+#include <algorithm>
+#include <cmath>
+#include <set>
+#include <tuple>
+
+#include "crmap/errors.h"
+
+namespace crmap {
+namespace eval {
+
+namespace {
+
+class CrmView : public OccupancyView {
+public:
+    CrmView(const Map& map, std::string name) : map_(map), name_(std::move(name)) {}
+    std::string name() const override { return name_; }
+    double voxel_size_m() const override { return map_.voxel_size_m(); }
+    VoxelReport at(const VoxelIndex& v) const override {
+        VoxelReport r;
+        r.known = map_.contains(v);
+        const Vec3 c = map_.center_of(v);
+        float m, s;
+        VoxelState st;
+        map_.mean(PointSpan(&c.x, 1), &m);
+        map_.std(PointSpan(&c.x, 1), &s);
+        map_.state(PointSpan(&c.x, 1), &st);
+        r.mean = m;
+        r.std = s;
+        r.state = st;
+        return r;
+    }
+    void for_each_known(const std::function<void(const VoxelIndex&)>& fn) const override {
+        map_.for_each_voxel([&](const VoxelView& v) { fn(v.index); });
+    }
+
+private:
+    const Map& map_;
+    std::string name_;
+};
+
+auto as_tuple(const VoxelIndex& v) { return std::make_tuple(v.i, v.j, v.k); }
+
+}  // namespace
+
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name) {
+    return std::make_unique<CrmView>(map, name);
+}
+
+double pearson(const std::vector<double>& x, const std::vector<double>& y) {
+    const std::size_t n = std::min(x.size(), y.size());
+    if (n < 2) return 0.0;
+    double mx = 0, my = 0;
+    for (std::size_t k = 0; k < n; ++k) mx += x[k], my += y[k];
+    mx /= double(n), my /= double(n);
+    double sxy = 0, sxx = 0, syy = 0;
+    for (std::size_t k = 0; k < n; ++k) {
+        sxy += (x[k] - mx) * (y[k] - my);
+        sxx += (x[k] - mx) * (x[k] - mx);
+        syy += (y[k] - my) * (y[k] - my);
+    }
+    return (sxx > 0 && syy > 0) ? sxy / std::sqrt(sxx * syy) : 0.0;
+}
+
+ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
+                       const std::function<double(const VoxelIndex&)>& truth) {
+    ErrorStats s;
+    std::vector<double> abs_err, sd;
+    for (const VoxelIndex& v : voxels) {
+        const VoxelReport r = map.at(v);
+        const double e = std::fabs(truth(v) - r.mean);
+        abs_err.push_back(e);
+        sd.push_back(r.std);
+        s.mae += e;
+        s.ic1 += std::fmax(0.0, e - r.std);
+        s.ic2 += std::fmax(0.0, e - 2.0 * r.std);
+    }
+    s.voxels = voxels.size();
+    if (s.voxels) {
+        s.mae /= double(s.voxels);
+        s.ic1_per_voxel = s.ic1 / double(s.voxels);
+        s.ic2_per_voxel = s.ic2 / double(s.voxels);
+    }
+    s.pearson_abs_error_std = pearson(abs_err, sd);
+    return s;
+}
+
+std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyView*>& views) {
+    if (views.empty()) return {};
+    std::set<std::tuple<int, int, int>> common;
+    views[0]->for_each_known([&](const VoxelIndex& v) { common.insert(as_tuple(v)); });
+    for (std::size_t k = 1; k < views.size(); ++k) {
+        std::set<std::tuple<int, int, int>> next;
+        views[k]->for_each_known([&](const VoxelIndex& v) {
+            if (common.count(as_tuple(v))) next.insert(as_tuple(v));
+        });
+        common.swap(next);
+    }
+    std::vector<VoxelIndex> out;
+    out.reserve(common.size());
+    for (const auto& t : common) out.push_back({std::get<0>(t), std::get<1>(t), std::get<2>(t)});
+    return out;
+}
+
+double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
+    const double s = map.voxel_size_m();
+    auto voxel = [&](double x, double y, double z) {
+        return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
+    };
+    std::size_t rays = 0, consistent = 0;
+    for (std::size_t n = 0; n < pts.size(); ++n) {
+        const Vec3 p = pts[n];
+        const double dx = p.x - o.x, dy = p.y - o.y, dz = p.z - o.z;
+        const double r = std::sqrt(dx * dx + dy * dy + dz * dz);
+        if (!std::isfinite(r) || r <= 0.0 || r >= max_range_m) continue;
+        ++rays;
+        const VoxelIndex hit = voxel(p.x, p.y, p.z);
+        bool ok = map.at(hit).state == VoxelState::Occupied;
+        // The voxels before the hit, sampled every quarter voxel up to one voxel short of it.
+        const int samples = int(std::floor((r - s) / (0.25 * s)));
+        VoxelIndex last{INT32_MIN, 0, 0};
+        for (int k = 0; ok && k <= samples; ++k) {
+            const double t = 0.25 * s * k / r;
+            const VoxelIndex v = voxel(o.x + t * dx, o.y + t * dy, o.z + t * dz);
+            if (v == last || v == hit) continue;
+            last = v;
+            ok = map.at(v).state == VoxelState::Free;
+        }
+        consistent += ok;
+    }
+    return rays ? double(consistent) / double(rays) : 0.0;
+}
+
+double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m,
+                         int margin_voxels) {
+    const double s = map.voxel_size_m();
+    auto voxel = [&](double x, double y, double z) {
+        return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
+    };
+    std::size_t rays = 0, contradicted = 0;
+    for (std::size_t n = 0; n < pts.size(); ++n) {
+        const Vec3 p = pts[n];
+        const double dx = p.x - o.x, dy = p.y - o.y, dz = p.z - o.z;
+        const double r = std::sqrt(dx * dx + dy * dy + dz * dz);
+        if (!std::isfinite(r) || r <= 0.0 || r >= max_range_m) continue;
+        ++rays;
+        const int samples = int(std::floor((r - (margin_voxels + 1) * s) / (0.25 * s)));
+        VoxelIndex last{INT32_MIN, 0, 0};
+        for (int k = 0; k <= samples; ++k) {
+            const double t = 0.25 * s * k / r;
+            const VoxelIndex v = voxel(o.x + t * dx, o.y + t * dy, o.z + t * dz);
+            if (v == last) continue;
+            last = v;
+            if (map.at(v).state == VoxelState::Occupied) {
+                ++contradicted;
+                break;
+            }
+        }
+    }
+    return rays ? double(contradicted) / double(rays) : 0.0;
+}
+
+}  // namespace eval
+}  // namespace crmap

@@ -1,0 +1,85 @@
+// Readers of the real data sets and file formats crmap maps from (../shared/data/README.md). Every
+// reader rejects malformed input with the file and the line or byte offset and what was expected
+// (IoError when a file cannot be read, FormatError otherwise), and returns nothing partial.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "crmap/geometry.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/image.h"
+#include "crmap/sensors/pcd.h"
+
+namespace crmap {
+namespace sensors {
+
+/// Rotation of a unit quaternion (w, x, y, z); normalised first. Throws ConfigError if it is zero or
+/// not finite.
+Pose pose_from_quaternion(const Vec3& t, double qw, double qx, double qy, double qz);
+
+/// Plain text points, one "x y z" per line ('#' comments allowed), metres; a path ending in .bz2 is
+/// decompressed (OctoMap's scan.dat.bz2).
+PointCloudXYZ read_xyz(const std::string& path);
+
+/// One node of an OctoMap ScanGraph: a scan in its sensor frame and the sensor's pose.
+struct ScanNode {
+    PointCloudXYZ points_sensor;
+    Pose T_world_sensor;
+    unsigned id = 0;
+};
+
+/// Reads an OctoMap ScanGraph (.graph, little-endian; edges are read and ignored).
+std::vector<ScanNode> read_scan_graph(const std::string& path);
+
+/// One FLASER line of a CARMEN log: a planar scan, beam angles from −90° in steps of 1° (180/181 beams)
+/// or 0.5° (360/361 beams), taken at the (corrected) laser pose.
+struct CarmenScan {
+    std::vector<double> ranges_m;
+    double x_m = 0, y_m = 0, theta_rad = 0;
+    double time_s = 0;
+    double angle_step_rad = 0;  ///< first beam at −π/2
+    /// The beams as world points in the plane z = 0; beams at or beyond `no_return_at_m` (the laser's
+    /// maximum reading, e.g. 81.83 m for the Intel log) are placed at `max_range_m` along their beam so
+    /// that a LidarModel with that max range treats them as no-returns.
+    std::vector<double> points_world(double no_return_at_m, double max_range_m) const;
+    Vec3 origin_world() const { return {x_m, y_m, 0.0}; }
+};
+
+/// Reads the FLASER lines of a CARMEN log (plain or .gz); other message types are skipped.
+std::vector<CarmenScan> read_carmen(const std::string& path);
+
+/// The TUM RGB-D frames whose depth image is present, with the colour camera's pose (mocap).
+struct TumFrame {
+    std::string depth_path;
+    double time_s = 0;
+    Pose T_world_camera;
+};
+
+struct TumSequence {
+    std::vector<TumFrame> frames;
+    /// Intrinsics of the freiburg2 Kinect as published with the data set (fx = fy = 525, cx = 319.5,
+    /// cy = 239.5); depth PNG values / 5000 are metres.
+    PinholeIntrinsics intrinsics{525.0, 525.0, 319.5, 239.5};
+    double depth_scale = 1.0 / 5000.0;
+
+    /// Reads `dir`/my_association.txt (rgb depth tx ty tz qx qy qz qw) and keeps the rows whose depth
+    /// image exists in `dir`.
+    static TumSequence open(const std::string& dir, const std::string& association = "my_association.txt");
+    /// The depth image of frame i in metres (0 where invalid).
+    FloatImage depth_m(std::size_t i) const;
+};
+
+/// One Middlebury 2014 scene: calibration, ground-truth disparity of the left view (inf = unknown),
+/// the non-occluded mask and the image pair's paths.
+struct MiddleburyScene {
+    std::string dir;
+    StereoCalibration calib;
+    FloatImage disparity_gt;
+    PngImage mask_nonoccluded;  ///< 255 where the pixel is visible in both views
+    std::string left_path, right_path;
+    static MiddleburyScene open(const std::string& dir);
+};
+
+}  // namespace sensors
+}  // namespace crmap

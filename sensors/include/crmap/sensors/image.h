@@ -1,0 +1,42 @@
+// Images as the readers deliver them: PNG (8- or 16-bit grey, grey+alpha, RGB, RGBA) and PFM (float).
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace crmap {
+namespace sensors {
+
+/// Integer samples of a PNG, row-major, channels interleaved, top row first.
+struct PngImage {
+    int width = 0;
+    int height = 0;
+    int channels = 0;   ///< 1 grey, 2 grey + alpha, 3 RGB, 4 RGBA
+    int bit_depth = 0;  ///< 8 or 16
+    std::vector<std::uint16_t> samples;
+    std::uint16_t at(int x, int y, int c = 0) const {
+        return samples[(std::size_t(y) * std::size_t(width) + std::size_t(x)) * std::size_t(channels) + std::size_t(c)];
+    }
+};
+
+/// One float channel, row-major, top row first.
+struct FloatImage {
+    int width = 0;
+    int height = 0;
+    std::vector<float> pixels;
+    float at(int x, int y) const { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
+    float& at(int x, int y) { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
+};
+
+/// Reads a non-interlaced PNG of bit depth 8 or 16 and colour type grey, grey + alpha, RGB or RGBA
+/// (palette and interlaced files are rejected), checking every chunk's CRC. Throws IoError if the file
+/// cannot be read, FormatError naming the file and byte offset otherwise.
+PngImage read_png(const std::string& path);
+
+/// Reads a one-channel PFM ("Pf"; a negative scale means little-endian; rows stored bottom to top),
+/// returning rows top to bottom. Throws IoError / FormatError with the byte offset.
+FloatImage read_pfm(const std::string& path);
+
+}  // namespace sensors
+}  // namespace crmap

@@ -1,0 +1,289 @@
+#include "crmap/sensors/datasets.h"
+
+#include <bzlib.h>
+#include <sys/stat.h>
+#include <zlib.h>
+
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <iterator>
+#include <memory>
+#include <sstream>
+
+#include "crmap/errors.h"
+#include "text_parse.h"
+
+namespace crmap {
+namespace sensors {
+
+namespace {
+
+bool ends_with(const std::string& s, const std::string& suffix) {
+    return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+bool is_file(const std::string& p) {
+    struct stat st;
+    return ::stat(p.c_str(), &st) == 0 && S_ISREG(st.st_mode);
+}
+
+std::string read_plain(const std::string& path) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) throw IoError(path + ": cannot open for reading");
+    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (in.bad()) throw IoError(path + ": read error");
+    return bytes;
+}
+
+// The whole file, decompressed when it ends in .gz or .bz2.
+std::string read_maybe_compressed(const std::string& path) {
+    if (ends_with(path, ".gz")) {
+        gzFile f = gzopen(path.c_str(), "rb");
+        if (!f) throw IoError(path + ": cannot open for reading");
+        std::string out;
+        char buf[1 << 16];
+        int n;
+        while ((n = gzread(f, buf, sizeof buf)) > 0) out.append(buf, std::size_t(n));
+        int err = Z_OK;
+        const char* msg = gzerror(f, &err);
+        gzclose(f);
+        if (n < 0 || (err != Z_OK && err != Z_STREAM_END))
+            throw FormatError(path + ": gzip stream is corrupt after " + std::to_string(out.size()) + " bytes: " + msg);
+        return out;
+    }
+    if (ends_with(path, ".bz2")) {
+        const std::string packed = read_plain(path);
+        bz_stream s;
+        std::memset(&s, 0, sizeof s);
+        if (BZ2_bzDecompressInit(&s, 0, 0) != BZ_OK) throw FormatError(path + ": cannot start bzip2 decompression");
+        std::string out;
+        std::vector<char> buf(1 << 20);
+        s.next_in = const_cast<char*>(packed.data());
+        s.avail_in = unsigned(packed.size());
+        int rc;
+        do {
+            s.next_out = buf.data();
+            s.avail_out = unsigned(buf.size());
+            rc = BZ2_bzDecompress(&s);
+            out.append(buf.data(), buf.size() - s.avail_out);
+        } while (rc == BZ_OK && (s.avail_in > 0 || s.avail_out == 0));
+        BZ2_bzDecompressEnd(&s);
+        if (rc != BZ_STREAM_END)
+            throw FormatError(path + ": bzip2 stream is corrupt or truncated after " + std::to_string(out.size()) + " bytes");
+        return out;
+    }
+    return read_plain(path);
+}
+
+// Calls fn(tokens, line_no) for every non-empty, non-comment line.
+template <class Fn>
+void for_each_line(const std::string& text, Fn&& fn) {
+    std::size_t pos = 0, line_no = 0;
+    while (pos < text.size()) {
+        const std::size_t eol = text.find('\n', pos);
+        const std::string line = text.substr(pos, (eol == std::string::npos ? text.size() : eol) - pos);
+        pos = eol == std::string::npos ? text.size() : eol + 1;
+        ++line_no;
+        const auto tok = detail::split_ws(line);
+        if (tok.empty() || tok[0][0] == '#') continue;
+        fn(tok, line_no);
+    }
+}
+
+double number(const std::vector<std::string>& tok, std::size_t i, const std::string& where, const char* what) {
+    double v;
+    if (i >= tok.size() || !detail::parse_double(tok[i], &v)) throw FormatError(where + ": expected " + what);
+    return v;
+}
+
+// Little-endian binary cursor with bounds checks that name the byte offset.
+struct Cursor {
+    const std::string& b;
+    const std::string& path;
+    std::size_t pos = 0;
+    template <class T>
+    T get(const char* what) {
+        if (pos + sizeof(T) > b.size())
+            throw FormatError(path + ": byte " + std::to_string(pos) + ": truncated, expected " + what);
+        T v;
+        std::memcpy(&v, b.data() + pos, sizeof(T));
+        pos += sizeof(T);
+        return v;
+    }
+    void expect_count(std::int32_t want, const char* what) {
+        const std::size_t at = pos;
+        const auto n = get<std::int32_t>(what);
+        if (n != want)
+            throw FormatError(path + ": byte " + std::to_string(at) + ": expected " + std::to_string(want) + " for " + what +
+                              ", found " + std::to_string(n));
+    }
+};
+
+}  // namespace
+
+Pose pose_from_quaternion(const Vec3& t, double w, double x, double y, double z) {
+    const double n = std::sqrt(w * w + x * x + y * y + z * z);
+    if (!(std::isfinite(n) && n > 1e-12)) throw ConfigError("quaternion is zero or not finite");
+    w /= n, x /= n, y /= n, z /= n;
+    Pose p;
+    p.R = {1 - 2 * (y * y + z * z), 2 * (x * y - z * w),     2 * (x * z + y * w),
+           2 * (x * y + z * w),     1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
+           2 * (x * z - y * w),     2 * (y * z + x * w),     1 - 2 * (x * x + y * y)};
+    p.t = t;
+    p.validate("pose");
+    return p;
+}
+
+PointCloudXYZ read_xyz(const std::string& path) {
+    const std::string text = read_maybe_compressed(path);
+    PointCloudXYZ cloud;
+    for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
+        const std::string where = path + ":" + std::to_string(line_no);
+        if (tok.size() != 3) throw FormatError(where + ": expected 'x y z', found " + std::to_string(tok.size()) + " fields");
+        for (std::size_t i = 0; i < 3; ++i) cloud.xyz.push_back(float(number(tok, i, where, "a number")));
+    });
+    return cloud;
+}
+
+std::vector<ScanNode> read_scan_graph(const std::string& path) {
+    const std::string b = read_plain(path);
+    Cursor c{b, path};
+    const auto n_nodes = c.get<std::uint32_t>("the node count");
+    if (std::uint64_t(n_nodes) * 4 > b.size()) throw FormatError(path + ": node count " + std::to_string(n_nodes) + " exceeds the file");
+    std::vector<ScanNode> nodes(n_nodes);
+    for (ScanNode& node : nodes) {
+        const auto n_pts = c.get<std::uint32_t>("a point count");
+        if (std::uint64_t(n_pts) * 28 > b.size() - c.pos)
+            throw FormatError(path + ": byte " + std::to_string(c.pos) + ": point count " + std::to_string(n_pts) + " exceeds the file");
+        node.points_sensor.xyz.reserve(std::size_t(n_pts) * 3);
+        for (std::uint32_t k = 0; k < n_pts; ++k) {
+            c.expect_count(3, "a point's size");
+            for (int a = 0; a < 3; ++a) node.points_sensor.xyz.push_back(float(c.get<double>("a point coordinate")));
+        }
+        c.expect_count(3, "the translation's size");
+        Vec3 t;
+        t.x = c.get<double>("the translation");
+        t.y = c.get<double>("the translation");
+        t.z = c.get<double>("the translation");
+        const std::size_t q_at = c.pos;
+        c.expect_count(4, "the quaternion's size");
+        const double qw = c.get<double>("the quaternion"), qx = c.get<double>("the quaternion"),
+                     qy = c.get<double>("the quaternion"), qz = c.get<double>("the quaternion");
+        try {
+            node.T_world_sensor = pose_from_quaternion(t, qw, qx, qy, qz);
+        } catch (const ConfigError& e) {
+            throw FormatError(path + ": byte " + std::to_string(q_at) + ": " + e.what());
+        }
+        node.id = c.get<std::uint32_t>("the node id");
+    }
+    const auto n_edges = c.get<std::uint32_t>("the edge count");
+    for (std::uint32_t e = 0; e < n_edges; ++e) {
+        c.get<std::uint32_t>("an edge's first node");
+        c.get<std::uint32_t>("an edge's second node");
+        c.expect_count(3, "an edge translation's size");
+        for (int k = 0; k < 3; ++k) c.get<double>("an edge translation");
+        c.expect_count(4, "an edge quaternion's size");
+        for (int k = 0; k < 4; ++k) c.get<double>("an edge quaternion");
+    }
+    return nodes;
+}
+
+std::vector<double> CarmenScan::points_world(double no_return_at_m, double max_range_m) const {
+    std::vector<double> pts;
+    pts.reserve(ranges_m.size() * 3);
+    for (std::size_t k = 0; k < ranges_m.size(); ++k) {
+        const double a = theta_rad - 1.5707963267948966 + double(k) * angle_step_rad;
+        const double r = ranges_m[k] >= no_return_at_m ? max_range_m : ranges_m[k];
+        pts.insert(pts.end(), {x_m + r * std::cos(a), y_m + r * std::sin(a), 0.0});
+    }
+    return pts;
+}
+
+std::vector<CarmenScan> read_carmen(const std::string& path) {
+    const std::string text = read_maybe_compressed(path);
+    std::vector<CarmenScan> scans;
+    for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
+        if (tok[0] != "FLASER") return;
+        const std::string where = path + ":" + std::to_string(line_no);
+        const double n = number(tok, 1, where, "the beam count");
+        if (!(n >= 1 && n <= 100000 && n == std::floor(n))) throw FormatError(where + ": invalid beam count '" + tok[1] + "'");
+        const std::size_t beams = std::size_t(n);
+        if (tok.size() < 2 + beams + 6) throw FormatError(where + ": expected " + std::to_string(beams) + " ranges and two poses");
+        CarmenScan s;
+        if (beams == 180 || beams == 181)
+            s.angle_step_rad = 3.141592653589793 / 180.0;
+        else if (beams == 360 || beams == 361)
+            s.angle_step_rad = 3.141592653589793 / 360.0;
+        else
+            throw FormatError(where + ": " + std::to_string(beams) + " beams: the beam angles are only known for 180/181 and 360/361");
+        for (std::size_t k = 0; k < beams; ++k) {
+            const double r = number(tok, 2 + k, where, "a range");
+            if (!(std::isfinite(r) && r >= 0.0)) throw FormatError(where + ": range " + std::to_string(k) + " is not a finite non-negative number");
+            s.ranges_m.push_back(r);
+        }
+        s.x_m = number(tok, 2 + beams, where, "the pose x");
+        s.y_m = number(tok, 3 + beams, where, "the pose y");
+        s.theta_rad = number(tok, 4 + beams, where, "the pose theta");
+        if (!std::isfinite(s.x_m) || !std::isfinite(s.y_m) || !std::isfinite(s.theta_rad)) throw FormatError(where + ": pose is not finite");
+        if (tok.size() > 8 + beams) s.time_s = number(tok, 8 + beams, where, "the time");
+        scans.push_back(std::move(s));
+    });
+    return scans;
+}
+
+TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
+    const std::string path = dir + "/" + association;
+    const std::string text = read_plain(path);
+    TumSequence seq;
+    for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
+        const std::string where = path + ":" + std::to_string(line_no);
+        if (tok.size() != 9) throw FormatError(where + ": expected 'rgb depth tx ty tz qx qy qz qw'");
+        if (!is_file(dir + "/" + tok[1])) return;  // the data set keeps 10 of the sequence's images
+        TumFrame f;
+        f.depth_path = dir + "/" + tok[1];
+        const std::string stem = tok[1].substr(tok[1].find('/') + 1);
+        detail::parse_double(stem.substr(0, stem.size() - 4), &f.time_s);
+        const Vec3 t{number(tok, 2, where, "tx"), number(tok, 3, where, "ty"), number(tok, 4, where, "tz")};
+        try {
+            f.T_world_camera =
+                pose_from_quaternion(t, number(tok, 8, where, "qw"), number(tok, 5, where, "qx"), number(tok, 6, where, "qy"),
+                                     number(tok, 7, where, "qz"));
+        } catch (const ConfigError& e) {
+            throw FormatError(where + ": " + e.what());
+        }
+        seq.frames.push_back(f);
+    });
+    if (seq.frames.empty()) throw FormatError(path + ": no row refers to a depth image present in " + dir);
+    return seq;
+}
+
+FloatImage TumSequence::depth_m(std::size_t i) const {
+    const PngImage png = read_png(frames.at(i).depth_path);
+    if (png.channels != 1 || png.bit_depth != 16)
+        throw FormatError(frames[i].depth_path + ": expected a 16-bit grey depth image");
+    FloatImage d;
+    d.width = png.width;
+    d.height = png.height;
+    d.pixels.resize(png.samples.size());
+    for (std::size_t k = 0; k < png.samples.size(); ++k) d.pixels[k] = float(png.samples[k] * depth_scale);
+    return d;
+}
+
+MiddleburyScene MiddleburyScene::open(const std::string& dir) {
+    MiddleburyScene s;
+    s.dir = dir;
+    s.calib = StereoCalibration::read_middlebury(dir + "/calib.txt");
+    s.disparity_gt = read_pfm(dir + "/disp0GT.pfm");
+    s.mask_nonoccluded = read_png(dir + "/mask0nocc.png");
+    s.left_path = dir + "/im0.png";
+    s.right_path = dir + "/im1.png";
+    if (s.disparity_gt.width != s.mask_nonoccluded.width || s.disparity_gt.height != s.mask_nonoccluded.height)
+        throw FormatError(dir + ": disp0GT.pfm and mask0nocc.png differ in size");
+    if (s.calib.width && (s.calib.width != s.disparity_gt.width || s.calib.height != s.disparity_gt.height))
+        throw FormatError(dir + "/calib.txt: width/height differ from disp0GT.pfm");
+    return s;
+}
+
+}  // namespace sensors
+}  // namespace crmap
