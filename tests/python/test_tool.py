@@ -98,3 +98,29 @@ def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
     batches = json.loads(div.read_text())["batches"]
     assert batches[0]["max_abs_dmean"] == 0.0 and batches[0]["state_differs_fraction"] == 0.0
     assert batches[1]["max_abs_dmean"] > 0.0
+
+
+def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):
+    data = hku_dir.parent
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"voxel_size_m": 0.3, "max_frames": 3}))
+    for fmt, inp in [("hku", data / "lidar3d_hku1"), ("graph", data / "octomap_fixtures" / "spherical_scan.graph"),
+                     ("carmen", data / "laser2d_carmen" / "intel-corrected.log.gz"), ("tum", data / "rgbd_tum_fr2_pioneer")]:
+        out = tmp_path / f"{fmt}.vdb"
+        subprocess.run([str(crmap_tool), "map", "--format", fmt, str(inp), "--config", str(cfg), "--out", str(out)],
+                       check=True, capture_output=True)
+        m = crmap.Map.load(out)
+        assert m.voxel_size_m == pytest.approx(0.3) and m.num_voxels > 100, fmt
+    defaults = json.loads(subprocess.run([str(crmap_tool), "map", "--print-config"], check=True, capture_output=True,
+                                         text=True).stdout)
+    assert defaults["lidar"]["sigma_m"] == 0.03 and defaults["tum"]["focal_px"] == 525.0
+    # A malformed input: a clear message, exit 1, and no map written.
+    bad = tmp_path / "bad.pcd"
+    bad.write_text("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nPOINTS 2\nDATA ascii\n1 2 3\n")
+    out = tmp_path / "bad.vdb"
+    r = subprocess.run([str(crmap_tool), "map", "--format", "pcd", str(bad), "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1 and "bad.pcd:8" in r.stderr and not out.exists()
+    cfg.write_text(json.dumps({"voxel_size": 0.3}))
+    r = subprocess.run([str(crmap_tool), "map", "--format", "hku", str(data / "lidar3d_hku1"), "--config", str(cfg),
+                        "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 1 and "unknown setting 'voxel_size'" in r.stderr and not out.exists()
