@@ -103,12 +103,20 @@ std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyVie
     return out;
 }
 
-double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
+namespace {
+
+// For each held-out ray (origin to a finite point closer than max_range_m): calls
+// judge(hit voxel, voxels before it) with the distinct voxels sampled every quarter voxel from the
+// origin up to `stop_voxels` voxels short of the return; judge says whether the ray counts.
+template <class Judge>
+double fraction_of_rays(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int stop_voxels,
+                        Judge&& judge) {
     const double s = map.voxel_size_m();
     auto voxel = [&](double x, double y, double z) {
         return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
     };
-    std::size_t rays = 0, consistent = 0;
+    std::size_t rays = 0, counted = 0;
+    std::vector<VoxelIndex> before;
     for (std::size_t n = 0; n < pts.size(); ++n) {
         const Vec3 p = pts[n];
         const double dx = p.x - o.x, dy = p.y - o.y, dz = p.z - o.z;
@@ -116,49 +124,37 @@ double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec
         if (!std::isfinite(r) || r <= 0.0 || r >= max_range_m) continue;
         ++rays;
         const VoxelIndex hit = voxel(p.x, p.y, p.z);
-        bool ok = map.at(hit).state == VoxelState::Occupied;
-        // The voxels before the hit, sampled every quarter voxel up to one voxel short of it.
-        const int samples = int(std::floor((r - s) / (0.25 * s)));
-        VoxelIndex last{INT32_MIN, 0, 0};
-        for (int k = 0; ok && k <= samples; ++k) {
-            const double t = 0.25 * s * k / r;
-            const VoxelIndex v = voxel(o.x + t * dx, o.y + t * dy, o.z + t * dz);
-            if (v == last || v == hit) continue;
-            last = v;
-            ok = map.at(v).state == VoxelState::Free;
-        }
-        consistent += ok;
-    }
-    return rays ? double(consistent) / double(rays) : 0.0;
-}
-
-double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m,
-                         int margin_voxels) {
-    const double s = map.voxel_size_m();
-    auto voxel = [&](double x, double y, double z) {
-        return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
-    };
-    std::size_t rays = 0, contradicted = 0;
-    for (std::size_t n = 0; n < pts.size(); ++n) {
-        const Vec3 p = pts[n];
-        const double dx = p.x - o.x, dy = p.y - o.y, dz = p.z - o.z;
-        const double r = std::sqrt(dx * dx + dy * dy + dz * dz);
-        if (!std::isfinite(r) || r <= 0.0 || r >= max_range_m) continue;
-        ++rays;
-        const int samples = int(std::floor((r - (margin_voxels + 1) * s) / (0.25 * s)));
-        VoxelIndex last{INT32_MIN, 0, 0};
+        before.clear();
+        const int samples = int(std::floor((r - stop_voxels * s) / (0.25 * s)));
         for (int k = 0; k <= samples; ++k) {
             const double t = 0.25 * s * k / r;
             const VoxelIndex v = voxel(o.x + t * dx, o.y + t * dy, o.z + t * dz);
-            if (v == last) continue;
-            last = v;
-            if (map.at(v).state == VoxelState::Occupied) {
-                ++contradicted;
-                break;
-            }
+            if ((!before.empty() && v == before.back()) || v == hit) continue;
+            before.push_back(v);
         }
+        counted += judge(hit, before);
     }
-    return rays ? double(contradicted) / double(rays) : 0.0;
+    return rays ? double(counted) / double(rays) : 0.0;
+}
+
+}  // namespace
+
+double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
+    return fraction_of_rays(map, pts, o, max_range_m, 1, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
+        if (map.at(hit).state != VoxelState::Occupied) return false;
+        for (const VoxelIndex& v : before)
+            if (map.at(v).state != VoxelState::Free) return false;
+        return true;
+    });
+}
+
+double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int margin_voxels) {
+    return fraction_of_rays(map, pts, o, max_range_m, margin_voxels + 1,
+                            [&](const VoxelIndex&, const std::vector<VoxelIndex>& before) {
+                                for (const VoxelIndex& v : before)
+                                    if (map.at(v).state == VoxelState::Occupied) return true;
+                                return false;
+                            });
 }
 
 }  // namespace eval

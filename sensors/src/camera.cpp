@@ -12,15 +12,8 @@ namespace sensors {
 
 namespace {
 
-std::string str(double v) {
-    std::ostringstream s;
-    s.precision(17);
-    s << v;
-    return s.str();
-}
-
 void positive(double v, const char* name) {
-    if (!(std::isfinite(v) && v > 0.0)) throw ConfigError(std::string(name) + " must be finite and > 0, got " + str(v));
+    if (!(std::isfinite(v) && v > 0.0)) throw ConfigError(std::string(name) + " must be finite and > 0, got " + detail::describe(v));
 }
 
 constexpr double kSqrtTwoPi = 2.5066282746310002;
@@ -107,7 +100,7 @@ void StereoModel::validate() const {
     positive(min_range_m, "StereoModel.min_range_m");
     if (!(min_range_m < max_range_m)) throw ConfigError("StereoModel.min_range_m must be below max_range_m");
     if (!(spurious_rate > 0.0 && spurious_rate < 1.0))
-        throw ConfigError("StereoModel.spurious_rate must be in (0, 1), got " + str(spurious_rate));
+        throw ConfigError("StereoModel.spurious_rate must be in (0, 1), got " + detail::describe(spurious_rate));
 }
 
 double StereoModel::sigma_depth_m(double depth_m) const {
@@ -137,42 +130,46 @@ double StereoModel::return_extent_m(double range_m, double depth_m, double cos_t
     return std::fmin(max_range_m / cos_theta, range_m + 4.0 * sigma_range + s * std::sqrt(3.0));
 }
 
-IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
-                                       const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
+namespace {
+
+// Validates the image, intrinsics and pose, forms the rays (make_return fills a return) and
+// integrates them, counting skipped pixels.
+template <class MakeReturn>
+IntegrationStats integrate_pixels(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
+                                  const DepthImageOptions& opt, double max_range_m, double spurious, MakeReturn&& make_return) {
     validate_image(depth, opt);
     K.validate();
     T.validate("T_world_camera");
-    model.validate();
-    const double s = integ.map().voxel_size_m();
     std::size_t skipped = 0;
-    const double spurious = model.spurious_rate * model.min_range_m / (model.focal_px * model.baseline_m);
-    const auto rays = depth_rays(depth, K, T, model.max_range_m, spurious, opt, &skipped,
-                                 [&](RayInput& ray, double z, const PixelRay& pr) {
-                                     ray.model = model.return_model(z, pr.cos_theta, s);
-                                     ray.extent_m = model.return_extent_m(z / pr.cos_theta, z, pr.cos_theta, s);
-                                 });
+    const auto rays = depth_rays(depth, K, T, max_range_m, spurious, opt, &skipped, make_return);
     IntegrationStats stats = integ.integrate(rays);
     stats.points_skipped += skipped;
     return stats;
 }
 
+}  // namespace
+
 IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
-                                       const Pose& T, const LidarModel& model, const DepthImageOptions& opt) {
-    validate_image(depth, opt);
-    K.validate();
-    T.validate("T_world_camera");
+                                       const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
     model.validate();
     const double s = integ.map().voxel_size_m();
-    std::size_t skipped = 0;
-    const auto rays = depth_rays(depth, K, T, model.max_range_m, model.spurious_rate / model.max_range_m, opt, &skipped,
-                                 [&](RayInput& ray, double z, const PixelRay& pr) {
-                                     const double range = z / pr.cos_theta;
-                                     ray.model = model.return_model(range, s);
-                                     ray.extent_m = model.return_extent_m(range, s);
-                                 });
-    IntegrationStats stats = integ.integrate(rays);
-    stats.points_skipped += skipped;
-    return stats;
+    const double spurious = model.spurious_rate * model.min_range_m / (model.focal_px * model.baseline_m);
+    return integrate_pixels(integ, depth, K, T, opt, model.max_range_m, spurious, [&](RayInput& ray, double z, const PixelRay& pr) {
+        ray.model = model.return_model(z, pr.cos_theta, s);
+        ray.extent_m = model.return_extent_m(z / pr.cos_theta, z, pr.cos_theta, s);
+    });
+}
+
+IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
+                                       const Pose& T, const LidarModel& model, const DepthImageOptions& opt) {
+    model.validate();
+    const double s = integ.map().voxel_size_m();
+    return integrate_pixels(integ, depth, K, T, opt, model.max_range_m, model.spurious_rate / model.max_range_m,
+                            [&](RayInput& ray, double z, const PixelRay& pr) {
+                                const double range = z / pr.cos_theta;
+                                ray.model = model.return_model(range, s);
+                                ray.extent_m = model.return_extent_m(range, s);
+                            });
 }
 
 StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {

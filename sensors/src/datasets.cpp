@@ -28,14 +28,6 @@ bool is_file(const std::string& p) {
     return ::stat(p.c_str(), &st) == 0 && S_ISREG(st.st_mode);
 }
 
-std::string read_plain(const std::string& path) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) throw IoError(path + ": cannot open for reading");
-    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    if (in.bad()) throw IoError(path + ": read error");
-    return bytes;
-}
-
 // The whole file, decompressed when it ends in .gz or .bz2.
 std::string read_maybe_compressed(const std::string& path) {
     if (ends_with(path, ".gz")) {
@@ -53,7 +45,7 @@ std::string read_maybe_compressed(const std::string& path) {
         return out;
     }
     if (ends_with(path, ".bz2")) {
-        const std::string packed = read_plain(path);
+        const std::string packed = detail::read_whole_file(path);
         bz_stream s;
         std::memset(&s, 0, sizeof s);
         if (BZ2_bzDecompressInit(&s, 0, 0) != BZ_OK) throw FormatError(path + ": cannot start bzip2 decompression");
@@ -73,7 +65,7 @@ std::string read_maybe_compressed(const std::string& path) {
             throw FormatError(path + ": bzip2 stream is corrupt or truncated after " + std::to_string(out.size()) + " bytes");
         return out;
     }
-    return read_plain(path);
+    return detail::read_whole_file(path);
 }
 
 // Calls fn(tokens, line_no) for every non-empty, non-comment line.
@@ -147,7 +139,7 @@ PointCloudXYZ read_xyz(const std::string& path) {
 }
 
 std::vector<ScanNode> read_scan_graph(const std::string& path) {
-    const std::string b = read_plain(path);
+    const std::string b = detail::read_whole_file(path);
     Cursor c{b, path};
     const auto n_nodes = c.get<std::uint32_t>("the node count");
     if (std::uint64_t(n_nodes) * 4 > b.size()) throw FormatError(path + ": node count " + std::to_string(n_nodes) + " exceeds the file");
@@ -234,7 +226,7 @@ std::vector<CarmenScan> read_carmen(const std::string& path) {
 
 TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
     const std::string path = dir + "/" + association;
-    const std::string text = read_plain(path);
+    const std::string text = detail::read_whole_file(path);
     TumSequence seq;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
         const std::string where = path + ":" + std::to_string(line_no);

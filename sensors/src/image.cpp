@@ -9,19 +9,12 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "text_parse.h"
 
 namespace crmap {
 namespace sensors {
 
 namespace {
-
-std::string read_file(const std::string& path) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) throw IoError(path + ": cannot open for reading");
-    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    if (in.bad()) throw IoError(path + ": read error");
-    return bytes;
-}
 
 [[noreturn]] void fail_at(const std::string& path, std::size_t offset, const std::string& what) {
     throw FormatError(path + ": byte " + std::to_string(offset) + ": " + what);
@@ -40,7 +33,7 @@ int paeth(int a, int b, int c) {
 }  // namespace
 
 PngImage read_png(const std::string& path) {
-    const std::string b = read_file(path);
+    const std::string b = detail::read_whole_file(path);
     static const char kSignature[8] = {'\x89', 'P', 'N', 'G', '\r', '\n', '\x1a', '\n'};
     if (b.size() < 8 || std::memcmp(b.data(), kSignature, 8) != 0) fail_at(path, 0, "not a PNG file (bad signature)");
     PngImage img;
@@ -123,7 +116,7 @@ PngImage read_png(const std::string& path) {
 }
 
 FloatImage read_pfm(const std::string& path) {
-    const std::string b = read_file(path);
+    const std::string b = detail::read_whole_file(path);
     std::size_t pos = 0;
     auto token = [&](const char* what) {
         while (pos < b.size() && std::isspace(static_cast<unsigned char>(b[pos]))) ++pos;

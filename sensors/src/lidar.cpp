@@ -4,31 +4,25 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "text_parse.h"
 
 namespace crmap {
 namespace sensors {
 
 namespace {
 
-std::string str(double v) {
-    std::ostringstream s;
-    s.precision(17);
-    s << v;
-    return s.str();
-}
-
 constexpr double kSqrtTwoPi = 2.5066282746310002;
 
 }  // namespace
 
 void LidarModel::validate() const {
-    if (!(std::isfinite(sigma_m) && sigma_m > 0.0)) throw ConfigError("LidarModel.sigma_m must be finite and > 0, got " + str(sigma_m));
+    if (!(std::isfinite(sigma_m) && sigma_m > 0.0)) throw ConfigError("LidarModel.sigma_m must be finite and > 0, got " + detail::describe(sigma_m));
     if (!(std::isfinite(sigma_per_m) && sigma_per_m >= 0.0))
-        throw ConfigError("LidarModel.sigma_per_m must be finite and >= 0, got " + str(sigma_per_m));
+        throw ConfigError("LidarModel.sigma_per_m must be finite and >= 0, got " + detail::describe(sigma_per_m));
     if (!(std::isfinite(max_range_m) && max_range_m > 0.0))
-        throw ConfigError("LidarModel.max_range_m must be finite and > 0, got " + str(max_range_m));
+        throw ConfigError("LidarModel.max_range_m must be finite and > 0, got " + detail::describe(max_range_m));
     if (!(spurious_rate > 0.0 && spurious_rate < 1.0))
-        throw ConfigError("LidarModel.spurious_rate must be in (0, 1), got " + str(spurious_rate));
+        throw ConfigError("LidarModel.spurious_rate must be in (0, 1), got " + detail::describe(spurious_rate));
 }
 
 double LidarModel::sigma_eff_m(double range_m, double s) const {

@@ -75,10 +75,7 @@ std::string lzf_decompress(const char* in, std::size_t in_size, std::size_t out_
 }  // namespace
 
 PointCloudXYZ read_pcd(const std::string& path) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) throw IoError(path + ": cannot open for reading");
-    const std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    if (in.bad()) throw IoError(path + ": read error");
+    const std::string bytes = detail::read_whole_file(path);
 
     std::vector<Field> fields;
     unsigned long long width = 0, height = 1, points = 0;

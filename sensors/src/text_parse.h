@@ -1,10 +1,15 @@
-// Strict number parsing for the text readers of the sensors layer (internal).
+// Helpers of the sensors layer's readers: whole-file reads, strict number parsing (internal).
 #pragma once
 
 #include <cerrno>
 #include <cstdlib>
+#include <fstream>
+#include <iterator>
+#include <sstream>
 #include <string>
 #include <vector>
+
+#include "crmap/errors.h"
 
 namespace crmap {
 namespace sensors {
@@ -44,6 +49,23 @@ inline bool parse_count(const std::string& token, unsigned long long max, unsign
     if (end != token.c_str() + token.size() || errno == ERANGE || v > max) return false;
     *out = v;
     return true;
+}
+
+/// The whole file as bytes. Throws IoError naming the path.
+inline std::string read_whole_file(const std::string& path) {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) throw IoError(path + ": cannot open for reading");
+    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    if (in.bad()) throw IoError(path + ": read error");
+    return bytes;
+}
+
+/// A number as error messages print it (all significant digits).
+inline std::string describe(double v) {
+    std::ostringstream s;
+    s.precision(17);
+    s << v;
+    return s.str();
 }
 
 }  // namespace detail
