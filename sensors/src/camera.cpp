@@ -5,6 +5,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "parsers.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -172,9 +173,8 @@ IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& 
                             });
 }
 
-StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
-    std::ifstream in(path);
-    if (!in) throw IoError(path + ": cannot open for reading");
+StereoCalibration detail::parse_middlebury_calib(const std::string& text, const std::string& path) {
+    std::istringstream in(text);
     StereoCalibration c;
     bool have_cam = false, have_doffs = false, have_baseline = false;
     std::string line;
@@ -233,6 +233,10 @@ StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
         throw FormatError(path + ": needs cam0, doffs and baseline");
     if (!(c.baseline_m > 0.0)) throw FormatError(path + ": baseline must be > 0");
     return c;
+}
+
+StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
+    return detail::parse_middlebury_calib(detail::read_whole_file(path), path);
 }
 
 IntegrationStats integrate_disparity_image(Integrator& integ, const FloatImage& disparity, const StereoCalibration& calib,

@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "parsers.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -127,8 +128,7 @@ Pose pose_from_quaternion(const Vec3& t, double w, double x, double y, double z)
     return p;
 }
 
-PointCloudXYZ read_xyz(const std::string& path) {
-    const std::string text = read_maybe_compressed(path);
+PointCloudXYZ detail::parse_xyz(const std::string& text, const std::string& path) {
     PointCloudXYZ cloud;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
         const std::string where = path + ":" + std::to_string(line_no);
@@ -138,8 +138,7 @@ PointCloudXYZ read_xyz(const std::string& path) {
     return cloud;
 }
 
-std::vector<ScanNode> read_scan_graph(const std::string& path) {
-    const std::string b = detail::read_whole_file(path);
+std::vector<ScanNode> detail::parse_scan_graph(const std::string& b, const std::string& path) {
     Cursor c{b, path};
     const auto n_nodes = c.get<std::uint32_t>("the node count");
     if (std::uint64_t(n_nodes) * 4 > b.size()) throw FormatError(path + ": node count " + std::to_string(n_nodes) + " exceeds the file");
@@ -192,8 +191,7 @@ std::vector<double> CarmenScan::points_world(double no_return_at_m, double max_r
     return pts;
 }
 
-std::vector<CarmenScan> read_carmen(const std::string& path) {
-    const std::string text = read_maybe_compressed(path);
+std::vector<CarmenScan> detail::parse_carmen(const std::string& text, const std::string& path) {
     std::vector<CarmenScan> scans;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
         if (tok[0] != "FLASER") return;
@@ -276,6 +274,12 @@ MiddleburyScene MiddleburyScene::open(const std::string& dir) {
         throw FormatError(dir + "/calib.txt: width/height differ from disp0GT.pfm");
     return s;
 }
+
+PointCloudXYZ read_xyz(const std::string& path) { return detail::parse_xyz(read_maybe_compressed(path), path); }
+std::vector<ScanNode> read_scan_graph(const std::string& path) {
+    return detail::parse_scan_graph(detail::read_whole_file(path), path);
+}
+std::vector<CarmenScan> read_carmen(const std::string& path) { return detail::parse_carmen(read_maybe_compressed(path), path); }
 
 }  // namespace sensors
 }  // namespace crmap

@@ -3,9 +3,11 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <sstream>
 #include <sys/stat.h>
 
 #include "crmap/errors.h"
+#include "parsers.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -38,9 +40,8 @@ std::vector<double> read_times(const std::string& path) {
 
 }  // namespace
 
-std::vector<Pose> read_kitti_poses(const std::string& path) {
-    std::ifstream in(path);
-    if (!in) throw IoError(path + ": cannot open for reading");
+std::vector<Pose> detail::parse_kitti_poses(const std::string& text, const std::string& path) {
+    std::istringstream in(text);
     std::vector<Pose> poses;
     std::string line;
     std::size_t line_no = 0;
@@ -60,6 +61,10 @@ std::vector<Pose> read_kitti_poses(const std::string& path) {
         }
     }
     return poses;
+}
+
+std::vector<Pose> read_kitti_poses(const std::string& path) {
+    return detail::parse_kitti_poses(detail::read_whole_file(path), path);
 }
 
 HkuSequence HkuSequence::open(const std::string& dir, bool use_odometry) {

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "parsers.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -32,8 +33,7 @@ int paeth(int a, int b, int c) {
 
 }  // namespace
 
-PngImage read_png(const std::string& path) {
-    const std::string b = detail::read_whole_file(path);
+PngImage detail::parse_png(const std::string& b, const std::string& path) {
     static const char kSignature[8] = {'\x89', 'P', 'N', 'G', '\r', '\n', '\x1a', '\n'};
     if (b.size() < 8 || std::memcmp(b.data(), kSignature, 8) != 0) fail_at(path, 0, "not a PNG file (bad signature)");
     PngImage img;
@@ -115,8 +115,7 @@ PngImage read_png(const std::string& path) {
     return img;
 }
 
-FloatImage read_pfm(const std::string& path) {
-    const std::string b = detail::read_whole_file(path);
+FloatImage detail::parse_pfm(const std::string& b, const std::string& path) {
     std::size_t pos = 0;
     auto token = [&](const char* what) {
         while (pos < b.size() && std::isspace(static_cast<unsigned char>(b[pos]))) ++pos;
@@ -159,6 +158,9 @@ FloatImage read_pfm(const std::string& path) {
         }
     return img;
 }
+
+PngImage read_png(const std::string& path) { return detail::parse_png(detail::read_whole_file(path), path); }
+FloatImage read_pfm(const std::string& path) { return detail::parse_pfm(detail::read_whole_file(path), path); }
 
 }  // namespace sensors
 }  // namespace crmap

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "parsers.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -74,8 +75,7 @@ std::string lzf_decompress(const char* in, std::size_t in_size, std::size_t out_
 
 }  // namespace
 
-PointCloudXYZ read_pcd(const std::string& path) {
-    const std::string bytes = detail::read_whole_file(path);
+PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& path) {
 
     std::vector<Field> fields;
     unsigned long long width = 0, height = 1, points = 0;
@@ -229,6 +229,8 @@ PointCloudXYZ read_pcd(const std::string& path) {
     }
     return cloud;
 }
+
+PointCloudXYZ read_pcd(const std::string& path) { return detail::parse_pcd(detail::read_whole_file(path), path); }
 
 }  // namespace sensors
 }  // namespace crmap
