@@ -5,7 +5,7 @@ PYTHON ?= /usr/bin/python3
 JOBS ?= $(shell nproc)
 CMAKE_ARGS ?=
 
-.PHONY: all deps configure build test demo clean
+.PHONY: all deps configure build test demo sanitize tsan fuzz check-all clean
 
 all: build
 
@@ -25,5 +25,25 @@ test: build
 demo: build
 	$(BUILD)/bin/crmap demo --out $(BUILD)/demo
 
+# The C++ test suite under AddressSanitizer + UndefinedBehaviorSanitizer (LeakSanitizer included).
+SANITIZER_CMAKE = -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCRMAP_BUILD_PYTHON=OFF -DCRMAP_BUILD_BENCH=OFF \
+  -DCRMAP_BUILD_APPS=OFF -DCRMAP_WITH_OPENCL=OFF -DCRMAP_WITH_OPENCV=OFF
+sanitize: deps
+	cmake -S . -B build-asan $(SANITIZER_CMAKE) -DCRMAP_SANITIZE=ON
+	cmake --build build-asan -j$(JOBS) --target crmap_tests
+	cd build-asan && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 \
+	  ./bin/crmap_tests --gtest_brief=1
+
+# The concurrency tests under ThreadSanitizer.
+tsan: deps
+	cmake -S . -B build-tsan $(SANITIZER_CMAKE) -DCMAKE_CXX_FLAGS=-fsanitize=thread -DCMAKE_EXE_LINKER_FLAGS=-fsanitize=thread \
+	  -DCMAKE_SHARED_LINKER_FLAGS=-fsanitize=thread
+	cmake --build build-tsan -j$(JOBS) --target crmap_tests
+	cd build-tsan && TSAN_OPTIONS=halt_on_error=1 ./bin/crmap_tests --gtest_filter='Concurrency.*'
+
+# libFuzzer targets for every parser (clang), FUZZ_SECONDS each.
+fuzz: deps
+	scripts/fuzz
+
 clean:
-	rm -rf $(BUILD)
+	rm -rf $(BUILD) build-asan build-tsan build-fuzz

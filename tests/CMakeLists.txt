@@ -4,10 +4,12 @@ include(GoogleTest)
 # C++ unit and behaviour tests. They may include engine internals (engine/src) to test them directly.
 add_executable(crmap_tests
   cpp/test_backends.cpp
+  cpp/test_concurrency.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp
   cpp/test_math.cpp
   cpp/test_sensors.cpp
+  cpp/test_soak.cpp
   cpp/test_traversal.cpp)
 target_link_libraries(crmap_tests PRIVATE crmap crmap_flags GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
 target_include_directories(crmap_tests PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)

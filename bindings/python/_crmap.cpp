@@ -31,6 +31,7 @@ PyObject* g_config_error = nullptr;
 PyObject* g_io_error = nullptr;
 PyObject* g_format_error = nullptr;
 PyObject* g_backend_error = nullptr;
+PyObject* g_capacity_error = nullptr;
 
 PyObject* new_exception(py::module_& m, const char* name, PyObject* bases, const char* doc) {
     const std::string qualified = std::string("crmap.") + name;
@@ -246,6 +247,8 @@ PYBIND11_MODULE(_crmap, m) {
                                    "A file or packet does not follow its format.");
     g_backend_error = new_exception(m, "BackendError", bases(g_error, PyExc_RuntimeError).ptr(),
                                     "A compute backend is unavailable or failed.");
+    g_capacity_error = new_exception(m, "CapacityError", bases(g_error, PyExc_RuntimeError).ptr(),
+                                     "The map's voxel budget (max_voxels) would be exceeded; nothing was changed.");
     py::register_exception_translator([](std::exception_ptr p) {
         try {
             if (p) std::rethrow_exception(p);
@@ -257,6 +260,8 @@ PYBIND11_MODULE(_crmap, m) {
             PyErr_SetString(g_format_error, e.what());
         } catch (const crmap::BackendError& e) {
             PyErr_SetString(g_backend_error, e.what());
+        } catch (const crmap::CapacityError& e) {
+            PyErr_SetString(g_capacity_error, e.what());
         } catch (const crmap::Error& e) {
             PyErr_SetString(g_error, e.what());
         }
@@ -309,7 +314,8 @@ PYBIND11_MODULE(_crmap, m) {
 
     py::class_<crmap::Map>(m, "Map", "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely.")
         .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
-                         double occupied_probability, double free_probability, double unknown_std_fraction) {
+                         double occupied_probability, double free_probability, double unknown_std_fraction,
+                         std::size_t max_voxels) {
                  crmap::MapOptions o;
                  o.voxel_size_m = voxel_size_m;
                  o.levels = levels;
@@ -318,12 +324,13 @@ PYBIND11_MODULE(_crmap, m) {
                  o.state.occupied_probability = occupied_probability;
                  o.state.free_probability = free_probability;
                  o.state.unknown_std_fraction = unknown_std_fraction;
+                 o.max_voxels = max_voxels;
                  return crmap::Map(o);
              }),
              py::arg("voxel_size_m") = 0.1, py::arg("levels") = 50, py::arg("prior_mean") = 0.5,
              py::arg("prior_strength") = 2.0, py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
              py::arg("free_probability") = crmap::StateThresholds{}.free_probability,
-             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction)
+             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0)
         .def_property_readonly("voxel_size_m", &crmap::Map::voxel_size_m)
         .def_property_readonly("levels", &crmap::Map::levels)
         .def_property_readonly("num_voxels", &crmap::Map::num_voxels)

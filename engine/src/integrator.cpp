@@ -8,6 +8,9 @@
 #include "map_impl.h"
 #include "opencl_backend.h"
 #include "pipeline.h"
+#include "traversal.h"
+
+#include <unordered_set>
 
 namespace crmap {
 
@@ -102,12 +105,41 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
     if (!(std::isfinite(m.spurious) && m.spurious > 0.0)) fail("model.spurious is not finite and > 0");
 }
 
+struct CoordHash {
+    std::size_t operator()(const openvdb::Coord& c) const {
+        return std::size_t(std::uint32_t(c.x())) * 0x9E3779B97F4A7C15ull ^ std::size_t(std::uint32_t(c.y())) * 0xC2B2AE3D27D4EB4Full ^
+               std::size_t(std::uint32_t(c.z())) * 0x165667B19E3779F9ull;
+    }
+};
+
+// The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
+// cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels.
+void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays) {
+    const std::size_t budget = impl.options.max_voxels, have = impl.pool.size();
+    if (budget == 0) return;
+    const double inv = 1.0 / impl.options.voxel_size_m;
+    double bound = 0.0;
+    for (const RayInput& r : rays) bound += 3.0 * (r.extent_m * inv + 2.0);
+    if (double(have) + bound <= double(budget)) return;
+    std::unordered_set<openvdb::Coord, CoordHash> fresh;
+    auto acc = impl.index->getConstUnsafeAccessor();
+    for (const RayInput& r : rays)
+        detail::traverse_voxels(r.origin_world, r.direction_world, r.extent_m, impl.options.voxel_size_m,
+                                [&](const openvdb::Coord& c, double) {
+                                    if (!acc.isValueOn(c)) fresh.insert(c);
+                                });
+    if (have + fresh.size() > budget)
+        throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
+                            std::to_string(have) + " and this call would add " + std::to_string(fresh.size()));
+}
+
 }  // namespace
 
 IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
     const auto t0 = std::chrono::steady_clock::now();
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);
+    check_budget(impl, rays);
 
     IntegrationStats stats;
     for (const RayInput& r : rays) (r.model.kind == CRM_RAY_NO_RETURN ? stats.no_returns : stats.returns)++;

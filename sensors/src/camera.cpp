@@ -221,12 +221,13 @@ StereoCalibration detail::parse_middlebury_calib(const std::string& text, const 
         } else if (key == "baseline") {
             c.baseline_m = number(value) / 1000.0;
             have_baseline = true;
-        } else if (key == "width") {
-            c.width = int(number(value));
-        } else if (key == "height") {
-            c.height = int(number(value));
-        } else if (key == "ndisp") {
-            c.ndisp = int(number(value));
+        } else if (key == "width" || key == "height" || key == "ndisp") {
+            // Integers in a sane image range; a double that does not fit an int is malformed input
+            // (found by fuzz_calib: the cast was undefined behaviour).
+            const double v = number(value);
+            if (!(v >= 0.0 && v <= 65536.0 && v == std::floor(v)))
+                throw FormatError(where + ": " + key + " must be an integer in [0, 65536], got " + detail::describe(v));
+            (key == "width" ? c.width : key == "height" ? c.height : c.ndisp) = int(v);
         }
     }
     if (!have_cam || !have_doffs || !have_baseline)

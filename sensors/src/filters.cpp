@@ -28,10 +28,13 @@ std::vector<bool> find_veiling_points(const PointSpan& pts, const VeilingFilterO
     const double bin = opt.bin_deg * deg;
     const double cos_max = std::cos(opt.max_incidence_deg * deg);
     // Range image: bin (azimuth, elevation) → the points in it.
-    std::unordered_map<long long, std::vector<std::size_t>> cells;
+    std::unordered_map<unsigned long long, std::vector<std::size_t>> cells;
     std::vector<long long> az(pts.size()), el(pts.size());
     std::vector<double> range(pts.size(), 0.0);
-    auto key = [](long long a, long long e) { return (a << 32) ^ (e & 0xffffffffLL); };
+    // Bins may be negative: pack them as unsigned (shifting a negative value is undefined; UBSan).
+    auto key = [](long long a, long long e) {
+        return (static_cast<unsigned long long>(a) << 32) ^ (static_cast<unsigned long long>(e) & 0xffffffffULL);
+    };
     for (std::size_t n = 0; n < pts.size(); ++n) {
         const Vec3 p = pts[n];
         const double r = std::sqrt(p.x * p.x + p.y * p.y + p.z * p.z);

@@ -7,7 +7,9 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
+#include <iterator>
 #include <sstream>
 #include <vector>
 
@@ -22,20 +24,95 @@ namespace sensors {
 namespace {
 
 constexpr int kKeyOffset = 32768;
+constexpr int kTreeDepth = 16;
+
+// Walks the .bt node stream as OctoMap's reader will (depth first; per inner node two bytes holding
+// 2 bits per child: 00 none, 01 / 10 a leaf, 11 a child with children), with the depth bounded by the
+// tree's 16 levels and every byte checked, and compares the node count with the header's size.
+// OctoMap's own reader recurses as deep as the stream says and trusts it (fuzz_bt overflowed its
+// stack), so no stream reaches it unchecked.
+void validate_bt(const std::string& b, const std::string& path) {
+    std::size_t pos = 0;
+    auto line = [&]() {
+        const std::size_t eol = b.find('\n', pos);
+        if (eol == std::string::npos) throw FormatError(path + ": byte " + std::to_string(pos) + ": header ends before 'data'");
+        std::string l = b.substr(pos, eol - pos);
+        pos = eol + 1;
+        if (!l.empty() && l.back() == '\r') l.pop_back();
+        return l;
+    };
+    if (line().rfind("# Octomap OcTree binary file", 0) != 0)
+        throw FormatError(path + ": byte 0: not an OctoMap binary tree (expected '# Octomap OcTree binary file')");
+    long long size = -1;
+    bool have_res = false;
+    for (;;) {
+        const std::size_t at = pos;
+        const std::string l = line();
+        if (l.empty() || l[0] == '#') continue;
+        if (l == "data") break;
+        if (l.rfind("size ", 0) == 0) {
+            char* end = nullptr;
+            size = std::strtoll(l.c_str() + 5, &end, 10);
+            if (*end || size < 0) throw FormatError(path + ": byte " + std::to_string(at) + ": invalid size");
+        } else if (l.rfind("res ", 0) == 0) {
+            char* end = nullptr;
+            const double r = std::strtod(l.c_str() + 4, &end);
+            if (*end || !(r > 0.0 && std::isfinite(r))) throw FormatError(path + ": byte " + std::to_string(at) + ": invalid res");
+            have_res = true;
+        } else if (l.rfind("id ", 0) == 0) {
+            if (l != "id OcTree") throw FormatError(path + ": byte " + std::to_string(at) + ": '" + l + "' (only OcTree is supported)");
+        } else {
+            throw FormatError(path + ": byte " + std::to_string(at) + ": unknown header line '" + l.substr(0, 40) + "'");
+        }
+    }
+    if (size < 0 || !have_res) throw FormatError(path + ": header needs size and res");
+    if (size == 0) return;
+    // Depth-first walk with an explicit stack of (inner children still to read, depth of the node).
+    long long nodes = 1;
+    std::vector<std::pair<int, int>> stack;
+    auto read_node = [&](int depth) {
+        if (pos + 2 > b.size()) throw FormatError(path + ": byte " + std::to_string(pos) + ": node stream ends early");
+        int inner = 0;
+        for (int k = 0; k < 2; ++k) {
+            const auto byte = static_cast<unsigned char>(b[pos + std::size_t(k)]);
+            for (int c = 0; c < 4; ++c) {
+                const int bits = (byte >> (2 * c)) & 3;
+                if (bits != 0) ++nodes;
+                if (bits == 3) ++inner;
+            }
+        }
+        if (inner > 0 && depth + 1 >= kTreeDepth)
+            throw FormatError(path + ": byte " + std::to_string(pos) + ": a node at depth " + std::to_string(depth + 1) +
+                              " has children (the tree has 16 levels)");
+        pos += 2;
+        if (inner > 0) stack.emplace_back(inner, depth);
+    };
+    read_node(0);
+    while (!stack.empty()) {
+        auto& top = stack.back();
+        if (top.first == 0) {
+            stack.pop_back();
+            continue;
+        }
+        --top.first;
+        read_node(top.second + 1);
+        if (nodes > size) throw FormatError(path + ": more nodes than the header's size " + std::to_string(size));
+    }
+    if (nodes != size)
+        throw FormatError(path + ": the node stream holds " + std::to_string(nodes) + " nodes, the header says " + std::to_string(size));
+}
 
 }  // namespace
 
 Map import_bt(const std::string& path, const BtImportOptions& options) {
     std::ifstream probe(path, std::ios::binary);
     if (!probe) throw IoError(path + ": cannot open for reading");
-    std::string first;
-    std::getline(probe, first);
-    if (first.rfind("# Octomap OcTree binary file", 0) != 0)
-        throw FormatError(path + ": byte 0: not an OctoMap binary tree (expected '# Octomap OcTree binary file')");
+    const std::string bytes((std::istreambuf_iterator<char>(probe)), std::istreambuf_iterator<char>());
     probe.close();
+    validate_bt(bytes, path);
     octomap::OcTree tree(0.1);
     {
-        std::ifstream in(path, std::ios::binary);
+        std::istringstream in(bytes);
         std::ostringstream octomap_log;
         // OctoMap reports failures on std::cerr and by its return value; keep its messages for the error.
         auto* old = std::cerr.rdbuf(octomap_log.rdbuf());

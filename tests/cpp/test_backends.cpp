@@ -150,7 +150,9 @@ TEST(Backends, NamesAndErrors) {
     o.backend = Backend::Auto;
     crmap::Integrator fallback(map, o);
     EXPECT_EQ(fallback.backend(), Backend::Cpu);
-    EXPECT_NE(fallback.fallback_reason().find("no-such-device-anywhere"), std::string::npos) << fallback.fallback_reason();
+    // The reason names the device asked for, or says the build has no OpenCL at all.
+    const std::string why = fallback.fallback_reason();
+    EXPECT_TRUE(why.find(have_opencl() ? "no-such-device-anywhere" : "no OpenCL support") != std::string::npos) << why;
 }
 
 }  // namespace

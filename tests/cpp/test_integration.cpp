@@ -251,4 +251,33 @@ TEST(Integration, BadInputThrowsAndLeavesTheMapUnchanged) {
     EXPECT_TRUE(crmap_test::snapshot(s.map) == before);
 }
 
+TEST(Integration, AVoxelBudgetStopsTheCallBeforeItChangesAnything) {
+    crmap::MapOptions o;
+    o.max_voxels = 60;
+    Map map(o);
+    crmap::Integrator integ(map);
+    LidarModel model;
+    model.max_range_m = 5.0;
+    const double first[] = {2.0, 0.0, 0.0};  // about 21 + 4σ voxels along +x
+    crmap::sensors::integrate_points(integ, PointSpan(first, 1), {0, 0, 0}, model);
+    const std::size_t stored = map.num_voxels();
+    ASSERT_LE(stored, 60u);
+    const auto before = crmap_test::snapshot(map);
+    const double many[] = {0.0, 4.0, 0.0, 0.0, -4.0, 0.0, 0.0, 0.0, 4.0};
+    try {
+        crmap::sensors::integrate_points(integ, PointSpan(many, 3), {0, 0, 0}, model);
+        ADD_FAILURE() << "the budget was not enforced";
+    } catch (const crmap::CapacityError& e) {
+        EXPECT_NE(std::string(e.what()).find("max_voxels = 60"), std::string::npos) << e.what();
+    }
+    EXPECT_TRUE(crmap_test::snapshot(map) == before);
+    // Rays through voxels the map already holds need no budget.
+    crmap::sensors::integrate_points(integ, PointSpan(first, 1), {0, 0, 0}, model);
+    EXPECT_EQ(map.num_voxels(), stored);
+    // The budget is part of the map and survives a save.
+    const std::string dir = crmap_test::temp_dir("budget");
+    map.save(dir + "/m.vdb");
+    EXPECT_EQ(Map::load(dir + "/m.vdb").options().max_voxels, 60u);
+}
+
 }  // namespace

@@ -306,6 +306,32 @@ TEST(Pcd, BinaryCompressedAndMalformedHeaders) {
     }
 }
 
+TEST(Regression, FuzzedCalibrationWithAHugeHeightIsAFormatError) {
+    // fuzz_calib found that an integer field too large for int was cast with undefined behaviour.
+    const std::string dir = crmap_test::temp_dir("calib");
+    write_bytes(dir + "/calib.txt", "cam0=[1 0 1; 0 1 1; 0 0 1]\ndoffs=1\nbaseline=100\nheight= 48888888888888888888888888881\n");
+    EXPECT_THROW(cs::StereoCalibration::read_middlebury(dir + "/calib.txt"), FormatError);
+    write_bytes(dir + "/calib.txt", "cam0=[1 0 1; 0 1 1; 0 0 1]\ndoffs=1\nbaseline=100\nndisp=-3\n");
+    EXPECT_THROW(cs::StereoCalibration::read_middlebury(dir + "/calib.txt"), FormatError);
+}
+
+TEST(Regression, FuzzedBtWithEndlessNestingIsAFormatError) {
+    // fuzz_bt overflowed OctoMap's recursive reader with a stream of nodes that all have children;
+    // crmap now walks the stream itself, bounded by the tree's 16 levels, before OctoMap sees it.
+    const std::string dir = crmap_test::temp_dir("btfuzz");
+    std::string bt = "# Octomap OcTree binary file\nid OcTree\nsize 100000\nres 0.1\ndata\n";
+    for (int k = 0; k < 5000; ++k) bt += "\xff\xff";
+    write_bytes(dir + "/deep.bt", bt);
+    try {
+        cs::import_bt(dir + "/deep.bt");
+        ADD_FAILURE() << "accepted";
+    } catch (const FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("16 levels"), std::string::npos) << e.what();
+    } catch (const crmap::BackendError&) {
+        GTEST_SKIP() << "built without OctoMap";
+    }
+}
+
 // --- the real files -----------------------------------------------------------------------------
 
 TEST(RealData, ScanGraphAndXyz) {

@@ -165,3 +165,10 @@ def test_copy_is_deep():
     before = snapshot(m)
     c.integrate_points(wall_scan(50, seed=3), np.zeros(3), crmap.LidarModel())
     assert same(before, snapshot(m)) and not same(before, snapshot(c))
+
+
+def test_voxel_budget_raises_capacity_error_and_changes_nothing():
+    m = crmap.Map(max_voxels=30)
+    with pytest.raises(crmap.CapacityError, match="max_voxels = 30"):
+        m.integrate_points(wall_scan(200), np.zeros(3), crmap.LidarModel())
+    assert m.num_voxels == 0

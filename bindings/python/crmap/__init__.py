@@ -14,6 +14,7 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
 """
 from ._crmap import (  # noqa: F401
     BackendError,
+    CapacityError,
     MiddleburyScene,
     StereoCalibration,
     StereoModel,
@@ -71,5 +72,6 @@ __all__ = [
     "IoError",
     "FormatError",
     "BackendError",
+    "CapacityError",
     "__version__",
 ]

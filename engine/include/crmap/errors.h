@@ -32,6 +32,12 @@ public:
     using Error::Error;
 };
 
+/// The map's voxel budget (MapOptions::max_voxels) would be exceeded; nothing was changed.
+class CapacityError : public Error {
+public:
+    using Error::Error;
+};
+
 /// A compute backend is unavailable or failed.
 class BackendError : public Error {
 public:

@@ -45,6 +45,10 @@ struct MapOptions {
     double prior_mean = 0.5;    ///< μ of the prior; 0.5 with strength 2 is the uniform prior
     double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
     StateThresholds state;      ///< default thresholds of Map::state()
+    /// Voxel budget: an integration that would store more voxels than this throws CapacityError and
+    /// changes nothing (0: no budget). Memory is about (4·levels + 20) bytes per voxel, so a budget
+    /// bounds the map's memory and keeps a long run from an out-of-memory kill.
+    std::size_t max_voxels = 0;
 
     /// Throws ConfigError naming the first invalid field and its value.
     void validate() const;
