@@ -4,7 +4,7 @@
 if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
   message(FATAL_ERROR "CRMAP_BUILD_FUZZERS needs clang (CXX=clang++)")
 endif()
-set(CRMAP_FUZZ_TARGETS pcd png pfm xyz graph carmen calib poses map_file map_file_parsed bt)
+set(CRMAP_FUZZ_TARGETS pcd png pfm xyz graph carmen calib poses tum map_file map_file_parsed bt)
 foreach(t ${CRMAP_FUZZ_TARGETS})
   add_executable(fuzz_${t} fuzz_${t}.cpp)
   target_link_libraries(fuzz_${t} PRIVATE crmap crmap_flags)

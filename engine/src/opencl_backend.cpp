@@ -23,8 +23,34 @@ extern const char* const kKernelSourceHash;
 
 namespace {
 
+// The OpenCL error codes a driver reports at run time, by name.
+std::string cl_error_name(cl_int err) {
+    switch (err) {
+        case CL_DEVICE_NOT_FOUND: return "CL_DEVICE_NOT_FOUND";
+        case CL_DEVICE_NOT_AVAILABLE: return "CL_DEVICE_NOT_AVAILABLE";
+        case CL_COMPILER_NOT_AVAILABLE: return "CL_COMPILER_NOT_AVAILABLE";
+        case CL_MEM_OBJECT_ALLOCATION_FAILURE: return "CL_MEM_OBJECT_ALLOCATION_FAILURE";
+        case CL_OUT_OF_RESOURCES: return "CL_OUT_OF_RESOURCES";
+        case CL_OUT_OF_HOST_MEMORY: return "CL_OUT_OF_HOST_MEMORY";
+        case CL_BUILD_PROGRAM_FAILURE: return "CL_BUILD_PROGRAM_FAILURE";
+        case CL_MAP_FAILURE: return "CL_MAP_FAILURE";
+        case CL_INVALID_VALUE: return "CL_INVALID_VALUE";
+        case CL_INVALID_DEVICE: return "CL_INVALID_DEVICE";
+        case CL_INVALID_CONTEXT: return "CL_INVALID_CONTEXT";
+        case CL_INVALID_COMMAND_QUEUE: return "CL_INVALID_COMMAND_QUEUE";
+        case CL_INVALID_MEM_OBJECT: return "CL_INVALID_MEM_OBJECT";
+        case CL_INVALID_BUILD_OPTIONS: return "CL_INVALID_BUILD_OPTIONS";
+        case CL_INVALID_KERNEL_ARGS: return "CL_INVALID_KERNEL_ARGS";
+        case CL_INVALID_WORK_GROUP_SIZE: return "CL_INVALID_WORK_GROUP_SIZE";
+        case CL_INVALID_BUFFER_SIZE: return "CL_INVALID_BUFFER_SIZE";
+        case CL_INVALID_GLOBAL_WORK_SIZE: return "CL_INVALID_GLOBAL_WORK_SIZE";
+        case -1001: return "CL_PLATFORM_NOT_FOUND_KHR";
+        default: return "OpenCL error " + std::to_string(err);
+    }
+}
+
 void check(cl_int err, const std::string& what) {
-    if (err != CL_SUCCESS) throw BackendError("opencl backend: " + what + " failed (OpenCL error " + std::to_string(err) + ")");
+    if (err != CL_SUCCESS) throw BackendError("opencl backend: " + what + " failed: " + cl_error_name(err));
 }
 
 std::string platform_info(cl_platform_id p, cl_platform_info what) {
@@ -193,8 +219,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         clGetProgramBuildInfo(s.program, s.device.device, CL_PROGRAM_BUILD_LOG, 0, nullptr, &n);
         std::string log(n, '\0');
         clGetProgramBuildInfo(s.program, s.device.device, CL_PROGRAM_BUILD_LOG, n, &log[0], nullptr);
-        throw BackendError("opencl backend: building the kernels for " + s.device.name + " failed (OpenCL error " +
-                           std::to_string(err) + "); build log:\n" + log);
+        throw BackendError("opencl backend: building the kernels for " + s.device.name + " failed: " + cl_error_name(err) +
+                           "; build log:\n" + log);
     }
     s.k1 = clCreateKernel(s.program, "crm_k1", &err);
     check(err, "clCreateKernel crm_k1");

@@ -222,18 +222,16 @@ std::vector<CarmenScan> detail::parse_carmen(const std::string& text, const std:
     return scans;
 }
 
-TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
-    const std::string path = dir + "/" + association;
-    const std::string text = detail::read_whole_file(path);
-    TumSequence seq;
+std::vector<TumFrame> detail::parse_tum_association(const std::string& text, const std::string& path, const std::string& dir) {
+    std::vector<TumFrame> frames;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
         const std::string where = path + ":" + std::to_string(line_no);
         if (tok.size() != 9) throw FormatError(where + ": expected 'rgb depth tx ty tz qx qy qz qw'");
-        if (!is_file(dir + "/" + tok[1])) return;  // the data set keeps 10 of the sequence's images
         TumFrame f;
         f.depth_path = dir + "/" + tok[1];
-        const std::string stem = tok[1].substr(tok[1].find('/') + 1);
-        detail::parse_double(stem.substr(0, stem.size() - 4), &f.time_s);
+        const std::size_t slash = tok[1].find('/');
+        const std::string stem = tok[1].substr(slash == std::string::npos ? 0 : slash + 1);
+        if (stem.size() > 4) detail::parse_double(stem.substr(0, stem.size() - 4), &f.time_s);
         const Vec3 t{number(tok, 2, where, "tx"), number(tok, 3, where, "ty"), number(tok, 4, where, "tz")};
         try {
             f.T_world_camera =
@@ -242,8 +240,16 @@ TumSequence TumSequence::open(const std::string& dir, const std::string& associa
         } catch (const ConfigError& e) {
             throw FormatError(where + ": " + e.what());
         }
-        seq.frames.push_back(f);
+        frames.push_back(f);
     });
+    return frames;
+}
+
+TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
+    const std::string path = dir + "/" + association;
+    TumSequence seq;
+    for (const TumFrame& f : detail::parse_tum_association(detail::read_whole_file(path), path, dir))
+        if (is_file(f.depth_path)) seq.frames.push_back(f);  // the data set keeps 10 of the sequence's images
     if (seq.frames.empty()) throw FormatError(path + ": no row refers to a depth image present in " + dir);
     return seq;
 }

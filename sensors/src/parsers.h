@@ -22,6 +22,8 @@ std::vector<ScanNode> parse_scan_graph(const std::string& bytes, const std::stri
 std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string& name);
 StereoCalibration parse_middlebury_calib(const std::string& text, const std::string& name);
 std::vector<Pose> parse_kitti_poses(const std::string& text, const std::string& name);
+/// Every row of a TUM association file, depth paths under `dir` (whether or not they exist).
+std::vector<TumFrame> parse_tum_association(const std::string& text, const std::string& name, const std::string& dir);
 
 }  // namespace detail
 }  // namespace sensors
