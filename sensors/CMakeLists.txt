@@ -6,6 +6,7 @@ add_library(crmap_sensors OBJECT
   src/image.cpp
   src/lidar.cpp
   src/pcd.cpp
+  src/pose_uncertainty.cpp
   src/scene.cpp)
 target_include_directories(crmap_sensors
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>

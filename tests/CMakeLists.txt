@@ -7,6 +7,7 @@ add_executable(crmap_tests
   cpp/test_concurrency.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp
+  cpp/test_pose_uncertainty.cpp
   cpp/test_math.cpp
   cpp/test_sensors.cpp
   cpp/test_soak.cpp

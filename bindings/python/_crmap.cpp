@@ -7,6 +7,7 @@
 #include <pybind11/stl.h>
 
 #include <cstring>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -20,6 +21,7 @@
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/octomap_io.h"
+#include "crmap/sensors/pose_uncertainty.h"
 #include "crmap/sensors/stereo_match.h"
 
 namespace py = pybind11;
@@ -111,12 +113,42 @@ crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, 
 }
 
 crmap::IntegratorOptions integrator_options(const std::string& backend, std::size_t max_rays_per_batch,
-                                            const std::string& device) {
+                                            const std::string& device, const std::string& pose_samples = "marginal") {
     crmap::IntegratorOptions io;
     io.backend = crmap::backend_from_string(backend);
     io.max_rays_per_batch = max_rays_per_batch;
     io.opencl_device = device;
+    if (pose_samples == "marginal")
+        io.pose_samples = crmap::SampleCombination::Marginal;
+    else if (pose_samples == "tempered")
+        io.pose_samples = crmap::SampleCombination::Tempered;
+    else
+        throw crmap::ConfigError("pose_samples: must be 'marginal' or 'tempered', got '" + pose_samples + "'");
     return io;
+}
+
+// The pose uncertainty of a scan (issue 8): no covariance, or a (3, 3) planar (x, y, θ) or (6, 6)
+// (x, y, z, rx, ry, rz) covariance with the sampling options.
+struct PoseUncertainty {
+    std::optional<crmap::sensors::PoseCovariance> covariance;
+    crmap::sensors::PoseSamplingOptions sampling;
+};
+
+PoseUncertainty pose_uncertainty(const py::object& cov, double max_mean_error_rad, int max_samples, std::uint64_t seed) {
+    PoseUncertainty u;
+    u.sampling.max_mean_error_rad = max_mean_error_rad;
+    u.sampling.max_samples = max_samples;
+    u.sampling.seed = seed;
+    u.sampling.validate();
+    if (cov.is_none()) return u;
+    py::array a = py::array::ensure(cov);
+    if (!a || a.ndim() != 2 || a.shape(0) != a.shape(1) || (a.shape(0) != 3 && a.shape(0) != 6))
+        throw py::value_error("pose_covariance: expected shape (3, 3) (planar x, y, θ) or (6, 6) (x, y, z, rx, ry, rz), got " +
+                              (a ? shape_of(a) : std::string("a non-array")));
+    const auto c = as_doubles(float_array(cov, "pose_covariance", a.shape(0), a.shape(0)));
+    u.covariance = a.shape(0) == 3 ? crmap::sensors::PoseCovariance::planar_xy_theta(c.data())
+                                   : crmap::sensors::PoseCovariance::full(c.data());
+    return u;
 }
 
 crmap::IntegrationStats integrate_points(crmap::Integrator& integ, const py::handle& points, const py::handle& origin,
@@ -128,10 +160,11 @@ crmap::IntegrationStats integrate_points(crmap::Integrator& integ, const py::han
 }
 
 crmap::IntegrationStats integrate_scan(crmap::Integrator& integ, const py::handle& points, const py::handle& T,
-                                       const crmap::sensors::LidarModel& sensor) {
+                                       const crmap::sensors::LidarModel& sensor, const PoseUncertainty& u) {
     const py::array pts = float_array(points, "points_sensor", -1, 3);
     const crmap::Pose pose = pose_arg(T, "T_world_sensor");
     py::gil_scoped_release release;
+    if (u.covariance) return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor, *u.covariance, u.sampling);
     return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor);
 }
 
@@ -158,7 +191,8 @@ crmap::sensors::DepthImageOptions depth_options(int stride, const std::string& i
 }
 
 crmap::IntegrationStats integrate_depth(crmap::Integrator& integ, const py::handle& depth, const py::handle& K,
-                                        const py::handle& T, const py::object& sensor, int stride, const std::string& invalid) {
+                                        const py::handle& T, const py::object& sensor, int stride, const std::string& invalid,
+                                        const PoseUncertainty& u) {
     const auto img = image_arg(depth, "depth_m");
     const auto k = as_doubles(float_array(K, "K", 3, 3));
     const auto intr = crmap::sensors::PinholeIntrinsics::from_matrix3(k.data());
@@ -168,11 +202,13 @@ crmap::IntegrationStats integrate_depth(crmap::Integrator& integ, const py::hand
     if (py::isinstance<crmap::sensors::StereoModel>(sensor)) {
         const auto m = sensor.cast<crmap::sensors::StereoModel>();
         py::gil_scoped_release release;
+        if (u.covariance) return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, *u.covariance, opt, u.sampling);
         return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
     }
     if (py::isinstance<crmap::sensors::LidarModel>(sensor)) {
         const auto m = sensor.cast<crmap::sensors::LidarModel>();
         py::gil_scoped_release release;
+        if (u.covariance) return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, *u.covariance, opt, u.sampling);
         return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
     }
     throw py::type_error("sensor: expected a crmap.StereoModel or crmap.LidarModel");
@@ -302,6 +338,7 @@ PYBIND11_MODULE(_crmap, m) {
         .def_readonly("updates_skipped", &crmap::IntegrationStats::updates_skipped)
         .def_readonly("voxels_created", &crmap::IntegrationStats::voxels_created)
         .def_readonly("voxels_touched", &crmap::IntegrationStats::voxels_touched)
+        .def_readonly("measurements", &crmap::IntegrationStats::measurements)
         .def_readonly("seconds", &crmap::IntegrationStats::seconds)
         .def("__repr__", [](const crmap::IntegrationStats& s) {
             std::ostringstream o;
@@ -353,25 +390,36 @@ PYBIND11_MODULE(_crmap, m) {
              "up each time).")
         .def("integrate_scan",
              [](crmap::Map& map, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
-                const std::string& backend, std::size_t max_rays_per_batch) {
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
-                 return integrate_scan(integ, points, T, sensor);
+                const std::string& backend, std::size_t max_rays_per_batch, const py::object& cov, const std::string& how,
+                double eps, int max_samples, std::uint64_t seed) {
+                 const auto u = pose_uncertainty(cov, eps, max_samples, seed);
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, "", how));
+                 return integrate_scan(integ, points, T, sensor, u);
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("backend") = "sequential",
-             py::arg("max_rays_per_batch") = 0,
-             "Integrates (N, 3) points in the sensor frame taken at the (4, 4) pose T_world_sensor.")
+             py::arg("max_rays_per_batch") = 0, py::arg("pose_covariance") = py::none(), py::arg("pose_samples") = "marginal",
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
+             "Integrates (N, 3) points in the sensor frame taken at the (4, 4) pose T_world_sensor. With "
+             "pose_covariance ((3, 3) planar x, y, θ or (6, 6) x, y, z, rx, ry, rz) every point is integrated as "
+             "M = ceil(4 σ_θ² / max_mean_error_rad²) ≤ max_samples rotation samples, combined per voxel by "
+             "pose_samples: 'marginal' (exact) or 'tempered' (each sample's factor to the power 1/M); the "
+             "translation is convolved into the range noise.")
         .def("integrate_depth_image",
              [](crmap::Map& map, const py::handle& depth, const py::handle& K, const py::handle& T, const py::object& sensor,
-                int stride, const std::string& invalid, const std::string& backend, std::size_t max_rays_per_batch) {
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
-                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid);
+                int stride, const std::string& invalid, const std::string& backend, std::size_t max_rays_per_batch,
+                const py::object& cov, const std::string& how, double eps, int max_samples, std::uint64_t seed) {
+                 const auto u = pose_uncertainty(cov, eps, max_samples, seed);
+                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, "", how));
+                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid, u);
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
+             py::arg("pose_covariance") = py::none(), py::arg("pose_samples") = "marginal",
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
              "Integrates a (H, W) depth image (metres along the optical axis; 0 or NaN invalid) taken with "
              "intrinsics K (3, 3) at T_world_camera (4, 4, optical frame), one ray per pixel, through a "
              "crmap.StereoModel (depth and stereo cameras) or a crmap.LidarModel (time of flight). "
-             "invalid: 'skip' or 'no_return'.")
+             "invalid: 'skip' or 'no_return'. pose_covariance and its options as for integrate_scan.")
         .def("integrate_disparity_image",
              [](crmap::Map& map, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib, const py::handle& T,
                 const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid, const std::string& backend,
@@ -472,18 +520,32 @@ PYBIND11_MODULE(_crmap, m) {
                                   "A backend bound to one map, set up once (OpenCL builds its program here) and "
                                   "reused by every call. The map must not be used from another thread meanwhile.")
         .def(py::init([](crmap::Map& map, const std::string& backend, std::size_t max_rays_per_batch,
-                         const std::string& device) {
-                 return std::make_unique<crmap::Integrator>(map, integrator_options(backend, max_rays_per_batch, device));
+                         const std::string& device, const std::string& pose_samples) {
+                 return std::make_unique<crmap::Integrator>(map, integrator_options(backend, max_rays_per_batch, device, pose_samples));
              }),
              py::arg("map"), py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
-             py::arg("opencl_device") = "", py::keep_alive<1, 2>())
+             py::arg("opencl_device") = "", py::arg("pose_samples") = "marginal", py::keep_alive<1, 2>())
         .def_property_readonly("backend", [](const crmap::Integrator& i) { return crmap::to_string(i.backend()); })
         .def_property_readonly("fallback_reason", &crmap::Integrator::fallback_reason)
         .def_property_readonly("device_name", &crmap::Integrator::device_name)
         .def("integrate_points", &integrate_points, py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"))
-        .def("integrate_scan", &integrate_scan, py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"))
-        .def("integrate_depth_image", &integrate_depth, py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"),
-             py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip")
+        .def("integrate_scan",
+             [](crmap::Integrator& integ, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
+                const py::object& cov, double eps, int max_samples, std::uint64_t seed) {
+                 return integrate_scan(integ, points, T, sensor, pose_uncertainty(cov, eps, max_samples, seed));
+             },
+             py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("pose_covariance") = py::none(),
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
+             "As Map.integrate_scan; the samples combine per the integrator's pose_samples.")
+        .def("integrate_depth_image",
+             [](crmap::Integrator& integ, const py::handle& depth, const py::handle& K, const py::handle& T,
+                const py::object& sensor, int stride, const std::string& invalid, const py::object& cov, double eps,
+                int max_samples, std::uint64_t seed) {
+                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid, pose_uncertainty(cov, eps, max_samples, seed));
+             },
+             py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
+             py::arg("invalid") = "skip", py::arg("pose_covariance") = py::none(), py::arg("max_mean_error_rad") = 0.01,
+             py::arg("max_samples") = 16, py::arg("seed") = 1)
         .def("integrate_disparity_image", &integrate_disparity, py::arg("disparity_px"), py::arg("calib"),
              py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip");
 
@@ -536,6 +598,15 @@ PYBIND11_MODULE(_crmap, m) {
           "x, y, z of a PCD file (ascii, binary, binary_compressed) as (N, 3) float32.");
     m.def("read_xyz", [](const py::object& path) { return cloud_array(crmap::sensors::read_xyz(fspath(path))); }, py::arg("path"),
           "Points of an 'x y z' text file (or .bz2) as (N, 3) float32.");
+    m.def("pose_sample_count",
+          [](double rotation_variance_rad2, double max_mean_error_rad, int max_samples) {
+              crmap::sensors::PoseSamplingOptions o;
+              o.max_mean_error_rad = max_mean_error_rad;
+              o.max_samples = max_samples;
+              return crmap::sensors::pose_sample_count(rotation_variance_rad2, o);
+          },
+          py::arg("rotation_variance_rad2"), py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16,
+          "M = ceil(4 σ_θ² / ε²) clamped to [1, max_samples]: the pose samples per ray for a rotation variance.");
     m.def("read_kitti_poses", [](const py::object& path) {
               py::list out;
               for (const auto& p : crmap::sensors::read_kitti_poses(fspath(path))) out.append(pose_array(p));

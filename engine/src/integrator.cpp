@@ -23,6 +23,7 @@ IntegrationStats& IntegrationStats::operator+=(const IntegrationStats& o) {
     updates_skipped += o.updates_skipped;
     voxels_created += o.voxels_created;
     voxels_touched += o.voxels_touched;
+    measurements += o.measurements;
     seconds += o.seconds;
     traverse_s += o.traverse_s;
     allocate_s += o.allocate_s;
@@ -94,6 +95,7 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
     for (double c : {o.x + d.x * ray.extent_m, o.y + d.y * ray.extent_m, o.z + d.z * ray.extent_m})
         if (!(std::fabs(detail::shifted_index_coordinate(c, inv)) < detail::kMaxIndex))
             fail("the ray leaves the map's index range");
+    if (ray.group != 0 && !(std::isfinite(ray.weight) && ray.weight > 0.0)) fail("weight of a pose sample is not finite and > 0");
     const crm_ray& m = ray.model;
     if (m.kind == CRM_RAY_NO_RETURN) return;
     if (m.kind != CRM_RAY_RANGE && m.kind != CRM_RAY_DISPARITY) fail("model.kind is not a known ray kind");
@@ -142,12 +144,23 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
     check_budget(impl, rays);
 
     IntegrationStats stats;
-    for (const RayInput& r : rays) (r.model.kind == CRM_RAY_NO_RETURN ? stats.no_returns : stats.returns)++;
+    for (std::size_t n = 0; n < rays.size(); ++n) {
+        const RayInput& r = rays[n];
+        (r.model.kind == CRM_RAY_NO_RETURN ? stats.no_returns : stats.returns)++;
+        stats.measurements += (r.group == 0 || n == 0 || rays[n - 1].group != r.group) ? 1 : 0;
+    }
     stats.rays = rays.size();
 
     const bool sequential = backend_ == Backend::Sequential;
+    // A batch holds up to per_batch rays, extended to the end of a pose-sample group (a group is
+    // never split); the sequential backend integrates one measurement at a time.
     const std::size_t per_batch =
         sequential ? 1 : (options_.max_rays_per_batch ? options_.max_rays_per_batch : kDefaultMaxRaysPerBatch);
+    auto batch_end = [&](std::size_t begin) {
+        std::size_t end = std::min(rays.size(), begin + per_batch);
+        while (end < rays.size() && rays[end].group != 0 && rays[end].group == rays[end - 1].group) ++end;
+        return end;
+    };
     detail::Batch& batch = *batch_;
     detail::BatchCounts counts;
     auto lap = [last = std::chrono::steady_clock::now()](double& into) mutable {
@@ -155,8 +168,9 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
         into += std::chrono::duration<double>(now - last).count();
         last = now;
     };
-    for (std::size_t begin = 0; begin < rays.size(); begin += per_batch) {
-        const std::size_t count = std::min(per_batch, rays.size() - begin);
+    for (std::size_t begin = 0, end = 0; begin < rays.size(); begin = end) {
+        end = batch_end(begin);
+        const std::size_t count = end - begin;
         detail::traverse_batch(impl, rays.data() + begin, count, !sequential, batch);
         lap(stats.traverse_s);
         detail::allocate_new_voxels(impl, batch, counts, !sequential);
@@ -164,10 +178,12 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
         detail::bucket_by_voxel(batch, !sequential);
         stats.voxels_touched += batch.num_voxels();
         lap(stats.bucket_s);
-        if (opencl_) {
+        // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
+        // too, with the same functions as the opencl kernels.
+        if (opencl_ && !detail::has_groups(batch)) {
             opencl_->run(impl, batch, counts);
         } else {
-            detail::ray_pass_host(impl, batch, !sequential);
+            detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
             lap(stats.ray_pass_s);
             detail::belief_pass_host(impl, batch, !sequential, counts);
         }

@@ -49,6 +49,12 @@ void for_range(std::size_t n, std::size_t grain, bool parallel, Body&& body) {
 void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, bool parallel, Batch& b) {
     const double s = map.options.voxel_size_m;
     b.rays.resize(count);
+    b.ray_group.resize(count);
+    b.ray_weight.resize(count);
+    for (std::size_t i = 0; i < count; ++i) {
+        b.ray_group[i] = in[i].group;
+        b.ray_weight[i] = in[i].weight;
+    }
     b.step_offset.assign(count + 1, 0);
     // Pass 1: steps per ray. Pass 2: the steps themselves at their ray's offset. Running the DDA twice
     // (12 ns a step) is cheaper than merging per-thread buffers, and keeps the output in ray order
@@ -192,11 +198,90 @@ void bucket_by_voxel(Batch& b, bool parallel) {
     b.voxel_begin.push_back(crm_u32(n));
 }
 
-void ray_pass_host(const MapImpl& map, Batch& b, bool parallel) {
-    for_range(b.rays.size(), kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
-        for (std::size_t i = begin; i < end; ++i)
-            crm_ray_factors(b.rays[i], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
+bool has_groups(const Batch& b) {
+    for (std::uint32_t g : b.ray_group)
+        if (g != 0) return true;
+    return false;
+}
+
+namespace {
+
+// One pose-sample group, rays [r0, r1): slopes and evidence per sample (crm_ray_slopes), then per
+// voxel the marginal (or tempered) factor on the group's first step on it; its other steps get
+// CRM_NONE_B. Returns the number of CRM_NONE_B steps.
+std::size_t combine_group(const MapImpl& map, Batch& b, std::size_t r0, std::size_t r1, SampleCombination how,
+                          std::vector<std::uint64_t>& keys) {
+    double evidence = 0.0;
+    std::vector<double> eta(r1 - r0);
+    for (std::size_t r = r0; r < r1; ++r) {
+        eta[r - r0] = crm_ray_slopes(b.rays[r], b.steps.data(), map.mean.data(), b.scratch.data(), b.slope.data());
+        evidence += b.ray_weight[r] * eta[r - r0];
+    }
+    const crm_u32 s0 = b.rays[r0].step_begin, s1 = b.rays[r1 - 1].step_begin + b.rays[r1 - 1].step_count;
+    const crm_factor skip{0.0f, CRM_SKIP_B}, none{0.0f, CRM_NONE_B};
+    if (how == SampleCombination::Tempered) {
+        for (std::size_t r = r0; r < r1; ++r) {
+            const crm_ray& ray = b.rays[r];
+            for (crm_u32 k = ray.step_begin; k < ray.step_begin + ray.step_count; ++k) {
+                const double e = eta[r - r0];
+                b.factors[k] = (e > 0.0 && e < 1e300)
+                                   ? crm_tempered_factor(b.slope[k], e, b.ray_weight[r], double(map.mean[std::size_t(b.steps[k].slot)]))
+                                   : skip;
+            }
+        }
+        return 0;
+    }
+    if (!(evidence > 0.0 && evidence < 1e300)) {
+        for (crm_u32 k = s0; k < s1; ++k) b.factors[k] = skip;
+        return 0;
+    }
+    // Weighted slopes ω_j A_jl in place, then the group's steps by voxel (slot, then step): each
+    // voxel's weighted slopes summed into its marginal factor.
+    keys.clear();
+    for (std::size_t r = r0; r < r1; ++r)
+        for (crm_u32 k = b.rays[r].step_begin; k < b.rays[r].step_begin + b.rays[r].step_count; ++k) {
+            b.slope[k] *= b.ray_weight[r];
+            keys.push_back((std::uint64_t(std::uint32_t(b.steps[k].slot)) << 32) | k);
+        }
+    std::sort(keys.begin(), keys.end());
+    std::size_t none_count = 0;
+    for (auto first = keys.begin(); first != keys.end();) {
+        const auto slot = std::uint32_t(*first >> 32);
+        auto last = first;
+        double slope = 0.0;
+        for (; last != keys.end() && std::uint32_t(*last >> 32) == slot; ++last) slope += b.slope[crm_u32(*last)];
+        b.factors[crm_u32(*first)] = crm_marginal_factor(slope, evidence, double(map.mean[slot]));
+        for (auto other = first + 1; other != last; ++other, ++none_count) b.factors[crm_u32(*other)] = none;
+        first = last;
+    }
+    return none_count;
+}
+
+}  // namespace
+
+void ray_pass_host(const MapImpl& map, Batch& b, bool parallel, SampleCombination combination) {
+    const bool groups = has_groups(b);
+    if (groups) b.slope.resize(b.steps.size());
+    b.none_steps = 0;
+    // Work units: independent rays, and whole pose-sample groups.
+    std::vector<std::size_t> unit_begin;
+    for (std::size_t r = 0; r < b.rays.size(); ++r)
+        if (r == 0 || b.ray_group[r] == 0 || b.ray_group[r] != b.ray_group[r - 1]) unit_begin.push_back(r);
+    unit_begin.push_back(b.rays.size());
+    tbb::combinable<std::size_t> none_total([] { return std::size_t(0); });
+    for_range(unit_begin.size() - 1, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        std::vector<std::uint64_t> keys;
+        std::size_t none = 0;
+        for (std::size_t u = begin; u < end; ++u) {
+            const std::size_t r0 = unit_begin[u], r1 = unit_begin[u + 1];
+            if (b.ray_group[r0] == 0)
+                crm_ray_factors(b.rays[r0], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
+            else
+                none += combine_group(map, b, r0, r1, combination, keys);
+        }
+        none_total.local() += none;
     });
+    b.none_steps = none_total.combine(std::plus<std::size_t>());
 }
 
 void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& counts) {
@@ -224,7 +309,7 @@ void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& 
     });
     const std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());
     counts.updates_skipped += skipped;
-    counts.voxel_updates += b.steps.size() - skipped;
+    counts.voxel_updates += b.steps.size() - skipped - b.none_steps;
 }
 
 }  // namespace detail

@@ -19,6 +19,10 @@ namespace detail {
 /// One batch's arrays, reused from batch to batch.
 struct Batch {
     std::vector<crm_ray> rays;           // per ray: forward model and step range
+    std::vector<std::uint32_t> ray_group;  // per ray: RayInput::group
+    std::vector<double> ray_weight;        // per ray: RayInput::weight
+    std::vector<double> slope;             // per step: A_jl of a pose-sample ray (crm_ray_slopes)
+    std::size_t none_steps = 0;            // steps marked CRM_NONE_B by the last ray pass
     std::vector<crm_u32> step_offset;    // per ray + 1: where its steps start
     std::vector<openvdb::Coord> keys;    // per step: voxel
     std::vector<crm_step> steps;         // per step: slot (−1 until allocated) and r_l
@@ -53,8 +57,12 @@ void allocate_new_voxels(MapImpl& map, Batch& batch, BatchCounts& counts, bool p
 /// Fills order, voxel_slot and voxel_begin, and sizes scratch and factors.
 void bucket_by_voxel(Batch& batch, bool parallel);
 
-/// K1 on the host: every ray's factors from the means before the batch.
-void ray_pass_host(const MapImpl& map, Batch& batch, bool parallel);
+/// Whether the batch holds pose-sample groups (RayInput::group ≠ 0).
+bool has_groups(const Batch& batch);
+
+/// K1 on the host: every ray's factors from the means before the batch; pose-sample groups combined
+/// per `combination` into one factor per voxel (the group's other steps on it marked CRM_NONE_B).
+void ray_pass_host(const MapImpl& map, Batch& batch, bool parallel, SampleCombination combination);
 
 /// K2 on the host: every touched voxel's factors applied in order, mean and variance refreshed.
 void belief_pass_host(MapImpl& map, const Batch& batch, bool parallel, BatchCounts& counts);

@@ -133,16 +133,22 @@ double StereoModel::return_extent_m(double range_m, double depth_m, double cos_t
 
 namespace {
 
-// Validates the image, intrinsics and pose, forms the rays (make_return fills a return) and
-// integrates them, counting skipped pixels.
+// Validates the image, intrinsics and pose and forms the rays (make_return fills a return),
+// counting skipped pixels.
 template <class MakeReturn>
-IntegrationStats integrate_pixels(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
-                                  const DepthImageOptions& opt, double max_range_m, double spurious, MakeReturn&& make_return) {
+std::vector<RayInput> pixel_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
+                                 const DepthImageOptions& opt, double max_range_m, double spurious, std::size_t* skipped,
+                                 MakeReturn&& make_return) {
     validate_image(depth, opt);
     K.validate();
     T.validate("T_world_camera");
-    std::size_t skipped = 0;
-    const auto rays = depth_rays(depth, K, T, max_range_m, spurious, opt, &skipped, make_return);
+    std::size_t n_skipped = 0;
+    auto rays = depth_rays(depth, K, T, max_range_m, spurious, opt, &n_skipped, make_return);
+    if (skipped) *skipped = n_skipped;
+    return rays;
+}
+
+IntegrationStats integrate_rays(Integrator& integ, const std::vector<RayInput>& rays, std::size_t skipped) {
     IntegrationStats stats = integ.integrate(rays);
     stats.points_skipped += skipped;
     return stats;
@@ -150,27 +156,41 @@ IntegrationStats integrate_pixels(Integrator& integ, const DepthImageView& depth
 
 }  // namespace
 
-IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
-                                       const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
+std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
+                                       const StereoModel& model, double s, const DepthImageOptions& opt,
+                                       std::size_t* skipped) {
     model.validate();
-    const double s = integ.map().voxel_size_m();
     const double spurious = model.spurious_rate * model.min_range_m / (model.focal_px * model.baseline_m);
-    return integrate_pixels(integ, depth, K, T, opt, model.max_range_m, spurious, [&](RayInput& ray, double z, const PixelRay& pr) {
+    return pixel_rays(depth, K, T, opt, model.max_range_m, spurious, skipped, [&](RayInput& ray, double z, const PixelRay& pr) {
         ray.model = model.return_model(z, pr.cos_theta, s);
         ray.extent_m = model.return_extent_m(z / pr.cos_theta, z, pr.cos_theta, s);
     });
 }
 
+std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
+                                       const LidarModel& model, double s, const DepthImageOptions& opt,
+                                       std::size_t* skipped) {
+    model.validate();
+    return pixel_rays(depth, K, T, opt, model.max_range_m, model.spurious_rate / model.max_range_m, skipped,
+                      [&](RayInput& ray, double z, const PixelRay& pr) {
+                          const double range = z / pr.cos_theta;
+                          ray.model = model.return_model(range, s);
+                          ray.extent_m = model.return_extent_m(range, s);
+                      });
+}
+
+IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
+                                       const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
+    std::size_t skipped = 0;
+    const auto rays = depth_image_rays(depth, K, T, model, integ.map().voxel_size_m(), opt, &skipped);
+    return integrate_rays(integ, rays, skipped);
+}
+
 IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& depth, const PinholeIntrinsics& K,
                                        const Pose& T, const LidarModel& model, const DepthImageOptions& opt) {
-    model.validate();
-    const double s = integ.map().voxel_size_m();
-    return integrate_pixels(integ, depth, K, T, opt, model.max_range_m, model.spurious_rate / model.max_range_m,
-                            [&](RayInput& ray, double z, const PixelRay& pr) {
-                                const double range = z / pr.cos_theta;
-                                ray.model = model.return_model(range, s);
-                                ray.extent_m = model.return_extent_m(range, s);
-                            });
+    std::size_t skipped = 0;
+    const auto rays = depth_image_rays(depth, K, T, model, integ.map().voxel_size_m(), opt, &skipped);
+    return integrate_rays(integ, rays, skipped);
 }
 
 StereoCalibration detail::parse_middlebury_calib(const std::string& text, const std::string& path) {

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdint>
 #include <random>
 #include <vector>
 
@@ -116,6 +117,119 @@ TEST(RayFactors, MatchBruteForceMeanFieldLikelihood) {
         }
     }
     EXPECT_GT(checked, 5000);
+}
+
+// Pose marginalisation (issue 8): M sample rays over a shared set of voxels (each sample crosses its
+// own ordered subset, at its own ranges), weights ω_j. The marginal factor of voxel v must have the
+// shape of Σ_j ω_j p(z | m_v = x, pose j), brute-forced cause by cause; a voxel off sample j's ray
+// sees that sample's constant evidence η_j.
+TEST(PoseMarginal, MatchesBruteForceMixtureOfSampleLikelihoods) {
+    std::mt19937_64 rng(21);
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    int checked = 0;
+    for (int trial = 0; trial < 300; ++trial) {
+        const int voxels = 2 + int(rng() % 40), M = 1 + int(rng() % 8);
+        RandomRay shared = random_ray(rng, voxels);  // global means by slot
+        std::vector<RandomRay> sample(static_cast<std::size_t>(M));
+        std::vector<crm_step> steps;
+        std::vector<crm_ray> rays;
+        std::vector<double> weight;
+        double wsum = 0.0;
+        for (int j = 0; j < M; ++j) {
+            RandomRay& r = sample[std::size_t(j)];
+            r.sigma = shared.sigma;
+            r.eps = shared.eps;
+            r.z_max = shared.z_max;
+            double dist = 0.05 * u(rng);
+            crm_ray k{};
+            k.step_begin = crm_u32(steps.size());
+            for (int v = 0; v < voxels; ++v)
+                if (u(rng) < 0.6) {
+                    r.mean.push_back(shared.mean[std::size_t(v)]);
+                    r.steps.push_back(crm_step{v, float(dist)});
+                    steps.push_back(crm_step{v, float(dist)});
+                    dist += 0.02 + 0.15 * u(rng);
+                }
+            if (r.steps.empty()) {
+                r.mean.push_back(shared.mean[0]);
+                r.steps.push_back(crm_step{0, float(dist)});
+                steps.push_back(crm_step{0, float(dist)});
+            }
+            r.z = shared.z + 0.3 * (u(rng) - 0.5);
+            const crm_u32 begin = k.step_begin;
+            k = kernel_ray(r);
+            k.step_begin = begin;
+            if (u(rng) < 0.15) k.kind = CRM_RAY_NO_RETURN;
+            rays.push_back(k);
+            weight.push_back(0.1 + u(rng));
+            wsum += weight.back();
+        }
+        for (double& w : weight) w /= wsum;
+        // The kernel side: slopes and evidence per sample, slopes summed per voxel.
+        std::vector<double> scratch(2 * steps.size()), slope(steps.size()), summed(std::size_t(voxels), 0.0);
+        std::vector<bool> touched(std::size_t(voxels), false);
+        double evidence = 0.0;
+        for (int j = 0; j < M; ++j) {
+            const crm_ray& k = rays[std::size_t(j)];
+            evidence += weight[std::size_t(j)] * crm_ray_slopes(k, steps.data(), shared.mean.data(), scratch.data(), slope.data());
+            for (crm_u32 l = k.step_begin; l < k.step_begin + k.step_count; ++l) {
+                summed[std::size_t(steps[l].slot)] += weight[std::size_t(j)] * slope[l];
+                touched[std::size_t(steps[l].slot)] = true;
+            }
+        }
+        // The brute-force side, in long double.
+        auto brute = [&](int v, long double x) {
+            long double total = 0.0L;
+            for (int j = 0; j < M; ++j) {
+                RandomRay r = sample[std::size_t(j)];
+                std::size_t on = SIZE_MAX;
+                for (std::size_t l = 0; l < r.steps.size(); ++l)
+                    if (r.steps[l].slot == v) on = l;
+                if (rays[std::size_t(j)].kind == CRM_RAY_NO_RETURN) {
+                    long double reach = 1.0L;  // p(no return) = P(the ray passes every voxel)
+                    for (std::size_t l = 0; l < r.steps.size(); ++l) reach *= 1.0L - (l == on ? x : (long double)r.mean[l]);
+                    total += weight[std::size_t(j)] * reach;
+                } else {
+                    total += weight[std::size_t(j)] * brute_likelihood(r, on, x);
+                }
+            }
+            return total;
+        };
+        for (int v = 0; v < voxels; ++v) {
+            if (!touched[std::size_t(v)]) continue;
+            const crm_factor f = crm_marginal_factor(summed[std::size_t(v)], evidence, double(shared.mean[std::size_t(v)]));
+            const long double b0 = brute(v, 0.0L), b1 = brute(v, 1.0L);
+            const double f0 = f.b, f1 = double(f.a) + double(f.b);
+            ASSERT_GT(f0 + f1, 0.0);
+            EXPECT_NEAR(f0 / (f0 + f1), double(b0 / (b0 + b1)), kFactorShapeTol) << "trial " << trial << " voxel " << v;
+            EXPECT_NEAR(std::fmax(f0, f1), 1.0, 1e-7);
+            ++checked;
+        }
+    }
+    EXPECT_GT(checked, 2000);
+}
+
+// One sample of weight 1 is plain integration: the marginal (and the tempered factor, exact at
+// ω = 1 because the likelihood is linear) has the shape of crm_ray_factors' factor.
+TEST(PoseMarginal, OneSampleIsThePlainFactor) {
+    std::mt19937_64 rng(23);
+    for (int trial = 0; trial < 200; ++trial) {
+        RandomRay r = random_ray(rng, 1 + int(rng() % 50));
+        crm_ray k = kernel_ray(r);
+        if (trial % 5 == 0) k.kind = CRM_RAY_NO_RETURN;
+        const std::size_t n = r.steps.size();
+        std::vector<double> scratch(2 * n), slope(n);
+        std::vector<crm_factor> plain(n);
+        ASSERT_EQ(crm_ray_factors(k, r.steps.data(), r.mean.data(), scratch.data(), plain.data()), 1);
+        const double eta = crm_ray_slopes(k, r.steps.data(), r.mean.data(), scratch.data(), slope.data());
+        for (std::size_t i = 0; i < n; ++i) {
+            const double m = r.mean[i];
+            for (const crm_factor f : {crm_marginal_factor(slope[i], eta, m), crm_tempered_factor(slope[i], eta, 1.0, m)}) {
+                EXPECT_NEAR(f.a, plain[i].a, 4e-7) << "trial " << trial << " voxel " << i;
+                EXPECT_NEAR(f.b, plain[i].b, 4e-7) << "trial " << trial << " voxel " << i;
+            }
+        }
+    }
 }
 
 TEST(RayFactors, NoReturnIsOneMinusM) {

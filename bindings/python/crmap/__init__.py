@@ -9,6 +9,7 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
     integ = crmap.Integrator(m, backend="cpu")  # or "opencl", "auto"; set up once, reused
     integ.integrate_points(points_world, origin_world, lidar)
     m.integrate_scan(points_sensor, T_world_sensor, lidar)                      # (N,3), (4,4)
+    m.integrate_scan(points_sensor, T_world_sensor, lidar, pose_covariance=C)   # C: (3,3) x,y,θ or (6,6)
     m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
     m.save("map.vdb"); crmap.Map.load("map.vdb")
 """
@@ -23,6 +24,7 @@ from ._crmap import (  # noqa: F401
     find_veiling_points,
     import_bt,
     match_stereo_sgbm,
+    pose_sample_count,
     read_carmen,
     read_kitti_poses,
     read_pcd,
@@ -55,6 +57,7 @@ __all__ = [
     "read_kitti_poses",
     "read_scan_graph",
     "read_carmen",
+    "pose_sample_count",
     "read_png",
     "read_pfm",
     "match_stereo_sgbm",

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
@@ -36,8 +37,17 @@ std::string to_string(Backend backend);
 /// for whole keyframes, at 97 % of their throughput.
 constexpr std::size_t kDefaultMaxRaysPerBatch = 1024;
 
+/// How the pose samples of one measurement combine (RayInput::group; issue 8).
+enum class SampleCombination {
+    /// The exact marginal over the samples: Σ_j ω_j p(z | m, pose j), one linear factor per voxel.
+    Marginal,
+    /// The cheap approximation: each sample's normalised factor raised to ω_j (to first order).
+    Tempered,
+};
+
 struct IntegratorOptions {
     Backend backend = Backend::Sequential;
+    SampleCombination pose_samples = SampleCombination::Marginal;
     /// Rays per batch for the batched backends (Cpu, OpenCL); 0 means kDefaultMaxRaysPerBatch. The
     /// sequential backend always integrates one ray at a time.
     std::size_t max_rays_per_batch = 0;
@@ -54,6 +64,11 @@ struct RayInput {
     Vec3 direction_world;  ///< unit length (±1e-6)
     double extent_m = 0.0; ///< traverse the voxels crossed by [0, extent_m] along the ray (crm.md §4)
     crm_ray model{};
+    /// 0: an independent ray. Otherwise consecutive rays with the same group are the pose samples of
+    /// one measurement, combined per IntegratorOptions::pose_samples into one update per voxel.
+    std::uint32_t group = 0;
+    /// The sample's weight ω_j within its group (> 0; a group's weights sum to 1).
+    double weight = 1.0;
 };
 
 /// What one call did. Counts add up over calls with +=.
@@ -66,6 +81,7 @@ struct IntegrationStats {
     std::size_t updates_skipped = 0;  ///< factors skipped because an evidence sum vanished (crm.md §4)
     std::size_t voxels_created = 0;   ///< voxels allocated with the prior
     std::size_t voxels_touched = 0;   ///< Σ over batches of distinct voxels updated (K2 work items)
+    std::size_t measurements = 0;     ///< independent rays plus pose-sample groups
     double seconds = 0.0;             ///< wall time of the call
     /// Wall time by pipeline stage (architecture.md): voxel traversal, voxel allocation, grouping of
     /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl: K1 + K2 on the device with

@@ -114,12 +114,12 @@ CRM_FN double crm_cause_likelihood(crm_ray ray, double r_l)
 
 /* Turns the cause posterior of one voxel into its factor (crm.md §2 steps 4–5):
  *   a = (1 − m̂) P_on − m̂ P_aft,   b = m̂ (1 − m̂) P_bef + m̂ P_aft,
- * scaled by 1 / max(f(0), f(1)) = 1 / max(b, a + b). With the mass floor m̂ is never 0 or 1, so a
- * and b do not vanish together; if they do anyway the identity factor is returned. */
-CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_aft)
+ * scaled by crm_scale_factor. With the mass floor m̂ is never 0 or 1, so a and b do not vanish
+ * together; if they do anyway the identity factor is returned. */
+/* The factor f(m) ∝ a·m + b, scaled by 1 / max(f(0), f(1)) = 1 / max(b, a + b); the identity when
+ * both vanish. */
+CRM_FN crm_factor crm_scale_factor(double a, double b)
 {
-    const double a = (1.0 - m) * p_on - m * p_aft;
-    const double b = m * (1.0 - m) * p_bef + m * p_aft;
     const double f1 = a + b;
     const double scale = (b > f1) ? b : f1;
     crm_factor f;
@@ -131,6 +131,11 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
         f.b = 1.0f;
     }
     return f;
+}
+
+CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_aft)
+{
+    return crm_scale_factor((1.0 - m) * p_on - m * p_aft, m * (1.0 - m) * p_bef + m * p_aft);
 }
 
 /* K1 for one ray: computes the factor of every voxel the ray crosses from the current means.
@@ -194,6 +199,61 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
         suffix += w;
     }
     return 1;
+}
+
+/* Pose marginalisation (issue 8; crm.md §2 under an uncertain pose). For one sample ray j the
+ * likelihood of its measurement as a function of voxel l's occupancy x, every other voxel at its
+ * mean, is linear: p(z | x, pose j) = η_j + A_jl (x − m̂_l), where η_j = p(z | pose j) is the ray's
+ * evidence and
+ *   A_jl = p(z | c = l) ∏_{i<l}(1 − m̂_i) − (Σ_{i>l} w_i + w_∞) / (1 − m̂_l)
+ * (the weights w of crm_ray_factors, unnormalised). Over sample poses with weights ω_j the marginal
+ * p(z | x_l) = Σ_j ω_j p(z | x_l, pose j) = E + A_l (x − m̂_l) with E = Σ_j ω_j η_j and
+ * A_l = Σ_{j ∋ l} ω_j A_jl: still one linear factor per voxel (a voxel off sample j's ray contributes
+ * η_j to E and nothing to A). This writes A_jl for every step of the ray into `slope` and returns η_j
+ * (a no-return: p(z | c = l) = 0, p(z | c = ∞) = 1). */
+CRM_FN double crm_ray_slopes(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
+                             CRM_GLOBAL double* scratch, CRM_GLOBAL double* slope)
+{
+    const crm_u32 begin = ray.step_begin;
+    const crm_u32 count = ray.step_count;
+    const int no_return = ray.kind == CRM_RAY_NO_RETURN;
+    crm_u32 l;
+    double reach = 1.0;
+    double prefix = 0.0;
+    for (l = 0; l < count; ++l) {
+        const crm_step s = steps[begin + l];
+        const double m = (double)mean[s.slot];
+        const double lik = no_return ? 0.0 : crm_cause_likelihood(ray, (double)s.r_m);
+        scratch[2 * (begin + l)] = lik * reach; /* p(z | c = l) ∏_{i<l}(1 − m̂_i) */
+        scratch[2 * (begin + l) + 1] = lik * m * reach;
+        prefix += lik * m * reach;
+        reach *= 1.0 - m;
+    }
+    const double w_inf = (no_return ? 1.0 : ray.spurious) * reach;
+    double suffix = w_inf;
+    for (l = count; l-- > 0;) {
+        const crm_step s = steps[begin + l];
+        const double m = (double)mean[s.slot];
+        slope[begin + l] = scratch[2 * (begin + l)] - suffix / (1.0 - m);
+        suffix += scratch[2 * (begin + l) + 1];
+    }
+    return prefix + w_inf;
+}
+
+/* The marginal factor of a voxel with mean m̂ from its summed slope A and the total evidence E:
+ * f(x) ∝ E + A (x − m̂) = A x + (E − A m̂). */
+CRM_FN crm_factor crm_marginal_factor(double slope, double evidence, double m)
+{
+    return crm_scale_factor(slope, evidence - slope * m);
+}
+
+/* The cheap alternative to the marginal (issue 8): each sample's normalised factor g = p(z | x,
+ * pose j) / η_j raised to its weight ω, to first order so that it stays linear in x:
+ * g^ω ≈ 1 + ω (g − 1) = 1 + ω A (x − m̂) / η. */
+CRM_FN crm_factor crm_tempered_factor(double slope, double eta, double weight, double m)
+{
+    const double a = weight * slope / eta;
+    return crm_scale_factor(a, 1.0 - a * m);
 }
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -337,15 +397,16 @@ CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBA
     int k = 0;
     int remaining = 0; /* factors that are not skip markers, not yet taken into a group */
     for (k = 0; k < count; ++k) remaining += factors[order[k]].b < 0.0f ? 0 : 1;
+    /* Markers: CRM_SKIP_B (a vanished update, counted) and CRM_NONE_B (no update, not counted). */
     k = 0;
     while (k < count) {
         crm_factor g[CRM_GROUP];
         int size = 0;
         for (; k < count && size < CRM_GROUP; ++k) {
             const crm_factor f = factors[order[k]];
-            if (f.b < 0.0f)
+            if (f.b == CRM_SKIP_B)
                 ++skipped;
-            else
+            else if (f.b >= 0.0f)
                 g[size++] = f;
         }
         if (size == 0) continue;

@@ -65,6 +65,9 @@ typedef struct crm_step {
  * with b = CRM_SKIP_B (impossible for a real factor, whose b ≥ 0) marks an update to skip: its ray's
  * evidence vanished (crm.md §4). */
 #define CRM_SKIP_B (-1.0f)
+/* b = CRM_NONE_B marks a step that carries no update of its own (its voxel's update within a
+ * pose-marginalised measurement is carried by another step). */
+#define CRM_NONE_B (-2.0f)
 typedef struct crm_factor {
     float a;
     float b;

@@ -7,6 +7,9 @@
 #include "crmap/sensors/image.h"
 #include "crmap/sensors/lidar.h"
 
+#include <cstddef>
+#include <vector>
+
 namespace crmap {
 namespace sensors {
 
@@ -63,6 +66,17 @@ struct DepthImageOptions {
     int stride = 1;  ///< integrate every stride-th pixel in both directions, ≥ 1
     InvalidPixels invalid = InvalidPixels::Skip;
 };
+
+/// The rays of a depth image taken at T_world_camera (optical frame) through the stereo model, for
+/// voxel edge voxel_size_m: what integrate_depth_image integrates. Invalid pixels skipped per
+/// `options` are counted in *skipped. Throws ConfigError as integrate_depth_image does.
+std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const PinholeIntrinsics& K,
+                                       const Pose& T_world_camera, const StereoModel& model, double voxel_size_m,
+                                       const DepthImageOptions& options, std::size_t* skipped);
+/// The same through the LiDAR (range) model.
+std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const PinholeIntrinsics& K,
+                                       const Pose& T_world_camera, const LidarModel& model, double voxel_size_m,
+                                       const DepthImageOptions& options, std::size_t* skipped);
 
 /// One ray per pixel of a depth image taken at T_world_camera (optical frame), through the stereo
 /// model. Depths at or beyond max_range_m become no-returns. Throws ConfigError on a bad image size,
