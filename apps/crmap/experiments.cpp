@@ -4,8 +4,10 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <chrono>
 #include <functional>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <set>
 #include <sstream>
 #include <tuple>
@@ -21,6 +23,7 @@
 #include "crmap/sensors/filters.h"
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
+#include "crmap/sensors/pose_uncertainty.h"
 #include "crmap/sensors/scene.h"
 #include "crmap/sensors/stereo_match.h"
 
@@ -341,6 +344,171 @@ json veiling(const std::string& data, const std::string& backend, std::ostringst
             {"contradicted_rays_without", x_plain}, {"contradicted_rays_with", x_filtered}};
 }
 
+// ---------------------------------------------------------------------------------------------------
+// Pose uncertainty (issue 8) on the Intel log: the corrected poses are the truth; every scan's pose
+// gets independent Gaussian noise of a known covariance; maps from the noisy poses with and without
+// that covariance are compared with the scans and with the map from the true poses.
+
+crmap::Pose planar_pose(double x, double y, double theta) {
+    crmap::Pose T;
+    T.t = {x, y, 0.0};
+    T.R = {std::cos(theta), -std::sin(theta), 0.0, std::sin(theta), std::cos(theta), 0.0, 0.0, 0.0, 1.0};
+    return T;
+}
+
+json pose_log(const std::string& path, const char* log, std::size_t every, const std::string& backend, std::ostringstream& md) {
+    const double voxel = 0.1, sigma_xy = 0.05, sigma_theta = 0.02, no_return_at = 81.0;
+    const auto all = crmap::sensors::read_carmen(path);
+    std::vector<crmap::sensors::CarmenScan> scans;
+    for (std::size_t k = 0; k < all.size(); k += every) scans.push_back(all[k]);
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = 0.03;
+    lidar.sigma_per_m = 0.0;
+    lidar.max_range_m = 20.0;
+    std::mt19937_64 rng(2026);
+    std::normal_distribution<double> n01(0.0, 1.0);
+    std::vector<crmap::Pose> truth, noisy;
+    std::vector<std::vector<double>> sensor;  // per scan, points in the laser frame
+    for (const auto& sc : scans) {
+        truth.push_back(planar_pose(sc.x_m, sc.y_m, sc.theta_rad));
+        noisy.push_back(planar_pose(sc.x_m + sigma_xy * n01(rng), sc.y_m + sigma_xy * n01(rng),
+                                    sc.theta_rad + sigma_theta * n01(rng)));
+        crmap::sensors::CarmenScan local = sc;
+        local.x_m = local.y_m = local.theta_rad = 0.0;
+        sensor.push_back(local.points_world(no_return_at, lidar.max_range_m));
+    }
+    const double cov3[9] = {sigma_xy * sigma_xy, 0.0, 0.0, 0.0, sigma_xy * sigma_xy, 0.0, 0.0, 0.0, sigma_theta * sigma_theta};
+    const auto covariance = crmap::sensors::PoseCovariance::planar_xy_theta(cov3);
+    crmap::sensors::PoseSamplingOptions sampling;
+    sampling.max_samples = 64;  // the ε of the formula decides M here
+    const int M = crmap::sensors::pose_sample_count(covariance.max_rotation_variance(), sampling);
+    const int M_default = crmap::sensors::pose_sample_count(covariance.max_rotation_variance(), {});
+
+    struct Run {
+        std::string name;
+        const std::vector<crmap::Pose>* poses;
+        bool with_covariance;
+        crmap::SampleCombination how;
+        crmap::sensors::PoseSamplingOptions sampling;
+    };
+    const std::string m_formula = " (M = " + std::to_string(M) + ")";
+    const std::string m_default = " (M = " + std::to_string(M_default) + ", the default cap)";
+    const Run runs[] = {{"true poses", &truth, false, crmap::SampleCombination::Marginal, sampling},
+                        {"noisy poses, no covariance", &noisy, false, crmap::SampleCombination::Marginal, sampling},
+                        {"noisy poses + covariance, marginal" + m_formula, &noisy, true, crmap::SampleCombination::Marginal, sampling},
+                        {"noisy poses + covariance, tempered" + m_formula, &noisy, true, crmap::SampleCombination::Tempered, sampling},
+                        {"noisy poses + covariance, marginal" + m_default, &noisy, true, crmap::SampleCombination::Marginal,
+                         crmap::sensors::PoseSamplingOptions{}}};
+    std::vector<crmap::Map> maps;
+    std::vector<double> seconds;
+    for (const Run& r : runs) {
+        maps.emplace_back(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        crmap::IntegratorOptions io = integrator(backend);
+        io.pose_samples = r.how;
+        crmap::Integrator integ(maps.back(), io);
+        double s = 0.0;
+        for (std::size_t k = 0; k < scans.size(); ++k) {
+            const PointSpan pts(sensor[k].data(), sensor[k].size() / 3);
+            s += (r.with_covariance ? crmap::sensors::integrate_scan(integ, pts, (*r.poses)[k], lidar, covariance, r.sampling)
+                                    : crmap::sensors::integrate_scan(integ, pts, (*r.poses)[k], lidar))
+                     .seconds;
+        }
+        seconds.push_back(s);
+    }
+    // Ray consistency (crm.md §6) of every 5th scan, placed at the true poses and at the noisy poses the
+    // robot believed; MAE and Pearson r(|e|, σ) against the true-pose map's mean over the voxels every
+    // map updated.
+    std::vector<std::unique_ptr<crmap::eval::OccupancyView>> views;
+    for (const crmap::Map& m : maps) views.push_back(crmap::eval::view_of(m));
+    std::vector<const crmap::eval::OccupancyView*> all_views;
+    for (const auto& v : views) all_views.push_back(v.get());
+    const auto voxels = crmap::eval::common_known_voxels(all_views);
+    json out = {{"log", log}, {"scans", scans.size()}, {"every_nth_scan", every}, {"voxel_size_m", voxel},
+                {"sigma_xy_m", sigma_xy}, {"sigma_theta_rad", sigma_theta}, {"samples_per_ray", M},
+                {"samples_per_ray_default_cap", M_default}, {"max_range_m", lidar.max_range_m},
+                {"voxels_compared", voxels.size()}};
+    md << "**" << log << "**: " << scans.size() << " scans" << (every > 1 ? " (every " + std::to_string(every) + "th)" : "")
+       << ", " << voxel << " m voxels; pose noise σ_xy = " << sigma_xy << " m, σ_θ = " << sigma_theta
+       << " rad per scan; M = " << M << " samples per ray; MAE and Pearson over the " << voxels.size()
+       << " voxels every map updated.\n\n"
+       << "| map | ray consistency, scans at true poses | at the noisy poses | MAE vs true-pose map | "
+          "Pearson r(abs e, σ) | integration (s) |\n|---|---|---|---|---|---|\n";
+    for (std::size_t m = 0; m < maps.size(); ++m) {
+        double rc_true = 0.0, rc_noisy = 0.0;
+        std::size_t used = 0;
+        for (std::size_t k = 0; k < scans.size(); k += 5, ++used) {
+            for (const auto* poses : {&truth, &noisy}) {
+                const crmap::Pose& T = (*poses)[k];
+                std::vector<double> w(sensor[k].size());
+                for (std::size_t i = 0; i < w.size(); i += 3) {
+                    const Vec3 p = T.apply({sensor[k][i], sensor[k][i + 1], sensor[k][i + 2]});
+                    w[i] = p.x, w[i + 1] = p.y, w[i + 2] = p.z;
+                }
+                (poses == &truth ? rc_true : rc_noisy) +=
+                    crmap::eval::ray_consistency(*views[m], PointSpan(w.data(), w.size() / 3), T.t, lidar.max_range_m);
+            }
+        }
+        rc_true /= double(used);
+        rc_noisy /= double(used);
+        const auto e = crmap::eval::error_stats(*views[m], voxels, [&](const VoxelIndex& v) { return views[0]->at(v).mean; });
+        md << "| " << runs[m].name << " | " << f4(rc_true) << " | " << f4(rc_noisy) << " | " << f4(e.mae) << " | "
+           << f3(e.pearson_abs_error_std) << " | " << f3(seconds[m]) << " |\n";
+        out["maps"].push_back({{"name", runs[m].name}, {"ray_consistency_true_poses", rc_true},
+                               {"ray_consistency_noisy_poses", rc_noisy}, {"vs_true_map", stats_json(e)},
+                               {"integration_s", seconds[m]}});
+    }
+    md << "\n";
+    return out;
+}
+
+json pose(const std::string& data, const std::string& backend, std::ostringstream& md) {
+    json out;
+    out["intel"] = pose_log(data + "/laser2d_carmen/intel-corrected.log.gz", "Intel", 1, backend, md);
+    out["fr079"] = pose_log(data + "/laser2d_carmen/freiburg-079-corrected.log.gz", "fr079", 4, backend, md);
+    const crmap::sensors::PoseSamplingOptions sampling;
+    // Cost: rays and keyframes per second against M on the first HKU keyframes (3D, a full 6×6
+    // covariance with isotropic rotation variance M ε² / 4, so that M samples are drawn).
+    const auto seq = crmap::sensors::HkuSequence::open(data + "/lidar3d_hku1");
+    const std::size_t frames = std::min<std::size_t>(30, seq.size());
+    const double keyframe_rate = double(seq.size()) / (seq[seq.size() - 1].time_s - seq[0].time_s);
+    std::vector<std::vector<double>> body;
+    for (std::size_t i = 0; i < frames; ++i) {
+        const auto cloud = crmap::sensors::read_pcd(seq[i].scan_path);
+        body.emplace_back(cloud.xyz.begin(), cloud.xyz.end());
+        for (std::size_t k = 0; k < body.back().size(); k += 3)
+            for (int a = 0; a < 3; ++a) body.back()[k + std::size_t(a)] -= crmap::sensors::HkuSequence::kLidarInBody[a];
+    }
+    md << "Cost on the first " << frames << " HKU keyframes (0.2 m voxels, backend " << backend
+       << "; the sequence runs at " << f3(keyframe_rate) << " keyframes/s):\n\n"
+       << "| M | rays/s | measurements/s | keyframes/s | real-time factor |\n|---|---|---|---|---|\n";
+    crmap::sensors::LidarModel avia;
+    for (int samples : {1, 2, 4, 8, 16, 32}) {
+        double cov6[36] = {};
+        cov6[0] = cov6[7] = cov6[14] = 0.05 * 0.05;
+        cov6[21] = cov6[28] = cov6[35] = samples * sampling.max_mean_error_rad * sampling.max_mean_error_rad / 4.0;
+        crmap::sensors::PoseSamplingOptions so;
+        so.max_samples = 64;
+        crmap::Map map(crmap::MapOptions{0.2, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        crmap::Integrator integ(map, integrator(backend));
+        crmap::IntegrationStats total;
+        const auto start = std::chrono::steady_clock::now();
+        for (std::size_t i = 0; i < frames; ++i) {
+            crmap::Pose T = seq[i].T_world_body;
+            T.t = seq[i].origin_world;
+            total += crmap::sensors::integrate_scan(integ, PointSpan(body[i].data(), body[i].size() / 3), T, avia,
+                                                    crmap::sensors::PoseCovariance::full(cov6), so);
+        }
+        const double wall = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+        const double kf = double(frames) / wall;
+        md << "| " << samples << " | " << std::lround(double(total.rays) / wall) << " | "
+           << std::lround(double(total.measurements) / wall) << " | " << f3(kf) << " | " << f3(kf / keyframe_rate) << " |\n";
+        out["cost"].push_back({{"samples", samples}, {"rays", total.rays}, {"measurements", total.measurements},
+                               {"wall_s", wall}, {"keyframes_per_s", kf}, {"real_time_factor", kf / keyframe_rate}});
+    }
+    out["hku_keyframe_rate_hz"] = keyframe_rate;
+    return out;
+}
+
 }  // namespace
 
 int run_experiment(const ExperimentOptions& opt) {
@@ -355,8 +523,10 @@ int run_experiment(const ExperimentOptions& opt) {
         j = fusion(opt.backend, md);
     else if (opt.name == "veiling")
         j = veiling(data, opt.backend, md);
+    else if (opt.name == "pose")
+        j = pose(data, opt.backend, md);
     else
-        throw crmap::ConfigError("experiment: unknown name '" + opt.name + "' (known: stereo, tum, fusion, veiling)");
+        throw crmap::ConfigError("experiment: unknown name '" + opt.name + "' (known: stereo, tum, fusion, veiling, pose)");
     std::printf("%s", md.str().c_str());
     if (!opt.json_path.empty()) std::ofstream(opt.json_path) << j.dump(2) << "\n";
     return 0;

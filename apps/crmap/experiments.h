@@ -7,7 +7,7 @@
 namespace crmap_cli {
 
 struct ExperimentOptions {
-    std::string name;      // stereo, tum, fusion, veiling
+    std::string name;      // stereo, tum, fusion, veiling, pose
     std::string data_dir;  // the folder holding the data sets; empty: $CRMAP_DATA, else ../shared/data
     std::string json_path;
     std::string backend = "cpu";

@@ -84,7 +84,7 @@ int main(int argc, char** argv) {
     map_cmd->add_flag("--print-config", mapc.print_config, "Print the default settings and exit");
 
     crmap_cli::ExperimentOptions exp;
-    auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU)");
+    auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
     exp_cmd->add_option("name", exp.name, "stereo, tum, fusion or veiling")->required();
     exp_cmd->add_option("--data", exp.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     exp_cmd->add_option("--backend", exp.backend, "Integration backend")->capture_default_str();

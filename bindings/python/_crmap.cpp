@@ -398,7 +398,7 @@ PYBIND11_MODULE(_crmap, m) {
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("backend") = "sequential",
              py::arg("max_rays_per_batch") = 0, py::arg("pose_covariance") = py::none(), py::arg("pose_samples") = "marginal",
-             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 8, py::arg("seed") = 1,
              "Integrates (N, 3) points in the sensor frame taken at the (4, 4) pose T_world_sensor. With "
              "pose_covariance ((3, 3) planar x, y, θ or (6, 6) x, y, z, rx, ry, rz) every point is integrated as "
              "M = ceil(4 σ_θ² / max_mean_error_rad²) ≤ max_samples rotation samples, combined per voxel by "
@@ -415,7 +415,7 @@ PYBIND11_MODULE(_crmap, m) {
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
              py::arg("pose_covariance") = py::none(), py::arg("pose_samples") = "marginal",
-             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 8, py::arg("seed") = 1,
              "Integrates a (H, W) depth image (metres along the optical axis; 0 or NaN invalid) taken with "
              "intrinsics K (3, 3) at T_world_camera (4, 4, optical frame), one ray per pixel, through a "
              "crmap.StereoModel (depth and stereo cameras) or a crmap.LidarModel (time of flight). "
@@ -535,7 +535,7 @@ PYBIND11_MODULE(_crmap, m) {
                  return integrate_scan(integ, points, T, sensor, pose_uncertainty(cov, eps, max_samples, seed));
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("pose_covariance") = py::none(),
-             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16, py::arg("seed") = 1,
+             py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 8, py::arg("seed") = 1,
              "As Map.integrate_scan; the samples combine per the integrator's pose_samples.")
         .def("integrate_depth_image",
              [](crmap::Integrator& integ, const py::handle& depth, const py::handle& K, const py::handle& T,
@@ -545,7 +545,7 @@ PYBIND11_MODULE(_crmap, m) {
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("pose_covariance") = py::none(), py::arg("max_mean_error_rad") = 0.01,
-             py::arg("max_samples") = 16, py::arg("seed") = 1)
+             py::arg("max_samples") = 8, py::arg("seed") = 1)
         .def("integrate_disparity_image", &integrate_disparity, py::arg("disparity_px"), py::arg("calib"),
              py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip");
 
@@ -605,7 +605,7 @@ PYBIND11_MODULE(_crmap, m) {
               o.max_samples = max_samples;
               return crmap::sensors::pose_sample_count(rotation_variance_rad2, o);
           },
-          py::arg("rotation_variance_rad2"), py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 16,
+          py::arg("rotation_variance_rad2"), py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 8,
           "M = ceil(4 σ_θ² / ε²) clamped to [1, max_samples]: the pose samples per ray for a rotation variance.");
     m.def("read_kitti_poses", [](const py::object& path) {
               py::list out;

@@ -204,82 +204,85 @@ bool has_groups(const Batch& b) {
     return false;
 }
 
-namespace {
-
-// One pose-sample group, rays [r0, r1): slopes and evidence per sample (crm_ray_slopes), then per
-// voxel the marginal (or tempered) factor on the group's first step on it; its other steps get
-// CRM_NONE_B. Returns the number of CRM_NONE_B steps.
-std::size_t combine_group(const MapImpl& map, Batch& b, std::size_t r0, std::size_t r1, SampleCombination how,
-                          std::vector<std::uint64_t>& keys) {
-    double evidence = 0.0;
-    std::vector<double> eta(r1 - r0);
-    for (std::size_t r = r0; r < r1; ++r) {
-        eta[r - r0] = crm_ray_slopes(b.rays[r], b.steps.data(), map.mean.data(), b.scratch.data(), b.slope.data());
-        evidence += b.ray_weight[r] * eta[r - r0];
-    }
-    const crm_u32 s0 = b.rays[r0].step_begin, s1 = b.rays[r1 - 1].step_begin + b.rays[r1 - 1].step_count;
-    const crm_factor skip{0.0f, CRM_SKIP_B}, none{0.0f, CRM_NONE_B};
-    if (how == SampleCombination::Tempered) {
-        for (std::size_t r = r0; r < r1; ++r) {
-            const crm_ray& ray = b.rays[r];
-            for (crm_u32 k = ray.step_begin; k < ray.step_begin + ray.step_count; ++k) {
-                const double e = eta[r - r0];
-                b.factors[k] = (e > 0.0 && e < 1e300)
-                                   ? crm_tempered_factor(b.slope[k], e, b.ray_weight[r], double(map.mean[std::size_t(b.steps[k].slot)]))
-                                   : skip;
-            }
-        }
-        return 0;
-    }
-    if (!(evidence > 0.0 && evidence < 1e300)) {
-        for (crm_u32 k = s0; k < s1; ++k) b.factors[k] = skip;
-        return 0;
-    }
-    // Weighted slopes ω_j A_jl in place, then the group's steps by voxel (slot, then step): each
-    // voxel's weighted slopes summed into its marginal factor.
-    keys.clear();
-    for (std::size_t r = r0; r < r1; ++r)
-        for (crm_u32 k = b.rays[r].step_begin; k < b.rays[r].step_begin + b.rays[r].step_count; ++k) {
-            b.slope[k] *= b.ray_weight[r];
-            keys.push_back((std::uint64_t(std::uint32_t(b.steps[k].slot)) << 32) | k);
-        }
-    std::sort(keys.begin(), keys.end());
-    std::size_t none_count = 0;
-    for (auto first = keys.begin(); first != keys.end();) {
-        const auto slot = std::uint32_t(*first >> 32);
-        auto last = first;
-        double slope = 0.0;
-        for (; last != keys.end() && std::uint32_t(*last >> 32) == slot; ++last) slope += b.slope[crm_u32(*last)];
-        b.factors[crm_u32(*first)] = crm_marginal_factor(slope, evidence, double(map.mean[slot]));
-        for (auto other = first + 1; other != last; ++other, ++none_count) b.factors[crm_u32(*other)] = none;
-        first = last;
-    }
-    return none_count;
-}
-
-}  // namespace
-
 void ray_pass_host(const MapImpl& map, Batch& b, bool parallel, SampleCombination combination) {
-    const bool groups = has_groups(b);
-    if (groups) b.slope.resize(b.steps.size());
     b.none_steps = 0;
-    // Work units: independent rays, and whole pose-sample groups.
+    if (!has_groups(b)) {
+        for_range(b.rays.size(), kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+            for (std::size_t i = begin; i < end; ++i)
+                crm_ray_factors(b.rays[i], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
+        });
+        return;
+    }
+    // Pose-sample groups (issue 8). Work units: independent rays, and whole groups.
     std::vector<std::size_t> unit_begin;
     for (std::size_t r = 0; r < b.rays.size(); ++r)
         if (r == 0 || b.ray_group[r] == 0 || b.ray_group[r] != b.ray_group[r - 1]) unit_begin.push_back(r);
+    const std::size_t units = unit_begin.size();
     unit_begin.push_back(b.rays.size());
-    tbb::combinable<std::size_t> none_total([] { return std::size_t(0); });
-    for_range(unit_begin.size() - 1, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
-        std::vector<std::uint64_t> keys;
-        std::size_t none = 0;
+    const bool marginal = combination == SampleCombination::Marginal;
+    b.slope.resize(b.steps.size());
+    b.step_unit.resize(b.steps.size());
+    b.unit_evidence.resize(units);
+    const crm_factor skip{0.0f, CRM_SKIP_B}, none{0.0f, CRM_NONE_B};
+    auto valid = [](double evidence) { return evidence > 0.0 && evidence < 1e300; };
+    // Pass 1, per unit: an independent ray's factors (crm_ray_factors); a group's samples' slopes A_jl
+    // and evidence η_j (crm_ray_slopes), then either each sample's tempered factor per step, or the
+    // weighted slopes ω_j A_jl and the group's total evidence E = Σ_j ω_j η_j for pass 2.
+    for_range(units, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
         for (std::size_t u = begin; u < end; ++u) {
             const std::size_t r0 = unit_begin[u], r1 = unit_begin[u + 1];
-            if (b.ray_group[r0] == 0)
-                crm_ray_factors(b.rays[r0], b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
-            else
-                none += combine_group(map, b, r0, r1, combination, keys);
+            if (b.ray_group[r0] == 0) {
+                const crm_ray& ray = b.rays[r0];
+                crm_ray_factors(ray, b.steps.data(), map.mean.data(), b.scratch.data(), b.factors.data());
+                std::fill_n(b.step_unit.begin() + ray.step_begin, ray.step_count, kNoUnit);
+                continue;
+            }
+            double evidence = 0.0;
+            for (std::size_t r = r0; r < r1; ++r) {
+                const crm_ray& ray = b.rays[r];
+                const double w = b.ray_weight[r];
+                const double eta = crm_ray_slopes(ray, b.steps.data(), map.mean.data(), b.scratch.data(), b.slope.data());
+                evidence += w * eta;
+                for (crm_u32 k = ray.step_begin; k < ray.step_begin + ray.step_count; ++k) {
+                    b.step_unit[k] = crm_u32(u);
+                    if (marginal)
+                        b.slope[k] *= w;
+                    else
+                        b.factors[k] = valid(eta) ? crm_tempered_factor(b.slope[k], eta, w, double(map.mean[std::size_t(b.steps[k].slot)]))
+                                                  : skip;
+                }
+            }
+            b.unit_evidence[u] = evidence;
         }
-        none_total.local() += none;
+    });
+    if (!marginal) return;
+    // Pass 2, per voxel: its steps are in step order (bucket_by_voxel sorts stably), and a group's steps
+    // are contiguous, so a group's steps on one voxel form one run. The run's weighted slopes sum to
+    // A_l; the voxel's marginal factor E + A_l (x − m̂) goes on the run's first step, CRM_NONE_B on the
+    // others.
+    tbb::combinable<std::size_t> none_total([] { return std::size_t(0); });
+    for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        std::size_t none_count = 0;
+        for (std::size_t v = begin; v < end; ++v) {
+            const double m = double(map.mean[std::size_t(b.voxel_slot[v])]);
+            for (crm_u32 i = b.voxel_begin[v]; i < b.voxel_begin[v + 1];) {
+                const crm_u32 first = b.order[i], u = b.step_unit[first];
+                if (u == kNoUnit) {
+                    ++i;
+                    continue;
+                }
+                double slope = b.slope[first];
+                crm_u32 j = i + 1;
+                for (; j < b.voxel_begin[v + 1] && b.step_unit[b.order[j]] == u; ++j) {
+                    slope += b.slope[b.order[j]];
+                    b.factors[b.order[j]] = none;
+                    ++none_count;
+                }
+                b.factors[first] = valid(b.unit_evidence[u]) ? crm_marginal_factor(slope, b.unit_evidence[u], m) : skip;
+                i = j;
+            }
+        }
+        none_total.local() += none_count;
     });
     b.none_steps = none_total.combine(std::plus<std::size_t>());
 }

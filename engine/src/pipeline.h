@@ -16,12 +16,17 @@
 namespace crmap {
 namespace detail {
 
+/// step_unit of a step that belongs to an independent ray.
+constexpr crm_u32 kNoUnit = 0xFFFFFFFFu;
+
 /// One batch's arrays, reused from batch to batch.
 struct Batch {
     std::vector<crm_ray> rays;           // per ray: forward model and step range
     std::vector<std::uint32_t> ray_group;  // per ray: RayInput::group
     std::vector<double> ray_weight;        // per ray: RayInput::weight
-    std::vector<double> slope;             // per step: A_jl of a pose-sample ray (crm_ray_slopes)
+    std::vector<double> slope;             // per step: ω_j A_jl of a pose-sample ray (crm_ray_slopes)
+    std::vector<crm_u32> step_unit;        // per step: its pose-sample group's unit, kNoUnit if none
+    std::vector<double> unit_evidence;     // per unit: E = Σ_j ω_j η_j of a group
     std::size_t none_steps = 0;            // steps marked CRM_NONE_B by the last ray pass
     std::vector<crm_u32> step_offset;    // per ray + 1: where its steps start
     std::vector<openvdb::Coord> keys;    // per step: voxel

@@ -239,8 +239,12 @@ std::vector<RayInput> pose_sample_rays(const std::vector<RayInput>& rays, const 
         if (grouped && ++group == 0) group = 1;  // consecutive groups differ; ids may wrap
         for (std::size_t j = 0; j < samples.size(); ++j) {
             RayInput s = ray;
-            s.direction_world = mat_vec(dR[j], ray.direction_world);
-            const Vec3 d = s.direction_world, Cd = mat_vec(cov_t, d);
+            // Renormalised: a pose read from a file is a rotation only to ~1e-5 (Pose::validate).
+            Vec3 d = mat_vec(dR[j], ray.direction_world);
+            const double norm = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+            s.direction_world = {d.x / norm, d.y / norm, d.z / norm};
+            d = s.direction_world;
+            const Vec3 Cd = mat_vec(cov_t, d);
             convolve_along_ray(s, d.x * Cd.x + d.y * Cd.y + d.z * Cd.z);
             s.group = grouped ? group : 0;
             s.weight = samples[j].weight;

@@ -199,6 +199,7 @@ TEST(PoseSamples, SamplesThatDisagreeWithTheMapWeighLess) {
 
 TEST(PoseSamples, CountAndWeightsFollowTheFormulas) {
     PoseSamplingOptions o;  // ε = 0.01 rad
+    o.max_samples = 64;
     // M = ⌈4 σ² / ε²⌉, clamped to [1, max_samples].
     EXPECT_EQ(crmap::sensors::pose_sample_count(0.0, o), 1);
     EXPECT_EQ(crmap::sensors::pose_sample_count(std::pow(0.005, 2), o), 1);
@@ -367,7 +368,9 @@ crmap_test::MapSnapshot uncertain_run(Backend backend, std::size_t per_batch, cr
     for (int k = 0; k < 3; ++k) {
         const Pose T = yawed(-1.5 + 0.7 * k, -0.5 + 0.3 * k, 1.0, 0.2 * k);
         const auto pts = room_scan_sensor(T, std::uint64_t(k));
-        const auto st = crmap::sensors::integrate_scan(integ, PointSpan(pts.data(), pts.size() / 3), T, lidar, cov);
+        PoseSamplingOptions so;
+        so.max_samples = 16;
+        const auto st = crmap::sensors::integrate_scan(integ, PointSpan(pts.data(), pts.size() / 3), T, lidar, cov, so);
         EXPECT_EQ(st.rays, 16 * st.measurements);  // M = 4 · 0.02² / 0.01² = 16
     }
     return crmap_test::snapshot(map);

@@ -26,13 +26,14 @@ def test_zero_covariance_is_plain_integration():
 
 def test_samples_per_ray_follow_the_formula():
     # M = ceil(4 σ² / ε²): σ_θ = 0.02 rad, ε = 0.01 rad gives 16.
-    assert crmap.pose_sample_count(0.02**2) == 16
-    assert crmap.pose_sample_count(0.02**2, max_samples=8) == 8
+    assert crmap.pose_sample_count(0.02**2, max_samples=64) == 16
+    assert crmap.pose_sample_count(0.02**2) == 8  # the default cap
     assert crmap.pose_sample_count(0.0) == 1
     pts = room_like_points(500, seed=2)
     C = np.diag([0.05**2, 0.05**2, 0.02**2])
     m = crmap.Map()
-    stats = crmap.Integrator(m, backend="cpu").integrate_scan(pts, yaw_pose(0, 0, 0), crmap.LidarModel(), pose_covariance=C)
+    stats = crmap.Integrator(m, backend="cpu").integrate_scan(pts, yaw_pose(0, 0, 0), crmap.LidarModel(), pose_covariance=C,
+                                                              max_samples=16)
     assert stats.measurements == 500
     assert stats.rays == 16 * 500
 

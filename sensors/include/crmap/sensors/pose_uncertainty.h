@@ -46,7 +46,9 @@ struct PoseCovariance {
 
 struct PoseSamplingOptions {
     double max_mean_error_rad = 0.01;  ///< ε: the error of the sampled mean the samples may leave, > 0
-    int max_samples = 16;              ///< cap on M, ≥ 1 (cost grows linearly with M: README)
+    /// Cap on M, in [1, 4096]. Cost grows linearly with M; 8 keeps the HKU keyframes real-time at
+    /// 0.2 m on two cores (README, `crmap experiment pose`).
+    int max_samples = 8;
     std::uint64_t seed = 1;            ///< 6-D covariances are sampled randomly; planar ones by quantiles
     /// Throws ConfigError naming the first invalid field.
     void validate() const;
