@@ -1,9 +1,11 @@
-# Measures of a map (crm.md §6) and the log-odds baseline: consumes the public API only.
-add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp)
+# Measures of a map (crm.md §6), the log-odds baselines and the evaluation scenarios: consumes the
+# public API only.
+add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/scenario.cpp)
 add_library(crmap::eval ALIAS crmap_eval)
 target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
-target_link_libraries(crmap_eval PUBLIC crmap PRIVATE crmap_flags)
+find_package(nlohmann_json CONFIG REQUIRED)
+target_link_libraries(crmap_eval PUBLIC crmap PRIVATE crmap_flags nlohmann_json::nlohmann_json)
 if(CRMAP_HAVE_OCTOMAP)
   target_include_directories(crmap_eval SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
   target_link_libraries(crmap_eval PRIVATE ${OCTOMAP_LIBRARIES})

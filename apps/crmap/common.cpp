@@ -6,6 +6,7 @@
 #include <cstdlib>
 #include <fstream>
 
+#include "crmap/errors.h"
 #include "crmap/sensors/hku.h"
 
 namespace crmap_cli {
@@ -14,6 +15,19 @@ std::string resolve_data_dir(const std::string& option) {
     if (!option.empty()) return option;
     const char* env = std::getenv("CRMAP_DATA");
     return (env && *env) ? env : "../shared/data";
+}
+
+void write_file_atomic(const std::string& path, const std::string& bytes) {
+    const std::string tmp = path + ".tmp";
+    {
+        std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+        f.write(bytes.data(), std::streamsize(bytes.size()));
+        if (!f) throw crmap::IoError(path + ": cannot write " + tmp);
+    }
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+        std::remove(tmp.c_str());
+        throw crmap::IoError(path + ": cannot rename " + tmp + " over it");
+    }
 }
 
 bool is_dir(const std::string& p) {

@@ -9,6 +9,7 @@
 #include "crmap/map.h"
 #include "bench.h"
 #include "demo.h"
+#include "eval_cmd.h"
 #include "experiments.h"
 #include "map_cmd.h"
 
@@ -90,7 +91,25 @@ int main(int argc, char** argv) {
     exp_cmd->add_option("--backend", exp.backend, "Integration backend")->capture_default_str();
     exp_cmd->add_option("--json", exp.json_path, "Write the results as JSON here");
 
+    crmap_cli::EvalOptions ev;
+    std::string eval_positional;
+    auto* eval_cmd = app.add_subcommand("eval", "Evaluation against exact truth: CRM against log-odds maps fed the same rays "
+                                                "(scenarios: default, lidar, stereo; sweep: default over noise levels)");
+    eval_cmd->add_option("scenario", eval_positional, "default, lidar, stereo or sweep");
+    eval_cmd->add_option("--scenario", ev.scenario, "The same as the positional argument")->capture_default_str();
+    eval_cmd->add_flag("--json", ev.json, "Print the result as one JSON object on stdout (files only with --out)");
+    eval_cmd->add_option("--out", ev.out_dir, "Folder for result.json (sweep.json) and the PNG plots (default crmap-eval-<scenario>)");
+    eval_cmd->add_flag("!--no-plots", ev.plots, "Write no plots (they need Python with matplotlib)");
+    eval_cmd->add_option("--voxel-size", ev.voxel_size_m, "Voxel size (m)")->capture_default_str();
+    eval_cmd->add_option("--sigma-voxels", ev.sigma_voxels, "Sensor noise in voxel sizes")->capture_default_str();
+    eval_cmd->add_option("--rounds", ev.rounds, "Passes along the 8-pose path")->capture_default_str();
+    eval_cmd->add_option("--seed", ev.seed, "Sensor noise seed")->capture_default_str();
+    eval_cmd->add_option("--backend", ev.backend, "CRM integration backend")->capture_default_str();
+    eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map")->capture_default_str();
+    eval_cmd->add_option("--sweep-sigmas", ev.sweep_sigmas, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
+
     CLI11_PARSE(app, argc, argv);
+    if (!eval_positional.empty()) ev.scenario = eval_positional;
     try {
         if (*demo_cmd) return crmap_cli::run_demo(demo);
         if (*info_cmd) return run_info(info_path);
@@ -98,6 +117,7 @@ int main(int argc, char** argv) {
         if (*div_cmd) return crmap_cli::run_divergence(div);
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
+        if (*eval_cmd) return crmap_cli::run_eval(ev);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
         return 1;

@@ -1,5 +1,7 @@
 #include "png.h"
 
+#include "common.h"
+
 #include <zlib.h>
 
 #include <cstdio>
@@ -48,16 +50,7 @@ void write_png(const std::string& path, const RgbImage& image) {
     chunk(out, "IDAT", packed);
     chunk(out, "IEND", "");
 
-    const std::string tmp = path + ".tmp";
-    {
-        std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-        f.write(out.data(), std::streamsize(out.size()));
-        if (!f) throw crmap::IoError(path + ": cannot write " + tmp);
-    }
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-        std::remove(tmp.c_str());
-        throw crmap::IoError(path + ": cannot rename " + tmp + " over it");
-    }
+    write_file_atomic(path, out);
 }
 
 }  // namespace crmap_cli

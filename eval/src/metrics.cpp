@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <set>
+#include <string>
 #include <tuple>
 
 #include "crmap/errors.h"
@@ -14,7 +15,7 @@ namespace {
 
 class CrmView : public OccupancyView {
 public:
-    CrmView(const Map& map, std::string name) : map_(map), name_(std::move(name)) {}
+    CrmView(const Map& map, std::string name, double std_scale) : map_(map), name_(std::move(name)), scale_(std_scale) {}
     std::string name() const override { return name_; }
     double voxel_size_m() const override { return map_.voxel_size_m(); }
     VoxelReport at(const VoxelIndex& v) const override {
@@ -27,7 +28,7 @@ public:
         map_.std(PointSpan(&c.x, 1), &s);
         map_.state(PointSpan(&c.x, 1), &st);
         r.mean = m;
-        r.std = s;
+        r.std = scale_ * s;
         r.state = st;
         return r;
     }
@@ -38,15 +39,19 @@ public:
 private:
     const Map& map_;
     std::string name_;
+    double scale_;
 };
 
 auto as_tuple(const VoxelIndex& v) { return std::make_tuple(v.i, v.j, v.k); }
 
 }  // namespace
 
-std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name) {
-    return std::make_unique<CrmView>(map, name);
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name, double std_scale) {
+    if (!(std::isfinite(std_scale) && std_scale > 0.0)) throw ConfigError("view_of: std_scale must be finite and > 0");
+    return std::make_unique<CrmView>(map, name, std_scale);
 }
+
+double bernoulli_std_scale(const Map& map) { return 0.5 / double(map.prior_std()); }
 
 double pearson(const std::vector<double>& x, const std::vector<double>& y) {
     const std::size_t n = std::min(x.size(), y.size());
@@ -63,20 +68,21 @@ double pearson(const std::vector<double>& x, const std::vector<double>& y) {
     return (sxx > 0 && syy > 0) ? sxy / std::sqrt(sxx * syy) : 0.0;
 }
 
-ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
-                       const std::function<double(const VoxelIndex&)>& truth) {
+ErrorStats error_stats(const std::vector<double>& truth, const std::vector<double>& mean, const std::vector<double>& sd) {
+    if (truth.size() != mean.size() || truth.size() != sd.size())
+        throw ConfigError("error_stats: truth, mean and std must have the same length (" + std::to_string(truth.size()) +
+                          ", " + std::to_string(mean.size()) + ", " + std::to_string(sd.size()) + ")");
     ErrorStats s;
-    std::vector<double> abs_err, sd;
-    for (const VoxelIndex& v : voxels) {
-        const VoxelReport r = map.at(v);
-        const double e = std::fabs(truth(v) - r.mean);
-        abs_err.push_back(e);
-        sd.push_back(r.std);
+    std::vector<double> abs_err(truth.size());
+    for (std::size_t k = 0; k < truth.size(); ++k) {
+        if (!(std::isfinite(truth[k]) && std::isfinite(mean[k]) && std::isfinite(sd[k])))
+            throw ConfigError("error_stats: value " + std::to_string(k) + " is not finite");
+        const double e = abs_err[k] = std::fabs(truth[k] - mean[k]);
         s.mae += e;
-        s.ic1 += std::fmax(0.0, e - r.std);
-        s.ic2 += std::fmax(0.0, e - 2.0 * r.std);
+        s.ic1 += std::fmax(0.0, e - sd[k]);
+        s.ic2 += std::fmax(0.0, e - 2.0 * sd[k]);
     }
-    s.voxels = voxels.size();
+    s.voxels = truth.size();
     if (s.voxels) {
         s.mae /= double(s.voxels);
         s.ic1_per_voxel = s.ic1 / double(s.voxels);
@@ -84,6 +90,66 @@ ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& 
     }
     s.pearson_abs_error_std = pearson(abs_err, sd);
     return s;
+}
+
+ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
+                       const std::function<double(const VoxelIndex&)>& truth) {
+    std::vector<double> t, m, sd;
+    t.reserve(voxels.size()), m.reserve(voxels.size()), sd.reserve(voxels.size());
+    for (const VoxelIndex& v : voxels) {
+        const VoxelReport r = map.at(v);
+        t.push_back(truth(v));
+        m.push_back(r.mean);
+        sd.push_back(r.std);
+    }
+    return error_stats(t, m, sd);
+}
+
+double Confusion::occupied_recall() const {
+    const std::size_t called = counts[1][1] + counts[1][2];
+    return called ? double(counts[1][2]) / double(called) : 0.0;
+}
+
+double Confusion::occupied_precision() const {
+    const std::size_t called = counts[0][2] + counts[1][2];
+    return called ? double(counts[1][2]) / double(called) : 0.0;
+}
+
+double Confusion::wrong_call_rate() const {
+    const std::size_t called = counts[0][1] + counts[0][2] + counts[1][1] + counts[1][2];
+    return called ? double(counts[0][2] + counts[1][1]) / double(called) : 0.0;
+}
+
+double Confusion::unknown_rate() const {
+    const std::size_t all = counts[0][0] + counts[0][1] + counts[0][2] + counts[1][0] + counts[1][1] + counts[1][2];
+    return all ? double(counts[0][0] + counts[1][0]) / double(all) : 0.0;
+}
+
+Confusion confusion(const std::vector<double>& truth, const std::vector<VoxelState>& states,
+                    const std::vector<double>& mean, const std::vector<double>& sd) {
+    if (truth.size() != states.size() || truth.size() != mean.size() || truth.size() != sd.size())
+        throw ConfigError("confusion: truth, states, mean and std must have the same length");
+    Confusion c;
+    for (std::size_t k = 0; k < truth.size(); ++k) {
+        const int s = states[k] == VoxelState::Occupied ? 2 : states[k] == VoxelState::Free ? 1 : 0;
+        ++c.counts[truth[k] >= 0.5 ? 1 : 0][s];
+        c.ic1_by_state[s] += std::fmax(0.0, std::fabs(truth[k] - mean[k]) - sd[k]);
+    }
+    return c;
+}
+
+Confusion confusion(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
+                    const std::function<double(const VoxelIndex&)>& truth) {
+    std::vector<double> t, m, sd;
+    std::vector<VoxelState> st;
+    for (const VoxelIndex& v : voxels) {
+        const VoxelReport r = map.at(v);
+        t.push_back(truth(v));
+        st.push_back(r.state);
+        m.push_back(r.mean);
+        sd.push_back(r.std);
+    }
+    return confusion(t, st, m, sd);
 }
 
 std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyView*>& views) {

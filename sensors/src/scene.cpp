@@ -70,7 +70,36 @@ double ray_cylinder(const Cylinder& c, const Vec3& o, const Vec3& d) {
     return best;
 }
 
+// Entry distance of the ray into a solid ball (0 if the origin is inside), or +inf.
+double ray_sphere(const Sphere& sp, const Vec3& o, const Vec3& d) {
+    const double ox = o.x - sp.center.x, oy = o.y - sp.center.y, oz = o.z - sp.center.z;
+    const double c = ox * ox + oy * oy + oz * oz - sp.radius * sp.radius;
+    if (c <= 0.0) return 0.0;
+    const double b = ox * d.x + oy * d.y + oz * d.z;  // d is unit length
+    const double disc = b * b - c;
+    if (disc < 0.0) return kInf;
+    const double t = -b - std::sqrt(disc);
+    return t >= 0.0 ? t : kInf;
+}
+
 }  // namespace
+
+Scene Scene::furnished_room() {
+    Scene s = box_room_with_pillar();
+    s.boxes.push_back({{-1.45, -2.45, 0.65}, {0.45, -1.35, 0.75}});  // table top
+    for (double x : {-1.45, 0.35})
+        for (double y : {-2.45, -1.45}) s.boxes.push_back({{x, y, -0.05}, {x + 0.1, y + 0.1, 0.65}});  // legs
+    s.boxes.push_back({{3.55, 2.95, -0.05}, {4.95, 3.95, 1.95}});  // shelf
+    s.spheres.push_back({{-1.0, 2.0, 1.0}, 0.45});
+    s.cylinders.push_back({2.8, -2.2, 0.035, -0.05, 2.95});         // thin pole
+    s.boxes.push_back({{-4.0, -1.52, -0.05}, {-2.5, -1.48, 1.5}});  // thin board
+    return s;
+}
+
+std::vector<Vec3> Scene::evaluation_path() {
+    return {{-3.0, -2.0, 1.2}, {-1.0, -3.0, 1.2}, {1.0, -2.0, 1.2}, {3.0, -2.9, 1.2},
+            {3.5, 0.0, 1.2},   {2.5, 2.5, 1.2},   {0.0, 2.5, 1.2},  {-3.0, 2.0, 1.2}};
+}
 
 Scene Scene::box_room_with_pillar() {
     Scene s;
@@ -87,6 +116,7 @@ std::optional<double> Scene::raycast(const Vec3& o, const Vec3& d, double max_ra
     double t = ray_exit(interior, o, d);
     for (const Box& b : boxes) t = std::fmin(t, ray_box(b, o, d));
     for (const Cylinder& c : cylinders) t = std::fmin(t, ray_cylinder(c, o, d));
+    for (const Sphere& sp : spheres) t = std::fmin(t, ray_sphere(sp, o, d));
     if (t > max_range_m) return std::nullopt;
     return t;
 }
@@ -101,6 +131,10 @@ bool Scene::occupied(const Vec3& p) const {
     for (const Cylinder& c : cylinders) {
         const double dx = p.x - c.x, dy = p.y - c.y;
         if (dx * dx + dy * dy <= c.radius * c.radius && p.z >= c.z_min && p.z <= c.z_max) return true;
+    }
+    for (const Sphere& sp : spheres) {
+        const double dx = p.x - sp.center.x, dy = p.y - sp.center.y, dz = p.z - sp.center.z;
+        if (dx * dx + dy * dy + dz * dz <= sp.radius * sp.radius) return true;
     }
     return false;
 }

@@ -34,8 +34,13 @@ public:
     virtual void for_each_known(const std::function<void(const VoxelIndex&)>& fn) const = 0;
 };
 
-/// A CRM map (raw histogram std, crm.md §5; state with the map's thresholds).
-std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name = "CRM");
+/// A CRM map (raw histogram std, crm.md §5; state with the map's thresholds). `std_scale` multiplies
+/// the reported σ: 1 for the raw σ, or bernoulli_std_scale(map) for crm.md §5's σ·(0.5/σ_prior).
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name = "CRM", double std_scale = 1.0);
+
+/// 0.5 / σ_prior: the scale that puts a CRM σ on a Bernoulli std's footing (the prior reads 0.5, as
+/// an unknown log-odds voxel's √(p(1 − p)) does), crm.md §5.
+double bernoulli_std_scale(const Map& map);
 
 /// e = truth − mean over `voxels` (crm.md §6): MAE, Pearson r(|e|, σ) and Ic(γ) = Σ max(0, |e| − γσ)
 /// for γ = 1 and 2 (also per voxel, to compare maps of different extent).
@@ -50,6 +55,34 @@ struct ErrorStats {
 /// `truth(v)` is 1 for an occupied voxel, 0 for a free one.
 ErrorStats error_stats(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
                        const std::function<double(const VoxelIndex&)>& truth);
+
+/// The same over equally long series of truth, mean and σ per voxel. Throws ConfigError if the
+/// lengths differ or a value is not finite.
+ErrorStats error_stats(const std::vector<double>& truth, const std::vector<double>& mean, const std::vector<double>& std);
+
+/// Planner states against binary truth: counts[t][s] for truth t (0 free, 1 occupied) and state s
+/// (VoxelState: 0 unknown, 1 free, 2 occupied), with the derived rates, and Ic(γ = 1) split by state
+/// (where the unowned error lies).
+struct Confusion {
+    std::size_t counts[2][3] = {{0, 0, 0}, {0, 0, 0}};
+    double ic1_by_state[3] = {0.0, 0.0, 0.0};
+    /// Occupied voxels called occupied, over occupied voxels called free or occupied (0 if none).
+    double occupied_recall() const;
+    /// Voxels called occupied that are occupied, over all called occupied (0 if none).
+    double occupied_precision() const;
+    /// Voxels called free or occupied whose call is wrong, over all called (0 if none).
+    double wrong_call_rate() const;
+    /// Voxels called unknown, over all.
+    double unknown_rate() const;
+};
+
+/// The states of `map` over `voxels` against truth(v) ∈ {0, 1} (values ≥ 0.5 count as occupied).
+Confusion confusion(const OccupancyView& map, const std::vector<VoxelIndex>& voxels,
+                    const std::function<double(const VoxelIndex&)>& truth);
+/// The same from series of truth, states, means and σ. Throws ConfigError if the lengths
+/// differ.
+Confusion confusion(const std::vector<double>& truth, const std::vector<VoxelState>& states,
+                    const std::vector<double>& mean, const std::vector<double>& std);
 
 /// The voxels every view updated (crm.md §6: compare methods over voxels both updated), sorted.
 std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyView*>& views);

@@ -22,18 +22,34 @@ struct Cylinder {
     double x = 0.0, y = 0.0, radius = 0.5, z_min = 0.0, z_max = 1.0;
 };
 
+/// A solid ball (m).
+struct Sphere {
+    Vec3 center;
+    double radius = 0.5;
+};
+
 /// A closed room (the space inside `interior`, bounded by solid walls of `wall_thickness_m`) holding
-/// solid boxes and cylinders.
+/// solid boxes, cylinders and spheres.
 struct Scene {
     Box interior;
     double wall_thickness_m = 0.3;
     std::vector<Box> boxes;
     std::vector<Cylinder> cylinders;
+    std::vector<Sphere> spheres;
 
     /// A 9.9 × 7.9 × 3 m room centred on the origin (floor at z = −0.05) with a 0.7 m square pillar and
     /// a low crate, all faces on the voxel faces of a 0.1 m map: the analytic scene of the core tests
     /// and of the synthetic demo.
     static Scene box_room_with_pillar();
+
+    /// box_room_with_pillar furnished: a table (0.1 m top on four 0.1 m legs), a shelf against a wall,
+    /// a 0.45 m ball, and two thin structures off the voxel grid, a 3.5 cm pole from floor to ceiling
+    /// and a 4 cm board. The box faces lie on 0.1 m voxel faces; the ball, pole and board do not. The
+    /// poses of evaluation_path() keep clear of all of them. The evaluation suite's default scene.
+    static Scene furnished_room();
+    /// Sensor positions inside furnished_room() (and box_room_with_pillar()), 1.2 m above the floor,
+    /// at least 0.3 m from every solid.
+    static std::vector<Vec3> evaluation_path();
 
     /// Distance along the unit direction `d` from `o` (inside the room) to the first surface, or
     /// nothing if none is hit within max_range_m.

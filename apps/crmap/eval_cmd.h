@@ -1,0 +1,26 @@
+// `crmap eval`: the evaluation scenarios of crmap/eval/scenario.h, their JSON and their plots.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace crmap_cli {
+
+struct EvalOptions {
+    std::string scenario = "default";  // default, lidar, stereo, sweep
+    bool json = false;                 // print the result JSON to stdout (and write files only with --out)
+    std::string out_dir;               // empty: crmap-eval-<scenario> (unless --json)
+    bool plots = true;
+    double voxel_size_m = 0.1;
+    double sigma_voxels = 1.0;
+    int rounds = 3;
+    std::uint64_t seed = 1;
+    std::string backend = "cpu";
+    double prior_mean = 0.1;
+    std::vector<double> sweep_sigmas{0.25, 0.5, 1.0, 2.0, 3.0};
+};
+
+int run_eval(const EvalOptions& options);
+
+}  // namespace crmap_cli

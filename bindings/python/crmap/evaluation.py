@@ -1,0 +1,69 @@
+"""The evaluation suite (crm.md §6) for experiments: scenarios with exact truth, the metrics, plots.
+
+    import crmap.evaluation as ev
+    r = ev.run("default", sigma_voxels=1.0)        # dict: mae_crm, mae_logodds, ..., series, slice
+    ev.plot(r, "plots/")                           # PNGs (matplotlib)
+    s = ev.sweep([0.25, 0.5, 1, 2, 3])             # dict: rows, markdown
+    ev.error_stats(truth, mean, std)               # MAE, Pearson r(|e|, σ), Ic(1), Ic(2)
+    ev.confusion(truth, states, mean, std)         # states against truth
+    ev.ray_consistency(m, points_world, origin_world, max_range_m)
+
+The scenarios and metrics run in the C++ library (libcrmap_eval), the same code as `crmap eval`.
+"""
+import json
+
+import numpy as np
+
+from . import _crmap
+from .plots import plot  # noqa: F401  (re-exported)
+
+
+def scenarios():
+    """The scenario names run() accepts, with what each does."""
+    return {n: _crmap._scenario_description(n) for n in _crmap._scenario_names()}
+
+
+def run(scenario="default", *, voxel_size_m=0.1, sigma_voxels=1.0, rounds=3, seed=1, backend="cpu", slice_z_m=1.0,
+        prior_mean=0.1):
+    """Runs one scenario: a CRM map and two log-odds maps (OctoMap's default model, the ramp model) fed
+    the same simulated rays, every metric after every scan. Returns the result as a dict."""
+    return json.loads(_crmap._run_scenario(scenario, voxel_size_m, sigma_voxels, rounds, seed, backend, slice_z_m,
+                                           prior_mean, []))
+
+
+def sweep(sigmas_voxels=(0.25, 0.5, 1.0, 2.0, 3.0), *, scenario="default", **options):
+    """The scenario at each noise level (in voxel sizes): dict with `rows` and a `markdown` table."""
+    o = dict(voxel_size_m=0.1, rounds=3, seed=1, backend="cpu", slice_z_m=1.0, prior_mean=0.1)
+    o.update(options)
+    sig = [float(s) for s in sigmas_voxels]
+    if not sig:
+        raise ValueError("sweep: needs at least one noise level")
+    return json.loads(_crmap._run_scenario(scenario, o["voxel_size_m"], 1.0, o["rounds"], o["seed"], o["backend"],
+                                           o["slice_z_m"], o["prior_mean"], sig))
+
+
+def _series(x, name):
+    a = np.asarray(x, dtype=float)
+    if a.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-D array, got shape {a.shape}")
+    return a.tolist()
+
+
+def error_stats(truth, mean, std):
+    """e = truth − mean per voxel: MAE, Pearson r(|e|, σ), Ic(γ) = Σ max(0, |e| − γσ) for γ = 1, 2."""
+    return _crmap._error_stats(_series(truth, "truth"), _series(mean, "mean"), _series(std, "std"))
+
+
+def confusion(truth, states, mean, std):
+    """Planner states (crmap.UNKNOWN, FREE, OCCUPIED) against binary truth: counts[truth][state], rates,
+    and Ic(γ = 1) split by state."""
+    st = np.asarray(states)
+    if st.ndim != 1:
+        raise ValueError(f"states: expected a 1-D array, got shape {st.shape}")
+    return _crmap._confusion(_series(truth, "truth"), [int(v) for v in st], _series(mean, "mean"), _series(std, "std"))
+
+
+def ray_consistency(map, points_world, origin_world, max_range_m):
+    """The share of held-out rays (origin to each point closer than max_range_m) whose voxels before the
+    return are all free and whose return voxel is occupied in `map` (crm.md §6)."""
+    return _crmap._ray_consistency(map, points_world, origin_world, max_range_m)

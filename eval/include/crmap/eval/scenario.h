@@ -1,0 +1,50 @@
+// Evaluation scenarios (crm.md §6): analytic scenes with exact truth, simulated sensors with a known
+// noise, one CRM map and two log-odds maps (OctoMap's default model and the CRM papers' ramp model)
+// fed the same rays, every metric after every scan. `crmap eval` and `crmap.evaluation` run these.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace crmap {
+namespace eval {
+
+struct ScenarioOptions {
+    /// default: a LiDAR and a stereo camera in Scene::furnished_room(); lidar: the LiDAR alone;
+    /// stereo: the camera alone (scenario_description() says more).
+    std::string name = "default";
+    double voxel_size_m = 0.1;
+    /// Sensor noise in voxel sizes: the LiDAR's range σ, and the stereo camera's depth σ at 3 m
+    /// (σ_d = σ f b / 3²). Both maps' sensor models know it.
+    double sigma_voxels = 1.0;
+    int rounds = 3;               ///< passes along Scene::evaluation_path() (8 poses each), ≥ 1
+    std::uint64_t seed = 1;       ///< sensor noise
+    std::string backend = "cpu";  ///< the CRM integrator's backend
+    double slice_z_m = 1.0;       ///< height of the top-down slice in the result
+    /// The CRM map's prior mean occupancy (strength 2; 0.5 is the uniform prior of crm.md §1).
+    double prior_mean = 0.1;
+    /// Throws ConfigError naming the first invalid field.
+    void validate() const;
+};
+
+/// The scenario names run_scenario accepts.
+std::vector<std::string> scenario_names();
+/// A sentence on what a scenario does. Throws ConfigError for an unknown name.
+std::string scenario_description(const std::string& name);
+
+/// Runs one scenario and returns its result as a JSON object (text): the final metrics at the top
+/// level (mae_crm, mae_logodds, mae_logodds_ramp, pearson_*, ic1_*, ic2_*, per voxel too), `series`
+/// (every metric after every scan), `confusion` (states against truth), `histogram` (|e| − 2σ) and
+/// `slice` (|e| and σ of every map in the voxel layer at slice_z_m). "logodds" is OctoMap with its
+/// default sensor model. Metrics are over the voxels all three maps updated; truth is exact: a voxel
+/// is occupied if any of 5³ points spread through it lies inside a solid. Throws ConfigError on bad
+/// options, BackendError without OctoMap.
+std::string run_scenario(const ScenarioOptions& options);
+
+/// The default scenario at each noise level σ ∈ sigmas_voxels (in voxel sizes), as a JSON object with
+/// `rows` (σ, and MAE, Ic(γ = 1), Pearson for each map) and a `markdown` table.
+std::string run_sweep(const ScenarioOptions& base, const std::vector<double>& sigmas_voxels);
+
+}  // namespace eval
+}  // namespace crmap

@@ -1,0 +1,168 @@
+// The evaluation suite (issue 5): metrics against hand-computed values, the ramp log-odds model
+// against its definition on a single ray, the furnished room's geometry against its own truth, and a
+// scenario run's structure.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <nlohmann/json.hpp>
+
+#include "crmap/errors.h"
+#include "crmap/eval/logodds.h"
+#include "crmap/eval/metrics.h"
+#include "crmap/eval/scenario.h"
+#include "crmap/map.h"
+#include "crmap/sensors/scene.h"
+
+namespace {
+
+using crmap::PointSpan;
+using crmap::Vec3;
+using crmap::VoxelIndex;
+namespace ev = crmap::eval;
+
+bool have_octomap() {
+    try {
+        ev::make_octomap(0.1);
+        return true;
+    } catch (const crmap::BackendError&) {
+        return false;
+    }
+}
+
+TEST(EvalMetrics, ErrorStatsMatchHandComputedValues) {
+    // e = (0.5, 0.1, 0.2), σ = (0.2, 0.1, 0.3): MAE 0.8/3, Ic(1) = 0.3 + 0 + 0, Ic(2) = 0.1.
+    const auto e = ev::error_stats({1.0, 0.0, 0.0}, {0.5, 0.1, 0.2}, {0.2, 0.1, 0.3});
+    EXPECT_EQ(e.voxels, 3u);
+    EXPECT_NEAR(e.mae, 0.8 / 3.0, 1e-15);
+    EXPECT_NEAR(e.ic1, 0.3, 1e-15);
+    EXPECT_NEAR(e.ic2, 0.1, 1e-15);
+    EXPECT_NEAR(e.ic1_per_voxel, 0.1, 1e-15);
+    // Pearson of |e| = (0.5, 0.1, 0.2) with σ = (0.2, 0.1, 0.3), by hand: 0.0233…/√(0.0867 · 0.02) = 0.2402.
+    EXPECT_NEAR(e.pearson_abs_error_std, 0.240192, 1e-6);
+    EXPECT_THROW(ev::error_stats({1.0}, {0.5, 0.5}, {0.1}), crmap::ConfigError);
+    EXPECT_THROW(ev::error_stats({1.0}, {std::nan("")}, {0.1}), crmap::ConfigError);
+}
+
+TEST(EvalMetrics, ConfusionCountsStatesAgainstTruth) {
+    using S = crmap::VoxelState;
+    const auto c = ev::confusion({1, 1, 0, 0, 0}, {S::Occupied, S::Free, S::Free, S::Unknown, S::Occupied},
+                                 {0.9, 0.2, 0.1, 0.5, 0.8}, {0.05, 0.05, 0.05, 0.2, 0.1});
+    EXPECT_EQ(c.counts[1][2], 1u);
+    EXPECT_EQ(c.counts[1][1], 1u);
+    EXPECT_EQ(c.counts[0][1], 1u);
+    EXPECT_EQ(c.counts[0][0], 1u);
+    EXPECT_EQ(c.counts[0][2], 1u);
+    EXPECT_DOUBLE_EQ(c.occupied_recall(), 0.5);
+    EXPECT_DOUBLE_EQ(c.occupied_precision(), 0.5);
+    EXPECT_DOUBLE_EQ(c.wrong_call_rate(), 0.5);  // 2 of the 4 calls
+    EXPECT_DOUBLE_EQ(c.unknown_rate(), 0.2);
+    EXPECT_NEAR(c.ic1_by_state[0], 0.3, 1e-15);  // the unknown voxel: |e| 0.5 − σ 0.2
+    EXPECT_NEAR(c.ic1_by_state[2], 0.75, 1e-15);  // 0.05 (truth 1) + 0.7 (truth 0)
+}
+
+TEST(EvalMetrics, BernoulliScaleMakesThePriorReadHalf) {
+    crmap::Map map;  // uniform prior, σ = 0.2945
+    EXPECT_NEAR(ev::bernoulli_std_scale(map) * map.prior_std(), 0.5, 1e-7);
+    const auto view = ev::view_of(map, "CRM", ev::bernoulli_std_scale(map));
+    EXPECT_NEAR(view->at({3, 4, 5}).std, 0.5, 1e-6);  // never seen: the prior
+    EXPECT_THROW(ev::view_of(map, "CRM", 0.0), crmap::ConfigError);
+}
+
+TEST(RampModel, FollowsItsDefinition) {
+    ev::RampModel r;  // ±0.15, ramp and top 0.05 m
+    EXPECT_DOUBLE_EQ(r.update(-1.0), -0.15);
+    EXPECT_DOUBLE_EQ(r.update(-0.05), -0.15);
+    EXPECT_NEAR(r.update(-0.025), 0.0, 1e-15);  // halfway up the ramp
+    EXPECT_DOUBLE_EQ(r.update(0.0), 0.15);
+    EXPECT_DOUBLE_EQ(r.update(0.05), 0.15);
+    EXPECT_DOUBLE_EQ(r.update(0.051), 0.0);
+    ev::RampModel bad;
+    bad.miss_step = 0.1;
+    EXPECT_THROW(bad.validate(), crmap::ConfigError);
+}
+
+TEST(RampModel, OneRayGivesMissesBeforeAndAHitAtTheReturn) {
+    if (!have_octomap()) GTEST_SKIP() << "built without OctoMap";
+    const double s = 0.1;
+    auto ramp = ev::make_octomap_ramp(s);
+    // A ray along +x from voxel (0, 0, 0)'s centre to a return at 1.02 m, in voxel 10 (centre 1.0).
+    const double p[3] = {1.02, 0.0, 0.0};
+    for (int n = 0; n < 3; ++n) ramp->insert_points(PointSpan(p, 1), {0.0, 0.0, 0.0}, 10.0);
+    auto logodds = [&](int i) {
+        const double m = ramp->at({i, 0, 0}).mean;
+        return std::log(m / (1.0 - m));
+    };
+    for (int i = 1; i <= 8; ++i) EXPECT_NEAR(logodds(i), 3 * -0.15, 1e-5) << i;
+    EXPECT_NEAR(logodds(10), 3 * 0.15, 1e-5);  // the return's own voxel
+    EXPECT_FALSE(ramp->at({12, 0, 0}).known);  // beyond the top: never updated
+    EXPECT_EQ(ramp->at({10, 0, 0}).state, crmap::VoxelState::Occupied);
+}
+
+TEST(FurnishedRoom, RaysStopWhereTheTruthTurnsSolid) {
+    const auto scene = crmap::sensors::Scene::furnished_room();
+    int hits = 0;
+    for (const Vec3& o : crmap::sensors::Scene::evaluation_path()) {
+        ASSERT_FALSE(scene.occupied(o));
+        for (int k = 0; k < 400; ++k) {
+            const double az = 0.0157 * k * 4.0, el = -0.6 + 1.2 * ((k * 37) % 400) / 400.0;
+            const Vec3 d{std::cos(el) * std::cos(az), std::cos(el) * std::sin(az), std::sin(el)};
+            const auto t = scene.raycast(o, d, 30.0);
+            ASSERT_TRUE(t.has_value());  // a closed room
+            // 1 µm either side of the hit: a ray may graze a corner, inside a solid for less than a mm.
+            const Vec3 before{o.x + (*t - 1e-6) * d.x, o.y + (*t - 1e-6) * d.y, o.z + (*t - 1e-6) * d.z};
+            const Vec3 after{o.x + (*t + 1e-6) * d.x, o.y + (*t + 1e-6) * d.y, o.z + (*t + 1e-6) * d.z};
+            EXPECT_FALSE(scene.occupied(before));
+            EXPECT_TRUE(scene.occupied(after)) << "from " << o.x << ", " << o.y << ", " << o.z << ", beam " << k;
+            ++hits;
+        }
+    }
+    EXPECT_EQ(hits, 3200);
+    // The thin structures and the ball are solid where they should be.
+    EXPECT_TRUE(scene.occupied({2.8, -2.2, 1.0}));
+    EXPECT_TRUE(scene.occupied({-3.0, -1.5, 1.0}));
+    EXPECT_TRUE(scene.occupied({-1.0, 2.0, 1.4}));
+    EXPECT_FALSE(scene.occupied({-1.0, 2.0, 1.5}));
+}
+
+TEST(Scenario, ResultHasEveryMetricOverTime) {
+    if (!have_octomap()) GTEST_SKIP() << "built without OctoMap";
+    ev::ScenarioOptions o;
+    o.name = "lidar";
+    o.rounds = 1;
+    o.voxel_size_m = 0.2;  // keeps the test fast; the README's figures use 0.1 m
+    const auto r = nlohmann::json::parse(ev::run_scenario(o));
+    EXPECT_EQ(r["scans"], 8);
+    for (const char* k : {"mae_crm", "mae_logodds", "mae_logodds_ramp", "pearson_crm", "pearson_logodds", "ic1_crm",
+                          "ic1_logodds", "ic1_logodds_ramp", "ic2_crm", "ic1_crm_scaled_std"}) {
+        ASSERT_TRUE(r.contains(k)) << k;
+        EXPECT_TRUE(std::isfinite(double(r[k]))) << k;
+    }
+    EXPECT_GE(double(r["mae_crm"]), 0.0);
+    EXPECT_LE(double(r["mae_crm"]), 1.0);
+    const std::size_t compared = r["voxels_compared"];
+    EXPECT_GT(compared, 1000u);
+    EXPECT_EQ(r["series"]["scans"].size(), 8u);
+    EXPECT_EQ(r["series"]["crm"]["mae"].size(), 8u);
+    for (const char* k : {"crm", "logodds", "logodds_ramp"}) {
+        std::size_t total = 0;
+        for (std::size_t c : r["histogram"][k]) total += c;
+        EXPECT_EQ(total, compared) << k;
+        const auto& conf = r["confusion"][k];
+        std::size_t n = 0;
+        for (std::size_t c : conf["counts_truth_free"]) n += c;
+        for (std::size_t c : conf["counts_truth_occupied"]) n += c;
+        EXPECT_EQ(n, compared) << k;
+    }
+    const auto& sl = r["slice"];
+    EXPECT_EQ(sl["crm"]["abs_error"].size(), std::size_t(sl["width"]) * std::size_t(sl["height"]));
+    // Log-odds maps never report unknown voxels.
+    EXPECT_DOUBLE_EQ(double(r["confusion"]["logodds"]["unknown_rate"]), 0.0);
+
+    o.name = "nonsense";
+    EXPECT_THROW(ev::run_scenario(o), crmap::ConfigError);
+    o.name = "lidar";
+    o.rounds = 0;
+    EXPECT_THROW(ev::run_scenario(o), crmap::ConfigError);
+}
+
+}  // namespace

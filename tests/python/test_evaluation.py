@@ -1,0 +1,91 @@
+"""The evaluation suite from Python and from `crmap eval`: metrics against hand-computed values, a
+scenario's result, the plots (existence and sane content, not pixels), and the CLI's JSON."""
+import json
+import subprocess
+
+import numpy as np
+import pytest
+
+import crmap
+import crmap.evaluation as ev
+from test_tool import png_size
+
+REQUIRED = ("mae_crm", "mae_logodds", "pearson_crm", "pearson_logodds", "ic1_crm", "ic1_logodds")
+
+
+def test_metrics_match_hand_computed_values():
+    e = ev.error_stats([1, 0, 0], [0.5, 0.1, 0.2], [0.2, 0.1, 0.3])
+    assert e["voxels"] == 3
+    assert e["mae"] == pytest.approx(0.8 / 3)
+    assert e["ic1"] == pytest.approx(0.3) and e["ic2"] == pytest.approx(0.1)
+    c = ev.confusion([1, 0], [crmap.OCCUPIED, crmap.UNKNOWN], [0.9, 0.5], [0.05, 0.2])
+    assert c["counts"] == ((1, 0, 0), (0, 0, 1))
+    assert c["unknown_rate"] == 0.5
+    with pytest.raises(crmap.ConfigError):
+        ev.error_stats([1, 0], [0.5], [0.1])
+    with pytest.raises(ValueError):
+        ev.error_stats(np.zeros((2, 2)), [0.5], [0.1])
+
+
+def test_ray_consistency_of_a_carved_wall():
+    # A wall at x = 2 m seen head-on many times: held-out rays to it are consistent.
+    m = crmap.Map(voxel_size_m=0.1, prior_mean=0.1)
+    ys = np.linspace(-0.5, 0.5, 21)
+    pts = np.array([[2.0, y, 0.0] for y in ys])
+    for _ in range(20):
+        m.integrate_points(pts, np.zeros(3), crmap.LidarModel(sigma_m=0.02))
+    assert ev.ray_consistency(m, pts[5:15], np.zeros(3), 30.0) > 0.9
+    assert ev.ray_consistency(crmap.Map(), pts, np.zeros(3), 30.0) == 0.0  # an empty map explains nothing
+
+
+@pytest.fixture(scope="module")
+def lidar_result():
+    return ev.run("lidar", rounds=1, voxel_size_m=0.2)
+
+
+def test_scenario_result_and_plots(lidar_result, tmp_path):
+    r = lidar_result
+    for k in REQUIRED:
+        assert np.isfinite(r[k]), k
+    assert len(r["series"]["scans"]) == r["scans"] == 8
+    assert 0 <= r["mae_crm"] <= 1 and -1 <= r["pearson_crm"] <= 1
+    paths = ev.plot(r, str(tmp_path))
+    assert [p.split("/")[-1] for p in paths] == ["mae_pearson.png", "error_minus_2std.png", "error_and_std_slice.png"]
+    import matplotlib.image as mpimg
+
+    for p in paths:
+        w, h = png_size(tmp_path / p.split("/")[-1])
+        assert w >= 600 and h >= 400
+        img = mpimg.imread(p)
+        # Sane content: not blank, several colours (lines, colour maps, labels).
+        assert img[..., :3].std() > 0.05
+        assert len(np.unique((img[..., :3] * 31).astype(int).reshape(-1, 3), axis=0)) > 20
+    assert set(ev.scenarios()) == {"default", "lidar", "stereo"}
+    with pytest.raises(crmap.ConfigError):
+        ev.run("nonsense")
+
+
+def test_sweep_rows_and_plot(tmp_path):
+    s = ev.sweep([0.5, 2.0], scenario="lidar", rounds=1, voxel_size_m=0.2)
+    assert [r["sigma_voxels"] for r in s["rows"]] == [0.5, 2.0]
+    assert s["markdown"].count("\n") == 4
+    (path,) = ev.plot(s, str(tmp_path))
+    assert png_size(tmp_path / "sweep.png")[0] > 600
+
+
+def test_cli_default_json_and_plots(crmap_tool, tmp_path):
+    # `crmap eval --scenario default --json` prints one JSON object (one round here, to keep it short).
+    out = subprocess.run([str(crmap_tool), "eval", "--scenario", "default", "--json", "--rounds", "1"],
+                         capture_output=True, text=True, check=True).stdout
+    r = json.loads(out)
+    for k in REQUIRED:
+        assert isinstance(r[k], float), k
+    assert r["scenario"] == "default" and r["scans"] == 8
+    # Files and plots with --out.
+    subprocess.run([str(crmap_tool), "eval", "stereo", "--rounds", "1", "--voxel-size", "0.2", "--out", str(tmp_path)],
+                   capture_output=True, text=True, check=True)
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["error_and_std_slice.png", "error_minus_2std.png", "mae_pearson.png", "result.json"]
+    assert json.loads((tmp_path / "result.json").read_text())["scenario"] == "stereo"
+    bad = subprocess.run([str(crmap_tool), "eval", "nonsense"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "unknown name 'nonsense'" in bad.stderr
