@@ -1,6 +1,6 @@
 # Measures of a map (crm.md §6), the log-odds baselines and the evaluation scenarios: consumes the
 # public API only.
-add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/scenario.cpp)
+add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/real_data.cpp src/scenario.cpp)
 add_library(crmap::eval ALIAS crmap_eval)
 target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

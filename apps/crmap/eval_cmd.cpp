@@ -81,9 +81,38 @@ void print_summary(const json& r) {
     }
 }
 
+void print_real(const json& r) {
+    std::printf("Ray consistency of held-out real data (crm.md §6), the same rays into every map:\n\n"
+                "| data | held-out rays | CRM | CRM, log-odds decision rule | OctoMap (default model) | log-odds ramp |\n"
+                "|---|---|---|---|---|---|\n");
+    auto row = [](const std::string& name, const json& e) {
+        std::printf("| %s | %zu | %.4f | %.4f | %.4f | %.4f |\n", name.c_str(), std::size_t(e["held_out_rays"]),
+                    double(e["ray_consistency_crm"]), double(e["ray_consistency_crm_logodds_rule"]), double(e["ray_consistency_logodds"]),
+                    double(e["ray_consistency_logodds_ramp"]));
+    };
+    if (r.contains("tum")) row("TUM fr2/pioneer, 10th frame (0.05 m)", r["tum"]);
+    if (r.contains("middlebury"))
+        for (const char* n : {"Adirondack", "Motorcycle", "Piano"}) row(std::string("Middlebury ") + n + ", odd pixels (0.02 m)", r["middlebury"][n]);
+    if (r.contains("hku")) row("HKU keyframes 60-69 (0.2 m)", r["hku"]);
+}
+
 }  // namespace
 
 int run_eval(const EvalOptions& opt) {
+    if (opt.scenario == "real") {
+        const json result = json::parse(crmap::eval::run_real_data(resolve_data_dir(opt.data_dir), opt.real_sets, opt.backend));
+        const std::string out_dir = !opt.out_dir.empty() ? opt.out_dir : opt.json ? std::string() : "crmap-eval-real";
+        if (!out_dir.empty()) {
+            ::mkdir(out_dir.c_str(), 0755);
+            if (!is_dir(out_dir)) throw crmap::IoError(out_dir + ": cannot create the output folder");
+            write_file_atomic(out_dir + "/real.json", result.dump(1) + "\n");
+        }
+        if (opt.json)
+            std::printf("%s\n", result.dump().c_str());
+        else
+            print_real(result);
+        return 0;
+    }
     crmap::eval::ScenarioOptions so;
     so.name = opt.scenario == "sweep" ? "default" : opt.scenario;
     so.voxel_size_m = opt.voxel_size_m;

@@ -8,7 +8,9 @@
 namespace crmap_cli {
 
 struct EvalOptions {
-    std::string scenario = "default";  // default, lidar, stereo, sweep
+    std::string scenario = "default";  // default, lidar, stereo, sweep, real
+    std::string data_dir;              // real: the data sets (default $CRMAP_DATA, else ../shared/data)
+    std::vector<std::string> real_sets{"tum", "middlebury", "hku"};
     bool json = false;                 // print the result JSON to stdout (and write files only with --out)
     std::string out_dir;               // empty: crmap-eval-<scenario> (unless --json)
     bool plots = true;

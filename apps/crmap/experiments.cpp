@@ -16,6 +16,7 @@
 #include "crmap/errors.h"
 #include "crmap/eval/logodds.h"
 #include "crmap/eval/metrics.h"
+#include "crmap/eval/scenario.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/camera.h"
@@ -149,53 +150,13 @@ json stereo(const std::string& data, const std::string& backend, std::ostringstr
 // ---------------------------------------------------------------------------------------------------
 // Real depth camera: 9 TUM frames mapped, ray consistency of the 10th, CRM and OctoMap.
 
-std::vector<double> depth_points_world(const crmap::sensors::FloatImage& depth, const crmap::sensors::PinholeIntrinsics& K,
-                                       const crmap::Pose& T, int stride, double max_range) {
-    std::vector<double> pts;
-    for (int v = 0; v < depth.height; v += stride)
-        for (int u = 0; u < depth.width; u += stride) {
-            const double z = depth.at(u, v);
-            if (!(z > 0.0) || z >= max_range) continue;
-            const Vec3 p = T.apply({(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z});
-            pts.insert(pts.end(), {p.x, p.y, p.z});
-        }
-    return pts;
-}
-
 json tum(const std::string& data, const std::string& backend, std::ostringstream& md) {
-    const auto seq = crmap::sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
-    const double voxel = 0.05;
-    const int stride = 2;
-    crmap::sensors::StereoModel kinect;  // Kinect v1: f = 525 px, b = 7.5 cm
-    kinect.focal_px = 525.0;
-    kinect.baseline_m = 0.075;
-    kinect.sigma_disparity_px = 0.2;
-    kinect.max_range_m = 6.0;
-    kinect.min_range_m = 0.5;
-    crmap::Map map(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
-    crmap::Integrator integ(map, integrator(backend));
-    auto octo = crmap::eval::make_octomap(voxel);
-    const std::size_t n = seq.frames.size();
-    crmap::sensors::DepthImageOptions opt;
-    opt.stride = stride;
-    for (std::size_t i = 0; i + 1 < n; ++i) {
-        const auto depth = seq.depth_m(i);
-        crmap::sensors::integrate_depth_image(integ, {depth.pixels.data(), depth.width, depth.height, 0}, seq.intrinsics,
-                                              seq.frames[i].T_world_camera, kinect, opt);
-        const auto pts = depth_points_world(depth, seq.intrinsics, seq.frames[i].T_world_camera, stride, kinect.max_range_m);
-        octo->insert_points(PointSpan(pts.data(), pts.size() / 3), seq.frames[i].T_world_camera.t, kinect.max_range_m);
-    }
-    const auto held = seq.depth_m(n - 1);
-    const auto pts = depth_points_world(held, seq.intrinsics, seq.frames[n - 1].T_world_camera, 4, kinect.max_range_m);
-    const auto crm_view = crmap::eval::view_of(map);
-    const double rc_crm = crmap::eval::ray_consistency(*crm_view, PointSpan(pts.data(), pts.size() / 3),
-                                                       seq.frames[n - 1].T_world_camera.t, kinect.max_range_m);
-    const double rc_octo = crmap::eval::ray_consistency(*octo, PointSpan(pts.data(), pts.size() / 3),
-                                                        seq.frames[n - 1].T_world_camera.t, kinect.max_range_m);
-    md << "| frames mapped | held-out rays | ray consistency CRM | ray consistency OctoMap |\n|---|---|---|---|\n"
-       << "| " << n - 1 << " | " << pts.size() / 3 << " | " << f4(rc_crm) << " | " << f4(rc_octo) << " |\n";
-    return {{"frames_mapped", n - 1}, {"held_out_rays", pts.size() / 3}, {"voxel_size_m", voxel},
-            {"ray_consistency_crm", rc_crm}, {"ray_consistency_octomap", rc_octo}};
+    const json r = json::parse(crmap::eval::run_real_data(data, {"tum"}, backend))["tum"];
+    md << "| frames mapped | held-out rays | ray consistency CRM | ray consistency OctoMap | ray consistency log-odds ramp |\n"
+          "|---|---|---|---|---|\n| "
+       << r["frames_mapped"] << " | " << r["held_out_rays"] << " | " << f4(r["ray_consistency_crm"]) << " | "
+       << f4(r["ray_consistency_logodds"]) << " | " << f4(r["ray_consistency_logodds_ramp"]) << " |\n";
+    return r;
 }
 
 // ---------------------------------------------------------------------------------------------------

@@ -94,8 +94,8 @@ int main(int argc, char** argv) {
     crmap_cli::EvalOptions ev;
     std::string eval_positional;
     auto* eval_cmd = app.add_subcommand("eval", "Evaluation against exact truth: CRM against log-odds maps fed the same rays "
-                                                "(scenarios: default, lidar, stereo; sweep: default over noise levels)");
-    eval_cmd->add_option("scenario", eval_positional, "default, lidar, stereo or sweep");
+                                                "(scenarios: default, lidar, stereo; sweep: default over noise levels; real: held-out real data)");
+    eval_cmd->add_option("scenario", eval_positional, "default, lidar, stereo, sweep or real");
     eval_cmd->add_option("--scenario", ev.scenario, "The same as the positional argument")->capture_default_str();
     eval_cmd->add_flag("--json", ev.json, "Print the result as one JSON object on stdout (files only with --out)");
     eval_cmd->add_option("--out", ev.out_dir, "Folder for result.json (sweep.json) and the PNG plots (default crmap-eval-<scenario>)");
@@ -107,6 +107,8 @@ int main(int argc, char** argv) {
     eval_cmd->add_option("--backend", ev.backend, "CRM integration backend")->capture_default_str();
     eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map")->capture_default_str();
     eval_cmd->add_option("--sweep-sigmas", ev.sweep_sigmas, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
+    eval_cmd->add_option("--data", ev.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
+    eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();
 
     CLI11_PARSE(app, argc, argv);
     if (!eval_positional.empty()) ev.scenario = eval_positional;

@@ -15,7 +15,8 @@ namespace {
 
 class CrmView : public OccupancyView {
 public:
-    CrmView(const Map& map, std::string name, double std_scale) : map_(map), name_(std::move(name)), scale_(std_scale) {}
+    CrmView(const Map& map, std::string name, double std_scale, const StateThresholds& t)
+        : map_(map), name_(std::move(name)), scale_(std_scale), thresholds_(t) {}
     std::string name() const override { return name_; }
     double voxel_size_m() const override { return map_.voxel_size_m(); }
     VoxelReport at(const VoxelIndex& v) const override {
@@ -26,7 +27,7 @@ public:
         VoxelState st;
         map_.mean(PointSpan(&c.x, 1), &m);
         map_.std(PointSpan(&c.x, 1), &s);
-        map_.state(PointSpan(&c.x, 1), &st);
+        map_.state(PointSpan(&c.x, 1), &st, thresholds_);
         r.mean = m;
         r.std = scale_ * s;
         r.state = st;
@@ -40,15 +41,27 @@ private:
     const Map& map_;
     std::string name_;
     double scale_;
+    StateThresholds thresholds_;
 };
 
 auto as_tuple(const VoxelIndex& v) { return std::make_tuple(v.i, v.j, v.k); }
 
 }  // namespace
 
-std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name, double std_scale) {
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name, double std_scale,
+                                       const StateThresholds* thresholds) {
     if (!(std::isfinite(std_scale) && std_scale > 0.0)) throw ConfigError("view_of: std_scale must be finite and > 0");
-    return std::make_unique<CrmView>(map, name, std_scale);
+    const StateThresholds t = thresholds ? *thresholds : map.options().state;
+    t.validate();
+    return std::make_unique<CrmView>(map, name, std_scale, t);
+}
+
+StateThresholds logodds_like_thresholds() {
+    StateThresholds t;
+    t.occupied_probability = 0.5;
+    t.free_probability = std::nextafter(0.5, 0.0);
+    t.unknown_std_fraction = 1.0;
+    return t;
 }
 
 double bernoulli_std_scale(const Map& map) { return 0.5 / double(map.prior_std()); }

@@ -103,6 +103,8 @@ def plot_sweep(result, path):
     for key, label in MAPS:
         a.plot(sig, [r["mae_" + key] for r in rows], marker="o", label=label)
         b.plot(sig, [r["ic1_" + key] for r in rows], marker="o", label=label)
+    b.plot(sig, [r["ic1_crm_scaled_std"] for r in rows], marker="o", ls="--", color="C0", label="CRM, σ·0.5/σ_prior")
+    b.legend()
     a.set_xlabel("sensor noise σ (voxel sizes)")
     a.set_ylabel("MAE of occupancy")
     b.set_xlabel("sensor noise σ (voxel sizes)")

@@ -34,9 +34,15 @@ public:
     virtual void for_each_known(const std::function<void(const VoxelIndex&)>& fn) const = 0;
 };
 
-/// A CRM map (raw histogram std, crm.md §5; state with the map's thresholds). `std_scale` multiplies
-/// the reported σ: 1 for the raw σ, or bernoulli_std_scale(map) for crm.md §5's σ·(0.5/σ_prior).
-std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name = "CRM", double std_scale = 1.0);
+/// A CRM map (raw histogram std, crm.md §5; state with the map's thresholds, or `thresholds` if
+/// given). `std_scale` multiplies the reported σ: 1 for the raw σ, or bernoulli_std_scale(map) for
+/// crm.md §5's σ·(0.5/σ_prior).
+std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name = "CRM", double std_scale = 1.0,
+                                       const StateThresholds* thresholds = nullptr);
+
+/// Thresholds that decide as a log-odds map does: occupied when P(m > 0.5) ≥ 0.5, else free; unknown
+/// only while σ exceeds the prior's (and where never seen).
+StateThresholds logodds_like_thresholds();
 
 /// 0.5 / σ_prior: the scale that puts a CRM σ on a Bernoulli std's footing (the prior reads 0.5, as
 /// an unknown log-odds voxel's √(p(1 − p)) does), crm.md §5.

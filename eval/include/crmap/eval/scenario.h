@@ -46,5 +46,17 @@ std::string run_scenario(const ScenarioOptions& options);
 /// `rows` (σ, and MAE, Ic(γ = 1), Pearson for each map) and a `markdown` table.
 std::string run_sweep(const ScenarioOptions& base, const std::vector<double>& sigmas_voxels);
 
+/// Ray consistency of held-out real data (crm.md §6) for CRM, OctoMap (default model) and the ramp
+/// log-odds map, all fed the same rays, as a JSON object with one entry per data set in `sets`:
+///   tum         9 TUM fr2/pioneer depth frames mapped at 0.05 m (Kinect as a stereo model), the 10th
+///               held out (every 4th pixel);
+///   middlebury  each Middlebury pair matched with SGBM, the pixels with x + y even mapped at 0.02 m,
+///               the odd ones held out (every 4th);
+///   hku         HKU keyframes 0–59 mapped at 0.2 m, keyframes 60–69 held out.
+/// `data_dir` holds the data sets (../shared/data/README.md). Throws IoError / FormatError for
+/// missing or bad data, BackendError without OctoMap (or, for middlebury, without OpenCV).
+std::string run_real_data(const std::string& data_dir, const std::vector<std::string>& sets,
+                          const std::string& backend = "cpu");
+
 }  // namespace eval
 }  // namespace crmap

@@ -1,0 +1,199 @@
+// Ray consistency of held-out real data for CRM and the log-odds maps (scenario.h: run_real_data).
+#include <cmath>
+#include <nlohmann/json.hpp>
+
+#include "crmap/errors.h"
+#include "crmap/eval/logodds.h"
+#include "crmap/eval/metrics.h"
+#include "crmap/eval/scenario.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/datasets.h"
+#include "crmap/sensors/hku.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/pcd.h"
+#include "crmap/sensors/stereo_match.h"
+
+namespace crmap {
+namespace eval {
+
+namespace {
+
+using nlohmann::json;
+
+// One CRM map and the two log-odds maps, fed the same rays.
+struct Maps {
+    Map crm;
+    Integrator integ;
+    std::unique_ptr<LogOddsMap> octo, ramp;
+    Maps(double s, const std::string& backend)
+        : crm(MapOptions{s, 50, 0.1, 2.0, StateThresholds{}}), integ(crm, options(backend)), octo(make_octomap(s)),
+          ramp(make_octomap_ramp(s)) {}
+    static IntegratorOptions options(const std::string& backend) {
+        IntegratorOptions o;
+        o.backend = backend_from_string(backend);
+        return o;
+    }
+    void insert_logodds(const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
+        octo->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
+        ramp->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
+    }
+};
+
+// Accumulates the held-out rays' consistency per map, weighted by ray count: CRM with its own state
+// thresholds and with the log-odds maps' decision rule, and the two log-odds maps.
+struct Consistency {
+    double sum[4] = {0, 0, 0, 0};
+    std::size_t rays = 0;
+    void add(Maps& m, const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
+        const PointSpan span(pts.data(), pts.size() / 3);
+        const StateThresholds half = logodds_like_thresholds();
+        const auto crm = view_of(m.crm), crm_half = view_of(m.crm, "CRM", 1.0, &half);
+        const OccupancyView* views[4] = {crm.get(), crm_half.get(), m.octo.get(), m.ramp.get()};
+        for (int k = 0; k < 4; ++k) sum[k] += ray_consistency(*views[k], span, origin, max_range_m) * double(span.size());
+        rays += span.size();
+    }
+    json to_json(json extra) const {
+        const double n = double(rays ? rays : 1);
+        extra["held_out_rays"] = rays;
+        extra["ray_consistency_crm"] = sum[0] / n;
+        extra["ray_consistency_crm_logodds_rule"] = sum[1] / n;
+        extra["ray_consistency_logodds"] = sum[2] / n;
+        extra["ray_consistency_logodds_ramp"] = sum[3] / n;
+        return extra;
+    }
+};
+
+// World points of the pixels of a depth image selected by keep(u, v), below max_range_m.
+template <class Keep>
+std::vector<double> depth_points(const sensors::FloatImage& depth, const sensors::PinholeIntrinsics& K, const Pose& T,
+                                 double max_range_m, Keep&& keep) {
+    std::vector<double> pts;
+    for (int v = 0; v < depth.height; ++v)
+        for (int u = 0; u < depth.width; ++u) {
+            const double z = depth.at(u, v);
+            if (!keep(u, v) || !(z > 0.0) || !std::isfinite(z) || z >= max_range_m) continue;
+            const Vec3 p = T.apply({(u - K.cx) / K.fx * z, (v - K.cy) / K.fy * z, z});
+            pts.insert(pts.end(), {p.x, p.y, p.z});
+        }
+    return pts;
+}
+
+json tum(const std::string& data, const std::string& backend) {
+    const auto seq = sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
+    const double voxel = 0.05;
+    const int stride = 2;
+    sensors::StereoModel kinect;  // Kinect v1: f = 525 px, b = 7.5 cm
+    kinect.focal_px = 525.0;
+    kinect.baseline_m = 0.075;
+    kinect.sigma_disparity_px = 0.2;
+    kinect.max_range_m = 6.0;
+    kinect.min_range_m = 0.5;
+    Maps maps(voxel, backend);
+    const std::size_t n = seq.frames.size();
+    sensors::DepthImageOptions opt;
+    opt.stride = stride;
+    for (std::size_t i = 0; i + 1 < n; ++i) {
+        const auto depth = seq.depth_m(i);
+        const Pose& T = seq.frames[i].T_world_camera;
+        sensors::integrate_depth_image(maps.integ, {depth.pixels.data(), depth.width, depth.height, 0}, seq.intrinsics, T,
+                                       kinect, opt);
+        maps.insert_logodds(depth_points(depth, seq.intrinsics, T, kinect.max_range_m,
+                                         [&](int u, int v) { return u % stride == 0 && v % stride == 0; }),
+                            T.t, kinect.max_range_m);
+    }
+    const Pose& T = seq.frames[n - 1].T_world_camera;
+    Consistency c;
+    c.add(maps, depth_points(seq.depth_m(n - 1), seq.intrinsics, T, kinect.max_range_m,
+                             [](int u, int v) { return u % 4 == 0 && v % 4 == 0; }),
+          T.t, kinect.max_range_m);
+    return c.to_json({{"frames_mapped", n - 1}, {"voxel_size_m", voxel}});
+}
+
+json middlebury(const std::string& data, const std::string& backend) {
+    const double voxel = 0.02;
+    json out;
+    Consistency all;
+    for (const char* name : {"Adirondack", "Motorcycle", "Piano"}) {
+        const auto scene = sensors::MiddleburyScene::open(data + "/stereo_middlebury/" + name);
+        const auto& c = scene.calib;
+        const auto matched = sensors::match_stereo_sgbm(scene.left_path, scene.right_path, c.ndisp);
+        const double fb = c.focal_px * c.baseline_m;
+        sensors::FloatImage depth = matched;  // disparity → depth (m), NaN where none
+        double max_depth = 0.0;
+        for (float& d : depth.pixels) {
+            const double dd = double(d) + c.doffs_px;
+            d = (std::isfinite(dd) && dd > 0.0) ? float(fb / dd) : std::nanf("");
+            if (std::isfinite(d)) max_depth = std::fmax(max_depth, d);
+        }
+        // σ_d and ε as `crmap experiment stereo` measured them against the ground truth (0.27–0.33 px,
+        // 6–15 % outliers).
+        sensors::StereoModel model;
+        model.focal_px = c.focal_px;
+        model.baseline_m = c.baseline_m;
+        model.sigma_disparity_px = 0.3;
+        model.spurious_rate = 0.1;
+        model.max_range_m = 1.2 * max_depth;
+        model.min_range_m = 0.5;
+        Maps maps(voxel, backend);
+        sensors::FloatImage mapped = depth;
+        for (int y = 0; y < mapped.height; ++y)
+            for (int x = 0; x < mapped.width; ++x)
+                if ((x + y) % 2) mapped.at(x, y) = std::nanf("");
+        const sensors::PinholeIntrinsics K = c.intrinsics();
+        sensors::integrate_depth_image(maps.integ, {mapped.pixels.data(), mapped.width, mapped.height, 0}, K, Pose{}, model);
+        maps.insert_logodds(depth_points(depth, K, Pose{}, model.max_range_m, [](int x, int y) { return (x + y) % 2 == 0; }),
+                            {0, 0, 0}, model.max_range_m);
+        Consistency one;
+        const auto held = depth_points(depth, K, Pose{}, model.max_range_m,
+                                       [](int x, int y) { return (x + y) % 2 == 1 && x % 4 == 1 && y % 4 == 0; });
+        one.add(maps, held, {0, 0, 0}, model.max_range_m);
+        all.add(maps, held, {0, 0, 0}, model.max_range_m);
+        out[name] = one.to_json({{"voxel_size_m", voxel}});
+    }
+    out["all"] = all.to_json({{"voxel_size_m", voxel}});
+    return out;
+}
+
+json hku(const std::string& data, const std::string& backend) {
+    const auto seq = sensors::HkuSequence::open(data + "/lidar3d_hku1");
+    const std::size_t mapped = 60, held = 10;
+    if (seq.size() < mapped + held) throw FormatError(data + "/lidar3d_hku1: fewer than 70 keyframes");
+    const double voxel = 0.2;
+    sensors::LidarModel lidar;
+    Maps maps(voxel, backend);
+    for (std::size_t i = 0; i < mapped; ++i) {
+        const auto cloud = seq.points_world(i);
+        const PointSpan span(cloud.xyz.data(), cloud.size());
+        sensors::integrate_points(maps.integ, span, seq[i].origin_world, lidar);
+        std::vector<double> pts(cloud.xyz.begin(), cloud.xyz.end());
+        maps.insert_logodds(pts, seq[i].origin_world, lidar.max_range_m);
+    }
+    Consistency c;
+    for (std::size_t i = mapped; i < mapped + held; ++i) {
+        const auto cloud = seq.points_world(i);
+        c.add(maps, std::vector<double>(cloud.xyz.begin(), cloud.xyz.end()), seq[i].origin_world, lidar.max_range_m);
+    }
+    return c.to_json({{"keyframes_mapped", mapped}, {"keyframes_held_out", held}, {"voxel_size_m", voxel}});
+}
+
+}  // namespace
+
+std::string run_real_data(const std::string& data, const std::vector<std::string>& sets, const std::string& backend) {
+    json out;
+    for (const std::string& s : sets) {
+        if (s == "tum")
+            out["tum"] = tum(data, backend);
+        else if (s == "middlebury")
+            out["middlebury"] = middlebury(data, backend);
+        else if (s == "hku")
+            out["hku"] = hku(data, backend);
+        else
+            throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
+    }
+    return out.dump();
+}
+
+}  // namespace eval
+}  // namespace crmap
