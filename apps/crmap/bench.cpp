@@ -59,6 +59,8 @@ double rmw_bandwidth_bytes_per_s() {
 
 struct RunResult {
     std::string backend;
+    std::string storage = "float32";
+    std::shared_ptr<crmap::Map> map;  // kept for the storage comparison
     double voxel_size_m = 0;
     bool ok = false;
     std::string note;
@@ -69,18 +71,22 @@ struct RunResult {
     nlohmann::json stages;
 };
 
-RunResult run_crmap(const std::string& backend, double s, const std::vector<Frame>& frames, const BenchOptions& opt) {
+RunResult run_crmap(const std::string& backend, const std::string& storage, double s, const std::vector<Frame>& frames,
+                    const BenchOptions& opt) {
     RunResult r;
     r.backend = backend;
+    r.storage = storage;
     r.voxel_size_m = s;
     crmap::MapOptions mo;
     mo.voxel_size_m = s;
     mo.prior_mean = opt.prior_mean;
+    mo.storage = crmap::storage_from_string(storage);
     crmap::sensors::LidarModel lidar;
     lidar.max_range_m = opt.max_range_m;
     lidar.sigma_m = opt.sigma_m;
     {
-        crmap::Map map(mo);
+        r.map = std::make_shared<crmap::Map>(mo);
+        crmap::Map& map = *r.map;
         crmap::IntegratorOptions io;
         io.backend = crmap::backend_from_string(backend);
         io.max_rays_per_batch = opt.max_rays_per_batch;
@@ -107,6 +113,7 @@ RunResult run_crmap(const std::string& backend, double s, const std::vector<Fram
         r.belief_pass_s = total.belief_pass_s;
         r.voxels = map.num_voxels();
         r.map_bytes = map.memory_bytes();
+        if (storage == "float32" && opt.storages.size() == 1) r.map.reset();  // nothing to compare with
         r.stages = {{"traverse_s", total.traverse_s}, {"allocate_s", total.allocate_s}, {"bucket_s", total.bucket_s},
                     {"ray_pass_s", total.ray_pass_s}, {"belief_pass_s", total.belief_pass_s}};
     }
@@ -173,18 +180,20 @@ int run_bench(const BenchOptions& opt) {
     const double bandwidth = rmw_bandwidth_bytes_per_s();
     std::printf("%.2f GB/s\n", bandwidth / 1e9);
 
+    for (const std::string& st : opt.storages) crmap::storage_from_string(st);
     std::vector<RunResult> results;
     for (double s : opt.voxel_sizes_m)
-        for (const std::string& b : opt.backends) {
-            std::printf("  %.2f m  %-10s ... ", s, b.c_str());
-            std::fflush(stdout);
-            RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, s, frames, opt);
-            if (r.ok)
-                std::printf("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds);
-            else
-                std::printf("skipped: %s\n", r.note.c_str());
-            results.push_back(std::move(r));
-        }
+        for (const std::string& b : opt.backends)
+            for (const std::string& st : (b == "octomap" ? std::vector<std::string>{"float32"} : opt.storages)) {
+                std::printf("  %.2f m  %-10s %-8s ... ", s, b.c_str(), b == "octomap" ? "" : st.c_str());
+                std::fflush(stdout);
+                RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, st, s, frames, opt);
+                if (r.ok)
+                    std::printf("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds);
+                else
+                    std::printf("skipped: %s\n", r.note.c_str());
+                results.push_back(std::move(r));
+            }
 
     nlohmann::json j;
     j["data"] = hku_dir;
@@ -195,24 +204,71 @@ int run_bench(const BenchOptions& opt) {
     j["threads"] = tbb::this_task_arena::max_concurrency();
     j["rmw_bandwidth_bytes_per_s"] = bandwidth;
     std::ostringstream md;
-    md << "| voxel | backend | rays/s | × OctoMap | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
+    md << "| voxel | backend | storage | rays/s | × OctoMap | × float32 | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
           "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel |\n"
-       << "|---|---|---|---|---|---|---|---|---|---|---|\n";
+       << "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    std::ostringstream agreement;
+    agreement << "| voxel | backend | storage | max abs Δ mean | max abs Δ std | voxels with abs Δ mean > 2e-3 | "
+                 "state identical |\n|---|---|---|---|---|---|---|\n";
+    bool any_agreement = false;
     for (const RunResult& r : results) {
-        nlohmann::json e{{"backend", r.backend}, {"voxel_size_m", r.voxel_size_m}, {"ok", r.ok}, {"note", r.note}};
+        nlohmann::json e{{"backend", r.backend}, {"storage", r.storage}, {"voxel_size_m", r.voxel_size_m}, {"ok", r.ok},
+                         {"note", r.note}};
         if (!r.ok) {
             j["runs"].push_back(e);
-            md << "| " << r.voxel_size_m << " m | " << r.backend << " | not run: " << r.note << " |||||||||\n";
+            md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | not run: " << r.note << " ||||||||||\n";
             continue;
         }
-        double octo = 0;
-        for (const RunResult& o : results)
+        double octo = 0, f32 = 0;
+        const RunResult* base = nullptr;
+        for (const RunResult& o : results) {
             if (o.backend == "octomap" && o.ok && o.voxel_size_m == r.voxel_size_m) octo = double(o.rays) / o.seconds;
+            if (o.backend == r.backend && o.storage == "float32" && o.ok && o.voxel_size_m == r.voxel_size_m) {
+                f32 = double(o.rays) / o.seconds;
+                base = &o;
+            }
+        }
+        if (r.storage != "float32" && base && base->map && r.map) {
+            // The same rays into float32 storage: every stored voxel compared (crmap stores the same voxels).
+            const crmap::Map &a = *base->map, &b = *r.map;
+            double max_dm = 0, max_ds = 0;
+            std::size_t over = 0, same_state = 0, n = 0;
+            std::vector<double> xyz;
+            std::vector<float> mean_a, std_a;
+            a.for_each_voxel([&](const crmap::VoxelView& v) {
+                const crmap::Vec3 c = a.center_of(v.index);
+                xyz.insert(xyz.end(), {c.x, c.y, c.z});
+                mean_a.push_back(v.mean);
+                std_a.push_back(v.std);
+            });
+            n = mean_a.size();
+            std::vector<float> mean_b(n), std_b(n);
+            std::vector<crmap::VoxelState> sa(n), sb(n);
+            const crmap::PointSpan pts(xyz.data(), n);
+            b.mean(pts, mean_b.data());
+            b.std(pts, std_b.data());
+            a.state(pts, sa.data());
+            b.state(pts, sb.data());
+            for (std::size_t k = 0; k < n; ++k) {
+                const double dm = std::fabs(double(mean_a[k]) - mean_b[k]);
+                max_dm = std::max(max_dm, dm);
+                max_ds = std::max(max_ds, std::fabs(double(std_a[k]) - std_b[k]));
+                over += dm > 2e-3;
+                same_state += sa[k] == sb[k];
+            }
+            e["vs_float32"] = {{"voxels", n}, {"max_abs_delta_mean", max_dm}, {"max_abs_delta_std", max_ds},
+                               {"voxels_delta_mean_over_2e-3", over}, {"state_identical_fraction", double(same_state) / double(std::max<std::size_t>(1, n))}};
+            agreement << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << fmt("%.3g", max_dm) << " | "
+                      << fmt("%.3g", max_ds) << " | " << over << " of " << grouped(n) << " | "
+                      << fmt("%.4f %%", 100.0 * double(same_state) / double(std::max<std::size_t>(1, n))) << " |\n";
+            any_agreement = true;
+        }
         const double rays_per_s = double(r.rays) / r.seconds;
         const bool crmap_run = r.backend != "octomap";
         const double k2_vox_per_s = crmap_run && r.belief_pass_s > 0 ? double(r.voxels_touched) / r.belief_pass_s : 0.0;
-        // A belief update reads and writes 4·N bytes once per touched voxel (N = 50: 400 B).
-        const double k2_fraction = k2_vox_per_s * 400.0 / bandwidth;
+        // A belief update reads and writes its record once per touched voxel (N = 50: 2 × 200 B in
+        // float32, 2 × 100 B in float16).
+        const double k2_fraction = k2_vox_per_s * (r.storage == "float16" ? 200.0 : 400.0) / bandwidth;
         e.update({{"rays", r.rays}, {"seconds", r.seconds}, {"rays_per_s", rays_per_s},
                   {"ratio_to_octomap", octo > 0 ? rays_per_s / octo : 0.0}, {"stored_voxels", r.voxels},
                   {"map_bytes", r.map_bytes}, {"bytes_per_voxel", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))},
@@ -223,8 +279,11 @@ int run_bench(const BenchOptions& opt) {
                       {"voxels_touched", r.voxels_touched}, {"belief_pass_voxels_per_s", k2_vox_per_s},
                       {"belief_pass_bandwidth_fraction", k2_fraction}, {"stages", r.stages}});
         j["runs"].push_back(e);
+        e["ratio_to_float32"] = f32 > 0 ? rays_per_s / f32 : 0.0;
         md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" ? " (PoCL)" : "") << " | "
-           << fmt("%.0f", rays_per_s) << " | " << (octo > 0 ? fmt("%.1f", rays_per_s / octo) : "–") << " | "
+           << (crmap_run ? r.storage : "–") << " | " << fmt("%.0f", rays_per_s) << " | "
+           << (octo > 0 ? fmt("%.1f", rays_per_s / octo) : "–") << " | "
+           << (crmap_run && f32 > 0 ? fmt("%.2f", rays_per_s / f32) : "–") << " | "
            << (crmap_run ? fmt("%.2f M", double(r.voxel_updates) / r.seconds / 1e6) : "–") << " | "
            << (crmap_run ? fmt("%.2f M", k2_vox_per_s / 1e6) : "–") << " | "
            << (crmap_run ? fmt("%.0f %%", 100.0 * k2_fraction) : "–") << " | "
@@ -233,6 +292,7 @@ int run_bench(const BenchOptions& opt) {
            << human_bytes(double(r.map_bytes)) << " | "
            << fmt("%.0f", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))) << " |\n";
     }
+    if (any_agreement) md << "\nAgainst float32 storage, same backend and rays:\n\n" << agreement.str();
     j["process_peak_rss_bytes"] = peak_resident_bytes();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(peak_resident_bytes())) << ".\n";
     std::printf("\n%s", md.str().c_str());

@@ -11,6 +11,9 @@ struct BenchOptions {
     std::string data_dir;  // holds lidar3d_hku1/; empty: $CRMAP_DATA, else ../shared/data
     std::vector<double> voxel_sizes_m{0.1, 0.2};
     std::vector<std::string> backends{"sequential", "cpu", "opencl", "octomap"};
+    /// Belief storage of the CRM runs; a non-float32 run is compared with the float32 run of the same
+    /// backend and voxel size (which then must be in the list too).
+    std::vector<std::string> storages{"float32"};
     int keyframes = 0;  // 0: all
     double max_range_m = 30.0;
     double sigma_m = 0.03;

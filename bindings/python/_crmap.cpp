@@ -354,8 +354,9 @@ PYBIND11_MODULE(_crmap, m) {
     py::class_<crmap::Map>(m, "Map", "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely.")
         .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
                          double occupied_probability, double free_probability, double unknown_std_fraction,
-                         std::size_t max_voxels) {
+                         std::size_t max_voxels, const std::string& storage) {
                  crmap::MapOptions o;
+                 o.storage = crmap::storage_from_string(storage);
                  o.voxel_size_m = voxel_size_m;
                  o.levels = levels;
                  o.prior_mean = prior_mean;
@@ -369,7 +370,11 @@ PYBIND11_MODULE(_crmap, m) {
              py::arg("voxel_size_m") = 0.1, py::arg("levels") = 50, py::arg("prior_mean") = 0.5,
              py::arg("prior_strength") = 2.0, py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
              py::arg("free_probability") = crmap::StateThresholds{}.free_probability,
-             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0)
+             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0,
+             py::arg("storage") = "float32",
+             "storage: 'float32' (4 bytes per level) or 'float16' (2 bytes per level, relative to the belief's largest "
+             "mass, floored at 2^-24 of it); every method and backend works in both.")
+        .def_property_readonly("storage", [](const crmap::Map& m) { return crmap::to_string(m.options().storage); })
         .def_property_readonly("voxel_size_m", &crmap::Map::voxel_size_m)
         .def_property_readonly("levels", &crmap::Map::levels)
         .def_property_readonly("num_voxels", &crmap::Map::num_voxels)

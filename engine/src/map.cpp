@@ -51,16 +51,32 @@ void MapOptions::validate() const {
     if (!(std::isfinite(prior_strength) && prior_strength > 0.0))
         throw ConfigError("prior_strength must be finite and > 0, got " + describe(prior_strength));
     state.validate();
+    if (storage != BeliefStorage::Float32 && storage != BeliefStorage::Float16)
+        throw ConfigError("storage must be float32 or float16, got " + std::to_string(int(storage)));
+}
+
+std::string to_string(BeliefStorage storage) { return storage == BeliefStorage::Float16 ? "float16" : "float32"; }
+
+BeliefStorage storage_from_string(const std::string& name) {
+    if (name == "float32") return BeliefStorage::Float32;
+    if (name == "float16") return BeliefStorage::Float16;
+    throw ConfigError("storage: must be 'float32' or 'float16', got '" + name + "'");
 }
 
 namespace detail {
 
-BeliefPool::BeliefPool(const BeliefPool& o) : levels_(o.levels_), size_(o.size_) {
-    const std::size_t page_floats = kPageVoxels * std::size_t(levels_);
+BeliefPool::BeliefPool(int levels, BeliefStorage storage)
+    : levels_(levels),
+      storage_(storage),
+      record_bytes_(std::size_t(levels) * (storage == BeliefStorage::Float16 ? sizeof(crm_u16) : sizeof(float))) {}
+
+BeliefPool::BeliefPool(const BeliefPool& o)
+    : levels_(o.levels_), storage_(o.storage_), record_bytes_(o.record_bytes_), size_(o.size_) {
+    const std::size_t page_bytes = kPageVoxels * record_bytes_;
     pages_.reserve(o.pages_.size());
     for (const auto& page : o.pages_) {
-        pages_.emplace_back(new float[page_floats]);
-        std::memcpy(pages_.back().get(), page.get(), page_floats * sizeof(float));
+        pages_.emplace_back(new unsigned char[page_bytes]);
+        std::memcpy(pages_.back().get(), page.get(), page_bytes);
     }
 }
 
@@ -69,25 +85,52 @@ BeliefPool& BeliefPool::operator=(const BeliefPool& o) {
     return *this;
 }
 
-std::size_t BeliefPool::append(const float* init) {
+void BeliefPool::decode(const unsigned char* record, float* out) const {
+    if (storage_ == BeliefStorage::Float16)
+        crm_decode_f16(reinterpret_cast<const crm_u16*>(record), levels_, out);
+    else
+        std::memcpy(out, record, record_bytes_);
+}
+
+void BeliefPool::write(std::size_t slot, const float* belief) {
+    if (storage_ == BeliefStorage::Float16)
+        crm_encode_f16(belief, levels_, f16(slot));
+    else
+        std::memcpy(bytes(slot), belief, record_bytes_);
+}
+
+std::vector<unsigned char> BeliefPool::encode(const float* belief) const {
+    std::vector<unsigned char> record(record_bytes_);
+    if (storage_ == BeliefStorage::Float16)
+        crm_encode_f16(belief, levels_, reinterpret_cast<crm_u16*>(record.data()));
+    else
+        std::memcpy(record.data(), belief, record_bytes_);
+    return record;
+}
+
+std::size_t BeliefPool::append_record(const unsigned char* record) {
     const std::size_t slot = grow(1);
-    std::memcpy(record(slot), init, std::size_t(levels_) * sizeof(float));
+    std::memcpy(bytes(slot), record, record_bytes_);
     return slot;
 }
 
 std::size_t BeliefPool::grow(std::size_t count) {
     const std::size_t first = size_;
-    while (pages_.size() * kPageVoxels < first + count) pages_.emplace_back(new float[kPageVoxels * std::size_t(levels_)]);
+    while (pages_.size() * kPageVoxels < first + count) pages_.emplace_back(new unsigned char[kPageVoxels * record_bytes_]);
     size_ += count;
     return first;
 }
 
-MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels) {
+MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels, o.storage) {
     ensure_openvdb_initialized();
     index = openvdb::Int32Grid::create(-1);
     index->setTransform(openvdb::math::Transform::createLinearTransform(o.voxel_size_m));
     index->setName("slot");
-    prior = make_prior(o.levels, o.prior_mean, o.prior_strength);
+    // The prior as the pool stores it: what a new voxel reads back.
+    const std::vector<float> exact = make_prior(o.levels, o.prior_mean, o.prior_strength);
+    prior_record = pool.encode(exact.data());
+    prior.resize(exact.size());
+    pool.decode(prior_record.data(), prior.data());
     levels.resize(std::size_t(o.levels));
     for (int j = 0; j < o.levels; ++j) levels[std::size_t(j)] = crm_level(j, o.levels);
     crm_belief_stats(prior.data(), levels.data(), o.levels, &prior_mean, &prior_var);
@@ -100,6 +143,7 @@ MapImpl::MapImpl(const MapImpl& o)
       mean(o.mean),
       var(o.var),
       prior(o.prior),
+      prior_record(o.prior_record),
       levels(o.levels),
       prior_mean(o.prior_mean),
       prior_var(o.prior_var) {}
@@ -108,9 +152,8 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     const std::size_t first = pool.grow(count);
     mean.resize(first + count, prior_mean);
     var.resize(first + count, prior_var);
-    const std::size_t bytes = prior.size() * sizeof(float);
     auto fill = [&](std::size_t lo, std::size_t hi) {
-        for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.record(s), prior.data(), bytes);
+        for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(s), prior_record.data(), prior_record.size());
     };
     if (parallel && count > 4096)
         tbb::parallel_for(tbb::blocked_range<std::size_t>(first, first + count, 1024),
@@ -204,8 +247,10 @@ void Map::belief(const PointSpan& points, float* out) const {
     const auto slots = slots_of(*this, *impl_, points);
     const std::size_t n_levels = std::size_t(levels());
     for (std::size_t n = 0; n < slots.size(); ++n) {
-        const float* src = slots[n] < 0 ? impl_->prior.data() : impl_->pool.record(std::size_t(slots[n]));
-        std::memcpy(out + n * n_levels, src, n_levels * sizeof(float));
+        if (slots[n] < 0)
+            std::memcpy(out + n * n_levels, impl_->prior.data(), n_levels * sizeof(float));
+        else
+            impl_->pool.read(std::size_t(slots[n]), out + n * n_levels);
     }
 }
 
@@ -222,13 +267,15 @@ void Map::state(const PointSpan& points, VoxelState* out) const { state(points, 
 void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds& t) const {
     t.validate();
     const auto slots = slots_of(*this, *impl_, points);
+    std::vector<float> belief(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n) {
         if (slots[n] < 0) {
             out[n] = VoxelState::Unknown;  // never observed (crm.md §1)
             continue;
         }
         const auto s = std::size_t(slots[n]);
-        out[n] = classify(impl_->pool.record(s), std::sqrt(impl_->var[s]), t);
+        impl_->pool.read(s, belief.data());
+        out[n] = classify(belief.data(), std::sqrt(impl_->var[s]), t);
     }
 }
 
@@ -247,6 +294,9 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
             throw ConfigError("set_belief: voxel outside the map's index range");
     std::vector<float> p(static_cast<std::size_t>(n));
     for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);
+    // The statistics of the belief as stored (for compact storage: encoded, then decoded).
+    const std::vector<unsigned char> record = impl_->pool.encode(p.data());
+    impl_->pool.decode(record.data(), p.data());
     float m, var;
     crm_belief_stats(p.data(), impl_->levels.data(), n, &m, &var);
     auto acc = impl_->index->getUnsafeAccessor();
@@ -258,13 +308,14 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
             impl_->add_prior_voxels(1, false);
             acc.setValue(c, slot);
         }
-        std::memcpy(impl_->pool.record(std::size_t(slot)), p.data(), std::size_t(n) * sizeof(float));
+        std::memcpy(impl_->pool.bytes(std::size_t(slot)), record.data(), record.size());
         impl_->mean[std::size_t(slot)] = m;
         impl_->var[std::size_t(slot)] = var;
     }
 }
 
 void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const {
+    std::vector<float> belief(static_cast<std::size_t>(levels()));
     for (auto it = impl_->index->tree().cbeginValueOn(); it; ++it) {
         const openvdb::Coord c = it.getCoord();
         const auto s = std::size_t(*it);
@@ -272,7 +323,8 @@ void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const 
         v.index = {c.x(), c.y(), c.z()};
         v.mean = impl_->mean[s];
         v.std = std::sqrt(impl_->var[s]);
-        v.belief = impl_->pool.record(s);
+        impl_->pool.read(s, belief.data());
+        v.belief = belief.data();
         fn(v);
     }
 }

@@ -8,19 +8,21 @@
 #include <memory>
 #include <vector>
 
+#include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
 
 namespace crmap {
 namespace detail {
 
-/// Fixed pages of `levels` float32 masses per voxel: appending never moves existing records, so a
+/// Fixed pages of one belief record per voxel: `levels` float32 masses, or `levels` float16 codes
+/// (crm_encode_f16) for a map with compact storage. Appending never moves existing records, so a
 /// 1.5 GB pool grows without a copy. Slot s lives in page s / kPageVoxels.
 class BeliefPool {
 public:
     static constexpr std::size_t kPageShift = 16;
     static constexpr std::size_t kPageVoxels = std::size_t(1) << kPageShift;
 
-    explicit BeliefPool(int levels = 0) : levels_(levels) {}
+    explicit BeliefPool(int levels = 0, BeliefStorage storage = BeliefStorage::Float32);
     BeliefPool(const BeliefPool& o);
     BeliefPool& operator=(const BeliefPool& o);
     BeliefPool(BeliefPool&&) noexcept = default;
@@ -28,22 +30,39 @@ public:
 
     std::size_t size() const { return size_; }
     int levels() const { return levels_; }
-    float* record(std::size_t slot) {
-        return pages_[slot >> kPageShift].get() + (slot & (kPageVoxels - 1)) * std::size_t(levels_);
+    BeliefStorage storage() const { return storage_; }
+    /// Bytes of one voxel's record.
+    std::size_t record_bytes() const { return record_bytes_; }
+    unsigned char* bytes(std::size_t slot) {
+        return pages_[slot >> kPageShift].get() + (slot & (kPageVoxels - 1)) * record_bytes_;
     }
-    const float* record(std::size_t slot) const {
-        return pages_[slot >> kPageShift].get() + (slot & (kPageVoxels - 1)) * std::size_t(levels_);
+    const unsigned char* bytes(std::size_t slot) const {
+        return pages_[slot >> kPageShift].get() + (slot & (kPageVoxels - 1)) * record_bytes_;
     }
-    /// Appends a record initialised from `init` (levels floats) and returns its slot.
-    std::size_t append(const float* init);
+    /// The record as float32 masses (Float32 storage only).
+    float* f32(std::size_t slot) { return reinterpret_cast<float*>(bytes(slot)); }
+    /// The record as float16 codes (Float16 storage only).
+    crm_u16* f16(std::size_t slot) { return reinterpret_cast<crm_u16*>(bytes(slot)); }
+    /// The belief of a slot as float32 masses (decoded for compact storage).
+    void read(std::size_t slot, float* out) const { decode(bytes(slot), out); }
+    /// The belief a record holds, as float32 masses.
+    void decode(const unsigned char* record, float* out) const;
+    /// Stores a normalised belief into a slot (encoded for compact storage).
+    void write(std::size_t slot, const float* belief);
+    /// The record that write(·, belief) would store.
+    std::vector<unsigned char> encode(const float* belief) const;
+    /// Appends a record copied from `record` (record_bytes() bytes) and returns its slot.
+    std::size_t append_record(const unsigned char* record);
     /// Appends `count` records, uninitialised, and returns the first new slot.
     std::size_t grow(std::size_t count);
-    std::size_t capacity_bytes() const { return pages_.size() * kPageVoxels * std::size_t(levels_) * sizeof(float); }
+    std::size_t capacity_bytes() const { return pages_.size() * kPageVoxels * record_bytes_; }
 
 private:
     int levels_ = 0;
+    BeliefStorage storage_ = BeliefStorage::Float32;
+    std::size_t record_bytes_ = 0;
     std::size_t size_ = 0;
-    std::vector<std::unique_ptr<float[]>> pages_;
+    std::vector<std::unique_ptr<unsigned char[]>> pages_;
 };
 
 struct MapImpl {
@@ -52,7 +71,8 @@ struct MapImpl {
     BeliefPool pool;
     std::vector<float> mean;  // by slot
     std::vector<float> var;   // by slot
-    std::vector<float> prior;
+    std::vector<float> prior;               // the prior as stored (decoded, for compact storage)
+    std::vector<unsigned char> prior_record;  // its record in the pool's storage
     std::vector<float> levels;
     float prior_mean = 0.5f;
     float prior_var = 0.0f;

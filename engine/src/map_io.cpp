@@ -143,6 +143,7 @@ void Map::save(const std::string& path) const {
         belief_grids.push_back(topology_grid(*impl.index, impl.prior[std::size_t(j)], belief_grid_name(j)));
 
     std::vector<openvdb::FloatTree::LeafNodeType*> leaves(std::size_t(n) + 2);
+    std::vector<float> b(static_cast<std::size_t>(n));
     for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) {
         const openvdb::Coord origin = leaf->origin();
         leaves[0] = mean_grid->tree().probeLeaf(origin);
@@ -153,8 +154,8 @@ void Map::save(const std::string& path) const {
             const auto slot = std::size_t(*v);
             leaves[0]->setValueOnly(offset, impl.mean[slot]);
             leaves[1]->setValueOnly(offset, std::sqrt(impl.var[slot]));
-            const float* b = impl.pool.record(slot);
-            for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[j]);
+            impl.pool.read(slot, b.data());
+            for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
         }
     }
 
@@ -169,6 +170,7 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("state_free_probability", openvdb::DoubleMetadata(impl.options.state.free_probability));
     meta.insertMeta("state_unknown_std_fraction", openvdb::DoubleMetadata(impl.options.state.unknown_std_fraction));
     meta.insertMeta("max_voxels", openvdb::Int64Metadata(openvdb::Int64(impl.options.max_voxels)));
+    meta.insertMeta("storage", openvdb::StringMetadata(to_string(impl.options.storage)));
 
     openvdb::GridCPtrVec grids{mean_grid, std_grid};
     for (const auto& g : belief_grids) grids.push_back(g);
@@ -269,6 +271,13 @@ Map Map::load(const std::string& path) {
             if (budget->value() < 0) throw FormatError("load " + path + ": negative max_voxels");
             o.max_voxels = std::size_t(budget->value());
         }
+        if (const auto storage = meta->getMetadata<openvdb::StringMetadata>("storage")) {
+            try {
+                o.storage = storage_from_string(storage->value());
+            } catch (const ConfigError& e) {
+                throw FormatError("load " + path + ": " + e.what());
+            }
+        }
         try {
             o.validate();
         } catch (const ConfigError& e) {
@@ -324,7 +333,9 @@ Map Map::load(const std::string& path) {
                     msg << "load " << path << ": belief of voxel " << v.getCoord() << " sums to " << total;
                     throw FormatError(msg.str());
                 }
-                const auto slot = std::int32_t(impl->pool.append(belief.data()));
+                // Stored in the map's storage; the file holds the beliefs as they read back, so a float16
+                // record encodes to the same codes it was saved from.
+                const auto slot = std::int32_t(impl->pool.append_record(impl->pool.encode(belief.data()).data()));
                 float m, var;
                 crm_belief_stats(belief.data(), impl->levels.data(), o.levels, &m, &var);
                 if (m != mean_leaf->getValue(offset) || std::sqrt(var) != std_leaf->getValue(offset)) {

@@ -182,13 +182,14 @@ struct OpenClBackend::State {
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1;
+    cl_kernel k1 = nullptr, k2 = nullptr, k2_f16 = nullptr;  // K2 for float32 and for float16 storage
+    std::size_t k1_multiple = 1, k2_multiple = 1, k2_f16_multiple = 1;
     Buffer rays, steps, step_mean, scratch, order, factors, beliefs, voxel_begin, levels_buf, mean_out, var_out, skipped;
 
     ~State() {
         if (k1) clReleaseKernel(k1);
         if (k2) clReleaseKernel(k2);
+        if (k2_f16) clReleaseKernel(k2_f16);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
         if (ctx) clReleaseContext(ctx);
@@ -222,20 +223,21 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         throw BackendError("opencl backend: building the kernels for " + s.device.name + " failed: " + cl_error_name(err) +
                            "; build log:\n" + log);
     }
-    s.k1 = clCreateKernel(s.program, "crm_k1", &err);
-    check(err, "clCreateKernel crm_k1");
-    s.k2 = clCreateKernel(s.program, "crm_k2", &err);
-    check(err, "clCreateKernel crm_k2");
-    clGetKernelWorkGroupInfo(s.k1, s.device.device, CL_KERNEL_PREFERRED_WORK_GROUP_SIZE_MULTIPLE, sizeof(std::size_t),
-                             &s.k1_multiple, nullptr);
-    clGetKernelWorkGroupInfo(s.k2, s.device.device, CL_KERNEL_PREFERRED_WORK_GROUP_SIZE_MULTIPLE, sizeof(std::size_t),
-                             &s.k2_multiple, nullptr);
-    std::size_t k1_max = 1, k2_max = 1;
-    clGetKernelWorkGroupInfo(s.k1, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t), &k1_max, nullptr);
-    clGetKernelWorkGroupInfo(s.k2, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t), &k2_max, nullptr);
-    s.k1_multiple = std::clamp<std::size_t>(s.k1_multiple, 1, std::max<std::size_t>(1, k1_max));
-    s.k2_multiple = std::clamp<std::size_t>(s.k2_multiple, 1, std::max<std::size_t>(1, k2_max));
-    if (const char* env = std::getenv("CRMAP_OPENCL_LOCAL_SIZE")) s.k1_multiple = s.k2_multiple = std::max(1, std::atoi(env));
+    // Each kernel with the work-group multiple the driver prefers, within its maximum size.
+    const char* local_env = std::getenv("CRMAP_OPENCL_LOCAL_SIZE");
+    auto make_kernel = [&](const char* name, cl_kernel& kernel, std::size_t& multiple) {
+        kernel = clCreateKernel(s.program, name, &err);
+        check(err, std::string("clCreateKernel ") + name);
+        std::size_t max_size = 1;
+        clGetKernelWorkGroupInfo(kernel, s.device.device, CL_KERNEL_PREFERRED_WORK_GROUP_SIZE_MULTIPLE, sizeof(std::size_t),
+                                 &multiple, nullptr);
+        clGetKernelWorkGroupInfo(kernel, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t), &max_size, nullptr);
+        multiple = std::clamp<std::size_t>(multiple, 1, std::max<std::size_t>(1, max_size));
+        if (local_env) multiple = std::size_t(std::max(1, std::atoi(local_env)));
+    };
+    make_kernel("crm_k1", s.k1, s.k1_multiple);
+    make_kernel("crm_k2", s.k2, s.k2_multiple);
+    make_kernel("crm_k2_f16", s.k2_f16, s.k2_f16_multiple);
     std::vector<float> lv(static_cast<std::size_t>(levels));
     for (int j = 0; j < levels; ++j) lv[std::size_t(j)] = crm_level(j, levels);
     fill_buffer<float>(s.queue, s.ctx, s.levels_buf, lv.size(), "levels",
@@ -265,7 +267,6 @@ void arg(cl_kernel k, cl_uint i, const T& v, const char* what) {
 void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size(), n_vox = b.num_voxels();
-    const std::size_t n = std::size_t(s.levels);
     auto parallel = [](std::size_t count, auto&& body) {
         tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 4096),
                           [&](const tbb::blocked_range<std::size_t>& r) {
@@ -285,11 +286,12 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
     fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges",
                          [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
-    fill_buffer<float>(s.queue, s.ctx, s.beliefs, n_vox * n, "beliefs", [&](float* p) {
-        parallel(n_vox, [&](std::size_t v) {
-            std::memcpy(p + v * n, map.pool.record(std::size_t(b.voxel_slot[v])), n * sizeof(float));
-        });
+    // Beliefs travel in the map's storage (float32 masses or float16 codes); K2 decodes and encodes.
+    const std::size_t rec = map.pool.record_bytes();
+    fill_buffer<unsigned char>(s.queue, s.ctx, s.beliefs, n_vox * rec, "beliefs", [&](unsigned char* p) {
+        parallel(n_vox, [&](std::size_t v) { std::memcpy(p + v * rec, map.pool.bytes(std::size_t(b.voxel_slot[v])), rec); });
     });
+    cl_kernel k2 = map.pool.storage() == BeliefStorage::Float16 ? s.k2_f16 : s.k2;
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
     s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
     s.mean_out.reserve(s.ctx, n_vox * sizeof(float));
@@ -304,31 +306,31 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
     arg(s.k1, 4, s.scratch.mem, "crm_k1 arguments");
     arg(s.k1, 5, s.factors.mem, "crm_k1 arguments");
     launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch");
-    arg(s.k2, 0, s.beliefs.mem, "crm_k2 arguments");
-    arg(s.k2, 1, vox_u, "crm_k2 arguments");
-    arg(s.k2, 2, s.voxel_begin.mem, "crm_k2 arguments");
-    arg(s.k2, 3, s.order.mem, "crm_k2 arguments");
-    arg(s.k2, 4, s.factors.mem, "crm_k2 arguments");
-    arg(s.k2, 5, s.levels_buf.mem, "crm_k2 arguments");
-    arg(s.k2, 6, s.mean_out.mem, "crm_k2 arguments");
-    arg(s.k2, 7, s.var_out.mem, "crm_k2 arguments");
-    arg(s.k2, 8, s.skipped.mem, "crm_k2 arguments");
-    launch(s.queue, s.k2, n_vox, s.k2_multiple, "crm_k2 launch");
+    arg(k2, 0, s.beliefs.mem, "crm_k2 arguments");
+    arg(k2, 1, vox_u, "crm_k2 arguments");
+    arg(k2, 2, s.voxel_begin.mem, "crm_k2 arguments");
+    arg(k2, 3, s.order.mem, "crm_k2 arguments");
+    arg(k2, 4, s.factors.mem, "crm_k2 arguments");
+    arg(k2, 5, s.levels_buf.mem, "crm_k2 arguments");
+    arg(k2, 6, s.mean_out.mem, "crm_k2 arguments");
+    arg(k2, 7, s.var_out.mem, "crm_k2 arguments");
+    arg(k2, 8, s.skipped.mem, "crm_k2 arguments");
+    launch(s.queue, k2, n_vox, k2 == s.k2 ? s.k2_multiple : s.k2_f16_multiple, "crm_k2 launch");
 
     // Blocking maps wait for the kernels; results go back into the pool and the caches.
-    const auto* beliefs = static_cast<const float*>(s.beliefs.map(s.queue, n_vox * n * sizeof(float), CL_MAP_READ, "beliefs"));
+    const auto* beliefs = static_cast<const unsigned char*>(s.beliefs.map(s.queue, n_vox * rec, CL_MAP_READ, "beliefs"));
     const auto* mean = static_cast<const float*>(s.mean_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "means"));
     const auto* var = static_cast<const float*>(s.var_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "variances"));
     const auto* skip = static_cast<const int*>(s.skipped.map(s.queue, n_vox * sizeof(int), CL_MAP_READ, "skip counts"));
     parallel(n_vox, [&](std::size_t v) {
         const auto slot = std::size_t(b.voxel_slot[v]);
-        std::memcpy(map.pool.record(slot), beliefs + v * n, n * sizeof(float));
+        std::memcpy(map.pool.bytes(slot), beliefs + v * rec, rec);
         map.mean[slot] = mean[v];
         map.var[slot] = var[v];
     });
     std::size_t skipped = 0;
     for (std::size_t v = 0; v < n_vox; ++v) skipped += std::size_t(skip[v]);
-    s.beliefs.unmap(s.queue, const_cast<float*>(beliefs), "beliefs");
+    s.beliefs.unmap(s.queue, const_cast<unsigned char*>(beliefs), "beliefs");
     s.mean_out.unmap(s.queue, const_cast<float*>(mean), "means");
     s.var_out.unmap(s.queue, const_cast<float*>(var), "variances");
     s.skipped.unmap(s.queue, const_cast<int*>(skip), "skip counts");

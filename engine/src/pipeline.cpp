@@ -292,21 +292,25 @@ void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& 
     tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
     for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
-        const std::size_t record_bytes = std::size_t(n_levels) * sizeof(float);
+        const std::size_t record_bytes = map.pool.record_bytes();
+        const bool f16 = map.pool.storage() == BeliefStorage::Float16;
         for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v)
-            prefetch(map.pool.record(std::size_t(b.voxel_slot[v])), record_bytes);
+            prefetch(map.pool.bytes(std::size_t(b.voxel_slot[v])), record_bytes);
         for (std::size_t v = begin; v < end; ++v) {
             if (v + kPrefetchAhead < end) {
                 const auto ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
-                prefetch(map.pool.record(ahead), record_bytes);
+                prefetch(map.pool.bytes(ahead), record_bytes);
                 prefetch(&map.mean[ahead], sizeof(float));
                 prefetch(&map.var[ahead], sizeof(float));
             }
             const auto slot = std::size_t(b.voxel_slot[v]);
-            skipped += std::size_t(crm_update_voxel(map.pool.record(slot), map.levels.data(), n_levels, b.factors.data(),
-                                                    b.order.data() + b.voxel_begin[v],
-                                                    int(b.voxel_begin[v + 1] - b.voxel_begin[v]), &map.mean[slot],
-                                                    &map.var[slot]));
+            const crm_u32* order = b.order.data() + b.voxel_begin[v];
+            const int count = int(b.voxel_begin[v + 1] - b.voxel_begin[v]);
+            skipped += std::size_t(
+                f16 ? crm_update_voxel_f16(map.pool.f16(slot), map.levels.data(), n_levels, b.factors.data(), order, count,
+                                           &map.mean[slot], &map.var[slot])
+                    : crm_update_voxel(map.pool.f32(slot), map.levels.data(), n_levels, b.factors.data(), order, count,
+                                       &map.mean[slot], &map.var[slot]));
         }
         skipped_total.local() += skipped;
     });

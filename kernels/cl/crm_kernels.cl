@@ -39,3 +39,23 @@ __kernel void crm_k2(__global float* beliefs, const uint n_voxels, __global cons
     mean_out[v] = mean;
     var_out[v] = var;
 }
+
+/* K2 for a map with float16 storage (issue 9): the record holds N binary16 codes; the shared
+ * crm_update_voxel_f16 decodes, updates in float32 and encodes, with integer conversions so every
+ * backend stores the same bits. */
+__kernel void crm_k2_f16(__global ushort* beliefs, const uint n_voxels, __global const uint* voxel_begin,
+                         __global const uint* order, __global const crm_factor* factors, __global const float* levels,
+                         __global float* mean_out, __global float* var_out, __global int* skipped_out)
+{
+    const size_t v = get_global_id(0);
+    if (v >= n_voxels) return;
+    float level[CRM_N];
+    for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
+    const uint begin = voxel_begin[v];
+    const uint end = voxel_begin[v + 1];
+    float mean, var;
+    skipped_out[v] = crm_update_voxel_f16(beliefs + v * CRM_N, level, CRM_N, factors, order + begin, (int)(end - begin),
+                                          &mean, &var);
+    mean_out[v] = mean;
+    var_out[v] = var;
+}

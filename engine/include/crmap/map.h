@@ -38,6 +38,22 @@ struct StateThresholds {
     void validate() const;
 };
 
+/// How a map stores its beliefs (issue 9), chosen at construction; every API and backend works in
+/// every mode.
+enum class BeliefStorage : std::uint8_t {
+    /// N float32 masses: 4·N bytes per voxel.
+    Float32 = 0,
+    /// N IEEE binary16 masses relative to the belief's largest, 2·N bytes per voxel. Each mass keeps 11
+    /// significant bits (relative error ≤ 2^-11) and no mass drops below 2^-24 of the largest (the
+    /// floor: no level is locked at zero); beliefs are renormalised when decoded and updated in float32.
+    Float16 = 1,
+};
+
+/// "float32", "float16".
+std::string to_string(BeliefStorage storage);
+/// Parses to_string's names; throws ConfigError for anything else.
+BeliefStorage storage_from_string(const std::string& name);
+
 /// Everything a map is made with. Defaults are the ISER setting (crm.md §1).
 struct MapOptions {
     double voxel_size_m = 0.1;  ///< voxel edge length s (m), > 0
@@ -46,9 +62,12 @@ struct MapOptions {
     double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
     StateThresholds state;      ///< default thresholds of Map::state()
     /// Voxel budget: an integration that would store more voxels than this throws CapacityError and
-    /// changes nothing (0: no budget). Memory is about (4·levels + 20) bytes per voxel, so a budget
+    /// changes nothing (0: no budget). Memory is about (4·levels + 20) bytes per voxel in float32 storage (2·levels + 20
+    /// in float16), so a budget
     /// bounds the map's memory and keeps a long run from an out-of-memory kill.
     std::size_t max_voxels = 0;
+    /// How beliefs are stored (memory against precision; Map::memory_bytes counts it).
+    BeliefStorage storage = BeliefStorage::Float32;
 
     /// Throws ConfigError naming the first invalid field and its value.
     void validate() const;
@@ -65,8 +84,8 @@ struct VoxelIndex {
     bool operator==(const VoxelIndex& o) const { return i == o.i && j == o.j && k == o.k; }
 };
 
-/// A stored voxel as seen during iteration. `belief` points at `levels` masses that stay valid until
-/// the map is next modified.
+/// A stored voxel as seen during iteration. `belief` points at `levels` float32 masses (decoded, for
+/// compact storage) that stay valid for the duration of the callback.
 struct VoxelView {
     VoxelIndex index;
     float mean = 0.0f;

@@ -35,6 +35,10 @@ typedef float8 crm_f8;
 #define CRM_F8_STORE(v, ptr) vstore8((v), 0, (ptr))
 #define CRM_F8_SPLAT(x) ((float8)(x))
 #define CRM_F8_SUM(v) ((((v).s0 + (v).s1) + ((v).s2 + (v).s3)) + (((v).s4 + (v).s5) + ((v).s6 + (v).s7)))
+#define CRM_FLOAT_BITS(x) as_uint(x)
+#define CRM_BITS_FLOAT(u) as_float(u)
+/* A belief in private memory: the map's N levels (the host defines CRM_N when it builds the program). */
+#define CRM_BELIEF_CAPACITY CRM_N
 #else
 #include <cmath>
 #include <cstring>
@@ -53,6 +57,11 @@ static inline void crm_f8_store(crm_f8 v, float* p) { std::memcpy(p, &v, sizeof 
 #define CRM_F8_STORE(v, ptr) crm_f8_store((v), (ptr))
 #define CRM_F8_SPLAT(x) (crm_f8{} + (x))
 #define CRM_F8_SUM(v) ((((v)[0] + (v)[1]) + ((v)[2] + (v)[3])) + (((v)[4] + (v)[5]) + ((v)[6] + (v)[7])))
+static inline std::uint32_t crm_float_bits(float x) { std::uint32_t u; std::memcpy(&u, &x, sizeof u); return u; }
+static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &u, sizeof x); return x; }
+#define CRM_FLOAT_BITS(x) crm_float_bits(x)
+#define CRM_BITS_FLOAT(u) crm_bits_float(u)
+#define CRM_BELIEF_CAPACITY CRM_MAX_LEVELS
 #endif
 
 #include "crm_types.h"
@@ -430,6 +439,121 @@ CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBA
     } else {
         crm_belief_stats(p, level, n, mean_out, var_out);
     }
+    return skipped;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Compact beliefs (issue 9): float16 storage                                                       */
+
+/* IEEE binary16 from binary32, rounded to nearest, ties to even (as OpenCL's vstore_half in its
+ * default mode), written with integer operations so that every backend stores the same bits. */
+CRM_FN crm_u16 crm_f32_to_f16(float x)
+{
+    const crm_u32 u = CRM_FLOAT_BITS(x);
+    const crm_u32 sign = (u >> 16) & 0x8000u;
+    const crm_u32 mag = u & 0x7fffffffu;
+    if (mag >= 0x7f800000u) return (crm_u16)(sign | 0x7c00u | (mag > 0x7f800000u ? 0x200u : 0u)); /* inf, NaN */
+    const int e = (int)(mag >> 23) - 127 + 15;
+    crm_u32 m = mag & 0x7fffffu;
+    if (e >= 31) return (crm_u16)(sign | 0x7c00u); /* overflow: inf */
+    if (e <= 0) {                                  /* a subnormal half, or zero */
+        if (e < -10) return (crm_u16)sign;
+        m |= 0x800000u;
+        const int shift = 14 - e;
+        crm_u32 h = m >> shift;
+        const crm_u32 rem = m & ((1u << shift) - 1u), halfway = 1u << (shift - 1);
+        if (rem > halfway || (rem == halfway && (h & 1u))) ++h;
+        return (crm_u16)(sign | h);
+    }
+    crm_u32 h = sign | ((crm_u32)e << 10) | (m >> 13);
+    const crm_u32 rem = m & 0x1fffu;
+    if (rem > 0x1000u || (rem == 0x1000u && (h & 1u))) ++h; /* a carry into the exponent is exact */
+    return (crm_u16)h;
+}
+
+/* binary32 from binary16, exactly. */
+CRM_FN float crm_f16_to_f32(crm_u16 h)
+{
+    const crm_u32 sign = ((crm_u32)h & 0x8000u) << 16;
+    const crm_u32 e = ((crm_u32)h >> 10) & 0x1fu;
+    const crm_u32 m = (crm_u32)h & 0x3ffu;
+    if (e == 0u) {
+        const float v = (float)m * 5.9604644775390625e-8f; /* m · 2^-24, exact */
+        return sign ? -v : v;
+    }
+    if (e == 31u) return CRM_BITS_FLOAT(sign | 0x7f800000u | (m << 13));
+    return CRM_BITS_FLOAT(sign | ((e - 15u + 127u) << 23) | (m << 13));
+}
+
+/* Converts n floats to binary16 codes and back, 8 at a time with the x86 F16C instructions where the
+ * host compiler has them (exact IEEE round-to-nearest-even both ways, the same bits as the integer
+ * functions above), one at a time otherwise and in OpenCL. */
+#if !defined(__OPENCL_VERSION__) && defined(__F16C__)
+#include <immintrin.h>
+#define CRM_HAVE_F16C 1
+#endif
+
+/* Stores a belief as N binary16 masses relative to its largest, so the largest reads 1 and the rest
+ * keep 11 significant bits down to 2^-24 of it. A mass that would round to 0 is stored as 2^-24
+ * (the smallest half): the compact modes' floor, so that no level is ever locked at zero (crm.md §4).
+ * The scale is dropped: decoding renormalises. */
+CRM_FN void crm_encode_f16(const float* p, int n, CRM_GLOBAL crm_u16* out)
+{
+    float top = p[0];
+    for (int j = 1; j < n; ++j) top = p[j] > top ? p[j] : top;
+    const float inv = (float)(1.0 / (double)top);
+    int j = 0;
+#if defined(CRM_HAVE_F16C)
+    const __m256 inv8 = _mm256_set1_ps(inv);
+    const __m128i one = _mm_set1_epi16(1);
+    for (; j + 8 <= n; j += 8) {
+        const __m128i h = _mm256_cvtps_ph(_mm256_mul_ps(_mm256_loadu_ps(p + j), inv8), _MM_FROUND_TO_NEAREST_INT);
+        _mm_storeu_si128((__m128i*)(out + j), _mm_max_epu16(h, one)); /* codes of masses ≥ 0 order as the masses */
+    }
+#endif
+    for (; j < n; ++j) {
+        const crm_u16 h = crm_f32_to_f16(p[j] * inv);
+        out[j] = h == 0 ? (crm_u16)1 : h;
+    }
+}
+
+/* The stored codes as float32 masses relative to the largest (exact; not normalised). */
+CRM_FN void crm_expand_f16(const CRM_GLOBAL crm_u16* in, int n, float* p)
+{
+    int j = 0;
+#if defined(CRM_HAVE_F16C)
+    for (; j + 8 <= n; j += 8) _mm256_storeu_ps(p + j, _mm256_cvtph_ps(_mm_loadu_si128((const __m128i*)(in + j))));
+#endif
+    for (; j < n; ++j) p[j] = crm_f16_to_f32(in[j]);
+}
+
+/* Reads a stored float16 belief into float32 masses that sum to 1 (summed in level order, reciprocal
+ * in double, as crm_apply_group's). */
+CRM_FN void crm_decode_f16(const CRM_GLOBAL crm_u16* in, int n, float* p)
+{
+    int j;
+    crm_expand_f16(in, n, p);
+    float sum = 0.0f;
+    for (j = 0; j < n; ++j) sum = sum + p[j];
+    const float inv = (float)(1.0 / (double)sum);
+    for (j = 0; j < n; ++j) p[j] = p[j] * inv;
+}
+
+/* K2 for one voxel stored in float16: expand, crm_update_voxel in float32, encode; the mean and
+ * variance are those of the belief as stored (decoded again), so the caches agree with every later
+ * read. Returns the number of factors skipped. */
+CRM_FN int crm_update_voxel_f16(CRM_GLOBAL crm_u16* record, const float* level, int n, const CRM_GLOBAL crm_factor* factors,
+                                const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
+{
+    float p[CRM_BELIEF_CAPACITY];
+    float mean, var;
+    /* Unnormalised is enough: every group of factors renormalises (crm_apply_group), and encoding
+     * is relative to the largest mass. */
+    crm_expand_f16(record, n, p);
+    const int skipped = crm_update_voxel(p, level, n, factors, order, count, &mean, &var);
+    crm_encode_f16(p, n, record);
+    crm_decode_f16(record, n, p);
+    crm_belief_stats(p, level, n, mean_out, var_out);
     return skipped;
 }
 

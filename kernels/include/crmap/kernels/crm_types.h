@@ -8,10 +8,12 @@
 #if defined(__OPENCL_VERSION__)
 typedef uint crm_u32;
 typedef int crm_i32;
+typedef ushort crm_u16;
 #else
 #include <cstdint>
 typedef std::uint32_t crm_u32;
 typedef std::int32_t crm_i32;
+typedef std::uint16_t crm_u16;
 #endif
 
 /* Largest number of occupancy levels a map may have (crm.md §1: N is a map parameter). Bounded so a
@@ -23,6 +25,11 @@ typedef std::int32_t crm_i32;
  * above FLT_MIN keeps subnormal numbers out of the beliefs, so devices that flush them agree with
  * those that do not. The floor adds at most N·1e-30 to a belief whose sum is 1. */
 #define CRM_MASS_FLOOR 1e-30f
+
+/* How a map stores its beliefs (issue 9). FLOAT32: N float32 masses. FLOAT16: N IEEE binary16 masses
+ * relative to the belief's largest (crm_encode_f16). */
+#define CRM_STORAGE_FLOAT32 0
+#define CRM_STORAGE_FLOAT16 1
 
 /* Kinds of ray measurement (crm.md §2 step 2). */
 #define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
