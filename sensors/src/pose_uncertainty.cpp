@@ -285,9 +285,12 @@ IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_
     return integrate_sampled(integrator, rays, T, covariance, options, skipped);
 }
 
-IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageView& depth, const PinholeIntrinsics& K,
-                                       const Pose& T, const StereoModel& model, const PoseCovariance& covariance,
-                                       const DepthImageOptions& image_options, const PoseSamplingOptions& options) {
+namespace {
+
+template <class Model>
+IntegrationStats integrate_depth_sampled(Integrator& integrator, const DepthImageView& depth, const PinholeIntrinsics& K,
+                                         const Pose& T, const Model& model, const PoseCovariance& covariance,
+                                         const DepthImageOptions& image_options, const PoseSamplingOptions& options) {
     covariance.validate();
     options.validate();
     std::size_t skipped = 0;
@@ -295,14 +298,18 @@ IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageV
     return integrate_sampled(integrator, rays, T, covariance, options, skipped);
 }
 
+}  // namespace
+
+IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageView& depth, const PinholeIntrinsics& K,
+                                       const Pose& T, const StereoModel& model, const PoseCovariance& covariance,
+                                       const DepthImageOptions& image_options, const PoseSamplingOptions& options) {
+    return integrate_depth_sampled(integrator, depth, K, T, model, covariance, image_options, options);
+}
+
 IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageView& depth, const PinholeIntrinsics& K,
                                        const Pose& T, const LidarModel& model, const PoseCovariance& covariance,
                                        const DepthImageOptions& image_options, const PoseSamplingOptions& options) {
-    covariance.validate();
-    options.validate();
-    std::size_t skipped = 0;
-    const auto rays = depth_image_rays(depth, K, T, model, integrator.map().voxel_size_m(), image_options, &skipped);
-    return integrate_sampled(integrator, rays, T, covariance, options, skipped);
+    return integrate_depth_sampled(integrator, depth, K, T, model, covariance, image_options, options);
 }
 
 }  // namespace sensors
