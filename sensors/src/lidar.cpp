@@ -89,8 +89,8 @@ IntegrationStats integrate_points(Integrator& integrator, const PointSpan& point
     return stats;
 }
 
-IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_sensor, const Pose& T_world_sensor,
-                                const LidarModel& model) {
+std::vector<RayInput> scan_rays(const LidarModel& model, const PointSpan& points_sensor, const Pose& T_world_sensor,
+                                double voxel_size_m, std::size_t* skipped) {
     T_world_sensor.validate("T_world_sensor");
     std::vector<double> world(points_sensor.size() * 3);
     for (std::size_t n = 0; n < points_sensor.size(); ++n) {
@@ -99,7 +99,16 @@ IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_
         world[3 * n + 1] = p.y;
         world[3 * n + 2] = p.z;
     }
-    return integrate_points(integrator, PointSpan(world.data(), points_sensor.size()), T_world_sensor.t, model);
+    return lidar_rays(model, PointSpan(world.data(), points_sensor.size()), T_world_sensor.t, voxel_size_m, skipped);
+}
+
+IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_sensor, const Pose& T_world_sensor,
+                                const LidarModel& model) {
+    std::size_t skipped = 0;
+    const auto rays = scan_rays(model, points_sensor, T_world_sensor, integrator.map().voxel_size_m(), &skipped);
+    IntegrationStats stats = integrator.integrate(rays);
+    stats.points_skipped += skipped;
+    return stats;
 }
 
 }  // namespace sensors

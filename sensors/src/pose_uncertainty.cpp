@@ -272,16 +272,8 @@ IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_
     covariance.validate();
     options.validate();
     if (covariance.is_zero()) return integrate_scan(integrator, points_sensor, T, model);
-    std::vector<double> world(points_sensor.size() * 3);
-    for (std::size_t n = 0; n < points_sensor.size(); ++n) {
-        const Vec3 p = T.apply(points_sensor[n]);
-        world[3 * n] = p.x;
-        world[3 * n + 1] = p.y;
-        world[3 * n + 2] = p.z;
-    }
     std::size_t skipped = 0;
-    const auto rays = lidar_rays(model, PointSpan(world.data(), points_sensor.size()), T.t,
-                                 integrator.map().voxel_size_m(), &skipped);
+    const auto rays = scan_rays(model, points_sensor, T, integrator.map().voxel_size_m(), &skipped);
     return integrate_sampled(integrator, rays, T, covariance, options, skipped);
 }
 

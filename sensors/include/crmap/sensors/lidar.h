@@ -39,6 +39,12 @@ struct LidarModel {
 std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& points_world, const Vec3& origin_world,
                                  double voxel_size_m, std::size_t* skipped);
 
+/// The rays of a sensor-frame cloud taken at pose T_world_sensor (the sensor at the frame's origin):
+/// lidar_rays of the points moved into the world frame. Throws ConfigError if the pose is not a finite
+/// rigid transform, or as lidar_rays does.
+std::vector<RayInput> scan_rays(const LidarModel& model, const PointSpan& points_sensor, const Pose& T_world_sensor,
+                                double voxel_size_m, std::size_t* skipped);
+
 /// Integrates a cloud of world-frame points measured from origin_world (crm.md §2–§4).
 IntegrationStats integrate_points(Integrator& integrator, const PointSpan& points_world, const Vec3& origin_world,
                                   const LidarModel& model);
