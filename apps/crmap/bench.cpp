@@ -67,6 +67,7 @@ struct RunResult {
     std::size_t rays = 0, voxel_updates = 0, voxels = 0, voxels_touched = 0;
     double seconds = 0, belief_pass_s = 0;
     std::uint64_t map_bytes = 0;
+    crmap::MemoryUsage usage;  // crmap runs: map_bytes by part
     std::vector<double> frame_s;
     nlohmann::json stages;
 };
@@ -113,6 +114,7 @@ RunResult run_crmap(const std::string& backend, const std::string& storage, doub
         r.belief_pass_s = total.belief_pass_s;
         r.voxels = map.num_voxels();
         r.map_bytes = map.memory_bytes();
+        r.usage = map.memory_usage();
         if (storage == "float32" && opt.storages.size() == 1) r.map.reset();  // nothing to compare with
         r.stages = {{"traverse_s", total.traverse_s}, {"allocate_s", total.allocate_s}, {"bucket_s", total.bucket_s},
                     {"ray_pass_s", total.ray_pass_s}, {"belief_pass_s", total.belief_pass_s}};
@@ -205,8 +207,8 @@ int run_bench(const BenchOptions& opt) {
     j["rmw_bandwidth_bytes_per_s"] = bandwidth;
     std::ostringstream md;
     md << "| voxel | backend | storage | rays/s | × OctoMap | × float32 | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
-          "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel |\n"
-       << "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+          "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel | index + beliefs + caches |\n"
+       << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     std::ostringstream agreement;
     agreement << "| voxel | backend | storage | max abs Δ mean | max abs Δ std | voxels with abs Δ mean > 2e-3 | "
                  "state identical |\n|---|---|---|---|---|---|---|\n";
@@ -216,7 +218,7 @@ int run_bench(const BenchOptions& opt) {
                          {"note", r.note}};
         if (!r.ok) {
             j["runs"].push_back(e);
-            md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | not run: " << r.note << " ||||||||||\n";
+            md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | not run: " << r.note << " |||||||||||\n";
             continue;
         }
         double octo = 0, f32 = 0;
@@ -267,8 +269,10 @@ int run_bench(const BenchOptions& opt) {
         const bool crmap_run = r.backend != "octomap";
         const double k2_vox_per_s = crmap_run && r.belief_pass_s > 0 ? double(r.voxels_touched) / r.belief_pass_s : 0.0;
         // A belief update reads and writes its record once per touched voxel (N = 50: 2 × 200 B in
-        // float32, 2 × 100 B in float16).
-        const double k2_fraction = k2_vox_per_s * (r.storage == "float16" ? 200.0 : 400.0) / bandwidth;
+        // float32, 2 × 100 B in float16, 2 × 51 B in log8).
+        const double record_bytes = r.storage == "float16" ? 100.0 : r.storage == "log8" ? 51.0 : 200.0;
+        const double k2_fraction = k2_vox_per_s * 2.0 * record_bytes / bandwidth;
+        const double per_voxel = 1.0 / double(std::max<std::size_t>(1, r.voxels));
         e.update({{"rays", r.rays}, {"seconds", r.seconds}, {"rays_per_s", rays_per_s},
                   {"ratio_to_octomap", octo > 0 ? rays_per_s / octo : 0.0}, {"stored_voxels", r.voxels},
                   {"map_bytes", r.map_bytes}, {"bytes_per_voxel", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))},
@@ -277,7 +281,9 @@ int run_bench(const BenchOptions& opt) {
         if (crmap_run)
             e.update({{"voxel_updates", r.voxel_updates}, {"voxel_updates_per_s", double(r.voxel_updates) / r.seconds},
                       {"voxels_touched", r.voxels_touched}, {"belief_pass_voxels_per_s", k2_vox_per_s},
-                      {"belief_pass_bandwidth_fraction", k2_fraction}, {"stages", r.stages}});
+                      {"belief_pass_bandwidth_fraction", k2_fraction}, {"stages", r.stages},
+                      {"memory", {{"index_bytes", r.usage.index_bytes}, {"belief_bytes", r.usage.belief_bytes},
+                                  {"cache_bytes", r.usage.cache_bytes}, {"other_bytes", r.usage.other_bytes}}}});
         j["runs"].push_back(e);
         e["ratio_to_float32"] = f32 > 0 ? rays_per_s / f32 : 0.0;
         md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" ? " (PoCL)" : "") << " | "
@@ -290,7 +296,12 @@ int run_bench(const BenchOptions& opt) {
            << fmt("%.0f", 1e3 * median(r.frame_s)) << " / " << fmt("%.0f", 1e3 * percentile(r.frame_s, 0.95)) << " / "
            << fmt("%.0f", 1e3 * percentile(r.frame_s, 1.0)) << " | " << grouped(r.voxels) << " | "
            << human_bytes(double(r.map_bytes)) << " | "
-           << fmt("%.0f", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))) << " |\n";
+           << fmt("%.0f", double(r.map_bytes) * per_voxel) << " | "
+           << (crmap_run ? fmt("%.1f", double(r.usage.index_bytes) * per_voxel) + " + " +
+                               fmt("%.1f", double(r.usage.belief_bytes) * per_voxel) + " + " +
+                               fmt("%.1f", double(r.usage.cache_bytes) * per_voxel)
+                         : std::string("–"))
+           << " |\n";
     }
     if (any_agreement) md << "\nAgainst float32 storage, same backend and rays:\n\n" << agreement.str();
     j["process_peak_rss_bytes"] = peak_resident_bytes();

@@ -372,13 +372,27 @@ PYBIND11_MODULE(_crmap, m) {
              py::arg("free_probability") = crmap::StateThresholds{}.free_probability,
              py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0,
              py::arg("storage") = "float32",
-             "storage: 'float32' (4 bytes per level) or 'float16' (2 bytes per level, relative to the belief's largest "
-             "mass, floored at 2^-24 of it); every method and backend works in both.")
+             "storage: 'float32' (4 bytes per level), 'float16' (2 bytes per level, relative to the belief's largest "
+             "mass, floored at 2^-24 of it) or 'log8' (1 byte per level plus one: dithered 8-bit codes of ln(largest / "
+             "mass), floored at e^-63.75 of it); every method and backend works in each.")
         .def_property_readonly("storage", [](const crmap::Map& m) { return crmap::to_string(m.options().storage); })
         .def_property_readonly("voxel_size_m", &crmap::Map::voxel_size_m)
         .def_property_readonly("levels", &crmap::Map::levels)
         .def_property_readonly("num_voxels", &crmap::Map::num_voxels)
         .def_property_readonly("memory_bytes", &crmap::Map::memory_bytes)
+        .def_property_readonly(
+            "memory_usage",
+            [](const crmap::Map& m) {
+                const crmap::MemoryUsage u = m.memory_usage();
+                py::dict d;
+                d["index_bytes"] = u.index_bytes;
+                d["belief_bytes"] = u.belief_bytes;
+                d["cache_bytes"] = u.cache_bytes;
+                d["other_bytes"] = u.other_bytes;
+                return d;
+            },
+            "memory_bytes by part: index_bytes (the OpenVDB slot grid), belief_bytes (the belief pool's pages), "
+            "cache_bytes (per-voxel mean, and variance in float32 storage), other_bytes.")
         .def_property_readonly("prior_mean", &crmap::Map::prior_mean)
         .def_property_readonly("prior_std", &crmap::Map::prior_std)
         .def_property_readonly("prior_belief", [](const crmap::Map& map) { return py::array_t<float>(py::ssize_t(map.levels()), map.prior_belief().data()); })

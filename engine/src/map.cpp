@@ -51,24 +51,46 @@ void MapOptions::validate() const {
     if (!(std::isfinite(prior_strength) && prior_strength > 0.0))
         throw ConfigError("prior_strength must be finite and > 0, got " + describe(prior_strength));
     state.validate();
-    if (storage != BeliefStorage::Float32 && storage != BeliefStorage::Float16)
-        throw ConfigError("storage must be float32 or float16, got " + std::to_string(int(storage)));
+    if (storage != BeliefStorage::Float32 && storage != BeliefStorage::Float16 && storage != BeliefStorage::Log8)
+        throw ConfigError("storage must be float32, float16 or log8, got " + std::to_string(int(storage)));
 }
 
-std::string to_string(BeliefStorage storage) { return storage == BeliefStorage::Float16 ? "float16" : "float32"; }
+std::string to_string(BeliefStorage storage) {
+    switch (storage) {
+    case BeliefStorage::Float16: return "float16";
+    case BeliefStorage::Log8: return "log8";
+    default: return "float32";
+    }
+}
 
 BeliefStorage storage_from_string(const std::string& name) {
-    if (name == "float32") return BeliefStorage::Float32;
-    if (name == "float16") return BeliefStorage::Float16;
-    throw ConfigError("storage: must be 'float32' or 'float16', got '" + name + "'");
+    for (BeliefStorage s : {BeliefStorage::Float32, BeliefStorage::Float16, BeliefStorage::Log8})
+        if (name == to_string(s)) return s;
+    throw ConfigError("storage: must be 'float32', 'float16' or 'log8', got '" + name + "'");
 }
 
 namespace detail {
 
+const float* log8_table() {
+    static const std::vector<float> table = [] {
+        std::vector<float> t(CRM_LOG8_TABLE);
+        crm_log8_table(t.data());
+        return t;
+    }();
+    return table.data();
+}
+
+std::size_t record_bytes(int levels, BeliefStorage storage) {
+    const auto n = std::size_t(levels);
+    switch (storage) {
+    case BeliefStorage::Float16: return n * sizeof(crm_u16);
+    case BeliefStorage::Log8: return n + 1;
+    default: return n * sizeof(float);
+    }
+}
+
 BeliefPool::BeliefPool(int levels, BeliefStorage storage)
-    : levels_(levels),
-      storage_(storage),
-      record_bytes_(std::size_t(levels) * (storage == BeliefStorage::Float16 ? sizeof(crm_u16) : sizeof(float))) {}
+    : levels_(levels), storage_(storage), record_bytes_(detail::record_bytes(levels, storage)) {}
 
 BeliefPool::BeliefPool(const BeliefPool& o)
     : levels_(o.levels_), storage_(o.storage_), record_bytes_(o.record_bytes_), size_(o.size_) {
@@ -86,25 +108,44 @@ BeliefPool& BeliefPool::operator=(const BeliefPool& o) {
 }
 
 void BeliefPool::decode(const unsigned char* record, float* out) const {
-    if (storage_ == BeliefStorage::Float16)
-        crm_decode_f16(reinterpret_cast<const crm_u16*>(record), levels_, out);
-    else
-        std::memcpy(out, record, record_bytes_);
+    switch (storage_) {
+    case BeliefStorage::Float16: crm_decode_f16(reinterpret_cast<const crm_u16*>(record), levels_, out); break;
+    case BeliefStorage::Log8: crm_decode_log8(record, levels_, log8_table(), out); break;
+    default: std::memcpy(out, record, record_bytes_);
+    }
 }
 
-void BeliefPool::write(std::size_t slot, const float* belief) {
-    if (storage_ == BeliefStorage::Float16)
-        crm_encode_f16(belief, levels_, f16(slot));
-    else
-        std::memcpy(bytes(slot), belief, record_bytes_);
+void BeliefPool::encode_into(const float* belief, unsigned char* record) const {
+    switch (storage_) {
+    case BeliefStorage::Float16: crm_encode_f16(belief, levels_, reinterpret_cast<crm_u16*>(record)); break;
+    case BeliefStorage::Log8: crm_encode_log8(belief, levels_, 0u, record); break;
+    default: std::memcpy(record, belief, record_bytes_);
+    }
+}
+
+void BeliefPool::write(std::size_t slot, const float* belief) { encode_into(belief, bytes(slot)); }
+
+std::vector<unsigned char> BeliefPool::encode_stored(const float* belief) const {
+    std::vector<unsigned char> record = encode(belief);
+    if (storage_ != BeliefStorage::Log8) return record;
+    // A decoded log8 belief re-encodes to its codes at its own scale, but rounding can move its smallest
+    // mass across another scale's reach; so look for the scale that reproduces it exactly.
+    std::vector<float> back(std::size_t(levels_), 0.0f);
+    auto reproduces = [&] {
+        decode(record.data(), back.data());
+        return std::memcmp(back.data(), belief, back.size() * sizeof(float)) == 0;
+    };
+    if (reproduces()) return record;
+    for (int s = 0; s < CRM_LOG8_SCALES; ++s) {
+        crm_encode_log8_at(belief, levels_, s, 0u, record.data());
+        if (reproduces()) return record;
+    }
+    return encode(belief);
 }
 
 std::vector<unsigned char> BeliefPool::encode(const float* belief) const {
     std::vector<unsigned char> record(record_bytes_);
-    if (storage_ == BeliefStorage::Float16)
-        crm_encode_f16(belief, levels_, reinterpret_cast<crm_u16*>(record.data()));
-    else
-        std::memcpy(record.data(), belief, record_bytes_);
+    encode_into(belief, record.data());
     return record;
 }
 
@@ -148,10 +189,27 @@ MapImpl::MapImpl(const MapImpl& o)
       prior_mean(o.prior_mean),
       prior_var(o.prior_var) {}
 
+float MapImpl::variance(std::size_t slot, float* scratch) const {
+    if (caches_variance()) return var[slot];
+    pool.read(slot, scratch);
+    float m, v;
+    crm_belief_stats(scratch, levels.data(), options.levels, &m, &v);
+    return v;
+}
+
+void MapImpl::reserve_caches(std::size_t count) {
+    const std::size_t want = mean.size() + count;
+    if (want <= mean.capacity()) return;
+    const std::size_t cap = std::max(want, mean.size() + mean.size() / 8 + 4096);
+    mean.reserve(cap);
+    if (caches_variance()) var.reserve(cap);
+}
+
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     const std::size_t first = pool.grow(count);
+    reserve_caches(count);
     mean.resize(first + count, prior_mean);
-    var.resize(first + count, prior_var);
+    if (caches_variance()) var.resize(first + count, prior_var);
     auto fill = [&](std::size_t lo, std::size_t hi) {
         for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(s), prior_record.data(), prior_record.size());
     };
@@ -185,10 +243,18 @@ double Map::voxel_size_m() const { return impl_->options.voxel_size_m; }
 int Map::levels() const { return impl_->options.levels; }
 std::size_t Map::num_voxels() const { return impl_->pool.size(); }
 
-std::size_t Map::memory_bytes() const {
-    return impl_->index->memUsage() + impl_->pool.capacity_bytes() +
-           (impl_->mean.capacity() + impl_->var.capacity()) * sizeof(float) + sizeof(MapImpl);
+MemoryUsage Map::memory_usage() const {
+    const detail::MapImpl& m = *impl_;
+    MemoryUsage u;
+    u.index_bytes = m.index->memUsage();
+    u.belief_bytes = m.pool.capacity_bytes();
+    u.cache_bytes = (m.mean.capacity() + m.var.capacity()) * sizeof(float);
+    u.other_bytes = sizeof(detail::MapImpl) + (m.prior.capacity() + m.levels.capacity()) * sizeof(float) +
+                    m.prior_record.capacity();
+    return u;
 }
+
+std::size_t Map::memory_bytes() const { return memory_usage().total(); }
 
 const std::vector<float>& Map::prior_belief() const { return impl_->prior; }
 float Map::prior_mean() const { return impl_->prior_mean; }
@@ -239,8 +305,9 @@ void Map::mean(const PointSpan& points, float* out) const {
 
 void Map::std(const PointSpan& points, float* out) const {
     const auto slots = slots_of(*this, *impl_, points);
+    std::vector<float> scratch(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n)
-        out[n] = std::sqrt(slots[n] < 0 ? impl_->prior_var : impl_->var[std::size_t(slots[n])]);
+        out[n] = std::sqrt(slots[n] < 0 ? impl_->prior_var : impl_->variance(std::size_t(slots[n]), scratch.data()));
 }
 
 void Map::belief(const PointSpan& points, float* out) const {
@@ -275,7 +342,9 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
         }
         const auto s = std::size_t(slots[n]);
         impl_->pool.read(s, belief.data());
-        out[n] = classify(belief.data(), std::sqrt(impl_->var[s]), t);
+        float m, var = impl_->caches_variance() ? impl_->var[s] : 0.0f;
+        if (!impl_->caches_variance()) crm_belief_stats(belief.data(), impl_->levels.data(), levels(), &m, &var);
+        out[n] = classify(belief.data(), std::sqrt(var), t);
     }
 }
 
@@ -309,8 +378,7 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
             acc.setValue(c, slot);
         }
         std::memcpy(impl_->pool.bytes(std::size_t(slot)), record.data(), record.size());
-        impl_->mean[std::size_t(slot)] = m;
-        impl_->var[std::size_t(slot)] = var;
+        impl_->set_stats(std::size_t(slot), m, var);
     }
 }
 
@@ -322,7 +390,7 @@ void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const 
         VoxelView v;
         v.index = {c.x(), c.y(), c.z()};
         v.mean = impl_->mean[s];
-        v.std = std::sqrt(impl_->var[s]);
+        v.std = std::sqrt(impl_->variance(s, belief.data()));
         impl_->pool.read(s, belief.data());
         v.belief = belief.data();
         fn(v);

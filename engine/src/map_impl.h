@@ -14,8 +14,14 @@
 namespace crmap {
 namespace detail {
 
-/// Fixed pages of one belief record per voxel: `levels` float32 masses, or `levels` float16 codes
-/// (crm_encode_f16) for a map with compact storage. Appending never moves existing records, so a
+/// The 8-bit log mode's decode table (crm_log8_table), built once per process.
+const float* log8_table();
+
+/// Bytes of one belief record of `levels` levels in a storage mode.
+std::size_t record_bytes(int levels, BeliefStorage storage);
+
+/// Fixed pages of one belief record per voxel: `levels` float32 masses, `levels` float16 codes
+/// (crm_encode_f16) or a log8 record (crm_encode_log8) for a map with compact storage. Appending never moves existing records, so a
 /// 1.5 GB pool grows without a copy. Slot s lives in page s / kPageVoxels.
 class BeliefPool {
 public:
@@ -51,6 +57,11 @@ public:
     void write(std::size_t slot, const float* belief);
     /// The record that write(·, belief) would store.
     std::vector<unsigned char> encode(const float* belief) const;
+    /// The record of a belief that was read back from this storage (a map file's): the record it was
+    /// decoded from, so saving and loading changes nothing; encode() for any other belief.
+    std::vector<unsigned char> encode_stored(const float* belief) const;
+    /// Encodes a belief into record_bytes() bytes at `record`.
+    void encode_into(const float* belief, unsigned char* record) const;
     /// Appends a record copied from `record` (record_bytes() bytes) and returns its slot.
     std::size_t append_record(const unsigned char* record);
     /// Appends `count` records, uninitialised, and returns the first new slot.
@@ -69,8 +80,8 @@ struct MapImpl {
     MapOptions options;
     openvdb::Int32Grid::Ptr index;  // active value = slot; background −1
     BeliefPool pool;
-    std::vector<float> mean;  // by slot
-    std::vector<float> var;   // by slot
+    std::vector<float> mean;  // by slot: read by every ray pass
+    std::vector<float> var;   // by slot, float32 storage only (compact modes decode for a query)
     std::vector<float> prior;               // the prior as stored (decoded, for compact storage)
     std::vector<unsigned char> prior_record;  // its record in the pool's storage
     std::vector<float> levels;
@@ -79,6 +90,20 @@ struct MapImpl {
 
     explicit MapImpl(const MapOptions& o);
     MapImpl(const MapImpl& o);
+
+    /// Whether the variance is cached per voxel: in float32 storage, where it is 2 % of a voxel's
+    /// memory; compact modes compute it from the decoded belief when asked (issue 9's memory target).
+    bool caches_variance() const { return options.storage == BeliefStorage::Float32; }
+    /// The variance of a stored voxel; `scratch` holds `levels` floats.
+    float variance(std::size_t slot, float* scratch) const;
+    /// Writes a voxel's cached statistics (the variance only where it is cached).
+    void set_stats(std::size_t slot, float mean_value, float var_value) {
+        mean[slot] = mean_value;
+        if (caches_variance()) var[slot] = var_value;
+    }
+    /// Makes room in the caches for `count` more voxels, growing by an eighth at a time (not doubling:
+    /// the caches are a tenth of a compact map's memory).
+    void reserve_caches(std::size_t count);
 
     /// Appends `count` voxels with the prior belief, mean and variance to the pool and caches (slots
     /// pool.size() onwards; the caller has written them into the index grid). Fills the records in

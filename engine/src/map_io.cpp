@@ -153,8 +153,10 @@ void Map::save(const std::string& path) const {
             const auto offset = v.pos();
             const auto slot = std::size_t(*v);
             leaves[0]->setValueOnly(offset, impl.mean[slot]);
-            leaves[1]->setValueOnly(offset, std::sqrt(impl.var[slot]));
             impl.pool.read(slot, b.data());
+            float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
+            if (!impl.caches_variance()) crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
+            leaves[1]->setValueOnly(offset, std::sqrt(var));
             for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
         }
     }
@@ -311,6 +313,7 @@ Map Map::load(const std::string& path) {
         const std::size_t n = std::size_t(o.levels);
         std::vector<float> belief(n);
         std::vector<const openvdb::FloatTree::LeafNodeType*> leaves(n);
+        impl->reserve_caches(std::size_t(impl->index->activeVoxelCount()));
         for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf) {
             const openvdb::Coord origin = leaf->origin();
             const auto* mean_leaf = mean_grid->tree().probeConstLeaf(origin);
@@ -333,9 +336,9 @@ Map Map::load(const std::string& path) {
                     msg << "load " << path << ": belief of voxel " << v.getCoord() << " sums to " << total;
                     throw FormatError(msg.str());
                 }
-                // Stored in the map's storage; the file holds the beliefs as they read back, so a float16
+                // Stored in the map's storage; the file holds the beliefs as they read back, so a compact
                 // record encodes to the same codes it was saved from.
-                const auto slot = std::int32_t(impl->pool.append_record(impl->pool.encode(belief.data()).data()));
+                const auto slot = std::int32_t(impl->pool.append_record(impl->pool.encode_stored(belief.data()).data()));
                 float m, var;
                 crm_belief_stats(belief.data(), impl->levels.data(), o.levels, &m, &var);
                 if (m != mean_leaf->getValue(offset) || std::sqrt(var) != std_leaf->getValue(offset)) {
@@ -345,7 +348,7 @@ Map Map::load(const std::string& path) {
                     throw FormatError(msg.str());
                 }
                 impl->mean.push_back(m);
-                impl->var.push_back(var);
+                if (impl->caches_variance()) impl->var.push_back(var);
                 v.setValue(slot);
             }
         }

@@ -182,14 +182,16 @@ struct OpenClBackend::State {
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr, k2_f16 = nullptr;  // K2 for float32 and for float16 storage
-    std::size_t k1_multiple = 1, k2_multiple = 1, k2_f16_multiple = 1;
+    cl_kernel k1 = nullptr;
+    cl_kernel k2[3] = {nullptr, nullptr, nullptr};  // K2 per storage mode (float32, float16, log8)
+    std::size_t k1_multiple = 1, k2_multiple[3] = {1, 1, 1};
     Buffer rays, steps, step_mean, scratch, order, factors, beliefs, voxel_begin, levels_buf, mean_out, var_out, skipped;
+    Buffer log8_table;  // crm_log8_table, uploaded once
 
     ~State() {
         if (k1) clReleaseKernel(k1);
-        if (k2) clReleaseKernel(k2);
-        if (k2_f16) clReleaseKernel(k2_f16);
+        for (cl_kernel k : k2)
+            if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
         if (ctx) clReleaseContext(ctx);
@@ -236,8 +238,11 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         if (local_env) multiple = std::size_t(std::max(1, std::atoi(local_env)));
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
-    make_kernel("crm_k2", s.k2, s.k2_multiple);
-    make_kernel("crm_k2_f16", s.k2_f16, s.k2_f16_multiple);
+    make_kernel("crm_k2", s.k2[0], s.k2_multiple[0]);
+    make_kernel("crm_k2_f16", s.k2[1], s.k2_multiple[1]);
+    make_kernel("crm_k2_log8", s.k2[2], s.k2_multiple[2]);
+    fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table",
+                       [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
     for (int j = 0; j < levels; ++j) lv[std::size_t(j)] = crm_level(j, levels);
     fill_buffer<float>(s.queue, s.ctx, s.levels_buf, lv.size(), "levels",
@@ -286,12 +291,13 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
     fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges",
                          [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
-    // Beliefs travel in the map's storage (float32 masses or float16 codes); K2 decodes and encodes.
+    // Beliefs travel in the map's storage (float32 masses, float16 or log8 codes); K2 decodes and encodes.
     const std::size_t rec = map.pool.record_bytes();
     fill_buffer<unsigned char>(s.queue, s.ctx, s.beliefs, n_vox * rec, "beliefs", [&](unsigned char* p) {
         parallel(n_vox, [&](std::size_t v) { std::memcpy(p + v * rec, map.pool.bytes(std::size_t(b.voxel_slot[v])), rec); });
     });
-    cl_kernel k2 = map.pool.storage() == BeliefStorage::Float16 ? s.k2_f16 : s.k2;
+    const int mode = map.pool.storage() == BeliefStorage::Float16 ? 1 : map.pool.storage() == BeliefStorage::Log8 ? 2 : 0;
+    cl_kernel k2 = s.k2[mode];
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
     s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
     s.mean_out.reserve(s.ctx, n_vox * sizeof(float));
@@ -315,7 +321,8 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
     arg(k2, 6, s.mean_out.mem, "crm_k2 arguments");
     arg(k2, 7, s.var_out.mem, "crm_k2 arguments");
     arg(k2, 8, s.skipped.mem, "crm_k2 arguments");
-    launch(s.queue, k2, n_vox, k2 == s.k2 ? s.k2_multiple : s.k2_f16_multiple, "crm_k2 launch");
+    if (mode == 2) arg(k2, 9, s.log8_table.mem, "crm_k2 arguments");
+    launch(s.queue, k2, n_vox, s.k2_multiple[mode], "crm_k2 launch");
 
     // Blocking maps wait for the kernels; results go back into the pool and the caches.
     const auto* beliefs = static_cast<const unsigned char*>(s.beliefs.map(s.queue, n_vox * rec, CL_MAP_READ, "beliefs"));
@@ -326,7 +333,7 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
         const auto slot = std::size_t(b.voxel_slot[v]);
         std::memcpy(map.pool.bytes(slot), beliefs + v * rec, rec);
         map.mean[slot] = mean[v];
-        map.var[slot] = var[v];
+        if (map.caches_variance()) map.var[slot] = var[v];  // the compact kernels write no variance
     });
     std::size_t skipped = 0;
     for (std::size_t v = 0; v < n_vox; ++v) skipped += std::size_t(skip[v]);

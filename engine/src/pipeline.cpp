@@ -293,7 +293,7 @@ void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& 
     for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
         const std::size_t record_bytes = map.pool.record_bytes();
-        const bool f16 = map.pool.storage() == BeliefStorage::Float16;
+        const BeliefStorage storage = map.pool.storage();
         for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v)
             prefetch(map.pool.bytes(std::size_t(b.voxel_slot[v])), record_bytes);
         for (std::size_t v = begin; v < end; ++v) {
@@ -301,16 +301,27 @@ void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& 
                 const auto ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
                 prefetch(map.pool.bytes(ahead), record_bytes);
                 prefetch(&map.mean[ahead], sizeof(float));
-                prefetch(&map.var[ahead], sizeof(float));
+                if (map.caches_variance()) prefetch(&map.var[ahead], sizeof(float));
             }
             const auto slot = std::size_t(b.voxel_slot[v]);
             const crm_u32* order = b.order.data() + b.voxel_begin[v];
             const int count = int(b.voxel_begin[v + 1] - b.voxel_begin[v]);
-            skipped += std::size_t(
-                f16 ? crm_update_voxel_f16(map.pool.f16(slot), map.levels.data(), n_levels, b.factors.data(), order, count,
-                                           &map.mean[slot], &map.var[slot])
-                    : crm_update_voxel(map.pool.f32(slot), map.levels.data(), n_levels, b.factors.data(), order, count,
-                                       &map.mean[slot], &map.var[slot]));
+            const float* level = map.levels.data();
+            float* mean = &map.mean[slot];
+            float* var = map.caches_variance() ? &map.var[slot] : nullptr;  // compact modes cache no variance
+            int n_skipped = 0;
+            switch (storage) {
+            case BeliefStorage::Float16:
+                n_skipped = crm_update_voxel_f16(map.pool.f16(slot), level, n_levels, b.factors.data(), order, count, mean, var);
+                break;
+            case BeliefStorage::Log8:
+                n_skipped = crm_update_voxel_log8(map.pool.bytes(slot), level, n_levels, log8_table(), b.factors.data(), order,
+                                                  count, mean, var);
+                break;
+            default:
+                n_skipped = crm_update_voxel(map.pool.f32(slot), level, n_levels, b.factors.data(), order, count, mean, var);
+            }
+            skipped += std::size_t(n_skipped);
         }
         skipped_total.local() += skipped;
     });

@@ -53,9 +53,27 @@ __kernel void crm_k2_f16(__global ushort* beliefs, const uint n_voxels, __global
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
     const uint begin = voxel_begin[v];
     const uint end = voxel_begin[v + 1];
-    float mean, var;
+    float mean; /* compact maps cache no variance: var_out is not written */
     skipped_out[v] = crm_update_voxel_f16(beliefs + v * CRM_N, level, CRM_N, factors, order + begin, (int)(end - begin),
-                                          &mean, &var);
+                                          &mean, 0);
     mean_out[v] = mean;
-    var_out[v] = var;
+}
+
+/* K2 for a map with 8-bit log storage (issue 9): records of 1 + N bytes; the host passes the decode
+ * table (crm_log8_table) so every device reads the same values. */
+__kernel void crm_k2_log8(__global uchar* beliefs, const uint n_voxels, __global const uint* voxel_begin,
+                          __global const uint* order, __global const crm_factor* factors, __global const float* levels,
+                          __global float* mean_out, __global float* var_out, __global int* skipped_out,
+                          __global const float* log8_table)
+{
+    const size_t v = get_global_id(0);
+    if (v >= n_voxels) return;
+    float level[CRM_N];
+    for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
+    const uint begin = voxel_begin[v];
+    const uint end = voxel_begin[v + 1];
+    float mean;
+    skipped_out[v] = crm_update_voxel_log8(beliefs + v * (CRM_N + 1), level, CRM_N, log8_table, factors, order + begin,
+                                           (int)(end - begin), &mean, 0);
+    mean_out[v] = mean;
 }

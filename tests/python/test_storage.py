@@ -1,4 +1,4 @@
-"""Float16 storage from Python (issue 9): the same API, half the belief bytes, close to float32."""
+"""Compact storage from Python (issue 9): the same API in float16 and log8, fewer bytes, close to float32."""
 import numpy as np
 import pytest
 
@@ -15,19 +15,27 @@ def build(storage, backend="cpu"):
     return m
 
 
-def test_float16_maps_behave_like_float32_ones(tmp_path):
-    a, b = build("float32"), build("float16")
-    assert b.storage == "float16" and a.storage == "float32"
+# Per mode: the 99.9 % quantile of |mean - float32 mean| allowed (the issue's agreement targets) and the
+# fraction of float32's memory (beliefs shrink; the index, the mean cache and the 64 K-voxel page stay).
+@pytest.mark.parametrize("storage,mean_tol,memory_fraction", [("float16", 2e-3, 0.7), ("log8", 1e-2, 0.5)])
+def test_compact_maps_behave_like_float32_ones(tmp_path, storage, mean_tol, memory_fraction):
+    a, b = build("float32"), build(storage)
+    assert b.storage == storage and a.storage == "float32"
     va, vb = a.voxels(), b.voxels()
     assert (va["index"] == vb["index"]).all()
     dm = np.abs(va["mean"] - vb["mean"])
-    assert np.quantile(dm, 0.999) <= 2e-3
-    assert b.memory_bytes < 0.7 * a.memory_bytes  # beliefs halve; index, caches and the 64 K-voxel page stay
+    assert np.quantile(dm, 0.999) <= mean_tol
+    assert b.memory_bytes < memory_fraction * a.memory_bytes
+    usage = b.memory_usage
+    assert sum(usage.values()) == b.memory_bytes and usage["belief_bytes"] > 0 and usage["index_bytes"] > 0
     xyz = va["index"] * 0.1
     assert np.allclose(b.belief(xyz).sum(axis=1), 1.0, atol=1e-5)
     b.save(tmp_path / "m.vdb")
     back = crmap.Map.load(tmp_path / "m.vdb")
-    assert back.storage == "float16" and same(snapshot(back), snapshot(b))
-    assert same(snapshot(build("float16", "sequential")), snapshot(build("float16", "sequential")))
+    assert back.storage == storage and same(snapshot(back), snapshot(b))
+    assert same(snapshot(build(storage, "sequential")), snapshot(build(storage, "sequential")))
+
+
+def test_unknown_storage_is_rejected():
     with pytest.raises(crmap.ConfigError):
         crmap.Map(storage="float8")

@@ -47,12 +47,28 @@ enum class BeliefStorage : std::uint8_t {
     /// significant bits (relative error ≤ 2^-11) and no mass drops below 2^-24 of the largest (the
     /// floor: no level is locked at zero); beliefs are renormalised when decoded and updated in float32.
     Float16 = 1,
+    /// One scale byte and N 8-bit codes of ln(largest / mass), N + 1 bytes per voxel. The code step is
+    /// 1/64 nat for beliefs whose smallest mass is within e^-4 of the largest, doubling per scale to 1/4
+    /// nat for confident beliefs; masses never drop below e^-63.75 ≈ 2e-28 of the largest (the floor).
+    /// Rounding is dithered (unbiased: small evidence is kept in expectation, not rounded away), so each
+    /// stored mass carries up to one step of error. Decoding renormalises; updates run in float32. The
+    /// variance is not cached (as in Float16): queries compute it from the decoded belief.
+    Log8 = 2,
 };
 
-/// "float32", "float16".
+/// "float32", "float16", "log8".
 std::string to_string(BeliefStorage storage);
 /// Parses to_string's names; throws ConfigError for anything else.
 BeliefStorage storage_from_string(const std::string& name);
+
+/// Where a map's memory goes (Map::memory_usage), in bytes as allocated.
+struct MemoryUsage {
+    std::size_t index_bytes = 0;    ///< the OpenVDB grid of slots (topology and one int32 per voxel)
+    std::size_t belief_bytes = 0;   ///< the belief pool's pages (records of the map's storage)
+    std::size_t cache_bytes = 0;    ///< the per-voxel mean (read by every ray pass) and variance
+    std::size_t other_bytes = 0;    ///< fixed parts: options, prior, levels
+    std::size_t total() const { return index_bytes + belief_bytes + cache_bytes + other_bytes; }
+};
 
 /// Everything a map is made with. Defaults are the ISER setting (crm.md §1).
 struct MapOptions {
@@ -62,9 +78,9 @@ struct MapOptions {
     double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
     StateThresholds state;      ///< default thresholds of Map::state()
     /// Voxel budget: an integration that would store more voxels than this throws CapacityError and
-    /// changes nothing (0: no budget). Memory is about (4·levels + 20) bytes per voxel in float32 storage (2·levels + 20
-    /// in float16), so a budget
-    /// bounds the map's memory and keeps a long run from an out-of-memory kill.
+    /// changes nothing (0: no budget). Memory per voxel is the belief record (4·levels bytes in
+    /// float32, 2·levels in float16, levels + 1 in log8) plus the index and caches (Map::memory_usage),
+    /// so a budget bounds the map's memory and keeps a long run from an out-of-memory kill.
     std::size_t max_voxels = 0;
     /// How beliefs are stored (memory against precision; Map::memory_bytes counts it).
     BeliefStorage storage = BeliefStorage::Float32;
@@ -111,6 +127,8 @@ public:
     std::size_t num_voxels() const;
     /// Bytes held by the map: index grid, belief pool pages, mean and variance caches.
     std::size_t memory_bytes() const;
+    /// memory_bytes() by part.
+    MemoryUsage memory_usage() const;
 
     /// The prior belief (levels masses), its mean and its standard deviation (crm.md §1, §5).
     const std::vector<float>& prior_belief() const;

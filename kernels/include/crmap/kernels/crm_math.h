@@ -37,10 +37,21 @@ typedef float8 crm_f8;
 #define CRM_F8_SUM(v) ((((v).s0 + (v).s1) + ((v).s2 + (v).s3)) + (((v).s4 + (v).s5) + ((v).s6 + (v).s7)))
 #define CRM_FLOAT_BITS(x) as_uint(x)
 #define CRM_BITS_FLOAT(u) as_float(u)
+/* Eight int32 lanes, with bit casts and conversions (float to int truncates toward zero). */
+typedef uint8 crm_u8v;
+typedef int8 crm_i8v;
+#define CRM_F8_AS_U8(v) as_uint8(v)
+#define CRM_U8_AS_F8(u) as_float8(u)
+#define CRM_U8_AS_I8(u) as_int8(u)
+#define CRM_I8_TO_F8(i) convert_float8(i)
+#define CRM_F8_TO_I8(v) convert_int8(v)
+#define CRM_I8_STORE(v, ptr) vstore8((v), 0, (ptr))
+#define CRM_U8_IOTA ((uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u))
 /* A belief in private memory: the map's N levels (the host defines CRM_N when it builds the program). */
 #define CRM_BELIEF_CAPACITY CRM_N
 #else
 #include <cmath>
+#include <cstdint>
 #include <cstring>
 #define CRM_GLOBAL
 #define CRM_FN static inline
@@ -57,6 +68,19 @@ static inline void crm_f8_store(crm_f8 v, float* p) { std::memcpy(p, &v, sizeof 
 #define CRM_F8_STORE(v, ptr) crm_f8_store((v), (ptr))
 #define CRM_F8_SPLAT(x) (crm_f8{} + (x))
 #define CRM_F8_SUM(v) ((((v)[0] + (v)[1]) + ((v)[2] + (v)[3])) + (((v)[4] + (v)[5]) + ((v)[6] + (v)[7])))
+typedef std::uint32_t crm_u8v __attribute__((vector_size(32)));
+typedef std::int32_t crm_i8v __attribute__((vector_size(32)));
+#define CRM_F8_AS_U8(v) ((crm_u8v)(v))
+#define CRM_U8_AS_F8(u) ((crm_f8)(u))
+#define CRM_U8_AS_I8(u) ((crm_i8v)(u))
+#define CRM_I8_TO_F8(i) __builtin_convertvector((i), crm_f8)
+#define CRM_F8_TO_I8(v) __builtin_convertvector((v), crm_i8v)
+#define CRM_I8_STORE(v, ptr)                                                                            \
+    do {                                                                                                \
+        const crm_i8v crm_i8_store_ = (v);                                                              \
+        std::memcpy((ptr), &crm_i8_store_, sizeof crm_i8_store_);                                       \
+    } while (0)
+#define CRM_U8_IOTA (crm_u8v{0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u})
 static inline std::uint32_t crm_float_bits(float x) { std::uint32_t u; std::memcpy(&u, &x, sizeof u); return u; }
 static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &u, sizeof x); return x; }
 #define CRM_FLOAT_BITS(x) crm_float_bits(x)
@@ -375,9 +399,9 @@ CRM_FN float crm_belief_var(const float* p, const float* level, int n, float mea
     return CRM_F8_SUM(acc) + tail;
 }
 
-/* Mean m̂ = Σ m_j p_j and variance σ² = Σ p_j (m_j − m̂)² of a normalised belief (crm.md §1). The
- * variance is taken about the mean (two passes) rather than as E[m²] − m̂², which cancels badly once
- * a voxel is confident. */
+/* Mean m̂ = Σ m_j p_j and variance σ² = Σ p_j (m_j − m̂)² of a normalised belief (crm.md §1); var_out
+ * may be 0 (the mean only). The variance is taken about the mean (two passes) rather than as
+ * E[m²] − m̂², which cancels badly once a voxel is confident. */
 CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* mean_out, float* var_out)
 {
     crm_f8 acc = CRM_F8_SPLAT(0.0f);
@@ -387,7 +411,7 @@ CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* m
     for (; j < n; ++j) tail = tail + p[j] * level[j];
     const float mean = CRM_F8_SUM(acc) + tail;
     *mean_out = mean;
-    *var_out = crm_belief_var(p, level, n, mean);
+    if (var_out) *var_out = crm_belief_var(p, level, n, mean);
 }
 
 /* K2 for one voxel: applies the factors factors[order[k]], k = 0 .. count − 1, in that order,
@@ -396,7 +420,8 @@ CRM_FN void crm_belief_stats(const float* p, const float* level, int n, float* m
  * the cached statistics are exactly crm_belief_stats of the belief. A group whose sum vanishes is
  * retried one factor at a time, and only the factors that still vanish are skipped. Returns the
  * number of factors skipped. Batched CRM (crm.md §2) calls this once per voxel with all of a batch's
- * factors for it, in ray order; sequential CRM with one factor. */
+ * factors for it, in ray order; sequential CRM with one factor. mean_out 0: no statistics (the compact
+ * modes take those of the belief as stored); var_out 0: the mean only. */
 CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBAL crm_factor* factors,
                             const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
 {
@@ -433,13 +458,60 @@ CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBA
                 ++skipped;
         }
     }
+    if (!mean_out) return skipped; /* the caller takes the statistics of its own copy */
     if (have_mean) {
         *mean_out = mean;
-        *var_out = crm_belief_var(p, level, n, mean);
+        if (var_out) *var_out = crm_belief_var(p, level, n, mean);
     } else {
         crm_belief_stats(p, level, n, mean_out, var_out);
     }
     return skipped;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Compact beliefs (issue 9): shared passes                                                         */
+
+/* Scales masses to sum 1: the sum in the fixed lane order of crm_apply_group, the reciprocal in
+ * double. */
+CRM_FN void crm_normalise(float* p, int n)
+{
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    int j = 0;
+    for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j);
+    for (; j < n; ++j) tail = tail + p[j];
+    const float inv = (float)(1.0 / (double)(CRM_F8_SUM(acc) + tail));
+    const crm_f8 inv8 = CRM_F8_SPLAT(inv);
+    for (j = 0; j + 8 <= n; j += 8) CRM_F8_STORE(CRM_F8_LOAD(p + j) * inv8, p + j);
+    for (; j < n; ++j) p[j] = p[j] * inv;
+}
+
+/* The largest and the smallest mass, eight lanes at a time. */
+CRM_FN void crm_extremes(const float* p, int n, float* top_out, float* low_out)
+{
+    float top = p[0], low = p[0];
+    int j = 0;
+    if (n >= 8) {
+        crm_f8 t = CRM_F8_LOAD(p), l = t;
+        for (j = 8; j + 8 <= n; j += 8) {
+            const crm_f8 v = CRM_F8_LOAD(p + j);
+            t = v > t ? v : t;
+            l = v < l ? v : l;
+        }
+        float tt[8], ll[8];
+        CRM_F8_STORE(t, tt);
+        CRM_F8_STORE(l, ll);
+        for (int k = 0; k < 8; ++k) {
+            top = tt[k] > top ? tt[k] : top;
+            low = ll[k] < low ? ll[k] : low;
+        }
+    }
+    for (; j < n; ++j) {
+        top = p[j] > top ? p[j] : top;
+        low = p[j] < low ? p[j] : low;
+    }
+    *top_out = top;
+    *low_out = low;
 }
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -499,8 +571,8 @@ CRM_FN float crm_f16_to_f32(crm_u16 h)
  * The scale is dropped: decoding renormalises. */
 CRM_FN void crm_encode_f16(const float* p, int n, CRM_GLOBAL crm_u16* out)
 {
-    float top = p[0];
-    for (int j = 1; j < n; ++j) top = p[j] > top ? p[j] : top;
+    float top, low;
+    crm_extremes(p, n, &top, &low);
     const float inv = (float)(1.0 / (double)top);
     int j = 0;
 #if defined(CRM_HAVE_F16C)
@@ -527,32 +599,162 @@ CRM_FN void crm_expand_f16(const CRM_GLOBAL crm_u16* in, int n, float* p)
     for (; j < n; ++j) p[j] = crm_f16_to_f32(in[j]);
 }
 
-/* Reads a stored float16 belief into float32 masses that sum to 1 (summed in level order, reciprocal
- * in double, as crm_apply_group's). */
+/* Reads a stored float16 belief into float32 masses that sum to 1 (crm_normalise). */
 CRM_FN void crm_decode_f16(const CRM_GLOBAL crm_u16* in, int n, float* p)
 {
-    int j;
     crm_expand_f16(in, n, p);
-    float sum = 0.0f;
-    for (j = 0; j < n; ++j) sum = sum + p[j];
-    const float inv = (float)(1.0 / (double)sum);
-    for (j = 0; j < n; ++j) p[j] = p[j] * inv;
+    crm_normalise(p, n);
 }
 
 /* K2 for one voxel stored in float16: expand, crm_update_voxel in float32, encode; the mean and
- * variance are those of the belief as stored (decoded again), so the caches agree with every later
- * read. Returns the number of factors skipped. */
+ * variance (var_out may be 0: compact maps cache no variance) are those of the belief as stored
+ * (decoded again), so the caches agree with every later read. Returns the number of factors skipped. */
 CRM_FN int crm_update_voxel_f16(CRM_GLOBAL crm_u16* record, const float* level, int n, const CRM_GLOBAL crm_factor* factors,
                                 const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
 {
     float p[CRM_BELIEF_CAPACITY];
-    float mean, var;
     /* Unnormalised is enough: every group of factors renormalises (crm_apply_group), and encoding
      * is relative to the largest mass. */
     crm_expand_f16(record, n, p);
-    const int skipped = crm_update_voxel(p, level, n, factors, order, count, &mean, &var);
+    const int skipped = crm_update_voxel(p, level, n, factors, order, count, 0, 0);
     crm_encode_f16(p, n, record);
     crm_decode_f16(record, n, p);
+    crm_belief_stats(p, level, n, mean_out, var_out);
+    return skipped;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* Compact beliefs (issue 9): 8-bit log storage                                                     */
+/*
+ * A record is one scale byte s and N codes c_j: mass_j ∝ e^(−c_j·Δ_s), Δ_s = CRM_LOG8_STEP0 · 2^s, the
+ * largest mass coded 0. The scale is the smallest that reaches the belief's smallest mass, so broad
+ * beliefs (where the mean moves most) get the finest step, 1/64 nat, and confident ones a step of up
+ * to 1/4 nat reaching e^-63.75 ≈ 2e-28 of their peak: the floor, which stands in for float32's 1e-30
+ * (no level is ever locked at zero, crm.md §4).
+ *
+ * Rounding is dithered: c_j = ⌊g(x_j)/Δ_s + d_j⌋, x_j = mass_j / largest, g(x) = −ln x to 1.1e-5 nat
+ * (crm_neg_ln8, built from +, × and bit operations only, so every device computes the same codes),
+ * and d_j ∈ (0, 1) drawn from a hash of the update and the level, so E[c_j·Δ_s] = −ln x_j. Nearest
+ * rounding would lose every update that moves a mass by less than half a step, which repeated small
+ * evidence does all the time; dithered rounding keeps it in expectation. A value already on a code (a
+ * decoded belief) keeps its code whatever the dither (d ∈ [1/32, 31/32], g's error < 1/1000 step).
+ * Decoding is a table read (crm_log8_table) and a renormalisation.
+ */
+
+/* The decode table value[s·256 + c] = e^(−c·Δ_s) (CRM_LOG8_TABLE floats), correctly rounded from
+ * crm_exp_nonpositive so every host builds the same; OpenCL kernels receive it from the host. */
+CRM_FN void crm_log8_table(float* value)
+{
+    for (int s = 0; s < CRM_LOG8_SCALES; ++s) {
+        const double step = CRM_LOG8_STEP0 * (double)(1 << s);
+        for (int c = 0; c < 256; ++c) value[s * 256 + c] = (float)crm_exp_nonpositive(-step * (double)c);
+    }
+}
+
+/* A 32-bit integer mix (every input bit reaches every output bit), eight lanes at once. */
+CRM_FN crm_u8v crm_hash8(crm_u8v x)
+{
+    x = x ^ (x >> 16);
+    x = x * 0x7feb352du;
+    x = x ^ (x >> 15);
+    x = x * 0x846ca68bu;
+    return x ^ (x >> 16);
+}
+
+/* −ln(x) for normal 0 < x ≤ 1 (slightly above 1 reads as −0), eight lanes at once: the exponent bits
+ * plus a degree-5 minimax polynomial of log2 on the mantissa (error below 1.1e-5 nat). */
+CRM_FN crm_f8 crm_neg_ln8(crm_f8 x)
+{
+    const crm_u8v u = CRM_F8_AS_U8(x);
+    const crm_f8 e = CRM_I8_TO_F8(CRM_U8_AS_I8(u >> 23) - 127);
+    const crm_f8 t = CRM_U8_AS_F8((u & 0x7fffffu) | 0x3f800000u) - 1.0f;
+    const crm_f8 log2_m =
+        t * (1.4419169f + t * (-0.70909543f + t * (0.41560340f + t * (-0.19357294f + t * 0.045148044f))));
+    return -(e + log2_m) * 0.6931472f;
+}
+
+/* The codes of eight mass ratios 1e-30 ≤ x ≤ 1 at one scale with dither indices k (0..15):
+ * ⌊g(x)/Δ + (k + ½)/16⌋, at most 255 (the floor code). */
+CRM_FN crm_i8v crm_log8_codes8(crm_f8 x, crm_u8v k, float inv_step)
+{
+    const crm_f8 d = (CRM_I8_TO_F8(CRM_U8_AS_I8(k)) + 0.5f) * (1.0f / (float)CRM_LOG8_DITHERS);
+    const crm_f8 u = crm_neg_ln8(x) * inv_step + d;
+    const crm_f8 top = CRM_F8_SPLAT(255.0f), zero = CRM_F8_SPLAT(0.0f);
+    return CRM_F8_TO_I8(u < zero ? zero : (u > top ? top : u));
+}
+
+/* Stores a belief (masses > 0, any scale) as a log8 record of n + 1 bytes at scale s, dithered by
+ * `seed`. */
+CRM_FN void crm_encode_log8_at(const float* p, int n, int s, crm_u32 seed, CRM_GLOBAL unsigned char* record)
+{
+    float top, low;
+    crm_extremes(p, n, &top, &low);
+    const float inv = (float)(1.0 / (double)top);
+    const float inv_step = (float)(1.0 / (CRM_LOG8_STEP0 * (double)(1 << s)));
+    record[0] = (unsigned char)s;
+    const crm_f8 inv8 = CRM_F8_SPLAT(inv);
+    int c[8];
+    for (int j = 0; j < n; j += 8) {
+        const crm_u8v k = crm_hash8((CRM_U8_IOTA + (crm_u32)j) * 0x9e3779b9u + seed) >> 28;
+        if (j + 8 <= n) {
+            CRM_I8_STORE(crm_log8_codes8(CRM_F8_LOAD(p + j) * inv8, k, inv_step), c);
+        } else { /* the last levels, padded with ratios of 1 */
+            float x[8];
+            for (int l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] * inv : 1.0f;
+            CRM_I8_STORE(crm_log8_codes8(CRM_F8_LOAD(x), k, inv_step), c);
+        }
+        for (int l = 0; l < 8 && j + l < n; ++l) record[1 + j + l] = (unsigned char)c[l];
+    }
+}
+
+/* The scale a belief is stored at: the smallest whose codes reach its smallest mass. */
+CRM_FN int crm_log8_scale(const float* p, int n)
+{
+    float top, low, r[8];
+    crm_extremes(p, n, &top, &low);
+    CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(low * (float)(1.0 / (double)top))), r);
+    int s = 0;
+    while (s + 1 < CRM_LOG8_SCALES && r[0] > 254.0f * (float)(CRM_LOG8_STEP0 * (double)(1 << s))) ++s;
+    return s;
+}
+
+/* Stores a belief (masses > 0, any scale) as a log8 record of n + 1 bytes, dithered by `seed`. */
+CRM_FN void crm_encode_log8(const float* p, int n, crm_u32 seed, CRM_GLOBAL unsigned char* record)
+{
+    crm_encode_log8_at(p, n, crm_log8_scale(p, n), seed, record);
+}
+
+/* The stored masses relative to the largest, e^(−c_j·Δ_s) (not normalised). An invalid scale byte (a
+ * corrupted record) reads as the coarsest scale. */
+CRM_FN void crm_expand_log8(const CRM_GLOBAL unsigned char* record, int n, const CRM_GLOBAL float* table, float* p)
+{
+    const int s = record[0] < CRM_LOG8_SCALES ? (int)record[0] : CRM_LOG8_SCALES - 1;
+    const CRM_GLOBAL float* value = table + s * 256;
+    for (int j = 0; j < n; ++j) p[j] = value[record[1 + j]];
+}
+
+/* Reads a log8 record into float32 masses that sum to 1 (crm_normalise). */
+CRM_FN void crm_decode_log8(const CRM_GLOBAL unsigned char* record, int n, const CRM_GLOBAL float* table, float* p)
+{
+    crm_expand_log8(record, n, table, p);
+    crm_normalise(p, n);
+}
+
+/* K2 for one voxel stored in log8 (as crm_update_voxel_f16): expand, update in float32, encode with a
+ * dither seeded by the updated belief, and the statistics of the belief as stored. Returns the number of factors skipped. */
+CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* level, int n,
+                                 const CRM_GLOBAL float* table, const CRM_GLOBAL crm_factor* factors,
+                                 const CRM_GLOBAL crm_u32* order, int count, float* mean_out, float* var_out)
+{
+    float p[CRM_BELIEF_CAPACITY];
+    crm_expand_log8(record, n, table, p);
+    const int skipped = crm_update_voxel(p, level, n, factors, order, count, 0, 0);
+    /* The seed: bits of the updated belief itself, which every backend computes identically and which
+     * change with every update that changes anything. */
+    const crm_u32 seed = CRM_FLOAT_BITS(p[0]) ^ (CRM_FLOAT_BITS(p[n / 2]) * 0x9e3779b9u) ^
+                         (CRM_FLOAT_BITS(p[n - 1]) * 0x85ebca6bu) ^ (crm_u32)count;
+    crm_encode_log8(p, n, seed, record);
+    crm_decode_log8(record, n, table, p);
     crm_belief_stats(p, level, n, mean_out, var_out);
     return skipped;
 }

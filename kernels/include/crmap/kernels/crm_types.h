@@ -27,9 +27,19 @@ typedef std::uint16_t crm_u16;
 #define CRM_MASS_FLOOR 1e-30f
 
 /* How a map stores its beliefs (issue 9). FLOAT32: N float32 masses. FLOAT16: N IEEE binary16 masses
- * relative to the belief's largest (crm_encode_f16). */
+ * relative to the belief's largest (crm_encode_f16). LOG8: one scale byte and N 8-bit codes of
+ * ln(largest / mass) (crm_encode_log8). */
 #define CRM_STORAGE_FLOAT32 0
 #define CRM_STORAGE_FLOAT16 1
+#define CRM_STORAGE_LOG8 2
+
+/* The 8-bit log mode's code steps: scale s codes ln(largest / mass) in steps of CRM_LOG8_STEP0 · 2^s
+ * nats, so code 255 spans 4 (s = 0) to 64 (s = 4) nats below the largest mass. */
+#define CRM_LOG8_SCALES 5
+#define CRM_LOG8_STEP0 0.015625 /* 1/64 nat */
+/* Entries of the 8-bit log mode's decode table (256 per scale), and its number of dither offsets. */
+#define CRM_LOG8_TABLE (CRM_LOG8_SCALES * 256)
+#define CRM_LOG8_DITHERS 16
 
 /* Kinds of ray measurement (crm.md §2 step 2). */
 #define CRM_RAY_RANGE 0     /* a return at range z (LiDAR and other range sensors, crm.md §3) */
