@@ -117,6 +117,7 @@ target_include_directories(crmap PUBLIC
 set_target_properties(crmap PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PROJECT_VERSION_MAJOR}.${PROJECT_VERSION_MINOR})
 
 add_subdirectory(eval)
+add_subdirectory(exchange)
 
 if(CRMAP_BUILD_APPS)
   add_subdirectory(apps)
@@ -136,9 +137,9 @@ if(CRMAP_BUILD_TESTS)
 endif()
 
 # --- install: headers, the shared library, a CMake package and a pkg-config file ---
-install(DIRECTORY engine/include/crmap sensors/include/crmap kernels/include/crmap eval/include/crmap
+install(DIRECTORY engine/include/crmap sensors/include/crmap kernels/include/crmap eval/include/crmap exchange/include/crmap
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(TARGETS crmap crmap_kernels crmap_eval EXPORT crmapTargets
+install(TARGETS crmap crmap_kernels crmap_eval crmap_exchange EXPORT crmapTargets
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

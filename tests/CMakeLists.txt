@@ -6,6 +6,7 @@ add_executable(crmap_tests
   cpp/test_backends.cpp
   cpp/test_concurrency.cpp
   cpp/test_eval.cpp
+  cpp/test_exchange.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp
   cpp/test_pose_uncertainty.cpp
@@ -15,7 +16,7 @@ add_executable(crmap_tests
   cpp/test_storage.cpp
   cpp/test_traversal.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
-target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
+target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
 target_include_directories(crmap_tests PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
 target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 gtest_discover_tests(crmap_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)

@@ -210,8 +210,8 @@ int run_bench(const BenchOptions& opt) {
           "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel | index + beliefs + caches |\n"
        << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     std::ostringstream agreement;
-    agreement << "| voxel | backend | storage | max abs Δ mean | max abs Δ std | voxels with abs Δ mean > 2e-3 | "
-                 "state identical |\n|---|---|---|---|---|---|---|\n";
+    agreement << "| voxel | backend | storage | max abs Δ mean | max abs Δ std | 99.9 % of voxels: abs Δ mean / std within | "
+                 "voxels with abs Δ mean > 2e-3 | state identical |\n|---|---|---|---|---|---|---|---|\n";
     bool any_agreement = false;
     for (const RunResult& r : results) {
         nlohmann::json e{{"backend", r.backend}, {"storage", r.storage}, {"voxel_size_m", r.voxel_size_m}, {"ok", r.ok},
@@ -251,17 +251,22 @@ int run_bench(const BenchOptions& opt) {
             b.std(pts, std_b.data());
             a.state(pts, sa.data());
             b.state(pts, sb.data());
+            std::vector<double> dms(n), dss(n);
             for (std::size_t k = 0; k < n; ++k) {
                 const double dm = std::fabs(double(mean_a[k]) - mean_b[k]);
+                dms[k] = dm;
+                dss[k] = std::fabs(double(std_a[k]) - std_b[k]);
                 max_dm = std::max(max_dm, dm);
-                max_ds = std::max(max_ds, std::fabs(double(std_a[k]) - std_b[k]));
+                max_ds = std::max(max_ds, dss[k]);
                 over += dm > 2e-3;
                 same_state += sa[k] == sb[k];
             }
+            const double q_dm = percentile(dms, 0.999), q_ds = percentile(dss, 0.999);
             e["vs_float32"] = {{"voxels", n}, {"max_abs_delta_mean", max_dm}, {"max_abs_delta_std", max_ds},
+                               {"p999_abs_delta_mean", q_dm}, {"p999_abs_delta_std", q_ds},
                                {"voxels_delta_mean_over_2e-3", over}, {"state_identical_fraction", double(same_state) / double(std::max<std::size_t>(1, n))}};
             agreement << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << fmt("%.3g", max_dm) << " | "
-                      << fmt("%.3g", max_ds) << " | " << over << " of " << grouped(n) << " | "
+                      << fmt("%.3g", max_ds) << " | " << fmt("%.2g", q_dm) << " / " << fmt("%.2g", q_ds) << " | " << over << " of " << grouped(n) << " | "
                       << fmt("%.4f %%", 100.0 * double(same_state) / double(std::max<std::size_t>(1, n))) << " |\n";
             any_agreement = true;
         }

@@ -137,6 +137,71 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
 
 }  // namespace
 
+void Integrator::set_factor_sink(FactorSink sink) { sink_ = std::move(sink); }
+
+void Integrator::report_factors(const detail::Batch& batch) {
+    // Skip markers (b < 0) carry no update: the steps whose ray's evidence vanished and the steps of a
+    // pose-marginalised measurement whose voxel's update sits on another step.
+    sink_buffer_.clear();
+    for (std::size_t k = 0; k < batch.num_steps(); ++k) {
+        const crm_factor f = batch.factors[k];
+        if (f.b < 0.0f) continue;
+        const openvdb::Coord& c = batch.keys[k];
+        sink_buffer_.push_back({{c.x(), c.y(), c.z()}, f});
+    }
+    if (!sink_buffer_.empty()) sink_(sink_buffer_.data(), sink_buffer_.size());
+}
+
+IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::size_t count) {
+    const auto t0 = std::chrono::steady_clock::now();
+    auto& impl = detail::MapAccess::impl(map_);
+    for (std::size_t n = 0; n < count; ++n) {
+        const crm_factor f = factors[n].factor;
+        const VoxelIndex& v = factors[n].voxel;
+        const bool ok = std::isfinite(f.a) && std::isfinite(f.b) && f.b >= 0.0f && f.a + f.b >= 0.0f &&
+                        std::max(f.a + f.b, f.b) > 0.0f;
+        if (!ok)
+            throw ConfigError("apply_factors: factor " + std::to_string(n) + " (a = " + std::to_string(f.a) +
+                              ", b = " + std::to_string(f.b) + ") is not a valid linear factor");
+        for (std::int32_t x : {v.i, v.j, v.k})
+            if (!(std::abs(double(x)) < detail::kMaxIndex))
+                throw ConfigError("apply_factors: voxel of factor " + std::to_string(n) + " is outside the index range");
+    }
+    IntegrationStats stats;
+    if (count == 0) return stats;
+    detail::Batch& b = *batch_;
+    b.rays.clear();
+    b.keys.resize(count);
+    b.steps.resize(count);
+    {
+        auto acc = impl.index->getConstUnsafeAccessor();
+        std::unordered_set<openvdb::Coord, CoordHash> fresh;
+        for (std::size_t n = 0; n < count; ++n) {
+            const VoxelIndex& v = factors[n].voxel;
+            b.keys[n] = openvdb::Coord(v.i, v.j, v.k);
+            b.steps[n] = crm_step{acc.getValue(b.keys[n]), 0.0f};
+            if (b.steps[n].slot < 0) fresh.insert(b.keys[n]);
+        }
+        const std::size_t budget = impl.options.max_voxels;
+        if (budget != 0 && impl.pool.size() + fresh.size() > budget)
+            throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
+                                std::to_string(impl.pool.size()) + " and these factors would add " +
+                                std::to_string(fresh.size()));
+    }
+    detail::BatchCounts counts;
+    detail::allocate_new_voxels(impl, b, counts, true);
+    detail::bucket_by_voxel(b, true);
+    for (std::size_t n = 0; n < count; ++n) b.factors[n] = factors[n].factor;
+    b.none_steps = 0;
+    detail::belief_pass_host(impl, b, true, counts);
+    stats.voxel_updates = counts.voxel_updates;
+    stats.updates_skipped = counts.updates_skipped;
+    stats.voxels_created = counts.voxels_created;
+    stats.voxels_touched = b.num_voxels();
+    stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    return stats;
+}
+
 IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
     const auto t0 = std::chrono::steady_clock::now();
     auto& impl = detail::MapAccess::impl(map_);
@@ -181,13 +246,14 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
         if (opencl_ && !detail::has_groups(batch)) {
-            opencl_->run(impl, batch, counts);
+            opencl_->run(impl, batch, counts, bool(sink_));
         } else {
             detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
             lap(stats.ray_pass_s);
             detail::belief_pass_host(impl, batch, !sequential, counts);
         }
         lap(stats.belief_pass_s);
+        if (sink_) report_factors(batch);
     }
     stats.voxel_updates = counts.voxel_updates;
     stats.updates_skipped = counts.updates_skipped;

@@ -269,7 +269,7 @@ void arg(cl_kernel k, cl_uint i, const T& v, const char* what) {
 
 }  // namespace
 
-void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
+void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_factors) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size(), n_vox = b.num_voxels();
     auto parallel = [](std::size_t count, auto&& body) {
@@ -341,6 +341,12 @@ void OpenClBackend::run(MapImpl& map, const Batch& b, BatchCounts& counts) {
     s.mean_out.unmap(s.queue, const_cast<float*>(mean), "means");
     s.var_out.unmap(s.queue, const_cast<float*>(var), "variances");
     s.skipped.unmap(s.queue, const_cast<int*>(skip), "skip counts");
+    if (read_factors) {
+        b.factors.resize(n_steps);
+        const auto* f = static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors"));
+        std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
+        s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
+    }
     counts.updates_skipped += skipped;
     counts.voxel_updates += n_steps - skipped;
 }

@@ -25,7 +25,8 @@ public:
     std::string device_name() const;
 
     /// K1 and K2 of one bucketed batch on the device; beliefs, means and variances written back.
-    void run(MapImpl& map, const Batch& batch, BatchCounts& counts);
+    /// Runs K1 and K2 for a batch; with `read_factors`, K1's factors are copied back into batch.factors.
+    void run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
     struct State;
 

@@ -13,7 +13,7 @@ OpenClBackend::OpenClBackend(const std::string&, int) {
 }
 OpenClBackend::~OpenClBackend() = default;
 std::string OpenClBackend::device_name() const { return {}; }
-void OpenClBackend::run(MapImpl&, const Batch&, BatchCounts&) {}
+void OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) {}
 
 }  // namespace detail
 }  // namespace crmap

@@ -7,6 +7,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -91,6 +92,18 @@ struct IntegrationStats {
     IntegrationStats& operator+=(const IntegrationStats& o);
 };
 
+/// One factor applied to one voxel: f(m) ∝ a·m + b (crm.md §2 step 5; a + b ≥ 0, b ≥ 0, not both 0).
+struct AppliedFactor {
+    VoxelIndex voxel;
+    crm_factor factor;
+};
+
+/// Receives the factors an integration applied, one call per batch, in the batch's ray order: the
+/// evidence of this integrator's own rays, for a delta encoder (issue 6). Called on the thread that
+/// called integrate(), after the batch's beliefs were updated. Integrator::apply_factors never calls it,
+/// so evidence received from other robots is never passed on as one's own.
+using FactorSink = std::function<void(const AppliedFactor* factors, std::size_t count)>;
+
 namespace detail {
 class OpenClBackend;
 struct Batch;
@@ -120,6 +133,18 @@ public:
     /// terms); on any invalid ray a ConfigError naming it is thrown and the map is not changed.
     IntegrationStats integrate(const std::vector<RayInput>& rays);
 
+    /// Sets (or, with an empty function, clears) the sink that integrate() reports its factors to.
+    /// With the opencl backend the factors are read back from the device once per batch.
+    void set_factor_sink(FactorSink sink);
+
+    /// Multiplies voxels' beliefs by given factors (evidence from elsewhere: another robot's delta),
+    /// creating missing voxels with the prior, each voxel's factors in the given order, with the map's
+    /// own K2 (crm_update_voxel for its storage) on the host. Every factor is validated first (finite,
+    /// a + b ≥ 0, b ≥ 0, max(a + b, b) > 0, voxel inside the index range) and the voxel budget checked;
+    /// on failure a ConfigError or CapacityError is thrown and the map is not changed. The factor sink is
+    /// not called. Returns voxel_updates, updates_skipped, voxels_created and voxels_touched.
+    IntegrationStats apply_factors(const AppliedFactor* factors, std::size_t count);
+
 private:
     Map& map_;
     IntegratorOptions options_;
@@ -127,6 +152,9 @@ private:
     std::string fallback_reason_;
     std::unique_ptr<detail::OpenClBackend> opencl_;
     std::unique_ptr<detail::Batch> batch_;  // the pipeline's arrays, reused from call to call
+    FactorSink sink_;
+    std::vector<AppliedFactor> sink_buffer_;  // one batch's factors for the sink
+    void report_factors(const detail::Batch& batch);
 };
 
 }  // namespace crmap

@@ -46,6 +46,7 @@ enum class BeliefStorage : std::uint8_t {
     /// N IEEE binary16 masses relative to the belief's largest, 2·N bytes per voxel. Each mass keeps 11
     /// significant bits (relative error ≤ 2^-11) and no mass drops below 2^-24 of the largest (the
     /// floor: no level is locked at zero); beliefs are renormalised when decoded and updated in float32.
+    /// The variance is not cached: queries compute it from the decoded belief.
     Float16 = 1,
     /// One scale byte and N 8-bit codes of ln(largest / mass), N + 1 bytes per voxel. The code step is
     /// 1/64 nat for beliefs whose smallest mass is within e^-4 of the largest, doubling per scale to 1/4

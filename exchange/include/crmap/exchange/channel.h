@@ -1,0 +1,68 @@
+// An in-process lossy broadcast link for tests and simulations (exchange.md: this kernel has no netem,
+// so loss, bursts, repeats, duplication, reordering and rate limits are emulated in user space).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <random>
+#include <vector>
+
+namespace crmap {
+namespace exchange {
+
+/// Faults of a link, each drawn from one seeded generator (the same seed replays the same run).
+struct ChannelOptions {
+    double loss = 0.0;            ///< probability that one copy is lost (independently per copy)
+    /// Gilbert–Elliott bursts: the link enters a bad state with this probability per copy and leaves it
+    /// with burst_exit; in the bad state every copy is lost. 0 disables bursts.
+    double burst_enter = 0.0;
+    double burst_exit = 0.5;
+    int repeats = 1;              ///< copies the radio sends of each packet (XBee-style repeats), ≥ 1
+    double duplicate = 0.0;       ///< probability that a delivered copy is delivered twice (mesh relays)
+    double max_delay_s = 0.0;     ///< each copy is delayed uniformly in [0, max_delay_s]: reordering
+    double rate_bytes_per_s = 0.0;  ///< 0: unlimited; else copies beyond this rate (1 s bucket) are dropped
+    std::uint64_t seed = 1;
+
+    /// Throws ConfigError naming the first invalid field.
+    void validate() const;
+};
+
+/// Counters of a channel.
+struct ChannelStats {
+    std::size_t sent = 0;          ///< packets handed to send()
+    std::size_t copies = 0;        ///< copies put on the air (sent × repeats)
+    std::size_t lost = 0;          ///< copies lost (random or burst)
+    std::size_t rate_dropped = 0;  ///< copies dropped by the rate limit
+    std::size_t duplicated = 0;    ///< extra deliveries
+    std::size_t delivered = 0;     ///< deliveries (a packet may be delivered several times or never)
+};
+
+/// A one-way link: send() at a time, receive() what has arrived by a time, in arrival order.
+class LossyChannel {
+public:
+    explicit LossyChannel(const ChannelOptions& options);
+
+    void send(const std::vector<std::uint8_t>& packet, double now_s);
+    /// Every delivery due by now_s, earliest first.
+    std::vector<std::vector<std::uint8_t>> receive(double now_s);
+
+    const ChannelStats& stats() const { return stats_; }
+
+private:
+    struct InFlight {
+        double due_s;
+        std::uint64_t order;
+        std::vector<std::uint8_t> bytes;
+    };
+    ChannelOptions options_;
+    std::mt19937_64 rng_;
+    bool bad_ = false;
+    double tokens_ = 0.0, last_s_ = 0.0;
+    bool started_ = false;
+    std::uint64_t next_order_ = 0;
+    std::vector<InFlight> in_flight_;
+    ChannelStats stats_;
+};
+
+}  // namespace exchange
+}  // namespace crmap

@@ -1,0 +1,254 @@
+// Map deltas between robots (issue 6, ../shared/design/exchange.md): the evidence a robot's own sensors
+// produced, as quantised factors in small self-contained authenticated packets, and a receiver that
+// applies each packet exactly once.
+//
+// A CRM update multiplies a belief by a linear factor f(m) ∝ a·m + b; up to scale it is one number, the
+// likelihood ratio L = f(1)/f(0) = (a + b)/b, f(m) ∝ 1 + (L − 1)·m. A delta is a multiset of
+// (voxel, code of log L). Factors commute, so order does not matter to the model; they are not
+// idempotent, so a duplicate must never be applied (sliding-window deduplication per origin).
+#pragma once
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "crmap/integrator.h"
+#include "crmap/kernels/crm_types.h"
+#include "crmap/map.h"
+
+namespace crmap {
+namespace exchange {
+
+/// How factors are quantised. Codes: 0 is L = 0 exactly (the no-return factor 1 − m), 2^bits − 1 is
+/// L = ∞ exactly (the factor m), and the codes between are log L on a uniform grid of step
+/// R / (2^(bits−1) − 2) from −R to R + step, with log L = 0 (L = 1, no change) exact; a finite log L
+/// beyond the grid clamps to its ends, never to the exact codes.
+struct CodecOptions {
+    int code_bits = 8;                 ///< 4..12
+    double max_abs_log_ratio = 8.0;    ///< R (nats), a multiple of 1/4 in [0.25, 63.75]
+
+    /// Throws ConfigError naming the invalid field.
+    void validate() const;
+};
+
+/// Factor ↔ code (CodecOptions).
+class FactorCodec {
+public:
+    explicit FactorCodec(const CodecOptions& options = CodecOptions{});
+
+    const CodecOptions& options() const { return options_; }
+    int bits() const { return options_.code_bits; }
+    std::uint32_t num_codes() const { return std::uint32_t(1) << options_.code_bits; }
+    std::uint32_t infinite_code() const { return num_codes() - 1; }
+    /// The code of L = 1.
+    std::uint32_t unit_code() const { return num_codes() / 2 - 1; }
+    /// log L between two neighbouring finite codes (nats).
+    double step() const { return step_; }
+
+    /// The nearest code of a factor (a + b ≥ 0, b ≥ 0, not both 0; throws ConfigError otherwise).
+    std::uint32_t encode(const crm_factor& f) const;
+    /// log L of a code: −∞ for 0, +∞ for infinite_code(). Throws FormatError for code ≥ num_codes().
+    double log_ratio(std::uint32_t code) const;
+    /// The factor of a code, scaled so that max(f(0), f(1)) = 1 as K1's are.
+    crm_factor decode(std::uint32_t code) const;
+
+private:
+    CodecOptions options_;
+    double step_ = 0.0;
+};
+
+/// A team's shared secret: packets carry a keyed MAC (HMAC-SHA-512-256, libsodium) truncated to
+/// tag_bytes.
+using TeamKey = std::array<unsigned char, 32>;
+/// A key from a passphrase (BLAKE2b of it; for tests and simulations: real teams distribute 32 random
+/// bytes).
+TeamKey team_key_from_passphrase(const std::string& passphrase);
+
+/// `count` equal quantised factors for one voxel (a bin of its code histogram).
+struct DeltaEntry {
+    VoxelIndex voxel;
+    std::uint32_t code = 0;
+    std::uint32_t count = 1;  ///< 1..kMaxEntryCount
+};
+
+/// Largest count one entry carries.
+constexpr std::uint32_t kMaxEntryCount = 65535;
+
+/// What identifies a packet and how to read it. The resolution tag is the voxel size in tenths of a
+/// millimetre: a receiver drops packets of another resolution.
+struct PacketHeader {
+    std::uint16_t origin = 0;
+    std::uint32_t sequence = 0;
+    std::uint16_t resolution_tag = 0;
+    CodecOptions codec;
+};
+
+/// The resolution tag of a voxel size (throws ConfigError unless it is a positive whole number of tenth
+/// millimetres up to 6.5535 m).
+std::uint16_t resolution_tag(double voxel_size_m);
+
+/// Largest |voxel index| a delta carries (keys are 21-bit Morton coordinates): ±2^20 voxels, 104 km at
+/// 0.1 m.
+constexpr std::int32_t kMaxDeltaIndex = (1 << 20) - 1;
+
+/// Encodes one packet: version, header, the first key absolute, Morton-ordered key deltas,
+/// frequency-ranked factor codes and counts, Rice-coded with per-packet parameters, then the tag.
+/// Entries are sorted into Morton order and equal (voxel, code) entries merged up to kMaxEntryCount.
+/// Throws ConfigError for no entries, an index beyond kMaxDeltaIndex, a code beyond the codec, a count
+/// outside [1, kMaxEntryCount], or tag_bytes outside [4, 32].
+std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<DeltaEntry> entries, const TeamKey& key,
+                                        std::size_t tag_bytes);
+
+/// Why a packet was or was not accepted.
+enum class PacketStatus {
+    Applied,          ///< decoded and staged (receive) or applied
+    Duplicate,        ///< this origin and sequence were seen already
+    Stale,            ///< older than the deduplication window: could be a duplicate, so dropped
+    BadTag,           ///< too short for a tag, or the MAC does not match: forged or corrupted
+    Malformed,        ///< authentic but not a valid packet of this version
+    UnknownOrigin,    ///< not in the team
+    OwnOrigin,        ///< our own evidence relayed back to us
+    WrongResolution,  ///< another voxel size
+};
+std::string to_string(PacketStatus status);
+
+/// A decoded packet.
+struct DecodedPacket {
+    PacketHeader header;
+    std::vector<DeltaEntry> entries;  ///< in Morton order, then code order
+};
+
+/// Verifies the tag, then parses; never throws for bad input. Returns Applied with `out` filled, or
+/// BadTag / Malformed.
+PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
+                           DecodedPacket& out);
+
+/// The sender's settings.
+struct SenderOptions {
+    std::uint16_t origin = 0;
+    double voxel_size_m = 0.1;
+    CodecOptions codec;
+    std::size_t payload_bytes = 250;  ///< whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll
+    std::size_t tag_bytes = 8;
+    double budget_bytes_per_s = 0.0;  ///< 0: unlimited; else a token bucket of this rate, one second deep
+    double ageing_s = 2.0;            ///< a pending voxel's priority grows by its weight every ageing_s
+
+    void validate() const;
+};
+
+/// Counters of a sender.
+struct SenderStats {
+    std::size_t factors_added = 0;  ///< factors handed to add() (raw voxel updates)
+    std::size_t factors_sent = 0;   ///< entries in packets so far
+    std::size_t packets_sent = 0;
+    std::size_t bytes_sent = 0;
+};
+
+/// Aggregates a robot's own factors and emits packets, heaviest evidence first. Pending evidence is an
+/// exact histogram of codes per voxel (products of factors do not collapse into one factor,
+/// exchange.md); a voxel's priority is Σ count·min(|log L|, R) (the log-likelihood its pending
+/// factors carry, a proxy for how far they would move a teammate's belief) times 1 + age/ageing_s, so
+/// nothing starves. Packets are filled block by block (8³ voxels, heaviest block first, Morton order
+/// within), so their keys are close and their deltas short.
+class DeltaSender {
+public:
+    DeltaSender(const SenderOptions& options, const TeamKey& key);
+
+    /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s.
+    void add(const AppliedFactor* factors, std::size_t count, double now_s);
+    /// The packets the budget allows at now_s (all pending evidence when unlimited).
+    std::vector<std::vector<std::uint8_t>> poll(double now_s);
+
+    std::size_t pending_factors() const { return pending_count_; }
+    const SenderStats& stats() const { return stats_; }
+    const FactorCodec& codec() const { return codec_; }
+
+private:
+    struct Pending {
+        std::vector<std::pair<std::uint32_t, std::uint32_t>> histogram;  // (code, count)
+        double weight = 0.0;
+        double since_s = 0.0;
+    };
+    std::vector<std::uint8_t> make_packet(const std::vector<DeltaEntry>& entries);
+
+    SenderOptions options_;
+    TeamKey key_;
+    FactorCodec codec_;
+    std::uint16_t resolution_ = 0;
+    std::unordered_map<std::uint64_t, Pending> pending_;  // by packed voxel key
+    std::size_t pending_count_ = 0;
+    std::uint32_t next_sequence_ = 0;
+    double tokens_ = 0.0, last_poll_s_ = 0.0;
+    bool polled_ = false;
+    SenderStats stats_;
+};
+
+/// The receiver's settings.
+struct ReceiverOptions {
+    std::uint16_t own_origin = 0;
+    std::vector<std::uint16_t> team;  ///< origins accepted (own_origin may be listed: it is dropped)
+    std::size_t tag_bytes = 8;
+    std::uint32_t window = 4096;      ///< sequence numbers remembered per origin (a multiple of 64)
+
+    void validate() const;
+};
+
+/// Counters of a receiver, by PacketStatus.
+struct ReceiverStats {
+    std::size_t packets = 0, applied = 0, duplicate = 0, stale = 0, bad_tag = 0, malformed = 0, unknown_origin = 0,
+                own_origin = 0, wrong_resolution = 0;
+    std::size_t factors_applied = 0;
+};
+
+/// Identifies one packet.
+struct PacketId {
+    std::uint16_t origin = 0;
+    std::uint32_t sequence = 0;
+    bool operator==(const PacketId& o) const { return origin == o.origin && sequence == o.sequence; }
+    bool operator<(const PacketId& o) const { return origin != o.origin ? origin < o.origin : sequence < o.sequence; }
+};
+
+/// Accepts teammates' packets into a map. receive() authenticates, parses and deduplicates (a sliding
+/// window of `window` sequence numbers per origin: every packet is applied at most once; one older than
+/// the window is dropped as Stale rather than risk a double application) and stages the packet;
+/// apply() multiplies the staged factors into the map in (origin, sequence) order through
+/// Integrator::apply_factors, so the same set of packets staged in any order and with any duplicates
+/// gives bit-identical beliefs. (Across apply() calls the order of arrival decides the order of the
+/// float products: beliefs then agree to rounding, not bit for bit.) Received evidence never reaches the
+/// integrator's factor sink, so it is never sent on as one's own.
+class DeltaReceiver {
+public:
+    DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key);
+
+    /// Handles one packet as it came off the link; never throws for bad input.
+    PacketStatus receive(const std::uint8_t* data, std::size_t size);
+    /// Applies every staged packet; returns what apply_factors did.
+    IntegrationStats apply();
+
+    const ReceiverStats& stats() const { return stats_; }
+    /// The packets the last apply() applied, in the order applied.
+    const std::vector<PacketId>& last_applied() const { return last_applied_; }
+
+private:
+    struct Window {
+        std::uint32_t highest = 0;
+        bool any = false;
+        std::vector<std::uint64_t> seen;  // bit (sequence mod window) for sequences in (highest − window, highest]
+    };
+    bool seen_before(Window& w, std::uint32_t sequence, PacketStatus& why);
+
+    Integrator& integrator_;
+    ReceiverOptions options_;
+    TeamKey key_;
+    std::uint16_t resolution_ = 0;
+    std::unordered_map<std::uint16_t, Window> windows_;
+    std::vector<std::pair<PacketId, DecodedPacket>> staged_;
+    std::vector<PacketId> last_applied_;
+    ReceiverStats stats_;
+};
+
+}  // namespace exchange
+}  // namespace crmap

@@ -1,0 +1,675 @@
+// Factor codes, packets, sender and receiver (delta.h, exchange.md).
+#include "crmap/exchange/delta.h"
+
+#include <sodium.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <mutex>
+#include <sstream>
+
+#include "crmap/errors.h"
+
+namespace crmap {
+namespace exchange {
+
+namespace {
+
+constexpr std::uint8_t kVersion = 1;
+constexpr std::size_t kFixedHeaderBytes = 11;  // version, bits, origin, sequence, resolution, range
+constexpr int kRiceEscape = 32;                // unary quotients of 32 or more switch to a length-prefixed value
+
+void ensure_sodium() {
+    static std::once_flag once;
+    std::call_once(once, [] {
+        if (sodium_init() < 0) throw BackendError("libsodium failed to initialise");
+    });
+}
+
+// The MAC of a packet's bytes: HMAC-SHA-512-256, truncated (delta.h).
+void packet_tag(const std::uint8_t* data, std::size_t size, const TeamKey& key, unsigned char out[32]) {
+    ensure_sodium();
+    static_assert(crypto_auth_hmacsha512256_KEYBYTES == 32, "team keys are 32 bytes");
+    crypto_auth_hmacsha512256(out, data, size, key.data());
+}
+
+class BitWriter {
+public:
+    void put(std::uint64_t value, int bits) {
+        for (int b = bits - 1; b >= 0; --b) put_bit(int((value >> b) & 1u));
+    }
+    void put_bit(int bit) {
+        if (used_ == 0) bytes_.push_back(0);
+        if (bit) bytes_.back() = std::uint8_t(bytes_.back() | (0x80u >> used_));
+        used_ = (used_ + 1) & 7;
+    }
+    // Rice code with parameter k: the quotient in unary, then k low bits; quotients of kRiceEscape or
+    // more are written as kRiceEscape ones, a 6-bit length and the value itself.
+    void rice(std::uint64_t v, int k) {
+        const std::uint64_t q = v >> k;
+        if (q < std::uint64_t(kRiceEscape)) {
+            for (std::uint64_t n = 0; n < q; ++n) put_bit(1);
+            put_bit(0);
+            put(v, k);
+        } else {
+            for (int n = 0; n < kRiceEscape; ++n) put_bit(1);
+            int len = 1;
+            while (len < 64 && (v >> len) != 0) ++len;
+            put(std::uint64_t(len - 1), 6);
+            put(v, len);
+        }
+    }
+    std::vector<std::uint8_t>& bytes() { return bytes_; }
+
+private:
+    std::vector<std::uint8_t> bytes_;
+    int used_ = 0;
+};
+
+std::size_t rice_bits(std::uint64_t v, int k) {
+    const std::uint64_t q = v >> k;
+    if (q < std::uint64_t(kRiceEscape)) return std::size_t(q) + 1 + std::size_t(k);
+    int len = 1;
+    while (len < 64 && (v >> len) != 0) ++len;
+    return std::size_t(kRiceEscape) + 6 + std::size_t(len);
+}
+
+int best_rice_parameter(const std::vector<std::uint64_t>& values, int max_k) {
+    int best = 0;
+    std::size_t best_bits = std::numeric_limits<std::size_t>::max();
+    for (int k = 0; k <= max_k; ++k) {
+        std::size_t bits = 0;
+        for (std::uint64_t v : values) bits += rice_bits(v, k);
+        if (bits < best_bits) {
+            best_bits = bits;
+            best = k;
+        }
+    }
+    return best;
+}
+
+class BitReader {
+public:
+    BitReader(const std::uint8_t* data, std::size_t size) : data_(data), size_(size) {}
+    bool get_bit(int& bit) {
+        if (pos_ >= 8 * size_) return false;
+        bit = (data_[pos_ >> 3] >> (7 - (pos_ & 7))) & 1;
+        ++pos_;
+        return true;
+    }
+    bool get(int bits, std::uint64_t& value) {
+        value = 0;
+        for (int b = 0; b < bits; ++b) {
+            int bit;
+            if (!get_bit(bit)) return false;
+            value = (value << 1) | std::uint64_t(bit);
+        }
+        return true;
+    }
+    bool rice(int k, std::uint64_t& value) {
+        std::uint64_t q = 0;
+        int bit = 1;
+        while (q < std::uint64_t(kRiceEscape)) {
+            if (!get_bit(bit)) return false;
+            if (!bit) break;
+            ++q;
+        }
+        if (q < std::uint64_t(kRiceEscape)) {
+            std::uint64_t low;
+            if (!get(k, low)) return false;
+            if (k > 0 && (q >> (64 - k)) != 0) return false;
+            value = (q << k) | low;
+            return true;
+        }
+        std::uint64_t len;
+        if (!get(6, len) || !get(int(len) + 1, value)) return false;
+        return (value >> len) == 1;  // the shortest length: its top bit is set, so every value has one form
+    }
+    // The rest of the last byte must be zero padding.
+    bool at_padded_end() const {
+        if ((pos_ + 7) / 8 != size_) return false;
+        for (std::size_t p = pos_; p < 8 * size_; ++p)
+            if ((data_[p >> 3] >> (7 - (p & 7))) & 1) return false;
+        return true;
+    }
+
+private:
+    const std::uint8_t* data_;
+    std::size_t size_;
+    std::size_t pos_ = 0;
+};
+
+void put_u16(std::vector<std::uint8_t>& out, std::uint16_t v) {
+    out.push_back(std::uint8_t(v & 0xff));
+    out.push_back(std::uint8_t(v >> 8));
+}
+void put_u32(std::vector<std::uint8_t>& out, std::uint32_t v) {
+    for (int b = 0; b < 4; ++b) out.push_back(std::uint8_t((v >> (8 * b)) & 0xff));
+}
+void put_varint(std::vector<std::uint8_t>& out, std::uint64_t v) {
+    while (v >= 0x80) {
+        out.push_back(std::uint8_t(v | 0x80));
+        v >>= 7;
+    }
+    out.push_back(std::uint8_t(v));
+}
+bool get_varint(const std::uint8_t* data, std::size_t size, std::size_t& pos, std::uint64_t& v) {
+    v = 0;
+    for (int shift = 0; shift < 64; shift += 7) {
+        if (pos >= size) return false;
+        const std::uint8_t byte = data[pos++];
+        v |= std::uint64_t(byte & 0x7f) << shift;
+        if (!(byte & 0x80)) return shift == 0 || byte != 0;  // the shortest form only
+    }
+    return false;
+}
+std::uint64_t zigzag(std::int64_t v) { return (std::uint64_t(v) << 1) ^ std::uint64_t(v >> 63); }
+std::int64_t unzigzag(std::uint64_t v) { return std::int64_t(v >> 1) ^ -std::int64_t(v & 1); }
+
+// 21 bits per axis, interleaved (x lowest): neighbouring voxels get nearby codes, so sorted keys have
+// small deltas.
+std::uint64_t spread3(std::uint64_t v) {
+    v &= 0x1fffff;
+    v = (v | (v << 32)) & 0x1f00000000ffffULL;
+    v = (v | (v << 16)) & 0x1f0000ff0000ffULL;
+    v = (v | (v << 8)) & 0x100f00f00f00f00fULL;
+    v = (v | (v << 4)) & 0x10c30c30c30c30c3ULL;
+    v = (v | (v << 2)) & 0x1249249249249249ULL;
+    return v;
+}
+std::uint64_t compact3(std::uint64_t v) {
+    v &= 0x1249249249249249ULL;
+    v = (v | (v >> 2)) & 0x10c30c30c30c30c3ULL;
+    v = (v | (v >> 4)) & 0x100f00f00f00f00fULL;
+    v = (v | (v >> 8)) & 0x1f0000ff0000ffULL;
+    v = (v | (v >> 16)) & 0x1f00000000ffffULL;
+    v = (v | (v >> 32)) & 0x1fffff;
+    return v;
+}
+std::uint64_t morton(const VoxelIndex& v) {
+    const std::uint64_t o = std::uint64_t(kMaxDeltaIndex) + 1;
+    return spread3(std::uint64_t(std::int64_t(v.i) + std::int64_t(o))) |
+           (spread3(std::uint64_t(std::int64_t(v.j) + std::int64_t(o))) << 1) |
+           (spread3(std::uint64_t(std::int64_t(v.k) + std::int64_t(o))) << 2);
+}
+VoxelIndex from_morton(std::uint64_t m) {
+    const std::int64_t o = std::int64_t(kMaxDeltaIndex) + 1;
+    return {std::int32_t(std::int64_t(compact3(m)) - o), std::int32_t(std::int64_t(compact3(m >> 1)) - o),
+            std::int32_t(std::int64_t(compact3(m >> 2)) - o)};
+}
+bool in_delta_range(const VoxelIndex& v) {
+    for (std::int32_t x : {v.i, v.j, v.k})
+        if (x < -kMaxDeltaIndex || x > kMaxDeltaIndex) return false;
+    return true;
+}
+
+std::uint64_t pack_key(const VoxelIndex& v) { return morton(v); }
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------------
+// Codes
+
+void CodecOptions::validate() const {
+    if (code_bits < 4 || code_bits > 12)
+        throw ConfigError("codec: code_bits must be in [4, 12], got " + std::to_string(code_bits));
+    const double quarters = max_abs_log_ratio * 4.0;
+    if (!(quarters >= 1.0 && quarters <= 255.0 && quarters == std::floor(quarters)))
+        throw ConfigError("codec: max_abs_log_ratio must be a multiple of 0.25 in [0.25, 63.75], got " +
+                          std::to_string(max_abs_log_ratio));
+}
+
+FactorCodec::FactorCodec(const CodecOptions& options) : options_(options) {
+    options_.validate();
+    step_ = options_.max_abs_log_ratio / double((1u << (options_.code_bits - 1)) - 2);
+}
+
+std::uint32_t FactorCodec::encode(const crm_factor& f) const {
+    const double a = f.a, b = f.b;
+    if (!(std::isfinite(a) && std::isfinite(b) && b >= 0.0 && a + b >= 0.0 && (a + b > 0.0 || b > 0.0)))
+        throw ConfigError("codec: (a = " + std::to_string(a) + ", b = " + std::to_string(b) +
+                          ") is not a linear factor with a + b >= 0, b >= 0");
+    if (b == 0.0) return infinite_code();
+    if (a + b == 0.0) return 0;
+    const double log_l = std::log((a + b) / b);
+    const double q = std::nearbyint(log_l / step_) + double(unit_code());
+    return std::uint32_t(std::clamp(q, 1.0, double(infinite_code() - 1)));
+}
+
+double FactorCodec::log_ratio(std::uint32_t code) const {
+    if (code >= num_codes()) throw FormatError("codec: code " + std::to_string(code) + " is beyond " + std::to_string(bits()) + " bits");
+    if (code == 0) return -std::numeric_limits<double>::infinity();
+    if (code == infinite_code()) return std::numeric_limits<double>::infinity();
+    return (double(code) - double(unit_code())) * step_;
+}
+
+crm_factor FactorCodec::decode(std::uint32_t code) const {
+    const double log_l = log_ratio(code);
+    if (code == 0) return {-1.0f, 1.0f};              // 1 − m
+    if (code == infinite_code()) return {1.0f, 0.0f};  // m
+    // f(m) ∝ 1 + (L − 1) m, scaled so its larger end is 1 (crm_scale_factor's convention).
+    if (log_l >= 0.0) {
+        const double inv_l = std::exp(-log_l);
+        return {float(1.0 - inv_l), float(inv_l)};
+    }
+    return {float(std::exp(log_l) - 1.0), 1.0f};
+}
+
+TeamKey team_key_from_passphrase(const std::string& passphrase) {
+    ensure_sodium();
+    TeamKey key{};
+    crypto_generichash(key.data(), key.size(), reinterpret_cast<const unsigned char*>(passphrase.data()),
+                       passphrase.size(), nullptr, 0);
+    return key;
+}
+
+std::uint16_t resolution_tag(double voxel_size_m) {
+    const double tenths = voxel_size_m * 1e4;
+    const double r = std::nearbyint(tenths);
+    if (!(r >= 1.0 && r <= 65535.0 && std::fabs(tenths - r) < 1e-6 * r))
+        throw ConfigError("voxel size " + std::to_string(voxel_size_m) +
+                          " m is not a whole number of tenth millimetres up to 6.5535 m: it has no resolution tag");
+    return std::uint16_t(r);
+}
+
+std::string to_string(PacketStatus s) {
+    switch (s) {
+    case PacketStatus::Applied: return "applied";
+    case PacketStatus::Duplicate: return "duplicate";
+    case PacketStatus::Stale: return "stale";
+    case PacketStatus::BadTag: return "bad tag";
+    case PacketStatus::Malformed: return "malformed";
+    case PacketStatus::UnknownOrigin: return "unknown origin";
+    case PacketStatus::OwnOrigin: return "own origin";
+    case PacketStatus::WrongResolution: return "wrong resolution";
+    }
+    return "?";
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Packets
+
+std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<DeltaEntry> entries, const TeamKey& key,
+                                        std::size_t tag_bytes) {
+    const FactorCodec codec(header.codec);
+    if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("packet: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
+    if (entries.empty()) throw ConfigError("packet: no entries");
+    for (const DeltaEntry& e : entries) {
+        if (!in_delta_range(e.voxel)) throw ConfigError("packet: a voxel index is beyond the delta range ±2^20");
+        if (e.code >= codec.num_codes()) throw ConfigError("packet: code " + std::to_string(e.code) + " is beyond the codec");
+        if (e.count == 0 || e.count > kMaxEntryCount) throw ConfigError("packet: an entry's count must be in [1, 65535]");
+    }
+    // (Morton key, code) → count, merged.
+    std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
+    std::vector<std::uint32_t> counts;
+    {
+        std::vector<std::tuple<std::uint64_t, std::uint32_t, std::uint32_t>> all(entries.size());
+        for (std::size_t n = 0; n < entries.size(); ++n) all[n] = {morton(entries[n].voxel), entries[n].code, entries[n].count};
+        std::sort(all.begin(), all.end());
+        for (const auto& [m, c, k] : all) {
+            if (!keyed.empty() && keyed.back().first == m && keyed.back().second == c &&
+                std::uint64_t(counts.back()) + k <= kMaxEntryCount) {
+                counts.back() += k;
+            } else {
+                keyed.push_back({m, c});
+                counts.push_back(k);
+            }
+        }
+    }
+
+    std::vector<std::uint8_t> out;
+    out.push_back(kVersion);
+    out.push_back(std::uint8_t(header.codec.code_bits - 4));
+    put_u16(out, header.origin);
+    put_u32(out, header.sequence);
+    put_u16(out, header.resolution_tag);
+    out.push_back(std::uint8_t(std::lround(header.codec.max_abs_log_ratio * 4.0)));
+    put_varint(out, keyed.size());
+    const VoxelIndex first = from_morton(keyed[0].first);
+    for (std::int32_t x : {first.i, first.j, first.k}) put_varint(out, zigzag(x));
+
+    // Key deltas, then the codes as ranks in a table of the distinct codes, most frequent first.
+    std::vector<std::uint64_t> deltas;
+    for (std::size_t n = 1; n < keyed.size(); ++n) deltas.push_back(keyed[n].first - keyed[n - 1].first);
+    std::unordered_map<std::uint32_t, std::size_t> freq;
+    for (const auto& kc : keyed) ++freq[kc.second];
+    std::vector<std::pair<std::size_t, std::uint32_t>> by_freq;
+    for (const auto& fc : freq) by_freq.push_back({fc.second, fc.first});
+    std::sort(by_freq.begin(), by_freq.end(), [](const auto& x, const auto& y) {
+        return x.first != y.first ? x.first > y.first : x.second < y.second;
+    });
+    std::unordered_map<std::uint32_t, std::uint64_t> rank;
+    for (std::size_t r = 0; r < by_freq.size(); ++r) rank[by_freq[r].second] = r;
+    std::vector<std::uint64_t> ranks;
+    for (const auto& kc : keyed) ranks.push_back(rank[kc.second]);
+
+    BitWriter w;
+    const int k_keys = best_rice_parameter(deltas, 63);
+    w.put(std::uint64_t(k_keys), 6);
+    for (std::uint64_t d : deltas) w.rice(d, k_keys);
+    const int bits = header.codec.code_bits;
+    w.put(std::uint64_t(by_freq.size() - 1), bits);
+    for (const auto& fc : by_freq) w.put(fc.second, bits);
+    const int k_ranks = best_rice_parameter(ranks, 12);
+    w.put(std::uint64_t(k_ranks), 4);
+    for (std::uint64_t r : ranks) w.rice(r, k_ranks);
+    std::vector<std::uint64_t> extra(counts.size());
+    for (std::size_t n = 0; n < counts.size(); ++n) extra[n] = counts[n] - 1;
+    const int k_counts = best_rice_parameter(extra, 15);
+    w.put(std::uint64_t(k_counts), 4);
+    for (std::uint64_t c : extra) w.rice(c, k_counts);
+    out.insert(out.end(), w.bytes().begin(), w.bytes().end());
+
+    unsigned char tag[32];
+    packet_tag(out.data(), out.size(), key, tag);
+    out.insert(out.end(), tag, tag + tag_bytes);
+    return out;
+}
+
+PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
+                           DecodedPacket& out) {
+    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
+        return PacketStatus::BadTag;
+    const std::size_t body = size - tag_bytes;
+    unsigned char tag[32];
+    packet_tag(data, body, key, tag);
+    if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
+
+    // Authentic: a team member wrote it. Parse defensively anyway (another version, a bug).
+    if (data[0] != kVersion || data[1] > 8) return PacketStatus::Malformed;
+    DecodedPacket p;
+    p.header.codec.code_bits = int(data[1]) + 4;
+    p.header.origin = std::uint16_t(data[2] | (data[3] << 8));
+    p.header.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
+                        (std::uint32_t(data[7]) << 24);
+    p.header.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
+    if (data[10] == 0 || p.header.resolution_tag == 0) return PacketStatus::Malformed;
+    p.header.codec.max_abs_log_ratio = data[10] / 4.0;
+    std::size_t pos = kFixedHeaderBytes;
+    std::uint64_t count;
+    if (!get_varint(data, body, pos, count) || count == 0 || count > 8 * body) return PacketStatus::Malformed;
+    std::int64_t first[3];
+    for (std::int64_t& x : first) {
+        std::uint64_t z;
+        if (!get_varint(data, body, pos, z)) return PacketStatus::Malformed;
+        x = unzigzag(z);
+        if (x < -kMaxDeltaIndex || x > kMaxDeltaIndex) return PacketStatus::Malformed;
+    }
+    const VoxelIndex first_voxel{std::int32_t(first[0]), std::int32_t(first[1]), std::int32_t(first[2])};
+    BitReader r(data + pos, body - pos);
+    std::uint64_t k_keys;
+    if (!r.get(6, k_keys)) return PacketStatus::Malformed;
+    std::vector<std::uint64_t> keys(static_cast<std::size_t>(count));
+    keys[0] = morton(first_voxel);
+    const std::uint64_t key_limit = std::uint64_t(1) << 63;
+    for (std::size_t n = 1; n < keys.size(); ++n) {
+        std::uint64_t d;
+        if (!r.rice(int(k_keys), d) || d >= key_limit - keys[n - 1]) return PacketStatus::Malformed;
+        keys[n] = keys[n - 1] + d;
+    }
+    const FactorCodec codec(p.header.codec);
+    const int bits = p.header.codec.code_bits;
+    std::uint64_t table_size;
+    if (!r.get(bits, table_size)) return PacketStatus::Malformed;
+    ++table_size;
+    if (table_size > count) return PacketStatus::Malformed;
+    std::vector<std::uint32_t> table(static_cast<std::size_t>(table_size));
+    for (std::uint32_t& c : table) {
+        std::uint64_t v;
+        if (!r.get(bits, v)) return PacketStatus::Malformed;
+        c = std::uint32_t(v);
+    }
+    {
+        std::vector<std::uint32_t> sorted = table;
+        std::sort(sorted.begin(), sorted.end());
+        if (std::adjacent_find(sorted.begin(), sorted.end()) != sorted.end()) return PacketStatus::Malformed;
+    }
+    std::uint64_t k_ranks;
+    if (!r.get(4, k_ranks)) return PacketStatus::Malformed;
+    p.entries.resize(std::size_t(count));
+    for (std::size_t n = 0; n < keys.size(); ++n) {
+        std::uint64_t rank;
+        if (!r.rice(int(k_ranks), rank) || rank >= table_size) return PacketStatus::Malformed;
+        const VoxelIndex v = from_morton(keys[n]);
+        if (morton(v) != keys[n] || !in_delta_range(v)) return PacketStatus::Malformed;
+        p.entries[n] = {v, table[std::size_t(rank)], 1};
+        // Entries of one voxel come in code order (the encoder's sort).
+        if (n > 0 && keys[n] == keys[n - 1] && p.entries[n].code < p.entries[n - 1].code) return PacketStatus::Malformed;
+    }
+    std::uint64_t k_counts;
+    if (!r.get(4, k_counts)) return PacketStatus::Malformed;
+    for (DeltaEntry& e : p.entries) {
+        std::uint64_t extra;
+        if (!r.rice(int(k_counts), extra) || extra >= kMaxEntryCount) return PacketStatus::Malformed;
+        e.count = std::uint32_t(extra + 1);
+    }
+    if (!r.at_padded_end()) return PacketStatus::Malformed;
+    out = std::move(p);
+    return PacketStatus::Applied;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Sender
+
+void SenderOptions::validate() const {
+    codec.validate();
+    resolution_tag(voxel_size_m);
+    if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("sender: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
+    if (payload_bytes != 0 && payload_bytes < 40)
+        throw ConfigError("sender: payload_bytes must be 0 (unbounded) or at least 40, got " + std::to_string(payload_bytes));
+    if (!(budget_bytes_per_s >= 0.0 && std::isfinite(budget_bytes_per_s)))
+        throw ConfigError("sender: budget_bytes_per_s must be finite and >= 0");
+    if (!(ageing_s > 0.0 && std::isfinite(ageing_s))) throw ConfigError("sender: ageing_s must be finite and > 0");
+}
+
+DeltaSender::DeltaSender(const SenderOptions& options, const TeamKey& key)
+    : options_(options), key_(key), codec_((options.validate(), options.codec)), resolution_(resolution_tag(options.voxel_size_m)) {}
+
+void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
+    // Validate everything first, so a bad factor changes nothing.
+    std::vector<std::uint32_t> codes(count);
+    for (std::size_t n = 0; n < count; ++n) {
+        if (!in_delta_range(factors[n].voxel)) throw ConfigError("sender: a voxel index is beyond the delta range ±2^20");
+        codes[n] = codec_.encode(factors[n].factor);
+    }
+    const double r = options_.codec.max_abs_log_ratio;
+    for (std::size_t n = 0; n < count; ++n) {
+        if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing
+        auto [it, fresh] = pending_.try_emplace(pack_key(factors[n].voxel));
+        Pending& p = it->second;
+        if (fresh) p.since_s = now_s;
+        auto h = std::find_if(p.histogram.begin(), p.histogram.end(), [&](const auto& e) { return e.first == codes[n]; });
+        if (h == p.histogram.end() || h->second == kMaxEntryCount)
+            p.histogram.push_back({codes[n], 1});  // a full bin starts another (sent as its own entry)
+        else
+            ++h->second;
+        p.weight += std::min(std::fabs(codec_.log_ratio(codes[n])), r);
+        ++pending_count_;
+    }
+    stats_.factors_added += count;
+}
+
+std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>& entries) {
+    PacketHeader h;
+    h.origin = options_.origin;
+    h.sequence = next_sequence_;
+    h.resolution_tag = resolution_;
+    h.codec = options_.codec;
+    return encode_packet(h, entries, key_, options_.tag_bytes);
+}
+
+std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
+    std::vector<std::vector<std::uint8_t>> packets;
+    if (pending_.empty()) return packets;
+    const bool limited = options_.budget_bytes_per_s > 0.0;
+    if (limited) {
+        if (polled_) tokens_ += options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_);
+        // One second deep, and never too shallow for one packet.
+        tokens_ = std::min(tokens_, std::max(options_.budget_bytes_per_s, double(options_.payload_bytes)));
+        polled_ = true;
+        last_poll_s_ = now_s;
+    }
+    // Heaviest (aged) evidence first, block by block: a block's weight is its voxels' sum, and its
+    // voxels go in Morton order, so a packet's keys are close together.
+    std::unordered_map<std::uint64_t, double> block_weight;
+    for (const auto& kv : pending_)
+        block_weight[kv.first >> 9] +=
+            kv.second.weight * (1.0 + std::max(0.0, now_s - kv.second.since_s) / options_.ageing_s);
+    std::vector<std::tuple<double, std::uint64_t, std::uint64_t>> order;  // (−block weight, block, key)
+    order.reserve(pending_.size());
+    for (const auto& kv : pending_) order.push_back({-block_weight[kv.first >> 9], kv.first >> 9, kv.first});
+    std::sort(order.begin(), order.end());
+    std::vector<DeltaEntry> queue;  // every pending histogram bin, in that order
+    for (const auto& o : order)
+        for (const auto& hc : pending_[std::get<2>(o)].histogram) queue.push_back({from_morton(std::get<2>(o)), hc.first, hc.second});
+
+    std::size_t done = 0;
+    while (done < queue.size()) {
+        // The longest run of the queue that fits the payload: grow by doubling, then bisect.
+        std::size_t fit = queue.size() - done;
+        std::vector<std::uint8_t> packet;
+        if (options_.payload_bytes != 0) {
+            auto size_of = [&](std::size_t n) {
+                return make_packet(std::vector<DeltaEntry>(queue.begin() + long(done), queue.begin() + long(done + n))).size();
+            };
+            std::size_t lo = 1, hi = 1;
+            if (size_of(1) > options_.payload_bytes)
+                throw ConfigError("sender: payload_bytes " + std::to_string(options_.payload_bytes) + " cannot hold one entry");
+            while (hi < fit && size_of(std::min(fit, 2 * hi)) <= options_.payload_bytes) hi = std::min(fit, 2 * hi);
+            lo = hi;
+            hi = std::min(fit, 2 * hi);
+            while (lo < hi) {  // largest n in [lo, hi] that fits
+                const std::size_t mid = (lo + hi + 1) / 2;
+                if (size_of(mid) <= options_.payload_bytes)
+                    lo = mid;
+                else
+                    hi = mid - 1;
+            }
+            fit = lo;
+        }
+        packet = make_packet(std::vector<DeltaEntry>(queue.begin() + long(done), queue.begin() + long(done + fit)));
+        if (limited && double(packet.size()) > tokens_) break;
+        if (limited) tokens_ -= double(packet.size());
+        std::size_t factors = 0;
+        for (std::size_t n = done; n < done + fit; ++n) {
+            // Remove the sent bin from its voxel's histogram.
+            const std::uint64_t k = pack_key(queue[n].voxel);
+            Pending& p = pending_[k];
+            auto h = std::find_if(p.histogram.begin(), p.histogram.end(),
+                                  [&](const auto& e) { return e.first == queue[n].code && e.second == queue[n].count; });
+            p.histogram.erase(h);
+            p.weight -= double(queue[n].count) * std::min(std::fabs(codec_.log_ratio(queue[n].code)), options_.codec.max_abs_log_ratio);
+            if (p.histogram.empty()) pending_.erase(k);
+            pending_count_ -= queue[n].count;
+            factors += queue[n].count;
+        }
+        done += fit;
+        ++next_sequence_;
+        ++stats_.packets_sent;
+        stats_.bytes_sent += packet.size();
+        stats_.factors_sent += factors;
+        packets.push_back(std::move(packet));
+    }
+    return packets;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Receiver
+
+void ReceiverOptions::validate() const {
+    if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("receiver: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
+    if (window < 64 || window % 64 != 0) throw ConfigError("receiver: window must be a positive multiple of 64");
+}
+
+DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key)
+    : integrator_(integrator), options_(options), key_(key), resolution_(resolution_tag(integrator.map().voxel_size_m())) {
+    options_.validate();
+}
+
+bool DeltaReceiver::seen_before(Window& w, std::uint32_t seq, PacketStatus& why) {
+    const std::uint32_t n = options_.window;
+    auto bit = [&](std::uint32_t s) -> std::uint64_t& { return w.seen[(s % n) / 64]; };
+    auto mask = [&](std::uint32_t s) { return std::uint64_t(1) << ((s % n) % 64); };
+    if (w.seen.empty()) w.seen.assign(n / 64, 0);
+    if (!w.any) {
+        w.any = true;
+        w.highest = seq;
+        bit(seq) |= mask(seq);
+        return false;
+    }
+    if (seq > w.highest) {
+        // Forget the sequences that leave the window.
+        const std::uint64_t shift = std::uint64_t(seq) - w.highest;
+        if (shift >= n) {
+            std::fill(w.seen.begin(), w.seen.end(), 0);
+        } else {
+            for (std::uint32_t s = w.highest + 1; s != seq + 1; ++s) bit(s) &= ~mask(s);
+        }
+        w.highest = seq;
+        bit(seq) |= mask(seq);
+        return false;
+    }
+    if (std::uint64_t(w.highest) - seq >= n) {
+        why = PacketStatus::Stale;
+        return true;
+    }
+    if (bit(seq) & mask(seq)) {
+        why = PacketStatus::Duplicate;
+        return true;
+    }
+    bit(seq) |= mask(seq);
+    return false;
+}
+
+PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) {
+    ++stats_.packets;
+    DecodedPacket p;
+    PacketStatus s = decode_packet(data, size, key_, options_.tag_bytes, p);
+    if (s == PacketStatus::Applied) {
+        const std::uint16_t origin = p.header.origin;
+        if (origin == options_.own_origin)
+            s = PacketStatus::OwnOrigin;
+        else if (std::find(options_.team.begin(), options_.team.end(), origin) == options_.team.end())
+            s = PacketStatus::UnknownOrigin;
+        else if (p.header.resolution_tag != resolution_)
+            s = PacketStatus::WrongResolution;
+        else if (seen_before(windows_[origin], p.header.sequence, s)) {
+            // s says Duplicate or Stale
+        } else {
+            staged_.push_back({PacketId{origin, p.header.sequence}, std::move(p)});
+        }
+    }
+    switch (s) {
+    case PacketStatus::Applied: break;
+    case PacketStatus::Duplicate: ++stats_.duplicate; break;
+    case PacketStatus::Stale: ++stats_.stale; break;
+    case PacketStatus::BadTag: ++stats_.bad_tag; break;
+    case PacketStatus::Malformed: ++stats_.malformed; break;
+    case PacketStatus::UnknownOrigin: ++stats_.unknown_origin; break;
+    case PacketStatus::OwnOrigin: ++stats_.own_origin; break;
+    case PacketStatus::WrongResolution: ++stats_.wrong_resolution; break;
+    }
+    return s;
+}
+
+IntegrationStats DeltaReceiver::apply() {
+    std::sort(staged_.begin(), staged_.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+    std::vector<AppliedFactor> factors;
+    last_applied_.clear();
+    for (const auto& sp : staged_) {
+        const FactorCodec codec(sp.second.header.codec);
+        for (const DeltaEntry& e : sp.second.entries)
+            for (std::uint32_t c = 0; c < e.count; ++c) factors.push_back({e.voxel, codec.decode(e.code)});
+        last_applied_.push_back(sp.first);
+    }
+    const IntegrationStats st = integrator_.apply_factors(factors.data(), factors.size());
+    stats_.applied += staged_.size();
+    stats_.factors_applied += factors.size();
+    staged_.clear();
+    return st;
+}
+
+}  // namespace exchange
+}  // namespace crmap
