@@ -451,6 +451,110 @@ PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const Tea
 }
 
 // ---------------------------------------------------------------------------------------------------
+// Scan packets
+
+namespace {
+constexpr std::uint8_t kScanType = 1;  // high nibble of byte 1
+constexpr double kTwoPi = 6.283185307179586;
+}  // namespace
+
+bool is_scan_packet(const std::uint8_t* data, std::size_t size) {
+    return data != nullptr && size > 1 && data[0] == kVersion && (data[1] >> 4) == kScanType;
+}
+
+std::vector<std::uint8_t> encode_scan_packet(const PacketHeader& header, const PlanarScan& scan, const TeamKey& key,
+                                             std::size_t tag_bytes) {
+    if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("scan packet: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
+    if (scan.ranges_m.empty()) throw ConfigError("scan packet: no beams");
+    for (double v : {scan.x_m, scan.y_m, scan.theta_rad, scan.first_angle_rad, scan.angle_step_rad})
+        if (!std::isfinite(v)) throw ConfigError("scan packet: the pose or beam angles are not finite");
+    if (std::fabs(scan.x_m) > 2e6 || std::fabs(scan.y_m) > 2e6) throw ConfigError("scan packet: position beyond ±2000 km");
+    if (std::fabs(scan.first_angle_rad) > 3.2 || scan.angle_step_rad < 0.0 || scan.angle_step_rad > 0.6)
+        throw ConfigError("scan packet: beam angles outside [-3.2, 3.2] rad, step outside [0, 0.6] rad");
+    std::vector<std::uint64_t> cm;
+    for (double r : scan.ranges_m) {
+        if (!(r >= 0.0 && r <= 655.35)) throw ConfigError("scan packet: a range is outside [0, 655.35] m");
+        cm.push_back(std::uint64_t(std::lround(r * 100.0)));
+    }
+    std::vector<std::uint8_t> out;
+    out.push_back(kVersion);
+    out.push_back(std::uint8_t(kScanType << 4));
+    put_u16(out, header.origin);
+    put_u32(out, header.sequence);
+    put_u16(out, header.resolution_tag);
+    out.push_back(0);  // no codec
+    put_varint(out, zigzag(std::llround(scan.x_m * 1000.0)));
+    put_varint(out, zigzag(std::llround(scan.y_m * 1000.0)));
+    double theta = std::fmod(scan.theta_rad, kTwoPi);
+    if (theta < 0.0) theta += kTwoPi;
+    put_u16(out, std::uint16_t(std::lround(theta / kTwoPi * 65536.0) & 0xffff));
+    put_varint(out, zigzag(std::llround(scan.first_angle_rad * 1e4)));
+    put_varint(out, std::uint64_t(std::llround(scan.angle_step_rad * 1e5)));
+    put_varint(out, cm.size());
+    std::vector<std::uint64_t> deltas;
+    for (std::size_t n = 1; n < cm.size(); ++n) deltas.push_back(zigzag(std::int64_t(cm[n]) - std::int64_t(cm[n - 1])));
+    BitWriter w;
+    w.put(cm[0], 16);
+    const int k = best_rice_parameter(deltas, 16);
+    w.put(std::uint64_t(k), 5);
+    for (std::uint64_t d : deltas) w.rice(d, k);
+    out.insert(out.end(), w.bytes().begin(), w.bytes().end());
+    unsigned char tag[32];
+    packet_tag(out.data(), out.size(), key, tag);
+    out.insert(out.end(), tag, tag + tag_bytes);
+    return out;
+}
+
+PacketStatus decode_scan_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
+                                PacketHeader& header, PlanarScan& out) {
+    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
+        return PacketStatus::BadTag;
+    const std::size_t body = size - tag_bytes;
+    unsigned char tag[32];
+    packet_tag(data, body, key, tag);
+    if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
+    if (data[0] != kVersion || data[1] != (kScanType << 4) || data[10] != 0) return PacketStatus::Malformed;
+    PacketHeader h;
+    h.origin = std::uint16_t(data[2] | (data[3] << 8));
+    h.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
+                 (std::uint32_t(data[7]) << 24);
+    h.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
+    if (h.resolution_tag == 0) return PacketStatus::Malformed;
+    std::size_t pos = kFixedHeaderBytes;
+    std::uint64_t zx, zy, za, step, count;
+    if (!get_varint(data, body, pos, zx) || !get_varint(data, body, pos, zy) || pos + 2 > body) return PacketStatus::Malformed;
+    const std::uint16_t th = std::uint16_t(data[pos] | (data[pos + 1] << 8));
+    pos += 2;
+    if (!get_varint(data, body, pos, za) || !get_varint(data, body, pos, step) || !get_varint(data, body, pos, count))
+        return PacketStatus::Malformed;
+    if (zx > 4000000000ULL || zy > 4000000000ULL || za > 64000 || step > 60000 || count == 0 || count > 8 * body)
+        return PacketStatus::Malformed;
+    const std::int64_t x = unzigzag(zx), y = unzigzag(zy), a = unzigzag(za);
+    PlanarScan s;
+    s.x_m = double(x) / 1000.0;
+    s.y_m = double(y) / 1000.0;
+    s.theta_rad = double(th) / 65536.0 * kTwoPi;
+    s.first_angle_rad = double(a) / 1e4;
+    s.angle_step_rad = double(step) / 1e5;
+    BitReader r(data + pos, body - pos);
+    std::uint64_t first, k;
+    if (!r.get(16, first) || !r.get(5, k) || k > 16) return PacketStatus::Malformed;
+    std::int64_t v = std::int64_t(first);
+    s.ranges_m.push_back(double(v) / 100.0);
+    for (std::uint64_t n = 1; n < count; ++n) {
+        std::uint64_t d;
+        if (!r.rice(int(k), d)) return PacketStatus::Malformed;
+        v += unzigzag(d);
+        if (v < 0 || v > 65535) return PacketStatus::Malformed;
+        s.ranges_m.push_back(double(v) / 100.0);
+    }
+    if (!r.at_padded_end()) return PacketStatus::Malformed;
+    header = h;
+    out = std::move(s);
+    return PacketStatus::Applied;
+}
+
+// ---------------------------------------------------------------------------------------------------
 // Sender
 
 void SenderOptions::validate() const {
@@ -474,21 +578,27 @@ void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double no
         if (!in_delta_range(factors[n].voxel)) throw ConfigError("sender: a voxel index is beyond the delta range ±2^20");
         codes[n] = codec_.encode(factors[n].factor);
     }
-    const double r = options_.codec.max_abs_log_ratio;
     for (std::size_t n = 0; n < count; ++n) {
         if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing
-        auto [it, fresh] = pending_.try_emplace(pack_key(factors[n].voxel));
-        Pending& p = it->second;
-        if (fresh) p.since_s = now_s;
-        auto h = std::find_if(p.histogram.begin(), p.histogram.end(), [&](const auto& e) { return e.first == codes[n]; });
-        if (h == p.histogram.end() || h->second == kMaxEntryCount)
-            p.histogram.push_back({codes[n], 1});  // a full bin starts another (sent as its own entry)
+        const std::uint64_t key = pack_key(factors[n].voxel);
+        auto [bit, fresh_block] = blocks_.try_emplace(key >> kBlockShift);
+        Block& b = bit->second;
+        if (fresh_block) b.since_s = now_s;
+        auto& histogram = b.voxels[key];
+        auto h = std::find_if(histogram.begin(), histogram.end(), [&](const auto& e) { return e.first == codes[n]; });
+        if (h == histogram.end() || h->second == kMaxEntryCount)
+            histogram.push_back({codes[n], 1});  // a full bin starts another (sent as its own entry)
         else
             ++h->second;
-        p.weight += std::min(std::fabs(codec_.log_ratio(codes[n])), r);
+        b.weight += weight_of(codes[n]);
+        ++b.factors;
         ++pending_count_;
     }
     stats_.factors_added += count;
+}
+
+double DeltaSender::weight_of(std::uint32_t code) const {
+    return std::min(std::fabs(codec_.log_ratio(code)), options_.codec.max_abs_log_ratio);
 }
 
 std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>& entries) {
@@ -502,7 +612,7 @@ std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>
 
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     std::vector<std::vector<std::uint8_t>> packets;
-    if (pending_.empty()) return packets;
+    if (blocks_.empty()) return packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {
         if (polled_) tokens_ += options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_);
@@ -511,19 +621,22 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
         polled_ = true;
         last_poll_s_ = now_s;
     }
-    // Heaviest (aged) evidence first, block by block: a block's weight is its voxels' sum, and its
-    // voxels go in Morton order, so a packet's keys are close together.
-    std::unordered_map<std::uint64_t, double> block_weight;
-    for (const auto& kv : pending_)
-        block_weight[kv.first >> 9] +=
-            kv.second.weight * (1.0 + std::max(0.0, now_s - kv.second.since_s) / options_.ageing_s);
-    std::vector<std::tuple<double, std::uint64_t, std::uint64_t>> order;  // (−block weight, block, key)
-    order.reserve(pending_.size());
-    for (const auto& kv : pending_) order.push_back({-block_weight[kv.first >> 9], kv.first >> 9, kv.first});
+    // Heaviest (aged) evidence first, block by block (a block's voxels in Morton order, so a packet's
+    // keys are close together); with a budget, only as many blocks as its packets could hold.
+    std::vector<std::pair<double, std::uint64_t>> order;
+    order.reserve(blocks_.size());
+    for (const auto& kv : blocks_)
+        order.push_back({-kv.second.weight * (1.0 + std::max(0.0, now_s - kv.second.since_s) / options_.ageing_s), kv.first});
     std::sort(order.begin(), order.end());
-    std::vector<DeltaEntry> queue;  // every pending histogram bin, in that order
-    for (const auto& o : order)
-        for (const auto& hc : pending_[std::get<2>(o)].histogram) queue.push_back({from_morton(std::get<2>(o)), hc.first, hc.second});
+    // An entry takes at least 2 bits (a key delta and a rank of one bit each).
+    const std::size_t entry_cap =
+        limited ? std::size_t(std::max(tokens_, 0.0) * 4.0) + 1 : std::numeric_limits<std::size_t>::max();
+    std::vector<DeltaEntry> queue;
+    for (const auto& o : order) {
+        if (queue.size() >= entry_cap) break;
+        for (const auto& kv : blocks_[o.second].voxels)
+            for (const auto& hc : kv.second) queue.push_back({from_morton(kv.first), hc.first, hc.second});
+    }
 
     std::size_t done = 0;
     while (done < queue.size()) {
@@ -555,13 +668,16 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
         std::size_t factors = 0;
         for (std::size_t n = done; n < done + fit; ++n) {
             // Remove the sent bin from its voxel's histogram.
-            const std::uint64_t k = pack_key(queue[n].voxel);
-            Pending& p = pending_[k];
-            auto h = std::find_if(p.histogram.begin(), p.histogram.end(),
+            const std::uint64_t key = pack_key(queue[n].voxel);
+            Block& b = blocks_[key >> kBlockShift];
+            auto& histogram = b.voxels[key];
+            auto h = std::find_if(histogram.begin(), histogram.end(),
                                   [&](const auto& e) { return e.first == queue[n].code && e.second == queue[n].count; });
-            p.histogram.erase(h);
-            p.weight -= double(queue[n].count) * std::min(std::fabs(codec_.log_ratio(queue[n].code)), options_.codec.max_abs_log_ratio);
-            if (p.histogram.empty()) pending_.erase(k);
+            histogram.erase(h);
+            if (histogram.empty()) b.voxels.erase(key);
+            b.weight -= double(queue[n].count) * weight_of(queue[n].code);
+            b.factors -= queue[n].count;
+            if (b.factors == 0) blocks_.erase(key >> kBlockShift);
             pending_count_ -= queue[n].count;
             factors += queue[n].count;
         }

@@ -9,6 +9,7 @@
 #pragma once
 
 #include <array>
+#include <map>
 #include <cstddef>
 #include <cstdint>
 #include <string>
@@ -126,6 +127,26 @@ struct DecodedPacket {
 PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
                            DecodedPacket& out);
 
+/// A planar range scan with the pose it was taken at (scan mode, the pose-graph idea of exchange.md):
+/// beam n points at theta_rad + first_angle_rad + n·angle_step_rad from (x_m, y_m) in the plane z = 0.
+/// On the wire: positions to 1 mm, angles to 2π/65536 (θ) and 1e-5 rad (beams), ranges to 1 cm as
+/// Rice-coded differences of neighbouring beams.
+struct PlanarScan {
+    double x_m = 0.0, y_m = 0.0, theta_rad = 0.0;
+    double first_angle_rad = 0.0, angle_step_rad = 0.0;
+    std::vector<double> ranges_m;  ///< finite, in [0, 655.35]
+};
+
+/// Encodes a scan packet (the same header and tag as a delta packet, type 1). Throws ConfigError for no
+/// beams, a non-finite pose or a range outside [0, 655.35] m.
+std::vector<std::uint8_t> encode_scan_packet(const PacketHeader& header, const PlanarScan& scan, const TeamKey& key,
+                                             std::size_t tag_bytes);
+/// Verifies and parses a scan packet; never throws for bad input (Applied, BadTag or Malformed).
+PacketStatus decode_scan_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
+                                PacketHeader& header, PlanarScan& out);
+/// Whether an authentic-looking packet is a scan packet (its type field; the tag is not checked).
+bool is_scan_packet(const std::uint8_t* data, std::size_t size);
+
 /// The sender's settings.
 struct SenderOptions {
     std::uint16_t origin = 0;
@@ -134,7 +155,7 @@ struct SenderOptions {
     std::size_t payload_bytes = 250;  ///< whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll
     std::size_t tag_bytes = 8;
     double budget_bytes_per_s = 0.0;  ///< 0: unlimited; else a token bucket of this rate, one second deep
-    double ageing_s = 2.0;            ///< a pending voxel's priority grows by its weight every ageing_s
+    double ageing_s = 2.0;            ///< a pending block's priority grows by its weight every ageing_s
 
     void validate() const;
 };
@@ -149,10 +170,10 @@ struct SenderStats {
 
 /// Aggregates a robot's own factors and emits packets, heaviest evidence first. Pending evidence is an
 /// exact histogram of codes per voxel (products of factors do not collapse into one factor,
-/// exchange.md); a voxel's priority is Σ count·min(|log L|, R) (the log-likelihood its pending
-/// factors carry, a proxy for how far they would move a teammate's belief) times 1 + age/ageing_s, so
-/// nothing starves. Packets are filled block by block (8³ voxels, heaviest block first, Morton order
-/// within), so their keys are close and their deltas short.
+/// exchange.md). Packets are filled block by block (8³ voxels, Morton order within, so keys are close
+/// and deltas short), heaviest first: a block's priority is Σ count·min(|log L|, R) over its pending
+/// factors (the log-likelihood they carry, a proxy for how far they would move a teammate's belief)
+/// times 1 + age/ageing_s, the age of its oldest pending factor, so nothing starves.
 class DeltaSender {
 public:
     DeltaSender(const SenderOptions& options, const TeamKey& key);
@@ -167,18 +188,22 @@ public:
     const FactorCodec& codec() const { return codec_; }
 
 private:
-    struct Pending {
-        std::vector<std::pair<std::uint32_t, std::uint32_t>> histogram;  // (code, count)
-        double weight = 0.0;
-        double since_s = 0.0;
+    // Pending evidence of one 8³-voxel block: each voxel's code histogram, (code, count) bins.
+    static constexpr int kBlockShift = 9;  // Morton bits of a block
+    struct Block {
+        std::map<std::uint64_t, std::vector<std::pair<std::uint32_t, std::uint32_t>>> voxels;  // by Morton key
+        double weight = 0.0;   // Σ count·min(|log L|, R)
+        double since_s = 0.0;  // when its oldest pending factor arrived
+        std::size_t factors = 0;
     };
     std::vector<std::uint8_t> make_packet(const std::vector<DeltaEntry>& entries);
+    double weight_of(std::uint32_t code) const;
 
     SenderOptions options_;
     TeamKey key_;
     FactorCodec codec_;
     std::uint16_t resolution_ = 0;
-    std::unordered_map<std::uint64_t, Pending> pending_;  // by packed voxel key
+    std::unordered_map<std::uint64_t, Block> blocks_;  // by Morton key >> kBlockShift
     std::size_t pending_count_ = 0;
     std::uint32_t next_sequence_ = 0;
     double tokens_ = 0.0, last_poll_s_ = 0.0;

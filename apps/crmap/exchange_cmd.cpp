@@ -1,0 +1,391 @@
+// crmap exchange-sim (issue 6): a CARMEN log split into K time segments, one per virtual robot; each
+// robot maps its own scans, sends its factors as delta packets over lossy links to every teammate,
+// and applies theirs. Reported against the joint map of all scans.
+#include "exchange_cmd.h"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <map>
+#include <memory>
+#include <random>
+#include <set>
+#include <sstream>
+
+#include "common.h"
+#include "crmap/errors.h"
+#include "crmap/eval/metrics.h"
+#include "crmap/exchange/channel.h"
+#include "crmap/exchange/delta.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/datasets.h"
+#include "crmap/sensors/lidar.h"
+
+namespace crmap_cli {
+namespace {
+
+using json = nlohmann::json;
+namespace ex = crmap::exchange;
+
+// The laser model and log conventions of `crmap experiment pose` (the CARMEN logs' 2-D scans).
+constexpr double kNoReturnAtM = 81.0;
+
+crmap::sensors::LidarModel carmen_lidar() {
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = 0.03;
+    lidar.sigma_per_m = 0.0;
+    lidar.max_range_m = 20.0;
+    return lidar;
+}
+
+std::string log_path(const ExchangeSimOptions& o) {
+    if (o.data == "intel") return resolve_data_dir(o.data_dir) + "/laser2d_carmen/intel-corrected.log.gz";
+    if (o.data == "fr079") return resolve_data_dir(o.data_dir) + "/laser2d_carmen/freiburg-079-corrected.log.gz";
+    return o.data;
+}
+
+std::vector<crmap::sensors::CarmenScan> load_scans(const ExchangeSimOptions& o) {
+    const auto all = crmap::sensors::read_carmen(log_path(o));
+    std::vector<crmap::sensors::CarmenScan> scans;
+    for (std::size_t k = 0; k < all.size() && (o.max_scans == 0 || scans.size() < o.max_scans); k += std::max<std::size_t>(1, o.every))
+        scans.push_back(all[k]);
+    if (scans.empty()) throw crmap::ConfigError("exchange-sim: " + log_path(o) + " holds no scans");
+    return scans;
+}
+
+crmap::IntegratorOptions cpu_backend() {
+    crmap::IntegratorOptions io;
+    io.backend = crmap::Backend::Cpu;
+    return io;
+}
+
+crmap::MapOptions map_options(double voxel) {
+    crmap::MapOptions mo;
+    mo.voxel_size_m = voxel;
+    mo.prior_mean = 0.1;
+    return mo;
+}
+
+crmap::IntegrationStats integrate(crmap::Integrator& integ, const crmap::sensors::CarmenScan& sc) {
+    const auto lidar = carmen_lidar();
+    const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
+    return crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), lidar);
+}
+
+double mean_of(const std::vector<double>& v) {
+    double s = 0.0;
+    for (double x : v) s += x;
+    return v.empty() ? 0.0 : s / double(v.size());
+}
+
+// ---------------------------------------------------------------------------------------------------
+// The message-size table: every scan of the log as one update, in the formats of exchange.md and ours.
+
+int run_table(const ExchangeSimOptions& o) {
+    const auto scans = load_scans(o);
+    crmap::Map map(map_options(o.voxel_size_m));
+    crmap::Integrator integ(map);
+    std::vector<crmap::AppliedFactor> factors;
+    integ.set_factor_sink([&](const crmap::AppliedFactor* f, std::size_t n) { factors.insert(factors.end(), f, f + n); });
+    const ex::TeamKey key = ex::team_key_from_passphrase("crmap exchange-sim");
+    struct Sizes {
+        double cell_list = 0, bounding_box = 0, best_grid = 0, pose_graph = 0, scan_mode = 0, updates = 0;
+        std::map<std::size_t, double> voxel_mode;  // by payload
+    } total;
+    const std::vector<std::size_t> payloads = {56, 250, 1344, 0};
+    std::uint32_t seq = 0;
+    std::size_t scan_chosen = 0;
+    for (const auto& sc : scans) {
+        factors.clear();
+        integrate(integ, sc);
+        // Changed cells: voxels with a factor that is not L = 1 (a CRM update).
+        const ex::FactorCodec codec(ex::CodecOptions{o.code_bits, 8.0});
+        std::set<std::tuple<int, int, int>> changed;
+        int i0 = 1 << 30, i1 = -(1 << 30), j0 = 1 << 30, j1 = -(1 << 30);
+        for (const auto& f : factors) {
+            if (codec.encode(f.factor) == codec.unit_code()) continue;
+            changed.insert({f.voxel.i, f.voxel.j, f.voxel.k});
+            i0 = std::min(i0, f.voxel.i), i1 = std::max(i1, f.voxel.i), j0 = std::min(j0, f.voxel.j), j1 = std::max(j1, f.voxel.j);
+        }
+        const double n = double(changed.size());
+        const double cell_list = 12.0 * n;
+        const double box = changed.empty() ? 16.0 : 4.0 * double(i1 - i0 + 1) * double(j1 - j0 + 1) + 16.0;
+        total.cell_list += cell_list;
+        total.bounding_box += box;
+        total.best_grid += std::min(cell_list, box);
+        total.pose_graph += 4.0 * double(sc.ranges_m.size()) + 12.0;
+        total.updates += double(factors.size());
+        double voxel_56 = 0.0;
+        for (std::size_t payload : payloads) {
+            ex::SenderOptions so;
+            so.origin = 1;
+            so.voxel_size_m = o.voxel_size_m;
+            so.codec.code_bits = o.code_bits;
+            so.tag_bytes = o.tag_bytes;
+            so.payload_bytes = payload;
+            ex::DeltaSender s(so, key);
+            s.add(factors.data(), factors.size(), 0.0);
+            s.poll(0.0);
+            total.voxel_mode[payload] += double(s.stats().bytes_sent);
+            if (payload == 56) voxel_56 = double(s.stats().bytes_sent);
+        }
+        ex::PlanarScan ps;
+        ps.x_m = sc.x_m, ps.y_m = sc.y_m, ps.theta_rad = sc.theta_rad;
+        ps.first_angle_rad = -M_PI / 2, ps.angle_step_rad = sc.angle_step_rad;
+        for (double r : sc.ranges_m) ps.ranges_m.push_back(std::min(r, 655.35));
+        ex::PacketHeader h;
+        h.origin = 1, h.sequence = seq++, h.resolution_tag = ex::resolution_tag(o.voxel_size_m);
+        const double scan_bytes = double(ex::encode_scan_packet(h, ps, key, o.tag_bytes).size());
+        total.scan_mode += scan_bytes;
+        scan_chosen += scan_bytes < voxel_56;
+    }
+    const double k = double(scans.size());
+    json j = {{"log", o.data}, {"scans", scans.size()}, {"voxel_size_m", o.voxel_size_m}, {"code_bits", o.code_bits},
+              {"tag_bytes", o.tag_bytes}, {"voxel_updates", total.updates},
+              {"bytes_total", {{"cell_list", total.cell_list}, {"bounding_box", total.bounding_box}, {"best_grid", total.best_grid},
+                               {"pose_graph", total.pose_graph}, {"scan_mode", total.scan_mode},
+                               {"voxel_mode_56", total.voxel_mode[56]}, {"voxel_mode_250", total.voxel_mode[250]},
+                               {"voxel_mode_1344", total.voxel_mode[1344]}, {"voxel_mode_unbounded", total.voxel_mode[0]}}},
+              {"scans_where_scan_mode_is_smaller_than_56B_voxel_mode", scan_chosen}};
+    if (o.json) {
+        std::printf("%s\n", j.dump().c_str());
+        return 0;
+    }
+    auto row = [&](const char* name, double bytes) {
+        std::printf("| %s | %s | %.0f | %.3f |\n", name, human_bytes(bytes).c_str(), bytes / k, bytes / total.updates);
+    };
+    std::printf("%s: %zu scans at %.2g m, %.0f voxel updates (%d-bit codes, %zu-byte tags)\n\n", o.data.c_str(), scans.size(),
+                o.voxel_size_m, total.updates, o.code_bits, o.tag_bytes);
+    std::printf("| format | total | average bytes per scan | bytes per voxel update |\n|---|---|---|---|\n");
+    row("CellList (12 B per changed cell)", total.cell_list);
+    row("BoundingBox (4 B per box cell + 16 B)", total.bounding_box);
+    row("BestGrid (the smaller)", total.best_grid);
+    row("PoseGraph (4 B per beam + 12 B)", total.pose_graph);
+    row("crmap voxel mode, 56 B packets", total.voxel_mode[56]);
+    row("crmap voxel mode, 250 B packets", total.voxel_mode[250]);
+    row("crmap voxel mode, 1344 B packets", total.voxel_mode[1344]);
+    row("crmap voxel mode, one message per scan", total.voxel_mode[0]);
+    row("crmap scan mode (scan + pose, one packet)", total.scan_mode);
+    std::printf("\nScan mode is smaller than 56 B voxel packets for %zu of %zu scans.\n", scan_chosen, scans.size());
+    return 0;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------------------------------------------
+// The simulation
+
+int run_exchange_sim(const ExchangeSimOptions& o) {
+    if (o.robots < 1 || o.robots > 64) throw crmap::ConfigError("exchange-sim: --robots must be in [1, 64]");
+    if (!(o.rate_hz > 0.0)) throw crmap::ConfigError("exchange-sim: --rate-hz must be > 0");
+    if (o.table) return run_table(o);
+    const auto t_start = Clock::now();
+    const auto scans = load_scans(o);
+    const int K = o.robots;
+    const ex::TeamKey key = ex::team_key_from_passphrase("crmap exchange-sim");
+
+    // Robot r owns scans [seg[r], seg[r + 1]); every robot starts its segment at t = 0.
+    std::vector<std::size_t> seg(std::size_t(K) + 1);
+    for (int r = 0; r <= K; ++r) seg[std::size_t(r)] = scans.size() * std::size_t(r) / std::size_t(K);
+    struct Robot {
+        std::unique_ptr<crmap::Map> map;
+        std::unique_ptr<crmap::Integrator> integ;
+        std::unique_ptr<ex::DeltaSender> sender;
+        std::unique_ptr<ex::DeltaReceiver> receiver;
+        std::size_t next = 0, end = 0;
+        double t0 = 0.0;
+        std::size_t updates = 0;
+        std::set<std::pair<std::uint16_t, std::uint32_t>> applied;
+        std::size_t duplicate_applications = 0;
+    };
+    std::vector<Robot> robots(static_cast<std::size_t>(K));
+    std::vector<std::uint16_t> team;
+    for (int r = 0; r < K; ++r) team.push_back(std::uint16_t(r + 1));
+    double t_last_scan = 0.0;
+    double t = 0.0;  // simulated time
+    for (int r = 0; r < K; ++r) {
+        Robot& R = robots[std::size_t(r)];
+        R.map = std::make_unique<crmap::Map>(map_options(o.voxel_size_m));
+        R.integ = std::make_unique<crmap::Integrator>(*R.map, cpu_backend());
+        ex::SenderOptions so;
+        so.origin = std::uint16_t(r + 1);
+        so.voxel_size_m = o.voxel_size_m;
+        so.codec.code_bits = o.code_bits;
+        so.payload_bytes = o.payload_bytes;
+        so.tag_bytes = o.tag_bytes;
+        so.budget_bytes_per_s = double(o.payload_bytes == 0 ? 1344 : o.payload_bytes) * o.rate_hz;
+        R.sender = std::make_unique<ex::DeltaSender>(so, key);
+        ex::ReceiverOptions ro;
+        ro.own_origin = std::uint16_t(r + 1);
+        ro.team = team;
+        ro.tag_bytes = o.tag_bytes;
+        R.receiver = std::make_unique<ex::DeltaReceiver>(*R.integ, ro, key);
+        R.next = seg[std::size_t(r)];
+        R.end = seg[std::size_t(r) + 1];
+        R.t0 = R.next < R.end ? scans[R.next].time_s : 0.0;
+        if (R.next < R.end) t_last_scan = std::max(t_last_scan, scans[R.end - 1].time_s - R.t0);
+        R.integ->set_factor_sink([&R, &t](const crmap::AppliedFactor* f, std::size_t n) {
+            R.updates += n;
+            R.sender->add(f, n, t);
+        });
+    }
+    // One link per ordered pair of robots, each with its own faults.
+    std::map<std::pair<int, int>, std::unique_ptr<ex::LossyChannel>> links;
+    for (int a = 0; a < K; ++a)
+        for (int b = 0; b < K; ++b)
+            if (a != b) {
+                ex::ChannelOptions co;
+                co.loss = o.loss;
+                co.repeats = o.repeats;
+                co.duplicate = o.duplicate;
+                co.max_delay_s = o.max_delay_s;
+                co.seed = o.seed * 1000003u + std::uint64_t(a) * 131u + std::uint64_t(b);
+                links[{a, b}] = std::make_unique<ex::LossyChannel>(co);
+            }
+    std::mt19937_64 forger(o.seed ^ 0x5eedULL);
+    const ex::TeamKey wrong_key = ex::team_key_from_passphrase("not the team");
+    std::size_t forged_sent = 0;
+
+    const double dt = 1.0 / o.rate_hz;
+    for (;; t += dt) {
+        bool busy = false;
+        for (int r = 0; r < K; ++r) {
+            Robot& R = robots[std::size_t(r)];
+            while (R.next < R.end && scans[R.next].time_s - R.t0 <= t) integrate(*R.integ, scans[R.next++]);
+            busy = busy || R.next < R.end || R.sender->pending_factors() > 0;
+            for (const auto& pkt : R.sender->poll(t)) {
+                for (int q = 0; q < K; ++q)
+                    if (q != r) links[{r, q}]->send(pkt, t);
+                if (o.forge && !pkt.empty()) {
+                    // A corrupted copy and a forgery under another key, to every teammate.
+                    auto bad = pkt;
+                    bad[forger() % bad.size()] ^= std::uint8_t(1u << (forger() % 8));
+                    ex::PacketHeader h;
+                    h.origin = std::uint16_t(r + 1), h.sequence = std::uint32_t(forger()), h.resolution_tag = ex::resolution_tag(o.voxel_size_m);
+                    const auto forged = ex::encode_packet(h, {{{0, 0, 0}, 0, 100}}, wrong_key, o.tag_bytes);
+                    for (int q = 0; q < K; ++q)
+                        if (q != r) {
+                            links[{r, q}]->send(bad, t);
+                            links[{r, q}]->send(forged, t);
+                            forged_sent += 2;
+                        }
+                }
+            }
+        }
+        for (int q = 0; q < K; ++q) {
+            Robot& Q = robots[std::size_t(q)];
+            for (int r = 0; r < K; ++r)
+                if (r != q)
+                    for (const auto& pkt : links[{r, q}]->receive(t)) Q.receiver->receive(pkt.data(), pkt.size());
+            Q.receiver->apply();
+            for (const auto& id : Q.receiver->last_applied())
+                if (!Q.applied.insert({id.origin, id.sequence}).second) ++Q.duplicate_applications;
+        }
+        if ((!busy && t > t_last_scan + o.max_delay_s + dt) || t > t_last_scan + o.drain_s) break;
+    }
+    // Deliver what is still in flight, then compare with the joint map of every scan.
+    for (int q = 0; q < K; ++q) {
+        Robot& Q = robots[std::size_t(q)];
+        for (int r = 0; r < K; ++r)
+            if (r != q)
+                for (const auto& pkt : links[{r, q}]->receive(1e300)) Q.receiver->receive(pkt.data(), pkt.size());
+        Q.receiver->apply();
+        for (const auto& id : Q.receiver->last_applied())
+            if (!Q.applied.insert({id.origin, id.sequence}).second) ++Q.duplicate_applications;
+    }
+    crmap::Map joint(map_options(o.voxel_size_m));
+    {
+        crmap::Integrator ji(joint, cpu_backend());
+        for (const auto& sc : scans) integrate(ji, sc);
+    }
+    const auto joint_view = crmap::eval::view_of(joint);
+    const auto lidar = carmen_lidar();
+    json per_robot = json::array();
+    std::size_t bytes = 0, packets = 0, applied = 0, rejected = 0, duplicates_dropped = 0, dup_apps = 0, updates = 0, pending = 0;
+    // An applied packet that no robot sent (its sequence beyond its origin's count) would be a forgery.
+    std::size_t forged_applied = 0;
+    for (const Robot& Q : robots)
+        for (const auto& id : Q.applied)
+            if (id.first == 0 || id.first > K || id.second >= robots[std::size_t(id.first - 1)].sender->stats().packets_sent)
+                ++forged_applied;
+    std::vector<double> maes, rcs, coverage;
+    for (int r = 0; r < K; ++r) {
+        Robot& R = robots[std::size_t(r)];
+        const auto view = crmap::eval::view_of(*R.map);
+        const auto voxels = crmap::eval::common_known_voxels({view.get(), joint_view.get()});
+        const auto e = crmap::eval::error_stats(*view, voxels, [&](const crmap::VoxelIndex& v) { return joint_view->at(v).mean; });
+        double rc = 0.0;
+        std::size_t used = 0;
+        for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
+            const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
+            rc += crmap::eval::ray_consistency(*view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
+                                               lidar.max_range_m);
+        }
+        rc /= double(std::max<std::size_t>(1, used));
+        const auto& ss = R.sender->stats();
+        const auto& rs = R.receiver->stats();
+        const std::size_t rej = rs.bad_tag + rs.malformed + rs.unknown_origin + rs.wrong_resolution;
+        maes.push_back(e.mae);
+        rcs.push_back(rc);
+        coverage.push_back(double(voxels.size()) / double(std::max<std::size_t>(1, joint.num_voxels())));
+        bytes += ss.bytes_sent, packets += ss.packets_sent, applied += rs.applied, rejected += rej;
+        duplicates_dropped += rs.duplicate, dup_apps += R.duplicate_applications, updates += R.updates;
+        pending += R.sender->pending_factors();
+        per_robot.push_back({{"robot", r + 1}, {"scans", R.end - seg[std::size_t(r)]}, {"voxel_updates", R.updates},
+                             {"bytes_sent", ss.bytes_sent}, {"packets_sent", ss.packets_sent},
+                             {"bytes_per_voxel_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, R.updates))},
+                             {"factors_unsent", R.sender->pending_factors()}, {"packets_received", rs.packets},
+                             {"packets_applied", rs.applied}, {"duplicates_dropped", rs.duplicate}, {"stale", rs.stale},
+                             {"rejected_bad_tag", rs.bad_tag}, {"rejected_malformed", rs.malformed},
+                             {"duplicate_applications", R.duplicate_applications}, {"mae_vs_joint", e.mae},
+                             {"voxels_compared", voxels.size()}, {"joint_voxels_known", coverage.back()},
+                             {"ray_consistency_all_scans", rc}});
+    }
+    // Packets the links offered: every packet sent, to each of the K − 1 teammates.
+    const double offered = double(packets) * double(std::max(0, K - 1));
+    double rc_joint = 0.0;
+    std::size_t used = 0;
+    for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
+        const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
+        rc_joint += crmap::eval::ray_consistency(*joint_view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
+                                                 lidar.max_range_m);
+    }
+    rc_joint /= double(std::max<std::size_t>(1, used));
+    json j = {{"log", o.data}, {"scans", scans.size()}, {"robots", K}, {"payload_bytes", o.payload_bytes}, {"rate_hz", o.rate_hz},
+              {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
+              {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},
+              {"simulated_s", t}, {"bytes_per_voxel_update", double(bytes) / double(std::max<std::size_t>(1, updates))},
+              {"voxel_updates", updates}, {"bytes_sent", bytes}, {"packets_sent", packets}, {"packets_applied", applied},
+              {"packets_applied_fraction", offered > 0 ? double(applied) / offered : 1.0},
+              {"packets_rejected", rejected}, {"forged_or_corrupted_sent", forged_sent}, {"forged_applied", forged_applied},
+              {"duplicates_dropped", duplicates_dropped}, {"duplicate_applications", dup_apps},
+              {"factors_unsent", pending}, {"mae_vs_joint", mean_of(maes)},
+              {"ray_consistency_mean", mean_of(rcs)}, {"ray_consistency_joint", rc_joint},
+              {"joint_voxels_known_mean", mean_of(coverage)}, {"wall_s", seconds_since(t_start)}, {"per_robot", per_robot}};
+    if (o.json) {
+        std::printf("%s\n", j.dump().c_str());
+        return 0;
+    }
+    std::printf("%s: %zu scans, %d robots, %zu-byte packets at %.3g Hz, loss %.0f %% per copy, %d copies, %d-bit codes\n\n",
+                o.data.c_str(), scans.size(), K, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats, o.code_bits);
+    std::printf("| robot | scans | bytes sent | bytes per voxel update | packets applied / received | duplicates dropped | "
+                "rejected | unsent factors | MAE vs joint | ray consistency |\n|---|---|---|---|---|---|---|---|---|---|\n");
+    for (const auto& pr : per_robot)
+        std::printf("| %d | %zu | %s | %.3f | %zu / %zu | %zu | %zu | %zu | %.4f | %.3f |\n", pr["robot"].get<int>(),
+                    pr["scans"].get<std::size_t>(), human_bytes(pr["bytes_sent"].get<double>()).c_str(),
+                    pr["bytes_per_voxel_update"].get<double>(), pr["packets_applied"].get<std::size_t>(),
+                    pr["packets_received"].get<std::size_t>(), pr["duplicates_dropped"].get<std::size_t>(),
+                    pr["rejected_bad_tag"].get<std::size_t>() + pr["rejected_malformed"].get<std::size_t>(),
+                    pr["factors_unsent"].get<std::size_t>(), pr["mae_vs_joint"].get<double>(),
+                    pr["ray_consistency_all_scans"].get<double>());
+    std::printf("\njoint map ray consistency %.3f; packets applied %.2f %% of those offered; duplicate applications %zu; "
+                "forged/corrupted sent %zu, rejected %zu, applied %zu; simulated %.0f s in %.0f s\n",
+                rc_joint, 100.0 * (offered > 0 ? double(applied) / offered : 1.0), dup_apps, forged_sent, rejected, forged_applied, t,
+                seconds_since(t_start));
+    return 0;
+}
+
+}  // namespace crmap_cli
