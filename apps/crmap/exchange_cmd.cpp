@@ -305,6 +305,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     const auto lidar = carmen_lidar();
     json per_robot = json::array();
     std::size_t bytes = 0, packets = 0, applied = 0, rejected = 0, duplicates_dropped = 0, dup_apps = 0, updates = 0, pending = 0;
+    std::size_t sent_factors = 0;
     // An applied packet that no robot sent (its sequence beyond its origin's count) would be a forgery.
     std::size_t forged_applied = 0;
     for (const Robot& Q : robots)
@@ -331,12 +332,14 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         maes.push_back(e.mae);
         rcs.push_back(rc);
         coverage.push_back(double(voxels.size()) / double(std::max<std::size_t>(1, joint.num_voxels())));
-        bytes += ss.bytes_sent, packets += ss.packets_sent, applied += rs.applied, rejected += rej;
+        bytes += ss.bytes_sent, packets += ss.packets_sent, applied += rs.applied, rejected += rej, sent_factors += ss.factors_sent;
         duplicates_dropped += rs.duplicate, dup_apps += R.duplicate_applications, updates += R.updates;
         pending += R.sender->pending_factors();
         per_robot.push_back({{"robot", r + 1}, {"scans", R.end - seg[std::size_t(r)]}, {"voxel_updates", R.updates},
                              {"bytes_sent", ss.bytes_sent}, {"packets_sent", ss.packets_sent},
                              {"bytes_per_voxel_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, R.updates))},
+                             {"bytes_per_sent_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, ss.factors_sent))},
+                             {"factors_sent", ss.factors_sent},
                              {"factors_unsent", R.sender->pending_factors()}, {"packets_received", rs.packets},
                              {"packets_applied", rs.applied}, {"duplicates_dropped", rs.duplicate}, {"stale", rs.stale},
                              {"rejected_bad_tag", rs.bad_tag}, {"rejected_malformed", rs.malformed},
@@ -358,7 +361,8 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
               {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
               {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},
               {"simulated_s", t}, {"bytes_per_voxel_update", double(bytes) / double(std::max<std::size_t>(1, updates))},
-              {"voxel_updates", updates}, {"bytes_sent", bytes}, {"packets_sent", packets}, {"packets_applied", applied},
+              {"bytes_per_sent_update", double(bytes) / double(std::max<std::size_t>(1, sent_factors))},
+              {"voxel_updates", updates}, {"factors_sent", sent_factors}, {"bytes_sent", bytes}, {"packets_sent", packets}, {"packets_applied", applied},
               {"packets_applied_fraction", offered > 0 ? double(applied) / offered : 1.0},
               {"packets_rejected", rejected}, {"forged_or_corrupted_sent", forged_sent}, {"forged_applied", forged_applied},
               {"duplicates_dropped", duplicates_dropped}, {"duplicate_applications", dup_apps},
@@ -371,12 +375,13 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     }
     std::printf("%s: %zu scans, %d robots, %zu-byte packets at %.3g Hz, loss %.0f %% per copy, %d copies, %d-bit codes\n\n",
                 o.data.c_str(), scans.size(), K, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats, o.code_bits);
-    std::printf("| robot | scans | bytes sent | bytes per voxel update | packets applied / received | duplicates dropped | "
+    std::printf("| robot | scans | bytes sent | bytes per voxel update (all / sent) | packets applied / received | duplicates dropped | "
                 "rejected | unsent factors | MAE vs joint | ray consistency |\n|---|---|---|---|---|---|---|---|---|---|\n");
     for (const auto& pr : per_robot)
-        std::printf("| %d | %zu | %s | %.3f | %zu / %zu | %zu | %zu | %zu | %.4f | %.3f |\n", pr["robot"].get<int>(),
+        std::printf("| %d | %zu | %s | %.3f / %.3f | %zu / %zu | %zu | %zu | %zu | %.4f | %.3f |\n", pr["robot"].get<int>(),
                     pr["scans"].get<std::size_t>(), human_bytes(pr["bytes_sent"].get<double>()).c_str(),
-                    pr["bytes_per_voxel_update"].get<double>(), pr["packets_applied"].get<std::size_t>(),
+                    pr["bytes_per_voxel_update"].get<double>(), pr["bytes_per_sent_update"].get<double>(),
+                    pr["packets_applied"].get<std::size_t>(),
                     pr["packets_received"].get<std::size_t>(), pr["duplicates_dropped"].get<std::size_t>(),
                     pr["rejected_bad_tag"].get<std::size_t>() + pr["rejected_malformed"].get<std::size_t>(),
                     pr["factors_unsent"].get<std::size_t>(), pr["mae_vs_joint"].get<double>(),

@@ -543,7 +543,9 @@ PacketStatus decode_scan_packet(const std::uint8_t* data, std::size_t size, cons
     s.ranges_m.push_back(double(v) / 100.0);
     for (std::uint64_t n = 1; n < count; ++n) {
         std::uint64_t d;
-        if (!r.rice(int(k), d)) return PacketStatus::Malformed;
+        // A step between 1 cm ranges is at most ±65535 (zigzag ≤ 131071); larger is malformed (and would
+        // overflow: found by fuzz_delta).
+        if (!r.rice(int(k), d) || d > 131071) return PacketStatus::Malformed;
         v += unzigzag(d);
         if (v < 0 || v > 65535) return PacketStatus::Malformed;
         s.ranges_m.push_back(double(v) / 100.0);

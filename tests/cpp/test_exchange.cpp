@@ -176,6 +176,51 @@ TEST(DeltaPacket, EveryBitFlipTruncationAndForeignKeyIsRejected) {
     EXPECT_EQ(ex::decode_packet(nullptr, 0, kKey, 4, p), ex::PacketStatus::BadTag);
 }
 
+TEST(ScanPacket, RoundTripsToItsQuantisationAndRejectsCorruption) {
+    ex::PlanarScan s;
+    s.x_m = 12.3456, s.y_m = -7.891, s.theta_rad = -2.5, s.first_angle_rad = -M_PI / 2, s.angle_step_rad = M_PI / 180;
+    std::mt19937 rng(2);
+    std::uniform_real_distribution<double> r(0.1, 80.0);
+    for (int n = 0; n < 181; ++n) s.ranges_m.push_back(n % 9 == 0 ? 81.83 : r(rng));
+    const auto bytes = ex::encode_scan_packet(header(4, 77), s, kKey, 8);
+    EXPECT_TRUE(ex::is_scan_packet(bytes.data(), bytes.size()));
+    ex::PacketHeader h;
+    ex::PlanarScan back;
+    ASSERT_EQ(ex::decode_scan_packet(bytes.data(), bytes.size(), kKey, 8, h, back), ex::PacketStatus::Applied);
+    EXPECT_EQ(h.origin, 4);
+    EXPECT_EQ(h.sequence, 77u);
+    EXPECT_NEAR(back.x_m, s.x_m, 5e-4);  // 1 mm grid
+    EXPECT_NEAR(back.y_m, s.y_m, 5e-4);
+    EXPECT_NEAR(std::remainder(back.theta_rad - s.theta_rad, 2 * M_PI), 0.0, M_PI / 65536);
+    EXPECT_NEAR(back.angle_step_rad, s.angle_step_rad, 5e-6);
+    ASSERT_EQ(back.ranges_m.size(), s.ranges_m.size());
+    for (std::size_t n = 0; n < s.ranges_m.size(); ++n) EXPECT_NEAR(back.ranges_m[n], s.ranges_m[n], 0.005 + 1e-9);
+    ex::DecodedPacket d;  // a scan packet is not a delta packet, and the reverse
+    EXPECT_EQ(ex::decode_packet(bytes.data(), bytes.size(), kKey, 8, d), ex::PacketStatus::Malformed);
+    const auto delta = ex::encode_packet(header(4, 78), {{{1, 2, 3}, 5}}, kKey, 8);
+    EXPECT_EQ(ex::decode_scan_packet(delta.data(), delta.size(), kKey, 8, h, back), ex::PacketStatus::Malformed);
+    for (std::size_t bit = 0; bit < 8 * bytes.size(); bit += 7) {
+        auto bad = bytes;
+        bad[bit / 8] = std::uint8_t(bad[bit / 8] ^ (1u << (bit % 8)));
+        ASSERT_EQ(ex::decode_scan_packet(bad.data(), bad.size(), kKey, 8, h, back), ex::PacketStatus::BadTag);
+    }
+    s.ranges_m[3] = -1.0;
+    EXPECT_THROW(ex::encode_scan_packet(header(4, 79), s, kKey, 8), crmap::ConfigError);
+}
+
+// fuzz_delta's finding: a scan body whose range step overflowed int64 (undefined behaviour) must be
+// Malformed.
+TEST(ScanPacket, HugeRangeStepIsMalformed) {
+    std::vector<std::uint8_t> body = {0x01, 0x10, 0x03, 0x00, 0x11, 0x00, 0x00, 0x00, 0xe8, 0x03, 0x00, 0x00, 0x00, 0x69, 0x6e, 0x74, 0x38, 0xf5, 0x01, 0xd1, 0xf1, 0x12, 0x72, 0x1f, 0xca, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x9d, 0xb6, 0xdb, 0x6d, 0xb6, 0x2c, 0x1b, 0x46, 0x63, 0x13, 0x72, 0xa2, 0x31, 0x6d, 0x2c, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x00, 0xd8};
+    const ex::TeamKey key = ex::team_key_from_passphrase("fuzz team");
+    unsigned char t[32];
+    crypto_auth_hmacsha512256(t, body.data(), body.size(), key.data());
+    body.insert(body.end(), t, t + 4);
+    ex::PacketHeader h;
+    ex::PlanarScan s;
+    EXPECT_EQ(ex::decode_scan_packet(body.data(), body.size(), key, 4, h, s), ex::PacketStatus::Malformed);
+}
+
 // A body re-tagged with the team key (a buggy or malicious team member): every mutation either decodes
 // to a valid packet, is Malformed, or (cut below the smallest packet) fails as too short; none crashes
 // (the fuzz target explores this further).

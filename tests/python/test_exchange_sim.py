@@ -1,0 +1,42 @@
+"""crmap exchange-sim (issue 6): the JSON the issue asks for, on a slice of the Intel log."""
+import json
+import subprocess
+
+import pytest
+
+from conftest import data_dir
+
+
+@pytest.fixture
+def carmen_dir():
+    d = data_dir() / "laser2d_carmen"
+    if not (d / "intel-corrected.log.gz").is_file():
+        pytest.skip(f"CARMEN logs not found at {d} (set CRMAP_DATA)")
+    return d
+
+
+def test_exchange_sim_json_on_the_intel_log(crmap_tool, carmen_dir):
+    out = subprocess.run([str(crmap_tool), "exchange-sim", "--data", "intel", "--data-dir", str(carmen_dir.parent),
+                          "--robots", "3", "--payload-bytes", "250", "--rate-hz", "15", "--loss", "0.3", "--repeats", "4",
+                          "--every", "8", "--json"], check=True, capture_output=True, text=True).stdout
+    j = json.loads(out)
+    for key in ("bytes_per_voxel_update", "packets_sent", "packets_applied", "packets_rejected",
+                "duplicate_applications", "mae_vs_joint"):
+        assert key in j
+    assert j["duplicate_applications"] == 0 and j["forged_applied"] == 0
+    assert j["packets_rejected"] > 0  # the injected forgeries and corruptions
+    # 30 % loss per copy, 4 copies: a packet misses a teammate with probability 0.3^4 = 0.8 %.
+    assert j["packets_applied_fraction"] >= 0.98
+    assert j["factors_unsent"] == 0 and j["mae_vs_joint"] < 0.02
+    assert 0 < j["bytes_per_voxel_update"] < 2.0
+    assert len(j["per_robot"]) == 3
+
+
+def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
+    out = subprocess.run([str(crmap_tool), "exchange-sim", "--data", "fr079", "--data-dir", str(carmen_dir.parent),
+                          "--table", "--every", "50", "--json"], check=True, capture_output=True, text=True).stdout
+    t = json.loads(out)["bytes_total"]
+    assert t["best_grid"] <= min(t["cell_list"], t["bounding_box"])
+    assert 0 < t["scan_mode"] < t["voxel_mode_56"] < t["cell_list"]
+    bad = subprocess.run([str(crmap_tool), "exchange-sim", "--robots", "0"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "robots" in bad.stderr
