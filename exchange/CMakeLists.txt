@@ -2,7 +2,7 @@
 # the engine's public API and libsodium (the team MAC).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET GLOBAL libsodium)
-add_library(crmap_exchange SHARED src/delta.cpp src/channel.cpp)
+add_library(crmap_exchange SHARED src/delta.cpp src/channel.cpp src/udp.cpp)
 add_library(crmap::exchange ALIAS crmap_exchange)
 target_include_directories(crmap_exchange PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                                  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

@@ -17,6 +17,7 @@
 #include "crmap/errors.h"
 #include "crmap/exchange/channel.h"
 #include "crmap/exchange/delta.h"
+#include "crmap/exchange/udp.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
@@ -517,6 +518,60 @@ TEST(DeltaSender, BudgetLimitsTheRateAndAgeingLetsEverythingThrough) {
     EXPECT_THROW(all.add(bad, 2, 1.0), crmap::ConfigError);
     EXPECT_EQ(all.pending_factors(), 0u);
     EXPECT_EQ(all.stats().factors_added, before);
+}
+
+// Real sockets on loopback: every delta packet of a sweep crosses as one datagram and the receiving
+// map equals the one fed the same packets in process.
+TEST(Udp, DeltaPacketsCrossLoopbackSocketsIntact) {
+    const Robots r = sent_packets(1344, 8);
+    ex::UdpSocket tx({"127.0.0.1", 0});
+    ex::UdpSocket rx({"127.0.0.1", 0});
+    const ex::UdpEndpoint to = rx.local();
+    ASSERT_NE(to.port, 0);
+    Map direct(map_options()), over_udp(map_options());
+    Integrator id(direct), iu(over_udp);
+    ex::DeltaReceiver rd(id, team_receiver(), kKey), ru(iu, team_receiver(), kKey);
+    std::size_t got = 0;
+    for (const auto& p : r.packets) {
+        rd.receive(p.data(), p.size());
+        tx.send_to(p, to);
+        for (const auto& d : rx.receive(1000)) {
+            EXPECT_EQ(ru.receive(d.data(), d.size()), ex::PacketStatus::Applied);
+            ++got;
+        }
+    }
+    EXPECT_EQ(got, r.packets.size());
+    rd.apply();
+    ru.apply();
+    EXPECT_TRUE(crmap_test::snapshot(over_udp) == crmap_test::snapshot(direct));
+    EXPECT_TRUE(rx.receive(0).empty());
+    // A broadcast to the loopback net reaches a socket bound to any address on that port.
+    ex::UdpSocket any({"0.0.0.0", 0});
+    ex::UdpSocket btx({"0.0.0.0", 0}, true);
+    btx.send_to(r.packets[0], {"127.255.255.255", any.local().port});
+    const auto b = any.receive(1000);
+    ASSERT_EQ(b.size(), 1u);
+    EXPECT_EQ(b[0], r.packets[0]);
+    EXPECT_THROW(ex::UdpSocket({"not an address", 0}), crmap::ConfigError);
+    EXPECT_THROW(tx.send_to(std::vector<std::uint8_t>(70000), to), crmap::ConfigError);
+}
+
+TEST(Udp, MulticastGroupOnLoopback) {
+    std::unique_ptr<ex::UdpSocket> member;
+    try {
+        member = std::make_unique<ex::UdpSocket>(ex::UdpEndpoint{"0.0.0.0", 0}, false, "239.255.42.99", "127.0.0.1");
+    } catch (const crmap::IoError& e) {
+        GTEST_SKIP() << "no multicast here: " << e.what();
+    }
+    ex::UdpSocket tx({"127.0.0.1", 0}, false, "", "127.0.0.1");
+    try {
+        tx.send_to({1, 2, 3}, {"239.255.42.99", member->local().port});
+    } catch (const crmap::IoError& e) {
+        GTEST_SKIP() << "no multicast route here: " << e.what();
+    }
+    const auto got = member->receive(1000);
+    if (got.empty()) GTEST_SKIP() << "multicast is not looped back on this host";
+    EXPECT_EQ(got[0], (std::vector<std::uint8_t>{1, 2, 3}));
 }
 
 }  // namespace

@@ -1,0 +1,45 @@
+// UDP transport for map deltas (issue 6): one self-contained packet per datagram, unicast, broadcast
+// or IPv4 multicast, on real sockets. Packets are authenticated by their tag (delta.h), not by the
+// socket: anything that arrives is handed on and the receiver decides.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+namespace crmap {
+namespace exchange {
+
+/// Where a datagram goes or came from.
+struct UdpEndpoint {
+    std::string host = "127.0.0.1";  ///< IPv4 address in dotted form
+    std::uint16_t port = 0;
+};
+
+/// A bound IPv4 UDP socket. Throws IoError naming the call and the address when the operating system
+/// refuses (bad address, port in use, no such group).
+class UdpSocket {
+public:
+    /// Binds to `bind` (port 0: any free port). `broadcast` allows sends to broadcast addresses. A
+    /// non-empty `multicast_group` is joined on `interface_address` (0.0.0.0: the system's choice), with
+    /// multicast looped back to this host; a `interface_address` other than 0.0.0.0 is also where this
+    /// socket's multicast sends leave (e.g. 127.0.0.1 for tests on loopback).
+    explicit UdpSocket(const UdpEndpoint& bind, bool broadcast = false, const std::string& multicast_group = "",
+                       const std::string& interface_address = "0.0.0.0");
+    ~UdpSocket();
+    UdpSocket(const UdpSocket&) = delete;
+    UdpSocket& operator=(const UdpSocket&) = delete;
+
+    /// The bound address (the port the system chose for port 0).
+    UdpEndpoint local() const;
+    /// Sends one datagram (at most 65,507 bytes; throws ConfigError beyond, IoError on failure).
+    void send_to(const std::vector<std::uint8_t>& packet, const UdpEndpoint& to);
+    /// Datagrams that arrive within timeout_ms (0: only those already queued), up to max_packets.
+    std::vector<std::vector<std::uint8_t>> receive(int timeout_ms, std::size_t max_packets = 1024);
+
+private:
+    int fd_ = -1;
+};
+
+}  // namespace exchange
+}  // namespace crmap
