@@ -75,6 +75,26 @@ crmap::IntegrationStats integrate(crmap::Integrator& integ, const crmap::sensors
     return crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), lidar);
 }
 
+ex::PlanarScan planar(const crmap::sensors::CarmenScan& sc) {
+    ex::PlanarScan ps;
+    ps.x_m = sc.x_m, ps.y_m = sc.y_m, ps.theta_rad = sc.theta_rad;
+    ps.first_angle_rad = -M_PI / 2, ps.angle_step_rad = sc.angle_step_rad;
+    for (double r : sc.ranges_m) ps.ranges_m.push_back(std::min(r, 655.35));
+    return ps;
+}
+
+// A teammate's scan, integrated with this robot's own LiDAR model and kept from its factor sink.
+void integrate_received(crmap::Integrator& integ, const ex::PlanarScan& ps, double voxel) {
+    crmap::sensors::CarmenScan sc;
+    sc.x_m = ps.x_m, sc.y_m = ps.y_m, sc.theta_rad = ps.theta_rad, sc.angle_step_rad = ps.angle_step_rad;
+    sc.ranges_m = ps.ranges_m;
+    const auto lidar = carmen_lidar();
+    const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
+    std::size_t skipped = 0;
+    integ.integrate(crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), voxel, &skipped),
+                    false);
+}
+
 double mean_of(const std::vector<double>& v) {
     double s = 0.0;
     for (double x : v) s += x;
@@ -132,10 +152,7 @@ int run_table(const ExchangeSimOptions& o) {
             total.voxel_mode[payload] += double(s.stats().bytes_sent);
             if (payload == 56) voxel_56 = double(s.stats().bytes_sent);
         }
-        ex::PlanarScan ps;
-        ps.x_m = sc.x_m, ps.y_m = sc.y_m, ps.theta_rad = sc.theta_rad;
-        ps.first_angle_rad = -M_PI / 2, ps.angle_step_rad = sc.angle_step_rad;
-        for (double r : sc.ranges_m) ps.ranges_m.push_back(std::min(r, 655.35));
+        const ex::PlanarScan ps = planar(sc);
         ex::PacketHeader h;
         h.origin = 1, h.sequence = seq++, h.resolution_tag = ex::resolution_tag(o.voxel_size_m);
         const double scan_bytes = double(ex::encode_scan_packet(h, ps, key, o.tag_bytes).size());
@@ -182,6 +199,8 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     if (o.robots < 1 || o.robots > 64) throw crmap::ConfigError("exchange-sim: --robots must be in [1, 64]");
     if (!(o.rate_hz > 0.0)) throw crmap::ConfigError("exchange-sim: --rate-hz must be > 0");
     if (o.table) return run_table(o);
+    if (o.mode != "voxel" && o.mode != "scan" && o.mode != "auto")
+        throw crmap::ConfigError("exchange-sim: --mode must be voxel, scan or auto, got '" + o.mode + "'");
     const auto t_start = Clock::now();
     const auto scans = load_scans(o);
     const int K = o.robots;
@@ -197,7 +216,8 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         std::unique_ptr<ex::DeltaReceiver> receiver;
         std::size_t next = 0, end = 0;
         double t0 = 0.0;
-        std::size_t updates = 0;
+        std::size_t updates = 0, scans_as_scan = 0, scans_as_voxels = 0;
+        std::vector<crmap::AppliedFactor> scan_factors;  // the factors of the scan being integrated
         std::set<std::pair<std::uint16_t, std::uint32_t>> applied;
         std::size_t duplicate_applications = 0;
     };
@@ -227,10 +247,12 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         R.end = seg[std::size_t(r) + 1];
         R.t0 = R.next < R.end ? scans[R.next].time_s : 0.0;
         if (R.next < R.end) t_last_scan = std::max(t_last_scan, scans[R.end - 1].time_s - R.t0);
-        R.integ->set_factor_sink([&R, &t](const crmap::AppliedFactor* f, std::size_t n) {
+        R.integ->set_factor_sink([&R](const crmap::AppliedFactor* f, std::size_t n) {
             R.updates += n;
-            R.sender->add(f, n, t);
+            R.scan_factors.insert(R.scan_factors.end(), f, f + n);
         });
+        R.receiver->set_scan_handler(
+            [&R, &o](std::uint16_t, const ex::PlanarScan& ps) { integrate_received(*R.integ, ps, o.voxel_size_m); });
     }
     // One link per ordered pair of robots, each with its own faults.
     std::map<std::pair<int, int>, std::unique_ptr<ex::LossyChannel>> links;
@@ -254,7 +276,25 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         bool busy = false;
         for (int r = 0; r < K; ++r) {
             Robot& R = robots[std::size_t(r)];
-            while (R.next < R.end && scans[R.next].time_s - R.t0 <= t) integrate(*R.integ, scans[R.next++]);
+            while (R.next < R.end && scans[R.next].time_s - R.t0 <= t) {
+                // Each scan goes as its factors or as itself, never both (exchange.md).
+                const auto& sc = scans[R.next++];
+                R.scan_factors.clear();
+                integrate(*R.integ, sc);
+                const ex::PlanarScan ps = planar(sc);
+                const std::size_t scan_bytes = R.sender->scan_packet_bytes(ps);
+                const bool fits = o.payload_bytes == 0 || scan_bytes <= o.payload_bytes;
+                const bool as_scan =
+                    fits && (o.mode == "scan" ||
+                             (o.mode == "auto" && scan_bytes < R.sender->voxel_packet_bytes(R.scan_factors.data(), R.scan_factors.size())));
+                if (as_scan) {
+                    R.sender->add_scan(ps);
+                    ++R.scans_as_scan;
+                } else {
+                    R.sender->add(R.scan_factors.data(), R.scan_factors.size(), t);
+                    ++R.scans_as_voxels;
+                }
+            }
             busy = busy || R.next < R.end || R.sender->pending_factors() > 0;
             for (const auto& pkt : R.sender->poll(t)) {
                 for (int q = 0; q < K; ++q)
@@ -305,7 +345,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     const auto lidar = carmen_lidar();
     json per_robot = json::array();
     std::size_t bytes = 0, packets = 0, applied = 0, rejected = 0, duplicates_dropped = 0, dup_apps = 0, updates = 0, pending = 0;
-    std::size_t sent_factors = 0;
+    std::size_t sent_factors = 0, as_scan = 0;
     // An applied packet that no robot sent (its sequence beyond its origin's count) would be a forgery.
     std::size_t forged_applied = 0;
     for (const Robot& Q : robots)
@@ -335,12 +375,15 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         bytes += ss.bytes_sent, packets += ss.packets_sent, applied += rs.applied, rejected += rej, sent_factors += ss.factors_sent;
         duplicates_dropped += rs.duplicate, dup_apps += R.duplicate_applications, updates += R.updates;
         pending += R.sender->pending_factors();
+        as_scan += R.scans_as_scan;
         per_robot.push_back({{"robot", r + 1}, {"scans", R.end - seg[std::size_t(r)]}, {"voxel_updates", R.updates},
                              {"bytes_sent", ss.bytes_sent}, {"packets_sent", ss.packets_sent},
                              {"bytes_per_voxel_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, R.updates))},
                              {"bytes_per_sent_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, ss.factors_sent))},
                              {"factors_sent", ss.factors_sent},
                              {"factors_unsent", R.sender->pending_factors()}, {"packets_received", rs.packets},
+                             {"scans_sent_as_scans", R.scans_as_scan}, {"scans_sent_as_voxels", R.scans_as_voxels},
+                             {"scans_applied", rs.scans_applied},
                              {"packets_applied", rs.applied}, {"duplicates_dropped", rs.duplicate}, {"stale", rs.stale},
                              {"rejected_bad_tag", rs.bad_tag}, {"rejected_malformed", rs.malformed},
                              {"duplicate_applications", R.duplicate_applications}, {"mae_vs_joint", e.mae},
@@ -366,15 +409,17 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
               {"packets_applied_fraction", offered > 0 ? double(applied) / offered : 1.0},
               {"packets_rejected", rejected}, {"forged_or_corrupted_sent", forged_sent}, {"forged_applied", forged_applied},
               {"duplicates_dropped", duplicates_dropped}, {"duplicate_applications", dup_apps},
-              {"factors_unsent", pending}, {"mae_vs_joint", mean_of(maes)},
+              {"factors_unsent", pending}, {"mode", o.mode}, {"scans_sent_as_scans", as_scan}, {"mae_vs_joint", mean_of(maes)},
               {"ray_consistency_mean", mean_of(rcs)}, {"ray_consistency_joint", rc_joint},
               {"joint_voxels_known_mean", mean_of(coverage)}, {"wall_s", seconds_since(t_start)}, {"per_robot", per_robot}};
     if (o.json) {
         std::printf("%s\n", j.dump().c_str());
         return 0;
     }
-    std::printf("%s: %zu scans, %d robots, %zu-byte packets at %.3g Hz, loss %.0f %% per copy, %d copies, %d-bit codes\n\n",
-                o.data.c_str(), scans.size(), K, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats, o.code_bits);
+    std::printf("%s: %zu scans, %d robots, %zu-byte packets at %.3g Hz, loss %.0f %% per copy, %d copies, %d-bit codes, "
+                "%s mode (%zu scans sent as scans)\n\n",
+                o.data.c_str(), scans.size(), K, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats, o.code_bits,
+                o.mode.c_str(), as_scan);
     std::printf("| robot | scans | bytes sent | bytes per voxel update (all / sent) | packets applied / received | duplicates dropped | "
                 "rejected | unsent factors | MAE vs joint | ray consistency |\n|---|---|---|---|---|---|---|---|---|---|\n");
     for (const auto& pr : per_robot)

@@ -25,6 +25,7 @@ struct ExchangeSimOptions {
     double drain_s = 300.0;           ///< keep sending this long after the last scan
     std::uint64_t seed = 1;
     bool forge = true;                ///< inject forged and corrupted packets each tick
+    std::string mode = "auto";        ///< voxel, scan, or auto (per scan, whichever is smaller)
     bool json = false;
     bool table = false;               ///< print the message-size table (exchange.md formats) instead
 };

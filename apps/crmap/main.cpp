@@ -131,6 +131,8 @@ int main(int argc, char** argv) {
     xs_cmd->add_option("--drain", xs.drain_s, "Keep sending this long after the last scan (s)")->capture_default_str();
     xs_cmd->add_option("--seed", xs.seed, "Link fault seed")->capture_default_str();
     xs_cmd->add_flag("!--no-forge", xs.forge, "Do not inject forged and corrupted packets");
+    xs_cmd->add_option("--mode", xs.mode, "voxel, scan or auto (per scan, the smaller; a scan packet must fit the payload)")
+        ->capture_default_str();
     xs_cmd->add_flag("--json", xs.json, "Print one JSON object");
     xs_cmd->add_flag("--table", xs.table, "Print message sizes per scan: CellList, BoundingBox, BestGrid, PoseGraph and ours");
 

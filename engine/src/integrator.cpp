@@ -202,7 +202,7 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
     return stats;
 }
 
-IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
+IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool report_to_sink) {
     const auto t0 = std::chrono::steady_clock::now();
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);
@@ -246,14 +246,14 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays) {
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
         if (opencl_ && !detail::has_groups(batch)) {
-            opencl_->run(impl, batch, counts, bool(sink_));
+            opencl_->run(impl, batch, counts, report_to_sink && bool(sink_));
         } else {
             detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
             lap(stats.ray_pass_s);
             detail::belief_pass_host(impl, batch, !sequential, counts);
         }
         lap(stats.belief_pass_s);
-        if (sink_) report_factors(batch);
+        if (report_to_sink && sink_) report_factors(batch);
     }
     stats.voxel_updates = counts.voxel_updates;
     stats.updates_skipped = counts.updates_skipped;

@@ -284,6 +284,7 @@ std::string to_string(PacketStatus s) {
     case PacketStatus::UnknownOrigin: return "unknown origin";
     case PacketStatus::OwnOrigin: return "own origin";
     case PacketStatus::WrongResolution: return "wrong resolution";
+    case PacketStatus::Unsupported: return "unsupported";
     }
     return "?";
 }
@@ -603,6 +604,29 @@ double DeltaSender::weight_of(std::uint32_t code) const {
     return std::min(std::fabs(codec_.log_ratio(code)), options_.codec.max_abs_log_ratio);
 }
 
+std::size_t DeltaSender::scan_packet_bytes(const PlanarScan& scan) const {
+    PacketHeader h;
+    h.origin = options_.origin;
+    h.resolution_tag = resolution_;
+    return encode_scan_packet(h, scan, key_, options_.tag_bytes).size();
+}
+
+void DeltaSender::add_scan(const PlanarScan& scan) {
+    const std::size_t bytes = scan_packet_bytes(scan);
+    if (options_.payload_bytes != 0 && bytes > options_.payload_bytes)
+        throw ConfigError("sender: a scan packet of " + std::to_string(bytes) + " bytes does not fit payload_bytes " +
+                          std::to_string(options_.payload_bytes));
+    scans_.push_back(scan);
+}
+
+std::size_t DeltaSender::voxel_packet_bytes(const AppliedFactor* factors, std::size_t count) const {
+    DeltaSender probe(options_, key_);
+    probe.options_.budget_bytes_per_s = 0.0;
+    probe.add(factors, count, 0.0);
+    probe.poll(0.0);
+    return probe.stats_.bytes_sent;
+}
+
 std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>& entries) {
     PacketHeader h;
     h.origin = options_.origin;
@@ -614,7 +638,6 @@ std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>
 
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     std::vector<std::vector<std::uint8_t>> packets;
-    if (blocks_.empty()) return packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {
         if (polled_) tokens_ += options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_);
@@ -623,6 +646,24 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
         polled_ = true;
         last_poll_s_ = now_s;
     }
+    // Queued scans first, oldest first: each one packet.
+    std::size_t scans_done = 0;
+    for (; scans_done < scans_.size(); ++scans_done) {
+        PacketHeader h;
+        h.origin = options_.origin;
+        h.sequence = next_sequence_;
+        h.resolution_tag = resolution_;
+        auto packet = encode_scan_packet(h, scans_[scans_done], key_, options_.tag_bytes);
+        if (limited && double(packet.size()) > tokens_) break;
+        if (limited) tokens_ -= double(packet.size());
+        ++next_sequence_;
+        ++stats_.packets_sent;
+        ++stats_.scans_sent;
+        stats_.bytes_sent += packet.size();
+        packets.push_back(std::move(packet));
+    }
+    scans_.erase(scans_.begin(), scans_.begin() + long(scans_done));
+    if (!scans_.empty() || blocks_.empty()) return packets;
     // Heaviest (aged) evidence first, block by block (a block's voxels in Morton order, so a packet's
     // keys are close together); with a budget, only as many blocks as its packets could hold.
     std::vector<std::pair<double, std::uint64_t>> order;
@@ -744,7 +785,11 @@ bool DeltaReceiver::seen_before(Window& w, std::uint32_t seq, PacketStatus& why)
 PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) {
     ++stats_.packets;
     DecodedPacket p;
-    PacketStatus s = decode_packet(data, size, key_, options_.tag_bytes, p);
+    PlanarScan scan;
+    const bool is_scan = is_scan_packet(data, size);
+    PacketStatus s = is_scan ? decode_scan_packet(data, size, key_, options_.tag_bytes, p.header, scan)
+                             : decode_packet(data, size, key_, options_.tag_bytes, p);
+    if (s == PacketStatus::Applied && is_scan && !scan_handler_) s = PacketStatus::Unsupported;
     if (s == PacketStatus::Applied) {
         const std::uint16_t origin = p.header.origin;
         if (origin == options_.own_origin)
@@ -756,7 +801,8 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
         else if (seen_before(windows_[origin], p.header.sequence, s)) {
             // s says Duplicate or Stale
         } else {
-            staged_.push_back({PacketId{origin, p.header.sequence}, std::move(p)});
+            const PacketId id{origin, p.header.sequence};
+            staged_.push_back({id, std::move(p), is_scan, std::move(scan)});
         }
     }
     switch (s) {
@@ -768,25 +814,41 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
     case PacketStatus::UnknownOrigin: ++stats_.unknown_origin; break;
     case PacketStatus::OwnOrigin: ++stats_.own_origin; break;
     case PacketStatus::WrongResolution: ++stats_.wrong_resolution; break;
+    case PacketStatus::Unsupported: ++stats_.unsupported; break;
     }
     return s;
 }
 
 IntegrationStats DeltaReceiver::apply() {
-    std::sort(staged_.begin(), staged_.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+    // Taken out first: if the map refuses (its voxel budget) or a scan handler throws, nothing stays
+    // staged to be applied a second time.
+    std::vector<Staged> staged;
+    staged.swap(staged_);
+    std::sort(staged.begin(), staged.end(), [](const Staged& x, const Staged& y) { return x.id < y.id; });
+    IntegrationStats total;
     std::vector<AppliedFactor> factors;
+    auto flush = [&] {
+        if (factors.empty()) return;
+        total += integrator_.apply_factors(factors.data(), factors.size());
+        stats_.factors_applied += factors.size();
+        factors.clear();
+    };
     last_applied_.clear();
-    for (const auto& sp : staged_) {
-        const FactorCodec codec(sp.second.header.codec);
-        for (const DeltaEntry& e : sp.second.entries)
-            for (std::uint32_t c = 0; c < e.count; ++c) factors.push_back({e.voxel, codec.decode(e.code)});
-        last_applied_.push_back(sp.first);
+    for (const Staged& sp : staged) {
+        if (sp.is_scan) {
+            flush();
+            scan_handler_(sp.id.origin, sp.scan);
+            ++stats_.scans_applied;
+        } else {
+            const FactorCodec codec(sp.delta.header.codec);
+            for (const DeltaEntry& e : sp.delta.entries)
+                for (std::uint32_t c = 0; c < e.count; ++c) factors.push_back({e.voxel, codec.decode(e.code)});
+        }
+        last_applied_.push_back(sp.id);
+        ++stats_.applied;
     }
-    const IntegrationStats st = integrator_.apply_factors(factors.data(), factors.size());
-    stats_.applied += staged_.size();
-    stats_.factors_applied += factors.size();
-    staged_.clear();
-    return st;
+    flush();
+    return total;
 }
 
 }  // namespace exchange

@@ -520,6 +520,62 @@ TEST(DeltaSender, BudgetLimitsTheRateAndAgeingLetsEverythingThrough) {
     EXPECT_EQ(all.stats().factors_added, before);
 }
 
+// Scan mode: the sender puts a queued scan first, in one packet; a receiver with a scan handler gets it
+// once (duplicates dropped as for deltas), one without drops it as Unsupported; rays integrated with
+// report_to_sink = false never reach the factor sink.
+TEST(ScanMode, ScansTravelOnceAndNeverReachTheSink) {
+    ex::SenderOptions so;
+    so.origin = 1;
+    so.payload_bytes = 250;
+    ex::DeltaSender sender(so, kKey);
+    ex::PlanarScan scan;
+    scan.x_m = 1.0, scan.y_m = 2.0, scan.angle_step_rad = M_PI / 180, scan.first_angle_rad = -M_PI / 2;
+    for (int n = 0; n < 181; ++n) scan.ranges_m.push_back(3.0 + 0.01 * n);
+    EXPECT_LE(sender.scan_packet_bytes(scan), 250u);
+    sender.add_scan(scan);
+    const AppliedFactor f{{5, 5, 0}, {0.5f, 0.5f}};
+    sender.add(&f, 1, 0.0);
+    EXPECT_GT(sender.voxel_packet_bytes(&f, 1), 0u);
+    const auto packets = sender.poll(0.0);
+    ASSERT_EQ(packets.size(), 2u);
+    EXPECT_TRUE(ex::is_scan_packet(packets[0].data(), packets[0].size()));
+    EXPECT_EQ(sender.stats().scans_sent, 1u);
+    Map m(map_options());
+    Integrator integ(m);
+    bool sink_called = false;
+    integ.set_factor_sink([&](const AppliedFactor*, std::size_t) { sink_called = true; });
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    EXPECT_EQ(rx.receive(packets[0].data(), packets[0].size()), ex::PacketStatus::Unsupported);
+    ex::DeltaReceiver rx2(integ, team_receiver(), kKey);
+    int handled = 0;
+    rx2.set_scan_handler([&](std::uint16_t origin, const ex::PlanarScan& got) {
+        EXPECT_EQ(origin, 1);
+        EXPECT_EQ(got.ranges_m.size(), 181u);
+        const auto lidar = crmap::sensors::LidarModel{};
+        std::vector<double> pts;
+        for (std::size_t n = 0; n < got.ranges_m.size(); ++n) {
+            const double a = got.first_angle_rad + double(n) * got.angle_step_rad;
+            pts.insert(pts.end(), {got.x_m + got.ranges_m[n] * std::cos(a), got.y_m + got.ranges_m[n] * std::sin(a), 0.0});
+        }
+        std::size_t skipped = 0;
+        integ.integrate(crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), {got.x_m, got.y_m, 0.0},
+                                                   0.1, &skipped),
+                        false);
+        ++handled;
+    });
+    for (int copy = 0; copy < 3; ++copy)
+        for (const auto& p : packets) rx2.receive(p.data(), p.size());
+    rx2.apply();
+    EXPECT_EQ(handled, 1);
+    EXPECT_EQ(rx2.stats().scans_applied, 1u);
+    EXPECT_EQ(rx2.stats().duplicate, 4u);
+    EXPECT_GT(m.num_voxels(), 100u);
+    EXPECT_FALSE(sink_called);
+    so.payload_bytes = 56;
+    ex::DeltaSender small(so, kKey);
+    EXPECT_THROW(small.add_scan(scan), crmap::ConfigError);
+}
+
 // Real sockets on loopback: every delta packet of a sweep crosses as one datagram and the receiving
 // map equals the one fed the same packets in process.
 TEST(Udp, DeltaPacketsCrossLoopbackSocketsIntact) {

@@ -30,6 +30,8 @@ def test_exchange_sim_json_on_the_intel_log(crmap_tool, carmen_dir):
     assert j["factors_unsent"] == 0 and j["mae_vs_joint"] < 0.02
     assert 0 < j["bytes_per_voxel_update"] < 2.0
     assert len(j["per_robot"]) == 3
+    assert j["mode"] == "auto" and j["scans_sent_as_scans"] > 0  # a 181-beam scan packet fits 250 bytes
+    assert sum(r["scans_applied"] for r in j["per_robot"]) > 0
 
 
 def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):

@@ -131,7 +131,9 @@ public:
     /// Integrates `rays` in order. Every ray is validated first (finite origin inside the index
     /// range, unit direction, finite non-negative extent, a known kind with finite positive model
     /// terms); on any invalid ray a ConfigError naming it is thrown and the map is not changed.
-    IntegrationStats integrate(const std::vector<RayInput>& rays);
+    /// `report_to_sink` false keeps these rays' factors from the factor sink: for rays that are not this
+    /// robot's own evidence (a teammate's scan, issue 6).
+    IntegrationStats integrate(const std::vector<RayInput>& rays, bool report_to_sink = true);
 
     /// Sets (or, with an empty function, clears) the sink that integrate() reports its factors to.
     /// With the opencl backend the factors are read back from the device once per batch.

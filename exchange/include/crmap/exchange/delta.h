@@ -12,6 +12,7 @@
 #include <map>
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <unordered_map>
 #include <vector>
@@ -113,6 +114,7 @@ enum class PacketStatus {
     UnknownOrigin,    ///< not in the team
     OwnOrigin,        ///< our own evidence relayed back to us
     WrongResolution,  ///< another voxel size
+    Unsupported,      ///< a scan packet, and the receiver has no scan handler
 };
 std::string to_string(PacketStatus status);
 
@@ -163,7 +165,8 @@ struct SenderOptions {
 /// Counters of a sender.
 struct SenderStats {
     std::size_t factors_added = 0;  ///< factors handed to add() (raw voxel updates)
-    std::size_t factors_sent = 0;   ///< entries in packets so far
+    std::size_t factors_sent = 0;   ///< factors in packets so far
+    std::size_t scans_sent = 0;     ///< scan packets so far
     std::size_t packets_sent = 0;
     std::size_t bytes_sent = 0;
 };
@@ -180,6 +183,14 @@ public:
 
     /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s.
     void add(const AppliedFactor* factors, std::size_t count, double now_s);
+    /// Queues a scan in scan mode; scans go before voxel evidence, each in one packet. Throws ConfigError
+    /// if it does not fit payload_bytes. A scan sent this way must not also be add()ed (exchange.md:
+    /// never both for the same observation).
+    void add_scan(const PlanarScan& scan);
+    /// The bytes of the scan's packet.
+    std::size_t scan_packet_bytes(const PlanarScan& scan) const;
+    /// The bytes these factors alone would take in packets of this sender's payload (nothing is queued).
+    std::size_t voxel_packet_bytes(const AppliedFactor* factors, std::size_t count) const;
     /// The packets the budget allows at now_s (all pending evidence when unlimited).
     std::vector<std::vector<std::uint8_t>> poll(double now_s);
 
@@ -206,6 +217,7 @@ private:
     std::unordered_map<std::uint64_t, Block> blocks_;  // by Morton key >> kBlockShift
     std::size_t pending_count_ = 0;
     std::uint32_t next_sequence_ = 0;
+    std::vector<PlanarScan> scans_;  // queued in scan mode
     double tokens_ = 0.0, last_poll_s_ = 0.0;
     bool polled_ = false;
     SenderStats stats_;
@@ -226,6 +238,7 @@ struct ReceiverStats {
     std::size_t packets = 0, applied = 0, duplicate = 0, stale = 0, bad_tag = 0, malformed = 0, unknown_origin = 0,
                 own_origin = 0, wrong_resolution = 0;
     std::size_t factors_applied = 0;
+    std::size_t scans_applied = 0, unsupported = 0;
 };
 
 /// Identifies one packet.
@@ -236,7 +249,8 @@ struct PacketId {
     bool operator<(const PacketId& o) const { return origin != o.origin ? origin < o.origin : sequence < o.sequence; }
 };
 
-/// Accepts teammates' packets into a map. receive() authenticates, parses and deduplicates (a sliding
+/// Accepts teammates' packets into a map (delta packets, and scan packets through a scan handler).
+/// receive() authenticates, parses and deduplicates (a sliding
 /// window of `window` sequence numbers per origin: every packet is applied at most once; one older than
 /// the window is dropped as Stale rather than risk a double application) and stages the packet;
 /// apply() multiplies the staged factors into the map in (origin, sequence) order through
@@ -248,9 +262,16 @@ class DeltaReceiver {
 public:
     DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key);
 
+    /// Integrates a teammate's scan (scan mode): with the robot's own sensor model, and through
+    /// Integrator::integrate(rays, false) so it never reaches the factor sink. Without one, scan packets
+    /// are dropped as Unsupported.
+    using ScanHandler = std::function<void(std::uint16_t origin, const PlanarScan& scan)>;
+    void set_scan_handler(ScanHandler handler) { scan_handler_ = std::move(handler); }
+
     /// Handles one packet as it came off the link; never throws for bad input.
     PacketStatus receive(const std::uint8_t* data, std::size_t size);
-    /// Applies every staged packet; returns what apply_factors did.
+    /// Applies every staged packet in (origin, sequence) order: runs of delta packets through one
+    /// apply_factors call, scans through the scan handler; returns what apply_factors did.
     IntegrationStats apply();
 
     const ReceiverStats& stats() const { return stats_; }
@@ -270,7 +291,14 @@ private:
     TeamKey key_;
     std::uint16_t resolution_ = 0;
     std::unordered_map<std::uint16_t, Window> windows_;
-    std::vector<std::pair<PacketId, DecodedPacket>> staged_;
+    struct Staged {
+        PacketId id;
+        DecodedPacket delta;
+        bool is_scan = false;
+        PlanarScan scan;
+    };
+    std::vector<Staged> staged_;
+    ScanHandler scan_handler_;
     std::vector<PacketId> last_applied_;
     ReceiverStats stats_;
 };
