@@ -16,6 +16,7 @@
 
 #include "crmap/errors.h"
 #include "crmap/exchange/channel.h"
+#include "crmap/exchange/dds.h"
 #include "crmap/exchange/delta.h"
 #include "crmap/exchange/udp.h"
 #include "crmap/integrator.h"
@@ -628,6 +629,48 @@ TEST(Udp, MulticastGroupOnLoopback) {
     const auto got = member->receive(1000);
     if (got.empty()) GTEST_SKIP() << "multicast is not looped back on this host";
     EXPECT_EQ(got[0], (std::vector<std::uint8_t>{1, 2, 3}));
+}
+
+// DDS: two participants in one process on rt/<ns>/map_delta with the ROS 2 type name; every packet of
+// a sweep arrives at the other participant (best effort, but nothing is lost within one host here) and
+// the receiving map equals the one fed in process; a link never hears itself.
+TEST(Dds, TwoParticipantsExchangeDeltaPacketsOnTheRos2Topic) {
+    if (!ex::dds_available()) {
+        EXPECT_THROW(ex::DdsLink("crmap_test"), crmap::BackendError);
+        GTEST_SKIP() << "this build has no Cyclone DDS";
+    }
+    ex::DdsLink a("crmap_test"), b("crmap_test");
+    EXPECT_EQ(a.topic(), "rt/crmap_test/map_delta");
+    EXPECT_EQ(a.type_name(), "crmap_msgs::msg::dds_::MapDelta_");
+    const Robots r = sent_packets(1344, 8);
+    // Discovery between the participants takes a moment: probe until a sample crosses.
+    bool connected = false;
+    for (int attempt = 0; attempt < 100 && !connected; ++attempt) {
+        a.send({0xff});
+        connected = !b.receive(50).empty();
+    }
+    ASSERT_TRUE(connected) << "no DDS sample crossed between two participants in 5 s";
+    while (!b.receive(100).empty()) {
+    }
+    Map direct(map_options()), over_dds(map_options());
+    Integrator id(direct), iu(over_dds);
+    ex::DeltaReceiver rd(id, team_receiver(), kKey), ru(iu, team_receiver(), kKey);
+    std::size_t got = 0;
+    for (const auto& p : r.packets) {
+        rd.receive(p.data(), p.size());
+        a.send(p);
+        for (const auto& d : b.receive(1000)) {
+            EXPECT_EQ(ru.receive(d.data(), d.size()), ex::PacketStatus::Applied);
+            ++got;
+        }
+    }
+    for (const auto& d : b.receive(500)) got += ru.receive(d.data(), d.size()) == ex::PacketStatus::Applied;
+    EXPECT_EQ(got, r.packets.size());
+    EXPECT_TRUE(a.receive(100).empty());  // its own samples are ignored
+    rd.apply();
+    ru.apply();
+    EXPECT_TRUE(crmap_test::snapshot(over_dds) == crmap_test::snapshot(direct));
+    EXPECT_THROW(ex::DdsLink("bad name!"), crmap::ConfigError);
 }
 
 }  // namespace

@@ -60,6 +60,9 @@ typedef int8 crm_i8v;
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic push
 #pragma GCC diagnostic ignored "-Wpsabi"
+/* The compact K2s fill their private belief through vector stores (F16C, table reads) that GCC's
+ * flow analysis does not follow under -fsanitize=address: a false "may be used uninitialized". */
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #endif
 typedef float crm_f8 __attribute__((vector_size(32)));
 static inline crm_f8 crm_f8_load(const float* p) { crm_f8 v; std::memcpy(&v, p, sizeof v); return v; }
