@@ -297,11 +297,15 @@ std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<
     const FactorCodec codec(header.codec);
     if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("packet: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
     if (entries.empty()) throw ConfigError("packet: no entries");
+    std::uint64_t total_factors = 0;
     for (const DeltaEntry& e : entries) {
         if (!in_delta_range(e.voxel)) throw ConfigError("packet: a voxel index is beyond the delta range ±2^20");
         if (e.code >= codec.num_codes()) throw ConfigError("packet: code " + std::to_string(e.code) + " is beyond the codec");
         if (e.count == 0 || e.count > kMaxEntryCount) throw ConfigError("packet: an entry's count must be in [1, 65535]");
+        total_factors += e.count;
     }
+    if (total_factors > kMaxPacketFactors)
+        throw ConfigError("packet: " + std::to_string(total_factors) + " factors exceed the packet limit of 2^20");
     // (Morton key, code) → count, merged.
     std::vector<std::pair<std::uint64_t, std::uint32_t>> keyed;
     std::vector<std::uint32_t> counts;
@@ -439,13 +443,15 @@ PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const Tea
         // Entries of one voxel come in code order (the encoder's sort).
         if (n > 0 && keys[n] == keys[n - 1] && p.entries[n].code < p.entries[n - 1].code) return PacketStatus::Malformed;
     }
-    std::uint64_t k_counts;
+    std::uint64_t k_counts, total_factors = 0;
     if (!r.get(4, k_counts)) return PacketStatus::Malformed;
     for (DeltaEntry& e : p.entries) {
         std::uint64_t extra;
         if (!r.rice(int(k_counts), extra) || extra >= kMaxEntryCount) return PacketStatus::Malformed;
         e.count = std::uint32_t(extra + 1);
+        total_factors += e.count;
     }
+    if (total_factors > kMaxPacketFactors) return PacketStatus::Malformed;
     if (!r.at_padded_end()) return PacketStatus::Malformed;
     out = std::move(p);
     return PacketStatus::Applied;
@@ -684,7 +690,12 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     std::size_t done = 0;
     while (done < queue.size()) {
         // The longest run of the queue that fits the payload: grow by doubling, then bisect.
-        std::size_t fit = queue.size() - done;
+        // At most kMaxPacketFactors factors per packet (counts add up in aggregated evidence).
+        std::size_t fit = 0;
+        for (std::uint64_t factors_in = 0; done + fit < queue.size(); ++fit) {
+            factors_in += queue[done + fit].count;
+            if (factors_in > kMaxPacketFactors) break;
+        }
         std::vector<std::uint8_t> packet;
         if (options_.payload_bytes != 0) {
             auto size_of = [&](std::size_t n) {

@@ -123,9 +123,12 @@ std::vector<ex::DeltaEntry> random_entries(std::mt19937& rng, std::size_t n, int
     std::vector<ex::DeltaEntry> e;
     for (std::size_t k = 0; k < n; ++k) {
         VoxelIndex v = k % 7 == 3 ? VoxelIndex{far(rng), far(rng), far(rng)} : VoxelIndex{near(rng), near(rng), near(rng)};
-        e.push_back({v, std::uint32_t(code(rng)), k % 11 == 0 ? 60000u : 1u + std::uint32_t(k % 3)});
-        if (k % 5 == 0) e.push_back(e.back());  // the same voxel and factor again (merged up to 65535)
+        e.push_back({v, std::uint32_t(code(rng)), k % 11 == 0 ? 6000u : 1u + std::uint32_t(k % 3)});
+        if (k % 5 == 0) e.push_back(e.back());  // the same voxel and factor again (merged)
     }
+    // Two bins that merged would exceed 65535 stay two entries.
+    e.push_back({{7, 7, 7}, 2, 40000});
+    e.push_back({{7, 7, 7}, 2, 40000});
     e.push_back({{ex::kMaxDeltaIndex, -ex::kMaxDeltaIndex, 0}, 1});
     return e;
 }
@@ -160,6 +163,14 @@ TEST(DeltaPacket, RoundTripsEveryFieldAndEntry) {
     EXPECT_THROW(ex::encode_packet(header(1, 1, 6), {{{0, 0, 0}, 64}}, kKey, 8), crmap::ConfigError);
     EXPECT_THROW(ex::encode_packet(header(1, 1), {{{0, 0, 0}, 3}}, kKey, 3), crmap::ConfigError);
     EXPECT_THROW(ex::encode_packet(header(1, 1), {{{0, 0, 0}, 3, 0}}, kKey, 8), crmap::ConfigError);
+    // At most 2^20 factors a packet, so no packet expands into more than a receiver can hold.
+    std::vector<ex::DeltaEntry> heavy;
+    for (int n = 0; n < 17; ++n) heavy.push_back({{n, 0, 0}, 3, 65535});
+    EXPECT_THROW(ex::encode_packet(header(1, 1), heavy, kKey, 8), crmap::ConfigError);
+    heavy.pop_back();
+    ex::DecodedPacket hp;
+    const auto ok = ex::encode_packet(header(1, 1), heavy, kKey, 8);
+    EXPECT_EQ(ex::decode_packet(ok.data(), ok.size(), kKey, 8, hp), ex::PacketStatus::Applied);
 }
 
 TEST(DeltaPacket, EveryBitFlipTruncationAndForeignKeyIsRejected) {

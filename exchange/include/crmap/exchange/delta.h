@@ -78,6 +78,9 @@ struct DeltaEntry {
 
 /// Largest count one entry carries.
 constexpr std::uint32_t kMaxEntryCount = 65535;
+/// Largest number of factors (the sum of its counts) one packet carries: bounds what a receiver
+/// expands a packet into, whoever wrote it.
+constexpr std::uint64_t kMaxPacketFactors = std::uint64_t(1) << 20;
 
 /// What identifies a packet and how to read it. The resolution tag is the voxel size in tenths of a
 /// millimetre: a receiver drops packets of another resolution.
@@ -100,7 +103,7 @@ constexpr std::int32_t kMaxDeltaIndex = (1 << 20) - 1;
 /// frequency-ranked factor codes and counts, Rice-coded with per-packet parameters, then the tag.
 /// Entries are sorted into Morton order and equal (voxel, code) entries merged up to kMaxEntryCount.
 /// Throws ConfigError for no entries, an index beyond kMaxDeltaIndex, a code beyond the codec, a count
-/// outside [1, kMaxEntryCount], or tag_bytes outside [4, 32].
+/// outside [1, kMaxEntryCount], more than kMaxPacketFactors factors in all, or tag_bytes outside [4, 32].
 std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<DeltaEntry> entries, const TeamKey& key,
                                         std::size_t tag_bytes);
 
