@@ -207,6 +207,42 @@ bool in_delta_range(const VoxelIndex& v) {
 
 std::uint64_t pack_key(const VoxelIndex& v) { return morton(v); }
 
+// The fixed header both packet types share: version, type and code bits, origin, sequence, resolution
+// tag, and a byte the type defines (a delta packet's R in quarter nats).
+void put_header(std::vector<std::uint8_t>& out, std::uint8_t type_and_bits, const PacketHeader& h, std::uint8_t last) {
+    out.push_back(kVersion);
+    out.push_back(type_and_bits);
+    put_u16(out, h.origin);
+    put_u32(out, h.sequence);
+    put_u16(out, h.resolution_tag);
+    out.push_back(last);
+}
+
+void append_tag(std::vector<std::uint8_t>& out, const TeamKey& key, std::size_t tag_bytes) {
+    unsigned char tag[32];
+    packet_tag(out.data(), out.size(), key, tag);
+    out.insert(out.end(), tag, tag + tag_bytes);
+}
+
+// Checks the tag (BadTag if it fails or the packet is too short for one) and reads the shared header;
+// `body` is the size without the tag. The type-specific bytes 1 and 10 are the caller's to check.
+PacketStatus open_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
+                         PacketHeader& h, std::size_t& body) {
+    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
+        return PacketStatus::BadTag;
+    body = size - tag_bytes;
+    unsigned char tag[32];
+    packet_tag(data, body, key, tag);
+    if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
+    // Authentic: a team member wrote it. Parse defensively anyway (another version, a bug).
+    if (data[0] != kVersion) return PacketStatus::Malformed;
+    h.origin = std::uint16_t(data[2] | (data[3] << 8));
+    h.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
+                 (std::uint32_t(data[7]) << 24);
+    h.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
+    return h.resolution_tag == 0 ? PacketStatus::Malformed : PacketStatus::Applied;
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------------------------------------------
@@ -325,12 +361,7 @@ std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<
     }
 
     std::vector<std::uint8_t> out;
-    out.push_back(kVersion);
-    out.push_back(std::uint8_t(header.codec.code_bits - 4));
-    put_u16(out, header.origin);
-    put_u32(out, header.sequence);
-    put_u16(out, header.resolution_tag);
-    out.push_back(std::uint8_t(std::lround(header.codec.max_abs_log_ratio * 4.0)));
+    put_header(out, std::uint8_t(header.codec.code_bits - 4), header, std::uint8_t(std::lround(header.codec.max_abs_log_ratio * 4.0)));
     put_varint(out, keyed.size());
     const VoxelIndex first = from_morton(keyed[0].first);
     for (std::int32_t x : {first.i, first.j, first.k}) put_varint(out, zigzag(x));
@@ -366,31 +397,18 @@ std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<
     w.put(std::uint64_t(k_counts), 4);
     for (std::uint64_t c : extra) w.rice(c, k_counts);
     out.insert(out.end(), w.bytes().begin(), w.bytes().end());
-
-    unsigned char tag[32];
-    packet_tag(out.data(), out.size(), key, tag);
-    out.insert(out.end(), tag, tag + tag_bytes);
+    append_tag(out, key, tag_bytes);
     return out;
 }
 
 PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
                            DecodedPacket& out) {
-    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
-        return PacketStatus::BadTag;
-    const std::size_t body = size - tag_bytes;
-    unsigned char tag[32];
-    packet_tag(data, body, key, tag);
-    if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
-
-    // Authentic: a team member wrote it. Parse defensively anyway (another version, a bug).
-    if (data[0] != kVersion || data[1] > 8) return PacketStatus::Malformed;
     DecodedPacket p;
+    std::size_t body = 0;
+    const PacketStatus opened = open_packet(data, size, key, tag_bytes, p.header, body);
+    if (opened != PacketStatus::Applied) return opened;
+    if (data[1] > 8 || data[10] == 0) return PacketStatus::Malformed;  // type 0, 4..12 bits; R > 0
     p.header.codec.code_bits = int(data[1]) + 4;
-    p.header.origin = std::uint16_t(data[2] | (data[3] << 8));
-    p.header.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
-                        (std::uint32_t(data[7]) << 24);
-    p.header.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
-    if (data[10] == 0 || p.header.resolution_tag == 0) return PacketStatus::Malformed;
     p.header.codec.max_abs_log_ratio = data[10] / 4.0;
     std::size_t pos = kFixedHeaderBytes;
     std::uint64_t count;
@@ -484,12 +502,7 @@ std::vector<std::uint8_t> encode_scan_packet(const PacketHeader& header, const P
         cm.push_back(std::uint64_t(std::lround(r * 100.0)));
     }
     std::vector<std::uint8_t> out;
-    out.push_back(kVersion);
-    out.push_back(std::uint8_t(kScanType << 4));
-    put_u16(out, header.origin);
-    put_u32(out, header.sequence);
-    put_u16(out, header.resolution_tag);
-    out.push_back(0);  // no codec
+    put_header(out, std::uint8_t(kScanType << 4), header, 0);  // no codec
     put_varint(out, zigzag(std::llround(scan.x_m * 1000.0)));
     put_varint(out, zigzag(std::llround(scan.y_m * 1000.0)));
     double theta = std::fmod(scan.theta_rad, kTwoPi);
@@ -506,27 +519,17 @@ std::vector<std::uint8_t> encode_scan_packet(const PacketHeader& header, const P
     w.put(std::uint64_t(k), 5);
     for (std::uint64_t d : deltas) w.rice(d, k);
     out.insert(out.end(), w.bytes().begin(), w.bytes().end());
-    unsigned char tag[32];
-    packet_tag(out.data(), out.size(), key, tag);
-    out.insert(out.end(), tag, tag + tag_bytes);
+    append_tag(out, key, tag_bytes);
     return out;
 }
 
 PacketStatus decode_scan_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
                                 PacketHeader& header, PlanarScan& out) {
-    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
-        return PacketStatus::BadTag;
-    const std::size_t body = size - tag_bytes;
-    unsigned char tag[32];
-    packet_tag(data, body, key, tag);
-    if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
-    if (data[0] != kVersion || data[1] != (kScanType << 4) || data[10] != 0) return PacketStatus::Malformed;
     PacketHeader h;
-    h.origin = std::uint16_t(data[2] | (data[3] << 8));
-    h.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
-                 (std::uint32_t(data[7]) << 24);
-    h.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
-    if (h.resolution_tag == 0) return PacketStatus::Malformed;
+    std::size_t body = 0;
+    const PacketStatus opened = open_packet(data, size, key, tag_bytes, h, body);
+    if (opened != PacketStatus::Applied) return opened;
+    if (data[1] != (kScanType << 4) || data[10] != 0) return PacketStatus::Malformed;
     std::size_t pos = kFixedHeaderBytes;
     std::uint64_t zx, zy, za, step, count;
     if (!get_varint(data, body, pos, zx) || !get_varint(data, body, pos, zy) || pos + 2 > body) return PacketStatus::Malformed;
