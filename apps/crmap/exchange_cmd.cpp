@@ -69,10 +69,14 @@ crmap::MapOptions map_options(double voxel) {
     return mo;
 }
 
-crmap::IntegrationStats integrate(crmap::Integrator& integ, const crmap::sensors::CarmenScan& sc) {
+// One scan with the logs' LiDAR model; `own` false for a teammate's scan, kept from the factor sink.
+void integrate(crmap::Integrator& integ, const crmap::sensors::CarmenScan& sc, bool own = true) {
     const auto lidar = carmen_lidar();
     const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
-    return crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), lidar);
+    std::size_t skipped = 0;
+    integ.integrate(crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(),
+                                               integ.map().voxel_size_m(), &skipped),
+                    own);
 }
 
 ex::PlanarScan planar(const crmap::sensors::CarmenScan& sc) {
@@ -84,15 +88,24 @@ ex::PlanarScan planar(const crmap::sensors::CarmenScan& sc) {
 }
 
 // A teammate's scan, integrated with this robot's own LiDAR model and kept from its factor sink.
-void integrate_received(crmap::Integrator& integ, const ex::PlanarScan& ps, double voxel) {
+void integrate_received(crmap::Integrator& integ, const ex::PlanarScan& ps) {
     crmap::sensors::CarmenScan sc;
     sc.x_m = ps.x_m, sc.y_m = ps.y_m, sc.theta_rad = ps.theta_rad, sc.angle_step_rad = ps.angle_step_rad;
     sc.ranges_m = ps.ranges_m;
+    integrate(integ, sc, false);
+}
+
+// Ray consistency (crm.md §6) of a map against every 10th scan of the log.
+double ray_consistency_every_10th(const crmap::eval::OccupancyView& view, const std::vector<crmap::sensors::CarmenScan>& scans) {
     const auto lidar = carmen_lidar();
-    const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
-    std::size_t skipped = 0;
-    integ.integrate(crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), voxel, &skipped),
-                    false);
+    double rc = 0.0;
+    std::size_t used = 0;
+    for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
+        const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
+        rc += crmap::eval::ray_consistency(view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
+                                           lidar.max_range_m);
+    }
+    return rc / double(std::max<std::size_t>(1, used));
 }
 
 double mean_of(const std::vector<double>& v) {
@@ -118,11 +131,11 @@ int run_table(const ExchangeSimOptions& o) {
     const std::vector<std::size_t> payloads = {56, 250, 1344, 0};
     std::uint32_t seq = 0;
     std::size_t scan_chosen = 0;
+    const ex::FactorCodec codec(ex::CodecOptions{o.code_bits, 8.0});
     for (const auto& sc : scans) {
         factors.clear();
         integrate(integ, sc);
         // Changed cells: voxels with a factor that is not L = 1 (a CRM update).
-        const ex::FactorCodec codec(ex::CodecOptions{o.code_bits, 8.0});
         std::set<std::tuple<int, int, int>> changed;
         int i0 = 1 << 30, i1 = -(1 << 30), j0 = 1 << 30, j1 = -(1 << 30);
         for (const auto& f : factors) {
@@ -252,7 +265,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
             R.scan_factors.insert(R.scan_factors.end(), f, f + n);
         });
         R.receiver->set_scan_handler(
-            [&R, &o](std::uint16_t, const ex::PlanarScan& ps) { integrate_received(*R.integ, ps, o.voxel_size_m); });
+            [&R](std::uint16_t, const ex::PlanarScan& ps) { integrate_received(*R.integ, ps); });
     }
     // One link per ordered pair of robots, each with its own faults.
     std::map<std::pair<int, int>, std::unique_ptr<ex::LossyChannel>> links;
@@ -342,7 +355,6 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         for (const auto& sc : scans) integrate(ji, sc);
     }
     const auto joint_view = crmap::eval::view_of(joint);
-    const auto lidar = carmen_lidar();
     json per_robot = json::array();
     std::size_t bytes = 0, packets = 0, applied = 0, rejected = 0, duplicates_dropped = 0, dup_apps = 0, updates = 0, pending = 0;
     std::size_t sent_factors = 0, as_scan = 0;
@@ -358,14 +370,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         const auto view = crmap::eval::view_of(*R.map);
         const auto voxels = crmap::eval::common_known_voxels({view.get(), joint_view.get()});
         const auto e = crmap::eval::error_stats(*view, voxels, [&](const crmap::VoxelIndex& v) { return joint_view->at(v).mean; });
-        double rc = 0.0;
-        std::size_t used = 0;
-        for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
-            const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
-            rc += crmap::eval::ray_consistency(*view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
-                                               lidar.max_range_m);
-        }
-        rc /= double(std::max<std::size_t>(1, used));
+        const double rc = ray_consistency_every_10th(*view, scans);
         const auto& ss = R.sender->stats();
         const auto& rs = R.receiver->stats();
         const std::size_t rej = rs.bad_tag + rs.malformed + rs.unknown_origin + rs.wrong_resolution;
@@ -392,14 +397,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     }
     // Packets the links offered: every packet sent, to each of the K − 1 teammates.
     const double offered = double(packets) * double(std::max(0, K - 1));
-    double rc_joint = 0.0;
-    std::size_t used = 0;
-    for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
-        const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
-        rc_joint += crmap::eval::ray_consistency(*joint_view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
-                                                 lidar.max_range_m);
-    }
-    rc_joint /= double(std::max<std::size_t>(1, used));
+    const double rc_joint = ray_consistency_every_10th(*joint_view, scans);
     json j = {{"log", o.data}, {"scans", scans.size()}, {"robots", K}, {"payload_bytes", o.payload_bytes}, {"rate_hz", o.rate_hz},
               {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
               {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},
