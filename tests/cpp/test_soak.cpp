@@ -15,6 +15,21 @@
 
 namespace {
 
+// AddressSanitizer keeps freed blocks resident in its quarantine (up to 256 MiB by default) and pads
+// every allocation, so resident memory there measures the sanitizer, not crmap: in that build the
+// passes still run (LeakSanitizer checks them at exit) but the RSS bound is not applied.
+#if defined(__SANITIZE_ADDRESS__)
+constexpr bool kAddressSanitizer = true;
+#elif defined(__has_feature)
+#if __has_feature(address_sanitizer)
+constexpr bool kAddressSanitizer = true;
+#else
+constexpr bool kAddressSanitizer = false;
+#endif
+#else
+constexpr bool kAddressSanitizer = false;
+#endif
+
 std::size_t resident_bytes() {
     std::ifstream in("/proc/self/status");
     std::string line;
@@ -44,6 +59,8 @@ TEST(Soak, RepeatedIntegrationOfRealKeyframesHoldsMemoryFlat) {
         rss.push_back(resident_bytes());
         map_bytes.push_back(map.memory_bytes());
     }
+    if (kAddressSanitizer)
+        GTEST_SKIP() << "resident memory under AddressSanitizer includes its quarantine; LeakSanitizer checks this run";
     // From pass 2 on: growth of the process beyond the map's own growth, with 16 MiB of slack for the
     // allocator's pools.
     const double process = double(rss.back()) - double(rss[1]);
