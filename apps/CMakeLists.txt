@@ -12,6 +12,7 @@ add_executable(crmap_cli
   crmap/experiments.cpp
   crmap/map_cmd.cpp
   crmap/png.cpp
+  crmap/relay_cmd.cpp
   crmap/slice.cpp)
 set_target_properties(crmap_cli PROPERTIES OUTPUT_NAME crmap)
 # `crmap eval` draws its plots with matplotlib through this interpreter and script.

@@ -1,9 +1,9 @@
-# Map deltas between robots (issue 6): factor codes, packets, sender, receiver, a lossy link, UDP and
-# DDS transports. Links to the engine's public API, libsodium (the team MAC) and, when found, Cyclone
-# DDS (the ROS 2-compatible topic).
+# Map deltas between robots (issue 6): factor codes, packets, sender, receiver, a lossy link, UDP (and a
+# fault-injecting UDP relay) and DDS transports. Links to the engine's public API, libsodium (the team
+# MAC) and, when found, Cyclone DDS (the ROS 2-compatible topic).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET GLOBAL libsodium)
-add_library(crmap_exchange SHARED src/delta.cpp src/channel.cpp src/udp.cpp)
+add_library(crmap_exchange SHARED src/delta.cpp src/channel.cpp src/udp.cpp src/relay.cpp)
 add_library(crmap::exchange ALIAS crmap_exchange)
 target_include_directories(crmap_exchange PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                                  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

@@ -19,6 +19,11 @@ find_package(nlohmann_json CONFIG REQUIRED)
 target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
 target_include_directories(crmap_tests PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
 target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+# The relay tests run `crmap exchange-relay` as a separate process when the tool is built.
+if(TARGET crmap_cli)
+  target_compile_definitions(crmap_tests PRIVATE CRMAP_CLI_PATH="$<TARGET_FILE:crmap_cli>")
+  add_dependencies(crmap_tests crmap_cli)
+endif()
 gtest_discover_tests(crmap_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 
 # Python tests, against the module in build/python and Debian's interpreter.

@@ -13,6 +13,7 @@
 #include "exchange_cmd.h"
 #include "experiments.h"
 #include "map_cmd.h"
+#include "relay_cmd.h"
 
 namespace {
 
@@ -136,6 +137,22 @@ int main(int argc, char** argv) {
     xs_cmd->add_flag("--json", xs.json, "Print one JSON object");
     xs_cmd->add_flag("--table", xs.table, "Print message sizes per scan: CellList, BoundingBox, BestGrid, PoseGraph and ours");
 
+    crmap_cli::RelayCommandOptions relay;
+    auto* relay_cmd = app.add_subcommand("exchange-relay", "Forward UDP map deltas through the faults of a radio link (tests across processes)");
+    relay_cmd->add_option("--listen", relay.listen, "HOST:PORT to listen on (port 0: any free port, printed first)")->capture_default_str();
+    relay_cmd->add_option("--to", relay.to, "HOST:PORT to forward to (repeatable; each with its own faults)")->required();
+    relay_cmd->add_option("--loss", relay.loss, "Loss probability per copy")->capture_default_str();
+    relay_cmd->add_option("--burst-enter", relay.burst_enter, "Probability per copy of entering a burst (Gilbert-Elliott)")->capture_default_str();
+    relay_cmd->add_option("--burst-exit", relay.burst_exit, "Probability per copy of leaving a burst")->capture_default_str();
+    relay_cmd->add_option("--repeats", relay.repeats, "Copies forwarded of each datagram")->capture_default_str();
+    relay_cmd->add_option("--duplicate", relay.duplicate, "Probability of an extra delivery")->capture_default_str();
+    relay_cmd->add_option("--max-delay", relay.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
+    relay_cmd->add_option("--rate", relay.rate_bytes_per_s, "Bytes per second per destination (0: unlimited)")->capture_default_str();
+    relay_cmd->add_option("--seed", relay.seed, "Fault seed")->capture_default_str();
+    relay_cmd->add_flag("--broadcast", relay.broadcast, "Allow broadcast destinations");
+    relay_cmd->add_option("--idle-exit", relay.idle_exit_s, "Exit once idle this long after the first datagram (s; 0: never)")->capture_default_str();
+    relay_cmd->add_option("--max-time", relay.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();
+
     CLI11_PARSE(app, argc, argv);
     if (!eval_positional.empty()) ev.scenario = eval_positional;
     try {
@@ -147,6 +164,7 @@ int main(int argc, char** argv) {
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
         if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
+        if (*relay_cmd) return crmap_cli::run_exchange_relay(relay);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
         return 1;

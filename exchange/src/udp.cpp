@@ -74,6 +74,18 @@ UdpEndpoint UdpSocket::local() const {
     return {host, ntohs(a.sin_port)};
 }
 
+std::size_t UdpSocket::set_receive_buffer(std::size_t bytes) {
+    if (bytes == 0 || bytes > (std::size_t(1) << 30)) throw ConfigError("udp: receive buffer must be in 1 B..1 GiB, got " + std::to_string(bytes));
+    const int n = int(bytes);
+    // SO_RCVBUFFORCE ignores net.core.rmem_max but needs privilege; SO_RCVBUF is capped by it.
+    if (::setsockopt(fd_, SOL_SOCKET, SO_RCVBUFFORCE, &n, sizeof n) != 0 && ::setsockopt(fd_, SOL_SOCKET, SO_RCVBUF, &n, sizeof n) != 0)
+        fail("SO_RCVBUF");
+    int granted = 0;
+    socklen_t len = sizeof granted;
+    if (::getsockopt(fd_, SOL_SOCKET, SO_RCVBUF, &granted, &len) != 0) fail("getsockopt SO_RCVBUF");
+    return std::size_t(granted);
+}
+
 void UdpSocket::send_to(const std::vector<std::uint8_t>& packet, const UdpEndpoint& to) {
     if (packet.size() > 65507) throw ConfigError("udp: a datagram holds at most 65,507 bytes, got " + std::to_string(packet.size()));
     const sockaddr_in a = address_of(to);

@@ -6,18 +6,29 @@
 #include <gtest/gtest.h>
 #include <sodium.h>
 
+#include <unistd.h>
+
 #include <algorithm>
+#include <atomic>
+#include <chrono>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <map>
 #include <random>
 #include <set>
+#include <string>
+#include <thread>
 #include <vector>
+
+#include <nlohmann/json.hpp>
 
 #include "crmap/errors.h"
 #include "crmap/exchange/channel.h"
 #include "crmap/exchange/dds.h"
 #include "crmap/exchange/delta.h"
+#include "crmap/exchange/relay.h"
 #include "crmap/exchange/udp.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
@@ -641,6 +652,138 @@ TEST(Udp, MulticastGroupOnLoopback) {
     if (got.empty()) GTEST_SKIP() << "multicast is not looped back on this host";
     EXPECT_EQ(got[0], (std::vector<std::uint8_t>{1, 2, 3}));
 }
+
+// The relay in process: datagrams pass unchanged, each destination draws its own faults, bad options
+// are refused.
+TEST(UdpRelay, ForwardsEveryCopyUnchangedToEveryDestination) {
+    ex::UdpSocket tx({"127.0.0.1", 0}), rx1({"127.0.0.1", 0}), rx2({"127.0.0.1", 0});
+    ex::RelayOptions ro;
+    ro.forward_to = {rx1.local(), rx2.local()};
+    ro.faults.repeats = 3;
+    ex::UdpRelay relay(ro);
+    const std::vector<std::vector<std::uint8_t>> sent = {{1, 2, 3}, {4}, std::vector<std::uint8_t>(1344, 7)};
+    for (const auto& d : sent) tx.send_to(d, relay.local());
+    for (int i = 0; i < 100 && relay.stats().received < sent.size(); ++i) relay.step(10);
+    EXPECT_EQ(relay.stats().received, sent.size());
+    EXPECT_EQ(relay.stats().forwarded, 2 * 3 * sent.size());
+    for (ex::UdpSocket* rx : {&rx1, &rx2}) {
+        auto got = rx->receive(1000);
+        for (auto more = rx->receive(100); !more.empty(); more = rx->receive(100)) got.insert(got.end(), more.begin(), more.end());
+        ASSERT_EQ(got.size(), 3 * sent.size());
+        for (std::size_t k = 0; k < got.size(); ++k) EXPECT_EQ(got[k], sent[k / 3]);
+    }
+    ASSERT_EQ(relay.stats().links.size(), 2u);
+    EXPECT_EQ(relay.stats().links[1].copies, 3 * sent.size());
+    ex::RelayOptions none;
+    EXPECT_THROW(ex::UdpRelay{none}, crmap::ConfigError);
+    ex::RelayOptions port0;
+    port0.forward_to = {{"127.0.0.1", 0}};
+    EXPECT_THROW(ex::UdpRelay{port0}, crmap::ConfigError);
+    ro.faults.loss = 2.0;
+    EXPECT_THROW(ex::UdpRelay{ro}, crmap::ConfigError);
+}
+
+#ifdef CRMAP_CLI_PATH
+// Packets from this process cross a `crmap exchange-relay` process with 30 % loss per copy, ×4 repeats,
+// duplication and reordering delays, and come back here: about 99 % of them arrive at least once
+// (0.3^4 = 0.8 % lose every copy), none is applied twice, and the map equals the one fed each arrived
+// packet once in order. `prefix` runs the relay elsewhere (e.g. in another network namespace).
+void relay_round_trip(const std::string& prefix, const std::string& relay_host, const std::string& here) {
+    const Robots r = sent_packets(250, 6);
+    ASSERT_GT(r.packets.size(), 500u);
+    ex::UdpSocket tx({here, 0}), rx({here, 0});
+    EXPECT_GT(rx.set_receive_buffer(std::size_t(4) << 20), 100000u);
+    const std::string command = prefix + CRMAP_CLI_PATH " exchange-relay --listen " + relay_host + ":0 --to " + here + ":" +
+                                std::to_string(rx.local().port) +
+                                " --loss 0.3 --repeats 4 --duplicate 0.1 --max-delay 0.02 --seed 5 --idle-exit 0.5 --max-time 60";
+    FILE* relay = ::popen(command.c_str(), "r");
+    ASSERT_NE(relay, nullptr) << command;
+    char line[4096] = {};
+    ASSERT_NE(std::fgets(line, sizeof line, relay), nullptr) << "the relay printed nothing: " << command;
+    const std::string listening(line);
+    ASSERT_EQ(listening.rfind("listening ", 0), 0u) << listening;
+    const std::uint16_t port = std::uint16_t(std::stoul(listening.substr(listening.rfind(':') + 1)));
+    // A thread drains the receiving socket while this one sends, so its buffer never overflows.
+    std::atomic<bool> sending{true};
+    std::vector<std::vector<std::uint8_t>> received;
+    std::thread drain([&] {
+        for (;;) {
+            const bool last = !sending;
+            const auto got = rx.receive(last ? 300 : 20);
+            received.insert(received.end(), got.begin(), got.end());
+            if (last && got.empty()) return;
+        }
+    });
+    for (std::size_t k = 0; k < r.packets.size(); ++k) {
+        tx.send_to(r.packets[k], {relay_host, port});
+        if (k % 8 == 7) std::this_thread::sleep_for(std::chrono::microseconds(200));  // nor the relay's
+    }
+    std::string tail;
+    while (std::fgets(line, sizeof line, relay) != nullptr) tail += line;  // until the relay idles out
+    EXPECT_EQ(::pclose(relay), 0) << tail;
+    sending = false;
+    drain.join();
+    Map over_relay(map_options());
+    Integrator iu(over_relay);
+    ex::DeltaReceiver ru(iu, team_receiver(), kKey);
+    std::set<std::size_t> arrived;  // indices of the packets that arrived at least once
+    const std::size_t copies = received.size();
+    for (const auto& d : received) {
+        const auto status = ru.receive(d.data(), d.size());
+        EXPECT_TRUE(status == ex::PacketStatus::Applied || status == ex::PacketStatus::Duplicate) << int(status);
+        const auto it = std::find(r.packets.begin(), r.packets.end(), d);
+        if (it == r.packets.end())
+            ADD_FAILURE() << "a datagram came back changed";
+        else
+            arrived.insert(std::size_t(it - r.packets.begin()));
+    }
+    ru.apply();
+    const auto stats = nlohmann::json::parse(tail);
+    EXPECT_EQ(stats["received"].get<std::size_t>(), r.packets.size());
+    // Every copy the relay forwarded arrives, but for the few a loaded machine's socket buffer may drop.
+    EXPECT_LE(copies, stats["forwarded"].get<std::size_t>());
+    EXPECT_GE(double(copies), 0.99 * stats["forwarded"].get<double>());
+    EXPECT_GT(stats["links"][0]["lost"].get<std::size_t>(), 0u);
+    const double delivered = double(arrived.size()) / double(r.packets.size());
+    std::printf("relay %s: %zu of %zu packets arrived (%.2f %%) in %zu copies\n", prefix.empty() ? "on loopback" : prefix.c_str(),
+                arrived.size(), r.packets.size(), 100.0 * delivered, copies);
+    EXPECT_GE(delivered, 0.97);  // expected 0.992; 0.97 is 8 binomial sigmas below for ~1,100 packets
+    EXPECT_EQ(ru.stats().applied, arrived.size());
+    EXPECT_EQ(ru.stats().duplicate, copies - arrived.size());
+    Map once(map_options());
+    Integrator io(once);
+    ex::DeltaReceiver ro(io, team_receiver(), kKey);
+    for (const std::size_t k : arrived) ro.receive(r.packets[k].data(), r.packets[k].size());
+    ro.apply();
+    EXPECT_TRUE(crmap_test::snapshot(over_relay) == crmap_test::snapshot(once));
+}
+
+TEST(UdpRelay, PacketsThroughARelayProcessArriveOnceDespiteLossAndDuplication) {
+    relay_round_trip("", "127.0.0.1", "127.0.0.1");
+}
+
+// The same across network namespaces: the relay runs in its own namespace, joined to this one by a
+// veth pair. Needs root (CAP_NET_ADMIN) and `ip`; skipped where either is missing.
+TEST(UdpRelay, PacketsCrossNetworkNamespacesThroughTheRelay) {
+    if (::geteuid() != 0) GTEST_SKIP() << "network namespaces need root";
+    const std::string id = std::to_string(::getpid() % 100000);
+    const std::string ns = "crmap-" + id, a = "crm" + id + "a", b = "crm" + id + "b";
+    const std::string net = "10.213." + std::to_string(::getpid() % 250) + ".";
+    struct Cleanup {
+        std::string ns, a;
+        ~Cleanup() {
+            (void)std::system(("ip link del " + a + " >/dev/null 2>&1").c_str());
+            (void)std::system(("ip netns del " + ns + " >/dev/null 2>&1").c_str());
+        }
+    } cleanup{ns, a};
+    const std::string setup = "ip netns add " + ns + " && ip link add " + a + " type veth peer name " + b + " && ip link set " + b +
+                              " netns " + ns + " && ip addr add " + net + "1/30 dev " + a + " && ip link set " + a + " up && ip netns exec " +
+                              ns + " ip addr add " + net + "2/30 dev " + b + " && ip netns exec " + ns + " ip link set " + b +
+                              " up && ip netns exec " + ns + " ip link set lo up";
+    if (std::system((setup + " >/dev/null 2>&1").c_str()) != 0) GTEST_SKIP() << "could not make a network namespace: " << setup;
+    relay_round_trip("ip netns exec " + ns + " ", net + "2", net + "1");
+}
+#endif
 
 // DDS: two participants in one process on rt/<ns>/map_delta with the ROS 2 type name; every packet of
 // a sweep arrives at the other participant (best effort, but nothing is lost within one host here) and

@@ -46,6 +46,9 @@ public:
     /// Every delivery due by now_s, earliest first.
     std::vector<std::vector<std::uint8_t>> receive(double now_s);
 
+    /// Copies sent but not yet delivered (held back by a delay).
+    std::size_t pending() const { return in_flight_.size(); }
+
     const ChannelStats& stats() const { return stats_; }
 
 private:

@@ -3,6 +3,7 @@
 // socket: anything that arrives is handed on and the receiver decides.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -32,6 +33,10 @@ public:
 
     /// The bound address (the port the system chose for port 0).
     UdpEndpoint local() const;
+    /// Asks for a receive buffer of `bytes` (beyond the system's cap where the process may, i.e. with
+    /// CAP_NET_ADMIN) so that bursts wait in the kernel rather than being dropped; returns the size the
+    /// kernel granted (Linux reports twice the payload room, for its bookkeeping).
+    std::size_t set_receive_buffer(std::size_t bytes);
     /// Sends one datagram (at most 65,507 bytes; throws ConfigError beyond, IoError on failure).
     void send_to(const std::vector<std::uint8_t>& packet, const UdpEndpoint& to);
     /// Datagrams that arrive within timeout_ms (0: only those already queued), up to max_packets.

@@ -1,0 +1,61 @@
+// The fault-injecting UDP relay (relay.h).
+#include "crmap/exchange/relay.h"
+
+#include <string>
+
+#include "crmap/errors.h"
+
+namespace crmap {
+namespace exchange {
+
+void RelayOptions::validate() const {
+    if (forward_to.empty()) throw ConfigError("relay: forward_to needs at least one destination");
+    for (const UdpEndpoint& e : forward_to)
+        if (e.port == 0) throw ConfigError("relay: destination " + e.host + " has port 0");
+    if (receive_buffer_bytes == 0) throw ConfigError("relay: receive_buffer_bytes must be > 0");
+    faults.validate();
+}
+
+UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std::chrono::steady_clock::now()) {
+    options_.validate();
+    socket_ = std::make_unique<UdpSocket>(options_.listen, options_.broadcast);
+    socket_->set_receive_buffer(options_.receive_buffer_bytes);
+    for (std::size_t i = 0; i < options_.forward_to.size(); ++i) {
+        ChannelOptions link = options_.faults;
+        link.seed = options_.faults.seed + i;
+        links_.emplace_back(link);
+    }
+    stats_.links.resize(links_.size());
+}
+
+UdpEndpoint UdpRelay::local() const { return socket_->local(); }
+
+double UdpRelay::now_s() const { return std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count(); }
+
+std::size_t UdpRelay::step(int timeout_ms) {
+    const auto arrived = socket_->receive(timeout_ms);
+    stats_.received += arrived.size();
+    const double now = now_s();
+    for (std::size_t i = 0; i < links_.size(); ++i) {
+        for (const auto& datagram : arrived) links_[i].send(datagram, now);
+        for (const auto& copy : links_[i].receive(now)) {
+            try {
+                socket_->send_to(copy, options_.forward_to[i]);
+                ++stats_.forwarded;
+            } catch (const IoError&) {
+                ++stats_.send_errors;  // e.g. no route: a relay outlives a receiver that went away
+            }
+        }
+        stats_.links[i] = links_[i].stats();
+    }
+    return arrived.size();
+}
+
+std::size_t UdpRelay::pending() const {
+    std::size_t n = 0;
+    for (const LossyChannel& l : links_) n += l.pending();
+    return n;
+}
+
+}  // namespace exchange
+}  // namespace crmap
