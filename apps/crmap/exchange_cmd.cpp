@@ -1,5 +1,5 @@
-// crmap exchange-sim (issue 6): a CARMEN log split into K time segments, one per virtual robot; each
-// robot maps its own scans, sends its factors as delta packets over lossy links to every teammate,
+// crmap exchange-sim (issue 6): a CARMEN log (or the HKU keyframes) split into K time segments, one
+// per virtual robot; each robot maps its own scans, sends its factors as delta packets over lossy links to every teammate,
 // and applies theirs. Reported against the joint map of all scans.
 #include "exchange_cmd.h"
 
@@ -22,6 +22,7 @@
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/datasets.h"
+#include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 
 namespace crmap_cli {
@@ -112,6 +113,81 @@ double mean_of(const std::vector<double>& v) {
     double s = 0.0;
     for (double x : v) s += x;
     return v.empty() ? 0.0 : s / double(v.size());
+}
+
+// ---------------------------------------------------------------------------------------------------
+// What the simulation needs of a data set: scan times, an own integration, a scan packet where the
+// data set has one, and ray consistency against held-out scans (every 10th).
+
+class SimData {
+public:
+    virtual ~SimData() = default;
+    virtual std::size_t size() const = 0;
+    virtual double time_s(std::size_t k) const = 0;
+    virtual void integrate(crmap::Integrator& integ, std::size_t k) const = 0;
+    /// Whether scans travel as scan packets (planar CARMEN scans do; 3-D keyframes do not).
+    virtual bool has_scan_packets() const = 0;
+    virtual ex::PlanarScan planar_scan(std::size_t k) const = 0;
+    virtual double ray_consistency(const crmap::eval::OccupancyView& view) const = 0;
+};
+
+class CarmenData final : public SimData {
+public:
+    explicit CarmenData(std::vector<crmap::sensors::CarmenScan> scans) : scans_(std::move(scans)) {}
+    std::size_t size() const override { return scans_.size(); }
+    double time_s(std::size_t k) const override { return scans_[k].time_s; }
+    void integrate(crmap::Integrator& integ, std::size_t k) const override { crmap_cli::integrate(integ, scans_[k]); }
+    bool has_scan_packets() const override { return true; }
+    ex::PlanarScan planar_scan(std::size_t k) const override { return planar(scans_[k]); }
+    double ray_consistency(const crmap::eval::OccupancyView& view) const override { return ray_consistency_every_10th(view, scans_); }
+
+private:
+    std::vector<crmap::sensors::CarmenScan> scans_;
+};
+
+// The HKU keyframes (lidar3d_hku1) with the LiDAR model of `crmap demo`; clouds are read once.
+class HkuData final : public SimData {
+public:
+    HkuData(const std::string& dir, std::size_t every, std::size_t max_scans) {
+        const auto seq = crmap::sensors::HkuSequence::open(dir);
+        for (std::size_t k = 0; k < seq.size() && (max_scans == 0 || clouds_.size() < max_scans); k += std::max<std::size_t>(1, every)) {
+            clouds_.push_back(seq.points_world(k));
+            origins_.push_back(seq[k].origin_world);
+            times_.push_back(seq[k].time_s);
+        }
+        if (clouds_.empty()) throw crmap::ConfigError("exchange-sim: " + dir + " holds no keyframes");
+        lidar_.sigma_m = 0.03;
+        lidar_.max_range_m = 30.0;
+        lidar_.spurious_rate = 0.01;
+    }
+    std::size_t size() const override { return clouds_.size(); }
+    double time_s(std::size_t k) const override { return times_[k]; }
+    void integrate(crmap::Integrator& integ, std::size_t k) const override {
+        crmap::sensors::integrate_points(integ, crmap::PointSpan(clouds_[k].xyz.data(), clouds_[k].size()), origins_[k], lidar_);
+    }
+    bool has_scan_packets() const override { return false; }
+    ex::PlanarScan planar_scan(std::size_t) const override {
+        throw crmap::ConfigError("exchange-sim: 3-D keyframes have no scan packet");
+    }
+    double ray_consistency(const crmap::eval::OccupancyView& view) const override {
+        double rc = 0.0;
+        std::size_t used = 0;
+        for (std::size_t k = 0; k < clouds_.size(); k += 10, ++used)
+            rc += crmap::eval::ray_consistency(view, crmap::PointSpan(clouds_[k].xyz.data(), clouds_[k].size()), origins_[k],
+                                               lidar_.max_range_m);
+        return rc / double(std::max<std::size_t>(1, used));
+    }
+
+private:
+    std::vector<crmap::sensors::PointCloudXYZ> clouds_;
+    std::vector<crmap::Vec3> origins_;
+    std::vector<double> times_;
+    crmap::sensors::LidarModel lidar_;
+};
+
+std::unique_ptr<SimData> load_sim_data(const ExchangeSimOptions& o) {
+    if (o.data == "hku") return std::make_unique<HkuData>(resolve_data_dir(o.data_dir) + "/lidar3d_hku1", o.every, o.max_scans);
+    return std::make_unique<CarmenData>(load_scans(o));
 }
 
 // ---------------------------------------------------------------------------------------------------
@@ -215,7 +291,10 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     if (o.mode != "voxel" && o.mode != "scan" && o.mode != "auto")
         throw crmap::ConfigError("exchange-sim: --mode must be voxel, scan or auto, got '" + o.mode + "'");
     const auto t_start = Clock::now();
-    const auto scans = load_scans(o);
+    const auto data = load_sim_data(o);
+    if (o.mode == "scan" && !data->has_scan_packets())
+        throw crmap::ConfigError("exchange-sim: --mode scan needs planar scans; " + o.data + " has 3-D keyframes (use voxel or auto)");
+    const SimData& scans = *data;
     const int K = o.robots;
     const ex::TeamKey key = ex::team_key_from_passphrase("crmap exchange-sim");
 
@@ -258,8 +337,8 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         R.receiver = std::make_unique<ex::DeltaReceiver>(*R.integ, ro, key);
         R.next = seg[std::size_t(r)];
         R.end = seg[std::size_t(r) + 1];
-        R.t0 = R.next < R.end ? scans[R.next].time_s : 0.0;
-        if (R.next < R.end) t_last_scan = std::max(t_last_scan, scans[R.end - 1].time_s - R.t0);
+        R.t0 = R.next < R.end ? scans.time_s(R.next) : 0.0;
+        if (R.next < R.end) t_last_scan = std::max(t_last_scan, scans.time_s(R.end - 1) - R.t0);
         R.integ->set_factor_sink([&R](const crmap::AppliedFactor* f, std::size_t n) {
             R.updates += n;
             R.scan_factors.insert(R.scan_factors.end(), f, f + n);
@@ -289,17 +368,20 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         bool busy = false;
         for (int r = 0; r < K; ++r) {
             Robot& R = robots[std::size_t(r)];
-            while (R.next < R.end && scans[R.next].time_s - R.t0 <= t) {
+            while (R.next < R.end && scans.time_s(R.next) - R.t0 <= t) {
                 // Each scan goes as its factors or as itself, never both (exchange.md).
-                const auto& sc = scans[R.next++];
+                const std::size_t k = R.next++;
                 R.scan_factors.clear();
-                integrate(*R.integ, sc);
-                const ex::PlanarScan ps = planar(sc);
-                const std::size_t scan_bytes = R.sender->scan_packet_bytes(ps);
-                const bool fits = o.payload_bytes == 0 || scan_bytes <= o.payload_bytes;
-                const bool as_scan =
-                    fits && (o.mode == "scan" ||
-                             (o.mode == "auto" && scan_bytes < R.sender->voxel_packet_bytes(R.scan_factors.data(), R.scan_factors.size())));
+                scans.integrate(*R.integ, k);
+                ex::PlanarScan ps;
+                bool as_scan = false;
+                if (scans.has_scan_packets() && o.mode != "voxel") {
+                    ps = scans.planar_scan(k);
+                    const std::size_t scan_bytes = R.sender->scan_packet_bytes(ps);
+                    const bool fits = o.payload_bytes == 0 || scan_bytes <= o.payload_bytes;
+                    as_scan = fits && (o.mode == "scan" ||
+                                       scan_bytes < R.sender->voxel_packet_bytes(R.scan_factors.data(), R.scan_factors.size()));
+                }
                 if (as_scan) {
                     R.sender->add_scan(ps);
                     ++R.scans_as_scan;
@@ -352,7 +434,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     crmap::Map joint(map_options(o.voxel_size_m));
     {
         crmap::Integrator ji(joint, cpu_backend());
-        for (const auto& sc : scans) integrate(ji, sc);
+        for (std::size_t k = 0; k < scans.size(); ++k) scans.integrate(ji, k);
     }
     const auto joint_view = crmap::eval::view_of(joint);
     json per_robot = json::array();
@@ -370,7 +452,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         const auto view = crmap::eval::view_of(*R.map);
         const auto voxels = crmap::eval::common_known_voxels({view.get(), joint_view.get()});
         const auto e = crmap::eval::error_stats(*view, voxels, [&](const crmap::VoxelIndex& v) { return joint_view->at(v).mean; });
-        const double rc = ray_consistency_every_10th(*view, scans);
+        const double rc = scans.ray_consistency(*view);
         const auto& ss = R.sender->stats();
         const auto& rs = R.receiver->stats();
         const std::size_t rej = rs.bad_tag + rs.malformed + rs.unknown_origin + rs.wrong_resolution;
@@ -397,7 +479,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     }
     // Packets the links offered: every packet sent, to each of the K − 1 teammates.
     const double offered = double(packets) * double(std::max(0, K - 1));
-    const double rc_joint = ray_consistency_every_10th(*joint_view, scans);
+    const double rc_joint = scans.ray_consistency(*joint_view);
     json j = {{"log", o.data}, {"scans", scans.size()}, {"robots", K}, {"payload_bytes", o.payload_bytes}, {"rate_hz", o.rate_hz},
               {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
               {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},

@@ -8,8 +8,8 @@
 namespace crmap_cli {
 
 struct ExchangeSimOptions {
-    std::string data = "intel";       ///< intel, fr079 or a CARMEN log path
-    std::string data_dir;             ///< folder holding laser2d_carmen/ (default: $CRMAP_DATA, else ../shared/data)
+    std::string data = "intel";       ///< intel, fr079, hku (the 3-D keyframes) or a CARMEN log path
+    std::string data_dir;             ///< folder holding laser2d_carmen/, lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)
     int robots = 3;
     std::size_t payload_bytes = 56;   ///< whole packet, tag included
     double rate_hz = 3.0;             ///< packets per second per robot (the budget is payload × rate)

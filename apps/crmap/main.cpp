@@ -114,9 +114,9 @@ int main(int argc, char** argv) {
     eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();
 
     crmap_cli::ExchangeSimOptions xs;
-    auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs)");
-    xs_cmd->add_option("--data", xs.data, "intel, fr079 or a CARMEN log path")->capture_default_str();
-    xs_cmd->add_option("--data-dir", xs.data_dir, "Folder holding laser2d_carmen/ (default: $CRMAP_DATA, else ../shared/data)");
+    auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs, HKU keyframes)");
+    xs_cmd->add_option("--data", xs.data, "intel, fr079, hku (3-D keyframes; voxel mode only) or a CARMEN log path")->capture_default_str();
+    xs_cmd->add_option("--data-dir", xs.data_dir, "Folder holding laser2d_carmen/ and lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
     xs_cmd->add_option("--robots", xs.robots, "Virtual robots (time segments of the log)")->capture_default_str();
     xs_cmd->add_option("--payload-bytes", xs.payload_bytes, "Packet size, tag included (56, 250, 1344; 0: one message)")->capture_default_str();
     xs_cmd->add_option("--rate-hz", xs.rate_hz, "Packets per second per robot")->capture_default_str();

@@ -42,3 +42,20 @@ def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
     assert 0 < t["scan_mode"] < t["voxel_mode_56"] < t["cell_list"]
     bad = subprocess.run([str(crmap_tool), "exchange-sim", "--robots", "0"], capture_output=True, text=True)
     assert bad.returncode == 1 and "robots" in bad.stderr
+
+
+def test_exchange_sim_on_hku_keyframes(crmap_tool):
+    d = data_dir() / "lidar3d_hku1"
+    if not (d / "times.txt").is_file():
+        pytest.skip(f"HKU keyframes not found at {d} (set CRMAP_DATA)")
+    args = [str(crmap_tool), "exchange-sim", "--data", "hku", "--data-dir", str(d.parent), "--robots", "2",
+            "--payload-bytes", "1344", "--rate-hz", "100", "--loss", "0.25", "--repeats", "3", "--voxel-size", "0.4",
+            "--every", "20", "--json"]
+    j = json.loads(subprocess.run(args, check=True, capture_output=True, text=True).stdout)
+    assert j["scans"] == 16 and len(j["per_robot"]) == 2
+    assert j["scans_sent_as_scans"] == 0  # 3-D keyframes always travel as voxel evidence
+    assert j["duplicate_applications"] == 0 and j["forged_applied"] == 0
+    assert j["factors_unsent"] == 0 and j["packets_applied_fraction"] >= 0.95  # 1 - 0.25^3 = 98.4 % expected
+    assert j["mae_vs_joint"] < 0.05 and 0 < j["bytes_per_voxel_update"] < 1.0
+    bad = subprocess.run(args[:-1] + ["--mode", "scan"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "3-D keyframes" in bad.stderr
