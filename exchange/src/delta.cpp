@@ -17,7 +17,7 @@ namespace exchange {
 
 namespace {
 
-constexpr std::uint8_t kVersion = 1;
+constexpr std::uint8_t kVersion = 2;  // 2: delta packets key only the axes their entries vary along
 constexpr std::size_t kFixedHeaderBytes = 11;  // version, bits, origin, sequence, resolution, range
 constexpr int kRiceEscape = 32;                // unary quotients of 32 or more switch to a length-prefixed value
 
@@ -199,6 +199,51 @@ VoxelIndex from_morton(std::uint64_t m) {
     return {std::int32_t(std::int64_t(compact3(m)) - o), std::int32_t(std::int64_t(compact3(m >> 1)) - o),
             std::int32_t(std::int64_t(compact3(m >> 2)) - o)};
 }
+// Keys over the axes a packet varies along (bit 0: i, 1: j, 2: k): an axis on which every entry has
+// the first entry's coordinate (the plane z = 0 of a 2-D LiDAR map) is left out of the interleave, so
+// key deltas lose the bits that axis would spread between the others. Dropping a constant axis keeps
+// the Morton order, so entries sorted by full keys are sorted by reduced keys too.
+std::uint64_t spread2(std::uint64_t v) {
+    v &= 0x1fffff;
+    v = (v | (v << 16)) & 0x0000ffff0000ffffULL;
+    v = (v | (v << 8)) & 0x00ff00ff00ff00ffULL;
+    v = (v | (v << 4)) & 0x0f0f0f0f0f0f0f0fULL;
+    v = (v | (v << 2)) & 0x3333333333333333ULL;
+    v = (v | (v << 1)) & 0x5555555555555555ULL;
+    return v;
+}
+std::uint64_t compact2(std::uint64_t v) {
+    v &= 0x5555555555555555ULL;
+    v = (v | (v >> 1)) & 0x3333333333333333ULL;
+    v = (v | (v >> 2)) & 0x0f0f0f0f0f0f0f0fULL;
+    v = (v | (v >> 4)) & 0x00ff00ff00ff00ffULL;
+    v = (v | (v >> 8)) & 0x0000ffff0000ffffULL;
+    v = (v | (v >> 16)) & 0x00000000ffffffffULL;
+    return v;
+}
+int axis_count(unsigned axes) { return int(axes & 1u) + int((axes >> 1) & 1u) + int((axes >> 2) & 1u); }
+std::uint64_t reduced_key(const VoxelIndex& v, unsigned axes) {
+    if (axes == 7u) return morton(v);
+    const std::int64_t o = std::int64_t(kMaxDeltaIndex) + 1;
+    const std::int32_t c[3] = {v.i, v.j, v.k};
+    std::uint64_t kept[3] = {0, 0, 0};
+    int n = 0;
+    for (int a = 0; a < 3; ++a)
+        if ((axes >> a) & 1u) kept[n++] = std::uint64_t(std::int64_t(c[a]) + o);
+    return n == 2 ? spread2(kept[0]) | (spread2(kept[1]) << 1) : kept[0];  // n = 0: every key is 0
+}
+VoxelIndex from_reduced_key(std::uint64_t m, unsigned axes, const VoxelIndex& first) {
+    if (axes == 7u) return from_morton(m);
+    const std::int64_t o = std::int64_t(kMaxDeltaIndex) + 1;
+    std::int32_t c[3] = {first.i, first.j, first.k};
+    const int n = axis_count(axes);
+    const std::uint64_t kept[2] = {n == 2 ? compact2(m) : m, n == 2 ? compact2(m >> 1) : 0};
+    int used = 0;
+    for (int a = 0; a < 3; ++a)
+        if ((axes >> a) & 1u) c[a] = std::int32_t(std::int64_t(kept[used++]) - o);
+    return {c[0], c[1], c[2]};
+}
+
 bool in_delta_range(const VoxelIndex& v) {
     for (std::int32_t x : {v.i, v.j, v.k})
         if (x < -kMaxDeltaIndex || x > kMaxDeltaIndex) return false;
@@ -366,9 +411,16 @@ std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<
     const VoxelIndex first = from_morton(keyed[0].first);
     for (std::int32_t x : {first.i, first.j, first.k}) put_varint(out, zigzag(x));
 
-    // Key deltas, then the codes as ranks in a table of the distinct codes, most frequent first.
+    // The axes the entries vary along, then key deltas over those axes, then the codes as ranks in a
+    // table of the distinct codes, most frequent first.
+    unsigned axes = 0;
+    for (const auto& kc : keyed) {
+        const VoxelIndex v = from_morton(kc.first);
+        axes |= (v.i != first.i ? 1u : 0u) | (v.j != first.j ? 2u : 0u) | (v.k != first.k ? 4u : 0u);
+    }
     std::vector<std::uint64_t> deltas;
-    for (std::size_t n = 1; n < keyed.size(); ++n) deltas.push_back(keyed[n].first - keyed[n - 1].first);
+    for (std::size_t n = 1; n < keyed.size(); ++n)
+        deltas.push_back(reduced_key(from_morton(keyed[n].first), axes) - reduced_key(from_morton(keyed[n - 1].first), axes));
     std::unordered_map<std::uint32_t, std::size_t> freq;
     for (const auto& kc : keyed) ++freq[kc.second];
     std::vector<std::pair<std::size_t, std::uint32_t>> by_freq;
@@ -382,6 +434,7 @@ std::vector<std::uint8_t> encode_packet(const PacketHeader& header, std::vector<
     for (const auto& kc : keyed) ranks.push_back(rank[kc.second]);
 
     BitWriter w;
+    w.put(axes, 3);
     const int k_keys = best_rice_parameter(deltas, 63);
     w.put(std::uint64_t(k_keys), 6);
     for (std::uint64_t d : deltas) w.rice(d, k_keys);
@@ -422,11 +475,11 @@ PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const Tea
     }
     const VoxelIndex first_voxel{std::int32_t(first[0]), std::int32_t(first[1]), std::int32_t(first[2])};
     BitReader r(data + pos, body - pos);
-    std::uint64_t k_keys;
-    if (!r.get(6, k_keys)) return PacketStatus::Malformed;
+    std::uint64_t axes, k_keys;
+    if (!r.get(3, axes) || !r.get(6, k_keys)) return PacketStatus::Malformed;
     std::vector<std::uint64_t> keys(static_cast<std::size_t>(count));
-    keys[0] = morton(first_voxel);
-    const std::uint64_t key_limit = std::uint64_t(1) << 63;
+    keys[0] = reduced_key(first_voxel, unsigned(axes));
+    const std::uint64_t key_limit = std::uint64_t(1) << (21 * axis_count(unsigned(axes)));
     for (std::size_t n = 1; n < keys.size(); ++n) {
         std::uint64_t d;
         if (!r.rice(int(k_keys), d) || d >= key_limit - keys[n - 1]) return PacketStatus::Malformed;
@@ -455,8 +508,8 @@ PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const Tea
     for (std::size_t n = 0; n < keys.size(); ++n) {
         std::uint64_t rank;
         if (!r.rice(int(k_ranks), rank) || rank >= table_size) return PacketStatus::Malformed;
-        const VoxelIndex v = from_morton(keys[n]);
-        if (morton(v) != keys[n] || !in_delta_range(v)) return PacketStatus::Malformed;
+        const VoxelIndex v = from_reduced_key(keys[n], unsigned(axes), first_voxel);
+        if (reduced_key(v, unsigned(axes)) != keys[n] || !in_delta_range(v)) return PacketStatus::Malformed;
         p.entries[n] = {v, table[std::size_t(rank)], 1};
         // Entries of one voxel come in code order (the encoder's sort).
         if (n > 0 && keys[n] == keys[n - 1] && p.entries[n].code < p.entries[n - 1].code) return PacketStatus::Malformed;

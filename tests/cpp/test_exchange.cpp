@@ -184,6 +184,33 @@ TEST(DeltaPacket, RoundTripsEveryFieldAndEntry) {
     EXPECT_EQ(ex::decode_packet(ok.data(), ok.size(), kKey, 8, hp), ex::PacketStatus::Applied);
 }
 
+// Packets key only the axes their entries vary along: planar, linear and single-voxel packets (at
+// either end of the delta range) round-trip, and a planar packet is smaller than the same entries
+// spread over two planes.
+TEST(DeltaPacket, ConstantAxesRoundTripAndShrinkThePacket) {
+    std::mt19937 rng(11);
+    const int far = (1 << 20) - 1;
+    for (unsigned axes = 0; axes < 8; ++axes)
+        for (const int base : {0, -far, far - 300}) {
+            std::vector<ex::DeltaEntry> entries;
+            for (int n = 0; n < 200; ++n) {
+                auto pick = [&](unsigned bit) { return (axes & bit) ? base + int(rng() % 300) : base; };
+                entries.push_back({{pick(1), pick(2), pick(4)}, std::uint32_t(rng() % 64), 1 + std::uint32_t(rng() % 3)});
+            }
+            const auto bytes = ex::encode_packet(header(3, 4, 6), entries, kKey, 4);
+            ex::DecodedPacket p;
+            ASSERT_EQ(ex::decode_packet(bytes.data(), bytes.size(), kKey, 4, p), ex::PacketStatus::Applied) << axes << " " << base;
+            EXPECT_TRUE(same_multiset(p.entries, entries)) << "axes " << axes << ", base " << base;
+        }
+    std::vector<ex::DeltaEntry> plane, two_planes;
+    for (int i = 0; i < 12; ++i)
+        for (int j = 0; j < 12; ++j) {
+            plane.push_back({{i, j, 0}, 5, 1});
+            two_planes.push_back({{i, j, (i + j) % 2}, 5, 1});
+        }
+    EXPECT_LT(ex::encode_packet(header(3, 4, 6), plane, kKey, 4).size(), ex::encode_packet(header(3, 4, 6), two_planes, kKey, 4).size());
+}
+
 TEST(DeltaPacket, EveryBitFlipTruncationAndForeignKeyIsRejected) {
     std::mt19937 rng(5);
     const auto bytes = ex::encode_packet(header(2, 9), random_entries(rng, 40, 6), kKey, 4);
