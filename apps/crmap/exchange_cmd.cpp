@@ -15,6 +15,7 @@
 #include <sstream>
 
 #include "common.h"
+#include "demo.h"
 #include "crmap/errors.h"
 #include "crmap/eval/metrics.h"
 #include "crmap/exchange/channel.h"
@@ -156,9 +157,10 @@ public:
             times_.push_back(seq[k].time_s);
         }
         if (clouds_.empty()) throw crmap::ConfigError("exchange-sim: " + dir + " holds no keyframes");
-        lidar_.sigma_m = 0.03;
-        lidar_.max_range_m = 30.0;
-        lidar_.spurious_rate = 0.01;
+        const DemoOptions demo;  // the model `crmap demo` maps these keyframes with
+        lidar_.sigma_m = demo.sigma_m;
+        lidar_.max_range_m = demo.max_range_m;
+        lidar_.spurious_rate = demo.spurious_rate;
     }
     std::size_t size() const override { return clouds_.size(); }
     double time_s(std::size_t k) const override { return times_[k]; }
