@@ -651,10 +651,12 @@ void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double no
         if (fresh_block) b.since_s = now_s;
         auto& histogram = b.voxels[key];
         auto h = std::find_if(histogram.begin(), histogram.end(), [&](const auto& e) { return e.first == codes[n]; });
-        if (h == histogram.end() || h->second == kMaxEntryCount)
+        if (h == histogram.end() || h->second == kMaxEntryCount) {
             histogram.push_back({codes[n], 1});  // a full bin starts another (sent as its own entry)
-        else
+            ++b.bins;
+        } else {
             ++h->second;
+        }
         b.weight += weight_of(codes[n]);
         ++b.factors;
         ++pending_count_;
@@ -726,12 +728,15 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     }
     scans_.erase(scans_.begin(), scans_.begin() + long(scans_done));
     if (!scans_.empty() || blocks_.empty()) return packets;
-    // Heaviest (aged) evidence first, block by block (a block's voxels in Morton order, so a packet's
-    // keys are close together); with a budget, only as many blocks as its packets could hold.
+    // Most (aged) evidence per entry first, block by block (a block's voxels in Morton order, so a
+    // packet's keys are close together); with a budget, only as many blocks as its packets could hold.
     std::vector<std::pair<double, std::uint64_t>> order;
     order.reserve(blocks_.size());
-    for (const auto& kv : blocks_)
-        order.push_back({-kv.second.weight * (1.0 + std::max(0.0, now_s - kv.second.since_s) / options_.ageing_s), kv.first});
+    for (const auto& kv : blocks_) {
+        const Block& b = kv.second;
+        const double age = 1.0 + std::max(0.0, now_s - b.since_s) / options_.ageing_s;
+        order.push_back({-b.weight / double(b.bins) * age, kv.first});
+    }
     std::sort(order.begin(), order.end());
     // An entry takes at least 2 bits (a key delta and a rank of one bit each).
     const std::size_t entry_cap =
@@ -784,6 +789,7 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
             auto h = std::find_if(histogram.begin(), histogram.end(),
                                   [&](const auto& e) { return e.first == queue[n].code && e.second == queue[n].count; });
             histogram.erase(h);
+            --b.bins;
             if (histogram.empty()) b.voxels.erase(key);
             b.weight -= double(queue[n].count) * weight_of(queue[n].code);
             b.factors -= queue[n].count;

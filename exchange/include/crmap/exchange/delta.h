@@ -177,9 +177,12 @@ struct SenderStats {
 /// Aggregates a robot's own factors and emits packets, heaviest evidence first. Pending evidence is an
 /// exact histogram of codes per voxel (products of factors do not collapse into one factor,
 /// exchange.md). Packets are filled block by block (8³ voxels, Morton order within, so keys are close
-/// and deltas short), heaviest first: a block's priority is Σ count·min(|log L|, R) over its pending
-/// factors (the log-likelihood they carry, a proxy for how far they would move a teammate's belief)
-/// times 1 + age/ageing_s, the age of its oldest pending factor, so nothing starves.
+/// and deltas short), most evidence per byte first. The sender cannot know a teammate's belief, but a
+/// factor with likelihood ratio L moves any belief p by at most KL(p·f/Z ‖ p) = E_q[log f] − log E_p[f]
+/// ≤ log max f − log min f = |log L| (f is linear in m), so Σ count·min(|log L|, R) bounds how far a
+/// block's pending factors can move a teammate's belief. A block's priority is that bound per pending
+/// histogram bin (each bin is one entry on the wire: the greedy order for a byte budget) times
+/// 1 + age/ageing_s, the age of its oldest pending factor, so nothing starves.
 class DeltaSender {
 public:
     DeltaSender(const SenderOptions& options, const TeamKey& key);
@@ -209,6 +212,7 @@ private:
         double weight = 0.0;   // Σ count·min(|log L|, R)
         double since_s = 0.0;  // when its oldest pending factor arrived
         std::size_t factors = 0;
+        std::size_t bins = 0;  // histogram bins pending: the entries its packets would carry
     };
     std::vector<std::uint8_t> make_packet(const std::vector<DeltaEntry>& entries);
     double weight_of(std::uint32_t code) const;
