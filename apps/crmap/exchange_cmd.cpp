@@ -311,6 +311,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         std::size_t next = 0, end = 0;
         double t0 = 0.0;
         std::size_t updates = 0, scans_as_scan = 0, scans_as_voxels = 0;
+        std::string scan_modes;  // per own scan, in order: 's' sent as a scan packet, 'v' as voxel evidence
         std::vector<crmap::AppliedFactor> scan_factors;  // the factors of the scan being integrated
         std::set<std::pair<std::uint16_t, std::uint32_t>> applied;
         std::size_t duplicate_applications = 0;
@@ -387,9 +388,11 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
                 if (as_scan) {
                     R.sender->add_scan(ps);
                     ++R.scans_as_scan;
+                    R.scan_modes += 's';
                 } else {
                     R.sender->add(R.scan_factors.data(), R.scan_factors.size(), t);
                     ++R.scans_as_voxels;
+                    R.scan_modes += 'v';
                 }
             }
             busy = busy || R.next < R.end || R.sender->pending_factors() > 0;
@@ -472,6 +475,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
                              {"factors_sent", ss.factors_sent},
                              {"factors_unsent", R.sender->pending_factors()}, {"packets_received", rs.packets},
                              {"scans_sent_as_scans", R.scans_as_scan}, {"scans_sent_as_voxels", R.scans_as_voxels},
+                             {"scan_modes", R.scan_modes},
                              {"scans_applied", rs.scans_applied},
                              {"packets_applied", rs.applied}, {"duplicates_dropped", rs.duplicate}, {"stale", rs.stale},
                              {"rejected_bad_tag", rs.bad_tag}, {"rejected_malformed", rs.malformed},

@@ -32,6 +32,9 @@ def test_exchange_sim_json_on_the_intel_log(crmap_tool, carmen_dir):
     assert len(j["per_robot"]) == 3
     assert j["mode"] == "auto" and j["scans_sent_as_scans"] > 0  # a 181-beam scan packet fits 250 bytes
     assert sum(r["scans_applied"] for r in j["per_robot"]) > 0
+    for r in j["per_robot"]:  # the choice per scan, one letter each
+        assert len(r["scan_modes"]) == r["scans"] and set(r["scan_modes"]) <= {"s", "v"}
+        assert r["scan_modes"].count("s") == r["scans_sent_as_scans"]
 
 
 def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
