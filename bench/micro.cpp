@@ -1,6 +1,6 @@
-// Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel, the DDA per
-// step, and integration of one simulated sweep per backend. Items processed are reported so Google
-// Benchmark prints rates (steps/s, voxel updates/s, rays/s).
+// Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel (also in each
+// belief storage), the DDA per step, and integration of one simulated sweep per backend. Items
+// processed are reported so Google Benchmark prints rates (steps/s, voxel updates/s, rays/s).
 #include <benchmark/benchmark.h>
 
 #include <memory>
@@ -98,6 +98,39 @@ void BM_UpdateVoxelFourFactors(benchmark::State& state) {
     state.SetItemsProcessed(state.iterations() * 4);
 }
 BENCHMARK(BM_UpdateVoxelFourFactors);
+
+// The same K2 in each belief storage (0: float32, 1: float16, 2: log8): what the compact modes pay
+// for expanding, encoding and decoding per voxel update.
+void BM_UpdateVoxelStorage(benchmark::State& state) {
+    const int n = 50;
+    const std::size_t voxels = 4096;
+    std::vector<float> level(50), p(voxels * 50, 1.0f / 50.0f), m(voxels), v(voxels);
+    for (int j = 0; j < n; ++j) level[std::size_t(j)] = crm_level(j, n);
+    std::vector<crm_u16> f16(voxels * 50);
+    std::vector<unsigned char> log8(voxels * 51);
+    std::vector<float> table(CRM_LOG8_TABLE);
+    crm_log8_table(table.data());
+    for (std::size_t i = 0; i < voxels; ++i) {
+        crm_encode_f16(&p[i * 50], n, &f16[i * 50]);
+        crm_encode_log8(&p[i * 50], n, crm_u32(i), &log8[i * 51]);
+    }
+    const crm_factor f[4] = {{-1.0f, 1.0f}, {-1.0f, 1.0f}, {1.0f, 0.3f}, {-0.5f, 1.0f}};
+    const crm_u32 order[4] = {0, 1, 2, 3};
+    const int storage = int(state.range(0));
+    std::size_t i = 0;
+    for (auto _ : state) {
+        if (storage == 0)
+            crm_update_voxel(&p[i * 50], level.data(), n, f, order, 4, &m[i], &v[i]);
+        else if (storage == 1)
+            crm_update_voxel_f16(&f16[i * 50], level.data(), n, f, order, 4, &m[i], nullptr);
+        else
+            crm_update_voxel_log8(&log8[i * 51], level.data(), n, table.data(), f, order, 4, &m[i], nullptr);
+        i = (i + 1) % voxels;
+    }
+    state.SetItemsProcessed(state.iterations());
+    state.SetLabel(storage == 0 ? "float32" : storage == 1 ? "float16" : "log8");
+}
+BENCHMARK(BM_UpdateVoxelStorage)->Arg(0)->Arg(1)->Arg(2);
 
 // Integration of one simulated 5,760-ray sweep per backend (0: sequential, 1: cpu, 2: opencl),
 // rays per second.
