@@ -46,6 +46,8 @@ typedef int8 crm_i8v;
 #define CRM_I8_TO_F8(i) convert_float8(i)
 #define CRM_F8_TO_I8(v) convert_int8(v)
 #define CRM_I8_STORE(v, ptr) vstore8((v), 0, (ptr))
+/* Eight lanes of 0..255 as eight bytes. */
+#define CRM_I8_STORE_BYTES(v, ptr) vstore8(convert_uchar8(v), 0, (ptr))
 #define CRM_U8_IOTA ((uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u))
 /* A belief in private memory: the map's N levels (the host defines CRM_N when it builds the program). */
 #define CRM_BELIEF_CAPACITY CRM_N
@@ -82,6 +84,12 @@ typedef std::int32_t crm_i8v __attribute__((vector_size(32)));
     do {                                                                                                \
         const crm_i8v crm_i8_store_ = (v);                                                              \
         std::memcpy((ptr), &crm_i8_store_, sizeof crm_i8_store_);                                       \
+    } while (0)
+typedef std::uint8_t crm_b8 __attribute__((vector_size(8)));
+#define CRM_I8_STORE_BYTES(v, ptr)                                                                      \
+    do {                                                                                                \
+        const crm_b8 crm_b8_store_ = __builtin_convertvector((v), crm_b8);                              \
+        std::memcpy((ptr), &crm_b8_store_, sizeof crm_b8_store_);                                       \
     } while (0)
 #define CRM_U8_IOTA (crm_u8v{0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u})
 static inline std::uint32_t crm_float_bits(float x) { std::uint32_t u; std::memcpy(&u, &x, sizeof u); return u; }
@@ -686,45 +694,61 @@ CRM_FN crm_i8v crm_log8_codes8(crm_f8 x, crm_u8v k, float inv_step)
     return CRM_F8_TO_I8(u < zero ? zero : (u > top ? top : u));
 }
 
+/* The log8 record of a belief whose largest mass is `top`, at scale s, dithered by `seed`. */
+CRM_FN void crm_encode_log8_top(const float* p, int n, int s, float top, crm_u32 seed, CRM_GLOBAL unsigned char* record)
+{
+    const float inv = (float)(1.0 / (double)top);
+    const float inv_step = (float)(1.0 / (CRM_LOG8_STEP0 * (double)(1 << s)));
+    record[0] = (unsigned char)s;
+    const crm_f8 inv8 = CRM_F8_SPLAT(inv);
+    for (int j = 0; j < n; j += 8) {
+        const crm_u8v k = crm_hash8((CRM_U8_IOTA + (crm_u32)j) * 0x9e3779b9u + seed) >> 28;
+        if (j + 8 <= n) {
+            CRM_I8_STORE_BYTES(crm_log8_codes8(CRM_F8_LOAD(p + j) * inv8, k, inv_step), record + 1 + j);
+        } else { /* the last levels, padded with ratios of 1 */
+            float x[8];
+            int c[8];
+            for (int l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] * inv : 1.0f;
+            CRM_I8_STORE(crm_log8_codes8(CRM_F8_LOAD(x), k, inv_step), c);
+            for (int l = 0; j + l < n; ++l) record[1 + j + l] = (unsigned char)c[l];
+        }
+    }
+}
+
 /* Stores a belief (masses > 0, any scale) as a log8 record of n + 1 bytes at scale s, dithered by
  * `seed`. */
 CRM_FN void crm_encode_log8_at(const float* p, int n, int s, crm_u32 seed, CRM_GLOBAL unsigned char* record)
 {
     float top, low;
     crm_extremes(p, n, &top, &low);
-    const float inv = (float)(1.0 / (double)top);
-    const float inv_step = (float)(1.0 / (CRM_LOG8_STEP0 * (double)(1 << s)));
-    record[0] = (unsigned char)s;
-    const crm_f8 inv8 = CRM_F8_SPLAT(inv);
-    int c[8];
-    for (int j = 0; j < n; j += 8) {
-        const crm_u8v k = crm_hash8((CRM_U8_IOTA + (crm_u32)j) * 0x9e3779b9u + seed) >> 28;
-        if (j + 8 <= n) {
-            CRM_I8_STORE(crm_log8_codes8(CRM_F8_LOAD(p + j) * inv8, k, inv_step), c);
-        } else { /* the last levels, padded with ratios of 1 */
-            float x[8];
-            for (int l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] * inv : 1.0f;
-            CRM_I8_STORE(crm_log8_codes8(CRM_F8_LOAD(x), k, inv_step), c);
-        }
-        for (int l = 0; l < 8 && j + l < n; ++l) record[1 + j + l] = (unsigned char)c[l];
-    }
+    crm_encode_log8_top(p, n, s, top, seed, record);
 }
 
-/* The scale a belief is stored at: the smallest whose codes reach its smallest mass. */
-CRM_FN int crm_log8_scale(const float* p, int n)
+/* The scale for a belief with largest mass `top` and smallest `low`: the smallest whose codes reach
+ * low/top. */
+CRM_FN int crm_log8_scale_of(float top, float low)
 {
-    float top, low, r[8];
-    crm_extremes(p, n, &top, &low);
+    float r[8];
     CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(low * (float)(1.0 / (double)top))), r);
     int s = 0;
     while (s + 1 < CRM_LOG8_SCALES && r[0] > 254.0f * (float)(CRM_LOG8_STEP0 * (double)(1 << s))) ++s;
     return s;
 }
 
+/* The scale a belief is stored at: the smallest whose codes reach its smallest mass. */
+CRM_FN int crm_log8_scale(const float* p, int n)
+{
+    float top, low;
+    crm_extremes(p, n, &top, &low);
+    return crm_log8_scale_of(top, low);
+}
+
 /* Stores a belief (masses > 0, any scale) as a log8 record of n + 1 bytes, dithered by `seed`. */
 CRM_FN void crm_encode_log8(const float* p, int n, crm_u32 seed, CRM_GLOBAL unsigned char* record)
 {
-    crm_encode_log8_at(p, n, crm_log8_scale(p, n), seed, record);
+    float top, low;
+    crm_extremes(p, n, &top, &low);
+    crm_encode_log8_top(p, n, crm_log8_scale_of(top, low), top, seed, record);
 }
 
 /* The stored masses relative to the largest, e^(−c_j·Δ_s) (not normalised). An invalid scale byte (a
