@@ -70,6 +70,8 @@ struct RunResult {
     crmap::MemoryUsage usage;  // crmap runs: map_bytes by part
     std::vector<double> frame_s;
     nlohmann::json stages;
+    // Every repeat's integration and belief-pass time (the first run's are seconds, belief_pass_s).
+    std::vector<double> repeat_seconds, repeat_belief_pass_s;
 };
 
 RunResult run_crmap(const std::string& backend, const std::string& storage, double s, const std::vector<Frame>& frames,
@@ -183,19 +185,34 @@ int run_bench(const BenchOptions& opt) {
     std::printf("%.2f GB/s\n", bandwidth / 1e9);
 
     for (const std::string& st : opt.storages) crmap::storage_from_string(st);
+    if (opt.repeats < 1 || opt.repeats > 100) throw crmap::ConfigError("bench: --repeats must be in [1, 100]");
     std::vector<RunResult> results;
     for (double s : opt.voxel_sizes_m)
-        for (const std::string& b : opt.backends)
-            for (const std::string& st : (b == "octomap" ? std::vector<std::string>{"float32"} : opt.storages)) {
-                std::printf("  %.2f m  %-10s %-8s ... ", s, b.c_str(), b == "octomap" ? "" : st.c_str());
-                std::fflush(stdout);
-                RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, st, s, frames, opt);
-                if (r.ok)
-                    std::printf("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds);
-                else
-                    std::printf("skipped: %s\n", r.note.c_str());
-                results.push_back(std::move(r));
-            }
+        for (const std::string& b : opt.backends) {
+            const std::vector<std::string> storages = b == "octomap" ? std::vector<std::string>{"float32"} : opt.storages;
+            const std::size_t first = results.size();
+            for (int rep = 0; rep < opt.repeats; ++rep)
+                for (std::size_t q = 0; q < storages.size(); ++q) {
+                    // Rotated each repeat, so no storage always runs first (or after the largest map).
+                    const std::size_t which = (q + std::size_t(rep)) % storages.size();
+                    const std::string& st = storages[which];
+                    std::printf("  %.2f m  %-10s %-8s run %d ... ", s, b.c_str(), b == "octomap" ? "" : st.c_str(), rep + 1);
+                    std::fflush(stdout);
+                    RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, st, s, frames, opt);
+                    if (r.ok)
+                        std::printf("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds);
+                    else
+                        std::printf("skipped: %s\n", r.note.c_str());
+                    if (rep == 0) {
+                        r.repeat_seconds = {r.seconds};
+                        r.repeat_belief_pass_s = {r.belief_pass_s};
+                        results.push_back(std::move(r));
+                    } else if (r.ok && results[first + which].ok) {  // the first run's map and figures stay
+                        results[first + which].repeat_seconds.push_back(r.seconds);
+                        results[first + which].repeat_belief_pass_s.push_back(r.belief_pass_s);
+                    }
+                }
+        }
 
     nlohmann::json j;
     j["data"] = hku_dir;
@@ -205,6 +222,7 @@ int run_bench(const BenchOptions& opt) {
     j["prior_mean"] = opt.prior_mean;
     j["threads"] = tbb::this_task_arena::max_concurrency();
     j["rmw_bandwidth_bytes_per_s"] = bandwidth;
+    j["repeats"] = opt.repeats;
     std::ostringstream md;
     md << "| voxel | backend | storage | rays/s | × OctoMap | × float32 | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
           "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel | index + beliefs + caches |\n"
@@ -221,14 +239,19 @@ int run_bench(const BenchOptions& opt) {
             md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | not run: " << r.note << " |||||||||||\n";
             continue;
         }
-        double octo = 0, f32 = 0;
+        double octo = 0;
         const RunResult* base = nullptr;
         for (const RunResult& o : results) {
-            if (o.backend == "octomap" && o.ok && o.voxel_size_m == r.voxel_size_m) octo = double(o.rays) / o.seconds;
-            if (o.backend == r.backend && o.storage == "float32" && o.ok && o.voxel_size_m == r.voxel_size_m) {
-                f32 = double(o.rays) / o.seconds;
-                base = &o;
-            }
+            if (o.backend == "octomap" && o.ok && o.voxel_size_m == r.voxel_size_m) octo = double(o.rays) / median(o.repeat_seconds);
+            if (o.backend == r.backend && o.storage == "float32" && o.ok && o.voxel_size_m == r.voxel_size_m) base = &o;
+        }
+        // Ratio to float32: the median over repeats of each repeat's ratio (the runs closest in time).
+        double to_f32 = 0.0;
+        if (base && base->repeat_seconds.size() == r.repeat_seconds.size()) {
+            std::vector<double> ratios;
+            for (std::size_t k = 0; k < r.repeat_seconds.size(); ++k)
+                ratios.push_back(base->repeat_seconds[k] / r.repeat_seconds[k] * double(r.rays) / double(base->rays));
+            to_f32 = median(ratios);
         }
         if (r.storage != "float32" && base && base->map && r.map) {
             // The same rays into float32 storage: every stored voxel compared (crmap stores the same voxels).
@@ -270,32 +293,34 @@ int run_bench(const BenchOptions& opt) {
                       << fmt("%.4f %%", 100.0 * double(same_state) / double(std::max<std::size_t>(1, n))) << " |\n";
             any_agreement = true;
         }
-        const double rays_per_s = double(r.rays) / r.seconds;
+        const double rays_per_s = double(r.rays) / median(r.repeat_seconds);
         const bool crmap_run = r.backend != "octomap";
-        const double k2_vox_per_s = crmap_run && r.belief_pass_s > 0 ? double(r.voxels_touched) / r.belief_pass_s : 0.0;
+        const double belief_pass_s = median(r.repeat_belief_pass_s);
+        const double k2_vox_per_s = crmap_run && belief_pass_s > 0 ? double(r.voxels_touched) / belief_pass_s : 0.0;
         // A belief update reads and writes its record once per touched voxel (N = 50: 2 × 200 B in
         // float32, 2 × 100 B in float16, 2 × 51 B in log8).
         const double record_bytes = r.storage == "float16" ? 100.0 : r.storage == "log8" ? 51.0 : 200.0;
         const double k2_fraction = k2_vox_per_s * 2.0 * record_bytes / bandwidth;
         const double per_voxel = 1.0 / double(std::max<std::size_t>(1, r.voxels));
-        e.update({{"rays", r.rays}, {"seconds", r.seconds}, {"rays_per_s", rays_per_s},
+        e.update({{"rays", r.rays}, {"seconds", median(r.repeat_seconds)}, {"seconds_each_repeat", r.repeat_seconds},
+                  {"rays_per_s", rays_per_s},
                   {"ratio_to_octomap", octo > 0 ? rays_per_s / octo : 0.0}, {"stored_voxels", r.voxels},
                   {"map_bytes", r.map_bytes}, {"bytes_per_voxel", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))},
                   {"frame_s_median", median(r.frame_s)},
                   {"frame_s_p95", percentile(r.frame_s, 0.95)}, {"frame_s_max", percentile(r.frame_s, 1.0)}});
         if (crmap_run)
-            e.update({{"voxel_updates", r.voxel_updates}, {"voxel_updates_per_s", double(r.voxel_updates) / r.seconds},
+            e.update({{"voxel_updates", r.voxel_updates}, {"voxel_updates_per_s", double(r.voxel_updates) / median(r.repeat_seconds)},
                       {"voxels_touched", r.voxels_touched}, {"belief_pass_voxels_per_s", k2_vox_per_s},
                       {"belief_pass_bandwidth_fraction", k2_fraction}, {"stages", r.stages},
                       {"memory", {{"index_bytes", r.usage.index_bytes}, {"belief_bytes", r.usage.belief_bytes},
                                   {"cache_bytes", r.usage.cache_bytes}, {"other_bytes", r.usage.other_bytes}}}});
+        e["ratio_to_float32"] = to_f32;
         j["runs"].push_back(e);
-        e["ratio_to_float32"] = f32 > 0 ? rays_per_s / f32 : 0.0;
         md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" ? " (PoCL)" : "") << " | "
            << (crmap_run ? r.storage : "–") << " | " << fmt("%.0f", rays_per_s) << " | "
            << (octo > 0 ? fmt("%.1f", rays_per_s / octo) : "–") << " | "
-           << (crmap_run && f32 > 0 ? fmt("%.2f", rays_per_s / f32) : "–") << " | "
-           << (crmap_run ? fmt("%.2f M", double(r.voxel_updates) / r.seconds / 1e6) : "–") << " | "
+           << (crmap_run && to_f32 > 0 ? fmt("%.2f", to_f32) : "–") << " | "
+           << (crmap_run ? fmt("%.2f M", double(r.voxel_updates) / median(r.repeat_seconds) / 1e6) : "–") << " | "
            << (crmap_run ? fmt("%.2f M", k2_vox_per_s / 1e6) : "–") << " | "
            << (crmap_run ? fmt("%.0f %%", 100.0 * k2_fraction) : "–") << " | "
            << fmt("%.0f", 1e3 * median(r.frame_s)) << " / " << fmt("%.0f", 1e3 * percentile(r.frame_s, 0.95)) << " / "
@@ -308,6 +333,9 @@ int run_bench(const BenchOptions& opt) {
                          : std::string("–"))
            << " |\n";
     }
+    if (opt.repeats > 1)
+        md << "\nSpeeds are medians of " << opt.repeats << " runs each (storages in a rotated order; × float32: the median of "
+           << "each run's ratio); latencies, memory and agreement are the first run's.\n";
     if (any_agreement) md << "\nAgainst float32 storage, same backend and rays:\n\n" << agreement.str();
     j["process_peak_rss_bytes"] = peak_resident_bytes();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(peak_resident_bytes())) << ".\n";

@@ -15,6 +15,9 @@ struct BenchOptions {
     /// backend and voxel size (which then must be in the list too).
     std::vector<std::string> storages{"float32"};
     int keyframes = 0;  // 0: all
+    /// Runs of each (voxel size, backend, storage); storages run in a rotated order each time, and
+    /// speeds are medians over the runs (ratios: the median of each run's ratio to its float32 run).
+    int repeats = 1;
     double max_range_m = 30.0;
     double sigma_m = 0.03;
     double prior_mean = 0.1;
