@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <functional>
 #include <map>
 #include <random>
 #include <set>
@@ -626,6 +627,33 @@ TEST(ScanMode, ScansTravelOnceAndNeverReachTheSink) {
     EXPECT_THROW(small.add_scan(scan), crmap::ConfigError);
 }
 
+// Sends each packet over a transport and takes what arrives: every packet must arrive once and be
+// applied, and the receiving map must equal the one fed the same packets in process.
+void expect_every_packet_crosses(const std::vector<std::vector<std::uint8_t>>& packets,
+                                 const std::function<void(const std::vector<std::uint8_t>&)>& send,
+                                 const std::function<std::vector<std::vector<std::uint8_t>>(int)>& receive) {
+    Map direct(map_options()), over(map_options());
+    Integrator id(direct), io(over);
+    ex::DeltaReceiver rd(id, team_receiver(), kKey), ro(io, team_receiver(), kKey);
+    std::size_t got = 0;
+    auto take = [&](int ms) {
+        for (const auto& d : receive(ms)) {
+            EXPECT_EQ(ro.receive(d.data(), d.size()), ex::PacketStatus::Applied);
+            ++got;
+        }
+    };
+    for (const auto& p : packets) {
+        rd.receive(p.data(), p.size());
+        send(p);
+        take(1000);
+    }
+    take(300);  // late arrivals, and any extra copy (which would be counted)
+    EXPECT_EQ(got, packets.size());
+    rd.apply();
+    ro.apply();
+    EXPECT_TRUE(crmap_test::snapshot(over) == crmap_test::snapshot(direct));
+}
+
 // Real sockets on loopback: every delta packet of a sweep crosses as one datagram and the receiving
 // map equals the one fed the same packets in process.
 TEST(Udp, DeltaPacketsCrossLoopbackSocketsIntact) {
@@ -634,22 +662,8 @@ TEST(Udp, DeltaPacketsCrossLoopbackSocketsIntact) {
     ex::UdpSocket rx({"127.0.0.1", 0});
     const ex::UdpEndpoint to = rx.local();
     ASSERT_NE(to.port, 0);
-    Map direct(map_options()), over_udp(map_options());
-    Integrator id(direct), iu(over_udp);
-    ex::DeltaReceiver rd(id, team_receiver(), kKey), ru(iu, team_receiver(), kKey);
-    std::size_t got = 0;
-    for (const auto& p : r.packets) {
-        rd.receive(p.data(), p.size());
-        tx.send_to(p, to);
-        for (const auto& d : rx.receive(1000)) {
-            EXPECT_EQ(ru.receive(d.data(), d.size()), ex::PacketStatus::Applied);
-            ++got;
-        }
-    }
-    EXPECT_EQ(got, r.packets.size());
-    rd.apply();
-    ru.apply();
-    EXPECT_TRUE(crmap_test::snapshot(over_udp) == crmap_test::snapshot(direct));
+    expect_every_packet_crosses(
+        r.packets, [&](const std::vector<std::uint8_t>& p) { tx.send_to(p, to); }, [&](int ms) { return rx.receive(ms); });
     EXPECT_TRUE(rx.receive(0).empty());
     // A broadcast to the loopback net reaches a socket bound to any address on that port.
     ex::UdpSocket any({"0.0.0.0", 0});
@@ -833,24 +847,9 @@ TEST(Dds, TwoParticipantsExchangeDeltaPacketsOnTheRos2Topic) {
     ASSERT_TRUE(connected) << "no DDS sample crossed between two participants in 5 s";
     while (!b.receive(100).empty()) {
     }
-    Map direct(map_options()), over_dds(map_options());
-    Integrator id(direct), iu(over_dds);
-    ex::DeltaReceiver rd(id, team_receiver(), kKey), ru(iu, team_receiver(), kKey);
-    std::size_t got = 0;
-    for (const auto& p : r.packets) {
-        rd.receive(p.data(), p.size());
-        a.send(p);
-        for (const auto& d : b.receive(1000)) {
-            EXPECT_EQ(ru.receive(d.data(), d.size()), ex::PacketStatus::Applied);
-            ++got;
-        }
-    }
-    for (const auto& d : b.receive(500)) got += ru.receive(d.data(), d.size()) == ex::PacketStatus::Applied;
-    EXPECT_EQ(got, r.packets.size());
+    expect_every_packet_crosses(
+        r.packets, [&](const std::vector<std::uint8_t>& p) { a.send(p); }, [&](int ms) { return b.receive(ms); });
     EXPECT_TRUE(a.receive(100).empty());  // its own samples are ignored
-    rd.apply();
-    ru.apply();
-    EXPECT_TRUE(crmap_test::snapshot(over_dds) == crmap_test::snapshot(direct));
     EXPECT_THROW(ex::DdsLink("bad name!"), crmap::ConfigError);
 }
 
