@@ -97,19 +97,6 @@ void integrate_received(crmap::Integrator& integ, const ex::PlanarScan& ps) {
     integrate(integ, sc, false);
 }
 
-// Ray consistency (crm.md §6) of a map against every 10th scan of the log.
-double ray_consistency_every_10th(const crmap::eval::OccupancyView& view, const std::vector<crmap::sensors::CarmenScan>& scans) {
-    const auto lidar = carmen_lidar();
-    double rc = 0.0;
-    std::size_t used = 0;
-    for (std::size_t k = 0; k < scans.size(); k += 10, ++used) {
-        const auto pts = scans[k].points_world(kNoReturnAtM, lidar.max_range_m);
-        rc += crmap::eval::ray_consistency(view, crmap::PointSpan(pts.data(), pts.size() / 3), scans[k].origin_world(),
-                                           lidar.max_range_m);
-    }
-    return rc / double(std::max<std::size_t>(1, used));
-}
-
 double mean_of(const std::vector<double>& v) {
     double s = 0.0;
     for (double x : v) s += x;
@@ -129,7 +116,16 @@ public:
     /// Whether scans travel as scan packets (planar CARMEN scans do; 3-D keyframes do not).
     virtual bool has_scan_packets() const = 0;
     virtual ex::PlanarScan planar_scan(std::size_t k) const = 0;
-    virtual double ray_consistency(const crmap::eval::OccupancyView& view) const = 0;
+    /// Ray consistency (crm.md §6) of a map against scan k.
+    virtual double ray_consistency_of(const crmap::eval::OccupancyView& view, std::size_t k) const = 0;
+
+    /// The mean ray consistency against every 10th scan.
+    double ray_consistency(const crmap::eval::OccupancyView& view) const {
+        double rc = 0.0;
+        std::size_t used = 0;
+        for (std::size_t k = 0; k < size(); k += 10, ++used) rc += ray_consistency_of(view, k);
+        return rc / double(std::max<std::size_t>(1, used));
+    }
 };
 
 class CarmenData final : public SimData {
@@ -140,7 +136,12 @@ public:
     void integrate(crmap::Integrator& integ, std::size_t k) const override { crmap_cli::integrate(integ, scans_[k]); }
     bool has_scan_packets() const override { return true; }
     ex::PlanarScan planar_scan(std::size_t k) const override { return planar(scans_[k]); }
-    double ray_consistency(const crmap::eval::OccupancyView& view) const override { return ray_consistency_every_10th(view, scans_); }
+    double ray_consistency_of(const crmap::eval::OccupancyView& view, std::size_t k) const override {
+        const auto lidar = carmen_lidar();
+        const auto pts = scans_[k].points_world(kNoReturnAtM, lidar.max_range_m);
+        return crmap::eval::ray_consistency(view, crmap::PointSpan(pts.data(), pts.size() / 3), scans_[k].origin_world(),
+                                            lidar.max_range_m);
+    }
 
 private:
     std::vector<crmap::sensors::CarmenScan> scans_;
@@ -171,13 +172,9 @@ public:
     ex::PlanarScan planar_scan(std::size_t) const override {
         throw crmap::ConfigError("exchange-sim: 3-D keyframes have no scan packet");
     }
-    double ray_consistency(const crmap::eval::OccupancyView& view) const override {
-        double rc = 0.0;
-        std::size_t used = 0;
-        for (std::size_t k = 0; k < clouds_.size(); k += 10, ++used)
-            rc += crmap::eval::ray_consistency(view, crmap::PointSpan(clouds_[k].xyz.data(), clouds_[k].size()), origins_[k],
-                                               lidar_.max_range_m);
-        return rc / double(std::max<std::size_t>(1, used));
+    double ray_consistency_of(const crmap::eval::OccupancyView& view, std::size_t k) const override {
+        return crmap::eval::ray_consistency(view, crmap::PointSpan(clouds_[k].xyz.data(), clouds_[k].size()), origins_[k],
+                                            lidar_.max_range_m);
     }
 
 private:
