@@ -71,7 +71,7 @@ int run_exchange_relay(const RelayCommandOptions& o) {
         // Idle: nothing arrived for a while and nothing is held back by a delay.
         if (o.idle_exit_s > 0.0 && any && relay.pending() == 0 && seconds_since(last_arrival) >= o.idle_exit_s) break;
     }
-    const auto& s = relay.stats();
+    const auto s = relay.stats();
     nlohmann::json links = nlohmann::json::array();
     for (std::size_t i = 0; i < s.links.size(); ++i) {
         nlohmann::json l = to_json(s.links[i]);

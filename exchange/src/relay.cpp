@@ -25,7 +25,6 @@ UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std:
         link.seed = options_.faults.seed + i;
         links_.emplace_back(link);
     }
-    stats_.links.resize(links_.size());
 }
 
 UdpEndpoint UdpRelay::local() const { return socket_->local(); }
@@ -46,9 +45,14 @@ std::size_t UdpRelay::step(int timeout_ms) {
                 ++stats_.send_errors;  // e.g. no route: a relay outlives a receiver that went away
             }
         }
-        stats_.links[i] = links_[i].stats();
     }
     return arrived.size();
+}
+
+RelayStats UdpRelay::stats() const {
+    RelayStats s = stats_;
+    for (const LossyChannel& l : links_) s.links.push_back(l.stats());
+    return s;
 }
 
 std::size_t UdpRelay::pending() const {

@@ -52,7 +52,8 @@ public:
     /// Copies still held back by a delay.
     std::size_t pending() const;
 
-    const RelayStats& stats() const { return stats_; }
+    /// The counters, with each destination's link statistics.
+    RelayStats stats() const;
 
 private:
     double now_s() const;
