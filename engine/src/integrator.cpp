@@ -117,7 +117,7 @@ struct CoordHash {
 // The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
 // cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels.
 void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays) {
-    const std::size_t budget = impl.options.max_voxels, have = impl.pool.size();
+    const std::size_t budget = impl.options.max_voxels, have = impl.size();
     if (budget == 0) return;
     const double inv = 1.0 / impl.options.voxel_size_m;
     double bound = 0.0;
@@ -183,9 +183,9 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
             if (b.steps[n].slot < 0) fresh.insert(b.keys[n]);
         }
         const std::size_t budget = impl.options.max_voxels;
-        if (budget != 0 && impl.pool.size() + fresh.size() > budget)
+        if (budget != 0 && impl.size() + fresh.size() > budget)
             throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                                std::to_string(impl.pool.size()) + " and these factors would add " +
+                                std::to_string(impl.size()) + " and these factors would add " +
                                 std::to_string(fresh.size()));
     }
     detail::BatchCounts counts;
@@ -245,8 +245,14 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         lap(stats.bucket_s);
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
-        if (opencl_ && !detail::has_groups(batch)) {
+        if (opencl_ && !detail::has_groups(batch) && !impl.tiered()) {
             opencl_->run(impl, batch, counts, report_to_sink && bool(sink_));
+        } else if (opencl_ && !detail::has_groups(batch)) {
+            // The lean tier: K1 on the device; the belief pass, which promotes voxels and so allocates, on
+            // the host with the same functions (a device-resident tier is the GPU path's work).
+            opencl_->ray_pass(impl, batch);
+            lap(stats.ray_pass_s);
+            detail::belief_pass_host(impl, batch, true, counts);
         } else {
             detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
             lap(stats.ray_pass_s);

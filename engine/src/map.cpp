@@ -22,6 +22,9 @@ void ensure_openvdb_initialized() {
     std::call_once(once, [] { openvdb::initialize(); });
 }
 
+constexpr double kMinVoxelSizeM = 1e-4;
+constexpr double kMaxVoxelSizeM = 1e3;
+
 std::string describe(double v) {
     std::ostringstream s;
     s.precision(17);
@@ -41,8 +44,11 @@ void StateThresholds::validate() const {
 }
 
 void MapOptions::validate() const {
-    if (!(std::isfinite(voxel_size_m) && voxel_size_m > 0.0))
-        throw ConfigError("voxel_size_m must be finite and > 0, got " + describe(voxel_size_m));
+    // OpenVDB's linear transform refuses scales whose determinant is below its tolerance (about 1e-8 m
+    // voxels); a tenth of a millimetre to a kilometre covers every range sensor.
+    if (!(std::isfinite(voxel_size_m) && voxel_size_m >= kMinVoxelSizeM && voxel_size_m <= kMaxVoxelSizeM))
+        throw ConfigError("voxel_size_m must be in [" + describe(kMinVoxelSizeM) + ", " + describe(kMaxVoxelSizeM) +
+                          "] m, got " + describe(voxel_size_m));
     if (levels < 2 || levels > CRM_MAX_LEVELS)
         throw ConfigError("levels must be in [2, " + std::to_string(CRM_MAX_LEVELS) + "], got " +
                           std::to_string(levels));
@@ -53,6 +59,8 @@ void MapOptions::validate() const {
     state.validate();
     if (storage != BeliefStorage::Float32 && storage != BeliefStorage::Float16 && storage != BeliefStorage::Log8)
         throw ConfigError("storage must be float32, float16 or log8, got " + std::to_string(int(storage)));
+    if (!(compact_tolerance >= 0.0 && compact_tolerance <= 0.1))
+        throw ConfigError("compact_tolerance must be in [0, 0.1], got " + describe(compact_tolerance));
 }
 
 std::string to_string(BeliefStorage storage) {
@@ -167,13 +175,31 @@ MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels, o.storage) {
     index = openvdb::Int32Grid::create(-1);
     index->setTransform(openvdb::math::Transform::createLinearTransform(o.voxel_size_m));
     index->setName("slot");
-    // The prior as the pool stores it: what a new voxel reads back.
-    const std::vector<float> exact = make_prior(o.levels, o.prior_mean, o.prior_strength);
-    prior_record = pool.encode(exact.data());
-    prior.resize(exact.size());
-    pool.decode(prior_record.data(), prior.data());
     levels.resize(std::size_t(o.levels));
     for (int j = 0; j < o.levels; ++j) levels[std::size_t(j)] = crm_level(j, o.levels);
+    const std::vector<float> exact = make_prior(o.levels, o.prior_mean, o.prior_strength);
+    if (tiered()) {
+        // The lean tier's tables, in double and rounded once; a new voxel is the all-zero record, so the
+        // prior is what that record materialises to.
+        const auto n = std::size_t(o.levels);
+        tier_table.assign(3 * n, 0.0f);
+        for (std::size_t j = 0; j < n; ++j) {
+            const double m = double(levels[j]);
+            tier_table[j] = float(std::log(double(exact[j])));
+            if (j + 1 < n) {
+                tier_table[n + j] = float(std::log1p(-m));
+                tier_table[2 * n + j] = float(m / (1.0 - m));
+            }
+        }
+        prior.resize(n);
+        expand(crm_compact{}, prior.data());
+        prior_record = pool.encode(prior.data());
+    } else {
+        // The prior as the pool stores it: what a new voxel reads back.
+        prior_record = pool.encode(exact.data());
+        prior.resize(exact.size());
+        pool.decode(prior_record.data(), prior.data());
+    }
     crm_belief_stats(prior.data(), levels.data(), o.levels, &prior_mean, &prior_var);
 }
 
@@ -181,6 +207,9 @@ MapImpl::MapImpl(const MapImpl& o)
     : options(o.options),
       index(o.index->deepCopy()),
       pool(o.pool),
+      compact(o.compact),
+      hist(o.hist),
+      tier_table(o.tier_table),
       mean(o.mean),
       var(o.var),
       prior(o.prior),
@@ -189,9 +218,17 @@ MapImpl::MapImpl(const MapImpl& o)
       prior_mean(o.prior_mean),
       prior_var(o.prior_var) {}
 
+void MapImpl::read_belief(std::size_t slot, float* out) const {
+    const std::int32_t h = hist_slot(slot);
+    if (h >= 0)
+        pool.read(std::size_t(h), out);
+    else
+        expand(compact[slot], out);
+}
+
 float MapImpl::variance(std::size_t slot, float* scratch) const {
     if (caches_variance()) return var[slot];
-    pool.read(slot, scratch);
+    read_belief(slot, scratch);
     float m, v;
     crm_belief_stats(scratch, levels.data(), options.levels, &m, &v);
     return v;
@@ -203,11 +240,22 @@ void MapImpl::reserve_caches(std::size_t count) {
     const std::size_t cap = std::max(want, mean.size() + mean.size() / 8 + 4096);
     mean.reserve(cap);
     if (caches_variance()) var.reserve(cap);
+    if (tiered()) {
+        compact.reserve(cap);
+        hist.reserve(cap);
+    }
 }
 
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
-    const std::size_t first = pool.grow(count);
     reserve_caches(count);
+    if (tiered()) {
+        // A new voxel is a compact record of no evidence: its index entry, its mean and 24 bytes.
+        compact.resize(compact.size() + count, crm_compact{});
+        hist.resize(hist.size() + count, -1);
+        mean.resize(mean.size() + count, prior_mean);
+        return;
+    }
+    const std::size_t first = pool.grow(count);
     mean.resize(first + count, prior_mean);
     if (caches_variance()) var.resize(first + count, prior_var);
     auto fill = [&](std::size_t lo, std::size_t hi) {
@@ -218,6 +266,12 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
                           [&](const tbb::blocked_range<std::size_t>& r) { fill(r.begin(), r.end()); });
     else
         fill(first, first + count);
+}
+
+std::size_t MapImpl::assign_histograms(const std::int32_t* slots, std::size_t count) {
+    const std::size_t first = pool.grow(count);
+    for (std::size_t n = 0; n < count; ++n) hist[std::size_t(slots[n])] = std::int32_t(first + n);
+    return first;
 }
 
 }  // namespace detail
@@ -241,7 +295,8 @@ Map& Map::operator=(Map&& other) noexcept = default;
 const MapOptions& Map::options() const { return impl_->options; }
 double Map::voxel_size_m() const { return impl_->options.voxel_size_m; }
 int Map::levels() const { return impl_->options.levels; }
-std::size_t Map::num_voxels() const { return impl_->pool.size(); }
+std::size_t Map::num_voxels() const { return impl_->size(); }
+std::size_t Map::num_compact_voxels() const { return impl_->tiered() ? impl_->size() - impl_->pool.size() : 0; }
 
 MemoryUsage Map::memory_usage() const {
     const detail::MapImpl& m = *impl_;
@@ -249,7 +304,8 @@ MemoryUsage Map::memory_usage() const {
     u.index_bytes = m.index->memUsage();
     u.belief_bytes = m.pool.capacity_bytes();
     u.cache_bytes = (m.mean.capacity() + m.var.capacity()) * sizeof(float);
-    u.other_bytes = sizeof(detail::MapImpl) + (m.prior.capacity() + m.levels.capacity()) * sizeof(float) +
+    u.compact_bytes = m.compact.capacity() * sizeof(crm_compact) + m.hist.capacity() * sizeof(std::int32_t);
+    u.other_bytes = sizeof(detail::MapImpl) + (m.prior.capacity() + m.levels.capacity() + m.tier_table.capacity()) * sizeof(float) +
                     m.prior_record.capacity();
     return u;
 }
@@ -317,7 +373,7 @@ void Map::belief(const PointSpan& points, float* out) const {
         if (slots[n] < 0)
             std::memcpy(out + n * n_levels, impl_->prior.data(), n_levels * sizeof(float));
         else
-            impl_->pool.read(std::size_t(slots[n]), out + n * n_levels);
+            impl_->read_belief(std::size_t(slots[n]), out + n * n_levels);
     }
 }
 
@@ -341,7 +397,7 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
             continue;
         }
         const auto s = std::size_t(slots[n]);
-        impl_->pool.read(s, belief.data());
+        impl_->read_belief(s, belief.data());
         float m, var = impl_->caches_variance() ? impl_->var[s] : 0.0f;
         if (!impl_->caches_variance()) crm_belief_stats(belief.data(), impl_->levels.data(), levels(), &m, &var);
         out[n] = classify(belief.data(), std::sqrt(var), t);
@@ -373,11 +429,13 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
         const openvdb::Coord c(v.i, v.j, v.k);
         std::int32_t slot;
         if (!acc.probeValue(c, slot)) {
-            slot = std::int32_t(impl_->pool.size());
+            slot = std::int32_t(impl_->size());
             impl_->add_prior_voxels(1, false);
             acc.setValue(c, slot);
         }
-        std::memcpy(impl_->pool.bytes(std::size_t(slot)), record.data(), record.size());
+        // A belief set from outside has no compact form: the voxel holds a histogram from now on.
+        if (impl_->hist_slot(std::size_t(slot)) < 0) impl_->assign_histograms(&slot, 1);
+        std::memcpy(impl_->pool.bytes(std::size_t(impl_->hist_slot(std::size_t(slot)))), record.data(), record.size());
         impl_->set_stats(std::size_t(slot), m, var);
     }
 }
@@ -391,7 +449,7 @@ void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const 
         v.index = {c.x(), c.y(), c.z()};
         v.mean = impl_->mean[s];
         v.std = std::sqrt(impl_->variance(s, belief.data()));
-        impl_->pool.read(s, belief.data());
+        impl_->read_belief(s, belief.data());
         v.belief = belief.data();
         fn(v);
     }

@@ -8,6 +8,7 @@
 #include <memory>
 #include <vector>
 
+#include "crmap/kernels/crm_math.h"
 #include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
 
@@ -79,7 +80,13 @@ private:
 struct MapImpl {
     MapOptions options;
     openvdb::Int32Grid::Ptr index;  // active value = slot; background −1
+    // Beliefs: with compact_tolerance 0 the pool holds slot s's histogram at s. With the lean tier, a voxel
+    // is a compact record (compact[s], hist[s] = −1) until it is promoted; its histogram then lives at
+    // pool slot hist[s].
     BeliefPool pool;
+    std::vector<crm_compact> compact;  // by slot (lean tier only)
+    std::vector<std::int32_t> hist;    // by slot: pool slot of its histogram, −1 while compact (lean tier only)
+    std::vector<float> tier_table;     // crm_compact_expand's table: ln prior_j, ln(1 − m_j), t_j
     std::vector<float> mean;  // by slot: read by every ray pass
     std::vector<float> var;   // by slot, float32 storage only (compact modes decode for a query)
     std::vector<float> prior;               // the prior as stored (decoded, for compact storage)
@@ -91,9 +98,21 @@ struct MapImpl {
     explicit MapImpl(const MapOptions& o);
     MapImpl(const MapImpl& o);
 
-    /// Whether the variance is cached per voxel: in float32 storage, where it is 2 % of a voxel's
-    /// memory; compact modes compute it from the decoded belief when asked (issue 9's memory target).
-    bool caches_variance() const { return options.storage == BeliefStorage::Float32; }
+    /// Whether the lean tier is on (compact_tolerance > 0).
+    bool tiered() const { return options.compact_tolerance > 0.0; }
+    /// Whether the variance is cached per voxel: in float32 storage without the lean tier, where it is 2 %
+    /// of a voxel's memory; compact storage and compact records compute it from the belief when asked.
+    bool caches_variance() const { return options.storage == BeliefStorage::Float32 && !tiered(); }
+    /// Number of stored voxels.
+    std::size_t size() const { return mean.size(); }
+    /// The pool slot of a voxel's histogram, −1 while it is a compact record.
+    std::int32_t hist_slot(std::size_t slot) const { return tiered() ? hist[slot] : std::int32_t(slot); }
+    /// A voxel's belief as float32 masses (decoded, or materialised from its compact record).
+    void read_belief(std::size_t slot, float* out) const;
+    /// Materialises a compact record (crm_compact_expand with this map's tables).
+    void expand(const crm_compact& c, float* out) const {
+        crm_compact_expand(c, tier_table.data(), levels.data(), options.levels, out);
+    }
     /// The variance of a stored voxel; `scratch` holds `levels` floats.
     float variance(std::size_t slot, float* scratch) const;
     /// Writes a voxel's cached statistics (the variance only where it is cached).
@@ -109,6 +128,9 @@ struct MapImpl {
     /// pool.size() onwards; the caller has written them into the index grid). Fills the records in
     /// parallel when asked.
     void add_prior_voxels(std::size_t count, bool parallel);
+    /// Gives `count` compact voxels (slots[0 .. count)) histogram slots, in that order, without filling
+    /// them (the caller writes each one's belief). Returns the first new pool slot.
+    std::size_t assign_histograms(const std::int32_t* slots, std::size_t count);
 };
 
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.

@@ -30,7 +30,12 @@ namespace {
 constexpr char kTrailerMagic[8] = {'c', 'r', 'm', 'a', 'p', 'C', 'K', '1'};
 constexpr std::size_t kTrailerSize = 24;
 constexpr const char* kFormatName = "crmap-map";
-constexpr int kFormatVersion = 1;
+// Version 2 adds the lean tier: metadata compact_tolerance and, for a map with compact records, the
+// float grids compact_passes, compact_tilt1, compact_tilt2, compact_odds1, compact_odds2 (a voxel with
+// a histogram has compact_passes = −1). Version 1 files (no tier) still load.
+constexpr int kFormatVersion = 2;
+constexpr const char* kCompactGridNames[5] = {"compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1",
+                                              "compact_odds2"};
 
 std::string belief_grid_name(int j) {
     std::string digits = std::to_string(j);
@@ -141,6 +146,11 @@ void Map::save(const std::string& path) const {
     std::vector<openvdb::FloatGrid::Ptr> belief_grids;
     for (int j = 0; j < n; ++j)
         belief_grids.push_back(topology_grid(*impl.index, impl.prior[std::size_t(j)], belief_grid_name(j)));
+    // The lean tier's records, so that a loaded map goes on exactly as the saved one would.
+    std::vector<openvdb::FloatGrid::Ptr> compact_grids;
+    if (impl.tiered())
+        for (const char* name : kCompactGridNames) compact_grids.push_back(topology_grid(*impl.index, 0.0f, name));
+    std::vector<openvdb::FloatTree::LeafNodeType*> compact_leaves(compact_grids.size());
 
     std::vector<openvdb::FloatTree::LeafNodeType*> leaves(std::size_t(n) + 2);
     std::vector<float> b(static_cast<std::size_t>(n));
@@ -149,15 +159,22 @@ void Map::save(const std::string& path) const {
         leaves[0] = mean_grid->tree().probeLeaf(origin);
         leaves[1] = std_grid->tree().probeLeaf(origin);
         for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2] = belief_grids[std::size_t(j)]->tree().probeLeaf(origin);
+        for (std::size_t g = 0; g < compact_grids.size(); ++g) compact_leaves[g] = compact_grids[g]->tree().probeLeaf(origin);
         for (auto v = leaf->cbeginValueOn(); v; ++v) {
             const auto offset = v.pos();
             const auto slot = std::size_t(*v);
             leaves[0]->setValueOnly(offset, impl.mean[slot]);
-            impl.pool.read(slot, b.data());
+            impl.read_belief(slot, b.data());
             float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
             if (!impl.caches_variance()) crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
             leaves[1]->setValueOnly(offset, std::sqrt(var));
             for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
+            if (!compact_grids.empty()) {
+                const bool is_compact = impl.hist[slot] < 0;
+                const crm_compact c = impl.compact[slot];
+                const float fields[5] = {is_compact ? c.passes : -1.0f, c.tilt1, c.tilt2, c.odds1, c.odds2};
+                for (std::size_t g = 0; g < 5; ++g) compact_leaves[g]->setValueOnly(offset, is_compact ? fields[g] : (g ? 0.0f : -1.0f));
+            }
         }
     }
 
@@ -173,9 +190,11 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("state_unknown_std_fraction", openvdb::DoubleMetadata(impl.options.state.unknown_std_fraction));
     meta.insertMeta("max_voxels", openvdb::Int64Metadata(openvdb::Int64(impl.options.max_voxels)));
     meta.insertMeta("storage", openvdb::StringMetadata(to_string(impl.options.storage)));
+    meta.insertMeta("compact_tolerance", openvdb::DoubleMetadata(impl.options.compact_tolerance));
 
     openvdb::GridCPtrVec grids{mean_grid, std_grid};
     for (const auto& g : belief_grids) grids.push_back(g);
+    for (const auto& g : compact_grids) grids.push_back(g);
 
     const std::string tmp = temporary_path_for(path);
     try {
@@ -258,8 +277,8 @@ Map Map::load(const std::string& path) {
         if (required_meta<openvdb::StringMetadata, std::string>(*meta, "crmap_format", path) != kFormatName)
             throw FormatError("load " + path + ": not a crmap map (crmap_format metadata)");
         const int version = required_meta<openvdb::Int32Metadata, int>(*meta, "crmap_format_version", path);
-        if (version != kFormatVersion)
-            throw FormatError("load " + path + ": format version " + std::to_string(version) + " is not supported (this build reads " +
+        if (version < 1 || version > kFormatVersion)
+            throw FormatError("load " + path + ": format version " + std::to_string(version) + " is not supported (this build reads 1 to " +
                               std::to_string(kFormatVersion) + ")");
         MapOptions o;
         o.levels = required_meta<openvdb::Int32Metadata, int>(*meta, "levels", path);
@@ -280,6 +299,8 @@ Map Map::load(const std::string& path) {
                 throw FormatError("load " + path + ": " + e.what());
             }
         }
+        if (const auto tolerance = meta->getMetadata<openvdb::DoubleMetadata>("compact_tolerance"))
+            o.compact_tolerance = tolerance->value();
         try {
             o.validate();
         } catch (const ConfigError& e) {
@@ -290,6 +311,9 @@ Map Map::load(const std::string& path) {
         auto std_grid = read_float_grid(file, "occupancy_std", path);
         std::vector<openvdb::FloatGrid::Ptr> belief_grids;
         for (int j = 0; j < o.levels; ++j) belief_grids.push_back(read_float_grid(file, belief_grid_name(j), path));
+        std::vector<openvdb::FloatGrid::Ptr> compact_grids;
+        if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
+            for (const char* name : kCompactGridNames) compact_grids.push_back(read_float_grid(file, name, path));
         file.close();
 
         const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
@@ -304,6 +328,7 @@ Map Map::load(const std::string& path) {
         check_grid(*mean_grid);
         check_grid(*std_grid);
         for (const auto& g : belief_grids) check_grid(*g);
+        for (const auto& g : compact_grids) check_grid(*g);
 
         auto impl = std::make_unique<detail::MapImpl>(o);
         impl->index = openvdb::Int32Grid::create(
@@ -312,13 +337,15 @@ Map Map::load(const std::string& path) {
         impl->index->setName("slot");
         const std::size_t n = std::size_t(o.levels);
         std::vector<float> belief(n);
-        std::vector<const openvdb::FloatTree::LeafNodeType*> leaves(n);
+        std::vector<const openvdb::FloatTree::LeafNodeType*> leaves(n), compact_leaves(compact_grids.size());
+        std::vector<float> expanded(n);
         impl->reserve_caches(std::size_t(impl->index->activeVoxelCount()));
         for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf) {
             const openvdb::Coord origin = leaf->origin();
             const auto* mean_leaf = mean_grid->tree().probeConstLeaf(origin);
             const auto* std_leaf = std_grid->tree().probeConstLeaf(origin);
             for (std::size_t j = 0; j < n; ++j) leaves[j] = belief_grids[j]->tree().probeConstLeaf(origin);
+            for (std::size_t g = 0; g < compact_grids.size(); ++g) compact_leaves[g] = compact_grids[g]->tree().probeConstLeaf(origin);
             for (auto v = leaf->beginValueOn(); v; ++v) {
                 const auto offset = v.pos();
                 double total = 0.0;
@@ -336,9 +363,36 @@ Map Map::load(const std::string& path) {
                     msg << "load " << path << ": belief of voxel " << v.getCoord() << " sums to " << total;
                     throw FormatError(msg.str());
                 }
-                // Stored in the map's storage; the file holds the beliefs as they read back, so a compact
-                // record encodes to the same codes it was saved from.
-                const auto slot = std::int32_t(impl->pool.append_record(impl->pool.encode_stored(belief.data()).data()));
+                // A compact record is kept as such when it materialises to exactly the saved belief. Any other
+                // belief goes to the pool in the map's storage; the file holds the beliefs as they read back,
+                // so a compact storage record encodes to the same codes it was saved from.
+                const auto slot = std::int32_t(impl->size());
+                bool is_compact = false;
+                crm_compact c{};
+                if (!compact_leaves.empty() && compact_leaves[0]->getValue(offset) >= 0.0f) {
+                    c = crm_compact{compact_leaves[0]->getValue(offset), compact_leaves[1]->getValue(offset),
+                                    compact_leaves[2]->getValue(offset), compact_leaves[3]->getValue(offset),
+                                    compact_leaves[4]->getValue(offset)};
+                    for (float x : {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2})
+                        if (!std::isfinite(x)) {
+                            std::ostringstream msg;
+                            msg << "load " << path << ": compact record of voxel " << v.getCoord() << " is not finite";
+                            throw FormatError(msg.str());
+                        }
+                    impl->expand(c, expanded.data());
+                    if (std::memcmp(expanded.data(), belief.data(), n * sizeof(float)) != 0) {
+                        std::ostringstream msg;
+                        msg << "load " << path << ": compact record of voxel " << v.getCoord() << " disagrees with its belief";
+                        throw FormatError(msg.str());
+                    }
+                    is_compact = true;
+                }
+                std::int32_t hist = -1;
+                if (!is_compact) hist = std::int32_t(impl->pool.append_record(impl->pool.encode_stored(belief.data()).data()));
+                if (impl->tiered()) {
+                    impl->compact.push_back(c);
+                    impl->hist.push_back(hist);
+                }
                 float m, var;
                 crm_belief_stats(belief.data(), impl->levels.data(), o.levels, &m, &var);
                 if (m != mean_leaf->getValue(offset) || std::sqrt(var) != std_leaf->getValue(offset)) {

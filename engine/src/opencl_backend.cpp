@@ -9,6 +9,7 @@
 #include <cctype>
 #include <cstdlib>
 #include <cstring>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -269,15 +270,19 @@ void arg(cl_kernel k, cl_uint i, const T& v, const char* what) {
 
 }  // namespace
 
-void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_factors) {
+namespace {
+
+void parallel(std::size_t count, const std::function<void(std::size_t)>& body) {
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
+        for (std::size_t i = r.begin(); i < r.end(); ++i) body(i);
+    });
+}
+
+}  // namespace
+
+void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b) {
     State& s = *s_;
-    const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size(), n_vox = b.num_voxels();
-    auto parallel = [](std::size_t count, auto&& body) {
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 4096),
-                          [&](const tbb::blocked_range<std::size_t>& r) {
-                              for (std::size_t i = r.begin(); i < r.end(); ++i) body(i);
-                          });
-    };
+    const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size();
     fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays",
                          [&](crm_ray* p) { std::memcpy(p, b.rays.data(), n_rays * sizeof(crm_ray)); });
     // K1 reads the means gathered per step; its steps index them by their own position.
@@ -287,6 +292,33 @@ void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_f
     fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", [&](float* p) {
         parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
     });
+    s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
+    s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
+    const cl_uint rays_u = cl_uint(n_rays);
+    arg(s.k1, 0, s.rays.mem, "crm_k1 arguments");
+    arg(s.k1, 1, rays_u, "crm_k1 arguments");
+    arg(s.k1, 2, s.steps.mem, "crm_k1 arguments");
+    arg(s.k1, 3, s.step_mean.mem, "crm_k1 arguments");
+    arg(s.k1, 4, s.scratch.mem, "crm_k1 arguments");
+    arg(s.k1, 5, s.factors.mem, "crm_k1 arguments");
+    launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch");
+}
+
+void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
+    State& s = *s_;
+    enqueue_ray_pass(map, b);
+    const std::size_t n_steps = b.num_steps();
+    b.factors.resize(n_steps);
+    const auto* f = static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors"));
+    std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
+    s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
+    b.none_steps = 0;
+}
+
+void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_factors) {
+    State& s = *s_;
+    const std::size_t n_steps = b.num_steps(), n_vox = b.num_voxels();
+    enqueue_ray_pass(map, b);
     fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order",
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
     fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges",
@@ -298,20 +330,11 @@ void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_f
     });
     const int mode = map.pool.storage() == BeliefStorage::Float16 ? 1 : map.pool.storage() == BeliefStorage::Log8 ? 2 : 0;
     cl_kernel k2 = s.k2[mode];
-    s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
-    s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
     s.mean_out.reserve(s.ctx, n_vox * sizeof(float));
     s.var_out.reserve(s.ctx, n_vox * sizeof(float));
     s.skipped.reserve(s.ctx, n_vox * sizeof(int));
 
-    const cl_uint rays_u = cl_uint(n_rays), vox_u = cl_uint(n_vox);
-    arg(s.k1, 0, s.rays.mem, "crm_k1 arguments");
-    arg(s.k1, 1, rays_u, "crm_k1 arguments");
-    arg(s.k1, 2, s.steps.mem, "crm_k1 arguments");
-    arg(s.k1, 3, s.step_mean.mem, "crm_k1 arguments");
-    arg(s.k1, 4, s.scratch.mem, "crm_k1 arguments");
-    arg(s.k1, 5, s.factors.mem, "crm_k1 arguments");
-    launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch");
+    const cl_uint vox_u = cl_uint(n_vox);
     arg(k2, 0, s.beliefs.mem, "crm_k2 arguments");
     arg(k2, 1, vox_u, "crm_k2 arguments");
     arg(k2, 2, s.voxel_begin.mem, "crm_k2 arguments");

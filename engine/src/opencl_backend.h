@@ -28,10 +28,14 @@ public:
     /// Runs K1 and K2 for a batch; with `read_factors`, K1's factors are copied back into batch.factors.
     void run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
+    /// K1 alone for a batch: the factors of every step computed on the device into batch.factors.
+    void ray_pass(const MapImpl& map, Batch& batch);
+
     struct State;
 
 private:
     std::unique_ptr<State> s_;
+    void enqueue_ray_pass(const MapImpl& map, const Batch& batch);
 };
 
 }  // namespace detail

@@ -14,6 +14,7 @@ OpenClBackend::OpenClBackend(const std::string&, int) {
 OpenClBackend::~OpenClBackend() = default;
 std::string OpenClBackend::device_name() const { return {}; }
 void OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) {}
+void OpenClBackend::ray_pass(const MapImpl&, Batch&) {}
 
 }  // namespace detail
 }  // namespace crmap

@@ -99,7 +99,7 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
     // consecutive along it and mostly share a leaf, so they land next to each other in the pool; a
     // later step of the same new voxel finds it through the accessor. Only the index grid is written
     // here; the new records are filled with the prior afterwards, in parallel.
-    const std::size_t first = map.pool.size();
+    const std::size_t first = map.size();
     std::size_t next = first;
     {
         auto acc = map.index->getUnsafeAccessor();
@@ -287,47 +287,122 @@ void ray_pass_host(const MapImpl& map, Batch& b, bool parallel, SampleCombinatio
     b.none_steps = none_total.combine(std::plus<std::size_t>());
 }
 
-void belief_pass_host(MapImpl& map, const Batch& b, bool parallel, BatchCounts& counts) {
+namespace {
+
+// K2 of one voxel's histogram (pool slot h) in the map's storage; `var` may be null (not cached).
+int update_histogram(MapImpl& map, std::size_t h, const crm_factor* factors, const crm_u32* order, int count, float* mean,
+                     float* var) {
+    const int n = map.options.levels;
+    const float* level = map.levels.data();
+    switch (map.pool.storage()) {
+    case BeliefStorage::Float16: return crm_update_voxel_f16(map.pool.f16(h), level, n, factors, order, count, mean, var);
+    case BeliefStorage::Log8:
+        return crm_update_voxel_log8(map.pool.bytes(h), level, n, log8_table(), factors, order, count, mean, var);
+    default: return crm_update_voxel(map.pool.f32(h), level, n, factors, order, count, mean, var);
+    }
+}
+
+}  // namespace
+
+void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts) {
     const int n_levels = map.options.levels;
+    const bool tiered = map.tiered();
+    const double tolerance = map.options.compact_tolerance;
+    const std::size_t n_vox = b.voxel_slot.size();
+    if (tiered) {
+        b.tier_taken.resize(n_vox);
+        b.tier_promote.assign(n_vox, 0);
+    }
     tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
-    for_range(b.voxel_slot.size(), kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
+    for_range(n_vox, kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
         const std::size_t record_bytes = map.pool.record_bytes();
-        const BeliefStorage storage = map.pool.storage();
-        for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v)
-            prefetch(map.pool.bytes(std::size_t(b.voxel_slot[v])), record_bytes);
+        auto ahead = [&](std::size_t v) {
+            const auto slot = std::size_t(b.voxel_slot[v]);
+            const std::int32_t h = map.hist_slot(slot);
+            if (h >= 0)
+                prefetch(map.pool.bytes(std::size_t(h)), record_bytes);
+            else
+                prefetch(&map.compact[slot], sizeof(crm_compact));
+        };
+        for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v) ahead(v);
+        float p[CRM_MAX_LEVELS];
         for (std::size_t v = begin; v < end; ++v) {
             if (v + kPrefetchAhead < end) {
-                const auto ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
-                prefetch(map.pool.bytes(ahead), record_bytes);
-                prefetch(&map.mean[ahead], sizeof(float));
-                if (map.caches_variance()) prefetch(&map.var[ahead], sizeof(float));
+                ahead(v + kPrefetchAhead);
+                const auto slot_ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
+                prefetch(&map.mean[slot_ahead], sizeof(float));
+                if (map.caches_variance()) prefetch(&map.var[slot_ahead], sizeof(float));
+                if (tiered) prefetch(&map.hist[slot_ahead], sizeof(std::int32_t));
             }
             const auto slot = std::size_t(b.voxel_slot[v]);
             const crm_u32* order = b.order.data() + b.voxel_begin[v];
             const int count = int(b.voxel_begin[v + 1] - b.voxel_begin[v]);
-            const float* level = map.levels.data();
             float* mean = &map.mean[slot];
             float* var = map.caches_variance() ? &map.var[slot] : nullptr;  // compact modes cache no variance
-            int n_skipped = 0;
-            switch (storage) {
-            case BeliefStorage::Float16:
-                n_skipped = crm_update_voxel_f16(map.pool.f16(slot), level, n_levels, b.factors.data(), order, count, mean, var);
-                break;
-            case BeliefStorage::Log8:
-                n_skipped = crm_update_voxel_log8(map.pool.bytes(slot), level, n_levels, log8_table(), b.factors.data(), order,
-                                                  count, mean, var);
-                break;
-            default:
-                n_skipped = crm_update_voxel(map.pool.f32(slot), level, n_levels, b.factors.data(), order, count, mean, var);
+            const std::int32_t h = map.hist_slot(slot);
+            if (h >= 0) {
+                skipped += std::size_t(update_histogram(map, std::size_t(h), b.factors.data(), order, count, mean, var));
+                continue;
             }
+            // A compact voxel: its simple factors are sums into 20 bytes; the first one that is not, or a
+            // bound beyond the tolerance, promotes it below.
+            int n_skipped = 0;
+            const int taken = crm_compact_absorb(&map.compact[slot], b.factors.data(), order, count, tolerance, &n_skipped);
             skipped += std::size_t(n_skipped);
+            b.tier_taken[v] = crm_u32(taken);
+            if (taken < count) {
+                b.tier_promote[v] = 1;
+                continue;
+            }
+            map.expand(map.compact[slot], p);
+            crm_belief_stats(p, map.levels.data(), n_levels, mean, nullptr);
+            if (crm_compact_bound(map.compact[slot], p, map.tier_table.data(), map.levels.data(), n_levels, tolerance) > tolerance)
+                b.tier_promote[v] = 1;
         }
         skipped_total.local() += skipped;
     });
-    const std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());
+    std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());
+    if (tiered) skipped += promote_voxels(map, b, parallel);
     counts.updates_skipped += skipped;
     counts.voxel_updates += b.steps.size() - skipped - b.none_steps;
+}
+
+std::size_t promote_voxels(MapImpl& map, Batch& b, bool parallel) {
+    // Histogram slots in ascending voxel order, so every backend lays the pool out alike; then each
+    // promoted voxel's compact belief is materialised into its histogram and the factors it did not
+    // take are applied there, in order.
+    b.promoted.clear();
+    for (std::size_t v = 0; v < b.voxel_slot.size(); ++v)
+        if (b.tier_promote[v]) b.promoted.push_back(crm_u32(v));
+    if (b.promoted.empty()) return 0;
+    std::vector<std::int32_t> slots(b.promoted.size());
+    for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
+    map.assign_histograms(slots.data(), slots.size());
+    tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
+    for_range(b.promoted.size(), 64, parallel, [&](std::size_t begin, std::size_t end) {
+        std::size_t skipped = 0;
+        float p[CRM_MAX_LEVELS];
+        for (std::size_t k = begin; k < end; ++k) {
+            const std::size_t v = b.promoted[k];
+            const auto slot = std::size_t(b.voxel_slot[v]);
+            const auto h = std::size_t(map.hist[slot]);
+            map.expand(map.compact[slot], p);
+            map.pool.write(h, p);
+            const int taken = int(b.tier_taken[v]);
+            const int count = int(b.voxel_begin[v + 1] - b.voxel_begin[v]);
+            float* mean = &map.mean[slot];
+            if (taken < count) {
+                skipped += std::size_t(update_histogram(map, h, b.factors.data(), b.order.data() + b.voxel_begin[v] + taken,
+                                                        count - taken, mean, nullptr));
+            } else {
+                map.pool.read(h, p);  // the statistics of the belief as stored (encoded for compact storage)
+                crm_belief_stats(p, map.levels.data(), map.options.levels, mean, nullptr);
+            }
+        }
+        skipped_total.local() += skipped;
+    });
+    return skipped_total.combine(std::plus<std::size_t>());
 }
 
 }  // namespace detail

@@ -36,6 +36,9 @@ struct Batch {
     std::vector<crm_u32> order;          // step indices grouped by voxel, ray order within a voxel
     std::vector<std::int32_t> voxel_slot;  // per touched voxel, ascending slot order
     std::vector<crm_u32> voxel_begin;    // per touched voxel + 1: its range in `order`
+    std::vector<crm_u32> tier_taken;     // per touched voxel: factors its compact record took (lean tier)
+    std::vector<unsigned char> tier_promote;  // per touched voxel: 1 if it is promoted to a histogram
+    std::vector<crm_u32> promoted;       // the touched voxels promoted in this batch, ascending
     std::vector<std::uint64_t> sort_keys;  // radix-sort buffers: (slot << 32) | step index
     std::vector<std::uint64_t> sort_tmp;
 
@@ -69,8 +72,15 @@ bool has_groups(const Batch& batch);
 /// per `combination` into one factor per voxel (the group's other steps on it marked CRM_NONE_B).
 void ray_pass_host(const MapImpl& map, Batch& batch, bool parallel, SampleCombination combination);
 
-/// K2 on the host: every touched voxel's factors applied in order, mean and variance refreshed.
-void belief_pass_host(MapImpl& map, const Batch& batch, bool parallel, BatchCounts& counts);
+/// K2 on the host: every touched voxel's factors applied in order, mean and variance refreshed. With the
+/// lean tier, compact voxels absorb their simple factors and are promoted (promote_voxels) at the first
+/// factor that is not simple or when their error bound passes the tolerance.
+void belief_pass_host(MapImpl& map, Batch& batch, bool parallel, BatchCounts& counts);
+
+/// The lean tier's promotions of a batch (batch.tier_promote, batch.tier_taken as the belief pass left
+/// them): histogram slots in ascending voxel order, the compact belief materialised into each, and the
+/// factors it did not take applied there. Returns the factors skipped.
+std::size_t promote_voxels(MapImpl& map, Batch& batch, bool parallel);
 
 }  // namespace detail
 }  // namespace crmap

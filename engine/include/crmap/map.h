@@ -67,13 +67,14 @@ struct MemoryUsage {
     std::size_t index_bytes = 0;    ///< the OpenVDB grid of slots (topology and one int32 per voxel)
     std::size_t belief_bytes = 0;   ///< the belief pool's pages (records of the map's storage)
     std::size_t cache_bytes = 0;    ///< the per-voxel mean (read by every ray pass) and variance
+    std::size_t compact_bytes = 0;  ///< the lean tier: compact records and the histogram index by voxel
     std::size_t other_bytes = 0;    ///< fixed parts: options, prior, levels
-    std::size_t total() const { return index_bytes + belief_bytes + cache_bytes + other_bytes; }
+    std::size_t total() const { return index_bytes + belief_bytes + cache_bytes + compact_bytes + other_bytes; }
 };
 
 /// Everything a map is made with. Defaults are the ISER setting (crm.md §1).
 struct MapOptions {
-    double voxel_size_m = 0.1;  ///< voxel edge length s (m), > 0
+    double voxel_size_m = 0.1;  ///< voxel edge length s (m), in [1e-4, 1e3]
     int levels = 50;            ///< N, number of occupancy levels m_j = j/(N − 1), 2..256
     double prior_mean = 0.5;    ///< μ of the prior; 0.5 with strength 2 is the uniform prior
     double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
@@ -85,6 +86,13 @@ struct MapOptions {
     std::size_t max_voxels = 0;
     /// How beliefs are stored (memory against precision; Map::memory_bytes counts it).
     BeliefStorage storage = BeliefStorage::Float32;
+    /// The lean tier's tolerance τ, in [0, 0.1]. 0: exact CRM, every voxel a histogram from its first
+    /// update. τ > 0: a voxel holds a compact record of 20 bytes (crm_compact) while every factor it
+    /// receives is a pass-through (1 − m) + δ·m with δ ≤ τ or a near-identity 1 + x·m with |x| ≤ τ, and
+    /// while the bound on the total variation between that record and the exact belief stays ≤ τ
+    /// (kernels/crm_math.h, "The lean tier"); at the first factor or bound beyond that, the histogram is
+    /// materialised in the map's storage and updated exactly from then on.
+    double compact_tolerance = 0.0;
 
     /// Throws ConfigError naming the first invalid field and its value.
     void validate() const;
@@ -126,6 +134,8 @@ public:
 
     /// Number of stored (ever crossed) voxels.
     std::size_t num_voxels() const;
+    /// Number of stored voxels held as compact records (the lean tier; 0 when compact_tolerance is 0).
+    std::size_t num_compact_voxels() const;
     /// Bytes held by the map: index grid, belief pool pages, mean and variance caches.
     std::size_t memory_bytes() const;
     /// memory_bytes() by part.

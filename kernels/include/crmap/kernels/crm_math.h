@@ -43,6 +43,7 @@ typedef int8 crm_i8v;
 #define CRM_F8_AS_U8(v) as_uint8(v)
 #define CRM_U8_AS_F8(u) as_float8(u)
 #define CRM_U8_AS_I8(u) as_int8(u)
+#define CRM_I8_AS_U8(i) as_uint8(i)
 #define CRM_I8_TO_F8(i) convert_float8(i)
 #define CRM_F8_TO_I8(v) convert_int8(v)
 #define CRM_I8_STORE(v, ptr) vstore8((v), 0, (ptr))
@@ -78,6 +79,7 @@ typedef std::int32_t crm_i8v __attribute__((vector_size(32)));
 #define CRM_F8_AS_U8(v) ((crm_u8v)(v))
 #define CRM_U8_AS_F8(u) ((crm_f8)(u))
 #define CRM_U8_AS_I8(u) ((crm_i8v)(u))
+#define CRM_I8_AS_U8(i) ((crm_u8v)(i))
 #define CRM_I8_TO_F8(i) __builtin_convertvector((i), crm_f8)
 #define CRM_F8_TO_I8(v) __builtin_convertvector((v), crm_i8v)
 #define CRM_I8_STORE(v, ptr)                                                                            \
@@ -784,6 +786,165 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
     crm_decode_log8(record, n, table, p);
     crm_belief_stats(p, level, n, mean_out, var_out);
     return skipped;
+}
+
+/* ---------------------------------------------------------------------------------------------- */
+/* The lean tier: compact beliefs                                                                  */
+/*
+ * Most factors a voxel receives are simple (crm.md, "Compact evidence"): pass-throughs
+ * f ∝ (1 − m) + δ·m with small δ ≥ 0 (δ = 0 exactly for a no-return) and near-identities f ∝ 1 + x·m with
+ * small |x|. With t = m / (1 − m), the odds of level m,
+ *   ln[(1 − m) + δ·m] = ln(1 − m) + ln(1 + δ·t),        ln(1 + x·m),
+ * and ln(1 + y) = y − y²/2 + R(y) with 0 ≤ R(y) ≤ y³/3 for y ≥ 0 and |R(y)| ≤ |y|³/(3(1 − |y|)) for
+ * |y| < 1. A product of simple factors is therefore, up to the R terms,
+ *   prior(m) · (1 − m)^k · exp(Σx·m − Σx²·m²/2 + Σδ·t − Σδ²·t²/2):
+ * five sums (crm_compact), not N masses. At tolerance τ a factor is simple when |x| ≤ τ (near-identity)
+ * or 0 ≤ δ ≤ τ (pass-through); crm_factor_kind decides. Pure pass-throughs are held exactly.
+ *
+ * Error bound (crm_compact_bound). The compact log-mass at level j < N − 1 differs from the exact one by
+ * ΔL_j = −Σ R, so |ΔL_j| ≤ (τ/3)·(Σx²·m_j³/(1 − τ) + Σδ²·t_j³) (using |x|³ ≤ τx², δ³ ≤ τδ²). Beliefs whose
+ * log-masses differ by ΔL differ in total variation by at most 2·E_p|ΔL| to first order, which bounds the
+ * change of the mean and of P(m > 0.5). At m = 1, t is infinite: the exact mass there is
+ * prior·∏δ_i·∏(1 + x_i); the compact form holds its upper bound prior·(Σδ/k)^k·e^{Σx} (the arithmetic mean
+ * bounds the geometric), and 0 when Σδ = 0 (every pass exact), so its error there is at most the compact
+ * mass p_top itself. Altogether
+ *   TV(compact, exact) ≤ (2τ/3)·(tilt2·E_p[m³]/(1 − τ) + odds2·E_p[t³]) + p_top   (p_top only if odds1 > 0),
+ * with E_p over the compact belief. The engine keeps a voxel compact while this is ≤ τ and every factor
+ * is simple; otherwise it materialises the histogram (promotes the voxel) and goes on there.
+ */
+
+/* What the lean tier makes of a factor (crm_factor_kind). */
+#define CRM_FACTOR_IDENTITY 0 /* f ∝ 1 + x·m with |x| ≤ τ */
+#define CRM_FACTOR_PASS 1     /* f ∝ (1 − m) + δ·m with 0 ≤ δ ≤ τ */
+#define CRM_FACTOR_FULL 2     /* anything else: needs a histogram */
+#define CRM_FACTOR_MARKER 3   /* a skip or none marker (b < 0) */
+
+/* Classifies a factor at tolerance τ; for the simple kinds, *value receives x or δ (computed in double,
+ * which every fp64 device divides correctly rounded). */
+CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
+{
+    if (f.b < 0.0f) return CRM_FACTOR_MARKER;
+    if (!(f.b > 0.0f)) return CRM_FACTOR_FULL; /* f ∝ m: all the evidence of a certain hit */
+    const double x = (double)f.a / (double)f.b;
+    if (x >= -tolerance && x <= tolerance) {
+        *value = x;
+        return CRM_FACTOR_IDENTITY;
+    }
+    const double delta = ((double)f.a + (double)f.b) / (double)f.b; /* a + b is exact in double */
+    if (delta >= 0.0 && delta <= tolerance) {
+        *value = delta;
+        return CRM_FACTOR_PASS;
+    }
+    return CRM_FACTOR_FULL;
+}
+
+/* Adds factors[order[k]], k = 0, 1, …, in order to a compact record until the first that is not simple
+ * at tolerance τ, and returns how many it took (count when all were simple). Skip markers are counted in
+ * *skipped; none markers are passed over. */
+CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order,
+                              int count, double tolerance, int* skipped)
+{
+    crm_compact c = *record;
+    int k = 0;
+    for (; k < count; ++k) {
+        const crm_factor f = factors[order[k]];
+        double value = 0.0;
+        const int kind = crm_factor_kind(f, tolerance, &value);
+        if (kind == CRM_FACTOR_FULL) break;
+        if (kind == CRM_FACTOR_MARKER) {
+            if (f.b == CRM_SKIP_B) *skipped = *skipped + 1;
+            continue;
+        }
+        const float v = (float)value;
+        if (kind == CRM_FACTOR_IDENTITY) {
+            c.tilt1 = c.tilt1 + v;
+            c.tilt2 = c.tilt2 + v * v;
+        } else {
+            c.passes = c.passes + 1.0f;
+            c.odds1 = c.odds1 + v;
+            c.odds2 = c.odds2 + v * v;
+        }
+    }
+    *record = c;
+    return k;
+}
+
+/* e^x for x ≤ 0, eight lanes, from +, × and bit operations only (the same bits on every device): x = k·ln2 + r
+ * with a two-part ln2 (k·ln2_hi is exact), then the degree-6 Taylor polynomial of e^r for |r| ≤ ln2/2
+ * (truncation below 2e-7 relative). Lanes below −87 read 0: far under the mass floor once normalised. */
+CRM_FN crm_f8 crm_exp8(crm_f8 x)
+{
+    const crm_f8 low = CRM_F8_SPLAT(-87.0f);
+    const crm_f8 xc = x < low ? low : x;
+    const crm_i8v k = CRM_F8_TO_I8(xc * 0x1.715476p+0f - 0.5f); /* truncation of y − ½ rounds y ≤ 0 */
+    const crm_f8 kf = CRM_I8_TO_F8(k);
+    crm_f8 r = xc - kf * 0x1.63p-1f;
+    r = r - kf * -0x1.bd0106p-13f;
+    crm_f8 p = r * 0x1.6c16c2p-10f + 0x1.111112p-7f;
+    p = p * r + 0x1.555556p-5f;
+    p = p * r + 0x1.555556p-3f;
+    p = p * r + 0.5f;
+    p = p * r + 1.0f;
+    p = p * r + 1.0f;
+    const crm_f8 v = p * CRM_U8_AS_F8(CRM_I8_AS_U8(k + 127) << 23);
+    return x < low ? CRM_F8_SPLAT(0.0f) : v;
+}
+
+/* Materialises a compact record: the n masses of its belief, normalised as crm_normalise does and floored
+ * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table, three rows of n floats:
+ * ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1 (handled apart, see above). */
+CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, float* p)
+{
+    const CRM_GLOBAL float* ln1m = table + n;
+    const CRM_GLOBAL float* odds = table + 2 * n;
+    const float half_tilt2 = c.tilt2 * 0.5f, half_odds2 = c.odds2 * 0.5f;
+    int j;
+    for (j = 0; j < n; ++j) {
+        const float m = level[j], t = odds[j];
+        p[j] = table[j] + c.passes * ln1m[j] + (c.tilt1 * m - half_tilt2 * (m * m)) + (c.odds1 * t - half_odds2 * (t * t));
+    }
+    int top_zero = 0;
+    if (c.passes > 0.0f) {
+        const float ratio = (float)((double)c.odds1 / (double)c.passes);
+        if (ratio >= 1.0e-30f) {
+            float r[8];
+            CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(ratio)), r);
+            p[n - 1] = p[n - 1] - c.passes * r[0];
+        } else {
+            top_zero = 1;
+        }
+    }
+    float top = p[0];
+    for (j = 1; j < n - top_zero; ++j) top = p[j] > top ? p[j] : top;
+    const crm_f8 top8 = CRM_F8_SPLAT(top);
+    for (j = 0; j + 8 <= n; j += 8) CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(p + j) - top8), p + j);
+    if (j < n) {
+        float x[8];
+        int l;
+        for (l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] - top : -100.0f;
+        CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(x)), x);
+        for (l = 0; j + l < n; ++l) p[j + l] = x[l];
+    }
+    if (top_zero) p[n - 1] = 0.0f;
+    crm_normalise(p, n);
+    for (j = 0; j < n; ++j) p[j] = p[j] > CRM_MASS_FLOOR ? p[j] : CRM_MASS_FLOOR;
+}
+
+/* The bound on the total variation between a compact record's belief p (crm_compact_expand) and the
+ * exact product of the factors it absorbed at tolerance τ (the derivation above). */
+CRM_FN double crm_compact_bound(crm_compact c, const float* p, const CRM_GLOBAL float* table, const float* level, int n,
+                                double tolerance)
+{
+    const CRM_GLOBAL float* odds = table + 2 * n;
+    double m3 = 0.0, t3 = 0.0;
+    for (int j = 0; j < n; ++j) {
+        const double m = (double)level[j], t = (double)odds[j];
+        m3 += (double)p[j] * (m * m * m);
+        t3 += (double)p[j] * (t * t * t);
+    }
+    double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * m3 / (1.0 - tolerance) + (double)c.odds2 * t3);
+    if (c.passes > 0.0f && c.odds1 > 0.0f) bound += (double)p[n - 1];
+    return bound;
 }
 
 #if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)

@@ -90,4 +90,19 @@ typedef struct crm_factor {
     float b;
 } crm_factor;
 
+/* A compact belief (the lean tier, crm_compact_expand): the evidence of a voxel that has so far received
+ * only pass-throughs and near-identity factors, as sums over those factors. Its belief is
+ *   prior(m) · (1 − m)^passes · exp(tilt1·m − tilt2·m²/2 + odds1·t − odds2·t²/2),   t = m / (1 − m),
+ * at every level below m = 1 (crm_compact_expand says what it holds at m = 1). All zero: the prior. */
+typedef struct crm_compact {
+    float passes; /* k: pass-throughs, f ∝ (1 − m) + δ·m with 0 ≤ δ ≤ tolerance */
+    float tilt1;  /* Σ x over near-identity factors f ∝ 1 + x·m, |x| ≤ tolerance */
+    float tilt2;  /* Σ x² */
+    float odds1;  /* Σ δ over the pass-throughs */
+    float odds2;  /* Σ δ² */
+} crm_compact;
+#if !defined(__OPENCL_VERSION__)
+static_assert(sizeof(crm_compact) == 20, "crm_compact must have the same layout on the host and in OpenCL");
+#endif
+
 #endif /* CRMAP_KERNELS_CRM_TYPES_H */

@@ -1,0 +1,366 @@
+// The lean tier (compact records for voxels whose evidence is simple): the compact belief against an
+// independent brute-force product of the same factors, its error bound, promotion, every backend and
+// storage bit for bit, save/load, factor replay, and agreement with exact CRM on real data.
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+#include "crmap/errors.h"
+#include "crmap/integrator.h"
+#include "crmap/kernels/crm_math.h"
+#include "crmap/map.h"
+#include "crmap/sensors/hku.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
+#include "map_impl.h"
+#include "test_support.h"
+
+namespace {
+
+using crmap::Backend;
+using crmap::Map;
+using crmap::MapOptions;
+using crmap::PointSpan;
+using crmap::Vec3;
+
+MapOptions tiered_options(double tolerance = 1e-3, crmap::BeliefStorage storage = crmap::BeliefStorage::Float32) {
+    MapOptions o;
+    o.prior_mean = 0.1;
+    o.compact_tolerance = tolerance;
+    o.storage = storage;
+    return o;
+}
+
+// The exact product, in double, of factors applied one at a time to the discretised prior (no
+// series, no float exp): the independent reference for a compact record.
+std::vector<double> brute_force_belief(const Map& map, const std::vector<crm_factor>& factors) {
+    const int n = map.levels();
+    std::vector<double> lp(static_cast<std::size_t>(n));
+    // The prior as the map holds it (its own masses), so the comparison isolates the factors.
+    for (int j = 0; j < n; ++j) lp[std::size_t(j)] = std::log(double(map.prior_belief()[std::size_t(j)]));
+    for (const crm_factor& f : factors)
+        for (int j = 0; j < n; ++j) {
+            const double m = double(j) / double(n - 1);
+            const double v = double(f.a) * m + double(f.b);
+            lp[std::size_t(j)] += v > 0.0 ? std::log(v) : -1e300;
+        }
+    const double top = *std::max_element(lp.begin(), lp.end());
+    std::vector<double> p(static_cast<std::size_t>(n));
+    double sum = 0.0;
+    for (int j = 0; j < n; ++j) sum += (p[std::size_t(j)] = std::exp(lp[std::size_t(j)] - top));
+    for (double& x : p) x /= sum;
+    return p;
+}
+
+// Random simple factors at tolerance tau, scaled as the ray pass scales them (max(f(0), f(1)) = 1).
+std::vector<crm_factor> random_simple_factors(std::mt19937_64& rng, double tau, int count, double pass_share) {
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    std::vector<crm_factor> out;
+    for (int k = 0; k < count; ++k) {
+        if (u(rng) < pass_share) {
+            // (1 − m) + δ m: b = 1, a = δ − 1; a third of them exact (a no-return).
+            const double delta = u(rng) < 0.33 ? 0.0 : tau * u(rng);
+            out.push_back({float(delta - 1.0), 1.0f});
+        } else {
+            const double x = tau * (2.0 * u(rng) - 1.0);
+            const double scale = std::max(1.0, 1.0 + x);
+            out.push_back({float(x / scale), float(1.0 / scale)});
+        }
+    }
+    return out;
+}
+
+TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
+    // Over randomised counts and mixes of pass-throughs and near-identities, the compact record's belief
+    // is within its own total-variation bound of the exact product (plus float rounding of the masses:
+    // 2e-5 over 50 levels), and mean and variance follow.
+    std::mt19937_64 rng(11);
+    for (double tau : {1e-3, 1e-2}) {
+        Map map(tiered_options(tau));
+        const auto& impl = crmap::detail::MapAccess::impl(map);
+        const int n = map.levels();
+        for (int trial = 0; trial < 300; ++trial) {
+            const int count = 1 + int(rng() % 400);
+            const double pass_share = double(rng() % 5) / 4.0;
+            const auto factors = random_simple_factors(rng, tau, count, pass_share);
+            crm_compact c{};
+            std::vector<crm_u32> order(factors.size());
+            for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
+            int skipped = 0;
+            ASSERT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), count);
+            std::vector<float> p(static_cast<std::size_t>(n));
+            impl.expand(c, p.data());
+            const double bound = crm_compact_bound(c, p.data(), impl.tier_table.data(), impl.levels.data(), n, tau);
+            const auto exact = brute_force_belief(map, factors);
+            double tv = 0.0, mean_c = 0.0, mean_e = 0.0;
+            for (int j = 0; j < n; ++j) {
+                const double floored = std::max(exact[std::size_t(j)], double(CRM_MASS_FLOOR));
+                tv += std::fabs(double(p[std::size_t(j)]) - floored);
+                mean_c += double(p[std::size_t(j)]) * j / (n - 1);
+                mean_e += floored * j / (n - 1);
+            }
+            EXPECT_LE(tv, bound + 2e-5) << "tau " << tau << " trial " << trial << " count " << count;
+            EXPECT_LE(std::fabs(mean_c - mean_e), bound + 2e-5);
+        }
+    }
+}
+
+TEST(Tier, PurePassesAreHeldExactly) {
+    // k exact pass-throughs: prior × (1 − m)^k, to float precision of the masses (1e-5 relative where
+    // the mass is above 1e-20; the exp and the tables each round once).
+    Map map(tiered_options());
+    const auto& impl = crmap::detail::MapAccess::impl(map);
+    const int n = map.levels();
+    for (int k : {1, 2, 7, 40, 300}) {
+        crm_compact c{};
+        c.passes = float(k);
+        std::vector<float> p(static_cast<std::size_t>(n));
+        impl.expand(c, p.data());
+        const auto exact = brute_force_belief(map, std::vector<crm_factor>(std::size_t(k), crm_factor{-1.0f, 1.0f}));
+        EXPECT_EQ(crm_compact_bound(c, p.data(), impl.tier_table.data(), impl.levels.data(), n, 1e-3), 0.0);
+        for (int j = 0; j < n; ++j) {
+            const double e = exact[std::size_t(j)];
+            if (e > 1e-20) EXPECT_NEAR(p[std::size_t(j)], e, 1e-5 * e + 1e-9) << "k " << k << " level " << j;
+            else EXPECT_LE(p[std::size_t(j)], 1e-19f);
+        }
+    }
+}
+
+TEST(Tier, QueriesOfACompactVoxelAreItsMaterialisedBelief) {
+    // A map's mean, std, belief and state of a compact voxel are computed from the belief it
+    // materialises to, recomputed here independently in double.
+    Map map(tiered_options());
+    crmap::Integrator integ(map);
+    std::vector<crmap::RayInput> rays;
+    for (int k = 0; k < 5; ++k) {
+        crmap::RayInput r;
+        r.origin_world = {0.0, 0.0, 0.0};
+        r.direction_world = {1.0, 0.0, 0.0};
+        r.extent_m = 2.0;
+        r.model.kind = CRM_RAY_NO_RETURN;
+        rays.push_back(r);
+    }
+    integ.integrate(rays);
+    EXPECT_EQ(map.num_compact_voxels(), map.num_voxels());
+    const double pts[3] = {1.0, 0.0, 0.0};
+    std::vector<float> belief(std::size_t(map.levels()));
+    float mean, std;
+    map.belief(PointSpan(pts, 1), belief.data());
+    map.mean(PointSpan(pts, 1), &mean);
+    map.std(PointSpan(pts, 1), &std);
+    double m = 0.0, m2 = 0.0, total = 0.0;
+    for (int j = 0; j < map.levels(); ++j) {
+        const double x = double(j) / (map.levels() - 1);
+        m += belief[std::size_t(j)] * x;
+        m2 += belief[std::size_t(j)] * x * x;
+        total += belief[std::size_t(j)];
+    }
+    EXPECT_NEAR(total, 1.0, 1e-6);
+    EXPECT_NEAR(mean, m, 1e-6);
+    EXPECT_NEAR(std, std::sqrt(m2 - m * m), 1e-5);
+    // Five exact passes: prior × (1 − m)^5.
+    const auto exact = brute_force_belief(map, std::vector<crm_factor>(5, crm_factor{-1.0f, 1.0f}));
+    for (int j = 0; j < map.levels(); ++j) EXPECT_NEAR(belief[std::size_t(j)], exact[std::size_t(j)], 1e-5 * exact[std::size_t(j)] + 1e-12);
+}
+
+TEST(Tier, AHitPromotesTheVoxelAndTheRestStaysCompact) {
+    Map map(tiered_options());
+    crmap::Integrator integ(map);
+    crmap::sensors::LidarModel lidar;
+    const double pts[3] = {2.0, 0.0, 0.0};
+    crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
+    ASSERT_GT(map.num_voxels(), 0u);
+    EXPECT_GT(map.num_compact_voxels(), 0u);
+    EXPECT_LT(map.num_compact_voxels(), map.num_voxels());  // the hit voxel needs a histogram
+    // The hit voxel is occupied-leaning; the voxels on the way are free-leaning.
+    float at_hit, on_way;
+    const double way[3] = {1.0, 0.0, 0.0};
+    map.mean(PointSpan(pts, 1), &at_hit);
+    map.mean(PointSpan(way, 1), &on_way);
+    EXPECT_GT(at_hit, map.prior_mean());
+    EXPECT_LT(on_way, map.prior_mean());
+}
+
+struct Sweep {
+    Vec3 origin;
+    std::vector<double> points;
+};
+
+std::vector<Sweep> room_sweeps(int n, int rays_azimuth) {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar;
+    lidar.rays_azimuth = rays_azimuth;
+    std::vector<Sweep> out;
+    for (int k = 0; k < n; ++k) {
+        const Vec3 o{-2.0 + 0.8 * k, -1.0 + 0.4 * k, 1.0 + 0.1 * k};
+        out.push_back({o, lidar.scan(scene, o, std::uint64_t(k))});
+    }
+    return out;
+}
+
+bool have_opencl() {
+    try {
+        Map m;
+        crmap::IntegratorOptions o;
+        o.backend = Backend::OpenCL;
+        crmap::Integrator integ(m, o);
+        return true;
+    } catch (const crmap::BackendError&) {
+        return false;
+    }
+}
+
+crmap_test::MapSnapshot run(const MapOptions& mo, Backend backend, std::size_t per_batch, const std::vector<Sweep>& sweeps,
+                            std::size_t* compact = nullptr) {
+    Map map(mo);
+    crmap::IntegratorOptions o;
+    o.backend = backend;
+    o.max_rays_per_batch = per_batch;
+    crmap::Integrator integ(map, o);
+    crmap::sensors::LidarModel lidar;
+    for (const Sweep& s : sweeps)
+        crmap::sensors::integrate_points(integ, PointSpan(s.points.data(), s.points.size() / 3), s.origin, lidar);
+    if (compact) *compact = map.num_compact_voxels();
+    return crmap_test::snapshot(map);
+}
+
+TEST(Tier, EveryBackendAndStorageAgreesBitForBit) {
+    const auto sweeps = room_sweeps(3, 180);
+    for (auto storage : {crmap::BeliefStorage::Float32, crmap::BeliefStorage::Float16, crmap::BeliefStorage::Log8}) {
+        const auto mo = tiered_options(1e-3, storage);
+        std::size_t compact = 0;
+        const auto seq = run(mo, Backend::Sequential, 0, sweeps, &compact);
+        EXPECT_GT(compact, 0u);
+        EXPECT_TRUE(run(mo, Backend::Cpu, 1, sweeps) == seq) << to_string(storage);
+        if (have_opencl()) {
+            const auto cpu = run(mo, Backend::Cpu, 0, sweeps);
+            EXPECT_TRUE(run(mo, Backend::OpenCL, 0, sweeps) == cpu) << to_string(storage);
+        }
+    }
+}
+
+TEST(Tier, ToleranceZeroIsTheExactEngine) {
+    // compact_tolerance 0 keeps no compact record and stores every voxel's histogram from its creation.
+    const auto sweeps = room_sweeps(2, 90);
+    MapOptions exact = tiered_options(0.0);
+    std::size_t compact = 1;
+    run(exact, Backend::Cpu, 0, sweeps, &compact);
+    EXPECT_EQ(compact, 0u);
+    MapOptions bad = tiered_options(0.2);
+    EXPECT_THROW(Map{bad}, crmap::ConfigError);
+    bad.compact_tolerance = -1e-3;
+    EXPECT_THROW(Map{bad}, crmap::ConfigError);
+}
+
+TEST(Tier, SaveAndLoadKeepTheTierAndContinueBitForBit) {
+    const auto sweeps = room_sweeps(3, 120);
+    const std::string dir = crmap_test::temp_dir("tier");
+    for (auto storage : {crmap::BeliefStorage::Float32, crmap::BeliefStorage::Log8}) {
+        Map map(tiered_options(1e-3, storage));
+        crmap::IntegratorOptions io;
+        io.backend = Backend::Cpu;
+        crmap::sensors::LidarModel lidar;
+        {
+            crmap::Integrator integ(map, io);
+            for (int k = 0; k < 2; ++k)
+                crmap::sensors::integrate_points(integ, PointSpan(sweeps[k].points.data(), sweeps[k].points.size() / 3),
+                                                 sweeps[k].origin, lidar);
+        }
+        const std::string path = dir + "/tier_" + to_string(storage) + ".vdb";
+        map.save(path);
+        Map loaded = Map::load(path);
+        EXPECT_EQ(loaded.num_compact_voxels(), map.num_compact_voxels());
+        EXPECT_EQ(loaded.options().compact_tolerance, map.options().compact_tolerance);
+        EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(map));
+        // Both go on with the third sweep to the same map.
+        for (Map* m : {&map, &loaded}) {
+            crmap::Integrator integ(*m, io);
+            crmap::sensors::integrate_points(integ, PointSpan(sweeps[2].points.data(), sweeps[2].points.size() / 3),
+                                             sweeps[2].origin, lidar);
+        }
+        EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(map)) << to_string(storage);
+    }
+}
+
+TEST(Tier, ReplayedFactorsReproduceATieredMap) {
+    const auto sweeps = room_sweeps(2, 120);
+    Map map(tiered_options()), replay(tiered_options());
+    crmap::IntegratorOptions io;
+    io.backend = Backend::Cpu;
+    crmap::Integrator integ(map, io), other(replay, io);
+    std::vector<crmap::AppliedFactor> batch;
+    integ.set_factor_sink([&](const crmap::AppliedFactor* f, std::size_t n) {
+        batch.assign(f, f + n);
+        other.apply_factors(batch.data(), batch.size());
+    });
+    crmap::sensors::LidarModel lidar;
+    for (const Sweep& s : sweeps)
+        crmap::sensors::integrate_points(integ, PointSpan(s.points.data(), s.points.size() / 3), s.origin, lidar);
+    EXPECT_TRUE(crmap_test::snapshot(map) == crmap_test::snapshot(replay));
+    EXPECT_EQ(map.num_compact_voxels(), replay.num_compact_voxels());
+}
+
+TEST(Tier, SetBeliefPromotesAVoxel) {
+    Map map(tiered_options());
+    std::vector<float> b(std::size_t(map.levels()), 0.0f);
+    b.back() = 1.0f;
+    map.set_belief({{3, 4, 5}}, b.data());
+    EXPECT_EQ(map.num_voxels(), 1u);
+    EXPECT_EQ(map.num_compact_voxels(), 0u);
+    float mean;
+    const double p[3] = {0.3, 0.4, 0.5};
+    map.mean(PointSpan(p, 1), &mean);
+    EXPECT_GT(mean, 0.99f);
+}
+
+TEST(Tier, AgreesWithExactCrmOnRealKeyframes) {
+    // The first 20 HKU keyframes at 0.2 m: the share of voxels whose state differs from exact CRM and
+    // the 99.9th percentile of |Δ mean| (targets 0.1 % and 0.01; crmap bench measures all keyframes).
+    const std::string dir = crmap_test::data_dir() + "/lidar3d_hku1";
+    if (!crmap_test::exists(dir)) GTEST_SKIP() << "real data not found at " << dir;
+    const auto seq = crmap::sensors::HkuSequence::open(dir);
+    auto build = [&](double tolerance) {
+        MapOptions o = tiered_options(tolerance);
+        o.voxel_size_m = 0.2;
+        auto map = std::make_unique<Map>(o);
+        crmap::IntegratorOptions io;
+        io.backend = Backend::Cpu;
+        crmap::Integrator integ(*map, io);
+        crmap::sensors::LidarModel lidar;
+        for (std::size_t i = 0; i < 20; ++i) {
+            const auto cloud = seq.points_world(i);
+            crmap::sensors::integrate_points(integ, PointSpan(cloud.xyz.data(), cloud.size()), seq[i].origin_world, lidar);
+        }
+        return map;
+    };
+    const auto exact = build(0.0), tiered = build(1e-3);
+    ASSERT_EQ(exact->num_voxels(), tiered->num_voxels());
+    // At 0.2 m about half the voxels of these keyframes lie within reach of a surface and receive real
+    // evidence; the rest stay compact (0.1 m: over 90 %, crmap bench).
+    EXPECT_GT(double(tiered->num_compact_voxels()), 0.4 * double(tiered->num_voxels()));
+    std::vector<double> centres;
+    exact->for_each_voxel([&](const crmap::VoxelView& v) {
+        const Vec3 c = exact->center_of(v.index);
+        centres.insert(centres.end(), {c.x, c.y, c.z});
+    });
+    const std::size_t n = centres.size() / 3;
+    std::vector<float> me(n), mt(n);
+    std::vector<crmap::VoxelState> se(n), st(n);
+    exact->mean(PointSpan(centres.data(), n), me.data());
+    tiered->mean(PointSpan(centres.data(), n), mt.data());
+    exact->state(PointSpan(centres.data(), n), se.data());
+    tiered->state(PointSpan(centres.data(), n), st.data());
+    std::vector<double> diff(n);
+    std::size_t states = 0;
+    for (std::size_t k = 0; k < n; ++k) {
+        diff[k] = std::fabs(double(me[k]) - double(mt[k]));
+        states += se[k] != st[k];
+    }
+    std::sort(diff.begin(), diff.end());
+    EXPECT_LE(double(states) / double(n), 1e-3);
+    EXPECT_LE(diff[std::size_t(0.999 * double(n - 1))], 0.01);
+}
+
+}  // namespace
