@@ -60,11 +60,12 @@ double rmw_bandwidth_bytes_per_s() {
 struct RunResult {
     std::string backend;
     std::string storage = "float32";
-    std::shared_ptr<crmap::Map> map;  // kept for the storage comparison
+    double tolerance = 0.0;           // MapOptions::compact_tolerance
+    std::shared_ptr<crmap::Map> map;  // kept for the comparison with exact float32
     double voxel_size_m = 0;
     bool ok = false;
     std::string note;
-    std::size_t rays = 0, voxel_updates = 0, voxels = 0, voxels_touched = 0;
+    std::size_t rays = 0, voxel_updates = 0, voxels = 0, voxels_touched = 0, compact_voxels = 0;
     double seconds = 0, belief_pass_s = 0;
     std::uint64_t map_bytes = 0;
     crmap::MemoryUsage usage;  // crmap runs: map_bytes by part
@@ -74,16 +75,25 @@ struct RunResult {
     std::vector<double> repeat_seconds, repeat_belief_pass_s;
 };
 
-RunResult run_crmap(const std::string& backend, const std::string& storage, double s, const std::vector<Frame>& frames,
+// One CRM configuration of the bench: a belief storage and a lean-tier tolerance.
+struct Config {
+    std::string storage;
+    double tolerance;
+    bool exact_float32() const { return storage == "float32" && tolerance == 0.0; }
+};
+
+RunResult run_crmap(const std::string& backend, const Config& config, double s, const std::vector<Frame>& frames,
                     const BenchOptions& opt) {
     RunResult r;
     r.backend = backend;
-    r.storage = storage;
+    r.storage = config.storage;
+    r.tolerance = config.tolerance;
     r.voxel_size_m = s;
     crmap::MapOptions mo;
     mo.voxel_size_m = s;
     mo.prior_mean = opt.prior_mean;
-    mo.storage = crmap::storage_from_string(storage);
+    mo.storage = crmap::storage_from_string(config.storage);
+    mo.compact_tolerance = config.tolerance;
     crmap::sensors::LidarModel lidar;
     lidar.max_range_m = opt.max_range_m;
     lidar.sigma_m = opt.sigma_m;
@@ -115,9 +125,9 @@ RunResult run_crmap(const std::string& backend, const std::string& storage, doub
         r.seconds = total.seconds;
         r.belief_pass_s = total.belief_pass_s;
         r.voxels = map.num_voxels();
+        r.compact_voxels = map.num_compact_voxels();
         r.map_bytes = map.memory_bytes();
         r.usage = map.memory_usage();
-        if (storage == "float32" && opt.storages.size() == 1) r.map.reset();  // nothing to compare with
         r.stages = {{"traverse_s", total.traverse_s}, {"allocate_s", total.allocate_s}, {"bucket_s", total.bucket_s},
                     {"ray_pass_s", total.ray_pass_s}, {"belief_pass_s", total.belief_pass_s}};
     }
@@ -186,19 +196,30 @@ int run_bench(const BenchOptions& opt) {
 
     for (const std::string& st : opt.storages) crmap::storage_from_string(st);
     if (opt.repeats < 1 || opt.repeats > 100) throw crmap::ConfigError("bench: --repeats must be in [1, 100]");
+    std::vector<Config> crmap_configs;
+    for (const std::string& st : opt.storages)
+        for (double t : opt.compact_tolerances) {
+            crmap::MapOptions check;
+            check.compact_tolerance = t;
+            check.validate();
+            bool seen = false;
+            for (const Config& c : crmap_configs) seen = seen || (c.storage == st && c.tolerance == t);
+            if (!seen) crmap_configs.push_back({st, t});
+        }
     std::vector<RunResult> results;
     for (double s : opt.voxel_sizes_m)
         for (const std::string& b : opt.backends) {
-            const std::vector<std::string> storages = b == "octomap" ? std::vector<std::string>{"float32"} : opt.storages;
+            const std::vector<Config> configs = b == "octomap" ? std::vector<Config>{{"float32", 0.0}} : crmap_configs;
             const std::size_t first = results.size();
             for (int rep = 0; rep < opt.repeats; ++rep)
-                for (std::size_t q = 0; q < storages.size(); ++q) {
-                    // Rotated each repeat, so no storage always runs first (or after the largest map).
-                    const std::size_t which = (q + std::size_t(rep)) % storages.size();
-                    const std::string& st = storages[which];
-                    std::printf("  %.2f m  %-10s %-8s run %d ... ", s, b.c_str(), b == "octomap" ? "" : st.c_str(), rep + 1);
+                for (std::size_t q = 0; q < configs.size(); ++q) {
+                    // Rotated each repeat, so no configuration always runs first (or after the largest map).
+                    const std::size_t which = (q + std::size_t(rep)) % configs.size();
+                    const Config& c = configs[which];
+                    const std::string label = b == "octomap" ? "" : c.storage + (c.tolerance > 0 ? " τ=" + fmt("%g", c.tolerance) : "");
+                    std::printf("  %.2f m  %-10s %-16s run %d ... ", s, b.c_str(), label.c_str(), rep + 1);
                     std::fflush(stdout);
-                    RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, st, s, frames, opt);
+                    RunResult r = b == "octomap" ? run_octomap(s, frames, opt) : run_crmap(b, c, s, frames, opt);
                     if (r.ok)
                         std::printf("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds);
                     else
@@ -224,26 +245,31 @@ int run_bench(const BenchOptions& opt) {
     j["rmw_bandwidth_bytes_per_s"] = bandwidth;
     j["repeats"] = opt.repeats;
     std::ostringstream md;
-    md << "| voxel | backend | storage | rays/s | × OctoMap | × float32 | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
-          "latency median / p95 / max (ms) | stored voxels | map memory | bytes/voxel | index + beliefs + caches |\n"
-       << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+    md << "| voxel | backend | storage | tier τ | rays/s | × OctoMap | × exact float32 | voxel updates/s | K2 voxels/s | K2 % of RMW bandwidth | keyframe "
+          "latency median / p95 / max (ms) | stored voxels | compact | map memory | bytes/voxel | × OctoMap memory | index + beliefs + caches + compact |\n"
+       << "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
     std::ostringstream agreement;
-    agreement << "| voxel | backend | storage | max abs Δ mean | max abs Δ std | 99.9 % of voxels: abs Δ mean / std within | "
-                 "voxels with abs Δ mean > 2e-3 | state identical |\n|---|---|---|---|---|---|---|---|\n";
+    agreement << "| voxel | backend | storage | tier τ | max abs Δ mean | max abs Δ std | 99.9 % of voxels: abs Δ mean / std within | "
+                 "voxels with abs Δ mean > 2e-3 | state identical |\n|---|---|---|---|---|---|---|---|---|\n";
     bool any_agreement = false;
     for (const RunResult& r : results) {
-        nlohmann::json e{{"backend", r.backend}, {"storage", r.storage}, {"voxel_size_m", r.voxel_size_m}, {"ok", r.ok},
-                         {"note", r.note}};
+        nlohmann::json e{{"backend", r.backend}, {"storage", r.storage}, {"compact_tolerance", r.tolerance},
+                         {"voxel_size_m", r.voxel_size_m}, {"ok", r.ok}, {"note", r.note}};
         if (!r.ok) {
             j["runs"].push_back(e);
-            md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | not run: " << r.note << " |||||||||||\n";
+            md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << r.tolerance << " | not run: " << r.note
+               << " ||||||||||||||\n";
             continue;
         }
-        double octo = 0;
+        double octo = 0, octo_bytes = 0;
         const RunResult* base = nullptr;
         for (const RunResult& o : results) {
-            if (o.backend == "octomap" && o.ok && o.voxel_size_m == r.voxel_size_m) octo = double(o.rays) / median(o.repeat_seconds);
-            if (o.backend == r.backend && o.storage == "float32" && o.ok && o.voxel_size_m == r.voxel_size_m) base = &o;
+            if (o.backend == "octomap" && o.ok && o.voxel_size_m == r.voxel_size_m) {
+                octo = double(o.rays) / median(o.repeat_seconds);
+                octo_bytes = double(o.map_bytes);
+            }
+            if (o.backend == r.backend && o.storage == "float32" && o.tolerance == 0.0 && o.ok && o.voxel_size_m == r.voxel_size_m)
+                base = &o;
         }
         // Ratio to float32: the median over repeats of each repeat's ratio (the runs closest in time).
         double to_f32 = 0.0;
@@ -253,8 +279,8 @@ int run_bench(const BenchOptions& opt) {
                 ratios.push_back(base->repeat_seconds[k] / r.repeat_seconds[k] * double(r.rays) / double(base->rays));
             to_f32 = median(ratios);
         }
-        if (r.storage != "float32" && base && base->map && r.map) {
-            // The same rays into float32 storage: every stored voxel compared (crmap stores the same voxels).
+        if (!(r.storage == "float32" && r.tolerance == 0.0) && base && base->map && r.map) {
+            // The same rays into exact float32 CRM: every stored voxel compared (crmap stores the same voxels).
             const crmap::Map &a = *base->map, &b = *r.map;
             double max_dm = 0, max_ds = 0;
             std::size_t over = 0, same_state = 0, n = 0;
@@ -285,10 +311,10 @@ int run_bench(const BenchOptions& opt) {
                 same_state += sa[k] == sb[k];
             }
             const double q_dm = percentile(dms, 0.999), q_ds = percentile(dss, 0.999);
-            e["vs_float32"] = {{"voxels", n}, {"max_abs_delta_mean", max_dm}, {"max_abs_delta_std", max_ds},
+            e["vs_exact_float32"] = {{"voxels", n}, {"max_abs_delta_mean", max_dm}, {"max_abs_delta_std", max_ds},
                                {"p999_abs_delta_mean", q_dm}, {"p999_abs_delta_std", q_ds},
                                {"voxels_delta_mean_over_2e-3", over}, {"state_identical_fraction", double(same_state) / double(std::max<std::size_t>(1, n))}};
-            agreement << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << fmt("%.3g", max_dm) << " | "
+            agreement << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << r.tolerance << " | " << fmt("%.3g", max_dm) << " | "
                       << fmt("%.3g", max_ds) << " | " << fmt("%.2g", q_dm) << " / " << fmt("%.2g", q_ds) << " | " << over << " of " << grouped(n) << " | "
                       << fmt("%.4f %%", 100.0 * double(same_state) / double(std::max<std::size_t>(1, n))) << " |\n";
             any_agreement = true;
@@ -306,18 +332,22 @@ int run_bench(const BenchOptions& opt) {
                   {"rays_per_s", rays_per_s},
                   {"ratio_to_octomap", octo > 0 ? rays_per_s / octo : 0.0}, {"stored_voxels", r.voxels},
                   {"map_bytes", r.map_bytes}, {"bytes_per_voxel", double(r.map_bytes) / double(std::max<std::size_t>(1, r.voxels))},
+                  {"memory_ratio_to_octomap", octo_bytes > 0 ? double(r.map_bytes) / octo_bytes : 0.0},
                   {"frame_s_median", median(r.frame_s)},
                   {"frame_s_p95", percentile(r.frame_s, 0.95)}, {"frame_s_max", percentile(r.frame_s, 1.0)}});
         if (crmap_run)
             e.update({{"voxel_updates", r.voxel_updates}, {"voxel_updates_per_s", double(r.voxel_updates) / median(r.repeat_seconds)},
                       {"voxels_touched", r.voxels_touched}, {"belief_pass_voxels_per_s", k2_vox_per_s},
+                      {"compact_voxels", r.compact_voxels},
+                      {"compact_fraction", double(r.compact_voxels) / double(std::max<std::size_t>(1, r.voxels))},
                       {"belief_pass_bandwidth_fraction", k2_fraction}, {"stages", r.stages},
                       {"memory", {{"index_bytes", r.usage.index_bytes}, {"belief_bytes", r.usage.belief_bytes},
-                                  {"cache_bytes", r.usage.cache_bytes}, {"other_bytes", r.usage.other_bytes}}}});
-        e["ratio_to_float32"] = to_f32;
+                                  {"cache_bytes", r.usage.cache_bytes}, {"compact_bytes", r.usage.compact_bytes},
+                                  {"other_bytes", r.usage.other_bytes}}}});
+        e["ratio_to_exact_float32"] = to_f32;
         j["runs"].push_back(e);
         md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" ? " (PoCL)" : "") << " | "
-           << (crmap_run ? r.storage : "–") << " | " << fmt("%.0f", rays_per_s) << " | "
+           << (crmap_run ? r.storage : "–") << " | " << (crmap_run ? fmt("%g", r.tolerance) : "–") << " | " << fmt("%.0f", rays_per_s) << " | "
            << (octo > 0 ? fmt("%.1f", rays_per_s / octo) : "–") << " | "
            << (crmap_run && to_f32 > 0 ? fmt("%.2f", to_f32) : "–") << " | "
            << (crmap_run ? fmt("%.2f M", double(r.voxel_updates) / median(r.repeat_seconds) / 1e6) : "–") << " | "
@@ -325,18 +355,21 @@ int run_bench(const BenchOptions& opt) {
            << (crmap_run ? fmt("%.0f %%", 100.0 * k2_fraction) : "–") << " | "
            << fmt("%.0f", 1e3 * median(r.frame_s)) << " / " << fmt("%.0f", 1e3 * percentile(r.frame_s, 0.95)) << " / "
            << fmt("%.0f", 1e3 * percentile(r.frame_s, 1.0)) << " | " << grouped(r.voxels) << " | "
+           << (crmap_run ? fmt("%.1f %%", 100.0 * double(r.compact_voxels) * per_voxel) : "–") << " | "
            << human_bytes(double(r.map_bytes)) << " | "
            << fmt("%.0f", double(r.map_bytes) * per_voxel) << " | "
+           << (octo_bytes > 0 ? fmt("%.2f", double(r.map_bytes) / octo_bytes) : "–") << " | "
            << (crmap_run ? fmt("%.1f", double(r.usage.index_bytes) * per_voxel) + " + " +
                                fmt("%.1f", double(r.usage.belief_bytes) * per_voxel) + " + " +
-                               fmt("%.1f", double(r.usage.cache_bytes) * per_voxel)
+                               fmt("%.1f", double(r.usage.cache_bytes) * per_voxel) + " + " +
+                               fmt("%.1f", double(r.usage.compact_bytes) * per_voxel)
                          : std::string("–"))
            << " |\n";
     }
     if (opt.repeats > 1)
         md << "\nSpeeds are medians of " << opt.repeats << " runs each (storages in a rotated order; × float32: the median of "
            << "each run's ratio); latencies, memory and agreement are the first run's.\n";
-    if (any_agreement) md << "\nAgainst float32 storage, same backend and rays:\n\n" << agreement.str();
+    if (any_agreement) md << "\nAgainst exact CRM in float32 storage (τ = 0), same backend and rays:\n\n" << agreement.str();
     j["process_peak_rss_bytes"] = peak_resident_bytes();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(peak_resident_bytes())) << ".\n";
     std::printf("\n%s", md.str().c_str());

@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "crmap/map.h"
+
 namespace crmap_cli {
 
 struct BenchOptions {
@@ -14,6 +16,9 @@ struct BenchOptions {
     /// Belief storage of the CRM runs; a non-float32 run is compared with the float32 run of the same
     /// backend and voxel size (which then must be in the list too).
     std::vector<std::string> storages{"float32"};
+    /// The lean tier's tolerances of the CRM runs (MapOptions::compact_tolerance; 0: exact CRM). Every
+    /// run other than float32 at 0 is compared with that exact float32 run of the same backend.
+    std::vector<double> compact_tolerances{0.0, crmap::MapOptions{}.compact_tolerance};
     int keyframes = 0;  // 0: all
     /// Runs of each (voxel size, backend, storage); storages run in a rotated order each time, and
     /// speeds are medians over the runs (ratios: the median of each run's ratio to its float32 run).

@@ -64,6 +64,7 @@ int main(int argc, char** argv) {
     bench_cmd->add_option("--backends", bench.backends, "sequential, cpu, opencl, octomap")->capture_default_str();
     bench_cmd->add_option("--keyframes", bench.keyframes, "Use the first N keyframes (0: all)")->capture_default_str();
     bench_cmd->add_option("--storages", bench.storages, "Belief storage of the CRM runs: float32, float16, log8")->capture_default_str();
+    bench_cmd->add_option("--tolerances", bench.compact_tolerances, "Lean-tier tolerances of the CRM runs (0: exact CRM)")->capture_default_str();
     bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str();
     bench_cmd->add_option("--max-range", bench.max_range_m, "Maximum range (m)")->capture_default_str();
     bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps")->capture_default_str();
