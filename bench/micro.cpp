@@ -13,6 +13,7 @@
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
+#include "map_impl.h"
 #include "traversal.h"
 
 namespace {
@@ -131,6 +132,32 @@ void BM_UpdateVoxelStorage(benchmark::State& state) {
     state.SetLabel(storage == 0 ? "float32" : storage == 1 ? "float16" : "log8");
 }
 BENCHMARK(BM_UpdateVoxelStorage)->Arg(0)->Arg(1)->Arg(2);
+
+// K2 of a compact voxel (the lean tier) with four simple factors: two exact passes, a near-pass and a
+// near-identity; the record absorbs them and the mean and error bound of its belief are recomputed.
+void BM_UpdateCompactVoxel(benchmark::State& state) {
+    crmap::MapOptions mo;
+    mo.prior_mean = 0.1;
+    mo.compact_tolerance = 1e-2;
+    const crmap::Map map(mo);
+    const auto& impl = crmap::detail::MapAccess::impl(map);
+    const std::size_t voxels = 4096;
+    std::vector<crm_compact> records(voxels, crm_compact{});
+    std::vector<float> m(voxels);
+    const crm_factor f[4] = {{-1.0f, 1.0f}, {-1.0f, 1.0f}, {-0.995f, 1.0f}, {0.004f, 0.996f}};
+    const crm_u32 order[4] = {0, 1, 2, 3};
+    std::size_t i = 0;
+    for (auto _ : state) {
+        int skipped = 0, promote = 0;
+        crm_update_compact(&records[i], impl.tier_table.data(), impl.levels.data(), 50, f, order, 4, mo.compact_tolerance, &m[i],
+                           &skipped, &promote);
+        benchmark::DoNotOptimize(promote);
+        if (records[i].passes > 3000.0f) records[i] = crm_compact{};  // keep the records in their working range
+        i = (i + 1) % voxels;
+    }
+    state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_UpdateCompactVoxel);
 
 // Integration of one simulated 5,760-ray sweep per backend (0: sequential, 1: cpu, 2: opencl),
 // rays per second.

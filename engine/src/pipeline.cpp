@@ -326,7 +326,6 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
                 prefetch(&map.compact[slot], sizeof(crm_compact));
         };
         for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v) ahead(v);
-        float p[CRM_MAX_LEVELS];
         for (std::size_t v = begin; v < end; ++v) {
             if (v + kPrefetchAhead < end) {
                 ahead(v + kPrefetchAhead);
@@ -347,18 +346,11 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
             }
             // A compact voxel: its simple factors are sums into 20 bytes; the first one that is not, or a
             // bound beyond the tolerance, promotes it below.
-            int n_skipped = 0;
-            const int taken = crm_compact_absorb(&map.compact[slot], b.factors.data(), order, count, tolerance, &n_skipped);
+            int n_skipped = 0, promote = 0;
+            b.tier_taken[v] = crm_u32(crm_update_compact(&map.compact[slot], map.tier_table.data(), map.levels.data(), n_levels,
+                                                         b.factors.data(), order, count, tolerance, mean, &n_skipped, &promote));
+            b.tier_promote[v] = (unsigned char)promote;
             skipped += std::size_t(n_skipped);
-            b.tier_taken[v] = crm_u32(taken);
-            if (taken < count) {
-                b.tier_promote[v] = 1;
-                continue;
-            }
-            map.expand(map.compact[slot], p);
-            crm_belief_stats(p, map.levels.data(), n_levels, mean, nullptr);
-            if (crm_compact_bound(map.compact[slot], p, map.tier_table.data(), map.levels.data(), n_levels, tolerance) > tolerance)
-                b.tier_promote[v] = 1;
         }
         skipped_total.local() += skipped;
     });

@@ -91,8 +91,12 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             int skipped = 0;
             ASSERT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), count);
             std::vector<float> p(static_cast<std::size_t>(n));
-            impl.expand(c, p.data());
-            const double bound = crm_compact_bound(c, p.data(), impl.tier_table.data(), impl.levels.data(), n, tau);
+            double bound = 0.0;
+            float mean = 0.0f;
+            crm_compact_belief(c, impl.tier_table.data(), impl.levels.data(), n, tau, p.data(), &mean, &bound);
+            float stats_mean, stats_var;
+            crm_belief_stats(p.data(), impl.levels.data(), n, &stats_mean, &stats_var);
+            EXPECT_EQ(mean, stats_mean);  // the cached mean is exactly the statistics of the belief
             const auto exact = brute_force_belief(map, factors);
             double tv = 0.0, mean_c = 0.0, mean_e = 0.0;
             for (int j = 0; j < n; ++j) {
@@ -117,9 +121,10 @@ TEST(Tier, PurePassesAreHeldExactly) {
         crm_compact c{};
         c.passes = float(k);
         std::vector<float> p(static_cast<std::size_t>(n));
-        impl.expand(c, p.data());
+        double bound = 1.0;
+        crm_compact_belief(c, impl.tier_table.data(), impl.levels.data(), n, 1e-3, p.data(), nullptr, &bound);
         const auto exact = brute_force_belief(map, std::vector<crm_factor>(std::size_t(k), crm_factor{-1.0f, 1.0f}));
-        EXPECT_EQ(crm_compact_bound(c, p.data(), impl.tier_table.data(), impl.levels.data(), n, 1e-3), 0.0);
+        EXPECT_EQ(bound, 0.0);
         for (int j = 0; j < n; ++j) {
             const double e = exact[std::size_t(j)];
             if (e > 1e-20) EXPECT_NEAR(p[std::size_t(j)], e, 1e-5 * e + 1e-9) << "k " << k << " level " << j;

@@ -801,7 +801,7 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
  * five sums (crm_compact), not N masses. At tolerance τ a factor is simple when |x| ≤ τ (near-identity)
  * or 0 ≤ δ ≤ τ (pass-through); crm_factor_kind decides. Pure pass-throughs are held exactly.
  *
- * Error bound (crm_compact_bound). The compact log-mass at level j < N − 1 differs from the exact one by
+ * Error bound (crm_compact_belief computes it). The compact log-mass at level j < N − 1 differs from the exact one by
  * ΔL_j = −Σ R, so |ΔL_j| ≤ (τ/3)·(Σx²·m_j³/(1 − τ) + Σδ²·t_j³) (using |x|³ ≤ τx², δ³ ≤ τδ²). Beliefs whose
  * log-masses differ by ΔL differ in total variation by at most 2·E_p|ΔL| to first order, which bounds the
  * change of the mean and of P(m > 0.5). At m = 1, t is infinite: the exact mass there is
@@ -825,12 +825,14 @@ CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
 {
     if (f.b < 0.0f) return CRM_FACTOR_MARKER;
     if (!(f.b > 0.0f)) return CRM_FACTOR_FULL; /* f ∝ m: all the evidence of a certain hit */
-    const double x = (double)f.a / (double)f.b;
+    /* The ray pass scales a factor with a ≤ 0 to b = 1 exactly (crm_scale_factor): no division then. */
+    const double x = f.b == 1.0f ? (double)f.a : (double)f.a / (double)f.b;
     if (x >= -tolerance && x <= tolerance) {
         *value = x;
         return CRM_FACTOR_IDENTITY;
     }
-    const double delta = ((double)f.a + (double)f.b) / (double)f.b; /* a + b is exact in double */
+    const double sum = (double)f.a + (double)f.b; /* exact in double */
+    const double delta = f.b == 1.0f ? sum : sum / (double)f.b;
     if (delta >= 0.0 && delta <= tolerance) {
         *value = delta;
         return CRM_FACTOR_PASS;
@@ -892,17 +894,29 @@ CRM_FN crm_f8 crm_exp8(crm_f8 x)
 
 /* Materialises a compact record: the n masses of its belief, normalised as crm_normalise does and floored
  * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table, three rows of n floats:
- * ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1 (handled apart, see above). */
-CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, float* p)
+ * ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1 (handled apart, see above).
+ * In the same passes, when mean_out is not 0, the mean Σ m_j p_j summed exactly as crm_belief_stats sums
+ * it, and, when bound_out is not 0, the total-variation bound above at tolerance τ. */
+CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, double tolerance,
+                               float* p, float* mean_out, double* bound_out)
 {
     const CRM_GLOBAL float* ln1m = table + n;
     const CRM_GLOBAL float* odds = table + 2 * n;
     const float half_tilt2 = c.tilt2 * 0.5f, half_odds2 = c.odds2 * 0.5f;
+    const crm_f8 k8 = CRM_F8_SPLAT(c.passes), tilt1 = CRM_F8_SPLAT(c.tilt1), tilt2 = CRM_F8_SPLAT(half_tilt2);
+    const crm_f8 odds1 = CRM_F8_SPLAT(c.odds1), odds2 = CRM_F8_SPLAT(half_odds2);
     int j;
-    for (j = 0; j < n; ++j) {
+    /* Log-masses, eight levels at a time, then one at a time (the same operations in the same order). */
+    for (j = 0; j + 8 <= n; j += 8) {
+        const crm_f8 m = CRM_F8_LOAD(level + j), t = CRM_F8_LOAD(odds + j);
+        CRM_F8_STORE(CRM_F8_LOAD(table + j) + k8 * CRM_F8_LOAD(ln1m + j) + (tilt1 * m - tilt2 * (m * m)) + (odds1 * t - odds2 * (t * t)),
+                     p + j);
+    }
+    for (; j < n; ++j) {
         const float m = level[j], t = odds[j];
         p[j] = table[j] + c.passes * ln1m[j] + (c.tilt1 * m - half_tilt2 * (m * m)) + (c.odds1 * t - half_odds2 * (t * t));
     }
+    /* m = 1: the pass-throughs' ∏δ_i by its bound (odds1/k)^k, or exactly 0 when every pass was exact. */
     int top_zero = 0;
     if (c.passes > 0.0f) {
         const float ratio = (float)((double)c.odds1 / (double)c.passes);
@@ -914,8 +928,21 @@ CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, con
             top_zero = 1;
         }
     }
+    /* The largest log-mass, eight lanes at a time (the m = 1 level left out when it is exactly 0). */
     float top = p[0];
-    for (j = 1; j < n - top_zero; ++j) top = p[j] > top ? p[j] : top;
+    const int live = n - top_zero;
+    j = 0;
+    if (live >= 8) {
+        crm_f8 t8 = CRM_F8_LOAD(p);
+        for (j = 8; j + 8 <= live; j += 8) {
+            const crm_f8 v = CRM_F8_LOAD(p + j);
+            t8 = v > t8 ? v : t8;
+        }
+        float tt[8];
+        CRM_F8_STORE(t8, tt);
+        for (int l = 0; l < 8; ++l) top = tt[l] > top ? tt[l] : top;
+    }
+    for (; j < live; ++j) top = p[j] > top ? p[j] : top;
     const crm_f8 top8 = CRM_F8_SPLAT(top);
     for (j = 0; j + 8 <= n; j += 8) CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(p + j) - top8), p + j);
     if (j < n) {
@@ -926,25 +953,67 @@ CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, con
         for (l = 0; j + l < n; ++l) p[j + l] = x[l];
     }
     if (top_zero) p[n - 1] = 0.0f;
-    crm_normalise(p, n);
-    for (j = 0; j < n; ++j) p[j] = p[j] > CRM_MASS_FLOOR ? p[j] : CRM_MASS_FLOOR;
+    /* Normalise (crm_normalise's sum), floor, and the mean in crm_belief_stats' order. */
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    for (j = 0; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j);
+    for (; j < n; ++j) tail = tail + p[j];
+    const float inv = (float)(1.0 / (double)(CRM_F8_SUM(acc) + tail));
+    const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
+    crm_f8 mean8 = CRM_F8_SPLAT(0.0f), m3 = CRM_F8_SPLAT(0.0f), t3 = CRM_F8_SPLAT(0.0f);
+    float mean_tail = 0.0f, m3_tail = 0.0f, t3_tail = 0.0f;
+    for (j = 0; j + 8 <= n; j += 8) {
+        crm_f8 v = CRM_F8_LOAD(p + j) * inv8;
+        v = v > floor8 ? v : floor8;
+        CRM_F8_STORE(v, p + j);
+        const crm_f8 m = CRM_F8_LOAD(level + j), t = CRM_F8_LOAD(odds + j);
+        mean8 = mean8 + v * m;
+        m3 = m3 + v * (m * m * m);
+        t3 = t3 + v * (t * t * t);
+    }
+    for (; j < n; ++j) {
+        float v = p[j] * inv;
+        v = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
+        p[j] = v;
+        const float m = level[j], t = odds[j];
+        mean_tail = mean_tail + v * m;
+        m3_tail = m3_tail + v * (m * m * m);
+        t3_tail = t3_tail + v * (t * t * t);
+    }
+    if (mean_out) *mean_out = CRM_F8_SUM(mean8) + mean_tail;
+    if (bound_out) {
+        const double em3 = (double)(CRM_F8_SUM(m3) + m3_tail), et3 = (double)(CRM_F8_SUM(t3) + t3_tail);
+        double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * em3 / (1.0 - tolerance) + (double)c.odds2 * et3);
+        if (c.passes > 0.0f && !top_zero) bound += (double)p[n - 1];
+        *bound_out = bound;
+    }
 }
 
-/* The bound on the total variation between a compact record's belief p (crm_compact_expand) and the
- * exact product of the factors it absorbed at tolerance τ (the derivation above). */
-CRM_FN double crm_compact_bound(crm_compact c, const float* p, const CRM_GLOBAL float* table, const float* level, int n,
-                                double tolerance)
+/* The belief of a compact record (crm_compact_belief without the statistics). */
+CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, float* p)
 {
-    const CRM_GLOBAL float* odds = table + 2 * n;
-    double m3 = 0.0, t3 = 0.0;
-    for (int j = 0; j < n; ++j) {
-        const double m = (double)level[j], t = (double)odds[j];
-        m3 += (double)p[j] * (m * m * m);
-        t3 += (double)p[j] * (t * t * t);
+    crm_compact_belief(c, table, level, n, 0.0, p, 0, 0);
+}
+
+/* K2 for a compact voxel: takes its factors in order while they are simple (crm_compact_absorb, skip
+ * markers counted in *skipped) and returns how many it took. When it took them all, *mean_out receives the
+ * mean of the belief the record now holds (the value every query of it reads) and *promote is 1 if the
+ * record's error bound exceeds τ; when it took fewer, *promote is 1 and the mean is left to the caller,
+ * which materialises the histogram (crm_compact_expand) and applies the remaining factors there. */
+CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL float* table, const float* level, int n,
+                              const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order, int count,
+                              double tolerance, float* mean_out, int* skipped, int* promote)
+{
+    const int taken = crm_compact_absorb(record, factors, order, count, tolerance, skipped);
+    if (taken < count) {
+        *promote = 1;
+        return taken;
     }
-    double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * m3 / (1.0 - tolerance) + (double)c.odds2 * t3);
-    if (c.passes > 0.0f && c.odds1 > 0.0f) bound += (double)p[n - 1];
-    return bound;
+    float p[CRM_BELIEF_CAPACITY];
+    double bound = 0.0;
+    crm_compact_belief(*record, table, level, n, tolerance, p, mean_out, &bound);
+    *promote = bound > tolerance ? 1 : 0;
+    return taken;
 }
 
 #if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)
