@@ -2,12 +2,21 @@
 // out; shapes and dtypes are checked here and rejected with TypeError/ValueError before the library
 // sees them; library errors become crmap.ConfigError (a ValueError), crmap.IoError (an OSError),
 // crmap.FormatError (a ValueError) and crmap.BackendError (a RuntimeError), all crmap.Error.
+//
+// Threading: map.h allows const calls (queries, save, iteration) to run concurrently with each other and
+// nothing to run concurrently with a non-const call (integration). Python threads are held to that by a
+// reader-writer lock per Map (SharedMap below): every binding that reads a map takes it shared, every
+// integration (through the Map or a crmap.Integrator bound to it) takes it exclusively, so a second
+// writer or a reader during a write waits. No thread ever blocks on a map lock while holding the GIL,
+// and none takes the GIL while holding a map lock, so the two locks cannot deadlock (docs/threading.md).
 #include <pybind11/numpy.h>
 #include <pybind11/pybind11.h>
 #include <pybind11/stl.h>
 
 #include <cstring>
+#include <mutex>
 #include <optional>
+#include <shared_mutex>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -43,6 +52,15 @@ PyObject* new_exception(py::module_& m, const char* name, PyObject* bases, const
     if (!type) throw py::error_already_set();
     m.add_object(name, py::handle(type));
     return type;
+}
+
+// Raises `type` with a library message. Messages name files, and a path need not be UTF-8 (fspath
+// passes the OS's bytes): undecodable bytes are shown as \xNN rather than failing the raise.
+void set_error(PyObject* type, const char* what) {
+    PyObject* msg = PyUnicode_DecodeUTF8(what, Py_ssize_t(std::strlen(what)), "backslashreplace");
+    if (!msg) return;  // the decode's own error (memory) stays set
+    PyErr_SetObject(type, msg);
+    Py_DECREF(msg);
 }
 
 std::string shape_of(const py::array& a) {
@@ -103,7 +121,38 @@ crmap::Pose pose_arg(const py::handle& obj, const char* name) {
     return crmap::Pose::from_matrix4(m.data(), name);
 }
 
-std::string fspath(const py::object& path) { return py::str(py::module_::import("os").attr("fspath")(path)); }
+// A path argument as the bytes the OS sees: str (encoded as os.fsencode does, so names that are not
+// UTF-8 survive), bytes, or os.PathLike (pathlib). Anything else is a TypeError, an embedded NUL byte
+// a ValueError (as for Python's own open()).
+std::string fspath(const py::handle& path) {
+    const std::string p = py::bytes(py::module_::import("os").attr("fsencode")(path));
+    if (p.find('\0') != std::string::npos) throw py::value_error("path: embedded null byte");
+    return p;
+}
+
+// A Map as Python holds it: the map and the lock that enforces map.h's threading contract. The options
+// (voxel size, levels, prior, storage) are fixed for the object's life (no binding assigns or loads into
+// a bound map), so reading them needs no lock; everything that reads voxels or the voxel count does.
+struct SharedMap {
+    crmap::Map map;
+    mutable std::shared_mutex lock;
+    explicit SharedMap(crmap::Map m) : map(std::move(m)) {}
+};
+
+// Runs fn(map) with the GIL released and the map held shared (readers may overlap; writers wait).
+// fn must not touch Python objects.
+template <class F>
+auto reading(const SharedMap& m, F&& fn) -> decltype(fn(m.map)) {
+    py::gil_scoped_release nogil;
+    std::shared_lock<std::shared_mutex> hold(m.lock);
+    return fn(m.map);
+}
+
+// A crmap.Integrator: the C++ integrator and the SharedMap it writes to (kept alive by keep_alive).
+struct BoundIntegrator {
+    SharedMap* owner = nullptr;
+    std::unique_ptr<crmap::Integrator> integ;
+};
 
 crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, const py::object& free_,
                                   const py::object& unknown) {
@@ -153,21 +202,48 @@ PoseUncertainty pose_uncertainty(const py::object& cov, double max_mean_error_ra
     return u;
 }
 
-crmap::IntegrationStats integrate_points(crmap::Integrator& integ, const py::handle& points, const py::handle& origin,
+// Writers. The integrate_* helpers below convert and check their arguments with the GIL held, then
+// hand the work to `run`, which releases the GIL, takes the map exclusively and calls work(integrator):
+// `fresh` makes an integrator for the one call (the Map methods), `bound` uses a crmap.Integrator's.
+struct FreshIntegrator {
+    SharedMap& map;
+    crmap::IntegratorOptions options;
+    template <class W>
+    crmap::IntegrationStats operator()(W&& work) const {
+        py::gil_scoped_release nogil;
+        std::unique_lock<std::shared_mutex> hold(map.lock);
+        crmap::Integrator integ(map.map, options);
+        return work(integ);
+    }
+};
+
+struct UseBound {
+    BoundIntegrator& b;
+    template <class W>
+    crmap::IntegrationStats operator()(W&& work) const {
+        py::gil_scoped_release nogil;
+        std::unique_lock<std::shared_mutex> hold(b.owner->lock);
+        return work(*b.integ);
+    }
+};
+
+template <class Run>
+crmap::IntegrationStats integrate_points(const Run& run, const py::handle& points, const py::handle& origin,
                                          const crmap::sensors::LidarModel& sensor) {
     const py::array pts = float_array(points, "points_world", -1, 3);
     const crmap::Vec3 o = vec3_arg(origin, "origin_world");
-    py::gil_scoped_release release;
-    return crmap::sensors::integrate_points(integ, span_of(pts), o, sensor);
+    return run([&](crmap::Integrator& integ) { return crmap::sensors::integrate_points(integ, span_of(pts), o, sensor); });
 }
 
-crmap::IntegrationStats integrate_scan(crmap::Integrator& integ, const py::handle& points, const py::handle& T,
+template <class Run>
+crmap::IntegrationStats integrate_scan(const Run& run, const py::handle& points, const py::handle& T,
                                        const crmap::sensors::LidarModel& sensor, const PoseUncertainty& u) {
     const py::array pts = float_array(points, "points_sensor", -1, 3);
     const crmap::Pose pose = pose_arg(T, "T_world_sensor");
-    py::gil_scoped_release release;
-    if (u.covariance) return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor, *u.covariance, u.sampling);
-    return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor);
+    return run([&](crmap::Integrator& integ) {
+        if (u.covariance) return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor, *u.covariance, u.sampling);
+        return crmap::sensors::integrate_scan(integ, span_of(pts), pose, sensor);
+    });
 }
 
 // A (H, W) float image, C-contiguous float32 (converted from float64 if needed).
@@ -192,7 +268,8 @@ crmap::sensors::DepthImageOptions depth_options(int stride, const std::string& i
     return o;
 }
 
-crmap::IntegrationStats integrate_depth(crmap::Integrator& integ, const py::handle& depth, const py::handle& K,
+template <class Run>
+crmap::IntegrationStats integrate_depth(const Run& run, const py::handle& depth, const py::handle& K,
                                         const py::handle& T, const py::object& sensor, int stride, const std::string& invalid,
                                         const PoseUncertainty& u) {
     const auto img = image_arg(depth, "depth_m");
@@ -201,18 +278,14 @@ crmap::IntegrationStats integrate_depth(crmap::Integrator& integ, const py::hand
     const crmap::Pose pose = pose_arg(T, "T_world_camera");
     const auto opt = depth_options(stride, invalid);
     const crmap::sensors::DepthImageView view{img.data(), int(img.shape(1)), int(img.shape(0)), 0};
-    if (py::isinstance<crmap::sensors::StereoModel>(sensor)) {
-        const auto m = sensor.cast<crmap::sensors::StereoModel>();
-        py::gil_scoped_release release;
-        if (u.covariance) return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, *u.covariance, opt, u.sampling);
-        return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
-    }
-    if (py::isinstance<crmap::sensors::LidarModel>(sensor)) {
-        const auto m = sensor.cast<crmap::sensors::LidarModel>();
-        py::gil_scoped_release release;
-        if (u.covariance) return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, *u.covariance, opt, u.sampling);
-        return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
-    }
+    auto with = [&](const auto& m) {
+        return run([&](crmap::Integrator& integ) {
+            if (u.covariance) return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, *u.covariance, opt, u.sampling);
+            return crmap::sensors::integrate_depth_image(integ, view, intr, pose, m, opt);
+        });
+    };
+    if (py::isinstance<crmap::sensors::StereoModel>(sensor)) return with(sensor.cast<crmap::sensors::StereoModel>());
+    if (py::isinstance<crmap::sensors::LidarModel>(sensor)) return with(sensor.cast<crmap::sensors::LidarModel>());
     throw py::type_error("sensor: expected a crmap.StereoModel or crmap.LidarModel");
 }
 
@@ -225,14 +298,14 @@ crmap::sensors::FloatImage float_image(const py::handle& obj, const char* name) 
     return img;
 }
 
-crmap::IntegrationStats integrate_disparity(crmap::Integrator& integ, const py::handle& disparity,
+template <class Run>
+crmap::IntegrationStats integrate_disparity(const Run& run, const py::handle& disparity,
                                             const crmap::sensors::StereoCalibration& calib, const py::handle& T,
                                             const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid) {
     const auto img = float_image(disparity, "disparity_px");
     const crmap::Pose pose = pose_arg(T, "T_world_camera");
     const auto opt = depth_options(stride, invalid);
-    py::gil_scoped_release release;
-    return crmap::sensors::integrate_disparity_image(integ, img, calib, pose, sensor, opt);
+    return run([&](crmap::Integrator& integ) { return crmap::sensors::integrate_disparity_image(integ, img, calib, pose, sensor, opt); });
 }
 
 py::array_t<float> cloud_array(const crmap::sensors::PointCloudXYZ& c) {
@@ -258,12 +331,18 @@ py::array_t<float> image_array(const crmap::sensors::FloatImage& img) {
     return out;
 }
 
+// A per-point query: the output is allocated with the GIL, then filled under the map's shared lock.
 template <class Fill>
-py::array_t<float> per_point(const crmap::Map& map, const py::handle& xyz, Fill&& fill) {
+py::array_t<float> per_point(const SharedMap& m, const py::handle& xyz, Fill&& fill) {
     const py::array pts = float_array(xyz, "xyz", -1, 3);
     py::array_t<float> out(pts.shape(0));
-    fill(map, span_of(pts), out.mutable_data());
+    float* o = out.mutable_data();
+    reading(m, [&](const crmap::Map& map) { fill(map, span_of(pts), o); });
     return out;
+}
+
+std::unique_ptr<SharedMap> copy_of(const SharedMap& m) {
+    return std::make_unique<SharedMap>(reading(m, [](const crmap::Map& map) { return crmap::Map(map); }));
 }
 
 }  // namespace
@@ -291,17 +370,17 @@ PYBIND11_MODULE(_crmap, m) {
         try {
             if (p) std::rethrow_exception(p);
         } catch (const crmap::ConfigError& e) {
-            PyErr_SetString(g_config_error, e.what());
+            set_error(g_config_error, e.what());
         } catch (const crmap::IoError& e) {
-            PyErr_SetString(g_io_error, e.what());
+            set_error(g_io_error, e.what());
         } catch (const crmap::FormatError& e) {
-            PyErr_SetString(g_format_error, e.what());
+            set_error(g_format_error, e.what());
         } catch (const crmap::BackendError& e) {
-            PyErr_SetString(g_backend_error, e.what());
+            set_error(g_backend_error, e.what());
         } catch (const crmap::CapacityError& e) {
-            PyErr_SetString(g_capacity_error, e.what());
+            set_error(g_capacity_error, e.what());
         } catch (const crmap::Error& e) {
-            PyErr_SetString(g_error, e.what());
+            set_error(g_error, e.what());
         }
     });
 
@@ -351,7 +430,10 @@ PYBIND11_MODULE(_crmap, m) {
             return o.str();
         });
 
-    py::class_<crmap::Map>(m, "Map", "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely.")
+    py::class_<SharedMap>(m, "Map",
+                          "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely. Safe to share "
+                          "between threads: queries and saves run concurrently with each other, an integration "
+                          "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.")
         .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
                          double occupied_probability, double free_probability, double unknown_std_fraction,
                          std::size_t max_voxels, const std::string& storage) {
@@ -365,7 +447,7 @@ PYBIND11_MODULE(_crmap, m) {
                  o.state.free_probability = free_probability;
                  o.state.unknown_std_fraction = unknown_std_fraction;
                  o.max_voxels = max_voxels;
-                 return crmap::Map(o);
+                 return std::make_unique<SharedMap>(crmap::Map(o));
              }),
              py::arg("voxel_size_m") = 0.1, py::arg("levels") = 50, py::arg("prior_mean") = 0.5,
              py::arg("prior_strength") = 2.0, py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
@@ -375,15 +457,15 @@ PYBIND11_MODULE(_crmap, m) {
              "storage: 'float32' (4 bytes per level), 'float16' (2 bytes per level, relative to the belief's largest "
              "mass, floored at 2^-24 of it) or 'log8' (1 byte per level plus one: dithered 8-bit codes of ln(largest / "
              "mass), floored at e^-63.75 of it); every method and backend works in each.")
-        .def_property_readonly("storage", [](const crmap::Map& m) { return crmap::to_string(m.options().storage); })
-        .def_property_readonly("voxel_size_m", &crmap::Map::voxel_size_m)
-        .def_property_readonly("levels", &crmap::Map::levels)
-        .def_property_readonly("num_voxels", &crmap::Map::num_voxels)
-        .def_property_readonly("memory_bytes", &crmap::Map::memory_bytes)
+        .def_property_readonly("storage", [](const SharedMap& m) { return crmap::to_string(m.map.options().storage); })
+        .def_property_readonly("voxel_size_m", [](const SharedMap& m) { return m.map.voxel_size_m(); })
+        .def_property_readonly("levels", [](const SharedMap& m) { return m.map.levels(); })
+        .def_property_readonly("num_voxels", [](const SharedMap& m) { return reading(m, [](const crmap::Map& map) { return map.num_voxels(); }); })
+        .def_property_readonly("memory_bytes", [](const SharedMap& m) { return reading(m, [](const crmap::Map& map) { return map.memory_bytes(); }); })
         .def_property_readonly(
             "memory_usage",
-            [](const crmap::Map& m) {
-                const crmap::MemoryUsage u = m.memory_usage();
+            [](const SharedMap& m) {
+                const crmap::MemoryUsage u = reading(m, [](const crmap::Map& map) { return map.memory_usage(); });
                 py::dict d;
                 d["index_bytes"] = u.index_bytes;
                 d["belief_bytes"] = u.belief_bytes;
@@ -393,15 +475,14 @@ PYBIND11_MODULE(_crmap, m) {
             },
             "memory_bytes by part: index_bytes (the OpenVDB slot grid), belief_bytes (the belief pool's pages), "
             "cache_bytes (per-voxel mean, and variance in float32 storage), other_bytes.")
-        .def_property_readonly("prior_mean", &crmap::Map::prior_mean)
-        .def_property_readonly("prior_std", &crmap::Map::prior_std)
-        .def_property_readonly("prior_belief", [](const crmap::Map& map) { return py::array_t<float>(py::ssize_t(map.levels()), map.prior_belief().data()); })
-        .def_property_readonly("level_values", [](const crmap::Map& map) { return py::array_t<float>(py::ssize_t(map.levels()), map.level_values().data()); })
+        .def_property_readonly("prior_mean", [](const SharedMap& m) { return m.map.prior_mean(); })
+        .def_property_readonly("prior_std", [](const SharedMap& m) { return m.map.prior_std(); })
+        .def_property_readonly("prior_belief", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.prior_belief().data()); })
+        .def_property_readonly("level_values", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.level_values().data()); })
         .def("integrate_points",
-             [](crmap::Map& map, const py::handle& points, const py::handle& origin, const crmap::sensors::LidarModel& sensor,
+             [](SharedMap& map, const py::handle& points, const py::handle& origin, const crmap::sensors::LidarModel& sensor,
                 const std::string& backend, std::size_t max_rays_per_batch) {
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
-                 return integrate_points(integ, points, origin, sensor);
+                 return integrate_points(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, "")}, points, origin, sensor);
              },
              py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"), py::arg("backend") = "sequential",
              py::arg("max_rays_per_batch") = 0,
@@ -410,12 +491,12 @@ PYBIND11_MODULE(_crmap, m) {
              "'cpu', 'opencl' or 'auto' (for repeated calls on one backend, a crmap.Integrator avoids setting it "
              "up each time).")
         .def("integrate_scan",
-             [](crmap::Map& map, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
+             [](SharedMap& map, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
                 const std::string& backend, std::size_t max_rays_per_batch, const py::object& cov, const std::string& how,
                 double eps, int max_samples, std::uint64_t seed) {
                  const auto u = pose_uncertainty(cov, eps, max_samples, seed);
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, "", how));
-                 return integrate_scan(integ, points, T, sensor, u);
+                 return integrate_scan(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, "", how)}, points, T,
+                                       sensor, u);
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("backend") = "sequential",
              py::arg("max_rays_per_batch") = 0, py::arg("pose_covariance") = py::none(), py::arg("pose_samples") = "marginal",
@@ -426,12 +507,12 @@ PYBIND11_MODULE(_crmap, m) {
              "pose_samples: 'marginal' (exact) or 'tempered' (each sample's factor to the power 1/M); the "
              "translation is convolved into the range noise.")
         .def("integrate_depth_image",
-             [](crmap::Map& map, const py::handle& depth, const py::handle& K, const py::handle& T, const py::object& sensor,
+             [](SharedMap& map, const py::handle& depth, const py::handle& K, const py::handle& T, const py::object& sensor,
                 int stride, const std::string& invalid, const std::string& backend, std::size_t max_rays_per_batch,
                 const py::object& cov, const std::string& how, double eps, int max_samples, std::uint64_t seed) {
                  const auto u = pose_uncertainty(cov, eps, max_samples, seed);
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, "", how));
-                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid, u);
+                 return integrate_depth(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, "", how)}, depth, K, T,
+                                        sensor, stride, invalid, u);
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
@@ -442,40 +523,44 @@ PYBIND11_MODULE(_crmap, m) {
              "crmap.StereoModel (depth and stereo cameras) or a crmap.LidarModel (time of flight). "
              "invalid: 'skip' or 'no_return'. pose_covariance and its options as for integrate_scan.")
         .def("integrate_disparity_image",
-             [](crmap::Map& map, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib, const py::handle& T,
+             [](SharedMap& map, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib, const py::handle& T,
                 const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid, const std::string& backend,
                 std::size_t max_rays_per_batch) {
-                 crmap::Integrator integ(map, integrator_options(backend, max_rays_per_batch, ""));
-                 return integrate_disparity(integ, disparity, calib, T, sensor, stride, invalid);
+                 return integrate_disparity(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, "")}, disparity,
+                                            calib, T, sensor, stride, invalid);
              },
              py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
              "Integrates a (H, W) disparity image of a rectified pair with the Middlebury conventions: depth = "
              "b f / (d + doffs); f and b come from calib, σ_d and ranges from the sensor.")
-        .def("mean", [](const crmap::Map& map, const py::handle& xyz) {
+        .def("mean", [](const SharedMap& map, const py::handle& xyz) {
                  return per_point(map, xyz, [](const crmap::Map& mp, const crmap::PointSpan& s, float* o) { mp.mean(s, o); });
              }, py::arg("xyz"), "Mean occupancy of the voxel containing each (N, 3) point; the prior where unseen.")
-        .def("std", [](const crmap::Map& map, const py::handle& xyz) {
+        .def("std", [](const SharedMap& map, const py::handle& xyz) {
                  return per_point(map, xyz, [](const crmap::Map& mp, const crmap::PointSpan& s, float* o) { mp.std(s, o); });
              }, py::arg("xyz"), "Standard deviation of each point's voxel belief (raw histogram std, crm.md §5).")
-        .def("belief", [](const crmap::Map& map, const py::handle& xyz) {
+        .def("belief", [](const SharedMap& m, const py::handle& xyz) {
                  const py::array pts = float_array(xyz, "xyz", -1, 3);
-                 py::array_t<float> out({pts.shape(0), py::ssize_t(map.levels())});
-                 map.belief(span_of(pts), out.mutable_data());
+                 py::array_t<float> out({pts.shape(0), py::ssize_t(m.map.levels())});
+                 float* o = out.mutable_data();
+                 reading(m, [&](const crmap::Map& map) { map.belief(span_of(pts), o); });
                  return out;
              }, py::arg("xyz"), "The (N, levels) beliefs of the points' voxels.")
-        .def("state", [](const crmap::Map& map, const py::handle& xyz, const py::object& occ, const py::object& free_,
+        .def("state", [](const SharedMap& m, const py::handle& xyz, const py::object& occ, const py::object& free_,
                          const py::object& unknown) {
                  const py::array pts = float_array(xyz, "xyz", -1, 3);
+                 const crmap::StateThresholds t = thresholds(m.map, occ, free_, unknown);
                  py::array_t<std::uint8_t> out(pts.shape(0));
                  static_assert(sizeof(crmap::VoxelState) == 1, "VoxelState is one byte");
-                 map.state(span_of(pts), reinterpret_cast<crmap::VoxelState*>(out.mutable_data()),
-                           thresholds(map, occ, free_, unknown));
+                 auto* o = reinterpret_cast<crmap::VoxelState*>(out.mutable_data());
+                 reading(m, [&](const crmap::Map& map) { map.state(span_of(pts), o, t); });
                  return out;
              }, py::arg("xyz"), py::arg("occupied_probability") = py::none(), py::arg("free_probability") = py::none(),
              py::arg("unknown_std_fraction") = py::none(),
              "Planner state per point (crmap.UNKNOWN, FREE, OCCUPIED) as uint8; thresholds default to the map's.")
-        .def("index_of", [](const crmap::Map& map, const py::handle& xyz) {
+        .def("index_of", [](const SharedMap& m, const py::handle& xyz) {
+                 // Pure geometry from the (fixed) voxel size: no voxel is read, so no lock.
+                 const crmap::Map& map = m.map;
                  const py::array pts = float_array(xyz, "xyz", -1, 3);
                  const auto span = span_of(pts);
                  py::array_t<std::int32_t> out({pts.shape(0), py::ssize_t(3)});
@@ -488,86 +573,119 @@ PYBIND11_MODULE(_crmap, m) {
                  }
                  return out;
              }, py::arg("xyz"), "(N, 3) int32 voxel indices of the points: floor(p / s + 1/2).")
-        .def("voxels", [](const crmap::Map& map, bool with_belief) {
-                 const auto n = py::ssize_t(map.num_voxels());
-                 py::array_t<std::int32_t> index({n, py::ssize_t(3)});
-                 py::array_t<float> mean(n), sd(n);
-                 py::array_t<float> belief = with_belief ? py::array_t<float>({n, py::ssize_t(map.levels())})
-                                                         : py::array_t<float>(0);
-                 auto* pi = index.mutable_data();
-                 auto* pm = mean.mutable_data();
-                 auto* ps = sd.mutable_data();
-                 float* pb = with_belief ? belief.mutable_data() : nullptr;
-                 std::size_t k = 0;
-                 map.for_each_voxel([&](const crmap::VoxelView& v) {
-                     pi[3 * k] = v.index.i;
-                     pi[3 * k + 1] = v.index.j;
-                     pi[3 * k + 2] = v.index.k;
-                     pm[k] = v.mean;
-                     ps[k] = v.std;
-                     if (pb) std::memcpy(pb + k * std::size_t(map.levels()), v.belief, std::size_t(map.levels()) * sizeof(float));
-                     ++k;
-                 });
-                 py::dict d;
-                 d["index"] = index;
-                 d["mean"] = mean;
-                 d["std"] = sd;
-                 if (with_belief) d["belief"] = belief;
-                 return d;
+        .def("voxels", [](const SharedMap& m, bool with_belief) {
+                 // The arrays are sized by the voxel count, which only the lock makes stable, and numpy
+                 // allocates only with the GIL, which is never taken while a map lock is held. So: count
+                 // under the lock, allocate with the GIL, then fill under the lock if the count is still
+                 // the same (otherwise a writer came between: allocate again).
+                 const auto levels = std::size_t(m.map.levels());
+                 py::ssize_t n = py::ssize_t(reading(m, [](const crmap::Map& map) { return map.num_voxels(); }));
+                 for (;;) {
+                     py::array_t<std::int32_t> index({n, py::ssize_t(3)});
+                     py::array_t<float> mean(n), sd(n);
+                     py::array_t<float> belief = with_belief ? py::array_t<float>({n, py::ssize_t(levels)}) : py::array_t<float>(0);
+                     auto* pi = index.mutable_data();
+                     auto* pm = mean.mutable_data();
+                     auto* ps = sd.mutable_data();
+                     float* pb = with_belief ? belief.mutable_data() : nullptr;
+                     const auto now = py::ssize_t(reading(m, [&](const crmap::Map& map) {
+                         const std::size_t count = map.num_voxels();
+                         if (py::ssize_t(count) != n) return count;
+                         std::size_t k = 0;
+                         map.for_each_voxel([&](const crmap::VoxelView& v) {
+                             pi[3 * k] = v.index.i;
+                             pi[3 * k + 1] = v.index.j;
+                             pi[3 * k + 2] = v.index.k;
+                             pm[k] = v.mean;
+                             ps[k] = v.std;
+                             if (pb) std::memcpy(pb + k * levels, v.belief, levels * sizeof(float));
+                             ++k;
+                         });
+                         return count;
+                     }));
+                     if (now != n) {
+                         n = now;
+                         continue;
+                     }
+                     py::dict d;
+                     d["index"] = index;
+                     d["mean"] = mean;
+                     d["std"] = sd;
+                     if (with_belief) d["belief"] = belief;
+                     return d;
+                 }
              }, py::arg("with_belief") = false,
              "Every stored voxel: dict of 'index' (n, 3) int32, 'mean' and 'std' (n,) float32, and with "
              "with_belief=True 'belief' (n, levels) float32; deterministic order.")
-        .def("copy", [](const crmap::Map& map) { return crmap::Map(map); }, "A deep copy.")
-        .def("__copy__", [](const crmap::Map& map) { return crmap::Map(map); })
-        .def("__deepcopy__", [](const crmap::Map& map, py::dict) { return crmap::Map(map); })
-        .def("save", [](const crmap::Map& map, const py::object& path) {
+        .def("copy", [](const SharedMap& m) { return copy_of(m); }, "A deep copy.")
+        .def("__copy__", [](const SharedMap& m) { return copy_of(m); })
+        .def("__deepcopy__", [](const SharedMap& m, py::dict) { return copy_of(m); })
+        .def("save", [](const SharedMap& m, const py::object& path) {
                  const std::string p = fspath(path);
-                 py::gil_scoped_release release;
-                 map.save(p);
-             }, py::arg("path"), "Writes the map to one .vdb file atomically (temporary file + rename).")
+                 reading(m, [&](const crmap::Map& map) { map.save(p); });
+             }, py::arg("path"), "Writes the map to one .vdb file atomically (temporary file + rename). path: str, bytes "
+             "or os.PathLike.")
         .def_static("load", [](const py::object& path) {
                  const std::string p = fspath(path);
                  py::gil_scoped_release release;
-                 return crmap::Map::load(p);
+                 return std::make_unique<SharedMap>(crmap::Map::load(p));
              }, py::arg("path"), "Reads a map written by save(), bit for bit; raises FormatError on a bad file.")
-        .def("__repr__", [](const crmap::Map& map) {
+        .def("__repr__", [](const SharedMap& m) {
+            const std::size_t n = reading(m, [](const crmap::Map& map) { return map.num_voxels(); });
             std::ostringstream s;
-            s << "crmap.Map(voxel_size_m=" << map.voxel_size_m() << ", levels=" << map.levels()
-              << ", num_voxels=" << map.num_voxels() << ")";
+            s << "crmap.Map(voxel_size_m=" << m.map.voxel_size_m() << ", levels=" << m.map.levels() << ", num_voxels=" << n << ")";
             return s.str();
         });
 
-    py::class_<crmap::Integrator>(m, "Integrator",
-                                  "A backend bound to one map, set up once (OpenCL builds its program here) and "
-                                  "reused by every call. The map must not be used from another thread meanwhile.")
-        .def(py::init([](crmap::Map& map, const std::string& backend, std::size_t max_rays_per_batch,
+    py::class_<BoundIntegrator>(m, "Integrator",
+                                "A backend bound to one map, set up once (OpenCL builds its program here) and "
+                                "reused by every call. Each call holds the map exclusively, as Map.integrate_* do: "
+                                "other threads' queries, saves and integrations of that map wait for it.")
+        .def(py::init([](SharedMap& map, const std::string& backend, std::size_t max_rays_per_batch,
                          const std::string& device, const std::string& pose_samples) {
-                 return std::make_unique<crmap::Integrator>(map, integrator_options(backend, max_rays_per_batch, device, pose_samples));
+                 const auto io = integrator_options(backend, max_rays_per_batch, device, pose_samples);
+                 auto b = std::make_unique<BoundIntegrator>();
+                 b->owner = &map;
+                 py::gil_scoped_release nogil;  // OpenCL set-up may take a while; it reads only the levels
+                 b->integ = std::make_unique<crmap::Integrator>(map.map, io);
+                 return b;
              }),
              py::arg("map"), py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
              py::arg("opencl_device") = "", py::arg("pose_samples") = "marginal", py::keep_alive<1, 2>())
-        .def_property_readonly("backend", [](const crmap::Integrator& i) { return crmap::to_string(i.backend()); })
-        .def_property_readonly("fallback_reason", &crmap::Integrator::fallback_reason)
-        .def_property_readonly("device_name", &crmap::Integrator::device_name)
-        .def("integrate_points", &integrate_points, py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"))
+        .def_property_readonly("backend", [](const BoundIntegrator& b) { return crmap::to_string(b.integ->backend()); })
+        .def_property_readonly("fallback_reason", [](const BoundIntegrator& b) { return b.integ->fallback_reason(); })
+        .def_property_readonly("device_name", [](const BoundIntegrator& b) {
+            // The OpenCL context is used by integrations: read it while none runs.
+            return reading(*b.owner, [&](const crmap::Map&) { return b.integ->device_name(); });
+        })
+        .def("integrate_points",
+             [](BoundIntegrator& b, const py::handle& points, const py::handle& origin, const crmap::sensors::LidarModel& sensor) {
+                 return integrate_points(UseBound{b}, points, origin, sensor);
+             },
+             py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"))
         .def("integrate_scan",
-             [](crmap::Integrator& integ, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
+             [](BoundIntegrator& b, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
                 const py::object& cov, double eps, int max_samples, std::uint64_t seed) {
-                 return integrate_scan(integ, points, T, sensor, pose_uncertainty(cov, eps, max_samples, seed));
+                 return integrate_scan(UseBound{b}, points, T, sensor, pose_uncertainty(cov, eps, max_samples, seed));
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), py::arg("pose_covariance") = py::none(),
              py::arg("max_mean_error_rad") = 0.01, py::arg("max_samples") = 8, py::arg("seed") = 1,
              "As Map.integrate_scan; the samples combine per the integrator's pose_samples.")
         .def("integrate_depth_image",
-             [](crmap::Integrator& integ, const py::handle& depth, const py::handle& K, const py::handle& T,
+             [](BoundIntegrator& b, const py::handle& depth, const py::handle& K, const py::handle& T,
                 const py::object& sensor, int stride, const std::string& invalid, const py::object& cov, double eps,
                 int max_samples, std::uint64_t seed) {
-                 return integrate_depth(integ, depth, K, T, sensor, stride, invalid, pose_uncertainty(cov, eps, max_samples, seed));
+                 return integrate_depth(UseBound{b}, depth, K, T, sensor, stride, invalid, pose_uncertainty(cov, eps, max_samples, seed));
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1,
              py::arg("invalid") = "skip", py::arg("pose_covariance") = py::none(), py::arg("max_mean_error_rad") = 0.01,
              py::arg("max_samples") = 8, py::arg("seed") = 1)
-        .def("integrate_disparity_image", &integrate_disparity, py::arg("disparity_px"), py::arg("calib"),
+        .def("integrate_disparity_image",
+             [](BoundIntegrator& b, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib,
+                const py::handle& T, const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid) {
+                 return integrate_disparity(UseBound{b}, disparity, calib, T, sensor, stride, invalid);
+             },
+             py::arg("disparity_px"), py::arg("calib"),
              py::arg("T_world_camera"), py::arg("sensor"), py::arg("stride") = 1, py::arg("invalid") = "skip");
 
     py::class_<crmap::sensors::StereoModel>(m, "StereoModel",
@@ -597,7 +715,8 @@ PYBIND11_MODULE(_crmap, m) {
              "depth² σ_d / (f b): the depth σ the disparity noise implies.");
 
     py::class_<crmap::sensors::StereoCalibration>(m, "StereoCalibration", "Rectified stereo calibration (Middlebury 2014 conventions).")
-        .def_static("read_middlebury", &crmap::sensors::StereoCalibration::read_middlebury, py::arg("path"))
+        .def_static("read_middlebury", [](const py::object& path) { return crmap::sensors::StereoCalibration::read_middlebury(fspath(path)); },
+                    py::arg("path"))
         .def_readonly("focal_px", &crmap::sensors::StereoCalibration::focal_px)
         .def_readonly("cx", &crmap::sensors::StereoCalibration::cx)
         .def_readonly("cy", &crmap::sensors::StereoCalibration::cy)
@@ -674,11 +793,13 @@ PYBIND11_MODULE(_crmap, m) {
           },
           py::arg("truth"), py::arg("states"), py::arg("mean"), py::arg("std"));
     m.def("_ray_consistency",
-          [](const crmap::Map& map, const py::handle& points, const py::handle& origin, double max_range_m) {
+          [](const SharedMap& m, const py::handle& points, const py::handle& origin, double max_range_m) {
               const py::array pts = float_array(points, "points_world", -1, 3);
               const crmap::Vec3 o = vec3_arg(origin, "origin_world");
-              const auto view = crmap::eval::view_of(map);
-              return crmap::eval::ray_consistency(*view, span_of(pts), o, max_range_m);
+              return reading(m, [&](const crmap::Map& map) {
+                  const auto view = crmap::eval::view_of(map);
+                  return crmap::eval::ray_consistency(*view, span_of(pts), o, max_range_m);
+              });
           },
           py::arg("map"), py::arg("points_world"), py::arg("origin_world"), py::arg("max_range_m"));
     m.def("pose_sample_count",
@@ -749,10 +870,13 @@ PYBIND11_MODULE(_crmap, m) {
     m.def("import_bt", [](const py::object& path, int levels) {
               crmap::sensors::BtImportOptions o;
               o.levels = levels;
-              return crmap::sensors::import_bt(fspath(path), o);
+              const std::string p = fspath(path);
+              py::gil_scoped_release release;
+              return std::make_unique<SharedMap>(crmap::sensors::import_bt(p, o));
           }, py::arg("path"), py::arg("levels") = 50, "An OctoMap .bt file as a crmap.Map at its resolution.");
-    m.def("export_bt", [](const crmap::Map& map, const py::object& path) {
-              const auto s = crmap::sensors::export_bt(map, fspath(path));
+    m.def("export_bt", [](const SharedMap& m, const py::object& path) {
+              const std::string p = fspath(path);
+              const auto s = reading(m, [&](const crmap::Map& map) { return crmap::sensors::export_bt(map, p); });
               py::dict d;
               d["occupied"] = s.occupied;
               d["free"] = s.free;

@@ -11,7 +11,10 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
     m.integrate_scan(points_sensor, T_world_sensor, lidar)                      # (N,3), (4,4)
     m.integrate_scan(points_sensor, T_world_sensor, lidar, pose_covariance=C)   # C: (3,3) x,y,θ or (6,6)
     m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
-    m.save("map.vdb"); crmap.Map.load("map.vdb")
+    m.save("map.vdb"); crmap.Map.load("map.vdb")                                # str, bytes or pathlib paths
+
+A Map may be shared between threads: queries and saves run concurrently, an integration holds the map
+alone (the others wait, with the GIL released). See docs/threading.md.
 """
 from ._crmap import (  # noqa: F401
     BackendError,
