@@ -340,8 +340,8 @@ int run_bench(const BenchOptions& opt) {
     j["process_peak_rss_bytes"] = peak_resident_bytes();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(peak_resident_bytes())) << ".\n";
     std::printf("\n%s", md.str().c_str());
-    if (!opt.json_path.empty()) std::ofstream(opt.json_path) << j.dump(2) << "\n";
-    if (!opt.markdown_path.empty()) std::ofstream(opt.markdown_path) << md.str();
+    if (!opt.json_path.empty()) write_file_atomic(opt.json_path, j.dump(2) + "\n");
+    if (!opt.markdown_path.empty()) write_file_atomic(opt.markdown_path, md.str());
     return 0;
 }
 
@@ -419,7 +419,7 @@ int run_divergence(const DivergenceOptions& opt) {
         std::fflush(stdout);
     }
     std::printf("\n%zu voxels, sequential %.0f rays/s\n\n%s", n, double(rays) / t_seq, md.str().c_str());
-    if (!opt.json_path.empty()) std::ofstream(opt.json_path) << j.dump(2) << "\n";
+    if (!opt.json_path.empty()) write_file_atomic(opt.json_path, j.dump(2) + "\n");
     return 0;
 }
 

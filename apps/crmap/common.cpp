@@ -5,6 +5,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <sstream>
 
 #include "crmap/errors.h"
 #include "crmap/sensors/hku.h"
@@ -18,6 +19,7 @@ std::string resolve_data_dir(const std::string& option) {
 }
 
 void write_file_atomic(const std::string& path, const std::string& bytes) {
+    if (is_dir(path)) throw crmap::IoError(path + ": is a folder; cannot write a file there");
     const std::string tmp = path + ".tmp";
     {
         std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
@@ -33,6 +35,21 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
 bool is_dir(const std::string& p) {
     struct stat st;
     return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
+}
+
+bool path_exists(const std::string& p) {
+    struct stat st;
+    return ::stat(p.c_str(), &st) == 0;
+}
+
+std::string read_text_file(const std::string& path, const std::string& what) {
+    if (is_dir(path)) throw crmap::IoError(path + ": is a folder, not a " + what);
+    std::ifstream in(path, std::ios::binary);
+    if (!in) throw crmap::IoError(path + ": cannot open the " + what);
+    std::ostringstream text;
+    text << in.rdbuf();
+    if (in.bad()) throw crmap::IoError(path + ": cannot read the " + what);
+    return text.str();
 }
 
 std::uint64_t file_size(const std::string& p) {

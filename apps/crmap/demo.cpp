@@ -162,7 +162,7 @@ int run_demo(const DemoOptions& opt) {
     j["slice_png"] = stem + "_slice.png";
     j["slice_z_m"] = slice_z;
     j["total_s"] = seconds_since(t_start);
-    std::ofstream(opt.out_dir + "/summary.json") << j.dump(2) << "\n";
+    write_file_atomic(opt.out_dir + "/summary.json", j.dump(2) + "\n");
     return 0;
 }
 

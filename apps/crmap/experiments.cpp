@@ -489,7 +489,7 @@ int run_experiment(const ExperimentOptions& opt) {
     else
         throw crmap::ConfigError("experiment: unknown name '" + opt.name + "' (known: stereo, tum, fusion, veiling, pose)");
     std::printf("%s", md.str().c_str());
-    if (!opt.json_path.empty()) std::ofstream(opt.json_path) << j.dump(2) << "\n";
+    if (!opt.json_path.empty()) write_file_atomic(opt.json_path, j.dump(2) + "\n");
     return 0;
 }
 
