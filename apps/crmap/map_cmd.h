@@ -12,6 +12,7 @@ struct MapCommandOptions {
     std::string config_path;  // JSON; "" : defaults
     std::string out_path;     // .vdb (or .bt to export an OctoMap tree)
     bool print_config = false;
+    bool allow_empty = false;  // write the map even if an input gives no rays (otherwise an error naming it)
 };
 
 int run_map_command(const MapCommandOptions& options);
