@@ -33,6 +33,16 @@ int run_info(const std::string& path) {
     return 0;
 }
 
+// Counts (frames, repeats, bytes, seeds) are never negative. CLI11 2.1 converts "-3" into an unsigned
+// option by wrapping it to 2^64 - 3 and lets a negative int through, so the text is checked first.
+const CLI::Validator kCount(
+    [](std::string& value) -> std::string {
+        const auto first = value.find_first_not_of(" \t");
+        if (first != std::string::npos && value[first] == '-') return "must not be negative, got " + value;
+        return {};
+    },
+    ">= 0");
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -49,7 +59,7 @@ int main(int argc, char** argv) {
     demo_cmd->add_option("--sigma", demo.sigma_m, "LiDAR range noise sigma (m)")->capture_default_str();
     demo_cmd->add_option("--max-range", demo.max_range_m, "LiDAR maximum range (m)")->capture_default_str();
     demo_cmd->add_option("--spurious-rate", demo.spurious_rate, "Share of spurious returns")->capture_default_str();
-    demo_cmd->add_option("--keyframes", demo.max_keyframes, "Map only the first N keyframes (0: all)")->capture_default_str();
+    demo_cmd->add_option("--keyframes", demo.max_keyframes, "Map only the first N keyframes (0: all)")->capture_default_str()->check(kCount);
     demo_cmd->add_option("--backend", demo.backend, "Integration backend")->capture_default_str();
     demo_cmd->add_flag("--synthetic", demo.synthetic, "Map the built-in synthetic room even if real data is present");
 
@@ -62,12 +72,12 @@ int main(int argc, char** argv) {
     bench_cmd->add_option("--data", bench.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
     bench_cmd->add_option("--voxel-sizes", bench.voxel_sizes_m, "Voxel sizes (m)")->capture_default_str();
     bench_cmd->add_option("--backends", bench.backends, "sequential, cpu, opencl, octomap")->capture_default_str();
-    bench_cmd->add_option("--keyframes", bench.keyframes, "Use the first N keyframes (0: all)")->capture_default_str();
+    bench_cmd->add_option("--keyframes", bench.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
     bench_cmd->add_option("--storages", bench.storages, "Belief storage of the CRM runs: float32, float16, log8")->capture_default_str();
-    bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str();
+    bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str()->check(kCount);
     bench_cmd->add_option("--max-range", bench.max_range_m, "Maximum range (m)")->capture_default_str();
     bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps")->capture_default_str();
-    bench_cmd->add_option("--max-rays-per-batch", bench.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str();
+    bench_cmd->add_option("--max-rays-per-batch", bench.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str()->check(kCount);
     bench_cmd->add_option("--json", bench.json_path, "Write the results as JSON here");
     bench_cmd->add_option("--markdown", bench.markdown_path, "Write the results table as markdown here");
 
@@ -75,8 +85,8 @@ int main(int argc, char** argv) {
     auto* div_cmd = app.add_subcommand("divergence", "How far batched CRM drifts from sequential CRM on the HKU keyframes");
     div_cmd->add_option("--data", div.data_dir, "Folder holding lidar3d_hku1/");
     div_cmd->add_option("--voxel-size", div.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    div_cmd->add_option("--keyframes", div.keyframes, "Use the first N keyframes (0: all)")->capture_default_str();
-    div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str();
+    div_cmd->add_option("--keyframes", div.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
+    div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
     div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy")->capture_default_str();
     div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
 
@@ -87,6 +97,8 @@ int main(int argc, char** argv) {
     map_cmd->add_option("--config", mapc.config_path, "JSON settings (see --print-config for every default)");
     map_cmd->add_option("--out", mapc.out_path, "Output map: .vdb, or .bt for an OctoMap tree");
     map_cmd->add_flag("--print-config", mapc.print_config, "Print the default settings and exit");
+    map_cmd->add_flag("--allow-empty", mapc.allow_empty,
+                      "Write the map even if an input gives no rays (by default that is an error naming the input)");
 
     crmap_cli::ExperimentOptions exp;
     auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
@@ -106,8 +118,8 @@ int main(int argc, char** argv) {
     eval_cmd->add_flag("!--no-plots", ev.plots, "Write no plots (they need Python with matplotlib)");
     eval_cmd->add_option("--voxel-size", ev.voxel_size_m, "Voxel size (m)")->capture_default_str();
     eval_cmd->add_option("--sigma-voxels", ev.sigma_voxels, "Sensor noise in voxel sizes")->capture_default_str();
-    eval_cmd->add_option("--rounds", ev.rounds, "Passes along the 8-pose path")->capture_default_str();
-    eval_cmd->add_option("--seed", ev.seed, "Sensor noise seed")->capture_default_str();
+    eval_cmd->add_option("--rounds", ev.rounds, "Passes along the 8-pose path")->capture_default_str()->check(kCount);
+    eval_cmd->add_option("--seed", ev.seed, "Sensor noise seed")->capture_default_str()->check(kCount);
     eval_cmd->add_option("--backend", ev.backend, "CRM integration backend")->capture_default_str();
     eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map")->capture_default_str();
     eval_cmd->add_option("--sweep-sigmas", ev.sweep_sigmas, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
@@ -118,20 +130,20 @@ int main(int argc, char** argv) {
     auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs, HKU keyframes)");
     xs_cmd->add_option("--data", xs.data, "intel, fr079, hku (3-D keyframes; voxel mode only) or a CARMEN log path")->capture_default_str();
     xs_cmd->add_option("--data-dir", xs.data_dir, "Folder holding laser2d_carmen/ and lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    xs_cmd->add_option("--robots", xs.robots, "Virtual robots (time segments of the log)")->capture_default_str();
-    xs_cmd->add_option("--payload-bytes", xs.payload_bytes, "Packet size, tag included (56, 250, 1344; 0: one message)")->capture_default_str();
+    xs_cmd->add_option("--robots", xs.robots, "Virtual robots (time segments of the log)")->capture_default_str()->check(kCount);
+    xs_cmd->add_option("--payload-bytes", xs.payload_bytes, "Packet size, tag included (56, 250, 1344; 0: one message)")->capture_default_str()->check(kCount);
     xs_cmd->add_option("--rate-hz", xs.rate_hz, "Packets per second per robot")->capture_default_str();
     xs_cmd->add_option("--loss", xs.loss, "Loss probability per copy and receiver")->capture_default_str();
-    xs_cmd->add_option("--repeats", xs.repeats, "Copies the radio sends of each packet")->capture_default_str();
+    xs_cmd->add_option("--repeats", xs.repeats, "Copies the radio sends of each packet")->capture_default_str()->check(kCount);
     xs_cmd->add_option("--duplicate", xs.duplicate, "Probability of an extra delivery (relays)")->capture_default_str();
     xs_cmd->add_option("--max-delay", xs.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
-    xs_cmd->add_option("--code-bits", xs.code_bits, "Bits per factor code (4..12)")->capture_default_str();
-    xs_cmd->add_option("--tag-bytes", xs.tag_bytes, "MAC tag bytes (4..32)")->capture_default_str();
+    xs_cmd->add_option("--code-bits", xs.code_bits, "Bits per factor code (4..12)")->capture_default_str()->check(kCount);
+    xs_cmd->add_option("--tag-bytes", xs.tag_bytes, "MAC tag bytes (4..32)")->capture_default_str()->check(kCount);
     xs_cmd->add_option("--voxel-size", xs.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    xs_cmd->add_option("--every", xs.every, "Use every n-th scan")->capture_default_str();
-    xs_cmd->add_option("--max-scans", xs.max_scans, "Use at most this many scans (0: all)")->capture_default_str();
+    xs_cmd->add_option("--every", xs.every, "Use every n-th scan")->capture_default_str()->check(kCount);
+    xs_cmd->add_option("--max-scans", xs.max_scans, "Use at most this many scans (0: all)")->capture_default_str()->check(kCount);
     xs_cmd->add_option("--drain", xs.drain_s, "Keep sending this long after the last scan (s)")->capture_default_str();
-    xs_cmd->add_option("--seed", xs.seed, "Link fault seed")->capture_default_str();
+    xs_cmd->add_option("--seed", xs.seed, "Link fault seed")->capture_default_str()->check(kCount);
     xs_cmd->add_flag("!--no-forge", xs.forge, "Do not inject forged and corrupted packets");
     xs_cmd->add_option("--mode", xs.mode, "voxel, scan or auto (per scan, the smaller; a scan packet must fit the payload)")
         ->capture_default_str();
@@ -145,11 +157,11 @@ int main(int argc, char** argv) {
     relay_cmd->add_option("--loss", relay.loss, "Loss probability per copy")->capture_default_str();
     relay_cmd->add_option("--burst-enter", relay.burst_enter, "Probability per copy of entering a burst (Gilbert-Elliott)")->capture_default_str();
     relay_cmd->add_option("--burst-exit", relay.burst_exit, "Probability per copy of leaving a burst")->capture_default_str();
-    relay_cmd->add_option("--repeats", relay.repeats, "Copies forwarded of each datagram")->capture_default_str();
+    relay_cmd->add_option("--repeats", relay.repeats, "Copies forwarded of each datagram")->capture_default_str()->check(kCount);
     relay_cmd->add_option("--duplicate", relay.duplicate, "Probability of an extra delivery")->capture_default_str();
     relay_cmd->add_option("--max-delay", relay.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
     relay_cmd->add_option("--rate", relay.rate_bytes_per_s, "Bytes per second per destination (0: unlimited)")->capture_default_str();
-    relay_cmd->add_option("--seed", relay.seed, "Fault seed")->capture_default_str();
+    relay_cmd->add_option("--seed", relay.seed, "Fault seed")->capture_default_str()->check(kCount);
     relay_cmd->add_flag("--broadcast", relay.broadcast, "Allow broadcast destinations");
     relay_cmd->add_option("--idle-exit", relay.idle_exit_s, "Exit once idle this long after the first datagram (s; 0: never)")->capture_default_str();
     relay_cmd->add_option("--max-time", relay.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();

@@ -139,3 +139,129 @@ def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):
     r = subprocess.run([str(crmap_tool), "map", "--format", "hku", str(data / "lidar3d_hku1"), "--config", str(cfg),
                         "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 1 and "unknown setting 'voxel_size'" in r.stderr and not out.exists()
+
+
+def run_map(tool, fmt, inputs, out, *extra, config=None):
+    cmd = [str(tool), "map", "--format", fmt, *map(str, inputs), "--out", str(out), *extra]
+    if config is not None:
+        cmd += ["--config", str(config)]
+    return subprocess.run(cmd, capture_output=True, text=True)
+
+
+def wall_xyz(path, n=50):
+    """n points on a wall 3 m ahead of the origin."""
+    ys = np.linspace(-1.0, 1.0, n)
+    path.write_text("".join(f"3.0 {y:.3f} 0.5\n" for y in ys))
+    return path
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({"lidar": {"sigma": 0.1}}, "unknown setting 'lidar.sigma'"),
+    ({"tum": {"stride": 2, "extra": {"deeper": 1}}}, "unknown setting 'tum.extra'"),
+    ({"lidar": 5}, "setting 'lidar' must be an object"),
+    ({"levels": None}, "setting 'levels' is null"),
+    ({"levels": 2.5}, "'levels' must be an integer in [2, 256], got 2.5"),
+    ({"levels": 1e10}, "'levels' must be an integer in [2, 256], got 10000000000.0"),
+    ({"levels": 300}, "'levels' must be an integer in [2, 256], got 300"),
+    ({"levels": 18446744073709551615}, "'levels' must be an integer in [2, 256], got 18446744073709551615"),
+    ({"levels": True}, "'levels' must be an integer"),
+    ({"max_frames": -1}, "'max_frames' must be an integer in [0, 2147483647], got -1"),
+    ({"voxel_size_m": True}, "'voxel_size_m' must be a number, got true"),
+    ({"voxel_size_m": "0.1"}, "'voxel_size_m' must be a number, got \"0.1\""),
+    ({"veiling_filter": 1}, "'veiling_filter' must be true or false, got 1"),
+    ({"xyz": {"origin": [0, 0]}}, "'xyz.origin' must be 3 numbers, got [0,0]"),
+    ({"xyz": {"origin": [0, 0, False]}}, "'xyz.origin' must be 3 numbers"),
+])
+def test_map_config_errors_name_the_full_key_and_write_nothing(tmp_path, crmap_tool, settings, message):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps(settings))
+    out = tmp_path / "out.vdb"
+    r = run_map(crmap_tool, "xyz", [wall_xyz(tmp_path / "w.xyz")], out, config=cfg)
+    assert r.returncode == 1 and message in r.stderr, r.stderr
+    assert not out.exists()
+
+
+def test_map_config_integral_numbers_are_integers(tmp_path, crmap_tool):
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"levels": 3.0, "voxel_size_m": 1, "xyz": {"origin": [0, 0, 0.5]}}))
+    out = tmp_path / "out.vdb"
+    r = run_map(crmap_tool, "xyz", [wall_xyz(tmp_path / "w.xyz")], out, config=cfg)
+    assert r.returncode == 0, r.stderr
+    m = crmap.Map.load(out)
+    assert m.levels == 3 and m.voxel_size_m == 1.0 and m.num_voxels >= 3  # the wall 3 m away, 1 m voxels
+
+
+@pytest.mark.parametrize("args", [
+    ["exchange-sim", "--max-scans", "-3"],
+    ["exchange-sim", "--seed", "-1"],
+    ["exchange-sim", "--payload-bytes", " -56"],
+    ["bench", "--max-rays-per-batch", "-1"],
+    ["divergence", "--batches", "1", "-2"],
+    ["demo", "--synthetic", "--keyframes", "-2"],
+    ["eval", "--seed", "-1"],
+    ["exchange-relay", "--to", "127.0.0.1:9", "--repeats", "-1"],
+])
+def test_negative_counts_are_rejected_before_anything_runs(tmp_path, crmap_tool, args):
+    r = subprocess.run([str(crmap_tool), *args], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    flag = next(a for a in args if a.startswith("--") and a not in ("--to", "--synthetic"))
+    assert r.returncode != 0 and f"{flag}: must not be negative" in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_input_without_rays_is_an_error_naming_it_unless_allowed(tmp_path, crmap_tool):
+    good = wall_xyz(tmp_path / "good.xyz")
+    empty = tmp_path / "empty.xyz"
+    empty.write_text("")
+    nans = tmp_path / "nans.xyz"
+    nans.write_text("nan nan nan\nnan 1 2\n")
+    pcd = tmp_path / "empty.pcd"
+    pcd.write_text("VERSION .7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 0\nHEIGHT 1\n"
+                   "VIEWPOINT 0 0 0 1 0 0 0\nPOINTS 0\nDATA ascii\n")
+    out = tmp_path / "out.vdb"
+    for fmt, inputs, message in [
+        ("xyz", [empty], "empty.xyz: no rays to integrate (the file holds no points)"),
+        ("xyz", [good, empty], "empty.xyz: no rays to integrate"),  # one empty file among good ones
+        ("xyz", [nans], "nans.xyz: no rays to integrate (none of its 2 points is finite"),
+        ("pcd", [pcd], "empty.pcd: no rays to integrate (the file holds no points)"),
+    ]:
+        r = run_map(crmap_tool, fmt, inputs, out)
+        assert r.returncode == 1 and message in r.stderr and "--allow-empty" in r.stderr, r.stderr
+        assert not out.exists()
+    # Asked for explicitly: the empty map is written.
+    r = run_map(crmap_tool, "xyz", [good, empty], out, "--allow-empty")
+    assert r.returncode == 0, r.stderr
+    assert crmap.Map.load(out).num_voxels > 0
+    out.unlink()
+    r = run_map(crmap_tool, "xyz", [empty], out, "--allow-empty")
+    assert r.returncode == 0 and crmap.Map.load(out).num_voxels == 0
+    # A .bt tree without voxels likewise.
+    bt = tmp_path / "empty.bt"
+    crmap.export_bt(crmap.Map(), bt)
+    out.unlink()
+    r = run_map(crmap_tool, "bt", [bt], out)
+    assert r.returncode == 1 and "empty.bt: the tree holds no voxels" in r.stderr and not out.exists()
+
+
+def test_folders_and_files_given_for_each_other_are_named(tmp_path, crmap_tool):
+    folder = tmp_path / "folder"
+    folder.mkdir()
+    xyz = wall_xyz(tmp_path / "w.xyz")
+    out = tmp_path / "out.vdb"
+    for fmt, inputs, extra, message in [
+        ("xyz", [folder], [], f"{folder}: is a folder; --format xyz reads a file"),
+        ("pcd", [xyz, folder], [], f"{folder}: is a folder; --format pcd reads a file"),
+        ("carmen", [folder], [], f"{folder}: is a folder; --format carmen reads a file"),
+        ("graph", [folder], [], f"{folder}: is a folder; --format graph reads a file"),
+        ("bt", [folder], [], f"{folder}: is a folder; --format bt reads a file"),
+        ("hku", [xyz], [], f"{xyz}: is not a folder; --format hku reads a folder"),
+        ("tum", [xyz], [], f"{xyz}: is not a folder; --format tum reads a folder"),
+        ("xyz", [xyz], ["--config", str(folder)], f"{folder}: is a folder, not a config file"),
+    ]:
+        r = run_map(crmap_tool, fmt, inputs, out, *extra)
+        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert not out.exists()
+    r = run_map(crmap_tool, "xyz", [xyz], folder)
+    assert r.returncode == 1 and f"--out {folder} is a folder" in r.stderr
+    assert list(folder.iterdir()) == []
+    r = subprocess.run([str(crmap_tool), "info", str(folder)], capture_output=True, text=True)
+    assert r.returncode == 1 and str(folder) in r.stderr
