@@ -204,3 +204,31 @@ def test_an_integration_that_fails_in_a_thread_releases_the_map():
     assert all(np.array_equal(before[k], after[k]) for k in before)
     run_threads([lambda: m.integrate_points(pts, o, LIDAR)] * 2)
     assert m.num_voxels == len(before["index"])
+
+
+@pytest.mark.parametrize("storage", ["float32", "float16", "log8"])
+def test_concurrent_readers_see_what_a_lone_reader_sees(tmp_path, storage):
+    """Queries, iteration and saves of one map overlap (shared lock, GIL released): each thread's
+    results equal the single-threaded ones exactly, in every storage."""
+    m = crmap.Map(voxel_size_m=VOXEL, storage=storage)
+    for s in range(STEPS):
+        pts, o = scan(0, s)
+        m.integrate_points(pts, o, LIDAR)
+    probes = np.random.default_rng(7).uniform([-5, -5, -1], [5, 5, 3], size=(2000, 3))
+    want = {"mean": m.mean(probes), "std": m.std(probes), "belief": m.belief(probes), "state": m.state(probes)}
+    want_voxels = snapshot(m)
+
+    def reader(k):
+        def run():
+            for rep in range(3):
+                got = {"mean": m.mean(probes), "std": m.std(probes), "belief": m.belief(probes), "state": m.state(probes)}
+                assert all(np.array_equal(got[q], want[q]) for q in want)
+                v = m.voxels(with_belief=True)
+                assert all(np.array_equal(v[q], want_voxels[q]) for q in want_voxels)
+                if rep == 0:  # a save writes every level's grid: once per thread
+                    path = tmp_path / f"r{k}.vdb"
+                    m.save(path)
+                    assert np.array_equal(crmap.Map.load(path).belief(probes), want["belief"])
+        return run
+
+    run_threads([reader(k) for k in range(6)])
