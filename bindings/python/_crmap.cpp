@@ -204,7 +204,8 @@ PoseUncertainty pose_uncertainty(const py::object& cov, double max_mean_error_ra
 
 // Writers. The integrate_* helpers below convert and check their arguments with the GIL held, then
 // hand the work to `run`, which releases the GIL, takes the map exclusively and calls work(integrator):
-// `fresh` makes an integrator for the one call (the Map methods), `bound` uses a crmap.Integrator's.
+// FreshIntegrator makes an integrator for the one call (the Map methods), UseBound uses a
+// crmap.Integrator's.
 struct FreshIntegrator {
     SharedMap& map;
     crmap::IntegratorOptions options;
