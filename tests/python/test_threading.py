@@ -232,3 +232,19 @@ def test_concurrent_readers_see_what_a_lone_reader_sees(tmp_path, storage):
         return run
 
     run_threads([reader(k) for k in range(6)])
+
+
+def test_one_integrator_shared_by_threads_equals_the_serial_run():
+    """A crmap.Integrator keeps scratch arrays between calls; shared by three threads (each its own
+    region) its calls are serialised by the map's lock, and the map equals the serial run."""
+    regions = [1, 3, 5]  # integrator-cpu regions of the serial fixture's layout
+    ref = crmap.Map(voxel_size_m=VOXEL)
+    ref_integ = crmap.Integrator(ref, backend="cpu")
+    for r in regions:
+        for s in range(STEPS):
+            integrate(ref, ref_integ, r, s)
+    m = crmap.Map(voxel_size_m=VOXEL)
+    integ = crmap.Integrator(m, backend="cpu")
+    run_threads([lambda r=r: [integrate(m, integ, r, s) for s in range(STEPS)] for r in regions])
+    a, b = snapshot(m), snapshot(ref)
+    assert m.num_voxels == ref.num_voxels > 0 and all(np.array_equal(a[k], b[k]) for k in a)
