@@ -437,9 +437,11 @@ PYBIND11_MODULE(_crmap, m) {
                           "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.")
         .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
                          double occupied_probability, double free_probability, double unknown_std_fraction,
-                         std::size_t max_voxels, const std::string& storage) {
+                         std::size_t max_voxels, const std::string& storage, double compact_tolerance, double prior_free_path_m) {
                  crmap::MapOptions o;
+                 o.prior_free_path_m = prior_free_path_m;
                  o.storage = crmap::storage_from_string(storage);
+                 o.compact_tolerance = compact_tolerance;
                  o.voxel_size_m = voxel_size_m;
                  o.levels = levels;
                  o.prior_mean = prior_mean;
@@ -450,14 +452,26 @@ PYBIND11_MODULE(_crmap, m) {
                  o.max_voxels = max_voxels;
                  return std::make_unique<SharedMap>(crmap::Map(o));
              }),
-             py::arg("voxel_size_m") = 0.1, py::arg("levels") = 50, py::arg("prior_mean") = 0.5,
-             py::arg("prior_strength") = 2.0, py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
+             py::arg("voxel_size_m") = crmap::MapOptions{}.voxel_size_m, py::arg("levels") = crmap::MapOptions{}.levels,
+             py::arg("prior_mean") = crmap::MapOptions{}.prior_mean,
+             py::arg("prior_strength") = crmap::MapOptions{}.prior_strength,
+             py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
              py::arg("free_probability") = crmap::StateThresholds{}.free_probability,
              py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0,
-             py::arg("storage") = "float32",
+             py::arg("storage") = crmap::to_string(crmap::MapOptions{}.storage),
+             py::arg("compact_tolerance") = crmap::MapOptions{}.compact_tolerance,
+             py::arg("prior_free_path_m") = crmap::MapOptions{}.prior_free_path_m,
              "storage: 'float32' (4 bytes per level), 'float16' (2 bytes per level, relative to the belief's largest "
              "mass, floored at 2^-24 of it) or 'log8' (1 byte per level plus one: dithered 8-bit codes of ln(largest / "
-             "mass), floored at e^-63.75 of it); every method and backend works in each.")
+             "mass), floored at e^-63.75 of it); every method and backend works in each. prior_mean 0: derived from "
+             "prior_free_path_m (m), the prior chance 1 - exp(-voxel_size_m / prior_free_path_m) that an unknown voxel "
+             "blocks a ray. compact_tolerance: the lean "
+             "tier's τ (0: exact CRM, a histogram per voxel); a voxel stays a 20-byte compact record while its factors "
+             "are pass-throughs or near-identities within τ and its error bound stays within τ.")
+        .def_property_readonly("compact_tolerance", [](const SharedMap& m) { return m.map.options().compact_tolerance; })
+        .def_property_readonly("prior_free_path_m", [](const SharedMap& m) { return m.map.options().prior_free_path_m; })
+        .def_property_readonly("num_compact_voxels",
+                               [](const SharedMap& m) { return reading(m, [](const crmap::Map& map) { return map.num_compact_voxels(); }); })
         .def_property_readonly("storage", [](const SharedMap& m) { return crmap::to_string(m.map.options().storage); })
         .def_property_readonly("voxel_size_m", [](const SharedMap& m) { return m.map.voxel_size_m(); })
         .def_property_readonly("levels", [](const SharedMap& m) { return m.map.levels(); })
@@ -471,11 +485,13 @@ PYBIND11_MODULE(_crmap, m) {
                 d["index_bytes"] = u.index_bytes;
                 d["belief_bytes"] = u.belief_bytes;
                 d["cache_bytes"] = u.cache_bytes;
+                d["compact_bytes"] = u.compact_bytes;
                 d["other_bytes"] = u.other_bytes;
                 return d;
             },
             "memory_bytes by part: index_bytes (the OpenVDB slot grid), belief_bytes (the belief pool's pages), "
-            "cache_bytes (per-voxel mean, and variance in float32 storage), other_bytes.")
+            "cache_bytes (per-voxel mean, and variance in exact float32 storage), compact_bytes (the lean tier's records "
+            "and histogram index), other_bytes.")
         .def_property_readonly("prior_mean", [](const SharedMap& m) { return m.map.prior_mean(); })
         .def_property_readonly("prior_std", [](const SharedMap& m) { return m.map.prior_std(); })
         .def_property_readonly("prior_belief", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.prior_belief().data()); })

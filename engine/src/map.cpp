@@ -52,8 +52,14 @@ void MapOptions::validate() const {
     if (levels < 2 || levels > CRM_MAX_LEVELS)
         throw ConfigError("levels must be in [2, " + std::to_string(CRM_MAX_LEVELS) + "], got " +
                           std::to_string(levels));
-    if (!(prior_mean > 0.0 && prior_mean < 1.0))
-        throw ConfigError("prior_mean must be in (0, 1), got " + describe(prior_mean));
+    if (!(prior_mean == 0.0 || (prior_mean > 0.0 && prior_mean < 1.0)))
+        throw ConfigError("prior_mean must be in (0, 1), or 0 for the mean free path's, got " + describe(prior_mean));
+    if (!(std::isfinite(prior_free_path_m) && prior_free_path_m > 0.0))
+        throw ConfigError("prior_free_path_m must be finite and > 0, got " + describe(prior_free_path_m));
+    const double mu = effective_prior_mean();
+    if (!(mu > 0.0 && mu < 1.0))
+        throw ConfigError("the prior mean from voxel_size_m / prior_free_path_m = " + describe(voxel_size_m / prior_free_path_m) +
+                          " is " + describe(mu) + ", not in (0, 1)");
     if (!(std::isfinite(prior_strength) && prior_strength > 0.0))
         throw ConfigError("prior_strength must be finite and > 0, got " + describe(prior_strength));
     state.validate();
@@ -61,6 +67,10 @@ void MapOptions::validate() const {
         throw ConfigError("storage must be float32, float16 or log8, got " + std::to_string(int(storage)));
     if (!(compact_tolerance >= 0.0 && compact_tolerance <= 0.1))
         throw ConfigError("compact_tolerance must be in [0, 0.1], got " + describe(compact_tolerance));
+}
+
+double MapOptions::effective_prior_mean() const {
+    return prior_mean > 0.0 ? prior_mean : -std::expm1(-voxel_size_m / prior_free_path_m);
 }
 
 std::string to_string(BeliefStorage storage) {
@@ -177,7 +187,7 @@ MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels, o.storage) {
     index->setName("slot");
     levels.resize(std::size_t(o.levels));
     for (int j = 0; j < o.levels; ++j) levels[std::size_t(j)] = crm_level(j, o.levels);
-    const std::vector<float> exact = make_prior(o.levels, o.prior_mean, o.prior_strength);
+    const std::vector<float> exact = make_prior(o.levels, o.effective_prior_mean(), o.prior_strength);
     if (tiered()) {
         // The lean tier's tables, in double and rounded once; a new voxel is the all-zero record, so the
         // prior is what that record materialises to.

@@ -191,6 +191,7 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("max_voxels", openvdb::Int64Metadata(openvdb::Int64(impl.options.max_voxels)));
     meta.insertMeta("storage", openvdb::StringMetadata(to_string(impl.options.storage)));
     meta.insertMeta("compact_tolerance", openvdb::DoubleMetadata(impl.options.compact_tolerance));
+    meta.insertMeta("prior_free_path_m", openvdb::DoubleMetadata(impl.options.prior_free_path_m));
 
     openvdb::GridCPtrVec grids{mean_grid, std_grid};
     for (const auto& g : belief_grids) grids.push_back(g);
@@ -301,6 +302,7 @@ Map Map::load(const std::string& path) {
         }
         if (const auto tolerance = meta->getMetadata<openvdb::DoubleMetadata>("compact_tolerance"))
             o.compact_tolerance = tolerance->value();
+        if (const auto path_m = meta->getMetadata<openvdb::DoubleMetadata>("prior_free_path_m")) o.prior_free_path_m = path_m->value();
         try {
             o.validate();
         } catch (const ConfigError& e) {
