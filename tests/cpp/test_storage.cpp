@@ -180,6 +180,7 @@ Map build(BeliefStorage storage, Backend backend, std::size_t per_batch, const s
     crmap::MapOptions mo;
     mo.prior_mean = 0.1;
     mo.storage = storage;
+    mo.compact_tolerance = 0.0;  // every voxel a histogram: these tests measure the histogram storages
     Map map(mo);
     crmap::IntegratorOptions o;
     o.backend = backend;

@@ -5,12 +5,16 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <functional>
 #include <random>
 
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/datasets.h"
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
@@ -320,43 +324,33 @@ TEST(Tier, SetBeliefPromotesAVoxel) {
     EXPECT_GT(mean, 0.99f);
 }
 
-TEST(Tier, AgreesWithExactCrmOnRealKeyframes) {
-    // The first 20 HKU keyframes at 0.2 m: the share of voxels whose state differs from exact CRM and
-    // the 99.9th percentile of |Δ mean| (targets 0.1 % and 0.01; crmap bench measures all keyframes).
-    const std::string dir = crmap_test::data_dir() + "/lidar3d_hku1";
-    if (!crmap_test::exists(dir)) GTEST_SKIP() << "real data not found at " << dir;
-    const auto seq = crmap::sensors::HkuSequence::open(dir);
-    auto build = [&](double tolerance) {
-        MapOptions o = tiered_options(tolerance);
-        o.voxel_size_m = 0.2;
-        auto map = std::make_unique<Map>(o);
-        crmap::IntegratorOptions io;
-        io.backend = Backend::Cpu;
-        crmap::Integrator integ(*map, io);
-        crmap::sensors::LidarModel lidar;
-        for (std::size_t i = 0; i < 20; ++i) {
-            const auto cloud = seq.points_world(i);
-            crmap::sensors::integrate_points(integ, PointSpan(cloud.xyz.data(), cloud.size()), seq[i].origin_world, lidar);
-        }
-        return map;
-    };
-    const auto exact = build(0.0), tiered = build(1e-3);
-    ASSERT_EQ(exact->num_voxels(), tiered->num_voxels());
-    // At 0.2 m about half the voxels of these keyframes lie within reach of a surface and receive real
-    // evidence; the rest stay compact (0.1 m: over 90 %, crmap bench).
-    EXPECT_GT(double(tiered->num_compact_voxels()), 0.4 * double(tiered->num_voxels()));
+// How far a tiered map is from the exact one built from the same rays: the share of voxels whose
+// state differs and the 99.9th percentile of |Δ mean| (the lean tier's targets: 0.1 % and 0.01).
+struct Agreement {
+    double states_differ = 1.0, p999_abs_dmean = 1.0, compact_share = 0.0;
+};
+
+Agreement compare_with_exact(const std::function<void(Map&)>& build, MapOptions o) {
+    o.compact_tolerance = 0.0;
+    Map exact(o);
+    build(exact);
+    o.compact_tolerance = MapOptions{}.compact_tolerance;
+    Map tiered(o);
+    build(tiered);
+    EXPECT_EQ(exact.num_voxels(), tiered.num_voxels());
     std::vector<double> centres;
-    exact->for_each_voxel([&](const crmap::VoxelView& v) {
-        const Vec3 c = exact->center_of(v.index);
+    exact.for_each_voxel([&](const crmap::VoxelView& v) {
+        const Vec3 c = exact.center_of(v.index);
         centres.insert(centres.end(), {c.x, c.y, c.z});
     });
     const std::size_t n = centres.size() / 3;
     std::vector<float> me(n), mt(n);
     std::vector<crmap::VoxelState> se(n), st(n);
-    exact->mean(PointSpan(centres.data(), n), me.data());
-    tiered->mean(PointSpan(centres.data(), n), mt.data());
-    exact->state(PointSpan(centres.data(), n), se.data());
-    tiered->state(PointSpan(centres.data(), n), st.data());
+    const PointSpan pts(centres.data(), n);
+    exact.mean(pts, me.data());
+    tiered.mean(pts, mt.data());
+    exact.state(pts, se.data());
+    tiered.state(pts, st.data());
     std::vector<double> diff(n);
     std::size_t states = 0;
     for (std::size_t k = 0; k < n; ++k) {
@@ -364,8 +358,90 @@ TEST(Tier, AgreesWithExactCrmOnRealKeyframes) {
         states += se[k] != st[k];
     }
     std::sort(diff.begin(), diff.end());
-    EXPECT_LE(double(states) / double(n), 1e-3);
-    EXPECT_LE(diff[std::size_t(0.999 * double(n - 1))], 0.01);
+    Agreement a;
+    a.states_differ = double(states) / double(std::max<std::size_t>(n, 1));
+    a.p999_abs_dmean = n ? diff[std::size_t(0.999 * double(n - 1))] : 0.0;
+    a.compact_share = double(tiered.num_compact_voxels()) / double(std::max<std::size_t>(n, 1));
+    std::printf("lean tier at tolerance %g against exact CRM: %zu voxels, %.1f %% compact, states differ %.4f %%, "
+                "p99.9 |d mean| %.2g, max %.2g\n",
+                o.compact_tolerance, n, 100.0 * a.compact_share, 100.0 * a.states_differ, a.p999_abs_dmean, diff.empty() ? 0.0 : diff.back());
+    return a;
+}
+
+TEST(Tier, AgreesWithExactCrmOnRealKeyframes) {
+    // The first 20 HKU keyframes at 0.2 m (crmap bench measures all of them at 0.1 m).
+    const std::string dir = crmap_test::data_dir() + "/lidar3d_hku1";
+    if (!crmap_test::exists(dir)) GTEST_SKIP() << "real data not found at " << dir;
+    const auto seq = crmap::sensors::HkuSequence::open(dir);
+    MapOptions o = tiered_options();
+    o.voxel_size_m = 0.2;
+    const Agreement a = compare_with_exact(
+        [&](Map& map) {
+            crmap::IntegratorOptions io;
+            io.backend = Backend::Cpu;
+            crmap::Integrator integ(map, io);
+            crmap::sensors::LidarModel lidar;
+            for (std::size_t i = 0; i < 20; ++i) {
+                const auto cloud = seq.points_world(i);
+                crmap::sensors::integrate_points(integ, PointSpan(cloud.xyz.data(), cloud.size()), seq[i].origin_world, lidar);
+            }
+        },
+        o);
+    EXPECT_LE(a.states_differ, 1e-3);
+    EXPECT_LE(a.p999_abs_dmean, 0.01);
+    // At 0.2 m about half the voxels of these keyframes lie within reach of a surface and receive real
+    // evidence; the rest stay compact (0.1 m, all keyframes: about three quarters, crmap bench).
+    EXPECT_GT(a.compact_share, 0.4);
+}
+
+TEST(Tier, AgreesWithExactCrmOnACarmenLog) {
+    const std::string path = crmap_test::data_dir() + "/laser2d_carmen/intel-corrected.log.gz";
+    if (!crmap_test::exists(path)) GTEST_SKIP() << "real data not found at " << path;
+    const auto scans = crmap::sensors::read_carmen(path);
+    MapOptions o = tiered_options();
+    o.voxel_size_m = 0.1;
+    const Agreement a = compare_with_exact(
+        [&](Map& map) {
+            crmap::IntegratorOptions io;
+            io.backend = Backend::Cpu;
+            crmap::Integrator integ(map, io);
+            crmap::sensors::LidarModel laser;
+            laser.max_range_m = 20.0;
+            for (std::size_t i = 0; i < scans.size(); i += 4) {
+                const auto pts = scans[i].points_world(81.0, laser.max_range_m);
+                crmap::sensors::integrate_points(integ, PointSpan(pts.data(), pts.size() / 3), scans[i].origin_world(), laser);
+            }
+        },
+        o);
+    EXPECT_LE(a.states_differ, 1e-3);
+    EXPECT_LE(a.p999_abs_dmean, 0.01);
+    EXPECT_GT(a.compact_share, 0.1);
+}
+
+TEST(Tier, AgreesWithExactCrmOnTumDepthFrames) {
+    const std::string dir = crmap_test::data_dir() + "/rgbd_tum_fr2_pioneer";
+    if (!crmap_test::exists(dir)) GTEST_SKIP() << "real data not found at " << dir;
+    const auto seq = crmap::sensors::TumSequence::open(dir);
+    MapOptions o = tiered_options();
+    o.voxel_size_m = 0.05;
+    const Agreement a = compare_with_exact(
+        [&](Map& map) {
+            crmap::IntegratorOptions io;
+            io.backend = Backend::Cpu;
+            crmap::Integrator integ(map, io);
+            crmap::sensors::StereoModel camera;
+            crmap::sensors::DepthImageOptions every_fourth;
+            every_fourth.stride = 4;
+            for (std::size_t i = 0; i < std::min<std::size_t>(seq.frames.size(), 10); ++i) {
+                const auto depth = seq.depth_m(i);
+                crmap::sensors::integrate_depth_image(integ, {depth.pixels.data(), depth.width, depth.height, 0}, seq.intrinsics,
+                                                      seq.frames[i].T_world_camera, camera, every_fourth);
+            }
+        },
+        o);
+    EXPECT_LE(a.states_differ, 1e-3);
+    EXPECT_LE(a.p999_abs_dmean, 0.01);
+    EXPECT_GT(a.compact_share, 0.1);
 }
 
 }  // namespace
