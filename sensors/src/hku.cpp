@@ -2,7 +2,6 @@
 
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <sstream>
 #include <sys/stat.h>
 
@@ -21,8 +20,7 @@ bool is_file(const std::string& path) {
 }
 
 std::vector<double> read_times(const std::string& path) {
-    std::ifstream in(path);
-    if (!in) throw IoError(path + ": cannot open for reading");
+    std::istringstream in(detail::read_whole_file(path));
     std::vector<double> times;
     std::string line;
     std::size_t line_no = 0;

@@ -1,10 +1,15 @@
-// Helpers of the sensors layer's readers: whole-file reads, strict number parsing (internal).
+// Helpers of the sensors layer's readers: whole-file reads, checked size arithmetic, strict number
+// parsing (internal).
 #pragma once
 
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <cerrno>
+#include <cstdint>
 #include <cstdlib>
-#include <fstream>
-#include <iterator>
+#include <cstring>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -51,12 +56,47 @@ inline bool parse_count(const std::string& token, unsigned long long max, unsign
     return true;
 }
 
-/// The whole file as bytes. Throws IoError naming the path.
-inline std::string read_whole_file(const std::string& path) {
-    std::ifstream in(path, std::ios::binary);
-    if (!in) throw IoError(path + ": cannot open for reading");
-    std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-    if (in.bad()) throw IoError(path + ": read error");
+/// a × b in 64 bits; false (and *out untouched) when the product overflows.
+inline bool mul_u64(std::uint64_t a, std::uint64_t b, std::uint64_t* out) {
+    std::uint64_t r;
+    if (__builtin_mul_overflow(a, b, &r)) return false;
+    *out = r;
+    return true;
+}
+
+/// An open file descriptor, closed on every path out.
+struct FdCloser {
+    int fd;
+    ~FdCloser() {
+        if (fd >= 0) ::close(fd);
+    }
+};
+
+/// The whole file as bytes. Throws IoError naming the path and what is wrong (no such file,
+/// permission denied, a directory, a read error and after how many bytes). A file that is not a
+/// regular one (a pipe, a device) is read up to `max_stream_bytes`, past which it is a CapacityError.
+inline std::string read_whole_file(const std::string& path, std::uint64_t max_stream_bytes = std::uint64_t(1) << 32) {
+    FdCloser f{::open(path.c_str(), O_RDONLY | O_CLOEXEC)};
+    if (f.fd < 0) throw IoError(path + ": cannot open for reading: " + std::strerror(errno));
+    struct stat st;
+    if (::fstat(f.fd, &st) != 0) throw IoError(path + ": cannot stat: " + std::strerror(errno));
+    if (S_ISDIR(st.st_mode)) throw IoError(path + ": is a directory, not a file");
+    const bool regular = S_ISREG(st.st_mode);
+    std::string bytes;
+    if (regular) bytes.reserve(std::size_t(st.st_size));
+    char buf[1 << 16];
+    for (;;) {
+        const ssize_t n = ::read(f.fd, buf, sizeof buf);
+        if (n == 0) break;
+        if (n < 0) {
+            if (errno == EINTR) continue;
+            throw IoError(path + ": read error after " + std::to_string(bytes.size()) + " bytes: " + std::strerror(errno));
+        }
+        if (!regular && bytes.size() + std::size_t(n) > max_stream_bytes)
+            throw CapacityError(path + ": more than " + std::to_string(max_stream_bytes) +
+                                " bytes from a file that is not a regular file; refused");
+        bytes.append(buf, std::size_t(n));
+    }
     return bytes;
 }
 
