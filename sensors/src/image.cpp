@@ -2,11 +2,9 @@
 
 #include <zlib.h>
 
+#include <cctype>
 #include <cmath>
 #include <cstring>
-#include <fstream>
-#include <iterator>
-#include <sstream>
 
 #include "crmap/errors.h"
 #include "parsers.h"
@@ -79,7 +77,14 @@ PngImage detail::parse_png(const std::string& b, const std::string& path) {
     const std::size_t bytes_per_sample = std::size_t(img.bit_depth / 8);
     const std::size_t bpp = bytes_per_sample * std::size_t(img.channels);
     const std::size_t row = std::size_t(img.width) * bpp;
-    const std::size_t expected = std::size_t(img.height) * (row + 1);
+    const std::size_t expected = std::size_t(img.height) * (row + 1);  // ≤ 2^16 × (2^19 + 1): no overflow
+    // Deflate inflates at most 1032:1, so the IDAT bytes present bound what the header may claim;
+    // a claim beyond that is refused before anything is allocated.
+    const std::uint64_t inflatable = std::uint64_t(idat.size()) * 1032;
+    if (expected > inflatable)
+        throw FormatError(path + ": the header claims " + std::to_string(img.width) + " x " + std::to_string(img.height) +
+                          " pixels (" + std::to_string(expected) + " bytes of image data), more than the " +
+                          std::to_string(idat.size()) + " bytes of IDAT can inflate to (at most " + std::to_string(inflatable) + ")");
     std::vector<unsigned char> raw(expected);
     uLongf got = uLongf(expected);
     const int z = uncompress(raw.data(), &got, reinterpret_cast<const Bytef*>(idat.data()), uLong(idat.size()));
@@ -136,10 +141,12 @@ FloatImage detail::parse_pfm(const std::string& b, const std::string& path) {
     if (*end || h <= 0 || h > (1 << 16)) fail_at(path, at_w, "invalid height '" + hs + "'");
     const double scale = std::strtod(ss.c_str(), &end);
     if (*end || !std::isfinite(scale) || scale == 0.0) fail_at(path, at_w, "invalid scale '" + ss + "'");
+    if (pos >= b.size()) fail_at(path, pos, "the header ends without the whitespace byte before the pixel data");
     ++pos;  // the single whitespace byte that ends the header
-    const std::size_t need = std::size_t(w) * std::size_t(h) * 4;
-    if (b.size() < pos + need)
-        fail_at(path, pos, "pixel data truncated: need " + std::to_string(need) + " bytes, have " + std::to_string(b.size() - pos));
+    const std::size_t need = std::size_t(w) * std::size_t(h) * 4;  // w, h ≤ 2^16: at most 2^34
+    if (b.size() - pos < need)  // checked before anything is allocated
+        fail_at(path, pos, "pixel data truncated: " + ws + " x " + hs + " floats need " + std::to_string(need) + " bytes, the file has " +
+                               std::to_string(b.size() - pos) + " after the header");
     const bool little = scale < 0.0;
     FloatImage img;
     img.width = int(w);

@@ -8,13 +8,14 @@
 #include "crmap/sensors/camera.h"
 #include "crmap/sensors/datasets.h"
 #include "crmap/sensors/image.h"
+#include "crmap/sensors/limits.h"
 #include "crmap/sensors/pcd.h"
 
 namespace crmap {
 namespace sensors {
 namespace detail {
 
-PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name);
+PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const InflateLimits& limits = InflateLimits{});
 PngImage parse_png(const std::string& bytes, const std::string& name);
 FloatImage parse_pfm(const std::string& bytes, const std::string& name);
 PointCloudXYZ parse_xyz(const std::string& text, const std::string& name);

@@ -1,9 +1,7 @@
 #include "crmap/sensors/pcd.h"
 
+#include <cstdint>
 #include <cstring>
-#include <fstream>
-#include <iterator>
-#include <sstream>
 
 #include "crmap/errors.h"
 #include "parsers.h"
@@ -75,7 +73,7 @@ std::string lzf_decompress(const char* in, std::size_t in_size, std::size_t out_
 
 }  // namespace
 
-PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& path) {
+PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& path, const InflateLimits& limits) {
 
     std::vector<Field> fields;
     unsigned long long width = 0, height = 1, points = 0;
@@ -145,7 +143,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         fields[i].type = types[i][0];
         fields[i].count = std::size_t(count);
         fields[i].offset = record;
-        record += fields[i].size * fields[i].count;
+        record += fields[i].size * fields[i].count;  // ≤ 8 × 2^20 per field: no overflow for any line length
     }
     const Field* xyz[3] = {nullptr, nullptr, nullptr};
     for (const Field& f : fields)
@@ -157,10 +155,16 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         if (xyz[a]->type != 'F' || (xyz[a]->size != 4 && xyz[a]->size != 8) || xyz[a]->count != 1)
             fail_line(path, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
     }
-    if (!have_points) points = width * height;
-    if (have_width && points != width * height)
-        fail_line(path, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " +
-                                     std::to_string(width * height));
+    // WIDTH, HEIGHT and POINTS are each at most 2^40, so their products are checked, never wrapped.
+    std::uint64_t grid = 0;
+    if (have_width && !detail::mul_u64(width, height, &grid))
+        fail_line(path, line_no, "WIDTH " + std::to_string(width) + " x HEIGHT " + std::to_string(height) + " overflows 64 bits");
+    if (!have_points) points = grid;
+    if (have_width && points != grid)
+        fail_line(path, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " + std::to_string(grid));
+    std::uint64_t data_bytes = 0;  // what the binary kinds' point data must hold
+    if (!detail::mul_u64(points, record, &data_bytes))
+        fail_line(path, line_no, std::to_string(points) + " points of " + std::to_string(record) + " bytes overflow 64 bits");
 
     PointCloudXYZ cloud;
     if (data_kind == "binary_compressed") {
@@ -170,11 +174,19 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         std::uint32_t packed = 0, raw = 0;
         std::memcpy(&packed, bytes.data() + pos, 4);
         std::memcpy(&raw, bytes.data() + pos + 4, 4);
-        if (std::uint64_t(raw) != points * record)
+        if (std::uint64_t(raw) != data_bytes)
             throw FormatError(path + ": byte " + std::to_string(pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
                               std::to_string(points) + " points of " + std::to_string(record) + " bytes");
         if (bytes.size() - pos - 8 < packed)
-            throw FormatError(path + ": byte " + std::to_string(pos + 8) + ": compressed data truncated");
+            throw FormatError(path + ": byte " + std::to_string(pos + 8) + ": compressed data truncated: the header claims " +
+                              std::to_string(packed) + " bytes, the file has " + std::to_string(bytes.size() - pos - 8));
+        // LZF expands at most 88× (a 3-byte back reference copies 264 bytes); the allowance is tighter.
+        const std::uint64_t allowed = limits.allowance(packed);
+        if (raw > allowed)
+            throw CapacityError(path + ": byte " + std::to_string(pos + 4) + ": " + std::to_string(packed) +
+                                " bytes of LZF data claim to inflate to " + std::to_string(raw) + " bytes, more than the " +
+                                std::to_string(allowed) + " allowed (InflateLimits: " + std::to_string(limits.max_ratio) +
+                                "x the compressed size, at least " + std::to_string(limits.min_allowance_bytes) + ")");
         const std::string soa = lzf_decompress(bytes.data() + pos + 8, packed, raw, path, pos + 8);
         cloud.xyz.resize(std::size_t(points) * 3);
         for (int a = 0; a < 3; ++a) {
@@ -185,7 +197,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         return cloud;
     }
     if (data_kind == "binary") {
-        const unsigned long long need = points * record;
+        const std::uint64_t need = data_bytes;
         if (bytes.size() - pos < need)
             throw FormatError(path + ": binary point data at byte offset " + std::to_string(pos) + " is truncated: " +
                               std::to_string(points) + " points of " + std::to_string(record) + " bytes need " +
@@ -205,7 +217,10 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
             if (&f == xyz[a]) token_index[a] = tokens_per_point;
         tokens_per_point += f.count;
     }
-    if (points > bytes.size()) fail_line(path, line_no, "POINTS exceeds what the file can hold");
+    // Every point takes at least one byte per value and a separator after it (but the last).
+    if (points > (bytes.size() - pos + 1) / (2 * tokens_per_point))
+        fail_line(path, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size() - pos) +
+                                     " bytes of ascii data can hold");
     cloud.xyz.reserve(std::size_t(points) * 3);
     std::size_t got = 0;
     while (got < points) {
@@ -230,7 +245,9 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
     return cloud;
 }
 
-PointCloudXYZ read_pcd(const std::string& path) { return detail::parse_pcd(detail::read_whole_file(path), path); }
+PointCloudXYZ read_pcd(const std::string& path, const InflateLimits& limits) {
+    return detail::parse_pcd(detail::read_whole_file(path), path, limits);
+}
 
 }  // namespace sensors
 }  // namespace crmap

@@ -4,6 +4,8 @@
 #include <string>
 #include <vector>
 
+#include "crmap/sensors/limits.h"
+
 namespace crmap {
 namespace sensors {
 
@@ -14,9 +16,11 @@ struct PointCloudXYZ {
 };
 
 /// Reads the x, y, z fields (TYPE F, SIZE 4 or 8) of a PCD file with DATA ascii, binary or
-/// binary_compressed (LZF, as PCL writes it); other fields are skipped. No PCL needed. Throws IoError if the file cannot be read and FormatError naming the file and the
-/// line (header, ascii data) or byte offset (binary data) where it departs from the format.
-PointCloudXYZ read_pcd(const std::string& path);
+/// binary_compressed (LZF, as PCL writes it); other fields are skipped. No PCL needed. Throws IoError
+/// if the file cannot be read, FormatError naming the file and the line (header, ascii data) or byte
+/// offset (binary data) where it departs from the format (a declared size the bytes present cannot
+/// hold included), and CapacityError when compressed data would inflate past `limits`.
+PointCloudXYZ read_pcd(const std::string& path, const InflateLimits& limits = InflateLimits{});
 
 }  // namespace sensors
 }  // namespace crmap
