@@ -4,12 +4,10 @@
 #include <sys/stat.h>
 #include <zlib.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
-#include <fstream>
-#include <iterator>
-#include <memory>
-#include <sstream>
+#include <vector>
 
 #include "crmap/errors.h"
 #include "parsers.h"
@@ -29,43 +27,93 @@ bool is_file(const std::string& p) {
     return ::stat(p.c_str(), &st) == 0 && S_ISREG(st.st_mode);
 }
 
-// The whole file, decompressed when it ends in .gz or .bz2.
-std::string read_maybe_compressed(const std::string& path) {
-    if (ends_with(path, ".gz")) {
-        gzFile f = gzopen(path.c_str(), "rb");
-        if (!f) throw IoError(path + ": cannot open for reading");
-        std::string out;
-        char buf[1 << 16];
-        int n;
-        while ((n = gzread(f, buf, sizeof buf)) > 0) out.append(buf, std::size_t(n));
-        int err = Z_OK;
-        const char* msg = gzerror(f, &err);
-        gzclose(f);
-        if (n < 0 || (err != Z_OK && err != Z_STREAM_END))
-            throw FormatError(path + ": gzip stream is corrupt after " + std::to_string(out.size()) + " bytes: " + msg);
-        return out;
+[[noreturn]] void inflate_cap_exceeded(const std::string& path, const char* kind, std::size_t packed, const InflateLimits& limits) {
+    throw CapacityError(path + ": " + std::to_string(packed) + " bytes of " + kind + " data inflate to more than the " +
+                        std::to_string(limits.allowance(packed)) + " bytes allowed (InflateLimits: " + std::to_string(limits.max_ratio) +
+                        "x the compressed size, at least " + std::to_string(limits.min_allowance_bytes) + ", at most " +
+                        std::to_string(limits.max_bytes) + "); refused");
+}
+
+// gzip (one or more members, as gzip and zcat accept), inflated in memory up to the allowance.
+std::string inflate_gzip(const std::string& packed, const std::string& path, const InflateLimits& limits) {
+    const std::uint64_t allowed = limits.allowance(packed.size());
+    z_stream z;
+    std::memset(&z, 0, sizeof z);
+    if (inflateInit2(&z, 15 + 16) != Z_OK) throw FormatError(path + ": cannot start gzip decompression");
+    struct End {
+        z_stream* z;
+        ~End() { inflateEnd(z); }
+    } end{&z};
+    std::string out;
+    std::vector<char> buf(1 << 16);
+    std::size_t in_pos = 0;
+    for (;;) {
+        // zlib counts in 32 bits: feed the input in pieces.
+        const std::size_t chunk = std::min<std::size_t>(packed.size() - in_pos, 1u << 30);
+        z.next_in = reinterpret_cast<Bytef*>(const_cast<char*>(packed.data() + in_pos));
+        z.avail_in = uInt(chunk);
+        z.next_out = reinterpret_cast<Bytef*>(buf.data());
+        z.avail_out = uInt(buf.size());
+        const int rc = inflate(&z, Z_NO_FLUSH);
+        const std::size_t consumed = chunk - z.avail_in;
+        in_pos += consumed;
+        const std::size_t got = buf.size() - z.avail_out;
+        if (out.size() + got > allowed) inflate_cap_exceeded(path, "gzip", packed.size(), limits);
+        out.append(buf.data(), got);
+        if (rc == Z_STREAM_END) {
+            if (in_pos == packed.size()) return out;
+            if (inflateReset(&z) != Z_OK) throw FormatError(path + ": cannot restart gzip decompression");
+            continue;  // the next member
+        }
+        if (rc != Z_OK && rc != Z_BUF_ERROR)
+            throw FormatError(path + ": byte " + std::to_string(in_pos) + ": gzip stream is corrupt after " + std::to_string(out.size()) +
+                              " inflated bytes: " + (z.msg ? z.msg : "zlib error " + std::to_string(rc)));
+        if (got == 0 && consumed == 0)  // no progress: the input ended inside the stream
+            throw FormatError(path + ": gzip stream is truncated after " + std::to_string(out.size()) + " inflated bytes");
     }
-    if (ends_with(path, ".bz2")) {
-        const std::string packed = detail::read_whole_file(path);
+}
+
+// bzip2 (one or more streams, as bzip2 and bzcat accept), inflated in memory up to the allowance.
+std::string inflate_bzip2(const std::string& packed, const std::string& path, const InflateLimits& limits) {
+    const std::uint64_t allowed = limits.allowance(packed.size());
+    std::string out;
+    std::vector<char> buf(1 << 16);
+    std::size_t in_pos = 0;
+    do {
         bz_stream s;
         std::memset(&s, 0, sizeof s);
         if (BZ2_bzDecompressInit(&s, 0, 0) != BZ_OK) throw FormatError(path + ": cannot start bzip2 decompression");
-        std::string out;
-        std::vector<char> buf(1 << 20);
-        s.next_in = const_cast<char*>(packed.data());
-        s.avail_in = unsigned(packed.size());
+        struct End {
+            bz_stream* s;
+            ~End() { BZ2_bzDecompressEnd(s); }
+        } end{&s};
         int rc;
         do {
+            const std::size_t chunk = std::min<std::size_t>(packed.size() - in_pos, 1u << 30);
+            s.next_in = const_cast<char*>(packed.data() + in_pos);
+            s.avail_in = unsigned(chunk);
             s.next_out = buf.data();
             s.avail_out = unsigned(buf.size());
             rc = BZ2_bzDecompress(&s);
-            out.append(buf.data(), buf.size() - s.avail_out);
-        } while (rc == BZ_OK && (s.avail_in > 0 || s.avail_out == 0));
-        BZ2_bzDecompressEnd(&s);
+            in_pos += chunk - s.avail_in;
+            const std::size_t got = buf.size() - s.avail_out;
+            if (out.size() + got > allowed) inflate_cap_exceeded(path, "bzip2", packed.size(), limits);
+            out.append(buf.data(), got);
+            if (rc == BZ_OK && got == 0 && in_pos == packed.size()) break;  // input ended inside the stream
+        } while (rc == BZ_OK);
+        if (rc == BZ_OK)
+            throw FormatError(path + ": bzip2 stream is truncated after " + std::to_string(out.size()) + " inflated bytes");
         if (rc != BZ_STREAM_END)
-            throw FormatError(path + ": bzip2 stream is corrupt or truncated after " + std::to_string(out.size()) + " bytes");
-        return out;
-    }
+            throw FormatError(path + ": byte " + std::to_string(in_pos) + ": bzip2 stream is corrupt after " + std::to_string(out.size()) +
+                              " inflated bytes (bzip2 status " + std::to_string(rc) + ")");
+    } while (in_pos < packed.size());
+    return out;
+}
+
+// The whole file, decompressed when it ends in .gz or .bz2.
+std::string read_maybe_compressed(const std::string& path, const InflateLimits& limits) {
+    if (ends_with(path, ".gz")) return inflate_gzip(detail::read_whole_file(path), path, limits);
+    if (ends_with(path, ".bz2")) return inflate_bzip2(detail::read_whole_file(path), path, limits);
     return detail::read_whole_file(path);
 }
 
@@ -281,11 +329,15 @@ MiddleburyScene MiddleburyScene::open(const std::string& dir) {
     return s;
 }
 
-PointCloudXYZ read_xyz(const std::string& path) { return detail::parse_xyz(read_maybe_compressed(path), path); }
+PointCloudXYZ read_xyz(const std::string& path, const InflateLimits& limits) {
+    return detail::parse_xyz(read_maybe_compressed(path, limits), path);
+}
 std::vector<ScanNode> read_scan_graph(const std::string& path) {
     return detail::parse_scan_graph(detail::read_whole_file(path), path);
 }
-std::vector<CarmenScan> read_carmen(const std::string& path) { return detail::parse_carmen(read_maybe_compressed(path), path); }
+std::vector<CarmenScan> read_carmen(const std::string& path, const InflateLimits& limits) {
+    return detail::parse_carmen(read_maybe_compressed(path, limits), path);
+}
 
 }  // namespace sensors
 }  // namespace crmap

@@ -9,6 +9,7 @@
 #include "crmap/geometry.h"
 #include "crmap/sensors/camera.h"
 #include "crmap/sensors/image.h"
+#include "crmap/sensors/limits.h"
 #include "crmap/sensors/pcd.h"
 
 namespace crmap {
@@ -18,9 +19,9 @@ namespace sensors {
 /// not finite.
 Pose pose_from_quaternion(const Vec3& t, double qw, double qx, double qy, double qz);
 
-/// Plain text points, one "x y z" per line ('#' comments allowed), metres; a path ending in .bz2 is
-/// decompressed (OctoMap's scan.dat.bz2).
-PointCloudXYZ read_xyz(const std::string& path);
+/// Plain text points, one "x y z" per line ('#' comments allowed), metres; a path ending in .bz2 or
+/// .gz is decompressed (OctoMap's scan.dat.bz2) up to `limits` (CapacityError past them).
+PointCloudXYZ read_xyz(const std::string& path, const InflateLimits& limits = InflateLimits{});
 
 /// One node of an OctoMap ScanGraph: a scan in its sensor frame and the sensor's pose.
 struct ScanNode {
@@ -46,8 +47,9 @@ struct CarmenScan {
     Vec3 origin_world() const { return {x_m, y_m, 0.0}; }
 };
 
-/// Reads the FLASER lines of a CARMEN log (plain or .gz); other message types are skipped.
-std::vector<CarmenScan> read_carmen(const std::string& path);
+/// Reads the FLASER lines of a CARMEN log (plain, .gz or .bz2; decompressed up to `limits`, past which
+/// it is a CapacityError); other message types are skipped.
+std::vector<CarmenScan> read_carmen(const std::string& path, const InflateLimits& limits = InflateLimits{});
 
 /// The TUM RGB-D frames whose depth image is present, with the colour camera's pose (mocap).
 struct TumFrame {
