@@ -6,14 +6,16 @@
 #include <octomap/OcTree.h>
 
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
-#include <iterator>
+#include <iostream>
 #include <sstream>
 #include <vector>
 
 #include "crmap/integrator.h"
+#include "text_parse.h"
 #endif
 
 namespace crmap {
@@ -105,10 +107,7 @@ void validate_bt(const std::string& b, const std::string& path) {
 }  // namespace
 
 Map import_bt(const std::string& path, const BtImportOptions& options) {
-    std::ifstream probe(path, std::ios::binary);
-    if (!probe) throw IoError(path + ": cannot open for reading");
-    const std::string bytes((std::istreambuf_iterator<char>(probe)), std::istreambuf_iterator<char>());
-    probe.close();
+    const std::string bytes = detail::read_whole_file(path);
     validate_bt(bytes, path);
     octomap::OcTree tree(0.1);
     {
@@ -120,6 +119,17 @@ Map import_bt(const std::string& path, const BtImportOptions& options) {
         std::cerr.rdbuf(old);
         if (!ok) throw FormatError(path + ": OctoMap could not read the tree: " + octomap_log.str());
     }
+    // A leaf at depth d stands for 8^(16 − d) voxels: count them before expanding any (the leaves are
+    // disjoint, so the sum is at most 2^48 and cannot overflow).
+    std::uint64_t voxels = 0, leaves = 0;
+    for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {
+        voxels += std::uint64_t(1) << (3 * (kTreeDepth - int(it.getDepth())));
+        ++leaves;
+    }
+    if (options.max_voxels != 0 && voxels > options.max_voxels)
+        throw CapacityError(path + ": the tree's " + std::to_string(leaves) + " leaves (" + std::to_string(bytes.size()) +
+                            " bytes) expand to " + std::to_string(voxels) + " voxels, more than BtImportOptions::max_voxels = " +
+                            std::to_string(options.max_voxels) + "; nothing was imported");
     auto make_options = [&](double mean) {
         MapOptions o;
         o.voxel_size_m = tree.getResolution();

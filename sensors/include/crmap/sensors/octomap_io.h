@@ -6,6 +6,7 @@
 // key k and index i = k − 32768 are taken to be the same voxel (world positions agree to half a voxel).
 #pragma once
 
+#include <cstdint>
 #include <string>
 
 #include "crmap/map.h"
@@ -18,10 +19,15 @@ struct BtImportOptions {
     /// A .bt leaf keeps only free or occupied (at OctoMap's clamping probabilities); each becomes a
     /// discretised Beta belief with that mean and this strength κ.
     double evidence_strength = 10.0;
+    /// The most voxels the import may create. A pruned leaf at depth d expands to 8^(16 − d) voxels,
+    /// so a file of a few dozen bytes can claim 2^48; past this cap the import throws CapacityError
+    /// naming the file and the claimed count, before expanding anything. 0 removes the cap.
+    std::uint64_t max_voxels = std::uint64_t(1) << 24;
 };
 
 /// Reads an OctoMap .bt file into a new map at its resolution: every leaf (pruned leaves expanded to
-/// voxels) becomes a stored voxel. Throws IoError / FormatError, returning nothing partial.
+/// voxels) becomes a stored voxel. Throws IoError / FormatError, CapacityError past
+/// options.max_voxels, returning nothing partial.
 Map import_bt(const std::string& path, const BtImportOptions& options = BtImportOptions{});
 
 /// What an export wrote.
