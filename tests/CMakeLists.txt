@@ -7,6 +7,7 @@ add_executable(crmap_tests
   cpp/test_concurrency.cpp
   cpp/test_eval.cpp
   cpp/test_exchange.cpp
+  cpp/test_hostile_inputs.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp
   cpp/test_pose_uncertainty.cpp
