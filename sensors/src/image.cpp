@@ -1,10 +1,14 @@
 #include "crmap/sensors/image.h"
 
-#include <zlib.h>
+#include <png.h>
 
 #include <cctype>
 #include <cmath>
+#include <csetjmp>
+#include <cstdint>
+#include <cstdio>
 #include <cstring>
+#include <vector>
 
 #include "crmap/errors.h"
 #include "parsers.h"
@@ -19,104 +23,93 @@ namespace {
     throw FormatError(path + ": byte " + std::to_string(offset) + ": " + what);
 }
 
-std::uint32_t be32(const std::string& b, std::size_t at) {
-    return (std::uint32_t(std::uint8_t(b[at])) << 24) | (std::uint32_t(std::uint8_t(b[at + 1])) << 16) |
-           (std::uint32_t(std::uint8_t(b[at + 2])) << 8) | std::uint32_t(std::uint8_t(b[at + 3]));
+// libpng reads the bytes already in memory; its errors come back through png_on_error, which keeps
+// the message and longjmps to parse_png's setjmp (libpng must neither print nor exit).
+struct PngSource {
+    const std::string* bytes;
+    std::size_t pos;
+    char error[256];
+};
+
+void png_read_bytes(png_structp png, png_bytep out, std::size_t n) {
+    auto* src = static_cast<PngSource*>(png_get_io_ptr(png));
+    if (n > src->bytes->size() - src->pos) png_error(png, "the file ends inside a chunk (truncated)");
+    std::memcpy(out, src->bytes->data() + src->pos, n);
+    src->pos += n;
 }
 
-int paeth(int a, int b, int c) {
-    const int p = a + b - c, pa = std::abs(p - a), pb = std::abs(p - b), pc = std::abs(p - c);
-    return (pa <= pb && pa <= pc) ? a : (pb <= pc ? b : c);
+[[noreturn]] void png_on_error(png_structp png, png_const_charp message) {
+    auto* src = static_cast<PngSource*>(png_get_error_ptr(png));
+    std::snprintf(src->error, sizeof src->error, "%s", message);
+    png_longjmp(png, 1);
 }
+
+// Warnings are what libpng recovers from itself (a damaged ancillary chunk it skips): not errors.
+void png_on_warning(png_structp, png_const_charp) {}
+
+struct PngReader {
+    png_structp png = nullptr;
+    png_infop info = nullptr;
+    ~PngReader() {
+        if (png) png_destroy_read_struct(&png, info ? &info : nullptr, nullptr);
+    }
+};
 
 }  // namespace
 
 PngImage detail::parse_png(const std::string& b, const std::string& path) {
-    static const char kSignature[8] = {'\x89', 'P', 'N', 'G', '\r', '\n', '\x1a', '\n'};
-    if (b.size() < 8 || std::memcmp(b.data(), kSignature, 8) != 0) fail_at(path, 0, "not a PNG file (bad signature)");
+    if (b.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(b.data()), 0, 8) != 0)
+        fail_at(path, 0, "not a PNG file (bad signature)");
+    // Everything with a destructor is constructed before setjmp, to which libpng's errors jump back,
+    // so that the jump skips no destructor.
+    PngSource src{&b, 0, {}};
+    PngReader r;
     PngImage img;
-    int color_type = -1;
-    std::string idat;
-    bool ended = false;
-    std::size_t pos = 8;
-    while (!ended) {
-        if (pos + 12 > b.size()) fail_at(path, pos, "truncated chunk header (no IEND chunk)");
-        const std::uint32_t length = be32(b, pos);
-        if (length > (1u << 31) || pos + 12 + length > b.size()) fail_at(path, pos, "chunk length runs past the end of the file");
-        const std::string type = b.substr(pos + 4, 4);
-        const auto* data = reinterpret_cast<const Bytef*>(b.data() + pos + 8);
-        const std::uint32_t crc = std::uint32_t(crc32(crc32(0L, reinterpret_cast<const Bytef*>(b.data() + pos + 4), 4), data, uInt(length)));
-        if (crc != be32(b, pos + 8 + length)) fail_at(path, pos, "CRC mismatch in chunk " + type);
-        if (type == "IHDR") {
-            if (length != 13) fail_at(path, pos, "IHDR must be 13 bytes");
-            img.width = int(be32(b, pos + 8));
-            img.height = int(be32(b, pos + 12));
-            img.bit_depth = std::uint8_t(b[pos + 16]);
-            color_type = std::uint8_t(b[pos + 17]);
-            if (img.width <= 0 || img.height <= 0 || img.width > (1 << 16) || img.height > (1 << 16))
-                fail_at(path, pos + 8, "image size out of range");
-            if (img.bit_depth != 8 && img.bit_depth != 16) fail_at(path, pos + 16, "only bit depths 8 and 16 are supported");
-            switch (color_type) {
-                case 0: img.channels = 1; break;
-                case 4: img.channels = 2; break;
-                case 2: img.channels = 3; break;
-                case 6: img.channels = 4; break;
-                default: fail_at(path, pos + 17, "colour type " + std::to_string(color_type) + " (palette) is not supported");
-            }
-            if (b[pos + 18] != 0 || b[pos + 19] != 0) fail_at(path, pos + 18, "unknown compression or filter method");
-            if (b[pos + 20] != 0) fail_at(path, pos + 20, "interlaced PNGs are not supported");
-        } else if (type == "IDAT") {
-            if (img.channels == 0) fail_at(path, pos, "IDAT before IHDR");
-            idat.append(b, pos + 8, length);
-        } else if (type == "IEND") {
-            ended = true;
-        }
-        pos += 12 + length;
+    std::vector<png_byte> row;
+    r.png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &src, png_on_error, png_on_warning);
+    if (r.png) r.info = png_create_info_struct(r.png);
+    if (!r.png || !r.info) throw FormatError(path + ": libpng could not start (out of memory)");
+    if (setjmp(png_jmpbuf(r.png))) throw FormatError(path + ": byte " + std::to_string(src.pos) + ": " + src.error);
+    png_set_read_fn(r.png, &src, png_read_bytes);
+    png_set_user_limits(r.png, 1u << 16, 1u << 16);
+    png_read_info(r.png, r.info);
+    png_uint_32 w = 0, h = 0;
+    int depth = 0, color_type = 0, interlace = 0;
+    png_get_IHDR(r.png, r.info, &w, &h, &depth, &color_type, &interlace, nullptr, nullptr);
+    if (depth != 8 && depth != 16) fail_at(path, 24, "only bit depths 8 and 16 are supported");
+    switch (color_type) {
+        case PNG_COLOR_TYPE_GRAY: img.channels = 1; break;
+        case PNG_COLOR_TYPE_GRAY_ALPHA: img.channels = 2; break;
+        case PNG_COLOR_TYPE_RGB: img.channels = 3; break;
+        case PNG_COLOR_TYPE_RGB_ALPHA: img.channels = 4; break;
+        default: fail_at(path, 25, "colour type " + std::to_string(color_type) + " (palette) is not supported");
     }
-    if (img.channels == 0) fail_at(path, 8, "no IHDR chunk");
-    const std::size_t bytes_per_sample = std::size_t(img.bit_depth / 8);
-    const std::size_t bpp = bytes_per_sample * std::size_t(img.channels);
-    const std::size_t row = std::size_t(img.width) * bpp;
-    const std::size_t expected = std::size_t(img.height) * (row + 1);  // ≤ 2^16 × (2^19 + 1): no overflow
-    // Deflate inflates at most 1032:1, so the IDAT bytes present bound what the header may claim;
-    // a claim beyond that is refused before anything is allocated.
-    const std::uint64_t inflatable = std::uint64_t(idat.size()) * 1032;
+    if (interlace != PNG_INTERLACE_NONE) fail_at(path, 28, "interlaced PNGs are not supported");
+    img.width = int(w);
+    img.height = int(h);
+    img.bit_depth = depth;
+    const std::size_t bytes_per_sample = std::size_t(depth / 8);
+    const std::size_t row_bytes = std::size_t(w) * std::size_t(img.channels) * bytes_per_sample;  // ≤ 2^19
+    // The image data inflates from the file's IDAT chunks, and deflate inflates at most 1032:1: a
+    // header claiming more than the file can hold is refused before the image is allocated.
+    const std::uint64_t expected = std::uint64_t(h) * (row_bytes + 1);  // a filter byte per row
+    const std::uint64_t inflatable = std::uint64_t(b.size()) * 1032;
     if (expected > inflatable)
-        throw FormatError(path + ": the header claims " + std::to_string(img.width) + " x " + std::to_string(img.height) +
-                          " pixels (" + std::to_string(expected) + " bytes of image data), more than the " +
-                          std::to_string(idat.size()) + " bytes of IDAT can inflate to (at most " + std::to_string(inflatable) + ")");
-    std::vector<unsigned char> raw(expected);
-    uLongf got = uLongf(expected);
-    const int z = uncompress(raw.data(), &got, reinterpret_cast<const Bytef*>(idat.data()), uLong(idat.size()));
-    if (z != Z_OK || got != expected)
-        throw FormatError(path + ": image data does not inflate to " + std::to_string(expected) + " bytes (zlib status " +
-                          std::to_string(z) + ")");
-    // Undo the per-row filters (PNG specification §9) in place.
-    for (std::size_t y = 0; y < std::size_t(img.height); ++y) {
-        unsigned char* cur = &raw[y * (row + 1) + 1];
-        const unsigned char* prev = y ? &raw[(y - 1) * (row + 1) + 1] : nullptr;
-        const int filter = raw[y * (row + 1)];
-        for (std::size_t i = 0; i < row; ++i) {
-            const int a = i >= bpp ? cur[i - bpp] : 0, up = prev ? prev[i] : 0, c = (prev && i >= bpp) ? prev[i - bpp] : 0;
-            int add = 0;
-            switch (filter) {
-                case 0: break;
-                case 1: add = a; break;
-                case 2: add = up; break;
-                case 3: add = (a + up) / 2; break;
-                case 4: add = paeth(a, up, c); break;
-                default: throw FormatError(path + ": row " + std::to_string(y) + " has unknown filter type " + std::to_string(filter));
-            }
-            cur[i] = static_cast<unsigned char>(cur[i] + add);
-        }
+        throw FormatError(path + ": the header claims " + std::to_string(w) + " x " + std::to_string(h) + " pixels (" +
+                          std::to_string(expected) + " bytes of image data), more than the " + std::to_string(b.size()) +
+                          " bytes of the file can inflate to (at most " + std::to_string(inflatable) + ")");
+    if (png_get_rowbytes(r.png, r.info) != row_bytes) fail_at(path, 8, "libpng's row size differs from the header's");
+    row.resize(row_bytes);
+    img.samples.resize(std::size_t(w) * std::size_t(h) * std::size_t(img.channels));
+    std::uint16_t* out = img.samples.data();
+    for (png_uint_32 y = 0; y < h; ++y) {
+        png_read_row(r.png, row.data(), nullptr);
+        if (bytes_per_sample == 2)
+            for (std::size_t i = 0; i < row_bytes; i += 2) *out++ = std::uint16_t((row[i] << 8) | row[i + 1]);  // big-endian
+        else
+            for (std::size_t i = 0; i < row_bytes; ++i) *out++ = row[i];
     }
-    img.samples.resize(std::size_t(img.width) * std::size_t(img.height) * std::size_t(img.channels));
-    std::size_t k = 0;
-    for (std::size_t y = 0; y < std::size_t(img.height); ++y) {
-        const unsigned char* cur = &raw[y * (row + 1) + 1];
-        for (std::size_t i = 0; i < row; i += bytes_per_sample)
-            img.samples[k++] = bytes_per_sample == 2 ? std::uint16_t((cur[i] << 8) | cur[i + 1]) : cur[i];
-    }
+    png_read_end(r.png, nullptr);  // the chunks after the image, to IEND, with their CRCs
     return img;
 }
 
