@@ -2,9 +2,9 @@
 #include <sys/stat.h>
 
 #include <cstdio>
+#include <fstream>
 #include <string>
 
-#include "fuzz_common.h"
 #include "hostile_cases.h"
 
 int main(int argc, char** argv) {
@@ -15,7 +15,8 @@ int main(int argc, char** argv) {
     const std::string dir = argv[1];
     for (const crmap_hostile::Case& c : crmap_hostile::cases()) {
         ::mkdir((dir + "/" + c.fuzz_target).c_str(), 0755);
-        write_file(dir + "/" + c.fuzz_target + "/hostile_" + c.name, c.bytes);
+        std::ofstream(dir + "/" + c.fuzz_target + "/hostile_" + c.name, std::ios::binary | std::ios::trunc)
+            .write(c.bytes.data(), std::streamsize(c.bytes.size()));
     }
     return 0;
 }
