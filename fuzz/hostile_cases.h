@@ -15,8 +15,8 @@ namespace crmap_hostile {
 enum class Expect { Format, Capacity };
 
 struct Case {
-    std::string name;    ///< a file name; its extension picks the reader (.pcd .png .pfm .bt .xyz.bz2 .log.gz)
-    std::string reader;  ///< pcd, png, pfm, bt, xyz, carmen
+    std::string name;    ///< a file name; its extension picks the decompressor (.xyz.bz2, .log.gz)
+    std::string reader;  ///< pcd, png, pfm, graph, bt, xyz, carmen
     std::string fuzz_target;  ///< the fuzz target it seeds
     std::string bytes;
     Expect expect;
@@ -114,6 +114,9 @@ inline std::vector<Case> cases() {
     c.push_back({"pfm_size_claim.pfm", "pfm", "pfm", "Pf\n65536 65536\n-1.0\n" + std::string(16, '\0'), Expect::Format,
                  "65536 x 65536 floats need 17179869184 bytes, the file has 16"});
     c.push_back({"pfm_header_at_end.pfm", "pfm", "pfm", "Pf\n3 2\n-1.0", Expect::Format, "ends without"});
+    // ScanGraph claiming 999 nodes (72 bytes each at least) in 4000 bytes.
+    c.push_back({"graph_node_claim.graph", "graph", "graph", le32(999) + std::string(3996, '\0'), Expect::Format,
+                 "node count 999 needs at least 71928 bytes, the file has 3996"});
     // OctoMap .bt whose root has eight pruned leaves: eight children of 2^45 voxels each (2^48).
     c.push_back({"bt_root_leaves.bt", "bt", "bt", "# Octomap OcTree binary file\nid OcTree\nsize 9\nres 0.1\ndata\n\x55\x55",
                  Expect::Capacity, "expand to 281474976710656 voxels"});

@@ -189,7 +189,11 @@ PointCloudXYZ detail::parse_xyz(const std::string& text, const std::string& path
 std::vector<ScanNode> detail::parse_scan_graph(const std::string& b, const std::string& path) {
     Cursor c{b, path};
     const auto n_nodes = c.get<std::uint32_t>("the node count");
-    if (std::uint64_t(n_nodes) * 4 > b.size()) throw FormatError(path + ": node count " + std::to_string(n_nodes) + " exceeds the file");
+    // A node takes at least 72 bytes: its point count, translation (size + 3 doubles), quaternion
+    // (size + 4 doubles) and id; the nodes are allocated only for what the file can hold.
+    if (std::uint64_t(n_nodes) * 72 > b.size() - c.pos)
+        throw FormatError(path + ": byte 0: node count " + std::to_string(n_nodes) + " needs at least " +
+                          std::to_string(std::uint64_t(n_nodes) * 72) + " bytes, the file has " + std::to_string(b.size() - c.pos) + " after it");
     std::vector<ScanNode> nodes(n_nodes);
     for (ScanNode& node : nodes) {
         const auto n_pts = c.get<std::uint32_t>("a point count");

@@ -62,6 +62,7 @@ void read_with(const std::string& reader, const std::string& path) {
     else if (reader == "pfm") cs::read_pfm(path);
     else if (reader == "xyz") cs::read_xyz(path);
     else if (reader == "carmen") cs::read_carmen(path);
+    else if (reader == "graph") cs::read_scan_graph(path);
     else if (reader == "bt") cs::import_bt(path);
     else throw std::logic_error("unknown reader " + reader);
 }
@@ -180,7 +181,7 @@ TEST(HostileInputs, EveryCraftedCaseIsATypedErrorWithinTheMemoryBound) {
                     r.message.substr(r.message.find(": ") + 2, 100).c_str());
         ++checked;
     }
-    EXPECT_GE(checked, 12);
+    EXPECT_GE(checked, 13);
 }
 
 TEST(HostileInputs, TheBoundStopsAReaderThatAllocatesWhatAFileClaims) {
