@@ -1,5 +1,6 @@
 #include "crmap/sensors/pcd.h"
 
+#include <algorithm>
 #include <cstdint>
 #include <cstring>
 
@@ -217,11 +218,12 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
             if (&f == xyz[a]) token_index[a] = tokens_per_point;
         tokens_per_point += f.count;
     }
-    // Every point takes at least one byte per value and a separator after it (but the last).
-    if (points > (bytes.size() - pos + 1) / (2 * tokens_per_point))
-        fail_line(path, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size() - pos) +
-                                     " bytes of ascii data can hold");
-    cloud.xyz.reserve(std::size_t(points) * 3);
+    if (points > bytes.size())
+        fail_line(path, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size()) +
+                                     " bytes of the file can hold");
+    // Every point takes at least one byte per value and a separator after it (but the last): reserve
+    // no more than the data can hold; a shorter file ends in the loop, with the line it ends at.
+    cloud.xyz.reserve(std::size_t(std::min<std::uint64_t>(points, (bytes.size() - pos + 1) / (2 * tokens_per_point))) * 3);
     std::size_t got = 0;
     while (got < points) {
         if (pos >= bytes.size())
