@@ -13,12 +13,8 @@ target_include_directories(crmap_sensors
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(crmap_sensors PUBLIC crmap_engine PRIVATE crmap_flags ZLIB::ZLIB BZip2::BZip2)
 
-# PNG decoding through libpng (Debian libpng-dev). This object library's code ends up in the shared
-# library crmap, which the parent directory defines after this one: the link to libpng is added to it
-# when the parent directory is done (GLOBAL makes PNG::PNG visible there).
-find_package(PNG REQUIRED GLOBAL)
+# PNG decoding through libpng (Debian libpng-dev); the shared library crmap links it (top-level CMakeLists).
 target_link_libraries(crmap_sensors PRIVATE PNG::PNG)
-cmake_language(DEFER DIRECTORY ${PROJECT_SOURCE_DIR} CALL target_link_libraries crmap PRIVATE PNG::PNG)
 target_sources(crmap_sensors PRIVATE src/octomap_io.cpp src/filters.cpp src/stereo_match.cpp)
 
 # Optional peers: OctoMap for .bt import/export, OpenCV (calib3d) for the SGBM stereo matcher.
