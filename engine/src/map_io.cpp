@@ -6,7 +6,9 @@
 // little-endian byte length of the VDB part and its Checksum64. OpenVDB readers stop at the end of
 // their own data and ignore the trailer; crmap verifies it before handing the file to OpenVDB, so a
 // truncated or corrupted file is rejected without being parsed.
+#include <dirent.h>
 #include <fcntl.h>
+#include <signal.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -124,6 +126,32 @@ std::string temporary_path_for(const std::string& path) {
     return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
 }
 
+// Removes the temporaries that earlier saves to `path` left when their process was killed: files named
+// as temporary_path_for names them whose process no longer exists. Those of live processes (a save in
+// progress elsewhere) are left alone.
+void remove_stale_temporaries(const std::string& path) {
+    const auto slash = path.find_last_of('/');
+    const std::string dir = slash == std::string::npos ? "." : path.substr(0, slash == 0 ? 1 : slash);
+    const std::string prefix = (slash == std::string::npos ? path : path.substr(slash + 1)) + ".tmp.";
+    DIR* d = ::opendir(dir.c_str());
+    if (!d) return;
+    while (const dirent* e = ::readdir(d)) {
+        const std::string name = e->d_name;
+        if (name.compare(0, prefix.size(), prefix) != 0) continue;
+        const std::string rest = name.substr(prefix.size());
+        const auto dot = rest.find('.');
+        if (dot == std::string::npos || dot == 0 || dot + 1 == rest.size()) continue;
+        const std::string pid_text = rest.substr(0, dot), counter = rest.substr(dot + 1);
+        auto digits = [](const std::string& t) { return t.size() <= 10 && t.find_first_not_of("0123456789") == std::string::npos; };
+        if (!digits(pid_text) || !digits(counter)) continue;
+        const long pid = std::stol(pid_text);
+        if (pid <= 0 || pid == long(::getpid())) continue;
+        if (::kill(pid_t(pid), 0) == 0 || errno != ESRCH) continue;  // alive, or not ours to judge
+        ::unlink((dir + "/" + name).c_str());
+    }
+    ::closedir(d);
+}
+
 openvdb::FloatGrid::Ptr topology_grid(const openvdb::Int32Grid& index, float background, const std::string& name) {
     auto tree = std::make_shared<openvdb::FloatTree>(index.tree(), background, openvdb::TopologyCopy());
     auto grid = openvdb::FloatGrid::create(tree);
@@ -197,6 +225,7 @@ void Map::save(const std::string& path) const {
     for (const auto& g : belief_grids) grids.push_back(g);
     for (const auto& g : compact_grids) grids.push_back(g);
 
+    remove_stale_temporaries(path);
     const std::string tmp = temporary_path_for(path);
     try {
         {

@@ -283,6 +283,12 @@ TEST(MapFile, KillDuringSaveLeavesAWholeMap) {
     EXPECT_TRUE(killed_mid_write) << "the child was not caught writing";
     const auto snap = crmap_test::snapshot(Map::load(path));
     EXPECT_TRUE(snap == old_snap || snap == new_snap);
+    // The killed child's temporary is cleaned up by the next save to the same path.
+    if (killed_mid_write) {
+        EXPECT_GT(files_in(dir), 1);
+        old_map.save(path);
+        EXPECT_EQ(files_in(dir), 1);
+    }
 }
 
 }  // namespace

@@ -194,7 +194,8 @@ public:
     /// Writes the map to one OpenVDB file: float grids `occupancy_mean` and `occupancy_std`, one
     /// float grid `belief_NNN` per level (same topology and transform), metadata with the options,
     /// and a checksum trailer. The file is written beside `path` under a temporary name and renamed
-    /// over it, so a failed save leaves any previous file intact. Throws IoError.
+    /// over it, so a failed save leaves any previous file intact; temporaries that saves killed earlier
+    /// left beside `path` (their process gone) are removed first. Throws IoError.
     void save(const std::string& path) const;
 
     /// Reads a map written by save(), restoring every belief bit for bit. The checksum is verified
