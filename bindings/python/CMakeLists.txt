@@ -17,3 +17,4 @@ set_target_properties(_crmap PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CRMAP_PYTHON_
 configure_file(crmap/__init__.py ${CRMAP_PYTHON_DIR}/__init__.py COPYONLY)
 configure_file(crmap/evaluation.py ${CRMAP_PYTHON_DIR}/evaluation.py COPYONLY)
 configure_file(crmap/plots.py ${CRMAP_PYTHON_DIR}/plots.py COPYONLY)
+configure_file(crmap/prior_sweep.py ${CRMAP_PYTHON_DIR}/prior_sweep.py COPYONLY)
