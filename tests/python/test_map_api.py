@@ -99,7 +99,7 @@ def test_bad_lidar_models_are_rejected(kwargs):
 
 @pytest.mark.parametrize(
     "kwargs", [dict(voxel_size_m=0.0), dict(voxel_size_m=math.inf), dict(levels=1), dict(levels=1000),
-               dict(prior_mean=0.0), dict(prior_strength=0.0), dict(free_probability=0.9, occupied_probability=0.5)]
+               dict(prior_mean=1.0), dict(prior_mean=-0.1), dict(prior_free_path_m=0.0), dict(prior_strength=0.0), dict(free_probability=0.9, occupied_probability=0.5)]
 )
 def test_bad_map_options_are_rejected(kwargs):
     with pytest.raises(crmap.ConfigError):

@@ -103,14 +103,14 @@ def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
 def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_tool, hku_dir):
     out = tmp_path / "bench.json"
     args = [str(crmap_tool), "bench", "--data", str(hku_dir.parent), "--keyframes", "2", "--voxel-sizes", "0.3",
-            "--backends", "cpu", "--storages", "float32", "log8", "--repeats", "2"]
+            "--backends", "cpu", "--storages", "float32", "log8", "--tolerances", "0", "--repeats", "2"]
     subprocess.run(args + ["--json", str(out)], check=True, capture_output=True)
     j = json.loads(out.read_text())
     assert j["repeats"] == 2
     runs = {r["storage"]: r for r in j["runs"]}
     for r in runs.values():
         assert len(r["seconds_each_repeat"]) == 2 and r["seconds"] in r["seconds_each_repeat"]
-    assert runs["float32"]["ratio_to_float32"] == 1.0 and runs["log8"]["ratio_to_float32"] > 0
+    assert runs["float32"]["ratio_to_exact_float32"] == 1.0 and runs["log8"]["ratio_to_exact_float32"] > 0
     bad = subprocess.run(args[:-1] + ["0"], capture_output=True, text=True)
     assert bad.returncode == 1 and "repeats" in bad.stderr
 

@@ -76,9 +76,10 @@ struct MemoryUsage {
 struct MapOptions {
     double voxel_size_m = 0.1;  ///< voxel edge length s (m), in [1e-4, 1e3]
     int levels = 50;            ///< N, number of occupancy levels m_j = j/(N − 1), 2..256
-    /// μ of the prior, in (0, 1); 0.5 with strength 2 is the uniform prior of the papers. 0: derived from
+    /// μ of the prior, in (0, 1); 0.5 with strength 2 is the uniform prior of the papers (which learns
+    /// nothing from far returns at fine voxels, crm.md §1). 0, the default: derived from
     /// prior_free_path_m for this voxel size (effective_prior_mean).
-    double prior_mean = 0.5;
+    double prior_mean = 0.0;
     double prior_strength = 2.0;  ///< κ of the discretised Beta(μκ, (1 − μ)κ) prior, > 0
     StateThresholds state;      ///< default thresholds of Map::state()
     /// Voxel budget: an integration that would store more voxels than this throws CapacityError and
@@ -97,7 +98,9 @@ struct MapOptions {
     double compact_tolerance = 0.01;
     /// The scene's mean free path λ (m) behind a prior_mean of 0: the prior chance that an unknown voxel of
     /// edge s blocks a ray is 1 − e^(−s/λ), the same belief about the world at every voxel size (crm.md §1).
-    double prior_free_path_m = 1.0;
+    /// λ = 2 m was chosen from held-out ray consistency on HKU, TUM, Middlebury and CARMEN at 0.02–0.4 m
+    /// (docs/prior.md): the one value that fails at no voxel size above 2 cm.
+    double prior_free_path_m = 2.0;
 
     /// The prior mean the map is made with: prior_mean when it is set, else 1 − e^(−voxel_size_m / λ).
     double effective_prior_mean() const;
