@@ -30,7 +30,8 @@ crmap::exchange::UdpEndpoint parse_endpoint(const std::string& text, const char*
 
 nlohmann::json to_json(const crmap::exchange::ChannelStats& s) {
     return {{"sent", s.sent},       {"copies", s.copies},         {"lost", s.lost},
-            {"rate_dropped", s.rate_dropped}, {"duplicated", s.duplicated}, {"delivered", s.delivered}};
+            {"rate_dropped", s.rate_dropped}, {"duplicated", s.duplicated}, {"delivered", s.delivered},
+            {"queue_dropped", s.queue_dropped}};
 }
 
 }  // namespace
@@ -50,6 +51,8 @@ int run_exchange_relay(const RelayCommandOptions& o) {
     ro.faults.rate_bytes_per_s = o.rate_bytes_per_s;
     ro.faults.seed = o.seed;
     ro.broadcast = o.broadcast;
+    ro.max_queue_packets = o.max_queue_packets;
+    ro.max_queue_bytes = o.max_queue_bytes;
     ex::UdpRelay relay(ro);
     const ex::UdpEndpoint at = relay.local();
     std::printf("listening %s:%u\n", at.host.c_str(), unsigned(at.port));
@@ -79,7 +82,7 @@ int run_exchange_relay(const RelayCommandOptions& o) {
         links.push_back(l);
     }
     const nlohmann::json out = {{"received", s.received}, {"forwarded", s.forwarded}, {"send_errors", s.send_errors},
-                                {"held_back", relay.pending()}, {"links", links}};
+                                {"held_back", relay.pending()}, {"held_back_bytes", relay.pending_bytes()}, {"links", links}};
     std::printf("%s\n", out.dump().c_str());
     return 0;
 }

@@ -3,6 +3,7 @@
 // duplication, reordering and rate limits.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
 #include <string>
 #include <vector>
@@ -21,6 +22,10 @@ struct RelayCommandOptions {
     double rate_bytes_per_s = 0.0;
     std::uint64_t seed = 1;
     bool broadcast = false;
+    /// Bounds on each destination's delay queue (RelayOptions): copies beyond them are dropped and
+    /// counted as queue_dropped.
+    std::size_t max_queue_packets = 65536;
+    std::size_t max_queue_bytes = std::size_t(16) << 20;
     double idle_exit_s = 0.0;  ///< exit once no datagram came for this long after the first (0: never)
     double max_time_s = 0.0;   ///< exit after this long in any case (0: never)
 };

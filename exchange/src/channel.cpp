@@ -52,8 +52,16 @@ void LossyChannel::send(const std::vector<std::uint8_t>& packet, double now_s) {
         }
         const int deliveries = u(rng_) < options_.duplicate ? 2 : 1;
         stats_.duplicated += std::size_t(deliveries - 1);
-        for (int d = 0; d < deliveries; ++d)
-            in_flight_.push_back({now_s + options_.max_delay_s * u(rng_), next_order_++, packet});
+        for (int d = 0; d < deliveries; ++d) {
+            const double due = now_s + options_.max_delay_s * u(rng_);
+            if ((options_.max_pending_packets != 0 && in_flight_.size() >= options_.max_pending_packets) ||
+                (options_.max_pending_bytes != 0 && packet.size() > options_.max_pending_bytes - std::min(pending_bytes_, options_.max_pending_bytes))) {
+                ++stats_.queue_dropped;
+                continue;
+            }
+            in_flight_.push_back({due, next_order_++, packet});
+            pending_bytes_ += packet.size();
+        }
     }
 }
 
@@ -63,7 +71,10 @@ std::vector<std::vector<std::uint8_t>> LossyChannel::receive(double now_s) {
     });
     std::vector<std::vector<std::uint8_t>> out;
     std::size_t n = 0;
-    while (n < in_flight_.size() && in_flight_[n].due_s <= now_s) out.push_back(std::move(in_flight_[n++].bytes));
+    while (n < in_flight_.size() && in_flight_[n].due_s <= now_s) {
+        pending_bytes_ -= in_flight_[n].bytes.size();
+        out.push_back(std::move(in_flight_[n++].bytes));
+    }
     in_flight_.erase(in_flight_.begin(), in_flight_.begin() + long(n));
     stats_.delivered += out.size();
     return out;

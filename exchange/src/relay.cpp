@@ -13,16 +13,23 @@ void RelayOptions::validate() const {
     for (const UdpEndpoint& e : forward_to)
         if (e.port == 0) throw ConfigError("relay: destination " + e.host + " has port 0");
     if (receive_buffer_bytes == 0) throw ConfigError("relay: receive_buffer_bytes must be > 0");
+    if (max_queue_packets == 0 || max_queue_bytes == 0)
+        throw ConfigError("relay: max_queue_packets and max_queue_bytes must be > 0 (the delay queue is bounded)");
     faults.validate();
 }
 
 UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std::chrono::steady_clock::now()) {
     options_.validate();
+    // Resolve now: a destination that cannot be reached by name fails at start, not at the first packet.
+    for (UdpEndpoint& e : options_.forward_to) e = resolve_endpoint(e);
+    options_.listen = resolve_endpoint(options_.listen);
     socket_ = std::make_unique<UdpSocket>(options_.listen, options_.broadcast);
     socket_->set_receive_buffer(options_.receive_buffer_bytes);
     for (std::size_t i = 0; i < options_.forward_to.size(); ++i) {
         ChannelOptions link = options_.faults;
         link.seed = options_.faults.seed + i;
+        link.max_pending_packets = options_.max_queue_packets;
+        link.max_pending_bytes = options_.max_queue_bytes;
         links_.emplace_back(link);
     }
 }
@@ -53,6 +60,12 @@ RelayStats UdpRelay::stats() const {
     RelayStats s = stats_;
     for (const LossyChannel& l : links_) s.links.push_back(l.stats());
     return s;
+}
+
+std::size_t UdpRelay::pending_bytes() const {
+    std::size_t n = 0;
+    for (const LossyChannel& l : links_) n += l.pending_bytes();
+    return n;
 }
 
 std::size_t UdpRelay::pending() const {

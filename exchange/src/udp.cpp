@@ -2,6 +2,7 @@
 #include "crmap/exchange/udp.h"
 
 #include <arpa/inet.h>
+#include <netdb.h>
 #include <netinet/in.h>
 #include <poll.h>
 #include <sys/socket.h>
@@ -31,6 +32,22 @@ std::string describe(const UdpEndpoint& e) { return e.host + ":" + std::to_strin
 [[noreturn]] void fail(const std::string& what) { throw IoError("udp: " + what + ": " + std::strerror(errno)); }
 
 }  // namespace
+
+UdpEndpoint resolve_endpoint(const UdpEndpoint& e) {
+    in_addr dotted{};
+    if (inet_pton(AF_INET, e.host.c_str(), &dotted) == 1) return e;
+    addrinfo hints{};
+    hints.ai_family = AF_INET;
+    hints.ai_socktype = SOCK_DGRAM;
+    addrinfo* found = nullptr;
+    const int r = e.host.empty() ? EAI_NONAME : ::getaddrinfo(e.host.c_str(), nullptr, &hints, &found);
+    if (r != 0 || found == nullptr)
+        throw ConfigError("udp: host '" + e.host + "' does not resolve to an IPv4 address: " + (r != 0 ? gai_strerror(r) : "no address"));
+    char host[INET_ADDRSTRLEN] = {};
+    inet_ntop(AF_INET, &reinterpret_cast<const sockaddr_in*>(found->ai_addr)->sin_addr, host, sizeof host);
+    ::freeaddrinfo(found);
+    return {host, e.port};
+}
 
 UdpSocket::UdpSocket(const UdpEndpoint& bind_to, bool broadcast, const std::string& multicast_group,
                      const std::string& interface_address) {

@@ -22,6 +22,11 @@ struct ChannelOptions {
     double max_delay_s = 0.0;     ///< each copy is delayed uniformly in [0, max_delay_s]: reordering
     double rate_bytes_per_s = 0.0;  ///< 0: unlimited; else copies beyond this rate (1 s bucket) are dropped
     std::uint64_t seed = 1;
+    /// Bounds on the copies held back by delays (0: unbounded): a copy that would exceed either is
+    /// dropped and counted (ChannelStats::queue_dropped), so a long delay at a high rate cannot grow
+    /// the queue without limit.
+    std::size_t max_pending_packets = 0;
+    std::size_t max_pending_bytes = 0;
 
     /// Throws ConfigError naming the first invalid field.
     void validate() const;
@@ -35,6 +40,7 @@ struct ChannelStats {
     std::size_t rate_dropped = 0;  ///< copies dropped by the rate limit
     std::size_t duplicated = 0;    ///< extra deliveries
     std::size_t delivered = 0;     ///< deliveries (a packet may be delivered several times or never)
+    std::size_t queue_dropped = 0; ///< deliveries dropped because the delay queue was full
 };
 
 /// A one-way link: send() at a time, receive() what has arrived by a time, in arrival order.
@@ -48,6 +54,8 @@ public:
 
     /// Copies sent but not yet delivered (held back by a delay).
     std::size_t pending() const { return in_flight_.size(); }
+    /// Bytes of the copies held back.
+    std::size_t pending_bytes() const { return pending_bytes_; }
 
     const ChannelStats& stats() const { return stats_; }
 
@@ -64,6 +72,7 @@ private:
     bool started_ = false;
     std::uint64_t next_order_ = 0;
     std::vector<InFlight> in_flight_;
+    std::size_t pending_bytes_ = 0;
     ChannelStats stats_;
 };
 

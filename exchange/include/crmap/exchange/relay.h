@@ -18,11 +18,17 @@ namespace exchange {
 /// Where the relay listens, where it forwards, and the faults of each forwarded link.
 struct RelayOptions {
     UdpEndpoint listen{"127.0.0.1", 0};      ///< port 0: any free port (see UdpRelay::local)
-    std::vector<UdpEndpoint> forward_to;     ///< at least one; each gets an independent link
+    std::vector<UdpEndpoint> forward_to;     ///< at least one; each gets an independent link; names are
+                                             ///< resolved (IPv4) when the relay starts
     ChannelOptions faults;                   ///< destination i draws from seed faults.seed + i
     bool broadcast = false;                  ///< allow broadcast destinations (SO_BROADCAST)
     /// Receive buffer asked for (UdpSocket::set_receive_buffer): room for bursts of small packets.
     std::size_t receive_buffer_bytes = std::size_t(4) << 20;
+    /// Bounds on the copies each destination's link holds back by delays: beyond either, copies are
+    /// dropped and counted (ChannelStats::queue_dropped). The relay then holds at most
+    /// forward_to.size() × max_queue_bytes of payload, whatever the delay and the arrival rate.
+    std::size_t max_queue_packets = 65536;
+    std::size_t max_queue_bytes = std::size_t(16) << 20;
 
     /// Throws ConfigError naming the first invalid field.
     void validate() const;
@@ -38,7 +44,8 @@ struct RelayStats {
 
 class UdpRelay {
 public:
-    /// Binds the listening socket; throws ConfigError for invalid options, IoError when binding fails.
+    /// Resolves every destination and binds the listening socket; throws ConfigError for invalid options
+    /// or a destination that does not resolve, IoError when binding fails.
     explicit UdpRelay(const RelayOptions& options);
 
     /// The bound listening address (the port the system chose for port 0).
@@ -51,6 +58,8 @@ public:
 
     /// Copies still held back by a delay.
     std::size_t pending() const;
+    /// Their bytes.
+    std::size_t pending_bytes() const;
 
     /// The counters, with each destination's link statistics.
     RelayStats stats() const;
@@ -58,7 +67,7 @@ public:
 private:
     double now_s() const;
 
-    RelayOptions options_;
+    RelayOptions options_;  // destinations resolved
     std::unique_ptr<UdpSocket> socket_;
     std::vector<LossyChannel> links_;
     std::chrono::steady_clock::time_point start_;

@@ -17,6 +17,11 @@ struct UdpEndpoint {
     std::uint16_t port = 0;
 };
 
+/// The endpoint with its host resolved to an IPv4 address in dotted form (a dotted address stays as
+/// it is; a name is looked up with getaddrinfo). Throws ConfigError naming the host when it does not
+/// resolve to an IPv4 address.
+UdpEndpoint resolve_endpoint(const UdpEndpoint& endpoint);
+
 /// A bound IPv4 UDP socket. Throws IoError naming the call and the address when the operating system
 /// refuses (bad address, port in use, no such group).
 class UdpSocket {
