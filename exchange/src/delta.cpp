@@ -1,10 +1,14 @@
 // Factor codes, packets, sender and receiver (delta.h, exchange.md).
 #include "crmap/exchange/delta.h"
 
+#include <fcntl.h>
 #include <sodium.h>
+#include <unistd.h>
 
 #include <algorithm>
+#include <cerrno>
 #include <cmath>
+#include <cstdio>
 #include <cstring>
 #include <limits>
 #include <mutex>
@@ -17,8 +21,10 @@ namespace exchange {
 
 namespace {
 
-constexpr std::uint8_t kVersion = 2;  // 2: delta packets key only the axes their entries vary along
-constexpr std::size_t kFixedHeaderBytes = 11;  // version, bits, origin, sequence, resolution, range
+// Versions: 2 keyed delta packets only along the axes their entries vary along; 3 adds the session.
+constexpr std::uint8_t kVersion = kPacketVersion;
+constexpr std::size_t kFixedHeaderBytes = 15;  // version, type/bits, origin, session, sequence, resolution, last
+constexpr std::size_t kLastHeaderByte = kFixedHeaderBytes - 1;
 constexpr int kRiceEscape = 32;                // unary quotients of 32 or more switch to a length-prefixed value
 
 void ensure_sodium() {
@@ -252,12 +258,13 @@ bool in_delta_range(const VoxelIndex& v) {
 
 std::uint64_t pack_key(const VoxelIndex& v) { return morton(v); }
 
-// The fixed header both packet types share: version, type and code bits, origin, sequence, resolution
-// tag, and a byte the type defines (a delta packet's R in quarter nats).
+// The fixed header both packet types share, all under the tag: version, type and code bits, origin,
+// session, sequence, resolution tag, and a byte the type defines (a delta packet's R in quarter nats).
 void put_header(std::vector<std::uint8_t>& out, std::uint8_t type_and_bits, const PacketHeader& h, std::uint8_t last) {
     out.push_back(kVersion);
     out.push_back(type_and_bits);
     put_u16(out, h.origin);
+    put_u32(out, h.session);
     put_u32(out, h.sequence);
     put_u16(out, h.resolution_tag);
     out.push_back(last);
@@ -269,22 +276,27 @@ void append_tag(std::vector<std::uint8_t>& out, const TeamKey& key, std::size_t 
     out.insert(out.end(), tag, tag + tag_bytes);
 }
 
-// Checks the tag (BadTag if it fails or the packet is too short for one) and reads the shared header;
-// `body` is the size without the tag. The type-specific bytes 1 and 10 are the caller's to check.
+std::uint32_t get_u32(const std::uint8_t* p) {
+    return std::uint32_t(p[0]) | (std::uint32_t(p[1]) << 8) | (std::uint32_t(p[2]) << 16) | (std::uint32_t(p[3]) << 24);
+}
+
+// Checks the tag (BadTag if it fails or the packet is too short for one), the version (WrongVersion)
+// and reads the shared header; `body` is the size without the tag. The type-specific bytes 1 and
+// kLastHeaderByte are the caller's to check.
 PacketStatus open_packet(const std::uint8_t* data, std::size_t size, const TeamKey& key, std::size_t tag_bytes,
                          PacketHeader& h, std::size_t& body) {
-    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size < kFixedHeaderBytes + 4 + tag_bytes)
-        return PacketStatus::BadTag;
+    if (tag_bytes < 4 || tag_bytes > 32 || data == nullptr || size <= tag_bytes) return PacketStatus::BadTag;
     body = size - tag_bytes;
     unsigned char tag[32];
     packet_tag(data, body, key, tag);
     if (sodium_memcmp(tag, data + body, tag_bytes) != 0) return PacketStatus::BadTag;
     // Authentic: a team member wrote it. Parse defensively anyway (another version, a bug).
-    if (data[0] != kVersion) return PacketStatus::Malformed;
+    if (data[0] != kVersion) return PacketStatus::WrongVersion;
+    if (body < kFixedHeaderBytes + 4) return PacketStatus::Malformed;
     h.origin = std::uint16_t(data[2] | (data[3] << 8));
-    h.sequence = std::uint32_t(data[4]) | (std::uint32_t(data[5]) << 8) | (std::uint32_t(data[6]) << 16) |
-                 (std::uint32_t(data[7]) << 24);
-    h.resolution_tag = std::uint16_t(data[8] | (data[9] << 8));
+    h.session = get_u32(data + 4);
+    h.sequence = get_u32(data + 8);
+    h.resolution_tag = std::uint16_t(data[12] | (data[13] << 8));
     return h.resolution_tag == 0 ? PacketStatus::Malformed : PacketStatus::Applied;
 }
 
@@ -362,10 +374,12 @@ std::string to_string(PacketStatus s) {
     case PacketStatus::Stale: return "stale";
     case PacketStatus::BadTag: return "bad tag";
     case PacketStatus::Malformed: return "malformed";
+    case PacketStatus::WrongVersion: return "wrong version";
     case PacketStatus::UnknownOrigin: return "unknown origin";
     case PacketStatus::OwnOrigin: return "own origin";
     case PacketStatus::WrongResolution: return "wrong resolution";
     case PacketStatus::Unsupported: return "unsupported";
+    case PacketStatus::Overloaded: return "overloaded";
     }
     return "?";
 }
@@ -460,9 +474,9 @@ PacketStatus decode_packet(const std::uint8_t* data, std::size_t size, const Tea
     std::size_t body = 0;
     const PacketStatus opened = open_packet(data, size, key, tag_bytes, p.header, body);
     if (opened != PacketStatus::Applied) return opened;
-    if (data[1] > 8 || data[10] == 0) return PacketStatus::Malformed;  // type 0, 4..12 bits; R > 0
+    if (data[1] > 8 || data[kLastHeaderByte] == 0) return PacketStatus::Malformed;  // type 0, 4..12 bits; R > 0
     p.header.codec.code_bits = int(data[1]) + 4;
-    p.header.codec.max_abs_log_ratio = data[10] / 4.0;
+    p.header.codec.max_abs_log_ratio = data[kLastHeaderByte] / 4.0;
     std::size_t pos = kFixedHeaderBytes;
     std::uint64_t count;
     if (!get_varint(data, body, pos, count) || count == 0 || count > 8 * body) return PacketStatus::Malformed;
@@ -582,7 +596,7 @@ PacketStatus decode_scan_packet(const std::uint8_t* data, std::size_t size, cons
     std::size_t body = 0;
     const PacketStatus opened = open_packet(data, size, key, tag_bytes, h, body);
     if (opened != PacketStatus::Applied) return opened;
-    if (data[1] != (kScanType << 4) || data[10] != 0) return PacketStatus::Malformed;
+    if (data[1] != (kScanType << 4) || data[kLastHeaderByte] != 0) return PacketStatus::Malformed;
     std::size_t pos = kFixedHeaderBytes;
     std::uint64_t zx, zy, za, step, count;
     if (!get_varint(data, body, pos, zx) || !get_varint(data, body, pos, zy) || pos + 2 > body) return PacketStatus::Malformed;
@@ -631,10 +645,44 @@ void SenderOptions::validate() const {
     if (!(budget_bytes_per_s >= 0.0 && std::isfinite(budget_bytes_per_s)))
         throw ConfigError("sender: budget_bytes_per_s must be finite and >= 0");
     if (!(ageing_s > 0.0 && std::isfinite(ageing_s))) throw ConfigError("sender: ageing_s must be finite and > 0");
+    if (session_packets < 1 || session_packets > (std::uint32_t(1) << 31))
+        throw ConfigError("sender: session_packets must be in [1, 2^31], got " + std::to_string(session_packets));
 }
 
+namespace {
+// A random non-zero session (0 means "draw one" in SenderOptions).
+std::uint32_t random_session() {
+    ensure_sodium();
+    std::uint32_t s = 0;
+    while (s == 0) s = randombytes_random();
+    return s;
+}
+}  // namespace
+
 DeltaSender::DeltaSender(const SenderOptions& options, const TeamKey& key)
-    : options_(options), key_(key), codec_((options.validate(), options.codec)), resolution_(resolution_tag(options.voxel_size_m)) {}
+    : options_(options), key_(key), codec_((options.validate(), options.codec)), resolution_(resolution_tag(options.voxel_size_m)),
+      session_(options.session != 0 ? options.session : random_session()), next_sequence_(options.first_sequence) {}
+
+PacketHeader DeltaSender::next_header() const {
+    PacketHeader h;
+    h.origin = options_.origin;
+    h.session = session_;
+    h.sequence = next_sequence_;
+    h.resolution_tag = resolution_;
+    h.codec = options_.codec;
+    return h;
+}
+
+void DeltaSender::packet_sent() {
+    ++next_sequence_;  // wraps from 2^32 − 1 to 0: receivers compare sequences in serial-number arithmetic
+    if (++session_sent_ >= options_.session_packets) {
+        // A new session before the sequences of this one span 2^31 (SenderOptions::session_packets).
+        std::uint32_t next = random_session();
+        while (next == session_) next = random_session();
+        session_ = next;
+        session_sent_ = 0;
+    }
+}
 
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
     // Validate everything first, so a bad factor changes nothing.
@@ -669,10 +717,7 @@ double DeltaSender::weight_of(std::uint32_t code) const {
 }
 
 std::size_t DeltaSender::scan_packet_bytes(const PlanarScan& scan) const {
-    PacketHeader h;
-    h.origin = options_.origin;
-    h.resolution_tag = resolution_;
-    return encode_scan_packet(h, scan, key_, options_.tag_bytes).size();
+    return encode_scan_packet(next_header(), scan, key_, options_.tag_bytes).size();
 }
 
 void DeltaSender::add_scan(const PlanarScan& scan) {
@@ -684,20 +729,18 @@ void DeltaSender::add_scan(const PlanarScan& scan) {
 }
 
 std::size_t DeltaSender::voxel_packet_bytes(const AppliedFactor* factors, std::size_t count) const {
-    DeltaSender probe(options_, key_);
+    SenderOptions o = options_;
+    o.session = session_;  // sizes do not depend on it; no random draw
+    DeltaSender probe(o, key_);
     probe.options_.budget_bytes_per_s = 0.0;
+    probe.options_.session_packets = std::uint32_t(1) << 31;
     probe.add(factors, count, 0.0);
     probe.poll(0.0);
     return probe.stats_.bytes_sent;
 }
 
 std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>& entries) {
-    PacketHeader h;
-    h.origin = options_.origin;
-    h.sequence = next_sequence_;
-    h.resolution_tag = resolution_;
-    h.codec = options_.codec;
-    return encode_packet(h, entries, key_, options_.tag_bytes);
+    return encode_packet(next_header(), entries, key_, options_.tag_bytes);
 }
 
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
@@ -713,14 +756,10 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     // Queued scans first, oldest first: each one packet.
     std::size_t scans_done = 0;
     for (; scans_done < scans_.size(); ++scans_done) {
-        PacketHeader h;
-        h.origin = options_.origin;
-        h.sequence = next_sequence_;
-        h.resolution_tag = resolution_;
-        auto packet = encode_scan_packet(h, scans_[scans_done], key_, options_.tag_bytes);
+        auto packet = encode_scan_packet(next_header(), scans_[scans_done], key_, options_.tag_bytes);
         if (limited && double(packet.size()) > tokens_) break;
         if (limited) tokens_ -= double(packet.size());
-        ++next_sequence_;
+        packet_sent();
         ++stats_.packets_sent;
         ++stats_.scans_sent;
         stats_.bytes_sent += packet.size();
@@ -798,7 +837,7 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
             factors += queue[n].count;
         }
         done += fit;
-        ++next_sequence_;
+        packet_sent();
         ++stats_.packets_sent;
         stats_.bytes_sent += packet.size();
         stats_.factors_sent += factors;
@@ -812,7 +851,11 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
 
 void ReceiverOptions::validate() const {
     if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("receiver: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
-    if (window < 64 || window % 64 != 0) throw ConfigError("receiver: window must be a positive multiple of 64");
+    if (window < 64 || window > kMaxWindow || (window & (window - 1)) != 0)
+        throw ConfigError("receiver: window must be a power of two in [64, 2^20], got " + std::to_string(window));
+    if (max_staged_factors == 0) throw ConfigError("receiver: max_staged_factors must be > 0");
+    if (max_staged_packets == 0) throw ConfigError("receiver: max_staged_packets must be > 0");
+    if (apply_chunk_factors == 0) throw ConfigError("receiver: apply_chunk_factors must be > 0");
 }
 
 DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key)
@@ -820,39 +863,55 @@ DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& opti
     options_.validate();
 }
 
-bool DeltaReceiver::seen_before(Window& w, std::uint32_t seq, PacketStatus& why) {
+// Serial-number arithmetic (RFC 1982) on 32-bit sequences: d = seq − highest mod 2^32 is "ahead" for
+// 0 < d < 2^31; anything else is behind by highest − seq mod 2^32 (d = 2^31, undefined in RFC 1982, is
+// taken as behind: never ahead, so never a reason to move the window). The window is a power of two,
+// so sequence mod window is continuous across the wrap from 2^32 − 1 to 0.
+DeltaReceiver::Seen DeltaReceiver::classify(const Window& w, std::uint32_t session, std::uint32_t seq) const {
+    if (!w.any) return Seen::NewSession;
+    if (session != w.session)
+        return std::find(w.retired.begin(), w.retired.end(), session) != w.retired.end() ? Seen::Stale : Seen::NewSession;
+    const std::uint32_t ahead = seq - w.highest;
+    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) return Seen::Fresh;
+    const std::uint32_t behind = w.highest - seq;
+    if (behind >= options_.window) return Seen::Stale;
+    const std::uint32_t b = seq & (options_.window - 1);
+    return (w.seen[b / 64] >> (b % 64)) & 1u ? Seen::Duplicate : Seen::Fresh;
+}
+
+void DeltaReceiver::mark(Window& w, Seen how, std::uint32_t session, std::uint32_t seq) const {
     const std::uint32_t n = options_.window;
-    auto bit = [&](std::uint32_t s) -> std::uint64_t& { return w.seen[(s % n) / 64]; };
-    auto mask = [&](std::uint32_t s) { return std::uint64_t(1) << ((s % n) % 64); };
-    if (w.seen.empty()) w.seen.assign(n / 64, 0);
-    if (!w.any) {
-        w.any = true;
-        w.highest = seq;
-        bit(seq) |= mask(seq);
-        return false;
-    }
-    if (seq > w.highest) {
-        // Forget the sequences that leave the window.
-        const std::uint64_t shift = std::uint64_t(seq) - w.highest;
-        if (shift >= n) {
-            std::fill(w.seen.begin(), w.seen.end(), 0);
-        } else {
-            for (std::uint32_t s = w.highest + 1; s != seq + 1; ++s) bit(s) &= ~mask(s);
+    auto set = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] |= std::uint64_t(1) << ((s & (n - 1)) % 64); };
+    auto clear = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] &= ~(std::uint64_t(1) << ((s & (n - 1)) % 64)); };
+    if (how == Seen::NewSession) {
+        // A newer session of this origin (it restarted): the old one is retired, its late packets Stale.
+        if (w.any) {
+            w.retired.push_back(w.session);
+            if (w.retired.size() > options_.retired_sessions)
+                w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
         }
+        w.any = true;
+        w.session = session;
         w.highest = seq;
-        bit(seq) |= mask(seq);
-        return false;
+        w.seen.assign(n / 64, 0);
+        set(seq);
+        return;
     }
-    if (std::uint64_t(w.highest) - seq >= n) {
-        why = PacketStatus::Stale;
-        return true;
+    const std::uint32_t ahead = seq - w.highest;
+    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) {
+        // Forget the sequences that leave the window.
+        if (ahead >= n)
+            std::fill(w.seen.begin(), w.seen.end(), 0);
+        else
+            for (std::uint32_t s = w.highest + 1; s != seq; ++s) clear(s);
+        w.highest = seq;
     }
-    if (bit(seq) & mask(seq)) {
-        why = PacketStatus::Duplicate;
-        return true;
-    }
-    bit(seq) |= mask(seq);
-    return false;
+    set(seq);
+}
+
+std::size_t DeltaReceiver::staged_factors(std::uint16_t origin) const {
+    const auto it = windows_.find(origin);
+    return it == windows_.end() ? 0 : it->second.staged;
 }
 
 PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) {
@@ -871,11 +930,31 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
             s = PacketStatus::UnknownOrigin;
         else if (p.header.resolution_tag != resolution_)
             s = PacketStatus::WrongResolution;
-        else if (seen_before(windows_[origin], p.header.sequence, s)) {
-            // s says Duplicate or Stale
-        } else {
-            const PacketId id{origin, p.header.sequence};
-            staged_.push_back({id, std::move(p), is_scan, std::move(scan)});
+        else {
+            Window& w = windows_[origin];  // team members only: bounded by the team
+            const Seen seen = classify(w, p.header.session, p.header.sequence);
+            // What the packet expands into: factors (the decoder bounds each packet at kMaxPacketFactors),
+            // or beams for a scan.
+            std::size_t units = 0;
+            if (is_scan)
+                units = scan.ranges_m.size();
+            else
+                for (const DeltaEntry& e : p.entries) units += e.count;
+            if (seen == Seen::Duplicate)
+                s = PacketStatus::Duplicate;
+            else if (seen == Seen::Stale)
+                s = PacketStatus::Stale;
+            else if (units > options_.max_staged_factors - std::min(w.staged, options_.max_staged_factors) ||
+                     w.staged_packets >= options_.max_staged_packets)
+                s = PacketStatus::Overloaded;  // not marked as seen: a later copy may still be applied
+            else {
+                if (seen == Seen::NewSession) ++stats_.sessions_started;
+                mark(w, seen, p.header.session, p.header.sequence);
+                w.staged += units;
+                ++w.staged_packets;
+                const PacketId id{origin, p.header.sequence, p.header.session};
+                staged_.push_back({id, std::move(p), is_scan, std::move(scan), units});
+            }
         }
     }
     switch (s) {
@@ -884,10 +963,12 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
     case PacketStatus::Stale: ++stats_.stale; break;
     case PacketStatus::BadTag: ++stats_.bad_tag; break;
     case PacketStatus::Malformed: ++stats_.malformed; break;
+    case PacketStatus::WrongVersion: ++stats_.wrong_version; break;
     case PacketStatus::UnknownOrigin: ++stats_.unknown_origin; break;
     case PacketStatus::OwnOrigin: ++stats_.own_origin; break;
     case PacketStatus::WrongResolution: ++stats_.wrong_resolution; break;
     case PacketStatus::Unsupported: ++stats_.unsupported; break;
+    case PacketStatus::Overloaded: ++stats_.overloaded; break;
     }
     return s;
 }
@@ -897,13 +978,18 @@ IntegrationStats DeltaReceiver::apply() {
     // staged to be applied a second time.
     std::vector<Staged> staged;
     staged.swap(staged_);
+    for (auto& kv : windows_) kv.second.staged = kv.second.staged_packets = 0;
     std::sort(staged.begin(), staged.end(), [](const Staged& x, const Staged& y) { return x.id < y.id; });
     IntegrationStats total;
+    // One chunk of factors at a time: apply() never holds more than apply_chunk_factors expanded
+    // factors, whatever the packets' counts. The cuts fall at fixed positions of the sorted order.
     std::vector<AppliedFactor> factors;
+    factors.reserve(std::min<std::size_t>(options_.apply_chunk_factors, 4096));
     auto flush = [&] {
         if (factors.empty()) return;
         total += integrator_.apply_factors(factors.data(), factors.size());
         stats_.factors_applied += factors.size();
+        ++stats_.chunks_applied;
         factors.clear();
     };
     last_applied_.clear();
@@ -914,14 +1000,217 @@ IntegrationStats DeltaReceiver::apply() {
             ++stats_.scans_applied;
         } else {
             const FactorCodec codec(sp.delta.header.codec);
-            for (const DeltaEntry& e : sp.delta.entries)
-                for (std::uint32_t c = 0; c < e.count; ++c) factors.push_back({e.voxel, codec.decode(e.code)});
+            for (const DeltaEntry& e : sp.delta.entries) {
+                const crm_factor f = codec.decode(e.code);
+                for (std::uint32_t c = 0; c < e.count; ++c) {
+                    factors.push_back({e.voxel, f});
+                    if (factors.size() == options_.apply_chunk_factors) flush();
+                }
+            }
         }
         last_applied_.push_back(sp.id);
         ++stats_.applied;
     }
     flush();
     return total;
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Receiver state
+
+namespace {
+
+constexpr char kStateMagic[8] = {'C', 'R', 'M', 'R', 'X', 'W', 'I', 'N'};
+constexpr std::uint32_t kStateVersion = 1;
+constexpr std::size_t kStateCheckBytes = 32;  // BLAKE2b-256 of everything before it
+
+void put_u64(std::vector<std::uint8_t>& out, std::uint64_t v) {
+    for (int b = 0; b < 8; ++b) out.push_back(std::uint8_t((v >> (8 * b)) & 0xff));
+}
+
+// Reads little-endian fields, throwing FormatError with the offset when the bytes run out.
+class StateReader {
+public:
+    StateReader(const std::uint8_t* data, std::size_t size) : data_(data), size_(size) {}
+    std::size_t offset() const { return pos_; }
+    std::size_t left() const { return size_ - pos_; }
+    std::uint64_t get(int bytes, const char* what) {
+        if (left() < std::size_t(bytes))
+            throw FormatError("receiver state: " + std::string(what) + " at offset " + std::to_string(pos_) + " runs past the end (" +
+                              std::to_string(size_) + " bytes)");
+        std::uint64_t v = 0;
+        for (int b = 0; b < bytes; ++b) v |= std::uint64_t(data_[pos_ + std::size_t(b)]) << (8 * b);
+        pos_ += std::size_t(bytes);
+        return v;
+    }
+    // Fails unless `count` items of `each` bytes are still there (checked, before anything is allocated).
+    void need(std::uint64_t count, std::size_t each, const char* what) const {
+        if (count > left() / each)
+            throw FormatError("receiver state: " + std::string(what) + " at offset " + std::to_string(pos_) + " claims " +
+                              std::to_string(count) + " items of " + std::to_string(each) + " bytes, only " +
+                              std::to_string(left()) + " bytes are left");
+    }
+
+private:
+    const std::uint8_t* data_;
+    std::size_t size_;
+    std::size_t pos_ = 0;
+};
+
+}  // namespace
+
+// Layout (little-endian): magic "CRMRXWIN", u32 version, u32 window, u32 origins, then per origin in
+// ascending order: u16 origin, u32 session, u32 highest, u16 retired count, u32 × retired (oldest
+// first), u64 × window/64 bits of the window; then the BLAKE2b-256 of all that.
+std::vector<std::uint8_t> DeltaReceiver::save_state() const {
+    // Staged packets are not applied yet: leave them out, so that a copy received after a restore is
+    // applied (their bits cleared; a session they started stays, with an empty window).
+    std::map<std::uint16_t, Window> windows;
+    for (const auto& kv : windows_)
+        if (kv.second.any) windows.emplace(kv.first, kv.second);
+    for (const Staged& sp : staged_) {
+        Window& w = windows.at(sp.id.origin);
+        if (w.session != sp.id.session) continue;  // superseded since: its packets are Stale anyway
+        const std::uint32_t b = sp.id.sequence & (options_.window - 1);
+        if (w.highest - sp.id.sequence < options_.window) w.seen[b / 64] &= ~(std::uint64_t(1) << (b % 64));
+    }
+    std::vector<std::uint8_t> out(kStateMagic, kStateMagic + sizeof kStateMagic);
+    put_u32(out, kStateVersion);
+    put_u32(out, options_.window);
+    put_u32(out, std::uint32_t(windows.size()));
+    for (const auto& [origin, w] : windows) {
+        put_u16(out, origin);
+        put_u32(out, w.session);
+        put_u32(out, w.highest);
+        put_u16(out, std::uint16_t(w.retired.size()));  // retired_sessions of them at most
+        for (std::uint32_t r : w.retired) put_u32(out, r);
+        for (std::uint64_t word : w.seen) put_u64(out, word);
+    }
+    unsigned char check[kStateCheckBytes];
+    ensure_sodium();
+    crypto_generichash(check, sizeof check, out.data(), out.size(), nullptr, 0);
+    out.insert(out.end(), check, check + sizeof check);
+    return out;
+}
+
+void DeltaReceiver::restore_state(const std::uint8_t* data, std::size_t size) {
+    if (!staged_.empty())
+        throw ConfigError("receiver: restore_state with " + std::to_string(staged_.size()) +
+                          " packets staged; restore before receiving");
+    const std::size_t fixed = sizeof kStateMagic + 12;
+    if (data == nullptr || size < fixed + kStateCheckBytes)
+        throw FormatError("receiver state: " + std::to_string(size) + " bytes, fewer than the " +
+                          std::to_string(fixed + kStateCheckBytes) + " of an empty state");
+    if (std::memcmp(data, kStateMagic, sizeof kStateMagic) != 0)
+        throw FormatError("receiver state: offset 0 does not hold the magic CRMRXWIN: not a receiver state");
+    const std::size_t body = size - kStateCheckBytes;
+    unsigned char check[kStateCheckBytes];
+    ensure_sodium();
+    crypto_generichash(check, sizeof check, data, body, nullptr, 0);
+    if (sodium_memcmp(check, data + body, kStateCheckBytes) != 0)
+        throw FormatError("receiver state: the BLAKE2b check at offset " + std::to_string(body) +
+                          " does not match the content: corrupted or truncated");
+    StateReader r(data, body);
+    r.get(8, "magic");
+    const std::uint64_t version = r.get(4, "version");
+    if (version != kStateVersion)
+        throw FormatError("receiver state: version " + std::to_string(version) + " at offset 8, this library reads version " +
+                          std::to_string(kStateVersion));
+    const std::uint64_t window = r.get(4, "window");
+    if (window != options_.window)
+        throw ConfigError("receiver state: saved with a window of " + std::to_string(window) + ", this receiver's is " +
+                          std::to_string(options_.window));
+    const std::uint64_t origins = r.get(4, "origin count");
+    const std::size_t words = options_.window / 64;
+    const std::size_t least_per_origin = 12 + 8 * words;
+    r.need(origins, least_per_origin, "origin count");
+    std::unordered_map<std::uint16_t, Window> windows;
+    long previous = -1;
+    for (std::uint64_t n = 0; n < origins; ++n) {
+        const std::size_t at = r.offset();
+        const auto origin = std::uint16_t(r.get(2, "origin"));
+        if (long(origin) <= previous)
+            throw FormatError("receiver state: origin " + std::to_string(origin) + " at offset " + std::to_string(at) +
+                              " is not above the one before (origins are stored once each, ascending)");
+        previous = origin;
+        Window w;
+        w.any = true;
+        w.session = std::uint32_t(r.get(4, "session"));
+        w.highest = std::uint32_t(r.get(4, "highest sequence"));
+        const std::uint64_t retired = r.get(2, "retired session count");
+        r.need(retired, 4, "retired session count");
+        w.retired.resize(std::size_t(retired));
+        for (std::uint32_t& s : w.retired) s = std::uint32_t(r.get(4, "retired session"));
+        if (w.retired.size() > options_.retired_sessions)  // keep the newest, as receive() would
+            w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
+        r.need(words, 8, "window bits");
+        w.seen.resize(words);
+        for (std::uint64_t& word : w.seen) word = r.get(8, "window bits");
+        windows.emplace(origin, std::move(w));
+    }
+    if (r.left() != 0)
+        throw FormatError("receiver state: " + std::to_string(r.left()) + " bytes after the last origin at offset " +
+                          std::to_string(r.offset()));
+    windows_ = std::move(windows);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Receiver state files
+
+void write_receiver_state(const std::string& path, const std::vector<std::uint8_t>& bytes) {
+    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+    auto fail = [&](const std::string& step) {
+        const std::string why = std::strerror(errno);
+        std::remove(tmp.c_str());
+        throw IoError("receiver state " + path + ": " + step + ": " + why);
+    };
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (fd < 0) {
+        const std::string why = std::strerror(errno);
+        throw IoError("receiver state " + path + ": cannot create " + tmp + ": " + why);
+    }
+    std::size_t done = 0;
+    while (done < bytes.size()) {
+        const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+        if (n < 0 && errno == EINTR) continue;
+        if (n <= 0) {
+            ::close(fd);
+            fail("cannot write " + tmp);
+        }
+        done += std::size_t(n);
+    }
+    if (::fsync(fd) != 0) {
+        ::close(fd);
+        fail("fsync of " + tmp);
+    }
+    if (::close(fd) != 0) fail("close of " + tmp);
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) fail("cannot rename " + tmp + " over it");
+    // The rename itself must reach the disk: fsync the directory (best effort where it cannot be opened).
+    const auto slash = path.rfind('/');
+    const std::string dir = slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
+    const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dfd >= 0) {
+        const int synced = ::fsync(dfd);
+        const std::string why = synced != 0 ? std::strerror(errno) : "";
+        ::close(dfd);
+        if (synced != 0) throw IoError("receiver state " + path + ": fsync of directory " + dir + ": " + why);
+    }
+}
+
+std::vector<std::uint8_t> read_receiver_state(const std::string& path) {
+    std::FILE* f = std::fopen(path.c_str(), "rb");
+    if (f == nullptr) throw IoError("receiver state " + path + ": cannot open: " + std::strerror(errno));
+    std::vector<std::uint8_t> out;
+    unsigned char buf[65536];
+    for (;;) {
+        const std::size_t n = std::fread(buf, 1, sizeof buf, f);
+        out.insert(out.end(), buf, buf + n);
+        if (n < sizeof buf) break;
+    }
+    const bool failed = std::ferror(f) != 0;
+    std::fclose(f);
+    if (failed) throw IoError("receiver state " + path + ": read failed");
+    return out;
 }
 
 }  // namespace exchange

@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
+#include <filesystem>
 #include <functional>
 #include <map>
 #include <random>
@@ -261,9 +262,9 @@ TEST(ScanPacket, RoundTripsToItsQuantisationAndRejectsCorruption) {
 }
 
 // fuzz_delta's finding: a scan body whose range step overflowed int64 (undefined behaviour) must be
-// Malformed.
+// Malformed. (The body as found, in today's header: version 3 and a session after the origin.)
 TEST(ScanPacket, HugeRangeStepIsMalformed) {
-    std::vector<std::uint8_t> body = {0x01, 0x10, 0x03, 0x00, 0x11, 0x00, 0x00, 0x00, 0xe8, 0x03, 0x00, 0x00, 0x00, 0x69, 0x6e, 0x74, 0x38, 0xf5, 0x01, 0xd1, 0xf1, 0x12, 0x72, 0x1f, 0xca, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x9d, 0xb6, 0xdb, 0x6d, 0xb6, 0x2c, 0x1b, 0x46, 0x63, 0x13, 0x72, 0xa2, 0x31, 0x6d, 0x2c, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x00, 0xd8};
+    std::vector<std::uint8_t> body = {ex::kPacketVersion, 0x10, 0x03, 0x00, 0x2a, 0x00, 0x00, 0x00, 0x11, 0x00, 0x00, 0x00, 0xe8, 0x03, 0x00, 0x00, 0x00, 0x69, 0x6e, 0x74, 0x38, 0xf5, 0x01, 0xd1, 0xf1, 0x12, 0x72, 0x1f, 0xca, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x6d, 0xb6, 0xdb, 0x9d, 0xb6, 0xdb, 0x6d, 0xb6, 0x2c, 0x1b, 0x46, 0x63, 0x13, 0x72, 0xa2, 0x31, 0x6d, 0x2c, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0x00, 0xdb, 0x6d, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x00, 0xd8};
     const ex::TeamKey key = ex::team_key_from_passphrase("fuzz team");
     unsigned char t[32];
     crypto_auth_hmacsha512256(t, body.data(), body.size(), key.data());
@@ -297,8 +298,9 @@ TEST(DeltaPacket, MalformedBodiesUnderAValidTagAreRejected) {
         const auto pkt = retag(b);
         ex::DecodedPacket p;
         const auto s = ex::decode_packet(pkt.data(), pkt.size(), kKey, tag, p);
+        // Any body of at least one byte passes the tag; a mutated version byte is WrongVersion.
         ASSERT_TRUE(s == ex::PacketStatus::Applied || s == ex::PacketStatus::Malformed ||
-                    (s == ex::PacketStatus::BadTag && b.size() < 15));
+                    (s == ex::PacketStatus::WrongVersion && b[0] != ex::kPacketVersion));
         malformed += s == ex::PacketStatus::Malformed;
         if (s == ex::PacketStatus::Applied) {
             for (const auto& e : p.entries) {
@@ -454,6 +456,382 @@ TEST(DeltaExchange, ReceiverDropsForeignOwnStaleAndWrongResolutionPackets) {
     rx.apply();
     EXPECT_EQ(rx.stats().applied, 3u);
     EXPECT_EQ(m.num_voxels(), 1u);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Sessions, wrap-around, restarts and bounds (docs/exchange-protocol.md)
+
+ex::PacketHeader session_header(std::uint16_t origin, std::uint32_t session, std::uint32_t seq) {
+    ex::PacketHeader h = header(origin, seq);
+    h.session = session;
+    return h;
+}
+
+ex::PacketHeader header_of(const std::vector<std::uint8_t>& p) {
+    ex::DecodedPacket d;
+    EXPECT_EQ(ex::decode_packet(p.data(), p.size(), kKey, 8, d), ex::PacketStatus::Applied);
+    return d.header;
+}
+
+// A temporary directory, removed with its files.
+struct TempDir {
+    std::string path;
+    TempDir() {
+        char tmpl[] = "/tmp/crmap-exchange-XXXXXX";
+        path = ::mkdtemp(tmpl) ? tmpl : "";
+    }
+    ~TempDir() {
+        if (!path.empty()) (void)std::system(("rm -rf '" + path + "'").c_str());
+    }
+};
+
+// The receiver's own restart: it applies the first half of a sender's packets, stages five more that it
+// never applies, saves its state (the map at that point is the same Map object, standing for the map
+// persisted with the state), and a new receiver restored from the file is fed every packet again,
+// shuffled and repeated. Each packet is applied exactly once over both lives: the staged-but-unapplied
+// five are applied by the second life, and the map equals one receiver fed the two halves once each.
+TEST(DeltaReceiver, RestartWithSavedStateAppliesEachPacketOnce) {
+    const Robots r = sent_packets(250, 8);
+    const std::size_t n = r.packets.size(), half = n / 2;
+    ASSERT_GT(n, 20u);
+    TempDir dir;
+    ASSERT_FALSE(dir.path.empty());
+    const std::string state = dir.path + "/receiver.state";
+    std::mt19937 rng(23);
+    Map m(map_options());
+    {
+        Integrator i1(m);
+        ex::DeltaReceiver first(i1, team_receiver(), kKey);
+        for (std::size_t k = 0; k < half; ++k)
+            for (int copy = 0; copy < 2; ++copy) first.receive(r.packets[k].data(), r.packets[k].size());
+        first.apply();
+        EXPECT_EQ(first.stats().applied, half);
+        for (std::size_t k = half; k < half + 5; ++k)
+            EXPECT_EQ(first.receive(r.packets[k].data(), r.packets[k].size()), ex::PacketStatus::Applied);
+        ex::write_receiver_state(state, first.save_state());
+    }  // the receiver "crashes" here with five packets staged
+    Integrator i2(m);
+    ex::DeltaReceiver second(i2, team_receiver(), kKey);
+    const auto saved = ex::read_receiver_state(state);
+    second.restore_state(saved.data(), saved.size());
+    std::vector<std::size_t> order;
+    for (std::size_t k = 0; k < n; ++k)
+        for (int copy = 0; copy < 3; ++copy) order.push_back(k);
+    std::shuffle(order.begin(), order.end(), rng);
+    std::set<std::size_t> applied;
+    for (std::size_t k : order) {
+        const auto s = second.receive(r.packets[k].data(), r.packets[k].size());
+        if (k < half)
+            EXPECT_EQ(s, ex::PacketStatus::Duplicate) << k;  // applied in the first life
+        else if (s == ex::PacketStatus::Applied)
+            EXPECT_TRUE(applied.insert(k).second) << k;
+        else
+            EXPECT_EQ(s, ex::PacketStatus::Duplicate);
+    }
+    second.apply();
+    EXPECT_EQ(applied.size(), n - half);
+    EXPECT_EQ(second.stats().applied, n - half);
+    // Independent of the state file: one receiver, each half once, applied at the same two points.
+    Map truth(map_options());
+    Integrator it(truth);
+    ex::DeltaReceiver once(it, team_receiver(), kKey);
+    for (std::size_t k = 0; k < half; ++k) once.receive(r.packets[k].data(), r.packets[k].size());
+    once.apply();
+    for (std::size_t k = half; k < n; ++k) once.receive(r.packets[k].data(), r.packets[k].size());
+    once.apply();
+    EXPECT_TRUE(crmap_test::snapshot(m) == crmap_test::snapshot(truth));
+    // Without the state a restarted receiver would take every replay again: what the state prevents.
+    Map blank(map_options());
+    Integrator ib(blank);
+    ex::DeltaReceiver forgetful(ib, team_receiver(), kKey);
+    EXPECT_EQ(forgetful.receive(r.packets[0].data(), r.packets[0].size()), ex::PacketStatus::Applied);
+}
+
+// A sender that restarts starts at sequence 0 again in a new random session: every one of its new
+// packets is applied, late packets of its previous session are Stale (the new session superseded it,
+// also after the receiver's own restart), and a replay of the old session stays Stale.
+TEST(DeltaSender, RestartedSenderStartsANewSessionAndEveryPacketIsApplied) {
+    Map a(map_options());
+    const auto f = recorded_factors(a, Backend::Cpu, 2);
+    const std::size_t cut = f.size() / 2;
+    ex::SenderOptions so;
+    so.origin = 1;
+    so.payload_bytes = 250;
+    ex::DeltaSender before(so, kKey);
+    before.add(f.data(), cut, 0.0);
+    const auto p1 = before.poll(0.0);
+    ex::DeltaSender after(so, kKey);  // the same robot after a restart: nothing remembered
+    after.add(f.data() + cut, f.size() - cut, 1.0);
+    const auto p2 = after.poll(1.0);
+    ASSERT_GT(p1.size(), 10u);
+    ASSERT_GT(p2.size(), 10u);
+    EXPECT_NE(before.session(), 0u);
+    EXPECT_NE(before.session(), after.session());
+    EXPECT_EQ(header_of(p1[0]).sequence, 0u);
+    EXPECT_EQ(header_of(p2[0]).sequence, 0u);  // the restart begins at 0 again
+    EXPECT_EQ(header_of(p2[0]).session, after.session());
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    for (const auto& p : p1) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    rx.apply();
+    for (const auto& p : p2) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    rx.apply();
+    EXPECT_EQ(rx.stats().applied, p1.size() + p2.size());
+    EXPECT_EQ(rx.stats().sessions_started, 2u);
+    EXPECT_EQ(rx.stats().factors_applied, before.stats().factors_sent + after.stats().factors_sent);
+    // Late or replayed packets of the superseded session.
+    for (const auto& p : p1) EXPECT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Stale);
+    // The same after the receiver's restart: the retired session is part of its state.
+    const auto state = rx.save_state();
+    Integrator i2(m);
+    ex::DeltaReceiver restarted(i2, team_receiver(), kKey);
+    restarted.restore_state(state.data(), state.size());
+    EXPECT_EQ(restarted.receive(p1[3].data(), p1[3].size()), ex::PacketStatus::Stale);
+    EXPECT_EQ(restarted.receive(p2[3].data(), p2[3].size()), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(restarted.save_state(), state);  // restore then save gives the same bytes
+    // A caller-given session is used as given.
+    so.session = 77;
+    so.first_sequence = 5;
+    ex::DeltaSender given(so, kKey);
+    given.add(f.data(), 100, 0.0);
+    const auto p3 = given.poll(0.0);
+    ASSERT_FALSE(p3.empty());
+    EXPECT_EQ(header_of(p3[0]).session, 77u);
+    EXPECT_EQ(header_of(p3[0]).sequence, 5u);
+}
+
+// One packet with sequence 2^32 − 1 neither locks its origin out (serial-number arithmetic: 0 is
+// one after it) nor moves the window when it is just behind the newest.
+TEST(DeltaReceiver, SequenceAllOnesDoesNotLockOutTheOrigin) {
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    const std::vector<ex::DeltaEntry> e = {{{1, 1, 1}, 200}};
+    auto recv = [&](std::uint16_t origin, std::uint32_t session, std::uint32_t seq) {
+        const auto p = ex::encode_packet(session_header(origin, session, seq), e, kKey, 8);
+        return rx.receive(p.data(), p.size());
+    };
+    EXPECT_EQ(recv(1, 9, 0xFFFFFFFFu), ex::PacketStatus::Applied);
+    for (std::uint32_t s = 0; s < 10; ++s) EXPECT_EQ(recv(1, 9, s), ex::PacketStatus::Applied) << s;
+    EXPECT_EQ(recv(1, 9, 0xFFFFFFFFu), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(recv(1, 9, 0xFFFFFFF0u), ex::PacketStatus::Applied);  // 26 behind the newest, in the window
+    EXPECT_EQ(recv(3, 4, 5), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(3, 4, 0xFFFFFFFFu), ex::PacketStatus::Applied);  // 6 behind 5
+    EXPECT_EQ(recv(3, 4, 6), ex::PacketStatus::Applied);            // the window did not move back
+    EXPECT_EQ(recv(3, 4, 6u - 4096u), ex::PacketStatus::Stale);      // 4096 behind, across the wrap
+    // A sequence half the space away is never taken as newer (RFC 1982 leaves it undefined).
+    EXPECT_EQ(recv(3, 4, 6u + 0x80000000u), ex::PacketStatus::Stale);
+    rx.apply();
+    EXPECT_EQ(rx.stats().applied, 15u);
+}
+
+// A sender that starts near 2^32 wraps to 0: every packet is applied once, duplicates and reordering
+// across the wrap leave the map bit-identical to in-order delivery; a sender that rolls its session
+// over every few packets is applied in full when delivered in order.
+TEST(DeltaExchange, SequencesWrapAroundAndSessionsRollOver) {
+    Map a(map_options());
+    const auto f = recorded_factors(a, Backend::Cpu, 2);
+    ex::SenderOptions so;
+    so.origin = 1;
+    so.payload_bytes = 250;
+    so.first_sequence = 0xFFFFFFFFu - 9;
+    ex::DeltaSender sender(so, kKey);
+    sender.add(f.data(), f.size(), 0.0);
+    const auto packets = sender.poll(0.0);
+    ASSERT_GT(packets.size(), 30u);
+    EXPECT_EQ(header_of(packets[9]).sequence, 0xFFFFFFFFu);
+    EXPECT_EQ(header_of(packets[10]).sequence, 0u);
+    Map once(map_options()), many(map_options());
+    Integrator io(once), im(many);
+    ex::DeltaReceiver ro(io, team_receiver(), kKey), rm(im, team_receiver(), kKey);
+    for (const auto& p : packets) ASSERT_EQ(ro.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    ro.apply();
+    std::mt19937 rng(31);
+    std::vector<const std::vector<std::uint8_t>*> copies;
+    for (const auto& p : packets)
+        for (unsigned c = 0; c < 1 + rng() % 5; ++c) copies.push_back(&p);
+    std::shuffle(copies.begin(), copies.end(), rng);
+    for (const auto* p : copies) rm.receive(p->data(), p->size());
+    rm.apply();
+    EXPECT_EQ(rm.stats().applied, packets.size());
+    EXPECT_EQ(rm.stats().duplicate, copies.size() - packets.size());
+    EXPECT_EQ(rm.stats().stale, 0u);
+    EXPECT_TRUE(crmap_test::snapshot(many) == crmap_test::snapshot(once));
+
+    so.first_sequence = 0;
+    so.session_packets = 7;
+    ex::DeltaSender rolling(so, kKey);
+    rolling.add(f.data(), f.size(), 0.0);
+    const auto rolled = rolling.poll(0.0);
+    std::set<std::uint32_t> sessions;
+    for (const auto& p : rolled) sessions.insert(header_of(p).session);
+    EXPECT_EQ(sessions.size(), (rolled.size() + 6) / 7);
+    Map mr(map_options());
+    Integrator ir(mr);
+    ex::DeltaReceiver rr(ir, team_receiver(), kKey);
+    for (const auto& p : rolled) ASSERT_EQ(rr.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    rr.apply();
+    EXPECT_EQ(rr.stats().applied, rolled.size());
+    EXPECT_EQ(rr.stats().factors_applied, ro.stats().factors_applied);
+    // apply() orders by (origin, session, sequence) and the sessions are random, so the products are
+    // taken in another order than for one session: equal to float rounding, as in
+    // DuplicatesAndReorderingLeaveTheMapBitIdentical.
+    const auto sr = crmap_test::snapshot(mr), s1 = crmap_test::snapshot(once);
+    ASSERT_EQ(sr.index, s1.index);
+    double max_d = 0.0;
+    for (std::size_t k = 0; k < sr.mean.size(); ++k) max_d = std::max(max_d, std::fabs(double(sr.mean[k]) - s1.mean[k]));
+    EXPECT_LT(max_d, 1e-4);
+    so.session_packets = 0;
+    EXPECT_THROW(ex::DeltaSender(so, kKey), crmap::ConfigError);
+}
+
+// A flood of valid packets, each carrying the most evidence a few entries can (65535 factors per
+// entry): an origin's staged evidence never exceeds max_staged_factors, what would exceed it is
+// Overloaded and not remembered (a copy after apply() is applied), each origin has its own budget, and
+// apply() expands the staged factors in chunks of apply_chunk_factors.
+TEST(DeltaReceiver, StagedEvidencePerOriginStaysUnderTheCap) {
+    EXPECT_EQ(ex::ReceiverOptions{}.max_staged_factors, std::size_t(4) << 20);
+    EXPECT_EQ(ex::ReceiverOptions{}.apply_chunk_factors, std::size_t(1) << 16);
+    ex::ReceiverOptions ro = team_receiver();
+    ro.max_staged_factors = 500000;
+    ro.apply_chunk_factors = 10000;
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, ro, kKey);
+    const std::vector<ex::DeltaEntry> heavy = {{{0, 0, 0}, 130, 65535}, {{1, 0, 0}, 140, 65535}, {{2, 0, 0}, 120, 65535}};
+    const std::size_t per_packet = 3 * 65535;
+    auto pkt = [&](std::uint16_t origin, std::uint32_t seq) { return ex::encode_packet(session_header(origin, 1, seq), heavy, kKey, 8); };
+    std::size_t staged = 0, overloaded = 0;
+    for (std::uint32_t seq = 0; seq < 48; ++seq) {
+        const auto p = pkt(1, seq);
+        const auto s = rx.receive(p.data(), p.size());
+        staged += s == ex::PacketStatus::Applied;
+        overloaded += s == ex::PacketStatus::Overloaded;
+        ASSERT_LE(rx.staged_factors(1), ro.max_staged_factors) << seq;
+    }
+    EXPECT_EQ(staged, 2u);  // 2 × 196,605 ≤ 500,000 < 3 × 196,605
+    EXPECT_EQ(overloaded, 46u);
+    EXPECT_EQ(rx.stats().overloaded, 46u);
+    EXPECT_EQ(rx.staged_factors(1), 2 * per_packet);
+    const auto other = pkt(3, 0);  // another origin's budget is its own
+    EXPECT_EQ(rx.receive(other.data(), other.size()), ex::PacketStatus::Applied);
+    rx.apply();
+    EXPECT_EQ(rx.staged_factors(1), 0u);
+    EXPECT_EQ(rx.stats().factors_applied, 3 * per_packet);
+    EXPECT_EQ(rx.stats().chunks_applied, (3 * per_packet + 9999) / 10000);
+    EXPECT_EQ(m.num_voxels(), 3u);
+    // An Overloaded packet was not marked as seen; a staged one was.
+    const auto again = pkt(1, 2), dup = pkt(1, 0);
+    EXPECT_EQ(rx.receive(again.data(), again.size()), ex::PacketStatus::Applied);
+    EXPECT_EQ(rx.receive(dup.data(), dup.size()), ex::PacketStatus::Duplicate);
+    // A packet larger than the cap never fits.
+    ro.max_staged_factors = 100000;
+    ex::DeltaReceiver small(integ, ro, kKey);
+    const auto big = pkt(1, 0);
+    EXPECT_EQ(small.receive(big.data(), big.size()), ex::PacketStatus::Overloaded);
+    // Many small packets: the packet count is bounded too.
+    ex::ReceiverOptions few = team_receiver();
+    few.max_staged_packets = 3;
+    ex::DeltaReceiver counted(integ, few, kKey);
+    std::size_t taken = 0;
+    for (std::uint32_t seq = 0; seq < 10; ++seq) {
+        const auto p = ex::encode_packet(session_header(1, 1, seq), {{{0, 0, 0}, 130}}, kKey, 8);
+        taken += counted.receive(p.data(), p.size()) == ex::PacketStatus::Applied;
+    }
+    EXPECT_EQ(taken, 3u);
+    EXPECT_EQ(counted.stats().overloaded, 7u);
+    ro.apply_chunk_factors = 0;
+    EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
+    ro = team_receiver();
+    ro.window = 4096 + 64;  // not a power of two: sequence mod window would jump at the wrap
+    EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
+}
+
+// Receiver state bytes: every corruption and truncation is a FormatError naming an offset, a state
+// of another window a ConfigError, restoring over staged packets a ConfigError, and a failed restore
+// changes nothing. The file helper replaces the file whole and leaves no temporary behind.
+TEST(DeltaReceiver, StateBytesAreCheckedVersionedAndWrittenAtomically) {
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    const std::vector<ex::DeltaEntry> e = {{{1, 1, 1}, 200}};
+    for (std::uint32_t s : {1u, 2u, 3u, 70u})
+        for (std::uint32_t q = 0; q < 5; ++q) {
+            const auto p = ex::encode_packet(session_header(1, s, q * 7), e, kKey, 8);
+            rx.receive(p.data(), p.size());
+        }
+    const auto p3 = ex::encode_packet(session_header(3, 5, 100), e, kKey, 8);
+    rx.receive(p3.data(), p3.size());
+    rx.apply();
+    const auto state = rx.save_state();
+    Map m2(map_options());
+    Integrator i2(m2);
+    ex::DeltaReceiver fresh(i2, team_receiver(), kKey);
+    const auto empty = fresh.save_state();
+    for (std::size_t byte = 0; byte < state.size(); byte += 3) {
+        auto bad = state;
+        bad[byte] ^= 0x10;
+        EXPECT_THROW(fresh.restore_state(bad.data(), bad.size()), crmap::FormatError) << byte;
+    }
+    for (std::size_t n = 0; n < state.size(); n += 5) EXPECT_THROW(fresh.restore_state(state.data(), n), crmap::FormatError) << n;
+    EXPECT_EQ(fresh.save_state(), empty);  // unchanged by the failures
+    // A state whose check is right but whose counts lie: refused before anything is allocated.
+    std::vector<std::uint8_t> liar(state.begin(), state.begin() + 16);
+    liar.insert(liar.end(), {0xff, 0xff, 0xff, 0xff});
+    unsigned char check[32];
+    crypto_generichash(check, 32, liar.data(), liar.size(), nullptr, 0);
+    liar.insert(liar.end(), check, check + 32);
+    try {
+        fresh.restore_state(liar.data(), liar.size());
+        ADD_FAILURE() << "a lying origin count was accepted";
+    } catch (const crmap::FormatError& err) {
+        EXPECT_NE(std::string(err.what()).find("offset 20"), std::string::npos) << err.what();
+    }
+    ex::ReceiverOptions wide = team_receiver();
+    wide.window = 8192;
+    ex::DeltaReceiver other(i2, wide, kKey);
+    EXPECT_THROW(other.restore_state(state.data(), state.size()), crmap::ConfigError);
+    fresh.restore_state(state.data(), state.size());
+    EXPECT_EQ(fresh.save_state(), state);
+    const auto p1 = ex::encode_packet(session_header(1, 1, 0), e, kKey, 8);  // session 1 was superseded
+    EXPECT_EQ(fresh.receive(p1.data(), p1.size()), ex::PacketStatus::Stale);
+    const auto staged = ex::encode_packet(session_header(3, 5, 101), e, kKey, 8);
+    EXPECT_EQ(fresh.receive(staged.data(), staged.size()), ex::PacketStatus::Applied);
+    EXPECT_THROW(fresh.restore_state(state.data(), state.size()), crmap::ConfigError);
+
+    TempDir dir;
+    ASSERT_FALSE(dir.path.empty());
+    const std::string path = dir.path + "/rx.state";
+    ex::write_receiver_state(path, empty);
+    ex::write_receiver_state(path, state);  // replaces it whole
+    EXPECT_EQ(ex::read_receiver_state(path), state);
+    std::size_t files = 0;
+    for (const auto& entry : std::filesystem::directory_iterator(dir.path)) files += entry.is_regular_file();
+    EXPECT_EQ(files, 1u);
+    EXPECT_THROW(ex::write_receiver_state(dir.path + "/no/such/dir/rx.state", state), crmap::IoError);
+    EXPECT_THROW(ex::read_receiver_state(dir.path + "/missing"), crmap::IoError);
+}
+
+// Version-2 packets (no session) are authentic but refused: with no session a receiver could not tell
+// a restarted sender from a replay.
+TEST(DeltaPacket, PreviousVersionIsRefusedAsWrongVersion) {
+    auto p = ex::encode_packet(header(1, 3), {{{1, 2, 3}, 50}}, kKey, 8);
+    EXPECT_EQ(p[0], ex::kPacketVersion);
+    std::vector<std::uint8_t> body(p.begin(), p.end() - 8);
+    body[0] = 2;
+    unsigned char t[32];
+    crypto_auth_hmacsha512256(t, body.data(), body.size(), kKey.data());
+    body.insert(body.end(), t, t + 8);
+    ex::DecodedPacket d;
+    EXPECT_EQ(ex::decode_packet(body.data(), body.size(), kKey, 8, d), ex::PacketStatus::WrongVersion);
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    EXPECT_EQ(rx.receive(body.data(), body.size()), ex::PacketStatus::WrongVersion);
+    EXPECT_EQ(rx.stats().wrong_version, 1u);
+    EXPECT_EQ(ex::to_string(ex::PacketStatus::WrongVersion), "wrong version");
+    EXPECT_EQ(ex::to_string(ex::PacketStatus::Overloaded), "overloaded");
 }
 
 // Quantised factors against exact double products (exchange.md anchors: after 100 factors, 6 bits
@@ -722,6 +1100,47 @@ TEST(UdpRelay, ForwardsEveryCopyUnchangedToEveryDestination) {
     EXPECT_THROW(ex::UdpRelay{port0}, crmap::ConfigError);
     ro.faults.loss = 2.0;
     EXPECT_THROW(ex::UdpRelay{ro}, crmap::ConfigError);
+}
+
+// The relay's delay queue is bounded in packets and in bytes: with a long delay and a flood, copies
+// beyond the bound are dropped and counted, never queued. Destinations are resolved at start: a name
+// that does not resolve is refused by the constructor, before any packet.
+TEST(UdpRelay, DelayQueueIsBoundedAndBadHostsFailAtStart) {
+    ex::UdpSocket tx({"127.0.0.1", 0}), rx({"127.0.0.1", 0});
+    const std::vector<std::uint8_t> datagram(100, 3);
+    for (const bool by_bytes : {false, true}) {
+        ex::RelayOptions ro;
+        ro.forward_to = {rx.local()};
+        ro.faults.max_delay_s = 30.0;
+        ro.faults.seed = 9;
+        ro.max_queue_packets = by_bytes ? 1000 : 10;
+        ro.max_queue_bytes = by_bytes ? 2550 : std::size_t(1) << 20;
+        ex::UdpRelay relay(ro);
+        for (int k = 0; k < 50; ++k) tx.send_to(datagram, relay.local());
+        for (int i = 0; i < 200 && relay.stats().received < 50; ++i) relay.step(10);
+        ASSERT_EQ(relay.stats().received, 50u);
+        // 2550 B hold 25 copies of 100 B. Every copy is queued or dropped; a queued one is still held
+        // or was forwarded (a delay drawn near 0 of 30 s; rare), which frees its place.
+        const std::size_t held = by_bytes ? 25 : 10;
+        const auto st = relay.stats();
+        EXPECT_LE(relay.pending(), held);
+        EXPECT_EQ(relay.pending_bytes(), 100 * relay.pending());
+        EXPECT_EQ(st.links[0].queue_dropped + relay.pending() + st.forwarded, 50u);
+        EXPECT_GE(st.links[0].queue_dropped, 50 - held - st.forwarded);
+    }
+    ex::RelayOptions named;
+    named.forward_to = {{"localhost", rx.local().port}};
+    EXPECT_NO_THROW(ex::UdpRelay{named});
+    named.forward_to = {{"no-such-host.invalid", 9}};
+    try {
+        ex::UdpRelay relay(named);
+        ADD_FAILURE() << "an unresolvable destination was accepted";
+    } catch (const crmap::ConfigError& e) {
+        EXPECT_NE(std::string(e.what()).find("no-such-host.invalid"), std::string::npos) << e.what();
+    }
+    named.forward_to = {rx.local()};
+    named.max_queue_bytes = 0;
+    EXPECT_THROW(ex::UdpRelay{named}, crmap::ConfigError);
 }
 
 #ifdef CRMAP_CLI_PATH
