@@ -856,6 +856,8 @@ void ReceiverOptions::validate() const {
     if (max_staged_factors == 0) throw ConfigError("receiver: max_staged_factors must be > 0");
     if (max_staged_packets == 0) throw ConfigError("receiver: max_staged_packets must be > 0");
     if (apply_chunk_factors == 0) throw ConfigError("receiver: apply_chunk_factors must be > 0");
+    if (retired_sessions < 1 || retired_sessions > 65535)
+        throw ConfigError("receiver: retired_sessions must be in [1, 65535], got " + std::to_string(retired_sessions));
 }
 
 DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key)

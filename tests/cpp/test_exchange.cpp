@@ -746,6 +746,9 @@ TEST(DeltaReceiver, StagedEvidencePerOriginStaysUnderTheCap) {
     ro = team_receiver();
     ro.window = 4096 + 64;  // not a power of two: sequence mod window would jump at the wrap
     EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
+    ro = team_receiver();
+    ro.retired_sessions = 0;  // a forgotten session's late packets would supersede its successor
+    EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
 }
 
 // Receiver state bytes: every corruption and truncation is a FormatError naming an offset, a state

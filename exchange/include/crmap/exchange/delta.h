@@ -278,7 +278,8 @@ struct ReceiverOptions {
     std::size_t max_staged_packets = 4096;
     /// Factors per Integrator::apply_factors call in apply(): bounds the memory apply() expands into.
     std::size_t apply_chunk_factors = kDefaultApplyChunkFactors;
-    /// Superseded sessions remembered per origin: their late packets and replays are Stale.
+    /// Superseded sessions remembered per origin, in [1, 65535]: their late packets and replays are
+    /// Stale. (Forgetting a session at once would let its late packets supersede its successor.)
     std::size_t retired_sessions = 64;
 
     void validate() const;
