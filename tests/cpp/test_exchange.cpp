@@ -1207,6 +1207,7 @@ void relay_round_trip(const std::string& prefix, const std::string& relay_host, 
     EXPECT_LE(copies, stats["forwarded"].get<std::size_t>());
     EXPECT_GE(double(copies), 0.99 * stats["forwarded"].get<double>());
     EXPECT_GT(stats["links"][0]["lost"].get<std::size_t>(), 0u);
+    EXPECT_EQ(stats["links"][0]["queue_dropped"].get<std::size_t>(), 0u);  // 20 ms delays stay far below the queue bound
     const double delivered = double(arrived.size()) / double(r.packets.size());
     std::printf("relay %s: %zu of %zu packets arrived (%.2f %%) in %zu copies\n", prefix.empty() ? "on loopback" : prefix.c_str(),
                 arrived.size(), r.packets.size(), 100.0 * delivered, copies);
