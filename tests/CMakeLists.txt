@@ -44,3 +44,7 @@ if(TARGET crmap_micro)
   add_test(NAME micro_benchmarks_smoke COMMAND crmap_micro --benchmark_min_time=0.001)
   set_tests_properties(micro_benchmarks_smoke PROPERTIES TIMEOUT 300)
 endif()
+
+# The README's C++ and Python examples, extracted from README.md, built against this tree and run.
+add_test(NAME readme_examples COMMAND ${PROJECT_SOURCE_DIR}/tests/readme/run_examples.sh ${PROJECT_BINARY_DIR})
+set_tests_properties(readme_examples PROPERTIES TIMEOUT 300)
