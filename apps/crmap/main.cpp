@@ -166,6 +166,11 @@ int main(int argc, char** argv) {
     relay_cmd->add_flag("--broadcast", relay.broadcast, "Allow broadcast destinations");
     relay_cmd->add_option("--idle-exit", relay.idle_exit_s, "Exit once idle this long after the first datagram (s; 0: never)")->capture_default_str();
     relay_cmd->add_option("--max-time", relay.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();
+    relay_cmd->add_option("--max-queue-packets", relay.max_queue_packets,
+                          "Copies held back by delays per destination, at most (more are dropped and counted)")
+        ->capture_default_str();
+    relay_cmd->add_option("--max-queue-bytes", relay.max_queue_bytes, "Bytes held back by delays per destination, at most")
+        ->capture_default_str();
 
     CLI11_PARSE(app, argc, argv);
     if (!eval_positional.empty()) ev.scenario = eval_positional;

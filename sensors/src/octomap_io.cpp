@@ -146,6 +146,7 @@ Map import_bt(const std::string& path, const BtImportOptions& options) {
     MapOptions out_options;
     out_options.voxel_size_m = tree.getResolution();
     out_options.levels = options.levels;
+    out_options.prior_mean = 0.5;  // OctoMap's unknown space is p = 0.5: the uniform prior
     Map map(out_options);
     std::vector<crmap::VoxelIndex> occ, fre;
     for (auto it = tree.begin_leafs(), end = tree.end_leafs(); it != end; ++it) {

@@ -149,8 +149,9 @@ TEST(AnalyticRoom, StdFallsWhereEvidenceAccumulates) {
         fell += s24[k] <= s1[k];
         sum1 += s1[k];
         sum24 += s24[k];
-        EXPECT_LE(s1[k], one.map.prior_std() * 1.0001f);
     }
+    // (No voxel-by-voxel bound by the prior's σ: under a prior with a small mean, a hit moves a belief
+    // towards the middle of [0, 1] and so widens it, which is the model, not an error.)
     EXPECT_LT(sum24, 0.8 * sum1);
     EXPECT_GT(double(fell) / double(n), 0.9);
 }
@@ -193,7 +194,9 @@ TEST(Integration, NonFinitePointsAreSkippedAndCounted) {
 }
 
 TEST(Integration, PointsBeyondRangeCarveFreeSpaceToMaxRange) {
-    Map map;
+    crmap::MapOptions uniform;
+    uniform.prior_mean = 0.5;  // the papers' uniform prior, whose product with (1 − m) is known in closed form
+    Map map(uniform);
     crmap::Integrator integ(map);
     LidarModel model;
     model.max_range_m = 5.0;

@@ -130,7 +130,8 @@ TEST(Map, NeverSeenSpaceReportsThePrior) {
         EXPECT_EQ(std_[n], map.prior_std());
         EXPECT_EQ(st[n], VoxelState::Unknown);
     }
-    for (float v : belief) EXPECT_EQ(v, 0.02f);
+    for (int n = 0; n < 2; ++n)
+        for (int j = 0; j < 50; ++j) EXPECT_EQ(belief[std::size_t(n * 50 + j)], map.prior_belief()[std::size_t(j)]);
     EXPECT_EQ(map.num_voxels(), 0u);
 }
 

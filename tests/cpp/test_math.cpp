@@ -347,7 +347,9 @@ TEST(ApplyFactor, NoReturnMultipliesByOneMinusM) {
 }
 
 TEST(Prior, UniformStatisticsMatchCrmMd) {
-    crmap::Map map;  // N = 50, uniform
+    crmap::MapOptions o;
+    o.prior_mean = 0.5;  // N = 50, uniform
+    crmap::Map map(o);
     EXPECT_NEAR(map.prior_mean(), 0.5, 1e-7);
     EXPECT_NEAR(map.prior_std(), 0.2945, 5e-5);  // crm.md §5
     for (float v : map.prior_belief()) EXPECT_FLOAT_EQ(v, 1.0f / 50.0f);

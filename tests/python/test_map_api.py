@@ -28,9 +28,14 @@ def same(a, b):
 def test_defaults_match_crm_md():
     m = crmap.Map()
     assert m.voxel_size_m == 0.1 and m.levels == 50 and m.num_voxels == 0
-    assert m.prior_std == pytest.approx(0.2945, abs=5e-5)  # crm.md §5, uniform prior, N = 50
-    assert m.prior_belief.shape == (50,) and np.allclose(m.prior_belief, 0.02)
+    # The default prior comes from a mean free path: mean 1 - exp(-s / lambda), discretised on 50 levels.
+    assert m.prior_free_path_m == 2.0
+    assert m.prior_mean == pytest.approx(1.0 - math.exp(-0.1 / 2.0), rel=0.1)
+    assert m.prior_belief.shape == (50,) and m.prior_belief.sum() == pytest.approx(1.0, abs=1e-6)
     assert m.level_values[0] == 0.0 and m.level_values[-1] == 1.0
+    uniform = crmap.Map(prior_mean=0.5)
+    assert uniform.prior_std == pytest.approx(0.2945, abs=5e-5)  # crm.md §5, uniform prior, N = 50
+    assert np.allclose(uniform.prior_belief, 0.02)
 
 
 def test_queries_have_documented_shapes_and_dtypes():

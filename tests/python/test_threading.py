@@ -170,15 +170,17 @@ def test_writers_readers_and_savers_on_one_map_equal_the_serial_run(tmp_path, se
 
 def test_writers_on_the_same_voxels_keep_every_voxel():
     """Eight threads integrate different scans through the same space. The stored voxels (every voxel
-    some ray crossed) do not depend on the order; the beliefs do only by float rounding of products
-    taken in another order, so they are compared within 1e-4 (a factor's rounding is ~1e-7 per
-    update, a few hundred updates per voxel at most)."""
+    some ray crossed) do not depend on the order. CRM's beliefs do in general (each ray's factors
+    come from the means the previous rays left); under the uniform prior these returns carry so
+    little evidence that the order shows only as float rounding of products taken in another order,
+    so there they are compared within 1e-4 (a factor's rounding is ~1e-7 per update, a few hundred
+    updates per voxel at most)."""
     scans = [scan(0, s) for s in range(8)]
-    ref = crmap.Map(voxel_size_m=VOXEL)
+    ref = crmap.Map(voxel_size_m=VOXEL, prior_mean=0.5)
     for pts, o in scans:
         ref.integrate_points(pts, o, LIDAR, backend="sequential")
     for _ in range(3):
-        m = crmap.Map(voxel_size_m=VOXEL)
+        m = crmap.Map(voxel_size_m=VOXEL, prior_mean=0.5)
         run_threads([lambda s=s: m.integrate_points(s[0], s[1], LIDAR, backend="sequential") for s in scans])
         a, b = m.voxels(), ref.voxels()
         assert m.num_voxels == ref.num_voxels > 1000

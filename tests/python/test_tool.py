@@ -77,7 +77,7 @@ def test_real_keyframes_integrate_in_the_body_frame(hku_dir):
         total += s.rays
     assert m.num_voxels > 10000
     v = m.voxels()
-    assert (v["std"] <= m.prior_std * 1.0001).all() and (v["std"] < 0.9 * m.prior_std).any()
+    assert (v["std"] < 0.9 * m.prior_std).any()
 
 
 def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
