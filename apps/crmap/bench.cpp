@@ -240,7 +240,7 @@ int run_bench(const BenchOptions& opt) {
     j["keyframes"] = frames.size();
     j["points"] = points;
     j["max_range_m"] = opt.max_range_m;
-    j["prior_mean"] = opt.prior_mean;
+    j["prior_mean"] = opt.prior_mean;  // 0: from the mean free path of MapOptions
     j["threads"] = tbb::this_task_arena::max_concurrency();
     j["rmw_bandwidth_bytes_per_s"] = bandwidth;
     j["repeats"] = opt.repeats;

@@ -25,7 +25,7 @@ struct BenchOptions {
     int repeats = 1;
     double max_range_m = 30.0;
     double sigma_m = 0.03;
-    double prior_mean = 0.1;
+    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
     std::size_t max_rays_per_batch = 0;
     std::string json_path;      // "" : none
     std::string markdown_path;  // "" : none
@@ -40,7 +40,7 @@ struct DivergenceOptions {
     std::vector<std::size_t> batches{1, 64, 1024, 0};  // 0: a whole keyframe
     double max_range_m = 30.0;
     double sigma_m = 0.03;
-    double prior_mean = 0.1;
+    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
     std::string json_path;
 };
 

@@ -82,9 +82,9 @@ int run_demo(const DemoOptions& opt) {
     if (opt.max_keyframes > 0) n_frames = std::min(n_frames, std::size_t(opt.max_keyframes));
     if (!integrator.fallback_reason().empty())
         std::printf("crmap demo: backend auto uses cpu: %s\n", integrator.fallback_reason().c_str());
-    std::printf("crmap demo: %s, %zu %s, %.2f m voxels, %d levels, prior mean %.2f, backend %s\n",
+    std::printf("crmap demo: %s, %zu %s, %.2f m voxels, %d levels, prior mean %.3f, backend %s\n",
                 real ? "HKU MARS lab LiDAR keyframes (Livox Avia; FAST-LIO2 + SC-PGO poses)" : "synthetic room",
-                n_frames, real ? "keyframes" : "scans", opt.voxel_size_m, opt.levels, opt.prior_mean, opt.backend.c_str());
+                n_frames, real ? "keyframes" : "scans", opt.voxel_size_m, opt.levels, double(map.prior_mean()), opt.backend.c_str());
     std::fflush(stdout);
 
     crmap::IntegrationStats total;
@@ -146,6 +146,7 @@ int run_demo(const DemoOptions& opt) {
     j["voxel_size_m"] = opt.voxel_size_m;
     j["levels"] = opt.levels;
     j["prior_mean"] = opt.prior_mean;
+    j["effective_prior_mean"] = map.prior_mean();
     j["backend"] = opt.backend;
     j["rays"] = total.rays;
     j["returns"] = total.returns;

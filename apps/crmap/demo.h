@@ -4,6 +4,8 @@
 
 #include <string>
 
+#include "crmap/map.h"
+
 namespace crmap_cli {
 
 struct DemoOptions {
@@ -11,7 +13,7 @@ struct DemoOptions {
     std::string out_dir = "build/demo";
     double voxel_size_m = 0.2;
     int levels = 50;
-    double prior_mean = 0.1;  // see README: the uniform prior maps outward from the sensor only
+    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior (docs/prior.md)
     double sigma_m = 0.03;
     double max_range_m = 30.0;
     double spurious_rate = 0.01;

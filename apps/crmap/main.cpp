@@ -55,7 +55,7 @@ int main(int argc, char** argv) {
     demo_cmd->add_option("--out", demo.out_dir, "Output folder")->capture_default_str();
     demo_cmd->add_option("--voxel-size", demo.voxel_size_m, "Voxel edge length (m)")->capture_default_str();
     demo_cmd->add_option("--levels", demo.levels, "Occupancy levels per voxel")->capture_default_str();
-    demo_cmd->add_option("--prior-mean", demo.prior_mean, "Prior mean occupancy (0.5: uniform prior)")->capture_default_str();
+    demo_cmd->add_option("--prior-mean", demo.prior_mean, "Prior mean occupancy (0: from the mean free path of MapOptions; 0.5: uniform prior)")->capture_default_str();
     demo_cmd->add_option("--sigma", demo.sigma_m, "LiDAR range noise sigma (m)")->capture_default_str();
     demo_cmd->add_option("--max-range", demo.max_range_m, "LiDAR maximum range (m)")->capture_default_str();
     demo_cmd->add_option("--spurious-rate", demo.spurious_rate, "Share of spurious returns")->capture_default_str();
@@ -77,7 +77,7 @@ int main(int argc, char** argv) {
     bench_cmd->add_option("--tolerances", bench.compact_tolerances, "Lean-tier tolerances of the CRM runs (0: exact CRM)")->capture_default_str();
     bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str()->check(kCount);
     bench_cmd->add_option("--max-range", bench.max_range_m, "Maximum range (m)")->capture_default_str();
-    bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps")->capture_default_str();
+    bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
     bench_cmd->add_option("--max-rays-per-batch", bench.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str()->check(kCount);
     bench_cmd->add_option("--json", bench.json_path, "Write the results as JSON here");
     bench_cmd->add_option("--markdown", bench.markdown_path, "Write the results table as markdown here");
@@ -88,7 +88,7 @@ int main(int argc, char** argv) {
     div_cmd->add_option("--voxel-size", div.voxel_size_m, "Voxel size (m)")->capture_default_str();
     div_cmd->add_option("--keyframes", div.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
     div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
-    div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy")->capture_default_str();
+    div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy (0: from the mean free path)")->capture_default_str();
     div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
 
     crmap_cli::MapCommandOptions mapc;

@@ -20,20 +20,11 @@ using crmap::Map;
 using crmap::PointSpan;
 using crmap::Vec3;
 
-struct Sweep {
-    Vec3 origin;
-    std::vector<double> points;
-};
+using crmap_test::have_opencl;
+using crmap_test::Sweep;
 
 std::vector<Sweep> room_sweeps(int n, int rays_azimuth = 360) {
-    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
-    crmap::sensors::SimulatedLidar lidar;
-    lidar.rays_azimuth = rays_azimuth;
-    std::vector<Sweep> out;
-    for (int k = 0; k < n; ++k) {
-        const Vec3 o{-2.0 + 0.8 * k, -1.0 + 0.4 * k, 1.0 + 0.1 * k};
-        out.push_back({o, lidar.scan(scene, o, std::uint64_t(k))});
-    }
+    std::vector<Sweep> out = crmap_test::room_sweeps(n, rays_azimuth);
     // One sweep with NaNs, no-returns and a point at the origin mixed in.
     Sweep odd = out.back();
     odd.points[3] = std::nan("");
@@ -41,18 +32,6 @@ std::vector<Sweep> room_sweeps(int n, int rays_azimuth = 360) {
     odd.points[12] = odd.origin.x, odd.points[13] = odd.origin.y, odd.points[14] = odd.origin.z;
     out.push_back(odd);
     return out;
-}
-
-bool have_opencl() {
-    try {
-        Map m;
-        crmap::IntegratorOptions o;
-        o.backend = Backend::OpenCL;
-        crmap::Integrator integ(m, o);
-        return true;
-    } catch (const crmap::BackendError&) {
-        return false;
-    }
 }
 
 crmap_test::MapSnapshot run(Backend backend, std::size_t per_batch, const std::vector<Sweep>& sweeps,

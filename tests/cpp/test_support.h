@@ -6,7 +6,11 @@
 #include <sys/stat.h>
 #include <vector>
 
+#include "crmap/errors.h"
+#include "crmap/integrator.h"
 #include "crmap/map.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/scene.h"
 
 namespace crmap_test {
 
@@ -40,6 +44,38 @@ inline MapSnapshot snapshot(const crmap::Map& map) {
         s.std.push_back(v.std);
     });
     return s;
+}
+
+/// One simulated sweep: where it was taken from and its world points (x, y, z packed).
+struct Sweep {
+    crmap::Vec3 origin;
+    std::vector<double> points;
+};
+
+/// n sweeps of the analytic room with the pillar from poses along a diagonal, rays_azimuth rays per ring.
+inline std::vector<Sweep> room_sweeps(int n, int rays_azimuth) {
+    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
+    crmap::sensors::SimulatedLidar lidar;
+    lidar.rays_azimuth = rays_azimuth;
+    std::vector<Sweep> out;
+    for (int k = 0; k < n; ++k) {
+        const crmap::Vec3 o{-2.0 + 0.8 * k, -1.0 + 0.4 * k, 1.0 + 0.1 * k};
+        out.push_back({o, lidar.scan(scene, o, std::uint64_t(k))});
+    }
+    return out;
+}
+
+/// Whether an OpenCL device can run the backend here (PoCL on CPUs).
+inline bool have_opencl() {
+    try {
+        crmap::Map m;
+        crmap::IntegratorOptions o;
+        o.backend = crmap::Backend::OpenCL;
+        crmap::Integrator integ(m, o);
+        return true;
+    } catch (const crmap::BackendError&) {
+        return false;
+    }
 }
 
 /// A fresh, empty temporary directory.

@@ -192,34 +192,9 @@ TEST(Tier, AHitPromotesTheVoxelAndTheRestStaysCompact) {
     EXPECT_LT(on_way, map.prior_mean());
 }
 
-struct Sweep {
-    Vec3 origin;
-    std::vector<double> points;
-};
-
-std::vector<Sweep> room_sweeps(int n, int rays_azimuth) {
-    const auto scene = crmap::sensors::Scene::box_room_with_pillar();
-    crmap::sensors::SimulatedLidar lidar;
-    lidar.rays_azimuth = rays_azimuth;
-    std::vector<Sweep> out;
-    for (int k = 0; k < n; ++k) {
-        const Vec3 o{-2.0 + 0.8 * k, -1.0 + 0.4 * k, 1.0 + 0.1 * k};
-        out.push_back({o, lidar.scan(scene, o, std::uint64_t(k))});
-    }
-    return out;
-}
-
-bool have_opencl() {
-    try {
-        Map m;
-        crmap::IntegratorOptions o;
-        o.backend = Backend::OpenCL;
-        crmap::Integrator integ(m, o);
-        return true;
-    } catch (const crmap::BackendError&) {
-        return false;
-    }
-}
+using crmap_test::have_opencl;
+using crmap_test::room_sweeps;
+using crmap_test::Sweep;
 
 crmap_test::MapSnapshot run(const MapOptions& mo, Backend backend, std::size_t per_batch, const std::vector<Sweep>& sweeps,
                             std::size_t* compact = nullptr) {
