@@ -95,7 +95,7 @@ struct MapOptions {
     /// while the bound on the total variation between that record and the exact belief stays ≤ τ
     /// (kernels/crm_math.h, "The lean tier"); at the first factor or bound beyond that, the histogram is
     /// materialised in the map's storage and updated exactly from then on.
-    double compact_tolerance = 0.01;
+    double compact_tolerance = 0.03;
     /// The scene's mean free path λ (m) behind a prior_mean of 0: the prior chance that an unknown voxel of
     /// edge s blocks a ray is 1 − e^(−s/λ), the same belief about the world at every voxel size (crm.md §1).
     /// λ = 2 m was chosen from held-out ray consistency on HKU, TUM, Middlebury and CARMEN at 0.02–0.4 m
