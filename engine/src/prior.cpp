@@ -1,4 +1,6 @@
 // The prior belief of a voxel (crm.md §1) and the planner-state probability (crm.md §5).
+#include <math.h>
+
 #include <cmath>
 #include <limits>
 #include <vector>
@@ -41,12 +43,18 @@ double incomplete_beta_fraction(double a, double b, double x) {
     return h;
 }
 
+// ln Γ(x) for x > 0. std::lgamma also writes the process-wide `signgam`, a data race when maps are made
+// on several threads at once; POSIX's lgamma_r returns the sign instead.
+double log_gamma(double x) {
+    int sign = 0;
+    return ::lgamma_r(x, &sign);
+}
+
 // I_x(a, b), the Beta(a, b) cumulative distribution at x.
 double regularized_incomplete_beta(double a, double b, double x) {
     if (x <= 0.0) return 0.0;
     if (x >= 1.0) return 1.0;
-    const double log_front =
-        std::lgamma(a + b) - std::lgamma(a) - std::lgamma(b) + a * std::log(x) + b * std::log1p(-x);
+    const double log_front = log_gamma(a + b) - log_gamma(a) - log_gamma(b) + a * std::log(x) + b * std::log1p(-x);
     const double front = std::exp(log_front);
     if (x < (a + 1.0) / (a + b + 2.0)) return front * incomplete_beta_fraction(a, b, x) / a;
     return 1.0 - front * incomplete_beta_fraction(b, a, 1.0 - x) / b;
