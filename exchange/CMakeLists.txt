@@ -1,4 +1,4 @@
-# Map deltas between robots (issue 6): factor codes, packets, sender, receiver, a lossy link, UDP (and a
+# Map deltas between robots: factor codes, packets, sender, receiver, a lossy link, UDP (and a
 # fault-injecting UDP relay) and DDS transports. Links to the engine's public API, libsodium (the team
 # MAC) and, when found, Cyclone DDS (the ROS 2-compatible topic).
 find_package(PkgConfig REQUIRED)

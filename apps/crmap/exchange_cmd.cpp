@@ -1,4 +1,4 @@
-// crmap exchange-sim (issue 6): a CARMEN log (or the HKU keyframes) split into K time segments, one
+// crmap exchange-sim: a CARMEN log (or the HKU keyframes) split into K time segments, one
 // per virtual robot; each robot maps its own scans, sends its factors as delta packets over lossy links to every teammate,
 // and applies theirs. Reported against the joint map of all scans.
 #include "exchange_cmd.h"

@@ -1,4 +1,4 @@
-// crmap exchange-sim: K virtual robots share map deltas over simulated lossy radio links (issue 6).
+// crmap exchange-sim: K virtual robots share map deltas over simulated lossy radio links.
 #pragma once
 
 #include <cstddef>

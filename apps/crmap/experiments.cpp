@@ -306,7 +306,7 @@ json veiling(const std::string& data, const std::string& backend, std::ostringst
 }
 
 // ---------------------------------------------------------------------------------------------------
-// Pose uncertainty (issue 8) on the Intel log: the corrected poses are the truth; every scan's pose
+// Pose uncertainty on the Intel log: the corrected poses are the truth; every scan's pose
 // gets independent Gaussian noise of a known covariance; maps from the noisy poses with and without
 // that covariance are compared with the scans and with the map from the true poses.
 

@@ -1,4 +1,4 @@
-// crmap exchange-relay: forwards UDP map deltas through the faults of a radio link (issue 6), so
+// crmap exchange-relay: forwards UDP map deltas through the faults of a radio link, so
 // robots in separate processes or network namespaces can be tested against loss, bursts, repeats,
 // duplication, reordering and rate limits.
 #pragma once

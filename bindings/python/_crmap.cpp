@@ -178,7 +178,7 @@ crmap::IntegratorOptions integrator_options(const std::string& backend, std::siz
     return io;
 }
 
-// The pose uncertainty of a scan (issue 8): no covariance, or a (3, 3) planar (x, y, θ) or (6, 6)
+// The pose uncertainty of a scan: no covariance, or a (3, 3) planar (x, y, θ) or (6, 6)
 // (x, y, z, rx, ry, rz) covariance with the sampling options.
 struct PoseUncertainty {
     std::optional<crmap::sensors::PoseCovariance> covariance;

@@ -213,7 +213,7 @@ void ray_pass_host(const MapImpl& map, Batch& b, bool parallel, SampleCombinatio
         });
         return;
     }
-    // Pose-sample groups (issue 8). Work units: independent rays, and whole groups.
+    // Pose-sample groups. Work units: independent rays, and whole groups.
     std::vector<std::size_t> unit_begin;
     for (std::size_t r = 0; r < b.rays.size(); ++r)
         if (r == 0 || b.ray_group[r] == 0 || b.ray_group[r] != b.ray_group[r - 1]) unit_begin.push_back(r);

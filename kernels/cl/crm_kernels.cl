@@ -40,7 +40,7 @@ __kernel void crm_k2(__global float* beliefs, const uint n_voxels, __global cons
     var_out[v] = var;
 }
 
-/* K2 for a map with float16 storage (issue 9): the record holds N binary16 codes; the shared
+/* K2 for a map with float16 storage: the record holds N binary16 codes; the shared
  * crm_update_voxel_f16 decodes, updates in float32 and encodes, with integer conversions so every
  * backend stores the same bits. */
 __kernel void crm_k2_f16(__global ushort* beliefs, const uint n_voxels, __global const uint* voxel_begin,
@@ -59,7 +59,7 @@ __kernel void crm_k2_f16(__global ushort* beliefs, const uint n_voxels, __global
     mean_out[v] = mean;
 }
 
-/* K2 for a map with 8-bit log storage (issue 9): records of 1 + N bytes; the host passes the decode
+/* K2 for a map with 8-bit log storage: records of 1 + N bytes; the host passes the decode
  * table (crm_log8_table) so every device reads the same values. */
 __kernel void crm_k2_log8(__global uchar* beliefs, const uint n_voxels, __global const uint* voxel_begin,
                           __global const uint* order, __global const crm_factor* factors, __global const float* levels,

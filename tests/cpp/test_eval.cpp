@@ -1,4 +1,4 @@
-// The evaluation suite (issue 5): metrics against hand-computed values, the ramp log-odds model
+// The evaluation suite: metrics against hand-computed values, the ramp log-odds model
 // against its definition on a single ray, the furnished room's geometry against its own truth, and a
 // scenario run's structure.
 #include <gtest/gtest.h>

@@ -1,4 +1,4 @@
-// Map deltas (issue 6): factor codes against their definition, packets (round trip, every corruption
+// Map deltas: factor codes against their definition, packets (round trip, every corruption
 // rejected, malformed bodies under a valid tag rejected without a crash), recorded factors replayed
 // through apply_factors equal the integration bit for bit (every backend and storage), exactly-once
 // delivery under duplication and reordering, fidelity of quantised factors against exact double

@@ -119,7 +119,7 @@ TEST(RayFactors, MatchBruteForceMeanFieldLikelihood) {
     EXPECT_GT(checked, 5000);
 }
 
-// Pose marginalisation (issue 8): M sample rays over a shared set of voxels (each sample crosses its
+// Pose marginalisation: M sample rays over a shared set of voxels (each sample crosses its
 // own ordered subset, at its own ranges), weights ω_j. The marginal factor of voxel v must have the
 // shape of Σ_j ω_j p(z | m_v = x, pose j), brute-forced cause by cause; a voxel off sample j's ray
 // sees that sample's constant evidence η_j.

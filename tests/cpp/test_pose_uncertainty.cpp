@@ -1,4 +1,4 @@
-// Pose uncertainty (issue 8): pose-sample groups through the integrator against a brute-force
+// Pose uncertainty: pose-sample groups through the integrator against a brute-force
 // marginal, the sample count and weights against their formulas, zero covariance against plain
 // integration bit for bit, every backend against the others, and bad input.
 #include <gtest/gtest.h>

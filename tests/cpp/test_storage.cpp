@@ -1,4 +1,4 @@
-// Compact beliefs (issue 9), float16 and log8 storage: the half conversion and the log codes against
+// Compact beliefs, float16 and log8 storage: the half conversion and the log codes against
 // their definitions, the encodings' floors and normalisation, every backend against the others in each
 // mode, map files, and agreement with float32 storage.
 #include <gtest/gtest.h>
@@ -192,7 +192,7 @@ Map build(BeliefStorage storage, Backend backend, std::size_t per_batch, const s
     return map;
 }
 
-// Each compact mode, with the agreement it must keep with float32 on the same rays (issue 9 targets,
+// Each compact mode, with the agreement it must keep with float32 on the same rays (the compact storages' targets,
 // on the 99.9 % quantile: a few voxels whose confident belief later meets contrary evidence recover
 // faster from the compact floors, 2^-24 and e^-63.75 of the peak against float32's 1e-30) and the
 // fraction of float32's memory it may take.

@@ -1,4 +1,4 @@
-"""crmap exchange-sim (issue 6): the JSON the issue asks for, on a slice of the Intel log."""
+"""crmap exchange-sim: its JSON report, on a slice of the Intel log."""
 import json
 import subprocess
 

@@ -1,4 +1,4 @@
-"""Pose uncertainty from Python (issue 8): zero covariance is plain integration, the sample count
+"""Pose uncertainty from Python: zero covariance is plain integration, the sample count
 follows its formula, marginal and tempered differ, and bad covariances raise without changing the map."""
 import numpy as np
 import pytest

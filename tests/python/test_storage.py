@@ -1,4 +1,4 @@
-"""Compact storage from Python (issue 9): the same API in float16 and log8, fewer bytes, close to float32."""
+"""Compact storage from Python: the same API in float16 and log8, fewer bytes, close to float32."""
 import numpy as np
 import pytest
 
@@ -15,7 +15,7 @@ def build(storage, backend="cpu"):
     return m
 
 
-# Per mode: the 99.9 % quantile of |mean - float32 mean| allowed (the issue's agreement targets) and the
+# Per mode: the 99.9 % quantile of |mean - float32 mean| allowed (the compact storages' agreement targets) and the
 # fraction of float32's memory (beliefs shrink; the index, the mean cache and the 64 K-voxel page stay).
 @pytest.mark.parametrize("storage,mean_tol,memory_fraction", [("float16", 2e-3, 0.7), ("log8", 1e-2, 0.5)])
 def test_compact_maps_behave_like_float32_ones(tmp_path, storage, mean_tol, memory_fraction):

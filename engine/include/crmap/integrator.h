@@ -38,7 +38,7 @@ std::string to_string(Backend backend);
 /// for whole keyframes, at 97 % of their throughput.
 constexpr std::size_t kDefaultMaxRaysPerBatch = 1024;
 
-/// How the pose samples of one measurement combine (RayInput::group; issue 8).
+/// How the pose samples of one measurement combine (RayInput::group; pose uncertainty).
 enum class SampleCombination {
     /// The exact marginal over the samples: Σ_j ω_j p(z | m, pose j), one linear factor per voxel.
     Marginal,
@@ -99,7 +99,7 @@ struct AppliedFactor {
 };
 
 /// Receives the factors an integration applied, one call per batch, in the batch's ray order: the
-/// evidence of this integrator's own rays, for a delta encoder (issue 6). Called on the thread that
+/// evidence of this integrator's own rays, for a delta encoder (map sharing). Called on the thread that
 /// called integrate(), after the batch's beliefs were updated. Integrator::apply_factors never calls it,
 /// so evidence received from other robots is never passed on as one's own.
 using FactorSink = std::function<void(const AppliedFactor* factors, std::size_t count)>;
@@ -132,7 +132,7 @@ public:
     /// range, unit direction, finite non-negative extent, a known kind with finite positive model
     /// terms); on any invalid ray a ConfigError naming it is thrown and the map is not changed.
     /// `report_to_sink` false keeps these rays' factors from the factor sink: for rays that are not this
-    /// robot's own evidence (a teammate's scan, issue 6).
+    /// robot's own evidence (a teammate's scan).
     IntegrationStats integrate(const std::vector<RayInput>& rays, bool report_to_sink = true);
 
     /// Sets (or, with an empty function, clears) the sink that integrate() reports its factors to.

@@ -38,7 +38,7 @@ struct StateThresholds {
     void validate() const;
 };
 
-/// How a map stores its beliefs (issue 9), chosen at construction; every API and backend works in
+/// How a map stores its beliefs, chosen at construction; every API and backend works in
 /// every mode.
 enum class BeliefStorage : std::uint8_t {
     /// N float32 masses: 4·N bytes per voxel.

@@ -1,4 +1,4 @@
-// DDS transport for map deltas (issue 6), on Cyclone DDS: each packet is one sample of
+// DDS transport for map deltas, on Cyclone DDS: each packet is one sample of
 // crmap_msgs::msg::dds_::MapDelta_ (exchange/msg/MapDelta.idl; the ROS 2 message crmap_msgs/msg/MapDelta,
 // exchange/msg/MapDelta.msg) on the topic rt/<namespace>/map_delta, so a ROS 2 node can subscribe.
 //

@@ -1,4 +1,4 @@
-// Map deltas between robots (issue 6, ../shared/design/exchange.md): the evidence a robot's own sensors
+// Map deltas between robots (docs/exchange-protocol.md): the evidence a robot's own sensors
 // produced, as quantised factors in small self-contained authenticated packets, and a receiver that
 // applies each packet exactly once.
 //

@@ -1,4 +1,4 @@
-// A UDP relay with the faults of a radio link (issue 6: this kernel has no netem, so tests across
+// A UDP relay with the faults of a radio link (this kernel has no netem, so tests across
 // processes and network namespaces put this relay between the robots). It forwards each datagram
 // unchanged — a relayed packet keeps its origin, sequence number and tag — through one LossyChannel
 // per destination, so every receiver sees its own losses, bursts, repeats, duplicates and delays.

@@ -1,4 +1,4 @@
-// UDP transport for map deltas (issue 6): one self-contained packet per datagram, unicast, broadcast
+// UDP transport for map deltas: one self-contained packet per datagram, unicast, broadcast
 // or IPv4 multicast, on real sockets. Packets are authenticated by their tag (delta.h), not by the
 // socket: anything that arrives is handed on and the receiver decides.
 #pragma once

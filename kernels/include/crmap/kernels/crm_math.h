@@ -247,7 +247,7 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
     return 1;
 }
 
-/* Pose marginalisation (issue 8; crm.md §2 under an uncertain pose). For one sample ray j the
+/* Pose marginalisation (crm.md §2 under an uncertain pose). For one sample ray j the
  * likelihood of its measurement as a function of voxel l's occupancy x, every other voxel at its
  * mean, is linear: p(z | x, pose j) = η_j + A_jl (x − m̂_l), where η_j = p(z | pose j) is the ray's
  * evidence and
@@ -293,7 +293,7 @@ CRM_FN crm_factor crm_marginal_factor(double slope, double evidence, double m)
     return crm_scale_factor(slope, evidence - slope * m);
 }
 
-/* The cheap alternative to the marginal (issue 8): each sample's normalised factor g = p(z | x,
+/* The cheap alternative to the marginal: each sample's normalised factor g = p(z | x,
  * pose j) / η_j raised to its weight ω, to first order so that it stays linear in x:
  * g^ω ≈ 1 + ω (g − 1) = 1 + ω A (x − m̂) / η. */
 CRM_FN crm_factor crm_tempered_factor(double slope, double eta, double weight, double m)
@@ -482,7 +482,7 @@ CRM_FN int crm_update_voxel(float* p, const float* level, int n, const CRM_GLOBA
 }
 
 /* ---------------------------------------------------------------------------------------------- */
-/* Compact beliefs (issue 9): shared passes                                                         */
+/* Compact beliefs: shared passes                                                                 */
 
 /* Scales masses to sum 1: the sum in the fixed lane order of crm_apply_group, the reciprocal in
  * double. */
@@ -528,7 +528,7 @@ CRM_FN void crm_extremes(const float* p, int n, float* top_out, float* low_out)
 }
 
 /* ---------------------------------------------------------------------------------------------- */
-/* Compact beliefs (issue 9): float16 storage                                                       */
+/* Compact beliefs: float16 storage                                                               */
 
 /* IEEE binary16 from binary32, rounded to nearest, ties to even (as OpenCL's vstore_half in its
  * default mode), written with integer operations so that every backend stores the same bits. */
@@ -637,7 +637,7 @@ CRM_FN int crm_update_voxel_f16(CRM_GLOBAL crm_u16* record, const float* level, 
 }
 
 /* ---------------------------------------------------------------------------------------------- */
-/* Compact beliefs (issue 9): 8-bit log storage                                                     */
+/* Compact beliefs: 8-bit log storage                                                             */
 /*
  * A record is one scale byte s and N codes c_j: mass_j ∝ e^(−c_j·Δ_s), Δ_s = CRM_LOG8_STEP0 · 2^s, the
  * largest mass coded 0. The scale is the smallest that reaches the belief's smallest mass, so broad

@@ -26,7 +26,7 @@ typedef std::uint16_t crm_u16;
  * those that do not. The floor adds at most N·1e-30 to a belief whose sum is 1. */
 #define CRM_MASS_FLOOR 1e-30f
 
-/* How a map stores its beliefs (issue 9). FLOAT32: N float32 masses. FLOAT16: N IEEE binary16 masses
+/* How a map stores its beliefs. FLOAT32: N float32 masses. FLOAT16: N IEEE binary16 masses
  * relative to the belief's largest (crm_encode_f16). LOG8: one scale byte and N 8-bit codes of
  * ln(largest / mass) (crm_encode_log8). */
 #define CRM_STORAGE_FLOAT32 0

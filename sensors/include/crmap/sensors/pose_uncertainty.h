@@ -1,4 +1,4 @@
-// Scans whose pose is only known up to a covariance (issue 8, after "Collaborative Mapping with Pose
+// Scans whose pose is only known up to a covariance (after "Collaborative Mapping with Pose
 // Uncertainties using different Radio Frequencies and Communication Modules").
 //
 // Each ray's pose error is treated as an independent draw: the ray is integrated as M pose samples
