@@ -354,6 +354,10 @@ PYBIND11_MODULE(_crmap, m) {
     m.attr("UNKNOWN") = int(crmap::VoxelState::Unknown);
     m.attr("FREE") = int(crmap::VoxelState::Free);
     m.attr("OCCUPIED") = int(crmap::VoxelState::Occupied);
+    // The HKU keyframes' LiDAR origin in the body frame, from its reader (crmap/sensors/hku.h).
+    m.attr("HKU_LIDAR_IN_BODY") = py::make_tuple(crmap::sensors::HkuSequence::kLidarInBody[0],
+                                                 crmap::sensors::HkuSequence::kLidarInBody[1],
+                                                 crmap::sensors::HkuSequence::kLidarInBody[2]);
 
     g_error = new_exception(m, "Error", PyExc_Exception, "Base of every error crmap raises.");
     const auto bases = [](PyObject* a, PyObject* b) { return py::make_tuple(py::handle(a), py::handle(b)); };

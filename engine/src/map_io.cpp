@@ -198,10 +198,10 @@ void Map::save(const std::string& path) const {
             leaves[1]->setValueOnly(offset, std::sqrt(var));
             for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
             if (!compact_grids.empty()) {
-                const bool is_compact = impl.hist[slot] < 0;
-                const crm_compact c = impl.compact[slot];
-                const float fields[5] = {is_compact ? c.passes : -1.0f, c.tilt1, c.tilt2, c.odds1, c.odds2};
-                for (std::size_t g = 0; g < 5; ++g) compact_leaves[g]->setValueOnly(offset, is_compact ? fields[g] : (g ? 0.0f : -1.0f));
+                // A voxel with a histogram is written as passes = −1 and zero sums.
+                const crm_compact c = impl.hist[slot] < 0 ? impl.compact[slot] : crm_compact{-1.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+                const float fields[5] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2};
+                for (std::size_t g = 0; g < 5; ++g) compact_leaves[g]->setValueOnly(offset, fields[g]);
             }
         }
     }

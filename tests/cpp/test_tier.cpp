@@ -305,7 +305,13 @@ struct Agreement {
     double states_differ = 1.0, p999_abs_dmean = 1.0, compact_share = 0.0;
 };
 
-Agreement compare_with_exact(const std::function<void(Map&)>& build, MapOptions o) {
+Agreement compare_with_exact(const std::function<void(crmap::Integrator&)>& feed, MapOptions o) {
+    auto build = [&](Map& map) {
+        crmap::IntegratorOptions io;
+        io.backend = Backend::Cpu;
+        crmap::Integrator integ(map, io);
+        feed(integ);
+    };
     o.compact_tolerance = 0.0;
     Map exact(o);
     build(exact);
@@ -351,10 +357,7 @@ TEST(Tier, AgreesWithExactCrmOnRealKeyframes) {
     MapOptions o = tiered_options();
     o.voxel_size_m = 0.2;
     const Agreement a = compare_with_exact(
-        [&](Map& map) {
-            crmap::IntegratorOptions io;
-            io.backend = Backend::Cpu;
-            crmap::Integrator integ(map, io);
+        [&](crmap::Integrator& integ) {
             crmap::sensors::LidarModel lidar;
             for (std::size_t i = 0; i < 20; ++i) {
                 const auto cloud = seq.points_world(i);
@@ -376,10 +379,7 @@ TEST(Tier, AgreesWithExactCrmOnACarmenLog) {
     MapOptions o = tiered_options();
     o.voxel_size_m = 0.1;
     const Agreement a = compare_with_exact(
-        [&](Map& map) {
-            crmap::IntegratorOptions io;
-            io.backend = Backend::Cpu;
-            crmap::Integrator integ(map, io);
+        [&](crmap::Integrator& integ) {
             crmap::sensors::LidarModel laser;
             laser.max_range_m = 20.0;
             for (std::size_t i = 0; i < scans.size(); i += 4) {
@@ -400,10 +400,7 @@ TEST(Tier, AgreesWithExactCrmOnTumDepthFrames) {
     MapOptions o = tiered_options();
     o.voxel_size_m = 0.05;
     const Agreement a = compare_with_exact(
-        [&](Map& map) {
-            crmap::IntegratorOptions io;
-            io.backend = Backend::Cpu;
-            crmap::Integrator integ(map, io);
+        [&](crmap::Integrator& integ) {
             crmap::sensors::StereoModel camera;
             crmap::sensors::DepthImageOptions every_fourth;
             every_fourth.stride = 4;

@@ -45,6 +45,7 @@ from ._crmap import (  # noqa: F401
     LidarModel,
     Map,
     OCCUPIED,
+    HKU_LIDAR_IN_BODY,
     UNKNOWN,
     __version__,
 )
@@ -73,6 +74,7 @@ __all__ = [
     "UNKNOWN",
     "FREE",
     "OCCUPIED",
+    "HKU_LIDAR_IN_BODY",
     "Error",
     "ConfigError",
     "IoError",

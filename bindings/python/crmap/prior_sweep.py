@@ -112,6 +112,14 @@ class Sweep:
     def new_map(self, s, kw):
         return crmap.Map(voxel_size_m=s, **kw)
 
+    def build(self, s, kw, feed):
+        """A map of voxel size s and prior kw fed by feed(integrator); returns it and the seconds feeding took."""
+        m = self.new_map(s, kw)
+        integ = crmap.Integrator(m, backend=self.backend)
+        t0 = time.perf_counter()
+        feed(integ)
+        return m, time.perf_counter() - t0
+
     # ---------------------------------------------------------------------------------------------
     # Middlebury: one SGBM frame per scene, as `crmap experiment stereo`.
 
@@ -202,12 +210,8 @@ class Sweep:
             centres = voxel_centres(idx, s)
             rng = np.linalg.norm(last_pts[first] - T_last[:3, 3], axis=1)
             for label, kw in priors(self.lambdas):
-                m = self.new_map(s, kw)
-                integ = crmap.Integrator(m, backend=self.backend)
-                t0 = time.perf_counter()
-                for depth, T in frames:
-                    integ.integrate_depth_image(depth, K, T, kinect, stride=2)
-                secs = time.perf_counter() - t0
+                m, secs = self.build(s, kw, lambda integ: [integ.integrate_depth_image(depth, K, T, kinect, stride=2)
+                                                           for depth, T in frames])
                 row = {"voxel_size_m": s, "prior": label, "frames_mapped": len(frames), "seconds": secs,
                        "held_out_rays": int(len(held_pts)),
                        "ray_consistency": ev.ray_consistency(m, held_pts, T_held[:3, 3], kinect.max_range_m),
@@ -224,7 +228,7 @@ class Sweep:
     def hku(self):
         d = os.path.join(self.data, "lidar3d_hku1")
         poses = crmap.read_kitti_poses(os.path.join(d, "optimized_poses.txt"))
-        ext = np.array([0.04165, 0.02326, -0.0284])  # LiDAR origin in the body frame (data README)
+        ext = np.array(crmap.HKU_LIDAR_IN_BODY)  # the LiDAR origin in the body frame, as the C++ reader has it
         n_map, n_held = (20, 5) if self.quick else (60, 10)
 
         def frame(i):
@@ -238,12 +242,7 @@ class Sweep:
         rows = []
         for s in (0.1, 0.2, 0.4):
             for label, kw in priors(self.lambdas):
-                m = self.new_map(s, kw)
-                integ = crmap.Integrator(m, backend=self.backend)
-                t0 = time.perf_counter()
-                for pts, o in mapped:
-                    integ.integrate_points(pts, o, lidar)
-                secs = time.perf_counter() - t0
+                m, secs = self.build(s, kw, lambda integ: [integ.integrate_points(pts, o, lidar) for pts, o in mapped])
                 rc = [ev.ray_consistency(m, p, o, lidar.max_range_m) for p, o in held]
                 w = [len(p) for p, _ in held]
                 row = {"voxel_size_m": s, "prior": label, "keyframes_mapped": n_map, "keyframes_held_out": n_held,
@@ -269,12 +268,7 @@ class Sweep:
         rows = []
         for s in (0.05, 0.1, 0.2):
             for label, kw in priors(self.lambdas):
-                m = self.new_map(s, kw)
-                integ = crmap.Integrator(m, backend=self.backend)
-                t0 = time.perf_counter()
-                for pts, o in mapped:
-                    integ.integrate_points(pts, o, lidar)
-                secs = time.perf_counter() - t0
+                m, secs = self.build(s, kw, lambda integ: [integ.integrate_points(pts, o, lidar) for pts, o in mapped])
                 ret = [(p[np.linalg.norm(p - o, axis=1) < max_range * (1 - 1e-6)], o) for p, o in held]
                 rc = [ev.ray_consistency(m, p, o, max_range) for p, o in ret]
                 w = [max(1, len(p)) for p, _ in ret]
