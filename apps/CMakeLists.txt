@@ -28,4 +28,13 @@ if(CRMAP_HAVE_OCTOMAP)
 else()
   target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OCTOMAP=0)
 endif()
+# OpenCV's imgproc draws the demo's slice figure (axes, text, colour bars, sensor path); without it
+# the demo writes the plain two-panel picture and says so.
+if(CRMAP_HAVE_OPENCV)
+  target_include_directories(crmap_cli SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_link_libraries(crmap_cli PRIVATE ${OpenCV_LIBS})
+  target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OPENCV=1)
+else()
+  target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OPENCV=0)
+endif()
 install(TARGETS crmap_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

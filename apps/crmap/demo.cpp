@@ -43,6 +43,12 @@ std::vector<Frame> synthetic_frames() {
     return frames;
 }
 
+std::string fixed2(double v) {
+    char buf[32];
+    std::snprintf(buf, sizeof buf, "%.2f", v);
+    return buf;
+}
+
 }  // namespace
 
 int run_demo(const DemoOptions& opt) {
@@ -89,7 +95,7 @@ int run_demo(const DemoOptions& opt) {
 
     crmap::IntegrationStats total;
     double read_s = 0.0;
-    std::vector<double> origin_z;
+    std::vector<crmap::Vec3> sensor_path;  // the origins integrated, in order: drawn over the slice
     std::size_t next_report = 0;
     const auto t_map = Clock::now();
     for (std::size_t i = 0; i < n_frames; ++i) {
@@ -102,7 +108,7 @@ int run_demo(const DemoOptions& opt) {
             f = synthetic[i];
         }
         read_s += seconds_since(t_read);
-        origin_z.push_back(f.origin_world.z);
+        sensor_path.push_back(f.origin_world);
         total += crmap::sensors::integrate_points(
             integrator, crmap::PointSpan(f.points_world.data(), f.points_world.size() / 3), f.origin_world, lidar);
         if (i + 1 >= next_report || i + 1 == n_frames) {
@@ -120,10 +126,21 @@ int run_demo(const DemoOptions& opt) {
     const auto t_save = Clock::now();
     map.save(stem + ".vdb");
     const double save_s = seconds_since(t_save);
+    // The slice at the sensor's median height.
+    std::vector<double> origin_z;
+    for (const auto& p : sensor_path) origin_z.push_back(p.z);
     std::sort(origin_z.begin(), origin_z.end());
     const double slice_z = origin_z.empty() ? 0.0 : origin_z[origin_z.size() / 2];
-    const int scale = std::max(1, int(std::lround(0.1 / opt.voxel_size_m * 2.0)));
-    write_png(stem + "_slice.png", render_slice(map, slice_z, scale));
+    SliceOptions so;
+    so.z_m = slice_z;
+    so.sensor_path_world = sensor_path;
+    so.title = std::string("crmap demo: ") +
+               (real ? "HKU MARS lab LiDAR, " + std::to_string(n_frames) + " keyframes"
+                     : "synthetic room, " + std::to_string(n_frames) + " scans") +
+               ": the map seen from above, at the sensor's median height z = " + fixed2(slice_z) + " m";
+    const SliceImage slice = render_slice(map, so);
+    write_png(stem + "_slice.png", slice.image);
+    const SliceLayout& sl = slice.layout;
 
     const double voxels = double(map.num_voxels());
     const double rays_per_s = double(total.rays) / total.seconds;
@@ -137,7 +154,15 @@ int run_demo(const DemoOptions& opt) {
                 rays_per_s, double(total.voxel_updates) / total.seconds / 1e6, grouped(total.updates_skipped).c_str());
     std::printf("  reading      %.2f s; mapping loop %.2f s; saving %.2f s\n", read_s, map_s, save_s);
     std::printf("  map file     %s (%s)\n", (stem + ".vdb").c_str(), human_bytes(double(file_size(stem + ".vdb"))).c_str());
-    std::printf("  slice        %s (z = %.2f m: mean occupancy left, std right)\n", (stem + "_slice.png").c_str(), slice_z);
+    std::printf("  slice        %s (%d x %d px, layer z = %.2f m, %d px per voxel: mean occupancy left, std (raw histogram sigma) right)\n",
+                (stem + "_slice.png").c_str(), sl.width_px, sl.height_px, sl.z_m, sl.pixels_per_voxel);
+    if (sl.voxels_x == 0)
+        std::printf("               no voxel is stored at that height: the picture is blank\n");
+    else if (sl.annotated)
+        std::printf("               axes in m, colour bars, scale bar and the sensor path of %zu positions drawn over both panels\n",
+                    sl.path_points);
+    else
+        std::printf("               plain panels only: this build has no OpenCV (imgproc) for axes, colour bars and the sensor path\n");
     std::printf("  total        %.2f s\n", seconds_since(t_start));
 
     nlohmann::json j;
@@ -162,6 +187,31 @@ int run_demo(const DemoOptions& opt) {
     j["map_file_bytes"] = file_size(stem + ".vdb");
     j["slice_png"] = stem + "_slice.png";
     j["slice_z_m"] = slice_z;
+    // The picture, so that a reader can map a world point to its pixel: x runs from x_range_m[0] at a
+    // panel's left edge to x_range_m[1] at its right, y from y_range_m[1] at the top to y_range_m[0] at
+    // the bottom; rectangles are [x, y, width, height] in pixels from the top-left corner.
+    const auto rect = [](const PixelRect& r) { return nlohmann::json::array({r.x, r.y, r.width, r.height}); };
+    nlohmann::json picture;
+    picture["png"] = stem + "_slice.png";
+    picture["width_px"] = sl.width_px;
+    picture["height_px"] = sl.height_px;
+    picture["annotated"] = sl.annotated;
+    picture["note"] = sl.voxels_x == 0 ? "no voxel stored at that height: blank"
+                      : sl.annotated   ? "axes in m, tick labels, colour bars, scale bar, titles, sensor path"
+                                       : "plain panels: built without OpenCV (imgproc), no axes, colour bars or path";
+    picture["layer_z_m"] = sl.z_m;
+    picture["pixels_per_voxel"] = sl.pixels_per_voxel;
+    picture["voxels"] = {sl.voxels_x, sl.voxels_y};
+    picture["x_range_m"] = {sl.x_min_m, sl.x_max_m};
+    picture["y_range_m"] = {sl.y_min_m, sl.y_max_m};
+    picture["panels"] = {
+        {{"quantity", "mean occupancy"}, {"colours", "grey: 0 free = white, 1 occupied = black"},
+         {"rect_px", rect(sl.mean_panel)}, {"colorbar_px", rect(sl.mean_colorbar)}, {"range", {0.0, 1.0}}},
+        {{"quantity", "std: raw histogram sigma"}, {"colours", "viridis: 0 dark purple, prior sigma yellow"},
+         {"rect_px", rect(sl.std_panel)}, {"colorbar_px", rect(sl.std_colorbar)}, {"range", {0.0, sl.std_bar_max}}}};
+    picture["sensor_path_points"] = sl.path_points;
+    picture["sensor_path_rgb"] = {sl.path_rgb[0], sl.path_rgb[1], sl.path_rgb[2]};
+    j["slice"] = picture;
     j["total_s"] = seconds_since(t_start);
     write_file_atomic(opt.out_dir + "/summary.json", j.dump(2) + "\n");
     return 0;
