@@ -20,6 +20,102 @@ def png_size(path):
     return w, h
 
 
+def synthetic_sensor_path():
+    """The demo's synthetic scan loop (apps/crmap/demo.cpp): 40 positions on an ellipse at z = 1.2 m."""
+    a = 2 * np.pi * np.arange(40) / 40
+    return np.stack([-0.5 + 3.0 * np.cos(a), 2.5 * np.sin(a)], axis=1)
+
+
+def distance_to_polyline(p, path):
+    a, b = path[:-1], path[1:]
+    t = np.clip(np.einsum("ij,ij->i", p - a, b - a) / np.einsum("ij,ij->i", b - a, b - a), 0, 1)
+    return np.min(np.linalg.norm(a + t[:, None] * (b - a) - p, axis=1))
+
+
+def check_slice_picture(png, summary, m):
+    """The demo's slice PNG, decoded, against the layout its summary reports and the map itself."""
+    pic = summary["slice"]
+    img = crmap.read_png(png)
+    assert png_size(png) == (pic["width_px"], pic["height_px"])
+    assert img.shape == (pic["height_px"], pic["width_px"], 3) and img.dtype == np.uint8
+    s = pic["pixels_per_voxel"]
+    nx, ny = pic["voxels"]
+    (x0, x1), (y0, y1) = pic["x_range_m"], pic["y_range_m"]
+    assert s >= 3  # a voxel is several pixels
+    # The room's interior is 9.9 × 7.9 m inside 0.3 m walls (sensors::Scene::box_room_with_pillar).
+    assert 9.9 < x1 - x0 < 11.5 and 7.9 < y1 - y0 < 9.5
+    assert (x1 - x0, y1 - y0) == pytest.approx((nx * 0.1, ny * 0.1), abs=1e-9)
+    mean_panel, std_panel = pic["panels"]
+    assert mean_panel["quantity"] == "mean occupancy" and std_panel["quantity"] == "std: raw histogram sigma"
+    for p in pic["panels"]:
+        assert p["rect_px"][2:] == [nx * s, ny * s]
+    assert mean_panel["rect_px"][0] + nx * s <= std_panel["rect_px"][0]  # side by side, mean left
+    assert pic["layer_z_m"] == pytest.approx(summary["slice_z_m"], abs=0.05)  # the 0.1 m layer holding it
+
+    def pixel(panel, x, y):
+        px, py, pw, ph = panel["rect_px"]
+        return img[int(py + (y1 - y) / (y1 - y0) * ph), int(px + (x - x0) / (x1 - x0) * pw)].astype(int)
+
+    # Voxel centres on a 0.5 m grid, away from the drawn path, markers and the scale bar (lower left)
+    # and off the outermost ring, compared with the map's own mean and σ there.
+    path = synthetic_sensor_path()
+    probes = [(x, y) for x in np.arange(-5.0, 4.51, 0.5) for y in np.arange(-4.0, 4.01, 0.5)
+              if distance_to_polyline(np.array([x, y]), path) > 0.4 and not (x < -2.5 and y < -3.0)]
+    probes += [(0.0, -1.5), (0.0, -4.0), (-5.0, 0.0), (1.5, 0.0)]  # free, two walls, the pillar's inside
+    pts = np.array([[x, y, pic["layer_z_m"]] for x, y in probes])
+    mean, sd = m.mean(pts), m.std(pts)
+    assert mean.min() < 0.1 and mean.max() > 0.9 and (sd >= 0.99 * m.prior_std).any()  # free, occupied, unseen
+    for (x, y), mu in zip(probes, mean):
+        grey = round(255 * (1 - min(max(mu, 0.0), 1.0)))
+        assert np.abs(pixel(mean_panel, x, y) - grey).max() <= 1, (x, y, mu)
+
+    if not pic["annotated"]:
+        # Built without OpenCV: the plain two panels with nothing else.
+        assert "without OpenCV" in pic["note"] and pic["sensor_path_points"] == 0
+        assert pic["width_px"] == 2 * nx * s + 8 and pic["height_px"] == ny * s
+        return
+
+    assert 1200 <= pic["width_px"] <= 1600
+    # Colour bars: the mean's runs from white (0, free) to black (1, occupied), the std's over
+    # viridis from its dark end #440154 (σ = 0) to its yellow end #fde725 (σ = the prior's).
+    assert std_panel["range"] == pytest.approx([0.0, m.prior_std], rel=1e-6)
+    assert mean_panel["range"] == [0.0, 1.0]
+
+    def bar(panel):
+        bx, by, bw, bh = panel["colorbar_px"]
+        assert bw >= nx * s and bh >= 10
+        return img[by + bh // 2, bx:bx + bw].astype(int)
+
+    mean_bar, std_bar = bar(mean_panel), bar(std_panel)
+    assert mean_bar[0].tolist() == [255, 255, 255] and mean_bar[-1].tolist() == [0, 0, 0]
+    assert std_bar[0].tolist() == [68, 1, 84] and std_bar[-1].tolist() == [253, 231, 37]
+    # Each bar is the legend of its panel: a voxel's colour is the bar's colour at its value. One
+    # bar column spans 1/600 of the range, over which viridis changes by at most about 1 per channel;
+    # 3 allows that and the rounding of both.
+    for (x, y), mu, sigma in zip(probes, mean, sd):
+        for panel, value, legend in ((mean_panel, mu / 1.0, mean_bar), (std_panel, sigma / m.prior_std, std_bar)):
+            column = round(min(max(value, 0.0), 1.0) * (len(legend) - 1))
+            assert np.abs(pixel(panel, x, y) - legend[column]).max() <= 3, (x, y, value)
+
+    # The sensor path: a filled circle on the first position, a filled square on the last, the line
+    # through the others, in both panels.
+    assert pic["sensor_path_points"] == 40
+    rgb = np.array(pic["sensor_path_rgb"])
+    assert not (rgb[0] == rgb[1] == rgb[2])  # told apart from the mean's greys
+    for panel in (mean_panel, std_panel):
+        assert pixel(panel, *path[0]).tolist() == rgb.tolist()
+        # The square (±4 px) has corners the circle (radius 5 px) and the line do not reach.
+        px, py, pw, ph = panel["rect_px"]
+        ex, ey = int(px + (path[-1][0] - x0) / (x1 - x0) * pw), int(py + (y1 - path[-1][1]) / (y1 - y0) * ph)
+        for dx, dy in ((0, 0), (-4, -4), (4, -4), (-4, 4), (4, 4)):
+            assert img[ey + dy, ex + dx].tolist() == rgb.tolist(), (dx, dy)
+        for x, y in path[5::10]:
+            px, py, pw, ph = panel["rect_px"]
+            cx, cy = int(px + (x - x0) / (x1 - x0) * pw), int(py + (y1 - y) / (y1 - y0) * ph)
+            near = img[cy - 1:cy + 2, cx - 1:cx + 2].reshape(-1, 3).astype(int)
+            assert np.abs(near - rgb).max(axis=1).min() <= 10, (x, y)
+
+
 def test_demo_on_the_synthetic_room(tmp_path, crmap_tool):
     out = subprocess.run(
         [str(crmap_tool), "demo", "--synthetic", "--out", str(tmp_path), "--voxel-size", "0.1"],
@@ -36,8 +132,7 @@ def test_demo_on_the_synthetic_room(tmp_path, crmap_tool):
                        [0.0, -1.5, 1.2], [1.5, 0.0, 1.2], [7.0, 0.0, 1.0]])
     O, F, U = crmap.OCCUPIED, crmap.FREE, crmap.UNKNOWN
     assert m.state(probes).tolist() == [O, O, O, O, F, U, U]
-    w, h = png_size(tmp_path / "synthetic_map_slice.png")
-    assert w > 2 * h * 0.8 and h > 50  # two panels side by side
+    check_slice_picture(tmp_path / "synthetic_map_slice.png", summary, m)
 
     info = subprocess.run([str(crmap_tool), "info", str(tmp_path / "synthetic_map.vdb")],
                           capture_output=True, text=True, check=True).stdout
