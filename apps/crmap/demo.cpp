@@ -134,10 +134,10 @@ int run_demo(const DemoOptions& opt) {
     SliceOptions so;
     so.z_m = slice_z;
     so.sensor_path_world = sensor_path;
-    so.title = std::string("crmap demo: ") +
-               (real ? "HKU MARS lab LiDAR, " + std::to_string(n_frames) + " keyframes"
-                     : "synthetic room, " + std::to_string(n_frames) + " scans") +
-               ": the map seen from above, at the sensor's median height z = " + fixed2(slice_z) + " m";
+    so.title = std::string("crmap demo, ") +
+               (real ? "HKU MARS lab LiDAR (" + std::to_string(n_frames) + " keyframes)"
+                     : "synthetic room (" + std::to_string(n_frames) + " scans)") +
+               ": slice at z = " + fixed2(slice_z) + " m, the median sensor height";
     const SliceImage slice = render_slice(map, so);
     write_png(stem + "_slice.png", slice.image);
     const SliceLayout& sl = slice.layout;

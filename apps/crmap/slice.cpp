@@ -157,6 +157,10 @@ void vertical_text(cv::Mat& img, const std::string& s, int cx, int cy, double si
 // Round tick positions covering [lo, hi]: the step of 1, 2 or 5 × 10^n whose tick count is nearest
 // `target`.
 std::vector<double> nice_ticks(double lo, double hi, int target, double* step_out) {
+    if (!(hi > lo)) {
+        *step_out = 1.0;
+        return {lo};
+    }
     const double raw = (hi - lo) / std::max(1, target);
     const double mag = std::pow(10.0, std::floor(std::log10(raw)));
     double step = mag;
@@ -316,12 +320,12 @@ SliceImage render_annotated(const crmap::Map& map, const SliceGrid& g, const Sli
 
     // Vertical: the title, the panel titles, the panels, their x axes, the colour bars, the caption.
     const std::string layer = "layer z = " + fixed(L.z_m, 2) + " m, " + fixed(map.voxel_size_m(), 2) + " m voxels";
-    const std::vector<std::string> title = opt.title.empty() ? std::vector<std::string>{} : wrap(opt.title, text_w, 0.8, 2);
+    const std::vector<std::string> title = opt.title.empty() ? std::vector<std::string>{} : wrap(opt.title, text_w, 0.75, 2);
     std::vector<std::string> caption;
     for (const std::string& par :
          {"Left: the mean occupancy of each voxel in the " + layer + "; grey = the prior, i.e. never crossed by a ray.",
-          std::string("Right: sigma = the standard deviation of each voxel's occupancy histogram as the map reports it (raw "
-                      "histogram sigma, not rescaled to a Bernoulli std); yellow = the prior's sigma.")})
+          std::string("Right: sigma = the standard deviation of each voxel's occupancy histogram (the raw histogram "
+                      "sigma the map reports, not rescaled to a Bernoulli std).")})
         for (auto& l : wrap(par, text_w, 0.5)) caption.push_back(l);
     const int legend_indent = 52;
     const std::vector<std::string> legend =
@@ -348,7 +352,7 @@ SliceImage render_annotated(const crmap::Map& map, const SliceGrid& g, const Sli
     cv::Mat img(L.height_px, L.width_px, CV_8UC3, kWhite);
     paint_panels(g, prior_std, L, img.data, img.step);
 
-    for (std::size_t i = 0; i < title.size(); ++i) text(img, title[i], text_x, 34 + int(i) * title_line, 0.8, Align::left, kBlack, 2);
+    for (std::size_t i = 0; i < title.size(); ++i) text(img, title[i], text_x, 34 + int(i) * title_line, 0.75, Align::left, kBlack, 2);
     text(img, "Mean occupancy", mean_slot_x + slot / 2, top - 14, 0.65, Align::center);
     text(img, "Std sigma (raw histogram sigma)", std_slot_x + slot / 2, top - 14, 0.65, Align::center);
     for (const PixelRect* p : {&L.mean_panel, &L.std_panel}) {
