@@ -137,7 +137,7 @@ int run_demo(const DemoOptions& opt) {
     so.title = std::string("crmap demo, ") +
                (real ? "HKU MARS lab LiDAR (" + std::to_string(n_frames) + " keyframes)"
                      : "synthetic room (" + std::to_string(n_frames) + " scans)") +
-               ": slice at z = " + fixed2(slice_z) + " m, the median sensor height";
+               ": slice through z = " + fixed2(slice_z) + " m, the median sensor height";
     const SliceImage slice = render_slice(map, so);
     write_png(stem + "_slice.png", slice.image);
     const SliceLayout& sl = slice.layout;

@@ -319,7 +319,8 @@ SliceImage render_annotated(const crmap::Map& map, const SliceGrid& g, const Sli
     const int text_w = L.width_px - 2 * text_x;
 
     // Vertical: the title, the panel titles, the panels, their x axes, the colour bars, the caption.
-    const std::string layer = "layer z = " + fixed(L.z_m, 2) + " m, " + fixed(map.voxel_size_m(), 2) + " m voxels";
+    const std::string layer =
+        "voxel layer centred at z = " + fixed(L.z_m, 2) + " m (" + fixed(map.voxel_size_m(), 2) + " m voxels)";
     const std::vector<std::string> title = opt.title.empty() ? std::vector<std::string>{} : wrap(opt.title, text_w, 0.75, 2);
     std::vector<std::string> caption;
     for (const std::string& par :
