@@ -191,6 +191,7 @@ int run_demo(const DemoOptions& opt) {
     // panel's left edge to x_range_m[1] at its right, y from y_range_m[1] at the top to y_range_m[0] at
     // the bottom; rectangles are [x, y, width, height] in pixels from the top-left corner.
     const auto rect = [](const PixelRect& r) { return nlohmann::json::array({r.x, r.y, r.width, r.height}); };
+    const auto bar = [&](const PixelRect& r) { return sl.annotated ? rect(r) : nlohmann::json(nullptr); };  // null: none drawn
     nlohmann::json picture;
     picture["png"] = stem + "_slice.png";
     picture["width_px"] = sl.width_px;
@@ -206,11 +207,11 @@ int run_demo(const DemoOptions& opt) {
     picture["y_range_m"] = {sl.y_min_m, sl.y_max_m};
     picture["panels"] = {
         {{"quantity", "mean occupancy"}, {"colours", "grey: 0 free = white, 1 occupied = black"},
-         {"rect_px", rect(sl.mean_panel)}, {"colorbar_px", rect(sl.mean_colorbar)}, {"range", {0.0, 1.0}}},
+         {"rect_px", rect(sl.mean_panel)}, {"colorbar_px", bar(sl.mean_colorbar)}, {"range", {0.0, 1.0}}},
         {{"quantity", "std: raw histogram sigma"}, {"colours", "viridis: 0 dark purple, prior sigma yellow"},
-         {"rect_px", rect(sl.std_panel)}, {"colorbar_px", rect(sl.std_colorbar)}, {"range", {0.0, sl.std_bar_max}}}};
+         {"rect_px", rect(sl.std_panel)}, {"colorbar_px", bar(sl.std_colorbar)}, {"range", {0.0, sl.std_bar_max}}}};
     picture["sensor_path_points"] = sl.path_points;
-    picture["sensor_path_rgb"] = {sl.path_rgb[0], sl.path_rgb[1], sl.path_rgb[2]};
+    picture["sensor_path_rgb"] = sl.annotated ? nlohmann::json{sl.path_rgb[0], sl.path_rgb[1], sl.path_rgb[2]} : nlohmann::json(nullptr);
     j["slice"] = picture;
     j["total_s"] = seconds_since(t_start);
     write_file_atomic(opt.out_dir + "/summary.json", j.dump(2) + "\n");

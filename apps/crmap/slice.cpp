@@ -104,6 +104,7 @@ void set_extent(const crmap::Map& map, const SliceGrid& g, SliceLayout& L) {
     L.std_bar_max = map.prior_std();
 }
 
+// The plain picture of builds without OpenCV: the two panels side by side, 8 px apart, nothing else.
 [[maybe_unused]] SliceImage render_plain(const crmap::Map& map, const SliceGrid& g, const SliceOptions& opt) {
     SliceImage out;
     SliceLayout& L = out.layout;

@@ -72,6 +72,7 @@ def check_slice_picture(png, summary, m):
     if not pic["annotated"]:
         # Built without OpenCV: the plain two panels with nothing else.
         assert "without OpenCV" in pic["note"] and pic["sensor_path_points"] == 0
+        assert mean_panel["colorbar_px"] is None and pic["sensor_path_rgb"] is None
         assert pic["width_px"] == 2 * nx * s + 8 and pic["height_px"] == ny * s
         return
 
