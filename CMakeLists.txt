@@ -94,6 +94,8 @@ if(CRMAP_WITH_OPENCV)
 endif()
 
 find_package(PNG REQUIRED)  # the PNG reader (sensors)
+# Eigen: the engine's linear algebra and, through crmap/eigen.h, types its API accepts (a public dependency).
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 add_subdirectory(kernels)
 add_subdirectory(engine)
 add_subdirectory(sensors)
@@ -101,6 +103,7 @@ add_subdirectory(sensors)
 # The library users link: engine and sensors in one shared object.
 add_library(crmap SHARED $<TARGET_OBJECTS:crmap_engine> $<TARGET_OBJECTS:crmap_sensors>)
 add_library(crmap::crmap ALIAS crmap)
+target_link_libraries(crmap PUBLIC Eigen3::Eigen)  # crmap/eigen.h and crmap/sensors/eigen.h include Eigen
 target_link_libraries(crmap PUBLIC crmap_kernels PRIVATE OpenVDB::openvdb TBB::tbb ZLIB::ZLIB BZip2::BZip2 PNG::PNG)
 if(CRMAP_HAVE_OPENCL)
   target_link_libraries(crmap PRIVATE OpenCL::OpenCL)

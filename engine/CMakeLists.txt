@@ -21,7 +21,8 @@ add_library(crmap_engine OBJECT
 target_include_directories(crmap_engine
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(crmap_engine PUBLIC crmap_kernels PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb)
+# Eigen is public: crmap/eigen.h adapts Eigen's poses and point matrices to the API's types.
+target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb)
 
 if(CRMAP_HAVE_OPENCL)
   target_sources(crmap_engine PRIVATE src/opencl_backend.cpp ${CRMAP_KERNEL_SOURCE_CPP})

@@ -1,9 +1,13 @@
 // Small geometric value types at the engine's edge: points come in as spans of float or double xyz,
-// poses as rigid transforms. No foreign types (PCL, Eigen, OpenVDB) appear in the public API.
+// poses as rigid transforms. This header names no foreign type; crmap/eigen.h adapts Eigen's
+// (Eigen::Isometry3d, Eigen::Matrix4d, N×3 and N×4 point matrices) to these, and a PointSpan converts
+// implicitly from any matrix type such an adapter header declares (see PointSpanAdapter). OpenVDB
+// stays internal.
 #pragma once
 
 #include <array>
 #include <cstddef>
+#include <utility>
 
 namespace crmap {
 
@@ -15,21 +19,46 @@ struct Vec3 {
 };
 
 /// Rigid transform T_to_from: p_to = R · p_from + t. R is row-major.
+///
+/// Poses as users have them are rotations only approximately: a 4×4 from float32 sources, or a
+/// quaternion printed to 4 decimals, is orthonormal to ~1e-4. Every way of building a pose
+/// (from_matrix4, from_matrix3x4, orthonormalized, crmap/eigen.h's to_pose, the readers) accepts
+/// max |RᵀR − I| ≤ kMaxRotationDeviation with det R > 0 and replaces R by the nearest rotation.
+/// validate() checks a pose that is used as it is (a hand-filled struct) to the tighter
+/// kMaxUnnormalizedDeviation.
 struct Pose {
     std::array<double, 9> R{1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
     Vec3 t;
 
-    /// Builds a pose from a row-major 4×4 homogeneous matrix and validates it (see validate()).
-    /// `name` names the parameter in error messages.
+    /// The largest max |RᵀR − I| a pose may be built from (it is then orthonormalised): admits
+    /// float32 matrices and quaternions rounded to 4 decimals (~1e-4), rejects a matrix that is not
+    /// meant to be a rotation (a scale or shear of 0.1 %).
+    static constexpr double kMaxRotationDeviation = 1e-3;
+    /// The largest max |RᵀR − I| validate() admits in a pose used without orthonormalising: rotations
+    /// printed with six significant digits, as pose files have them.
+    static constexpr double kMaxUnnormalizedDeviation = 1e-5;
+
+    /// Builds a pose from a row-major 4×4 homogeneous matrix: the last row must be [0 0 0 1] (to
+    /// 1e-9) and R within kMaxRotationDeviation of a rotation; R becomes the nearest rotation (see
+    /// orthonormalized()). Throws ConfigError naming `name` otherwise.
     static Pose from_matrix4(const double* m16, const char* name = "T");
 
-    /// Builds a pose from a row-major 3×4 [R | t] matrix (KITTI pose-file layout) and validates it.
+    /// Builds a pose from a row-major 3×4 [R | t] matrix (KITTI pose-file layout), as from_matrix4 does.
     static Pose from_matrix3x4(const double* m12, const char* name = "T");
 
-    /// Throws ConfigError naming `name` unless every entry is finite and R is a rotation
-    /// (‖RᵀR − I‖_max ≤ 1e-5, which admits rotations printed with six significant
-    /// digits as pose files do, and det R > 0).
+    /// This pose with R replaced by the nearest rotation in the Frobenius norm, its polar factor
+    /// U Vᵀ from the singular value decomposition R = U Σ Vᵀ (Eigen's JacobiSVD); a rotation already
+    /// orthonormal to 1e-12 is returned bit for bit. Throws ConfigError naming `name` and the measured
+    /// deviation unless every entry is finite, max |RᵀR − I| ≤ kMaxRotationDeviation and det R > 0.
+    Pose orthonormalized(const char* name) const;
+
+    /// Throws ConfigError naming `name` unless every entry is finite and R is a rotation as it
+    /// stands (max |RᵀR − I| ≤ kMaxUnnormalizedDeviation, det R > 0). The message gives the measured
+    /// deviation; a rotation within kMaxRotationDeviation passes after orthonormalized().
     void validate(const char* name) const;
+
+    /// max |RᵀR − I| over the nine entries.
+    double rotation_deviation() const;
 
     /// R · p + t.
     Vec3 apply(const Vec3& p) const {
@@ -38,9 +67,16 @@ struct Pose {
     }
 };
 
-/// A read-only view of `size` points stored as rows of float or double with x, y, z in the first
-/// three entries of each row and `row_stride` entries between row starts (3 for packed xyz, 4 for
-/// xyz + intensity). The caller keeps the memory alive while the view is used.
+/// The tag of the point-matrix adapter hook. An adapter header declares, in namespace crmap,
+/// `PointSpan point_span_of(PointSpanAdapter, const M& points)` for its matrix types M; PointSpan then
+/// converts implicitly from an M (crmap/eigen.h does so for Eigen's dense matrices).
+struct PointSpanAdapter {};
+
+/// A read-only view of `size` points stored as float or double, coordinate c (x, y, z for c = 0, 1, 2)
+/// of point i at data[i · row_stride + c · col_stride]: rows of packed xyz (row_stride 3, col_stride
+/// 1), rows of xyz + intensity (row_stride 4), or the three columns of a column-major N×3 matrix
+/// (row_stride 1, col_stride N). Strides count elements. The caller keeps the memory alive while the
+/// view is used; a view converted from a temporary matrix is valid only within the full expression.
 class PointSpan {
 public:
     PointSpan() = default;
@@ -48,6 +84,18 @@ public:
         : f32_(data), size_(size), stride_(row_stride) {}
     PointSpan(const double* data, std::size_t size, std::size_t row_stride = 3)
         : f64_(data), size_(size), stride_(row_stride) {}
+    PointSpan(const float* data, std::size_t size, std::size_t row_stride, std::size_t col_stride)
+        : f32_(data), size_(size), stride_(row_stride), col_stride_(col_stride) {}
+    PointSpan(const double* data, std::size_t size, std::size_t row_stride, std::size_t col_stride)
+        : f64_(data), size_(size), stride_(row_stride), col_stride_(col_stride) {}
+
+    /// Views a matrix type for which an adapter header declares point_span_of (see PointSpanAdapter),
+    /// without a copy: Eigen's N×3 and N×4 float or double matrices, maps, refs and blocks in any
+    /// layout after #include <crmap/eigen.h>. Implicit, so that every function taking a PointSpan
+    /// takes such a matrix.
+    template <class Matrix, class = decltype(point_span_of(PointSpanAdapter{}, std::declval<const Matrix&>()))>
+    PointSpan(const Matrix& points)
+        : PointSpan(point_span_of(PointSpanAdapter{}, points)) {}
 
     std::size_t size() const { return size_; }
     bool empty() const { return size_ == 0; }
@@ -55,10 +103,10 @@ public:
     Vec3 operator[](std::size_t i) const {
         if (f64_) {
             const double* p = f64_ + i * stride_;
-            return {p[0], p[1], p[2]};
+            return {p[0], p[col_stride_], p[2 * col_stride_]};
         }
         const float* p = f32_ + i * stride_;
-        return {p[0], p[1], p[2]};
+        return {p[0], p[col_stride_], p[2 * col_stride_]};
     }
 
 private:
@@ -66,6 +114,7 @@ private:
     const double* f64_ = nullptr;
     std::size_t size_ = 0;
     std::size_t stride_ = 3;
+    std::size_t col_stride_ = 1;
 };
 
 }  // namespace crmap
