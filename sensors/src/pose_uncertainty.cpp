@@ -1,5 +1,9 @@
 #include "crmap/sensors/pose_uncertainty.h"
 
+#include <Eigen/Cholesky>
+#include <Eigen/Core>
+#include <Eigen/Eigenvalues>
+#include <Eigen/Geometry>
 #include <algorithm>
 #include <cmath>
 #include <random>
@@ -13,64 +17,42 @@ namespace sensors {
 
 namespace {
 
-using Mat3 = std::array<double, 9>;
+using Mat3 = Eigen::Matrix3d;
+using RowMajor3 = Eigen::Matrix<double, 3, 3, Eigen::RowMajor>;
 
-Mat3 multiply(const Mat3& a, const Mat3& b) {
-    Mat3 c{};
-    for (int i = 0; i < 3; ++i)
-        for (int j = 0; j < 3; ++j)
-            for (int k = 0; k < 3; ++k) c[3 * i + j] += a[3 * i + k] * b[3 * k + j];
-    return c;
+// The rotation of a pose, and a rotation stored into one (Pose::R is row-major).
+Mat3 rotation_of(const Pose& T) { return Eigen::Map<const RowMajor3>(T.R.data()); }
+void set_rotation(Pose& T, const Mat3& R) { Eigen::Map<RowMajor3>(T.R.data()) = R; }
+
+// Exp of a rotation vector: the rotation by |r| about r / |r| (Rodrigues, through Eigen's AngleAxis;
+// r = 0 gives the identity).
+Mat3 exp_so3(const Eigen::Vector3d& r) {
+    const double theta = r.norm();
+    if (!(theta > 0.0)) return Mat3::Identity();
+    return Eigen::AngleAxisd(theta, r / theta).toRotationMatrix();
 }
 
-Mat3 transpose(const Mat3& a) { return {a[0], a[3], a[6], a[1], a[4], a[7], a[2], a[5], a[8]}; }
-
-Vec3 mat_vec(const Mat3& R, const Vec3& d) {
-    return {R[0] * d.x + R[1] * d.y + R[2] * d.z, R[3] * d.x + R[4] * d.y + R[5] * d.z,
-            R[6] * d.x + R[7] * d.y + R[8] * d.z};
+// The largest |entry| of the covariance: the scale its tolerances are relative to.
+double scale_of(const PoseCovariance& c) {
+    double scale = 0.0;
+    for (double v : c.cov) scale = std::max(scale, std::fabs(v));
+    return scale;
 }
 
-// Exp of a rotation vector (Rodrigues).
-Mat3 exp_so3(double rx, double ry, double rz) {
-    const double theta = std::sqrt(rx * rx + ry * ry + rz * rz);
-    const Mat3 K{0.0, -rz, ry, rz, 0.0, -rx, -ry, rx, 0.0};
-    const Mat3 K2 = multiply(K, K);
-    double a = 1.0, b = 0.5;  // sin θ / θ and (1 − cos θ) / θ² to second order at θ → 0
-    if (theta > 1e-8) {
-        a = std::sin(theta) / theta;
-        b = (1.0 - std::cos(theta)) / (theta * theta);
-    }
-    Mat3 R{1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
-    for (int i = 0; i < 9; ++i) R[std::size_t(i)] += a * K[std::size_t(i)] + b * K2[std::size_t(i)];
-    return R;
+// The rotation block Σ_r of a covariance (rows and columns 3–5).
+Mat3 to_rotation_block(const PoseCovariance& c) {
+    return Eigen::Map<const Eigen::Matrix<double, 6, 6, Eigen::RowMajor>>(c.cov.data()).block<3, 3>(3, 3);
 }
 
-// Lower Cholesky factor of a symmetric positive semi-definite n×n matrix (row-major `a` with row
-// stride `lda`); a pivot within `tol` of zero gives a zero column. Returns false if the matrix is
-// not positive semi-definite.
-bool cholesky_psd(const double* a, int n, int lda, double tol, std::vector<double>& L) {
-    L.assign(std::size_t(n * n), 0.0);
-    for (int j = 0; j < n; ++j) {
-        double d = a[j * lda + j];
-        for (int k = 0; k < j; ++k) d -= L[std::size_t(j * n + k)] * L[std::size_t(j * n + k)];
-        if (d < -tol) return false;
-        if (d <= tol) {
-            for (int i = j + 1; i < n; ++i) {
-                double v = a[i * lda + j];
-                for (int k = 0; k < j; ++k) v -= L[std::size_t(i * n + k)] * L[std::size_t(j * n + k)];
-                if (std::fabs(v) > std::sqrt(tol) * 1e3) return false;  // off-diagonal mass on a null pivot
-            }
-            continue;
-        }
-        const double ljj = std::sqrt(d);
-        L[std::size_t(j * n + j)] = ljj;
-        for (int i = j + 1; i < n; ++i) {
-            double v = a[i * lda + j];
-            for (int k = 0; k < j; ++k) v -= L[std::size_t(i * n + k)] * L[std::size_t(j * n + k)];
-            L[std::size_t(i * n + j)] = v / ljj;
-        }
-    }
-    return true;
+// A factor F with F Fᵀ = Σ for a symmetric positive semi-definite 3×3 Σ: the Cholesky factor when Σ
+// is positive definite, else V diag(√max(λ, 0)) from Σ's eigendecomposition (a semi-definite Σ, e.g.
+// one rotation axis held fixed, has no Cholesky factor; its negative eigenvalues are rounding, within
+// PoseCovariance::validate's tolerance).
+Mat3 covariance_factor(const Mat3& sigma) {
+    const Eigen::LLT<Mat3> llt(sigma);
+    if (llt.info() == Eigen::Success) return llt.matrixL();
+    const Eigen::SelfAdjointEigenSolver<Mat3> eig(sigma);
+    return eig.eigenvectors() * eig.eigenvalues().cwiseMax(0.0).cwiseSqrt().asDiagonal();
 }
 
 // Φ⁻¹(p) by bisection on erfc: exact to double precision, deterministic, and called at most
@@ -144,11 +126,9 @@ PoseCovariance PoseCovariance::planar_xy_theta(const double* c) {
 }
 
 void PoseCovariance::validate() const {
-    double scale = 0.0;
-    for (double v : cov) {
+    for (double v : cov)
         if (!std::isfinite(v)) throw ConfigError("pose covariance: entries must be finite, got " + detail::describe(v));
-        scale = std::max(scale, std::fabs(v));
-    }
+    const double scale = scale_of(*this);
     for (int i = 0; i < 6; ++i)
         for (int j = 0; j < i; ++j)
             if (std::fabs(cov[std::size_t(6 * i + j)] - cov[std::size_t(6 * j + i)]) > 1e-9 * scale)
@@ -160,9 +140,15 @@ void PoseCovariance::validate() const {
                 if (!used && cov[std::size_t(6 * i + j)] != 0.0)
                     throw ConfigError("pose covariance: a planar covariance has only x, y and θ entries");
             }
-    std::vector<double> L;
-    if (!cholesky_psd(cov.data(), 6, 6, 1e-12 * scale, L))
-        throw ConfigError("pose covariance: not positive semi-definite");
+    // Positive semi-definite: the smallest eigenvalue (of the lower triangle's symmetric matrix) is
+    // ≥ 0 but for rounding, allowed the symmetry tolerance 1e-9 · max |entry| (the solver's own error
+    // is ~1e-15 of it).
+    const Eigen::Matrix<double, 6, 6> A = Eigen::Map<const Eigen::Matrix<double, 6, 6, Eigen::RowMajor>>(cov.data());
+    const Eigen::SelfAdjointEigenSolver<Eigen::Matrix<double, 6, 6>> eig(A, Eigen::EigenvaluesOnly);
+    const double lambda_min = eig.eigenvalues().minCoeff();
+    if (eig.info() != Eigen::Success || lambda_min < -1e-9 * scale)
+        throw ConfigError("pose covariance: not positive semi-definite (smallest eigenvalue " + detail::describe(lambda_min) +
+                          ")");
 }
 
 double PoseCovariance::max_rotation_variance() const { return std::max({cov[21], cov[28], cov[35]}); }
@@ -195,26 +181,24 @@ std::vector<WeightedPose> sample_rotations(const Pose& T, const PoseCovariance& 
     const int M = pose_sample_count(covariance.max_rotation_variance(), options);
     std::vector<WeightedPose> samples(std::size_t(M), WeightedPose{T, 1.0 / M});
     if (M == 1) return samples;
+    const Mat3 R = rotation_of(T);
     if (covariance.planar) {
         const double sigma = std::sqrt(covariance.cov[35]);
         for (int j = 0; j < M; ++j) {
-            const Mat3 dR = exp_so3(0.0, 0.0, sigma * normal_quantile((j + 0.5) / M));
-            samples[std::size_t(j)].T.R = multiply(dR, T.R);  // about the world's z axis
+            const Mat3 dR = exp_so3({0.0, 0.0, sigma * normal_quantile((j + 0.5) / M)});
+            set_rotation(samples[std::size_t(j)].T, dR * R);  // about the world's z axis
         }
         return samples;
     }
-    std::vector<double> L;
-    double scale = 0.0;
-    for (double v : covariance.cov) scale = std::max(scale, std::fabs(v));
-    cholesky_psd(covariance.cov.data() + 21, 3, 6, 1e-12 * scale, L);  // the rotation block, rows/cols 3–5
+    // r = F n with F Fᵀ = Σ_r, the rotation block (rows/columns 3–5), and n standard normal.
+    const Mat3 F = covariance_factor(to_rotation_block(covariance));
     Normal normal(options.seed);
     for (int j = 0; j + 1 < M; j += 2) {
-        const double n[3] = {normal(), normal(), normal()};
-        double r[3] = {0.0, 0.0, 0.0};
-        for (int i = 0; i < 3; ++i)
-            for (int k = 0; k <= i; ++k) r[i] += L[std::size_t(3 * i + k)] * n[k];
-        samples[std::size_t(j)].T.R = multiply(T.R, exp_so3(r[0], r[1], r[2]));  // in the sensor frame
-        samples[std::size_t(j + 1)].T.R = multiply(T.R, exp_so3(-r[0], -r[1], -r[2]));
+        Eigen::Vector3d n;
+        for (int i = 0; i < 3; ++i) n[i] = normal();
+        const Eigen::Vector3d r = F * n;
+        set_rotation(samples[std::size_t(j)].T, R * exp_so3(r));  // in the sensor frame
+        set_rotation(samples[std::size_t(j + 1)].T, R * exp_so3(-r));
     }
     return samples;  // an odd M keeps the estimate itself as its last sample
 }
@@ -224,10 +208,10 @@ std::vector<RayInput> pose_sample_rays(const std::vector<RayInput>& rays, const 
     const auto samples = sample_rotations(T, covariance, options);
     if (covariance.is_zero()) return rays;
     // Each sample's rotation in the world frame about the sensor: d_j = R_j Rᵀ d.
+    const Mat3 R = rotation_of(T);
     std::vector<Mat3> dR;
-    for (const WeightedPose& s : samples) dR.push_back(multiply(s.T.R, transpose(T.R)));
-    const auto& c = covariance.cov;
-    const Mat3 cov_t{c[0], c[1], c[2], c[6], c[7], c[8], c[12], c[13], c[14]};
+    for (const WeightedPose& s : samples) dR.push_back(rotation_of(s.T) * R.transpose());
+    const Mat3 cov_t = Eigen::Map<const Eigen::Matrix<double, 6, 6, Eigen::RowMajor>>(covariance.cov.data()).block<3, 3>(0, 0);
     const bool grouped = samples.size() > 1;
     std::vector<RayInput> out;
     out.reserve(rays.size() * samples.size());
@@ -239,13 +223,11 @@ std::vector<RayInput> pose_sample_rays(const std::vector<RayInput>& rays, const 
         if (grouped && ++group == 0) group = 1;  // consecutive groups differ; ids may wrap
         for (std::size_t j = 0; j < samples.size(); ++j) {
             RayInput s = ray;
-            // Renormalised: a pose read from a file is a rotation only to ~1e-5 (Pose::validate).
-            Vec3 d = mat_vec(dR[j], ray.direction_world);
-            const double norm = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
-            s.direction_world = {d.x / norm, d.y / norm, d.z / norm};
-            d = s.direction_world;
-            const Vec3 Cd = mat_vec(cov_t, d);
-            convolve_along_ray(s, d.x * Cd.x + d.y * Cd.y + d.z * Cd.z);
+            // Renormalised: a pose used as it is is a rotation only to Pose::kMaxUnnormalizedDeviation.
+            const Eigen::Vector3d d =
+                (dR[j] * Eigen::Vector3d(ray.direction_world.x, ray.direction_world.y, ray.direction_world.z)).normalized();
+            s.direction_world = {d.x(), d.y(), d.z()};
+            convolve_along_ray(s, d.dot(cov_t * d));
             s.group = grouped ? group : 0;
             s.weight = samples[j].weight;
             out.push_back(s);

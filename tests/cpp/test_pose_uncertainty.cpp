@@ -3,6 +3,8 @@
 // integration bit for bit, every backend against the others, and bad input.
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <array>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -269,6 +271,67 @@ TEST(PoseSamples, CountAndWeightsFollowTheFormulas) {
     EXPECT_NEAR(S[8] / 9e-4, 1.0, 0.08);
     EXPECT_NEAR(S[2] / 3e-4, 1.0, 0.12);
     EXPECT_NEAR(S[1], 0.0, 3e-5);
+}
+
+// The rotation vector of R_j relative to T: the skew part of Tᵀ R_j is (sin θ / θ) r exactly (Rodrigues),
+// so it lies along r whatever θ.
+std::array<double, 3> relative_rotation(const Pose& T, const Pose& Rj) {
+    double D[9] = {};
+    for (int i = 0; i < 3; ++i)
+        for (int j = 0; j < 3; ++j)
+            for (int k = 0; k < 3; ++k) D[3 * i + j] += T.R[std::size_t(3 * k + i)] * Rj.R[std::size_t(3 * k + j)];
+    return {0.5 * (D[7] - D[5]), 0.5 * (D[2] - D[6]), 0.5 * (D[3] - D[1])};
+}
+
+TEST(PoseSamples, SemiDefiniteCovariancesSampleWithinTheirRange) {
+    // A rank-2 rotation block: noise about a = (1, 0, 1)/√2 (variance 4e-4) and about y (1e-4), none
+    // about n = (1, 0, −1)/√2. It has no Cholesky factor to speak of; the samples must have Σ_r as their
+    // covariance and no component along n (the skew part is exactly along r, so to rounding).
+    Pose T;
+    T.R = {0.0, -1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0};
+    double cov6[36] = {};
+    cov6[0] = cov6[7] = cov6[14] = 0.01;
+    cov6[21] = cov6[23] = cov6[33] = cov6[35] = 2e-4;
+    cov6[28] = 1e-4;
+    PoseSamplingOptions o;
+    o.max_samples = 4096;
+    o.max_mean_error_rad = 1e-4;
+    const auto samples = crmap::sensors::sample_rotations(T, PoseCovariance::full(cov6), o);
+    ASSERT_EQ(samples.size(), 4096u);
+    double S[9] = {}, along_null = 0.0;
+    for (const auto& p : samples) {
+        const auto r = relative_rotation(T, p.T);
+        along_null = std::max(along_null, std::fabs(r[0] - r[2]) / std::sqrt(2.0));
+        for (int i = 0; i < 3; ++i)
+            for (int j = 0; j < 3; ++j) S[3 * i + j] += r[std::size_t(i)] * r[std::size_t(j)] / 4096;
+    }
+    EXPECT_LT(along_null, 1e-9);
+    // First order in θ ~ 0.02 (sin θ / θ − 1 ~ 1e-4) and 4096 draws (~2 % standard error on a variance).
+    EXPECT_NEAR(S[0] / 2e-4, 1.0, 0.08);
+    EXPECT_NEAR(S[2] / 2e-4, 1.0, 0.08);
+    EXPECT_NEAR(S[4] / 1e-4, 1.0, 0.08);
+    EXPECT_NEAR(S[1], 0.0, 3e-5);
+
+    // A single free axis (yaw only, as a full covariance): rx and ry stay exactly at the estimate.
+    double yaw_only[36] = {};
+    yaw_only[35] = 9e-4;
+    o.max_samples = 512;
+    for (const auto& p : crmap::sensors::sample_rotations(T, PoseCovariance::full(yaw_only), o)) {
+        const auto r = relative_rotation(T, p.T);
+        EXPECT_LT(std::fabs(r[0]) + std::fabs(r[1]), 1e-15);
+    }
+
+    // Semi-definite up to rounding (v vᵀ computed in double) passes; a negative eigenvalue of 1e-6 of
+    // the scale does not.
+    const double v[6] = {0.1, -0.2, 0.05, 0.01, 0.03, -0.02};
+    double rank1[36];
+    for (int i = 0; i < 6; ++i)
+        for (int j = 0; j < 6; ++j) rank1[6 * i + j] = v[i] * v[j];
+    EXPECT_NO_THROW(PoseCovariance::full(rank1));
+    double indefinite[36] = {};
+    for (int i = 0; i < 6; ++i) indefinite[7 * i] = 0.01;
+    indefinite[35] = -1e-8;
+    EXPECT_THROW(PoseCovariance::full(indefinite), crmap::ConfigError);
 }
 
 TEST(PoseSamples, TranslationIsConvolvedIntoTheRangeNoise) {

@@ -37,7 +37,10 @@ struct PoseCovariance {
     /// From a row-major 3×3 matrix over (x, y, θ). Throws as full() does.
     static PoseCovariance planar_xy_theta(const double* cov3x3);
 
-    /// Throws ConfigError unless finite, symmetric (to 1e-9 relative) and positive semi-definite.
+    /// Throws ConfigError unless finite, symmetric (to 1e-9 of the largest |entry|) and positive
+    /// semi-definite (smallest eigenvalue, by Eigen's SelfAdjointEigenSolver, ≥ −1e-9 of the largest
+    /// |entry|: rounding in a printed or computed covariance passes). crmap/sensors/eigen.h builds one
+    /// from an Eigen matrix.
     void validate() const;
     /// The largest rotational variance (rad²): σ_θ² of the sample-count formula.
     double max_rotation_variance() const;
@@ -67,8 +70,10 @@ struct WeightedPose {
 /// The M = pose_sample_count(covariance.max_rotation_variance()) rotation samples about
 /// T_world_sensor, each of weight 1/M: planar ones at the normal quantiles (j + ½)/M of θ
 /// (deterministic and symmetric about the mean); full ones drawn from N(0, Σ_r) in antithetic pairs
-/// (±r, so the sampled mean rotation is the estimate), seeded by options.seed. Translations stay at
-/// the estimate. Throws ConfigError on a bad pose, covariance or options.
+/// (±r, so the sampled mean rotation is the estimate), seeded by options.seed: r = F n with n standard
+/// normal and F Fᵀ = Σ_r, the Cholesky factor of the rotation block (Eigen's LLT) or, for a
+/// semi-definite block that has none (an axis held fixed), V √Λ from its eigendecomposition.
+/// Translations stay at the estimate. Throws ConfigError on a bad pose, covariance or options.
 std::vector<WeightedPose> sample_rotations(const Pose& T_world_sensor, const PoseCovariance& covariance,
                                            const PoseSamplingOptions& options = PoseSamplingOptions{});
 
