@@ -5,6 +5,7 @@ include(GoogleTest)
 add_executable(crmap_tests
   cpp/test_backends.cpp
   cpp/test_concurrency.cpp
+  cpp/test_eigen.cpp
   cpp/test_eval.cpp
   cpp/test_exchange.cpp
   cpp/test_hostile_inputs.cpp
