@@ -12,6 +12,7 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
     m.integrate_scan(points_sensor, T_world_sensor, lidar, pose_covariance=C)   # C: (3,3) x,y,θ or (6,6)
     m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
     m.save("map.vdb"); crmap.Map.load("map.vdb")                                # str, bytes or pathlib paths
+    T = crmap.pose_from_quaternion([x, y, z], [qx, qy, qz, qw])                  # order="xyzw" or "wxyz"
 
 A Map may be shared between threads: queries and saves run concurrently, an integration holds the map
 alone (the others wait, with the GIL released). See docs/threading.md.
@@ -49,6 +50,7 @@ from ._crmap import (  # noqa: F401
     UNKNOWN,
     __version__,
 )
+from .transforms import pose_from_quaternion, pose_from_rpy, quaternion_from_pose  # noqa: F401
 
 __all__ = [
     "Map",
@@ -81,5 +83,8 @@ __all__ = [
     "FormatError",
     "BackendError",
     "CapacityError",
+    "pose_from_quaternion",
+    "quaternion_from_pose",
+    "pose_from_rpy",
     "__version__",
 ]
