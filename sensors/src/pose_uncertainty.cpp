@@ -1,9 +1,20 @@
 #include "crmap/sensors/pose_uncertainty.h"
 
+// GCC 12.0–12.2 reports a false -Wmaybe-uninitialized inside its own AVX-512 intrinsics
+// (avx512fintrin.h: _mm512_extractf64x4_pd on an _mm256_undefined_pd operand) when Eigen's 6×6
+// eigensolver is compiled with -march=native on an AVX-512 machine. The diagnostic is located in the
+// intrinsics headers, which Eigen includes first here, so it is silenced for their text only.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#endif
 #include <Eigen/Cholesky>
 #include <Eigen/Core>
 #include <Eigen/Eigenvalues>
 #include <Eigen/Geometry>
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 #include <algorithm>
 #include <cmath>
 #include <random>

@@ -4,8 +4,19 @@
 // the polar factor known by construction, and a 4-decimal quaternion end to end.
 #include <gtest/gtest.h>
 
+// GCC 12.0–12.2 with -march=native on an AVX-512 machine reports false -Wmaybe-uninitialized and
+// -Warray-bounds inside its own intrinsics headers for Eigen's fixed-size reductions; the diagnostics
+// are located in those headers, which Eigen includes first here, so they are silenced there only.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#pragma GCC diagnostic ignored "-Warray-bounds"
+#endif
 #include <Eigen/Core>
 #include <Eigen/Geometry>
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic pop
+#endif
 #include <cmath>
 #include <functional>
 #include <string>

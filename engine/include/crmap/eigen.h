@@ -81,11 +81,10 @@ Pose to_pose(const Eigen::MatrixBase<Derived>& T, const char* name = "T") {
     if (!((T.rows() == 4 || T.rows() == 3) && T.cols() == 4))
         throw ConfigError(std::string(name) + ": a pose matrix must be 4×4 or 3×4, got " + std::to_string(T.rows()) +
                           "×" + std::to_string(T.cols()));
-    // Evaluated once (T may be an expression such as A * B), in double, without a heap allocation.
-    const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor, 4, 4> M = T.template cast<double>();
+    const auto M = T.eval();  // once: T may be an expression such as A * B
     double m[16] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0};
     for (Eigen::Index r = 0; r < M.rows(); ++r)
-        for (Eigen::Index c = 0; c < 4; ++c) m[4 * r + c] = M(r, c);
+        for (Eigen::Index c = 0; c < 4; ++c) m[4 * r + c] = double(M(r, c));
     return T.rows() == 4 ? Pose::from_matrix4(m, name) : Pose::from_matrix3x4(m, name);
 }
 
@@ -115,8 +114,9 @@ Vec3 to_vec3(const Eigen::MatrixBase<Derived>& v) {
                   "crmap::to_vec3: a 3-vector");
     if (v.size() != 3 || (v.rows() != 1 && v.cols() != 1))
         throw ConfigError("to_vec3: a 3-vector is wanted, got " + std::to_string(v.rows()) + "×" + std::to_string(v.cols()));
-    const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, 0, 3, 3> w = v.template cast<double>();
-    return w.rows() == 1 ? Vec3{w(0, 0), w(0, 1), w(0, 2)} : Vec3{w(0, 0), w(1, 0), w(2, 0)};
+    const auto w = v.eval();
+    return w.rows() == 1 ? Vec3{double(w(0, 0)), double(w(0, 1)), double(w(0, 2))}
+                         : Vec3{double(w(0, 0)), double(w(1, 0)), double(w(2, 0))};
 }
 
 /// The Vec3 as an Eigen::Vector3d.
