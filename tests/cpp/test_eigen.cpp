@@ -83,6 +83,14 @@ TEST(EigenPoints, EveryLayoutViewsItsCoefficients) {
         xyzi_col.data(), 2, 3, Eigen::OuterStride<>(2));  // rows 2 apart in a column-major buffer
     expect_rows(points_of(strided), strided);
 
+    // Through an Eigen::Ref, as a caller's own API may take points (no copy when the layout matches).
+    auto through_ref = [](const Eigen::Ref<const Eigen::MatrixX3d>& ref) { return points_of(ref); };
+    expect_rows(through_ref(col_major), col_major);
+    auto through_row_ref = [](const Eigen::Ref<const Eigen::Matrix<float, Eigen::Dynamic, 3, Eigen::RowMajor>>& ref) {
+        return points_of(ref);
+    };
+    expect_rows(through_row_ref(row_major), row_major);
+
     // The raw column-stride constructor reads what the matrix does.
     const PointSpan raw(col_major.data(), 5, 1, 5);
     expect_rows(points_of(raw), col_major);
