@@ -136,12 +136,12 @@ namespace {
 // Validates the image, intrinsics and pose and forms the rays (make_return fills a return),
 // counting skipped pixels.
 template <class MakeReturn>
-std::vector<RayInput> pixel_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
+std::vector<RayInput> pixel_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T_given,
                                  const DepthImageOptions& opt, double max_range_m, double spurious, std::size_t* skipped,
                                  MakeReturn&& make_return) {
     validate_image(depth, opt);
     K.validate();
-    T.validate("T_world_camera");
+    const Pose T = T_given.orthonormalized("T_world_camera");  // within the pose tolerance: its nearest rotation
     std::size_t n_skipped = 0;
     auto rays = depth_rays(depth, K, T, max_range_m, spurious, opt, &n_skipped, make_return);
     if (skipped) *skipped = n_skipped;

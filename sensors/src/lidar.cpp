@@ -89,9 +89,11 @@ IntegrationStats integrate_points(Integrator& integrator, const PointSpan& point
     return stats;
 }
 
-std::vector<RayInput> scan_rays(const LidarModel& model, const PointSpan& points_sensor, const Pose& T_world_sensor,
+std::vector<RayInput> scan_rays(const LidarModel& model, const PointSpan& points_sensor, const Pose& T_given,
                                 double voxel_size_m, std::size_t* skipped) {
-    T_world_sensor.validate("T_world_sensor");
+    // A rotation within the pose tolerance (1e-3: float32 sources, printed quaternions) is used as its
+    // nearest rotation; beyond it ConfigError names the parameter.
+    const Pose T_world_sensor = T_given.orthonormalized("T_world_sensor");
     std::vector<double> world(points_sensor.size() * 3);
     for (std::size_t n = 0; n < points_sensor.size(); ++n) {
         const Vec3 p = T_world_sensor.apply(points_sensor[n]);

@@ -186,8 +186,8 @@ int pose_sample_count(double variance, const PoseSamplingOptions& options) {
     return int(std::clamp(m, 1.0, double(options.max_samples)));
 }
 
-std::vector<WeightedPose> sample_rotations(const Pose& T, const PoseCovariance& covariance, const PoseSamplingOptions& options) {
-    T.validate("T_world_sensor");
+std::vector<WeightedPose> sample_rotations(const Pose& T_given, const PoseCovariance& covariance, const PoseSamplingOptions& options) {
+    const Pose T = T_given.orthonormalized("T_world_sensor");  // within the pose tolerance: its nearest rotation
     covariance.validate();
     const int M = pose_sample_count(covariance.max_rotation_variance(), options);
     std::vector<WeightedPose> samples(std::size_t(M), WeightedPose{T, 1.0 / M});
@@ -259,9 +259,9 @@ IntegrationStats integrate_sampled(Integrator& integrator, const std::vector<Ray
 
 }  // namespace
 
-IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_sensor, const Pose& T,
+IntegrationStats integrate_scan(Integrator& integrator, const PointSpan& points_sensor, const Pose& T_given,
                                 const LidarModel& model, const PoseCovariance& covariance, const PoseSamplingOptions& options) {
-    T.validate("T_world_sensor");
+    const Pose T = T_given.orthonormalized("T_world_sensor");  // within the pose tolerance: its nearest rotation
     covariance.validate();
     options.validate();
     if (covariance.is_zero()) return integrate_scan(integrator, points_sensor, T, model);

@@ -22,10 +22,10 @@ struct Vec3 {
 ///
 /// Poses as users have them are rotations only approximately: a 4×4 from float32 sources, or a
 /// quaternion printed to 4 decimals, is orthonormal to ~1e-4. Every way of building a pose
-/// (from_matrix4, from_matrix3x4, orthonormalized, crmap/eigen.h's to_pose, the readers) accepts
-/// max |RᵀR − I| ≤ kMaxRotationDeviation with det R > 0 and replaces R by the nearest rotation.
-/// validate() checks a pose that is used as it is (a hand-filled struct) to the tighter
-/// kMaxUnnormalizedDeviation.
+/// (from_matrix4, from_matrix3x4, orthonormalized, crmap/eigen.h's to_pose, the readers), and every
+/// sensor frontend that takes a pose (integrate_scan, integrate_depth_image, ...), accepts
+/// max |RᵀR − I| ≤ kMaxRotationDeviation with det R > 0 and uses the nearest rotation.
+/// validate() checks a pose that is used as it is to the tighter kMaxUnnormalizedDeviation.
 struct Pose {
     std::array<double, 9> R{1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0};
     Vec3 t;
