@@ -56,7 +56,10 @@ std::string to_string(Backend backend) {
 }
 
 Integrator::Integrator(Map& map, IntegratorOptions options)
-    : map_(map), options_(std::move(options)), batch_(std::make_unique<detail::Batch>()) {
+    : map_(map),
+      options_(std::move(options)),
+      batch_(std::make_unique<detail::Batch>()),
+      frame_(std::make_unique<detail::FrameEvidence>()) {
     backend_ = options_.backend;
     if (backend_ == Backend::OpenCL) {
         opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
@@ -233,6 +236,11 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         into += std::chrono::duration<double>(now - last).count();
         last = now;
     };
+    // Frame evidence: every batch's ray pass is gathered per voxel, and the frame's factors are applied
+    // once after the last batch.
+    const std::uint32_t frame_rays = options_.frame_evidence_rays;
+    detail::FrameEvidence& frame = *frame_;
+    frame.clear();
     for (std::size_t begin = 0, end = 0; begin < rays.size(); begin = end) {
         end = batch_end(begin);
         const std::size_t count = end - begin;
@@ -241,8 +249,17 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         detail::allocate_new_voxels(impl, batch, counts, !sequential);
         lap(stats.allocate_s);
         detail::bucket_by_voxel(batch, !sequential);
-        stats.voxels_touched += batch.num_voxels();
         lap(stats.bucket_s);
+        if (frame_rays > 0) {
+            if (opencl_ && !detail::has_groups(batch))
+                opencl_->ray_pass(impl, batch);
+            else
+                detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
+            detail::gather_frame_evidence(impl, batch, frame, !sequential);
+            lap(stats.ray_pass_s);
+            continue;
+        }
+        stats.voxels_touched += batch.num_voxels();
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
         if (opencl_ && !detail::has_groups(batch) && !impl.tiered()) {
@@ -258,6 +275,14 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
             lap(stats.ray_pass_s);
             detail::belief_pass_host(impl, batch, !sequential, counts);
         }
+        lap(stats.belief_pass_s);
+        if (report_to_sink && sink_) report_factors(batch);
+    }
+    if (frame_rays > 0 && frame.size() > 0) {
+        detail::frame_evidence_batch(frame, frame_rays, batch, !sequential);
+        stats.voxels_touched += batch.num_voxels();
+        detail::belief_pass_host(impl, batch, !sequential, counts);
+        frame.clear();
         lap(stats.belief_pass_s);
         if (report_to_sink && sink_) report_factors(batch);
     }

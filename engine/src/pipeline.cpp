@@ -287,6 +287,87 @@ void ray_pass_host(const MapImpl& map, Batch& b, bool parallel, SampleCombinatio
     b.none_steps = none_total.combine(std::plus<std::size_t>());
 }
 
+void FrameEvidence::clear() {
+    for (std::int32_t s : slot) entry_of_slot[std::size_t(s)] = -1;
+    slot.clear();
+    key.clear();
+    sum_a.clear();
+    sum_b.clear();
+    count.clear();
+}
+
+void gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f, bool parallel) {
+    if (f.entry_of_slot.size() < map.size()) f.entry_of_slot.resize(map.size(), -1);
+    const std::size_t n_vox = b.num_voxels();
+    // Entries for the voxels new to this frame, serially; then each voxel's factors, in parallel over
+    // voxels (a voxel is one entry, and its factors are summed in ray order whatever the partitioning).
+    for (std::size_t v = 0; v < n_vox; ++v) {
+        const auto slot = std::size_t(b.voxel_slot[v]);
+        if (f.entry_of_slot[slot] >= 0) continue;
+        if (f.slot.size() >= std::size_t(INT32_MAX)) throw ConfigError("a frame reaches more than 2^31 - 1 voxels");
+        f.entry_of_slot[slot] = std::int32_t(f.slot.size());
+        f.slot.push_back(std::int32_t(slot));
+        f.key.push_back(b.keys[b.order[b.voxel_begin[v]]]);
+        f.sum_a.push_back(0.0);
+        f.sum_b.push_back(0.0);
+        f.count.push_back(0);
+    }
+    const bool groups = has_groups(b);
+    for_range(n_vox, kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        for (std::size_t v = begin; v < end; ++v) {
+            const auto slot = std::size_t(b.voxel_slot[v]);
+            const auto e = std::size_t(f.entry_of_slot[slot]);
+            const double m = double(map.mean[slot]);
+            double sum_a = f.sum_a[e], sum_b = f.sum_b[e];
+            crm_u32 count = f.count[e], last_unit = kNoUnit;
+            for (crm_u32 i = b.voxel_begin[v]; i < b.voxel_begin[v + 1]; ++i) {
+                const crm_u32 k = b.order[i];
+                double a_hat = 0.0, b_hat = 0.0;
+                if (!crm_normalised_terms(b.factors[k], m, &a_hat, &b_hat)) continue;
+                const crm_u32 unit = groups ? b.step_unit[k] : kNoUnit;
+                if (unit != kNoUnit && unit == last_unit) {
+                    // Another sample of the same measurement (tempered samples): 1 + Σ_j (f̂_j − 1).
+                    sum_a += a_hat;
+                    sum_b += b_hat - 1.0;
+                } else {
+                    sum_a += a_hat;
+                    sum_b += b_hat;
+                    ++count;
+                }
+                last_unit = unit;
+            }
+            f.sum_a[e] = sum_a;
+            f.sum_b[e] = sum_b;
+            f.count[e] = count;
+        }
+    });
+}
+
+void frame_evidence_batch(const FrameEvidence& f, std::uint32_t rays, Batch& b, bool parallel) {
+    std::size_t total = 0;
+    for (crm_u32 c : f.count) total += std::min<std::size_t>(c, rays);
+    if (total > std::size_t(UINT32_MAX)) throw ConfigError("a frame's evidence holds more than 2^32 voxel updates");
+    b.rays.clear();
+    b.ray_group.clear();
+    b.none_steps = 0;
+    b.keys.resize(total);
+    b.steps.resize(total);
+    std::size_t k = 0;
+    for (std::size_t e = 0; e < f.size(); ++e)
+        for (std::size_t r = 0; r < std::min<std::size_t>(f.count[e], rays); ++r, ++k) {
+            b.keys[k] = f.key[e];
+            b.steps[k] = crm_step{f.slot[e], 0.0f};
+        }
+    bucket_by_voxel(b, parallel);
+    k = 0;
+    for (std::size_t e = 0; e < f.size(); ++e) {
+        const std::size_t reps = std::min<std::size_t>(f.count[e], rays);
+        if (reps == 0) continue;
+        const crm_factor mean = crm_frame_factor(f.sum_a[e], f.sum_b[e], double(f.count[e]));
+        for (std::size_t r = 0; r < reps; ++r) b.factors[k++] = mean;
+    }
+}
+
 namespace {
 
 // K2 of one voxel's histogram (pool slot h) in the map's storage; `var` may be null (not cached).

@@ -46,6 +46,30 @@ struct Batch {
     std::size_t num_voxels() const { return voxel_slot.size(); }
 };
 
+/// The evidence of one frame (the rays of one Integrator::integrate call) gathered per voxel for frame
+/// evidence (IntegratorOptions::frame_evidence_rays): every factor normalised at the voxel's mean before
+/// the frame (crm_normalised_terms) and summed, one measurement at a time. Reused from frame to frame.
+struct FrameEvidence {
+    std::vector<std::int32_t> entry_of_slot;  // per map slot: its entry in this frame, −1 if none
+    std::vector<std::int32_t> slot;           // per entry: the voxel's slot
+    std::vector<openvdb::Coord> key;          // per entry: the voxel
+    std::vector<double> sum_a, sum_b;         // per entry: Σ â, Σ b̂ over its measurements
+    std::vector<crm_u32> count;               // per entry: measurements that reached it with evidence
+
+    /// Forgets the last frame (touching only its entries).
+    void clear();
+    std::size_t size() const { return slot.size(); }
+};
+
+/// Adds a batch's factors (its ray pass done, the map's means still those before the frame) to `frame`.
+/// A measurement is an independent ray, or a pose-sample group: a group's factors on one voxel combine
+/// to first order, 1 + Σ_j (f̂_j − 1), which is its marginal factor when it has one factor there.
+void gather_frame_evidence(const MapImpl& map, const Batch& batch, FrameEvidence& frame, bool parallel);
+
+/// Turns the frame into a batch for belief_pass_host: each voxel's mean factor (crm_frame_factor)
+/// min(count, rays) times, grouped by voxel in ascending slot order.
+void frame_evidence_batch(const FrameEvidence& frame, std::uint32_t rays, Batch& batch, bool parallel);
+
 /// Counters a batch adds to.
 struct BatchCounts {
     std::size_t voxel_updates = 0;

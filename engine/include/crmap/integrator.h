@@ -20,7 +20,8 @@ namespace crmap {
 
 /// Compute backends (crm.md §2, architecture.md):
 ///  - Sequential: the reference, exact sequential CRM: one ray at a time, each applied to the map the
-///    previous ray left; one thread.
+///    previous ray left; one thread. With frame evidence (IntegratorOptions::frame_evidence_rays) the
+///    unit is the frame: its rays one at a time, the frame's evidence applied once they are all done.
 ///  - Cpu: batched CRM on all cores (TBB): every factor of a batch is computed from the means before
 ///    the batch, then each voxel multiplies its factors in ray order. A batch of one ray is
 ///    sequential CRM bit for bit.
@@ -52,6 +53,19 @@ struct IntegratorOptions {
     /// Rays per batch for the batched backends (Cpu, OpenCL); 0 means kDefaultMaxRaysPerBatch. The
     /// sequential backend always integrates one ray at a time.
     std::size_t max_rays_per_batch = 0;
+    /// Frame evidence: how much one frame (the rays of one integrate() call: one scan, one image) may
+    /// say about one voxel (crm.md §2, "Correlated rays"). The rays of a frame share their errors (one
+    /// pose, one stereo matcher), and at fine voxels tens of them reach the same voxel.
+    ///  - 0: every ray is independent evidence, as in the papers; factors are applied batch by batch.
+    ///  - u ≥ 1: the n measurements of a frame that reach a voxel count as one measurement of it, "one of
+    ///    them, which one unknown": their factors, each divided by its evidence under the belief before the
+    ///    frame, are averaged (crm_frame_factor), and the mean is applied min(n, u) times once the frame's
+    ///    ray pass is done. Every factor of the frame is computed from the means before the frame, so the
+    ///    frame is also the unit of the sequential backend. With u = 1 the belief after a frame is the mean
+    ///    of the beliefs each of its rays alone would have given.
+    /// Default 0: u ≥ 1 lowered held-out ray consistency on HKU, TUM and Middlebury (docs/evaluation.md,
+    /// "Frame evidence").
+    std::uint32_t frame_evidence_rays = 0;
     /// OpenCL device: "" picks $CRMAP_OPENCL_DEVICE, else the first GPU, else the first device. A value
     /// is "P:D" (platform and device indices) or a case-insensitive substring of "platform / device".
     std::string opencl_device;
@@ -98,7 +112,8 @@ struct AppliedFactor {
     crm_factor factor;
 };
 
-/// Receives the factors an integration applied, one call per batch, in the batch's ray order: the
+/// Receives the factors an integration applied, one call per batch, in the batch's ray order (with frame
+/// evidence: one call per frame, each voxel's frame factor as often as it was applied): the
 /// evidence of this integrator's own rays, for a delta encoder (map sharing). Called on the thread that
 /// called integrate(), after the batch's beliefs were updated. Integrator::apply_factors never calls it,
 /// so evidence received from other robots is never passed on as one's own.
@@ -107,6 +122,7 @@ using FactorSink = std::function<void(const AppliedFactor* factors, std::size_t 
 namespace detail {
 class OpenClBackend;
 struct Batch;
+struct FrameEvidence;
 }
 
 class Integrator {
@@ -154,6 +170,7 @@ private:
     std::string fallback_reason_;
     std::unique_ptr<detail::OpenClBackend> opencl_;
     std::unique_ptr<detail::Batch> batch_;  // the pipeline's arrays, reused from call to call
+    std::unique_ptr<detail::FrameEvidence> frame_;  // a frame's evidence per voxel (frame_evidence_rays)
     FactorSink sink_;
     std::vector<AppliedFactor> sink_buffer_;  // one batch's factors for the sink
     void report_factors(const detail::Batch& batch);

@@ -303,6 +303,36 @@ CRM_FN crm_factor crm_tempered_factor(double slope, double eta, double weight, d
 }
 
 /* ---------------------------------------------------------------------------------------------- */
+/* Frame evidence (crm.md §2, "Correlated rays")                                                   */
+
+/* The rays of one frame share their errors (one pose, one stereo matcher), so n of them reaching one
+ * voxel are not n independent measurements of it. Frame evidence models them as one: "one of these
+ * rays measured the voxel, which one is unknown", whose likelihood is the mean of the rays'
+ * likelihoods, each divided by its own evidence. Divided by its evidence under the voxel's belief
+ * before the frame, a ray's factor is f̂(x) = (a x + b) / (a m̂ + b) (expectation 1, since the factor is
+ * linear and E[x] = m̂), and the frame's factor is the mean of the f̂: linear again, and never stronger
+ * than the strongest of its rays. So the posterior after the frame is the mean of the posteriors that
+ * each ray alone would have given (the property the tests check).
+ *
+ * The terms â, b̂ of f̂ for a factor f on a voxel with mean m. Returns 0 (and leaves â, b̂ alone) for a
+ * marker (b < 0) or a factor with no positive expectation, which carries no evidence. */
+CRM_FN int crm_normalised_terms(crm_factor f, double m, double* a_hat, double* b_hat)
+{
+    if (f.b < 0.0f) return 0;
+    const double e = (double)f.a * m + (double)f.b;
+    if (!(e > 0.0)) return 0;
+    *a_hat = (double)f.a / e;
+    *b_hat = (double)f.b / e;
+    return 1;
+}
+
+/* The frame's factor on a voxel from Σâ and Σb̂ over its n measurements (n ≥ 1): their mean, scaled. */
+CRM_FN crm_factor crm_frame_factor(double sum_a_hat, double sum_b_hat, double n)
+{
+    return crm_scale_factor(sum_a_hat / n, sum_b_hat / n);
+}
+
+/* ---------------------------------------------------------------------------------------------- */
 /* K2: the belief update (crm.md §2 step 5, §4)                                                    */
 
 /* Loops over the n levels run on 8-lane vectors over whole blocks of 8 levels, then one level at a
