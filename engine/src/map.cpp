@@ -41,6 +41,8 @@ void StateThresholds::validate() const {
     if (!(unknown_std_fraction > 0.0 && unknown_std_fraction <= 1.0))
         throw ConfigError("state thresholds: unknown_std_fraction must be in (0, 1], got " +
                           describe(unknown_std_fraction));
+    if (!(occupied_level > 0.0 && occupied_level < 1.0))
+        throw ConfigError("state thresholds: occupied_level must be in (0, 1), got " + describe(occupied_level));
 }
 
 void MapOptions::validate() const {
@@ -388,10 +390,14 @@ void Map::belief(const PointSpan& points, float* out) const {
 }
 
 VoxelState Map::classify(const float* belief, float std, const StateThresholds& t) const {
-    if (std > t.unknown_std_fraction * prior_std()) return VoxelState::Unknown;
-    const double p = detail::probability_above_half(belief, levels());
-    if (p >= t.occupied_probability) return VoxelState::Occupied;
-    if (p <= t.free_probability) return VoxelState::Free;
+    // A call the prior alone would make (free, for a prior with a small mean) needs evidence: σ narrowed
+    // below unknown_std_fraction of the prior's. A call against the prior is evidence by itself, however
+    // wide the belief still is (a wall voxel's σ grows above a small-mean prior's as its mean rises).
+    const double p = detail::probability_above(belief, levels(), t.occupied_level);
+    const double p_prior = detail::probability_above(impl_->prior.data(), levels(), t.occupied_level);
+    const bool narrowed = std <= t.unknown_std_fraction * prior_std();
+    if (p >= t.occupied_probability) return (p_prior < t.occupied_probability || narrowed) ? VoxelState::Occupied : VoxelState::Unknown;
+    if (p <= t.free_probability) return (p_prior > t.free_probability || narrowed) ? VoxelState::Free : VoxelState::Unknown;
     return VoxelState::Unknown;
 }
 

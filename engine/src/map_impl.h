@@ -150,7 +150,8 @@ constexpr double kMaxIndex = 1073741824.0;  // 2^30
 std::vector<float> make_prior(int levels, double prior_mean, double prior_strength);
 
 /// P(m > 0.5) of a belief, counting half of a level at exactly 0.5 (crm.md §5).
-double probability_above_half(const float* belief, int levels);
+/// P(m > level) of a belief; a level that equals `level` exactly counts half.
+double probability_above(const float* belief, int levels, double level);
 
 }  // namespace detail
 }  // namespace crmap

@@ -216,6 +216,7 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("state_occupied_probability", openvdb::DoubleMetadata(impl.options.state.occupied_probability));
     meta.insertMeta("state_free_probability", openvdb::DoubleMetadata(impl.options.state.free_probability));
     meta.insertMeta("state_unknown_std_fraction", openvdb::DoubleMetadata(impl.options.state.unknown_std_fraction));
+    meta.insertMeta("state_occupied_level", openvdb::DoubleMetadata(impl.options.state.occupied_level));
     meta.insertMeta("max_voxels", openvdb::Int64Metadata(openvdb::Int64(impl.options.max_voxels)));
     meta.insertMeta("storage", openvdb::StringMetadata(to_string(impl.options.storage)));
     meta.insertMeta("compact_tolerance", openvdb::DoubleMetadata(impl.options.compact_tolerance));
@@ -318,6 +319,8 @@ Map Map::load(const std::string& path) {
         o.state.occupied_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_occupied_probability", path);
         o.state.free_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_free_probability", path);
         o.state.unknown_std_fraction = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_unknown_std_fraction", path);
+        if (const auto level = meta->getMetadata<openvdb::DoubleMetadata>("state_occupied_level"))
+            o.state.occupied_level = level->value();  // files before the level was a threshold used 0.5
         if (const auto budget = meta->getMetadata<openvdb::Int64Metadata>("max_voxels")) {
             if (budget->value() < 0) throw FormatError("load " + path + ": negative max_voxels");
             o.max_voxels = std::size_t(budget->value());

@@ -89,13 +89,14 @@ std::vector<float> make_prior(int levels, double prior_mean, double prior_streng
     return prior;
 }
 
-double probability_above_half(const float* belief, int levels) {
+double probability_above(const float* belief, int levels, double level) {
     double p = 0.0;
     for (int j = 0; j < levels; ++j) {
-        const int twice = 2 * j;  // compare j/(N−1) with 1/2 exactly: 2j vs N − 1
-        if (twice > levels - 1)
+        // j / (N − 1) against the level, without the rounding of the division: j vs level·(N − 1).
+        const double at = level * double(levels - 1);
+        if (double(j) > at)
             p += belief[j];
-        else if (twice == levels - 1)
+        else if (double(j) == at)
             p += 0.5 * belief[j];
     }
     return p;

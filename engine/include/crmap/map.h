@@ -30,11 +30,19 @@ struct MapAccess;
 /// How beliefs are classified for planners (crm.md §5). P = P(m > 0.5), with half the mass of a level
 /// at exactly 0.5 (odd N) counted on each side, so the uniform prior has P = 0.5 for every N.
 struct StateThresholds {
-    double occupied_probability = 0.8;  ///< occupied when P ≥ this
+    /// Occupied when P ≥ this. 0.5 (an obstacle as soon as it is more likely than not) gave higher
+    /// held-out ray consistency than 0.8 on HKU, TUM and Middlebury (docs/evaluation.md, "Decision rule").
+    double occupied_probability = 0.5;
     double free_probability = 0.2;      ///< free when P ≤ this
-    double unknown_std_fraction = 0.9;  ///< unknown, whatever P, while σ > this × the prior's σ
+    /// A call the prior alone would make (free, under a prior with a small mean) waits for evidence: it
+    /// is unknown while σ > this × the prior's σ. A call against the prior's needs no such wait.
+    double unknown_std_fraction = 0.9;
+    /// The occupancy level that makes a voxel an obstacle: P = P(m > occupied_level). m is the fraction
+    /// of rays the voxel blocks, and a surface that crosses a voxel partly blocks only some of them.
+    double occupied_level = 0.5;
 
-    /// Throws ConfigError unless 0 ≤ free < occupied ≤ 1 and 0 < unknown_std_fraction ≤ 1.
+    /// Throws ConfigError unless 0 ≤ free < occupied ≤ 1, 0 < unknown_std_fraction ≤ 1 and
+    /// 0 < occupied_level < 1.
     void validate() const;
 };
 
