@@ -100,7 +100,7 @@ void print_real(const json& r) {
 
 int run_eval(const EvalOptions& opt) {
     if (opt.scenario == "real") {
-        const json result = json::parse(crmap::eval::run_real_data(resolve_data_dir(opt.data_dir), opt.real_sets, opt.backend));
+        const json result = json::parse(crmap::eval::run_real_data(resolve_data_dir(opt.data_dir), opt.real_sets, opt.crm_settings()));
         const std::string out_dir = !opt.out_dir.empty() ? opt.out_dir : opt.json ? std::string() : "crmap-eval-real";
         if (!out_dir.empty()) {
             ::mkdir(out_dir.c_str(), 0755);
@@ -119,8 +119,7 @@ int run_eval(const EvalOptions& opt) {
     so.sigma_voxels = opt.sigma_voxels;
     so.rounds = opt.rounds;
     so.seed = opt.seed;
-    so.backend = opt.backend;
-    so.prior_mean = opt.prior_mean;
+    so.crm = opt.crm_settings();
     so.validate();
     const bool sweep = opt.scenario == "sweep";
     const std::string text = sweep ? crmap::eval::run_sweep(so, opt.sweep_sigmas) : crmap::eval::run_scenario(so);

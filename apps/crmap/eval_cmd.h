@@ -5,6 +5,8 @@
 #include <string>
 #include <vector>
 
+#include "crmap/eval/scenario.h"
+
 namespace crmap_cli {
 
 struct EvalOptions {
@@ -19,8 +21,18 @@ struct EvalOptions {
     int rounds = 3;
     std::uint64_t seed = 1;
     std::string backend = "cpu";
-    double prior_mean = 0.1;
+    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
+    std::uint32_t frame_evidence_rays = crmap::IntegratorOptions{}.frame_evidence_rays;
     std::vector<double> sweep_sigmas{0.25, 0.5, 1.0, 2.0, 3.0};
+
+    /// The CRM map's settings: the library's defaults with these options applied.
+    crmap::eval::CrmSettings crm_settings() const {
+        crmap::eval::CrmSettings s;
+        s.map.prior_mean = prior_mean;
+        s.integrator.backend = crmap::backend_from_string(backend);
+        s.integrator.frame_evidence_rays = frame_evidence_rays;
+        return s;
+    }
 };
 
 int run_eval(const EvalOptions& options);

@@ -63,17 +63,12 @@ double median_of(std::vector<double> v) {
 using Key = std::tuple<int, int, int>;
 Key key_of(const VoxelIndex& v) { return {v.i, v.j, v.k}; }
 
-crmap::IntegratorOptions integrator(const std::string& backend) {
-    crmap::IntegratorOptions io;
-    io.backend = crmap::backend_from_string(backend);
-    return io;
-}
 
 // ---------------------------------------------------------------------------------------------------
 // Real stereo: Middlebury pairs matched with SGBM; σ_d from the matching errors against ground truth;
 // CRM and OctoMap maps from the same rays against the ground-truth surface.
 
-json stereo(const std::string& data, const std::string& backend, std::ostringstream& md) {
+json stereo(const std::string& data, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
     const double voxel = 0.02;
     const int stride = 2;
     json out;
@@ -100,7 +95,7 @@ json stereo(const std::string& data, const std::string& backend, std::ostringstr
 
         double max_depth = 0.0;
         std::set<Key> truth;
-        crmap::Map map(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
+        crmap::Map map(crm.map_at(voxel));
         const double fb = c.focal_px * c.baseline_m;
         for (int y = 0; y < scene.disparity_gt.height; ++y)
             for (int x = 0; x < scene.disparity_gt.width; ++x) {
@@ -116,7 +111,7 @@ json stereo(const std::string& data, const std::string& backend, std::ostringstr
         model.spurious_rate = eps;
         model.max_range_m = 1.2 * max_depth;
         model.min_range_m = 0.5;
-        crmap::Integrator integ(map, integrator(backend));
+        crmap::Integrator integ(map, crm.integrator);
         crmap::sensors::FloatImage strided = matched;
         for (int y = 0; y < strided.height; ++y)
             for (int x = 0; x < strided.width; ++x)
@@ -138,8 +133,21 @@ json stereo(const std::string& data, const std::string& backend, std::ostringstr
         auto truth_fn = [&](const VoxelIndex& v) { return truth.count(key_of(v)) ? 1.0 : 0.0; };
         const auto a = crmap::eval::error_stats(*crm_view, voxels, truth_fn);
         const auto b = crmap::eval::error_stats(*octo, voxels, truth_fn);
+        // Where the unowned error lies: Ic(γ=1) over the truly occupied and the truly free voxels.
+        auto ic1_split = [&](const crmap::eval::OccupancyView& view) {
+            double occ = 0.0, fre = 0.0;
+            std::size_t n_occ = 0;
+            for (const VoxelIndex& v : voxels) {
+                const auto r = view.at(v);
+                const double t = truth_fn(v), e = std::fabs(t - r.mean), u = std::fmax(0.0, e - r.std);
+                (t > 0.5 ? occ : fre) += u;
+                n_occ += t > 0.5;
+            }
+            return json{{"ic1_truth_occupied", occ}, {"ic1_truth_free", fre}, {"voxels_truth_occupied", n_occ}};
+        };
         out[name] = {{"sigma_disparity_px", sigma_d}, {"outlier_rate", eps}, {"matched_pixels", err.size()},
-                     {"rays", st.rays}, {"crm", stats_json(a)}, {"octomap", stats_json(b)}, {"voxel_size_m", voxel}};
+                     {"rays", st.rays}, {"crm", stats_json(a)}, {"octomap", stats_json(b)}, {"voxel_size_m", voxel},
+                     {"crm_ic1_split", ic1_split(*crm_view)}, {"octomap_ic1_split", ic1_split(*octo)}};
         md << "| " << name << " | " << f3(sigma_d) << " | " << f3(eps) << " | " << a.voxels << " | " << f4(a.mae) << " | "
            << f4(b.mae) << " | " << f3(a.pearson_abs_error_std) << " | " << f3(b.pearson_abs_error_std) << " | "
            << f4(a.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
@@ -150,8 +158,8 @@ json stereo(const std::string& data, const std::string& backend, std::ostringstr
 // ---------------------------------------------------------------------------------------------------
 // Real depth camera: 9 TUM frames mapped, ray consistency of the 10th, CRM and OctoMap.
 
-json tum(const std::string& data, const std::string& backend, std::ostringstream& md) {
-    const json r = json::parse(crmap::eval::run_real_data(data, {"tum"}, backend))["tum"];
+json tum(const std::string& data, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
+    const json r = json::parse(crmap::eval::run_real_data(data, {"tum"}, crm))["tum"];
     md << "| frames mapped | held-out rays | ray consistency CRM | ray consistency OctoMap | ray consistency log-odds ramp |\n"
           "|---|---|---|---|---|\n| "
        << r["frames_mapped"] << " | " << r["held_out_rays"] << " | " << f4(r["ray_consistency_crm"]) << " | "
@@ -162,7 +170,7 @@ json tum(const std::string& data, const std::string& backend, std::ostringstream
 // ---------------------------------------------------------------------------------------------------
 // Fusion on the analytic room: a precise short-range LiDAR and a far-reaching stereo camera.
 
-json fusion(const std::string& backend, std::ostringstream& md) {
+json fusion(const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
     const auto scene = crmap::sensors::Scene::box_room_with_pillar();
     crmap::sensors::SimulatedLidar lidar_sim;
     lidar_sim.range_sigma_m = 0.02;
@@ -186,8 +194,8 @@ json fusion(const std::string& backend, std::ostringstream& md) {
     const std::vector<Vec3> path = {{-3.0, -2.0, 1.2}, {-1.0, -2.5, 1.2}, {1.0, -2.0, 1.2}, {3.0, -2.5, 1.2},
                                     {3.5, 0.0, 1.2},   {2.5, 2.5, 1.2},   {0.0, 2.5, 1.2},  {-3.0, 2.0, 1.2}};
     auto make = [&](bool use_lidar, bool use_cam) {
-        crmap::Map map(crmap::MapOptions{0.1, 50, 0.1, 2.0, crmap::StateThresholds{}});
-        crmap::Integrator integ(map, integrator(backend));
+        crmap::Map map(crm.map_at(0.1));
+        crmap::Integrator integ(map, crm.integrator);
         for (int round = 0; round < 3; ++round)
             for (std::size_t k = 0; k < path.size(); ++k) {
                 const std::uint64_t seed = 1000 * std::uint64_t(round) + k;
@@ -255,14 +263,14 @@ json fusion(const std::string& backend, std::ostringstream& md) {
 // ---------------------------------------------------------------------------------------------------
 // Veiling filter on real LiDAR data: held-out keyframes' ray consistency with and without it.
 
-json veiling(const std::string& data, const std::string& backend, std::ostringstream& md) {
+json veiling(const std::string& data, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
     const auto seq = crmap::sensors::HkuSequence::open(data + "/lidar3d_hku1");
     const std::size_t mapped = 60, held = 10;
     crmap::sensors::LidarModel lidar;
     std::size_t points = 0, removed = 0;
     auto build = [&](bool filter) {
-        crmap::Map map(crmap::MapOptions{0.1, 50, 0.1, 2.0, crmap::StateThresholds{}});
-        crmap::Integrator integ(map, integrator(backend));
+        crmap::Map map(crm.map_at(0.1));
+        crmap::Integrator integ(map, crm.integrator);
         for (std::size_t i = 0; i < mapped; ++i) {
             const auto cloud = crmap::sensors::read_pcd(seq[i].scan_path);
             std::vector<double> body(cloud.xyz.begin(), cloud.xyz.end());
@@ -317,7 +325,7 @@ crmap::Pose planar_pose(double x, double y, double theta) {
     return T;
 }
 
-json pose_log(const std::string& path, const char* log, std::size_t every, const std::string& backend, std::ostringstream& md) {
+json pose_log(const std::string& path, const char* log, std::size_t every, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
     const double voxel = 0.1, sigma_xy = 0.05, sigma_theta = 0.02, no_return_at = 81.0;
     const auto all = crmap::sensors::read_carmen(path);
     std::vector<crmap::sensors::CarmenScan> scans;
@@ -363,8 +371,8 @@ json pose_log(const std::string& path, const char* log, std::size_t every, const
     std::vector<crmap::Map> maps;
     std::vector<double> seconds;
     for (const Run& r : runs) {
-        maps.emplace_back(crmap::MapOptions{voxel, 50, 0.1, 2.0, crmap::StateThresholds{}});
-        crmap::IntegratorOptions io = integrator(backend);
+        maps.emplace_back(crm.map_at(voxel));
+        crmap::IntegratorOptions io = crm.integrator;
         io.pose_samples = r.how;
         crmap::Integrator integ(maps.back(), io);
         double s = 0.0;
@@ -422,10 +430,10 @@ json pose_log(const std::string& path, const char* log, std::size_t every, const
     return out;
 }
 
-json pose(const std::string& data, const std::string& backend, std::ostringstream& md) {
+json pose(const std::string& data, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
     json out;
-    out["intel"] = pose_log(data + "/laser2d_carmen/intel-corrected.log.gz", "Intel", 1, backend, md);
-    out["fr079"] = pose_log(data + "/laser2d_carmen/freiburg-079-corrected.log.gz", "fr079", 4, backend, md);
+    out["intel"] = pose_log(data + "/laser2d_carmen/intel-corrected.log.gz", "Intel", 1, crm, md);
+    out["fr079"] = pose_log(data + "/laser2d_carmen/freiburg-079-corrected.log.gz", "fr079", 4, crm, md);
     const crmap::sensors::PoseSamplingOptions sampling;
     // Cost: rays and keyframes per second against M on the first HKU keyframes (3D, a full 6×6
     // covariance with isotropic rotation variance M ε² / 4, so that M samples are drawn).
@@ -439,7 +447,7 @@ json pose(const std::string& data, const std::string& backend, std::ostringstrea
         for (std::size_t k = 0; k < body.back().size(); k += 3)
             for (int a = 0; a < 3; ++a) body.back()[k + std::size_t(a)] -= crmap::sensors::HkuSequence::kLidarInBody[a];
     }
-    md << "Cost on the first " << frames << " HKU keyframes (0.2 m voxels, backend " << backend
+    md << "Cost on the first " << frames << " HKU keyframes (0.2 m voxels, backend " << crmap::to_string(crm.integrator.backend)
        << "; the sequence runs at " << f3(keyframe_rate) << " keyframes/s):\n\n"
        << "| M | rays/s | measurements/s | keyframes/s | real-time factor |\n|---|---|---|---|---|\n";
     crmap::sensors::LidarModel avia;
@@ -449,8 +457,8 @@ json pose(const std::string& data, const std::string& backend, std::ostringstrea
         cov6[21] = cov6[28] = cov6[35] = samples * sampling.max_mean_error_rad * sampling.max_mean_error_rad / 4.0;
         crmap::sensors::PoseSamplingOptions so;
         so.max_samples = 64;
-        crmap::Map map(crmap::MapOptions{0.2, 50, 0.1, 2.0, crmap::StateThresholds{}});
-        crmap::Integrator integ(map, integrator(backend));
+        crmap::Map map(crm.map_at(0.2));
+        crmap::Integrator integ(map, crm.integrator);
         crmap::IntegrationStats total;
         const auto start = std::chrono::steady_clock::now();
         for (std::size_t i = 0; i < frames; ++i) {
@@ -474,18 +482,19 @@ json pose(const std::string& data, const std::string& backend, std::ostringstrea
 
 int run_experiment(const ExperimentOptions& opt) {
     const std::string data = resolve_data_dir(opt.data_dir);
+    const crmap::eval::CrmSettings crm = opt.crm_settings();
     std::ostringstream md;
     json j;
     if (opt.name == "stereo")
-        j = stereo(data, opt.backend, md);
+        j = stereo(data, crm, md);
     else if (opt.name == "tum")
-        j = tum(data, opt.backend, md);
+        j = tum(data, crm, md);
     else if (opt.name == "fusion")
-        j = fusion(opt.backend, md);
+        j = fusion(crm, md);
     else if (opt.name == "veiling")
-        j = veiling(data, opt.backend, md);
+        j = veiling(data, crm, md);
     else if (opt.name == "pose")
-        j = pose(data, opt.backend, md);
+        j = pose(data, crm, md);
     else
         throw crmap::ConfigError("experiment: unknown name '" + opt.name + "' (known: stereo, tum, fusion, veiling, pose)");
     std::printf("%s", md.str().c_str());

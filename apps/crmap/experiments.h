@@ -2,7 +2,10 @@
 // and writing JSON.
 #pragma once
 
+#include <cstdint>
 #include <string>
+
+#include "crmap/eval/scenario.h"
 
 namespace crmap_cli {
 
@@ -11,6 +14,17 @@ struct ExperimentOptions {
     std::string data_dir;  // the folder holding the data sets; empty: $CRMAP_DATA, else ../shared/data
     std::string json_path;
     std::string backend = "cpu";
+    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
+    std::uint32_t frame_evidence_rays = crmap::IntegratorOptions{}.frame_evidence_rays;
+
+    /// The CRM maps' settings: the library's defaults with these options applied.
+    crmap::eval::CrmSettings crm_settings() const {
+        crmap::eval::CrmSettings s;
+        s.map.prior_mean = prior_mean;
+        s.integrator.backend = crmap::backend_from_string(backend);
+        s.integrator.frame_evidence_rays = frame_evidence_rays;
+        return s;
+    }
 };
 
 int run_experiment(const ExperimentOptions& options);

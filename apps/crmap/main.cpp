@@ -107,6 +107,9 @@ int main(int argc, char** argv) {
     exp_cmd->add_option("--data", exp.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     exp_cmd->add_option("--backend", exp.backend, "Integration backend")->capture_default_str();
     exp_cmd->add_option("--json", exp.json_path, "Write the results as JSON here");
+    exp_cmd->add_option("--prior-mean", exp.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
+    exp_cmd->add_option("--frame-evidence-rays", exp.frame_evidence_rays,
+                        "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
 
     crmap_cli::EvalOptions ev;
     std::string eval_positional;
@@ -122,7 +125,9 @@ int main(int argc, char** argv) {
     eval_cmd->add_option("--rounds", ev.rounds, "Passes along the 8-pose path")->capture_default_str()->check(kCount);
     eval_cmd->add_option("--seed", ev.seed, "Sensor noise seed")->capture_default_str()->check(kCount);
     eval_cmd->add_option("--backend", ev.backend, "CRM integration backend")->capture_default_str();
-    eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map")->capture_default_str();
+    eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map (0: from the mean free path)")->capture_default_str();
+    eval_cmd->add_option("--frame-evidence-rays", ev.frame_evidence_rays,
+                         "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
     eval_cmd->add_option("--sweep-sigmas", ev.sweep_sigmas, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
     eval_cmd->add_option("--data", ev.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();

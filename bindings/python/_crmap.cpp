@@ -155,8 +155,9 @@ struct BoundIntegrator {
 };
 
 crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, const py::object& free_,
-                                  const py::object& unknown) {
+                                  const py::object& unknown, const py::object& level) {
     crmap::StateThresholds t = map.options().state;
+    if (!level.is_none()) t.occupied_level = level.cast<double>();
     if (!occ.is_none()) t.occupied_probability = occ.cast<double>();
     if (!free_.is_none()) t.free_probability = free_.cast<double>();
     if (!unknown.is_none()) t.unknown_std_fraction = unknown.cast<double>();
@@ -164,8 +165,10 @@ crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, 
 }
 
 crmap::IntegratorOptions integrator_options(const std::string& backend, std::size_t max_rays_per_batch,
-                                            const std::string& device, const std::string& pose_samples = "marginal") {
+                                            const std::string& device, const std::string& pose_samples = "marginal",
+                                            std::uint32_t frame_evidence_rays = crmap::IntegratorOptions{}.frame_evidence_rays) {
     crmap::IntegratorOptions io;
+    io.frame_evidence_rays = frame_evidence_rays;
     io.backend = crmap::backend_from_string(backend);
     io.max_rays_per_batch = max_rays_per_batch;
     io.opencl_device = device;
@@ -441,7 +444,7 @@ PYBIND11_MODULE(_crmap, m) {
                           "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.")
         .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
                          double occupied_probability, double free_probability, double unknown_std_fraction,
-                         std::size_t max_voxels, const std::string& storage, double compact_tolerance, double prior_free_path_m) {
+                         double occupied_level, std::size_t max_voxels, const std::string& storage, double compact_tolerance, double prior_free_path_m) {
                  crmap::MapOptions o;
                  o.prior_free_path_m = prior_free_path_m;
                  o.storage = crmap::storage_from_string(storage);
@@ -453,6 +456,7 @@ PYBIND11_MODULE(_crmap, m) {
                  o.state.occupied_probability = occupied_probability;
                  o.state.free_probability = free_probability;
                  o.state.unknown_std_fraction = unknown_std_fraction;
+                 o.state.occupied_level = occupied_level;
                  o.max_voxels = max_voxels;
                  return std::make_unique<SharedMap>(crmap::Map(o));
              }),
@@ -461,7 +465,8 @@ PYBIND11_MODULE(_crmap, m) {
              py::arg("prior_strength") = crmap::MapOptions{}.prior_strength,
              py::arg("occupied_probability") = crmap::StateThresholds{}.occupied_probability,
              py::arg("free_probability") = crmap::StateThresholds{}.free_probability,
-             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction, py::arg("max_voxels") = 0,
+             py::arg("unknown_std_fraction") = crmap::StateThresholds{}.unknown_std_fraction,
+             py::arg("occupied_level") = crmap::StateThresholds{}.occupied_level, py::arg("max_voxels") = 0,
              py::arg("storage") = crmap::to_string(crmap::MapOptions{}.storage),
              py::arg("compact_tolerance") = crmap::MapOptions{}.compact_tolerance,
              py::arg("prior_free_path_m") = crmap::MapOptions{}.prior_free_path_m,
@@ -568,16 +573,16 @@ PYBIND11_MODULE(_crmap, m) {
                  return out;
              }, py::arg("xyz"), "The (N, levels) beliefs of the points' voxels.")
         .def("state", [](const SharedMap& m, const py::handle& xyz, const py::object& occ, const py::object& free_,
-                         const py::object& unknown) {
+                         const py::object& unknown, const py::object& level) {
                  const py::array pts = float_array(xyz, "xyz", -1, 3);
-                 const crmap::StateThresholds t = thresholds(m.map, occ, free_, unknown);
+                 const crmap::StateThresholds t = thresholds(m.map, occ, free_, unknown, level);
                  py::array_t<std::uint8_t> out(pts.shape(0));
                  static_assert(sizeof(crmap::VoxelState) == 1, "VoxelState is one byte");
                  auto* o = reinterpret_cast<crmap::VoxelState*>(out.mutable_data());
                  reading(m, [&](const crmap::Map& map) { map.state(span_of(pts), o, t); });
                  return out;
              }, py::arg("xyz"), py::arg("occupied_probability") = py::none(), py::arg("free_probability") = py::none(),
-             py::arg("unknown_std_fraction") = py::none(),
+             py::arg("unknown_std_fraction") = py::none(), py::arg("occupied_level") = py::none(),
              "Planner state per point (crmap.UNKNOWN, FREE, OCCUPIED) as uint8; thresholds default to the map's.")
         .def("index_of", [](const SharedMap& m, const py::handle& xyz) {
                  // Pure geometry from the (fixed) voxel size: no voxel is read, so no lock.
@@ -663,8 +668,8 @@ PYBIND11_MODULE(_crmap, m) {
                                 "reused by every call. Each call holds the map exclusively, as Map.integrate_* do: "
                                 "other threads' queries, saves and integrations of that map wait for it.")
         .def(py::init([](SharedMap& map, const std::string& backend, std::size_t max_rays_per_batch,
-                         const std::string& device, const std::string& pose_samples) {
-                 const auto io = integrator_options(backend, max_rays_per_batch, device, pose_samples);
+                         const std::string& device, const std::string& pose_samples, std::uint32_t frame_evidence_rays) {
+                 const auto io = integrator_options(backend, max_rays_per_batch, device, pose_samples, frame_evidence_rays);
                  auto b = std::make_unique<BoundIntegrator>();
                  b->owner = &map;
                  py::gil_scoped_release nogil;  // OpenCL set-up may take a while; it reads only the levels
@@ -672,7 +677,9 @@ PYBIND11_MODULE(_crmap, m) {
                  return b;
              }),
              py::arg("map"), py::arg("backend") = "sequential", py::arg("max_rays_per_batch") = 0,
-             py::arg("opencl_device") = "", py::arg("pose_samples") = "marginal", py::keep_alive<1, 2>())
+             py::arg("opencl_device") = "", py::arg("pose_samples") = "marginal",
+             py::arg("frame_evidence_rays") = crmap::IntegratorOptions{}.frame_evidence_rays, py::keep_alive<1, 2>())
+        .def_property_readonly("frame_evidence_rays", [](const BoundIntegrator& b) { return b.integ->options().frame_evidence_rays; })
         .def_property_readonly("backend", [](const BoundIntegrator& b) { return crmap::to_string(b.integ->backend()); })
         .def_property_readonly("fallback_reason", [](const BoundIntegrator& b) { return b.integ->fallback_reason(); })
         .def_property_readonly("device_name", [](const BoundIntegrator& b) {
@@ -764,21 +771,29 @@ PYBIND11_MODULE(_crmap, m) {
     m.def("_scenario_description", &crmap::eval::scenario_description, py::arg("name"));
     m.def("_run_scenario",
           [](const std::string& name, double voxel_size_m, double sigma_voxels, int rounds, std::uint64_t seed,
-             const std::string& backend, double slice_z_m, double prior_mean, const std::vector<double>& sweep) {
+             const std::string& backend, double slice_z_m, double prior_mean, std::uint32_t frame_evidence_rays,
+             const std::vector<double>& sweep) {
               crmap::eval::ScenarioOptions o;
               o.name = name;
               o.voxel_size_m = voxel_size_m;
               o.sigma_voxels = sigma_voxels;
               o.rounds = rounds;
               o.seed = seed;
-              o.backend = backend;
+              o.crm.integrator.backend = crmap::backend_from_string(backend);
               o.slice_z_m = slice_z_m;
-              o.prior_mean = prior_mean;
+              o.crm.map.prior_mean = prior_mean;
+              o.crm.integrator.frame_evidence_rays = frame_evidence_rays;
               py::gil_scoped_release release;
               return sweep.empty() ? crmap::eval::run_scenario(o) : crmap::eval::run_sweep(o, sweep);
           },
-          py::arg("name"), py::arg("voxel_size_m"), py::arg("sigma_voxels"), py::arg("rounds"), py::arg("seed"),
-          py::arg("backend"), py::arg("slice_z_m"), py::arg("prior_mean"), py::arg("sweep"));
+          py::arg("name"), py::arg("voxel_size_m") = crmap::eval::ScenarioOptions{}.voxel_size_m,
+          py::arg("sigma_voxels") = crmap::eval::ScenarioOptions{}.sigma_voxels,
+          py::arg("rounds") = crmap::eval::ScenarioOptions{}.rounds, py::arg("seed") = crmap::eval::ScenarioOptions{}.seed,
+          py::arg("backend") = crmap::to_string(crmap::eval::ScenarioOptions{}.crm.integrator.backend),
+          py::arg("slice_z_m") = crmap::eval::ScenarioOptions{}.slice_z_m,
+          py::arg("prior_mean") = crmap::eval::ScenarioOptions{}.crm.map.prior_mean,
+          py::arg("frame_evidence_rays") = crmap::eval::ScenarioOptions{}.crm.integrator.frame_evidence_rays,
+          py::arg("sweep") = std::vector<double>{});
     m.def("_error_stats",
           [](const std::vector<double>& truth, const std::vector<double>& mean, const std::vector<double>& sd) {
               const auto e = crmap::eval::error_stats(truth, mean, sd);

@@ -27,24 +27,35 @@ struct Maps {
     Map crm;
     Integrator integ;
     std::unique_ptr<LogOddsMap> octo, ramp;
-    Maps(double s, const std::string& backend)
-        : crm(MapOptions{s, 50, 0.1, 2.0, StateThresholds{}}), integ(crm, options(backend)), octo(make_octomap(s)),
-          ramp(make_octomap_ramp(s)) {}
-    static IntegratorOptions options(const std::string& backend) {
-        IntegratorOptions o;
-        o.backend = backend_from_string(backend);
-        return o;
-    }
+    Maps(double s, const CrmSettings& settings)
+        : crm(settings.map_at(s)), integ(crm, settings.integrator), octo(make_octomap(s)), ramp(make_octomap_ramp(s)) {}
     void insert_logodds(const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
         octo->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
         ramp->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
     }
 };
 
+// The decision rules the held-out consistency is also reported for (the rule study of docs/evaluation.md):
+// P(m > level) against (occupied, free) probabilities, at the map's own unknown rule.
+std::vector<StateThresholds> decision_rules() {
+    std::vector<StateThresholds> rules;
+    for (double level : {0.5, 0.3, 0.2, 0.1})
+        for (auto [occ, fre] : {std::pair<double, double>{0.8, 0.2}, {0.5, 0.2}}) {
+            StateThresholds t;
+            t.occupied_level = level;
+            t.occupied_probability = occ;
+            t.free_probability = fre;
+            rules.push_back(t);
+        }
+    return rules;
+}
+
 // Accumulates the held-out rays' consistency per map, weighted by ray count: CRM with its own state
-// thresholds and with the log-odds maps' decision rule, and the two log-odds maps.
+// thresholds and with the log-odds maps' decision rule, the two log-odds maps, and CRM under each of
+// decision_rules().
 struct Consistency {
     double sum[4] = {0, 0, 0, 0};
+    std::vector<double> rule_sum = std::vector<double>(decision_rules().size(), 0.0);
     std::size_t rays = 0;
     void add(Maps& m, const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
         const PointSpan span(pts.data(), pts.size() / 3);
@@ -52,6 +63,9 @@ struct Consistency {
         const auto crm = view_of(m.crm), crm_half = view_of(m.crm, "CRM", 1.0, &half);
         const OccupancyView* views[4] = {crm.get(), crm_half.get(), m.octo.get(), m.ramp.get()};
         for (int k = 0; k < 4; ++k) sum[k] += ray_consistency(*views[k], span, origin, max_range_m) * double(span.size());
+        const auto rules = decision_rules();
+        for (std::size_t r = 0; r < rules.size(); ++r)
+            rule_sum[r] += ray_consistency(*view_of(m.crm, "CRM", 1.0, &rules[r]), span, origin, max_range_m) * double(span.size());
         rays += span.size();
     }
     json to_json(json extra) const {
@@ -61,6 +75,14 @@ struct Consistency {
         extra["ray_consistency_crm_logodds_rule"] = sum[1] / n;
         extra["ray_consistency_logodds"] = sum[2] / n;
         extra["ray_consistency_logodds_ramp"] = sum[3] / n;
+        json rules = json::array();
+        const auto list = decision_rules();
+        for (std::size_t r = 0; r < list.size(); ++r)
+            rules.push_back({{"occupied_level", list[r].occupied_level},
+                             {"occupied_probability", list[r].occupied_probability},
+                             {"free_probability", list[r].free_probability},
+                             {"ray_consistency_crm", rule_sum[r] / n}});
+        extra["ray_consistency_crm_by_rule"] = rules;
         return extra;
     }
 };
@@ -80,7 +102,7 @@ std::vector<double> depth_points(const sensors::FloatImage& depth, const sensors
     return pts;
 }
 
-json tum(const std::string& data, const std::string& backend) {
+json tum(const std::string& data, const CrmSettings& crm) {
     const auto seq = sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
     const double voxel = 0.05;
     const int stride = 2;
@@ -90,7 +112,7 @@ json tum(const std::string& data, const std::string& backend) {
     kinect.sigma_disparity_px = 0.2;
     kinect.max_range_m = 6.0;
     kinect.min_range_m = 0.5;
-    Maps maps(voxel, backend);
+    Maps maps(voxel, crm);
     const std::size_t n = seq.frames.size();
     sensors::DepthImageOptions opt;
     opt.stride = stride;
@@ -111,7 +133,7 @@ json tum(const std::string& data, const std::string& backend) {
     return c.to_json({{"frames_mapped", n - 1}, {"voxel_size_m", voxel}});
 }
 
-json middlebury(const std::string& data, const std::string& backend) {
+json middlebury(const std::string& data, const CrmSettings& crm) {
     const double voxel = 0.02;
     json out;
     Consistency all;
@@ -136,7 +158,7 @@ json middlebury(const std::string& data, const std::string& backend) {
         model.spurious_rate = 0.1;
         model.max_range_m = 1.2 * max_depth;
         model.min_range_m = 0.5;
-        Maps maps(voxel, backend);
+        Maps maps(voxel, crm);
         sensors::FloatImage mapped = depth;
         for (int y = 0; y < mapped.height; ++y)
             for (int x = 0; x < mapped.width; ++x)
@@ -156,13 +178,13 @@ json middlebury(const std::string& data, const std::string& backend) {
     return out;
 }
 
-json hku(const std::string& data, const std::string& backend) {
+json hku(const std::string& data, const CrmSettings& crm) {
     const auto seq = sensors::HkuSequence::open(data + "/lidar3d_hku1");
     const std::size_t mapped = 60, held = 10;
     if (seq.size() < mapped + held) throw FormatError(data + "/lidar3d_hku1: fewer than 70 keyframes");
     const double voxel = 0.2;
     sensors::LidarModel lidar;
-    Maps maps(voxel, backend);
+    Maps maps(voxel, crm);
     for (std::size_t i = 0; i < mapped; ++i) {
         const auto cloud = seq.points_world(i);
         const PointSpan span(cloud.xyz.data(), cloud.size());
@@ -180,15 +202,15 @@ json hku(const std::string& data, const std::string& backend) {
 
 }  // namespace
 
-std::string run_real_data(const std::string& data, const std::vector<std::string>& sets, const std::string& backend) {
+std::string run_real_data(const std::string& data, const std::vector<std::string>& sets, const CrmSettings& crm) {
     json out;
     for (const std::string& s : sets) {
         if (s == "tum")
-            out["tum"] = tum(data, backend);
+            out["tum"] = tum(data, crm);
         else if (s == "middlebury")
-            out["middlebury"] = middlebury(data, backend);
+            out["middlebury"] = middlebury(data, crm);
         else if (s == "hku")
-            out["hku"] = hku(data, backend);
+            out["hku"] = hku(data, crm);
         else
             throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
     }

@@ -88,8 +88,7 @@ void ScenarioOptions::validate() const {
         throw ConfigError("ScenarioOptions.sigma_voxels must be in (0, 10]");
     if (rounds < 1 || rounds > 100) throw ConfigError("ScenarioOptions.rounds must be in [1, 100]");
     if (!std::isfinite(slice_z_m)) throw ConfigError("ScenarioOptions.slice_z_m must be finite");
-    if (!(prior_mean > 0.0 && prior_mean < 1.0)) throw ConfigError("ScenarioOptions.prior_mean must be in (0, 1)");
-    backend_from_string(backend);
+    crm.map_at(voxel_size_m).validate();
 }
 
 std::vector<std::string> scenario_names() { return {"default", "lidar", "stereo"}; }
@@ -132,10 +131,8 @@ std::string run_scenario(const ScenarioOptions& opt) {
     const sensors::PinholeIntrinsics K{cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
 
     // Log-odds maps start at p = 0.5, as OctoMap's do; the CRM prior is an option (README: "The prior matters").
-    Map map(MapOptions{s, 50, opt.prior_mean, 2.0, StateThresholds{}});
-    IntegratorOptions io;
-    io.backend = backend_from_string(opt.backend);
-    Integrator integ(map, io);
+    Map map(opt.crm.map_at(s));
+    Integrator integ(map, opt.crm.integrator);
     auto octo = make_octomap(s, LogOddsModel{}, "OctoMap");
     auto ramp = make_octomap_ramp(s, RampModel{}, "log-odds ramp");
     const auto crm = view_of(map, "CRM");
@@ -201,8 +198,9 @@ std::string run_scenario(const ScenarioOptions& opt) {
                    {"rounds", opt.rounds},
                    {"scans", scans},
                    {"seed", opt.seed},
-                   {"prior_mean_crm", opt.prior_mean},
-                   {"backend", opt.backend},
+                   {"prior_mean_crm", map.options().effective_prior_mean()},
+                   {"frame_evidence_rays", opt.crm.integrator.frame_evidence_rays},
+                   {"backend", to_string(integ.backend())},
                    {"voxels_compared", common.size()},
                    {"truth", "occupied if any of 5^3 points spread through the voxel lies inside a solid"},
                    {"logodds", "OctoMap 1.9.7, default sensor model (hit 0.7, miss 0.4, clamping 0.1192 / 0.971)"},

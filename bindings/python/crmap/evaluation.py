@@ -23,23 +23,22 @@ def scenarios():
     return {n: _crmap._scenario_description(n) for n in _crmap._scenario_names()}
 
 
-def run(scenario="default", *, voxel_size_m=0.1, sigma_voxels=1.0, rounds=3, seed=1, backend="cpu", slice_z_m=1.0,
-        prior_mean=0.1):
+def run(scenario="default", **options):
     """Runs one scenario: a CRM map and two log-odds maps (OctoMap's default model, the ramp model) fed
-    the same simulated rays, every metric after every scan. Returns the result as a dict."""
-    return json.loads(_crmap._run_scenario(scenario, voxel_size_m, sigma_voxels, rounds, seed, backend, slice_z_m,
-                                           prior_mean, []))
+    the same simulated rays, every metric after every scan. Returns the result as a dict. Options (the
+    C++ ScenarioOptions' defaults when left out): voxel_size_m, sigma_voxels, rounds, seed, backend,
+    slice_z_m, prior_mean (0: the mean free path's prior), frame_evidence_rays."""
+    return json.loads(_crmap._run_scenario(scenario, **options))
 
 
 def sweep(sigmas_voxels=(0.25, 0.5, 1.0, 2.0, 3.0), *, scenario="default", **options):
     """The scenario at each noise level (in voxel sizes): dict with `rows` and a `markdown` table."""
-    o = dict(voxel_size_m=0.1, rounds=3, seed=1, backend="cpu", slice_z_m=1.0, prior_mean=0.1)
-    o.update(options)
     sig = [float(s) for s in sigmas_voxels]
     if not sig:
         raise ValueError("sweep: needs at least one noise level")
-    return json.loads(_crmap._run_scenario(scenario, o["voxel_size_m"], 1.0, o["rounds"], o["seed"], o["backend"],
-                                           o["slice_z_m"], o["prior_mean"], sig))
+    if "sigma_voxels" in options:
+        raise TypeError("sweep: the noise levels are sigmas_voxels, not sigma_voxels")
+    return json.loads(_crmap._run_scenario(scenario, sweep=sig, **options))
 
 
 def _series(x, name):

@@ -7,8 +7,25 @@
 #include <string>
 #include <vector>
 
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+
 namespace crmap {
 namespace eval {
+
+/// The CRM side of an evaluation: the library's map and integrator defaults (the cpu backend), which a
+/// caller may change to compare settings. Each scenario and data set sets the voxel size itself.
+struct CrmSettings {
+    MapOptions map;
+    IntegratorOptions integrator;
+    CrmSettings() { integrator.backend = Backend::Cpu; }
+    /// The map options for voxel size `voxel_size_m`.
+    MapOptions map_at(double voxel_size_m) const {
+        MapOptions o = map;
+        o.voxel_size_m = voxel_size_m;
+        return o;
+    }
+};
 
 struct ScenarioOptions {
     /// default: a LiDAR and a stereo camera in Scene::furnished_room(); lidar: the LiDAR alone;
@@ -20,10 +37,8 @@ struct ScenarioOptions {
     double sigma_voxels = 1.0;
     int rounds = 3;               ///< passes along Scene::evaluation_path() (8 poses each), ≥ 1
     std::uint64_t seed = 1;       ///< sensor noise
-    std::string backend = "cpu";  ///< the CRM integrator's backend
     double slice_z_m = 1.0;       ///< height of the top-down slice in the result
-    /// The CRM map's prior mean occupancy (strength 2; 0.5 is the uniform prior of crm.md §1).
-    double prior_mean = 0.1;
+    CrmSettings crm;              ///< the CRM map's options (voxel_size_m above wins) and integrator
     /// Throws ConfigError naming the first invalid field.
     void validate() const;
 };
@@ -56,7 +71,7 @@ std::string run_sweep(const ScenarioOptions& base, const std::vector<double>& si
 /// `data_dir` holds the data sets (../shared/data/README.md). Throws IoError / FormatError for
 /// missing or bad data, BackendError without OctoMap (or, for middlebury, without OpenCV).
 std::string run_real_data(const std::string& data_dir, const std::vector<std::string>& sets,
-                          const std::string& backend = "cpu");
+                          const CrmSettings& crm = CrmSettings{});
 
 }  // namespace eval
 }  // namespace crmap
