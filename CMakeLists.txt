@@ -40,6 +40,20 @@ elseif(CRMAP_SANITIZE)
   add_link_options(-fsanitize=address,undefined)
 endif()
 
+# PCL (Debian libpcl-dev): the pcl::PointCloud adapters (sensors/include/crmap/sensors/pcl.h), PLY
+# reading and the PLY / PCD map exports, through pcl::io. Found before OpenVDB: PCL's VTK loads TBB's
+# own CMake package, which refuses to load after OpenVDB's FindTBB has defined some of its targets.
+option(CRMAP_WITH_PCL "Use PCL (libpcl-dev) for PLY reading, PLY/PCD map export and the pcl::PointCloud adapters" ON)
+set(CRMAP_HAVE_PCL OFF)
+if(CRMAP_WITH_PCL)
+  find_package(PCL QUIET COMPONENTS common io)
+  if(PCL_FOUND)
+    set(CRMAP_HAVE_PCL ON)
+  else()
+    message(STATUS "crmap: PCL not found: no PLY reading, no PLY/PCD export (crmap export says so)")
+  endif()
+endif()
+
 # OpenVDB ships a find module in its CMake directory on Debian.
 foreach(dir /usr/lib/${CMAKE_LIBRARY_ARCHITECTURE}/cmake/OpenVDB /usr/lib/cmake/OpenVDB /usr/local/lib/cmake/OpenVDB)
   if(EXISTS ${dir}/FindOpenVDB.cmake)
@@ -110,6 +124,11 @@ if(CRMAP_HAVE_OCTOMAP)
 endif()
 if(CRMAP_HAVE_OPENCV)
   target_link_libraries(crmap PRIVATE ${OpenCV_LIBS})
+endif()
+if(CRMAP_HAVE_PCL)
+  # The two PCL libraries crmap calls, by file: the pcl_io target's interface lists all of VTK, OpenNI
+  # and Qt (and VTK::mpi needs an MPI_C this C++ project does not look for).
+  target_link_libraries(crmap PRIVATE $<TARGET_FILE:pcl_io> $<TARGET_FILE:pcl_common>)
 endif()
 target_include_directories(crmap PUBLIC
   $<BUILD_INTERFACE:${PROJECT_SOURCE_DIR}/engine/include>

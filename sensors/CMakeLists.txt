@@ -30,3 +30,17 @@ if(CRMAP_HAVE_OPENCV)
 else()
   target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_OPENCV=0)
 endif()
+
+# PCL for PLY reading and the PLY / PCD exports (src/pcl_io.cpp; without it those throw BackendError).
+# Its headers carry Eigen members whose alignment follows the vector flags: the file that calls PCL is
+# compiled for the baseline PCL was built for, whatever CRMAP_NATIVE_ARCH adds.
+target_sources(crmap_sensors PRIVATE src/pcl_io.cpp)
+if(CRMAP_HAVE_PCL)
+  target_include_directories(crmap_sensors SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_PCL=1)
+  if(CRMAP_NATIVE_ARCH)
+    set_source_files_properties(src/pcl_io.cpp PROPERTIES COMPILE_OPTIONS "-mno-avx")
+  endif()
+else()
+  target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_PCL=0)
+endif()

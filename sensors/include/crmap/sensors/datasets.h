@@ -23,6 +23,15 @@ Pose pose_from_quaternion(const Vec3& t, double qw, double qx, double qy, double
 /// .gz is decompressed (OctoMap's scan.dat.bz2) up to `limits` (CapacityError past them).
 PointCloudXYZ read_xyz(const std::string& path, const InflateLimits& limits = InflateLimits{});
 
+/// The x, y, z of every vertex of a PLY file (ascii or binary, any other properties and elements
+/// skipped), through PCL's PLY reader (pcl::io::loadPLYFile); available when crmap was built with PCL,
+/// otherwise it throws BackendError. Before PCL sees the file, its header is checked: an element count
+/// whose records the bytes after the header cannot hold is a FormatError naming the file, the element
+/// and the sizes, so a hostile header never makes PCL allocate more than a small multiple of the file.
+/// Throws IoError if the file cannot be read, FormatError (naming the file) if it has no vertex element
+/// with x, y and z or PCL rejects it.
+PointCloudXYZ read_ply(const std::string& path);
+
 /// One node of an OctoMap ScanGraph: a scan in its sensor frame and the sensor's pose.
 struct ScanNode {
     PointCloudXYZ points_sensor;

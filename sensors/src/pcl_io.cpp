@@ -1,0 +1,312 @@
+// Map exports (PLY, PCD) and PLY reading through PCL's pcl::io, and the viridis colour map. Without PCL
+// (CRMAP_HAVE_PCL 0) the colour map and the option names still work and the file functions throw
+// BackendError, as the OctoMap functions do without OctoMap.
+#include "crmap/sensors/export.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+
+#include "crmap/errors.h"
+#include "crmap/sensors/datasets.h"
+
+#if CRMAP_HAVE_PCL
+#include <pcl/console/print.h>
+#include <pcl/conversions.h>
+#include <pcl/io/pcd_io.h>
+#include <pcl/io/ply_io.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <cstring>
+#include <exception>
+
+#include "crmap/sensors/pcl.h"
+#include "text_parse.h"
+#endif
+
+namespace crmap {
+namespace sensors {
+
+std::string to_string(ExportVoxels voxels) { return voxels == ExportVoxels::Known ? "known" : "all"; }
+std::string to_string(ExportColor color) { return color == ExportColor::Std ? "std" : "mean"; }
+
+ExportVoxels export_voxels_from_string(const std::string& name, const std::string& what) {
+    if (name == "all") return ExportVoxels::All;
+    if (name == "known") return ExportVoxels::Known;
+    throw ConfigError(what + ": expected all or known, got '" + name + "'");
+}
+
+ExportColor export_color_from_string(const std::string& name, const std::string& what) {
+    if (name == "mean") return ExportColor::Mean;
+    if (name == "std") return ExportColor::Std;
+    throw ConfigError(what + ": expected mean or std, got '" + name + "'");
+}
+
+namespace {
+
+// matplotlib's viridis (van der Walt and Smith, 2015) at t = i / 16, i = 0..16, sampled from its
+// 256-entry table. Linear interpolation between these stays within 6/255 of the full table.
+constexpr float kViridis[17][3] = {
+    {0.2670f, 0.0049f, 0.3294f}, {0.2823f, 0.0950f, 0.4173f}, {0.2788f, 0.1755f, 0.4834f}, {0.2590f, 0.2515f, 0.5247f},
+    {0.2297f, 0.3224f, 0.5457f}, {0.1994f, 0.3876f, 0.5546f}, {0.1727f, 0.4488f, 0.5579f}, {0.1490f, 0.5081f, 0.5573f},
+    {0.1276f, 0.5669f, 0.5506f}, {0.1206f, 0.6258f, 0.5335f}, {0.1579f, 0.6838f, 0.5017f}, {0.2461f, 0.7389f, 0.4520f},
+    {0.3692f, 0.7889f, 0.3829f}, {0.5160f, 0.8312f, 0.2943f}, {0.6785f, 0.8637f, 0.1895f}, {0.8456f, 0.8873f, 0.0997f},
+    {0.9932f, 0.9062f, 0.1439f},
+};
+
+}  // namespace
+
+std::array<std::uint8_t, 3> viridis_rgb(double t) {
+    if (!(t > 0.0)) t = 0.0;  // NaN too
+    if (t > 1.0) t = 1.0;
+    const double x = t * 16.0;
+    const int i = std::min(15, int(x));
+    const double f = x - double(i);
+    std::array<std::uint8_t, 3> rgb{};
+    for (int c = 0; c < 3; ++c) {
+        const double v = (1.0 - f) * double(kViridis[i][c]) + f * double(kViridis[i + 1][c]);
+        rgb[std::size_t(c)] = std::uint8_t(std::lround(std::clamp(v, 0.0, 1.0) * 255.0));
+    }
+    return rgb;
+}
+
+double export_color_position(ExportColor color, float mean, float std, float prior_std) {
+    double t = 0.0;
+    if (color == ExportColor::Mean)
+        t = double(mean);
+    else if (prior_std > 0.0f)
+        t = double(std) / double(prior_std);
+    if (!(t > 0.0)) return 0.0;
+    return std::min(t, 1.0);
+}
+
+#if CRMAP_HAVE_PCL
+
+bool have_pcl() { return true; }
+
+namespace {
+
+// PCL reports its errors on stderr (pcl::console); the library never prints, so PCL is silenced while
+// crmap calls it and every failure becomes a typed error instead. The level is process-wide: restored
+// on the way out.
+class QuietPcl {
+public:
+    QuietPcl() : saved_(pcl::console::getVerbosityLevel()) { pcl::console::setVerbosityLevel(pcl::console::L_ALWAYS); }
+    ~QuietPcl() { pcl::console::setVerbosityLevel(saved_); }
+    QuietPcl(const QuietPcl&) = delete;
+    QuietPcl& operator=(const QuietPcl&) = delete;
+
+private:
+    pcl::console::VERBOSITY_LEVEL saved_;
+};
+
+std::string temporary_beside(const std::string& path) {
+    static std::atomic<unsigned> counter{0};
+    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+}
+
+// Runs write(tmp) (a PCL writer returning < 0 or throwing on failure), then renames tmp over path.
+template <class Write>
+void write_atomic(const std::string& path, const char* what, Write write) {
+    const std::string tmp = temporary_beside(path);
+    try {
+        QuietPcl quiet;
+        if (write(tmp) < 0) throw IoError(std::string(what) + " " + path + ": cannot write " + tmp);
+    } catch (const Error&) {
+        std::remove(tmp.c_str());
+        throw;
+    } catch (const std::exception& e) {  // pcl::IOException, std::bad_alloc
+        std::remove(tmp.c_str());
+        throw IoError(std::string(what) + " " + path + ": cannot write " + tmp + ": " + e.what());
+    }
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+        const std::string reason = std::strerror(errno);
+        std::remove(tmp.c_str());
+        throw IoError(std::string(what) + " " + path + ": cannot rename " + tmp + " over it: " + reason);
+    }
+}
+
+// The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
+// element's count × the least bytes one of its records takes (binary: the fixed properties' sizes and
+// one count per list; ascii: two characters per property, a value and a separator).
+void check_ply_header(const std::string& bytes, const std::string& path) {
+    auto fail = [&](std::size_t line, const std::string& what) {
+        throw FormatError(path + ":" + std::to_string(line) + ": " + what);
+    };
+    auto type_size = [](const std::string& t) -> std::uint64_t {
+        if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
+        if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
+        if (t == "int" || t == "uint" || t == "int32" || t == "uint32" || t == "float" || t == "float32") return 4;
+        if (t == "double" || t == "float64") return 8;
+        return 0;
+    };
+    std::size_t pos = 0, line_no = 0;
+    bool ascii = false, have_format = false, in_vertex = false, have_vertex = false;
+    bool xyz[3] = {false, false, false};
+    struct Element {
+        std::string name;
+        std::uint64_t count = 0, min_bytes = 0;
+        std::size_t line = 0;
+    };
+    std::vector<Element> elements;
+    for (;;) {
+        if (pos >= bytes.size()) fail(line_no + 1, "end of file before end_header");
+        const std::size_t eol = bytes.find('\n', pos);
+        std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
+        pos = eol == std::string::npos ? bytes.size() : eol + 1;
+        ++line_no;
+        if (!line.empty() && line.back() == '\r') line.pop_back();
+        const auto tok = detail::split_ws(line);
+        if (line_no == 1) {
+            if (tok.size() != 1 || tok[0] != "ply") fail(1, "not a PLY file (the first line is not 'ply')");
+            continue;
+        }
+        if (tok.empty() || tok[0] == "comment" || tok[0] == "obj_info") continue;
+        if (tok[0] == "end_header") break;
+        if (tok[0] == "format") {
+            if (tok.size() != 3 || (tok[1] != "ascii" && tok[1] != "binary_little_endian" && tok[1] != "binary_big_endian"))
+                fail(line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
+            ascii = tok[1] == "ascii";
+            have_format = true;
+        } else if (tok[0] == "element") {
+            unsigned long long n = 0;
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &n)) fail(line_no, "element needs a name and a count");
+            elements.push_back({tok[1], n, 0, line_no});
+            in_vertex = tok[1] == "vertex";
+            have_vertex = have_vertex || in_vertex;
+        } else if (tok[0] == "property") {
+            if (elements.empty()) fail(line_no, "property before any element");
+            std::uint64_t least = 0;
+            if (tok.size() == 5 && tok[1] == "list") {
+                least = ascii ? 2 : type_size(tok[2]);
+                if (type_size(tok[2]) == 0 || type_size(tok[3]) == 0) fail(line_no, "unknown list property types");
+            } else if (tok.size() == 3 && type_size(tok[1]) != 0) {
+                least = ascii ? 2 : type_size(tok[1]);
+                if (in_vertex)
+                    for (int a = 0; a < 3; ++a)
+                        if (tok[2] == std::string(1, char('x' + a))) xyz[a] = true;
+            } else {
+                fail(line_no, "property needs a known type and a name (or list, two types and a name)");
+            }
+            elements.back().min_bytes += least;
+        } else {
+            fail(line_no, "unknown header keyword '" + tok[0] + "'");
+        }
+    }
+    if (!have_format) fail(line_no, "no format line before end_header");
+    if (!have_vertex) fail(line_no, "no vertex element");
+    for (int a = 0; a < 3; ++a)
+        if (!xyz[a]) fail(line_no, std::string("the vertex element has no '") + char('x' + a) + "' property");
+    const std::uint64_t left = bytes.size() - pos;
+    std::uint64_t total = 0;
+    for (const Element& e : elements) {
+        std::uint64_t need = 0;
+        if (!detail::mul_u64(e.count, e.min_bytes, &need) || total + need < total)
+            fail(e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");
+        total += need;
+        if (total > left)
+            fail(e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records of at least " +
+                             std::to_string(e.min_bytes) + " bytes; the " + std::to_string(left) +
+                             " bytes after the header cannot hold them");
+    }
+}
+
+}  // namespace
+
+PointCloudXYZ read_ply(const std::string& path) {
+    check_ply_header(detail::read_whole_file(path), path);
+    pcl::PCLPointCloud2 blob;
+    Eigen::Vector4f origin;
+    Eigen::Quaternionf orientation;
+    int version = 0;
+    try {
+        QuietPcl quiet;
+        pcl::PLYReader reader;
+        if (reader.read(path, blob, origin, orientation, version) < 0)
+            throw FormatError(path + ": PCL's PLY reader rejected the file");
+    } catch (const Error&) {
+        throw;
+    } catch (const std::exception& e) {
+        throw FormatError(path + ": PCL's PLY reader failed: " + e.what());
+    }
+    // x, y, z read by their own type (PCL's fromPCLPointCloud2 leaves a field of another type, a double x,
+    // unset).
+    const pcl::PCLPointField* field[3] = {nullptr, nullptr, nullptr};
+    for (const auto& f : blob.fields)
+        for (int a = 0; a < 3; ++a)
+            if (f.name == std::string(1, char('x' + a))) field[a] = &f;
+    for (int a = 0; a < 3; ++a) {
+        const std::string axis(1, char('x' + a));
+        if (!field[a]) throw FormatError(path + ": PCL read no '" + axis + "' vertex property");
+        const auto t = field[a]->datatype;
+        if (t != pcl::PCLPointField::FLOAT32 && t != pcl::PCLPointField::FLOAT64)
+            throw FormatError(path + ": vertex property '" + axis + "' must be float or double");
+    }
+    const std::size_t n = std::size_t(blob.width) * blob.height;
+    if (blob.data.size() < std::uint64_t(n) * blob.point_step || (blob.point_step == 0 && n > 0))
+        throw FormatError(path + ": PCL returned " + std::to_string(blob.data.size()) + " bytes for " + std::to_string(n) +
+                          " vertices of " + std::to_string(blob.point_step) + " bytes");
+    for (int a = 0; a < 3; ++a) {
+        const std::size_t size = field[a]->datatype == pcl::PCLPointField::FLOAT64 ? 8 : 4;
+        if (std::uint64_t(field[a]->offset) + size > blob.point_step)
+            throw FormatError(path + ": vertex property '" + std::string(1, char('x' + a)) + "' lies outside PCL's record");
+    }
+    PointCloudXYZ out;
+    out.xyz.resize(n * 3);
+    for (std::size_t i = 0; i < n; ++i)
+        for (int a = 0; a < 3; ++a) {
+            const std::uint8_t* p = blob.data.data() + i * blob.point_step + field[a]->offset;
+            float v;
+            if (field[a]->datatype == pcl::PCLPointField::FLOAT64) {
+                double d;
+                std::memcpy(&d, p, 8);
+                v = float(d);
+            } else {
+                std::memcpy(&v, p, 4);
+            }
+            out.xyz[3 * i + std::size_t(a)] = v;
+        }
+    return out;
+}
+
+ExportStats export_ply(const Map& map, const std::string& path, const ExportOptions& options) {
+    ExportStats stats;
+    const auto cloud = to_pcl_cloud_rgb(map, options, &stats);
+    pcl::PCLPointCloud2 blob;
+    pcl::toPCLPointCloud2(cloud, blob);
+    write_atomic(path, "export_ply", [&](const std::string& tmp) {
+        pcl::PLYWriter writer;
+        // Binary little-endian, no 'camera' element (a PCL extension other viewers do not expect).
+        return writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
+    });
+    return stats;
+}
+
+ExportStats export_pcd(const Map& map, const std::string& path, const ExportOptions& options) {
+    ExportStats stats;
+    const auto cloud = to_pcl_cloud(map, options, &stats);
+    write_atomic(path, "export_pcd", [&](const std::string& tmp) { return pcl::io::savePCDFileBinary(tmp, cloud); });
+    return stats;
+}
+
+#else
+
+bool have_pcl() { return false; }
+
+PointCloudXYZ read_ply(const std::string& path) {
+    throw BackendError("read_ply " + path + ": this build of crmap has no PCL support (install libpcl-dev and rebuild)");
+}
+
+ExportStats export_ply(const Map&, const std::string& path, const ExportOptions&) {
+    throw BackendError("export_ply " + path + ": this build of crmap has no PCL support (install libpcl-dev and rebuild)");
+}
+
+ExportStats export_pcd(const Map&, const std::string& path, const ExportOptions&) {
+    throw BackendError("export_pcd " + path + ": this build of crmap has no PCL support (install libpcl-dev and rebuild)");
+}
+
+#endif
+
+}  // namespace sensors
+}  // namespace crmap
