@@ -10,6 +10,7 @@ add_executable(crmap_cli
   crmap/eval_cmd.cpp
   crmap/exchange_cmd.cpp
   crmap/experiments.cpp
+  crmap/export.cpp
   crmap/map_cmd.cpp
   crmap/png.cpp
   crmap/relay_cmd.cpp

@@ -11,6 +11,7 @@
 #include "demo.h"
 #include "eval_cmd.h"
 #include "exchange_cmd.h"
+#include "export.h"
 #include "experiments.h"
 #include "map_cmd.h"
 #include "relay_cmd.h"
@@ -101,6 +102,14 @@ int main(int argc, char** argv) {
     map_cmd->add_flag("--allow-empty", mapc.allow_empty,
                       "Write the map even if an input gives no rays (by default that is an error naming the input)");
 
+    crmap_cli::ExportCommandOptions xp;
+    auto* export_cmd = app.add_subcommand("export", "Write a saved map as a PLY coloured by mean or std and/or a PCD (needs PCL)");
+    export_cmd->add_option("map", xp.map_path, "A .vdb map written by crmap")->required();
+    export_cmd->add_option("--ply", xp.ply_path, "PLY output: x y z, red green blue (viridis), mean, std, state");
+    export_cmd->add_option("--pcd", xp.pcd_path, "PCD output: x y z mean std state");
+    export_cmd->add_option("--color", xp.color, "PLY colour: mean (0..1) or std (0..the prior's std)")->capture_default_str();
+    export_cmd->add_option("--voxels", xp.voxels, "all stored voxels, or known (free or occupied) only")->capture_default_str();
+
     crmap_cli::ExperimentOptions exp;
     auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
     exp_cmd->add_option("name", exp.name, "stereo, tum, fusion or veiling")->required();
@@ -181,6 +190,7 @@ int main(int argc, char** argv) {
         if (*div_cmd) return crmap_cli::run_divergence(div);
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
+        if (*export_cmd) return crmap_cli::run_export(xp);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
         if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
         if (*relay_cmd) return crmap_cli::run_exchange_relay(relay);
