@@ -26,6 +26,16 @@ if(TARGET crmap_cli)
   target_compile_definitions(crmap_tests PRIVATE CRMAP_CLI_PATH="$<TARGET_FILE:crmap_cli>")
   add_dependencies(crmap_tests crmap_cli)
 endif()
+# The PCL adapters and exports (tests/cpp/test_pcl.cpp), with PCL's headers and its two libraries by
+# file (as libcrmap links them), compiled for the vector baseline PCL was built for (sensors/CMakeLists.txt).
+if(CRMAP_HAVE_PCL)
+  target_sources(crmap_tests PRIVATE cpp/test_pcl.cpp)
+  target_include_directories(crmap_tests SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
+  target_link_libraries(crmap_tests PRIVATE $<TARGET_FILE:pcl_io> $<TARGET_FILE:pcl_common>)
+  if(CRMAP_NATIVE_ARCH)
+    set_source_files_properties(cpp/test_pcl.cpp PROPERTIES COMPILE_OPTIONS "-mno-avx")
+  endif()
+endif()
 gtest_discover_tests(crmap_tests DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 600)
 
 # Python tests, against the module in build/python and Debian's interpreter.

@@ -270,6 +270,24 @@ PointCloudXYZ read_ply(const std::string& path) {
     return out;
 }
 
+// PCL's cloud writer declares an empty "element face 0" without the vertex_indices property a face
+// element has; VTK 9.1's vtkPLYReader (ParaView) aborts with a double free on such a file once the
+// vertices carry more properties than x y z and colour. The line is turned into a comment of the same
+// length in place ("element" → "comment"): the element has no records, so the data does not move.
+// Returns < 0 if the file cannot be patched.
+int drop_empty_face_element(const std::string& file) {
+    std::FILE* f = std::fopen(file.c_str(), "r+b");
+    if (!f) return -1;
+    std::string head(1 << 16, '\0');
+    head.resize(std::fread(&head[0], 1, head.size(), f));
+    const std::size_t end = head.find("\nend_header");
+    const std::size_t at = head.find("\nelement face 0\n");
+    int rc = 0;
+    if (end != std::string::npos && at != std::string::npos && at < end)
+        rc = std::fseek(f, long(at + 1), SEEK_SET) == 0 && std::fwrite("comment", 1, 7, f) == 7 ? 0 : -1;
+    return std::fclose(f) == 0 ? rc : -1;
+}
+
 ExportStats export_ply(const Map& map, const std::string& path, const ExportOptions& options) {
     ExportStats stats;
     const auto cloud = to_pcl_cloud_rgb(map, options, &stats);
@@ -278,7 +296,8 @@ ExportStats export_ply(const Map& map, const std::string& path, const ExportOpti
     write_atomic(path, "export_ply", [&](const std::string& tmp) {
         pcl::PLYWriter writer;
         // Binary little-endian, no 'camera' element (a PCL extension other viewers do not expect).
-        return writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
+        const int rc = writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
+        return rc < 0 ? rc : drop_empty_face_element(tmp);
     });
     return stats;
 }
