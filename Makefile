@@ -5,7 +5,7 @@ PYTHON ?= /usr/bin/python3
 JOBS ?= $(shell nproc)
 CMAKE_ARGS ?=
 
-.PHONY: all deps configure build test demo sanitize tsan fuzz check-all clean
+.PHONY: all deps configure build test test-minimal demo sanitize tsan fuzz check-all clean
 
 all: build
 
@@ -24,6 +24,16 @@ test: build
 
 demo: build
 	$(BUILD)/bin/crmap demo --out $(BUILD)/demo
+
+# The build without its optional peers PCL, OpenCV and OpenCL and without the benchmarks, the tool and
+# the Python module included: every test must pass (or say what it skips) there too. OctoMap stays: the
+# Python tests of .bt files (test_paths, test_tool, test_sensors) expect it.
+MINIMAL_CMAKE = -DCMAKE_BUILD_TYPE=Release -DCRMAP_WITH_PCL=OFF -DCRMAP_WITH_OPENCV=OFF -DCRMAP_WITH_OPENCL=OFF \
+  -DCRMAP_BUILD_BENCH=OFF -DCRMAP_BUILD_APPS=ON -DCRMAP_BUILD_PYTHON=ON
+test-minimal: deps
+	cmake -S . -B build-minimal $(MINIMAL_CMAKE) -DCRMAP_PYTHON_EXECUTABLE=$(PYTHON)
+	cmake --build build-minimal -j$(JOBS)
+	cd build-minimal && ctest --output-on-failure -j$(JOBS)
 
 # The C++ test suite under AddressSanitizer + UndefinedBehaviorSanitizer (LeakSanitizer included).
 SANITIZER_CMAKE = -DCMAKE_BUILD_TYPE=RelWithDebInfo -DCRMAP_BUILD_PYTHON=OFF -DCRMAP_BUILD_BENCH=OFF \
@@ -46,4 +56,4 @@ fuzz: deps
 	scripts/fuzz
 
 clean:
-	rm -rf $(BUILD) build-asan build-tsan build-fuzz
+	rm -rf $(BUILD) build-minimal build-asan build-tsan build-fuzz

@@ -18,3 +18,13 @@ configure_file(crmap/__init__.py ${CRMAP_PYTHON_DIR}/__init__.py COPYONLY)
 configure_file(crmap/evaluation.py ${CRMAP_PYTHON_DIR}/evaluation.py COPYONLY)
 configure_file(crmap/plots.py ${CRMAP_PYTHON_DIR}/plots.py COPYONLY)
 configure_file(crmap/prior_sweep.py ${CRMAP_PYTHON_DIR}/prior_sweep.py COPYONLY)
+
+# Installed where Debian's /usr/bin/python3 looks under a prefix: <prefix>/lib/python3/dist-packages
+# (on sys.path for the prefix /usr; for another prefix, PYTHONPATH=<prefix>/lib/python3/dist-packages).
+# The extension finds libcrmap and libcrmap_eval in the prefix's library folder through a relative RPATH.
+set(CRMAP_PYTHON_INSTALL_DIR "lib/python3/dist-packages" CACHE STRING "Where the Python package is installed, relative to the prefix")
+file(RELATIVE_PATH CRMAP_PYTHON_TO_LIBDIR /${CRMAP_PYTHON_INSTALL_DIR}/crmap /${CMAKE_INSTALL_LIBDIR})
+set_target_properties(_crmap PROPERTIES INSTALL_RPATH "$ORIGIN/${CRMAP_PYTHON_TO_LIBDIR}")
+install(TARGETS _crmap LIBRARY DESTINATION ${CRMAP_PYTHON_INSTALL_DIR}/crmap)
+install(FILES crmap/__init__.py crmap/evaluation.py crmap/plots.py crmap/prior_sweep.py
+        DESTINATION ${CRMAP_PYTHON_INSTALL_DIR}/crmap)

@@ -1,12 +1,77 @@
 // Maps a wall with the installed library and checks what a user would: the wall is occupied, the space
-// before it free, and a saved map loads back identical. Exit code 0 on success.
+// before it free, and a saved map loads back identical. Built through the CMake package with PCL
+// (CONSUMER_WITH_PCL), it also integrates the wall as a pcl::PointCloud<pcl::PointXYZ>, exports the map
+// through the library, saves the export with pcl::io and reads it back through pcl::io. Exit code 0 on
+// success.
 #include <crmap/integrator.h>
 #include <crmap/map.h>
 #include <crmap/sensors/lidar.h>
 
 #include <cmath>
 #include <cstdio>
+#include <string>
 #include <vector>
+
+#if CONSUMER_WITH_PCL
+#include <crmap/sensors/pcl.h>
+#include <pcl/io/pcd_io.h>
+#include <pcl/io/ply_io.h>
+
+// The wall as a PCL cloud in the sensor frame, integrated at T_world_sensor; the map exported as
+// PointCrm and PointCrmRgb clouds, written and read back through pcl::io. Returns 0 on success.
+static int check_pcl(const std::vector<double>& points, const std::string& out_dir) {
+    pcl::PointCloud<pcl::PointXYZ> cloud;
+    for (std::size_t k = 0; k < points.size(); k += 3)
+        cloud.push_back(pcl::PointXYZ(float(points[k]), float(points[k + 1]), float(points[k + 2])));
+    // Eigen poses: crmap/eigen.h (written in parallel) turns an Eigen::Isometry3d into a crmap::Pose;
+    // until then the pose comes from a row-major 4×4 matrix. The sensor sits 1 m up.
+    const double T16[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 1.0, 0, 0, 0, 1};
+    const crmap::Pose T_world_sensor = crmap::Pose::from_matrix4(T16, "T_world_sensor");
+    crmap::Map map;
+    crmap::Integrator integrator(map);
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = 0.01;
+    for (int k = 0; k < 30; ++k) crmap::sensors::integrate_cloud(integrator, cloud, T_world_sensor, lidar);
+    const double probe[] = {2.1, 0.0, 1.0, 1.0, 0.0, 1.0};
+    crmap::VoxelState state[2];
+    map.state(crmap::PointSpan(probe, 2), state);
+    if (state[0] != crmap::VoxelState::Occupied || state[1] != crmap::VoxelState::Free) {
+        std::fprintf(stderr, "consumer: pcl cloud: unexpected states %d %d\n", int(state[0]), int(state[1]));
+        return 1;
+    }
+    // Every stored voxel, saved and read back through pcl::io with the fields x y z mean std state.
+    const pcl::PointCloud<crmap::PointCrm> all = crmap::sensors::to_pcl_cloud(map);
+    const std::string pcd = out_dir + "/consumer_map.pcd";
+    pcl::PointCloud<crmap::PointCrm> back;
+    if (pcl::io::savePCDFileBinary(pcd, all) != 0 || pcl::io::loadPCDFile(pcd, back) != 0) return 1;
+    if (back.size() != map.num_voxels()) {
+        std::fprintf(stderr, "consumer: %zu points read back, map has %zu voxels\n", back.size(), map.num_voxels());
+        return 1;
+    }
+    std::size_t known = 0;
+    for (const auto& p : back.points) {
+        if (!(p.mean >= 0.0f && p.mean <= 1.0f) || !(p.std >= 0.0f) || p.state > 2) {
+            std::fprintf(stderr, "consumer: bad voxel mean %g std %g state %d\n", p.mean, p.std, int(p.state));
+            return 1;
+        }
+        known += p.state != std::uint8_t(crmap::VoxelState::Unknown);
+    }
+    // Only the known voxels, coloured, through the library's PLY writer and pcl::io's reader.
+    crmap::sensors::ExportOptions options;
+    options.voxels = crmap::sensors::ExportVoxels::Known;
+    const std::string ply = out_dir + "/consumer_map.ply";
+    const auto stats = crmap::sensors::export_ply(map, ply, options);
+    pcl::PointCloud<crmap::PointCrmRgb> coloured;
+    if (pcl::io::loadPLYFile(ply, coloured) != 0 || coloured.size() != known || stats.points != known ||
+        stats.skipped != map.num_voxels() - known) {
+        std::fprintf(stderr, "consumer: PLY holds %zu voxels, %zu are known\n", coloured.size(), known);
+        return 1;
+    }
+    std::printf("consumer: pcl cloud of %zu points: %zu voxels through PCD, %zu known through PLY\n", cloud.size(),
+                back.size(), coloured.size());
+    return 0;
+}
+#endif
 
 int main(int argc, char** argv) {
     crmap::Map map;
@@ -31,5 +96,16 @@ int main(int argc, char** argv) {
         if (back.num_voxels() != map.num_voxels()) return 1;
     }
     std::printf("consumer: %zu voxels, wall occupied, free space free\n", map.num_voxels());
+#if CONSUMER_WITH_PCL
+    // Beside the map file when one is named, else in the working folder.
+    std::string dir = ".";
+    if (argc > 1) {
+        const std::string path = argv[1];
+        const auto slash = path.find_last_of('/');
+        if (slash != std::string::npos) dir = path.substr(0, slash);
+    }
+    return check_pcl(points, dir);
+#else
     return 0;
+#endif
 }
