@@ -293,3 +293,40 @@ TEST(MapFile, KillDuringSaveLeavesAWholeMap) {
 }
 
 }  // namespace
+
+// The planner state's wait for evidence applies to the call the prior itself would make. Under the
+// default small-mean prior a wall voxel's σ rises above the prior's as its mean rises, and such a voxel
+// must still be called occupied; a voxel barely touched stays unknown rather than free.
+TEST(State, OnlyThePriorsOwnCallWaitsForTheBeliefToNarrow) {
+    Map m{MapOptions{}};
+    crmap::Integrator integ(m);
+    crmap::sensors::LidarModel lidar;
+    lidar.sigma_m = 0.02;
+    std::vector<double> wall;
+    for (int i = 0; i < 3; ++i) wall.insert(wall.end(), {2.0, 0.01 * i, 0.0});
+    crmap::sensors::integrate_points(integ, PointSpan(wall.data(), 3), {0, 0, 0}, lidar);
+    const double probe[] = {2.0, 0.0, 0.0, 1.0, 0.0, 0.0};
+    float sd[2];
+    VoxelState st[2];
+    m.std(PointSpan(probe, 2), sd);
+    m.state(PointSpan(probe, 2), st);
+    EXPECT_GT(sd[0], 0.9f * m.prior_std());  // wider than the prior ...
+    EXPECT_EQ(st[0], VoxelState::Occupied);  // ... and against the prior's call: occupied
+    EXPECT_EQ(st[1], VoxelState::Free);      // three passes narrowed the free voxel below 0.9 σ_prior
+
+    // A voxel the prior calls free, whose belief has not narrowed yet: unknown.
+    crmap::StateThresholds strict;
+    strict.unknown_std_fraction = 0.01;
+    m.state(PointSpan(probe + 3, 1), st, strict);
+    EXPECT_EQ(st[0], VoxelState::Unknown);
+
+    // The level is a threshold like the others: saved and loaded with the map.
+    MapOptions o;
+    o.state.occupied_level = 0.3;
+    Map with_level(o);
+    const std::string path = crmap_test::temp_dir("level") + "/level.vdb";
+    with_level.save(path);
+    EXPECT_EQ(Map::load(path).options().state.occupied_level, 0.3);
+    o.state.occupied_level = 1.0;
+    EXPECT_THROW(Map{o}, ConfigError);
+}

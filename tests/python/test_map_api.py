@@ -177,3 +177,34 @@ def test_voxel_budget_raises_capacity_error_and_changes_nothing():
     with pytest.raises(crmap.CapacityError, match="max_voxels = 30"):
         m.integrate_points(wall_scan(200), np.zeros(3), crmap.LidarModel())
     assert m.num_voxels == 0
+
+
+def test_a_frame_of_copies_of_one_ray_says_what_the_ray_says_once_with_frame_evidence():
+    lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=10.0)
+    ray = np.array([[2.0, 0.0, 1.0]])
+    once, framed, independent = (crmap.Map(voxel_size_m=0.1, compact_tolerance=0.0) for _ in range(3))
+    crmap.Integrator(once, backend="cpu").integrate_points(ray, [0.0, 0.0, 1.0], lidar)
+    integ = crmap.Integrator(framed, backend="cpu", frame_evidence_rays=1)
+    assert integ.frame_evidence_rays == 1
+    integ.integrate_points(np.repeat(ray, 20, axis=0), [0.0, 0.0, 1.0], lidar)
+    crmap.Integrator(independent, backend="cpu").integrate_points(np.repeat(ray, 20, axis=0), [0.0, 0.0, 1.0], lidar)
+    probe = np.array([[1.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    # float32 factors renormalised: a few ulps of the largest mass
+    np.testing.assert_allclose(framed.belief(probe), once.belief(probe), atol=2e-6, rtol=1e-5)
+    assert independent.mean(probe)[1] > framed.mean(probe)[1] + 0.1  # twenty independent hits say more
+
+
+def test_the_occupied_level_decides_which_share_of_blocked_rays_is_an_obstacle():
+    m = crmap.Map(voxel_size_m=0.1)
+    lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=10.0)
+    m.integrate_points(np.array([[2.0, 0.0, 1.0]]), [0.0, 0.0, 1.0], lidar, backend="cpu")  # one return
+    wall = np.array([[2.0, 0.0, 1.0]])
+    p_half = m.belief(wall)[0][np.arange(50) / 49.0 > 0.5].sum()
+    p_low = m.belief(wall)[0][np.arange(50) / 49.0 > 0.05].sum()
+    assert p_low > p_half
+    # Between the two probabilities, the level decides the call.
+    threshold = 0.5 * (p_low + p_half)
+    assert m.state(wall, occupied_probability=threshold, occupied_level=0.05)[0] == crmap.OCCUPIED
+    assert m.state(wall, occupied_probability=threshold, occupied_level=0.5)[0] != crmap.OCCUPIED
+    with pytest.raises(crmap.ConfigError):
+        m.state(wall, occupied_level=1.0)
