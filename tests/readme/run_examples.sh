@@ -26,9 +26,11 @@ extract python > "$work/example.py" || { echo "README.md has no complete <!-- ex
 
 libdir="$build/lib"
 test -f "$libdir/libcrmap.so" || { echo "no libcrmap.so in $libdir" >&2; exit 1; }
+# The example uses Eigen and PCL types (Debian libeigen3-dev, libpcl-dev; header-only adapters).
 g++ -std=c++17 -O1 -Wall -Wextra -Werror \
     -I"$src/engine/include" -I"$src/kernels/include" -I"$src/sensors/include" \
-    -o "$work/example" "$work/example.cpp" -L"$libdir" -lcrmap -Wl,-rpath,"$libdir"
+    $(pkg-config --cflags eigen3 pcl_common) \
+    -o "$work/example" "$work/example.cpp" -L"$libdir" -lcrmap -lpcl_common -Wl,-rpath,"$libdir"
 (cd "$work" && ./example)
 echo "readme_examples: the C++ example built and ran"
 

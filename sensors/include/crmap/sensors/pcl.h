@@ -124,10 +124,10 @@ Pose viewpoint_pose(const pcl::PointCloud<PointT>& cloud) {
 /// at an identity T_world_cloud), else copied once. Throws ConfigError if the pose, the viewpoint or the
 /// model is invalid or the cloud is empty, as integrate_scan does.
 template <class PointT>
-IntegrationStats integrate_cloud(Integrator& integrator, const pcl::PointCloud<PointT>& cloud, const Pose& T_world_cloud,
+IntegrationStats integrate_cloud(Integrator& integrator, const pcl::PointCloud<PointT>& cloud, const Pose& T_given,
                                  const LidarModel& model, CloudViewpoint viewpoint = CloudViewpoint::Ignore) {
     static_assert(detail::HasXyz<PointT>::value, "integrate_cloud: the point type has no x, y, z fields");
-    T_world_cloud.validate("T_world_cloud");
+    const Pose T_world_cloud = T_given.orthonormalized("T_world_cloud");  // within the pose tolerance: its nearest rotation
     auto copy = [&cloud](const Pose* T) {
         std::vector<double> xyz;
         xyz.reserve(cloud.points.size() * 3);
