@@ -27,11 +27,7 @@ struct EvalOptions {
 
     /// The CRM map's settings: the library's defaults with these options applied.
     crmap::eval::CrmSettings crm_settings() const {
-        crmap::eval::CrmSettings s;
-        s.map.prior_mean = prior_mean;
-        s.integrator.backend = crmap::backend_from_string(backend);
-        s.integrator.frame_evidence_rays = frame_evidence_rays;
-        return s;
+        return crmap::eval::CrmSettings::with(backend, prior_mean, frame_evidence_rays);
     }
 };
 

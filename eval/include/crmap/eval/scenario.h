@@ -19,6 +19,15 @@ struct CrmSettings {
     MapOptions map;
     IntegratorOptions integrator;
     CrmSettings() { integrator.backend = Backend::Cpu; }
+    /// The defaults with a backend by name (backend_from_string), a prior mean (0: the mean free path's)
+    /// and frame evidence: what the CLI's evaluation commands let a user change.
+    static CrmSettings with(const std::string& backend, double prior_mean, std::uint32_t frame_evidence_rays) {
+        CrmSettings s;
+        s.map.prior_mean = prior_mean;
+        s.integrator.backend = backend_from_string(backend);
+        s.integrator.frame_evidence_rays = frame_evidence_rays;
+        return s;
+    }
     /// The map options for voxel size `voxel_size_m`.
     MapOptions map_at(double voxel_size_m) const {
         MapOptions o = map;
