@@ -74,6 +74,10 @@ json stereo(const std::string& data, const crmap::eval::CrmSettings& crm, std::o
     json out;
     md << "| scene | σ_d (px) | outliers ε | voxels compared | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | "
           "Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel OctoMap |\n|---|---|---|---|---|---|---|---|---|---|\n";
+    std::ostringstream share_md;
+    share_md << "\nAgainst the share of true rays each voxel blocks (CRM's m), over the compared voxels those rays reach:\n\n"
+                "| scene | voxels | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel OctoMap |\n"
+                "|---|---|---|---|---|---|---|---|\n";
     for (const char* name : {"Adirondack", "Motorcycle", "Piano"}) {
         const auto scene = crmap::sensors::MiddleburyScene::open(data + "/stereo_middlebury/" + name);
         const auto& c = scene.calib;
@@ -145,13 +149,42 @@ json stereo(const std::string& data, const crmap::eval::CrmSettings& crm, std::o
             }
             return json{{"ic1_truth_occupied", occ}, {"ic1_truth_free", fre}, {"voxels_truth_occupied", n_occ}};
         };
+        // The same against the share of true rays each voxel blocks (CRM's m), from the true disparity of
+        // the mapped pixels, over the compared voxels those rays reach.
+        std::vector<double> gt_pts;
+        for (int y = 0; y < scene.disparity_gt.height; y += stride)
+            for (int x = 0; x < scene.disparity_gt.width; x += stride) {
+                const double d = double(scene.disparity_gt.at(x, y)) + c.doffs_px;
+                if (!std::isfinite(d) || d <= 0.0 || fb / d >= model.max_range_m) continue;
+                const double z = fb / d;
+                gt_pts.insert(gt_pts.end(), {(x - c.cx) / c.focal_px * z, (y - c.cy) / c.focal_px * z, z});
+            }
+        const auto share = crmap::eval::blocked_share(PointSpan(gt_pts.data(), gt_pts.size() / 3), {0, 0, 0}, model.max_range_m, voxel);
+        auto vs_share = [&](const crmap::eval::OccupancyView& view) {
+            std::vector<double> t, m, sd;
+            for (const VoxelIndex& v : voxels) {
+                const auto it = share.find(key_of(v));
+                if (it == share.end()) continue;
+                const auto r = view.at(v);
+                t.push_back(it->second);
+                m.push_back(r.mean);
+                sd.push_back(r.std);
+            }
+            return crmap::eval::error_stats(t, m, sd);
+        };
+        const auto a_share = vs_share(*crm_view), b_share = vs_share(*octo);
         out[name] = {{"sigma_disparity_px", sigma_d}, {"outlier_rate", eps}, {"matched_pixels", err.size()},
                      {"rays", st.rays}, {"crm", stats_json(a)}, {"octomap", stats_json(b)}, {"voxel_size_m", voxel},
-                     {"crm_ic1_split", ic1_split(*crm_view)}, {"octomap_ic1_split", ic1_split(*octo)}};
+                     {"crm_ic1_split", ic1_split(*crm_view)}, {"octomap_ic1_split", ic1_split(*octo)},
+                     {"crm_vs_blocked_share", stats_json(a_share)}, {"octomap_vs_blocked_share", stats_json(b_share)}};
+        share_md << "| " << name << " | " << a_share.voxels << " | " << f4(a_share.mae) << " | " << f4(b_share.mae) << " | "
+                 << f3(a_share.pearson_abs_error_std) << " | " << f3(b_share.pearson_abs_error_std) << " | "
+                 << f4(a_share.ic1_per_voxel) << " | " << f4(b_share.ic1_per_voxel) << " |\n";
         md << "| " << name << " | " << f3(sigma_d) << " | " << f3(eps) << " | " << a.voxels << " | " << f4(a.mae) << " | "
            << f4(b.mae) << " | " << f3(a.pearson_abs_error_std) << " | " << f3(b.pearson_abs_error_std) << " | "
            << f4(a.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
     }
+    md << share_md.str();
     return out;
 }
 

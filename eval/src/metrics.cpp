@@ -188,9 +188,7 @@ namespace {
 // judge(hit voxel, voxels before it) with the distinct voxels sampled every quarter voxel from the
 // origin up to `stop_voxels` voxels short of the return; judge says whether the ray counts.
 template <class Judge>
-double fraction_of_rays(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int stop_voxels,
-                        Judge&& judge) {
-    const double s = map.voxel_size_m();
+double fraction_of_rays(double s, const PointSpan& pts, const Vec3& o, double max_range_m, int stop_voxels, Judge&& judge) {
     auto voxel = [&](double x, double y, double z) {
         return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
     };
@@ -219,7 +217,7 @@ double fraction_of_rays(const OccupancyView& map, const PointSpan& pts, const Ve
 }  // namespace
 
 double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
-    return fraction_of_rays(map, pts, o, max_range_m, 1, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
+    return fraction_of_rays(map.voxel_size_m(), pts, o, max_range_m, 1, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
         if (map.at(hit).state != VoxelState::Occupied) return false;
         for (const VoxelIndex& v : before)
             if (map.at(v).state != VoxelState::Free) return false;
@@ -228,12 +226,28 @@ double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec
 }
 
 double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int margin_voxels) {
-    return fraction_of_rays(map, pts, o, max_range_m, margin_voxels + 1,
+    return fraction_of_rays(map.voxel_size_m(), pts, o, max_range_m, margin_voxels + 1,
                             [&](const VoxelIndex&, const std::vector<VoxelIndex>& before) {
                                 for (const VoxelIndex& v : before)
                                     if (map.at(v).state == VoxelState::Occupied) return true;
                                 return false;
                             });
+}
+
+std::map<std::tuple<int, int, int>, double> blocked_share(const PointSpan& pts, const Vec3& o, double max_range_m,
+                                                          double voxel_size_m) {
+    if (!(std::isfinite(voxel_size_m) && voxel_size_m > 0.0)) throw ConfigError("blocked_share: voxel_size_m must be > 0");
+    std::map<std::tuple<int, int, int>, std::pair<std::uint32_t, std::uint32_t>> counts;  // (ended, reached)
+    fraction_of_rays(voxel_size_m, pts, o, max_range_m, 0, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
+        auto& h = counts[as_tuple(hit)];
+        ++h.first;
+        ++h.second;
+        for (const VoxelIndex& v : before) ++counts[as_tuple(v)].second;
+        return true;
+    });
+    std::map<std::tuple<int, int, int>, double> share;
+    for (const auto& [k, c] : counts) share.emplace_hint(share.end(), k, double(c.first) / double(c.second));
+    return share;
 }
 
 }  // namespace eval

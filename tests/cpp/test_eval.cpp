@@ -166,3 +166,19 @@ TEST(Scenario, ResultHasEveryMetricOverTime) {
 }
 
 }  // namespace
+
+// The blocked share of a voxel is the share of the reference rays reaching it that end in it: two rays
+// along x from the origin, one ending in the voxel at 1 m and one passing it to end at 2 m, give 1/2 at
+// 1 m, 1 at 2 m and 0 before; a voxel no ray reaches has no entry.
+TEST(EvalMetrics, BlockedShareCountsTheRaysThatEndInAVoxel) {
+    const double s = 0.1;
+    const double pts[] = {1.0, 0.0, 0.0, 2.0, 0.0, 0.0};
+    const auto share = ev::blocked_share(PointSpan(pts, 2), Vec3{0, 0, 0}, 10.0, s);
+    EXPECT_DOUBLE_EQ(share.at({10, 0, 0}), 0.5);
+    EXPECT_DOUBLE_EQ(share.at({20, 0, 0}), 1.0);
+    EXPECT_DOUBLE_EQ(share.at({5, 0, 0}), 0.0);
+    EXPECT_DOUBLE_EQ(share.at({15, 0, 0}), 0.0);
+    EXPECT_EQ(share.count({0, 1, 0}), 0u);
+    EXPECT_EQ(share.count({21, 0, 0}), 0u);  // nothing beyond the returns
+    EXPECT_THROW(ev::blocked_share(PointSpan(pts, 2), Vec3{0, 0, 0}, 10.0, 0.0), crmap::ConfigError);
+}

@@ -3,7 +3,9 @@
 #pragma once
 
 #include <functional>
+#include <map>
 #include <memory>
+#include <tuple>
 #include <string>
 #include <vector>
 
@@ -102,6 +104,14 @@ double ray_consistency(const OccupancyView& map, const PointSpan& points_world, 
 /// ray more than `margin_voxels` voxels before its return (a phantom obstacle the ray passed through).
 double ray_contradiction(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
                          double max_range_m, int margin_voxels = 2);
+
+/// Occupancy on CRM's own footing (model.md §1: m is the share of rays a voxel blocks), from reference
+/// rays (origin to each finite point closer than max_range_m, walked as ray_consistency walks them): for
+/// every voxel a ray reaches, the share of the rays that reach it which end in it. Keyed by (i, j, k) of
+/// voxel_size_m voxels. A binary truth calls a voxel occupied when any surface point lies in it; this
+/// one says how much of what passes it blocks.
+std::map<std::tuple<int, int, int>, double> blocked_share(const PointSpan& points_world, const Vec3& origin_world,
+                                                          double max_range_m, double voxel_size_m);
 
 /// Pearson correlation of two equally long series (0 if either is constant).
 double pearson(const std::vector<double>& x, const std::vector<double>& y);
