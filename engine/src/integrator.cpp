@@ -255,7 +255,7 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
                 opencl_->ray_pass(impl, batch);
             else
                 detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
-            detail::gather_frame_evidence(impl, batch, frame, !sequential);
+            counts.updates_skipped += detail::gather_frame_evidence(impl, batch, frame, !sequential);
             lap(stats.ray_pass_s);
             continue;
         }

@@ -296,7 +296,7 @@ void FrameEvidence::clear() {
     count.clear();
 }
 
-void gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f, bool parallel) {
+std::size_t gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f, bool parallel) {
     if (f.entry_of_slot.size() < map.size()) f.entry_of_slot.resize(map.size(), -1);
     const std::size_t n_vox = b.num_voxels();
     // Entries for the voxels new to this frame, serially; then each voxel's factors, in parallel over
@@ -313,7 +313,9 @@ void gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f,
         f.count.push_back(0);
     }
     const bool groups = has_groups(b);
+    tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
     for_range(n_vox, kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
+        std::size_t skipped = 0;
         for (std::size_t v = begin; v < end; ++v) {
             const auto slot = std::size_t(b.voxel_slot[v]);
             const auto e = std::size_t(f.entry_of_slot[slot]);
@@ -323,7 +325,10 @@ void gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f,
             for (crm_u32 i = b.voxel_begin[v]; i < b.voxel_begin[v + 1]; ++i) {
                 const crm_u32 k = b.order[i];
                 double a_hat = 0.0, b_hat = 0.0;
-                if (!crm_normalised_terms(b.factors[k], m, &a_hat, &b_hat)) continue;
+                if (!crm_normalised_terms(b.factors[k], m, &a_hat, &b_hat)) {
+                    skipped += b.factors[k].b == CRM_SKIP_B;
+                    continue;
+                }
                 const crm_u32 unit = groups ? b.step_unit[k] : kNoUnit;
                 if (unit != kNoUnit && unit == last_unit) {
                     // Another sample of the same measurement (tempered samples): 1 + Σ_j (f̂_j − 1).
@@ -340,7 +345,9 @@ void gather_frame_evidence(const MapImpl& map, const Batch& b, FrameEvidence& f,
             f.sum_b[e] = sum_b;
             f.count[e] = count;
         }
+        skipped_total.local() += skipped;
     });
+    return skipped_total.combine(std::plus<std::size_t>());
 }
 
 void frame_evidence_batch(const FrameEvidence& f, std::uint32_t rays, Batch& b, bool parallel) {

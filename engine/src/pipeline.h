@@ -64,7 +64,8 @@ struct FrameEvidence {
 /// Adds a batch's factors (its ray pass done, the map's means still those before the frame) to `frame`.
 /// A measurement is an independent ray, or a pose-sample group: a group's factors on one voxel combine
 /// to first order, 1 + Σ_j (f̂_j − 1), which is its marginal factor when it has one factor there.
-void gather_frame_evidence(const MapImpl& map, const Batch& batch, FrameEvidence& frame, bool parallel);
+/// Returns the steps whose ray's evidence vanished (skip markers), which the frame does not count.
+std::size_t gather_frame_evidence(const MapImpl& map, const Batch& batch, FrameEvidence& frame, bool parallel);
 
 /// Turns the frame into a batch for belief_pass_host: each voxel's mean factor (crm_frame_factor)
 /// min(count, rays) times, grouped by voxel in ascending slot order.
