@@ -94,7 +94,7 @@ int main(int argc, char** argv) {
 
     crmap_cli::MapCommandOptions mapc;
     auto* map_cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
-    map_cmd->add_option("--format", mapc.format, "hku, pcd, xyz, graph, carmen, tum, middlebury, bt");
+    map_cmd->add_option("--format", mapc.format, "hku, pcd, xyz, ply, graph, carmen, tum, middlebury, bt");
     map_cmd->add_option("inputs", mapc.inputs, "Input files or folders");
     map_cmd->add_option("--config", mapc.config_path, "JSON settings (see --print-config for every default)");
     map_cmd->add_option("--out", mapc.out_path, "Output map: .vdb, or .bt for an OctoMap tree");

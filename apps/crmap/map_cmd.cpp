@@ -41,6 +41,7 @@ json default_config() {
                         {"stride", 1}, {"disparity", "sgbm"}}},
         {"xyz", {{"origin", {0.0, 0.0, 0.0}}}},
         {"pcd", {{"origin", {0.0, 0.0, 0.0}}}},
+        {"ply", {{"origin", {0.0, 0.0, 0.0}}}},
     };
 }
 
@@ -222,14 +223,17 @@ int run_map_command(const MapCommandOptions& opt) {
                 T.t = seq[i].origin_world;
                 scan(std::move(body), T, lidar);
             }
-        } else if (opt.format == "pcd" || opt.format == "xyz") {
+        } else if (opt.format == "pcd" || opt.format == "xyz" || opt.format == "ply") {
             if (opt.inputs.empty()) throw crmap::ConfigError("crmap map --format " + opt.format + ": expected one or more files");
             need_kind(opt, Kind::File);
             crmap::Pose T;
             T.t = origin_from(cfg, opt.format.c_str());
             const auto lidar = lidar_from(cfg);
             for (const std::string& f : opt.inputs) {
-                const auto cloud = opt.format == "pcd" ? crmap::sensors::read_pcd(f) : crmap::sensors::read_xyz(f);
+                // read_ply throws BackendError in a build without PCL; its message says so and reaches the user.
+                const auto cloud = opt.format == "pcd"   ? crmap::sensors::read_pcd(f)
+                                   : opt.format == "ply" ? crmap::sensors::read_ply(f)
+                                                         : crmap::sensors::read_xyz(f);
                 auto pts = doubles(cloud.xyz);
                 for (std::size_t k = 0; k < pts.size(); k += 3) {  // the files hold world points seen from the origin
                     pts[k] -= T.t.x;
@@ -295,9 +299,9 @@ int run_map_command(const MapCommandOptions& opt) {
             ++frames;
         } else {
             throw crmap::ConfigError("crmap map: unknown --format '" + opt.format +
-                                     "' (known: hku, pcd, xyz, graph, carmen, tum, middlebury, bt)");
+                                     "' (known: hku, pcd, xyz, ply, graph, carmen, tum, middlebury, bt)");
         }
-        if (opt.format != "pcd" && opt.format != "xyz")  // those were checked file by file
+        if (opt.format != "pcd" && opt.format != "xyz" && opt.format != "ply")  // those were checked file by file
             need_rays(opt, opt.inputs[0], total.rays,
                       frames == 0 ? "it holds no frames" : std::to_string(frames) + " frames without a usable point");
     }

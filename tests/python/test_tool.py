@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import crmap
+from test_map_api import same, snapshot
 
 
 def png_size(path):
@@ -361,3 +362,75 @@ def test_folders_and_files_given_for_each_other_are_named(tmp_path, crmap_tool):
     assert list(folder.iterdir()) == []
     r = subprocess.run([str(crmap_tool), "info", str(folder)], capture_output=True, text=True)
     assert r.returncode == 1 and str(folder) in r.stderr
+
+
+def write_ply(path, points, fmt="binary_little_endian"):
+    """A PLY written by hand from the specification (Turk's format): a vertex element of float x y z and an
+    intensity (uchar) the reader must skip, then a face element of one triangle, which it must skip too."""
+    header = (f"ply\nformat {fmt} 1.0\ncomment written by test_tool.py\nelement vertex {len(points)}\n"
+              "property float x\nproperty float y\nproperty float z\nproperty uchar intensity\n"
+              "element face 1\nproperty list uchar int vertex_indices\nend_header\n")
+    if fmt == "ascii":
+        body = "".join(f"{x!r} {y!r} {z!r} 7\n" for x, y, z in points) + "3 0 1 2\n"
+        path.write_bytes(header.encode() + body.encode())
+    else:
+        body = b"".join(struct.pack("<fffB", x, y, z, 7) for x, y, z in points) + struct.pack("<B3i", 3, 0, 1, 2)
+        path.write_bytes(header.encode() + body)
+    return path
+
+
+def test_map_command_reads_ply_as_it_reads_xyz(tmp_path, crmap_tool):
+    """`crmap map --format ply`: the same world points as a PLY (binary or ascii, with properties and
+    elements besides x y z) and as an .xyz file give the same map bit for bit, the PLY seen from
+    ply.origin like the xyz from xyz.origin. Coordinates are multiples of 1/16 m, exact in float32 and
+    in the text, so both readers hand the integrator the same floats and no tolerance is needed."""
+    points = [(3.0, k / 16.0, 0.5) for k in range(-16, 17)]
+    xyz = tmp_path / "w.xyz"
+    xyz.write_text("".join(f"{x} {y} {z}\n" for x, y, z in points))
+    cfg = tmp_path / "cfg.json"
+    cfg.write_text(json.dumps({"voxel_size_m": 0.25, "xyz": {"origin": [0, 0, 0.5]}, "ply": {"origin": [0, 0, 0.5]}}))
+    ref = tmp_path / "xyz.vdb"
+    r = run_map(crmap_tool, "xyz", [xyz], ref, config=cfg)
+    assert r.returncode == 0, r.stderr
+    expected = snapshot(crmap.Map.load(ref))
+    assert len(expected["mean"]) > 0
+    for fmt in ("binary_little_endian", "ascii"):
+        ply = write_ply(tmp_path / f"w-{fmt}.ply", points, fmt)
+        out = tmp_path / f"{fmt}.vdb"
+        r = run_map(crmap_tool, "ply", [ply], out, config=cfg)
+        if r.returncode == 1 and "no PCL support" in r.stderr:
+            # A build without PCL: the reader's BackendError reaches the user, naming the file.
+            assert str(ply) in r.stderr and not out.exists(), r.stderr
+            pytest.skip("crmap built without PCL: " + r.stderr.strip())
+        assert r.returncode == 0, r.stderr
+        m = crmap.Map.load(out)
+        assert same(snapshot(m), expected), fmt
+        # The wall (x = 3 m) is where the evidence of occupancy lies: its voxel's mean is above the prior's.
+        assert m.mean(np.array([[3.0, 0.0, 0.5]]))[0] > m.prior_mean, fmt
+    defaults = json.loads(subprocess.run([str(crmap_tool), "map", "--print-config"], check=True, capture_output=True,
+                                         text=True).stdout)
+    assert defaults["ply"] == {"origin": [0.0, 0.0, 0.0]}
+
+
+def test_map_command_names_a_bad_ply_and_writes_nothing(tmp_path, crmap_tool):
+    out = tmp_path / "out.vdb"
+    # A header claiming far more vertices than the bytes after it can hold: refused before PCL allocates.
+    liar = tmp_path / "liar.ply"
+    liar.write_bytes(b"ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\n"
+                     b"property float y\nproperty float z\nend_header\n" + b"\0" * 24)
+    no_z = tmp_path / "noz.ply"
+    no_z.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n")
+    empty = write_ply(tmp_path / "empty.ply", [])
+    for inputs, message in [
+        ([liar], "liar.ply:3: element vertex claims 1000000000 records of at least 12 bytes; the 24 bytes after the "
+                 "header cannot hold them"),
+        ([no_z], "noz.ply:6: the vertex element has no 'z' property"),
+        ([empty], "empty.ply: no rays to integrate (the file holds no points)"),
+        ([tmp_path / "missing.ply"], "missing.ply"),
+    ]:
+        r = run_map(crmap_tool, "ply", inputs, out)
+        if "no PCL support" in r.stderr:
+            assert r.returncode == 1 and not out.exists(), r.stderr
+            pytest.skip("crmap built without PCL: " + r.stderr.strip())
+        assert r.returncode == 1 and message in r.stderr, r.stderr
+        assert not out.exists()
