@@ -1,16 +1,71 @@
 // Maps a wall with the installed library and checks what a user would: the wall is occupied, the space
-// before it free, and a saved map loads back identical. Built through the CMake package with PCL
-// (CONSUMER_WITH_PCL), it also integrates the wall as a pcl::PointCloud<pcl::PointXYZ>, exports the map
-// through the library, saves the export with pcl::io and reads it back through pcl::io. Exit code 0 on
-// success.
+// before it free, and a saved map loads back identical. Through crmap/eigen.h it maps the wall again
+// from an Eigen N×3 matrix at an Eigen::Isometry3d pose, which must give the map the plain point and
+// pose types give. Built through the CMake package with PCL (CONSUMER_WITH_PCL), it also integrates the
+// wall as a pcl::PointCloud<pcl::PointXYZ>, exports the map through the library, saves the export with
+// pcl::io and reads it back through pcl::io. Exit code 0 on success.
+#include <crmap/eigen.h>
 #include <crmap/integrator.h>
 #include <crmap/map.h>
 #include <crmap/sensors/lidar.h>
 
+#include <Eigen/Geometry>
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <string>
+#include <tuple>
 #include <vector>
+
+// Every stored voxel (index, mean, std), sorted: two maps are the same when these are equal.
+static std::vector<std::tuple<int, int, int, float, float>> voxels_of(const crmap::Map& map) {
+    std::vector<std::tuple<int, int, int, float, float>> out;
+    map.for_each_voxel([&](const crmap::VoxelView& v) { out.emplace_back(v.index.i, v.index.j, v.index.k, v.mean, v.std); });
+    std::sort(out.begin(), out.end());
+    return out;
+}
+
+// The wall (sensor-frame points, row-major x y z) as an Eigen N×3 column-major matrix, integrated
+// directly (crmap/eigen.h's PointSpan view, strided) at an Eigen::Isometry3d pose through to_pose: a
+// quarter turn about z and a translation. The same wall from the std::vector at the Pose built from the
+// isometry's row-major matrix (Pose::from_matrix4) is the independent reference: the two maps must be
+// equal voxel for voxel (the same doubles reach the integrator; no tolerance), and the wall, 2.05 m ahead
+// of the sensor, lands at (0.5, 1.85, 1.0) in the world. Returns 0 on success.
+static int check_eigen(const std::vector<double>& points, const crmap::sensors::LidarModel& lidar) {
+    const Eigen::Index n = Eigen::Index(points.size() / 3);
+    Eigen::MatrixX3d cloud(n, 3);  // column-major: point i's x, y, z are n doubles apart
+    for (Eigen::Index i = 0; i < n; ++i)
+        for (int c = 0; c < 3; ++c) cloud(i, c) = points[std::size_t(3 * i + c)];
+    const Eigen::Isometry3d T = Eigen::Translation3d(0.5, -0.2, 1.0) * Eigen::AngleAxisd(EIGEN_PI / 2, Eigen::Vector3d::UnitZ());
+    crmap::Map from_eigen, reference;
+    crmap::Integrator a(from_eigen), b(reference);
+    const crmap::Pose T_eigen = crmap::to_pose(T, "T_world_sensor");
+    double T16[16];
+    Eigen::Map<Eigen::Matrix<double, 4, 4, Eigen::RowMajor>> T16_view(T16);
+    T16_view = T.matrix();
+    const crmap::Pose T_plain = crmap::Pose::from_matrix4(T16, "T_world_sensor");
+    for (int k = 0; k < 30; ++k) {
+        crmap::sensors::integrate_scan(a, cloud, T_eigen, lidar);
+        crmap::sensors::integrate_scan(b, crmap::PointSpan(points.data(), points.size() / 3), T_plain, lidar);
+    }
+    if (from_eigen.num_voxels() == 0 || voxels_of(from_eigen) != voxels_of(reference)) {
+        std::fprintf(stderr, "consumer: eigen: %zu voxels, the plain types' map has %zu (or they differ)\n",
+                     from_eigen.num_voxels(), reference.num_voxels());
+        return 1;
+    }
+    Eigen::Matrix<double, 2, 3, Eigen::RowMajor> probe;
+    probe << 0.5, 1.9, 1.0,  // the wall
+        0.5, 0.8, 1.0;       // the space before it
+    crmap::VoxelState state[2];
+    from_eigen.state(probe, state);
+    if (state[0] != crmap::VoxelState::Occupied || state[1] != crmap::VoxelState::Free) {
+        std::fprintf(stderr, "consumer: eigen: unexpected states %d %d\n", int(state[0]), int(state[1]));
+        return 1;
+    }
+    std::printf("consumer: eigen %ld×3 matrix at an Isometry3d: %zu voxels, as from the plain types\n", long(n),
+                from_eigen.num_voxels());
+    return 0;
+}
 
 #if CONSUMER_WITH_PCL
 #include <crmap/sensors/pcl.h>
@@ -23,10 +78,9 @@ static int check_pcl(const std::vector<double>& points, const std::string& out_d
     pcl::PointCloud<pcl::PointXYZ> cloud;
     for (std::size_t k = 0; k < points.size(); k += 3)
         cloud.push_back(pcl::PointXYZ(float(points[k]), float(points[k + 1]), float(points[k + 2])));
-    // Eigen poses: crmap/eigen.h (written in parallel) turns an Eigen::Isometry3d into a crmap::Pose;
-    // until then the pose comes from a row-major 4×4 matrix. The sensor sits 1 m up.
-    const double T16[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 1.0, 0, 0, 0, 1};
-    const crmap::Pose T_world_sensor = crmap::Pose::from_matrix4(T16, "T_world_sensor");
+    // The sensor sits 1 m up, its pose an Eigen::Isometry3d (crmap/eigen.h's to_pose).
+    const Eigen::Isometry3d T(Eigen::Translation3d(0.0, 0.0, 1.0));
+    const crmap::Pose T_world_sensor = crmap::to_pose(T, "T_world_sensor");
     crmap::Map map;
     crmap::Integrator integrator(map);
     crmap::sensors::LidarModel lidar;
@@ -96,6 +150,7 @@ int main(int argc, char** argv) {
         if (back.num_voxels() != map.num_voxels()) return 1;
     }
     std::printf("consumer: %zu voxels, wall occupied, free space free\n", map.num_voxels());
+    if (check_eigen(points, lidar) != 0) return 1;
 #if CONSUMER_WITH_PCL
     // Beside the map file when one is named, else in the working folder.
     std::string dir = ".";
