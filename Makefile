@@ -25,11 +25,10 @@ test: build
 demo: build
 	$(BUILD)/bin/crmap demo --out $(BUILD)/demo
 
-# The build without the optional peers PCL and OpenCV and without the benchmarks, the tool and the
-# Python module included: every test must pass (or say what it skips) there too. OctoMap and OpenCL stay:
-# Python tests expect them (the .bt tests of test_paths, test_tool and test_sensors; test_backends'
-# opencl device error).
-MINIMAL_CMAKE = -DCMAKE_BUILD_TYPE=Release -DCRMAP_WITH_PCL=OFF -DCRMAP_WITH_OPENCV=OFF -DCRMAP_WITH_OCTOMAP=ON -DCRMAP_WITH_OPENCL=ON \
+# The build without any optional peer (PCL, OpenCV, OctoMap, OpenCL) and without the benchmarks, the
+# tool and the Python module included: every test must pass there too, or skip saying which peer it
+# lacks (the tests ask the library: the BackendError a missing peer's call raises).
+MINIMAL_CMAKE = -DCMAKE_BUILD_TYPE=Release -DCRMAP_WITH_PCL=OFF -DCRMAP_WITH_OPENCV=OFF -DCRMAP_WITH_OCTOMAP=OFF -DCRMAP_WITH_OPENCL=OFF \
   -DCRMAP_BUILD_BENCH=OFF -DCRMAP_BUILD_APPS=ON -DCRMAP_BUILD_PYTHON=ON
 test-minimal: deps
 	cmake -S . -B build-minimal $(MINIMAL_CMAKE) -DCRMAP_PYTHON_EXECUTABLE=$(PYTHON)

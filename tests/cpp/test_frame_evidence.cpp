@@ -158,7 +158,9 @@ TEST(FrameEvidence, EveryBackendStorageAndTierAgreesBitForBit) {
                                          std::to_string(units);
                 EXPECT_TRUE(run(Backend::Cpu, 0) == reference) << what;
                 EXPECT_TRUE(run(Backend::Cpu, 97) == reference) << what;
-                if (opencl) EXPECT_TRUE(run(Backend::OpenCL, 0) == reference) << what;
+                if (opencl) {
+                    EXPECT_TRUE(run(Backend::OpenCL, 0) == reference) << what;
+                }
             }
 }
 

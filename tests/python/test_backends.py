@@ -17,12 +17,18 @@ def room_like_points(n=3000, seed=0):
     return d * t[:, None] + rng.normal(0, 0.02, size=(n, 1)) * d
 
 
-def opencl_available():
+def opencl_missing():
+    """Why the opencl backend cannot run here (a build without OpenCL, CRMAP_WITH_OPENCL, or a machine
+    without an OpenCL device), as the library says it, or None when it can."""
     try:
         crmap.Integrator(crmap.Map(), backend="opencl")
-        return True
-    except crmap.BackendError:
-        return False
+        return None
+    except crmap.BackendError as e:
+        return str(e)
+
+
+def opencl_available():
+    return opencl_missing() is None
 
 
 def build(backend, batch, scans):
@@ -38,7 +44,7 @@ def test_cpu_one_ray_per_batch_is_sequential():
     assert same(snapshot(build("sequential", 0, scans)), snapshot(build("cpu", 1, scans)))
 
 
-@pytest.mark.skipif(not opencl_available(), reason="no OpenCL device (install pocl-opencl-icd)")
+@pytest.mark.skipif(not opencl_available(), reason=f"the opencl backend cannot run here: {opencl_missing()}")
 @pytest.mark.parametrize("batch", [64, 0])
 def test_opencl_equals_cpu(batch):
     scans = [room_like_points(3000, seed=k) for k in range(3)]
@@ -50,9 +56,18 @@ def test_integrator_reports_its_backend_and_errors():
     assert crmap.Integrator(m, backend="cpu").backend == "cpu"
     with pytest.raises(crmap.ConfigError, match="backend"):
         crmap.Integrator(m, backend="tpu")
-    with pytest.raises(crmap.BackendError, match="no-such-device"):
-        crmap.Integrator(m, backend="opencl", opencl_device="no-such-device")
+    # auto falls back to cpu and says why: the device asked for is not there or, where the opencl
+    # backend cannot run at all, the reason it cannot.
     fallback = crmap.Integrator(m, backend="auto", opencl_device="no-such-device")
-    assert fallback.backend == "cpu" and "no-such-device" in fallback.fallback_reason
+    missing = opencl_missing()
+    assert fallback.backend == "cpu" and (missing or "no-such-device") in fallback.fallback_reason
     s = fallback.integrate_points(wall_scan(50), np.zeros(3), crmap.LidarModel())
     assert s.rays == 50 and s.voxels_touched > 0
+
+
+def test_an_unknown_opencl_device_is_named():
+    missing = opencl_missing()
+    if missing is not None:
+        pytest.skip(f"the opencl backend cannot run here: {missing}")
+    with pytest.raises(crmap.BackendError, match="no-such-device"):
+        crmap.Integrator(crmap.Map(), backend="opencl", opencl_device="no-such-device")

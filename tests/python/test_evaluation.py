@@ -8,6 +8,7 @@ import pytest
 
 import crmap
 import crmap.evaluation as ev
+from conftest import octomap_missing
 from test_tool import png_size
 
 REQUIRED = ("mae_crm", "mae_logodds", "pearson_crm", "pearson_logodds", "ic1_crm", "ic1_logodds")
@@ -38,9 +39,20 @@ def test_ray_consistency_of_a_carved_wall():
     assert ev.ray_consistency(crmap.Map(), pts, np.zeros(3), 30.0) == 0.0  # an empty map explains nothing
 
 
+def scenario_or_skip(call, *args, **options):
+    """A scenario run, which feeds an OctoMap log-odds map beside the CRM map: skipped, with the library's
+    reason, in a build without OctoMap; any other error is the test's."""
+    try:
+        return call(*args, **options)
+    except crmap.BackendError as e:
+        if octomap_missing() is None:
+            raise
+        pytest.skip(f"the scenarios compare with OctoMap: {e}")
+
+
 @pytest.fixture(scope="module")
 def lidar_result():
-    return ev.run("lidar", rounds=1, voxel_size_m=0.2)
+    return scenario_or_skip(ev.run, "lidar", rounds=1, voxel_size_m=0.2)
 
 
 def test_scenario_result_and_plots(lidar_result, tmp_path):
@@ -60,13 +72,16 @@ def test_scenario_result_and_plots(lidar_result, tmp_path):
         # Sane content: not blank, several colours (lines, colour maps, labels).
         assert img[..., :3].std() > 0.05
         assert len(np.unique((img[..., :3] * 31).astype(int).reshape(-1, 3), axis=0)) > 20
+
+
+def test_scenario_names_and_an_unknown_one():
     assert set(ev.scenarios()) == {"default", "lidar", "stereo"}
     with pytest.raises(crmap.ConfigError):
         ev.run("nonsense")
 
 
 def test_sweep_rows_and_plot(tmp_path):
-    s = ev.sweep([0.5, 2.0], scenario="lidar", rounds=1, voxel_size_m=0.2)
+    s = scenario_or_skip(ev.sweep, [0.5, 2.0], scenario="lidar", rounds=1, voxel_size_m=0.2)
     assert [r["sigma_voxels"] for r in s["rows"]] == [0.5, 2.0]
     assert s["markdown"].count("\n") == 4
     (path,) = ev.plot(s, str(tmp_path))
@@ -74,10 +89,17 @@ def test_sweep_rows_and_plot(tmp_path):
 
 
 def test_cli_default_json_and_plots(crmap_tool, tmp_path):
+    bad = subprocess.run([str(crmap_tool), "eval", "nonsense"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "unknown name 'nonsense'" in bad.stderr
     # `crmap eval --scenario default --json` prints one JSON object (one round here, to keep it short).
-    out = subprocess.run([str(crmap_tool), "eval", "--scenario", "default", "--json", "--rounds", "1"],
-                         capture_output=True, text=True, check=True).stdout
-    r = json.loads(out)
+    run = subprocess.run([str(crmap_tool), "eval", "--scenario", "default", "--json", "--rounds", "1"],
+                         capture_output=True, text=True)
+    why = octomap_missing()
+    if run.returncode == 1 and why is not None:
+        assert "no OctoMap support" in run.stderr, run.stderr  # the reason reaches the user
+        pytest.skip(f"the scenarios compare with OctoMap: {run.stderr.strip()}")
+    assert run.returncode == 0, run.stderr
+    r = json.loads(run.stdout)
     for k in REQUIRED:
         assert isinstance(r[k], float), k
     assert r["scenario"] == "default" and r["scans"] == 8
@@ -87,5 +109,3 @@ def test_cli_default_json_and_plots(crmap_tool, tmp_path):
     names = sorted(p.name for p in tmp_path.iterdir())
     assert names == ["error_and_std_slice.png", "error_minus_2std.png", "mae_pearson.png", "result.json"]
     assert json.loads((tmp_path / "result.json").read_text())["scenario"] == "stereo"
-    bad = subprocess.run([str(crmap_tool), "eval", "nonsense"], capture_output=True, text=True)
-    assert bad.returncode == 1 and "unknown name 'nonsense'" in bad.stderr

@@ -8,7 +8,7 @@ import pytest
 
 import crmap
 
-from conftest import data_dir
+from conftest import data_dir, need_octomap
 
 
 def small_map():
@@ -59,13 +59,17 @@ def test_paths_that_are_not_paths_are_rejected(tmp_path, monkeypatch, bad, error
     assert os.listdir(tmp_path) == []  # nothing written, in particular no file named 'x'
 
 
-def test_every_reader_and_writer_takes_bytes_and_pathlib(tmp_path):
+def test_bt_export_and_import_take_bytes_and_pathlib(tmp_path):
+    need_octomap()
     m = small_map()
     for p in spellings(tmp_path / "m.bt"):
         s = crmap.export_bt(m, p)
         assert s["occupied"] + s["free"] > 0
         assert crmap.import_bt(p).num_voxels > 0
     assert os.listdir(tmp_path) == ["m.bt"]
+
+
+def test_every_reader_and_writer_takes_bytes_and_pathlib(tmp_path):
     xyz = tmp_path / "p.xyz"
     xyz.write_text("1 2 3\n4 5 6\n")
     for p in spellings(xyz):

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 import crmap
-from conftest import data_dir
+from conftest import data_dir, need_octomap
 
 
 def need(rel):
@@ -74,6 +74,7 @@ def test_octomap_fixtures(tmp_path):
     assert crmap.read_xyz(d / "scan.dat.bz2").shape == (88206, 3)
     (points, T, node_id), = crmap.read_scan_graph(d / "spherical_scan.graph")
     assert points.shape == (10201, 3) and T.shape == (4, 4) and T[0, 3] == 1.0
+    need_octomap()  # the .bt files from here on
     m = crmap.import_bt(d / "geb079.bt", levels=16)
     assert m.voxel_size_m == pytest.approx(0.08) and m.levels == 16 and m.num_voxels > 100000
     stats = crmap.export_bt(m, tmp_path / "back.bt")

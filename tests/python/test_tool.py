@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import crmap
+from conftest import need_octomap
 from test_map_api import same, snapshot
 
 
@@ -185,7 +186,7 @@ def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
                     "--json", str(out), "--markdown", str(tmp_path / "bench.md")], check=True, capture_output=True)
     runs = {r["backend"]: r for r in json.loads(out.read_text())["runs"]}
     assert set(runs) == {"sequential", "cpu", "opencl", "octomap"}
-    for name in ("sequential", "cpu", "octomap"):
+    for name in ("sequential", "cpu"):
         assert runs[name]["ok"] and runs[name]["rays_per_s"] > 0 and runs[name]["stored_voxels"] > 0
     assert runs["sequential"]["voxel_updates"] == runs["cpu"]["voxel_updates"]
     assert "| 0.3 m | cpu |" in (tmp_path / "bench.md").read_text()
@@ -195,6 +196,11 @@ def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
     batches = json.loads(div.read_text())["batches"]
     assert batches[0]["max_abs_dmean"] == 0.0 and batches[0]["state_differs_fraction"] == 0.0
     assert batches[1]["max_abs_dmean"] > 0.0
+    # The OctoMap peer: a run that says why it did not run in a build without it.
+    octo = runs["octomap"]
+    if not octo["ok"] and "built without OctoMap" in octo["note"]:
+        pytest.skip(f"the octomap bench run: {octo['note']}")
+    assert octo["ok"] and octo["rays_per_s"] > 0 and octo["stored_voxels"] > 0
 
 
 def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_tool, hku_dir):
@@ -332,6 +338,7 @@ def test_an_input_without_rays_is_an_error_naming_it_unless_allowed(tmp_path, cr
     r = run_map(crmap_tool, "xyz", [empty], out, "--allow-empty")
     assert r.returncode == 0 and crmap.Map.load(out).num_voxels == 0
     # A .bt tree without voxels likewise.
+    need_octomap()
     bt = tmp_path / "empty.bt"
     crmap.export_bt(crmap.Map(), bt)
     out.unlink()
