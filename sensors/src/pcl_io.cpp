@@ -151,6 +151,11 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
         std::size_t line = 0;
     };
     std::vector<Element> elements;
+    // PCL's reader takes its cloud's width and height from "obj_info num_cols / num_rows" and asserts (an
+    // abort) or allocates their product whatever the vertex count says: they must agree with it.
+    unsigned long long cols = 0, rows = 0;
+    bool have_cols = false, have_rows = false;
+    std::size_t organised_line = 0;
     for (;;) {
         if (pos >= bytes.size()) fail(line_no + 1, "end of file before end_header");
         const std::size_t eol = bytes.find('\n', pos);
@@ -161,6 +166,14 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
         const auto tok = detail::split_ws(line);
         if (line_no == 1) {
             if (tok.size() != 1 || tok[0] != "ply") fail(1, "not a PLY file (the first line is not 'ply')");
+            continue;
+        }
+        if (tok.size() >= 2 && tok[0] == "obj_info" && (tok[1] == "num_cols" || tok[1] == "num_rows")) {
+            unsigned long long v = 0;
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &v)) fail(line_no, "obj_info " + tok[1] + " needs a count");
+            (tok[1] == "num_cols" ? cols : rows) = v;
+            (tok[1] == "num_cols" ? have_cols : have_rows) = true;
+            organised_line = line_no;
             continue;
         }
         if (tok.empty() || tok[0] == "comment" || tok[0] == "obj_info") continue;
@@ -180,6 +193,8 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
             if (elements.empty()) fail(line_no, "property before any element");
             std::uint64_t least = 0;
             if (tok.size() == 5 && tok[1] == "list") {
+                // PCL sizes every vertex record by the first vertex's list, so one list could claim any size.
+                if (in_vertex) fail(line_no, "a list property in the vertex element is not supported");
                 least = ascii ? 2 : type_size(tok[2]);
                 if (type_size(tok[2]) == 0 || type_size(tok[3]) == 0) fail(line_no, "unknown list property types");
             } else if (tok.size() == 3 && type_size(tok[1]) != 0) {
@@ -197,6 +212,15 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
     }
     if (!have_format) fail(line_no, "no format line before end_header");
     if (!have_vertex) fail(line_no, "no vertex element");
+    if (have_cols || have_rows) {
+        std::uint64_t vertices = 0;
+        for (const Element& e : elements)
+            if (e.name == "vertex") vertices = e.count;
+        const unsigned long long c = have_cols ? cols : 1, r = have_rows ? rows : 1;
+        if (c == 0 || vertices % c != 0 || vertices / c != r)  // c · r = vertices, without overflow
+            fail(organised_line, "obj_info num_cols x num_rows (" + std::to_string(c) + " x " + std::to_string(r) +
+                                     ") is not the vertex count " + std::to_string(vertices));
+    }
     for (int a = 0; a < 3; ++a)
         if (!xyz[a]) fail(line_no, std::string("the vertex element has no '") + char('x' + a) + "' property");
     const std::uint64_t left = bytes.size() - pos;

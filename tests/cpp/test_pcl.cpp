@@ -357,6 +357,31 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     } catch (const crmap::FormatError& e) {
         EXPECT_NE(std::string(e.what()).find("no 'z' property"), std::string::npos) << e.what();
     }
+    // PCL takes its width and height from obj_info num_cols / num_rows (it aborts on fewer cells than
+    // vertices and allocates their product when there are more), and sizes every vertex record by the
+    // first vertex's list: both are refused before PCL reads.
+    const std::string head = "ply\nformat ascii 1.0\nelement vertex 2\n";
+    const std::string body = "property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n";
+    for (const char* cells : {"obj_info num_cols 1\nobj_info num_rows 1\n", "obj_info num_cols 100000\nobj_info num_rows 100000\n",
+                              "obj_info num_cols 0\n"}) {
+        write_bytes(dir + "/o.ply", std::string("ply\nformat ascii 1.0\n") + cells + "element vertex 2\n" + body);
+        try {
+            cs::read_ply(dir + "/o.ply");
+            ADD_FAILURE() << cells;
+        } catch (const crmap::FormatError& e) {
+            EXPECT_NE(std::string(e.what()).find("is not the vertex count 2"), std::string::npos) << e.what();
+        }
+    }
+    write_bytes(dir + "/o.ply", std::string("ply\nformat ascii 1.0\nobj_info num_cols 2\nobj_info num_rows 1\n") + "element vertex 2\n" + body);
+    EXPECT_EQ(cs::read_ply(dir + "/o.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));  // as PCL's own writer declares them
+    write_bytes(dir + "/l.ply", head + "property float x\nproperty float y\nproperty float z\nproperty list uchar float n\n"
+                                       "end_header\n1 2 3 1 0\n4 5 6 1 0\n");
+    try {
+        cs::read_ply(dir + "/l.ply");
+        ADD_FAILURE();
+    } catch (const crmap::FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("l.ply:7: a list property in the vertex element"), std::string::npos) << e.what();
+    }
     write_bytes(dir + "/n.ply", "VERSION 0.7\n");
     EXPECT_THROW(cs::read_ply(dir + "/n.ply"), crmap::FormatError);
     EXPECT_THROW(cs::read_ply(dir + "/missing.ply"), crmap::IoError);
