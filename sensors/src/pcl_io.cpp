@@ -153,6 +153,8 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
     std::vector<Element> elements;
     // PCL's reader takes its cloud's width and height from "obj_info num_cols / num_rows" and asserts (an
     // abort) or allocates their product whatever the vertex count says: they must agree with it.
+    std::vector<std::pair<std::string, std::string>> vertex_props;  // (type, name) in order
+    std::size_t vertex_line = 0;
     unsigned long long cols = 0, rows = 0;
     bool have_cols = false, have_rows = false;
     std::size_t organised_line = 0;
@@ -199,6 +201,10 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
                 if (type_size(tok[2]) == 0 || type_size(tok[3]) == 0) fail(line_no, "unknown list property types");
             } else if (tok.size() == 3 && type_size(tok[1]) != 0) {
                 least = ascii ? 2 : type_size(tok[1]);
+                if (in_vertex) {
+                    vertex_props.emplace_back(tok[1], tok[2]);
+                    vertex_line = line_no;
+                }
                 if (in_vertex)
                     for (int a = 0; a < 3; ++a)
                         if (tok[2] == std::string(1, char('x' + a))) xyz[a] = true;
@@ -212,6 +218,29 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
     }
     if (!have_format) fail(line_no, "no format line before end_header");
     if (!have_vertex) fail(line_no, "no vertex element");
+    // PCL packs red, green, blue (and alpha) into one rgb field and keeps its offsets only when they come
+    // as red, green, blue in that order, one byte each: green and blue without red before a float made it
+    // abort on an assert (a fuzz find). So colours come whole (or red alone, which it reads) or not at all.
+    for (const char* prefix : {"", "diffuse_"}) {
+        const std::string p(prefix);
+        auto at = [&](const std::string& name) {
+            for (std::size_t i = 0; i < vertex_props.size(); ++i)
+                if (vertex_props[i].second == p + name) return long(i);
+            return -1L;
+        };
+        const long r = at("red"), g = at("green"), b = at("blue"), a = at("alpha");
+        if (r < 0 && g < 0 && b < 0 && a < 0) continue;
+        const bool bytes = [&] {
+            for (long i : {r, g, b, a})
+                if (i >= 0 && type_size(vertex_props[std::size_t(i)].first) != 1) return false;
+            return true;
+        }();
+        const bool red_alone = r >= 0 && g < 0 && b < 0 && a < 0;
+        const bool whole = r >= 0 && g == r + 1 && b == r + 2 && (a < 0 || a == r + 3);
+        if (!(red_alone || whole) || !bytes)
+            fail(vertex_line, "vertex colours must be " + p + "red, " + p + "green, " + p + "blue (and " + p +
+                                  "alpha), one byte each, together and in that order (or " + p + "red alone)");
+    }
     if (have_cols || have_rows) {
         std::uint64_t vertices = 0;
         for (const Element& e : elements)

@@ -382,6 +382,20 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     } catch (const crmap::FormatError& e) {
         EXPECT_NE(std::string(e.what()).find("l.ply:7: a list property in the vertex element"), std::string::npos) << e.what();
     }
+    // Colours come whole or not at all: PCL aborted on green and blue without red before a float (a
+    // fuzz find); red, green, blue in order, one byte each, read.
+    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar green\n"
+                                       "property uchar blue\nproperty float m\nend_header\n1 2 3 4 5 0.5\n4 5 6 7 8 0.5\n");
+    try {
+        cs::read_ply(dir + "/c.ply");
+        ADD_FAILURE();
+    } catch (const crmap::FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("vertex colours must be red, green, blue"), std::string::npos) << e.what();
+    }
+    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar red\n"
+                                       "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
+                                       "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
+    EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
     write_bytes(dir + "/n.ply", "VERSION 0.7\n");
     EXPECT_THROW(cs::read_ply(dir + "/n.ply"), crmap::FormatError);
     EXPECT_THROW(cs::read_ply(dir + "/missing.ply"), crmap::IoError);
