@@ -6,10 +6,8 @@
 #include <fstream>
 #include <string>
 
-#include "crmap/integrator.h"
-#include "crmap/map.h"
 #include "crmap/sensors/export.h"
-#include "crmap/sensors/lidar.h"
+#include "seed_common.h"
 
 namespace {
 
@@ -31,13 +29,7 @@ int main(int argc, char** argv) {
         return 2;
     }
     const std::string dir = argv[1];
-    crmap::MapOptions o;
-    o.levels = 4;
-    o.voxel_size_m = 0.5;
-    crmap::Map map(o);
-    crmap::Integrator integ(map);
-    const double pts[] = {2.0, 0.0, 0.0, 0.0, 1.6, 0.3, -1.2, -1.2, 0.0};
-    crmap::sensors::integrate_points(integ, crmap::PointSpan(pts, 3), {0, 0, 0}, crmap::sensors::LidarModel{});
+    const crmap::Map map = small_seed_map();
     crmap::sensors::export_ply(map, dir + "/export.ply");
     write(dir + "/ascii.ply",
           "ply\nformat ascii 1.0\ncomment by fuzz_seed_ply\nelement vertex 3\nproperty float x\nproperty float y\n"
@@ -45,7 +37,7 @@ int main(int argc, char** argv) {
           "2 0 0 7\n0 1.6 0.3 7\n-1.2 -1.2 0 7\n3 0 1 2\n");
     std::string be = "ply\nformat binary_big_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n"
                      "property double z\nend_header\n";
-    for (double v : pts) be += be64(v);
+    for (double v : kSeedPoints) be += be64(v);
     write(dir + "/big_endian_double.ply", be);
     write(dir + "/claims_too_many.ply",
           "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\nproperty float y\n"
