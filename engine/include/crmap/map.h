@@ -27,8 +27,8 @@ struct MapImpl;
 struct MapAccess;
 }  // namespace detail
 
-/// How beliefs are classified for planners (crm.md §5). P = P(m > 0.5), with half the mass of a level
-/// at exactly 0.5 (odd N) counted on each side, so the uniform prior has P = 0.5 for every N.
+/// How beliefs are classified for planners (crm.md §5). P = P(m > occupied_level), with half the mass of
+/// a level exactly at occupied_level counted on each side (at 0.5 the uniform prior has P = 0.5 for every N).
 struct StateThresholds {
     /// Occupied when P ≥ this. 0.5 (an obstacle as soon as it is more likely than not) gave higher
     /// held-out ray consistency than 0.8 on HKU, TUM and Middlebury (docs/evaluation.md, "Decision rule").
