@@ -44,10 +44,11 @@ sanitize: deps
 	cd build-asan && ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 UBSAN_OPTIONS=print_stacktrace=1 \
 	  ./bin/crmap_tests --gtest_brief=1
 
-# The concurrency tests under ThreadSanitizer.
+# The concurrency tests under ThreadSanitizer. Without PCL: Debian's libpcl_io pulls in OpenNI2, whose
+# start-up code unlocks a mutex it never locked, which TSan reports before any test runs.
 tsan: deps
-	cmake -S . -B build-tsan $(SANITIZER_CMAKE) -DCMAKE_CXX_FLAGS=-fsanitize=thread -DCMAKE_EXE_LINKER_FLAGS=-fsanitize=thread \
-	  -DCMAKE_SHARED_LINKER_FLAGS=-fsanitize=thread
+	cmake -S . -B build-tsan $(SANITIZER_CMAKE) -DCRMAP_WITH_PCL=OFF -DCMAKE_CXX_FLAGS=-fsanitize=thread \
+	  -DCMAKE_EXE_LINKER_FLAGS=-fsanitize=thread -DCMAKE_SHARED_LINKER_FLAGS=-fsanitize=thread
 	cmake --build build-tsan -j$(JOBS) --target crmap_tests
 	cd build-tsan && TSAN_OPTIONS=halt_on_error=1 ./bin/crmap_tests --gtest_filter='Concurrency.*'
 
