@@ -322,6 +322,16 @@ void write_bytes(const std::string& path, const std::string& bytes) {
     std::ofstream(path, std::ios::binary | std::ios::trunc).write(bytes.data(), std::streamsize(bytes.size()));
 }
 
+// read_ply(path) must throw FormatError whose message contains `fragment` (the file, line and reason).
+void expect_ply_error(const std::string& path, const std::string& fragment) {
+    try {
+        cs::read_ply(path);
+        ADD_FAILURE() << path << " was read";
+    } catch (const crmap::FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find(fragment), std::string::npos) << e.what();
+    }
+}
+
 TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     const std::string dir = crmap_test::temp_dir("plyread");
     // ascii with double coordinates, an extra property and a face element.
@@ -341,22 +351,12 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     // 2^40 vertices claimed by a 100-byte file: refused before PCL allocates.
     write_bytes(dir + "/h.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 1099511627776\nproperty float x\n"
                                 "property float y\nproperty float z\nend_header\n" + std::string(12, '\0'));
-    try {
-        cs::read_ply(dir + "/h.ply");
-        ADD_FAILURE();
-    } catch (const crmap::FormatError& e) {
-        EXPECT_NE(std::string(e.what()).find("h.ply:3: element vertex claims 1099511627776"), std::string::npos) << e.what();
-    }
+    expect_ply_error(dir + "/h.ply", "h.ply:3: element vertex claims 1099511627776");
     // truncated binary data, no z, not a PLY, missing file.
     write_bytes(dir + "/t.ply", bin.substr(0, bin.size() - 5));
     EXPECT_THROW(cs::read_ply(dir + "/t.ply"), crmap::FormatError);
     write_bytes(dir + "/z.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n");
-    try {
-        cs::read_ply(dir + "/z.ply");
-        ADD_FAILURE();
-    } catch (const crmap::FormatError& e) {
-        EXPECT_NE(std::string(e.what()).find("no 'z' property"), std::string::npos) << e.what();
-    }
+    expect_ply_error(dir + "/z.ply", "no 'z' property");
     // PCL takes its width and height from obj_info num_cols / num_rows (it aborts on fewer cells than
     // vertices and allocates their product when there are more), and sizes every vertex record by the
     // first vertex's list: both are refused before PCL reads.
@@ -364,34 +364,20 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     const std::string body = "property float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n4 5 6\n";
     for (const char* cells : {"obj_info num_cols 1\nobj_info num_rows 1\n", "obj_info num_cols 100000\nobj_info num_rows 100000\n",
                               "obj_info num_cols 0\n"}) {
+        SCOPED_TRACE(cells);
         write_bytes(dir + "/o.ply", std::string("ply\nformat ascii 1.0\n") + cells + "element vertex 2\n" + body);
-        try {
-            cs::read_ply(dir + "/o.ply");
-            ADD_FAILURE() << cells;
-        } catch (const crmap::FormatError& e) {
-            EXPECT_NE(std::string(e.what()).find("is not the vertex count 2"), std::string::npos) << e.what();
-        }
+        expect_ply_error(dir + "/o.ply", "is not the vertex count 2");
     }
     write_bytes(dir + "/o.ply", std::string("ply\nformat ascii 1.0\nobj_info num_cols 2\nobj_info num_rows 1\n") + "element vertex 2\n" + body);
     EXPECT_EQ(cs::read_ply(dir + "/o.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));  // as PCL's own writer declares them
     write_bytes(dir + "/l.ply", head + "property float x\nproperty float y\nproperty float z\nproperty list uchar float n\n"
                                        "end_header\n1 2 3 1 0\n4 5 6 1 0\n");
-    try {
-        cs::read_ply(dir + "/l.ply");
-        ADD_FAILURE();
-    } catch (const crmap::FormatError& e) {
-        EXPECT_NE(std::string(e.what()).find("l.ply:7: a list property in the vertex element"), std::string::npos) << e.what();
-    }
+    expect_ply_error(dir + "/l.ply", "l.ply:7: a list property in the vertex element");
     // Colours come whole or not at all: PCL aborted on green and blue without red before a float (a
     // fuzz find); red, green, blue in order, one byte each, read.
     write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar green\n"
                                        "property uchar blue\nproperty float m\nend_header\n1 2 3 4 5 0.5\n4 5 6 7 8 0.5\n");
-    try {
-        cs::read_ply(dir + "/c.ply");
-        ADD_FAILURE();
-    } catch (const crmap::FormatError& e) {
-        EXPECT_NE(std::string(e.what()).find("vertex colours must be red, green, blue"), std::string::npos) << e.what();
-    }
+    expect_ply_error(dir + "/c.ply", "vertex colours must be red, green, blue");
     write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar red\n"
                                        "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
                                        "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
