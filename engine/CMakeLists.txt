@@ -14,6 +14,7 @@ add_library(crmap_engine OBJECT
   src/checksum.cpp
   src/geometry.cpp
   src/integrator.cpp
+  src/flat_array.cpp
   src/map.cpp
   src/map_io.cpp
   src/pipeline.cpp

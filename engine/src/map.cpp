@@ -114,11 +114,10 @@ BeliefPool::BeliefPool(int levels, BeliefStorage storage)
 
 BeliefPool::BeliefPool(const BeliefPool& o)
     : levels_(o.levels_), storage_(o.storage_), record_bytes_(o.record_bytes_), size_(o.size_) {
-    const std::size_t page_bytes = kPageVoxels * record_bytes_;
     pages_.reserve(o.pages_.size());
     for (const auto& page : o.pages_) {
-        pages_.emplace_back(new unsigned char[page_bytes]);
-        std::memcpy(pages_.back().get(), page.get(), page_bytes);
+        add_page();
+        std::memcpy(pages_.back().get(), page.get(), page_bytes());
     }
 }
 
@@ -175,9 +174,13 @@ std::size_t BeliefPool::append_record(const unsigned char* record) {
     return slot;
 }
 
+void BeliefPool::add_page() {
+    pages_.emplace_back(static_cast<unsigned char*>(allocate_large(page_bytes())), PageDeleter{page_bytes()});
+}
+
 std::size_t BeliefPool::grow(std::size_t count) {
     const std::size_t first = size_;
-    while (pages_.size() * kPageVoxels < first + count) pages_.emplace_back(new unsigned char[kPageVoxels * record_bytes_]);
+    while (pages_.size() * kPageVoxels < first + count) add_page();
     size_ += count;
     return first;
 }
@@ -249,7 +252,7 @@ float MapImpl::variance(std::size_t slot, float* scratch) const {
 void MapImpl::reserve_caches(std::size_t count) {
     const std::size_t want = mean.size() + count;
     if (want <= mean.capacity()) return;
-    const std::size_t cap = std::max(want, mean.size() + mean.size() / 8 + 4096);
+    const std::size_t cap = std::max(want, 2 * mean.size() + 4096);
     mean.reserve(cap);
     if (caches_variance()) var.reserve(cap);
     if (tiered()) {

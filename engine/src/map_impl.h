@@ -11,6 +11,7 @@
 #include "crmap/kernels/crm_math.h"
 #include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
+#include "flat_array.h"
 
 namespace crmap {
 namespace detail {
@@ -74,7 +75,13 @@ private:
     BeliefStorage storage_ = BeliefStorage::Float32;
     std::size_t record_bytes_ = 0;
     std::size_t size_ = 0;
-    std::vector<std::unique_ptr<unsigned char[]>> pages_;
+    struct PageDeleter {
+        std::size_t bytes;
+        void operator()(unsigned char* p) const { release_large(p, bytes); }
+    };
+    std::vector<std::unique_ptr<unsigned char[], PageDeleter>> pages_;
+    std::size_t page_bytes() const { return kPageVoxels * record_bytes_; }
+    void add_page();
 };
 
 struct MapImpl {
@@ -84,11 +91,11 @@ struct MapImpl {
     // is a compact record (compact[s], hist[s] = −1) until it is promoted; its histogram then lives at
     // pool slot hist[s].
     BeliefPool pool;
-    std::vector<crm_compact> compact;  // by slot (lean tier only)
-    std::vector<std::int32_t> hist;    // by slot: pool slot of its histogram, −1 while compact (lean tier only)
+    FlatArray<crm_compact> compact;  // by slot (lean tier only)
+    FlatArray<std::int32_t> hist;    // by slot: pool slot of its histogram, −1 while compact (lean tier only)
     std::vector<float> tier_table;     // crm_compact_expand's table: ln prior_j, ln(1 − m_j), t_j
-    std::vector<float> mean;  // by slot: read by every ray pass
-    std::vector<float> var;   // by slot, float32 storage only (compact modes decode for a query)
+    FlatArray<float> mean;  // by slot: read by every ray pass
+    FlatArray<float> var;   // by slot, float32 storage only (compact modes decode for a query)
     std::vector<float> prior;               // the prior as stored (decoded, for compact storage)
     std::vector<unsigned char> prior_record;  // its record in the pool's storage
     std::vector<float> levels;
@@ -120,8 +127,7 @@ struct MapImpl {
         mean[slot] = mean_value;
         if (caches_variance()) var[slot] = var_value;
     }
-    /// Makes room in the caches for `count` more voxels, growing by an eighth at a time (not doubling:
-    /// the caches are a tenth of a compact map's memory).
+    /// Makes room in the caches for `count` more voxels (doubling, without copying: flat_array.h).
     void reserve_caches(std::size_t count);
 
     /// Appends `count` voxels with the prior belief, mean and variance to the pool and caches (slots

@@ -55,41 +55,61 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
         b.ray_group[i] = in[i].group;
         b.ray_weight[i] = in[i].weight;
     }
-    b.step_offset.assign(count + 1, 0);
-    // Pass 1: steps per ray. Pass 2: the steps themselves at their ray's offset. Running the DDA twice
-    // (12 ns a step) is cheaper than merging per-thread buffers, and keeps the output in ray order
-    // whatever the partitioning.
-    for_range(count, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
-        for (std::size_t i = begin; i < end; ++i) {
-            crm_u32 n = 0;
-            traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
-                            [&](const openvdb::Coord&, double) { ++n; });
-            b.step_offset[i + 1] = n;
-        }
-    });
-    for (std::size_t i = 0; i < count; ++i) {
-        if (std::uint64_t(b.step_offset[i]) + b.step_offset[i + 1] > std::uint64_t(UINT32_MAX))
-            throw ConfigError("a batch crosses more than 2^32 voxel steps; lower max_rays_per_batch");
-        b.step_offset[i + 1] += b.step_offset[i];
-    }
-    const std::size_t total = b.step_offset[count];
-    b.keys.resize(total);
-    b.steps.resize(total);
-    for_range(count, kRayGrain, parallel, [&](std::size_t begin, std::size_t end) {
+    // The step indices must fit 32 bits: checked on the traversal's bound before any memory is taken.
+    std::uint64_t bound = 0;
+    for (std::size_t i = 0; i < count; ++i) bound += max_traversal_steps(in[i].extent_m, s);
+    if (bound > std::uint64_t(UINT32_MAX))
+        throw ConfigError("a batch may cross more than 2^32 voxel steps; lower max_rays_per_batch");
+    // One DDA pass: fixed chunks of rays, each into its own buffer, then the buffers laid end to end in
+    // ray order. The chunks do not depend on the thread count, so neither does the output.
+    const std::size_t chunks = (count + kRayGrain - 1) / kRayGrain;
+    if (b.chunk.size() < chunks) b.chunk.resize(chunks);
+    for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
         // One read-only accessor per task; unregistered, since the tree does not change while it lives.
         auto acc = map.index->getConstUnsafeAccessor();
-        for (std::size_t i = begin; i < end; ++i) {
-            crm_u32 at = b.step_offset[i];
-            traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
-                            [&](const openvdb::Coord& c, double r) {
-                                b.keys[at] = c;
-                                b.steps[at] = crm_step{acc.getValue(c), float(r)};
-                                ++at;
-                            });
-            crm_ray ray = in[i].model;
-            ray.step_begin = b.step_offset[i];
-            ray.step_count = b.step_offset[i + 1] - b.step_offset[i];
-            b.rays[i] = ray;
+        for (std::size_t c = c0; c < c1; ++c) {
+            Batch::Chunk& chunk = b.chunk[c];
+            const std::size_t r0 = c * kRayGrain, r1 = std::min(count, r0 + kRayGrain);
+            std::size_t room = 0;
+            for (std::size_t i = r0; i < r1; ++i) room += max_traversal_steps(in[i].extent_m, s);
+            if (chunk.keys.size() < room) {
+                chunk.keys.resize(room);
+                chunk.steps.resize(room);
+            }
+            openvdb::Coord* key_out = chunk.keys.data();
+            crm_step* step_out = chunk.steps.data();
+            std::size_t n = 0;
+            for (std::size_t i = r0; i < r1; ++i) {
+                const std::size_t before = n;
+                traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
+                                [&](const openvdb::Coord& key, double r) {
+                                    key_out[n] = key;
+                                    step_out[n] = crm_step{acc.getValue(key), float(r)};
+                                    ++n;
+                                });
+                crm_ray ray = in[i].model;
+                ray.step_begin = crm_u32(before);  // within the chunk until the chunks are laid out
+                ray.step_count = crm_u32(n - before);
+                b.rays[i] = ray;
+            }
+            chunk.size = n;
+        }
+    });
+    std::uint64_t total = 0;
+    b.chunk_begin.resize(chunks);
+    for (std::size_t c = 0; c < chunks; ++c) {
+        b.chunk_begin[c] = total;
+        total += b.chunk[c].size;
+    }
+    b.keys.resize(std::size_t(total));
+    b.steps.resize(std::size_t(total));
+    for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
+        for (std::size_t c = c0; c < c1; ++c) {
+            const Batch::Chunk& chunk = b.chunk[c];
+            const auto at = std::size_t(b.chunk_begin[c]);
+            std::copy_n(chunk.keys.begin(), chunk.size, b.keys.begin() + std::ptrdiff_t(at));
+            std::copy_n(chunk.steps.begin(), chunk.size, b.steps.begin() + std::ptrdiff_t(at));
+            for (std::size_t i = c * kRayGrain; i < std::min(count, (c + 1) * kRayGrain); ++i) b.rays[i].step_begin += crm_u32(at);
         }
     });
 }

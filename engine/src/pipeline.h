@@ -28,7 +28,13 @@ struct Batch {
     std::vector<crm_u32> step_unit;        // per step: its pose-sample group's unit, kNoUnit if none
     std::vector<double> unit_evidence;     // per unit: E = Σ_j ω_j η_j of a group
     std::size_t none_steps = 0;            // steps marked CRM_NONE_B by the last ray pass
-    std::vector<crm_u32> step_offset;    // per ray + 1: where its steps start
+    struct Chunk {                       // traversal output of consecutive rays: the first `size` entries
+        std::vector<openvdb::Coord> keys;
+        std::vector<crm_step> steps;
+        std::size_t size = 0;
+    };
+    std::vector<Chunk> chunk;
+    std::vector<std::uint64_t> chunk_begin;  // per chunk: where its steps start in the batch
     std::vector<openvdb::Coord> keys;    // per step: voxel
     std::vector<crm_step> steps;         // per step: slot (−1 until allocated) and r_l
     std::vector<double> scratch;         // per step: 2 doubles for K1

@@ -13,6 +13,12 @@
 namespace crmap {
 namespace detail {
 
+/// The most voxels traverse_voxels visits on a segment of `extent_m`: it crosses at most L/s + 1 planes
+/// per axis.
+inline std::size_t max_traversal_steps(double extent_m, double voxel_size_m) {
+    return std::size_t(3 * (static_cast<long long>(extent_m * (1.0 / voxel_size_m)) + 2));
+}
+
 /// Calls emit(coord, r_m) for every voxel that the segment origin + t·direction, t ∈ [0, extent_m],
 /// passes through, in order from the origin, each voxel once; r_m is the distance from the origin
 /// to the projection of the voxel's centre on the ray (crm.md §2). `direction` is a unit vector.
@@ -43,9 +49,8 @@ void traverse_voxels(const Vec3& origin, const Vec3& direction, double extent_m,
             t_max[a] = inf;
         }
     }
-    // A segment of length L crosses at most L/s + 1 planes per axis.
-    const long long max_steps = 3 * (static_cast<long long>(extent_m * inv_s) + 2);
-    for (long long n = 0; n < max_steps; ++n) {
+    const std::size_t max_steps = max_traversal_steps(extent_m, voxel_size_m);
+    for (std::size_t n = 0; n < max_steps; ++n) {
         const double r = (double(ijk[0]) * voxel_size_m - o[0]) * d[0] + (double(ijk[1]) * voxel_size_m - o[1]) * d[1] +
                          (double(ijk[2]) * voxel_size_m - o[2]) * d[2];
         emit(openvdb::Coord(ijk[0], ijk[1], ijk[2]), r);
