@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "crmap/map.h"
+#include "crmap/sensors/hku.h"
 
 namespace crmap_cli {
 
@@ -23,8 +24,8 @@ struct BenchOptions {
     /// Runs of each (voxel size, backend, storage); storages run in a rotated order each time, and
     /// speeds are medians over the runs (ratios: the median of each run's ratio to its float32 run).
     int repeats = 1;
-    double max_range_m = 30.0;
-    double sigma_m = 0.03;
+    double max_range_m = crmap::sensors::HkuSequence::lidar_model().max_range_m;
+    double sigma_m = crmap::sensors::HkuSequence::lidar_model().sigma_m;
     double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
     std::size_t max_rays_per_batch = 0;
     std::string json_path;      // "" : none
@@ -38,8 +39,8 @@ struct DivergenceOptions {
     double voxel_size_m = 0.1;
     int keyframes = 60;
     std::vector<std::size_t> batches{1, 64, 1024, 0};  // 0: a whole keyframe
-    double max_range_m = 30.0;
-    double sigma_m = 0.03;
+    double max_range_m = crmap::sensors::HkuSequence::lidar_model().max_range_m;
+    double sigma_m = crmap::sensors::HkuSequence::lidar_model().sigma_m;
     double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
     std::string json_path;
 };

@@ -5,6 +5,7 @@
 #include <string>
 
 #include "crmap/map.h"
+#include "crmap/sensors/hku.h"
 
 namespace crmap_cli {
 
@@ -14,9 +15,9 @@ struct DemoOptions {
     double voxel_size_m = 0.2;
     int levels = 50;
     double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior (docs/prior.md)
-    double sigma_m = 0.03;
-    double max_range_m = 30.0;
-    double spurious_rate = 0.01;
+    double sigma_m = crmap::sensors::HkuSequence::lidar_model().sigma_m;
+    double max_range_m = crmap::sensors::HkuSequence::lidar_model().max_range_m;
+    double spurious_rate = crmap::sensors::HkuSequence::lidar_model().spurious_rate;
     int max_keyframes = 0;  // 0: all
     std::string backend = "cpu";
     bool synthetic = false;  // force the built-in synthetic scene

@@ -483,7 +483,7 @@ json pose(const std::string& data, const crmap::eval::CrmSettings& crm, std::ost
     md << "Cost on the first " << frames << " HKU keyframes (0.2 m voxels, backend " << crmap::to_string(crm.integrator.backend)
        << "; the sequence runs at " << f3(keyframe_rate) << " keyframes/s):\n\n"
        << "| M | rays/s | measurements/s | keyframes/s | real-time factor |\n|---|---|---|---|---|\n";
-    crmap::sensors::LidarModel avia;
+    const crmap::sensors::LidarModel avia = crmap::sensors::HkuSequence::lidar_model();
     for (int samples : {1, 2, 4, 8, 16, 32}) {
         double cov6[36] = {};
         cov6[0] = cov6[7] = cov6[14] = 0.05 * 0.05;

@@ -24,21 +24,31 @@ namespace {
 
 using nlohmann::json;
 
-// Every setting of `crmap map`, with its default; a config file overrides any subset.
+json lidar_config(const crmap::sensors::LidarModel& l) {
+    return {{"sigma_m", l.sigma_m}, {"sigma_per_m", l.sigma_per_m}, {"max_range_m", l.max_range_m}, {"spurious_rate", l.spurious_rate}};
+}
+
+// Every setting of `crmap map`, with its default; a config file overrides any subset. The map's and the
+// data sets' defaults are the library's (MapOptions, the sensor model beside each data set's reader).
 json default_config() {
+    const crmap::MapOptions map;
+    const crmap::sensors::StereoModel tum = crmap::sensors::TumSequence::depth_model();
+    const crmap::sensors::StereoModel middlebury = crmap::sensors::MiddleburyScene{}.sgbm_model(4.0);
     return {
-        {"voxel_size_m", 0.1},
-        {"levels", 50},
-        {"prior_mean", 0.1},
+        {"voxel_size_m", map.voxel_size_m},
+        {"levels", map.levels},
+        {"prior_mean", map.prior_mean},
         {"backend", "cpu"},
         {"max_frames", 0},
-        {"lidar", {{"sigma_m", 0.03}, {"sigma_per_m", 0.0}, {"max_range_m", 30.0}, {"spurious_rate", 0.01}}},
+        {"lidar", lidar_config(crmap::sensors::LidarModel{})},
         {"veiling_filter", false},
         {"carmen", {{"no_return_at_m", 81.0}, {"max_range_m", 40.0}, {"sigma_m", 0.05}, {"spurious_rate", 0.02}}},
-        {"tum", {{"focal_px", 525.0}, {"baseline_m", 0.075}, {"sigma_disparity_px", 0.2}, {"max_range_m", 6.0},
-                 {"min_range_m", 0.5}, {"spurious_rate", 0.01}, {"stride", 2}}},
-        {"middlebury", {{"sigma_disparity_px", 0.3}, {"spurious_rate", 0.06}, {"min_range_m", 0.5}, {"max_range_m", 4.0},
-                        {"stride", 1}, {"disparity", "sgbm"}}},
+        {"tum", {{"focal_px", tum.focal_px}, {"baseline_m", tum.baseline_m}, {"sigma_disparity_px", tum.sigma_disparity_px},
+                 {"max_range_m", tum.max_range_m}, {"min_range_m", tum.min_range_m}, {"spurious_rate", tum.spurious_rate},
+                 {"stride", 2}}},
+        {"middlebury", {{"sigma_disparity_px", middlebury.sigma_disparity_px}, {"spurious_rate", middlebury.spurious_rate},
+                        {"min_range_m", middlebury.min_range_m}, {"max_range_m", middlebury.max_range_m}, {"stride", 1},
+                        {"disparity", "sgbm"}}},
         {"xyz", {{"origin", {0.0, 0.0, 0.0}}}},
         {"pcd", {{"origin", {0.0, 0.0, 0.0}}}},
         {"ply", {{"origin", {0.0, 0.0, 0.0}}}},

@@ -106,12 +106,7 @@ json tum(const std::string& data, const CrmSettings& crm) {
     const auto seq = sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
     const double voxel = 0.05;
     const int stride = 2;
-    sensors::StereoModel kinect;  // Kinect v1: f = 525 px, b = 7.5 cm
-    kinect.focal_px = 525.0;
-    kinect.baseline_m = 0.075;
-    kinect.sigma_disparity_px = 0.2;
-    kinect.max_range_m = 6.0;
-    kinect.min_range_m = 0.5;
+    const sensors::StereoModel kinect = sensors::TumSequence::depth_model();
     Maps maps(voxel, crm);
     const std::size_t n = seq.frames.size();
     sensors::DepthImageOptions opt;
@@ -149,15 +144,7 @@ json middlebury(const std::string& data, const CrmSettings& crm) {
             d = (std::isfinite(dd) && dd > 0.0) ? float(fb / dd) : std::nanf("");
             if (std::isfinite(d)) max_depth = std::fmax(max_depth, d);
         }
-        // σ_d and ε as `crmap experiment stereo` measured them against the ground truth (0.27–0.33 px,
-        // 6–15 % outliers).
-        sensors::StereoModel model;
-        model.focal_px = c.focal_px;
-        model.baseline_m = c.baseline_m;
-        model.sigma_disparity_px = 0.3;
-        model.spurious_rate = 0.1;
-        model.max_range_m = 1.2 * max_depth;
-        model.min_range_m = 0.5;
+        const sensors::StereoModel model = scene.sgbm_model(1.2 * max_depth);
         Maps maps(voxel, crm);
         sensors::FloatImage mapped = depth;
         for (int y = 0; y < mapped.height; ++y)
@@ -183,7 +170,7 @@ json hku(const std::string& data, const CrmSettings& crm) {
     const std::size_t mapped = 60, held = 10;
     if (seq.size() < mapped + held) throw FormatError(data + "/lidar3d_hku1: fewer than 70 keyframes");
     const double voxel = 0.2;
-    sensors::LidarModel lidar;
+    const sensors::LidarModel lidar = sensors::HkuSequence::lidar_model();
     Maps maps(voxel, crm);
     for (std::size_t i = 0; i < mapped; ++i) {
         const auto cloud = seq.points_world(i);

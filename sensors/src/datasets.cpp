@@ -297,6 +297,17 @@ std::vector<TumFrame> detail::parse_tum_association(const std::string& text, con
     return frames;
 }
 
+StereoModel TumSequence::depth_model() {
+    StereoModel model;
+    model.focal_px = 525.0;
+    model.baseline_m = 0.075;
+    model.sigma_disparity_px = 0.2;
+    model.min_range_m = 0.5;
+    model.max_range_m = 6.0;
+    model.spurious_rate = 0.01;
+    return model;
+}
+
 TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
     const std::string path = dir + "/" + association;
     TumSequence seq;
@@ -316,6 +327,17 @@ FloatImage TumSequence::depth_m(std::size_t i) const {
     d.pixels.resize(png.samples.size());
     for (std::size_t k = 0; k < png.samples.size(); ++k) d.pixels[k] = float(png.samples[k] * depth_scale);
     return d;
+}
+
+StereoModel MiddleburyScene::sgbm_model(double max_range_m) const {
+    StereoModel model;
+    model.focal_px = calib.focal_px;
+    model.baseline_m = calib.baseline_m;
+    model.sigma_disparity_px = 0.3;
+    model.spurious_rate = 0.1;
+    model.min_range_m = 0.5;
+    model.max_range_m = max_range_m;
+    return model;
 }
 
 MiddleburyScene MiddleburyScene::open(const std::string& dir) {

@@ -65,6 +65,15 @@ std::vector<Pose> read_kitti_poses(const std::string& path) {
     return detail::parse_kitti_poses(detail::read_whole_file(path), path);
 }
 
+LidarModel HkuSequence::lidar_model() {
+    LidarModel model;
+    model.sigma_m = 0.03;
+    model.sigma_per_m = 0.0;
+    model.max_range_m = 30.0;
+    model.spurious_rate = 0.01;
+    return model;
+}
+
 HkuSequence HkuSequence::open(const std::string& dir, bool use_odometry) {
     const std::string pose_path = dir + (use_odometry ? "/odom_poses.txt" : "/optimized_poses.txt");
     const auto poses = read_kitti_poses(pose_path);

@@ -73,6 +73,10 @@ struct TumSequence {
     /// cy = 239.5); depth PNG values / 5000 are metres.
     PinholeIntrinsics intrinsics{525.0, 525.0, 319.5, 239.5};
     double depth_scale = 1.0 / 5000.0;
+    /// The depth camera's forward model (crmap maps depth as disparity, StereoModel): the Kinect v1's
+    /// f = 525 px and b = 7.5 cm, disparity σ 0.2 px, depths 0.5–6 m (nearer or farther readings of this
+    /// sensor are not trusted), spurious share 1 %.
+    static StereoModel depth_model();
 
     /// Reads `dir`/my_association.txt (rgb depth tx ty tz qx qy qz qw) and keeps the rows whose depth
     /// image exists in `dir`.
@@ -90,6 +94,11 @@ struct MiddleburyScene {
     PngImage mask_nonoccluded;  ///< 255 where the pixel is visible in both views
     std::string left_path, right_path;
     static MiddleburyScene open(const std::string& dir);
+    /// The forward model of an SGBM disparity of this scene (match_stereo_sgbm) for depths up to
+    /// `max_range_m`: the calibration's f and b, disparity σ 0.3 px and spurious share 10 %, as `crmap
+    /// experiment stereo` measured SGBM against the ground truth on these scenes (σ 0.27–0.33 px, 6–15 %
+    /// outliers), nearest depth 0.5 m.
+    StereoModel sgbm_model(double max_range_m) const;
 };
 
 }  // namespace sensors

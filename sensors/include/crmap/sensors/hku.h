@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "crmap/geometry.h"
+#include "crmap/sensors/lidar.h"
 #include "crmap/sensors/pcd.h"
 
 namespace crmap {
@@ -22,6 +23,10 @@ class HkuSequence {
 public:
     /// The LiDAR origin in the body frame (fast_lio_config_avia.yaml extrinsic_T; extrinsic R = I).
     static constexpr double kLidarInBody[3] = {0.04165, 0.02326, -0.0284};
+
+    /// The forward model crmap maps these keyframes with (the demo, bench, evaluations and bindings
+    /// alike): range σ 3 cm, spurious share 1 %, returns beyond 30 m treated as no-returns carving to 30 m.
+    static LidarModel lidar_model();
 
     /// Reads `dir`/optimized_poses.txt (or odom_poses.txt when use_odometry), `dir`/times.txt and lists
     /// `dir`/Scans. Throws IoError if a file is missing, FormatError naming file and line otherwise.
