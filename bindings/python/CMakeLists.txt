@@ -10,7 +10,9 @@ if(NOT Python3_FOUND OR NOT Python3_NumPy_FOUND OR NOT pybind11_FOUND)
   return()
 endif()
 set(CRMAP_HAVE_PYTHON ON PARENT_SCOPE)
-pybind11_add_module(_crmap MODULE _crmap.cpp)
+# One file per layer (bind.h declares them); _crmap.cpp binds them in layer order.
+pybind11_add_module(_crmap MODULE _crmap.cpp bind_common.cpp bind_engine.cpp bind_sensors.cpp bind_io.cpp bind_eval.cpp
+                    bind_defaults.cpp)
 target_link_libraries(_crmap PRIVATE crmap crmap_eval crmap_flags)
 set(CRMAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python/crmap)
 set_target_properties(_crmap PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CRMAP_PYTHON_DIR})

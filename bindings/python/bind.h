@@ -1,0 +1,146 @@
+// Private to the `_crmap` extension: what its per-layer binding files share. Each bind_<layer>.cpp binds
+// one layer of the library and exposes one bind_<layer>(m); _crmap.cpp calls them in layer order (an
+// argument's type is named in a signature only once its class is bound, so a layer comes after those
+// it takes).
+//
+// NumPy arrays in and out; shapes and dtypes are checked here and rejected with TypeError/ValueError
+// before the library sees them; library errors become crmap.ConfigError (a ValueError), crmap.IoError
+// (an OSError), crmap.FormatError (a ValueError), crmap.BackendError and crmap.CapacityError (both
+// RuntimeErrors), all crmap.Error.
+//
+// Defaults: every keyword default a binding exposes is read from the library's options structs
+// (py::arg("x") = crmap::Options{}.x), never written as a literal; _cpp_defaults() (bind_defaults.cpp)
+// reports the same structs to the Python package and to tests/python/test_defaults.py.
+//
+// Threading: map.h allows const calls (queries, save, iteration) to run concurrently with each other and
+// nothing to run concurrently with a non-const call (integration). Python threads are held to that by a
+// reader-writer lock per Map (SharedMap below): every binding that reads a map takes it shared, every
+// integration (through the Map or a crmap.Integrator bound to it) takes it exclusively, so a second
+// writer or a reader during a write waits. No thread ever blocks on a map lock while holding the GIL,
+// and none takes the GIL while holding a map lock, so the two locks cannot deadlock (docs/threading.md).
+#pragma once
+
+#include <pybind11/numpy.h>
+#include <pybind11/pybind11.h>
+#include <pybind11/stl.h>
+
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <shared_mutex>
+#include <string>
+#include <vector>
+
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/sensors/camera.h"
+#include "crmap/sensors/datasets.h"
+#include "crmap/sensors/pose_uncertainty.h"
+
+namespace crmap_py {
+
+namespace py = pybind11;
+
+// ---------------------------------------------------------------------------------------------------
+// The layers, in the order _crmap.cpp binds them.
+
+/// crmap.Error and its subclasses, and the translator that raises them for the library's typed errors.
+void bind_errors(py::module_& m);
+/// The engine: Map (MapOptions, StateThresholds), Integrator (IntegratorOptions), IntegrationStats,
+/// the voxel states.
+void bind_engine(py::module_& m);
+/// The sensors: forward models, stereo calibration and matching, filters, pose sampling, and the
+/// frontends that turn a scan or image into rays (the integrate_* methods of Map and Integrator).
+void bind_sensors(py::module_& m);
+/// File formats and data sets: point clouds, poses, images, CARMEN, OctoMap .bt, TUM, Middlebury, HKU.
+void bind_io(py::module_& m);
+/// The evaluation suite behind crmap.evaluation: scenarios and metrics.
+void bind_eval(py::module_& m);
+/// _cpp_defaults(): the defaults of the C++ options structs the bindings expose.
+void bind_defaults(py::module_& m);
+
+// ---------------------------------------------------------------------------------------------------
+// NumPy and path arguments.
+
+/// "(a, b, ...)": an array's shape as NumPy prints it.
+std::string shape_of(const py::array& a);
+
+/// A float32 or float64 array of shape `rows` × `cols` (rows < 0: any number; cols < 0: one-dimensional
+/// of length rows), C-contiguous (copied if it was not). Throws TypeError for other dtypes, ValueError
+/// for other shapes.
+py::array float_array(const py::handle& obj, const char* name, py::ssize_t rows, py::ssize_t cols);
+
+/// The (N, 3) points of a float_array(..., -1, 3), without a copy.
+crmap::PointSpan span_of(const py::array& a);
+
+/// The entries of a float_array as doubles.
+std::vector<double> as_doubles(const py::array& a);
+
+/// A (3,) array-like as a vector; `name` names it in errors.
+crmap::Vec3 vec3_arg(const py::handle& obj, const char* name);
+
+/// A (4, 4) array-like as a pose (Pose::from_matrix4: a rotation within its tolerance is orthonormalised).
+crmap::Pose pose_arg(const py::handle& obj, const char* name);
+
+/// A (H, W) float image, C-contiguous float32 (converted from float64 if needed).
+py::array_t<float, py::array::c_style> image_arg(const py::handle& obj, const char* name);
+
+/// image_arg copied into the library's image type.
+crmap::sensors::FloatImage float_image(const py::handle& obj, const char* name);
+
+/// A path argument as the bytes the OS sees: str (encoded as os.fsencode does, so names that are not
+/// UTF-8 survive), bytes, or os.PathLike (pathlib). Anything else is a TypeError, an embedded NUL byte
+/// a ValueError (as for Python's own open()).
+std::string fspath(const py::handle& path);
+
+/// A point cloud as (N, 3) float32.
+py::array_t<float> cloud_array(const crmap::sensors::PointCloudXYZ& c);
+/// A pose as its (4, 4) float64 matrix.
+py::array_t<double> pose_array(const crmap::Pose& p);
+/// An image as (H, W) float32, top row first.
+py::array_t<float> image_array(const crmap::sensors::FloatImage& img);
+
+// ---------------------------------------------------------------------------------------------------
+// Names of the options that the bindings take as strings. Each table is the one place a name is
+// written; parsing throws ConfigError naming the argument and the accepted names.
+
+/// 'marginal' or 'tempered' (IntegratorOptions::pose_samples).
+std::string sample_combination_name(crmap::SampleCombination c);
+crmap::SampleCombination sample_combination_from_name(const std::string& name);
+/// 'skip' or 'no_return' (DepthImageOptions::invalid).
+std::string invalid_pixels_name(crmap::sensors::InvalidPixels p);
+crmap::sensors::InvalidPixels invalid_pixels_from_name(const std::string& name);
+
+// ---------------------------------------------------------------------------------------------------
+// Maps and integrators as Python holds them.
+
+/// A Map as Python holds it: the map and the lock that enforces map.h's threading contract. The options
+/// (voxel size, levels, prior, storage) are fixed for the object's life (no binding assigns or loads into
+/// a bound map), so reading them needs no lock; everything that reads voxels or the voxel count does.
+struct SharedMap {
+    crmap::Map map;
+    mutable std::shared_mutex lock;
+    explicit SharedMap(crmap::Map m) : map(std::move(m)) {}
+};
+
+/// Runs fn(map) with the GIL released and the map held shared (readers may overlap; writers wait).
+/// fn must not touch Python objects.
+template <class F>
+auto reading(const SharedMap& m, F&& fn) -> decltype(fn(m.map)) {
+    py::gil_scoped_release nogil;
+    std::shared_lock<std::shared_mutex> hold(m.lock);
+    return fn(m.map);
+}
+
+/// A crmap.Integrator: the C++ integrator and the SharedMap it writes to (kept alive by keep_alive).
+struct BoundIntegrator {
+    SharedMap* owner = nullptr;
+    std::unique_ptr<crmap::Integrator> integ;
+};
+
+/// IntegratorOptions{} with the backend (crmap::backend_from_string), the rays per batch and, when
+/// given, the pose-sample combination (sample_combination_from_name) of a binding's arguments.
+crmap::IntegratorOptions integrator_options(const std::string& backend, std::size_t max_rays_per_batch,
+                                            const std::optional<std::string>& pose_samples = std::nullopt);
+
+}  // namespace crmap_py

@@ -1,0 +1,121 @@
+// _cpp_defaults(): the fields of the library's default-constructed options structs (and the constants the
+// Python package needs), read from C++ and not from any binding's signature. The Python package takes
+// its defaults from here rather than repeating them; tests/python/test_defaults.py checks every keyword
+// default of the bindings and of the package against it.
+#include "bind.h"
+#include "crmap/eval/scenario.h"
+#include "crmap/geometry.h"
+#include "crmap/sensors/lidar.h"
+#include "crmap/sensors/octomap_io.h"
+
+namespace crmap_py {
+
+namespace {
+
+py::dict state_thresholds_dict(const crmap::StateThresholds& t) {
+    py::dict d;
+    d["occupied_probability"] = t.occupied_probability;
+    d["free_probability"] = t.free_probability;
+    d["unknown_std_fraction"] = t.unknown_std_fraction;
+    d["occupied_level"] = t.occupied_level;
+    return d;
+}
+
+py::dict map_options_dict(const crmap::MapOptions& o) {
+    py::dict d;
+    d["voxel_size_m"] = o.voxel_size_m;
+    d["levels"] = o.levels;
+    d["prior_mean"] = o.prior_mean;
+    d["prior_strength"] = o.prior_strength;
+    d["state"] = state_thresholds_dict(o.state);
+    d["max_voxels"] = o.max_voxels;
+    d["storage"] = crmap::to_string(o.storage);
+    d["compact_tolerance"] = o.compact_tolerance;
+    d["prior_free_path_m"] = o.prior_free_path_m;
+    return d;
+}
+
+py::dict integrator_options_dict(const crmap::IntegratorOptions& o) {
+    py::dict d;
+    d["backend"] = crmap::to_string(o.backend);
+    d["pose_samples"] = sample_combination_name(o.pose_samples);
+    d["max_rays_per_batch"] = o.max_rays_per_batch;
+    d["frame_evidence_rays"] = o.frame_evidence_rays;
+    d["opencl_device"] = o.opencl_device;
+    return d;
+}
+
+py::dict cpp_defaults() {
+    py::dict out;
+    out["MapOptions"] = map_options_dict(crmap::MapOptions{});
+    out["StateThresholds"] = state_thresholds_dict(crmap::StateThresholds{});
+    out["IntegratorOptions"] = integrator_options_dict(crmap::IntegratorOptions{});
+
+    const crmap::sensors::LidarModel lidar;
+    py::dict l;
+    l["sigma_m"] = lidar.sigma_m;
+    l["sigma_per_m"] = lidar.sigma_per_m;
+    l["max_range_m"] = lidar.max_range_m;
+    l["spurious_rate"] = lidar.spurious_rate;
+    out["LidarModel"] = l;
+
+    const crmap::sensors::StereoModel stereo;
+    py::dict s;
+    s["focal_px"] = stereo.focal_px;
+    s["baseline_m"] = stereo.baseline_m;
+    s["sigma_disparity_px"] = stereo.sigma_disparity_px;
+    s["max_range_m"] = stereo.max_range_m;
+    s["spurious_rate"] = stereo.spurious_rate;
+    s["min_range_m"] = stereo.min_range_m;
+    out["StereoModel"] = s;
+
+    const crmap::sensors::PoseSamplingOptions sampling;
+    py::dict p;
+    p["max_mean_error_rad"] = sampling.max_mean_error_rad;
+    p["max_samples"] = sampling.max_samples;
+    p["seed"] = sampling.seed;
+    out["PoseSamplingOptions"] = p;
+
+    const crmap::sensors::DepthImageOptions depth;
+    py::dict di;
+    di["stride"] = depth.stride;
+    di["invalid"] = invalid_pixels_name(depth.invalid);
+    out["DepthImageOptions"] = di;
+
+    const crmap::sensors::BtImportOptions bt;
+    py::dict b;
+    b["levels"] = bt.levels;
+    b["evidence_strength"] = bt.evidence_strength;
+    b["max_voxels"] = bt.max_voxels;
+    out["BtImportOptions"] = b;
+
+    const crmap::eval::ScenarioOptions scenario;
+    py::dict sc;
+    sc["name"] = scenario.name;
+    sc["voxel_size_m"] = scenario.voxel_size_m;
+    sc["sigma_voxels"] = scenario.sigma_voxels;
+    sc["rounds"] = scenario.rounds;
+    sc["seed"] = scenario.seed;
+    sc["slice_z_m"] = scenario.slice_z_m;
+    py::dict crm;
+    crm["map"] = map_options_dict(scenario.crm.map);
+    crm["integrator"] = integrator_options_dict(scenario.crm.integrator);
+    sc["crm"] = crm;
+    out["ScenarioOptions"] = sc;
+
+    py::dict pose;
+    pose["kMaxRotationDeviation"] = crmap::Pose::kMaxRotationDeviation;
+    out["Pose"] = pose;
+    return out;
+}
+
+}  // namespace
+
+void bind_defaults(py::module_& m) {
+    m.def("_cpp_defaults", &cpp_defaults,
+          "The defaults of the C++ options structs, {struct name: {field: value}} (enums by the names the "
+          "bindings take), and Pose.kMaxRotationDeviation: the one source of every default the bindings and "
+          "the crmap package expose.");
+}
+
+}  // namespace crmap_py
