@@ -17,13 +17,16 @@ import numpy as np
 from . import _crmap
 from .plots import plot  # noqa: F401  (re-exported)
 
+# The scenario run() and sweep() run when none is named: the C++ ScenarioOptions' default.
+_DEFAULT_SCENARIO = _crmap._cpp_defaults()["ScenarioOptions"]["name"]
+
 
 def scenarios():
     """The scenario names run() accepts, with what each does."""
     return {n: _crmap._scenario_description(n) for n in _crmap._scenario_names()}
 
 
-def run(scenario="default", **options):
+def run(scenario=_DEFAULT_SCENARIO, **options):
     """Runs one scenario: a CRM map and two log-odds maps (OctoMap's default model, the ramp model) fed
     the same simulated rays, every metric after every scan. Returns the result as a dict. Options (the
     C++ ScenarioOptions' defaults when left out): voxel_size_m, sigma_voxels, rounds, seed, backend,
@@ -31,7 +34,7 @@ def run(scenario="default", **options):
     return json.loads(_crmap._run_scenario(scenario, **options))
 
 
-def sweep(sigmas_voxels=(0.25, 0.5, 1.0, 2.0, 3.0), *, scenario="default", **options):
+def sweep(sigmas_voxels=(0.25, 0.5, 1.0, 2.0, 3.0), *, scenario=_DEFAULT_SCENARIO, **options):
     """The scenario at each noise level (in voxel sizes): dict with `rows` and a `markdown` table."""
     sig = [float(s) for s in sigmas_voxels]
     if not sig:

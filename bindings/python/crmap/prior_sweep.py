@@ -17,7 +17,7 @@ It measures
     PYTHONPATH=build/python /usr/bin/python3 -m crmap.prior_sweep --data ../shared/data \\
         --json prior.json --markdown prior.md [--quick] [--sets tum,hku] [--lambdas 0.5,1,2]
 
-Uses only the public Python API of the module.
+Uses only the public Python API of the module, and _cpp_defaults() for the default prior strength it names.
 """
 import argparse
 import json
@@ -327,7 +327,8 @@ def markdown(results, commands):
     out = []
     if "prior_std" in results:
         out.append("## Prior at each voxel size\n\nProduced by: `" + commands["prior_std"] + "`\n")
-        out.append("Realised prior mean / prior std of the discretised Beta(μκ, (1 − μ)κ), κ = 2 (the default strength).\n")
+        kappa = crmap._crmap._cpp_defaults()["MapOptions"]["prior_strength"]
+        out.append(f"Realised prior mean / prior std of the discretised Beta(μκ, (1 − μ)κ), κ = {kappa:g} (the default strength).\n")
         sizes = sorted({r["voxel_size_m"] for r in results["prior_std"]})
         out.append("| prior | " + " | ".join(f"s = {s:g} m" for s in sizes) + " |")
         out.append("|---|" + "---|" * len(sizes))

@@ -15,15 +15,15 @@ Bad input raises crmap.ConfigError (a ValueError) naming the argument.
 """
 import numpy as np
 
-from ._crmap import ConfigError
+from ._crmap import ConfigError, _cpp_defaults
 
 __all__ = ["pose_from_quaternion", "quaternion_from_pose", "pose_from_rpy"]
 
 _ORDERS = ("xyzw", "wxyz")
 
 # The largest max |RᵀR − I| quaternion_from_pose accepts, as the library's poses do
-# (Pose::kMaxRotationDeviation in crmap/geometry.h).
-_MAX_ROTATION_DEVIATION = 1e-3
+# (Pose::kMaxRotationDeviation in crmap/geometry.h, read from there).
+_MAX_ROTATION_DEVIATION = _cpp_defaults()["Pose"]["kMaxRotationDeviation"]
 
 
 def _vector(value, n, name):
