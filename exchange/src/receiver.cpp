@@ -1,0 +1,182 @@
+// The receiver (receiver.h): authentication, replay windows per origin and session, staging under
+// the caps, and apply() in (origin, session, sequence) order.
+#include "crmap/exchange/receiver.h"
+
+#include <algorithm>
+#include <string>
+
+#include "crmap/errors.h"
+
+namespace crmap {
+namespace exchange {
+
+void ReceiverOptions::validate() const {
+    if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("receiver: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
+    if (window < 64 || window > kMaxWindow || (window & (window - 1)) != 0)
+        throw ConfigError("receiver: window must be a power of two in [64, 2^20], got " + std::to_string(window));
+    if (max_staged_factors == 0) throw ConfigError("receiver: max_staged_factors must be > 0");
+    if (max_staged_packets == 0) throw ConfigError("receiver: max_staged_packets must be > 0");
+    if (apply_chunk_factors == 0) throw ConfigError("receiver: apply_chunk_factors must be > 0");
+    if (retired_sessions < 1 || retired_sessions > 65535)
+        throw ConfigError("receiver: retired_sessions must be in [1, 65535], got " + std::to_string(retired_sessions));
+}
+
+DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key)
+    : integrator_(integrator), options_(options), key_(key), resolution_(resolution_tag(integrator.map().voxel_size_m())) {
+    options_.validate();
+}
+
+// Serial-number arithmetic (RFC 1982) on 32-bit sequences: d = seq − highest mod 2^32 is "ahead" for
+// 0 < d < 2^31; anything else is behind by highest − seq mod 2^32 (d = 2^31, undefined in RFC 1982, is
+// taken as behind: never ahead, so never a reason to move the window). The window is a power of two,
+// so sequence mod window is continuous across the wrap from 2^32 − 1 to 0.
+DeltaReceiver::Seen DeltaReceiver::classify(const Window& w, std::uint32_t session, std::uint32_t seq) const {
+    if (!w.any) return Seen::NewSession;
+    if (session != w.session)
+        return std::find(w.retired.begin(), w.retired.end(), session) != w.retired.end() ? Seen::Stale : Seen::NewSession;
+    const std::uint32_t ahead = seq - w.highest;
+    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) return Seen::Fresh;
+    const std::uint32_t behind = w.highest - seq;
+    if (behind >= options_.window) return Seen::Stale;
+    const std::uint32_t b = seq & (options_.window - 1);
+    return (w.seen[b / 64] >> (b % 64)) & 1u ? Seen::Duplicate : Seen::Fresh;
+}
+
+void DeltaReceiver::mark(Window& w, Seen how, std::uint32_t session, std::uint32_t seq) const {
+    const std::uint32_t n = options_.window;
+    auto set = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] |= std::uint64_t(1) << ((s & (n - 1)) % 64); };
+    auto clear = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] &= ~(std::uint64_t(1) << ((s & (n - 1)) % 64)); };
+    if (how == Seen::NewSession) {
+        // A newer session of this origin (it restarted): the old one is retired, its late packets Stale.
+        if (w.any) {
+            w.retired.push_back(w.session);
+            if (w.retired.size() > options_.retired_sessions)
+                w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
+        }
+        w.any = true;
+        w.session = session;
+        w.highest = seq;
+        w.seen.assign(n / 64, 0);
+        set(seq);
+        return;
+    }
+    const std::uint32_t ahead = seq - w.highest;
+    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) {
+        // Forget the sequences that leave the window.
+        if (ahead >= n)
+            std::fill(w.seen.begin(), w.seen.end(), 0);
+        else
+            for (std::uint32_t s = w.highest + 1; s != seq; ++s) clear(s);
+        w.highest = seq;
+    }
+    set(seq);
+}
+
+std::size_t DeltaReceiver::staged_factors(std::uint16_t origin) const {
+    const auto it = windows_.find(origin);
+    return it == windows_.end() ? 0 : it->second.staged;
+}
+
+PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) {
+    ++stats_.packets;
+    DecodedPacket p;
+    PlanarScan scan;
+    const bool is_scan = is_scan_packet(data, size);
+    PacketStatus s = is_scan ? decode_scan_packet(data, size, key_, options_.tag_bytes, p.header, scan)
+                             : decode_packet(data, size, key_, options_.tag_bytes, p);
+    if (s == PacketStatus::Applied && is_scan && !scan_handler_) s = PacketStatus::Unsupported;
+    if (s == PacketStatus::Applied) {
+        const std::uint16_t origin = p.header.origin;
+        if (origin == options_.own_origin)
+            s = PacketStatus::OwnOrigin;
+        else if (std::find(options_.team.begin(), options_.team.end(), origin) == options_.team.end())
+            s = PacketStatus::UnknownOrigin;
+        else if (p.header.resolution_tag != resolution_)
+            s = PacketStatus::WrongResolution;
+        else {
+            Window& w = windows_[origin];  // team members only: bounded by the team
+            const Seen seen = classify(w, p.header.session, p.header.sequence);
+            // What the packet expands into: factors (the decoder bounds each packet at kMaxPacketFactors),
+            // or beams for a scan.
+            std::size_t units = 0;
+            if (is_scan)
+                units = scan.ranges_m.size();
+            else
+                for (const DeltaEntry& e : p.entries) units += e.count;
+            if (seen == Seen::Duplicate)
+                s = PacketStatus::Duplicate;
+            else if (seen == Seen::Stale)
+                s = PacketStatus::Stale;
+            else if (units > options_.max_staged_factors - std::min(w.staged, options_.max_staged_factors) ||
+                     w.staged_packets >= options_.max_staged_packets)
+                s = PacketStatus::Overloaded;  // not marked as seen: a later copy may still be applied
+            else {
+                if (seen == Seen::NewSession) ++stats_.sessions_started;
+                mark(w, seen, p.header.session, p.header.sequence);
+                w.staged += units;
+                ++w.staged_packets;
+                const PacketId id{origin, p.header.sequence, p.header.session};
+                staged_.push_back({id, std::move(p), is_scan, std::move(scan), units});
+            }
+        }
+    }
+    switch (s) {
+    case PacketStatus::Applied: break;
+    case PacketStatus::Duplicate: ++stats_.duplicate; break;
+    case PacketStatus::Stale: ++stats_.stale; break;
+    case PacketStatus::BadTag: ++stats_.bad_tag; break;
+    case PacketStatus::Malformed: ++stats_.malformed; break;
+    case PacketStatus::WrongVersion: ++stats_.wrong_version; break;
+    case PacketStatus::UnknownOrigin: ++stats_.unknown_origin; break;
+    case PacketStatus::OwnOrigin: ++stats_.own_origin; break;
+    case PacketStatus::WrongResolution: ++stats_.wrong_resolution; break;
+    case PacketStatus::Unsupported: ++stats_.unsupported; break;
+    case PacketStatus::Overloaded: ++stats_.overloaded; break;
+    }
+    return s;
+}
+
+IntegrationStats DeltaReceiver::apply() {
+    // Taken out first: if the map refuses (its voxel budget) or a scan handler throws, nothing stays
+    // staged to be applied a second time.
+    std::vector<Staged> staged;
+    staged.swap(staged_);
+    for (auto& kv : windows_) kv.second.staged = kv.second.staged_packets = 0;
+    std::sort(staged.begin(), staged.end(), [](const Staged& x, const Staged& y) { return x.id < y.id; });
+    IntegrationStats total;
+    // One chunk of factors at a time: apply() never holds more than apply_chunk_factors expanded
+    // factors, whatever the packets' counts. The cuts fall at fixed positions of the sorted order.
+    std::vector<AppliedFactor> factors;
+    factors.reserve(std::min<std::size_t>(options_.apply_chunk_factors, 4096));
+    auto flush = [&] {
+        if (factors.empty()) return;
+        total += integrator_.apply_factors(factors.data(), factors.size());
+        stats_.factors_applied += factors.size();
+        ++stats_.chunks_applied;
+        factors.clear();
+    };
+    last_applied_.clear();
+    for (const Staged& sp : staged) {
+        if (sp.is_scan) {
+            flush();
+            scan_handler_(sp.id.origin, sp.scan);
+            ++stats_.scans_applied;
+        } else {
+            const FactorCodec codec(sp.delta.header.codec);
+            for (const DeltaEntry& e : sp.delta.entries) {
+                const crm_factor f = codec.decode(e.code);
+                for (std::uint32_t c = 0; c < e.count; ++c) {
+                    factors.push_back({e.voxel, f});
+                    if (factors.size() == options_.apply_chunk_factors) flush();
+                }
+            }
+        }
+        last_applied_.push_back(sp.id);
+        ++stats_.applied;
+    }
+    flush();
+    return total;
+}
+
+}  // namespace exchange
+}  // namespace crmap

@@ -1,0 +1,220 @@
+// The receiver's saved state (receiver.h): its replay windows as checked, versioned bytes, and the
+// atomic file those bytes are persisted in.
+#include <fcntl.h>
+#include <sodium.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstdio>
+#include <cstring>
+#include <map>
+#include <string>
+
+#include "crmap/errors.h"
+#include "crmap/exchange/receiver.h"
+#include "crypto.h"
+#include "wire.h"
+
+namespace crmap {
+namespace exchange {
+
+using wire::put_u16;
+using wire::put_u32;
+using wire::put_u64;
+
+// ---------------------------------------------------------------------------------------------------
+// Receiver state
+
+namespace {
+
+constexpr char kStateMagic[8] = {'C', 'R', 'M', 'R', 'X', 'W', 'I', 'N'};
+constexpr std::uint32_t kStateVersion = 1;
+constexpr std::size_t kStateCheckBytes = 32;  // BLAKE2b-256 of everything before it
+
+// Reads little-endian fields, throwing FormatError with the offset when the bytes run out.
+class StateReader {
+public:
+    StateReader(const std::uint8_t* data, std::size_t size) : data_(data), size_(size) {}
+    std::size_t offset() const { return pos_; }
+    std::size_t left() const { return size_ - pos_; }
+    std::uint64_t get(int bytes, const char* what) {
+        if (left() < std::size_t(bytes))
+            throw FormatError("receiver state: " + std::string(what) + " at offset " + std::to_string(pos_) + " runs past the end (" +
+                              std::to_string(size_) + " bytes)");
+        std::uint64_t v = 0;
+        for (int b = 0; b < bytes; ++b) v |= std::uint64_t(data_[pos_ + std::size_t(b)]) << (8 * b);
+        pos_ += std::size_t(bytes);
+        return v;
+    }
+    // Fails unless `count` items of `each` bytes are still there (checked, before anything is allocated).
+    void need(std::uint64_t count, std::size_t each, const char* what) const {
+        if (count > left() / each)
+            throw FormatError("receiver state: " + std::string(what) + " at offset " + std::to_string(pos_) + " claims " +
+                              std::to_string(count) + " items of " + std::to_string(each) + " bytes, only " +
+                              std::to_string(left()) + " bytes are left");
+    }
+
+private:
+    const std::uint8_t* data_;
+    std::size_t size_;
+    std::size_t pos_ = 0;
+};
+
+}  // namespace
+
+// Layout (little-endian): magic "CRMRXWIN", u32 version, u32 window, u32 origins, then per origin in
+// ascending order: u16 origin, u32 session, u32 highest, u16 retired count, u32 × retired (oldest
+// first), u64 × window/64 bits of the window; then the BLAKE2b-256 of all that.
+std::vector<std::uint8_t> DeltaReceiver::save_state() const {
+    // Staged packets are not applied yet: leave them out, so that a copy received after a restore is
+    // applied (their bits cleared; a session they started stays, with an empty window).
+    std::map<std::uint16_t, Window> windows;
+    for (const auto& kv : windows_)
+        if (kv.second.any) windows.emplace(kv.first, kv.second);
+    for (const Staged& sp : staged_) {
+        Window& w = windows.at(sp.id.origin);
+        if (w.session != sp.id.session) continue;  // superseded since: its packets are Stale anyway
+        const std::uint32_t b = sp.id.sequence & (options_.window - 1);
+        if (w.highest - sp.id.sequence < options_.window) w.seen[b / 64] &= ~(std::uint64_t(1) << (b % 64));
+    }
+    std::vector<std::uint8_t> out(kStateMagic, kStateMagic + sizeof kStateMagic);
+    put_u32(out, kStateVersion);
+    put_u32(out, options_.window);
+    put_u32(out, std::uint32_t(windows.size()));
+    for (const auto& [origin, w] : windows) {
+        put_u16(out, origin);
+        put_u32(out, w.session);
+        put_u32(out, w.highest);
+        put_u16(out, std::uint16_t(w.retired.size()));  // retired_sessions of them at most
+        for (std::uint32_t r : w.retired) put_u32(out, r);
+        for (std::uint64_t word : w.seen) put_u64(out, word);
+    }
+    unsigned char check[kStateCheckBytes];
+    crypto::ensure_sodium();
+    crypto_generichash(check, sizeof check, out.data(), out.size(), nullptr, 0);
+    out.insert(out.end(), check, check + sizeof check);
+    return out;
+}
+
+void DeltaReceiver::restore_state(const std::uint8_t* data, std::size_t size) {
+    if (!staged_.empty())
+        throw ConfigError("receiver: restore_state with " + std::to_string(staged_.size()) +
+                          " packets staged; restore before receiving");
+    const std::size_t fixed = sizeof kStateMagic + 12;
+    if (data == nullptr || size < fixed + kStateCheckBytes)
+        throw FormatError("receiver state: " + std::to_string(size) + " bytes, fewer than the " +
+                          std::to_string(fixed + kStateCheckBytes) + " of an empty state");
+    if (std::memcmp(data, kStateMagic, sizeof kStateMagic) != 0)
+        throw FormatError("receiver state: offset 0 does not hold the magic CRMRXWIN: not a receiver state");
+    const std::size_t body = size - kStateCheckBytes;
+    unsigned char check[kStateCheckBytes];
+    crypto::ensure_sodium();
+    crypto_generichash(check, sizeof check, data, body, nullptr, 0);
+    if (sodium_memcmp(check, data + body, kStateCheckBytes) != 0)
+        throw FormatError("receiver state: the BLAKE2b check at offset " + std::to_string(body) +
+                          " does not match the content: corrupted or truncated");
+    StateReader r(data, body);
+    r.get(8, "magic");
+    const std::uint64_t version = r.get(4, "version");
+    if (version != kStateVersion)
+        throw FormatError("receiver state: version " + std::to_string(version) + " at offset 8, this library reads version " +
+                          std::to_string(kStateVersion));
+    const std::uint64_t window = r.get(4, "window");
+    if (window != options_.window)
+        throw ConfigError("receiver state: saved with a window of " + std::to_string(window) + ", this receiver's is " +
+                          std::to_string(options_.window));
+    const std::uint64_t origins = r.get(4, "origin count");
+    const std::size_t words = options_.window / 64;
+    const std::size_t least_per_origin = 12 + 8 * words;
+    r.need(origins, least_per_origin, "origin count");
+    std::unordered_map<std::uint16_t, Window> windows;
+    long previous = -1;
+    for (std::uint64_t n = 0; n < origins; ++n) {
+        const std::size_t at = r.offset();
+        const auto origin = std::uint16_t(r.get(2, "origin"));
+        if (long(origin) <= previous)
+            throw FormatError("receiver state: origin " + std::to_string(origin) + " at offset " + std::to_string(at) +
+                              " is not above the one before (origins are stored once each, ascending)");
+        previous = origin;
+        Window w;
+        w.any = true;
+        w.session = std::uint32_t(r.get(4, "session"));
+        w.highest = std::uint32_t(r.get(4, "highest sequence"));
+        const std::uint64_t retired = r.get(2, "retired session count");
+        r.need(retired, 4, "retired session count");
+        w.retired.resize(std::size_t(retired));
+        for (std::uint32_t& s : w.retired) s = std::uint32_t(r.get(4, "retired session"));
+        if (w.retired.size() > options_.retired_sessions)  // keep the newest, as receive() would
+            w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
+        r.need(words, 8, "window bits");
+        w.seen.resize(words);
+        for (std::uint64_t& word : w.seen) word = r.get(8, "window bits");
+        windows.emplace(origin, std::move(w));
+    }
+    if (r.left() != 0)
+        throw FormatError("receiver state: " + std::to_string(r.left()) + " bytes after the last origin at offset " +
+                          std::to_string(r.offset()));
+    windows_ = std::move(windows);
+}
+
+// ---------------------------------------------------------------------------------------------------
+// Receiver state files
+
+void write_receiver_state(const std::string& path, const std::vector<std::uint8_t>& bytes) {
+    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+    auto fail = [&](const std::string& step) {
+        const std::string why = std::strerror(errno);
+        std::remove(tmp.c_str());
+        throw IoError("receiver state " + path + ": " + step + ": " + why);
+    };
+    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+    if (fd < 0) {
+        const std::string why = std::strerror(errno);
+        throw IoError("receiver state " + path + ": cannot create " + tmp + ": " + why);
+    }
+    std::size_t done = 0;
+    while (done < bytes.size()) {
+        const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
+        if (n < 0 && errno == EINTR) continue;
+        if (n <= 0) {
+            ::close(fd);
+            fail("cannot write " + tmp);
+        }
+        done += std::size_t(n);
+    }
+    if (::fsync(fd) != 0) {
+        ::close(fd);
+        fail("fsync of " + tmp);
+    }
+    if (::close(fd) != 0) fail("close of " + tmp);
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) fail("cannot rename " + tmp + " over it");
+    // The rename itself must reach the disk: fsync the directory (best effort where it cannot be opened).
+    const auto slash = path.rfind('/');
+    const std::string dir = slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
+    const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
+    if (dfd >= 0) {
+        const int synced = ::fsync(dfd);
+        const std::string why = synced != 0 ? std::strerror(errno) : "";
+        ::close(dfd);
+        if (synced != 0) throw IoError("receiver state " + path + ": fsync of directory " + dir + ": " + why);
+    }
+}
+
+std::vector<std::uint8_t> read_receiver_state(const std::string& path) {
+    std::FILE* f = std::fopen(path.c_str(), "rb");
+    if (f == nullptr) throw IoError("receiver state " + path + ": cannot open: " + std::strerror(errno));
+    std::vector<std::uint8_t> out;
+    unsigned char buf[65536];
+    for (;;) {
+        const std::size_t n = std::fread(buf, 1, sizeof buf, f);
+        out.insert(out.end(), buf, buf + n);
+        if (n < sizeof buf) break;
+    }
+    const bool failed = std::ferror(f) != 0;
+    std::fclose(f);
+    if (failed) throw IoError("receiver state " + path + ": read failed");
+    return out;
+}
+
+}  // namespace exchange
+}  // namespace crmap
