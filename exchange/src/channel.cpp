@@ -80,5 +80,10 @@ std::vector<std::vector<std::uint8_t>> LossyChannel::receive(double now_s) {
     return out;
 }
 
+std::vector<std::vector<std::uint8_t>> LossyLink::receive(int timeout_ms) {
+    if (timeout_ms > 0) now_s_ += double(timeout_ms) / 1000.0;  // the wait passes on the simulated clock
+    return channel_.receive(now_s_);
+}
+
 }  // namespace exchange
 }  // namespace crmap

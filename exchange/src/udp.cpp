@@ -133,5 +133,22 @@ std::vector<std::vector<std::uint8_t>> UdpSocket::receive(int timeout_ms, std::s
     return out;
 }
 
+UdpLink::UdpLink(const UdpEndpoint& bind, const std::vector<UdpEndpoint>& destinations, bool broadcast,
+                 const std::string& multicast_group, const std::string& interface_address)
+    : socket_(bind, broadcast, multicast_group, interface_address) {
+    for (const UdpEndpoint& d : destinations) destinations_.push_back(resolve_endpoint(d));
+}
+
+void UdpLink::send(const std::vector<std::uint8_t>& packet) {
+    for (const UdpEndpoint& d : destinations_) socket_.send_to(packet, d);
+}
+
+std::vector<std::vector<std::uint8_t>> UdpLink::receive(int timeout_ms) { return socket_.receive(timeout_ms, max_packets_); }
+
+void UdpLink::set_max_packets(std::size_t max_packets) {
+    if (max_packets == 0) throw ConfigError("udp: a link's max_packets must be at least 1");
+    max_packets_ = max_packets;
+}
+
 }  // namespace exchange
 }  // namespace crmap

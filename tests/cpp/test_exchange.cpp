@@ -22,6 +22,7 @@
 #include <set>
 #include <string>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include <nlohmann/json.hpp>
@@ -1055,6 +1056,38 @@ TEST(Udp, DeltaPacketsCrossLoopbackSocketsIntact) {
     EXPECT_EQ(b[0], r.packets[0]);
     EXPECT_THROW(ex::UdpSocket({"not an address", 0}), crmap::ConfigError);
     EXPECT_THROW(tx.send_to(std::vector<std::uint8_t>(70000), to), crmap::ConfigError);
+}
+
+// What a robot's loop written against PacketLink (link.h) gets from a link: every packet sent, each
+// once, taken as it arrives.
+std::vector<std::vector<std::uint8_t>> carried(ex::PacketLink& tx, ex::PacketLink& rx,
+                                               const std::vector<std::vector<std::uint8_t>>& packets) {
+    std::vector<std::vector<std::uint8_t>> got;
+    for (const auto& p : packets) {
+        tx.send(p);
+        for (auto& d : rx.receive(1000)) got.push_back(std::move(d));
+    }
+    for (auto& d : rx.receive(300)) got.push_back(std::move(d));  // late arrivals, and any extra copy
+    return got;
+}
+
+// One link shape for every transport: the same loop carries a sweep's packets intact over UDP sockets
+// and over the simulated channel (DdsLink has the shape too: Dds.* exercises it when built).
+TEST(Udp, UdpAndSimulatedLinksShareThePacketLinkShape) {
+    static_assert(std::is_base_of<ex::PacketLink, ex::DdsLink>::value, "DdsLink is a PacketLink");
+    const Robots r = sent_packets(1344, 8);
+    ex::UdpLink rx({"127.0.0.1", 0}, {});
+    ex::UdpLink tx({"127.0.0.1", 0}, {{"localhost", rx.socket().local().port}});
+    ASSERT_EQ(tx.destinations().size(), 1u);
+    EXPECT_EQ(tx.destinations()[0].host, "127.0.0.1");  // names are resolved when the link is made
+    EXPECT_EQ(carried(tx, rx, r.packets), r.packets);
+    ex::LossyLink sim{ex::ChannelOptions{}};  // no faults, no delay
+    EXPECT_EQ(carried(sim, sim, r.packets), r.packets);
+    EXPECT_DOUBLE_EQ(sim.time_s(), 1.0 * double(r.packets.size()) + 0.3);  // each wait passed on its clock
+    sim.set_time(0.0);  // the clock never goes back
+    EXPECT_DOUBLE_EQ(sim.time_s(), 1.0 * double(r.packets.size()) + 0.3);
+    EXPECT_THROW(rx.set_max_packets(0), crmap::ConfigError);
+    EXPECT_THROW(ex::UdpLink({"127.0.0.1", 0}, {{"no.such.host.invalid", 9}}), crmap::ConfigError);
 }
 
 TEST(Udp, MulticastGroupOnLoopback) {

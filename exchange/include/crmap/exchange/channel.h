@@ -7,6 +7,8 @@
 #include <random>
 #include <vector>
 
+#include "crmap/exchange/link.h"
+
 namespace crmap {
 namespace exchange {
 
@@ -74,6 +76,31 @@ private:
     std::vector<InFlight> in_flight_;
     std::size_t pending_bytes_ = 0;
     ChannelStats stats_;
+};
+
+/// A LossyChannel as a PacketLink (link.h), on a simulated clock that the caller sets: send() sends at
+/// the clock's time; receive(timeout_ms) lets timeout_ms of simulated time pass, then returns every
+/// delivery due by then. The clock starts at 0 s and never goes back.
+class LossyLink final : public PacketLink {
+public:
+    explicit LossyLink(const ChannelOptions& options) : channel_(options) {}
+
+    /// Moves the simulated clock to now_s (a time before the clock's is ignored: it never goes back).
+    void set_time(double now_s) { now_s_ = now_s > now_s_ ? now_s : now_s_; }
+    /// The simulated clock (s).
+    double time_s() const { return now_s_; }
+
+    /// LossyChannel::send at time_s().
+    void send(const std::vector<std::uint8_t>& packet) override { channel_.send(packet, now_s_); }
+    /// Advances the clock by timeout_ms (negative: by nothing), then LossyChannel::receive at time_s().
+    std::vector<std::vector<std::uint8_t>> receive(int timeout_ms) override;
+
+    /// The channel underneath: its faults, counters and copies in flight.
+    const LossyChannel& channel() const { return channel_; }
+
+private:
+    LossyChannel channel_;
+    double now_s_ = 0.0;
 };
 
 }  // namespace exchange

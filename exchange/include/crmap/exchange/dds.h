@@ -14,19 +14,21 @@
 #include <string>
 #include <vector>
 
+#include "crmap/exchange/link.h"
+
 namespace crmap {
 namespace exchange {
 
 /// Whether this build has the DDS transport (Cyclone DDS found at build time).
 bool dds_available();
 
-/// A participant with one writer and one reader on rt/<ros_namespace>/map_delta. Throws BackendError
-/// when the build has no DDS or Cyclone DDS refuses (naming the call and its return code), ConfigError
-/// for a namespace that is not a ROS 2 name ([A-Za-z0-9_/], not empty).
-class DdsLink {
+/// A participant with one writer and one reader on rt/<ros_namespace>/map_delta, as a PacketLink
+/// (link.h). Throws BackendError when the build has no DDS or Cyclone DDS refuses (naming the call and
+/// its return code), ConfigError for a namespace that is not a ROS 2 name ([A-Za-z0-9_/], not empty).
+class DdsLink final : public PacketLink {
 public:
     explicit DdsLink(const std::string& ros_namespace, std::uint32_t domain_id = 0);
-    ~DdsLink();
+    ~DdsLink() override;
     DdsLink(const DdsLink&) = delete;
     DdsLink& operator=(const DdsLink&) = delete;
 
@@ -35,9 +37,9 @@ public:
     /// The DDS type name as registered ("crmap_msgs::msg::dds_::MapDelta_").
     std::string type_name() const;
     /// Publishes one packet (best effort).
-    void send(const std::vector<std::uint8_t>& packet);
+    void send(const std::vector<std::uint8_t>& packet) override;
     /// Samples from other writers (this link's own are ignored) that arrive within timeout_ms.
-    std::vector<std::vector<std::uint8_t>> receive(int timeout_ms);
+    std::vector<std::vector<std::uint8_t>> receive(int timeout_ms) override;
 
 private:
     struct State;

@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include "crmap/exchange/link.h"
+
 namespace crmap {
 namespace exchange {
 
@@ -49,6 +51,34 @@ public:
 
 private:
     int fd_ = -1;
+};
+
+/// A UdpSocket as a PacketLink (link.h): each packet sent goes to every destination (unicast, broadcast
+/// or multicast group addresses) as one datagram; receive() takes the socket's datagrams.
+class UdpLink final : public PacketLink {
+public:
+    /// Binds a socket as UdpSocket's constructor does (and throws as it does), and resolves every
+    /// destination (resolve_endpoint: throws ConfigError for a host that is not IPv4). No destination:
+    /// a link that only receives.
+    UdpLink(const UdpEndpoint& bind, const std::vector<UdpEndpoint>& destinations, bool broadcast = false,
+            const std::string& multicast_group = "", const std::string& interface_address = "0.0.0.0");
+
+    /// UdpSocket::send_to every destination, in order.
+    void send(const std::vector<std::uint8_t>& packet) override;
+    /// UdpSocket::receive(timeout_ms), up to max_packets datagrams (1024 unless set_max_packets says).
+    std::vector<std::vector<std::uint8_t>> receive(int timeout_ms) override;
+
+    /// Bounds what one receive() returns (≥ 1; throws ConfigError for 0).
+    void set_max_packets(std::size_t max_packets);
+    /// The socket: its bound address, its receive buffer.
+    UdpSocket& socket() { return socket_; }
+    /// Where sends go, resolved.
+    const std::vector<UdpEndpoint>& destinations() const { return destinations_; }
+
+private:
+    UdpSocket socket_;
+    std::vector<UdpEndpoint> destinations_;
+    std::size_t max_packets_ = 1024;
 };
 
 }  // namespace exchange
