@@ -1,12 +1,12 @@
-# Map deltas between robots: factor codes, packets, sender, receiver, a lossy link, UDP (and a
+# Map deltas between robots: factor codes, packets, sender, receiver, scan policy, a lossy link, UDP (and a
 # fault-injecting UDP relay) and DDS transports. Links to the engine's public API, libsodium (the team
 # MAC) and, when found, Cyclone DDS (the ROS 2-compatible topic).
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET GLOBAL libsodium)
 # The protocol by concept: wire coding (src/wire.h, private), factor codes, packets, sender, receiver
-# (and its saved state); then the links.
+# (and its saved state), a robot's scan policy and receive glue; then the links (one shape, link.h).
 add_library(crmap_exchange SHARED src/crypto.cpp src/codec.cpp src/packet.cpp src/sender.cpp src/receiver.cpp
-                                  src/receiver_state.cpp src/channel.cpp src/udp.cpp src/relay.cpp)
+                                  src/receiver_state.cpp src/policy.cpp src/channel.cpp src/udp.cpp src/relay.cpp)
 add_library(crmap::exchange ALIAS crmap_exchange)
 target_include_directories(crmap_exchange PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                                  $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

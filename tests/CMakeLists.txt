@@ -8,6 +8,7 @@ add_executable(crmap_tests
   cpp/test_eigen.cpp
   cpp/test_eval.cpp
   cpp/test_exchange.cpp
+  cpp/test_exchange_policy.cpp
   cpp/test_hostile_inputs.cpp
   cpp/test_integration.cpp
   cpp/test_map.cpp

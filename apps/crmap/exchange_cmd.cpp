@@ -71,14 +71,18 @@ crmap::MapOptions map_options(double voxel) {
     return mo;
 }
 
-// One scan with the logs' LiDAR model; `own` false for a teammate's scan, kept from the factor sink.
-void integrate(crmap::Integrator& integ, const crmap::sensors::CarmenScan& sc, bool own = true) {
+// The rays of one scan with the logs' LiDAR model.
+std::vector<crmap::RayInput> carmen_rays(const crmap::sensors::CarmenScan& sc, double voxel_size_m) {
     const auto lidar = carmen_lidar();
     const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
     std::size_t skipped = 0;
-    integ.integrate(crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(),
-                                               integ.map().voxel_size_m(), &skipped),
-                    own);
+    return crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), voxel_size_m,
+                                      &skipped);
+}
+
+// One of this robot's own scans, reported to its factor sink.
+void integrate(crmap::Integrator& integ, const crmap::sensors::CarmenScan& sc) {
+    integ.integrate(carmen_rays(sc, integ.map().voxel_size_m()), true);
 }
 
 ex::PlanarScan planar(const crmap::sensors::CarmenScan& sc) {
@@ -89,12 +93,13 @@ ex::PlanarScan planar(const crmap::sensors::CarmenScan& sc) {
     return ps;
 }
 
-// A teammate's scan, integrated with this robot's own LiDAR model and kept from its factor sink.
-void integrate_received(crmap::Integrator& integ, const ex::PlanarScan& ps) {
+// The rays of a teammate's scan with this robot's own LiDAR model, in the logs' convention (the first
+// beam at −π/2, as every scan of a CARMEN log has it).
+std::vector<crmap::RayInput> received_rays(const ex::PlanarScan& ps, double voxel_size_m) {
     crmap::sensors::CarmenScan sc;
     sc.x_m = ps.x_m, sc.y_m = ps.y_m, sc.theta_rad = ps.theta_rad, sc.angle_step_rad = ps.angle_step_rad;
     sc.ranges_m = ps.ranges_m;
-    integrate(integ, sc, false);
+    return carmen_rays(sc, voxel_size_m);
 }
 
 double mean_of(const std::vector<double>& v) {
@@ -278,48 +283,46 @@ int run_table(const ExchangeSimOptions& o) {
     return 0;
 }
 
-}  // namespace
-
 // ---------------------------------------------------------------------------------------------------
 // The simulation
 
-int run_exchange_sim(const ExchangeSimOptions& o) {
-    if (o.robots < 1 || o.robots > 64) throw crmap::ConfigError("exchange-sim: --robots must be in [1, 64]");
-    if (!(o.rate_hz > 0.0)) throw crmap::ConfigError("exchange-sim: --rate-hz must be > 0");
-    if (o.table) return run_table(o);
-    if (o.mode != "voxel" && o.mode != "scan" && o.mode != "auto")
-        throw crmap::ConfigError("exchange-sim: --mode must be voxel, scan or auto, got '" + o.mode + "'");
-    const auto t_start = Clock::now();
-    const auto data = load_sim_data(o);
-    if (o.mode == "scan" && !data->has_scan_packets())
-        throw crmap::ConfigError("exchange-sim: --mode scan needs planar scans; " + o.data + " has 3-D keyframes (use voxel or auto)");
-    const SimData& scans = *data;
-    const int K = o.robots;
-    const ex::TeamKey key = ex::team_key_from_passphrase("crmap exchange-sim");
+ex::ScanMode scan_mode_of(const std::string& mode) {
+    if (mode == "voxel") return ex::ScanMode::Voxel;
+    if (mode == "scan") return ex::ScanMode::Scan;
+    if (mode == "auto") return ex::ScanMode::Auto;
+    throw crmap::ConfigError("exchange-sim: --mode must be voxel, scan or auto, got '" + mode + "'");
+}
 
-    // Robot r owns scans [seg[r], seg[r + 1]); every robot starts its segment at t = 0.
-    std::vector<std::size_t> seg(std::size_t(K) + 1);
-    for (int r = 0; r <= K; ++r) seg[std::size_t(r)] = scans.size() * std::size_t(r) / std::size_t(K);
-    struct Robot {
-        std::unique_ptr<crmap::Map> map;
-        std::unique_ptr<crmap::Integrator> integ;
-        std::unique_ptr<ex::DeltaSender> sender;
-        std::unique_ptr<ex::DeltaReceiver> receiver;
-        std::size_t next = 0, end = 0;
-        double t0 = 0.0;
-        std::size_t updates = 0, scans_as_scan = 0, scans_as_voxels = 0;
-        std::string scan_modes;  // per own scan, in order: 's' sent as a scan packet, 'v' as voxel evidence
-        std::vector<crmap::AppliedFactor> scan_factors;  // the factors of the scan being integrated
-        std::set<std::pair<std::uint16_t, std::uint32_t>> applied;
-        std::size_t duplicate_applications = 0;
-    };
-    std::vector<Robot> robots(static_cast<std::size_t>(K));
-    std::vector<std::uint16_t> team;
-    for (int r = 0; r < K; ++r) team.push_back(std::uint16_t(r + 1));
-    double t_last_scan = 0.0;
-    double t = 0.0;  // simulated time
+// One virtual robot: its map, its sender and receiver, the scans it owns, and what the report counts.
+struct Robot {
+    std::unique_ptr<crmap::Map> map;
+    std::unique_ptr<crmap::Integrator> integ;
+    std::unique_ptr<ex::DeltaSender> sender;
+    std::unique_ptr<ex::DeltaReceiver> receiver;
+    std::size_t first = 0, next = 0, end = 0;
+    double t0 = 0.0;
+    std::size_t updates = 0, scans_as_scan = 0, scans_as_voxels = 0;
+    std::string scan_modes;  // per own scan, in order: 's' sent as a scan packet, 'v' as voxel evidence
+    std::vector<crmap::AppliedFactor> scan_factors;  // the factors of the scan being integrated
+    std::set<std::pair<std::uint16_t, std::uint32_t>> applied;
+    std::size_t duplicate_applications = 0;
+};
+
+// The team and its links: one link per ordered pair of robots, each with its own faults.
+struct Team {
+    std::vector<Robot> robots;
+    std::map<std::pair<int, int>, std::unique_ptr<ex::LossyChannel>> links;
+    double t_last_scan = 0.0;  // when the last robot's last scan is taken (each starts its segment at t = 0)
+};
+
+// Robot r (origin r + 1) owns scans [size·r/K, size·(r + 1)/K).
+void make_robots(Team& team, const SimData& scans, const ExchangeSimOptions& o, const ex::TeamKey& key) {
+    const int K = o.robots;
+    std::vector<std::uint16_t> origins;
+    for (int r = 0; r < K; ++r) origins.push_back(std::uint16_t(r + 1));
+    team.robots = std::vector<Robot>(static_cast<std::size_t>(K));
     for (int r = 0; r < K; ++r) {
-        Robot& R = robots[std::size_t(r)];
+        Robot& R = team.robots[std::size_t(r)];
         R.map = std::make_unique<crmap::Map>(map_options(o.voxel_size_m));
         R.integ = std::make_unique<crmap::Integrator>(*R.map, cpu_backend());
         ex::SenderOptions so;
@@ -332,22 +335,21 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         R.sender = std::make_unique<ex::DeltaSender>(so, key);
         ex::ReceiverOptions ro;
         ro.own_origin = std::uint16_t(r + 1);
-        ro.team = team;
+        ro.team = origins;
         ro.tag_bytes = o.tag_bytes;
         R.receiver = std::make_unique<ex::DeltaReceiver>(*R.integ, ro, key);
-        R.next = seg[std::size_t(r)];
-        R.end = seg[std::size_t(r) + 1];
+        R.first = R.next = scans.size() * std::size_t(r) / std::size_t(K);
+        R.end = scans.size() * std::size_t(r + 1) / std::size_t(K);
         R.t0 = R.next < R.end ? scans.time_s(R.next) : 0.0;
-        if (R.next < R.end) t_last_scan = std::max(t_last_scan, scans.time_s(R.end - 1) - R.t0);
+        if (R.next < R.end) team.t_last_scan = std::max(team.t_last_scan, scans.time_s(R.end - 1) - R.t0);
         R.integ->set_factor_sink([&R](const crmap::AppliedFactor* f, std::size_t n) {
             R.updates += n;
             R.scan_factors.insert(R.scan_factors.end(), f, f + n);
         });
+        const double voxel = R.map->voxel_size_m();
         R.receiver->set_scan_handler(
-            [&R](std::uint16_t, const ex::PlanarScan& ps) { integrate_received(*R.integ, ps); });
+            ex::scan_integrator(*R.integ, [voxel](std::uint16_t, const ex::PlanarScan& ps) { return received_rays(ps, voxel); }));
     }
-    // One link per ordered pair of robots, each with its own faults.
-    std::map<std::pair<int, int>, std::unique_ptr<ex::LossyChannel>> links;
     for (int a = 0; a < K; ++a)
         for (int b = 0; b < K; ++b)
             if (a != b) {
@@ -357,82 +359,103 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
                 co.duplicate = o.duplicate;
                 co.max_delay_s = o.max_delay_s;
                 co.seed = o.seed * 1000003u + std::uint64_t(a) * 131u + std::uint64_t(b);
-                links[{a, b}] = std::make_unique<ex::LossyChannel>(co);
+                team.links[{a, b}] = std::make_unique<ex::LossyChannel>(co);
             }
-    std::mt19937_64 forger(o.seed ^ 0x5eedULL);
-    const ex::TeamKey wrong_key = ex::team_key_from_passphrase("not the team");
-    std::size_t forged_sent = 0;
+}
 
+// The robot's scans taken by simulated time t, each integrated and handed to its sender as the scan
+// policy chooses (exchange.md: as its factors or as itself, never both).
+void take_own_scans(Robot& R, const SimData& scans, const ex::ScanPolicyOptions& policy, double t) {
+    while (R.next < R.end && scans.time_s(R.next) - R.t0 <= t) {
+        const std::size_t k = R.next++;
+        R.scan_factors.clear();
+        scans.integrate(*R.integ, k);
+        const bool planar = scans.has_scan_packets() && policy.mode != ex::ScanMode::Voxel;
+        const ex::PlanarScan ps = planar ? scans.planar_scan(k) : ex::PlanarScan{};
+        const ex::ScanChoice choice =
+            ex::send_own_scan(*R.sender, planar ? &ps : nullptr, R.scan_factors.data(), R.scan_factors.size(), t, policy);
+        if (choice.as_scan_packet()) {
+            ++R.scans_as_scan;
+            R.scan_modes += 's';
+        } else {
+            ++R.scans_as_voxels;
+            R.scan_modes += 'v';
+        }
+    }
+}
+
+// Injects faults an attacker or a bad radio would: a corrupted copy of each packet and a forgery under
+// another key, to every teammate. Returns the packets injected.
+class Forger {
+public:
+    explicit Forger(const ExchangeSimOptions& o)
+        : rng_(o.seed ^ 0x5eedULL), wrong_key_(ex::team_key_from_passphrase("not the team")), o_(o) {}
+
+    std::size_t inject(Team& team, int r, const std::vector<std::uint8_t>& pkt, double t) {
+        if (!o_.forge || pkt.empty()) return 0;
+        auto bad = pkt;
+        bad[rng_() % bad.size()] ^= std::uint8_t(1u << (rng_() % 8));
+        ex::PacketHeader h;
+        h.origin = std::uint16_t(r + 1), h.sequence = std::uint32_t(rng_()), h.resolution_tag = ex::resolution_tag(o_.voxel_size_m);
+        const auto forged = ex::encode_packet(h, {{{0, 0, 0}, 0, 100}}, wrong_key_, o_.tag_bytes);
+        std::size_t sent = 0;
+        for (int q = 0; q < o_.robots; ++q)
+            if (q != r) {
+                team.links[{r, q}]->send(bad, t);
+                team.links[{r, q}]->send(forged, t);
+                sent += 2;
+            }
+        return sent;
+    }
+
+private:
+    std::mt19937_64 rng_;
+    ex::TeamKey wrong_key_;
+    const ExchangeSimOptions& o_;
+};
+
+// Robot q takes what its links delivered by t, applies it, and counts any packet applied twice.
+void deliver(Team& team, int q, double t) {
+    Robot& Q = team.robots[std::size_t(q)];
+    std::vector<std::vector<std::uint8_t>> arrived;
+    for (int r = 0; r < int(team.robots.size()); ++r)
+        if (r != q)
+            for (auto& pkt : team.links[{r, q}]->receive(t)) arrived.push_back(std::move(pkt));
+    for (const auto& id : ex::receive_and_apply(*Q.receiver, arrived).applied)
+        if (!Q.applied.insert({id.origin, id.sequence}).second) ++Q.duplicate_applications;
+}
+
+// Runs the team until every scan is taken and sent (or the drain time is up), then delivers what is
+// still in flight. Returns the simulated time reached and counts the injected packets.
+double simulate(Team& team, const SimData& scans, const ExchangeSimOptions& o, std::size_t& forged_sent) {
+    const int K = o.robots;
+    const ex::ScanPolicyOptions policy{scan_mode_of(o.mode)};
+    Forger forger(o);
     const double dt = 1.0 / o.rate_hz;
+    double t = 0.0;
     for (;; t += dt) {
         bool busy = false;
         for (int r = 0; r < K; ++r) {
-            Robot& R = robots[std::size_t(r)];
-            while (R.next < R.end && scans.time_s(R.next) - R.t0 <= t) {
-                // Each scan goes as its factors or as itself, never both (exchange.md).
-                const std::size_t k = R.next++;
-                R.scan_factors.clear();
-                scans.integrate(*R.integ, k);
-                ex::PlanarScan ps;
-                bool as_scan = false;
-                if (scans.has_scan_packets() && o.mode != "voxel") {
-                    ps = scans.planar_scan(k);
-                    const std::size_t scan_bytes = R.sender->scan_packet_bytes(ps);
-                    const bool fits = o.payload_bytes == 0 || scan_bytes <= o.payload_bytes;
-                    as_scan = fits && (o.mode == "scan" ||
-                                       scan_bytes < R.sender->voxel_packet_bytes(R.scan_factors.data(), R.scan_factors.size()));
-                }
-                if (as_scan) {
-                    R.sender->add_scan(ps);
-                    ++R.scans_as_scan;
-                    R.scan_modes += 's';
-                } else {
-                    R.sender->add(R.scan_factors.data(), R.scan_factors.size(), t);
-                    ++R.scans_as_voxels;
-                    R.scan_modes += 'v';
-                }
-            }
+            Robot& R = team.robots[std::size_t(r)];
+            take_own_scans(R, scans, policy, t);
             busy = busy || R.next < R.end || R.sender->pending_factors() > 0;
             for (const auto& pkt : R.sender->poll(t)) {
                 for (int q = 0; q < K; ++q)
-                    if (q != r) links[{r, q}]->send(pkt, t);
-                if (o.forge && !pkt.empty()) {
-                    // A corrupted copy and a forgery under another key, to every teammate.
-                    auto bad = pkt;
-                    bad[forger() % bad.size()] ^= std::uint8_t(1u << (forger() % 8));
-                    ex::PacketHeader h;
-                    h.origin = std::uint16_t(r + 1), h.sequence = std::uint32_t(forger()), h.resolution_tag = ex::resolution_tag(o.voxel_size_m);
-                    const auto forged = ex::encode_packet(h, {{{0, 0, 0}, 0, 100}}, wrong_key, o.tag_bytes);
-                    for (int q = 0; q < K; ++q)
-                        if (q != r) {
-                            links[{r, q}]->send(bad, t);
-                            links[{r, q}]->send(forged, t);
-                            forged_sent += 2;
-                        }
-                }
+                    if (q != r) team.links[{r, q}]->send(pkt, t);
+                forged_sent += forger.inject(team, r, pkt, t);
             }
         }
-        for (int q = 0; q < K; ++q) {
-            Robot& Q = robots[std::size_t(q)];
-            for (int r = 0; r < K; ++r)
-                if (r != q)
-                    for (const auto& pkt : links[{r, q}]->receive(t)) Q.receiver->receive(pkt.data(), pkt.size());
-            Q.receiver->apply();
-            for (const auto& id : Q.receiver->last_applied())
-                if (!Q.applied.insert({id.origin, id.sequence}).second) ++Q.duplicate_applications;
-        }
-        if ((!busy && t > t_last_scan + o.max_delay_s + dt) || t > t_last_scan + o.drain_s) break;
+        for (int q = 0; q < K; ++q) deliver(team, q, t);
+        if ((!busy && t > team.t_last_scan + o.max_delay_s + dt) || t > team.t_last_scan + o.drain_s) break;
     }
-    // Deliver what is still in flight, then compare with the joint map of every scan.
-    for (int q = 0; q < K; ++q) {
-        Robot& Q = robots[std::size_t(q)];
-        for (int r = 0; r < K; ++r)
-            if (r != q)
-                for (const auto& pkt : links[{r, q}]->receive(1e300)) Q.receiver->receive(pkt.data(), pkt.size());
-        Q.receiver->apply();
-        for (const auto& id : Q.receiver->last_applied())
-            if (!Q.applied.insert({id.origin, id.sequence}).second) ++Q.duplicate_applications;
-    }
+    for (int q = 0; q < K; ++q) deliver(team, q, 1e300);
+    return t;
+}
+
+// The report: per robot and in all, against the joint map of every scan.
+json sim_report(const Team& team, const SimData& scans, const ExchangeSimOptions& o, double t, std::size_t forged_sent,
+                Clock::time_point t_start) {
+    const int K = o.robots;
     crmap::Map joint(map_options(o.voxel_size_m));
     {
         crmap::Integrator ji(joint, cpu_backend());
@@ -444,13 +467,13 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     std::size_t sent_factors = 0, as_scan = 0;
     // An applied packet that no robot sent (its sequence beyond its origin's count) would be a forgery.
     std::size_t forged_applied = 0;
-    for (const Robot& Q : robots)
+    for (const Robot& Q : team.robots)
         for (const auto& id : Q.applied)
-            if (id.first == 0 || id.first > K || id.second >= robots[std::size_t(id.first - 1)].sender->stats().packets_sent)
+            if (id.first == 0 || id.first > K || id.second >= team.robots[std::size_t(id.first - 1)].sender->stats().packets_sent)
                 ++forged_applied;
     std::vector<double> maes, rcs, coverage;
     for (int r = 0; r < K; ++r) {
-        Robot& R = robots[std::size_t(r)];
+        const Robot& R = team.robots[std::size_t(r)];
         const auto view = crmap::eval::view_of(*R.map);
         const auto voxels = crmap::eval::common_known_voxels({view.get(), joint_view.get()});
         const auto e = crmap::eval::error_stats(*view, voxels, [&](const crmap::VoxelIndex& v) { return joint_view->at(v).mean; });
@@ -465,7 +488,7 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
         duplicates_dropped += rs.duplicate, dup_apps += R.duplicate_applications, updates += R.updates;
         pending += R.sender->pending_factors();
         as_scan += R.scans_as_scan;
-        per_robot.push_back({{"robot", r + 1}, {"scans", R.end - seg[std::size_t(r)]}, {"voxel_updates", R.updates},
+        per_robot.push_back({{"robot", r + 1}, {"scans", R.end - R.first}, {"voxel_updates", R.updates},
                              {"bytes_sent", ss.bytes_sent}, {"packets_sent", ss.packets_sent},
                              {"bytes_per_voxel_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, R.updates))},
                              {"bytes_per_sent_update", double(ss.bytes_sent) / double(std::max<std::size_t>(1, ss.factors_sent))},
@@ -483,29 +506,28 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
     // Packets the links offered: every packet sent, to each of the K − 1 teammates.
     const double offered = double(packets) * double(std::max(0, K - 1));
     const double rc_joint = scans.ray_consistency(*joint_view);
-    json j = {{"log", o.data}, {"scans", scans.size()}, {"robots", K}, {"payload_bytes", o.payload_bytes}, {"rate_hz", o.rate_hz},
-              {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
-              {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},
-              {"simulated_s", t}, {"bytes_per_voxel_update", double(bytes) / double(std::max<std::size_t>(1, updates))},
-              {"bytes_per_sent_update", double(bytes) / double(std::max<std::size_t>(1, sent_factors))},
-              {"voxel_updates", updates}, {"factors_sent", sent_factors}, {"bytes_sent", bytes}, {"packets_sent", packets}, {"packets_applied", applied},
-              {"packets_applied_fraction", offered > 0 ? double(applied) / offered : 1.0},
-              {"packets_rejected", rejected}, {"forged_or_corrupted_sent", forged_sent}, {"forged_applied", forged_applied},
-              {"duplicates_dropped", duplicates_dropped}, {"duplicate_applications", dup_apps},
-              {"factors_unsent", pending}, {"mode", o.mode}, {"scans_sent_as_scans", as_scan}, {"mae_vs_joint", mean_of(maes)},
-              {"ray_consistency_mean", mean_of(rcs)}, {"ray_consistency_joint", rc_joint},
-              {"joint_voxels_known_mean", mean_of(coverage)}, {"wall_s", seconds_since(t_start)}, {"per_robot", per_robot}};
-    if (o.json) {
-        std::printf("%s\n", j.dump().c_str());
-        return 0;
-    }
+    return {{"log", o.data}, {"scans", scans.size()}, {"robots", K}, {"payload_bytes", o.payload_bytes}, {"rate_hz", o.rate_hz},
+            {"loss", o.loss}, {"repeats", o.repeats}, {"duplicate", o.duplicate}, {"max_delay_s", o.max_delay_s},
+            {"code_bits", o.code_bits}, {"tag_bytes", o.tag_bytes}, {"voxel_size_m", o.voxel_size_m},
+            {"simulated_s", t}, {"bytes_per_voxel_update", double(bytes) / double(std::max<std::size_t>(1, updates))},
+            {"bytes_per_sent_update", double(bytes) / double(std::max<std::size_t>(1, sent_factors))},
+            {"voxel_updates", updates}, {"factors_sent", sent_factors}, {"bytes_sent", bytes}, {"packets_sent", packets}, {"packets_applied", applied},
+            {"packets_applied_fraction", offered > 0 ? double(applied) / offered : 1.0},
+            {"packets_rejected", rejected}, {"forged_or_corrupted_sent", forged_sent}, {"forged_applied", forged_applied},
+            {"duplicates_dropped", duplicates_dropped}, {"duplicate_applications", dup_apps},
+            {"factors_unsent", pending}, {"mode", o.mode}, {"scans_sent_as_scans", as_scan}, {"mae_vs_joint", mean_of(maes)},
+            {"ray_consistency_mean", mean_of(rcs)}, {"ray_consistency_joint", rc_joint},
+            {"joint_voxels_known_mean", mean_of(coverage)}, {"wall_s", seconds_since(t_start)}, {"per_robot", per_robot}};
+}
+
+void print_sim_report(const json& j, const ExchangeSimOptions& o) {
     std::printf("%s: %zu scans, %d robots, %zu-byte packets at %.3g Hz, loss %.0f %% per copy, %d copies, %d-bit codes, "
                 "%s mode (%zu scans sent as scans)\n\n",
-                o.data.c_str(), scans.size(), K, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats, o.code_bits,
-                o.mode.c_str(), as_scan);
+                o.data.c_str(), j["scans"].get<std::size_t>(), o.robots, o.payload_bytes, o.rate_hz, 100.0 * o.loss, o.repeats,
+                o.code_bits, o.mode.c_str(), j["scans_sent_as_scans"].get<std::size_t>());
     std::printf("| robot | scans | bytes sent | bytes per voxel update (all / sent) | packets applied / received | duplicates dropped | "
                 "rejected | unsent factors | MAE vs joint | ray consistency |\n|---|---|---|---|---|---|---|---|---|---|\n");
-    for (const auto& pr : per_robot)
+    for (const auto& pr : j["per_robot"])
         std::printf("| %d | %zu | %s | %.3f / %.3f | %zu / %zu | %zu | %zu | %zu | %.4f | %.3f |\n", pr["robot"].get<int>(),
                     pr["scans"].get<std::size_t>(), human_bytes(pr["bytes_sent"].get<double>()).c_str(),
                     pr["bytes_per_voxel_update"].get<double>(), pr["bytes_per_sent_update"].get<double>(),
@@ -516,8 +538,33 @@ int run_exchange_sim(const ExchangeSimOptions& o) {
                     pr["ray_consistency_all_scans"].get<double>());
     std::printf("\njoint map ray consistency %.3f; packets applied %.2f %% of those offered; duplicate applications %zu; "
                 "forged/corrupted sent %zu, rejected %zu, applied %zu; simulated %.0f s in %.0f s\n",
-                rc_joint, 100.0 * (offered > 0 ? double(applied) / offered : 1.0), dup_apps, forged_sent, rejected, forged_applied, t,
-                seconds_since(t_start));
+                j["ray_consistency_joint"].get<double>(), 100.0 * j["packets_applied_fraction"].get<double>(),
+                j["duplicate_applications"].get<std::size_t>(), j["forged_or_corrupted_sent"].get<std::size_t>(),
+                j["packets_rejected"].get<std::size_t>(), j["forged_applied"].get<std::size_t>(), j["simulated_s"].get<double>(),
+                j["wall_s"].get<double>());
+}
+
+}  // namespace
+
+int run_exchange_sim(const ExchangeSimOptions& o) {
+    if (o.robots < 1 || o.robots > 64) throw crmap::ConfigError("exchange-sim: --robots must be in [1, 64]");
+    if (!(o.rate_hz > 0.0)) throw crmap::ConfigError("exchange-sim: --rate-hz must be > 0");
+    if (o.table) return run_table(o);
+    scan_mode_of(o.mode);  // refuse a bad --mode before loading anything
+    const auto t_start = Clock::now();
+    const auto data = load_sim_data(o);
+    if (o.mode == "scan" && !data->has_scan_packets())
+        throw crmap::ConfigError("exchange-sim: --mode scan needs planar scans; " + o.data + " has 3-D keyframes (use voxel or auto)");
+    const ex::TeamKey key = ex::team_key_from_passphrase("crmap exchange-sim");
+    Team team;
+    make_robots(team, *data, o, key);
+    std::size_t forged_sent = 0;
+    const double t = simulate(team, *data, o, forged_sent);
+    const json j = sim_report(team, *data, o, t, forged_sent, t_start);
+    if (o.json)
+        std::printf("%s\n", j.dump().c_str());
+    else
+        print_sim_report(j, o);
     return 0;
 }
 

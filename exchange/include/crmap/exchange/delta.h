@@ -13,10 +13,13 @@
 //   packet.h    packets: header, delta and scan packets, the team MAC (TeamKey), statuses
 //   sender.h    a robot's own evidence into packets (SenderOptions, DeltaSender)
 //   receiver.h  teammates' packets into the map, once each (ReceiverOptions, DeltaReceiver, saved state)
-// The links that carry packets are channel.h, udp.h and dds.h.
+//   policy.h    a robot's choice per scan (scan packet or voxel factors) and its receive glue
+// The links that carry packets share one shape (link.h): LossyLink (channel.h), UdpLink (udp.h),
+// DdsLink (dds.h).
 #pragma once
 
 #include "crmap/exchange/codec.h"
 #include "crmap/exchange/packet.h"
+#include "crmap/exchange/policy.h"
 #include "crmap/exchange/receiver.h"
 #include "crmap/exchange/sender.h"

@@ -81,8 +81,8 @@ public:
     DeltaReceiver(Integrator& integrator, const ReceiverOptions& options, const TeamKey& key);
 
     /// Integrates a teammate's scan (scan mode): with the robot's own sensor model, and through
-    /// Integrator::integrate(rays, false) so it never reaches the factor sink. Without one, scan packets
-    /// are dropped as Unsupported.
+    /// Integrator::integrate(rays, false) so it never reaches the factor sink (policy.h's
+    /// scan_integrator makes one). Without one, scan packets are dropped as Unsupported.
     using ScanHandler = std::function<void(std::uint16_t origin, const PlanarScan& scan)>;
     void set_scan_handler(ScanHandler handler) { scan_handler_ = std::move(handler); }
 

@@ -65,7 +65,7 @@ public:
     void add(const AppliedFactor* factors, std::size_t count, double now_s);
     /// Queues a scan in scan mode; scans go before voxel evidence, each in one packet. Throws ConfigError
     /// if it does not fit payload_bytes. A scan sent this way must not also be add()ed (exchange.md:
-    /// never both for the same observation).
+    /// never both for the same observation; policy.h's send_own_scan chooses one of the two).
     void add_scan(const PlanarScan& scan);
     /// The bytes of the scan's packet.
     std::size_t scan_packet_bytes(const PlanarScan& scan) const;
