@@ -32,16 +32,7 @@ namespace {
 using json = nlohmann::json;
 namespace ex = crmap::exchange;
 
-// The laser model and log conventions of `crmap experiment pose` (the CARMEN logs' 2-D scans).
-constexpr double kNoReturnAtM = 81.0;
-
-crmap::sensors::LidarModel carmen_lidar() {
-    crmap::sensors::LidarModel lidar;
-    lidar.sigma_m = 0.03;
-    lidar.sigma_per_m = 0.0;
-    lidar.max_range_m = 20.0;
-    return lidar;
-}
+constexpr double kNoReturnAtM = crmap::sensors::CarmenScan::kNoReturnAtM;
 
 std::string log_path(const ExchangeSimOptions& o) {
     if (o.data == "intel") return resolve_data_dir(o.data_dir) + "/laser2d_carmen/intel-corrected.log.gz";

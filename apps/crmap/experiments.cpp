@@ -359,14 +359,11 @@ crmap::Pose planar_pose(double x, double y, double theta) {
 }
 
 json pose_log(const std::string& path, const char* log, std::size_t every, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
-    const double voxel = 0.1, sigma_xy = 0.05, sigma_theta = 0.02, no_return_at = 81.0;
+    const double voxel = 0.1, sigma_xy = 0.05, sigma_theta = 0.02, no_return_at = crmap::sensors::CarmenScan::kNoReturnAtM;
     const auto all = crmap::sensors::read_carmen(path);
     std::vector<crmap::sensors::CarmenScan> scans;
     for (std::size_t k = 0; k < all.size(); k += every) scans.push_back(all[k]);
-    crmap::sensors::LidarModel lidar;
-    lidar.sigma_m = 0.03;
-    lidar.sigma_per_m = 0.0;
-    lidar.max_range_m = 20.0;
+    const crmap::sensors::LidarModel lidar = carmen_lidar();
     std::mt19937_64 rng(2026);
     std::normal_distribution<double> n01(0.0, 1.0);
     std::vector<crmap::Pose> truth, noisy;

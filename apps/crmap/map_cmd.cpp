@@ -42,7 +42,12 @@ json default_config() {
         {"max_frames", 0},
         {"lidar", lidar_config(crmap::sensors::LidarModel{})},
         {"veiling_filter", false},
-        {"carmen", {{"no_return_at_m", 81.0}, {"max_range_m", 40.0}, {"sigma_m", 0.05}, {"spurious_rate", 0.02}}},
+        {"carmen", [] {
+             json c = lidar_config(crmap::sensors::CarmenScan::lidar_model());
+             c.erase("sigma_per_m");
+             c["no_return_at_m"] = crmap::sensors::CarmenScan::kNoReturnAtM;
+             return c;
+         }()},
         {"tum", {{"focal_px", tum.focal_px}, {"baseline_m", tum.baseline_m}, {"sigma_disparity_px", tum.sigma_disparity_px},
                  {"max_range_m", tum.max_range_m}, {"min_range_m", tum.min_range_m}, {"spurious_rate", tum.spurious_rate},
                  {"stride", 2}}},

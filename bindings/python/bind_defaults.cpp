@@ -5,6 +5,7 @@
 #include "bind.h"
 #include "crmap/eval/scenario.h"
 #include "crmap/geometry.h"
+#include "crmap/sensors/datasets.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/octomap_io.h"
 
@@ -102,6 +103,11 @@ py::dict cpp_defaults() {
     crm["integrator"] = integrator_options_dict(scenario.crm.integrator);
     sc["crm"] = crm;
     out["ScenarioOptions"] = sc;
+
+    py::dict carmen;
+    carmen["kNoReturnAtM"] = crmap::sensors::CarmenScan::kNoReturnAtM;
+    carmen["max_range_m"] = crmap::sensors::CarmenScan::lidar_model().max_range_m;
+    out["CarmenScan"] = carmen;
 
     py::dict pose;
     pose["kMaxRotationDeviation"] = crmap::Pose::kMaxRotationDeviation;

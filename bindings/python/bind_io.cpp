@@ -15,12 +15,11 @@ namespace crmap_py {
 
 namespace {
 
-// read_carmen's defaults. No options struct of the library holds them (CarmenScan::points_world takes
-// both as arguments), so they are written here, once: readings at or beyond 81 m are the lasers'
-// no-returns (81.83 m in the Intel log, 81.91 m in fr079), placed at 40 m for a LidarModel of that range.
+// read_carmen's defaults: the data set's conventions (CarmenScan::kNoReturnAtM and the range of its
+// lidar_model).
 struct CarmenPointDefaults {
-    double no_return_at_m = 81.0;
-    double max_range_m = 40.0;
+    double no_return_at_m = crmap::sensors::CarmenScan::kNoReturnAtM;
+    double max_range_m = crmap::sensors::CarmenScan::lidar_model().max_range_m;
 };
 
 void bind_point_readers(py::module_& m) {

@@ -65,6 +65,9 @@ public:
 
     std::size_t size() const { return size_; }
     std::size_t capacity() const { return capacity_; }
+    /// The memory the values occupy, in whole 4 KiB pages: the capacity beyond them is address space
+    /// that is never touched, so never resident.
+    std::size_t used_bytes() const { return (size_ * sizeof(T) + 4095) / 4096 * 4096; }
     bool empty() const { return size_ == 0; }
     T* data() { return data_; }
     const T* data() const { return data_; }

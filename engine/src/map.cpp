@@ -317,9 +317,9 @@ MemoryUsage Map::memory_usage() const {
     const detail::MapImpl& m = *impl_;
     MemoryUsage u;
     u.index_bytes = m.index->memUsage();
-    u.belief_bytes = m.pool.capacity_bytes();
-    u.cache_bytes = (m.mean.capacity() + m.var.capacity()) * sizeof(float);
-    u.compact_bytes = m.compact.capacity() * sizeof(crm_compact) + m.hist.capacity() * sizeof(std::int32_t);
+    u.belief_bytes = m.pool.used_bytes();
+    u.cache_bytes = m.mean.used_bytes() + m.var.used_bytes();
+    u.compact_bytes = m.compact.used_bytes() + m.hist.used_bytes();
     u.other_bytes = sizeof(detail::MapImpl) + (m.prior.capacity() + m.levels.capacity() + m.tier_table.capacity()) * sizeof(float) +
                     m.prior_record.capacity();
     return u;

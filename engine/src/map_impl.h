@@ -68,7 +68,8 @@ public:
     std::size_t append_record(const unsigned char* record);
     /// Appends `count` records, uninitialised, and returns the first new slot.
     std::size_t grow(std::size_t count);
-    std::size_t capacity_bytes() const { return pages_.size() * kPageVoxels * record_bytes_; }
+    /// The memory the records occupy, in whole 4 KiB pages (a page's untouched rest is never resident).
+    std::size_t used_bytes() const { return (size_ * record_bytes_ + 4095) / 4096 * 4096; }
 
 private:
     int levels_ = 0;

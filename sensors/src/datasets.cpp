@@ -297,6 +297,15 @@ std::vector<TumFrame> detail::parse_tum_association(const std::string& text, con
     return frames;
 }
 
+LidarModel CarmenScan::lidar_model() {
+    LidarModel model;
+    model.sigma_m = 0.05;
+    model.sigma_per_m = 0.0;
+    model.max_range_m = 40.0;
+    model.spurious_rate = 0.02;
+    return model;
+}
+
 StereoModel TumSequence::depth_model() {
     StereoModel model;
     model.focal_px = 525.0;

@@ -158,8 +158,16 @@ TEST(Map, CopyIsDeep) {
 TEST(Map, MemoryAccountingCoversThePool) {
     Map map = mapped_room();
     EXPECT_GT(map.num_voxels(), 1000u);
-    // At least the beliefs themselves, at most a page of slack plus index and caches.
-    EXPECT_GE(map.memory_bytes(), map.num_voxels() * 50 * sizeof(float));
+    // At least the beliefs themselves: a histogram of 50 floats for each voxel that has one, a compact
+    // record for each voxel that is one (the lean tier, on by default), and the cached mean of every voxel.
+    const std::size_t histograms = map.num_voxels() - map.num_compact_voxels();
+    EXPECT_GT(histograms, 0u);
+    const crmap::MemoryUsage u = map.memory_usage();
+    EXPECT_GE(u.belief_bytes, histograms * 50 * sizeof(float));
+    EXPECT_LT(u.belief_bytes, histograms * 50 * sizeof(float) + 4096);  // whole pages, no more
+    EXPECT_GE(u.compact_bytes, map.num_compact_voxels() * sizeof(crm_compact));
+    EXPECT_GE(u.cache_bytes, map.num_voxels() * sizeof(float));
+    EXPECT_EQ(map.memory_bytes(), u.total());
 }
 
 TEST(MapFile, SaveLoadIsBitExact) {

@@ -50,6 +50,7 @@ EXPECTED = {
     "pose_sample_count": {"max_mean_error_rad": SAMPLING + ("max_mean_error_rad",),
                           "max_samples": SAMPLING + ("max_samples",)},
     "import_bt": {"levels": ("BtImportOptions", "levels")},
+    "read_carmen": {"no_return_at_m": ("CarmenScan", "kNoReturnAtM"), "max_range_m": ("CarmenScan", "max_range_m")},
     "_run_scenario": {
         **{f: SCENARIO + (f,) for f in ("voxel_size_m", "sigma_voxels", "rounds", "seed", "slice_z_m")},
         "backend": SCENARIO + ("crm", "integrator", "backend"),
@@ -61,8 +62,6 @@ EXPECTED = {
 # Keyword defaults that no options struct of the library holds, each with why. None defaults ("not
 # given": the map's own thresholds, an exact pose) are not listed.
 NOT_FROM_A_STRUCT = {
-    ("read_carmen", "no_return_at_m"): "CarmenScan::points_world takes it as an argument; the binding's default",
-    ("read_carmen", "max_range_m"): "CarmenScan::points_world takes it as an argument; the binding's default",
     ("Map.voxels", "with_belief"): "a switch of the binding: whether to copy the beliefs out",
     ("_run_scenario", "sweep"): "empty: one run of the scenario, not a sweep",
 }

@@ -16,8 +16,9 @@ def build(storage, backend="cpu"):
 
 
 # Per mode: the 99.9 % quantile of |mean - float32 mean| allowed (the compact storages' agreement targets) and the
-# fraction of float32's memory (beliefs shrink; the index, the mean cache and the 64 K-voxel page stay).
-@pytest.mark.parametrize("storage,mean_tol,memory_fraction", [("float16", 2e-3, 0.7), ("log8", 1e-2, 0.5)])
+# size of a histogram against float32's 200 bytes (50 levels: 100 bytes of float16 codes, 51 bytes of log8); the
+# index, the mean cache and the lean tier's records stay the same.
+@pytest.mark.parametrize("storage,mean_tol,memory_fraction", [("float16", 2e-3, 100 / 200), ("log8", 1e-2, 51 / 200)])
 def test_compact_maps_behave_like_float32_ones(tmp_path, storage, mean_tol, memory_fraction):
     a, b = build("float32"), build(storage)
     assert b.storage == storage and a.storage == "float32"
@@ -25,7 +26,11 @@ def test_compact_maps_behave_like_float32_ones(tmp_path, storage, mean_tol, memo
     assert (va["index"] == vb["index"]).all()
     dm = np.abs(va["mean"] - vb["mean"])
     assert np.quantile(dm, 0.999) <= mean_tol
-    assert b.memory_bytes < memory_fraction * a.memory_bytes
+    ua, ub = a.memory_usage, b.memory_usage
+    assert ub["belief_bytes"] <= memory_fraction * ua["belief_bytes"] + 4096  # whole 4 KiB pages
+    for part in ("index_bytes", "cache_bytes", "compact_bytes"):
+        assert ub[part] == ua[part], part
+    assert b.memory_bytes < a.memory_bytes
     usage = b.memory_usage
     assert sum(usage.values()) == b.memory_bytes and usage["belief_bytes"] > 0 and usage["index_bytes"] > 0
     xyz = va["index"] * 0.1

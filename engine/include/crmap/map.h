@@ -71,6 +71,8 @@ std::string to_string(BeliefStorage storage);
 BeliefStorage storage_from_string(const std::string& name);
 
 /// Where a map's memory goes (Map::memory_usage), in bytes as allocated.
+/// What a map's data occupies, by part: the bytes its values hold (address space reserved for growth and
+/// never touched is not counted, since it is not resident).
 struct MemoryUsage {
     std::size_t index_bytes = 0;    ///< the OpenVDB grid of slots (topology and one int32 per voxel)
     std::size_t belief_bytes = 0;   ///< the belief pool's pages (records of the map's storage)

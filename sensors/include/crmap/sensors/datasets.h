@@ -9,6 +9,7 @@
 #include "crmap/geometry.h"
 #include "crmap/sensors/camera.h"
 #include "crmap/sensors/image.h"
+#include "crmap/sensors/lidar.h"
 #include "crmap/sensors/limits.h"
 #include "crmap/sensors/pcd.h"
 
@@ -54,6 +55,13 @@ struct CarmenScan {
     /// that a LidarModel with that max range treats them as no-returns.
     std::vector<double> points_world(double no_return_at_m, double max_range_m) const;
     Vec3 origin_world() const { return {x_m, y_m, 0.0}; }
+
+    /// Readings at or beyond this are the lasers' no-returns (the SICK scanners of these logs report
+    /// 81.83 m, Intel, and 81.91 m, fr079, where nothing returned).
+    static constexpr double kNoReturnAtM = 81.0;
+    /// The forward model `crmap map --format carmen` maps these logs with: range σ 5 cm, spurious share
+    /// 2 %, returns to 40 m (no-return beams carve to 40 m).
+    static LidarModel lidar_model();
 };
 
 /// Reads the FLASER lines of a CARMEN log (plain, .gz or .bz2; decompressed up to `limits`, past which
