@@ -2,14 +2,18 @@
 
 #include <cstdlib>
 
-#if defined(__linux__)
+// The sanitizers take the malloc path: they do not follow mremap (ThreadSanitizer keeps the old
+// range's history and reports the next mapping there as a race), and realloc lets AddressSanitizer catch
+// a pointer kept across a growth.
+#if defined(__linux__) && !defined(__SANITIZE_THREAD__) && !defined(__SANITIZE_ADDRESS__)
+#define CRMAP_LARGE_BY_MMAP 1
 #include <sys/mman.h>
 #endif
 
 namespace crmap {
 namespace detail {
 
-#if defined(__linux__)
+#if defined(CRMAP_LARGE_BY_MMAP)
 
 namespace {
 

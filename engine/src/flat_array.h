@@ -6,8 +6,8 @@
 // whole contents at every reallocation (and faults in fresh pages to copy into), and 4 KiB pages make
 // nearly every random access a TLB miss. On Linux these buffers are anonymous mappings that ask for
 // transparent huge pages (madvise(MADV_HUGEPAGE), honoured where the system allows it) and grow with
-// mremap, which moves page tables, not bytes. Elsewhere they are plain malloc/realloc buffers. Either
-// way the contents are the same: only speed differs.
+// mremap, which moves page tables, not bytes. Elsewhere (and under the sanitizers) they are plain
+// malloc/realloc buffers. Either way the contents are the same: only speed differs.
 #pragma once
 
 #include <cstddef>
