@@ -251,18 +251,15 @@ float MapImpl::variance(std::size_t slot, float* scratch) const {
 
 void MapImpl::reserve_caches(std::size_t count) {
     const std::size_t want = mean.size() + count;
-    if (want <= mean.capacity()) return;
-    const std::size_t cap = std::max(want, 2 * mean.size() + 4096);
-    mean.reserve(cap);
-    if (caches_variance()) var.reserve(cap);
+    mean.reserve(want);
+    if (caches_variance()) var.reserve(want);
     if (tiered()) {
-        compact.reserve(cap);
-        hist.reserve(cap);
+        compact.reserve(want);
+        hist.reserve(want);
     }
 }
 
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
-    reserve_caches(count);
     if (tiered()) {
         // A new voxel is a compact record of no evidence: its index entry, its mean and 24 bytes.
         compact.resize(compact.size() + count, crm_compact{});

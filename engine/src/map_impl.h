@@ -128,7 +128,8 @@ struct MapImpl {
         mean[slot] = mean_value;
         if (caches_variance()) var[slot] = var_value;
     }
-    /// Makes room in the caches for `count` more voxels (doubling, without copying: flat_array.h).
+    /// Makes room in the caches for exactly `count` more voxels (a map being loaded knows its size; growth
+    /// while mapping doubles, FlatArray::resize).
     void reserve_caches(std::size_t count);
 
     /// Appends `count` voxels with the prior belief, mean and variance to the pool and caches (slots

@@ -42,14 +42,8 @@ DeltaReceiver::ScanHandler scan_integrator(Integrator& integrator, ScanRays rays
 }
 
 std::vector<double> planar_scan_points_world(const PlanarScan& scan, double no_return_at_m, double max_range_m) {
-    std::vector<double> points;
-    points.reserve(3 * scan.ranges_m.size());
-    for (std::size_t n = 0; n < scan.ranges_m.size(); ++n) {
-        const double angle = scan.theta_rad + scan.first_angle_rad + double(n) * scan.angle_step_rad;
-        const double range = scan.ranges_m[n] >= no_return_at_m ? max_range_m : scan.ranges_m[n];
-        points.insert(points.end(), {scan.x_m + range * std::cos(angle), scan.y_m + range * std::sin(angle), 0.0});
-    }
-    return points;
+    return sensors::planar_scan_points_world(scan.x_m, scan.y_m, scan.theta_rad, scan.first_angle_rad, scan.angle_step_rad,
+                                             scan.ranges_m, no_return_at_m, max_range_m);
 }
 
 std::vector<RayInput> planar_scan_rays(const PlanarScan& scan, const PlanarScanModel& model, double voxel_size_m) {

@@ -233,14 +233,8 @@ std::vector<ScanNode> detail::parse_scan_graph(const std::string& b, const std::
 }
 
 std::vector<double> CarmenScan::points_world(double no_return_at_m, double max_range_m) const {
-    std::vector<double> pts;
-    pts.reserve(ranges_m.size() * 3);
-    for (std::size_t k = 0; k < ranges_m.size(); ++k) {
-        const double a = theta_rad - 1.5707963267948966 + double(k) * angle_step_rad;
-        const double r = ranges_m[k] >= no_return_at_m ? max_range_m : ranges_m[k];
-        pts.insert(pts.end(), {x_m + r * std::cos(a), y_m + r * std::sin(a), 0.0});
-    }
-    return pts;
+    return planar_scan_points_world(x_m, y_m, theta_rad, -1.5707963267948966, angle_step_rad, ranges_m, no_return_at_m,
+                                    max_range_m);
 }
 
 std::vector<CarmenScan> detail::parse_carmen(const std::string& text, const std::string& path) {

@@ -45,6 +45,19 @@ double LidarModel::return_extent_m(double range_m, double s) const {
     return std::fmin(max_range_m, range_m + 4.0 * sigma_eff_m(range_m, s) + s * std::sqrt(3.0));
 }
 
+std::vector<double> planar_scan_points_world(double x_m, double y_m, double theta_rad, double first_angle_rad,
+                                             double angle_step_rad, const std::vector<double>& ranges_m,
+                                             double no_return_at_m, double max_range_m) {
+    std::vector<double> points;
+    points.reserve(3 * ranges_m.size());
+    for (std::size_t n = 0; n < ranges_m.size(); ++n) {
+        const double angle = theta_rad + first_angle_rad + double(n) * angle_step_rad;
+        const double range = ranges_m[n] >= no_return_at_m ? max_range_m : ranges_m[n];
+        points.insert(points.end(), {x_m + range * std::cos(angle), y_m + range * std::sin(angle), 0.0});
+    }
+    return points;
+}
+
 std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& points, const Vec3& origin,
                                  double voxel_size_m, std::size_t* skipped) {
     model.validate();

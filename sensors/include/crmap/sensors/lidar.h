@@ -32,6 +32,14 @@ struct LidarModel {
     double return_extent_m(double range_m, double voxel_size_m) const;
 };
 
+/// The world points (packed x y z, in the plane z = 0) of a planar scan taken at (x_m, y_m) with heading
+/// theta_rad: beam n points at theta_rad + first_angle_rad + n·angle_step_rad. Readings at or beyond
+/// `no_return_at_m` (a laser's no-return value) are placed at `max_range_m` along their beam, so that a
+/// LidarModel of that max range treats them as no-returns.
+std::vector<double> planar_scan_points_world(double x_m, double y_m, double theta_rad, double first_angle_rad,
+                                             double angle_step_rad, const std::vector<double>& ranges_m,
+                                             double no_return_at_m, double max_range_m);
+
 /// Forms the rays of one sweep of points measured from one origin (world frame). Points at or
 /// beyond max_range_m become no-returns along their direction, carving to max_range_m; non-finite
 /// points and points at the origin are skipped and counted in *skipped. Throws ConfigError if the
