@@ -141,15 +141,15 @@ set_target_properties(crmap PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION ${PR
 
 add_subdirectory(eval)
 add_subdirectory(exchange)
+# The harness library (bench, divergence, exchange simulation) and, with CRMAP_BUILD_BENCH, the
+# micro-benchmarks.
+add_subdirectory(bench)
 
 if(CRMAP_BUILD_APPS)
   add_subdirectory(apps)
 endif()
 if(CRMAP_BUILD_PYTHON)
   add_subdirectory(bindings/python)
-endif()
-if(CRMAP_BUILD_BENCH)
-  add_subdirectory(bench)
 endif()
 if(CRMAP_BUILD_FUZZERS)
   add_subdirectory(fuzz)
@@ -161,8 +161,9 @@ endif()
 
 # --- install: headers, the shared library, a CMake package and a pkg-config file ---
 install(DIRECTORY engine/include/crmap sensors/include/crmap kernels/include/crmap eval/include/crmap exchange/include/crmap
+                  bench/include/crmap
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(TARGETS crmap crmap_kernels crmap_eval crmap_exchange EXPORT crmapTargets
+install(TARGETS crmap crmap_kernels crmap_eval crmap_exchange crmap_bench EXPORT crmapTargets
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

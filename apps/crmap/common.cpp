@@ -103,12 +103,4 @@ std::uint64_t status_kib(const char* key) {
 
 std::uint64_t peak_resident_bytes() { return status_kib("VmHWM") * 1024; }
 
-crmap::sensors::LidarModel carmen_lidar() {
-    crmap::sensors::LidarModel lidar = crmap::sensors::CarmenScan::lidar_model();
-    lidar.sigma_m = 0.03;
-    lidar.max_range_m = 20.0;
-    lidar.spurious_rate = crmap::sensors::LidarModel{}.spurious_rate;
-    return lidar;
-}
-
 }  // namespace crmap_cli

@@ -34,10 +34,6 @@ struct Frame {
 /// The first `max_frames` (0: all) keyframes of the HKU sequence in `hku_dir`, in the world frame.
 std::vector<Frame> load_hku_frames(const std::string& hku_dir, int max_frames);
 
-/// The CARMEN logs' laser as the exchange simulation and `crmap experiment pose` model it: the data
-/// set's model (CarmenScan::lidar_model) at the 20 m and 3 cm their figures were measured with.
-crmap::sensors::LidarModel carmen_lidar();
-
 /// Writes `bytes` to `path` through a temporary file beside it and a rename, so that readers see the
 /// old file or the new one, never a part. Throws crmap::IoError.
 void write_file_atomic(const std::string& path, const std::string& bytes);

@@ -64,7 +64,7 @@ crmap::MapOptions map_options(double voxel) {
 
 // The rays of one scan with the logs' LiDAR model.
 std::vector<crmap::RayInput> carmen_rays(const crmap::sensors::CarmenScan& sc, double voxel_size_m) {
-    const auto lidar = carmen_lidar();
+    const auto lidar = crmap::sensors::CarmenScan::simulation_lidar_model();
     const auto pts = sc.points_world(kNoReturnAtM, lidar.max_range_m);
     std::size_t skipped = 0;
     return crmap::sensors::lidar_rays(lidar, crmap::PointSpan(pts.data(), pts.size() / 3), sc.origin_world(), voxel_size_m,
@@ -133,7 +133,7 @@ public:
     bool has_scan_packets() const override { return true; }
     ex::PlanarScan planar_scan(std::size_t k) const override { return planar(scans_[k]); }
     double ray_consistency_of(const crmap::eval::OccupancyView& view, std::size_t k) const override {
-        const auto lidar = carmen_lidar();
+        const auto lidar = crmap::sensors::CarmenScan::simulation_lidar_model();
         const auto pts = scans_[k].points_world(kNoReturnAtM, lidar.max_range_m);
         return crmap::eval::ray_consistency(view, crmap::PointSpan(pts.data(), pts.size() / 3), scans_[k].origin_world(),
                                             lidar.max_range_m);

@@ -363,7 +363,7 @@ json pose_log(const std::string& path, const char* log, std::size_t every, const
     const auto all = crmap::sensors::read_carmen(path);
     std::vector<crmap::sensors::CarmenScan> scans;
     for (std::size_t k = 0; k < all.size(); k += every) scans.push_back(all[k]);
-    const crmap::sensors::LidarModel lidar = carmen_lidar();
+    const crmap::sensors::LidarModel lidar = crmap::sensors::CarmenScan::simulation_lidar_model();
     std::mt19937_64 rng(2026);
     std::normal_distribution<double> n01(0.0, 1.0);
     std::vector<crmap::Pose> truth, noisy;

@@ -300,6 +300,14 @@ LidarModel CarmenScan::lidar_model() {
     return model;
 }
 
+LidarModel CarmenScan::simulation_lidar_model() {
+    LidarModel model = lidar_model();
+    model.sigma_m = 0.03;
+    model.max_range_m = 20.0;
+    model.spurious_rate = LidarModel{}.spurious_rate;
+    return model;
+}
+
 StereoModel TumSequence::depth_model() {
     StereoModel model;
     model.focal_px = 525.0;

@@ -62,6 +62,10 @@ struct CarmenScan {
     /// The forward model `crmap map --format carmen` maps these logs with: range σ 5 cm, spurious share
     /// 2 %, returns to 40 m (no-return beams carve to 40 m).
     static LidarModel lidar_model();
+    /// The tighter model the exchange simulation and the pose-uncertainty experiment measure these logs
+    /// with: range σ 3 cm, LidarModel's default spurious share, returns to 20 m
+    /// (the indoor rooms and corridors of the logs lie within it; no-return beams carve to 20 m).
+    static LidarModel simulation_lidar_model();
 };
 
 /// Reads the FLASER lines of a CARMEN log (plain, .gz or .bz2; decompressed up to `limits`, past which

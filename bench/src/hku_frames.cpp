@@ -1,0 +1,23 @@
+#include "hku_frames.h"
+
+#include <algorithm>
+
+#include "crmap/sensors/hku.h"
+
+namespace crmap {
+namespace bench {
+
+std::vector<WorldScan> load_hku_scans(const std::string& hku_dir, int max_frames) {
+    const auto seq = sensors::HkuSequence::open(hku_dir);
+    std::size_t n = seq.size();
+    if (max_frames > 0) n = std::min(n, std::size_t(max_frames));
+    std::vector<WorldScan> scans(n);
+    for (std::size_t i = 0; i < n; ++i) {
+        scans[i].points_world = seq.points_world(i).xyz;
+        scans[i].origin_world = seq[i].origin_world;
+    }
+    return scans;
+}
+
+}  // namespace bench
+}  // namespace crmap
