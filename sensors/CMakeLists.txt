@@ -2,12 +2,15 @@
 add_library(crmap_sensors OBJECT
   src/camera.cpp
   src/datasets.cpp
+  src/frame.cpp
   src/hku.cpp
   src/image.cpp
   src/lidar.cpp
   src/pcd.cpp
   src/pose_uncertainty.cpp
-  src/scene.cpp)
+  src/png_write.cpp
+  src/scene.cpp
+  src/slice_image.cpp)
 target_include_directories(crmap_sensors
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)

@@ -15,30 +15,28 @@
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
+#include "crmap/sensors/slice_image.h"
 #include "common.h"
-#include "png.h"
-#include "slice.h"
 
 namespace crmap_cli {
 
 namespace {
 
 // The synthetic fallback: the analytic room, scanned from a loop of 40 poses.
-std::vector<Frame> synthetic_frames() {
+std::vector<crmap::sensors::SensorFrame> synthetic_frames(const crmap::sensors::LidarModel& model) {
     const auto scene = crmap::sensors::Scene::box_room_with_pillar();
     crmap::sensors::SimulatedLidar lidar;
     lidar.rays_azimuth = 720;
     lidar.rays_elevation = 32;
     lidar.elevation_min_rad = -0.7;
     lidar.elevation_max_rad = 0.7;
-    std::vector<Frame> frames;
+    std::vector<crmap::sensors::SensorFrame> frames;
     for (int k = 0; k < 40; ++k) {
         const double a = 6.283185307179586 * k / 40.0;
-        Frame f;
-        f.origin_world = {-0.5 + 3.0 * std::cos(a), 2.5 * std::sin(a), 1.2};
-        const auto pts = lidar.scan(scene, f.origin_world, std::uint64_t(k));
-        f.points_world.assign(pts.begin(), pts.end());
-        frames.push_back(std::move(f));
+        const crmap::Vec3 origin{-0.5 + 3.0 * std::cos(a), 2.5 * std::sin(a), 1.2};
+        const auto pts = lidar.scan(scene, origin, std::uint64_t(k));
+        frames.push_back(crmap::sensors::points_frame(std::vector<double>(pts.begin(), pts.end()), origin, model, "synthetic room"));
+        frames.back().time_s = double(k);
     }
     return frames;
 }
@@ -76,13 +74,13 @@ int run_demo(const DemoOptions& opt) {
     lidar.validate();
 
     crmap::sensors::HkuSequence seq;
-    std::vector<Frame> synthetic;
+    std::vector<crmap::sensors::SensorFrame> synthetic;
     std::size_t n_frames = 0;
     if (real) {
         seq = crmap::sensors::HkuSequence::open(hku_dir);
         n_frames = seq.size();
     } else {
-        synthetic = synthetic_frames();
+        synthetic = synthetic_frames(lidar);
         n_frames = synthetic.size();
     }
     if (opt.max_keyframes > 0) n_frames = std::min(n_frames, std::size_t(opt.max_keyframes));
@@ -100,17 +98,11 @@ int run_demo(const DemoOptions& opt) {
     const auto t_map = Clock::now();
     for (std::size_t i = 0; i < n_frames; ++i) {
         const auto t_read = Clock::now();
-        Frame f;
-        if (real) {
-            f.points_world = seq.points_world(i).xyz;
-            f.origin_world = seq[i].origin_world;
-        } else {
-            f = synthetic[i];
-        }
+        crmap::sensors::SensorFrame f = real ? seq.frame(i) : synthetic[i];
+        f.lidar = lidar;  // the model of the options (the data set's by default)
         read_s += seconds_since(t_read);
-        sensor_path.push_back(f.origin_world);
-        total += crmap::sensors::integrate_points(
-            integrator, crmap::PointSpan(f.points_world.data(), f.points_world.size() / 3), f.origin_world, lidar);
+        sensor_path.push_back(f.T_world_sensor.t);
+        total += crmap::sensors::integrate_frame(integrator, f);
         if (i + 1 >= next_report || i + 1 == n_frames) {
             std::printf("  [%4zu/%zu] %3.0f%%  rays %-11s voxels %-11s %7.0f rays/s\n", i + 1, n_frames,
                         100.0 * double(i + 1) / double(n_frames), grouped(total.rays).c_str(),
@@ -131,16 +123,16 @@ int run_demo(const DemoOptions& opt) {
     for (const auto& p : sensor_path) origin_z.push_back(p.z);
     std::sort(origin_z.begin(), origin_z.end());
     const double slice_z = origin_z.empty() ? 0.0 : origin_z[origin_z.size() / 2];
-    SliceOptions so;
+    crmap::sensors::SliceOptions so;
     so.z_m = slice_z;
     so.sensor_path_world = sensor_path;
     so.title = std::string("crmap demo, ") +
                (real ? "HKU MARS lab LiDAR (" + std::to_string(n_frames) + " keyframes)"
                      : "synthetic room (" + std::to_string(n_frames) + " scans)") +
                ": slice through z = " + fixed2(slice_z) + " m, the median sensor height";
-    const SliceImage slice = render_slice(map, so);
-    write_png(stem + "_slice.png", slice.image);
-    const SliceLayout& sl = slice.layout;
+    const crmap::sensors::SliceImage slice = crmap::sensors::render_slice(map, so);
+    crmap::sensors::write_png(stem + "_slice.png", slice.image);
+    const crmap::sensors::SliceLayout& sl = slice.layout;
 
     const double voxels = double(map.num_voxels());
     const double rays_per_s = double(total.rays) / total.seconds;
@@ -190,8 +182,8 @@ int run_demo(const DemoOptions& opt) {
     // The picture, so that a reader can map a world point to its pixel: x runs from x_range_m[0] at a
     // panel's left edge to x_range_m[1] at its right, y from y_range_m[1] at the top to y_range_m[0] at
     // the bottom; rectangles are [x, y, width, height] in pixels from the top-left corner.
-    const auto rect = [](const PixelRect& r) { return nlohmann::json::array({r.x, r.y, r.width, r.height}); };
-    const auto bar = [&](const PixelRect& r) { return sl.annotated ? rect(r) : nlohmann::json(nullptr); };  // null: none drawn
+    const auto rect = [](const crmap::sensors::PixelRect& r) { return nlohmann::json::array({r.x, r.y, r.width, r.height}); };
+    const auto bar = [&](const crmap::sensors::PixelRect& r) { return sl.annotated ? rect(r) : nlohmann::json(nullptr); };  // null: none drawn
     nlohmann::json picture;
     picture["png"] = stem + "_slice.png";
     picture["width_px"] = sl.width_px;

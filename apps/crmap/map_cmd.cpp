@@ -3,6 +3,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <memory>
 #include <nlohmann/json.hpp>
 
 #include "common.h"
@@ -10,13 +11,10 @@
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
-#include "crmap/sensors/camera.h"
 #include "crmap/sensors/datasets.h"
-#include "crmap/sensors/filters.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/hku.h"
-#include "crmap/sensors/lidar.h"
 #include "crmap/sensors/octomap_io.h"
-#include "crmap/sensors/stereo_match.h"
 
 namespace crmap_cli {
 
@@ -41,6 +39,7 @@ json default_config() {
         {"backend", "cpu"},
         {"max_frames", 0},
         {"lidar", lidar_config(crmap::sensors::LidarModel{})},
+        {"hku", lidar_config(crmap::sensors::HkuSequence::lidar_model())},
         {"veiling_filter", false},
         {"carmen", [] {
              json c = lidar_config(crmap::sensors::CarmenScan::lidar_model());
@@ -155,32 +154,61 @@ crmap::Vec3 origin_from(const json& c, const char* section) {
     return {o[0].get<double>(), o[1].get<double>(), o[2].get<double>()};
 }
 
-enum class Kind { File, Folder };
-
-// Each input is of the kind the format reads: a folder given for a file (or the reverse) is named here,
-// before a reader fails on it with a stream error that names nothing. Missing paths are left to the
-// readers, whose errors name them.
-void need_kind(const MapCommandOptions& opt, Kind kind) {
-    for (const std::string& in : opt.inputs) {
-        if (kind == Kind::File && is_dir(in))
-            throw crmap::ConfigError(in + ": is a folder; --format " + opt.format + " reads a file");
-        if (kind == Kind::Folder && path_exists(in) && !is_dir(in))
-            throw crmap::ConfigError(in + ": is not a folder; --format " + opt.format + " reads a folder");
-    }
-}
-
-void need_inputs(const MapCommandOptions& opt, std::size_t n, const char* what, Kind kind) {
-    if (opt.inputs.size() != n)
-        throw crmap::ConfigError("crmap map --format " + opt.format + ": expected " + what + ", got " + std::to_string(opt.inputs.size()) +
-                                 " inputs");
-    need_kind(opt, kind);
-}
-
 // An input that gives no rays is an error unless --allow-empty: an empty or wrong file would otherwise
 // write an empty map and exit 0, which a pipeline takes for success.
 void need_rays(const MapCommandOptions& opt, const std::string& input, std::size_t rays, const std::string& why) {
     if (rays == 0 && !opt.allow_empty)
         throw crmap::FormatError(input + ": no rays to integrate (" + why + "); pass --allow-empty to write the map anyway");
+}
+
+// The data set the config describes, each model from its section (the defaults are the data sets' own).
+crmap::sensors::DatasetSpec dataset_spec(const MapCommandOptions& opt, const json& cfg) {
+    constexpr int kIntMax = std::numeric_limits<int>::max();
+    crmap::sensors::DatasetSpec spec;
+    spec.format = opt.format;
+    spec.inputs = opt.inputs;
+    const std::string& f = opt.format;
+    if (f == "hku") spec.lidar = lidar_from(cfg, "hku");
+    if (f == "pcd" || f == "xyz" || f == "ply" || f == "graph") spec.lidar = lidar_from(cfg);
+    if (f == "pcd" || f == "xyz" || f == "ply") spec.cloud_origin_world = origin_from(cfg, f.c_str());
+    if (f == "carmen") {
+        spec.lidar = lidar_from(cfg, "carmen");
+        spec.carmen_no_return_at_m = number(cfg, "carmen", "no_return_at_m");
+    }
+    if (f == "tum" || f == "middlebury") {
+        const char* sec = f.c_str();
+        crmap::sensors::StereoModel m = f == "tum" ? crmap::sensors::TumSequence::depth_model() : crmap::sensors::StereoModel{};
+        if (f == "tum") {
+            m.focal_px = number(cfg, sec, "focal_px");
+            m.baseline_m = number(cfg, sec, "baseline_m");
+        }
+        m.sigma_disparity_px = number(cfg, sec, "sigma_disparity_px");
+        m.max_range_m = number(cfg, sec, "max_range_m");
+        m.min_range_m = number(cfg, sec, "min_range_m");
+        m.spurious_rate = number(cfg, sec, "spurious_rate");
+        spec.stereo = m;
+        spec.image.stride = integer(cfg, sec, "stride", 1, kIntMax);
+    }
+    if (f == "middlebury") {
+        const std::string source = text(cfg, "middlebury", "disparity");
+        if (source != "sgbm" && source != "ground_truth")
+            throw crmap::ConfigError("config: 'middlebury.disparity' must be sgbm or ground_truth");
+        spec.middlebury_sgbm = source == "sgbm";
+    }
+    return spec;
+}
+
+// An OctoMap tree imported as a map (not a data set of frames).
+std::unique_ptr<crmap::Map> import_tree(const MapCommandOptions& opt, int levels) {
+    if (opt.inputs.size() != 1)
+        throw crmap::ConfigError("format bt: expected one .bt file, got " + std::to_string(opt.inputs.size()) + " inputs");
+    if (is_dir(opt.inputs[0])) throw crmap::ConfigError(opt.inputs[0] + ": is a folder; format bt reads a file");
+    crmap::sensors::BtImportOptions bo;
+    bo.levels = levels;
+    auto map = std::make_unique<crmap::Map>(crmap::sensors::import_bt(opt.inputs[0], bo));
+    if (map->num_voxels() == 0 && !opt.allow_empty)
+        throw crmap::FormatError(opt.inputs[0] + ": the tree holds no voxels; pass --allow-empty to write the map anyway");
+    return map;
 }
 
 }  // namespace
@@ -195,128 +223,39 @@ int run_map_command(const MapCommandOptions& opt) {
     if (is_dir(opt.out_path)) throw crmap::ConfigError("crmap map: --out " + opt.out_path + " is a folder; name a .vdb or .bt file");
     const auto t0 = Clock::now();
     crmap::MapOptions mo;
-    constexpr int kIntMax = std::numeric_limits<int>::max();
     mo.voxel_size_m = number(cfg, nullptr, "voxel_size_m");
     mo.levels = integer(cfg, nullptr, "levels", 2, CRM_MAX_LEVELS);
     mo.prior_mean = number(cfg, nullptr, "prior_mean");
-    const int max_frames = integer(cfg, nullptr, "max_frames", 0, kIntMax);
-    auto limit = [&](std::size_t n) { return max_frames > 0 ? std::min(n, std::size_t(max_frames)) : n; };
+    const int max_frames = integer(cfg, nullptr, "max_frames", 0, std::numeric_limits<int>::max());
 
     std::unique_ptr<crmap::Map> map;
     crmap::IntegrationStats total;
     std::size_t frames = 0;
     if (opt.format == "bt") {
-        need_inputs(opt, 1, "one .bt file", Kind::File);
-        crmap::sensors::BtImportOptions bo;
-        bo.levels = mo.levels;
-        map = std::make_unique<crmap::Map>(crmap::sensors::import_bt(opt.inputs[0], bo));
-        if (map->num_voxels() == 0 && !opt.allow_empty)
-            throw crmap::FormatError(opt.inputs[0] + ": the tree holds no voxels; pass --allow-empty to write the map anyway");
+        map = import_tree(opt, mo.levels);
     } else {
+        const crmap::sensors::DatasetSpec spec = dataset_spec(opt, cfg);
+        const crmap::sensors::FrameSource source = crmap::sensors::open_dataset(spec);
         map = std::make_unique<crmap::Map>(mo);
         crmap::IntegratorOptions io;
         io.backend = crmap::backend_from_string(text(cfg, nullptr, "backend"));
         crmap::Integrator integ(*map, io);
-        const bool veil = boolean(cfg, nullptr, "veiling_filter");
-        // A sensor-frame cloud at a pose, optionally cleaned of veiling returns first.
-        auto scan = [&](std::vector<double> pts, const crmap::Pose& T, const crmap::sensors::LidarModel& l) {
-            if (veil) pts = crmap::sensors::remove_veiling_points(crmap::PointSpan(pts.data(), pts.size() / 3));
-            if (pts.empty()) return;
-            total += crmap::sensors::integrate_scan(integ, crmap::PointSpan(pts.data(), pts.size() / 3), T, l);
+        crmap::sensors::FrameFilters filters;
+        filters.remove_veiling = boolean(cfg, nullptr, "veiling_filter");
+        const bool per_file = opt.format == "pcd" || opt.format == "xyz" || opt.format == "ply";
+        const std::size_t n = max_frames > 0 ? std::min(source.size, std::size_t(max_frames)) : source.size;
+        for (std::size_t i = 0; i < n; ++i) {
+            const crmap::sensors::SensorFrame frame = source.frame(i);
+            const crmap::IntegrationStats s = crmap::sensors::integrate_frame(integ, frame, filters);
+            total += s;
             ++frames;
-        };
-        auto doubles = [](const std::vector<float>& f) { return std::vector<double>(f.begin(), f.end()); };
-        if (opt.format == "hku") {
-            need_inputs(opt, 1, "the lidar3d_hku1 folder", Kind::Folder);
-            const auto seq = crmap::sensors::HkuSequence::open(opt.inputs[0]);
-            const auto lidar = lidar_from(cfg);
-            for (std::size_t i = 0; i < limit(seq.size()); ++i) {
-                auto body = doubles(crmap::sensors::read_pcd(seq[i].scan_path).xyz);
-                for (std::size_t k = 0; k < body.size(); k += 3)
-                    for (int a = 0; a < 3; ++a) body[k + std::size_t(a)] -= crmap::sensors::HkuSequence::kLidarInBody[a];
-                crmap::Pose T = seq[i].T_world_body;
-                T.t = seq[i].origin_world;
-                scan(std::move(body), T, lidar);
-            }
-        } else if (opt.format == "pcd" || opt.format == "xyz" || opt.format == "ply") {
-            if (opt.inputs.empty()) throw crmap::ConfigError("crmap map --format " + opt.format + ": expected one or more files");
-            need_kind(opt, Kind::File);
-            crmap::Pose T;
-            T.t = origin_from(cfg, opt.format.c_str());
-            const auto lidar = lidar_from(cfg);
-            for (const std::string& f : opt.inputs) {
-                // read_ply throws BackendError in a build without PCL; its message says so and reaches the user.
-                const auto cloud = opt.format == "pcd"   ? crmap::sensors::read_pcd(f)
-                                   : opt.format == "ply" ? crmap::sensors::read_ply(f)
-                                                         : crmap::sensors::read_xyz(f);
-                auto pts = doubles(cloud.xyz);
-                for (std::size_t k = 0; k < pts.size(); k += 3) {  // the files hold world points seen from the origin
-                    pts[k] -= T.t.x;
-                    pts[k + 1] -= T.t.y;
-                    pts[k + 2] -= T.t.z;
-                }
-                const std::size_t before = total.rays, points = pts.size() / 3;
-                scan(std::move(pts), T, lidar);
-                need_rays(opt, f, total.rays - before,
-                          points == 0 ? "the file holds no points"
-                                      : "none of its " + std::to_string(points) + " points is finite or kept by the veiling filter");
-            }
-        } else if (opt.format == "graph") {
-            need_inputs(opt, 1, "one .graph file", Kind::File);
-            const auto nodes = crmap::sensors::read_scan_graph(opt.inputs[0]);
-            const auto lidar = lidar_from(cfg);
-            for (std::size_t i = 0; i < limit(nodes.size()); ++i) scan(doubles(nodes[i].points_sensor.xyz), nodes[i].T_world_sensor, lidar);
-        } else if (opt.format == "carmen") {
-            need_inputs(opt, 1, "one CARMEN log", Kind::File);
-            const auto scans = crmap::sensors::read_carmen(opt.inputs[0]);
-            const auto lidar = lidar_from(cfg, "carmen");
-            const double no_return = number(cfg, "carmen", "no_return_at_m");
-            for (std::size_t i = 0; i < limit(scans.size()); ++i) {
-                const auto pts = scans[i].points_world(no_return, lidar.max_range_m);
-                total += crmap::sensors::integrate_points(integ, crmap::PointSpan(pts.data(), pts.size() / 3), scans[i].origin_world(), lidar);
-                ++frames;
-            }
-        } else if (opt.format == "tum") {
-            need_inputs(opt, 1, "the rgbd_tum_fr2_pioneer folder", Kind::Folder);
-            const auto seq = crmap::sensors::TumSequence::open(opt.inputs[0]);
-            crmap::sensors::StereoModel m;
-            m.focal_px = number(cfg, "tum", "focal_px");
-            m.baseline_m = number(cfg, "tum", "baseline_m");
-            m.sigma_disparity_px = number(cfg, "tum", "sigma_disparity_px");
-            m.max_range_m = number(cfg, "tum", "max_range_m");
-            m.min_range_m = number(cfg, "tum", "min_range_m");
-            m.spurious_rate = number(cfg, "tum", "spurious_rate");
-            crmap::sensors::DepthImageOptions d;
-            d.stride = integer(cfg, "tum", "stride", 1, kIntMax);
-            for (std::size_t i = 0; i < limit(seq.frames.size()); ++i) {
-                const auto depth = seq.depth_m(i);
-                total += crmap::sensors::integrate_depth_image(integ, {depth.pixels.data(), depth.width, depth.height, 0},
-                                                               seq.intrinsics, seq.frames[i].T_world_camera, m, d);
-                ++frames;
-            }
-        } else if (opt.format == "middlebury") {
-            need_inputs(opt, 1, "one Middlebury scene folder", Kind::Folder);
-            const auto scene = crmap::sensors::MiddleburyScene::open(opt.inputs[0]);
-            crmap::sensors::StereoModel m;
-            m.sigma_disparity_px = number(cfg, "middlebury", "sigma_disparity_px");
-            m.spurious_rate = number(cfg, "middlebury", "spurious_rate");
-            m.min_range_m = number(cfg, "middlebury", "min_range_m");
-            m.max_range_m = number(cfg, "middlebury", "max_range_m");
-            crmap::sensors::DepthImageOptions d;
-            d.stride = integer(cfg, "middlebury", "stride", 1, kIntMax);
-            const std::string source = text(cfg, "middlebury", "disparity");
-            if (source != "sgbm" && source != "ground_truth")
-                throw crmap::ConfigError("config: 'middlebury.disparity' must be sgbm or ground_truth");
-            const auto disparity = source == "sgbm"
-                                       ? crmap::sensors::match_stereo_sgbm(scene.left_path, scene.right_path, scene.calib.ndisp)
-                                       : scene.disparity_gt;
-            total += crmap::sensors::integrate_disparity_image(integ, disparity, scene.calib, crmap::Pose{}, m, d);
-            ++frames;
-        } else {
-            throw crmap::ConfigError("crmap map: unknown --format '" + opt.format +
-                                     "' (known: hku, pcd, xyz, ply, graph, carmen, tum, middlebury, bt)");
+            if (per_file)  // each file must give rays
+                need_rays(opt, frame.source, s.rays,
+                          frame.num_points() == 0 ? "the file holds no points"
+                                                  : "none of its " + std::to_string(frame.num_points()) +
+                                                        " points is finite or kept by the veiling filter");
         }
-        if (opt.format != "pcd" && opt.format != "xyz" && opt.format != "ply")  // those were checked file by file
+        if (!per_file)
             need_rays(opt, opt.inputs[0], total.rays,
                       frames == 0 ? "it holds no frames" : std::to_string(frames) + " frames without a usable point");
     }

@@ -376,5 +376,49 @@ std::vector<CarmenScan> read_carmen(const std::string& path, const InflateLimits
     return detail::parse_carmen(read_maybe_compressed(path, limits), path);
 }
 
+SensorFrame ScanNode::frame(const LidarModel& lidar) const {
+    std::vector<double> world(points_sensor.xyz.size());
+    for (std::size_t n = 0; n < points_sensor.size(); ++n) {
+        const Vec3 p = T_world_sensor.apply({points_sensor.xyz[3 * n], points_sensor.xyz[3 * n + 1], points_sensor.xyz[3 * n + 2]});
+        world[3 * n] = p.x;
+        world[3 * n + 1] = p.y;
+        world[3 * n + 2] = p.z;
+    }
+    SensorFrame f = points_frame(std::move(world), T_world_sensor.t, lidar);
+    f.T_world_sensor = T_world_sensor;
+    f.time_s = double(id);
+    return f;
+}
+
+SensorFrame CarmenScan::frame(const LidarModel& lidar, double no_return_at_m) const {
+    SensorFrame f = points_frame(points_world(no_return_at_m, lidar.max_range_m), origin_world(), lidar);
+    const double c = std::cos(theta_rad), s = std::sin(theta_rad);
+    f.T_world_sensor.R = {c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0};
+    f.time_s = time_s;
+    return f;
+}
+
+SensorFrame TumSequence::frame(std::size_t i) const {
+    SensorFrame f;
+    f.kind = FrameKind::DepthImage;
+    f.source = frames.at(i).depth_path;
+    f.time_s = frames[i].time_s;
+    f.T_world_sensor = frames[i].T_world_camera;
+    f.image = depth_m(i);
+    f.intrinsics = intrinsics;
+    f.stereo = depth_model();
+    return f;
+}
+
+SensorFrame MiddleburyScene::frame(const FloatImage& disparity_px, const StereoModel& model) const {
+    SensorFrame f;
+    f.kind = FrameKind::DisparityImage;
+    f.source = dir;
+    f.image = disparity_px;
+    f.calibration = calib;
+    f.stereo = model;
+    return f;
+}
+
 }  // namespace sensors
 }  // namespace crmap

@@ -108,5 +108,14 @@ PointCloudXYZ HkuSequence::points_world(std::size_t i) const {
     return cloud;
 }
 
+SensorFrame HkuSequence::frame(std::size_t i) const {
+    const PointCloudXYZ cloud = points_world(i);
+    SensorFrame f = points_frame(std::vector<double>(cloud.xyz.begin(), cloud.xyz.end()), keyframes_[i].origin_world,
+                                 lidar_model(), keyframes_[i].scan_path);
+    f.T_world_sensor.R = keyframes_[i].T_world_body.R;
+    f.time_s = keyframes_[i].time_s;
+    return f;
+}
+
 }  // namespace sensors
 }  // namespace crmap

@@ -23,6 +23,7 @@
 #include <exception>
 
 #include "crmap/sensors/pcl.h"
+#include "atomic_file.h"
 #include "text_parse.h"
 #endif
 
@@ -102,15 +103,10 @@ private:
     pcl::console::VERBOSITY_LEVEL saved_;
 };
 
-std::string temporary_beside(const std::string& path) {
-    static std::atomic<unsigned> counter{0};
-    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
-}
-
 // Runs write(tmp) (a PCL writer returning < 0 or throwing on failure), then renames tmp over path.
 template <class Write>
 void write_atomic(const std::string& path, const char* what, Write write) {
-    const std::string tmp = temporary_beside(path);
+    const std::string tmp = detail::temporary_beside(path);
     try {
         QuietPcl quiet;
         if (write(tmp) < 0) throw IoError(std::string(what) + " " + path + ": cannot write " + tmp);

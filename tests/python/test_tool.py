@@ -352,13 +352,13 @@ def test_folders_and_files_given_for_each_other_are_named(tmp_path, crmap_tool):
     xyz = wall_xyz(tmp_path / "w.xyz")
     out = tmp_path / "out.vdb"
     for fmt, inputs, extra, message in [
-        ("xyz", [folder], [], f"{folder}: is a folder; --format xyz reads a file"),
-        ("pcd", [xyz, folder], [], f"{folder}: is a folder; --format pcd reads a file"),
-        ("carmen", [folder], [], f"{folder}: is a folder; --format carmen reads a file"),
-        ("graph", [folder], [], f"{folder}: is a folder; --format graph reads a file"),
-        ("bt", [folder], [], f"{folder}: is a folder; --format bt reads a file"),
-        ("hku", [xyz], [], f"{xyz}: is not a folder; --format hku reads a folder"),
-        ("tum", [xyz], [], f"{xyz}: is not a folder; --format tum reads a folder"),
+        ("xyz", [folder], [], f"{folder}: is a folder; format xyz reads a file"),
+        ("pcd", [xyz, folder], [], f"{folder}: is a folder; format pcd reads a file"),
+        ("carmen", [folder], [], f"{folder}: is a folder; format carmen reads a file"),
+        ("graph", [folder], [], f"{folder}: is a folder; format graph reads a file"),
+        ("bt", [folder], [], f"{folder}: is a folder; format bt reads a file"),
+        ("hku", [xyz], [], f"{xyz}: is not a folder; format hku reads a folder"),
+        ("tum", [xyz], [], f"{xyz}: is not a folder; format tum reads a folder"),
         ("xyz", [xyz], ["--config", str(folder)], f"{folder}: is a folder, not a config file"),
     ]:
         r = run_map(crmap_tool, fmt, inputs, out, *extra)

@@ -8,6 +8,7 @@
 
 #include "crmap/geometry.h"
 #include "crmap/sensors/camera.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/image.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/limits.h"
@@ -38,6 +39,8 @@ struct ScanNode {
     PointCloudXYZ points_sensor;
     Pose T_world_sensor;
     unsigned id = 0;
+    /// The node as a Points frame through `lidar` (the scan transformed to the world frame).
+    SensorFrame frame(const LidarModel& lidar) const;
 };
 
 /// Reads an OctoMap ScanGraph (.graph, little-endian; edges are read and ignored).
@@ -55,6 +58,9 @@ struct CarmenScan {
     /// that a LidarModel with that max range treats them as no-returns.
     std::vector<double> points_world(double no_return_at_m, double max_range_m) const;
     Vec3 origin_world() const { return {x_m, y_m, 0.0}; }
+    /// The scan as a Points frame through `lidar` (points_world(no_return_at_m, lidar.max_range_m), the
+    /// laser's planar pose, the scan's time).
+    SensorFrame frame(const LidarModel& lidar, double no_return_at_m = kNoReturnAtM) const;
 
     /// Readings at or beyond this are the lasers' no-returns (the SICK scanners of these logs report
     /// 81.83 m, Intel, and 81.91 m, fr079, where nothing returned).
@@ -95,6 +101,8 @@ struct TumSequence {
     static TumSequence open(const std::string& dir, const std::string& association = "my_association.txt");
     /// The depth image of frame i in metres (0 where invalid).
     FloatImage depth_m(std::size_t i) const;
+    /// Frame i as a DepthImage frame through depth_model() at every pixel (DepthImageOptions{}).
+    SensorFrame frame(std::size_t i) const;
 };
 
 /// One Middlebury 2014 scene: calibration, ground-truth disparity of the left view (inf = unknown),
@@ -111,6 +119,9 @@ struct MiddleburyScene {
     /// experiment stereo` measured SGBM against the ground truth on these scenes (σ 0.27–0.33 px, 6–15 %
     /// outliers), nearest depth 0.5 m.
     StereoModel sgbm_model(double max_range_m) const;
+    /// A disparity image of the left view (SGBM's or disparity_gt) as a DisparityImage frame at the
+    /// identity pose through `model` (integration takes the focal length and baseline from the calibration).
+    SensorFrame frame(const FloatImage& disparity_px, const StereoModel& model) const;
 };
 
 }  // namespace sensors

@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "crmap/geometry.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/pcd.h"
 
@@ -37,6 +38,9 @@ public:
 
     /// The points of keyframe i transformed to the world frame (packed float xyz).
     PointCloudXYZ points_world(std::size_t i) const;
+    /// Keyframe i as a Points frame through lidar_model(): the world points, the LiDAR's pose (the body's
+    /// rotation, the extrinsic being a translation) and the keyframe's time.
+    SensorFrame frame(std::size_t i) const;
 
 private:
     std::vector<LidarKeyframe> keyframes_;

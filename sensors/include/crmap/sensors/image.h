@@ -1,4 +1,5 @@
-// Images as the readers deliver them: PNG (8- or 16-bit grey, grey+alpha, RGB, RGBA) and PFM (float).
+// Images as the readers deliver them: PNG (8- or 16-bit grey, grey+alpha, RGB, RGBA) and PFM (float);
+// 8-bit RGB pictures written as PNG.
 #pragma once
 
 #include <cstdint>
@@ -28,6 +29,27 @@ struct FloatImage {
     float at(int x, int y) const { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
     float& at(int x, int y) { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
 };
+
+/// An 8-bit RGB picture, row-major, 3 bytes per pixel, top row first (what write_png writes).
+struct RgbImage {
+    int width = 0;
+    int height = 0;
+    std::vector<std::uint8_t> rgb;
+
+    RgbImage() = default;
+    RgbImage(int w, int h, std::uint8_t fill = 255) : width(w), height(h), rgb(std::size_t(w) * std::size_t(h) * 3, fill) {}
+    void set(int x, int y, std::uint8_t r, std::uint8_t g, std::uint8_t b) {
+        std::uint8_t* p = &rgb[(std::size_t(y) * std::size_t(width) + std::size_t(x)) * 3];
+        p[0] = r;
+        p[1] = g;
+        p[2] = b;
+    }
+};
+
+/// Writes `image` as an 8-bit RGB PNG through libpng, atomically (a temporary file beside `path`, then a
+/// rename), so readers see the old file or the new one. Throws ConfigError if the image is empty or its
+/// pixel buffer does not match its size, IoError if the file cannot be written.
+void write_png(const std::string& path, const RgbImage& image);
 
 /// Reads a non-interlaced PNG of bit depth 8 or 16 and colour type grey, grey + alpha, RGB or RGBA
 /// (palette and interlaced files are rejected), checking every chunk's CRC. Throws IoError if the file

@@ -1,4 +1,4 @@
-// Top-down slices of a map as images: mean occupancy beside standard deviation.
+// Top-down slices of a map as images: mean occupancy beside standard deviation (the demo's figure).
 #pragma once
 
 #include <array>
@@ -6,15 +6,16 @@
 #include <vector>
 
 #include "crmap/map.h"
-#include "png.h"
+#include "crmap/sensors/image.h"
 
-namespace crmap_cli {
+namespace crmap {
+namespace sensors {
 
 /// What to draw: the slice's height, the figure's title and the sensor path laid over the panels.
 struct SliceOptions {
     double z_m = 0.0;                           ///< height of the slice; the voxel layer containing it is drawn
     std::string title;                          ///< figure title (annotated figure only); empty: none
-    std::vector<crmap::Vec3> sensor_path_world; ///< sensor positions in order, projected on the slice plane (x, y)
+    std::vector<Vec3> sensor_path_world; ///< sensor positions in order, projected on the slice plane (x, y)
     int max_width_px = 1600;                    ///< a voxel gets as many whole pixels as keep the figure within this
     int max_panel_height_px = 900;              ///< ... and each panel within this height
 };
@@ -60,6 +61,7 @@ bool slice_figure_annotated();
 /// and y up. With OpenCV the figure also has a title, panel titles, axes in metres with tick labels, a
 /// colour bar under each panel, a scale bar, the sensor path and a caption; without it, only the two
 /// panels side by side. A layer with no stored voxel gives a small blank image (voxels_x == 0).
-SliceImage render_slice(const crmap::Map& map, const SliceOptions& options);
+SliceImage render_slice(const Map& map, const SliceOptions& options);
 
-}  // namespace crmap_cli
+}  // namespace sensors
+}  // namespace crmap

@@ -1,4 +1,6 @@
-#include "slice.h"
+#include "crmap/sensors/slice_image.h"
+
+#include "crmap/sensors/export.h"
 
 #include <algorithm>
 #include <cmath>
@@ -12,17 +14,15 @@
 #include <opencv2/imgproc.hpp>
 #endif
 
-namespace crmap_cli {
+namespace crmap {
+namespace sensors {
 
 namespace {
 
-// Viridis at five stops, linearly interpolated.
+// The std panel's colours: the exports' viridis (export.h).
 void viridis(double t, std::uint8_t* rgb) {
-    static const double stops[5][3] = {{68, 1, 84}, {59, 82, 139}, {33, 145, 140}, {94, 201, 98}, {253, 231, 37}};
-    t = std::clamp(t, 0.0, 1.0) * 4.0;
-    const int i = std::min(int(t), 3);
-    const double f = t - i;
-    for (int c = 0; c < 3; ++c) rgb[c] = std::uint8_t(std::lround(stops[i][c] * (1 - f) + stops[i + 1][c] * f));
+    const auto c = viridis_rgb(t);
+    std::copy(c.begin(), c.end(), rgb);
 }
 
 // Mean occupancy as grey: 0 (free) white, 1 (occupied) black.
@@ -417,4 +417,5 @@ SliceImage render_slice(const crmap::Map& map, const SliceOptions& options) {
 #endif
 }
 
-}  // namespace crmap_cli
+}  // namespace sensors
+}  // namespace crmap

@@ -1,0 +1,97 @@
+// PNG encoding through libpng into memory, then one atomic write.
+#include <png.h>
+
+#include <csetjmp>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <atomic>
+#include <unistd.h>
+
+#include "atomic_file.h"
+#include "crmap/errors.h"
+#include "crmap/sensors/image.h"
+
+namespace crmap {
+namespace sensors {
+
+namespace detail {
+
+std::string temporary_beside(const std::string& path) {
+    static std::atomic<unsigned> counter{0};
+    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+}
+
+void write_bytes_atomic(const std::string& path, const std::string& bytes, const char* what) {
+    const std::string tmp = temporary_beside(path);
+    {
+        std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+        if (!out) throw IoError(std::string(what) + " " + path + ": cannot create " + tmp);
+        out.write(bytes.data(), std::streamsize(bytes.size()));
+        out.close();
+        if (!out) {
+            std::remove(tmp.c_str());
+            throw IoError(std::string(what) + " " + path + ": cannot write " + tmp);
+        }
+    }
+    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+        const std::string reason = std::strerror(errno);
+        std::remove(tmp.c_str());
+        throw IoError(std::string(what) + " " + path + ": cannot rename " + tmp + " over it: " + reason);
+    }
+}
+
+}  // namespace detail
+
+namespace {
+
+// libpng appends the encoded bytes here; its errors longjmp back to write_png's setjmp with the message
+// kept (libpng must neither print nor exit).
+struct PngSink {
+    std::string bytes;
+    std::string error;
+};
+
+void png_append(png_structp png, png_bytep data, std::size_t n) {
+    static_cast<PngSink*>(png_get_io_ptr(png))->bytes.append(reinterpret_cast<const char*>(data), n);
+}
+void png_flush_nothing(png_structp) {}
+[[noreturn]] void png_write_error(png_structp png, png_const_charp message) {
+    static_cast<PngSink*>(png_get_error_ptr(png))->error = message ? message : "unknown libpng error";
+    png_longjmp(png, 1);
+}
+void png_write_warning(png_structp, png_const_charp) {}
+
+}  // namespace
+
+void write_png(const std::string& path, const RgbImage& image) {
+    if (image.width <= 0 || image.height <= 0 ||
+        image.rgb.size() != std::size_t(image.width) * std::size_t(image.height) * 3)
+        throw ConfigError("write_png " + path + ": the image is " + std::to_string(image.width) + " x " +
+                          std::to_string(image.height) + " pixels with " + std::to_string(image.rgb.size()) +
+                          " bytes; it needs a positive size and 3 bytes per pixel");
+    PngSink sink;
+    png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &sink, png_write_error, png_write_warning);
+    if (!png) throw IoError("write_png " + path + ": libpng could not start");
+    png_infop info = png_create_info_struct(png);
+    if (!info) {
+        png_destroy_write_struct(&png, nullptr);
+        throw IoError("write_png " + path + ": libpng could not start");
+    }
+    if (setjmp(png_jmpbuf(png))) {
+        png_destroy_write_struct(&png, &info);
+        throw IoError("write_png " + path + ": " + sink.error);
+    }
+    png_set_write_fn(png, &sink, png_append, png_flush_nothing);
+    png_set_IHDR(png, info, png_uint_32(image.width), png_uint_32(image.height), 8, PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE,
+                 PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+    png_write_info(png, info);
+    for (int y = 0; y < image.height; ++y)
+        png_write_row(png, const_cast<png_bytep>(&image.rgb[std::size_t(y) * std::size_t(image.width) * 3]));
+    png_write_end(png, nullptr);
+    png_destroy_write_struct(&png, &info);
+    detail::write_bytes_atomic(path, sink.bytes, "write_png");
+}
+
+}  // namespace sensors
+}  // namespace crmap
