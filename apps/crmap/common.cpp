@@ -13,6 +13,14 @@
 
 namespace crmap_cli {
 
+const CLI::Validator kCount(
+    [](std::string& value) -> std::string {
+        const auto first = value.find_first_not_of(" \t");
+        if (first != std::string::npos && value[first] == '-') return "must not be negative, got " + value;
+        return {};
+    },
+    ">= 0");
+
 std::string resolve_data_dir(const std::string& option) {
     if (!option.empty()) return option;
     const char* env = std::getenv("CRMAP_DATA");

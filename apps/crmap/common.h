@@ -1,8 +1,11 @@
 // Helpers shared by the tool's commands.
 #pragma once
 
+#include <CLI/CLI.hpp>
+
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -10,6 +13,17 @@
 #include "crmap/sensors/lidar.h"
 
 namespace crmap_cli {
+
+/// A subcommand of the tool: registered on the app with its options by its add_*_command function;
+/// run() is called when it was chosen and returns the process's exit code.
+struct Command {
+    CLI::App* app = nullptr;
+    std::function<int()> run;
+};
+
+/// Counts (frames, repeats, bytes, seeds) are never negative. CLI11 2.1 converts "-3" into an unsigned
+/// option by wrapping it to 2^64 - 3 and lets a negative int through, so the text is checked first.
+extern const CLI::Validator kCount;
 
 using Clock = std::chrono::steady_clock;
 inline double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }

@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <fstream>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -208,6 +209,24 @@ int run_demo(const DemoOptions& opt) {
     j["total_s"] = seconds_since(t_start);
     write_file_atomic(opt.out_dir + "/summary.json", j.dump(2) + "\n");
     return 0;
+}
+
+Command add_demo_command(CLI::App& app) {
+    auto opt = std::make_shared<DemoOptions>();
+    auto& o = *opt;
+    CLI::App* cmd = app.add_subcommand("demo", "Map the real HKU LiDAR keyframes; write a .vdb map, a PNG slice and a summary");
+    cmd->add_option("--data", o.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
+    cmd->add_option("--out", o.out_dir, "Output folder")->capture_default_str();
+    cmd->add_option("--voxel-size", o.voxel_size_m, "Voxel edge length (m)")->capture_default_str();
+    cmd->add_option("--levels", o.levels, "Occupancy levels per voxel")->capture_default_str();
+    cmd->add_option("--prior-mean", o.prior_mean, "Prior mean occupancy (0: from the mean free path of MapOptions; 0.5: uniform prior)")->capture_default_str();
+    cmd->add_option("--sigma", o.sigma_m, "LiDAR range noise sigma (m)")->capture_default_str();
+    cmd->add_option("--max-range", o.max_range_m, "LiDAR maximum range (m)")->capture_default_str();
+    cmd->add_option("--spurious-rate", o.spurious_rate, "Share of spurious returns")->capture_default_str();
+    cmd->add_option("--keyframes", o.max_keyframes, "Map only the first N keyframes (0: all)")->capture_default_str()->check(kCount);
+    cmd->add_option("--backend", o.backend, "Integration backend")->capture_default_str();
+    cmd->add_flag("--synthetic", o.synthetic, "Map the built-in synthetic room even if real data is present");
+    return {cmd, [opt] { return run_demo(*opt); }};
 }
 
 }  // namespace crmap_cli

@@ -2,6 +2,8 @@
 // a .vdb map, a PNG slice and a summary.
 #pragma once
 
+#include "common.h"
+
 #include <string>
 
 #include "crmap/map.h"
@@ -25,5 +27,8 @@ struct DemoOptions {
 
 /// Runs the demo, printing progress and the summary to stdout. Returns the process exit code.
 int run_demo(const DemoOptions& options);
+
+/// Registers `crmap demo` on `app`.
+Command add_demo_command(CLI::App& app);
 
 }  // namespace crmap_cli

@@ -1,6 +1,7 @@
 #include "export.h"
 
 #include <cstdio>
+#include <memory>
 
 #include "common.h"
 #include "crmap/errors.h"
@@ -29,6 +30,46 @@ int run_export(const ExportCommandOptions& opt) {
         std::printf("wrote %s: %zu voxels with x y z mean std state (%zu left out)\n", opt.pcd_path.c_str(), s.points, s.skipped);
     }
     return 0;
+}
+
+Command add_export_command(CLI::App& app) {
+    auto opt = std::make_shared<ExportCommandOptions>();
+    auto& o = *opt;
+    CLI::App* cmd = app.add_subcommand("export", "Write a saved map as a PLY coloured by mean or std and/or a PCD (needs PCL)");
+    cmd->add_option("map", o.map_path, "A .vdb map written by crmap")->required();
+    cmd->add_option("--ply", o.ply_path, "PLY output: x y z, red green blue (viridis), mean, std, state");
+    cmd->add_option("--pcd", o.pcd_path, "PCD output: x y z mean std state");
+    cmd->add_option("--color", o.color, "PLY colour: mean (0..1) or std (0..the prior's std)")->capture_default_str();
+    cmd->add_option("--voxels", o.voxels, "all stored voxels, or known (free or occupied) only")->capture_default_str();
+    return {cmd, [opt] { return run_export(*opt); }};
+}
+
+
+namespace {
+
+int run_info(const std::string& path) {
+    const crmap::Map map = crmap::Map::load(path);
+    const auto& o = map.options();
+    std::size_t occupied = 0, free_ = 0;
+    map.for_each_voxel([&](const crmap::VoxelView& v) {
+        const auto s = map.classify(v.belief, v.std, o.state);
+        occupied += s == crmap::VoxelState::Occupied;
+        free_ += s == crmap::VoxelState::Free;
+    });
+    std::printf("%s\n  voxel size   %.4g m\n  levels       %d\n  prior        mean %.4g (strength %.4g), std %.4f\n"
+                "  voxels       %zu stored: %zu occupied, %zu free, %zu unknown\n  memory       %zu bytes\n",
+                path.c_str(), o.voxel_size_m, o.levels, o.prior_mean, o.prior_strength, double(map.prior_std()),
+                map.num_voxels(), occupied, free_, map.num_voxels() - occupied - free_, map.memory_bytes());
+    return 0;
+}
+
+}  // namespace
+
+Command add_info_command(CLI::App& app) {
+    auto path = std::make_shared<std::string>();
+    CLI::App* cmd = app.add_subcommand("info", "Print what a saved map holds");
+    cmd->add_option("map", *path, "A .vdb map written by crmap")->required();
+    return {cmd, [path] { return run_info(*path); }};
 }
 
 }  // namespace crmap_cli

@@ -1,6 +1,8 @@
-// `crmap export`: a saved map as a PLY coloured by mean or std and / or a PCD with x y z mean std state
+// `crmap info` (what a saved map holds) and `crmap export`: a saved map as a PLY coloured by mean or std and / or a PCD with x y z mean std state
 // (crmap::sensors::export_ply / export_pcd, through PCL; docs/export.md).
 #pragma once
+
+#include "common.h"
 
 #include <string>
 
@@ -19,5 +21,11 @@ struct ExportCommandOptions {
 };
 
 int run_export(const ExportCommandOptions& options);
+
+/// Registers `crmap export` on `app`.
+Command add_export_command(CLI::App& app);
+
+/// Registers `crmap info MAP`: what a saved map holds.
+Command add_info_command(CLI::App& app);
 
 }  // namespace crmap_cli

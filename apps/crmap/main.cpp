@@ -2,11 +2,10 @@
 // and a non-zero exit code.
 #include <CLI/CLI.hpp>
 
-#include <cmath>
 #include <cstdio>
+#include <vector>
 
 #include "crmap/errors.h"
-#include "crmap/map.h"
 #include "bench.h"
 #include "demo.h"
 #include "eval_cmd.h"
@@ -16,57 +15,16 @@
 #include "map_cmd.h"
 #include "relay_cmd.h"
 
-namespace {
-
-int run_info(const std::string& path) {
-    const crmap::Map map = crmap::Map::load(path);
-    const auto& o = map.options();
-    std::size_t occupied = 0, free_ = 0;
-    map.for_each_voxel([&](const crmap::VoxelView& v) {
-        const auto s = map.classify(v.belief, v.std, o.state);
-        occupied += s == crmap::VoxelState::Occupied;
-        free_ += s == crmap::VoxelState::Free;
-    });
-    std::printf("%s\n  voxel size   %.4g m\n  levels       %d\n  prior        mean %.4g (strength %.4g), std %.4f\n"
-                "  voxels       %zu stored: %zu occupied, %zu free, %zu unknown\n  memory       %zu bytes\n",
-                path.c_str(), o.voxel_size_m, o.levels, o.prior_mean, o.prior_strength, double(map.prior_std()),
-                map.num_voxels(), occupied, free_, map.num_voxels() - occupied - free_, map.memory_bytes());
-    return 0;
-}
-
-// Counts (frames, repeats, bytes, seeds) are never negative. CLI11 2.1 converts "-3" into an unsigned
-// option by wrapping it to 2^64 - 3 and lets a negative int through, so the text is checked first.
-const CLI::Validator kCount(
-    [](std::string& value) -> std::string {
-        const auto first = value.find_first_not_of(" \t");
-        if (first != std::string::npos && value[first] == '-') return "must not be negative, got " + value;
-        return {};
-    },
-    ">= 0");
-
-}  // namespace
+using crmap_cli::kCount;
 
 int main(int argc, char** argv) {
     CLI::App app{"crmap: confidence-rich 3D mapping"};
     app.require_subcommand(1);
-
-    crmap_cli::DemoOptions demo;
-    auto* demo_cmd = app.add_subcommand("demo", "Map the real HKU LiDAR keyframes; write a .vdb map, a PNG slice and a summary");
-    demo_cmd->add_option("--data", demo.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    demo_cmd->add_option("--out", demo.out_dir, "Output folder")->capture_default_str();
-    demo_cmd->add_option("--voxel-size", demo.voxel_size_m, "Voxel edge length (m)")->capture_default_str();
-    demo_cmd->add_option("--levels", demo.levels, "Occupancy levels per voxel")->capture_default_str();
-    demo_cmd->add_option("--prior-mean", demo.prior_mean, "Prior mean occupancy (0: from the mean free path of MapOptions; 0.5: uniform prior)")->capture_default_str();
-    demo_cmd->add_option("--sigma", demo.sigma_m, "LiDAR range noise sigma (m)")->capture_default_str();
-    demo_cmd->add_option("--max-range", demo.max_range_m, "LiDAR maximum range (m)")->capture_default_str();
-    demo_cmd->add_option("--spurious-rate", demo.spurious_rate, "Share of spurious returns")->capture_default_str();
-    demo_cmd->add_option("--keyframes", demo.max_keyframes, "Map only the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    demo_cmd->add_option("--backend", demo.backend, "Integration backend")->capture_default_str();
-    demo_cmd->add_flag("--synthetic", demo.synthetic, "Map the built-in synthetic room even if real data is present");
-
-    std::string info_path;
-    auto* info_cmd = app.add_subcommand("info", "Print what a saved map holds");
-    info_cmd->add_option("map", info_path, "A .vdb map written by crmap")->required();
+    const std::vector<crmap_cli::Command> commands = {
+        crmap_cli::add_demo_command(app),   crmap_cli::add_info_command(app),
+        crmap_cli::add_map_command(app),    crmap_cli::add_export_command(app),
+        crmap_cli::add_exchange_relay_command(app),
+    };
 
     crmap_cli::BenchOptions bench;
     auto* bench_cmd = app.add_subcommand("bench", "Throughput of every backend against OctoMap on the HKU keyframes");
@@ -91,24 +49,6 @@ int main(int argc, char** argv) {
     div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
     div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy (0: from the mean free path)")->capture_default_str();
     div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
-
-    crmap_cli::MapCommandOptions mapc;
-    auto* map_cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
-    map_cmd->add_option("--format", mapc.format, "hku, pcd, xyz, ply, graph, carmen, tum, middlebury, bt");
-    map_cmd->add_option("inputs", mapc.inputs, "Input files or folders");
-    map_cmd->add_option("--config", mapc.config_path, "JSON settings (see --print-config for every default)");
-    map_cmd->add_option("--out", mapc.out_path, "Output map: .vdb, or .bt for an OctoMap tree");
-    map_cmd->add_flag("--print-config", mapc.print_config, "Print the default settings and exit");
-    map_cmd->add_flag("--allow-empty", mapc.allow_empty,
-                      "Write the map even if an input gives no rays (by default that is an error naming the input)");
-
-    crmap_cli::ExportCommandOptions xp;
-    auto* export_cmd = app.add_subcommand("export", "Write a saved map as a PLY coloured by mean or std and/or a PCD (needs PCL)");
-    export_cmd->add_option("map", xp.map_path, "A .vdb map written by crmap")->required();
-    export_cmd->add_option("--ply", xp.ply_path, "PLY output: x y z, red green blue (viridis), mean, std, state");
-    export_cmd->add_option("--pcd", xp.pcd_path, "PCD output: x y z mean std state");
-    export_cmd->add_option("--color", xp.color, "PLY colour: mean (0..1) or std (0..the prior's std)")->capture_default_str();
-    export_cmd->add_option("--voxels", xp.voxels, "all stored voxels, or known (free or occupied) only")->capture_default_str();
 
     crmap_cli::ExperimentOptions exp;
     auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
@@ -165,40 +105,16 @@ int main(int argc, char** argv) {
     xs_cmd->add_flag("--json", xs.json, "Print one JSON object");
     xs_cmd->add_flag("--table", xs.table, "Print message sizes per scan: CellList, BoundingBox, BestGrid, PoseGraph and ours");
 
-    crmap_cli::RelayCommandOptions relay;
-    auto* relay_cmd = app.add_subcommand("exchange-relay", "Forward UDP map deltas through the faults of a radio link (tests across processes)");
-    relay_cmd->add_option("--listen", relay.listen, "HOST:PORT to listen on (port 0: any free port, printed first)")->capture_default_str();
-    relay_cmd->add_option("--to", relay.to, "HOST:PORT to forward to (repeatable; each with its own faults)")->required();
-    relay_cmd->add_option("--loss", relay.loss, "Loss probability per copy")->capture_default_str();
-    relay_cmd->add_option("--burst-enter", relay.burst_enter, "Probability per copy of entering a burst (Gilbert-Elliott)")->capture_default_str();
-    relay_cmd->add_option("--burst-exit", relay.burst_exit, "Probability per copy of leaving a burst")->capture_default_str();
-    relay_cmd->add_option("--repeats", relay.repeats, "Copies forwarded of each datagram")->capture_default_str()->check(kCount);
-    relay_cmd->add_option("--duplicate", relay.duplicate, "Probability of an extra delivery")->capture_default_str();
-    relay_cmd->add_option("--max-delay", relay.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
-    relay_cmd->add_option("--rate", relay.rate_bytes_per_s, "Bytes per second per destination (0: unlimited)")->capture_default_str();
-    relay_cmd->add_option("--seed", relay.seed, "Fault seed")->capture_default_str()->check(kCount);
-    relay_cmd->add_flag("--broadcast", relay.broadcast, "Allow broadcast destinations");
-    relay_cmd->add_option("--idle-exit", relay.idle_exit_s, "Exit once idle this long after the first datagram (s; 0: never)")->capture_default_str();
-    relay_cmd->add_option("--max-time", relay.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();
-    relay_cmd->add_option("--max-queue-packets", relay.max_queue_packets,
-                          "Copies held back by delays per destination, at most (more are dropped and counted)")
-        ->capture_default_str();
-    relay_cmd->add_option("--max-queue-bytes", relay.max_queue_bytes, "Bytes held back by delays per destination, at most")
-        ->capture_default_str();
-
     CLI11_PARSE(app, argc, argv);
     if (!eval_positional.empty()) ev.scenario = eval_positional;
     try {
-        if (*demo_cmd) return crmap_cli::run_demo(demo);
-        if (*info_cmd) return run_info(info_path);
+        for (const crmap_cli::Command& c : commands)
+            if (*c.app) return c.run();
         if (*bench_cmd) return crmap_cli::run_bench(bench);
         if (*div_cmd) return crmap_cli::run_divergence(div);
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
-        if (*map_cmd) return crmap_cli::run_map_command(mapc);
-        if (*export_cmd) return crmap_cli::run_export(xp);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
         if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
-        if (*relay_cmd) return crmap_cli::run_exchange_relay(relay);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
         return 1;

@@ -275,4 +275,20 @@ int run_map_command(const MapCommandOptions& opt) {
     return 0;
 }
 
+Command add_map_command(CLI::App& app) {
+    auto opt = std::make_shared<MapCommandOptions>();
+    auto& o = *opt;
+    CLI::App* cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
+    std::string formats;
+    for (const std::string& f : crmap::sensors::dataset_formats()) formats += f + ", ";
+    cmd->add_option("--format", o.format, formats + "bt (an OctoMap tree)");
+    cmd->add_option("inputs", o.inputs, "Input files or folders");
+    cmd->add_option("--config", o.config_path, "JSON settings (see --print-config for every default)");
+    cmd->add_option("--out", o.out_path, "Output map: .vdb, or .bt for an OctoMap tree");
+    cmd->add_flag("--print-config", o.print_config, "Print the default settings and exit");
+    cmd->add_flag("--allow-empty", o.allow_empty,
+                      "Write the map even if an input gives no rays (by default that is an error naming the input)");
+    return {cmd, [opt] { return run_map_command(*opt); }};
+}
+
 }  // namespace crmap_cli

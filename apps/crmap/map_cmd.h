@@ -1,6 +1,8 @@
 // `crmap map`: builds a map from any supported input and writes it as .vdb (or .bt).
 #pragma once
 
+#include "common.h"
+
 #include <string>
 #include <vector>
 
@@ -16,5 +18,8 @@ struct MapCommandOptions {
 };
 
 int run_map_command(const MapCommandOptions& options);
+
+/// Registers `crmap map` on `app`.
+Command add_map_command(CLI::App& app);
 
 }  // namespace crmap_cli

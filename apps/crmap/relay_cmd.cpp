@@ -4,6 +4,7 @@
 #include <nlohmann/json.hpp>
 
 #include <chrono>
+#include <memory>
 #include <csignal>
 #include <cstdio>
 
@@ -39,20 +40,10 @@ nlohmann::json to_json(const crmap::exchange::ChannelStats& s) {
 int run_exchange_relay(const RelayCommandOptions& o) {
     namespace ex = crmap::exchange;
     if (!(o.idle_exit_s >= 0.0) || !(o.max_time_s >= 0.0)) throw crmap::ConfigError("exchange-relay: --idle-exit and --max-time must be >= 0");
-    ex::RelayOptions ro;
+    ex::RelayOptions ro = o.relay;
     ro.listen = parse_endpoint(o.listen, "--listen");
+    ro.forward_to.clear();
     for (const std::string& t : o.to) ro.forward_to.push_back(parse_endpoint(t, "--to"));
-    ro.faults.loss = o.loss;
-    ro.faults.burst_enter = o.burst_enter;
-    ro.faults.burst_exit = o.burst_exit;
-    ro.faults.repeats = o.repeats;
-    ro.faults.duplicate = o.duplicate;
-    ro.faults.max_delay_s = o.max_delay_s;
-    ro.faults.rate_bytes_per_s = o.rate_bytes_per_s;
-    ro.faults.seed = o.seed;
-    ro.broadcast = o.broadcast;
-    ro.max_queue_packets = o.max_queue_packets;
-    ro.max_queue_bytes = o.max_queue_bytes;
     ex::UdpRelay relay(ro);
     const ex::UdpEndpoint at = relay.local();
     std::printf("listening %s:%u\n", at.host.c_str(), unsigned(at.port));
@@ -85,6 +76,31 @@ int run_exchange_relay(const RelayCommandOptions& o) {
                                 {"held_back", relay.pending()}, {"held_back_bytes", relay.pending_bytes()}, {"links", links}};
     std::printf("%s\n", out.dump().c_str());
     return 0;
+}
+
+Command add_exchange_relay_command(CLI::App& app) {
+    auto opt = std::make_shared<RelayCommandOptions>();
+    auto& o = *opt;
+    CLI::App* cmd = app.add_subcommand("exchange-relay", "Forward UDP map deltas through the faults of a radio link (tests across processes)");
+    cmd->add_option("--listen", o.listen, "HOST:PORT to listen on (port 0: any free port, printed first)")->capture_default_str();
+    cmd->add_option("--to", o.to, "HOST:PORT to forward to (repeatable; each with its own faults)")->required();
+    cmd->add_option("--loss", o.relay.faults.loss, "Loss probability per copy")->capture_default_str();
+    cmd->add_option("--burst-enter", o.relay.faults.burst_enter, "Probability per copy of entering a burst (Gilbert-Elliott)")->capture_default_str();
+    cmd->add_option("--burst-exit", o.relay.faults.burst_exit, "Probability per copy of leaving a burst")->capture_default_str();
+    cmd->add_option("--repeats", o.relay.faults.repeats, "Copies forwarded of each datagram")->capture_default_str()->check(kCount);
+    cmd->add_option("--duplicate", o.relay.faults.duplicate, "Probability of an extra delivery")->capture_default_str();
+    cmd->add_option("--max-delay", o.relay.faults.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
+    cmd->add_option("--rate", o.relay.faults.rate_bytes_per_s, "Bytes per second per destination (0: unlimited)")->capture_default_str();
+    cmd->add_option("--seed", o.relay.faults.seed, "Fault seed")->capture_default_str()->check(kCount);
+    cmd->add_flag("--broadcast", o.relay.broadcast, "Allow broadcast destinations");
+    cmd->add_option("--idle-exit", o.idle_exit_s, "Exit once idle this long after the first datagram (s; 0: never)")->capture_default_str();
+    cmd->add_option("--max-time", o.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();
+    cmd->add_option("--max-queue-packets", o.relay.max_queue_packets,
+                          "Copies held back by delays per destination, at most (more are dropped and counted)")
+        ->capture_default_str();
+    cmd->add_option("--max-queue-bytes", o.relay.max_queue_bytes, "Bytes held back by delays per destination, at most")
+        ->capture_default_str();
+    return {cmd, [opt] { return run_exchange_relay(*opt); }};
 }
 
 }  // namespace crmap_cli
