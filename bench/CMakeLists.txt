@@ -2,7 +2,7 @@
 # sequential CRM (`crmap divergence`) and the multi-robot exchange simulation (`crmap exchange-sim`).
 # Typed options in, typed results out; the tool and the bindings write them as JSON or tables.
 find_package(nlohmann_json CONFIG REQUIRED)
-add_library(crmap_bench SHARED src/hku_frames.cpp)
+add_library(crmap_bench SHARED src/hku_frames.cpp src/exchange_sim.cpp src/exchange_sim_data.cpp src/exchange_sim_team.cpp)
 add_library(crmap::bench ALIAS crmap_bench)
 target_include_directories(crmap_bench PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                               $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
