@@ -20,7 +20,7 @@ set_target_properties(crmap_cli PROPERTIES OUTPUT_NAME crmap)
 target_compile_definitions(crmap_cli PRIVATE CRMAP_PYTHON_EXECUTABLE="${CRMAP_PYTHON_EXECUTABLE}"
                            CRMAP_SOURCE_PLOT_SCRIPT="${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py")
 install(FILES ${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py DESTINATION ${CMAKE_INSTALL_DATADIR}/crmap)
-target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_exchange crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
+target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_exchange crmap_bench crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
 # OctoMap is the peer `crmap bench` measures against; without it the bench says so and skips it.
 if(CRMAP_HAVE_OCTOMAP)
   target_include_directories(crmap_cli SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})

@@ -141,29 +141,7 @@ int main(int argc, char** argv) {
     eval_cmd->add_option("--data", ev.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();
 
-    crmap_cli::ExchangeSimOptions xs;
-    auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs, HKU keyframes)");
-    xs_cmd->add_option("--data", xs.data, "intel, fr079, hku (3-D keyframes; voxel mode only) or a CARMEN log path")->capture_default_str();
-    xs_cmd->add_option("--data-dir", xs.data_dir, "Folder holding laser2d_carmen/ and lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    xs_cmd->add_option("--robots", xs.robots, "Virtual robots (time segments of the log)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--payload-bytes", xs.payload_bytes, "Packet size, tag included (56, 250, 1344; 0: one message)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--rate-hz", xs.rate_hz, "Packets per second per robot")->capture_default_str();
-    xs_cmd->add_option("--loss", xs.loss, "Loss probability per copy and receiver")->capture_default_str();
-    xs_cmd->add_option("--repeats", xs.repeats, "Copies the radio sends of each packet")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--duplicate", xs.duplicate, "Probability of an extra delivery (relays)")->capture_default_str();
-    xs_cmd->add_option("--max-delay", xs.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
-    xs_cmd->add_option("--code-bits", xs.code_bits, "Bits per factor code (4..12)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--tag-bytes", xs.tag_bytes, "MAC tag bytes (4..32)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--voxel-size", xs.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    xs_cmd->add_option("--every", xs.every, "Use every n-th scan")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--max-scans", xs.max_scans, "Use at most this many scans (0: all)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--drain", xs.drain_s, "Keep sending this long after the last scan (s)")->capture_default_str();
-    xs_cmd->add_option("--seed", xs.seed, "Link fault seed")->capture_default_str()->check(kCount);
-    xs_cmd->add_flag("!--no-forge", xs.forge, "Do not inject forged and corrupted packets");
-    xs_cmd->add_option("--mode", xs.mode, "voxel, scan or auto (per scan, the smaller; a scan packet must fit the payload)")
-        ->capture_default_str();
-    xs_cmd->add_flag("--json", xs.json, "Print one JSON object");
-    xs_cmd->add_flag("--table", xs.table, "Print message sizes per scan: CellList, BoundingBox, BestGrid, PoseGraph and ours");
+    const auto xs_cmd = crmap_cli::add_exchange_sim_command(app, kCount);
 
     crmap_cli::RelayCommandOptions relay;
     auto* relay_cmd = app.add_subcommand("exchange-relay", "Forward UDP map deltas through the faults of a radio link (tests across processes)");
@@ -197,7 +175,7 @@ int main(int argc, char** argv) {
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
         if (*export_cmd) return crmap_cli::run_export(xp);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
-        if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
+        if (*xs_cmd.subcommand) return xs_cmd.run();
         if (*relay_cmd) return crmap_cli::run_exchange_relay(relay);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
