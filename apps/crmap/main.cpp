@@ -23,7 +23,7 @@ int main(int argc, char** argv) {
     const std::vector<crmap_cli::Command> commands = {
         crmap_cli::add_demo_command(app),   crmap_cli::add_info_command(app),
         crmap_cli::add_map_command(app),    crmap_cli::add_export_command(app),
-        crmap_cli::add_exchange_relay_command(app),
+        crmap_cli::add_exchange_sim_command(app), crmap_cli::add_exchange_relay_command(app),
     };
 
     crmap_cli::BenchOptions bench;
@@ -81,30 +81,6 @@ int main(int argc, char** argv) {
     eval_cmd->add_option("--data", ev.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();
 
-    crmap_cli::ExchangeSimOptions xs;
-    auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs, HKU keyframes)");
-    xs_cmd->add_option("--data", xs.data, "intel, fr079, hku (3-D keyframes; voxel mode only) or a CARMEN log path")->capture_default_str();
-    xs_cmd->add_option("--data-dir", xs.data_dir, "Folder holding laser2d_carmen/ and lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    xs_cmd->add_option("--robots", xs.robots, "Virtual robots (time segments of the log)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--payload-bytes", xs.payload_bytes, "Packet size, tag included (56, 250, 1344; 0: one message)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--rate-hz", xs.rate_hz, "Packets per second per robot")->capture_default_str();
-    xs_cmd->add_option("--loss", xs.loss, "Loss probability per copy and receiver")->capture_default_str();
-    xs_cmd->add_option("--repeats", xs.repeats, "Copies the radio sends of each packet")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--duplicate", xs.duplicate, "Probability of an extra delivery (relays)")->capture_default_str();
-    xs_cmd->add_option("--max-delay", xs.max_delay_s, "Largest random delay (s): reordering")->capture_default_str();
-    xs_cmd->add_option("--code-bits", xs.code_bits, "Bits per factor code (4..12)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--tag-bytes", xs.tag_bytes, "MAC tag bytes (4..32)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--voxel-size", xs.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    xs_cmd->add_option("--every", xs.every, "Use every n-th scan")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--max-scans", xs.max_scans, "Use at most this many scans (0: all)")->capture_default_str()->check(kCount);
-    xs_cmd->add_option("--drain", xs.drain_s, "Keep sending this long after the last scan (s)")->capture_default_str();
-    xs_cmd->add_option("--seed", xs.seed, "Link fault seed")->capture_default_str()->check(kCount);
-    xs_cmd->add_flag("!--no-forge", xs.forge, "Do not inject forged and corrupted packets");
-    xs_cmd->add_option("--mode", xs.mode, "voxel, scan or auto (per scan, the smaller; a scan packet must fit the payload)")
-        ->capture_default_str();
-    xs_cmd->add_flag("--json", xs.json, "Print one JSON object");
-    xs_cmd->add_flag("--table", xs.table, "Print message sizes per scan: CellList, BoundingBox, BestGrid, PoseGraph and ours");
-
     CLI11_PARSE(app, argc, argv);
     if (!eval_positional.empty()) ev.scenario = eval_positional;
     try {
@@ -114,7 +90,6 @@ int main(int argc, char** argv) {
         if (*div_cmd) return crmap_cli::run_divergence(div);
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
-        if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
     } catch (const crmap::Error& e) {
         std::fprintf(stderr, "crmap: %s\n", e.what());
         return 1;
