@@ -19,6 +19,7 @@ add_executable(crmap_tests
   cpp/test_storage.cpp
   cpp/test_tier.cpp
   cpp/test_frame_evidence.cpp
+  cpp/test_frames.cpp
   cpp/test_traversal.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
 target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
