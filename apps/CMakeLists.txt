@@ -20,15 +20,7 @@ set_target_properties(crmap_cli PROPERTIES OUTPUT_NAME crmap)
 target_compile_definitions(crmap_cli PRIVATE CRMAP_PYTHON_EXECUTABLE="${CRMAP_PYTHON_EXECUTABLE}"
                            CRMAP_SOURCE_PLOT_SCRIPT="${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py")
 install(FILES ${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py DESTINATION ${CMAKE_INSTALL_DATADIR}/crmap)
-target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_exchange crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
-# OctoMap is the peer `crmap bench` measures against; without it the bench says so and skips it.
-if(CRMAP_HAVE_OCTOMAP)
-  target_include_directories(crmap_cli SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
-  target_link_libraries(crmap_cli PRIVATE ${OCTOMAP_LIBRARIES})
-  target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OCTOMAP=1)
-else()
-  target_compile_definitions(crmap_cli PRIVATE CRMAP_HAVE_OCTOMAP=0)
-endif()
+target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_exchange crmap_bench crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
 # OpenCV's imgproc draws the demo's slice figure (axes, text, colour bars, sensor path); without it
 # the demo writes the plain two-panel picture and says so.
 if(CRMAP_HAVE_OPENCV)

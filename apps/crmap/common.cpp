@@ -9,7 +9,6 @@
 
 #include "crmap/errors.h"
 #include "crmap/sensors/datasets.h"
-#include "crmap/sensors/hku.h"
 
 namespace crmap_cli {
 
@@ -75,32 +74,5 @@ std::string grouped(std::uint64_t v) {
     for (int i = int(s.size()) - 3; i > 0; i -= 3) s.insert(std::size_t(i), ",");
     return s;
 }
-
-std::vector<Frame> load_hku_frames(const std::string& hku_dir, int max_frames) {
-    const auto seq = crmap::sensors::HkuSequence::open(hku_dir);
-    std::size_t n = seq.size();
-    if (max_frames > 0) n = std::min(n, std::size_t(max_frames));
-    std::vector<Frame> frames(n);
-    for (std::size_t i = 0; i < n; ++i) {
-        frames[i].points_world = seq.points_world(i).xyz;
-        frames[i].origin_world = seq[i].origin_world;
-    }
-    return frames;
-}
-
-namespace {
-
-std::uint64_t status_kib(const char* key) {
-    std::ifstream in("/proc/self/status");
-    std::string line;
-    const std::string k = std::string(key) + ":";
-    while (std::getline(in, line))
-        if (line.compare(0, k.size(), k) == 0) return std::strtoull(line.c_str() + k.size(), nullptr, 10);
-    return 0;
-}
-
-}  // namespace
-
-std::uint64_t peak_resident_bytes() { return status_kib("VmHWM") * 1024; }
 
 }  // namespace crmap_cli

@@ -31,14 +31,8 @@ struct Frame {
     crmap::Vec3 origin_world;
 };
 
-/// The first `max_frames` (0: all) keyframes of the HKU sequence in `hku_dir`, in the world frame.
-std::vector<Frame> load_hku_frames(const std::string& hku_dir, int max_frames);
-
 /// Writes `bytes` to `path` through a temporary file beside it and a rename, so that readers see the
 /// old file or the new one, never a part. Throws crmap::IoError.
 void write_file_atomic(const std::string& path, const std::string& bytes);
-
-/// The process's peak resident memory (bytes), from /proc/self/status (VmHWM); 0 if unavailable.
-std::uint64_t peak_resident_bytes();
 
 }  // namespace crmap_cli

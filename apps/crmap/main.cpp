@@ -68,29 +68,7 @@ int main(int argc, char** argv) {
     auto* info_cmd = app.add_subcommand("info", "Print what a saved map holds");
     info_cmd->add_option("map", info_path, "A .vdb map written by crmap")->required();
 
-    crmap_cli::BenchOptions bench;
-    auto* bench_cmd = app.add_subcommand("bench", "Throughput of every backend against OctoMap on the HKU keyframes");
-    bench_cmd->add_option("--data", bench.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    bench_cmd->add_option("--voxel-sizes", bench.voxel_sizes_m, "Voxel sizes (m)")->capture_default_str();
-    bench_cmd->add_option("--backends", bench.backends, "sequential, cpu, opencl, octomap")->capture_default_str();
-    bench_cmd->add_option("--keyframes", bench.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--storages", bench.storages, "Belief storage of the CRM runs: float32, float16, log8")->capture_default_str();
-    bench_cmd->add_option("--tolerances", bench.compact_tolerances, "Lean-tier tolerances of the CRM runs (0: exact CRM)")->capture_default_str();
-    bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--max-range", bench.max_range_m, "Maximum range (m)")->capture_default_str();
-    bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
-    bench_cmd->add_option("--max-rays-per-batch", bench.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--json", bench.json_path, "Write the results as JSON here");
-    bench_cmd->add_option("--markdown", bench.markdown_path, "Write the results table as markdown here");
-
-    crmap_cli::DivergenceOptions div;
-    auto* div_cmd = app.add_subcommand("divergence", "How far batched CRM drifts from sequential CRM on the HKU keyframes");
-    div_cmd->add_option("--data", div.data_dir, "Folder holding lidar3d_hku1/");
-    div_cmd->add_option("--voxel-size", div.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    div_cmd->add_option("--keyframes", div.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
-    div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy (0: from the mean free path)")->capture_default_str();
-    div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
+    const auto run_bench_commands = crmap_cli::add_bench_commands(app, kCount);
 
     crmap_cli::MapCommandOptions mapc;
     auto* map_cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
@@ -191,8 +169,7 @@ int main(int argc, char** argv) {
     try {
         if (*demo_cmd) return crmap_cli::run_demo(demo);
         if (*info_cmd) return run_info(info_path);
-        if (*bench_cmd) return crmap_cli::run_bench(bench);
-        if (*div_cmd) return crmap_cli::run_divergence(div);
+        if (const auto rc = run_bench_commands()) return *rc;
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
         if (*export_cmd) return crmap_cli::run_export(xp);
