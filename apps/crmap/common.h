@@ -9,10 +9,12 @@
 #include <string>
 #include <vector>
 
-#include "crmap/geometry.h"
-#include "crmap/sensors/lidar.h"
+#include "crmap/bench/text.h"
 
 namespace crmap_cli {
+
+using crmap::bench::grouped;
+using crmap::bench::human_bytes;
 
 /// A subcommand of the tool: registered on the app with its options by its add_*_command function;
 /// run() is called when it was chosen and returns the process's exit code.
@@ -36,23 +38,9 @@ bool path_exists(const std::string& path);
 /// (and `what` it was meant to be) if it is a folder or cannot be opened or read.
 std::string read_text_file(const std::string& path, const std::string& what);
 std::uint64_t file_size(const std::string& path);
-std::string human_bytes(double bytes);
-std::string grouped(std::uint64_t v);
-
-/// One sweep ready to integrate: world-frame points (packed xyz) and the sensor origin.
-struct Frame {
-    std::vector<float> points_world;
-    crmap::Vec3 origin_world;
-};
-
-/// The first `max_frames` (0: all) keyframes of the HKU sequence in `hku_dir`, in the world frame.
-std::vector<Frame> load_hku_frames(const std::string& hku_dir, int max_frames);
 
 /// Writes `bytes` to `path` through a temporary file beside it and a rename, so that readers see the
 /// old file or the new one, never a part. Throws crmap::IoError.
 void write_file_atomic(const std::string& path, const std::string& bytes);
-
-/// The process's peak resident memory (bytes), from /proc/self/status (VmHWM); 0 if unavailable.
-std::uint64_t peak_resident_bytes();
 
 }  // namespace crmap_cli

@@ -20,35 +20,13 @@ using crmap_cli::kCount;
 int main(int argc, char** argv) {
     CLI::App app{"crmap: confidence-rich 3D mapping"};
     app.require_subcommand(1);
-    const std::vector<crmap_cli::Command> commands = {
-        crmap_cli::add_demo_command(app),   crmap_cli::add_info_command(app),
-        crmap_cli::add_map_command(app),    crmap_cli::add_export_command(app),
-        crmap_cli::add_exchange_sim_command(app), crmap_cli::add_exchange_relay_command(app),
-    };
-
-    crmap_cli::BenchOptions bench;
-    auto* bench_cmd = app.add_subcommand("bench", "Throughput of every backend against OctoMap on the HKU keyframes");
-    bench_cmd->add_option("--data", bench.data_dir, "Folder holding lidar3d_hku1/ (default: $CRMAP_DATA, else ../shared/data)");
-    bench_cmd->add_option("--voxel-sizes", bench.voxel_sizes_m, "Voxel sizes (m)")->capture_default_str();
-    bench_cmd->add_option("--backends", bench.backends, "sequential, cpu, opencl, octomap")->capture_default_str();
-    bench_cmd->add_option("--keyframes", bench.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--storages", bench.storages, "Belief storage of the CRM runs: float32, float16, log8")->capture_default_str();
-    bench_cmd->add_option("--tolerances", bench.compact_tolerances, "Lean-tier tolerances of the CRM runs (0: exact CRM)")->capture_default_str();
-    bench_cmd->add_option("--repeats", bench.repeats, "Runs of each configuration; speeds are medians (storages rotated)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--max-range", bench.max_range_m, "Maximum range (m)")->capture_default_str();
-    bench_cmd->add_option("--prior-mean", bench.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
-    bench_cmd->add_option("--max-rays-per-batch", bench.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str()->check(kCount);
-    bench_cmd->add_option("--json", bench.json_path, "Write the results as JSON here");
-    bench_cmd->add_option("--markdown", bench.markdown_path, "Write the results table as markdown here");
-
-    crmap_cli::DivergenceOptions div;
-    auto* div_cmd = app.add_subcommand("divergence", "How far batched CRM drifts from sequential CRM on the HKU keyframes");
-    div_cmd->add_option("--data", div.data_dir, "Folder holding lidar3d_hku1/");
-    div_cmd->add_option("--voxel-size", div.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    div_cmd->add_option("--keyframes", div.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    div_cmd->add_option("--batches", div.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
-    div_cmd->add_option("--prior-mean", div.prior_mean, "Prior mean occupancy (0: from the mean free path)")->capture_default_str();
-    div_cmd->add_option("--json", div.json_path, "Write the results as JSON here");
+    // In the order `crmap --help` lists them.
+    std::vector<crmap_cli::Command> commands = {crmap_cli::add_demo_command(app), crmap_cli::add_info_command(app)};
+    for (crmap_cli::Command& c : crmap_cli::add_bench_commands(app)) commands.push_back(std::move(c));
+    commands.push_back(crmap_cli::add_map_command(app));
+    commands.push_back(crmap_cli::add_export_command(app));
+    commands.push_back(crmap_cli::add_exchange_sim_command(app));
+    commands.push_back(crmap_cli::add_exchange_relay_command(app));
 
     crmap_cli::ExperimentOptions exp;
     auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
@@ -86,8 +64,6 @@ int main(int argc, char** argv) {
     try {
         for (const crmap_cli::Command& c : commands)
             if (*c.app) return c.run();
-        if (*bench_cmd) return crmap_cli::run_bench(bench);
-        if (*div_cmd) return crmap_cli::run_divergence(div);
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*eval_cmd) return crmap_cli::run_eval(ev);
     } catch (const crmap::Error& e) {
