@@ -78,7 +78,7 @@ void speed_row(std::ostream& md, const ThroughputRun& r) {
     const bool crm = r.crm();
     const double pv = per(r.stored_voxels);
     const std::string none = "–";
-    md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" ? " (PoCL)" : "") << " | "
+    md << "| " << r.voxel_size_m << " m | " << r.backend << (r.backend == "opencl" && !r.note.empty() ? " (" + r.note + ")" : "") << " | "
        << (crm ? r.storage : none) << " | " << (crm ? printf_string("%g", r.compact_tolerance) : none) << " | "
        << printf_string("%.0f", r.rays_per_s) << " | "
        << (r.ratio_to_octomap ? printf_string("%.1f", *r.ratio_to_octomap) : none) << " | "
