@@ -6,6 +6,7 @@
 
 #include "bind.h"
 #include "crmap/sensors/datasets.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/image.h"
 #include "crmap/sensors/octomap_io.h"
@@ -99,6 +100,39 @@ void bind_octomap(py::module_& m) {
           }, py::arg("map"), py::arg("path"), "Writes the occupied and free voxels as an OctoMap .bt.");
 }
 
+// A data set as frames (crmap/sensors/frame.h): the models left None are the data set's own.
+void bind_dataset(py::module_& m) {
+    py::class_<crmap::sensors::FrameSource>(m, "Dataset",
+        "A data set opened as frames: Dataset(format, inputs), len(d) frames, d[i] reads the i-th as a crmap.SensorFrame. "
+        "format: one of crmap.DATASET_FORMATS. lidar / stereo: the sensor model (None: the data set's own); stride: "
+        "image pixel stride; origin_world: where the world points of pcd/xyz/ply files were seen from; "
+        "middlebury_sgbm: SGBM disparity of the pair (True) or the ground truth.")
+        .def(py::init([](const std::string& format, const py::object& inputs, const py::object& lidar, const py::object& stereo,
+                         int stride, const py::handle& origin, bool middlebury_sgbm) {
+                 crmap::sensors::DatasetSpec spec;
+                 spec.format = format;
+                 if (py::isinstance<py::str>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
+                 else
+                     for (const py::handle& in : inputs) spec.inputs.push_back(fspath(py::reinterpret_borrow<py::object>(in)));
+                 if (!lidar.is_none()) spec.lidar = lidar.cast<crmap::sensors::LidarModel>();
+                 if (!stereo.is_none()) spec.stereo = stereo.cast<crmap::sensors::StereoModel>();
+                 spec.image.stride = stride;
+                 spec.cloud_origin_world = vec3_arg(origin, "origin_world");
+                 spec.middlebury_sgbm = middlebury_sgbm;
+                 return crmap::sensors::open_dataset(spec);
+             }),
+             py::arg("format"), py::arg("inputs"), py::arg("lidar") = py::none(), py::arg("stereo") = py::none(),
+             py::arg("stride") = crmap::sensors::DepthImageOptions{}.stride, py::arg("origin_world") = py::make_tuple(0.0, 0.0, 0.0),
+             py::arg("middlebury_sgbm") = crmap::sensors::DatasetSpec{}.middlebury_sgbm)
+        .def("__len__", [](const crmap::sensors::FrameSource& s) { return s.size; })
+        .def("__getitem__", [](const crmap::sensors::FrameSource& s, std::size_t i) {
+                 if (i >= s.size) throw py::index_error("frame index out of range");
+                 return s.frame(i);
+             }, py::arg("i"))
+        .def_readonly("name", &crmap::sensors::FrameSource::name);
+    m.attr("DATASET_FORMATS") = py::cast(crmap::sensors::dataset_formats());
+}
+
 void bind_data_sets(py::module_& m) {
     // The HKU keyframes' LiDAR origin in the body frame, from its reader (crmap/sensors/hku.h).
     m.attr("HKU_LIDAR_IN_BODY") = py::make_tuple(crmap::sensors::HkuSequence::kLidarInBody[0],
@@ -144,6 +178,7 @@ void bind_io(py::module_& m) {
     bind_image_readers(m);
     bind_octomap(m);
     bind_data_sets(m);
+    bind_dataset(m);
 }
 
 }  // namespace crmap_py

@@ -13,6 +13,7 @@
 #include "bind.h"
 #include "crmap/sensors/camera.h"
 #include "crmap/sensors/filters.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/pose_uncertainty.h"
 #include "crmap/sensors/stereo_match.h"
@@ -199,6 +200,13 @@ crmap::IntegrationStats integrate_points(const Run& run, const py::handle& point
 }
 
 template <class Run>
+crmap::IntegrationStats integrate_frame(const Run& run, const crmap::sensors::SensorFrame& frame, bool remove_veiling) {
+    crmap::sensors::FrameFilters filters;
+    filters.remove_veiling = remove_veiling;
+    return run([&](crmap::Integrator& integ) { return crmap::sensors::integrate_frame(integ, frame, filters); });
+}
+
+template <class Run>
 crmap::IntegrationStats integrate_scan(const Run& run, const py::handle& points, const py::handle& T,
                                        const crmap::sensors::LidarModel& sensor, const PoseUncertainty& u) {
     const py::array pts = float_array(points, "points_sensor", -1, 3);
@@ -278,9 +286,41 @@ constexpr const char* kDepthDoc =
     "intrinsics K (3, 3) at T_world_camera (4, 4, optical frame), one ray per pixel, through a "
     "crmap.StereoModel (depth and stereo cameras) or a crmap.LidarModel (time of flight). "
     "invalid: 'skip' or 'no_return'. pose_covariance and its options as for integrate_scan.";
+constexpr const char* kFrameDoc =
+    "Integrates one crmap.SensorFrame (a data set's frame: crmap.Dataset) through its own frontend and "
+    "model; remove_veiling drops veiling returns of a points frame first (judged in the sensor's frame).";
 constexpr const char* kDisparityDoc =
     "Integrates a (H, W) disparity image of a rectified pair with the Middlebury conventions: depth = "
     "b f / (d + doffs); f and b come from calib, σ_d and ranges from the sensor.";
+
+// A data set's frame (crmap/sensors/frame.h), read-only: what crmap.Dataset gives and integrate_frame takes.
+void bind_sensor_frame(py::module_& m) {
+    using crmap::sensors::FrameKind;
+    using crmap::sensors::SensorFrame;
+    py::class_<SensorFrame>(m, "SensorFrame", "One frame of a data set: points seen from a pose, or a depth or disparity image.")
+        .def_property_readonly("kind", [](const SensorFrame& f) {
+            return f.kind == FrameKind::Points ? "points" : f.kind == FrameKind::DepthImage ? "depth_image" : "disparity_image";
+        }, "points, depth_image or disparity_image")
+        .def_readonly("source", &SensorFrame::source, "The file or folder the frame was read from")
+        .def_readonly("time_s", &SensorFrame::time_s, "The data set's time stamp (frames without one are numbered)")
+        .def_property_readonly("T_world_sensor", [](const SensorFrame& f) { return pose_array(f.T_world_sensor); },
+                               "(4, 4) pose; its translation is every ray's origin")
+        .def_property_readonly("points_world", [](const SensorFrame& f) {
+            py::array_t<double> a({py::ssize_t(f.num_points()), py::ssize_t(3)});
+            std::copy(f.points_world.begin(), f.points_world.end(), a.mutable_data());
+            return a;
+        }, "points: (N, 3) world points (m)")
+        .def_property_readonly("image", [](const SensorFrame& f) { return image_array(f.image); },
+                               "depth_image: (H, W) metres; disparity_image: (H, W) pixels")
+        .def_readonly("lidar", &SensorFrame::lidar, "points: the range sensor's model")
+        .def_readonly("stereo", &SensorFrame::stereo, "images: the camera's model")
+        .def("__repr__", [](const SensorFrame& f) {
+            return "SensorFrame(" + std::string(f.kind == FrameKind::Points ? "points, " + std::to_string(f.num_points()) + " points"
+                                                                              : std::to_string(f.image.width) + " x " +
+                                                                                    std::to_string(f.image.height) + " image") +
+                   ", t=" + std::to_string(f.time_s) + ")";
+        });
+}
 
 void bind_map_frontends(py::class_<SharedMap>& cls, const FrontendArgs& a) {
     cls.def("integrate_points",
@@ -317,7 +357,14 @@ void bind_map_frontends(py::class_<SharedMap>& cls, const FrontendArgs& a) {
                                             calib, T, sensor, stride, invalid);
              },
              py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid,
-             a.backend, a.max_rays_per_batch, kDisparityDoc);
+             a.backend, a.max_rays_per_batch, kDisparityDoc)
+        .def("integrate_frame",
+             [](SharedMap& map, const crmap::sensors::SensorFrame& frame, bool remove_veiling, const std::string& backend,
+                std::size_t max_rays_per_batch) {
+                 return integrate_frame(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch)}, frame, remove_veiling);
+             },
+             py::arg("frame"), py::arg("remove_veiling") = crmap::sensors::FrameFilters{}.remove_veiling, a.backend,
+             a.max_rays_per_batch, kFrameDoc);
 }
 
 void bind_integrator_frontends(py::class_<BoundIntegrator>& cls, const FrontendArgs& a) {
@@ -348,7 +395,13 @@ void bind_integrator_frontends(py::class_<BoundIntegrator>& cls, const FrontendA
                  return integrate_disparity(UseBound{b}, disparity, calib, T, sensor, stride, invalid);
              },
              py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid,
-             "As Map.integrate_disparity_image, on this integrator's backend.");
+             "As Map.integrate_disparity_image, on this integrator's backend.")
+        .def("integrate_frame",
+             [](BoundIntegrator& b, const crmap::sensors::SensorFrame& frame, bool remove_veiling) {
+                 return integrate_frame(UseBound{b}, frame, remove_veiling);
+             },
+             py::arg("frame"), py::arg("remove_veiling") = crmap::sensors::FrameFilters{}.remove_veiling,
+             "As Map.integrate_frame, on this integrator's backend.");
 }
 
 }  // namespace
@@ -357,6 +410,7 @@ void bind_sensors(py::module_& m) {
     bind_lidar_model(m);
     bind_stereo_model(m);
     bind_stereo_calibration(m);
+    bind_sensor_frame(m);
     bind_sensor_functions(m);
     // The frontends extend the classes bind_engine made.
     const FrontendArgs args;

@@ -1,7 +1,7 @@
 """crmap: confidence-rich 3D mapping (CRM) on OpenVDB.
 
 Every voxel keeps a belief over its occupancy level m in [0, 1] (a histogram of `levels` masses), so it
-reports a mean *and* a standard deviation. See README.md and ../shared/design/crm.md for the model.
+reports a mean *and* a standard deviation. See README.md and docs/model.md for the model.
 
     m = crmap.Map(voxel_size_m=0.1, levels=50)
     lidar = crmap.LidarModel(sigma_m=0.03, max_range_m=30.0, spurious_rate=0.01)
@@ -10,6 +10,8 @@ reports a mean *and* a standard deviation. See README.md and ../shared/design/cr
     integ.integrate_points(points_world, origin_world, lidar)
     m.integrate_scan(points_sensor, T_world_sensor, lidar)                      # (N,3), (4,4)
     m.integrate_scan(points_sensor, T_world_sensor, lidar, pose_covariance=C)   # C: (3,3) x,y,θ or (6,6)
+    for frame in crmap.Dataset("hku", "lidar3d_hku1"):  # any of crmap.DATASET_FORMATS, its own model
+        integ.integrate_frame(frame)
     m.mean(xyz), m.std(xyz), m.belief(xyz), m.state(xyz)
     m.save("map.vdb"); crmap.Map.load("map.vdb")                                # str, bytes or pathlib paths
     T = crmap.pose_from_quaternion([x, y, z], [qx, qy, qz, qw])                  # order="xyzw" or "wxyz"
@@ -20,7 +22,10 @@ alone (the others wait, with the GIL released). See docs/threading.md.
 from ._crmap import (  # noqa: F401
     BackendError,
     CapacityError,
+    DATASET_FORMATS,
+    Dataset,
     MiddleburyScene,
+    SensorFrame,
     StereoCalibration,
     StereoModel,
     TumSequence,
@@ -58,6 +63,9 @@ __all__ = [
     "StereoCalibration",
     "TumSequence",
     "MiddleburyScene",
+    "Dataset",
+    "DATASET_FORMATS",
+    "SensorFrame",
     "read_pcd",
     "read_xyz",
     "read_kitti_poses",

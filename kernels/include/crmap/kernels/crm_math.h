@@ -3,7 +3,7 @@
  *
  * This header is compiled twice from the same text: as C++ for the host backends (`sequential`, `cpu`)
  * and as OpenCL C by the OpenCL driver (PoCL on CPUs, a GPU driver elsewhere). Every rule of
- * ../shared/design/crm.md §2 and §4 that touches a belief or a ray is written here once:
+ * docs/model.md §2 and §4 (crm.md's numbering) that touches a belief or a ray is written here once:
  *
  *   K1  crm_ray_factors()   one ray: cause prior, forward model, cause posterior, one linear factor
  *                           f(m) ∝ a·m + b per voxel crossed (crm.md §2 steps 1–5, §3).
