@@ -57,7 +57,12 @@ void run_configs(double s, const std::string& backend, const std::vector<CrmConf
             say(opt, printf_string("  %.2f m  %-10s %-16s run %d ... ", s, backend.c_str(), label.c_str(), rep + 1));
             RawRun r = backend == "octomap" ? detail::run_octomap(s, scans, opt) : detail::run_crm(backend, c, s, scans, opt);
             if (r.ok)
-                say(opt, printf_string("%.2f s, %.0f rays/s\n", r.seconds, double(r.rays) / r.seconds));
+                say(opt, printf_string("%.2f s, %.0f rays/s", r.seconds, double(r.rays) / r.seconds) +
+                             (r.device_bytes_in + r.device_bytes_out > 0
+                                  ? printf_string(", %.0f B/ray host <-> device", double(r.device_bytes_in + r.device_bytes_out) /
+                                                                                       double(std::max<std::size_t>(1, r.rays)))
+                                  : std::string()) +
+                             "\n");
             else
                 say(opt, "skipped: " + r.note + "\n");
             if (rep == 0) {
@@ -102,6 +107,9 @@ ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
     row.belief_pass_bandwidth_fraction = row.belief_pass_voxels_per_s * 2.0 * record_bytes / bandwidth_bytes_per_s;
     row.stages = r.stages;
     row.memory = r.usage;
+    row.device_bytes_in = r.device_bytes_in;
+    row.device_bytes_out = r.device_bytes_out;
+    row.device_bytes_per_ray = double(r.device_bytes_in + r.device_bytes_out) / double(std::max<std::size_t>(1, r.rays));
     return row;
 }
 

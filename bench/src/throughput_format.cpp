@@ -46,7 +46,9 @@ nlohmann::json run_json(const ThroughputRun& r) {
                   {"stages", {{"traverse_s", t.traverse_s}, {"allocate_s", t.allocate_s}, {"bucket_s", t.bucket_s},
                               {"ray_pass_s", t.ray_pass_s}, {"belief_pass_s", t.belief_pass_s}}},
                   {"memory", {{"index_bytes", m.index_bytes}, {"belief_bytes", m.belief_bytes}, {"cache_bytes", m.cache_bytes},
-                              {"compact_bytes", m.compact_bytes}, {"other_bytes", m.other_bytes}}}});
+                              {"compact_bytes", m.compact_bytes}, {"other_bytes", m.other_bytes}}},
+                  {"device_bytes_in", r.device_bytes_in}, {"device_bytes_out", r.device_bytes_out},
+                  {"device_bytes_per_ray", r.device_bytes_per_ray}});
     }
     e["ratio_to_exact_float32"] = r.ratio_to_exact_float32;
     return e;

@@ -26,6 +26,8 @@ void record_totals(const IntegrationStats& total, const Map& map, RawRun& r) {
     r.voxels_touched = total.voxels_touched;
     r.seconds = total.seconds;
     r.belief_pass_s = total.belief_pass_s;
+    r.device_bytes_in = total.device_bytes_in;
+    r.device_bytes_out = total.device_bytes_out;
     r.voxels = map.num_voxels();
     r.compact_voxels = map.num_compact_voxels();
     r.map_bytes = map.memory_bytes();

@@ -47,6 +47,8 @@ void bind_integration_stats(py::module_& m) {
         .def_readonly("voxels_touched", &crmap::IntegrationStats::voxels_touched)
         .def_readonly("measurements", &crmap::IntegrationStats::measurements)
         .def_readonly("seconds", &crmap::IntegrationStats::seconds)
+        .def_readonly("device_bytes_in", &crmap::IntegrationStats::device_bytes_in, "opencl: bytes moved host -> device")
+        .def_readonly("device_bytes_out", &crmap::IntegrationStats::device_bytes_out, "opencl: bytes moved device -> host")
         .def("__repr__", [](const crmap::IntegrationStats& s) {
             std::ostringstream o;
             o << "IntegrationStats(rays=" << s.rays << ", returns=" << s.returns << ", no_returns=" << s.no_returns

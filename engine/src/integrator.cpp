@@ -30,6 +30,8 @@ IntegrationStats& IntegrationStats::operator+=(const IntegrationStats& o) {
     bucket_s += o.bucket_s;
     ray_pass_s += o.ray_pass_s;
     belief_pass_s += o.belief_pass_s;
+    device_bytes_in += o.device_bytes_in;
+    device_bytes_out += o.device_bytes_out;
     return *this;
 }
 
@@ -207,6 +209,7 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
 
 IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool report_to_sink) {
     const auto t0 = std::chrono::steady_clock::now();
+    const detail::OpenClBackend::Transfers moved_before = opencl_ ? opencl_->transfers() : detail::OpenClBackend::Transfers{};
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);
     check_budget(impl, rays);
@@ -289,6 +292,11 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     stats.voxel_updates = counts.voxel_updates;
     stats.updates_skipped = counts.updates_skipped;
     stats.voxels_created = counts.voxels_created;
+    if (opencl_) {
+        const detail::OpenClBackend::Transfers moved = opencl_->transfers();
+        stats.device_bytes_in = std::size_t(moved.to_device - moved_before.to_device);
+        stats.device_bytes_out = std::size_t(moved.from_device - moved_before.from_device);
+    }
     stats.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     return stats;
 }

@@ -154,8 +154,10 @@ struct Buffer {
         mem = clCreateBuffer(ctx, CL_MEM_READ_WRITE | CL_MEM_ALLOC_HOST_PTR, bytes, nullptr, &err);
         check(err, "clCreateBuffer of " + std::to_string(bytes) + " bytes");
     }
-    // Blocking map of the first `size` bytes; `flags` CL_MAP_READ or CL_MAP_WRITE_INVALIDATE_REGION.
-    void* map(cl_command_queue q, std::size_t size, cl_map_flags flags, const char* what) {
+    // Blocking map of the first `size` bytes; `flags` CL_MAP_READ (counted from the device) or
+    // CL_MAP_WRITE_INVALIDATE_REGION (counted to the device).
+    void* map(cl_command_queue q, std::size_t size, cl_map_flags flags, const char* what, OpenClBackend::Transfers& moved) {
+        (flags == CL_MAP_READ ? moved.from_device : moved.to_device) += size;
         cl_int err = CL_SUCCESS;
         void* p = clEnqueueMapBuffer(q, mem, CL_TRUE, flags, 0, std::max<std::size_t>(size, 1), 0, nullptr, nullptr, &err);
         check(err, std::string("mapping of ") + what);
@@ -168,9 +170,10 @@ struct Buffer {
 
 // Fills a buffer of `count` T through a mapping: fill(T* dst).
 template <class T, class Fill>
-void fill_buffer(cl_command_queue q, cl_context ctx, Buffer& b, std::size_t count, const char* what, Fill&& fill) {
+void fill_buffer(cl_command_queue q, cl_context ctx, Buffer& b, std::size_t count, const char* what,
+                 OpenClBackend::Transfers& moved, Fill&& fill) {
     b.reserve(ctx, count * sizeof(T));
-    T* p = static_cast<T*>(b.map(q, count * sizeof(T), CL_MAP_WRITE_INVALIDATE_REGION, what));
+    T* p = static_cast<T*>(b.map(q, count * sizeof(T), CL_MAP_WRITE_INVALIDATE_REGION, what, moved));
     fill(p);
     b.unmap(q, p, what);
 }
@@ -188,6 +191,7 @@ struct OpenClBackend::State {
     std::size_t k1_multiple = 1, k2_multiple[3] = {1, 1, 1};
     Buffer rays, steps, step_mean, scratch, order, factors, beliefs, voxel_begin, levels_buf, mean_out, var_out, skipped;
     Buffer log8_table;  // crm_log8_table, uploaded once
+    OpenClBackend::Transfers moved;
 
     ~State() {
         if (k1) clReleaseKernel(k1);
@@ -242,17 +246,19 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     make_kernel("crm_k2", s.k2[0], s.k2_multiple[0]);
     make_kernel("crm_k2_f16", s.k2[1], s.k2_multiple[1]);
     make_kernel("crm_k2_log8", s.k2[2], s.k2_multiple[2]);
-    fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table",
+    fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table", s.moved,
                        [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
     for (int j = 0; j < levels; ++j) lv[std::size_t(j)] = crm_level(j, levels);
-    fill_buffer<float>(s.queue, s.ctx, s.levels_buf, lv.size(), "levels",
+    fill_buffer<float>(s.queue, s.ctx, s.levels_buf, lv.size(), "levels", s.moved,
                        [&](float* p) { std::memcpy(p, lv.data(), lv.size() * sizeof(float)); });
 }
 
 OpenClBackend::~OpenClBackend() = default;
 
 std::string OpenClBackend::device_name() const { return s_->device.name; }
+
+OpenClBackend::Transfers OpenClBackend::transfers() const { return s_->moved; }
 
 namespace {
 
@@ -283,13 +289,13 @@ void parallel(std::size_t count, const std::function<void(std::size_t)>& body) {
 void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size();
-    fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays",
+    fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays", s.moved,
                          [&](crm_ray* p) { std::memcpy(p, b.rays.data(), n_rays * sizeof(crm_ray)); });
     // K1 reads the means gathered per step; its steps index them by their own position.
-    fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", [&](crm_step* p) {
+    fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved, [&](crm_step* p) {
         parallel(n_steps, [&](std::size_t k) { p[k] = crm_step{std::int32_t(k), b.steps[k].r_m}; });
     });
-    fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", [&](float* p) {
+    fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", s.moved, [&](float* p) {
         parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
     });
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
@@ -309,7 +315,8 @@ void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
     enqueue_ray_pass(map, b);
     const std::size_t n_steps = b.num_steps();
     b.factors.resize(n_steps);
-    const auto* f = static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors"));
+    const auto* f =
+        static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors", s.moved));
     std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
     s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
     b.none_steps = 0;
@@ -319,13 +326,13 @@ void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_f
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_vox = b.num_voxels();
     enqueue_ray_pass(map, b);
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order",
+    fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order", s.moved,
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges",
+    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges", s.moved,
                          [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
     // Beliefs travel in the map's storage (float32 masses, float16 or log8 codes); K2 decodes and encodes.
     const std::size_t rec = map.pool.record_bytes();
-    fill_buffer<unsigned char>(s.queue, s.ctx, s.beliefs, n_vox * rec, "beliefs", [&](unsigned char* p) {
+    fill_buffer<unsigned char>(s.queue, s.ctx, s.beliefs, n_vox * rec, "beliefs", s.moved, [&](unsigned char* p) {
         parallel(n_vox, [&](std::size_t v) { std::memcpy(p + v * rec, map.pool.bytes(std::size_t(b.voxel_slot[v])), rec); });
     });
     const int mode = map.pool.storage() == BeliefStorage::Float16 ? 1 : map.pool.storage() == BeliefStorage::Log8 ? 2 : 0;
@@ -348,10 +355,13 @@ void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_f
     launch(s.queue, k2, n_vox, s.k2_multiple[mode], "crm_k2 launch");
 
     // Blocking maps wait for the kernels; results go back into the pool and the caches.
-    const auto* beliefs = static_cast<const unsigned char*>(s.beliefs.map(s.queue, n_vox * rec, CL_MAP_READ, "beliefs"));
-    const auto* mean = static_cast<const float*>(s.mean_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "means"));
-    const auto* var = static_cast<const float*>(s.var_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "variances"));
-    const auto* skip = static_cast<const int*>(s.skipped.map(s.queue, n_vox * sizeof(int), CL_MAP_READ, "skip counts"));
+    const auto* beliefs =
+        static_cast<const unsigned char*>(s.beliefs.map(s.queue, n_vox * rec, CL_MAP_READ, "beliefs", s.moved));
+    const auto* mean = static_cast<const float*>(s.mean_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "means", s.moved));
+    const auto* var =
+        static_cast<const float*>(s.var_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "variances", s.moved));
+    const auto* skip =
+        static_cast<const int*>(s.skipped.map(s.queue, n_vox * sizeof(int), CL_MAP_READ, "skip counts", s.moved));
     parallel(n_vox, [&](std::size_t v) {
         const auto slot = std::size_t(b.voxel_slot[v]);
         std::memcpy(map.pool.bytes(slot), beliefs + v * rec, rec);
@@ -366,7 +376,8 @@ void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_f
     s.skipped.unmap(s.queue, const_cast<int*>(skip), "skip counts");
     if (read_factors) {
         b.factors.resize(n_steps);
-        const auto* f = static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors"));
+        const auto* f =
+        static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors", s.moved));
         std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
         s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
     }

@@ -3,6 +3,7 @@
 // Internal to the engine. In a build without OpenCL the constructor throws BackendError.
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 
@@ -23,6 +24,15 @@ public:
 
     /// "platform / device".
     std::string device_name() const;
+
+    /// Bytes this backend has moved between host and device since it was made: every buffer the host
+    /// fills (mapped for writing) counts to_device, every buffer it reads back (mapped for reading)
+    /// counts from_device. On a CPU device (PoCL) mappings are zero-copy; on a GPU they are the bytes
+    /// that cross the bus.
+    struct Transfers {
+        std::uint64_t to_device = 0, from_device = 0;
+    };
+    Transfers transfers() const;
 
     /// K1 and K2 of one bucketed batch on the device; beliefs, means and variances written back.
     /// Runs K1 and K2 for a batch; with `read_factors`, K1's factors are copied back into batch.factors.

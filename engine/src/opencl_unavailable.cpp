@@ -13,6 +13,7 @@ OpenClBackend::OpenClBackend(const std::string&, int) {
 }
 OpenClBackend::~OpenClBackend() = default;
 std::string OpenClBackend::device_name() const { return {}; }
+OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
 void OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) {}
 void OpenClBackend::ray_pass(const MapImpl&, Batch&) {}
 

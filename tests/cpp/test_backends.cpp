@@ -70,6 +70,38 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
+// The host <-> device bytes the opencl backend reports cover what must cross at the least: every ray
+// goes in; in the lean tier (K1 on the device) every applied factor comes back, in exact CRM (K1 and K2
+// on the device) every touched belief comes back in the map's storage. The host backends move nothing.
+TEST(Backends, OpenClCountsTheBytesItMovesToAndFromTheDevice) {
+    const auto sweeps = room_sweeps(2, 90);
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        crmap::MapOptions mo;
+        mo.compact_tolerance = tolerance;
+        for (const Backend backend : {Backend::Cpu, Backend::OpenCL}) {
+            if (backend == Backend::OpenCL && !have_opencl()) continue;
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = backend;
+            crmap::Integrator integ(map, o);
+            crmap::IntegrationStats s;
+            for (const Sweep& w : sweeps)
+                s += crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
+                                                      crmap::sensors::LidarModel{});
+            if (backend == Backend::Cpu) {
+                EXPECT_EQ(s.device_bytes_in, 0u);
+                EXPECT_EQ(s.device_bytes_out, 0u);
+                continue;
+            }
+            EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray)) << "tolerance " << tolerance;
+            if (tolerance > 0)
+                EXPECT_GE(s.device_bytes_out, s.voxel_updates * sizeof(crm_factor)) << "tolerance " << tolerance;
+            else
+                EXPECT_GE(s.device_bytes_out, s.voxels_touched * std::size_t(map.levels()) * sizeof(float));
+        }
+    }
+}
+
 TEST(Backends, RaysThatShareNoVoxelAreSequentialAtAnyBatchSize) {
     // Each ray has a 20 m cell of space to itself, so batching cannot change what any ray sees.
     std::mt19937_64 rng(8);

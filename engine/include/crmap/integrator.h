@@ -102,6 +102,9 @@ struct IntegrationStats {
     /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl: K1 + K2 on the device with
     /// their transfers, counted as belief_pass_s; ray_pass_s is then 0).
     double traverse_s = 0.0, allocate_s = 0.0, bucket_s = 0.0, ray_pass_s = 0.0, belief_pass_s = 0.0;
+    /// Bytes the opencl backend moved between host and device in the call (every buffer filled or read
+    /// back through a mapping; 0 on the host backends). On a discrete GPU these cross the bus.
+    std::size_t device_bytes_in = 0, device_bytes_out = 0;
 
     IntegrationStats& operator+=(const IntegrationStats& o);
 };
