@@ -59,14 +59,15 @@ void bind_integration_stats(py::module_& m) {
         });
 }
 
-void bind_map(py::module_& m) {
+// The class, its constructor (every default from MapOptions) and its read-only properties.
+py::class_<SharedMap> bind_map_class(py::module_& m) {
     const crmap::MapOptions map_defaults;
     const crmap::StateThresholds& state_defaults = map_defaults.state;
-    py::class_<SharedMap>(m, "Map",
+    py::class_<SharedMap> cls(m, "Map",
                           "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely. Safe to share "
                           "between threads: queries and saves run concurrently with each other, an integration "
-                          "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.")
-        .def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
+                          "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.");
+    cls.def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
                          double occupied_probability, double free_probability, double unknown_std_fraction,
                          double occupied_level, std::size_t max_voxels, const std::string& storage, double compact_tolerance, double prior_free_path_m) {
                  crmap::MapOptions o;
@@ -127,7 +128,13 @@ void bind_map(py::module_& m) {
         .def_property_readonly("prior_mean", [](const SharedMap& m) { return m.map.prior_mean(); })
         .def_property_readonly("prior_std", [](const SharedMap& m) { return m.map.prior_std(); })
         .def_property_readonly("prior_belief", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.prior_belief().data()); })
-        .def_property_readonly("level_values", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.level_values().data()); })
+        .def_property_readonly("level_values", [](const SharedMap& m) { return py::array_t<float>(py::ssize_t(m.map.levels()), m.map.level_values().data()); });
+    return cls;
+}
+
+// Per-point queries and the whole map as arrays.
+void bind_map_queries(py::class_<SharedMap>& cls) {
+    cls
         .def("mean", [](const SharedMap& map, const py::handle& xyz) {
                  return per_point(map, xyz, [](const crmap::Map& mp, const crmap::PointSpan& s, float* o) { mp.mean(s, o); });
              }, py::arg("xyz"), "Mean occupancy of the voxel containing each (N, 3) point; the prior where unseen.")
@@ -211,7 +218,12 @@ void bind_map(py::module_& m) {
                  }
              }, py::arg("with_belief") = false,
              "Every stored voxel: dict of 'index' (n, 3) int32, 'mean' and 'std' (n,) float32, and with "
-             "with_belief=True 'belief' (n, levels) float32; deterministic order.")
+             "with_belief=True 'belief' (n, levels) float32; deterministic order.");
+}
+
+// Copies, files and the printed form.
+void bind_map_files(py::class_<SharedMap>& cls) {
+    cls
         .def("copy", [](const SharedMap& m) { return copy_of(m); }, "A deep copy.")
         .def("__copy__", [](const SharedMap& m) { return copy_of(m); })
         .def("__deepcopy__", [](const SharedMap& m, py::dict) { return copy_of(m); })
@@ -231,6 +243,12 @@ void bind_map(py::module_& m) {
             s << "crmap.Map(voxel_size_m=" << m.map.voxel_size_m() << ", levels=" << m.map.levels() << ", num_voxels=" << n << ")";
             return s.str();
         });
+}
+
+void bind_map(py::module_& m) {
+    py::class_<SharedMap> cls = bind_map_class(m);
+    bind_map_queries(cls);
+    bind_map_files(cls);
 }
 
 void bind_integrator(py::module_& m) {
