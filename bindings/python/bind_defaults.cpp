@@ -6,6 +6,7 @@
 #include "crmap/eval/scenario.h"
 #include "crmap/geometry.h"
 #include "crmap/sensors/datasets.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/octomap_io.h"
 
@@ -82,6 +83,16 @@ py::dict cpp_defaults() {
     di["stride"] = depth.stride;
     di["invalid"] = invalid_pixels_name(depth.invalid);
     out["DepthImageOptions"] = di;
+
+    py::dict filters;
+    filters["remove_veiling"] = crmap::sensors::FrameFilters{}.remove_veiling;
+    out["FrameFilters"] = filters;
+
+    const crmap::sensors::DatasetSpec dataset;
+    py::dict ds;
+    ds["middlebury_sgbm"] = dataset.middlebury_sgbm;
+    ds["cloud_origin_world"] = py::make_tuple(dataset.cloud_origin_world.x, dataset.cloud_origin_world.y, dataset.cloud_origin_world.z);
+    out["DatasetSpec"] = ds;
 
     const crmap::sensors::BtImportOptions bt;
     py::dict b;

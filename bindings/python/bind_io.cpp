@@ -100,6 +100,8 @@ void bind_octomap(py::module_& m) {
           }, py::arg("map"), py::arg("path"), "Writes the occupied and free voxels as an OctoMap .bt.");
 }
 
+py::tuple vec3_tuple(const crmap::Vec3& v) { return py::make_tuple(v.x, v.y, v.z); }
+
 // A data set as frames (crmap/sensors/frame.h): the models left None are the data set's own.
 void bind_dataset(py::module_& m) {
     py::class_<crmap::sensors::FrameSource>(m, "Dataset",
@@ -122,7 +124,7 @@ void bind_dataset(py::module_& m) {
                  return crmap::sensors::open_dataset(spec);
              }),
              py::arg("format"), py::arg("inputs"), py::arg("lidar") = py::none(), py::arg("stereo") = py::none(),
-             py::arg("stride") = crmap::sensors::DepthImageOptions{}.stride, py::arg("origin_world") = py::make_tuple(0.0, 0.0, 0.0),
+             py::arg("stride") = crmap::sensors::DepthImageOptions{}.stride, py::arg("origin_world") = vec3_tuple(crmap::sensors::DatasetSpec{}.cloud_origin_world),
              py::arg("middlebury_sgbm") = crmap::sensors::DatasetSpec{}.middlebury_sgbm)
         .def("__len__", [](const crmap::sensors::FrameSource& s) { return s.size; })
         .def("__getitem__", [](const crmap::sensors::FrameSource& s, std::size_t i) {
