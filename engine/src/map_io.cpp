@@ -298,145 +298,162 @@ openvdb::FloatGrid::Ptr read_float_grid(openvdb::io::File& file, const std::stri
 
 }  // namespace
 
+namespace {
+
+MapOptions read_options(const openvdb::MetaMap& meta, const std::string& path) {
+    if (required_meta<openvdb::StringMetadata, std::string>(meta, "crmap_format", path) != kFormatName)
+        throw FormatError("load " + path + ": not a crmap map (crmap_format metadata)");
+    const int version = required_meta<openvdb::Int32Metadata, int>(meta, "crmap_format_version", path);
+    if (version < 1 || version > kFormatVersion)
+        throw FormatError("load " + path + ": format version " + std::to_string(version) + " is not supported (this build reads 1 to " +
+                          std::to_string(kFormatVersion) + ")");
+    MapOptions o;
+    o.levels = required_meta<openvdb::Int32Metadata, int>(meta, "levels", path);
+    o.voxel_size_m = required_meta<openvdb::DoubleMetadata, double>(meta, "voxel_size_m", path);
+    o.prior_mean = required_meta<openvdb::DoubleMetadata, double>(meta, "prior_mean", path);
+    o.prior_strength = required_meta<openvdb::DoubleMetadata, double>(meta, "prior_strength", path);
+    o.state.occupied_probability = required_meta<openvdb::DoubleMetadata, double>(meta, "state_occupied_probability", path);
+    o.state.free_probability = required_meta<openvdb::DoubleMetadata, double>(meta, "state_free_probability", path);
+    o.state.unknown_std_fraction = required_meta<openvdb::DoubleMetadata, double>(meta, "state_unknown_std_fraction", path);
+    if (const auto level = meta.getMetadata<openvdb::DoubleMetadata>("state_occupied_level"))
+        o.state.occupied_level = level->value();  // files before the level was a threshold used 0.5
+    if (const auto budget = meta.getMetadata<openvdb::Int64Metadata>("max_voxels")) {
+        if (budget->value() < 0) throw FormatError("load " + path + ": negative max_voxels");
+        o.max_voxels = std::size_t(budget->value());
+    }
+    if (const auto storage = meta.getMetadata<openvdb::StringMetadata>("storage")) {
+        try {
+            o.storage = storage_from_string(storage->value());
+        } catch (const ConfigError& e) {
+            throw FormatError("load " + path + ": " + e.what());
+        }
+    }
+    if (const auto tolerance = meta.getMetadata<openvdb::DoubleMetadata>("compact_tolerance"))
+        o.compact_tolerance = tolerance->value();
+    if (const auto path_m = meta.getMetadata<openvdb::DoubleMetadata>("prior_free_path_m")) o.prior_free_path_m = path_m->value();
+    try {
+        o.validate();
+    } catch (const ConfigError& e) {
+        throw FormatError("load " + path + ": invalid options in metadata: " + e.what());
+    }
+    return o;
+}
+
+// The grids of a map file, each with the map's transform, no active tiles and occupancy_mean's topology.
+struct MapGrids {
+    openvdb::FloatGrid::Ptr mean, std;
+    std::vector<openvdb::FloatGrid::Ptr> belief, compact;  // compact: empty for a map saved without the tier
+};
+
+MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, const std::string& path) {
+    MapGrids g;
+    g.mean = read_float_grid(file, "occupancy_mean", path);
+    g.std = read_float_grid(file, "occupancy_std", path);
+    for (int j = 0; j < o.levels; ++j) g.belief.push_back(read_float_grid(file, belief_grid_name(j), path));
+    if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
+        for (const char* name : kCompactGridNames) g.compact.push_back(read_float_grid(file, name, path));
+    const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
+    auto check_grid = [&](const openvdb::FloatGrid& grid) {
+        if (grid.transform() != expected)
+            throw FormatError("load " + path + ": grid '" + grid.getName() + "' does not have the map's linear transform");
+        if (grid.tree().activeTileCount() != 0) throw FormatError("load " + path + ": grid '" + grid.getName() + "' has active tiles");
+        if (!grid.tree().hasSameTopology(g.mean->tree()))
+            throw FormatError("load " + path + ": grid '" + grid.getName() + "' does not share occupancy_mean's topology");
+    };
+    check_grid(*g.mean);
+    check_grid(*g.std);
+    for (const auto& b : g.belief) check_grid(*b);
+    for (const auto& c : g.compact) check_grid(*c);
+    return g;
+}
+
+// A FormatError "load PATH: " followed by the parts, streamed (voxel coordinates and values as the stream prints them).
+template <class... Parts>
+[[noreturn]] void voxel_error(const std::string& path, const Parts&... parts) {
+    std::ostringstream msg;
+    msg << "load " << path << ": ";
+    (msg << ... << parts);
+    throw FormatError(msg.str());
+}
+
+// The leaves of every grid at one leaf origin.
+struct LeafSet {
+    const openvdb::FloatTree::LeafNodeType *mean = nullptr, *std = nullptr;
+    std::vector<const openvdb::FloatTree::LeafNodeType*> belief, compact;
+};
+
+// One stored voxel into the map: its belief checked (masses in [0, 1] summing to 1, the saved mean and
+// std its own), kept as a compact record when one was saved and materialises to exactly that belief,
+// otherwise appended to the pool in the map's storage (the file holds the beliefs as they read back, so
+// a compact storage record encodes to the same codes it was saved from).
+void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index offset, const openvdb::Coord& voxel,
+                const std::string& path, std::vector<float>& belief, std::vector<float>& expanded) {
+    const std::size_t n = belief.size();
+    double total = 0.0;
+    for (std::size_t j = 0; j < n; ++j) {
+        belief[j] = leaves.belief[j]->getValue(offset);
+        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f))
+            voxel_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
+        total += belief[j];
+    }
+    if (!(std::fabs(total - 1.0) < 1e-3)) voxel_error(path, "belief of voxel ", voxel, " sums to ", total);
+    bool is_compact = false;
+    crm_compact c{};
+    if (!leaves.compact.empty() && leaves.compact[0]->getValue(offset) >= 0.0f) {
+        c = crm_compact{leaves.compact[0]->getValue(offset), leaves.compact[1]->getValue(offset), leaves.compact[2]->getValue(offset),
+                        leaves.compact[3]->getValue(offset), leaves.compact[4]->getValue(offset)};
+        for (float x : {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2})
+            if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
+        impl.expand(c, expanded.data());
+        if (std::memcmp(expanded.data(), belief.data(), n * sizeof(float)) != 0)
+            voxel_error(path, "compact record of voxel ", voxel, " disagrees with its belief");
+        is_compact = true;
+    }
+    std::int32_t hist = -1;
+    if (!is_compact) hist = std::int32_t(impl.pool.append_record(impl.pool.encode_stored(belief.data()).data()));
+    if (impl.tiered()) {
+        impl.compact.push_back(c);
+        impl.hist.push_back(hist);
+    }
+    float m, var;
+    crm_belief_stats(belief.data(), impl.levels.data(), int(n), &m, &var);
+    if (m != leaves.mean->getValue(offset) || std::sqrt(var) != leaves.std->getValue(offset))
+        voxel_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
+    impl.mean.push_back(m);
+    if (impl.caches_variance()) impl.var.push_back(var);
+}
+
+}  // namespace
+
 Map Map::load(const std::string& path) {
     verify_file(path);
     try {
         openvdb::initialize();
         openvdb::io::File file(path);
         file.open(false);
-        const openvdb::MetaMap::Ptr meta = file.getMetadata();
-        if (required_meta<openvdb::StringMetadata, std::string>(*meta, "crmap_format", path) != kFormatName)
-            throw FormatError("load " + path + ": not a crmap map (crmap_format metadata)");
-        const int version = required_meta<openvdb::Int32Metadata, int>(*meta, "crmap_format_version", path);
-        if (version < 1 || version > kFormatVersion)
-            throw FormatError("load " + path + ": format version " + std::to_string(version) + " is not supported (this build reads 1 to " +
-                              std::to_string(kFormatVersion) + ")");
-        MapOptions o;
-        o.levels = required_meta<openvdb::Int32Metadata, int>(*meta, "levels", path);
-        o.voxel_size_m = required_meta<openvdb::DoubleMetadata, double>(*meta, "voxel_size_m", path);
-        o.prior_mean = required_meta<openvdb::DoubleMetadata, double>(*meta, "prior_mean", path);
-        o.prior_strength = required_meta<openvdb::DoubleMetadata, double>(*meta, "prior_strength", path);
-        o.state.occupied_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_occupied_probability", path);
-        o.state.free_probability = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_free_probability", path);
-        o.state.unknown_std_fraction = required_meta<openvdb::DoubleMetadata, double>(*meta, "state_unknown_std_fraction", path);
-        if (const auto level = meta->getMetadata<openvdb::DoubleMetadata>("state_occupied_level"))
-            o.state.occupied_level = level->value();  // files before the level was a threshold used 0.5
-        if (const auto budget = meta->getMetadata<openvdb::Int64Metadata>("max_voxels")) {
-            if (budget->value() < 0) throw FormatError("load " + path + ": negative max_voxels");
-            o.max_voxels = std::size_t(budget->value());
-        }
-        if (const auto storage = meta->getMetadata<openvdb::StringMetadata>("storage")) {
-            try {
-                o.storage = storage_from_string(storage->value());
-            } catch (const ConfigError& e) {
-                throw FormatError("load " + path + ": " + e.what());
-            }
-        }
-        if (const auto tolerance = meta->getMetadata<openvdb::DoubleMetadata>("compact_tolerance"))
-            o.compact_tolerance = tolerance->value();
-        if (const auto path_m = meta->getMetadata<openvdb::DoubleMetadata>("prior_free_path_m")) o.prior_free_path_m = path_m->value();
-        try {
-            o.validate();
-        } catch (const ConfigError& e) {
-            throw FormatError("load " + path + ": invalid options in metadata: " + e.what());
-        }
-
-        auto mean_grid = read_float_grid(file, "occupancy_mean", path);
-        auto std_grid = read_float_grid(file, "occupancy_std", path);
-        std::vector<openvdb::FloatGrid::Ptr> belief_grids;
-        for (int j = 0; j < o.levels; ++j) belief_grids.push_back(read_float_grid(file, belief_grid_name(j), path));
-        std::vector<openvdb::FloatGrid::Ptr> compact_grids;
-        if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
-            for (const char* name : kCompactGridNames) compact_grids.push_back(read_float_grid(file, name, path));
+        const MapOptions o = read_options(*file.getMetadata(), path);
+        const MapGrids grids = read_grids(file, o, path);
         file.close();
 
-        const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
-        auto check_grid = [&](const openvdb::FloatGrid& g) {
-            if (g.transform() != expected)
-                throw FormatError("load " + path + ": grid '" + g.getName() + "' does not have the map's linear transform");
-            if (g.tree().activeTileCount() != 0)
-                throw FormatError("load " + path + ": grid '" + g.getName() + "' has active tiles");
-            if (!g.tree().hasSameTopology(mean_grid->tree()))
-                throw FormatError("load " + path + ": grid '" + g.getName() + "' does not share occupancy_mean's topology");
-        };
-        check_grid(*mean_grid);
-        check_grid(*std_grid);
-        for (const auto& g : belief_grids) check_grid(*g);
-        for (const auto& g : compact_grids) check_grid(*g);
-
         auto impl = std::make_unique<detail::MapImpl>(o);
-        impl->index = openvdb::Int32Grid::create(
-            std::make_shared<openvdb::Int32Tree>(mean_grid->tree(), -1, openvdb::TopologyCopy()));
-        impl->index->setTransform(expected.copy());
+        impl->index = openvdb::Int32Grid::create(std::make_shared<openvdb::Int32Tree>(grids.mean->tree(), -1, openvdb::TopologyCopy()));
+        impl->index->setTransform(openvdb::math::Transform::createLinearTransform(o.voxel_size_m));
         impl->index->setName("slot");
         const std::size_t n = std::size_t(o.levels);
-        std::vector<float> belief(n);
-        std::vector<const openvdb::FloatTree::LeafNodeType*> leaves(n), compact_leaves(compact_grids.size());
-        std::vector<float> expanded(n);
+        std::vector<float> belief(n), expanded(n);
+        LeafSet leaves;
+        leaves.belief.resize(n);
+        leaves.compact.resize(grids.compact.size());
         impl->reserve_caches(std::size_t(impl->index->activeVoxelCount()));
         for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf) {
             const openvdb::Coord origin = leaf->origin();
-            const auto* mean_leaf = mean_grid->tree().probeConstLeaf(origin);
-            const auto* std_leaf = std_grid->tree().probeConstLeaf(origin);
-            for (std::size_t j = 0; j < n; ++j) leaves[j] = belief_grids[j]->tree().probeConstLeaf(origin);
-            for (std::size_t g = 0; g < compact_grids.size(); ++g) compact_leaves[g] = compact_grids[g]->tree().probeConstLeaf(origin);
+            leaves.mean = grids.mean->tree().probeConstLeaf(origin);
+            leaves.std = grids.std->tree().probeConstLeaf(origin);
+            for (std::size_t j = 0; j < n; ++j) leaves.belief[j] = grids.belief[j]->tree().probeConstLeaf(origin);
+            for (std::size_t g = 0; g < grids.compact.size(); ++g) leaves.compact[g] = grids.compact[g]->tree().probeConstLeaf(origin);
             for (auto v = leaf->beginValueOn(); v; ++v) {
-                const auto offset = v.pos();
-                double total = 0.0;
-                for (std::size_t j = 0; j < n; ++j) {
-                    belief[j] = leaves[j]->getValue(offset);
-                    if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) {
-                        std::ostringstream msg;
-                        msg << "load " << path << ": belief mass " << j << " of voxel " << v.getCoord() << " is " << belief[j];
-                        throw FormatError(msg.str());
-                    }
-                    total += belief[j];
-                }
-                if (!(std::fabs(total - 1.0) < 1e-3)) {
-                    std::ostringstream msg;
-                    msg << "load " << path << ": belief of voxel " << v.getCoord() << " sums to " << total;
-                    throw FormatError(msg.str());
-                }
-                // A compact record is kept as such when it materialises to exactly the saved belief. Any other
-                // belief goes to the pool in the map's storage; the file holds the beliefs as they read back,
-                // so a compact storage record encodes to the same codes it was saved from.
                 const auto slot = std::int32_t(impl->size());
-                bool is_compact = false;
-                crm_compact c{};
-                if (!compact_leaves.empty() && compact_leaves[0]->getValue(offset) >= 0.0f) {
-                    c = crm_compact{compact_leaves[0]->getValue(offset), compact_leaves[1]->getValue(offset),
-                                    compact_leaves[2]->getValue(offset), compact_leaves[3]->getValue(offset),
-                                    compact_leaves[4]->getValue(offset)};
-                    for (float x : {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2})
-                        if (!std::isfinite(x)) {
-                            std::ostringstream msg;
-                            msg << "load " << path << ": compact record of voxel " << v.getCoord() << " is not finite";
-                            throw FormatError(msg.str());
-                        }
-                    impl->expand(c, expanded.data());
-                    if (std::memcmp(expanded.data(), belief.data(), n * sizeof(float)) != 0) {
-                        std::ostringstream msg;
-                        msg << "load " << path << ": compact record of voxel " << v.getCoord() << " disagrees with its belief";
-                        throw FormatError(msg.str());
-                    }
-                    is_compact = true;
-                }
-                std::int32_t hist = -1;
-                if (!is_compact) hist = std::int32_t(impl->pool.append_record(impl->pool.encode_stored(belief.data()).data()));
-                if (impl->tiered()) {
-                    impl->compact.push_back(c);
-                    impl->hist.push_back(hist);
-                }
-                float m, var;
-                crm_belief_stats(belief.data(), impl->levels.data(), o.levels, &m, &var);
-                if (m != mean_leaf->getValue(offset) || std::sqrt(var) != std_leaf->getValue(offset)) {
-                    std::ostringstream msg;
-                    msg << "load " << path << ": occupancy_mean/occupancy_std of voxel " << v.getCoord()
-                        << " disagree with its belief";
-                    throw FormatError(msg.str());
-                }
-                impl->mean.push_back(m);
-                if (impl->caches_variance()) impl->var.push_back(var);
+                load_voxel(*impl, leaves, v.pos(), v.getCoord(), path, belief, expanded);
                 v.setValue(slot);
             }
         }
