@@ -124,38 +124,67 @@ void write_atomic(const std::string& path, const char* what, Write write) {
     }
 }
 
-// The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
-// element's count × the least bytes one of its records takes (binary: the fixed properties' sizes and
-// one count per list; ascii: two characters per property, a value and a separator).
-void check_ply_header(const std::string& bytes, const std::string& path) {
-    auto fail = [&](std::size_t line, const std::string& what) {
-        throw FormatError(path + ":" + std::to_string(line) + ": " + what);
-    };
-    auto type_size = [](const std::string& t) -> std::uint64_t {
-        if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
-        if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
-        if (t == "int" || t == "uint" || t == "int32" || t == "uint32" || t == "float" || t == "float32") return 4;
-        if (t == "double" || t == "float64") return 8;
-        return 0;
-    };
-    std::size_t pos = 0, line_no = 0;
-    bool ascii = false, have_format = false, in_vertex = false, have_vertex = false;
-    bool xyz[3] = {false, false, false};
+// A PLY property's type size in bytes; 0 for an unknown type.
+std::uint64_t ply_type_size(const std::string& t) {
+    if (t == "char" || t == "uchar" || t == "int8" || t == "uint8") return 1;
+    if (t == "short" || t == "ushort" || t == "int16" || t == "uint16") return 2;
+    if (t == "int" || t == "uint" || t == "int32" || t == "uint32" || t == "float" || t == "float32") return 4;
+    if (t == "double" || t == "float64") return 8;
+    return 0;
+}
+
+// What a PLY header claims, as read line by line (read_ply_header).
+struct PlyHeader {
     struct Element {
         std::string name;
-        std::uint64_t count = 0, min_bytes = 0;
+        std::uint64_t count = 0, min_bytes = 0;  // records, and the least bytes one of them takes
         std::size_t line = 0;
     };
     std::vector<Element> elements;
-    // PCL's reader takes its cloud's width and height from "obj_info num_cols / num_rows" and asserts (an
-    // abort) or allocates their product whatever the vertex count says: they must agree with it.
+    bool have_vertex = false, xyz[3] = {false, false, false};
     std::vector<std::pair<std::string, std::string>> vertex_props;  // (type, name) in order
-    std::size_t vertex_line = 0;
+    std::size_t vertex_line = 0, end_line = 0, data_offset = 0;
+    // PCL's reader takes its cloud's width and height from "obj_info num_cols / num_rows".
     unsigned long long cols = 0, rows = 0;
     bool have_cols = false, have_rows = false;
     std::size_t organised_line = 0;
+};
+
+[[noreturn]] void ply_fail(const std::string& path, std::size_t line, const std::string& what) {
+    throw FormatError(path + ":" + std::to_string(line) + ": " + what);
+}
+
+// One "property" line of the current element: the least bytes it adds to a record (binary: its size,
+// one count per list; ascii: two characters, a value and a separator), and the vertex's x y z and order.
+void read_ply_property(const std::vector<std::string>& tok, bool ascii, bool in_vertex, std::size_t line_no,
+                       const std::string& path, PlyHeader& h) {
+    if (h.elements.empty()) ply_fail(path, line_no, "property before any element");
+    std::uint64_t least = 0;
+    if (tok.size() == 5 && tok[1] == "list") {
+        // PCL sizes every vertex record by the first vertex's list, so one list could claim any size.
+        if (in_vertex) ply_fail(path, line_no, "a list property in the vertex element is not supported");
+        least = ascii ? 2 : ply_type_size(tok[2]);
+        if (ply_type_size(tok[2]) == 0 || ply_type_size(tok[3]) == 0) ply_fail(path, line_no, "unknown list property types");
+    } else if (tok.size() == 3 && ply_type_size(tok[1]) != 0) {
+        least = ascii ? 2 : ply_type_size(tok[1]);
+        if (in_vertex) {
+            h.vertex_props.emplace_back(tok[1], tok[2]);
+            h.vertex_line = line_no;
+            for (int a = 0; a < 3; ++a)
+                if (tok[2] == std::string(1, char('x' + a))) h.xyz[a] = true;
+        }
+    } else {
+        ply_fail(path, line_no, "property needs a known type and a name (or list, two types and a name)");
+    }
+    h.elements.back().min_bytes += least;
+}
+
+PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
+    PlyHeader h;
+    std::size_t pos = 0, line_no = 0;
+    bool ascii = false, have_format = false, in_vertex = false;
     for (;;) {
-        if (pos >= bytes.size()) fail(line_no + 1, "end of file before end_header");
+        if (pos >= bytes.size()) ply_fail(path, line_no + 1, "end of file before end_header");
         const std::size_t eol = bytes.find('\n', pos);
         std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
@@ -163,102 +192,97 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
         if (!line.empty() && line.back() == '\r') line.pop_back();
         const auto tok = detail::split_ws(line);
         if (line_no == 1) {
-            if (tok.size() != 1 || tok[0] != "ply") fail(1, "not a PLY file (the first line is not 'ply')");
+            if (tok.size() != 1 || tok[0] != "ply") ply_fail(path, 1, "not a PLY file (the first line is not 'ply')");
             continue;
         }
         if (tok.size() >= 2 && tok[0] == "obj_info" && (tok[1] == "num_cols" || tok[1] == "num_rows")) {
             unsigned long long v = 0;
-            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &v)) fail(line_no, "obj_info " + tok[1] + " needs a count");
-            (tok[1] == "num_cols" ? cols : rows) = v;
-            (tok[1] == "num_cols" ? have_cols : have_rows) = true;
-            organised_line = line_no;
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &v)) ply_fail(path, line_no, "obj_info " + tok[1] + " needs a count");
+            (tok[1] == "num_cols" ? h.cols : h.rows) = v;
+            (tok[1] == "num_cols" ? h.have_cols : h.have_rows) = true;
+            h.organised_line = line_no;
             continue;
         }
         if (tok.empty() || tok[0] == "comment" || tok[0] == "obj_info") continue;
         if (tok[0] == "end_header") break;
         if (tok[0] == "format") {
             if (tok.size() != 3 || (tok[1] != "ascii" && tok[1] != "binary_little_endian" && tok[1] != "binary_big_endian"))
-                fail(line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
+                ply_fail(path, line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
             ascii = tok[1] == "ascii";
             have_format = true;
         } else if (tok[0] == "element") {
             unsigned long long n = 0;
-            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &n)) fail(line_no, "element needs a name and a count");
-            elements.push_back({tok[1], n, 0, line_no});
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &n)) ply_fail(path, line_no, "element needs a name and a count");
+            h.elements.push_back({tok[1], n, 0, line_no});
             in_vertex = tok[1] == "vertex";
-            have_vertex = have_vertex || in_vertex;
+            h.have_vertex = h.have_vertex || in_vertex;
         } else if (tok[0] == "property") {
-            if (elements.empty()) fail(line_no, "property before any element");
-            std::uint64_t least = 0;
-            if (tok.size() == 5 && tok[1] == "list") {
-                // PCL sizes every vertex record by the first vertex's list, so one list could claim any size.
-                if (in_vertex) fail(line_no, "a list property in the vertex element is not supported");
-                least = ascii ? 2 : type_size(tok[2]);
-                if (type_size(tok[2]) == 0 || type_size(tok[3]) == 0) fail(line_no, "unknown list property types");
-            } else if (tok.size() == 3 && type_size(tok[1]) != 0) {
-                least = ascii ? 2 : type_size(tok[1]);
-                if (in_vertex) {
-                    vertex_props.emplace_back(tok[1], tok[2]);
-                    vertex_line = line_no;
-                }
-                if (in_vertex)
-                    for (int a = 0; a < 3; ++a)
-                        if (tok[2] == std::string(1, char('x' + a))) xyz[a] = true;
-            } else {
-                fail(line_no, "property needs a known type and a name (or list, two types and a name)");
-            }
-            elements.back().min_bytes += least;
+            read_ply_property(tok, ascii, in_vertex, line_no, path, h);
         } else {
-            fail(line_no, "unknown header keyword '" + tok[0] + "'");
+            ply_fail(path, line_no, "unknown header keyword '" + tok[0] + "'");
         }
     }
-    if (!have_format) fail(line_no, "no format line before end_header");
-    if (!have_vertex) fail(line_no, "no vertex element");
-    // PCL packs red, green, blue (and alpha) into one rgb field and keeps its offsets only when they come
-    // as red, green, blue in that order, one byte each: green and blue without red before a float made it
-    // abort on an assert (a fuzz find). So colours come whole (or red alone, which it reads) or not at all.
+    if (!have_format) ply_fail(path, line_no, "no format line before end_header");
+    h.end_line = line_no;
+    h.data_offset = pos;
+    return h;
+}
+
+// PCL packs red, green, blue (and alpha) into one rgb field and keeps its offsets only when they come
+// as red, green, blue in that order, one byte each: green and blue without red before a float made it
+// abort on an assert (a fuzz find). So colours come whole (or red alone, which it reads) or not at all.
+void check_ply_colours(const PlyHeader& h, const std::string& path) {
     for (const char* prefix : {"", "diffuse_"}) {
         const std::string p(prefix);
         auto at = [&](const std::string& name) {
-            for (std::size_t i = 0; i < vertex_props.size(); ++i)
-                if (vertex_props[i].second == p + name) return long(i);
+            for (std::size_t i = 0; i < h.vertex_props.size(); ++i)
+                if (h.vertex_props[i].second == p + name) return long(i);
             return -1L;
         };
         const long r = at("red"), g = at("green"), b = at("blue"), a = at("alpha");
         if (r < 0 && g < 0 && b < 0 && a < 0) continue;
         const bool bytes = [&] {
             for (long i : {r, g, b, a})
-                if (i >= 0 && type_size(vertex_props[std::size_t(i)].first) != 1) return false;
+                if (i >= 0 && ply_type_size(h.vertex_props[std::size_t(i)].first) != 1) return false;
             return true;
         }();
         const bool red_alone = r >= 0 && g < 0 && b < 0 && a < 0;
         const bool whole = r >= 0 && g == r + 1 && b == r + 2 && (a < 0 || a == r + 3);
         if (!(red_alone || whole) || !bytes)
-            fail(vertex_line, "vertex colours must be " + p + "red, " + p + "green, " + p + "blue (and " + p +
-                                  "alpha), one byte each, together and in that order (or " + p + "red alone)");
+            ply_fail(path, h.vertex_line, "vertex colours must be " + p + "red, " + p + "green, " + p + "blue (and " + p +
+                                              "alpha), one byte each, together and in that order (or " + p + "red alone)");
     }
-    if (have_cols || have_rows) {
+}
+
+// The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
+// element's count × the least bytes one of its records takes must fit what follows the header; PCL
+// asserts (an abort) or allocates num_cols × num_rows whatever the vertex count says, so they must agree.
+void check_ply_header(const std::string& bytes, const std::string& path) {
+    const PlyHeader h = read_ply_header(bytes, path);
+    if (!h.have_vertex) ply_fail(path, h.end_line, "no vertex element");
+    check_ply_colours(h, path);
+    if (h.have_cols || h.have_rows) {
         std::uint64_t vertices = 0;
-        for (const Element& e : elements)
+        for (const PlyHeader::Element& e : h.elements)
             if (e.name == "vertex") vertices = e.count;
-        const unsigned long long c = have_cols ? cols : 1, r = have_rows ? rows : 1;
+        const unsigned long long c = h.have_cols ? h.cols : 1, r = h.have_rows ? h.rows : 1;
         if (c == 0 || vertices % c != 0 || vertices / c != r)  // c · r = vertices, without overflow
-            fail(organised_line, "obj_info num_cols x num_rows (" + std::to_string(c) + " x " + std::to_string(r) +
-                                     ") is not the vertex count " + std::to_string(vertices));
+            ply_fail(path, h.organised_line, "obj_info num_cols x num_rows (" + std::to_string(c) + " x " + std::to_string(r) +
+                                                 ") is not the vertex count " + std::to_string(vertices));
     }
     for (int a = 0; a < 3; ++a)
-        if (!xyz[a]) fail(line_no, std::string("the vertex element has no '") + char('x' + a) + "' property");
-    const std::uint64_t left = bytes.size() - pos;
+        if (!h.xyz[a]) ply_fail(path, h.end_line, std::string("the vertex element has no '") + char('x' + a) + "' property");
+    const std::uint64_t left = bytes.size() - h.data_offset;
     std::uint64_t total = 0;
-    for (const Element& e : elements) {
+    for (const PlyHeader::Element& e : h.elements) {
         std::uint64_t need = 0;
         if (!detail::mul_u64(e.count, e.min_bytes, &need) || total + need < total)
-            fail(e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");
+            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");
         total += need;
         if (total > left)
-            fail(e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records of at least " +
-                             std::to_string(e.min_bytes) + " bytes; the " + std::to_string(left) +
-                             " bytes after the header cannot hold them");
+            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records of at least " +
+                                       std::to_string(e.min_bytes) + " bytes; the " + std::to_string(left) +
+                                       " bytes after the header cannot hold them");
     }
 }
 
