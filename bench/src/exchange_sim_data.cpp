@@ -5,9 +5,9 @@
 
 #include "crmap/errors.h"
 #include "crmap/exchange/policy.h"
+#include "crmap/sensors/frame.h"
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
-#include "hku_frames.h"
 
 namespace crmap {
 namespace bench {
@@ -51,45 +51,33 @@ private:
     std::vector<sensors::CarmenScan> scans_;
 };
 
-// The HKU keyframes (lidar3d_hku1) with the model crmap maps them with (HkuSequence::lidar_model);
-// clouds are read once.
+// The HKU keyframes (lidar3d_hku1) as frames of their reader (world points, origin, time, the data
+// set's model); every step-th is read, once.
 class HkuData final : public SimData {
 public:
     HkuData(const std::string& dir, std::size_t every, std::size_t max_scans) {
         const std::size_t step = std::max<std::size_t>(1, every);
-        const auto seq = sensors::HkuSequence::open(dir);  // the keyframes' times
+        const auto seq = sensors::HkuSequence::open(dir);
         std::size_t kept = (seq.size() + step - 1) / step;
         if (max_scans > 0) kept = std::min(kept, max_scans);
         if (kept == 0) throw ConfigError("exchange-sim: " + dir + " holds no keyframes");
-        // load_hku_scans reads the first n keyframes; those kept are 0, step, 2·step, ...
-        const std::size_t n = (kept - 1) * step + 1;
-        auto scans = load_hku_scans(dir, int(n));
-        for (std::size_t k = 0; k < n; k += step) {
-            clouds_.push_back(std::move(scans[k].points_world));
-            origins_.push_back(scans[k].origin_world);
-            times_.push_back(seq[k].time_s);
-        }
+        for (std::size_t k = 0; k < kept; ++k) frames_.push_back(seq.frame(k * step));
     }
-    std::size_t size() const override { return clouds_.size(); }
-    double time_s(std::size_t k) const override { return times_[k]; }
-    void integrate(Integrator& integ, std::size_t k) const override {
-        sensors::integrate_points(integ, points(k), origins_[k], lidar_);
-    }
+    std::size_t size() const override { return frames_.size(); }
+    double time_s(std::size_t k) const override { return frames_[k].time_s; }
+    void integrate(Integrator& integ, std::size_t k) const override { sensors::integrate_frame(integ, frames_[k]); }
     bool has_scan_packets() const override { return false; }
     exchange::PlanarScan planar_scan(std::size_t) const override {
         throw ConfigError("exchange-sim: 3-D keyframes have no scan packet");
     }
     double ray_consistency_of(const eval::OccupancyView& view, std::size_t k) const override {
-        return eval::ray_consistency(view, points(k), origins_[k], lidar_.max_range_m);
+        const sensors::SensorFrame& f = frames_[k];
+        return eval::ray_consistency(view, PointSpan(f.points_world.data(), f.num_points()), f.T_world_sensor.t,
+                                     f.lidar.max_range_m);
     }
 
 private:
-    PointSpan points(std::size_t k) const { return PointSpan(clouds_[k].data(), clouds_[k].size() / 3); }
-
-    std::vector<std::vector<float>> clouds_;  // world-frame points, packed xyz
-    std::vector<Vec3> origins_;
-    std::vector<double> times_;
-    sensors::LidarModel lidar_ = sensors::HkuSequence::lidar_model();
+    std::vector<sensors::SensorFrame> frames_;
 };
 
 }  // namespace
