@@ -328,6 +328,7 @@ const std::vector<float>& Map::prior_belief() const { return impl_->prior; }
 float Map::prior_mean() const { return impl_->prior_mean; }
 float Map::prior_std() const { return std::sqrt(impl_->prior_var); }
 const std::vector<float>& Map::level_values() const { return impl_->levels; }
+const std::vector<float>& Map::tier_table() const { return impl_->tier_table; }
 
 VoxelIndex Map::index_of(const Vec3& p) const {
     const double inv = 1.0 / impl_->options.voxel_size_m;

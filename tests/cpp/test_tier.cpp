@@ -18,7 +18,6 @@
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
-#include "map_impl.h"
 #include "test_support.h"
 
 namespace {
@@ -83,7 +82,6 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
     std::mt19937_64 rng(11);
     for (double tau : {1e-3, 1e-2}) {
         Map map(tiered_options(tau));
-        const auto& impl = crmap::detail::MapAccess::impl(map);
         const int n = map.levels();
         for (int trial = 0; trial < 300; ++trial) {
             const int count = 1 + int(rng() % 400);
@@ -97,9 +95,9 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             std::vector<float> p(static_cast<std::size_t>(n));
             double bound = 0.0;
             float mean = 0.0f;
-            crm_compact_belief(c, impl.tier_table.data(), impl.levels.data(), n, tau, p.data(), &mean, &bound);
+            crm_compact_belief(c, map.tier_table().data(), map.level_values().data(), n, tau, p.data(), &mean, &bound);
             float stats_mean, stats_var;
-            crm_belief_stats(p.data(), impl.levels.data(), n, &stats_mean, &stats_var);
+            crm_belief_stats(p.data(), map.level_values().data(), n, &stats_mean, &stats_var);
             EXPECT_EQ(mean, stats_mean);  // the cached mean is exactly the statistics of the belief
             const auto exact = brute_force_belief(map, factors);
             double tv = 0.0, mean_c = 0.0, mean_e = 0.0;
@@ -119,14 +117,13 @@ TEST(Tier, PurePassesAreHeldExactly) {
     // k exact pass-throughs: prior × (1 − m)^k, to float precision of the masses (1e-5 relative where
     // the mass is above 1e-20; the exp and the tables each round once).
     Map map(tiered_options());
-    const auto& impl = crmap::detail::MapAccess::impl(map);
     const int n = map.levels();
     for (int k : {1, 2, 7, 40, 300}) {
         crm_compact c{};
         c.passes = float(k);
         std::vector<float> p(static_cast<std::size_t>(n));
         double bound = 1.0;
-        crm_compact_belief(c, impl.tier_table.data(), impl.levels.data(), n, 1e-3, p.data(), nullptr, &bound);
+        crm_compact_belief(c, map.tier_table().data(), map.level_values().data(), n, 1e-3, p.data(), nullptr, &bound);
         const auto exact = brute_force_belief(map, std::vector<crm_factor>(std::size_t(k), crm_factor{-1.0f, 1.0f}));
         EXPECT_EQ(bound, 0.0);
         for (int j = 0; j < n; ++j) {
@@ -135,6 +132,17 @@ TEST(Tier, PurePassesAreHeldExactly) {
             else EXPECT_LE(p[std::size_t(j)], 1e-19f);
         }
     }
+}
+
+TEST(Tier, TheTierTableIsTheMapsOwn) {
+    // With the map's table and levels the kernel materialises the empty record (a voxel no factor has
+    // reached yet) to the map's prior bit for bit; a map without the lean tier has no table.
+    Map map(tiered_options());
+    ASSERT_EQ(map.tier_table().size(), 3 * std::size_t(map.levels()));
+    std::vector<float> p(std::size_t(map.levels()));
+    crm_compact_expand(crm_compact{}, map.tier_table().data(), map.level_values().data(), map.levels(), p.data());
+    EXPECT_EQ(p, map.prior_belief());
+    EXPECT_TRUE(Map(tiered_options(0.0)).tier_table().empty());
 }
 
 TEST(Tier, QueriesOfACompactVoxelAreItsMaterialisedBelief) {

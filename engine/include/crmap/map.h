@@ -168,6 +168,12 @@ public:
     float prior_std() const;
     /// The occupancy levels m_j = j/(N − 1) as float.
     const std::vector<float>& level_values() const;
+    /// The lean tier's table, which the kernel functions of crmap/kernels/crm_math.h that hold a belief as
+    /// a compact record (crm_compact_belief, crm_compact_expand, crm_update_compact) take with
+    /// level_values() to give this map's results: three rows of levels() floats, ln prior_j of the
+    /// discretised prior (crm.md §1), ln(1 − m_j) and m_j / (1 − m_j), the last two 0 at m = 1. Empty
+    /// when options().compact_tolerance is 0 (the map keeps no compact records).
+    const std::vector<float>& tier_table() const;
 
     /// The voxel that contains a world point (floor(p/s + ½) per axis). Throws ConfigError if the
     /// point is not finite or lies outside the ±2^30-voxel index range.
