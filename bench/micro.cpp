@@ -3,6 +3,7 @@
 // processed are reported so Google Benchmark prints rates (steps/s, voxel updates/s, rays/s).
 #include <benchmark/benchmark.h>
 
+#include <cmath>
 #include <memory>
 #include <random>
 #include <vector>
@@ -13,8 +14,7 @@
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
-#include "map_impl.h"
-#include "traversal.h"
+#include "crmap/traversal.h"
 
 namespace {
 
@@ -72,12 +72,11 @@ void BM_Traversal(benchmark::State& state) {
     }
     std::size_t k = 0, steps = 0;
     for (auto _ : state) {
-        crmap::detail::traverse_voxels({0.01, 0.02, 0.03}, dirs[k++ % dirs.size()], 10.0, 0.1,
-                                       [&](const openvdb::Coord& c, double r) {
-                                           benchmark::DoNotOptimize(c);
-                                           benchmark::DoNotOptimize(r);
-                                           ++steps;
-                                       });
+        crmap::traverse_voxels({0.01, 0.02, 0.03}, dirs[k++ % dirs.size()], 10.0, 0.1, [&](const crmap::VoxelIndex& v, double r_m) {
+            benchmark::DoNotOptimize(v);
+            benchmark::DoNotOptimize(r_m);
+            ++steps;
+        });
     }
     state.SetItemsProcessed(std::int64_t(steps));
 }
@@ -140,7 +139,6 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
     mo.prior_mean = 0.1;
     mo.compact_tolerance = 1e-2;
     const crmap::Map map(mo);
-    const auto& impl = crmap::detail::MapAccess::impl(map);
     const std::size_t voxels = 4096;
     std::vector<crm_compact> records(voxels, crm_compact{});
     std::vector<float> m(voxels);
@@ -149,7 +147,7 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
     std::size_t i = 0;
     for (auto _ : state) {
         int skipped = 0, promote = 0;
-        crm_update_compact(&records[i], impl.tier_table.data(), impl.levels.data(), 50, f, order, 4, mo.compact_tolerance, &m[i],
+        crm_update_compact(&records[i], map.tier_table().data(), map.level_values().data(), 50, f, order, 4, mo.compact_tolerance, &m[i],
                            &skipped, &promote);
         benchmark::DoNotOptimize(promote);
         if (records[i].passes > 3000.0f) records[i] = crm_compact{};  // keep the records in their working range

@@ -5,10 +5,10 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "crmap/traversal.h"
 #include "map_impl.h"
 #include "opencl_backend.h"
 #include "pipeline.h"
-#include "traversal.h"
 
 #include <unordered_set>
 
@@ -129,10 +129,10 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
     std::unordered_set<openvdb::Coord, CoordHash> fresh;
     auto acc = impl.index->getConstUnsafeAccessor();
     for (const RayInput& r : rays)
-        detail::traverse_voxels(r.origin_world, r.direction_world, r.extent_m, impl.options.voxel_size_m,
-                                [&](const openvdb::Coord& c, double) {
-                                    if (!acc.isValueOn(c)) fresh.insert(c);
-                                });
+        traverse_voxels(r.origin_world, r.direction_world, r.extent_m, impl.options.voxel_size_m, [&](const VoxelIndex& v, double) {
+            const openvdb::Coord c(v.i, v.j, v.k);
+            if (!acc.isValueOn(c)) fresh.insert(c);
+        });
     if (have + fresh.size() > budget)
         throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
                             std::to_string(have) + " and this call would add " + std::to_string(fresh.size()));

@@ -9,7 +9,7 @@
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
-#include "traversal.h"
+#include "crmap/traversal.h"
 
 namespace crmap {
 namespace detail {
@@ -82,9 +82,10 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
             for (std::size_t i = r0; i < r1; ++i) {
                 const std::size_t before = n;
                 traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
-                                [&](const openvdb::Coord& key, double r) {
+                                [&](const VoxelIndex& v, double r_m) {
+                                    const openvdb::Coord key(v.i, v.j, v.k);
                                     key_out[n] = key;
-                                    step_out[n] = crm_step{acc.getValue(key), float(r)};
+                                    step_out[n] = crm_step{acc.getValue(key), float(r_m)};
                                     ++n;
                                 });
                 crm_ray ray = in[i].model;

@@ -1,5 +1,6 @@
-// Voxel traversal against brute force: dense sampling of the segment finds no voxel the DDA missed,
-// every voxel appears once, in order, and neighbours share a face.
+// Voxel traversal (crmap/traversal.h) against brute force: dense sampling of the segment finds no voxel
+// the DDA missed, every voxel appears once, in order, and neighbours share a face; and the voxels an
+// integrated ray updates are the traversal's, in its order.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -8,7 +9,9 @@
 #include <tuple>
 #include <vector>
 
-#include "traversal.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
+#include "crmap/traversal.h"
 
 namespace {
 
@@ -33,11 +36,12 @@ TEST(Traversal, CoversTheSegmentOnceInOrder) {
         const double extent = 5.0 * std::fabs(u(rng));
         std::vector<Key> walk;
         std::vector<double> dist;
-        crmap::detail::traverse_voxels(o, d, extent, s, [&](const openvdb::Coord& c, double r) {
-            walk.emplace_back(c.x(), c.y(), c.z());
-            dist.push_back(r);
+        crmap::traverse_voxels(o, d, extent, s, [&](const crmap::VoxelIndex& v, double r_m) {
+            walk.emplace_back(v.i, v.j, v.k);
+            dist.push_back(r_m);
         });
         ASSERT_FALSE(walk.empty());
+        EXPECT_LE(walk.size(), crmap::max_traversal_steps(extent, s));
         EXPECT_EQ(walk.front(), key_of(o.x, o.y, o.z, s));
         const std::set<Key> unique(walk.begin(), walk.end());
         EXPECT_EQ(unique.size(), walk.size()) << "a voxel appeared twice (crm.md §2)";
@@ -60,6 +64,40 @@ TEST(Traversal, CoversTheSegmentOnceInOrder) {
         }
         // The walk ends in the voxel holding the segment's end.
         EXPECT_EQ(walk.back(), key_of(o.x + extent * d.x, o.y + extent * d.y, o.z + extent * d.z, s));
+    }
+}
+
+TEST(Traversal, IsWhatTheIntegratorUpdates) {
+    // One no-return ray into an empty map: the factors it applies (reported by the factor sink, in step
+    // order) fall on exactly the traversal's voxels, in the traversal's order, and those are the voxels
+    // the map then stores.
+    std::mt19937_64 rng(5);
+    std::uniform_real_distribution<double> u(-1.0, 1.0);
+    for (int trial = 0; trial < 50; ++trial) {
+        crmap::MapOptions mo;
+        mo.voxel_size_m = trial % 2 ? 0.1 : 0.37;
+        crmap::Map map(mo);
+        crmap::Integrator integ(map);
+        std::vector<Key> applied;
+        integ.set_factor_sink([&](const crmap::AppliedFactor* f, std::size_t n) {
+            for (std::size_t k = 0; k < n; ++k) applied.emplace_back(f[k].voxel.i, f[k].voxel.j, f[k].voxel.k);
+        });
+        crmap::RayInput ray;
+        ray.origin_world = {3 * u(rng), 3 * u(rng), 3 * u(rng)};
+        crmap::Vec3 d{u(rng), u(rng), u(rng)};
+        const double norm = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z);
+        if (norm < 1e-3) continue;
+        ray.direction_world = {d.x / norm, d.y / norm, d.z / norm};
+        ray.extent_m = 4.0 * std::fabs(u(rng));
+        ray.model.kind = CRM_RAY_NO_RETURN;
+        integ.integrate({ray});
+        std::vector<Key> walk;
+        crmap::traverse_voxels(ray.origin_world, ray.direction_world, ray.extent_m, mo.voxel_size_m,
+                               [&](const crmap::VoxelIndex& v, double) { walk.emplace_back(v.i, v.j, v.k); });
+        EXPECT_EQ(applied, walk) << "trial " << trial;
+        std::set<Key> stored;
+        map.for_each_voxel([&](const crmap::VoxelView& v) { stored.emplace(v.index.i, v.index.j, v.index.k); });
+        EXPECT_EQ(stored, std::set<Key>(walk.begin(), walk.end())) << "trial " << trial;
     }
 }
 
