@@ -1,7 +1,7 @@
-// Fuzzes crmap::sensors::detail::parse_xyz.
+// Fuzzes crmap::sensors::parse_xyz.
+#include "crmap/sensors/parse.h"
 #include "fuzz_common.h"
-#include "parsers.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
-    return fuzz_one(data, size, [](const std::string& b) { crmap::sensors::detail::parse_xyz(b, "fuzz"); });
+    return fuzz_one(data, size, [](const std::string& b) { crmap::sensors::parse_xyz(b, "fuzz"); });
 }

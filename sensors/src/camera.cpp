@@ -5,7 +5,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
-#include "parsers.h"
+#include "crmap/sensors/parse.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -193,7 +193,7 @@ IntegrationStats integrate_depth_image(Integrator& integ, const DepthImageView& 
     return integrate_rays(integ, rays, skipped);
 }
 
-StereoCalibration detail::parse_middlebury_calib(const std::string& text, const std::string& path) {
+StereoCalibration parse_middlebury_calib(const std::string& text, const std::string& name) {
     std::istringstream in(text);
     StereoCalibration c;
     bool have_cam = false, have_doffs = false, have_baseline = false;
@@ -201,7 +201,7 @@ StereoCalibration detail::parse_middlebury_calib(const std::string& text, const 
     std::size_t line_no = 0;
     while (std::getline(in, line)) {
         ++line_no;
-        const std::string where = path + ":" + std::to_string(line_no);
+        const std::string where = name + ":" + std::to_string(line_no);
         const auto eq = line.find('=');
         if (eq == std::string::npos) {
             if (!detail::split_ws(line).empty()) throw FormatError(where + ": expected key=value");
@@ -251,13 +251,13 @@ StereoCalibration detail::parse_middlebury_calib(const std::string& text, const 
         }
     }
     if (!have_cam || !have_doffs || !have_baseline)
-        throw FormatError(path + ": needs cam0, doffs and baseline");
-    if (!(c.baseline_m > 0.0)) throw FormatError(path + ": baseline must be > 0");
+        throw FormatError(name + ": needs cam0, doffs and baseline");
+    if (!(c.baseline_m > 0.0)) throw FormatError(name + ": baseline must be > 0");
     return c;
 }
 
 StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
-    return detail::parse_middlebury_calib(detail::read_whole_file(path), path);
+    return parse_middlebury_calib(detail::read_whole_file(path), path);
 }
 
 IntegrationStats integrate_disparity_image(Integrator& integ, const FloatImage& disparity, const StereoCalibration& calib,

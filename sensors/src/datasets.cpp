@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "crmap/errors.h"
-#include "parsers.h"
+#include "crmap/sensors/parse.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -176,29 +176,29 @@ Pose pose_from_quaternion(const Vec3& t, double w, double x, double y, double z)
     return p;
 }
 
-PointCloudXYZ detail::parse_xyz(const std::string& text, const std::string& path) {
+PointCloudXYZ parse_xyz(const std::string& text, const std::string& name) {
     PointCloudXYZ cloud;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
-        const std::string where = path + ":" + std::to_string(line_no);
+        const std::string where = name + ":" + std::to_string(line_no);
         if (tok.size() != 3) throw FormatError(where + ": expected 'x y z', found " + std::to_string(tok.size()) + " fields");
         for (std::size_t i = 0; i < 3; ++i) cloud.xyz.push_back(float(number(tok, i, where, "a number")));
     });
     return cloud;
 }
 
-std::vector<ScanNode> detail::parse_scan_graph(const std::string& b, const std::string& path) {
-    Cursor c{b, path};
+std::vector<ScanNode> parse_scan_graph(const std::string& b, const std::string& name) {
+    Cursor c{b, name};
     const auto n_nodes = c.get<std::uint32_t>("the node count");
     // A node takes at least 72 bytes: its point count, translation (size + 3 doubles), quaternion
     // (size + 4 doubles) and id; the nodes are allocated only for what the file can hold.
     if (std::uint64_t(n_nodes) * 72 > b.size() - c.pos)
-        throw FormatError(path + ": byte 0: node count " + std::to_string(n_nodes) + " needs at least " +
+        throw FormatError(name + ": byte 0: node count " + std::to_string(n_nodes) + " needs at least " +
                           std::to_string(std::uint64_t(n_nodes) * 72) + " bytes, the file has " + std::to_string(b.size() - c.pos) + " after it");
     std::vector<ScanNode> nodes(n_nodes);
     for (ScanNode& node : nodes) {
         const auto n_pts = c.get<std::uint32_t>("a point count");
         if (std::uint64_t(n_pts) * 28 > b.size() - c.pos)
-            throw FormatError(path + ": byte " + std::to_string(c.pos) + ": point count " + std::to_string(n_pts) + " exceeds the file");
+            throw FormatError(name + ": byte " + std::to_string(c.pos) + ": point count " + std::to_string(n_pts) + " exceeds the file");
         node.points_sensor.xyz.reserve(std::size_t(n_pts) * 3);
         for (std::uint32_t k = 0; k < n_pts; ++k) {
             c.expect_count(3, "a point's size");
@@ -216,7 +216,7 @@ std::vector<ScanNode> detail::parse_scan_graph(const std::string& b, const std::
         try {
             node.T_world_sensor = pose_from_quaternion(t, qw, qx, qy, qz);
         } catch (const ConfigError& e) {
-            throw FormatError(path + ": byte " + std::to_string(q_at) + ": " + e.what());
+            throw FormatError(name + ": byte " + std::to_string(q_at) + ": " + e.what());
         }
         node.id = c.get<std::uint32_t>("the node id");
     }
@@ -237,11 +237,11 @@ std::vector<double> CarmenScan::points_world(double no_return_at_m, double max_r
                                     max_range_m);
 }
 
-std::vector<CarmenScan> detail::parse_carmen(const std::string& text, const std::string& path) {
+std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string& name) {
     std::vector<CarmenScan> scans;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
         if (tok[0] != "FLASER") return;
-        const std::string where = path + ":" + std::to_string(line_no);
+        const std::string where = name + ":" + std::to_string(line_no);
         const double n = number(tok, 1, where, "the beam count");
         if (!(n >= 1 && n <= 100000 && n == std::floor(n))) throw FormatError(where + ": invalid beam count '" + tok[1] + "'");
         const std::size_t beams = std::size_t(n);
@@ -268,10 +268,10 @@ std::vector<CarmenScan> detail::parse_carmen(const std::string& text, const std:
     return scans;
 }
 
-std::vector<TumFrame> detail::parse_tum_association(const std::string& text, const std::string& path, const std::string& dir) {
+std::vector<TumFrame> parse_tum_association(const std::string& text, const std::string& name, const std::string& dir) {
     std::vector<TumFrame> frames;
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
-        const std::string where = path + ":" + std::to_string(line_no);
+        const std::string where = name + ":" + std::to_string(line_no);
         if (tok.size() != 9) throw FormatError(where + ": expected 'rgb depth tx ty tz qx qy qz qw'");
         TumFrame f;
         f.depth_path = dir + "/" + tok[1];
@@ -322,7 +322,7 @@ StereoModel TumSequence::depth_model() {
 TumSequence TumSequence::open(const std::string& dir, const std::string& association) {
     const std::string path = dir + "/" + association;
     TumSequence seq;
-    for (const TumFrame& f : detail::parse_tum_association(detail::read_whole_file(path), path, dir))
+    for (const TumFrame& f : parse_tum_association(detail::read_whole_file(path), path, dir))
         if (is_file(f.depth_path)) seq.frames.push_back(f);  // the data set keeps 10 of the sequence's images
     if (seq.frames.empty()) throw FormatError(path + ": no row refers to a depth image present in " + dir);
     return seq;
@@ -367,13 +367,13 @@ MiddleburyScene MiddleburyScene::open(const std::string& dir) {
 }
 
 PointCloudXYZ read_xyz(const std::string& path, const InflateLimits& limits) {
-    return detail::parse_xyz(read_maybe_compressed(path, limits), path);
+    return parse_xyz(read_maybe_compressed(path, limits), path);
 }
 std::vector<ScanNode> read_scan_graph(const std::string& path) {
-    return detail::parse_scan_graph(detail::read_whole_file(path), path);
+    return parse_scan_graph(detail::read_whole_file(path), path);
 }
 std::vector<CarmenScan> read_carmen(const std::string& path, const InflateLimits& limits) {
-    return detail::parse_carmen(read_maybe_compressed(path, limits), path);
+    return parse_carmen(read_maybe_compressed(path, limits), path);
 }
 
 }  // namespace sensors

@@ -6,7 +6,7 @@
 #include <sys/stat.h>
 
 #include "crmap/errors.h"
-#include "parsers.h"
+#include "crmap/sensors/parse.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -38,7 +38,7 @@ std::vector<double> read_times(const std::string& path) {
 
 }  // namespace
 
-std::vector<Pose> detail::parse_kitti_poses(const std::string& text, const std::string& path) {
+std::vector<Pose> parse_kitti_poses(const std::string& text, const std::string& name) {
     std::istringstream in(text);
     std::vector<Pose> poses;
     std::string line;
@@ -47,7 +47,7 @@ std::vector<Pose> detail::parse_kitti_poses(const std::string& text, const std::
         ++line_no;
         const auto tok = detail::split_ws(line);
         if (tok.empty()) continue;
-        const std::string where = path + ":" + std::to_string(line_no);
+        const std::string where = name + ":" + std::to_string(line_no);
         if (tok.size() != 12) throw FormatError(where + ": expected 12 numbers (3x4 [R|t]), found " + std::to_string(tok.size()));
         double m[12];
         for (int i = 0; i < 12; ++i)
@@ -62,7 +62,7 @@ std::vector<Pose> detail::parse_kitti_poses(const std::string& text, const std::
 }
 
 std::vector<Pose> read_kitti_poses(const std::string& path) {
-    return detail::parse_kitti_poses(detail::read_whole_file(path), path);
+    return parse_kitti_poses(detail::read_whole_file(path), path);
 }
 
 LidarModel HkuSequence::lidar_model() {

@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "crmap/errors.h"
-#include "parsers.h"
+#include "crmap/sensors/parse.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -57,9 +57,9 @@ struct PngReader {
 
 }  // namespace
 
-PngImage detail::parse_png(const std::string& b, const std::string& path) {
+PngImage parse_png(const std::string& b, const std::string& name) {
     if (b.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(b.data()), 0, 8) != 0)
-        fail_at(path, 0, "not a PNG file (bad signature)");
+        fail_at(name, 0, "not a PNG file (bad signature)");
     // Everything with a destructor is constructed before setjmp, to which libpng's errors jump back,
     // so that the jump skips no destructor.
     PngSource src{&b, 0, {}};
@@ -68,23 +68,23 @@ PngImage detail::parse_png(const std::string& b, const std::string& path) {
     std::vector<png_byte> row;
     r.png = png_create_read_struct(PNG_LIBPNG_VER_STRING, &src, png_on_error, png_on_warning);
     if (r.png) r.info = png_create_info_struct(r.png);
-    if (!r.png || !r.info) throw FormatError(path + ": libpng could not start (out of memory)");
-    if (setjmp(png_jmpbuf(r.png))) throw FormatError(path + ": byte " + std::to_string(src.pos) + ": " + src.error);
+    if (!r.png || !r.info) throw FormatError(name + ": libpng could not start (out of memory)");
+    if (setjmp(png_jmpbuf(r.png))) throw FormatError(name + ": byte " + std::to_string(src.pos) + ": " + src.error);
     png_set_read_fn(r.png, &src, png_read_bytes);
     png_set_user_limits(r.png, 1u << 16, 1u << 16);
     png_read_info(r.png, r.info);
     png_uint_32 w = 0, h = 0;
     int depth = 0, color_type = 0, interlace = 0;
     png_get_IHDR(r.png, r.info, &w, &h, &depth, &color_type, &interlace, nullptr, nullptr);
-    if (depth != 8 && depth != 16) fail_at(path, 24, "only bit depths 8 and 16 are supported");
+    if (depth != 8 && depth != 16) fail_at(name, 24, "only bit depths 8 and 16 are supported");
     switch (color_type) {
         case PNG_COLOR_TYPE_GRAY: img.channels = 1; break;
         case PNG_COLOR_TYPE_GRAY_ALPHA: img.channels = 2; break;
         case PNG_COLOR_TYPE_RGB: img.channels = 3; break;
         case PNG_COLOR_TYPE_RGB_ALPHA: img.channels = 4; break;
-        default: fail_at(path, 25, "colour type " + std::to_string(color_type) + " (palette) is not supported");
+        default: fail_at(name, 25, "colour type " + std::to_string(color_type) + " (palette) is not supported");
     }
-    if (interlace != PNG_INTERLACE_NONE) fail_at(path, 28, "interlaced PNGs are not supported");
+    if (interlace != PNG_INTERLACE_NONE) fail_at(name, 28, "interlaced PNGs are not supported");
     img.width = int(w);
     img.height = int(h);
     img.bit_depth = depth;
@@ -95,10 +95,10 @@ PngImage detail::parse_png(const std::string& b, const std::string& path) {
     const std::uint64_t expected = std::uint64_t(h) * (row_bytes + 1);  // a filter byte per row
     const std::uint64_t inflatable = std::uint64_t(b.size()) * 1032;
     if (expected > inflatable)
-        throw FormatError(path + ": the header claims " + std::to_string(w) + " x " + std::to_string(h) + " pixels (" +
+        throw FormatError(name + ": the header claims " + std::to_string(w) + " x " + std::to_string(h) + " pixels (" +
                           std::to_string(expected) + " bytes of image data), more than the " + std::to_string(b.size()) +
                           " bytes of the file can inflate to (at most " + std::to_string(inflatable) + ")");
-    if (png_get_rowbytes(r.png, r.info) != row_bytes) fail_at(path, 8, "libpng's row size differs from the header's");
+    if (png_get_rowbytes(r.png, r.info) != row_bytes) fail_at(name, 8, "libpng's row size differs from the header's");
     row.resize(row_bytes);
     img.samples.resize(std::size_t(w) * std::size_t(h) * std::size_t(img.channels));
     std::uint16_t* out = img.samples.data();
@@ -113,32 +113,32 @@ PngImage detail::parse_png(const std::string& b, const std::string& path) {
     return img;
 }
 
-FloatImage detail::parse_pfm(const std::string& b, const std::string& path) {
+FloatImage parse_pfm(const std::string& b, const std::string& name) {
     std::size_t pos = 0;
     auto token = [&](const char* what) {
         while (pos < b.size() && std::isspace(static_cast<unsigned char>(b[pos]))) ++pos;
         const std::size_t start = pos;
         while (pos < b.size() && !std::isspace(static_cast<unsigned char>(b[pos]))) ++pos;
-        if (start == pos) fail_at(path, start, std::string("expected ") + what);
+        if (start == pos) fail_at(name, start, std::string("expected ") + what);
         return b.substr(start, pos - start);
     };
     const std::string magic = token("the PFM magic");
-    if (magic == "PF") fail_at(path, 0, "colour PFM (PF) is not supported; expected one channel (Pf)");
-    if (magic != "Pf") fail_at(path, 0, "not a PFM file (expected Pf)");
+    if (magic == "PF") fail_at(name, 0, "colour PFM (PF) is not supported; expected one channel (Pf)");
+    if (magic != "Pf") fail_at(name, 0, "not a PFM file (expected Pf)");
     const std::size_t at_w = pos;
     char* end = nullptr;
     const std::string ws = token("the width"), hs = token("the height"), ss = token("the scale");
     const long w = std::strtol(ws.c_str(), &end, 10);
-    if (*end || w <= 0 || w > (1 << 16)) fail_at(path, at_w, "invalid width '" + ws + "'");
+    if (*end || w <= 0 || w > (1 << 16)) fail_at(name, at_w, "invalid width '" + ws + "'");
     const long h = std::strtol(hs.c_str(), &end, 10);
-    if (*end || h <= 0 || h > (1 << 16)) fail_at(path, at_w, "invalid height '" + hs + "'");
+    if (*end || h <= 0 || h > (1 << 16)) fail_at(name, at_w, "invalid height '" + hs + "'");
     const double scale = std::strtod(ss.c_str(), &end);
-    if (*end || !std::isfinite(scale) || scale == 0.0) fail_at(path, at_w, "invalid scale '" + ss + "'");
-    if (pos >= b.size()) fail_at(path, pos, "the header ends without the whitespace byte before the pixel data");
+    if (*end || !std::isfinite(scale) || scale == 0.0) fail_at(name, at_w, "invalid scale '" + ss + "'");
+    if (pos >= b.size()) fail_at(name, pos, "the header ends without the whitespace byte before the pixel data");
     ++pos;  // the single whitespace byte that ends the header
     const std::size_t need = std::size_t(w) * std::size_t(h) * 4;  // w, h ≤ 2^16: at most 2^34
     if (b.size() - pos < need)  // checked before anything is allocated
-        fail_at(path, pos, "pixel data truncated: " + ws + " x " + hs + " floats need " + std::to_string(need) + " bytes, the file has " +
+        fail_at(name, pos, "pixel data truncated: " + ws + " x " + hs + " floats need " + std::to_string(need) + " bytes, the file has " +
                                std::to_string(b.size() - pos) + " after the header");
     const bool little = scale < 0.0;
     FloatImage img;
@@ -159,8 +159,8 @@ FloatImage detail::parse_pfm(const std::string& b, const std::string& path) {
     return img;
 }
 
-PngImage read_png(const std::string& path) { return detail::parse_png(detail::read_whole_file(path), path); }
-FloatImage read_pfm(const std::string& path) { return detail::parse_pfm(detail::read_whole_file(path), path); }
+PngImage read_png(const std::string& path) { return parse_png(detail::read_whole_file(path), path); }
+FloatImage read_pfm(const std::string& path) { return parse_pfm(detail::read_whole_file(path), path); }
 
 }  // namespace sensors
 }  // namespace crmap

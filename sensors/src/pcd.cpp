@@ -5,7 +5,7 @@
 #include <cstring>
 
 #include "crmap/errors.h"
-#include "parsers.h"
+#include "crmap/sensors/parse.h"
 #include "text_parse.h"
 
 namespace crmap {
@@ -74,7 +74,7 @@ std::string lzf_decompress(const char* in, std::size_t in_size, std::size_t out_
 
 }  // namespace
 
-PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& path, const InflateLimits& limits) {
+PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const InflateLimits& limits) {
 
     std::vector<Field> fields;
     unsigned long long width = 0, height = 1, points = 0;
@@ -84,7 +84,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
     std::vector<std::string> sizes, types, counts;
     std::size_t sizes_line = 0, types_line = 0, counts_line = 0;
     while (data_kind.empty()) {
-        if (pos >= bytes.size()) fail_line(path, line_no + 1, "end of file before the DATA line");
+        if (pos >= bytes.size()) fail_line(name, line_no + 1, "end of file before the DATA line");
         const std::size_t eol = bytes.find('\n', pos);
         const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
@@ -95,7 +95,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         if (key == "VERSION" || key == "VIEWPOINT") continue;
         if (key == "FIELDS") {
             for (std::size_t i = 1; i < tok.size(); ++i) fields.push_back(Field{tok[i]});
-            if (fields.empty()) fail_line(path, line_no, "FIELDS lists no field");
+            if (fields.empty()) fail_line(name, line_no, "FIELDS lists no field");
         } else if (key == "SIZE") {
             sizes.assign(tok.begin() + 1, tok.end());
             sizes_line = line_no;
@@ -108,7 +108,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         } else if (key == "WIDTH" || key == "HEIGHT" || key == "POINTS") {
             unsigned long long v = 0;
             if (tok.size() != 2 || !detail::parse_count(tok[1], 1ull << 40, &v))
-                fail_line(path, line_no, key + " needs one non-negative integer");
+                fail_line(name, line_no, key + " needs one non-negative integer");
             if (key == "WIDTH") {
                 width = v;
                 have_width = true;
@@ -119,27 +119,27 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
                 have_points = true;
             }
         } else if (key == "DATA") {
-            if (tok.size() != 2) fail_line(path, line_no, "DATA needs one of ascii, binary");
+            if (tok.size() != 2) fail_line(name, line_no, "DATA needs one of ascii, binary");
             data_kind = tok[1];
             if (data_kind != "ascii" && data_kind != "binary" && data_kind != "binary_compressed")
-                fail_line(path, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii, binary or binary_compressed)");
+                fail_line(name, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii, binary or binary_compressed)");
         } else {
-            fail_line(path, line_no, "unknown header key '" + key + "'");
+            fail_line(name, line_no, "unknown header key '" + key + "'");
         }
     }
-    if (fields.empty()) fail_line(path, line_no, "no FIELDS line before DATA");
-    if (sizes.size() != fields.size()) fail_line(path, sizes_line ? sizes_line : line_no, "SIZE must list one size per field");
-    if (types.size() != fields.size()) fail_line(path, types_line ? types_line : line_no, "TYPE must list one type per field");
-    if (!counts.empty() && counts.size() != fields.size()) fail_line(path, counts_line, "COUNT must list one count per field");
+    if (fields.empty()) fail_line(name, line_no, "no FIELDS line before DATA");
+    if (sizes.size() != fields.size()) fail_line(name, sizes_line ? sizes_line : line_no, "SIZE must list one size per field");
+    if (types.size() != fields.size()) fail_line(name, types_line ? types_line : line_no, "TYPE must list one type per field");
+    if (!counts.empty() && counts.size() != fields.size()) fail_line(name, counts_line, "COUNT must list one count per field");
     std::size_t record = 0;
     for (std::size_t i = 0; i < fields.size(); ++i) {
         unsigned long long size = 0, count = 1;
         if (!detail::parse_count(sizes[i], 8, &size) || (size != 1 && size != 2 && size != 4 && size != 8))
-            fail_line(path, sizes_line, "field '" + fields[i].name + "' has invalid SIZE '" + sizes[i] + "'");
+            fail_line(name, sizes_line, "field '" + fields[i].name + "' has invalid SIZE '" + sizes[i] + "'");
         if (types[i].size() != 1 || std::strchr("FIU", types[i][0]) == nullptr)
-            fail_line(path, types_line, "field '" + fields[i].name + "' has invalid TYPE '" + types[i] + "'");
+            fail_line(name, types_line, "field '" + fields[i].name + "' has invalid TYPE '" + types[i] + "'");
         if (!counts.empty() && (!detail::parse_count(counts[i], 1u << 20, &count) || count == 0))
-            fail_line(path, counts_line, "field '" + fields[i].name + "' has invalid COUNT '" + counts[i] + "'");
+            fail_line(name, counts_line, "field '" + fields[i].name + "' has invalid COUNT '" + counts[i] + "'");
         fields[i].size = std::size_t(size);
         fields[i].type = types[i][0];
         fields[i].count = std::size_t(count);
@@ -152,43 +152,43 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
             if (f.name == std::string(1, char('x' + a))) xyz[a] = &f;
     for (int a = 0; a < 3; ++a) {
         const std::string axis(1, char('x' + a));
-        if (!xyz[a]) fail_line(path, line_no, "no '" + axis + "' field");
+        if (!xyz[a]) fail_line(name, line_no, "no '" + axis + "' field");
         if (xyz[a]->type != 'F' || (xyz[a]->size != 4 && xyz[a]->size != 8) || xyz[a]->count != 1)
-            fail_line(path, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
+            fail_line(name, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
     }
     // WIDTH, HEIGHT and POINTS are each at most 2^40, so their products are checked, never wrapped.
     std::uint64_t grid = 0;
     if (have_width && !detail::mul_u64(width, height, &grid))
-        fail_line(path, line_no, "WIDTH " + std::to_string(width) + " x HEIGHT " + std::to_string(height) + " overflows 64 bits");
+        fail_line(name, line_no, "WIDTH " + std::to_string(width) + " x HEIGHT " + std::to_string(height) + " overflows 64 bits");
     if (!have_points) points = grid;
     if (have_width && points != grid)
-        fail_line(path, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " + std::to_string(grid));
+        fail_line(name, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " + std::to_string(grid));
     std::uint64_t data_bytes = 0;  // what the binary kinds' point data must hold
     if (!detail::mul_u64(points, record, &data_bytes))
-        fail_line(path, line_no, std::to_string(points) + " points of " + std::to_string(record) + " bytes overflow 64 bits");
+        fail_line(name, line_no, std::to_string(points) + " points of " + std::to_string(record) + " bytes overflow 64 bits");
 
     PointCloudXYZ cloud;
     if (data_kind == "binary_compressed") {
         // PCL's layout: uint32 compressed size, uint32 raw size, LZF data; the raw data holds each field
         // for all points in turn (x of every point, then y, ...).
-        if (bytes.size() - pos < 8) throw FormatError(path + ": byte " + std::to_string(pos) + ": truncated compressed header");
+        if (bytes.size() - pos < 8) throw FormatError(name + ": byte " + std::to_string(pos) + ": truncated compressed header");
         std::uint32_t packed = 0, raw = 0;
         std::memcpy(&packed, bytes.data() + pos, 4);
         std::memcpy(&raw, bytes.data() + pos + 4, 4);
         if (std::uint64_t(raw) != data_bytes)
-            throw FormatError(path + ": byte " + std::to_string(pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
+            throw FormatError(name + ": byte " + std::to_string(pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
                               std::to_string(points) + " points of " + std::to_string(record) + " bytes");
         if (bytes.size() - pos - 8 < packed)
-            throw FormatError(path + ": byte " + std::to_string(pos + 8) + ": compressed data truncated: the header claims " +
+            throw FormatError(name + ": byte " + std::to_string(pos + 8) + ": compressed data truncated: the header claims " +
                               std::to_string(packed) + " bytes, the file has " + std::to_string(bytes.size() - pos - 8));
         // LZF expands at most 88× (a 3-byte back reference copies 264 bytes); the allowance is tighter.
         const std::uint64_t allowed = limits.allowance(packed);
         if (raw > allowed)
-            throw CapacityError(path + ": byte " + std::to_string(pos + 4) + ": " + std::to_string(packed) +
+            throw CapacityError(name + ": byte " + std::to_string(pos + 4) + ": " + std::to_string(packed) +
                                 " bytes of LZF data claim to inflate to " + std::to_string(raw) + " bytes, more than the " +
                                 std::to_string(allowed) + " allowed (InflateLimits: " + std::to_string(limits.max_ratio) +
                                 "x the compressed size, at least " + std::to_string(limits.min_allowance_bytes) + ")");
-        const std::string soa = lzf_decompress(bytes.data() + pos + 8, packed, raw, path, pos + 8);
+        const std::string soa = lzf_decompress(bytes.data() + pos + 8, packed, raw, name, pos + 8);
         cloud.xyz.resize(std::size_t(points) * 3);
         for (int a = 0; a < 3; ++a) {
             const std::size_t base = std::size_t(points) * xyz[a]->offset;  // field blocks follow each other
@@ -200,7 +200,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
     if (data_kind == "binary") {
         const std::uint64_t need = data_bytes;
         if (bytes.size() - pos < need)
-            throw FormatError(path + ": binary point data at byte offset " + std::to_string(pos) + " is truncated: " +
+            throw FormatError(name + ": binary point data at byte offset " + std::to_string(pos) + " is truncated: " +
                               std::to_string(points) + " points of " + std::to_string(record) + " bytes need " +
                               std::to_string(need) + " bytes, the file has " + std::to_string(bytes.size() - pos));
         cloud.xyz.resize(std::size_t(points) * 3);
@@ -219,7 +219,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         tokens_per_point += f.count;
     }
     if (points > bytes.size())
-        fail_line(path, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size()) +
+        fail_line(name, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size()) +
                                      " bytes of the file can hold");
     // Every point takes at least one byte per value and a separator after it (but the last): reserve
     // no more than the data can hold; a shorter file ends in the loop, with the line it ends at.
@@ -227,7 +227,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
     std::size_t got = 0;
     while (got < points) {
         if (pos >= bytes.size())
-            fail_line(path, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(points) + " points");
+            fail_line(name, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(points) + " points");
         const std::size_t eol = bytes.find('\n', pos);
         const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
@@ -235,11 +235,11 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
         const auto tok = detail::split_ws(line);
         if (tok.empty()) continue;
         if (tok.size() != tokens_per_point)
-            fail_line(path, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
+            fail_line(name, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
         for (int a = 0; a < 3; ++a) {
             double v;
             if (!detail::parse_double(tok[token_index[a]], &v))
-                fail_line(path, line_no, "'" + tok[token_index[a]] + "' is not a number");
+                fail_line(name, line_no, "'" + tok[token_index[a]] + "' is not a number");
             cloud.xyz.push_back(static_cast<float>(v));
         }
         ++got;
@@ -248,7 +248,7 @@ PointCloudXYZ detail::parse_pcd(const std::string& bytes, const std::string& pat
 }
 
 PointCloudXYZ read_pcd(const std::string& path, const InflateLimits& limits) {
-    return detail::parse_pcd(detail::read_whole_file(path), path, limits);
+    return parse_pcd(detail::read_whole_file(path), path, limits);
 }
 
 }  // namespace sensors
