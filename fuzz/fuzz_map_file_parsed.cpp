@@ -2,14 +2,14 @@
 // OpenVDB reader and crmap's validation of grids, metadata and beliefs see every mutation.
 #include <cstring>
 
-#include "checksum.h"
+#include "crmap/checksum.h"
 #include "crmap/map.h"
 #include "fuzz_common.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size) {
     static const std::string path = scratch_path("mapparsed");
     return fuzz_one(data, size, [](const std::string& b) {
-        crmap::detail::Checksum64 sum;
+        crmap::Checksum64 sum;
         sum.update(b.data(), b.size());
         std::string file = b + "crmapCK1";
         const std::uint64_t fields[2] = {b.size(), sum.finish()};

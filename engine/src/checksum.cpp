@@ -1,9 +1,8 @@
-#include "checksum.h"
+#include "crmap/checksum.h"
 
 #include <cstring>
 
 namespace crmap {
-namespace detail {
 namespace {
 
 constexpr std::uint64_t kMul1 = 0x9E3779B97F4A7C15ull;
@@ -60,5 +59,4 @@ std::uint64_t Checksum64::finish() const {
     return avalanche(h ^ length_);
 }
 
-}  // namespace detail
 }  // namespace crmap

@@ -19,7 +19,7 @@
 #include <cstring>
 #include <sstream>
 
-#include "checksum.h"
+#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
@@ -99,7 +99,7 @@ bool write_all(int fd, const void* buf, std::size_t size) {
 
 // Checksum of the first `length` bytes of fd; throws with `what` on a read error.
 std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& what) {
-    detail::Checksum64 sum;
+    Checksum64 sum;
     std::vector<char> buf(std::size_t(1) << 20);
     std::uint64_t done = 0;
     while (done < length) {

@@ -1,18 +1,23 @@
-// A fast 64-bit checksum for detecting truncated or corrupted files (not a cryptographic hash).
+// The 64-bit checksum of crmap's map files: the trailer that Map::save appends to the OpenVDB data
+// holds it, and Map::load verifies it before parsing (docs/storage.md, "Map files"). For a program that
+// writes or checks that trailer itself, or that wants the same fast check of other bytes. It detects
+// truncation and corruption; it is not a cryptographic hash (it does not resist deliberate forgery).
 #pragma once
 
 #include <cstddef>
 #include <cstdint>
 
 namespace crmap {
-namespace detail {
 
 /// Streaming checksum: four independent multiply-rotate lanes over 8-byte little-endian words, so it
 /// runs at memory speed; any change of a byte or of the length changes the result with probability
-/// 1 − 2^-64 for random corruption.
+/// 1 − 2^-64 for random corruption. The result depends only on the bytes and their order, not on how
+/// they are split between update() calls.
 class Checksum64 {
 public:
+    /// Adds `size` bytes at `data` to the checksum.
     void update(const void* data, std::size_t size);
+    /// The checksum of every byte added so far (the object may take more bytes afterwards).
     std::uint64_t finish() const;
 
 private:
@@ -24,5 +29,4 @@ private:
     std::uint64_t length_ = 0;
 };
 
-}  // namespace detail
 }  // namespace crmap
