@@ -21,6 +21,5 @@ set_target_properties(crmap_bench PROPERTIES VERSION ${PROJECT_VERSION} SOVERSIO
 if(CRMAP_BUILD_BENCH)
   find_package(benchmark CONFIG REQUIRED)
   add_executable(crmap_micro micro.cpp)
-  target_link_libraries(crmap_micro PRIVATE crmap crmap_flags benchmark::benchmark OpenVDB::openvdb TBB::tbb)
-  target_include_directories(crmap_micro PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
+  target_link_libraries(crmap_micro PRIVATE crmap crmap_flags benchmark::benchmark)
 endif()

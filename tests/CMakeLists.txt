@@ -1,7 +1,8 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# C++ unit and behaviour tests. They may include engine internals (engine/src) to test them directly.
+# C++ unit and behaviour tests, against the public headers only (as a user of the installed package
+# sees the library): what a test needs from inside a layer is a documented public API of that layer.
 add_executable(crmap_tests
   cpp/test_backends.cpp
   cpp/test_concurrency.cpp
@@ -22,7 +23,6 @@ add_executable(crmap_tests
   cpp/test_traversal.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
 target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
-target_include_directories(crmap_tests PRIVATE ${PROJECT_SOURCE_DIR}/engine/src)
 target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 # The relay tests run `crmap exchange-relay` as a separate process when the tool is built.
 if(TARGET crmap_cli)
