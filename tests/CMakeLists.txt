@@ -5,6 +5,7 @@ include(GoogleTest)
 # sees the library): what a test needs from inside a layer is a documented public API of that layer.
 add_executable(crmap_tests
   cpp/test_backends.cpp
+  cpp/test_checksum.cpp
   cpp/test_concurrency.cpp
   cpp/test_eigen.cpp
   cpp/test_eval.cpp
@@ -15,6 +16,7 @@ add_executable(crmap_tests
   cpp/test_map.cpp
   cpp/test_pose_uncertainty.cpp
   cpp/test_math.cpp
+  cpp/test_parse.cpp
   cpp/test_sensors.cpp
   cpp/test_soak.cpp
   cpp/test_storage.cpp
