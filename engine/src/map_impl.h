@@ -11,6 +11,7 @@
 #include "crmap/kernels/crm_math.h"
 #include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
+#include "crmap/traversal.h"
 #include "flat_array.h"
 
 namespace crmap {
@@ -147,9 +148,9 @@ struct MapAccess {
     static const MapImpl& impl(const Map& m) { return *m.impl_; }
 };
 
-/// Index of the voxel containing world coordinate x for voxel size s: floor(x/s + ½). The one
-/// definition of the cell-centred convention, shared by queries and ray traversal.
-inline double shifted_index_coordinate(double x_m, double inv_voxel_size) { return x_m * inv_voxel_size + 0.5; }
+/// The cell-centred convention x/s + ½, whose floor is the index of the voxel containing x: defined once,
+/// in the public crmap/traversal.h, and shared by queries and ray traversal.
+using crmap::shifted_index_coordinate;
 
 /// Largest |index| accepted for a voxel coordinate (keeps every traversal inside int32).
 constexpr double kMaxIndex = 1073741824.0;  // 2^30
