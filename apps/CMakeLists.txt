@@ -16,10 +16,6 @@ add_executable(crmap_cli
   crmap/relay_cmd.cpp
   crmap/slice.cpp)
 set_target_properties(crmap_cli PROPERTIES OUTPUT_NAME crmap)
-# `crmap eval` draws its plots with matplotlib through this interpreter and script.
-target_compile_definitions(crmap_cli PRIVATE CRMAP_PYTHON_EXECUTABLE="${CRMAP_PYTHON_EXECUTABLE}"
-                           CRMAP_SOURCE_PLOT_SCRIPT="${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py")
-install(FILES ${PROJECT_SOURCE_DIR}/bindings/python/crmap/plots.py DESTINATION ${CMAKE_INSTALL_DATADIR}/crmap)
 target_link_libraries(crmap_cli PRIVATE crmap crmap_eval crmap_exchange crmap_flags CLI11::CLI11 nlohmann_json::nlohmann_json ZLIB::ZLIB TBB::tbb)
 # OctoMap is the peer `crmap bench` measures against; without it the bench says so and skips it.
 if(CRMAP_HAVE_OCTOMAP)

@@ -1,11 +1,13 @@
 # Measures of a map (crm.md §6), the log-odds baselines and the evaluation scenarios: consumes the
-# public API only.
-add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/real_data.cpp src/scenario.cpp)
+# public API only. Typed results, with their JSON and markdown beside them.
+add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/real_data.cpp src/scenario.cpp src/scenario_format.cpp)
 add_library(crmap::eval ALIAS crmap_eval)
 target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 find_package(nlohmann_json CONFIG REQUIRED)
-target_link_libraries(crmap_eval PUBLIC crmap PRIVATE crmap_flags nlohmann_json::nlohmann_json)
+# The public headers declare the JSON formatters (nlohmann/json_fwd.hpp); an installed consumer finds
+# the header-only library where its system keeps it.
+target_link_libraries(crmap_eval PUBLIC crmap $<BUILD_INTERFACE:nlohmann_json::nlohmann_json> PRIVATE crmap_flags)
 if(CRMAP_HAVE_OCTOMAP)
   target_include_directories(crmap_eval SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
   target_link_libraries(crmap_eval PRIVATE ${OCTOMAP_LIBRARIES})

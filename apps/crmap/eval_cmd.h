@@ -1,36 +1,22 @@
-// `crmap eval`: the evaluation scenarios of crmap/eval/scenario.h, their JSON and their plots.
+// `crmap eval`: the evaluation scenarios, the noise sweep and the real-data ray consistency of
+// crmap/eval/scenario.h; prints their summaries, writes their JSON and prints the command that draws
+// the plots (python3 -m crmap.plots).
 #pragma once
 
-#include <cstdint>
-#include <string>
-#include <vector>
+#include <functional>
+#include <optional>
 
-#include "crmap/eval/scenario.h"
+namespace CLI {
+class App;
+class Validator;
+}  // namespace CLI
 
 namespace crmap_cli {
 
-struct EvalOptions {
-    std::string scenario = "default";  // default, lidar, stereo, sweep, real
-    std::string data_dir;              // real: the data sets (default $CRMAP_DATA, else ../shared/data)
-    std::vector<std::string> real_sets{"tum", "middlebury", "hku"};
-    bool json = false;                 // print the result JSON to stdout (and write files only with --out)
-    std::string out_dir;               // empty: crmap-eval-<scenario> (unless --json)
-    bool plots = true;
-    double voxel_size_m = 0.1;
-    double sigma_voxels = 1.0;
-    int rounds = 3;
-    std::uint64_t seed = 1;
-    std::string backend = "cpu";
-    double prior_mean = crmap::MapOptions{}.prior_mean;  // 0: the mean free path's prior
-    std::uint32_t frame_evidence_rays = crmap::IntegratorOptions{}.frame_evidence_rays;
-    std::vector<double> sweep_sigmas{0.25, 0.5, 1.0, 2.0, 3.0};
-
-    /// The CRM map's settings: the library's defaults with these options applied.
-    crmap::eval::CrmSettings crm_settings() const {
-        return crmap::eval::CrmSettings::with(backend, prior_mean, frame_evidence_rays);
-    }
-};
-
-int run_eval(const EvalOptions& options);
+/// Registers `crmap eval` and its options on `app` (their defaults are those of the eval library's
+/// ScenarioOptions, SweepOptions and RealDataOptions); `count` checks the options that are counts.
+/// Returns what runs it once the command line is parsed: the exit code if the command line chose it,
+/// else nothing. Errors are thrown, for main to report.
+std::function<std::optional<int>()> add_eval_command(CLI::App& app, const CLI::Validator& count);
 
 }  // namespace crmap_cli

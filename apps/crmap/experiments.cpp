@@ -192,7 +192,11 @@ json stereo(const std::string& data, const crmap::eval::CrmSettings& crm, std::o
 // Real depth camera: 9 TUM frames mapped, ray consistency of the 10th, CRM and OctoMap.
 
 json tum(const std::string& data, const crmap::eval::CrmSettings& crm, std::ostringstream& md) {
-    const json r = json::parse(crmap::eval::run_real_data(data, {"tum"}, crm))["tum"];
+    crmap::eval::RealDataOptions real;
+    real.data_dir = data;
+    real.sets = {"tum"};
+    real.crm = crm;
+    const json r = crmap::eval::to_json(*crmap::eval::run_real_data(real).tum);
     md << "| frames mapped | held-out rays | ray consistency CRM | ray consistency OctoMap | ray consistency log-odds ramp |\n"
           "|---|---|---|---|---|\n| "
        << r["frames_mapped"] << " | " << r["held_out_rays"] << " | " << f4(r["ray_consistency_crm"]) << " | "

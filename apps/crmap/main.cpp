@@ -120,26 +120,7 @@ int main(int argc, char** argv) {
     exp_cmd->add_option("--frame-evidence-rays", exp.frame_evidence_rays,
                         "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
 
-    crmap_cli::EvalOptions ev;
-    std::string eval_positional;
-    auto* eval_cmd = app.add_subcommand("eval", "Evaluation against exact truth: CRM against log-odds maps fed the same rays "
-                                                "(scenarios: default, lidar, stereo; sweep: default over noise levels; real: held-out real data)");
-    eval_cmd->add_option("scenario", eval_positional, "default, lidar, stereo, sweep or real");
-    eval_cmd->add_option("--scenario", ev.scenario, "The same as the positional argument")->capture_default_str();
-    eval_cmd->add_flag("--json", ev.json, "Print the result as one JSON object on stdout (files only with --out)");
-    eval_cmd->add_option("--out", ev.out_dir, "Folder for result.json (sweep.json) and the PNG plots (default crmap-eval-<scenario>)");
-    eval_cmd->add_flag("!--no-plots", ev.plots, "Write no plots (they need Python with matplotlib)");
-    eval_cmd->add_option("--voxel-size", ev.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    eval_cmd->add_option("--sigma-voxels", ev.sigma_voxels, "Sensor noise in voxel sizes")->capture_default_str();
-    eval_cmd->add_option("--rounds", ev.rounds, "Passes along the 8-pose path")->capture_default_str()->check(kCount);
-    eval_cmd->add_option("--seed", ev.seed, "Sensor noise seed")->capture_default_str()->check(kCount);
-    eval_cmd->add_option("--backend", ev.backend, "CRM integration backend")->capture_default_str();
-    eval_cmd->add_option("--prior-mean", ev.prior_mean, "Prior mean occupancy of the CRM map (0: from the mean free path)")->capture_default_str();
-    eval_cmd->add_option("--frame-evidence-rays", ev.frame_evidence_rays,
-                         "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
-    eval_cmd->add_option("--sweep-sigmas", ev.sweep_sigmas, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
-    eval_cmd->add_option("--data", ev.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
-    eval_cmd->add_option("--sets", ev.real_sets, "real: tum, middlebury, hku")->capture_default_str();
+    const auto run_eval_command = crmap_cli::add_eval_command(app, kCount);
 
     crmap_cli::ExchangeSimOptions xs;
     auto* xs_cmd = app.add_subcommand("exchange-sim", "K robots share map deltas over simulated lossy links (CARMEN logs, HKU keyframes)");
@@ -187,7 +168,6 @@ int main(int argc, char** argv) {
         ->capture_default_str();
 
     CLI11_PARSE(app, argc, argv);
-    if (!eval_positional.empty()) ev.scenario = eval_positional;
     try {
         if (*demo_cmd) return crmap_cli::run_demo(demo);
         if (*info_cmd) return run_info(info_path);
@@ -196,7 +176,7 @@ int main(int argc, char** argv) {
         if (*exp_cmd) return crmap_cli::run_experiment(exp);
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
         if (*export_cmd) return crmap_cli::run_export(xp);
-        if (*eval_cmd) return crmap_cli::run_eval(ev);
+        if (const auto rc = run_eval_command()) return *rc;
         if (*xs_cmd) return crmap_cli::run_exchange_sim(xs);
         if (*relay_cmd) return crmap_cli::run_exchange_relay(relay);
     } catch (const crmap::Error& e) {

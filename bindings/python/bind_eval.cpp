@@ -1,5 +1,7 @@
 // The evaluation layer (libcrmap_eval, the same code as `crmap eval`): the scenarios with exact truth and
 // the metrics. Private names; crmap.evaluation wraps them.
+#include <nlohmann/json.hpp>
+
 #include "bind.h"
 #include "crmap/errors.h"
 #include "crmap/eval/metrics.h"
@@ -26,7 +28,11 @@ void bind_eval(py::module_& m) {
               o.crm.map.prior_mean = prior_mean;
               o.crm.integrator.frame_evidence_rays = frame_evidence_rays;
               py::gil_scoped_release release;
-              return sweep.empty() ? crmap::eval::run_scenario(o) : crmap::eval::run_sweep(o, sweep);
+              if (sweep.empty()) return crmap::eval::to_json(crmap::eval::run_scenario(o)).dump();
+              crmap::eval::SweepOptions so;
+              so.scenario = o;
+              so.sigmas_voxels = sweep;
+              return crmap::eval::to_json(crmap::eval::run_sweep(so)).dump();
           },
           py::arg("name"), py::arg("voxel_size_m") = defaults.voxel_size_m, py::arg("sigma_voxels") = defaults.sigma_voxels,
           py::arg("rounds") = defaults.rounds, py::arg("seed") = defaults.seed,

@@ -1,6 +1,5 @@
 // Ray consistency of held-out real data for CRM and the log-odds maps (scenario.h: run_real_data).
 #include <cmath>
-#include <nlohmann/json.hpp>
 
 #include "crmap/errors.h"
 #include "crmap/eval/logodds.h"
@@ -19,8 +18,6 @@ namespace crmap {
 namespace eval {
 
 namespace {
-
-using nlohmann::json;
 
 // One CRM map and the two log-odds maps, fed the same rays.
 struct Maps {
@@ -68,22 +65,17 @@ struct Consistency {
             rule_sum[r] += ray_consistency(*view_of(m.crm, "CRM", 1.0, &rules[r]), span, origin, max_range_m) * double(span.size());
         rays += span.size();
     }
-    json to_json(json extra) const {
+    HeldOutConsistency result() const {
         const double n = double(rays ? rays : 1);
-        extra["held_out_rays"] = rays;
-        extra["ray_consistency_crm"] = sum[0] / n;
-        extra["ray_consistency_crm_logodds_rule"] = sum[1] / n;
-        extra["ray_consistency_logodds"] = sum[2] / n;
-        extra["ray_consistency_logodds_ramp"] = sum[3] / n;
-        json rules = json::array();
+        HeldOutConsistency c;
+        c.held_out_rays = rays;
+        c.crm = sum[0] / n;
+        c.crm_logodds_rule = sum[1] / n;
+        c.logodds = sum[2] / n;
+        c.logodds_ramp = sum[3] / n;
         const auto list = decision_rules();
-        for (std::size_t r = 0; r < list.size(); ++r)
-            rules.push_back({{"occupied_level", list[r].occupied_level},
-                             {"occupied_probability", list[r].occupied_probability},
-                             {"free_probability", list[r].free_probability},
-                             {"ray_consistency_crm", rule_sum[r] / n}});
-        extra["ray_consistency_crm_by_rule"] = rules;
-        return extra;
+        for (std::size_t r = 0; r < list.size(); ++r) c.crm_by_rule.emplace_back(list[r], rule_sum[r] / n);
+        return c;
     }
 };
 
@@ -102,7 +94,7 @@ std::vector<double> depth_points(const sensors::FloatImage& depth, const sensors
     return pts;
 }
 
-json tum(const std::string& data, const CrmSettings& crm) {
+TumHeldOut tum(const std::string& data, const CrmSettings& crm) {
     const auto seq = sensors::TumSequence::open(data + "/rgbd_tum_fr2_pioneer");
     const double voxel = 0.05;
     const int stride = 2;
@@ -125,12 +117,13 @@ json tum(const std::string& data, const CrmSettings& crm) {
     c.add(maps, depth_points(seq.depth_m(n - 1), seq.intrinsics, T, kinect.max_range_m,
                              [](int u, int v) { return u % 4 == 0 && v % 4 == 0; }),
           T.t, kinect.max_range_m);
-    return c.to_json({{"frames_mapped", n - 1}, {"voxel_size_m", voxel}});
+    return {n - 1, voxel, c.result()};
 }
 
-json middlebury(const std::string& data, const CrmSettings& crm) {
+MiddleburyHeldOut middlebury(const std::string& data, const CrmSettings& crm) {
     const double voxel = 0.02;
-    json out;
+    MiddleburyHeldOut out;
+    out.voxel_size_m = voxel;
     Consistency all;
     for (const char* name : {"Adirondack", "Motorcycle", "Piano"}) {
         const auto scene = sensors::MiddleburyScene::open(data + "/stereo_middlebury/" + name);
@@ -159,13 +152,13 @@ json middlebury(const std::string& data, const CrmSettings& crm) {
                                        [](int x, int y) { return (x + y) % 2 == 1 && x % 4 == 1 && y % 4 == 0; });
         one.add(maps, held, {0, 0, 0}, model.max_range_m);
         all.add(maps, held, {0, 0, 0}, model.max_range_m);
-        out[name] = one.to_json({{"voxel_size_m", voxel}});
+        out.scenes.emplace_back(name, one.result());
     }
-    out["all"] = all.to_json({{"voxel_size_m", voxel}});
+    out.all = all.result();
     return out;
 }
 
-json hku(const std::string& data, const CrmSettings& crm) {
+HkuHeldOut hku(const std::string& data, const CrmSettings& crm) {
     const auto seq = sensors::HkuSequence::open(data + "/lidar3d_hku1");
     const std::size_t mapped = 60, held = 10;
     if (seq.size() < mapped + held) throw FormatError(data + "/lidar3d_hku1: fewer than 70 keyframes");
@@ -184,24 +177,26 @@ json hku(const std::string& data, const CrmSettings& crm) {
         const auto cloud = seq.points_world(i);
         c.add(maps, std::vector<double>(cloud.xyz.begin(), cloud.xyz.end()), seq[i].origin_world, lidar.max_range_m);
     }
-    return c.to_json({{"keyframes_mapped", mapped}, {"keyframes_held_out", held}, {"voxel_size_m", voxel}});
+    return {mapped, held, voxel, c.result()};
 }
 
 }  // namespace
 
-std::string run_real_data(const std::string& data, const std::vector<std::string>& sets, const CrmSettings& crm) {
-    json out;
-    for (const std::string& s : sets) {
+RealDataResult run_real_data(const RealDataOptions& options) {
+    if (options.data_dir.empty()) throw ConfigError("run_real_data: RealDataOptions.data_dir is empty (the folder holding the data sets)");
+    const std::string& data = options.data_dir;
+    RealDataResult out;
+    for (const std::string& s : options.sets) {
         if (s == "tum")
-            out["tum"] = tum(data, crm);
+            out.tum = tum(data, options.crm);
         else if (s == "middlebury")
-            out["middlebury"] = middlebury(data, crm);
+            out.middlebury = middlebury(data, options.crm);
         else if (s == "hku")
-            out["hku"] = hku(data, crm);
+            out.hku = hku(data, options.crm);
         else
             throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
     }
-    return out.dump();
+    return out;
 }
 
 }  // namespace eval

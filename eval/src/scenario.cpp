@@ -3,9 +3,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <limits>
 #include <memory>
-#include <nlohmann/json.hpp>
-#include <sstream>
 #include <unordered_map>
 
 #include "crmap/errors.h"
@@ -21,8 +20,6 @@ namespace crmap {
 namespace eval {
 
 namespace {
-
-using nlohmann::json;
 
 constexpr double kStereoReferenceDepthM = 3.0;  // the depth at which the camera's σ is sigma_voxels
 constexpr int kTruthSamples = 5;                // per axis, within each voxel
@@ -54,17 +51,6 @@ private:
     std::unordered_map<std::uint64_t, double> cache_;
 };
 
-json confusion_json(const Confusion& c) {
-    return {{"counts_truth_free", {c.counts[0][0], c.counts[0][1], c.counts[0][2]}},
-            {"counts_truth_occupied", {c.counts[1][0], c.counts[1][1], c.counts[1][2]}},
-            {"state_order", {"unknown", "free", "occupied"}},
-            {"ic1_by_state", {c.ic1_by_state[0], c.ic1_by_state[1], c.ic1_by_state[2]}},
-            {"occupied_recall", c.occupied_recall()},
-            {"occupied_precision", c.occupied_precision()},
-            {"wrong_call_rate", c.wrong_call_rate()},
-            {"unknown_rate", c.unknown_rate()}};
-}
-
 // World points of the valid pixels of a depth image, for the log-odds maps (the rays CRM integrates).
 std::vector<double> depth_points(const std::vector<float>& depth, const sensors::SimulatedDepthCamera& cam, const Pose& T) {
     std::vector<double> pts;
@@ -76,6 +62,166 @@ std::vector<double> depth_points(const std::vector<float>& depth, const sensors:
             pts.insert(pts.end(), {p.x, p.y, p.z});
         }
     return pts;
+}
+
+// The simulated sensors of the scenarios, with noise σ = sigma_m, and the models the maps are told.
+struct Sensors {
+    sensors::SimulatedLidar lidar_sim;
+    sensors::LidarModel lidar;
+    sensors::SimulatedDepthCamera cam_sim;
+    sensors::StereoModel cam;
+    sensors::PinholeIntrinsics K;
+
+    explicit Sensors(double sigma) {
+        lidar_sim.rays_azimuth = 360;
+        lidar_sim.rays_elevation = 16;
+        lidar_sim.elevation_min_rad = -0.6;
+        lidar_sim.elevation_max_rad = 0.6;
+        lidar_sim.range_sigma_m = sigma;
+        lidar_sim.max_range_m = 15.0;
+        lidar.sigma_m = sigma;
+        lidar.sigma_per_m = 0.0;
+        lidar.max_range_m = lidar_sim.max_range_m;
+        cam_sim.sigma_disparity_px = sigma * cam_sim.fx * cam_sim.baseline_m / (kStereoReferenceDepthM * kStereoReferenceDepthM);
+        cam.focal_px = cam_sim.fx;
+        cam.baseline_m = cam_sim.baseline_m;
+        cam.sigma_disparity_px = cam_sim.sigma_disparity_px;
+        cam.max_range_m = cam_sim.max_range_m;
+        cam.min_range_m = 0.3;
+        K = {cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
+    }
+};
+
+// The three compared maps and the CRM map seen with scaled σ. Log-odds maps start at p = 0.5, as
+// OctoMap's do; the CRM prior is an option (README: "The prior matters").
+struct ScenarioMaps {
+    Map map;
+    Integrator integ;
+    std::unique_ptr<LogOddsMap> octo, ramp;
+    std::unique_ptr<OccupancyView> crm, crm_scaled;
+    const OccupancyView* views[kScenarioMaps];
+
+    ScenarioMaps(double s, const CrmSettings& settings)
+        : map(settings.map_at(s)),
+          integ(map, settings.integrator),
+          octo(make_octomap(s, LogOddsModel{}, "OctoMap")),
+          ramp(make_octomap_ramp(s, RampModel{}, "log-odds ramp")),
+          crm(view_of(map, "CRM")),
+          crm_scaled(view_of(map, "CRM, scaled σ", bernoulli_std_scale(map))),
+          views{crm.get(), octo.get(), ramp.get()} {}
+};
+
+// Feeds every scan of the evaluation path to all maps (timed per map) and records the metrics after
+// each in `r`; returns the voxels all three maps updated by the end.
+std::vector<VoxelIndex> feed_scans(const ScenarioOptions& opt, const sensors::Scene& scene, Sensors& sn, ScenarioMaps& m,
+                                   Truth& truth, ScenarioResult& r) {
+    const bool use_lidar = opt.name != "stereo", use_camera = opt.name != "lidar";
+    const auto path = sensors::Scene::evaluation_path();
+    auto truth_fn = [&](const VoxelIndex& v) { return truth(v); };
+    auto timed = [&](int which, auto&& fn) {
+        const auto t0 = std::chrono::steady_clock::now();
+        fn();
+        r.maps[which].seconds += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    };
+    std::vector<VoxelIndex> common;
+    std::size_t scans = 0;
+    for (int round = 0; round < opt.rounds; ++round)
+        for (std::size_t k = 0; k < path.size(); ++k, ++scans) {
+            const std::uint64_t seed = opt.seed * 1000003u + 1000u * std::uint64_t(round) + k;
+            if (use_lidar) {
+                const auto pts = sn.lidar_sim.scan(scene, path[k], seed);
+                const PointSpan span(pts.data(), pts.size() / 3);
+                timed(0, [&] { sensors::integrate_points(m.integ, span, path[k], sn.lidar); });
+                timed(1, [&] { m.octo->insert_points(span, path[k], sn.lidar.max_range_m); });
+                timed(2, [&] { m.ramp->insert_points(span, path[k], sn.lidar.max_range_m); });
+            }
+            if (use_camera)
+                for (int view = 0; view < 4; ++view) {
+                    const double a = 1.5707963267948966 * view + 0.3 * round;
+                    const Pose T = sensors::look_at(path[k], {std::cos(a), std::sin(a), -0.15});
+                    const auto depth = sn.cam_sim.render(scene, T, seed * 7 + std::uint64_t(view));
+                    const auto pts = depth_points(depth, sn.cam_sim, T);
+                    const PointSpan span(pts.data(), pts.size() / 3);
+                    timed(0, [&] {
+                        sensors::integrate_depth_image(m.integ, {depth.data(), sn.cam_sim.width, sn.cam_sim.height, 0}, sn.K, T,
+                                                       sn.cam);
+                    });
+                    timed(1, [&] { m.octo->insert_points(span, T.t, -1.0); });
+                    timed(2, [&] { m.ramp->insert_points(span, T.t, -1.0); });
+                }
+            common = common_known_voxels({m.views[0], m.views[1], m.views[2]});
+            r.series_scans.push_back(scans + 1);
+            r.series_voxels_compared.push_back(common.size());
+            for (int i = 0; i < kScenarioMaps; ++i) r.maps[i].series.push_back(error_stats(*m.views[i], common, truth_fn));
+            r.crm_scaled_series.push_back(error_stats(*m.crm_scaled, common, truth_fn));
+        }
+    r.scans = scans;
+    return common;
+}
+
+// The final metrics, confusion and |e| − 2σ histogram of each map over `common`, and the same metrics
+// over the observable voxels: free ones, and occupied ones with a free face neighbour (a surface a ray
+// can reach). The inside of a solid is seen by no range sensor: CRM keeps its prior there, log-odds
+// maps keep whatever noisy returns put there. Chosen by the truth alone, so fair to every map.
+void final_metrics(const std::vector<VoxelIndex>& common, const ScenarioMaps& m, Truth& truth, ScenarioResult& r) {
+    auto truth_fn = [&](const VoxelIndex& v) { return truth(v); };
+    r.voxels_compared = common.size();
+    for (int i = 0; i < kScenarioMaps; ++i) {
+        ScenarioMapResult& out = r.maps[i];
+        out.stats = error_stats(*m.views[i], common, truth_fn);
+        out.confusion = confusion(*m.views[i], common, truth_fn);
+        // |e| − 2σ: below 0 the map owned up to its error at two standard deviations.
+        out.histogram.assign(kHistogramBins, 0);
+        for (const VoxelIndex& v : common) {
+            const VoxelReport rep = m.views[i]->at(v);
+            const double x = std::fabs(truth(v) - rep.mean) - 2.0 * rep.std;
+            const int bin = int(std::floor((x + 1.0) / 2.0 * kHistogramBins));
+            ++out.histogram[std::size_t(std::clamp(bin, 0, kHistogramBins - 1))];
+        }
+    }
+    // crm.md §5: CRM's σ scaled by 0.5/σ_prior beside the log-odds' Bernoulli std.
+    r.crm_scaled_stats = error_stats(*m.crm_scaled, common, truth_fn);
+    r.crm_std_scale = bernoulli_std_scale(m.map);
+    for (int b = 0; b <= kHistogramBins; ++b) r.histogram_edges.push_back(-1.0 + 2.0 * b / kHistogramBins);
+
+    std::vector<VoxelIndex> observable;
+    for (const VoxelIndex& v : common) {
+        bool seen = truth(v) < 0.5;
+        const int d[6][3] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
+        for (int n = 0; n < 6 && !seen; ++n) seen = truth({v.i + d[n][0], v.j + d[n][1], v.k + d[n][2]}) < 0.5;
+        if (seen) observable.push_back(v);
+    }
+    r.observable_voxels = observable.size();
+    for (int i = 0; i < kScenarioMaps; ++i) r.maps[i].observable = error_stats(*m.views[i], observable, truth_fn);
+    r.crm_scaled_observable = error_stats(*m.crm_scaled, observable, truth_fn);
+}
+
+// The top-down slice through slice_z_m: |e| and σ of each map per voxel (NaN where the map never
+// updated the voxel), rows from low y to high y, over the room and its walls.
+void slice_layer(const ScenarioOptions& opt, const sensors::Scene& scene, const ScenarioMaps& m, Truth& truth,
+                 ScenarioResult& r) {
+    const double s = opt.voxel_size_m, w = scene.wall_thickness_m;
+    const int i0 = int(std::floor((scene.interior.min.x - w) / s + 0.5)), i1 = int(std::floor((scene.interior.max.x + w) / s + 0.5));
+    const int j0 = int(std::floor((scene.interior.min.y - w) / s + 0.5)), j1 = int(std::floor((scene.interior.max.y + w) / s + 0.5));
+    const int kz = int(std::floor(opt.slice_z_m / s + 0.5));
+    ScenarioSlice& sl = r.slice;
+    sl.z_m = kz * s;
+    sl.x0_m = i0 * s;
+    sl.y0_m = j0 * s;
+    sl.voxel_size_m = s;
+    sl.width = i1 - i0 + 1;
+    sl.height = j1 - j0 + 1;
+    const double none = std::numeric_limits<double>::quiet_NaN();
+    for (int j = j0; j <= j1; ++j)
+        for (int i = i0; i <= i1; ++i) {
+            const VoxelIndex v{i, j, kz};
+            sl.truth.push_back(truth(v));
+            for (int k = 0; k < kScenarioMaps; ++k) {
+                const VoxelReport rep = m.views[k]->at(v);
+                r.maps[k].slice_abs_error.push_back(rep.known ? std::fabs(truth(v) - rep.mean) : none);
+                r.maps[k].slice_std.push_back(rep.known ? rep.std : none);
+            }
+        }
 }
 
 }  // namespace
@@ -102,219 +248,46 @@ std::string scenario_description(const std::string& name) {
     throw ConfigError("scenario: unknown name '" + name + "' (known: default, lidar, stereo)");
 }
 
-std::string run_scenario(const ScenarioOptions& opt) {
+ScenarioResult run_scenario(const ScenarioOptions& opt) {
     opt.validate();
     const double s = opt.voxel_size_m, sigma = opt.sigma_voxels * s;
-    const bool use_lidar = opt.name != "stereo", use_camera = opt.name != "lidar";
     const auto scene = sensors::Scene::furnished_room();
-    const auto path = sensors::Scene::evaluation_path();
-
-    sensors::SimulatedLidar lidar_sim;
-    lidar_sim.rays_azimuth = 360;
-    lidar_sim.rays_elevation = 16;
-    lidar_sim.elevation_min_rad = -0.6;
-    lidar_sim.elevation_max_rad = 0.6;
-    lidar_sim.range_sigma_m = sigma;
-    lidar_sim.max_range_m = 15.0;
-    sensors::LidarModel lidar;
-    lidar.sigma_m = sigma;
-    lidar.sigma_per_m = 0.0;
-    lidar.max_range_m = lidar_sim.max_range_m;
-    sensors::SimulatedDepthCamera cam_sim;
-    cam_sim.sigma_disparity_px = sigma * cam_sim.fx * cam_sim.baseline_m / (kStereoReferenceDepthM * kStereoReferenceDepthM);
-    sensors::StereoModel cam;
-    cam.focal_px = cam_sim.fx;
-    cam.baseline_m = cam_sim.baseline_m;
-    cam.sigma_disparity_px = cam_sim.sigma_disparity_px;
-    cam.max_range_m = cam_sim.max_range_m;
-    cam.min_range_m = 0.3;
-    const sensors::PinholeIntrinsics K{cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
-
-    // Log-odds maps start at p = 0.5, as OctoMap's do; the CRM prior is an option (README: "The prior matters").
-    Map map(opt.crm.map_at(s));
-    Integrator integ(map, opt.crm.integrator);
-    auto octo = make_octomap(s, LogOddsModel{}, "OctoMap");
-    auto ramp = make_octomap_ramp(s, RampModel{}, "log-odds ramp");
-    const auto crm = view_of(map, "CRM");
-    const auto crm_scaled = view_of(map, "CRM, scaled σ", bernoulli_std_scale(map));
-    const OccupancyView* views[3] = {crm.get(), octo.get(), ramp.get()};
-    const char* keys[3] = {"crm", "logodds", "logodds_ramp"};
+    Sensors sn(sigma);
+    ScenarioMaps maps(s, opt.crm);
     Truth truth(scene, s);
-    auto truth_fn = [&](const VoxelIndex& v) { return truth(v); };
-
-    double seconds[3] = {0.0, 0.0, 0.0};
-    auto timed = [&](int which, auto&& fn) {
-        const auto t0 = std::chrono::steady_clock::now();
-        fn();
-        seconds[which] += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    };
-    json series;
-    std::vector<VoxelIndex> common;
-    std::size_t scans = 0;
-    for (int round = 0; round < opt.rounds; ++round)
-        for (std::size_t k = 0; k < path.size(); ++k, ++scans) {
-            const std::uint64_t seed = opt.seed * 1000003u + 1000u * std::uint64_t(round) + k;
-            if (use_lidar) {
-                const auto pts = lidar_sim.scan(scene, path[k], seed);
-                const PointSpan span(pts.data(), pts.size() / 3);
-                timed(0, [&] { sensors::integrate_points(integ, span, path[k], lidar); });
-                timed(1, [&] { octo->insert_points(span, path[k], lidar.max_range_m); });
-                timed(2, [&] { ramp->insert_points(span, path[k], lidar.max_range_m); });
-            }
-            if (use_camera)
-                for (int view = 0; view < 4; ++view) {
-                    const double a = 1.5707963267948966 * view + 0.3 * round;
-                    const Pose T = sensors::look_at(path[k], {std::cos(a), std::sin(a), -0.15});
-                    const auto depth = cam_sim.render(scene, T, seed * 7 + std::uint64_t(view));
-                    const auto pts = depth_points(depth, cam_sim, T);
-                    const PointSpan span(pts.data(), pts.size() / 3);
-                    timed(0, [&] {
-                        sensors::integrate_depth_image(integ, {depth.data(), cam_sim.width, cam_sim.height, 0}, K, T, cam);
-                    });
-                    timed(1, [&] { octo->insert_points(span, T.t, -1.0); });
-                    timed(2, [&] { ramp->insert_points(span, T.t, -1.0); });
-                }
-            common = common_known_voxels({views[0], views[1], views[2]});
-            series["scans"].push_back(scans + 1);
-            series["voxels_compared"].push_back(common.size());
-            for (int m = 0; m < 3; ++m) {
-                const ErrorStats e = error_stats(*views[m], common, truth_fn);
-                json& out = series[keys[m]];
-                out["mae"].push_back(e.mae);
-                out["pearson"].push_back(e.pearson_abs_error_std);
-                out["ic1"].push_back(e.ic1);
-                out["ic2"].push_back(e.ic2);
-                out["ic1_per_voxel"].push_back(e.ic1_per_voxel);
-            }
-            series["crm"]["ic1_scaled_std"].push_back(error_stats(*crm_scaled, common, truth_fn).ic1);
-        }
-
-    json result = {{"scenario", opt.name},
-                   {"description", scenario_description(opt.name)},
-                   {"voxel_size_m", s},
-                   {"sigma_voxels", opt.sigma_voxels},
-                   {"sigma_m", sigma},
-                   {"stereo_sigma_disparity_px", cam_sim.sigma_disparity_px},
-                   {"rounds", opt.rounds},
-                   {"scans", scans},
-                   {"seed", opt.seed},
-                   {"prior_mean_crm", map.options().effective_prior_mean()},
-                   {"frame_evidence_rays", opt.crm.integrator.frame_evidence_rays},
-                   {"backend", to_string(integ.backend())},
-                   {"voxels_compared", common.size()},
-                   {"truth", "occupied if any of 5^3 points spread through the voxel lies inside a solid"},
-                   {"logodds", "OctoMap 1.9.7, default sensor model (hit 0.7, miss 0.4, clamping 0.1192 / 0.971)"},
-                   {"logodds_ramp", "OctoMap tree, ramp inverse sensor model: +-0.15 log-odds, ramp and top 0.05 m, no clamping"},
-                   {"series", series}};
-    for (int m = 0; m < 3; ++m) {
-        const ErrorStats e = error_stats(*views[m], common, truth_fn);
-        const std::string k = keys[m];
-        result["mae_" + k] = e.mae;
-        result["pearson_" + k] = e.pearson_abs_error_std;
-        result["ic1_" + k] = e.ic1;
-        result["ic2_" + k] = e.ic2;
-        result["ic1_per_voxel_" + k] = e.ic1_per_voxel;
-        result["ic2_per_voxel_" + k] = e.ic2_per_voxel;
-        result["seconds_" + k] = seconds[m];
-        result["confusion"][k] = confusion_json(confusion(*views[m], common, truth_fn));
-        if (m == 0) {
-            // crm.md §5: CRM's σ scaled by 0.5/σ_prior beside the log-odds' Bernoulli std.
-            const ErrorStats es = error_stats(*crm_scaled, common, truth_fn);
-            result["ic1_crm_scaled_std"] = es.ic1;
-            result["ic2_crm_scaled_std"] = es.ic2;
-            result["crm_std_scale"] = bernoulli_std_scale(map);
-        }
-        // |e| − 2σ: below 0 the map owned up to its error at two standard deviations.
-        std::vector<std::size_t> counts(kHistogramBins, 0);
-        for (const VoxelIndex& v : common) {
-            const VoxelReport r = views[m]->at(v);
-            const double x = std::fabs(truth(v) - r.mean) - 2.0 * r.std;
-            const int bin = int(std::floor((x + 1.0) / 2.0 * kHistogramBins));
-            ++counts[std::size_t(std::clamp(bin, 0, kHistogramBins - 1))];
-        }
-        result["histogram"][k] = counts;
-    }
-    // The same over the observable voxels only: free ones, and occupied ones with a free face
-    // neighbour (a surface a ray can reach). The inside of a solid is seen by no range sensor: CRM
-    // keeps its prior there, log-odds maps keep whatever noisy returns put there. Chosen by the truth
-    // alone, so fair to every map.
-    std::vector<VoxelIndex> observable;
-    for (const VoxelIndex& v : common) {
-        bool seen = truth(v) < 0.5;
-        const int d[6][3] = {{1, 0, 0}, {-1, 0, 0}, {0, 1, 0}, {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
-        for (int n = 0; n < 6 && !seen; ++n) seen = truth({v.i + d[n][0], v.j + d[n][1], v.k + d[n][2]}) < 0.5;
-        if (seen) observable.push_back(v);
-    }
-    result["observable"]["voxels"] = observable.size();
-    for (int m = 0; m < 3; ++m) {
-        const ErrorStats e = error_stats(*views[m], observable, truth_fn);
-        const std::string k = keys[m];
-        result["observable"]["mae_" + k] = e.mae;
-        result["observable"]["pearson_" + k] = e.pearson_abs_error_std;
-        result["observable"]["ic1_" + k] = e.ic1;
-        result["observable"]["ic2_" + k] = e.ic2;
-    }
-    result["observable"]["ic1_crm_scaled_std"] = error_stats(*crm_scaled, observable, truth_fn).ic1;
-    json edges;
-    for (int b = 0; b <= kHistogramBins; ++b) edges.push_back(-1.0 + 2.0 * b / kHistogramBins);
-    result["histogram"]["edges"] = edges;
-    result["histogram"]["quantity"] = "abs(e) - 2 sigma";
-
-    // The top-down slice through slice_z_m: |e| and σ of each map per voxel (null where the map never
-    // updated the voxel), rows from low y to high y.
-    const double w = scene.wall_thickness_m;
-    const int i0 = int(std::floor((scene.interior.min.x - w) / s + 0.5)), i1 = int(std::floor((scene.interior.max.x + w) / s + 0.5));
-    const int j0 = int(std::floor((scene.interior.min.y - w) / s + 0.5)), j1 = int(std::floor((scene.interior.max.y + w) / s + 0.5));
-    const int kz = int(std::floor(opt.slice_z_m / s + 0.5));
-    json slice = {{"z_m", kz * s}, {"x0_m", i0 * s}, {"y0_m", j0 * s}, {"voxel_size_m", s}, {"width", i1 - i0 + 1},
-                  {"height", j1 - j0 + 1}};
-    for (int m = 0; m < 3; ++m) {
-        json err = json::array(), sd = json::array(), tr = json::array();
-        for (int j = j0; j <= j1; ++j)
-            for (int i = i0; i <= i1; ++i) {
-                const VoxelIndex v{i, j, kz};
-                const VoxelReport r = views[m]->at(v);
-                if (m == 0) tr.push_back(truth(v));
-                if (!r.known) {
-                    err.push_back(nullptr);
-                    sd.push_back(nullptr);
-                    continue;
-                }
-                err.push_back(std::fabs(truth(v) - r.mean));
-                sd.push_back(r.std);
-            }
-        if (m == 0) slice["truth"] = tr;
-        slice[keys[m]] = {{"abs_error", err}, {"std", sd}};
-    }
-    result["slice"] = slice;
-    return result.dump();
+    ScenarioResult r;
+    r.scenario = opt.name;
+    r.voxel_size_m = s;
+    r.sigma_voxels = opt.sigma_voxels;
+    r.sigma_m = sigma;
+    r.stereo_sigma_disparity_px = sn.cam_sim.sigma_disparity_px;
+    r.rounds = opt.rounds;
+    r.seed = opt.seed;
+    r.prior_mean_crm = maps.map.options().effective_prior_mean();
+    r.frame_evidence_rays = opt.crm.integrator.frame_evidence_rays;
+    r.backend = maps.integ.backend();
+    const std::vector<VoxelIndex> common = feed_scans(opt, scene, sn, maps, truth, r);
+    final_metrics(common, maps, truth, r);
+    slice_layer(opt, scene, maps, truth, r);
+    return r;
 }
 
-std::string run_sweep(const ScenarioOptions& base, const std::vector<double>& sigmas) {
-    if (sigmas.empty()) throw ConfigError("run_sweep: needs at least one σ");
-    json rows = json::array();
-    std::ostringstream md;
-    md << "| σ (voxels) | MAE CRM | MAE OctoMap | MAE log-odds ramp | Ic(γ=1) CRM, raw σ | Ic(γ=1) CRM, scaled σ | "
-          "Ic(γ=1) OctoMap | Ic(γ=1) ramp | Pearson CRM | Pearson OctoMap | Pearson ramp | voxels |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|\n";
-    for (double sv : sigmas) {
-        ScenarioOptions o = base;
+SweepResult run_sweep(const SweepOptions& options) {
+    if (options.sigmas_voxels.empty()) throw ConfigError("run_sweep: needs at least one σ");
+    SweepResult out;
+    out.scenario = options.scenario.name;
+    for (double sv : options.sigmas_voxels) {
+        ScenarioOptions o = options.scenario;
         o.sigma_voxels = sv;
-        const json r = json::parse(run_scenario(o));
-        json row = {{"sigma_voxels", sv}, {"voxels_compared", r["voxels_compared"]}};
-        for (const char* k : {"crm", "logodds", "logodds_ramp"})
-            for (const char* q : {"mae_", "ic1_", "ic1_per_voxel_", "pearson_"}) row[std::string(q) + k] = r[std::string(q) + k];
-        row["ic1_crm_scaled_std"] = r["ic1_crm_scaled_std"];
-        rows.push_back(row);
-        char line[512];
-        std::snprintf(line, sizeof line, "| %.2f | %.4f | %.4f | %.4f | %.0f | %.0f | %.0f | %.0f | %.3f | %.3f | %.3f | %zu |\n", sv,
-                      double(row["mae_crm"]), double(row["mae_logodds"]), double(row["mae_logodds_ramp"]),
-                      double(row["ic1_crm"]), double(row["ic1_crm_scaled_std"]), double(row["ic1_logodds"]), double(row["ic1_logodds_ramp"]),
-                      double(row["pearson_crm"]), double(row["pearson_logodds"]), double(row["pearson_logodds_ramp"]),
-                      std::size_t(r["voxels_compared"]));
-        md << line;
+        const ScenarioResult r = run_scenario(o);
+        SweepRow row;
+        row.sigma_voxels = sv;
+        row.voxels_compared = r.voxels_compared;
+        for (int i = 0; i < kScenarioMaps; ++i) row.maps[i] = r.maps[i].stats;
+        row.ic1_crm_scaled_std = r.crm_scaled_stats.ic1;
+        out.rows.push_back(row);
     }
-    return json{{"scenario", base.name}, {"rows", rows}, {"markdown", md.str()}}.dump();
+    return out;
 }
 
 }  // namespace eval

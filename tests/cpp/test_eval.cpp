@@ -130,7 +130,7 @@ TEST(Scenario, ResultHasEveryMetricOverTime) {
     o.name = "lidar";
     o.rounds = 1;
     o.voxel_size_m = 0.2;  // keeps the test fast; the README's figures use 0.1 m
-    const auto r = nlohmann::json::parse(ev::run_scenario(o));
+    const auto r = ev::to_json(ev::run_scenario(o));
     EXPECT_EQ(r["scans"], 8);
     for (const char* k : {"mae_crm", "mae_logodds", "mae_logodds_ramp", "pearson_crm", "pearson_logodds", "ic1_crm",
                           "ic1_logodds", "ic1_logodds_ramp", "ic2_crm", "ic1_crm_scaled_std"}) {

@@ -1,7 +1,12 @@
 """The evaluation suite from Python and from `crmap eval`: metrics against hand-computed values, a
-scenario's result, the plots (existence and sane content, not pixels), and the CLI's JSON."""
+scenario's result, the plots (existence and sane content, not pixels), the CLI's JSON and the plotting
+command it prints."""
 import json
+import os
+import pathlib
+import shlex
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -88,7 +93,7 @@ def test_sweep_rows_and_plot(tmp_path):
     assert png_size(tmp_path / "sweep.png")[0] > 600
 
 
-def test_cli_default_json_and_plots(crmap_tool, tmp_path):
+def test_cli_default_json_and_the_plot_command(crmap_tool, tmp_path):
     bad = subprocess.run([str(crmap_tool), "eval", "nonsense"], capture_output=True, text=True)
     assert bad.returncode == 1 and "unknown name 'nonsense'" in bad.stderr
     # `crmap eval --scenario default --json` prints one JSON object (one round here, to keep it short).
@@ -103,9 +108,26 @@ def test_cli_default_json_and_plots(crmap_tool, tmp_path):
     for k in REQUIRED:
         assert isinstance(r[k], float), k
     assert r["scenario"] == "default" and r["scans"] == 8
-    # Files and plots with --out.
-    subprocess.run([str(crmap_tool), "eval", "stereo", "--rounds", "1", "--voxel-size", "0.2", "--out", str(tmp_path)],
-                   capture_output=True, text=True, check=True)
-    names = sorted(p.name for p in tmp_path.iterdir())
-    assert names == ["error_and_std_slice.png", "error_minus_2std.png", "mae_pearson.png", "result.json"]
-    assert json.loads((tmp_path / "result.json").read_text())["scenario"] == "stereo"
+    # With --out the tool writes result.json and prints, last, the command that draws the plots; the
+    # tool itself draws none.
+    out = tmp_path / "stereo"
+    run = subprocess.run([str(crmap_tool), "eval", "stereo", "--rounds", "1", "--voxel-size", "0.2", "--out", str(out)],
+                         capture_output=True, text=True, check=True)
+    assert sorted(p.name for p in out.iterdir()) == ["result.json"]
+    assert json.loads((out / "result.json").read_text())["scenario"] == "stereo"
+    command = shlex.split(run.stdout.strip().splitlines()[-1].split(": ", 1)[1])
+    assert command == ["python3", "-m", "crmap.plots", str(out / "result.json"), str(out)]
+    # That command, with this interpreter and the crmap package under test, draws the three plots.
+    package_root = str(pathlib.Path(crmap.__file__).resolve().parents[1])
+    env = {**os.environ, "PYTHONPATH": package_root}
+    drawn = subprocess.run([sys.executable, *command[1:]], capture_output=True, text=True, env=env, check=True)
+    pngs = ["error_and_std_slice.png", "error_minus_2std.png", "mae_pearson.png"]
+    assert sorted(pathlib.Path(p).name for p in drawn.stdout.split()) == pngs
+    assert sorted(p.name for p in out.iterdir()) == pngs + ["result.json"]
+    for name in pngs:
+        assert png_size(out / name)[0] >= 600
+    # --json keeps stdout one JSON object (the hint goes to stderr); --no-plots drops the hint.
+    run = subprocess.run([str(crmap_tool), "eval", "stereo", "--rounds", "1", "--voxel-size", "0.2", "--json", "--out",
+                          str(tmp_path / "quiet"), "--no-plots"], capture_output=True, text=True, check=True)
+    assert json.loads(run.stdout)["scenario"] == "stereo"
+    assert "crmap.plots" not in run.stderr and (tmp_path / "quiet" / "result.json").is_file()

@@ -1,9 +1,12 @@
 """Plots of a `crmap eval` result (the JSON of crmap.evaluation.run or `crmap eval`), with matplotlib.
 
-Needs only the standard library, NumPy and matplotlib (Debian python3-matplotlib), not the compiled
-module, so that the crmap tool can run it as a script:
+`crmap eval --out DIR` writes DIR/result.json (DIR/sweep.json) and prints the command that draws them:
 
-    /usr/bin/python3 plots.py result.json out_dir     # prints the PNG files it wrote
+    python3 -m crmap.plots DIR/result.json DIR     # prints the PNG files it wrote
+
+The plotting itself needs only the standard library, NumPy and matplotlib (Debian python3-matplotlib),
+not the compiled module: run as a plain script (python3 plots.py RESULT.json OUT_DIR) it works without
+the rest of the package.
 """
 import json
 import os
@@ -133,11 +136,11 @@ def plot(result, out_dir):
 
 if __name__ == "__main__":
     if len(sys.argv) != 3:
-        sys.exit("usage: plots.py RESULT.json OUT_DIR")
+        sys.exit("usage: python3 -m crmap.plots RESULT.json OUT_DIR")
     try:
         with open(sys.argv[1]) as f:
             res = json.load(f)
         for p in plot(res, sys.argv[2]):
             print(p)
     except ImportError as e:
-        sys.exit(f"plots.py: {e} (install python3-matplotlib)")
+        sys.exit(f"crmap.plots: {e} (install python3-matplotlib)")
