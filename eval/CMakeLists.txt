@@ -1,6 +1,7 @@
-# Measures of a map (crm.md §6), the log-odds baselines and the evaluation scenarios: consumes the
-# public API only. Typed results, with their JSON and markdown beside them.
-add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/real_data.cpp src/scenario.cpp src/scenario_format.cpp)
+# Measures of a map (crm.md §6), the log-odds baselines, the evaluation scenarios and the sensor
+# experiments: consumes the public API only. Typed results, with their JSON and markdown beside them.
+add_library(crmap_eval SHARED src/metrics.cpp src/logodds.cpp src/real_data.cpp src/scenario.cpp src/scenario_format.cpp
+            src/experiment_stereo.cpp src/experiment_fusion.cpp src/experiment_real.cpp src/experiment_pose.cpp)
 add_library(crmap::eval ALIAS crmap_eval)
 target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

@@ -110,15 +110,7 @@ int main(int argc, char** argv) {
     export_cmd->add_option("--color", xp.color, "PLY colour: mean (0..1) or std (0..the prior's std)")->capture_default_str();
     export_cmd->add_option("--voxels", xp.voxels, "all stored voxels, or known (free or occupied) only")->capture_default_str();
 
-    crmap_cli::ExperimentOptions exp;
-    auto* exp_cmd = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
-    exp_cmd->add_option("name", exp.name, "stereo, tum, fusion or veiling")->required();
-    exp_cmd->add_option("--data", exp.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
-    exp_cmd->add_option("--backend", exp.backend, "Integration backend")->capture_default_str();
-    exp_cmd->add_option("--json", exp.json_path, "Write the results as JSON here");
-    exp_cmd->add_option("--prior-mean", exp.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
-    exp_cmd->add_option("--frame-evidence-rays", exp.frame_evidence_rays,
-                        "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
+    const auto run_experiment_command = crmap_cli::add_experiment_command(app);
 
     const auto run_eval_command = crmap_cli::add_eval_command(app, kCount);
 
@@ -173,7 +165,7 @@ int main(int argc, char** argv) {
         if (*info_cmd) return run_info(info_path);
         if (*bench_cmd) return crmap_cli::run_bench(bench);
         if (*div_cmd) return crmap_cli::run_divergence(div);
-        if (*exp_cmd) return crmap_cli::run_experiment(exp);
+        if (const auto rc = run_experiment_command()) return *rc;
         if (*map_cmd) return crmap_cli::run_map_command(mapc);
         if (*export_cmd) return crmap_cli::run_export(xp);
         if (const auto rc = run_eval_command()) return *rc;
