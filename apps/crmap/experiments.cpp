@@ -33,7 +33,9 @@ std::pair<std::string, nlohmann::json> run_named(const std::string& name, const 
     if (name == "fusion") return both(ev::run_fusion_experiment(o));
     if (name == "veiling") return both(ev::run_veiling_experiment(o));
     if (name == "pose") return both(ev::run_pose_experiment(o));
-    throw crmap::ConfigError("experiment: unknown name '" + name + "' (known: stereo, tum, fusion, veiling, pose)");
+    std::string known;
+    for (const std::string& n : ev::experiment_names()) known += (known.empty() ? "" : ", ") + n;
+    throw crmap::ConfigError("experiment: unknown name '" + name + "' (known: " + known + ")");
 }
 
 void run(const ExperimentCommand& cmd) {

@@ -55,6 +55,7 @@ struct StereoExperiment {
 
 /// Throws IoError / FormatError for missing or bad data, BackendError without OctoMap or OpenCV.
 StereoExperiment run_stereo_experiment(const ExperimentOptions& options);
+/// One object per scene: the noise estimates, rays, and each map's ErrorStats and Ic(γ = 1) split.
 nlohmann::json to_json(const StereoExperiment& result);
 /// Two tables: against the true surface, and against the blocked share.
 std::string markdown(const StereoExperiment& result);
@@ -64,6 +65,8 @@ std::string markdown(const StereoExperiment& result);
 
 /// Throws as run_real_data does.
 TumHeldOut run_tum_experiment(const ExperimentOptions& options);
+/// One row: frames mapped, held-out rays, ray consistency of CRM, OctoMap and the ramp map. Its JSON is
+/// to_json(const TumHeldOut&) of scenario.h.
 std::string markdown(const TumHeldOut& result);
 
 // ---------------------------------------------------------------------------------------------------
@@ -83,7 +86,9 @@ struct FusionExperiment {
 
 /// Needs no data.
 FusionExperiment run_fusion_experiment(const ExperimentOptions& options);
+/// Each map's ErrorStats (observed by all, and all updated) and the fused map's median σ.
 nlohmann::json to_json(const FusionExperiment& result);
+/// The three maps' MAE, Pearson and Ic(γ = 1) per voxel, and the median σ sentence.
 std::string markdown(const FusionExperiment& result);
 
 // ---------------------------------------------------------------------------------------------------
@@ -100,7 +105,9 @@ struct VeilingExperiment {
 
 /// Throws IoError / FormatError for missing or bad data.
 VeilingExperiment run_veiling_experiment(const ExperimentOptions& options);
+/// Every field of the result.
 nlohmann::json to_json(const VeilingExperiment& result);
+/// One row: points removed, and the held-out figures without / with the filter.
 std::string markdown(const VeilingExperiment& result);
 
 // ---------------------------------------------------------------------------------------------------
@@ -142,7 +149,9 @@ struct PoseExperiment {
 
 /// Throws IoError / FormatError for missing or bad data.
 PoseExperiment run_pose_experiment(const ExperimentOptions& options);
+/// `intel` and `fr079` (settings and one entry per map), `cost` (one entry per M) and the HKU rate.
 nlohmann::json to_json(const PoseExperiment& result);
+/// A table per log, then the cost table.
 std::string markdown(const PoseExperiment& result);
 
 }  // namespace eval

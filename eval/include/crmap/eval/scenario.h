@@ -219,8 +219,11 @@ RealDataResult run_real_data(const RealDataOptions& options);
 
 /// The JSON of one held-out set (held_out_rays, ray_consistency_crm, ..._crm_by_rule) with `extra` merged in.
 nlohmann::json to_json(const HeldOutConsistency& consistency, nlohmann::json extra);
+/// The tum entry: the held-out set with frames_mapped and voxel_size_m.
 nlohmann::json to_json(const TumHeldOut& tum);
+/// The middlebury entry: one held-out set per scene and `all`, each with voxel_size_m.
 nlohmann::json to_json(const MiddleburyHeldOut& middlebury);
+/// The hku entry: the held-out set with keyframes_mapped, keyframes_held_out and voxel_size_m.
 nlohmann::json to_json(const HkuHeldOut& hku);
 /// One entry per data set run: `tum`, `middlebury` (per scene and `all`), `hku`; null if none ran.
 nlohmann::json to_json(const RealDataResult& result);
