@@ -9,6 +9,7 @@
 #include "common.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
+#include "crmap/bench/settings.h"
 #include "crmap/kernels/crm_types.h"
 #include "crmap/map.h"
 #include "crmap/sensors/datasets.h"
@@ -59,96 +60,28 @@ json default_config() {
     };
 }
 
-// Every key the user gives must exist among the defaults, at any depth, with the same kind of value: an
-// object where the default is an object (its keys checked in turn), never null (merge_patch would
-// delete the setting). `where` is the dotted path of `user` ("" at the top).
-void check_keys(const json& defaults, const json& user, const std::string& where, const std::string& file) {
-    for (auto it = user.begin(); it != user.end(); ++it) {
-        const std::string key = where.empty() ? it.key() : where + "." + it.key();
-        if (!defaults.contains(it.key())) throw crmap::FormatError(file + ": unknown setting '" + key + "'");
-        const json& d = defaults.at(it.key());
-        if (it->is_null()) throw crmap::FormatError(file + ": setting '" + key + "' is null");
-        if (d.is_object()) {
-            if (!it->is_object()) throw crmap::FormatError(file + ": setting '" + key + "' must be an object of settings");
-            check_keys(d, *it, key, file);
-        }
-    }
-}
-
 json load_config(const std::string& path) {
     json cfg = default_config();
-    if (path.empty()) return cfg;
-    json user;
-    try {
-        user = json::parse(read_text_file(path, "config file"));
-    } catch (const json::parse_error& e) {
-        throw crmap::FormatError(path + ": " + e.what());
-    }
-    if (!user.is_object()) throw crmap::FormatError(path + ": the config must be a JSON object");
-    check_keys(cfg, user, "", path);
-    cfg.merge_patch(user);
-    return cfg;
+    return path.empty() ? cfg : crmap::bench::merge_settings(std::move(cfg), read_text_file(path, "config file"), path);
 }
 
-// Typed reads of a setting, named by its full key in errors. JSON has one number type: a number is any
-// JSON number (never true/false, which nlohmann would turn into 1/0); an integer is a number with no
-// fractional part inside [lo, hi] (so 2.5 and 1e10 are errors, not 2 and INT_MIN).
-const json& setting(const json& j, const char* section, const char* key) { return (section ? j.at(section) : j).at(key); }
-
-std::string key_name(const char* section, const char* key) { return section ? std::string(section) + "." + key : std::string(key); }
-
-double number(const json& j, const char* section, const char* key) {
-    const json& v = setting(j, section, key);
-    if (!v.is_number()) throw crmap::ConfigError("config: '" + key_name(section, key) + "' must be a number, got " + v.dump());
-    return v.get<double>();
-}
-
-int integer(const json& j, const char* section, const char* key, int lo, int hi) {
-    const json& v = setting(j, section, key);
-    bool ok = false;
-    std::int64_t n = 0;
-    if (v.is_number_unsigned()) {  // compared as 64 bits, so a large value cannot wrap into range
-        const auto u = v.get<std::uint64_t>();
-        ok = hi >= 0 && u <= std::uint64_t(hi);
-        n = ok ? std::int64_t(u) : 0;
-    } else if (v.is_number_integer()) {
-        n = v.get<std::int64_t>();
-        ok = true;
-    } else if (v.is_number_float()) {  // 3.0 or 1e2 are integers; 2.5 is not
-        const double d = v.get<double>();
-        ok = std::isfinite(d) && d == std::floor(d) && d >= double(lo) && d <= double(hi);
-        n = ok ? std::int64_t(d) : 0;
-    }
-    if (!ok || n < lo || n > hi)
-        throw crmap::ConfigError("config: '" + key_name(section, key) + "' must be an integer in [" + std::to_string(lo) + ", " +
-                                 std::to_string(hi) + "], got " + v.dump());
-    return int(n);
-}
-
-bool boolean(const json& j, const char* section, const char* key) {
-    const json& v = setting(j, section, key);
-    if (!v.is_boolean()) throw crmap::ConfigError("config: '" + key_name(section, key) + "' must be true or false, got " + v.dump());
-    return v.get<bool>();
-}
-
-std::string text(const json& j, const char* section, const char* key) {
-    const json& v = setting(j, section, key);
-    if (!v.is_string()) throw crmap::ConfigError("config: '" + key_name(section, key) + "' must be a string, got " + v.dump());
-    return v.get<std::string>();
-}
+using crmap::bench::setting_boolean;
+using crmap::bench::setting_integer;
+using crmap::bench::setting_number;
+using crmap::bench::setting_text;
 
 crmap::sensors::LidarModel lidar_from(const json& c, const char* section = "lidar") {
     crmap::sensors::LidarModel l;
-    l.sigma_m = number(c, section, "sigma_m");
-    if (c.at(section).contains("sigma_per_m")) l.sigma_per_m = number(c, section, "sigma_per_m");
-    l.max_range_m = number(c, section, "max_range_m");
-    l.spurious_rate = number(c, section, "spurious_rate");
+    l.sigma_m = setting_number(c, section, "sigma_m");
+    if (c.at(section).contains("sigma_per_m")) l.sigma_per_m = setting_number(c, section, "sigma_per_m");
+    l.max_range_m = setting_number(c, section, "max_range_m");
+    l.spurious_rate = setting_number(c, section, "spurious_rate");
     l.validate();
     return l;
 }
 
 crmap::Vec3 origin_from(const json& c, const char* section) {
-    const json& o = setting(c, section, "origin");
+    const json& o = c.at(section).at("origin");
     if (!o.is_array() || o.size() != 3 || !o[0].is_number() || !o[1].is_number() || !o[2].is_number())
         throw crmap::ConfigError(std::string("config: '") + section + ".origin' must be 3 numbers, got " + o.dump());
     return {o[0].get<double>(), o[1].get<double>(), o[2].get<double>()};
@@ -173,24 +106,24 @@ crmap::sensors::DatasetSpec dataset_spec(const MapCommandOptions& opt, const jso
     if (f == "pcd" || f == "xyz" || f == "ply") spec.cloud_origin_world = origin_from(cfg, f.c_str());
     if (f == "carmen") {
         spec.lidar = lidar_from(cfg, "carmen");
-        spec.carmen_no_return_at_m = number(cfg, "carmen", "no_return_at_m");
+        spec.carmen_no_return_at_m = setting_number(cfg, "carmen", "no_return_at_m");
     }
     if (f == "tum" || f == "middlebury") {
         const char* sec = f.c_str();
         crmap::sensors::StereoModel m = f == "tum" ? crmap::sensors::TumSequence::depth_model() : crmap::sensors::StereoModel{};
         if (f == "tum") {
-            m.focal_px = number(cfg, sec, "focal_px");
-            m.baseline_m = number(cfg, sec, "baseline_m");
+            m.focal_px = setting_number(cfg, sec, "focal_px");
+            m.baseline_m = setting_number(cfg, sec, "baseline_m");
         }
-        m.sigma_disparity_px = number(cfg, sec, "sigma_disparity_px");
-        m.max_range_m = number(cfg, sec, "max_range_m");
-        m.min_range_m = number(cfg, sec, "min_range_m");
-        m.spurious_rate = number(cfg, sec, "spurious_rate");
+        m.sigma_disparity_px = setting_number(cfg, sec, "sigma_disparity_px");
+        m.max_range_m = setting_number(cfg, sec, "max_range_m");
+        m.min_range_m = setting_number(cfg, sec, "min_range_m");
+        m.spurious_rate = setting_number(cfg, sec, "spurious_rate");
         spec.stereo = m;
-        spec.image.stride = integer(cfg, sec, "stride", 1, kIntMax);
+        spec.image.stride = setting_integer(cfg, sec, "stride", 1, kIntMax);
     }
     if (f == "middlebury") {
-        const std::string source = text(cfg, "middlebury", "disparity");
+        const std::string source = setting_text(cfg, "middlebury", "disparity");
         if (source != "sgbm" && source != "ground_truth")
             throw crmap::ConfigError("config: 'middlebury.disparity' must be sgbm or ground_truth");
         spec.middlebury_sgbm = source == "sgbm";
@@ -223,10 +156,10 @@ int run_map_command(const MapCommandOptions& opt) {
     if (is_dir(opt.out_path)) throw crmap::ConfigError("crmap map: --out " + opt.out_path + " is a folder; name a .vdb or .bt file");
     const auto t0 = Clock::now();
     crmap::MapOptions mo;
-    mo.voxel_size_m = number(cfg, nullptr, "voxel_size_m");
-    mo.levels = integer(cfg, nullptr, "levels", 2, CRM_MAX_LEVELS);
-    mo.prior_mean = number(cfg, nullptr, "prior_mean");
-    const int max_frames = integer(cfg, nullptr, "max_frames", 0, std::numeric_limits<int>::max());
+    mo.voxel_size_m = setting_number(cfg, nullptr, "voxel_size_m");
+    mo.levels = setting_integer(cfg, nullptr, "levels", 2, CRM_MAX_LEVELS);
+    mo.prior_mean = setting_number(cfg, nullptr, "prior_mean");
+    const int max_frames = setting_integer(cfg, nullptr, "max_frames", 0, std::numeric_limits<int>::max());
 
     std::unique_ptr<crmap::Map> map;
     crmap::IntegrationStats total;
@@ -238,10 +171,10 @@ int run_map_command(const MapCommandOptions& opt) {
         const crmap::sensors::FrameSource source = crmap::sensors::open_dataset(spec);
         map = std::make_unique<crmap::Map>(mo);
         crmap::IntegratorOptions io;
-        io.backend = crmap::backend_from_string(text(cfg, nullptr, "backend"));
+        io.backend = crmap::backend_from_string(setting_text(cfg, nullptr, "backend"));
         crmap::Integrator integ(*map, io);
         crmap::sensors::FrameFilters filters;
-        filters.remove_veiling = boolean(cfg, nullptr, "veiling_filter");
+        filters.remove_veiling = setting_boolean(cfg, nullptr, "veiling_filter");
         const bool per_file = opt.format == "pcd" || opt.format == "xyz" || opt.format == "ply";
         const std::size_t n = max_frames > 0 ? std::min(source.size, std::size_t(max_frames)) : source.size;
         for (std::size_t i = 0; i < n; ++i) {
