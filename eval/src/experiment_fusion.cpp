@@ -41,12 +41,8 @@ struct FusionSensors {
         lidar.sigma_m = 0.02;
         lidar.max_range_m = 3.0;
         cam_sim.sigma_disparity_px = 0.5;
-        cam.focal_px = cam_sim.fx;
-        cam.baseline_m = cam_sim.baseline_m;
-        cam.sigma_disparity_px = cam_sim.sigma_disparity_px;
-        cam.max_range_m = cam_sim.max_range_m;
-        cam.min_range_m = 0.3;
-        K = {cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
+        cam = cam_sim.stereo_model();
+        K = cam_sim.intrinsics();
     }
 };
 

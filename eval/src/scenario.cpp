@@ -83,12 +83,8 @@ struct Sensors {
         lidar.sigma_per_m = 0.0;
         lidar.max_range_m = lidar_sim.max_range_m;
         cam_sim.sigma_disparity_px = sigma * cam_sim.fx * cam_sim.baseline_m / (kStereoReferenceDepthM * kStereoReferenceDepthM);
-        cam.focal_px = cam_sim.fx;
-        cam.baseline_m = cam_sim.baseline_m;
-        cam.sigma_disparity_px = cam_sim.sigma_disparity_px;
-        cam.max_range_m = cam_sim.max_range_m;
-        cam.min_range_m = 0.3;
-        K = {cam_sim.fx, cam_sim.fy, cam_sim.cx, cam_sim.cy};
+        cam = cam_sim.stereo_model();
+        K = cam_sim.intrinsics();
     }
 };
 

@@ -200,5 +200,15 @@ Pose look_at(const Vec3& p, const Vec3& forward, const Vec3& up) {
     return T;
 }
 
+StereoModel SimulatedDepthCamera::stereo_model(double min_range_m) const {
+    StereoModel m;
+    m.focal_px = fx;
+    m.baseline_m = baseline_m;
+    m.sigma_disparity_px = sigma_disparity_px;
+    m.max_range_m = max_range_m;
+    m.min_range_m = min_range_m;
+    return m;
+}
+
 }  // namespace sensors
 }  // namespace crmap

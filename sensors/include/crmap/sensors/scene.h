@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "crmap/geometry.h"
+#include "crmap/sensors/camera.h"
 
 namespace crmap {
 namespace sensors {
@@ -89,6 +90,11 @@ struct SimulatedDepthCamera {
     /// The depth image (metres, row-major) seen from T_world_camera (optical frame: x right, y down,
     /// z forward). Deterministic for a given seed.
     std::vector<float> render(const Scene& scene, const Pose& T_world_camera, std::uint64_t seed) const;
+
+    /// The camera's own forward model, as its simulation draws it (f, b, σ_d, max range), trusting depths
+    /// from `min_range_m`; and its intrinsics.
+    StereoModel stereo_model(double min_range_m = 0.3) const;
+    PinholeIntrinsics intrinsics() const { return {fx, fy, cx, cy}; }
 };
 
 /// The pose of a camera at `position` looking along `forward` with `up` roughly up (world frame), as an
