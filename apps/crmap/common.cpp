@@ -44,11 +44,6 @@ bool is_dir(const std::string& p) {
     return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
 }
 
-bool path_exists(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0;
-}
-
 std::string read_text_file(const std::string& path, const std::string& what) {
     if (is_dir(path)) throw crmap::IoError(path + ": is a folder, not a " + what);
     std::ifstream in(path, std::ios::binary);
@@ -57,11 +52,6 @@ std::string read_text_file(const std::string& path, const std::string& what) {
     text << in.rdbuf();
     if (in.bad()) throw crmap::IoError(path + ": cannot read the " + what);
     return text.str();
-}
-
-std::uint64_t file_size(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 ? std::uint64_t(st.st_size) : 0;
 }
 
 }  // namespace crmap_cli

@@ -33,11 +33,9 @@ inline double seconds_since(Clock::time_point t) { return std::chrono::duration<
 /// --data if given, else $CRMAP_DATA, else ../shared/data.
 std::string resolve_data_dir(const std::string& option);
 bool is_dir(const std::string& path);
-bool path_exists(const std::string& path);
 /// The whole of a text file the tool reads itself (a config). Throws crmap::IoError naming the path
 /// (and `what` it was meant to be) if it is a folder or cannot be opened or read.
 std::string read_text_file(const std::string& path, const std::string& what);
-std::uint64_t file_size(const std::string& path);
 
 /// Writes `bytes` to `path` through a temporary file beside it and a rename, so that readers see the
 /// old file or the new one, never a part. Throws crmap::IoError.
