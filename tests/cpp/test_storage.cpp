@@ -24,6 +24,17 @@ using crmap::Map;
 using crmap::PointSpan;
 using crmap::Vec3;
 
+// The compiler's own binary16 type, the reference for the conversion: on arm64 the ACLE's __fp16 (IEEE
+// format, converted by the FPU's FCVT), since GCC 12 defines __FLT16_MAX__ there but accepts _Float16
+// in C only; elsewhere _Float16 where the compiler has it.
+#if defined(__aarch64__) && defined(__ARM_FP16_FORMAT_IEEE)
+using CompilerHalf = __fp16;
+#define CRMAP_TEST_COMPILER_HALF 1
+#elif defined(__FLT16_MAX__)
+using CompilerHalf = _Float16;
+#define CRMAP_TEST_COMPILER_HALF 1
+#endif
+
 TEST(Half, EveryCodeRoundTripsAndRoundingIsToNearestEven) {
     for (std::uint32_t h = 0; h < 0x10000u; ++h) {
         const auto code = crm_u16(h);
@@ -40,13 +51,13 @@ TEST(Half, EveryCodeRoundTripsAndRoundingIsToNearestEven) {
     EXPECT_EQ(crm_f32_to_f16(0x1.0p-25f), 0x0000);                        // tie with 0 → even (0)
     EXPECT_EQ(crm_f32_to_f16(0x1.8p-25f), 0x0001);
     EXPECT_EQ(crm_f32_to_f16(65520.0f), 0x7C00);                          // rounds past the largest half: inf
-#if defined(__FLT16_MAX__)
+#if defined(CRMAP_TEST_COMPILER_HALF)
     // Against the compiler's own binary16 conversion on random floats over the range beliefs use.
     std::mt19937_64 rng(3);
     std::uniform_real_distribution<float> u(-30.0f, 1.0f);
     for (int n = 0; n < 200000; ++n) {
         const float x = std::pow(2.0f, u(rng));
-        const _Float16 ref = static_cast<_Float16>(x);
+        const CompilerHalf ref = static_cast<CompilerHalf>(x);
         std::uint16_t bits;
         std::memcpy(&bits, &ref, 2);
         ASSERT_EQ(crm_f32_to_f16(x), bits) << x;
