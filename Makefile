@@ -58,3 +58,10 @@ fuzz: deps
 
 clean:
 	rm -rf $(BUILD) build-minimal build-asan build-tsan build-fuzz
+
+# The C++ test suite of the minimal configuration, cross-compiled for arm64 (Jetson-class CPUs) against
+# an arm64 Debian sysroot and run under qemu-aarch64: correctness only, never timings (docs/arm64.md).
+# Not part of `make test` or CI. CRMAP_ARM64_DIR (default build-arm64) holds the sysroot and the build.
+.PHONY: arm64-check
+arm64-check:
+	JOBS=$(JOBS) scripts/arm64-check
