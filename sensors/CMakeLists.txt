@@ -41,7 +41,7 @@ target_sources(crmap_sensors PRIVATE src/pcl_io.cpp)
 if(CRMAP_HAVE_PCL)
   target_include_directories(crmap_sensors SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
   target_compile_definitions(crmap_sensors PRIVATE CRMAP_HAVE_PCL=1)
-  if(CRMAP_NATIVE_ARCH)
+  if(CRMAP_NATIVE_ARCH AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64)$")  # AVX is x86's
     set_source_files_properties(src/pcl_io.cpp PROPERTIES COMPILE_OPTIONS "-mno-avx")
   endif()
 else()

@@ -38,7 +38,7 @@ if(CRMAP_HAVE_PCL)
   target_sources(crmap_tests PRIVATE cpp/test_pcl.cpp)
   target_include_directories(crmap_tests SYSTEM PRIVATE ${PCL_INCLUDE_DIRS})
   target_link_libraries(crmap_tests PRIVATE $<TARGET_FILE:pcl_io> $<TARGET_FILE:pcl_common>)
-  if(CRMAP_NATIVE_ARCH)
+  if(CRMAP_NATIVE_ARCH AND CMAKE_SYSTEM_PROCESSOR MATCHES "^(x86_64|AMD64)$")  # AVX is x86's
     set_source_files_properties(cpp/test_pcl.cpp PROPERTIES COMPILE_OPTIONS "-mno-avx")
   endif()
 endif()
