@@ -32,7 +32,7 @@ json lidar_config(const crmap::sensors::LidarModel& l) {
 json default_config() {
     const crmap::MapOptions map;
     const crmap::sensors::StereoModel tum = crmap::sensors::TumSequence::depth_model();
-    const crmap::sensors::StereoModel middlebury = crmap::sensors::MiddleburyScene{}.sgbm_model(4.0);
+    const crmap::sensors::StereoModel middlebury = crmap::sensors::MiddleburyScene{}.sgbm_model(crmap::sensors::DatasetSpec{}.middlebury_max_range_m);
     return {
         {"voxel_size_m", map.voxel_size_m},
         {"levels", map.levels},

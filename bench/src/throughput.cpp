@@ -109,7 +109,6 @@ ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
     row.memory = r.usage;
     row.device_bytes_in = r.device_bytes_in;
     row.device_bytes_out = r.device_bytes_out;
-    row.device_bytes_per_ray = double(r.device_bytes_in + r.device_bytes_out) / double(std::max<std::size_t>(1, r.rays));
     return row;
 }
 

@@ -90,10 +90,11 @@ struct ThroughputRun {
     double belief_pass_bandwidth_fraction = 0.0;
     StageTimes stages;
     MemoryUsage memory;
-    /// opencl: bytes moved host → device and device → host over the run (IntegrationStats), and
-    /// their sum per ray; 0 on the host backends.
+    /// opencl: bytes moved host → device and device → host over the run (IntegrationStats); 0 on the
+    /// host backends.
     std::uint64_t device_bytes_in = 0, device_bytes_out = 0;
-    double device_bytes_per_ray = 0.0;
+    /// Their sum per ray.
+    double device_bytes_per_ray() const { return double(device_bytes_in + device_bytes_out) / double(rays > 0 ? rays : 1); }
     std::optional<Agreement> vs_exact_float32;  ///< runs other than exact float32 with that run to compare
 
     /// A CRM run (not the OctoMap peer).
