@@ -197,15 +197,16 @@ MapImpl::MapImpl(const MapOptions& o) : options(o), pool(o.levels, o.storage) {
         // The lean tier's tables, in double and rounded once; a new voxel is the all-zero record, so the
         // prior is what that record materialises to.
         const auto n = std::size_t(o.levels);
-        tier_table.assign(3 * n, 0.0f);
+        tier_table.assign(CRM_TIER_ROWS * n, 0.0f);
         for (std::size_t j = 0; j < n; ++j) {
             const double m = double(levels[j]);
             tier_table[j] = float(std::log(double(exact[j])));
             if (j + 1 < n) {
-                tier_table[n + j] = float(std::log1p(-m));
-                tier_table[2 * n + j] = float(m / (1.0 - m));
+                tier_table[CRM_TIER_LN_1M * n + j] = float(std::log1p(-m));
+                tier_table[CRM_TIER_ODDS * n + j] = float(m / (1.0 - m));
             }
         }
+        crm_tier_table_powers(tier_table.data(), levels.data(), o.levels);
         prior.resize(n);
         expand(crm_compact{}, prior.data());
         prior_record = pool.encode(prior.data());

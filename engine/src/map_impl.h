@@ -95,7 +95,7 @@ struct MapImpl {
     BeliefPool pool;
     FlatArray<crm_compact> compact;  // by slot (lean tier only)
     FlatArray<std::int32_t> hist;    // by slot: pool slot of its histogram, −1 while compact (lean tier only)
-    std::vector<float> tier_table;     // crm_compact_expand's table: ln prior_j, ln(1 − m_j), t_j
+    std::vector<float> tier_table;     // crm_compact_expand's table: ln prior_j, ln(1 − m_j), t_j and powers
     FlatArray<float> mean;  // by slot: read by every ray pass
     FlatArray<float> var;   // by slot, float32 storage only (compact modes decode for a query)
     std::vector<float> prior;               // the prior as stored (decoded, for compact storage)

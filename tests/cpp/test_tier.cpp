@@ -138,7 +138,7 @@ TEST(Tier, TheTierTableIsTheMapsOwn) {
     // With the map's table and levels the kernel materialises the empty record (a voxel no factor has
     // reached yet) to the map's prior bit for bit; a map without the lean tier has no table.
     Map map(tiered_options());
-    ASSERT_EQ(map.tier_table().size(), 3 * std::size_t(map.levels()));
+    ASSERT_EQ(map.tier_table().size(), CRM_TIER_ROWS * std::size_t(map.levels()));
     std::vector<float> p(std::size_t(map.levels()));
     crm_compact_expand(crm_compact{}, map.tier_table().data(), map.level_values().data(), map.levels(), p.data());
     EXPECT_EQ(p, map.prior_belief());

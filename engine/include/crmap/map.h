@@ -170,8 +170,9 @@ public:
     const std::vector<float>& level_values() const;
     /// The lean tier's table, which the kernel functions of crmap/kernels/crm_math.h that hold a belief as
     /// a compact record (crm_compact_belief, crm_compact_expand, crm_update_compact) take with
-    /// level_values() to give this map's results: three rows of levels() floats, ln prior_j of the
-    /// discretised prior (crm.md §1), ln(1 − m_j) and m_j / (1 − m_j), the last two 0 at m = 1. Empty
+    /// level_values() to give this map's results: CRM_TIER_ROWS rows of levels() floats, ln prior_j of
+    /// the discretised prior (crm.md §1), ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at
+    /// m = 1, then m_j², m_j³, t_j² and t_j³ (crm_tier_table_powers). Empty
     /// when options().compact_tolerance is 0 (the map keeps no compact records).
     const std::vector<float>& tier_table() const;
 

@@ -106,6 +106,19 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 /* ---------------------------------------------------------------------------------------------- */
 /* Levels and exp                                                                                  */
 
+/* 1/s rounded once to float. OpenCL's float division is not correctly rounded, so there it divides in
+ * double; on the host the float division is correctly rounded, and a quotient rounded to double and then
+ * to float equals it (53 ≥ 2·24 + 2 bits: double rounding is innocuous for division), so both give the
+ * same bits and the host skips the conversions and the slower double division. */
+CRM_FN float crm_recip(float s)
+{
+#if defined(__OPENCL_VERSION__)
+    return (float)(1.0 / (double)s);
+#else
+    return 1.0f / s;
+#endif
+}
+
 /* Occupancy level m_j = j/(N − 1) of a belief with n levels (crm.md §1), rounded once to float. */
 CRM_FN float crm_level(int j, int n) { return (float)((double)j / (double)(n - 1)); }
 
@@ -387,7 +400,7 @@ CRM_FN crm_f8 crm_group_at8(const crm_factor* g, int count, crm_f8 m)
  * When mean_out is not 0 it also receives Σ m_j p_j of the result, summed exactly as
  * crm_belief_stats sums it (one pass over the belief saved). Returns 1 when applied; 0 when the sum
  * is not positive and finite, leaving p unchanged (crm.md §4: skip and count). The reciprocal is
- * taken in double and rounded once, since OpenCL's float division is not correctly rounded. */
+ * rounded once (crm_recip). */
 CRM_FN int crm_apply_group(float* p, const float* level, int n, const crm_factor* g, int count, float* mean_out)
 {
     crm_f8 acc = CRM_F8_SPLAT(0.0f);
@@ -397,7 +410,7 @@ CRM_FN int crm_apply_group(float* p, const float* level, int n, const crm_factor
     for (; j < n; ++j) tail = tail + p[j] * crm_group_at(g, count, level[j]);
     const float s = CRM_F8_SUM(acc) + tail;
     if (!(s > 0.0f) || !(s < 3.0e38f)) return 0;
-    const float inv = (float)(1.0 / (double)s);
+    const float inv = crm_recip(s);
     const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
     acc = CRM_F8_SPLAT(0.0f);
     tail = 0.0f;
@@ -523,7 +536,7 @@ CRM_FN void crm_normalise(float* p, int n)
     int j = 0;
     for (; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j);
     for (; j < n; ++j) tail = tail + p[j];
-    const float inv = (float)(1.0 / (double)(CRM_F8_SUM(acc) + tail));
+    const float inv = crm_recip(CRM_F8_SUM(acc) + tail);
     const crm_f8 inv8 = CRM_F8_SPLAT(inv);
     for (j = 0; j + 8 <= n; j += 8) CRM_F8_STORE(CRM_F8_LOAD(p + j) * inv8, p + j);
     for (; j < n; ++j) p[j] = p[j] * inv;
@@ -616,7 +629,7 @@ CRM_FN void crm_encode_f16(const float* p, int n, CRM_GLOBAL crm_u16* out)
 {
     float top, low;
     crm_extremes(p, n, &top, &low);
-    const float inv = (float)(1.0 / (double)top);
+    const float inv = crm_recip(top);
     int j = 0;
 #if defined(CRM_HAVE_F16C)
     const __m256 inv8 = _mm256_set1_ps(inv);
@@ -729,7 +742,7 @@ CRM_FN crm_i8v crm_log8_codes8(crm_f8 x, crm_u8v k, float inv_step)
 /* The log8 record of a belief whose largest mass is `top`, at scale s, dithered by `seed`. */
 CRM_FN void crm_encode_log8_top(const float* p, int n, int s, float top, crm_u32 seed, CRM_GLOBAL unsigned char* record)
 {
-    const float inv = (float)(1.0 / (double)top);
+    const float inv = crm_recip(top);
     const float inv_step = (float)(1.0 / (CRM_LOG8_STEP0 * (double)(1 << s)));
     record[0] = (unsigned char)s;
     const crm_f8 inv8 = CRM_F8_SPLAT(inv);
@@ -761,7 +774,7 @@ CRM_FN void crm_encode_log8_at(const float* p, int n, int s, crm_u32 seed, CRM_G
 CRM_FN int crm_log8_scale_of(float top, float low)
 {
     float r[8];
-    CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(low * (float)(1.0 / (double)top))), r);
+    CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(low * crm_recip(top))), r);
     int s = 0;
     while (s + 1 < CRM_LOG8_SCALES && r[0] > 254.0f * (float)(CRM_LOG8_STEP0 * (double)(1 << s))) ++s;
     return s;
@@ -922,99 +935,141 @@ CRM_FN crm_f8 crm_exp8(crm_f8 x)
     return x < low ? CRM_F8_SPLAT(0.0f) : v;
 }
 
+/* The map's tier table: CRM_TIER_ROWS rows of n floats. The first three the host computes in double and
+ * rounds once (ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1, handled apart,
+ * see above); crm_tier_table_powers derives the rest, the powers of m_j and t_j that every
+ * materialisation uses, rounded as the expressions m·m, m·m·m, t·t and t·t·t are. */
+#define CRM_TIER_LN_PRIOR 0
+#define CRM_TIER_LN_1M 1
+#define CRM_TIER_ODDS 2
+#define CRM_TIER_M2 3
+#define CRM_TIER_M3 4
+#define CRM_TIER_ODDS2 5
+#define CRM_TIER_ODDS3 6
+#define CRM_TIER_ROWS 7
+
+CRM_FN void crm_tier_table_powers(float* table, const float* level, int n)
+{
+    for (int j = 0; j < n; ++j) {
+        const float m = level[j], t = table[CRM_TIER_ODDS * n + j];
+        table[CRM_TIER_M2 * n + j] = m * m;
+        table[CRM_TIER_M3 * n + j] = m * m * m;
+        table[CRM_TIER_ODDS2 * n + j] = t * t;
+        table[CRM_TIER_ODDS3 * n + j] = t * t * t;
+    }
+}
+
 /* Materialises a compact record: the n masses of its belief, normalised as crm_normalise does and floored
- * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table, three rows of n floats:
- * ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1 (handled apart, see above).
- * In the same passes, when mean_out is not 0, the mean Σ m_j p_j summed exactly as crm_belief_stats sums
- * it, and, when bound_out is not 0, the total-variation bound above at tolerance τ. */
+ * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table (above). In the same passes, when
+ * mean_out is not 0, the mean Σ m_j p_j summed exactly as crm_belief_stats sums it, and, when bound_out is
+ * not 0, the total-variation bound above at tolerance τ. Three passes over the levels: the log-masses and
+ * their largest value; e^(L_j − top) and its sum; the normalisation with the moments. */
 CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, double tolerance,
                                float* p, float* mean_out, double* bound_out)
 {
-    const CRM_GLOBAL float* ln1m = table + n;
-    const CRM_GLOBAL float* odds = table + 2 * n;
+    const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
+    const CRM_GLOBAL float* odds = table + CRM_TIER_ODDS * n;
+    const CRM_GLOBAL float* m2 = table + CRM_TIER_M2 * n;
+    const CRM_GLOBAL float* m3 = table + CRM_TIER_M3 * n;
+    const CRM_GLOBAL float* t2 = table + CRM_TIER_ODDS2 * n;
+    const CRM_GLOBAL float* t3 = table + CRM_TIER_ODDS3 * n;
     const float half_tilt2 = c.tilt2 * 0.5f, half_odds2 = c.odds2 * 0.5f;
     const crm_f8 k8 = CRM_F8_SPLAT(c.passes), tilt1 = CRM_F8_SPLAT(c.tilt1), tilt2 = CRM_F8_SPLAT(half_tilt2);
     const crm_f8 odds1 = CRM_F8_SPLAT(c.odds1), odds2 = CRM_F8_SPLAT(half_odds2);
+    const int last = n - 1;
     int j;
-    /* Log-masses, eight levels at a time, then one at a time (the same operations in the same order). */
-    for (j = 0; j + 8 <= n; j += 8) {
-        const crm_f8 m = CRM_F8_LOAD(level + j), t = CRM_F8_LOAD(odds + j);
-        CRM_F8_STORE(CRM_F8_LOAD(table + j) + k8 * CRM_F8_LOAD(ln1m + j) + (tilt1 * m - tilt2 * (m * m)) + (odds1 * t - odds2 * (t * t)),
-                     p + j);
-    }
-    for (; j < n; ++j) {
-        const float m = level[j], t = odds[j];
-        p[j] = table[j] + c.passes * ln1m[j] + (c.tilt1 * m - half_tilt2 * (m * m)) + (c.odds1 * t - half_odds2 * (t * t));
-    }
-    /* m = 1: the pass-throughs' ∏δ_i by its bound (odds1/k)^k, or exactly 0 when every pass was exact. */
+    /* m = 1: the pass-throughs' ∏δ_i by its bound (odds1/k)^k, or exactly 0 when every pass was exact
+     * (taken first: it does not depend on the levels' passes). */
     int top_zero = 0;
+    float neg_ln_ratio = 0.0f;
     if (c.passes > 0.0f) {
         const float ratio = (float)((double)c.odds1 / (double)c.passes);
         if (ratio >= 1.0e-30f) {
             float r[8];
             CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(ratio)), r);
-            p[n - 1] = p[n - 1] - c.passes * r[0];
+            neg_ln_ratio = r[0];
         } else {
             top_zero = 1;
         }
     }
-    /* The largest log-mass, eight lanes at a time (the m = 1 level left out when it is exactly 0). */
-    float top = p[0];
-    const int live = n - top_zero;
-    j = 0;
-    if (live >= 8) {
-        crm_f8 t8 = CRM_F8_LOAD(p);
-        for (j = 8; j + 8 <= live; j += 8) {
-            const crm_f8 v = CRM_F8_LOAD(p + j);
-            t8 = v > t8 ? v : t8;
-        }
-        float tt[8];
-        CRM_F8_STORE(t8, tt);
-        for (int l = 0; l < 8; ++l) top = tt[l] > top ? tt[l] : top;
+    /* Log-masses and their largest value, eight levels at a time, then one at a time (the same operations
+     * in the same order); the m = 1 level last, since its pass-through term differs. */
+    crm_f8 top8 = CRM_F8_SPLAT(-3.0e38f);
+    float top = -3.0e38f;
+    for (j = 0; j + 8 <= last; j += 8) {
+        const crm_f8 v = CRM_F8_LOAD(table + j) + k8 * CRM_F8_LOAD(ln1m + j) + (tilt1 * CRM_F8_LOAD(level + j) - tilt2 * CRM_F8_LOAD(m2 + j)) +
+                         (odds1 * CRM_F8_LOAD(odds + j) - odds2 * CRM_F8_LOAD(t2 + j));
+        CRM_F8_STORE(v, p + j);
+        top8 = v > top8 ? v : top8;
     }
-    for (; j < live; ++j) top = p[j] > top ? p[j] : top;
-    const crm_f8 top8 = CRM_F8_SPLAT(top);
-    for (j = 0; j + 8 <= n; j += 8) CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(p + j) - top8), p + j);
+    for (; j < n; ++j) {
+        p[j] = table[j] + c.passes * ln1m[j] + (c.tilt1 * level[j] - half_tilt2 * m2[j]) + (c.odds1 * odds[j] - half_odds2 * t2[j]);
+        if (j < last) top = p[j] > top ? p[j] : top;
+    }
+    if (!top_zero) { /* else the level is left out of the largest value, and set to 0 below */
+        p[last] = p[last] - c.passes * neg_ln_ratio;
+        top = p[last] > top ? p[last] : top;
+    }
+    {
+        /* The largest lane, in a tree (the maximum does not depend on the order). */
+        float tt[8];
+        CRM_F8_STORE(top8, tt);
+        const float a = tt[0] > tt[1] ? tt[0] : tt[1], b = tt[2] > tt[3] ? tt[2] : tt[3];
+        const float d = tt[4] > tt[5] ? tt[4] : tt[5], e = tt[6] > tt[7] ? tt[6] : tt[7];
+        const float ab = a > b ? a : b, de = d > e ? d : e;
+        const float lanes = ab > de ? ab : de;
+        top = lanes > top ? lanes : top;
+    }
+    /* e^(L_j − top) and their sum in crm_normalise's order; the m = 1 level exactly 0 when top_zero. */
+    const crm_f8 top_v = CRM_F8_SPLAT(top);
+    crm_f8 acc = CRM_F8_SPLAT(0.0f);
+    float tail = 0.0f;
+    for (j = 0; j + 8 <= n; j += 8) {
+        crm_f8 e = crm_exp8(CRM_F8_LOAD(p + j) - top_v);
+        CRM_F8_STORE(e, p + j);
+        if (top_zero && j + 8 == n) {
+            p[last] = 0.0f;
+            e = CRM_F8_LOAD(p + j);
+        }
+        acc = acc + e;
+    }
     if (j < n) {
         float x[8];
         int l;
         for (l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] - top : -100.0f;
         CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(x)), x);
-        for (l = 0; j + l < n; ++l) p[j + l] = x[l];
+        if (top_zero) x[last - j] = 0.0f;
+        for (l = 0; j + l < n; ++l) {
+            p[j + l] = x[l];
+            tail = tail + x[l];
+        }
     }
-    if (top_zero) p[n - 1] = 0.0f;
-    /* Normalise (crm_normalise's sum), floor, and the mean in crm_belief_stats' order. */
-    crm_f8 acc = CRM_F8_SPLAT(0.0f);
-    float tail = 0.0f;
-    for (j = 0; j + 8 <= n; j += 8) acc = acc + CRM_F8_LOAD(p + j);
-    for (; j < n; ++j) tail = tail + p[j];
-    const float inv = (float)(1.0 / (double)(CRM_F8_SUM(acc) + tail));
+    /* Normalise, floor, and the mean in crm_belief_stats' order, with E[m³] and E[t³] for the bound. */
+    const float inv = crm_recip(CRM_F8_SUM(acc) + tail);
     const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
-    crm_f8 mean8 = CRM_F8_SPLAT(0.0f), m3 = CRM_F8_SPLAT(0.0f), t3 = CRM_F8_SPLAT(0.0f);
+    crm_f8 mean8 = CRM_F8_SPLAT(0.0f), m3_8 = CRM_F8_SPLAT(0.0f), t3_8 = CRM_F8_SPLAT(0.0f);
     float mean_tail = 0.0f, m3_tail = 0.0f, t3_tail = 0.0f;
     for (j = 0; j + 8 <= n; j += 8) {
         crm_f8 v = CRM_F8_LOAD(p + j) * inv8;
         v = v > floor8 ? v : floor8;
         CRM_F8_STORE(v, p + j);
-        const crm_f8 m = CRM_F8_LOAD(level + j), t = CRM_F8_LOAD(odds + j);
-        mean8 = mean8 + v * m;
-        m3 = m3 + v * (m * m * m);
-        t3 = t3 + v * (t * t * t);
+        mean8 = mean8 + v * CRM_F8_LOAD(level + j);
+        m3_8 = m3_8 + v * CRM_F8_LOAD(m3 + j);
+        t3_8 = t3_8 + v * CRM_F8_LOAD(t3 + j);
     }
     for (; j < n; ++j) {
         float v = p[j] * inv;
         v = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
         p[j] = v;
-        const float m = level[j], t = odds[j];
-        mean_tail = mean_tail + v * m;
-        m3_tail = m3_tail + v * (m * m * m);
-        t3_tail = t3_tail + v * (t * t * t);
+        mean_tail = mean_tail + v * level[j];
+        m3_tail = m3_tail + v * m3[j];
+        t3_tail = t3_tail + v * t3[j];
     }
     if (mean_out) *mean_out = CRM_F8_SUM(mean8) + mean_tail;
     if (bound_out) {
-        const double em3 = (double)(CRM_F8_SUM(m3) + m3_tail), et3 = (double)(CRM_F8_SUM(t3) + t3_tail);
+        const double em3 = (double)(CRM_F8_SUM(m3_8) + m3_tail), et3 = (double)(CRM_F8_SUM(t3_8) + t3_tail);
         double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * em3 / (1.0 - tolerance) + (double)c.odds2 * et3);
-        if (c.passes > 0.0f && !top_zero) bound += (double)p[n - 1];
+        if (c.passes > 0.0f && !top_zero) bound += (double)p[last];
         *bound_out = bound;
     }
 }
