@@ -82,6 +82,18 @@ Pose Pose::orthonormalized(const char* name) const {
     return out;
 }
 
+Pose Pose::compose(const Pose& T_b_c) const {
+    Pose T_a_c;
+    for (std::size_t r = 0; r < 3; ++r)
+        for (std::size_t c = 0; c < 3; ++c) {
+            double s = 0.0;
+            for (std::size_t k = 0; k < 3; ++k) s += R[3 * r + k] * T_b_c.R[3 * k + c];
+            T_a_c.R[3 * r + c] = s;
+        }
+    T_a_c.t = apply(T_b_c.t);
+    return T_a_c;
+}
+
 void Pose::validate(const char* name) const {
     check_finite(*this, name);
     check_rotation(*this, name, kMaxUnnormalizedDeviation);

@@ -1,7 +1,8 @@
 // Eigen at the API boundary (crmap/eigen.h, crmap/sensors/eigen.h) and poses as users have them:
 // point matrices of every layout against their coefficients and against packed-row integration bit
-// for bit, pose conversions against the transforms they came from, the rotation tolerance against
-// the polar factor known by construction, and a 4-decimal quaternion end to end.
+// for bit, pose conversions against the transforms they came from, pose composition against the
+// product of 4×4 homogeneous matrices, the rotation tolerance against the polar factor known by
+// construction, and a 4-decimal quaternion end to end.
 #include <gtest/gtest.h>
 
 // GCC 12.0–12.2 with -march=native on an AVX-512 machine reports false -Wmaybe-uninitialized and
@@ -18,8 +19,10 @@
 #pragma GCC diagnostic pop
 #endif
 #include <cmath>
+#include <cstring>
 #include <functional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "crmap/eigen.h"
@@ -243,6 +246,53 @@ TEST(PoseTolerance, NearRotationsAreOrthonormalisedToTheirPolarFactor) {
     EXPECT_EQ(built.R, fixed.R);
     const Pose exact = pose_of(R0);
     EXPECT_EQ(exact.orthonormalized("T").R, exact.R);
+}
+
+// The pose with rotation R and translation t, filled in directly (no library conversion).
+Pose pose_of(const Eigen::Matrix3d& R, const Eigen::Vector3d& t) {
+    Pose p = pose_of(R);
+    p.t = {t.x(), t.y(), t.z()};
+    return p;
+}
+
+TEST(PoseCompose, MatchesTheProductOfHomogeneousMatrices) {
+    // Entries of R and t are O(1) and |t| ≲ 3 m, so one product of 4×4 matrices rounds each entry
+    // by a few ulps of 3: 1e-14 bounds the difference between two summation orders.
+    constexpr double kTolerance = 1e-14;
+    auto rotation = [](double angle, const Eigen::Vector3d& axis) {
+        return Eigen::AngleAxisd(angle, axis.normalized()).toRotationMatrix();
+    };
+    const std::vector<std::pair<Eigen::Matrix3d, Eigen::Vector3d>> poses = {
+        {rotation(0.7, {1.0, 2.0, -0.5}), {1.0, -2.0, 0.5}},
+        {rotation(2.9, {-0.3, 0.1, 1.0}), {-0.25, 0.75, 2.0}},
+        {rotation(-1.3, {0.0, 1.0, 0.0}), {0.0, 0.0, -1.5}},
+        {rotation(3.1, {0.6, -0.8, 0.2}), {2.0, 1.0, 0.125}},
+    };
+    for (std::size_t i = 0; i < poses.size(); ++i)
+        for (std::size_t j = 0; j < poses.size(); ++j) {
+            Eigen::Matrix4d A = Eigen::Matrix4d::Identity(), B = Eigen::Matrix4d::Identity();
+            A.topLeftCorner<3, 3>() = poses[i].first;
+            A.topRightCorner<3, 1>() = poses[i].second;
+            B.topLeftCorner<3, 3>() = poses[j].first;
+            B.topRightCorner<3, 1>() = poses[j].second;
+            const Eigen::Matrix4d want = A * B;
+            const Pose T_a_c = pose_of(poses[i].first, poses[i].second).compose(pose_of(poses[j].first, poses[j].second));
+            for (int r = 0; r < 3; ++r)
+                for (int c = 0; c < 3; ++c)
+                    EXPECT_NEAR(T_a_c.R[std::size_t(3 * r + c)], want(r, c), kTolerance) << i << "·" << j << " R" << r << c;
+            EXPECT_NEAR(T_a_c.t.x, want(0, 3), kTolerance) << i << "·" << j;
+            EXPECT_NEAR(T_a_c.t.y, want(1, 3), kTolerance) << i << "·" << j;
+            EXPECT_NEAR(T_a_c.t.z, want(2, 3), kTolerance) << i << "·" << j;
+        }
+}
+
+TEST(PoseCompose, TheIdentityChangesNothingBitForBit) {
+    const Pose T = pose_of(Eigen::AngleAxisd(1.1, Eigen::Vector3d(0.2, -1.0, 0.4).normalized()).toRotationMatrix(),
+                           {0.3, -4.0, 1.25});
+    for (const Pose& got : {T.compose(Pose{}), Pose{}.compose(T)}) {
+        EXPECT_EQ(std::memcmp(got.R.data(), T.R.data(), sizeof(T.R)), 0);
+        EXPECT_EQ(std::memcmp(&got.t, &T.t, sizeof(T.t)), 0);
+    }
 }
 
 TEST(PoseTolerance, BeyondTheToleranceIsRejectedWithTheDeviation) {

@@ -60,6 +60,13 @@ struct Pose {
     /// max |RᵀR − I| over the nine entries.
     double rotation_deviation() const;
 
+    /// This pose T_a_b followed by T_b_c: T_a_c = T_a_b · T_b_c, i.e. R = R_ab · R_bc and
+    /// t = R_ab · t_bc + t_ab, so that compose(T_b_c).apply(p) = apply(T_b_c.apply(p)) up to rounding.
+    /// Neither pose is checked or orthonormalised (the product of two rotations is one to rounding).
+    /// Composing with the identity Pose{} on either side returns the other pose's values exactly
+    /// (a −0 entry may come back as +0).
+    Pose compose(const Pose& T_b_c) const;
+
     /// R · p + t.
     Vec3 apply(const Vec3& p) const {
         return {R[0] * p.x + R[1] * p.y + R[2] * p.z + t.x, R[3] * p.x + R[4] * p.y + R[5] * p.z + t.y,

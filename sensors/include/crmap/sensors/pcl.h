@@ -146,19 +146,8 @@ IntegrationStats integrate_cloud(Integrator& integrator, const pcl::PointCloud<P
         const std::vector<double> world = copy(identity ? nullptr : &T_world_cloud);
         return integrate_points(integrator, PointSpan(world.data(), world.size() / 3), origin_world, model);
     }
-    Pose T_world_sensor = T_world_cloud;
-    if (viewpoint == CloudViewpoint::SensorPose) {
-        const Pose T_cloud_sensor = viewpoint_pose(cloud);
-        const Pose& A = T_world_cloud;
-        const Pose& B = T_cloud_sensor;
-        for (int r = 0; r < 3; ++r)
-            for (int c = 0; c < 3; ++c) {
-                double s = 0;
-                for (int k = 0; k < 3; ++k) s += A.R[std::size_t(3 * r + k)] * B.R[std::size_t(3 * k + c)];
-                T_world_sensor.R[std::size_t(3 * r + c)] = s;
-            }
-        T_world_sensor.t = A.apply(B.t);
-    }
+    const Pose T_world_sensor =
+        viewpoint == CloudViewpoint::SensorPose ? T_world_cloud.compose(viewpoint_pose(cloud)) : T_world_cloud;
     if constexpr (cloud_read_in_place_v<PointT>) {
         return integrate_scan(integrator, point_span(cloud), T_world_sensor, model);
     } else {
