@@ -6,9 +6,9 @@ add_library(crmap::eval ALIAS crmap_eval)
 target_include_directories(crmap_eval PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)
 find_package(nlohmann_json CONFIG REQUIRED)
-# The public headers declare the JSON formatters (nlohmann/json_fwd.hpp); an installed consumer finds
-# the header-only library where its system keeps it.
-target_link_libraries(crmap_eval PUBLIC crmap $<BUILD_INTERFACE:nlohmann_json::nlohmann_json> PRIVATE crmap_flags)
+# The public headers declare the JSON formatters (nlohmann/json_fwd.hpp), so nlohmann_json is part of
+# the interface, built and installed (crmapConfig.cmake finds it for an installed consumer).
+target_link_libraries(crmap_eval PUBLIC crmap nlohmann_json::nlohmann_json PRIVATE crmap_flags)
 if(CRMAP_HAVE_OCTOMAP)
   target_include_directories(crmap_eval SYSTEM PRIVATE ${OCTOMAP_INCLUDE_DIRS})
   target_link_libraries(crmap_eval PRIVATE ${OCTOMAP_LIBRARIES})
