@@ -115,6 +115,10 @@ py::dict cpp_defaults() {
     sc["crm"] = crm;
     out["ScenarioOptions"] = sc;
 
+    py::dict sw;
+    sw["sigmas_voxels"] = py::tuple(py::cast(crmap::eval::SweepOptions{}.sigmas_voxels));
+    out["SweepOptions"] = sw;
+
     py::dict carmen;
     carmen["kNoReturnAtM"] = crmap::sensors::CarmenScan::kNoReturnAtM;
     carmen["max_range_m"] = crmap::sensors::CarmenScan::lidar_model().max_range_m;

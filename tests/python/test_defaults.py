@@ -201,4 +201,5 @@ def test_the_python_package_takes_its_defaults_from_the_cpp_structs():
     name = CPP["ScenarioOptions"]["name"]
     assert inspect.signature(evaluation.run).parameters["scenario"].default == name
     assert inspect.signature(evaluation.sweep).parameters["scenario"].default == name
+    assert inspect.signature(evaluation.sweep).parameters["sigmas_voxels"].default == CPP["SweepOptions"]["sigmas_voxels"]
     assert transforms._MAX_ROTATION_DEVIATION == CPP["Pose"]["kMaxRotationDeviation"]

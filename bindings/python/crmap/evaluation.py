@@ -3,7 +3,7 @@
     import crmap.evaluation as ev
     r = ev.run("default", sigma_voxels=1.0)        # dict: mae_crm, mae_logodds, ..., series, slice
     ev.plot(r, "plots/")                           # PNGs (matplotlib)
-    s = ev.sweep([0.25, 0.5, 1, 2, 3])             # dict: rows, markdown
+    s = ev.sweep()                                 # dict: rows, markdown; SweepOptions' noise levels
     ev.error_stats(truth, mean, std)               # MAE, Pearson r(|e|, σ), Ic(1), Ic(2)
     ev.confusion(truth, states, mean, std)         # states against truth
     ev.ray_consistency(m, points_world, origin_world, max_range_m)
@@ -17,8 +17,10 @@ import numpy as np
 from . import _crmap
 from .plots import plot  # noqa: F401  (re-exported)
 
-# The scenario run() and sweep() run when none is named: the C++ ScenarioOptions' default.
+# The scenario run() and sweep() run when none is named: the C++ ScenarioOptions' default; and the
+# noise levels of a sweep when none are given: the C++ SweepOptions' default.
 _DEFAULT_SCENARIO = _crmap._cpp_defaults()["ScenarioOptions"]["name"]
+_DEFAULT_SIGMAS_VOXELS = _crmap._cpp_defaults()["SweepOptions"]["sigmas_voxels"]
 
 
 def scenarios():
@@ -34,8 +36,9 @@ def run(scenario=_DEFAULT_SCENARIO, **options):
     return json.loads(_crmap._run_scenario(scenario, **options))
 
 
-def sweep(sigmas_voxels=(0.25, 0.5, 1.0, 2.0, 3.0), *, scenario=_DEFAULT_SCENARIO, **options):
-    """The scenario at each noise level (in voxel sizes): dict with `rows` and a `markdown` table."""
+def sweep(sigmas_voxels=_DEFAULT_SIGMAS_VOXELS, *, scenario=_DEFAULT_SCENARIO, **options):
+    """The scenario at each noise level (in voxel sizes; the C++ SweepOptions' levels when none are given):
+    dict with `rows` and a `markdown` table."""
     sig = [float(s) for s in sigmas_voxels]
     if not sig:
         raise ValueError("sweep: needs at least one noise level")
