@@ -1,8 +1,9 @@
 // Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel (also in each
-// belief storage), the DDA per step, and integration of one simulated sweep per backend. Items
+// belief storage, and over beliefs scattered in memory), the DDA per step, and integration of one simulated sweep per backend. Items
 // processed are reported so Google Benchmark prints rates (steps/s, voxel updates/s, rays/s).
 #include <benchmark/benchmark.h>
 
+#include <algorithm>
 #include <cmath>
 #include <memory>
 #include <random>
@@ -131,6 +132,45 @@ void BM_UpdateVoxelStorage(benchmark::State& state) {
     state.SetLabel(storage == 0 ? "float32" : storage == 1 ? "float16" : "log8");
 }
 BENCHMARK(BM_UpdateVoxelStorage)->Arg(0)->Arg(1)->Arg(2);
+
+// K2 over histograms far larger than the caches (2 M float32 beliefs, 400 MB), one or two factors each
+// as in the belief pass, in four visiting orders: 0 in slot order; 1 shuffled; 2 shuffled, prefetching
+// the belief 16 visits ahead as the belief pass does; 3 an eighth of the voxels, ascending (a batch's
+// voxels in slot order). What the belief pass pays for memory latency beyond BM_UpdateVoxelStorage/0.
+void BM_UpdateVoxelScattered(benchmark::State& state) {
+    const int n = 50;
+    const std::size_t voxels = std::size_t(2) << 20;
+    std::vector<float> level(50), p(voxels * 50, 0.02f), m(voxels);
+    for (int j = 0; j < n; ++j) level[std::size_t(j)] = crm_level(j, n);
+    const crm_factor f[2] = {{-1.0f, 1.0f}, {0.01f, 0.99f}};
+    const crm_u32 order[2] = {0, 1};
+    std::vector<std::uint32_t> visit(voxels);
+    for (std::size_t i = 0; i < voxels; ++i) visit[i] = std::uint32_t(i);
+    const int mode = int(state.range(0));
+    std::mt19937 rng(1);
+    if (mode >= 1) std::shuffle(visit.begin(), visit.end(), rng);
+    std::size_t count = voxels;
+    if (mode == 3) {
+        count = voxels / 8;
+        std::sort(visit.begin(), visit.begin() + std::ptrdiff_t(count));
+    }
+    constexpr std::size_t kAhead = 16;
+    std::size_t i = 0;
+    for (auto _ : state) {
+        if (mode >= 2 && i + kAhead < count) {
+            const char* c = reinterpret_cast<const char*>(&p[std::size_t(visit[i + kAhead]) * 50]);
+            for (int o = 0; o < 200; o += 64) __builtin_prefetch(c + o, 1, 3);
+            __builtin_prefetch(c + 199, 1, 3);
+        }
+        const std::size_t v = visit[i];
+        crm_update_voxel(&p[v * 50], level.data(), n, f, order, 1 + int(v & 1), &m[v], nullptr);
+        i = i + 1 == count ? 0 : i + 1;
+    }
+    state.SetItemsProcessed(state.iterations());
+    const char* labels[] = {"slot order", "shuffled", "shuffled, prefetched", "an eighth, ascending"};
+    state.SetLabel(labels[mode]);
+}
+BENCHMARK(BM_UpdateVoxelScattered)->Arg(0)->Arg(1)->Arg(2)->Arg(3);
 
 // K2 of a compact voxel (the lean tier) with four simple factors: two exact passes, a near-pass and a
 // near-identity; the record absorbs them and the mean and error bound of its belief are recomputed.
