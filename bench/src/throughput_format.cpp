@@ -63,6 +63,22 @@ const char* const kAgreementHeader =
     "| voxel | backend | storage | tier τ | max abs Δ mean | max abs Δ std | 99.9 % of voxels: abs Δ mean / std within | "
     "voxels with abs Δ mean > 2e-3 | state identical |\n|---|---|---|---|---|---|---|---|---|\n";
 
+const char* const kStageHeader =
+    "| voxel | backend | storage | tier τ | traversal | voxel creation | grouping by voxel | ray pass (K1) | belief pass (K2) | "
+    "other | total |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+// Where a CRM run's first repeat spent its time (s); "other" is the rest of the integration calls
+// (batching, the frontend, the pose-sample and statistics bookkeeping).
+void stage_row(std::ostream& md, const ThroughputRun& r) {
+    const StageTimes& t = r.stages;
+    const double total = r.seconds_each_repeat.empty() ? r.seconds : r.seconds_each_repeat.front();
+    const double staged = t.traverse_s + t.allocate_s + t.bucket_s + t.ray_pass_s + t.belief_pass_s;
+    md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << printf_string("%g", r.compact_tolerance);
+    for (double v : {t.traverse_s, t.allocate_s, t.bucket_s, t.ray_pass_s, t.belief_pass_s, std::max(0.0, total - staged), total})
+        md << " | " << printf_string("%.2f", v);
+    md << " |\n";
+}
+
 // Index, belief, cache and compact bytes per stored voxel.
 std::string memory_parts(const ThroughputRun& r) {
     const double pv = per(r.stored_voxels);
@@ -137,6 +153,15 @@ std::string markdown_table(const ThroughputResult& result) {
     if (result.repeats > 1)
         md << "\nSpeeds are medians of " << result.repeats << " runs each (storages in a rotated order; × float32: the median of "
            << "each run's ratio); latencies, memory and agreement are the first run's.\n";
+    bool any_stages = false;
+    std::ostringstream stages;
+    stages << kStageHeader;
+    for (const ThroughputRun& r : result.runs)
+        if (r.ok && r.crm()) {
+            stage_row(stages, r);
+            any_stages = true;
+        }
+    if (any_stages) md << "\nWhere the time goes (s, the first run of each):\n\n" << stages.str();
     if (any_agreement) md << "\nAgainst exact CRM in float32 storage (τ = 0), same backend and rays:\n\n" << agreement.str();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(result.process_peak_rss_bytes)) << ".\n";
     return md.str();

@@ -207,13 +207,24 @@ def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_to
     out = tmp_path / "bench.json"
     args = [str(crmap_tool), "bench", "--data", str(hku_dir.parent), "--keyframes", "2", "--voxel-sizes", "0.3",
             "--backends", "cpu", "--storages", "float32", "log8", "--tolerances", "0", "--repeats", "2"]
-    subprocess.run(args + ["--json", str(out)], check=True, capture_output=True)
+    md = tmp_path / "bench.md"
+    subprocess.run(args + ["--json", str(out), "--markdown", str(md)], check=True, capture_output=True)
     j = json.loads(out.read_text())
     assert j["repeats"] == 2
     runs = {r["storage"]: r for r in j["runs"]}
     for r in runs.values():
         assert len(r["seconds_each_repeat"]) == 2 and r["seconds"] in r["seconds_each_repeat"]
     assert runs["float32"]["ratio_to_exact_float32"] == 1.0 and runs["log8"]["ratio_to_exact_float32"] > 0
+    # The stage table: one row per CRM run, its stages and the rest adding up to the first run's time
+    # (each figure rounded to 0.01 s, seven of them).
+    stages = md.read_text().split("Where the time goes")[1].split("\n\n")[1].splitlines()[2:]
+    assert len(stages) == 2
+    for row in stages:
+        cells = [c.strip() for c in row.strip("|").split("|")]
+        storage, figures = cells[2], [float(c) for c in cells[4:]]
+        assert figures[-1] == pytest.approx(runs[storage]["seconds_each_repeat"][0], abs=0.006)
+        assert sum(figures[:-1]) == pytest.approx(figures[-1], abs=0.04)
+        assert figures[4] == pytest.approx(runs[storage]["stages"]["belief_pass_s"], abs=0.006)
     bad = subprocess.run(args[:-1] + ["0"], capture_output=True, text=True)
     assert bad.returncode == 1 and "repeats" in bad.stderr
 
