@@ -90,6 +90,23 @@ crm_ray kernel_ray(const RandomRay& r) {
     return k;
 }
 
+// crm_recip's host branch divides in float, its OpenCL branch in double and rounds; the two must give the
+// same bits (double rounding of a quotient is innocuous from 53 to 24 bits). Checked exactly over random
+// positive float bit patterns across the whole range (subnormals, and those whose reciprocal overflows,
+// included) and over the values a sum of masses takes.
+TEST(CrmRecip, TheFloatQuotientIsTheDoubleQuotientRounded) {
+    std::mt19937 rng(7);
+    std::uniform_int_distribution<std::uint32_t> bits(1u, 0x7f7fffffu);  // +min subnormal .. +max finite
+    auto check = [](float s) {
+        const float want = float(1.0 / double(s));
+        const float got = crm_recip(s);
+        ASSERT_EQ(crm_float_bits(got), crm_float_bits(want)) << "s = " << s;
+    };
+    for (int i = 0; i < 2000000; ++i) check(crm_bits_float(bits(rng)));
+    std::uniform_real_distribution<float> sums(0.5f, 2.0f);
+    for (int i = 0; i < 1000000; ++i) check(sums(rng));
+}
+
 TEST(RayFactors, MatchBruteForceMeanFieldLikelihood) {
     std::mt19937_64 rng(7);
     int checked = 0;
