@@ -1,10 +1,13 @@
 // Every backend against the others: cpu and opencl bit-identical, cpu with one ray per batch equal to
-// sequential, rays that share no voxel equal to sequential at any batch size, clear backend errors.
+// sequential, rays that share no voxel equal to sequential at any batch size, readers that interleave
+// with integration, clear backend errors.
 #include <gtest/gtest.h>
 
 #include <cmath>
 #include <cstdlib>
 #include <random>
+#include <string>
+#include <vector>
 
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
@@ -98,6 +101,55 @@ TEST(Backends, OpenClCountsTheBytesItMovesToAndFromTheDevice) {
                 EXPECT_GE(s.device_bytes_out, s.voxel_updates * sizeof(crm_factor)) << "tolerance " << tolerance;
             else
                 EXPECT_GE(s.device_bytes_out, s.voxels_touched * std::size_t(map.levels()) * sizeof(float));
+        }
+    }
+}
+
+// What the map's readers see right after each integration call, on every backend, exact and tiered: point
+// queries and iteration, a save and load, and a teammate replaying the call's reported factors all see
+// every update of that call (the teammate replays it batch by batch, as the exchange sends it), and
+// agree with the cpu backend bit for bit at every step. (A backend that
+// keeps the map's hot state on a device must bring the host's map up to date before any of these.)
+TEST(Backends, QueriesSavesAndExchangeSeeEveryUpdateRightAfterIntegration) {
+    const auto sweeps = room_sweeps(2, 45);
+    const std::string dir = crmap_test::temp_dir("interleave");
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        crmap::MapOptions mo;
+        mo.compact_tolerance = tolerance;
+        std::vector<crmap_test::MapSnapshot> cpu_steps;
+        std::vector<std::vector<crmap::VoxelState>> cpu_states;
+        for (const Backend backend : {Backend::Cpu, Backend::OpenCL}) {
+            if (backend == Backend::OpenCL && !have_opencl()) continue;
+            const std::string what = crmap::to_string(backend) + ", tolerance " + std::to_string(tolerance);
+            Map map(mo), replica(mo);
+            crmap::IntegratorOptions o;
+            o.backend = backend;
+            o.max_rays_per_batch = 500;  // several batches per call
+            crmap::Integrator integ(map, o), teammate(replica);
+            std::vector<std::vector<crmap::AppliedFactor>> reported;  // one entry per batch, replayed as one
+            integ.set_factor_sink([&](const crmap::AppliedFactor* f, std::size_t n) { reported.emplace_back(f, f + n); });
+            for (std::size_t k = 0; k < sweeps.size(); ++k) {
+                const Sweep& w = sweeps[k];
+                const PointSpan pts(w.points.data(), w.points.size() / 3);
+                reported.clear();
+                crmap::sensors::integrate_points(integ, pts, w.origin, crmap::sensors::LidarModel{});
+                const auto now = crmap_test::snapshot(map);
+                const PointSpan queried(sweeps[0].points.data(), sweeps[0].points.size() / 3);  // finite points
+                std::vector<crmap::VoxelState> states(queried.size());
+                map.state(queried, states.data());
+                const std::string file = dir + "/step.vdb";
+                map.save(file);
+                EXPECT_TRUE(crmap_test::snapshot(Map::load(file)) == now) << what << ", after sweep " << k;
+                for (const auto& batch : reported) teammate.apply_factors(batch.data(), batch.size());
+                EXPECT_TRUE(crmap_test::snapshot(replica) == now) << what << ", after sweep " << k;
+                if (backend == Backend::Cpu) {
+                    cpu_steps.push_back(now);
+                    cpu_states.push_back(states);
+                } else {
+                    EXPECT_TRUE(now == cpu_steps[k]) << what << ", after sweep " << k;
+                    EXPECT_EQ(states, cpu_states[k]) << what << ", after sweep " << k;
+                }
+            }
         }
     }
 }
