@@ -1,6 +1,7 @@
 // Micro-benchmarks: the ray pass (K1) per voxel step, the belief update (K2) per voxel (also in each
-// belief storage, and over beliefs scattered in memory), the DDA per step, and integration of one simulated sweep per backend. Items
-// processed are reported so Google Benchmark prints rates (steps/s, voxel updates/s, rays/s).
+// belief storage, and over beliefs scattered in memory), the DDA per step, and integration of one
+// simulated sweep per backend. Items processed are reported so Google Benchmark prints rates (steps/s,
+// voxel updates/s, rays/s).
 #include <benchmark/benchmark.h>
 
 #include <algorithm>
@@ -135,8 +136,8 @@ BENCHMARK(BM_UpdateVoxelStorage)->Arg(0)->Arg(1)->Arg(2);
 
 // K2 over histograms far larger than the caches (2 M float32 beliefs, 400 MB), one or two factors each
 // as in the belief pass, in four visiting orders: 0 in slot order; 1 shuffled; 2 shuffled, prefetching
-// the belief 16 visits ahead as the belief pass does; 3 an eighth of the voxels, ascending (a batch's
-// voxels in slot order). What the belief pass pays for memory latency beyond BM_UpdateVoxelStorage/0.
+// each belief 16 visits ahead (the belief pass prefetches six voxels ahead); 3 an eighth of the voxels,
+// ascending (a batch's voxels in slot order). What the belief pass pays for memory latency beyond BM_UpdateVoxelStorage/0.
 void BM_UpdateVoxelScattered(benchmark::State& state) {
     const int n = 50;
     const std::size_t voxels = std::size_t(2) << 20;
