@@ -225,6 +225,29 @@ double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec
     });
 }
 
+RayFailures ray_failures(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
+    std::size_t rays = 0, return_free = 0, return_unknown = 0, before_unknown = 0, before_occupied = 0, any = 0;
+    fraction_of_rays(map.voxel_size_m(), pts, o, max_range_m, 1, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
+        ++rays;
+        const VoxelState at_return = map.at(hit).state;
+        bool unknown = false, occupied = false;
+        for (const VoxelIndex& v : before) {
+            const VoxelState st = map.at(v).state;
+            unknown = unknown || st == VoxelState::Unknown;
+            occupied = occupied || st == VoxelState::Occupied;
+        }
+        return_free += at_return == VoxelState::Free;
+        return_unknown += at_return == VoxelState::Unknown;
+        before_unknown += unknown;
+        before_occupied += occupied;
+        any += at_return != VoxelState::Occupied || unknown || occupied;
+        return true;
+    });
+    const double n = double(std::max<std::size_t>(rays, 1));
+    return {double(return_free) / n, double(return_unknown) / n, double(before_unknown) / n, double(before_occupied) / n,
+            double(any) / n};
+}
+
 double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int margin_voxels) {
     return fraction_of_rays(map.voxel_size_m(), pts, o, max_range_m, margin_voxels + 1,
                             [&](const VoxelIndex&, const std::vector<VoxelIndex>& before) {

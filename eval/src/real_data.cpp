@@ -50,8 +50,18 @@ std::vector<StateThresholds> decision_rules() {
 // Accumulates the held-out rays' consistency per map, weighted by ray count: CRM with its own state
 // thresholds and with the log-odds maps' decision rule, the two log-odds maps, and CRM under each of
 // decision_rules().
+// Fractions of rays, weighted by the rays they were taken over.
+void add_weighted(RayFailures& sum, const RayFailures& f, double w) {
+    sum.return_free += f.return_free * w;
+    sum.return_unknown += f.return_unknown * w;
+    sum.before_unknown += f.before_unknown * w;
+    sum.before_occupied += f.before_occupied * w;
+    sum.any += f.any * w;
+}
+
 struct Consistency {
     double sum[4] = {0, 0, 0, 0};
+    RayFailures failures[3];  // CRM, OctoMap, ramp: weighted sums
     std::vector<double> rule_sum = std::vector<double>(decision_rules().size(), 0.0);
     std::size_t rays = 0;
     void add(Maps& m, const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
@@ -60,6 +70,8 @@ struct Consistency {
         const auto crm = view_of(m.crm), crm_half = view_of(m.crm, "CRM", 1.0, &half);
         const OccupancyView* views[4] = {crm.get(), crm_half.get(), m.octo.get(), m.ramp.get()};
         for (int k = 0; k < 4; ++k) sum[k] += ray_consistency(*views[k], span, origin, max_range_m) * double(span.size());
+        const OccupancyView* failing[3] = {crm.get(), m.octo.get(), m.ramp.get()};
+        for (int k = 0; k < 3; ++k) add_weighted(failures[k], ray_failures(*failing[k], span, origin, max_range_m), double(span.size()));
         const auto rules = decision_rules();
         for (std::size_t r = 0; r < rules.size(); ++r)
             rule_sum[r] += ray_consistency(*view_of(m.crm, "CRM", 1.0, &rules[r]), span, origin, max_range_m) * double(span.size());
@@ -75,6 +87,8 @@ struct Consistency {
         c.logodds_ramp = sum[3] / n;
         const auto list = decision_rules();
         for (std::size_t r = 0; r < list.size(); ++r) c.crm_by_rule.emplace_back(list[r], rule_sum[r] / n);
+        RayFailures* out[3] = {&c.failures_crm, &c.failures_logodds, &c.failures_logodds_ramp};
+        for (int k = 0; k < 3; ++k) add_weighted(*out[k], failures[k], 1.0 / n);
         return c;
     }
 };

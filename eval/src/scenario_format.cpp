@@ -181,6 +181,13 @@ json to_json(const HeldOutConsistency& c, json extra) {
                          {"free_probability", rule.free_probability},
                          {"ray_consistency_crm", consistency}});
     extra["ray_consistency_crm_by_rule"] = rules;
+    auto failures = [](const RayFailures& f) {
+        return json{{"return_free", f.return_free}, {"return_unknown", f.return_unknown}, {"before_unknown", f.before_unknown},
+                    {"before_occupied", f.before_occupied}, {"any", f.any}};
+    };
+    extra["ray_failures"] = {{"crm", failures(c.failures_crm)},
+                             {"logodds", failures(c.failures_logodds)},
+                             {"logodds_ramp", failures(c.failures_logodds_ramp)}};
     return extra;
 }
 

@@ -170,6 +170,55 @@ TEST(Scenario, ResultHasEveryMetricOverTime) {
 // The blocked share of a voxel is the share of the reference rays reaching it that end in it: two rays
 // along x from the origin, one ending in the voxel at 1 m and one passing it to end at 2 m, give 1/2 at
 // 1 m, 1 at 2 m and 0 before; a voxel no ray reaches has no entry.
+// A view whose states are a function of the voxel index: along +x, voxels 0–4 FREE, 5–6 as given, the
+// return's voxel 10 as given, everything else FREE.
+class LineView : public ev::OccupancyView {
+public:
+    LineView(crmap::VoxelState middle, crmap::VoxelState at_return) : middle_(middle), return_(at_return) {}
+    std::string name() const override { return "line"; }
+    double voxel_size_m() const override { return 0.1; }
+    ev::VoxelReport at(const crmap::VoxelIndex& v) const override {
+        ev::VoxelReport r;
+        r.known = true;
+        r.state = v.i == 10 ? return_ : (v.i == 5 || v.i == 6) ? middle_ : crmap::VoxelState::Free;
+        return r;
+    }
+    void for_each_known(const std::function<void(const crmap::VoxelIndex&)>&) const override {}
+
+private:
+    crmap::VoxelState middle_, return_;
+};
+
+TEST(EvalMetrics, RayFailuresSayWhereEachRayFails) {
+    using crmap::VoxelState;
+    // Two rays along +x ending in voxel 10, and one ending in voxel 3, which is FREE (so that ray always
+    // fails at its return, with only FREE voxels before it).
+    const double pts[] = {1.0, 0.0, 0.0, 1.02, 0.0, 0.0, 0.3, 0.0, 0.0};
+    const PointSpan span(pts, 3);
+    const Vec3 o{0, 0, 0};
+    struct Case {
+        VoxelState middle, at_return;
+        ev::RayFailures want;
+    };
+    const double third = 1.0 / 3.0, two = 2.0 / 3.0;
+    const Case cases[] = {
+        {VoxelState::Free, VoxelState::Occupied, {third, 0, 0, 0, third}},
+        {VoxelState::Unknown, VoxelState::Occupied, {third, 0, two, 0, 1.0}},
+        {VoxelState::Occupied, VoxelState::Unknown, {third, two, 0, two, 1.0}},
+        {VoxelState::Free, VoxelState::Free, {1.0, 0, 0, 0, 1.0}},
+    };
+    for (const Case& c : cases) {
+        const LineView view(c.middle, c.at_return);
+        const ev::RayFailures f = ev::ray_failures(view, span, o, 10.0);
+        EXPECT_DOUBLE_EQ(f.return_free, c.want.return_free);
+        EXPECT_DOUBLE_EQ(f.return_unknown, c.want.return_unknown);
+        EXPECT_DOUBLE_EQ(f.before_unknown, c.want.before_unknown);
+        EXPECT_DOUBLE_EQ(f.before_occupied, c.want.before_occupied);
+        EXPECT_DOUBLE_EQ(f.any, c.want.any);
+        EXPECT_DOUBLE_EQ(f.any, 1.0 - ev::ray_consistency(view, span, o, 10.0));
+    }
+}
+
 TEST(EvalMetrics, BlockedShareCountsTheRaysThatEndInAVoxel) {
     const double s = 0.1;
     const double pts[] = {1.0, 0.0, 0.0, 2.0, 0.0, 0.0};

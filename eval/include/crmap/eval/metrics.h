@@ -100,6 +100,16 @@ std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyVie
 double ray_consistency(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
                        double max_range_m);
 
+/// How held-out rays fail ray consistency, as fractions of the rays ray_consistency counts (walked as it
+/// walks them): the return's voxel FREE or UNKNOWN instead of OCCUPIED; some voxel before it UNKNOWN, or
+/// OCCUPIED, instead of FREE. One ray may fail in several ways; `any` is 1 − ray_consistency.
+struct RayFailures {
+    double return_free = 0.0, return_unknown = 0.0;
+    double before_unknown = 0.0, before_occupied = 0.0;
+    double any = 0.0;
+};
+RayFailures ray_failures(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world, double max_range_m);
+
 /// The fraction of held-out rays that the map contradicts: some voxel classified occupied lies on the
 /// ray more than `margin_voxels` voxels before its return (a phantom obstacle the ray passed through).
 double ray_contradiction(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,

@@ -176,6 +176,8 @@ struct HeldOutConsistency {
     double logodds_ramp = 0.0;       ///< the ramp log-odds map
     /// CRM under each decision rule of the rule study (docs/evaluation.md).
     std::vector<std::pair<StateThresholds, double>> crm_by_rule;
+    /// How the held-out rays fail, for CRM (its own thresholds), OctoMap and the ramp map.
+    RayFailures failures_crm, failures_logodds, failures_logodds_ramp;
 };
 
 /// TUM fr2/pioneer: all frames but the last mapped at voxel_size_m, every 4th pixel of the last held out.
