@@ -85,98 +85,83 @@ struct PcdData {
 };
 
 PointCloudXYZ read_pcd_compressed(const PcdData& d, const InflateLimits& limits) {
-    const std::string& bytes = d.bytes;
-    const std::string& name = d.name;
-    const std::size_t pos = d.pos, record = d.record;
-    const std::uint64_t points = d.points, data_bytes = d.data_bytes;
-    const Field* const* xyz = d.xyz;
     PointCloudXYZ cloud;
     // PCL's layout: uint32 compressed size, uint32 raw size, LZF data; the raw data holds each field
     // for all points in turn (x of every point, then y, ...).
-    if (bytes.size() - pos < 8) throw FormatError(name + ": byte " + std::to_string(pos) + ": truncated compressed header");
+    if (d.bytes.size() - d.pos < 8) throw FormatError(d.name + ": byte " + std::to_string(d.pos) + ": truncated compressed header");
     std::uint32_t packed = 0, raw = 0;
-    std::memcpy(&packed, bytes.data() + pos, 4);
-    std::memcpy(&raw, bytes.data() + pos + 4, 4);
-    if (std::uint64_t(raw) != data_bytes)
-        throw FormatError(name + ": byte " + std::to_string(pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
-                          std::to_string(points) + " points of " + std::to_string(record) + " bytes");
-    if (bytes.size() - pos - 8 < packed)
-        throw FormatError(name + ": byte " + std::to_string(pos + 8) + ": compressed data truncated: the header claims " +
-                          std::to_string(packed) + " bytes, the file has " + std::to_string(bytes.size() - pos - 8));
+    std::memcpy(&packed, d.bytes.data() + d.pos, 4);
+    std::memcpy(&raw, d.bytes.data() + d.pos + 4, 4);
+    if (std::uint64_t(raw) != d.data_bytes)
+        throw FormatError(d.name + ": byte " + std::to_string(d.pos + 4) + ": raw size " + std::to_string(raw) + " differs from " +
+                          std::to_string(d.points) + " points of " + std::to_string(d.record) + " bytes");
+    if (d.bytes.size() - d.pos - 8 < packed)
+        throw FormatError(d.name + ": byte " + std::to_string(d.pos + 8) + ": compressed data truncated: the header claims " +
+                          std::to_string(packed) + " bytes, the file has " + std::to_string(d.bytes.size() - d.pos - 8));
     // LZF expands at most 88× (a 3-byte back reference copies 264 bytes); the allowance is tighter.
     const std::uint64_t allowed = limits.allowance(packed);
     if (raw > allowed)
-        throw CapacityError(name + ": byte " + std::to_string(pos + 4) + ": " + std::to_string(packed) +
+        throw CapacityError(d.name + ": byte " + std::to_string(d.pos + 4) + ": " + std::to_string(packed) +
                             " bytes of LZF data claim to inflate to " + std::to_string(raw) + " bytes, more than the " +
                             std::to_string(allowed) + " allowed (InflateLimits: " + std::to_string(limits.max_ratio) +
                             "x the compressed size, at least " + std::to_string(limits.min_allowance_bytes) + ")");
-    const std::string soa = lzf_decompress(bytes.data() + pos + 8, packed, raw, name, pos + 8);
-    cloud.xyz.resize(std::size_t(points) * 3);
+    const std::string soa = lzf_decompress(d.bytes.data() + d.pos + 8, packed, raw, d.name, d.pos + 8);
+    cloud.xyz.resize(std::size_t(d.points) * 3);
     for (int a = 0; a < 3; ++a) {
-        const std::size_t base = std::size_t(points) * xyz[a]->offset;  // field blocks follow each other
-        for (std::size_t n = 0; n < points; ++n)
-            cloud.xyz[3 * n + std::size_t(a)] = read_float_field(soa.data() + base + n * xyz[a]->size, xyz[a]->size);
+        const std::size_t base = std::size_t(d.points) * d.xyz[a]->offset;  // field blocks follow each other
+        for (std::size_t n = 0; n < d.points; ++n)
+            cloud.xyz[3 * n + std::size_t(a)] = read_float_field(soa.data() + base + n * d.xyz[a]->size, d.xyz[a]->size);
     }
     return cloud;
 }
 
 PointCloudXYZ read_pcd_binary(const PcdData& d) {
-    const std::string& bytes = d.bytes;
-    const std::string& name = d.name;
-    const std::size_t pos = d.pos, record = d.record;
-    const std::uint64_t points = d.points, data_bytes = d.data_bytes;
-    const Field* const* xyz = d.xyz;
     PointCloudXYZ cloud;
-    const std::uint64_t need = data_bytes;
-    if (bytes.size() - pos < need)
-        throw FormatError(name + ": binary point data at byte offset " + std::to_string(pos) + " is truncated: " +
-                          std::to_string(points) + " points of " + std::to_string(record) + " bytes need " +
-                          std::to_string(need) + " bytes, the file has " + std::to_string(bytes.size() - pos));
-    cloud.xyz.resize(std::size_t(points) * 3);
-    const char* base = bytes.data() + pos;
-    for (std::size_t n = 0; n < points; ++n)
+    const std::uint64_t need = d.data_bytes;
+    if (d.bytes.size() - d.pos < need)
+        throw FormatError(d.name + ": binary point data at byte offset " + std::to_string(d.pos) + " is truncated: " +
+                          std::to_string(d.points) + " points of " + std::to_string(d.record) + " bytes need " +
+                          std::to_string(need) + " bytes, the file has " + std::to_string(d.bytes.size() - d.pos));
+    cloud.xyz.resize(std::size_t(d.points) * 3);
+    const char* base = d.bytes.data() + d.pos;
+    for (std::size_t n = 0; n < d.points; ++n)
         for (int a = 0; a < 3; ++a)
-            cloud.xyz[3 * n + std::size_t(a)] = read_float_field(base + n * record + xyz[a]->offset, xyz[a]->size);
+            cloud.xyz[3 * n + std::size_t(a)] = read_float_field(base + n * d.record + d.xyz[a]->offset, d.xyz[a]->size);
     return cloud;
 }
 
 PointCloudXYZ read_pcd_ascii(const PcdData& d) {
-    const std::string& bytes = d.bytes;
-    const std::string& name = d.name;
-    std::size_t pos = d.pos, line_no = d.line_no;
-    const std::uint64_t points = d.points;
-    const Field* const* xyz = d.xyz;
-    const std::vector<Field>& fields = d.fields;
+    std::size_t pos = d.pos, line_no = d.line_no;  // advanced line by line below
     PointCloudXYZ cloud;
     std::size_t tokens_per_point = 0;
     std::size_t token_index[3] = {0, 0, 0};
-    for (const Field& f : fields) {
+    for (const Field& f : d.fields) {
         for (int a = 0; a < 3; ++a)
-            if (&f == xyz[a]) token_index[a] = tokens_per_point;
+            if (&f == d.xyz[a]) token_index[a] = tokens_per_point;
         tokens_per_point += f.count;
     }
-    if (points > bytes.size())
-        fail_line(name, line_no, "POINTS " + std::to_string(points) + " exceeds what the " + std::to_string(bytes.size()) +
+    if (d.points > d.bytes.size())
+        fail_line(d.name, line_no, "POINTS " + std::to_string(d.points) + " exceeds what the " + std::to_string(d.bytes.size()) +
                                      " bytes of the file can hold");
     // Every point takes at least one byte per value and a separator after it (but the last): reserve
     // no more than the data can hold; a shorter file ends in the loop, with the line it ends at.
-    cloud.xyz.reserve(std::size_t(std::min<std::uint64_t>(points, (bytes.size() - pos + 1) / (2 * tokens_per_point))) * 3);
+    cloud.xyz.reserve(std::size_t(std::min<std::uint64_t>(d.points, (d.bytes.size() - pos + 1) / (2 * tokens_per_point))) * 3);
     std::size_t got = 0;
-    while (got < points) {
-        if (pos >= bytes.size())
-            fail_line(name, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(points) + " points");
-        const std::size_t eol = bytes.find('\n', pos);
-        const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
-        pos = eol == std::string::npos ? bytes.size() : eol + 1;
+    while (got < d.points) {
+        if (pos >= d.bytes.size())
+            fail_line(d.name, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(d.points) + " points");
+        const std::size_t eol = d.bytes.find('\n', pos);
+        const std::string line = d.bytes.substr(pos, (eol == std::string::npos ? d.bytes.size() : eol) - pos);
+        pos = eol == std::string::npos ? d.bytes.size() : eol + 1;
         ++line_no;
         const auto tok = detail::split_ws(line);
         if (tok.empty()) continue;
         if (tok.size() != tokens_per_point)
-            fail_line(name, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
+            fail_line(d.name, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
         for (int a = 0; a < 3; ++a) {
             double v;
             if (!detail::parse_double(tok[token_index[a]], &v))
-                fail_line(name, line_no, "'" + tok[token_index[a]] + "' is not a number");
+                fail_line(d.name, line_no, "'" + tok[token_index[a]] + "' is not a number");
             cloud.xyz.push_back(static_cast<float>(v));
         }
         ++got;
