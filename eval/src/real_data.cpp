@@ -68,10 +68,15 @@ struct Consistency {
         const PointSpan span(pts.data(), pts.size() / 3);
         const StateThresholds half = logodds_like_thresholds();
         const auto crm = view_of(m.crm), crm_half = view_of(m.crm, "CRM", 1.0, &half);
-        const OccupancyView* views[4] = {crm.get(), crm_half.get(), m.octo.get(), m.ramp.get()};
-        for (int k = 0; k < 4; ++k) sum[k] += ray_consistency(*views[k], span, origin, max_range_m) * double(span.size());
+        // One walk per map: the consistency of CRM, OctoMap and the ramp map is what their failures leave.
         const OccupancyView* failing[3] = {crm.get(), m.octo.get(), m.ramp.get()};
-        for (int k = 0; k < 3; ++k) add_weighted(failures[k], ray_failures(*failing[k], span, origin, max_range_m), double(span.size()));
+        const int slot[3] = {0, 2, 3};
+        for (int k = 0; k < 3; ++k) {
+            const RayFailures f = ray_failures(*failing[k], span, origin, max_range_m);
+            add_weighted(failures[k], f, double(span.size()));
+            sum[slot[k]] += (1.0 - f.any) * double(span.size());
+        }
+        sum[1] += ray_consistency(*crm_half, span, origin, max_range_m) * double(span.size());
         const auto rules = decision_rules();
         for (std::size_t r = 0; r < rules.size(); ++r)
             rule_sum[r] += ray_consistency(*view_of(m.crm, "CRM", 1.0, &rules[r]), span, origin, max_range_m) * double(span.size());
