@@ -215,16 +215,19 @@ def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_to
     for r in runs.values():
         assert len(r["seconds_each_repeat"]) == 2 and r["seconds"] in r["seconds_each_repeat"]
     assert runs["float32"]["ratio_to_exact_float32"] == 1.0 and runs["log8"]["ratio_to_exact_float32"] > 0
-    # The stage table: one row per CRM run, its stages and the rest adding up to the first run's time
-    # (each figure rounded to 0.01 s, seven of them).
+    # The stage table: one row per CRM run, each stage the JSON's (rounded to 0.01 s), "other" never
+    # negative, the total the first run's time.
     stages = md.read_text().split("Where the time goes")[1].split("\n\n")[1].splitlines()[2:]
     assert len(stages) == 2
     for row in stages:
         cells = [c.strip() for c in row.strip("|").split("|")]
         storage, figures = cells[2], [float(c) for c in cells[4:]]
         assert figures[-1] == pytest.approx(runs[storage]["seconds_each_repeat"][0], abs=0.006)
-        assert sum(figures[:-1]) == pytest.approx(figures[-1], abs=0.04)
-        assert figures[4] == pytest.approx(runs[storage]["stages"]["belief_pass_s"], abs=0.006)
+        names = ["traverse_s", "allocate_s", "bucket_s", "ray_pass_s", "belief_pass_s"]
+        for k, stage in enumerate(names):
+            assert figures[k] == pytest.approx(runs[storage]["stages"][stage], abs=0.006), stage
+        assert figures[5] >= 0.0
+        assert sum(runs[storage]["stages"].values()) <= runs[storage]["seconds_each_repeat"][0] + 1e-9
     bad = subprocess.run(args[:-1] + ["0"], capture_output=True, text=True)
     assert bad.returncode == 1 and "repeats" in bad.stderr
 
