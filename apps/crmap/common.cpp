@@ -1,6 +1,6 @@
 #include "common.h"
 
-#include <sys/stat.h>
+#include <filesystem>
 
 #include <cstdio>
 #include <cstdlib>
@@ -40,8 +40,8 @@ void write_file_atomic(const std::string& path, const std::string& bytes) {
 }
 
 bool is_dir(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
+    std::error_code ec;
+    return std::filesystem::is_directory(p, ec);
 }
 
 std::string read_text_file(const std::string& path, const std::string& what) {

@@ -1,6 +1,6 @@
 #include "eval_cmd.h"
 
-#include <sys/stat.h>
+#include <filesystem>
 
 #include <CLI/CLI.hpp>
 #include <cstdio>
@@ -33,7 +33,8 @@ struct EvalCommand {
 std::string output_folder(const EvalCommand& cmd, const std::string& scenario) {
     const std::string dir = !cmd.out_dir.empty() ? cmd.out_dir : cmd.json ? std::string() : "crmap-eval-" + scenario;
     if (dir.empty()) return dir;
-    ::mkdir(dir.c_str(), 0755);
+    std::error_code ec;
+    std::filesystem::create_directory(dir, ec);
     if (!is_dir(dir)) throw crmap::IoError(dir + ": cannot create the output folder");
     return dir;
 }

@@ -1,10 +1,10 @@
 #include "crmap/bench/demo.h"
 
-#include <sys/stat.h>
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <vector>
 
@@ -20,14 +20,11 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
-bool is_folder(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
-}
-
+// The size of a file, 0 if it cannot be read.
 std::uint64_t file_bytes(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 ? std::uint64_t(st.st_size) : 0;
+    std::error_code ec;
+    const std::uintmax_t size = std::filesystem::file_size(p, ec);
+    return ec ? 0 : std::uint64_t(size);
 }
 
 // The synthetic fallback: the analytic room, scanned from a loop of 40 poses.
@@ -97,7 +94,8 @@ std::vector<Vec3> map_frames(const DemoOptions& opt, const Map& map, Integrator&
 
 // Saves the map and draws its slice at the sensor's median height.
 void write_outputs(const DemoOptions& opt, const Map& map, const std::vector<Vec3>& path, DemoResult& r) {
-    ::mkdir(opt.out_dir.c_str(), 0755);
+    std::error_code made;
+    std::filesystem::create_directory(opt.out_dir, made);  // a folder that cannot be made fails the save below, naming it
     const std::string stem = opt.out_dir + (r.real ? "/hku_map" : "/synthetic_map");
     r.map_file = stem + ".vdb";
     r.slice_png = stem + "_slice.png";
@@ -155,7 +153,8 @@ nlohmann::json slice_json(const std::string& png, const sensors::SliceLayout& sl
 DemoResult run_demo(const DemoOptions& opt) {
     const auto t_start = Clock::now();
     DemoResult r;
-    r.real = !opt.synthetic && is_folder(opt.hku_dir);
+    std::error_code ec;
+    r.real = !opt.synthetic && std::filesystem::is_directory(opt.hku_dir, ec);
     r.data = r.real ? opt.hku_dir : "synthetic";
     MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;

@@ -1,8 +1,8 @@
 #include "crmap/sensors/frame.h"
 
-#include <sys/stat.h>
 
 #include <algorithm>
+#include <filesystem>
 #include <memory>
 
 #include "crmap/errors.h"
@@ -73,16 +73,6 @@ const Format kFormats[] = {
     {"middlebury", InputKind::Folder, false, "one Middlebury scene folder"},
 };
 
-bool is_folder(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0 && S_ISDIR(st.st_mode);
-}
-
-bool exists(const std::string& p) {
-    struct stat st;
-    return ::stat(p.c_str(), &st) == 0;
-}
-
 // The inputs are as many as the format reads and of its kind: a folder given for a file (or the reverse)
 // is named here, before a reader fails on it with a stream error that names nothing. Missing paths are
 // left to the readers, whose errors name them.
@@ -98,8 +88,10 @@ const Format& check_inputs(const DatasetSpec& spec) {
     if (it->many ? n == 0 : n != 1)
         throw ConfigError("format " + spec.format + ": expected " + it->what + ", got " + std::to_string(n) + " inputs");
     for (const std::string& in : spec.inputs) {
-        if (it->kind == InputKind::File && is_folder(in)) throw ConfigError(in + ": is a folder; format " + spec.format + " reads a file");
-        if (it->kind == InputKind::Folder && exists(in) && !is_folder(in))
+        std::error_code ec;  // a path that cannot be examined is left to the reader, as a missing one
+        const bool folder = std::filesystem::is_directory(in, ec);
+        if (it->kind == InputKind::File && folder) throw ConfigError(in + ": is a folder; format " + spec.format + " reads a file");
+        if (it->kind == InputKind::Folder && std::filesystem::exists(in, ec) && !folder)
             throw ConfigError(in + ": is not a folder; format " + spec.format + " reads a folder");
     }
     return *it;
