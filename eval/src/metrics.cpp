@@ -225,27 +225,51 @@ double ray_consistency(const OccupancyView& map, const PointSpan& pts, const Vec
     });
 }
 
-RayFailures ray_failures(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m) {
+RayFailures ray_failures(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m,
+                         const RayCounts* mapped) {
+    if (mapped && mapped->voxel_size_m() != map.voxel_size_m())
+        throw ConfigError("ray_failures: the mapped ray counts are of another voxel size than the map");
     std::size_t rays = 0, return_free = 0, return_unknown = 0, before_unknown = 0, before_occupied = 0, any = 0;
+    std::size_t return_unreached = 0, before_unreached = 0, shared = 0;
+    double share_sum = 0.0;
     fraction_of_rays(map.voxel_size_m(), pts, o, max_range_m, 1, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
         ++rays;
-        const VoxelState at_return = map.at(hit).state;
-        bool unknown = false, occupied = false;
+        const VoxelReport at_return = map.at(hit);
+        bool unknown = false, occupied = false, unreached = false;
         for (const VoxelIndex& v : before) {
-            const VoxelState st = map.at(v).state;
-            unknown = unknown || st == VoxelState::Unknown;
-            occupied = occupied || st == VoxelState::Occupied;
+            const VoxelReport r = map.at(v);
+            unknown = unknown || r.state == VoxelState::Unknown;
+            occupied = occupied || r.state == VoxelState::Occupied;
+            unreached = unreached || !r.known;
         }
-        return_free += at_return == VoxelState::Free;
-        return_unknown += at_return == VoxelState::Unknown;
+        return_free += at_return.state == VoxelState::Free;
+        return_unknown += at_return.state == VoxelState::Unknown;
+        return_unreached += !at_return.known;
         before_unknown += unknown;
         before_occupied += occupied;
-        any += at_return != VoxelState::Occupied || unknown || occupied;
+        before_unreached += unreached;
+        any += at_return.state != VoxelState::Occupied || unknown || occupied;
+        if (mapped && at_return.state == VoxelState::Free) {
+            const double share = mapped->share(hit);
+            if (!std::isnan(share)) {
+                share_sum += share;
+                ++shared;
+            }
+        }
         return true;
     });
     const double n = double(std::max<std::size_t>(rays, 1));
-    return {double(return_free) / n, double(return_unknown) / n, double(before_unknown) / n, double(before_occupied) / n,
-            double(any) / n};
+    RayFailures f;
+    f.return_free = double(return_free) / n;
+    f.return_unknown = double(return_unknown) / n;
+    f.before_unknown = double(before_unknown) / n;
+    f.before_occupied = double(before_occupied) / n;
+    f.any = double(any) / n;
+    f.return_unreached = double(return_unreached) / n;
+    f.before_unreached = double(before_unreached) / n;
+    if (shared) f.return_free_mapped_share = share_sum / double(shared);
+    f.return_free_mapped_rays = shared;
+    return f;
 }
 
 double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const Vec3& o, double max_range_m, int margin_voxels) {
@@ -257,20 +281,43 @@ double ray_contradiction(const OccupancyView& map, const PointSpan& pts, const V
                             });
 }
 
-std::map<std::tuple<int, int, int>, double> blocked_share(const PointSpan& pts, const Vec3& o, double max_range_m,
-                                                          double voxel_size_m) {
-    if (!(std::isfinite(voxel_size_m) && voxel_size_m > 0.0)) throw ConfigError("blocked_share: voxel_size_m must be > 0");
-    std::map<std::tuple<int, int, int>, std::pair<std::uint32_t, std::uint32_t>> counts;  // (ended, reached)
-    fraction_of_rays(voxel_size_m, pts, o, max_range_m, 0, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
-        auto& h = counts[as_tuple(hit)];
+RayCounts::RayCounts(double voxel_size_m) : voxel_size_m_(voxel_size_m) {
+    if (!(std::isfinite(voxel_size_m) && voxel_size_m > 0.0)) throw ConfigError("RayCounts: voxel_size_m must be finite and > 0");
+}
+
+void RayCounts::add(const PointSpan& pts, const Vec3& o, double max_range_m) {
+    fraction_of_rays(voxel_size_m_, pts, o, max_range_m, 0, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
+        auto& h = counts_[as_tuple(hit)];
         ++h.first;
         ++h.second;
-        for (const VoxelIndex& v : before) ++counts[as_tuple(v)].second;
+        for (const VoxelIndex& v : before) ++counts_[as_tuple(v)].second;
         return true;
     });
-    std::map<std::tuple<int, int, int>, double> share;
-    for (const auto& [k, c] : counts) share.emplace_hint(share.end(), k, double(c.first) / double(c.second));
-    return share;
+}
+
+std::size_t RayCounts::KeyHash::operator()(const std::tuple<int, int, int>& k) const {
+    // The spatial hash of Teschner et al. (three large primes), as voxel hashing commonly uses.
+    return std::size_t(std::uint32_t(std::get<0>(k)) * 73856093u ^ std::uint32_t(std::get<1>(k)) * 19349669u ^
+                       std::uint32_t(std::get<2>(k)) * 83492791u);
+}
+
+double RayCounts::share(const VoxelIndex& v) const {
+    const auto it = counts_.find(as_tuple(v));
+    if (it == counts_.end()) return std::numeric_limits<double>::quiet_NaN();
+    return double(it->second.first) / double(it->second.second);
+}
+
+std::map<std::tuple<int, int, int>, double> RayCounts::shares() const {
+    std::map<std::tuple<int, int, int>, double> out;
+    for (const auto& [key, c] : counts_) out.emplace(key, double(c.first) / double(c.second));
+    return out;
+}
+
+std::map<std::tuple<int, int, int>, double> blocked_share(const PointSpan& pts, const Vec3& o, double max_range_m,
+                                                          double voxel_size_m) {
+    RayCounts counts(voxel_size_m);
+    counts.add(pts, o, max_range_m);
+    return counts.shares();
 }
 
 }  // namespace eval

@@ -19,16 +19,20 @@ namespace eval {
 
 namespace {
 
-// One CRM map and the two log-odds maps, fed the same rays.
+// One CRM map and the two log-odds maps, fed the same rays, and the counts of those rays per voxel.
 struct Maps {
     Map crm;
     Integrator integ;
     std::unique_ptr<LogOddsMap> octo, ramp;
+    RayCounts mapped;
     Maps(double s, const CrmSettings& settings)
-        : crm(settings.map_at(s)), integ(crm, settings.integrator), octo(make_octomap(s)), ramp(make_octomap_ramp(s)) {}
+        : crm(settings.map_at(s)), integ(crm, settings.integrator), octo(make_octomap(s)), ramp(make_octomap_ramp(s)), mapped(s) {}
+    // The log-odds maps and the ray counts (CRM integrates the same rays through its own frontend).
     void insert_logodds(const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
-        octo->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
-        ramp->insert_points(PointSpan(pts.data(), pts.size() / 3), origin, max_range_m);
+        const PointSpan span(pts.data(), pts.size() / 3);
+        octo->insert_points(span, origin, max_range_m);
+        ramp->insert_points(span, origin, max_range_m);
+        mapped.add(span, origin, max_range_m);
     }
 };
 
@@ -47,21 +51,38 @@ std::vector<StateThresholds> decision_rules() {
     return rules;
 }
 
+// Running sums of ray failures over clouds: the fractions weighted by the clouds' ray counts, the mapped
+// share at FREE returns by the rays it is a mean over (mean_failures turns both back into means).
+void add_failures(RayFailures& sum, const RayFailures& f, double rays) {
+    sum.return_free += f.return_free * rays;
+    sum.return_unknown += f.return_unknown * rays;
+    sum.before_unknown += f.before_unknown * rays;
+    sum.before_occupied += f.before_occupied * rays;
+    sum.any += f.any * rays;
+    sum.return_unreached += f.return_unreached * rays;
+    sum.before_unreached += f.before_unreached * rays;
+    if (f.return_free_mapped_rays) {
+        const double so_far = sum.return_free_mapped_rays ? sum.return_free_mapped_share : 0.0;
+        sum.return_free_mapped_share = so_far + f.return_free_mapped_share * double(f.return_free_mapped_rays);
+        sum.return_free_mapped_rays += f.return_free_mapped_rays;
+    }
+}
+
+RayFailures mean_failures(const RayFailures& sum, double rays) {
+    RayFailures f = sum;
+    for (double* x : {&f.return_free, &f.return_unknown, &f.before_unknown, &f.before_occupied, &f.any, &f.return_unreached,
+                      &f.before_unreached})
+        *x /= rays;
+    if (f.return_free_mapped_rays) f.return_free_mapped_share /= double(f.return_free_mapped_rays);
+    return f;
+}
+
 // Accumulates the held-out rays' consistency per map, weighted by ray count: CRM with its own state
 // thresholds and with the log-odds maps' decision rule, the two log-odds maps, and CRM under each of
 // decision_rules().
-// Fractions of rays, weighted by the rays they were taken over.
-void add_weighted(RayFailures& sum, const RayFailures& f, double w) {
-    sum.return_free += f.return_free * w;
-    sum.return_unknown += f.return_unknown * w;
-    sum.before_unknown += f.before_unknown * w;
-    sum.before_occupied += f.before_occupied * w;
-    sum.any += f.any * w;
-}
-
 struct Consistency {
     double sum[4] = {0, 0, 0, 0};
-    RayFailures failures[3];  // CRM, OctoMap, ramp: weighted sums
+    RayFailures failures[3];  // CRM, OctoMap, ramp: add_failures' running sums
     std::vector<double> rule_sum = std::vector<double>(decision_rules().size(), 0.0);
     std::size_t rays = 0;
     void add(Maps& m, const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
@@ -72,8 +93,8 @@ struct Consistency {
         const OccupancyView* failing[3] = {crm.get(), m.octo.get(), m.ramp.get()};
         const int slot[3] = {0, 2, 3};
         for (int k = 0; k < 3; ++k) {
-            const RayFailures f = ray_failures(*failing[k], span, origin, max_range_m);
-            add_weighted(failures[k], f, double(span.size()));
+            const RayFailures f = ray_failures(*failing[k], span, origin, max_range_m, &m.mapped);
+            add_failures(failures[k], f, double(span.size()));
             sum[slot[k]] += (1.0 - f.any) * double(span.size());
         }
         sum[1] += ray_consistency(*crm_half, span, origin, max_range_m) * double(span.size());
@@ -93,7 +114,7 @@ struct Consistency {
         const auto list = decision_rules();
         for (std::size_t r = 0; r < list.size(); ++r) c.crm_by_rule.emplace_back(list[r], rule_sum[r] / n);
         RayFailures* out[3] = {&c.failures_crm, &c.failures_logodds, &c.failures_logodds_ramp};
-        for (int k = 0; k < 3; ++k) add_weighted(*out[k], failures[k], 1.0 / n);
+        for (int k = 0; k < 3; ++k) *out[k] = mean_failures(failures[k], n);
         return c;
     }
 };

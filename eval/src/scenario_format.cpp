@@ -182,8 +182,17 @@ json to_json(const HeldOutConsistency& c, json extra) {
                          {"ray_consistency_crm", consistency}});
     extra["ray_consistency_crm_by_rule"] = rules;
     auto failures = [](const RayFailures& f) {
-        return json{{"return_free", f.return_free}, {"return_unknown", f.return_unknown}, {"before_unknown", f.before_unknown},
-                    {"before_occupied", f.before_occupied}, {"any", f.any}};
+        json j{{"return_free", f.return_free},
+               {"return_unknown", f.return_unknown},
+               {"before_unknown", f.before_unknown},
+               {"before_occupied", f.before_occupied},
+               {"any", f.any},
+               {"return_unreached", f.return_unreached},
+               {"before_unreached", f.before_unreached},
+               {"return_free_mapped_rays", f.return_free_mapped_rays}};
+        // The mean share of mapped rays ending at FREE returns; null when no FREE return had mapped rays.
+        j["return_free_mapped_share"] = f.return_free_mapped_rays ? json(f.return_free_mapped_share) : json(nullptr);
+        return j;
     };
     extra["ray_failures"] = {{"crm", failures(c.failures_crm)},
                              {"logodds", failures(c.failures_logodds)},

@@ -172,21 +172,28 @@ TEST(Scenario, ResultHasEveryMetricOverTime) {
 // 1 m, 1 at 2 m and 0 before; a voxel no ray reaches has no entry.
 // A view whose states are a function of the voxel index: along +x, voxels 0–4 FREE, 5–6 as given, the
 // return's voxel 10 as given, everything else FREE.
+// With `reached` false, voxels 5, 6 and 10 are ones the map never updated (UNKNOWN whatever is given).
 class LineView : public ev::OccupancyView {
 public:
-    LineView(crmap::VoxelState middle, crmap::VoxelState at_return) : middle_(middle), return_(at_return) {}
+    LineView(crmap::VoxelState middle, crmap::VoxelState at_return, bool reached = true)
+        : middle_(middle), return_(at_return), reached_(reached) {}
     std::string name() const override { return "line"; }
     double voxel_size_m() const override { return 0.1; }
     ev::VoxelReport at(const crmap::VoxelIndex& v) const override {
         ev::VoxelReport r;
-        r.known = true;
-        r.state = v.i == 10 ? return_ : (v.i == 5 || v.i == 6) ? middle_ : crmap::VoxelState::Free;
+        const bool special = v.i == 10 || v.i == 5 || v.i == 6;
+        r.known = reached_ || !special;
+        r.state = !r.known ? crmap::VoxelState::Unknown
+                  : v.i == 10 ? return_
+                  : special ? middle_
+                            : crmap::VoxelState::Free;
         return r;
     }
     void for_each_known(const std::function<void(const crmap::VoxelIndex&)>&) const override {}
 
 private:
     crmap::VoxelState middle_, return_;
+    bool reached_;
 };
 
 TEST(EvalMetrics, RayFailuresSayWhereEachRayFails) {
@@ -216,7 +223,52 @@ TEST(EvalMetrics, RayFailuresSayWhereEachRayFails) {
         EXPECT_DOUBLE_EQ(f.before_occupied, c.want.before_occupied);
         EXPECT_DOUBLE_EQ(f.any, c.want.any);
         EXPECT_DOUBLE_EQ(f.any, 1.0 - ev::ray_consistency(view, span, o, 10.0));
+        EXPECT_DOUBLE_EQ(f.return_unreached, 0.0);
+        EXPECT_DOUBLE_EQ(f.before_unreached, 0.0);
+        EXPECT_TRUE(std::isnan(f.return_free_mapped_share));  // no mapped rays given
+        EXPECT_EQ(f.return_free_mapped_rays, 0u);
     }
+    // Voxels the map never updated: the two long rays cross 5 and 6 and end in 10, all unreached.
+    const ev::RayFailures f = ev::ray_failures(LineView(VoxelState::Free, VoxelState::Occupied, false), span, o, 10.0);
+    EXPECT_DOUBLE_EQ(f.return_unreached, two);
+    EXPECT_DOUBLE_EQ(f.before_unreached, two);
+    EXPECT_DOUBLE_EQ(f.return_unknown, two);
+    EXPECT_DOUBLE_EQ(f.before_unknown, two);
+    EXPECT_DOUBLE_EQ(f.return_free, third);
+}
+
+// At FREE returns, the mapped rays' share that ended there, averaged over the held-out rays: mapped rays
+// from two origins, counted by hand.
+TEST(EvalMetrics, RayFailuresReportTheMappedShareAtFreeReturns) {
+    using crmap::VoxelState;
+    const double s = 0.1;
+    ev::RayCounts mapped(s);
+    // From the origin: one ray ends in voxel 10, one passes it to end in voxel 20. From x = 0.5 m: one
+    // ray ends in voxel 10. Voxel 10: 2 of 3 reaching rays ended there; voxel 3: 0 of 2.
+    const double from_origin[] = {1.0, 0.0, 0.0, 2.0, 0.0, 0.0};
+    const double from_half[] = {1.0, 0.0, 0.0};
+    mapped.add(PointSpan(from_origin, 2), Vec3{0, 0, 0}, 10.0);
+    mapped.add(PointSpan(from_half, 1), Vec3{0.5, 0, 0}, 10.0);
+    EXPECT_DOUBLE_EQ(mapped.share({10, 0, 0}), 2.0 / 3.0);
+    EXPECT_DOUBLE_EQ(mapped.share({3, 0, 0}), 0.0);
+    EXPECT_DOUBLE_EQ(mapped.share({20, 0, 0}), 1.0);
+    EXPECT_TRUE(std::isnan(mapped.share({0, 1, 0})));
+    EXPECT_EQ(mapped.shares().size(), 21u);  // voxels 0–20 along +x
+    // Held-out: two rays ending in voxel 10 and one in voxel 3, every return FREE.
+    const double held[] = {1.0, 0.0, 0.0, 1.02, 0.0, 0.0, 0.3, 0.0, 0.0};
+    const ev::RayFailures f = ev::ray_failures(LineView(VoxelState::Free, VoxelState::Free), PointSpan(held, 3), Vec3{0, 0, 0},
+                                               10.0, &mapped);
+    EXPECT_EQ(f.return_free_mapped_rays, 3u);
+    EXPECT_DOUBLE_EQ(f.return_free_mapped_share, (2.0 / 3.0 + 2.0 / 3.0 + 0.0) / 3.0);
+    // Only FREE returns count: with voxel 10 OCCUPIED, the one FREE return (voxel 3) has share 0.
+    const ev::RayFailures g = ev::ray_failures(LineView(VoxelState::Free, VoxelState::Occupied), PointSpan(held, 3),
+                                               Vec3{0, 0, 0}, 10.0, &mapped);
+    EXPECT_EQ(g.return_free_mapped_rays, 1u);
+    EXPECT_DOUBLE_EQ(g.return_free_mapped_share, 0.0);
+    const ev::RayCounts coarser(0.2);
+    EXPECT_THROW(ev::ray_failures(LineView(VoxelState::Free, VoxelState::Free), PointSpan(held, 3), Vec3{0, 0, 0}, 10.0, &coarser),
+                 crmap::ConfigError);
+    EXPECT_THROW(ev::RayCounts(0.0), crmap::ConfigError);
 }
 
 TEST(EvalMetrics, BlockedShareCountsTheRaysThatEndInAVoxel) {

@@ -2,11 +2,14 @@
 // code: it consumes the public API and stays out of the engine.
 #pragma once
 
+#include <cstdint>
 #include <functional>
+#include <limits>
 #include <map>
 #include <memory>
-#include <tuple>
 #include <string>
+#include <tuple>
+#include <unordered_map>
 #include <vector>
 
 #include "crmap/geometry.h"
@@ -100,26 +103,57 @@ std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyVie
 double ray_consistency(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
                        double max_range_m);
 
+/// Per-voxel counts of reference rays (origin to each finite point closer than max_range_m, walked as
+/// ray_consistency walks them), accumulated over any number of clouds: how many rays reach each voxel
+/// and how many of them end in it. On CRM's own footing (model.md §1: m is the share of rays a voxel
+/// blocks) the ratio is the voxel's occupancy as those rays saw it.
+class RayCounts {
+public:
+    /// Throws ConfigError unless voxel_size_m is finite and > 0.
+    explicit RayCounts(double voxel_size_m);
+    /// Adds the rays from origin_world to each of points_world.
+    void add(const PointSpan& points_world, const Vec3& origin_world, double max_range_m);
+    /// The share of the rays reaching voxel v that end in it; NaN when no ray reached it.
+    double share(const VoxelIndex& v) const;
+    /// share() of every voxel some ray reached, keyed by (i, j, k).
+    std::map<std::tuple<int, int, int>, double> shares() const;
+    double voxel_size_m() const { return voxel_size_m_; }
+
+private:
+    struct KeyHash {
+        std::size_t operator()(const std::tuple<int, int, int>& k) const;
+    };
+    double voxel_size_m_;
+    std::unordered_map<std::tuple<int, int, int>, std::pair<std::uint32_t, std::uint32_t>, KeyHash> counts_;  // (ended, reached)
+};
+
 /// How held-out rays fail ray consistency, as fractions of the rays ray_consistency counts (walked as it
 /// walks them): the return's voxel FREE or UNKNOWN instead of OCCUPIED; some voxel before it UNKNOWN, or
-/// OCCUPIED, instead of FREE. One ray may fail in several ways; `any` is 1 − ray_consistency.
+/// OCCUPIED, instead of FREE. One ray may fail in several ways; `any` is 1 − ray_consistency. The
+/// `unreached` shares count the rays whose return voxel, or some voxel before it, the map never updated
+/// (UNKNOWN under every decision rule).
 struct RayFailures {
     double return_free = 0.0, return_unknown = 0.0;
     double before_unknown = 0.0, before_occupied = 0.0;
     double any = 0.0;
+    double return_unreached = 0.0, before_unreached = 0.0;
+    /// With the mapped rays' counts (ray_failures' `mapped`): over the rays whose return voxel is FREE,
+    /// the mean share of the mapped rays reaching that voxel that ended in it (voxels no mapped ray
+    /// reached left out; NaN when no such ray). Low: the map calls FREE what its own rays mostly passed.
+    double return_free_mapped_share = std::numeric_limits<double>::quiet_NaN();
+    std::size_t return_free_mapped_rays = 0;  ///< the rays return_free_mapped_share is the mean over
 };
-RayFailures ray_failures(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world, double max_range_m);
+RayFailures ray_failures(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world, double max_range_m,
+                         const RayCounts* mapped = nullptr);
 
 /// The fraction of held-out rays that the map contradicts: some voxel classified occupied lies on the
 /// ray more than `margin_voxels` voxels before its return (a phantom obstacle the ray passed through).
 double ray_contradiction(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
                          double max_range_m, int margin_voxels = 2);
 
-/// Occupancy on CRM's own footing (model.md §1: m is the share of rays a voxel blocks), from reference
-/// rays (origin to each finite point closer than max_range_m, walked as ray_consistency walks them): for
-/// every voxel a ray reaches, the share of the rays that reach it which end in it. Keyed by (i, j, k) of
-/// voxel_size_m voxels. A binary truth calls a voxel occupied when any surface point lies in it; this
-/// one says how much of what passes it blocks.
+/// Occupancy on CRM's own footing from one cloud of reference rays: RayCounts::shares() of those rays.
+/// A binary truth calls a voxel occupied when any surface point lies in it; this one says how much of
+/// what passes it blocks.
 std::map<std::tuple<int, int, int>, double> blocked_share(const PointSpan& points_world, const Vec3& origin_world,
                                                           double max_range_m, double voxel_size_m);
 
