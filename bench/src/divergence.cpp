@@ -65,6 +65,11 @@ std::string batch_label(std::size_t rays_per_batch) {
     return rays_per_batch == 0 ? "whole keyframe" : std::to_string(rays_per_batch);
 }
 
+std::string batch_order(const DivergenceBatch& b) {
+    if (b.rays_per_batch == 0 || b.rays_per_batch == 1) return "either";
+    return b.interleaved ? "interleaved" : "input";
+}
+
 DivergenceResult run_divergence(const DivergenceOptions& opt) {
     const auto scans = load_hku_scans(opt.hku_dir, opt.keyframes);
     MapOptions mo;
@@ -73,12 +78,14 @@ DivergenceResult run_divergence(const DivergenceOptions& opt) {
     sensors::LidarModel lidar;
     lidar.max_range_m = opt.max_range_m;
     lidar.sigma_m = opt.sigma_m;
-    // The map of every keyframe integrated with `backend` in batches of `per_batch` rays (0: a keyframe).
-    auto build = [&](Backend backend, std::size_t per_batch, double* seconds) {
+    // The map of every keyframe integrated with `backend` in batches of `per_batch` rays (0: a keyframe),
+    // interleaved or in input order.
+    auto build = [&](Backend backend, std::size_t per_batch, bool interleave, double* seconds) {
         Map map(mo);
         IntegratorOptions io;
         io.backend = backend;
         io.max_rays_per_batch = per_batch == 0 ? std::size_t(1) << 30 : per_batch;
+        io.interleave_batches = interleave;
         Integrator integ(map, io);
         double t = 0;
         for (const WorldScan& f : scans)
@@ -93,7 +100,7 @@ DivergenceResult run_divergence(const DivergenceOptions& opt) {
     say(printf_string("crmap divergence: %zu HKU keyframes at %.2f m, batched (cpu) against sequential CRM\n",
                               scans.size(), opt.voxel_size_m));
     double t_seq = 0;
-    const Reference ref = read_reference(build(Backend::Sequential, 1, &t_seq), mo.state);
+    const Reference ref = read_reference(build(Backend::Sequential, 1, false, &t_seq), mo.state);
     std::size_t rays = 0;
     for (const WorldScan& f : scans) rays += f.points_world.size() / 3;
     DivergenceResult result;
@@ -102,12 +109,18 @@ DivergenceResult run_divergence(const DivergenceOptions& opt) {
     result.voxels = ref.mean.size();
     result.sequential_rays_per_s = double(rays) / t_seq;
     for (std::size_t per_batch : opt.batches) {
-        double t = 0;
-        DivergenceBatch b = compare(build(Backend::Cpu, per_batch, &t), ref);
-        b.rays_per_batch = per_batch;
-        b.cpu_rays_per_s = double(rays) / t;
-        result.batches.push_back(b);
-        say(printf_string("  batch %-15s done\n", batch_label(per_batch).c_str()));
+        // One ray per batch, or a keyframe per batch, is the same in either order.
+        const bool both = per_batch != 0 && per_batch != 1;
+        for (bool interleave : {true, false}) {
+            if (!interleave && !both) continue;
+            double t = 0;
+            DivergenceBatch b = compare(build(Backend::Cpu, per_batch, interleave, &t), ref);
+            b.rays_per_batch = per_batch;
+            b.interleaved = interleave && both;
+            b.cpu_rays_per_s = double(rays) / t;
+            result.batches.push_back(b);
+            say(printf_string("  batch %-15s %s done\n", batch_label(per_batch).c_str(), batch_order(b).c_str()));
+        }
     }
     return result;
 }
@@ -117,7 +130,8 @@ nlohmann::json to_json(const DivergenceResult& result) {
                      {"sequential_rays_per_s", result.sequential_rays_per_s}};
     const double n = double(result.voxels);
     for (const DivergenceBatch& b : result.batches)
-        j["batches"].push_back({{"rays_per_batch", batch_label(b.rays_per_batch)}, {"max_abs_dmean", b.max_abs_delta_mean},
+        j["batches"].push_back({{"rays_per_batch", batch_label(b.rays_per_batch)}, {"batch_order", batch_order(b)},
+                                {"max_abs_dmean", b.max_abs_delta_mean},
                                 {"mean_abs_dmean", b.mean_abs_delta_mean}, {"max_abs_dstd", b.max_abs_delta_std},
                                 {"state_differs_fraction", double(b.voxels_state_differs) / n},
                                 {"cpu_rays_per_s", b.cpu_rays_per_s}, {"voxels", b.voxels}});
@@ -126,11 +140,11 @@ nlohmann::json to_json(const DivergenceResult& result) {
 
 std::string markdown_table(const DivergenceResult& result) {
     std::ostringstream md;
-    md << "| rays per batch | max abs Δ mean | mean abs Δ mean | max abs Δ std | voxels whose state differs | rays/s (cpu) |\n"
-       << "|---|---|---|---|---|---|\n";
+    md << "| rays per batch | batch order | max abs Δ mean | mean abs Δ mean | max abs Δ std | voxels whose state differs | rays/s (cpu) |\n"
+       << "|---|---|---|---|---|---|---|\n";
     const double n = double(result.voxels);
     for (const DivergenceBatch& b : result.batches)
-        md << "| " << batch_label(b.rays_per_batch) << " | " << printf_string("%.3g", b.max_abs_delta_mean) << " | "
+        md << "| " << batch_label(b.rays_per_batch) << " | " << batch_order(b) << " | " << printf_string("%.3g", b.max_abs_delta_mean) << " | "
            << printf_string("%.3g", b.mean_abs_delta_mean) << " | " << printf_string("%.3g", b.max_abs_delta_std) << " | "
            << printf_string("%.4f %%", 100.0 * double(b.voxels_state_differs) / n) << " | "
            << printf_string("%.0f", b.cpu_rays_per_s) << " |\n";

@@ -43,6 +43,7 @@ py::dict integrator_options_dict(const crmap::IntegratorOptions& o) {
     d["pose_samples"] = sample_combination_name(o.pose_samples);
     d["max_rays_per_batch"] = o.max_rays_per_batch;
     d["frame_evidence_rays"] = o.frame_evidence_rays;
+    d["interleave_batches"] = o.interleave_batches;
     d["opencl_device"] = o.opencl_device;
     return d;
 }

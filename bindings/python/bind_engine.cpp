@@ -258,10 +258,12 @@ void bind_integrator(py::module_& m) {
                                 "reused by every call. Each call holds the map exclusively, as Map.integrate_* do: "
                                 "other threads' queries, saves and integrations of that map wait for it.")
         .def(py::init([](SharedMap& map, const std::string& backend, std::size_t max_rays_per_batch,
-                         const std::string& device, const std::string& pose_samples, std::uint32_t frame_evidence_rays) {
+                         const std::string& device, const std::string& pose_samples, std::uint32_t frame_evidence_rays,
+                         bool interleave_batches) {
                  crmap::IntegratorOptions io = integrator_options(backend, max_rays_per_batch, pose_samples);
                  io.opencl_device = device;
                  io.frame_evidence_rays = frame_evidence_rays;
+                 io.interleave_batches = interleave_batches;
                  auto b = std::make_unique<BoundIntegrator>();
                  b->owner = &map;
                  py::gil_scoped_release nogil;  // OpenCL set-up may take a while; it reads only the levels
@@ -271,8 +273,10 @@ void bind_integrator(py::module_& m) {
              py::arg("map"), py::arg("backend") = crmap::to_string(defaults.backend),
              py::arg("max_rays_per_batch") = defaults.max_rays_per_batch, py::arg("opencl_device") = defaults.opencl_device,
              py::arg("pose_samples") = sample_combination_name(defaults.pose_samples),
-             py::arg("frame_evidence_rays") = defaults.frame_evidence_rays, py::keep_alive<1, 2>())
+             py::arg("frame_evidence_rays") = defaults.frame_evidence_rays,
+             py::arg("interleave_batches") = defaults.interleave_batches, py::keep_alive<1, 2>())
         .def_property_readonly("frame_evidence_rays", [](const BoundIntegrator& b) { return b.integ->options().frame_evidence_rays; })
+        .def_property_readonly("interleave_batches", [](const BoundIntegrator& b) { return b.integ->options().interleave_batches; })
         .def_property_readonly("backend", [](const BoundIntegrator& b) { return crmap::to_string(b.integ->backend()); })
         .def_property_readonly("fallback_reason", [](const BoundIntegrator& b) { return b.integ->fallback_reason(); })
         .def_property_readonly("device_name", [](const BoundIntegrator& b) {

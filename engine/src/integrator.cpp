@@ -140,6 +140,42 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
                             std::to_string(have) + " and this call would add " + std::to_string(fresh.size()));
 }
 
+
+// Splits a call's rays into batches of up to per_batch rays, a pose-sample group (consecutive rays of one
+// nonzero group) never split, and returns where each batch starts, with rays.size() last. In input order
+// each batch is the next run of measurements, extended to the end of a group. Interleaved, the call's
+// measurements are dealt round-robin into B = ⌈rays / per_batch⌉ batches (batch b takes measurements b,
+// b + B, …), and `out` receives the rays in that order; it stays empty when the order is the input's.
+std::vector<std::size_t> batch_layout(const std::vector<RayInput>& rays, std::size_t per_batch, bool interleave,
+                                      std::vector<RayInput>& out) {
+    std::vector<std::size_t> begin{0};
+    const std::size_t n = rays.size();
+    auto measurement_end = [&](std::size_t at) {
+        std::size_t end = at + 1;
+        while (end < n && rays[end].group != 0 && rays[end].group == rays[end - 1].group) ++end;
+        return end;
+    };
+    const std::size_t batches = (n + per_batch - 1) / per_batch;
+    if (!interleave || batches <= 1) {
+        for (std::size_t at = 0; at < n;) {
+            std::size_t end = std::min(n, at + per_batch);
+            if (end < n && rays[end].group != 0 && rays[end].group == rays[end - 1].group) end = measurement_end(end - 1);
+            begin.push_back(at = end);
+        }
+        return begin;
+    }
+    std::vector<std::size_t> first;  // the first ray of each measurement
+    for (std::size_t at = 0; at < n; at = measurement_end(at)) first.push_back(at);
+    first.push_back(n);
+    const std::size_t measurements = first.size() - 1;
+    out.reserve(n);
+    for (std::size_t b = 0; b < std::min(batches, measurements); ++b) {
+        for (std::size_t m = b; m < measurements; m += batches)
+            out.insert(out.end(), rays.begin() + std::ptrdiff_t(first[m]), rays.begin() + std::ptrdiff_t(first[m + 1]));
+        begin.push_back(out.size());
+    }
+    return begin;
+}
 }  // namespace
 
 void Integrator::set_factor_sink(FactorSink sink) { sink_ = std::move(sink); }
@@ -223,15 +259,12 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     stats.rays = rays.size();
 
     const bool sequential = backend_ == Backend::Sequential;
-    // A batch holds up to per_batch rays, extended to the end of a pose-sample group (a group is
-    // never split); the sequential backend integrates one measurement at a time.
     const std::size_t per_batch =
         sequential ? 1 : (options_.max_rays_per_batch ? options_.max_rays_per_batch : kDefaultMaxRaysPerBatch);
-    auto batch_end = [&](std::size_t begin) {
-        std::size_t end = std::min(rays.size(), begin + per_batch);
-        while (end < rays.size() && rays[end].group != 0 && rays[end].group == rays[end - 1].group) ++end;
-        return end;
-    };
+    // The rays in batch order and where each batch starts (IntegratorOptions::interleave_batches).
+    std::vector<RayInput> interleaved;
+    const std::vector<std::size_t> batch_begin = batch_layout(rays, per_batch, options_.interleave_batches && !sequential, interleaved);
+    const RayInput* ordered = interleaved.empty() ? rays.data() : interleaved.data();
     detail::Batch& batch = *batch_;
     detail::BatchCounts counts;
     auto lap = [last = std::chrono::steady_clock::now()](double& into) mutable {
@@ -244,10 +277,9 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     const std::uint32_t frame_rays = options_.frame_evidence_rays;
     detail::FrameEvidence& frame = *frame_;
     frame.clear();
-    for (std::size_t begin = 0, end = 0; begin < rays.size(); begin = end) {
-        end = batch_end(begin);
-        const std::size_t count = end - begin;
-        detail::traverse_batch(impl, rays.data() + begin, count, !sequential, batch);
+    for (std::size_t k = 0; k + 1 < batch_begin.size(); ++k) {
+        const std::size_t begin = batch_begin[k], count = batch_begin[k + 1] - begin;
+        detail::traverse_batch(impl, ordered + begin, count, !sequential, batch);
         lap(stats.traverse_s);
         detail::allocate_new_voxels(impl, batch, counts, !sequential);
         lap(stats.allocate_s);

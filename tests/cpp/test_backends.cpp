@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <cstdlib>
 #include <random>
 #include <string>
@@ -199,6 +200,93 @@ TEST(Backends, BatchedDiffersFromSequentialWhenRaysShareVoxels) {
     // same computation as sequential CRM once rays overlap.
     const auto sweeps = room_sweeps(2, 180);
     EXPECT_FALSE(run(Backend::Cpu, 0, sweeps) == run(Backend::Sequential, 0, sweeps));
+}
+
+// Interleaved batches (the default) are the input-order batches of the call's measurements dealt
+// round-robin: of B batches, batch b holds measurements b, b + B, …; a pose-sample group is one
+// measurement and stays whole.
+TEST(Backends, InterleavedBatchesDealTheMeasurementsRoundRobin) {
+    const Sweep sweep = room_sweeps(1, 180).front();
+    crmap::sensors::LidarModel lidar;
+    std::vector<crmap::RayInput> rays = crmap::sensors::lidar_rays(lidar, PointSpan(sweep.points.data(), sweep.points.size() / 3),
+                                                                   sweep.origin, 0.1, nullptr);
+    // Every third measurement a pose-sample group of the ray and its successor, half the weight each.
+    std::vector<crmap::RayInput> with_groups;
+    std::vector<std::size_t> first;  // where each measurement starts
+    std::uint32_t group = 1;
+    for (std::size_t n = 0; n < rays.size(); ++n) {
+        first.push_back(with_groups.size());
+        if (n % 3 == 0 && n + 1 < rays.size()) {
+            for (std::size_t k : {n, n + 1}) {
+                crmap::RayInput r = rays[k];
+                r.group = group;
+                r.weight = 0.5;
+                with_groups.push_back(r);
+            }
+            ++group;
+            ++n;
+        } else {
+            with_groups.push_back(rays[n]);
+        }
+    }
+    first.push_back(with_groups.size());
+    const std::size_t per_batch = 100, batches = (with_groups.size() + per_batch - 1) / per_batch;
+    const std::size_t measurements = first.size() - 1;
+    std::vector<crmap::RayInput> dealt;
+    std::vector<std::size_t> batch_sizes;
+    for (std::size_t b = 0; b < batches; ++b) {
+        const std::size_t before = dealt.size();
+        for (std::size_t m = b; m < measurements; m += batches)
+            dealt.insert(dealt.end(), with_groups.begin() + std::ptrdiff_t(first[m]), with_groups.begin() + std::ptrdiff_t(first[m + 1]));
+        batch_sizes.push_back(dealt.size() - before);
+    }
+    ASSERT_EQ(dealt.size(), with_groups.size());
+    auto go = [&](const std::vector<crmap::RayInput>& input, bool interleave, bool by_dealt_batches) {
+        Map map;
+        crmap::IntegratorOptions o;
+        o.backend = Backend::Cpu;
+        o.max_rays_per_batch = by_dealt_batches ? input.size() : per_batch;  // dealt: each call one batch
+        o.interleave_batches = interleave;
+        crmap::Integrator integ(map, o);
+        if (!by_dealt_batches) {
+            integ.integrate(input);
+        } else {  // one call per dealt batch, each one batch in input order
+            std::size_t at = 0;
+            for (std::size_t size : batch_sizes) {
+                integ.integrate(std::vector<crmap::RayInput>(input.begin() + std::ptrdiff_t(at), input.begin() + std::ptrdiff_t(at + size)));
+                at += size;
+            }
+        }
+        return crmap_test::snapshot(map);
+    };
+    const auto interleaved = go(with_groups, true, false);
+    EXPECT_TRUE(interleaved == go(dealt, false, true));
+    EXPECT_FALSE(interleaved == go(with_groups, false, false));  // the order matters once rays share voxels
+}
+
+// Interleaved batches stay closer to sequential CRM than batches of neighbouring rays, which all read
+// the same means where they cross the same voxels.
+TEST(Backends, InterleavedBatchesStayCloserToSequential) {
+    const auto sweeps = room_sweeps(3, 360);
+    const auto reference = run(Backend::Sequential, 0, sweeps);
+    auto drift = [&](bool interleave) {
+        Map map;
+        crmap::IntegratorOptions o;
+        o.backend = Backend::Cpu;
+        o.max_rays_per_batch = 256;
+        o.interleave_batches = interleave;
+        crmap::Integrator integ(map, o);
+        for (const Sweep& s : sweeps)
+            crmap::sensors::integrate_points(integ, PointSpan(s.points.data(), s.points.size() / 3), s.origin, crmap::sensors::LidarModel{});
+        const auto got = crmap_test::snapshot(map);
+        EXPECT_EQ(got.index, reference.index);  // the same voxels: traversal does not depend on the order
+        double sum = 0.0;
+        for (std::size_t k = 0; k < got.mean.size(); ++k) sum += std::fabs(double(got.mean[k]) - reference.mean[k]);
+        return sum / double(got.mean.size());
+    };
+    const double interleaved = drift(true), input_order = drift(false);
+    std::printf("mean |Δ mean| against sequential: interleaved %.3g, input order %.3g\n", interleaved, input_order);
+    EXPECT_LT(interleaved, input_order);
 }
 
 TEST(Backends, NamesAndErrors) {

@@ -40,7 +40,8 @@ EXPECTED = {
     "Map.integrate_depth_image": {**MAP_ONE_CALL, **POSE, **IMAGE, "pose_samples": INTEGRATOR + ("pose_samples",)},
     "Map.integrate_disparity_image": {**MAP_ONE_CALL, **IMAGE},
     "Integrator.__init__": {f: INTEGRATOR + (f,) for f in ("backend", "max_rays_per_batch", "opencl_device",
-                                                          "pose_samples", "frame_evidence_rays")},
+                                                          "pose_samples", "frame_evidence_rays",
+                                                          "interleave_batches")},
     "Integrator.integrate_scan": POSE,
     "Integrator.integrate_depth_image": {**POSE, **IMAGE},
     "Integrator.integrate_disparity_image": IMAGE,
@@ -195,6 +196,7 @@ def test_objects_made_with_no_arguments_have_the_cpp_defaults():
     integ = crmap.Integrator(m)
     assert integ.backend == CPP["IntegratorOptions"]["backend"]
     assert integ.frame_evidence_rays == CPP["IntegratorOptions"]["frame_evidence_rays"]
+    assert integ.interleave_batches == CPP["IntegratorOptions"]["interleave_batches"]
 
 
 def test_the_python_package_takes_its_defaults_from_the_cpp_structs():

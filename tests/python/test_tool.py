@@ -192,10 +192,13 @@ def test_bench_and_divergence_smoke(tmp_path, crmap_tool, hku_dir):
     assert "| 0.3 m | cpu |" in (tmp_path / "bench.md").read_text()
     div = tmp_path / "div.json"
     subprocess.run([str(crmap_tool), "divergence", "--data", data, "--keyframes", "2", "--voxel-size", "0.3",
-                    "--batches", "1", "0", "--json", str(div)], check=True, capture_output=True)
+                    "--batches", "1", "256", "0", "--json", str(div)], check=True, capture_output=True)
     batches = json.loads(div.read_text())["batches"]
+    # Batch sizes where the order can matter are measured in both orders.
+    assert [(b["rays_per_batch"], b["batch_order"]) for b in batches] == [
+        ("1", "either"), ("256", "interleaved"), ("256", "input"), ("whole keyframe", "either")]
     assert batches[0]["max_abs_dmean"] == 0.0 and batches[0]["state_differs_fraction"] == 0.0
-    assert batches[1]["max_abs_dmean"] > 0.0
+    assert batches[-1]["max_abs_dmean"] > 0.0
     # The OctoMap peer: a run that says why it did not run in a build without it.
     octo = runs["octomap"]
     if not octo["ok"] and "built without OctoMap" in octo["note"]:

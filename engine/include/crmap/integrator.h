@@ -53,6 +53,20 @@ struct IntegratorOptions {
     /// Rays per batch for the batched backends (Cpu, OpenCL); 0 means kDefaultMaxRaysPerBatch. The
     /// sequential backend always integrates one ray at a time.
     std::size_t max_rays_per_batch = 0;
+    /// How the batched backends split one integrate() call (one frame) into batches. Batched CRM computes
+    /// every factor of a batch from the means before it (crm.md §2), so neighbouring rays of one batch,
+    /// which cross the same voxels, do not see each other's evidence.
+    ///  - true: interleaved across the frame: of B batches, batch b holds the frame's measurements b,
+    ///    b + B, b + 2B, … (a pose-sample group is one measurement, never split). Each batch is a sparse
+    ///    sample of the whole frame and later batches see what earlier ones established, as sequential
+    ///    CRM's later rays do.
+    ///  - false: consecutive runs of max_rays_per_batch rays, in input order.
+    /// Default true: interleaved batches stay closer to sequential CRM (HKU, 1,024 rays per batch: a third
+    /// fewer voxels whose state differs) and raised held-out ray consistency on dense depth images from
+    /// 0.25 to 0.46 (Middlebury) and 0.49 to 0.57 (TUM), for 5–15 % of the cpu throughput on the HKU
+    /// keyframes (docs/performance.md, "Batched against sequential CRM"). One ray per batch, or a frame
+    /// that fits one batch, is the same either way; the sequential backend ignores it.
+    bool interleave_batches = true;
     /// Frame evidence: how much one frame (the rays of one integrate() call: one scan, one image) may
     /// say about one voxel (crm.md §2, "Correlated rays"). The rays of a frame share their errors (one
     /// pose, one stereo matcher), and at fine voxels tens of them reach the same voxel.

@@ -30,6 +30,9 @@ struct DivergenceOptions {
 /// One batch size against the sequential map, over every voxel the sequential map stores.
 struct DivergenceBatch {
     std::size_t rays_per_batch = 0;  ///< 0: a whole keyframe
+    /// IntegratorOptions::interleave_batches (false also where the order cannot matter: 1 ray or a
+    /// whole keyframe per batch, measured once).
+    bool interleaved = false;
     double max_abs_delta_mean = 0.0, mean_abs_delta_mean = 0.0, max_abs_delta_std = 0.0;
     std::size_t voxels_state_differs = 0;  ///< voxels whose free/occupied/unknown state differs
     double cpu_rays_per_s = 0.0;
@@ -49,6 +52,10 @@ DivergenceResult run_divergence(const DivergenceOptions& options);
 
 /// "whole keyframe" for 0, else the number.
 std::string batch_label(std::size_t rays_per_batch);
+
+/// "interleaved" or "input" (IntegratorOptions::interleave_batches), "either" where the order cannot
+/// matter (one ray or a whole keyframe per batch).
+std::string batch_order(const DivergenceBatch& batch);
 
 /// The result as the JSON `crmap divergence --json` writes.
 nlohmann::json to_json(const DivergenceResult& result);
