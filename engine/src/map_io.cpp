@@ -315,8 +315,9 @@ MapOptions read_options(const openvdb::MetaMap& meta, const std::string& path) {
     o.state.occupied_probability = required_meta<openvdb::DoubleMetadata, double>(meta, "state_occupied_probability", path);
     o.state.free_probability = required_meta<openvdb::DoubleMetadata, double>(meta, "state_free_probability", path);
     o.state.unknown_std_fraction = required_meta<openvdb::DoubleMetadata, double>(meta, "state_unknown_std_fraction", path);
-    if (const auto level = meta.getMetadata<openvdb::DoubleMetadata>("state_occupied_level"))
-        o.state.occupied_level = level->value();  // files before the level was a threshold used 0.5
+    // Files from before the level was a threshold decided at 0.5; they keep deciding as they did.
+    const auto level = meta.getMetadata<openvdb::DoubleMetadata>("state_occupied_level");
+    o.state.occupied_level = level ? level->value() : 0.5;
     if (const auto budget = meta.getMetadata<openvdb::Int64Metadata>("max_voxels")) {
         if (budget->value() < 0) throw FormatError("load " + path + ": negative max_voxels");
         o.max_voxels = std::size_t(budget->value());

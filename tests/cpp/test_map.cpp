@@ -330,11 +330,11 @@ TEST(State, OnlyThePriorsOwnCallWaitsForTheBeliefToNarrow) {
 
     // The level is a threshold like the others: saved and loaded with the map.
     MapOptions o;
-    o.state.occupied_level = 0.3;
+    o.state.occupied_level = 0.2;
     Map with_level(o);
     const std::string path = crmap_test::temp_dir("level") + "/level.vdb";
     with_level.save(path);
-    EXPECT_EQ(Map::load(path).options().state.occupied_level, 0.3);
+    EXPECT_EQ(Map::load(path).options().state.occupied_level, 0.2);
     o.state.occupied_level = 1.0;
     EXPECT_THROW(Map{o}, ConfigError);
 }

@@ -39,7 +39,10 @@ struct StateThresholds {
     double unknown_std_fraction = 0.9;
     /// The occupancy level that makes a voxel an obstacle: P = P(m > occupied_level). m is the fraction
     /// of rays the voxel blocks, and a surface that crosses a voxel partly blocks only some of them.
-    double occupied_level = 0.5;
+    /// 0.3 (an obstacle when it more likely than not blocks more than 30 % of what passes; free only when
+    /// that is unlikely) gave higher held-out ray consistency than 0.5 on HKU, TUM and Middlebury
+    /// (docs/evaluation.md, "Decision rule").
+    double occupied_level = 0.3;
 
     /// Throws ConfigError unless 0 ≤ free < occupied ≤ 1, 0 < unknown_std_fraction ≤ 1 and
     /// 0 < occupied_level < 1.
