@@ -391,7 +391,7 @@ def main(argv=None):
     ap.add_argument("--strengths", default="",
                     help="also Middlebury at these prior strengths κ (e.g. 0.5,1,2,4) with λ = --strength-lambda")
     ap.add_argument("--strength-lambda", type=float, default=1.0, help="λ (m) of the --strengths table")
-    ap.add_argument("--backend", default="cpu", help="integration backend (results do not depend on it)")
+    ap.add_argument("--backend", default="cpu", help="integration backend (batched backends differ from sequential CRM by batching, docs/performance.md)")
     a = ap.parse_args(argv)
     sets = [x for x in a.sets.split(",") if x]
     for x in sets:

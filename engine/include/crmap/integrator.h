@@ -34,10 +34,12 @@ enum class Backend { Sequential, Cpu, OpenCL, Auto };
 Backend backend_from_string(const std::string& name);
 std::string to_string(Backend backend);
 
-/// Default cap on rays per batch, chosen from `crmap divergence` on the HKU keyframes at 0.1 m
-/// (README): 1,024 rays differ from sequential CRM in the state of 0.68 % of voxels against 1.25 %
-/// for whole keyframes, at 97 % of their throughput.
-constexpr std::size_t kDefaultMaxRaysPerBatch = 1024;
+/// Default cap on rays per batch, chosen with IntegratorOptions::interleave_batches from `crmap
+/// divergence` on the HKU keyframes at 0.1 m and `crmap eval real` (docs/performance.md, "Batched
+/// against sequential CRM"): interleaved batches of 2,048 rays drift from sequential CRM as little as
+/// the former 1,024 in input order, visit 8 % more voxels, and on dense depth images keep the held-out
+/// ray consistency of interleaved batches of 1,024 (Middlebury 0.50, TUM 0.58).
+constexpr std::size_t kDefaultMaxRaysPerBatch = 2048;
 
 /// How the pose samples of one measurement combine (RayInput::group; pose uncertainty).
 enum class SampleCombination {
@@ -61,10 +63,10 @@ struct IntegratorOptions {
     ///    sample of the whole frame and later batches see what earlier ones established, as sequential
     ///    CRM's later rays do.
     ///  - false: consecutive runs of max_rays_per_batch rays, in input order.
-    /// Default true: interleaved batches stay closer to sequential CRM (HKU, 1,024 rays per batch: a third
-    /// fewer voxels whose state differs) and raised held-out ray consistency on dense depth images from
-    /// 0.25 to 0.46 (Middlebury) and 0.49 to 0.57 (TUM), for 5–15 % of the cpu throughput on the HKU
-    /// keyframes (docs/performance.md, "Batched against sequential CRM"). One ray per batch, or a frame
+    /// Default true: at the same batch size interleaved batches stay closer to sequential CRM (HKU at
+    /// 0.1 m: 40 % fewer voxels whose state differs) and they raised held-out ray consistency on dense
+    /// depth images from 0.25 to 0.46 (Middlebury) and from 0.49 to 0.57 (TUM), for more voxel visits
+    /// per frame (docs/performance.md, "Batched against sequential CRM"). One ray per batch, or a frame
     /// that fits one batch, is the same either way; the sequential backend ignores it.
     bool interleave_batches = true;
     /// Frame evidence: how much one frame (the rays of one integrate() call: one scan, one image) may

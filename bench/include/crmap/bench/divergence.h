@@ -19,7 +19,7 @@ struct DivergenceOptions {
     std::string hku_dir;
     double voxel_size_m = 0.1;
     int keyframes = 60;  ///< the first N keyframes; 0: all
-    std::vector<std::size_t> batches{1, 64, 1024, 0};  ///< rays per batch to compare; 0: a whole keyframe
+    std::vector<std::size_t> batches{1, 64, 1024, 2048, 0};  ///< rays per batch to compare; 0: a whole keyframe
     double max_range_m = sensors::HkuSequence::lidar_model().max_range_m;
     double sigma_m = sensors::HkuSequence::lidar_model().sigma_m;
     double prior_mean = MapOptions{}.prior_mean;  ///< 0: the mean free path's prior
