@@ -118,6 +118,8 @@ Command add_eval_command(CLI::App& app) {
     sub->add_option("--prior-mean", so.crm.map.prior_mean, "Prior mean occupancy of the CRM map (0: from the mean free path)")->capture_default_str();
     sub->add_option("--frame-evidence-rays", so.crm.integrator.frame_evidence_rays,
                     "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
+    sub->add_flag("!--input-order-batches", so.crm.integrator.interleave_batches,
+                  "Batch each frame's rays in input order instead of interleaved across the frame");
     sub->add_option("--sweep-sigmas", cmd->sweep.sigmas_voxels, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
     sub->add_option("--data", cmd->real.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     sub->add_option("--sets", cmd->real.sets, "real: tum, middlebury, hku")->capture_default_str();

@@ -59,6 +59,8 @@ Command add_experiment_command(CLI::App& app) {
     sub->add_option("--prior-mean", cmd->options.crm.map.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
     sub->add_option("--frame-evidence-rays", cmd->options.crm.integrator.frame_evidence_rays,
                     "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
+    sub->add_flag("!--input-order-batches", cmd->options.crm.integrator.interleave_batches,
+                  "Batch each frame's rays in input order instead of interleaved across the frame");
     return {sub, [cmd] {
                 run(*cmd);
                 return 0;

@@ -140,7 +140,6 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
                             std::to_string(have) + " and this call would add " + std::to_string(fresh.size()));
 }
 
-
 // Splits a call's rays into batches of up to per_batch rays, a pose-sample group (consecutive rays of one
 // nonzero group) never split, and returns where each batch starts, with rays.size() last. In input order
 // each batch is the next run of measurements, extended to the end of a group. Interleaved, the call's
@@ -176,6 +175,7 @@ std::vector<std::size_t> batch_layout(const std::vector<RayInput>& rays, std::si
     }
     return begin;
 }
+
 }  // namespace
 
 void Integrator::set_factor_sink(FactorSink sink) { sink_ = std::move(sink); }
@@ -259,6 +259,7 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     stats.rays = rays.size();
 
     const bool sequential = backend_ == Backend::Sequential;
+    // The sequential backend integrates one measurement (a ray or a pose-sample group) at a time.
     const std::size_t per_batch =
         sequential ? 1 : (options_.max_rays_per_batch ? options_.max_rays_per_batch : kDefaultMaxRaysPerBatch);
     // The rays in batch order and where each batch starts (IntegratorOptions::interleave_batches).

@@ -64,10 +64,10 @@ struct IntegratorOptions {
     ///    CRM's later rays do.
     ///  - false: consecutive runs of max_rays_per_batch rays, in input order.
     /// Default true: at the same batch size interleaved batches stay closer to sequential CRM (HKU at
-    /// 0.1 m: 40 % fewer voxels whose state differs) and they raised held-out ray consistency on dense
-    /// depth images from 0.25 to 0.46 (Middlebury) and from 0.49 to 0.57 (TUM), for more voxel visits
-    /// per frame (docs/performance.md, "Batched against sequential CRM"). One ray per batch, or a frame
-    /// that fits one batch, is the same either way; the sequential backend ignores it.
+    /// 0.1 m: a third to two thirds fewer voxels whose state differs), and on dense depth images they
+    /// raise held-out ray consistency from 0.21 to 0.50 (Middlebury) and from 0.38 to 0.59 (TUM), for
+    /// more voxel visits per frame (docs/performance.md, "Batched against sequential CRM"). One ray per
+    /// batch, or a frame that fits one batch, is the same either way; the sequential backend ignores it.
     bool interleave_batches = true;
     /// Frame evidence: how much one frame (the rays of one integrate() call: one scan, one image) may
     /// say about one voxel (crm.md §2, "Correlated rays"). The rays of a frame share their errors (one
