@@ -56,6 +56,7 @@ RawRun run_crm(const std::string& backend, const CrmConfig& config, double s, co
     IntegratorOptions io;
     io.backend = backend_from_string(backend);
     io.max_rays_per_batch = opt.max_rays_per_batch;
+    io.interleave_batches = opt.interleave_batches;
     std::unique_ptr<Integrator> integ;
     try {
         integ = std::make_unique<Integrator>(*r.map, io);

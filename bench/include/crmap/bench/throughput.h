@@ -12,6 +12,7 @@
 #include <string>
 #include <vector>
 
+#include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/hku.h"
 
@@ -41,6 +42,7 @@ struct ThroughputOptions {
     double sigma_m = sensors::HkuSequence::lidar_model().sigma_m;
     double prior_mean = MapOptions{}.prior_mean;  ///< 0: the mean free path's prior
     std::size_t max_rays_per_batch = 0;           ///< IntegratorOptions::max_rays_per_batch (0: its default)
+    bool interleave_batches = IntegratorOptions{}.interleave_batches;  ///< IntegratorOptions::interleave_batches
     /// Receives the progress text as it happens (whole and partial lines, newlines included); none: quiet.
     std::function<void(const std::string&)> progress;
 };
