@@ -58,6 +58,7 @@ std::unique_ptr<OccupancyView> view_of(const Map& map, const std::string& name, 
 
 StateThresholds logodds_like_thresholds() {
     StateThresholds t;
+    t.occupied_level = 0.5;  // a log-odds map's p is the chance the voxel is occupied: P(m > 0.5), not the map's level
     t.occupied_probability = 0.5;
     t.free_probability = std::nextafter(0.5, 0.0);
     t.unknown_std_fraction = 1.0;

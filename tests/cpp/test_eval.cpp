@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <vector>
 #include <nlohmann/json.hpp>
 
 #include "crmap/errors.h"
@@ -269,6 +270,23 @@ TEST(EvalMetrics, RayFailuresReportTheMappedShareAtFreeReturns) {
     EXPECT_THROW(ev::ray_failures(LineView(VoxelState::Free, VoxelState::Free), PointSpan(held, 3), Vec3{0, 0, 0}, 10.0, &coarser),
                  crmap::ConfigError);
     EXPECT_THROW(ev::RayCounts(0.0), crmap::ConfigError);
+}
+
+// The log-odds maps' rule decides at P(m > 0.5) whatever the map's own default level: a voxel whose
+// belief lies wholly between 0.3 and 0.5 is OCCUPIED by the library's default rule and FREE by this one.
+TEST(EvalMetrics, LogOddsLikeThresholdsDecideAtHalf) {
+    crmap::Map map;
+    const int n = map.levels();
+    std::vector<float> belief(std::size_t(n), 0.0f);
+    const auto& level = map.level_values();
+    int inside = 0;
+    for (int j = 0; j < n; ++j) inside += level[std::size_t(j)] > 0.35f && level[std::size_t(j)] < 0.45f;
+    for (int j = 0; j < n; ++j)
+        if (level[std::size_t(j)] > 0.35f && level[std::size_t(j)] < 0.45f) belief[std::size_t(j)] = 1.0f / float(inside);
+    const float sd = 0.01f;  // narrow: no wait for evidence
+    EXPECT_EQ(ev::logodds_like_thresholds().occupied_level, 0.5);
+    EXPECT_EQ(map.classify(belief.data(), sd, ev::logodds_like_thresholds()), crmap::VoxelState::Free);
+    EXPECT_EQ(map.classify(belief.data(), sd, map.options().state), crmap::VoxelState::Occupied);
 }
 
 TEST(EvalMetrics, BlockedShareCountsTheRaysThatEndInAVoxel) {
