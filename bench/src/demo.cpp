@@ -1,6 +1,5 @@
 #include "crmap/bench/demo.h"
 
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>

@@ -51,38 +51,38 @@ std::vector<StateThresholds> decision_rules() {
     return rules;
 }
 
-// Running sums of ray failures over clouds: the fractions weighted by the clouds' ray counts, the mapped
-// share at FREE returns by the rays it is a mean over (mean_failures turns both back into means).
-void add_failures(RayFailures& sum, const RayFailures& f, double rays) {
-    sum.return_free += f.return_free * rays;
-    sum.return_unknown += f.return_unknown * rays;
-    sum.before_unknown += f.before_unknown * rays;
-    sum.before_occupied += f.before_occupied * rays;
-    sum.any += f.any * rays;
-    sum.return_unreached += f.return_unreached * rays;
-    sum.before_unreached += f.before_unreached * rays;
-    if (f.return_free_mapped_rays) {
-        const double so_far = sum.return_free_mapped_rays ? sum.return_free_mapped_share : 0.0;
-        sum.return_free_mapped_share = so_far + f.return_free_mapped_share * double(f.return_free_mapped_rays);
-        sum.return_free_mapped_rays += f.return_free_mapped_rays;
+// Ray failures summed over clouds: each fraction weighted by its cloud's rays, the mapped share at FREE
+// returns by the rays it is a mean over.
+struct FailureSums {
+    RayFailures weighted;           // fractions × rays; return_free_mapped_rays summed
+    double mapped_share_sum = 0.0;  // Σ return_free_mapped_share × return_free_mapped_rays
+    void add(const RayFailures& f, double rays) {
+        weighted.return_free += f.return_free * rays;
+        weighted.return_unknown += f.return_unknown * rays;
+        weighted.before_unknown += f.before_unknown * rays;
+        weighted.before_occupied += f.before_occupied * rays;
+        weighted.any += f.any * rays;
+        weighted.return_unreached += f.return_unreached * rays;
+        weighted.before_unreached += f.before_unreached * rays;
+        if (f.return_free_mapped_rays) mapped_share_sum += f.return_free_mapped_share * double(f.return_free_mapped_rays);
+        weighted.return_free_mapped_rays += f.return_free_mapped_rays;
     }
-}
-
-RayFailures mean_failures(const RayFailures& sum, double rays) {
-    RayFailures f = sum;
-    for (double* x : {&f.return_free, &f.return_unknown, &f.before_unknown, &f.before_occupied, &f.any, &f.return_unreached,
-                      &f.before_unreached})
-        *x /= rays;
-    if (f.return_free_mapped_rays) f.return_free_mapped_share /= double(f.return_free_mapped_rays);
-    return f;
-}
+    RayFailures mean(double rays) const {
+        RayFailures f = weighted;
+        for (double* x : {&f.return_free, &f.return_unknown, &f.before_unknown, &f.before_occupied, &f.any, &f.return_unreached,
+                          &f.before_unreached})
+            *x /= rays;
+        if (f.return_free_mapped_rays) f.return_free_mapped_share = mapped_share_sum / double(f.return_free_mapped_rays);
+        return f;
+    }
+};
 
 // Accumulates the held-out rays' consistency per map, weighted by ray count: CRM with its own state
 // thresholds and with the log-odds maps' decision rule, the two log-odds maps, and CRM under each of
 // decision_rules().
 struct Consistency {
     double sum[4] = {0, 0, 0, 0};
-    RayFailures failures[3];  // CRM, OctoMap, ramp: add_failures' running sums
+    FailureSums failures[3];  // CRM, OctoMap, ramp
     std::vector<double> rule_sum = std::vector<double>(decision_rules().size(), 0.0);
     std::size_t rays = 0;
     void add(Maps& m, const std::vector<double>& pts, const Vec3& origin, double max_range_m) {
@@ -94,7 +94,7 @@ struct Consistency {
         const int slot[3] = {0, 2, 3};
         for (int k = 0; k < 3; ++k) {
             const RayFailures f = ray_failures(*failing[k], span, origin, max_range_m, &m.mapped);
-            add_failures(failures[k], f, double(span.size()));
+            failures[k].add(f, double(span.size()));
             sum[slot[k]] += (1.0 - f.any) * double(span.size());
         }
         sum[1] += ray_consistency(*crm_half, span, origin, max_range_m) * double(span.size());
@@ -114,7 +114,7 @@ struct Consistency {
         const auto list = decision_rules();
         for (std::size_t r = 0; r < list.size(); ++r) c.crm_by_rule.emplace_back(list[r], rule_sum[r] / n);
         RayFailures* out[3] = {&c.failures_crm, &c.failures_logodds, &c.failures_logodds_ramp};
-        for (int k = 0; k < 3; ++k) *out[k] = mean_failures(failures[k], n);
+        for (int k = 0; k < 3; ++k) *out[k] = failures[k].mean(n);
         return c;
     }
 };

@@ -1,6 +1,5 @@
 #include "crmap/sensors/frame.h"
 
-
 #include <algorithm>
 #include <filesystem>
 #include <memory>
