@@ -234,7 +234,12 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
     detail::bucket_by_voxel(b, true);
     for (std::size_t n = 0; n < count; ++n) b.factors[n] = factors[n].factor;
     b.none_steps = 0;
-    detail::belief_pass_host(impl, b, true, counts);
+    if (opencl_) {
+        opencl_->apply(impl, b, counts);
+    } else {
+        impl.release_device();
+        detail::belief_pass_host(impl, b, true, counts);
+    }
     stats.voxel_updates = counts.voxel_updates;
     stats.updates_skipped = counts.updates_skipped;
     stats.voxels_created = counts.voxels_created;
@@ -287,6 +292,8 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         detail::bucket_by_voxel(batch, !sequential);
         lap(stats.bucket_s);
         if (frame_rays > 0) {
+            // The frame's evidence is gathered and applied on the host, from the host's means.
+            impl.release_device();
             if (opencl_ && !detail::has_groups(batch))
                 opencl_->ray_pass(impl, batch);
             else
@@ -298,15 +305,10 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         stats.voxels_touched += batch.num_voxels();
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
-        if (opencl_ && !detail::has_groups(batch) && !impl.tiered()) {
+        if (opencl_ && !detail::has_groups(batch)) {
             opencl_->run(impl, batch, counts, report_to_sink && bool(sink_));
-        } else if (opencl_ && !detail::has_groups(batch)) {
-            // The lean tier: K1 on the device; the belief pass, which promotes voxels and so allocates, on
-            // the host with the same functions (a device-resident tier is the GPU path's work).
-            opencl_->ray_pass(impl, batch);
-            lap(stats.ray_pass_s);
-            detail::belief_pass_host(impl, batch, true, counts);
         } else {
+            impl.release_device();
             detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
             lap(stats.ray_pass_s);
             detail::belief_pass_host(impl, batch, !sequential, counts);

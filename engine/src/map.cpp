@@ -297,9 +297,12 @@ Map::Map(const MapOptions& options) {
 }
 
 Map::~Map() = default;
-Map::Map(const Map& other) : impl_(std::make_unique<MapImpl>(*other.impl_)) {}
+Map::Map(const Map& other) : impl_((other.impl_->sync_host(), std::make_unique<MapImpl>(*other.impl_))) {}
 Map& Map::operator=(const Map& other) {
-    if (this != &other) impl_ = std::make_unique<MapImpl>(*other.impl_);
+    if (this != &other) {
+        other.impl_->sync_host();
+        impl_ = std::make_unique<MapImpl>(*other.impl_);
+    }
     return *this;
 }
 Map::Map(Map&& other) noexcept = default;
@@ -356,6 +359,7 @@ namespace {
 // Resolves every point to its slot (−1 for never-seen voxels) before any output is written, so a bad
 // point throws with nothing written.
 std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const PointSpan& points) {
+    impl.sync_host();
     std::vector<std::int32_t> slots(points.size());
     auto acc = impl.index->getConstUnsafeAccessor();
     for (std::size_t n = 0; n < points.size(); ++n) {
@@ -435,6 +439,7 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
         if (!(std::abs(double(v.i)) < detail::kMaxIndex && std::abs(double(v.j)) < detail::kMaxIndex &&
               std::abs(double(v.k)) < detail::kMaxIndex))
             throw ConfigError("set_belief: voxel outside the map's index range");
+    impl_->release_device();
     std::vector<float> p(static_cast<std::size_t>(n));
     for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);
     // The statistics of the belief as stored (for compact storage: encoded, then decoded).
@@ -459,6 +464,7 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
 }
 
 void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const {
+    impl_->sync_host();
     std::vector<float> belief(static_cast<std::size_t>(levels()));
     for (auto it = impl_->index->tree().cbeginValueOn(); it; ++it) {
         const openvdb::Coord c = it.getCoord();

@@ -86,6 +86,22 @@ private:
     void add_page();
 };
 
+struct MapImpl;
+
+/// A copy of a map's per-voxel values on a compute device that may be newer than the host's: the opencl
+/// backend's resident map (opencl_backend.cpp). While one is attached (MapImpl::device) the host keeps
+/// the index grid, the sizes and the histogram index; the beliefs, compact records and cached
+/// statistics the device updated come back lazily, when the host reads them (MapImpl::sync_host).
+class DeviceCopy {
+public:
+    virtual ~DeviceCopy() = default;
+    /// Copies every value the device holds newer than the host back into `map`'s arrays. Safe to call
+    /// from concurrent const readers of the map (the readers' contract excludes writers meanwhile).
+    virtual void pull(const MapImpl& map) = 0;
+    /// `map` is detached from this copy (destroyed, or about to be changed on the host): forget it.
+    virtual void forget(const MapImpl& map) = 0;
+};
+
 struct MapImpl {
     MapOptions options;
     openvdb::Int32Grid::Ptr index;  // active value = slot; background −1
@@ -104,8 +120,30 @@ struct MapImpl {
     float prior_mean = 0.5f;
     float prior_var = 0.0f;
 
+    /// The device copy attached to this map, if any (see DeviceCopy); null while the host holds every value.
+    mutable DeviceCopy* device = nullptr;
+
     explicit MapImpl(const MapOptions& o);
+    /// Copies `o` as the host holds it; call o.sync_host() first.
     MapImpl(const MapImpl& o);
+    MapImpl& operator=(const MapImpl&) = delete;
+    ~MapImpl() {
+        if (device) device->forget(*this);
+    }
+
+    /// Brings the host's arrays up to date with an attached device copy. Every read of beliefs, compact
+    /// records or cached statistics outside a device batch comes after it.
+    void sync_host() const {
+        if (device) device->pull(*this);
+    }
+    /// Makes the host the only holder of the map's values (sync_host, then the device copy is detached),
+    /// before the host changes them; the device copy re-attaches with a full upload at its next batch.
+    void release_device() {
+        if (!device) return;
+        device->pull(*this);
+        device->forget(*this);
+        device = nullptr;
+    }
 
     /// Whether the lean tier is on (compact_tolerance > 0).
     bool tiered() const { return options.compact_tolerance > 0.0; }

@@ -165,6 +165,7 @@ openvdb::FloatGrid::Ptr topology_grid(const openvdb::Int32Grid& index, float bac
 
 void Map::save(const std::string& path) const {
     const detail::MapImpl& impl = *impl_;
+    impl.sync_host();
     const int n = impl.options.levels;
     // One grid per channel, all with the index grid's topology (architecture.md).
     auto mean_grid = topology_grid(*impl.index, impl.prior_mean, "occupancy_mean");

@@ -6,10 +6,12 @@
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cctype>
 #include <cstdlib>
 #include <cstring>
 #include <functional>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -178,24 +180,76 @@ void fill_buffer(cl_command_queue q, cl_context ctx, Buffer& b, std::size_t coun
     b.unmap(q, p, what);
 }
 
+// A map array on the device (CL_MEM_READ_WRITE device memory): grows by half again, keeping its contents
+// with a device-side copy, within the device's largest allocation.
+struct DeviceArray {
+    cl_mem mem = nullptr;
+    std::size_t bytes = 0;
+    ~DeviceArray() {
+        if (mem) clReleaseMemObject(mem);
+    }
+    void release() {
+        if (mem) clReleaseMemObject(mem);
+        mem = nullptr;
+        bytes = 0;
+    }
+    // Room for `need` bytes, keeping the first `used`.
+    void ensure(cl_context ctx, cl_command_queue q, std::size_t need, std::size_t used, std::size_t max_alloc,
+                const char* what) {
+        if (need <= bytes && mem) return;
+        if (need > max_alloc)
+            throw BackendError(std::string("opencl backend: the map's ") + what + " need " + std::to_string(need) +
+                               " bytes, more than the device's largest allocation (" + std::to_string(max_alloc) +
+                               " bytes); use the cpu backend, or a storage with smaller records");
+        const std::size_t grown = std::min(max_alloc, std::max<std::size_t>({need, bytes + bytes / 2, 4096}));
+        cl_int err = CL_SUCCESS;
+        cl_mem next = clCreateBuffer(ctx, CL_MEM_READ_WRITE, grown, nullptr, &err);
+        check(err, std::string("clCreateBuffer of ") + std::to_string(grown) + " bytes for the map's " + what);
+        if (mem && used > 0) {
+            err = clEnqueueCopyBuffer(q, mem, next, 0, 0, used, 0, nullptr, nullptr);
+            if (err != CL_SUCCESS) clReleaseMemObject(next);
+            check(err, std::string("copying the map's ") + what + " into a larger buffer");
+        }
+        if (mem) clReleaseMemObject(mem);
+        mem = next;
+        bytes = grown;
+    }
+};
+
+// Slots per page of the dirty bitmaps: a host read copies back the pages a batch touched since the last
+// read (4,096 slots: 16 KiB of means, 800 KiB of float32 histograms).
+constexpr std::size_t kDirtyShift = 12;
+
 }  // namespace
 
 struct OpenClBackend::State {
     Candidate device{};
     int levels = 0;
+    std::size_t max_alloc = 0;  // CL_DEVICE_MAX_MEM_ALLOC_SIZE
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr;
-    cl_kernel k2[3] = {nullptr, nullptr, nullptr};  // K2 per storage mode (float32, float16, log8)
-    std::size_t k1_multiple = 1, k2_multiple[3] = {1, 1, 1};
-    Buffer rays, steps, step_mean, scratch, order, factors, beliefs, voxel_begin, levels_buf, mean_out, var_out, skipped;
-    Buffer log8_table;  // crm_log8_table, uploaded once
+    cl_kernel k1 = nullptr, k2 = nullptr, promote = nullptr, init = nullptr;
+    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    // Per-batch buffers.
+    Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, taken, promote_flags, promoted,
+        skipped;
+    Buffer levels_buf, log8_table;  // uploaded once
     OpenClBackend::Transfers moved;
 
+    // The resident map: the attached map's per-voxel arrays (MapImpl's pool, mean, var, compact, hist),
+    // the device's copy of them authoritative for the dirty pages until pulled; the host keeps the index
+    // grid, the sizes and the histogram index (hist is mirrored here for the kernels).
+    const MapImpl* attached = nullptr;
+    DeviceArray pool, mean, var, compact, hist;
+    Buffer prior_record, tier_table;
+    std::size_t voxels = 0, histograms = 0;  // slots and pool records the device holds
+    std::vector<unsigned char> dirty_slots, dirty_pool;  // per page of 2^kDirtyShift slots / pool records
+    std::atomic<bool> dirty{false};
+    std::mutex pull_mutex;
+
     ~State() {
-        if (k1) clReleaseKernel(k1);
-        for (cl_kernel k : k2)
+        for (cl_kernel k : {k1, k2, promote, init})
             if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
@@ -210,10 +264,14 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     const std::string ext = device_info(s.device.device, CL_DEVICE_EXTENSIONS);
     if (ext.find("cl_khr_fp64") == std::string::npos)
         throw BackendError("opencl backend: " + s.device.name + " has no cl_khr_fp64; the ray pass runs in double (crm.md §4)");
+    cl_ulong max_alloc = 0;
+    check(clGetDeviceInfo(s.device.device, CL_DEVICE_MAX_MEM_ALLOC_SIZE, sizeof max_alloc, &max_alloc, nullptr),
+          "clGetDeviceInfo(CL_DEVICE_MAX_MEM_ALLOC_SIZE)");
+    s.max_alloc = std::size_t(max_alloc);
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
-    s.queue = clCreateCommandQueue(s.ctx, s.device.device, 0, &err);
+    s.queue = clCreateCommandQueue(s.ctx, s.device.device, 0, &err);  // in order: each kernel sees the last one's writes
     check(err, "clCreateCommandQueue on " + s.device.name);
     const char* src = kKernelSource;
     s.program = clCreateProgramWithSource(s.ctx, 1, &src, nullptr, &err);
@@ -243,9 +301,9 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         if (local_env) multiple = std::size_t(std::max(1, std::atoi(local_env)));
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
-    make_kernel("crm_k2", s.k2[0], s.k2_multiple[0]);
-    make_kernel("crm_k2_f16", s.k2[1], s.k2_multiple[1]);
-    make_kernel("crm_k2_log8", s.k2[2], s.k2_multiple[2]);
+    make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
+    make_kernel("crm_promote", s.promote, s.promote_multiple);
+    make_kernel("crm_init_voxels", s.init, s.init_multiple);
     fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table", s.moved,
                        [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
@@ -254,7 +312,18 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
                        [&](float* p) { std::memcpy(p, lv.data(), lv.size() * sizeof(float)); });
 }
 
-OpenClBackend::~OpenClBackend() = default;
+OpenClBackend::~OpenClBackend() {
+    // Hands the map back with every update: the host holds the only copy from now on. A device lost
+    // at this point leaves the host's values of the last pull (a destructor cannot report it).
+    if (!s_ || !s_->attached) return;
+    const MapImpl* map = s_->attached;
+    try {
+        pull(*map);
+    } catch (const BackendError&) {
+    }
+    if (map->device == this) map->device = nullptr;
+    s_->attached = nullptr;
+}
 
 std::string OpenClBackend::device_name() const { return s_->device.name; }
 
@@ -265,18 +334,22 @@ namespace {
 // One work-item per element, in work-groups of the kernel's preferred size multiple (queried from the
 // driver, never assumed); the kernels ignore the padding work-items.
 void launch(cl_command_queue q, cl_kernel k, std::size_t n, std::size_t local, const char* what) {
+    if (n == 0) return;
     const std::size_t global = (n + local - 1) / local * local;
     check(clEnqueueNDRangeKernel(q, k, 1, nullptr, &global, &local, 0, nullptr, nullptr), what);
 }
 
-template <class T>
-void arg(cl_kernel k, cl_uint i, const T& v, const char* what) {
-    check(clSetKernelArg(k, i, sizeof(T), &v), what);
-}
-
-}  // namespace
-
-namespace {
+// Sets a kernel's arguments in order.
+struct Args {
+    cl_kernel k;
+    const char* what;
+    cl_uint i = 0;
+    template <class T>
+    Args& operator()(const T& v) {
+        check(clSetKernelArg(k, i++, sizeof(T), &v), what);
+        return *this;
+    }
+};
 
 void parallel(std::size_t count, const std::function<void(std::size_t)>& body) {
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 4096), [&](const tbb::blocked_range<std::size_t>& r) {
@@ -284,105 +357,277 @@ void parallel(std::size_t count, const std::function<void(std::size_t)>& body) {
     });
 }
 
+int storage_code(BeliefStorage storage) {
+    return storage == BeliefStorage::Float16 ? 1 : storage == BeliefStorage::Log8 ? 2 : 0;
+}
+
+void write_buffer(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_t bytes, const void* src, const char* what,
+                  OpenClBackend::Transfers& moved) {
+    if (bytes == 0) return;
+    moved.to_device += bytes;
+    check(clEnqueueWriteBuffer(q, mem, CL_TRUE, offset, bytes, src, 0, nullptr, nullptr), std::string("upload of ") + what);
+}
+
+void read_buffer(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_t bytes, void* dst, const char* what,
+                 OpenClBackend::Transfers& moved) {
+    if (bytes == 0) return;
+    moved.from_device += bytes;
+    check(clEnqueueReadBuffer(q, mem, CL_TRUE, offset, bytes, dst, 0, nullptr, nullptr), std::string("read-back of ") + what);
+}
+
 }  // namespace
 
-void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b) {
+void OpenClBackend::attach(MapImpl& map) {
+    State& s = *s_;
+    if (s.attached == &map && map.device == this) return;
+    if (map.device) map.release_device();  // another device's copy: back to the host first
+    if (const MapImpl* old = s.attached) {   // a map this backend held before: hand it back
+        pull(*old);
+        if (old->device == this) old->device = nullptr;
+        forget(*old);
+    }
+    // A full upload: from now on the device's copy is the one batches update.
+    const std::size_t n = map.size(), rec = map.pool.record_bytes();
+    s.voxels = s.histograms = 0;
+    s.pool.ensure(s.ctx, s.queue, std::max<std::size_t>(map.pool.size() * rec, 1), 0, s.max_alloc, "belief pool");
+    s.mean.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "means");
+    if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "variances");
+    if (map.tiered()) {
+        s.compact.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(crm_compact), 1), 0, s.max_alloc, "compact records");
+        s.hist.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(std::int32_t), 1), 0, s.max_alloc, "histogram index");
+    }
+    for (std::size_t first = 0; first < map.pool.size(); first += BeliefPool::kPageVoxels) {
+        const std::size_t count = std::min(BeliefPool::kPageVoxels, map.pool.size() - first);
+        write_buffer(s.queue, s.pool.mem, first * rec, count * rec, map.pool.bytes(first), "beliefs", s.moved);
+    }
+    write_buffer(s.queue, s.mean.mem, 0, n * sizeof(float), map.mean.data(), "means", s.moved);
+    if (map.caches_variance()) write_buffer(s.queue, s.var.mem, 0, n * sizeof(float), map.var.data(), "variances", s.moved);
+    if (map.tiered()) {
+        write_buffer(s.queue, s.compact.mem, 0, n * sizeof(crm_compact), map.compact.data(), "compact records", s.moved);
+        write_buffer(s.queue, s.hist.mem, 0, n * sizeof(std::int32_t), map.hist.data(), "histogram index", s.moved);
+        fill_buffer<float>(s.queue, s.ctx, s.tier_table, map.tier_table.size(), "tier table", s.moved,
+                           [&](float* p) { std::memcpy(p, map.tier_table.data(), map.tier_table.size() * sizeof(float)); });
+    }
+    fill_buffer<unsigned char>(s.queue, s.ctx, s.prior_record, rec, "prior record", s.moved,
+                               [&](unsigned char* p) { std::memcpy(p, map.prior_record.data(), rec); });
+    s.voxels = n;
+    s.histograms = map.pool.size();
+    s.dirty_slots.clear();
+    s.dirty_pool.clear();
+    s.dirty.store(false);
+    s.attached = &map;
+    map.device = this;
+}
+
+void OpenClBackend::grow(MapImpl& map) {
+    State& s = *s_;
+    const std::size_t n = map.size(), rec = map.pool.record_bytes();
+    if (n > s.voxels) {
+        // The voxels the host created since the last batch, made on the device from the prior.
+        s.mean.ensure(s.ctx, s.queue, n * sizeof(float), s.voxels * sizeof(float), s.max_alloc, "means");
+        if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, n * sizeof(float), s.voxels * sizeof(float), s.max_alloc, "variances");
+        if (map.tiered()) {
+            s.compact.ensure(s.ctx, s.queue, n * sizeof(crm_compact), s.voxels * sizeof(crm_compact), s.max_alloc,
+                             "compact records");
+            s.hist.ensure(s.ctx, s.queue, n * sizeof(std::int32_t), s.voxels * sizeof(std::int32_t), s.max_alloc,
+                          "histogram index");
+        } else {
+            s.pool.ensure(s.ctx, s.queue, n * rec, s.voxels * rec, s.max_alloc, "belief pool");
+            s.histograms = n;
+        }
+        const cl_uint first = cl_uint(s.voxels), count = cl_uint(n - s.voxels), rec_u = cl_uint(rec);
+        const cl_int tiered = map.tiered() ? 1 : 0, caches_var = map.caches_variance() ? 1 : 0;
+        Args{s.init, "crm_init_voxels arguments"}(first)(count)(tiered)(s.pool.mem)(rec_u)(s.prior_record.mem)(s.mean.mem)(
+            map.caches_variance() ? s.var.mem : s.mean.mem)(caches_var)(map.tiered() ? s.compact.mem : s.mean.mem)(
+            map.tiered() ? s.hist.mem : s.mean.mem)(map.prior_mean)(map.prior_var);
+        launch(s.queue, s.init, count, s.init_multiple, "crm_init_voxels launch");
+        s.voxels = n;
+    }
+}
+
+void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool resident) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size();
     fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays", s.moved,
                          [&](crm_ray* p) { std::memcpy(p, b.rays.data(), n_rays * sizeof(crm_ray)); });
-    // K1 reads the means gathered per step; its steps index them by their own position.
-    fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved, [&](crm_step* p) {
-        parallel(n_steps, [&](std::size_t k) { p[k] = crm_step{std::int32_t(k), b.steps[k].r_m}; });
-    });
-    fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", s.moved, [&](float* p) {
-        parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
-    });
+    if (resident) {
+        // K1 reads the resident means by slot.
+        fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved,
+                              [&](crm_step* p) { std::memcpy(p, b.steps.data(), n_steps * sizeof(crm_step)); });
+    } else {
+        // K1 reads means the host gathered per step; its steps index them by their own position.
+        fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved, [&](crm_step* p) {
+            parallel(n_steps, [&](std::size_t k) { p[k] = crm_step{std::int32_t(k), b.steps[k].r_m}; });
+        });
+        fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", s.moved, [&](float* p) {
+            parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
+        });
+    }
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
     s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
     const cl_uint rays_u = cl_uint(n_rays);
-    arg(s.k1, 0, s.rays.mem, "crm_k1 arguments");
-    arg(s.k1, 1, rays_u, "crm_k1 arguments");
-    arg(s.k1, 2, s.steps.mem, "crm_k1 arguments");
-    arg(s.k1, 3, s.step_mean.mem, "crm_k1 arguments");
-    arg(s.k1, 4, s.scratch.mem, "crm_k1 arguments");
-    arg(s.k1, 5, s.factors.mem, "crm_k1 arguments");
+    Args{s.k1, "crm_k1 arguments"}(s.rays.mem)(rays_u)(s.steps.mem)(resident ? s.mean.mem : s.step_mean.mem)(s.scratch.mem)(
+        s.factors.mem);
     launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch");
 }
 
-void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
+void OpenClBackend::read_factors(Batch& b) {
     State& s = *s_;
-    enqueue_ray_pass(map, b);
     const std::size_t n_steps = b.num_steps();
     b.factors.resize(n_steps);
-    const auto* f =
-        static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors", s.moved));
-    std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
-    s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
+    read_buffer(s.queue, s.factors.mem, 0, n_steps * sizeof(crm_factor), b.factors.data(), "factors", s.moved);
+}
+
+void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
+    enqueue_ray_pass(map, b, false);
+    read_factors(b);
     b.none_steps = 0;
 }
 
-void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_factors) {
+void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
+    attach(map);
+    grow(map);
+    enqueue_ray_pass(map, b, true);
+    b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
+    belief_pass(map, b, counts);
+    if (read_back_factors) read_factors(b);
+}
+
+void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {
+    State& s = *s_;
+    attach(map);
+    grow(map);
+    const std::size_t n_steps = b.num_steps();
+    fill_buffer<crm_factor>(s.queue, s.ctx, s.factors, n_steps, "factors", s.moved,
+                            [&](crm_factor* p) { std::memcpy(p, b.factors.data(), n_steps * sizeof(crm_factor)); });
+    belief_pass(map, b, counts);
+}
+
+void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_vox = b.num_voxels();
-    enqueue_ray_pass(map, b);
+    const std::size_t rec = map.pool.record_bytes();
     fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order", s.moved,
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
     fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges", s.moved,
                          [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
-    // Beliefs travel in the map's storage (float32 masses, float16 or log8 codes); K2 decodes and encodes.
-    const std::size_t rec = map.pool.record_bytes();
-    fill_buffer<unsigned char>(s.queue, s.ctx, s.beliefs, n_vox * rec, "beliefs", s.moved, [&](unsigned char* p) {
-        parallel(n_vox, [&](std::size_t v) { std::memcpy(p + v * rec, map.pool.bytes(std::size_t(b.voxel_slot[v])), rec); });
-    });
-    const int mode = map.pool.storage() == BeliefStorage::Float16 ? 1 : map.pool.storage() == BeliefStorage::Log8 ? 2 : 0;
-    cl_kernel k2 = s.k2[mode];
-    s.mean_out.reserve(s.ctx, n_vox * sizeof(float));
-    s.var_out.reserve(s.ctx, n_vox * sizeof(float));
-    s.skipped.reserve(s.ctx, n_vox * sizeof(int));
-
-    const cl_uint vox_u = cl_uint(n_vox);
-    arg(k2, 0, s.beliefs.mem, "crm_k2 arguments");
-    arg(k2, 1, vox_u, "crm_k2 arguments");
-    arg(k2, 2, s.voxel_begin.mem, "crm_k2 arguments");
-    arg(k2, 3, s.order.mem, "crm_k2 arguments");
-    arg(k2, 4, s.factors.mem, "crm_k2 arguments");
-    arg(k2, 5, s.levels_buf.mem, "crm_k2 arguments");
-    arg(k2, 6, s.mean_out.mem, "crm_k2 arguments");
-    arg(k2, 7, s.var_out.mem, "crm_k2 arguments");
-    arg(k2, 8, s.skipped.mem, "crm_k2 arguments");
-    if (mode == 2) arg(k2, 9, s.log8_table.mem, "crm_k2 arguments");
-    launch(s.queue, k2, n_vox, s.k2_multiple[mode], "crm_k2 launch");
-
-    // Blocking maps wait for the kernels; results go back into the pool and the caches.
-    const auto* beliefs =
-        static_cast<const unsigned char*>(s.beliefs.map(s.queue, n_vox * rec, CL_MAP_READ, "beliefs", s.moved));
-    const auto* mean = static_cast<const float*>(s.mean_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "means", s.moved));
-    const auto* var =
-        static_cast<const float*>(s.var_out.map(s.queue, n_vox * sizeof(float), CL_MAP_READ, "variances", s.moved));
-    const auto* skip =
-        static_cast<const int*>(s.skipped.map(s.queue, n_vox * sizeof(int), CL_MAP_READ, "skip counts", s.moved));
-    parallel(n_vox, [&](std::size_t v) {
-        const auto slot = std::size_t(b.voxel_slot[v]);
-        std::memcpy(map.pool.bytes(slot), beliefs + v * rec, rec);
-        map.mean[slot] = mean[v];
-        if (map.caches_variance()) map.var[slot] = var[v];  // the compact kernels write no variance
-    });
-    std::size_t skipped = 0;
-    for (std::size_t v = 0; v < n_vox; ++v) skipped += std::size_t(skip[v]);
-    s.beliefs.unmap(s.queue, const_cast<unsigned char*>(beliefs), "beliefs");
-    s.mean_out.unmap(s.queue, const_cast<float*>(mean), "means");
-    s.var_out.unmap(s.queue, const_cast<float*>(var), "variances");
-    s.skipped.unmap(s.queue, const_cast<int*>(skip), "skip counts");
-    if (read_factors) {
-        b.factors.resize(n_steps);
-        const auto* f =
-        static_cast<const crm_factor*>(s.factors.map(s.queue, n_steps * sizeof(crm_factor), CL_MAP_READ, "factors", s.moved));
-        std::memcpy(b.factors.data(), f, n_steps * sizeof(crm_factor));
-        s.factors.unmap(s.queue, const_cast<crm_factor*>(f), "factors");
+    fill_buffer<std::int32_t>(s.queue, s.ctx, s.voxel_slot, n_vox, "voxel slots", s.moved,
+                              [&](std::int32_t* p) { std::memcpy(p, b.voxel_slot.data(), n_vox * sizeof(std::int32_t)); });
+    fill_buffer<cl_int>(s.queue, s.ctx, s.skipped, 1, "skip count", s.moved, [](cl_int* p) { *p = 0; });
+    const bool tiered = map.tiered();
+    if (tiered) {
+        s.taken.reserve(s.ctx, n_vox * sizeof(crm_u32));
+        s.promote_flags.reserve(s.ctx, n_vox);
     }
-    counts.updates_skipped += skipped;
-    counts.voxel_updates += n_steps - skipped;
+    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
+                 tiered_i = tiered ? 1 : 0;
+    const cl_uint vox_u = cl_uint(n_vox);
+    const double tolerance = map.options.compact_tolerance;
+    // Buffers a mode does not use are bound to one it has; the kernels never touch them.
+    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
+                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem,
+                 taken = tiered ? s.taken.mem : s.skipped.mem, flags = tiered ? s.promote_flags.mem : s.skipped.mem;
+    Args{s.k2, "crm_k2_resident arguments"}(s.pool.mem)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(tiered_i)(
+        tolerance)(vox_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(s.order.mem)(s.factors.mem)(s.levels_buf.mem)(table)(
+        s.log8_table.mem)(taken)(flags)(s.skipped.mem);
+    launch(s.queue, s.k2, n_vox, s.k2_multiple, "crm_k2_resident launch");
+
+    if (tiered) {
+        // Promotions: the host hands out histogram slots in ascending voxel order, as promote_voxels does,
+        // and the device materialises them.
+        std::vector<unsigned char> promote(n_vox);
+        read_buffer(s.queue, s.promote_flags.mem, 0, n_vox, promote.data(), "promotion flags", s.moved);
+        b.promoted.clear();
+        for (std::size_t v = 0; v < n_vox; ++v)
+            if (promote[v]) b.promoted.push_back(crm_u32(v));
+        if (!b.promoted.empty()) {
+            std::vector<std::int32_t> slots(b.promoted.size());
+            for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
+            const std::size_t first = map.assign_histograms(slots.data(), slots.size());
+            s.pool.ensure(s.ctx, s.queue, map.pool.size() * rec, s.histograms * rec, s.max_alloc, "belief pool");
+            s.histograms = map.pool.size();
+            fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
+                                 [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
+            const cl_uint n_promoted = cl_uint(b.promoted.size()), first_u = cl_uint(first), rec_u = cl_uint(rec);
+            Args{s.promote, "crm_promote arguments"}(s.pool.mem)(storage)(rec_u)(s.mean.mem)(s.compact.mem)(s.hist.mem)(
+                n_promoted)(s.promoted.mem)(first_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(s.order.mem)(s.factors.mem)(
+                s.levels_buf.mem)(s.tier_table.mem)(s.log8_table.mem)(s.taken.mem)(s.skipped.mem);
+            launch(s.queue, s.promote, b.promoted.size(), s.promote_multiple, "crm_promote launch");
+        }
+    }
+    cl_int skipped = 0;
+    read_buffer(s.queue, s.skipped.mem, 0, sizeof skipped, &skipped, "skip count", s.moved);  // waits for the kernels
+
+    // What the host must copy back before it next reads these voxels.
+    const std::size_t slot_pages = (map.size() >> kDirtyShift) + 1, pool_pages = (map.pool.size() >> kDirtyShift) + 1;
+    s.dirty_slots.resize(std::max(s.dirty_slots.size(), slot_pages), 0);
+    s.dirty_pool.resize(std::max(s.dirty_pool.size(), pool_pages), 0);
+    for (std::size_t v = 0; v < n_vox; ++v) {
+        const auto slot = std::size_t(b.voxel_slot[v]);
+        s.dirty_slots[slot >> kDirtyShift] = 1;
+        const std::int32_t h = map.hist_slot(slot);
+        if (h >= 0) s.dirty_pool[std::size_t(h) >> kDirtyShift] = 1;
+    }
+    if (n_vox > 0) s.dirty.store(true, std::memory_order_release);
+    counts.updates_skipped += std::size_t(skipped);
+    counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
+}
+
+void OpenClBackend::pull(const MapImpl& map) {
+    State& s = *s_;
+    if (s.attached != &map || !s.dirty.load(std::memory_order_acquire)) return;
+    std::lock_guard<std::mutex> lock(s.pull_mutex);
+    if (!s.dirty.load(std::memory_order_relaxed)) return;
+    // The host's arrays are a cache of the device's here: const readers bring them up to date (the
+    // threading contract keeps writers out meanwhile; the mutex orders concurrent readers).
+    MapImpl& host = const_cast<MapImpl&>(map);
+    const std::size_t rec = host.pool.record_bytes();
+    // Runs of dirty pages [p, q), copied back array by array.
+    auto for_runs = [](const std::vector<unsigned char>& dirty, std::size_t limit, auto&& copy) {
+        for (std::size_t p = 0; p < dirty.size();) {
+            if (!dirty[p]) {
+                ++p;
+                continue;
+            }
+            std::size_t q = p;
+            while (q < dirty.size() && dirty[q]) ++q;
+            const std::size_t lo = p << kDirtyShift, hi = std::min(limit, q << kDirtyShift);
+            if (lo < hi) copy(lo, hi);
+            p = q;
+        }
+    };
+    for_runs(s.dirty_slots, s.voxels, [&](std::size_t lo, std::size_t hi) {
+        read_buffer(s.queue, s.mean.mem, lo * sizeof(float), (hi - lo) * sizeof(float), host.mean.data() + lo, "means", s.moved);
+        if (host.caches_variance())
+            read_buffer(s.queue, s.var.mem, lo * sizeof(float), (hi - lo) * sizeof(float), host.var.data() + lo, "variances",
+                        s.moved);
+        if (host.tiered())
+            read_buffer(s.queue, s.compact.mem, lo * sizeof(crm_compact), (hi - lo) * sizeof(crm_compact),
+                        host.compact.data() + lo, "compact records", s.moved);
+    });
+    // Pool records are contiguous within a BeliefPool page, which holds a whole number of dirty pages.
+    static_assert(BeliefPool::kPageShift >= kDirtyShift, "a dirty page must lie inside one pool page");
+    for_runs(s.dirty_pool, s.histograms, [&](std::size_t lo, std::size_t hi) {
+        for (std::size_t a = lo; a < hi;) {
+            const std::size_t b = std::min(hi, (a / BeliefPool::kPageVoxels + 1) * BeliefPool::kPageVoxels);
+            read_buffer(s.queue, s.pool.mem, a * rec, (b - a) * rec, host.pool.bytes(a), "beliefs", s.moved);
+            a = b;
+        }
+    });
+    std::fill(s.dirty_slots.begin(), s.dirty_slots.end(), 0);
+    std::fill(s.dirty_pool.begin(), s.dirty_pool.end(), 0);
+    s.dirty.store(false, std::memory_order_release);
+}
+
+void OpenClBackend::forget(const MapImpl& map) {
+    State& s = *s_;
+    if (s.attached != &map) return;
+    s.attached = nullptr;
+    s.voxels = s.histograms = 0;
+    s.dirty_slots.clear();
+    s.dirty_pool.clear();
+    s.dirty.store(false);
+    for (DeviceArray* a : {&s.pool, &s.mean, &s.var, &s.compact, &s.hist}) a->release();  // the device's memory back
 }
 
 }  // namespace detail

@@ -1,5 +1,6 @@
 // The OpenCL backend: K1 and K2 of the batched pipeline on an OpenCL device, compiled by its driver
-// from the embedded kernels/ sources (PoCL on CPUs; PoCL's CUDA driver or a vendor driver on GPUs).
+// from the embedded kernels/ sources (PoCL on CPUs; PoCL's CUDA driver or a vendor driver on GPUs),
+// against a copy of the map's per-voxel arrays that stays on the device between batches.
 // Internal to the engine. In a build without OpenCL the constructor throws BackendError.
 #pragma once
 
@@ -12,13 +13,14 @@
 namespace crmap {
 namespace detail {
 
-class OpenClBackend {
+class OpenClBackend : public DeviceCopy {
 public:
     /// Picks a device (see IntegratorOptions::opencl_device), builds the program for `levels` levels.
     /// Throws BackendError with the driver's message (and build log) on any failure, including a
     /// device without fp64 (the ray pass needs cl_khr_fp64).
     OpenClBackend(const std::string& device_spec, int levels);
-    ~OpenClBackend();
+    /// Hands an attached map back to the host with every update (pull, then detach).
+    ~OpenClBackend() override;
     OpenClBackend(const OpenClBackend&) = delete;
     OpenClBackend& operator=(const OpenClBackend&) = delete;
 
@@ -26,26 +28,43 @@ public:
     std::string device_name() const;
 
     /// Bytes this backend has moved between host and device since it was made: every buffer the host
-    /// fills (mapped for writing) counts to_device, every buffer it reads back (mapped for reading)
-    /// counts from_device. On a CPU device (PoCL) mappings are zero-copy; on a GPU they are the bytes
-    /// that cross the bus.
+    /// fills or uploads counts to_device, every buffer it reads back counts from_device (the pulls of
+    /// a resident map included). On a CPU device (PoCL) mapped buffers are zero-copy; on a GPU these
+    /// are the bytes that cross the bus.
     struct Transfers {
         std::uint64_t to_device = 0, from_device = 0;
     };
     Transfers transfers() const;
 
-    /// K1 and K2 of one bucketed batch on the device; beliefs, means and variances written back.
-    /// Runs K1 and K2 for a batch; with `read_factors`, K1's factors are copied back into batch.factors.
+    /// One bucketed batch against the device-resident map (the resident map: `map` is attached on first
+    /// use with a full upload and stays attached, MapImpl::device): the voxels the host created since
+    /// the last batch made on the device from the prior, K1 from the resident means, K2 in place on every
+    /// touched voxel in every storage, and with the lean tier the promotions (histogram slots handed out
+    /// by the host in ascending voxel order, as promote_voxels does). Rays, steps and the grouping go
+    /// in; a skip count, the promotion flags and, with `read_factors`, K1's factors (into
+    /// batch.factors) come back.
     void run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
-    /// K1 alone for a batch: the factors of every step computed on the device into batch.factors.
+    /// As run, for a batch whose factors are given (batch.factors: Integrator::apply_factors): no K1.
+    void apply(MapImpl& map, Batch& batch, BatchCounts& counts);
+
+    /// K1 alone from the host's means (the map is not attached): every step's factor into batch.factors.
     void ray_pass(const MapImpl& map, Batch& batch);
+
+    /// DeviceCopy: copies the pages the device updated since the last pull back into the attached map.
+    void pull(const MapImpl& map) override;
+    /// DeviceCopy: detaches `map` (nothing is copied).
+    void forget(const MapImpl& map) override;
 
     struct State;
 
 private:
     std::unique_ptr<State> s_;
-    void enqueue_ray_pass(const MapImpl& map, const Batch& batch);
+    void attach(MapImpl& map);
+    void grow(MapImpl& map);
+    void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);
+    void belief_pass(MapImpl& map, Batch& batch, BatchCounts& counts);
+    void read_factors(Batch& batch);
 };
 
 }  // namespace detail

@@ -12,6 +12,9 @@ OpenClBackend::OpenClBackend(const std::string&, int) {
                        "headers and an ICD loader, e.g. Debian's ocl-icd-opencl-dev and opencl-headers)");
 }
 OpenClBackend::~OpenClBackend() = default;
+void OpenClBackend::pull(const MapImpl&) {}
+void OpenClBackend::forget(const MapImpl&) {}
+void OpenClBackend::apply(MapImpl&, Batch&, BatchCounts&) {}
 std::string OpenClBackend::device_name() const { return {}; }
 OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
 void OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) {}

@@ -6,8 +6,8 @@
  */
 #include "crm_math.h"
 
-/* K1: one work-item per ray, factors written in step order. Means are gathered per step by the host
- * (step.slot indexes them). */
+/* K1: one work-item per ray, factors written in step order; step.slot indexes `step_mean`: the resident
+ * map's means, or means the host gathered per step. */
 __kernel void crm_k1(__global const crm_ray* rays, const uint n_rays, __global const crm_step* steps,
                      __global const float* step_mean, __global double* scratch, __global crm_factor* factors)
 {
@@ -16,64 +16,133 @@ __kernel void crm_k1(__global const crm_ray* rays, const uint n_rays, __global c
     crm_ray_factors(rays[i], steps, step_mean, scratch, factors);
 }
 
-/* K2: one work-item per touched voxel: load its belief once, apply its factors (order[begin..end),
- * ray order) one by one with renormalisation, refresh mean and variance, write once. */
-__kernel void crm_k2(__global float* beliefs, const uint n_voxels, __global const uint* voxel_begin,
-                     __global const uint* order, __global const crm_factor* factors, __global const float* levels,
-                     __global float* mean_out, __global float* var_out, __global int* skipped_out)
+/* The map's storage modes, as the host numbers them (BeliefStorage). */
+#define CRM_STORAGE_F32 0
+#define CRM_STORAGE_F16 1
+#define CRM_STORAGE_LOG8 2
+
+/* K2 of the histogram at pool record h, in place, in the map's storage; the statistics of the belief as
+ * stored (var 0: not cached). Returns the factors skipped. */
+static int crm_update_record(__global uchar* pool, int storage, size_t h, const float* level,
+                             __global const crm_factor* factors, __global const uint* order, int count,
+                             __global const float* log8_table, float* mean, float* var)
 {
-    const size_t v = get_global_id(0);
-    if (v >= n_voxels) return;
+    if (storage == CRM_STORAGE_F16)
+        return crm_update_voxel_f16((__global ushort*)pool + h * CRM_N, level, CRM_N, factors, order, count, mean, 0);
+    if (storage == CRM_STORAGE_LOG8)
+        return crm_update_voxel_log8(pool + h * (CRM_N + 1), level, CRM_N, log8_table, factors, order, count, mean, 0);
+    __global float* record = (__global float*)pool + h * CRM_N;
     float p[CRM_N];
-    float level[CRM_N];
-    __global float* record = beliefs + v * CRM_N;
-    for (int j = 0; j < CRM_N; ++j) {
-        p[j] = record[j];
-        level[j] = levels[j];
-    }
-    const uint begin = voxel_begin[v];
-    const uint end = voxel_begin[v + 1];
-    float mean, var;
-    skipped_out[v] = crm_update_voxel(p, level, CRM_N, factors, order + begin, (int)(end - begin), &mean, &var);
+    for (int j = 0; j < CRM_N; ++j) p[j] = record[j];
+    const int skipped = crm_update_voxel(p, level, CRM_N, factors, order, count, mean, var);
     for (int j = 0; j < CRM_N; ++j) record[j] = p[j];
-    mean_out[v] = mean;
-    var_out[v] = var;
+    return skipped;
 }
 
-/* K2 for a map with float16 storage: the record holds N binary16 codes; the shared
- * crm_update_voxel_f16 decodes, updates in float32 and encodes, with integer conversions so every
- * backend stores the same bits. */
-__kernel void crm_k2_f16(__global ushort* beliefs, const uint n_voxels, __global const uint* voxel_begin,
-                         __global const uint* order, __global const crm_factor* factors, __global const float* levels,
-                         __global float* mean_out, __global float* var_out, __global int* skipped_out)
+/* New voxels of a resident map, slots first .. first + count − 1: the all-zero compact record with the
+ * lean tier, else the prior's record at pool record = slot; the prior's cached statistics. */
+__kernel void crm_init_voxels(const uint first, const uint count, const int tiered, __global uchar* pool,
+                              const uint record_bytes, __global const uchar* prior_record, __global float* mean,
+                              __global float* var, const int caches_var, __global crm_compact* compact,
+                              __global int* hist, const float prior_mean, const float prior_var)
+{
+    const size_t k = get_global_id(0);
+    if (k >= count) return;
+    const size_t s = first + k;
+    if (tiered) {
+        crm_compact zero = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+        compact[s] = zero;
+        hist[s] = -1;
+    } else {
+        for (uint b = 0; b < record_bytes; ++b) pool[s * record_bytes + b] = prior_record[b];
+    }
+    mean[s] = prior_mean;
+    if (caches_var) var[s] = prior_var;
+}
+
+/* K2 of a resident map: one work-item per touched voxel (slot voxel_slot[v]), updated in place, its factors
+ * order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order. Without the lean tier the voxel's histogram is
+ * pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there, and a
+ * compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how many,
+ * promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are counted
+ * into *skipped_total. */
+__kernel void crm_k2_resident(__global uchar* pool, const int storage, __global float* mean, __global float* var,
+                              const int caches_var, __global crm_compact* compact, __global const int* hist,
+                              const int tiered, const double tolerance, const uint n_voxels,
+                              __global const int* voxel_slot, __global const uint* voxel_begin,
+                              __global const uint* order, __global const crm_factor* factors,
+                              __global const float* levels, __global const float* tier_table,
+                              __global const float* log8_table, __global uint* taken, __global uchar* promote,
+                              __global int* skipped_total)
 {
     const size_t v = get_global_id(0);
     if (v >= n_voxels) return;
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
+    const size_t slot = (size_t)voxel_slot[v];
     const uint begin = voxel_begin[v];
-    const uint end = voxel_begin[v + 1];
-    float mean; /* compact maps cache no variance: var_out is not written */
-    skipped_out[v] = crm_update_voxel_f16(beliefs + v * CRM_N, level, CRM_N, factors, order + begin, (int)(end - begin),
-                                          &mean, 0);
-    mean_out[v] = mean;
+    const int count = (int)(voxel_begin[v + 1] - begin);
+    const int h = tiered ? hist[slot] : (int)slot;
+    float m = 0.0f, var_value = 0.0f;
+    int skipped = 0;
+    if (h >= 0) {
+        skipped = crm_update_record(pool, storage, (size_t)h, level, factors, order + begin, count, log8_table, &m,
+                                    caches_var ? &var_value : 0);
+        mean[slot] = m;
+        if (caches_var) var[slot] = var_value;
+        if (tiered) promote[v] = 0;
+    } else {
+        int promoted = 0;
+        taken[v] = (uint)crm_update_compact(compact + slot, tier_table, level, CRM_N, factors, order + begin, count,
+                                            tolerance, &m, &skipped, &promoted);
+        promote[v] = (uchar)promoted;
+        if (!promoted) mean[slot] = m;
+    }
+    if (skipped) atomic_add(skipped_total, skipped);
 }
 
-/* K2 for a map with 8-bit log storage: records of 1 + N bytes; the host passes the decode
- * table (crm_log8_table) so every device reads the same values. */
-__kernel void crm_k2_log8(__global uchar* beliefs, const uint n_voxels, __global const uint* voxel_begin,
-                          __global const uint* order, __global const crm_factor* factors, __global const float* levels,
-                          __global float* mean_out, __global float* var_out, __global int* skipped_out,
-                          __global const float* log8_table)
+/* The lean tier's promotions of a resident map's batch: promoted voxel k (touched voxel promoted_voxel[k],
+ * ascending) gets pool record first + k, as the host assigned it; its compact belief is materialised there
+ * in the map's storage and the factors its record did not take are applied, as promote_voxels does on the
+ * host. */
+__kernel void crm_promote(__global uchar* pool, const int storage, const uint record_bytes, __global float* mean,
+                          __global const crm_compact* compact, __global int* hist, const uint n_promoted,
+                          __global const uint* promoted_voxel, const uint first, __global const int* voxel_slot,
+                          __global const uint* voxel_begin, __global const uint* order,
+                          __global const crm_factor* factors, __global const float* levels,
+                          __global const float* tier_table, __global const float* log8_table,
+                          __global const uint* taken, __global int* skipped_total)
 {
-    const size_t v = get_global_id(0);
-    if (v >= n_voxels) return;
+    const size_t k = get_global_id(0);
+    if (k >= n_promoted) return;
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
-    const uint begin = voxel_begin[v];
-    const uint end = voxel_begin[v + 1];
-    float mean;
-    skipped_out[v] = crm_update_voxel_log8(beliefs + v * (CRM_N + 1), level, CRM_N, log8_table, factors, order + begin,
-                                           (int)(end - begin), &mean, 0);
-    mean_out[v] = mean;
+    const uint v = promoted_voxel[k];
+    const size_t slot = (size_t)voxel_slot[v];
+    const size_t h = (size_t)first + k;
+    hist[slot] = (int)h;
+    float p[CRM_N];
+    crm_compact_expand(compact[slot], tier_table, level, CRM_N, p);
+    __global uchar* record = pool + h * record_bytes;
+    if (storage == CRM_STORAGE_F16)
+        crm_encode_f16(p, CRM_N, (__global ushort*)record);
+    else if (storage == CRM_STORAGE_LOG8)
+        crm_encode_log8(p, CRM_N, 0u, record);
+    else
+        for (int j = 0; j < CRM_N; ++j) ((__global float*)record)[j] = p[j];
+    const uint begin = voxel_begin[v] + taken[v];
+    const int rest = (int)(voxel_begin[v + 1] - begin);
+    float m = 0.0f;
+    if (rest > 0) {
+        const int skipped = crm_update_record(pool, storage, h, level, factors, order + begin, rest, log8_table, &m, 0);
+        if (skipped) atomic_add(skipped_total, skipped);
+    } else {
+        /* The statistics of the belief as stored (decoded for float16 and log8). */
+        if (storage == CRM_STORAGE_F16)
+            crm_decode_f16((__global const ushort*)record, CRM_N, p);
+        else if (storage == CRM_STORAGE_LOG8)
+            crm_decode_log8(record, CRM_N, log8_table, p);
+        crm_belief_stats(p, level, CRM_N, &m, 0);
+    }
+    mean[slot] = m;
 }

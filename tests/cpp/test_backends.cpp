@@ -74,11 +74,12 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
-// The host <-> device bytes the opencl backend reports cover what must cross at the least: every ray
-// goes in; in the lean tier (K1 on the device) every applied factor comes back, in exact CRM (K1 and K2
-// on the device) every touched belief comes back in the map's storage. The host backends move nothing.
-TEST(Backends, OpenClCountsTheBytesItMovesToAndFromTheDevice) {
-    const auto sweeps = room_sweeps(2, 90);
+// The host <-> device bytes the opencl backend reports, with the map resident on the device: every ray
+// goes in with its steps and grouping, and after the first call's upload no belief crosses in either
+// direction during integration; what comes back is a skip count per batch and, in the lean tier, one
+// promotion flag per touched voxel. The host backends move nothing.
+TEST(Backends, OpenClKeepsTheMapOnTheDeviceBetweenBatches) {
+    const auto sweeps = room_sweeps(3, 90);
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -88,21 +89,73 @@ TEST(Backends, OpenClCountsTheBytesItMovesToAndFromTheDevice) {
             crmap::IntegratorOptions o;
             o.backend = backend;
             crmap::Integrator integ(map, o);
-            crmap::IntegrationStats s;
-            for (const Sweep& w : sweeps)
-                s += crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
-                                                      crmap::sensors::LidarModel{});
-            if (backend == Backend::Cpu) {
-                EXPECT_EQ(s.device_bytes_in, 0u);
-                EXPECT_EQ(s.device_bytes_out, 0u);
-                continue;
+            for (std::size_t k = 0; k < sweeps.size(); ++k) {
+                const Sweep& w = sweeps[k];
+                const auto s = crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3),
+                                                                w.origin, crmap::sensors::LidarModel{});
+                if (backend == Backend::Cpu) {
+                    EXPECT_EQ(s.device_bytes_in, 0u);
+                    EXPECT_EQ(s.device_bytes_out, 0u);
+                    continue;
+                }
+                const std::string what = "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k);
+                const std::size_t batches = (s.rays + crmap::kDefaultMaxRaysPerBatch - 1) / crmap::kDefaultMaxRaysPerBatch;
+                const std::size_t steps = s.voxel_updates + s.updates_skipped;
+                EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * sizeof(crm_step)) << what;
+                EXPECT_LE(s.device_bytes_out, batches * sizeof(std::int32_t) + (tolerance > 0 ? s.voxels_touched : 0)) << what;
+                if (k == 0) continue;  // the first call uploads the map
+                // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots and ranges (8 B), the
+                // promoted voxels (4 B), a skip counter per batch: nothing per belief.
+                EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 12 +
+                                                 batches * 2 * sizeof(std::int32_t))
+                    << what;
             }
-            EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray)) << "tolerance " << tolerance;
-            if (tolerance > 0)
-                EXPECT_GE(s.device_bytes_out, s.voxel_updates * sizeof(crm_factor)) << "tolerance " << tolerance;
-            else
-                EXPECT_GE(s.device_bytes_out, s.voxels_touched * std::size_t(map.levels()) * sizeof(float));
         }
+    }
+}
+
+// A resident map changed on the host in between (set_belief, another integrator on the same map, a copy,
+// the opencl integrator destroyed and a new one made) ends bit for bit where the same steps on the cpu
+// backend end: every host change sees the device's updates first, and the device sees the host's.
+TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    const auto sweeps = room_sweeps(5, 60);
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        crmap::MapOptions mo;
+        mo.compact_tolerance = tolerance;
+        auto play = [&](Backend device_backend) {
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = device_backend;
+            o.max_rays_per_batch = 300;
+            crmap::IntegratorOptions host_options = o;
+            host_options.backend = Backend::Cpu;
+            auto lidar = crmap::sensors::LidarModel{};
+            auto sweep = [&](crmap::Integrator& integ, std::size_t k) {
+                const Sweep& w = sweeps[k];
+                crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin, lidar);
+            };
+            auto device = std::make_unique<crmap::Integrator>(map, o);
+            sweep(*device, 0);
+            std::vector<float> belief(std::size_t(map.levels()), 0.0f);
+            belief[3] = 1.0f;
+            map.set_belief({{1, 2, 0}, {5, 5, 5}}, belief.data());  // one stored voxel, one new
+            sweep(*device, 1);
+            {
+                crmap::Integrator host(map, host_options);  // a second writer of the same map
+                sweep(host, 2);
+            }
+            const Map copy = map;
+            sweep(*device, 3);
+            device = std::make_unique<crmap::Integrator>(map, o);  // the old one hands the map back
+            sweep(*device, 4);
+            const crmap::AppliedFactor f{{1, 2, 0}, crm_factor{0.5f, 0.25f}};
+            device->apply_factors(&f, 1);
+            return std::make_pair(crmap_test::snapshot(map), crmap_test::snapshot(copy));
+        };
+        const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
+        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance;
+        EXPECT_TRUE(cpu.second == cl.second) << "tolerance " << tolerance << ", the copy";
     }
 }
 

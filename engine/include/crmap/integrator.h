@@ -26,7 +26,13 @@ namespace crmap {
 ///    the batch, then each voxel multiplies its factors in ray order. A batch of one ray is
 ///    sequential CRM bit for bit.
 ///  - OpenCL: the same batched pipeline with K1 and K2 compiled by the OpenCL driver from the same
-///    header; bit-identical to Cpu.
+///    header; bit-identical to Cpu. The map's beliefs, compact records and cached statistics stay on
+///    the device between batches (the resident map): a batch sends rays, steps and their grouping and
+///    reads back counters. The host's copy is brought up to date when something reads the map (a
+///    query, iteration, save, copy) and handed back whole when the host changes the map
+///    (Map::set_belief, an integrator of another backend on the same map, pose-sample groups, frame
+///    evidence), after which the next device batch uploads it again. While resident, the map takes
+///    its memory on the device as well as on the host.
 ///  - Auto: OpenCL when a usable device exists, else Cpu (Integrator::backend() tells which).
 enum class Backend { Sequential, Cpu, OpenCL, Auto };
 
@@ -146,7 +152,8 @@ struct FrameEvidence;
 
 class Integrator {
 public:
-    /// Binds to `map`, which must outlive the integrator. Throws ConfigError on bad options and
+    /// Binds to `map`, which must outlive the integrator (with the opencl backend the destructor copies
+    /// the device's updates back into the map). Throws ConfigError on bad options and
     /// BackendError if Backend::OpenCL was asked for and no usable OpenCL device exists (Auto then
     /// falls back to Cpu, and fallback_reason() says why).
     explicit Integrator(Map& map, IntegratorOptions options = IntegratorOptions{});
@@ -176,7 +183,8 @@ public:
 
     /// Multiplies voxels' beliefs by given factors (evidence from elsewhere: another robot's delta),
     /// creating missing voxels with the prior, each voxel's factors in the given order, with the map's
-    /// own K2 (crm_update_voxel for its storage) on the host. Every factor is validated first (finite,
+    /// own K2 (crm_update_voxel for its storage) on this integrator's backend (the device for opencl,
+    /// so a resident map stays resident). Every factor is validated first (finite,
     /// a + b ≥ 0, b ≥ 0, max(a + b, b) > 0, voxel inside the index range) and the voxel budget checked;
     /// on failure a ConfigError or CapacityError is thrown and the map is not changed. The factor sink is
     /// not called. Returns voxel_updates, updates_skipped, voxels_created and voxels_touched.
