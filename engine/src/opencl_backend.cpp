@@ -17,6 +17,7 @@
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
+#include "flat_array.h"
 
 namespace crmap {
 namespace detail {
@@ -180,8 +181,9 @@ void fill_buffer(cl_command_queue q, cl_context ctx, Buffer& b, std::size_t coun
     b.unmap(q, p, what);
 }
 
-// A map array on the device (CL_MEM_READ_WRITE device memory): grows by half again, keeping its contents
-// with a device-side copy, within the device's largest allocation.
+// A map array indexed by slot on the device (CL_MEM_READ_WRITE device memory): doubles when it must grow,
+// keeping its contents with a device-side copy, within the device's largest allocation. Holds the few
+// bytes per voxel every batch reads by slot (means, variances, compact records, histogram index).
 struct DeviceArray {
     cl_mem mem = nullptr;
     std::size_t bytes = 0;
@@ -201,7 +203,7 @@ struct DeviceArray {
             throw BackendError(std::string("opencl backend: the map's ") + what + " need " + std::to_string(need) +
                                " bytes, more than the device's largest allocation (" + std::to_string(max_alloc) +
                                " bytes); use the cpu backend, or a storage with smaller records");
-        const std::size_t grown = std::min(max_alloc, std::max<std::size_t>({need, bytes + bytes / 2, 4096}));
+        const std::size_t grown = std::min(max_alloc, std::max<std::size_t>({need, 2 * bytes, 4096}));
         cl_int err = CL_SUCCESS;
         cl_mem next = clCreateBuffer(ctx, CL_MEM_READ_WRITE, grown, nullptr, &err);
         check(err, std::string("clCreateBuffer of ") + std::to_string(grown) + " bytes for the map's " + what);
@@ -216,6 +218,63 @@ struct DeviceArray {
     }
 };
 
+// The belief pool on the device: fixed pages of `records` records, each its own buffer, added as the pool
+// grows, so growing never copies (the pool is most of a map's bytes). A kernel that updates histograms
+// runs once per page it touches.
+// On a device that shares the host's memory (a CPU device such as PoCL's, an integrated GPU) the pages
+// are the host's large blocks (allocate_large: transparent huge pages), handed to the driver with
+// CL_MEM_USE_HOST_PTR, so that a new page costs a few huge-page faults instead of one fault per 4 KiB.
+struct DevicePages {
+    std::vector<cl_mem> pages;
+    std::vector<void*> blocks;  // the host blocks behind the pages (unified memory only)
+    std::size_t records = 0;    // records per page
+    std::size_t page_bytes = 0;
+    bool unified = false;
+    ~DevicePages() { release(); }
+    void release() {
+        for (cl_mem m : pages) clReleaseMemObject(m);
+        for (void* b : blocks) release_large(b, page_bytes);
+        pages.clear();
+        blocks.clear();
+    }
+    // Room for `count` records (page_bytes each page).
+    void ensure(cl_context ctx, std::size_t count) {
+        while (pages.size() * records < count) {
+            cl_int err = CL_SUCCESS;
+            void* block = unified ? allocate_large(page_bytes) : nullptr;
+            cl_mem m = clCreateBuffer(ctx, CL_MEM_READ_WRITE | (unified ? CL_MEM_USE_HOST_PTR : 0), page_bytes, block, &err);
+            if (err != CL_SUCCESS && block) release_large(block, page_bytes);
+            check(err, "clCreateBuffer of a belief page (" + std::to_string(page_bytes) + " bytes)");
+            pages.push_back(m);
+            if (block) blocks.push_back(block);
+        }
+    }
+};
+
+// Records per device page: 2^20 (210 MB of float32 histograms of 50 levels) or $CRMAP_OPENCL_PAGE_RECORDS
+// (tests use small pages to cross page boundaries), fewer where the device's largest allocation is smaller.
+std::size_t device_page_records(std::size_t record_bytes, std::size_t max_alloc) {
+    std::size_t want = std::size_t(1) << 20;
+    if (const char* env = std::getenv("CRMAP_OPENCL_PAGE_RECORDS")) want = std::size_t(std::max(1L, std::atol(env)));
+    const std::size_t fit = std::min(want, max_alloc / record_bytes);
+    if (fit == 0)
+        throw BackendError("opencl backend: the device's largest allocation (" + std::to_string(max_alloc) +
+                           " bytes) is smaller than one belief record");
+    return fit;
+}
+
+// Calls copy(lo, hi, page, offset) for the pieces of pool records [lo, hi) that are contiguous on both
+// sides: inside one host page (BeliefPool) and one device page of `device_records` records.
+template <class Copy>
+void for_pool_pieces(std::size_t lo, std::size_t hi, std::size_t device_records, Copy&& copy) {
+    for (std::size_t a = lo; a < hi;) {
+        const std::size_t b = std::min({hi, (a / BeliefPool::kPageVoxels + 1) * BeliefPool::kPageVoxels,
+                                        (a / device_records + 1) * device_records});
+        copy(a, b, a / device_records, a % device_records);
+        a = b;
+    }
+}
+
 // Slots per page of the dirty bitmaps: a host read copies back the pages a batch touched since the last
 // read (4,096 slots: 16 KiB of means, 800 KiB of float32 histograms).
 constexpr std::size_t kDirtyShift = 12;
@@ -226,14 +285,15 @@ struct OpenClBackend::State {
     Candidate device{};
     int levels = 0;
     std::size_t max_alloc = 0;  // CL_DEVICE_MAX_MEM_ALLOC_SIZE
+    bool unified_memory = false;  // CL_DEVICE_HOST_UNIFIED_MEMORY
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr, promote = nullptr, init = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    cl_kernel k1 = nullptr, k2 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
+    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1, init_records_multiple = 1;
     // Per-batch buffers.
-    Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, taken, promote_flags, promoted,
-        skipped;
+    Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
+        promoted, skipped;
     Buffer levels_buf, log8_table;  // uploaded once
     OpenClBackend::Transfers moved;
 
@@ -241,7 +301,8 @@ struct OpenClBackend::State {
     // the device's copy of them authoritative for the dirty pages until pulled; the host keeps the index
     // grid, the sizes and the histogram index (hist is mirrored here for the kernels).
     const MapImpl* attached = nullptr;
-    DeviceArray pool, mean, var, compact, hist;
+    DevicePages pool;
+    DeviceArray mean, var, compact, hist;
     Buffer prior_record, tier_table;
     std::size_t voxels = 0, histograms = 0;  // slots and pool records the device holds
     std::vector<unsigned char> dirty_slots, dirty_pool;  // per page of 2^kDirtyShift slots / pool records
@@ -249,7 +310,7 @@ struct OpenClBackend::State {
     std::mutex pull_mutex;
 
     ~State() {
-        for (cl_kernel k : {k1, k2, promote, init})
+        for (cl_kernel k : {k1, k2, promote, init, init_records})
             if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
@@ -268,6 +329,10 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     check(clGetDeviceInfo(s.device.device, CL_DEVICE_MAX_MEM_ALLOC_SIZE, sizeof max_alloc, &max_alloc, nullptr),
           "clGetDeviceInfo(CL_DEVICE_MAX_MEM_ALLOC_SIZE)");
     s.max_alloc = std::size_t(max_alloc);
+    cl_bool unified = CL_FALSE;
+    check(clGetDeviceInfo(s.device.device, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr),
+          "clGetDeviceInfo(CL_DEVICE_HOST_UNIFIED_MEMORY)");
+    s.unified_memory = unified == CL_TRUE;
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
@@ -304,6 +369,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
+    make_kernel("crm_init_records", s.init_records, s.init_records_multiple);
     fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table", s.moved,
                        [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
@@ -389,17 +455,20 @@ void OpenClBackend::attach(MapImpl& map) {
     // A full upload: from now on the device's copy is the one batches update.
     const std::size_t n = map.size(), rec = map.pool.record_bytes();
     s.voxels = s.histograms = 0;
-    s.pool.ensure(s.ctx, s.queue, std::max<std::size_t>(map.pool.size() * rec, 1), 0, s.max_alloc, "belief pool");
+    s.pool.release();
+    s.pool.records = device_page_records(rec, s.max_alloc);
+    s.pool.page_bytes = s.pool.records * rec;
+    s.pool.unified = s.unified_memory;
+    s.pool.ensure(s.ctx, map.pool.size());
     s.mean.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "means");
     if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "variances");
     if (map.tiered()) {
         s.compact.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(crm_compact), 1), 0, s.max_alloc, "compact records");
         s.hist.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(std::int32_t), 1), 0, s.max_alloc, "histogram index");
     }
-    for (std::size_t first = 0; first < map.pool.size(); first += BeliefPool::kPageVoxels) {
-        const std::size_t count = std::min(BeliefPool::kPageVoxels, map.pool.size() - first);
-        write_buffer(s.queue, s.pool.mem, first * rec, count * rec, map.pool.bytes(first), "beliefs", s.moved);
-    }
+    for_pool_pieces(0, map.pool.size(), s.pool.records, [&](std::size_t a, std::size_t b, std::size_t page, std::size_t at) {
+        write_buffer(s.queue, s.pool.pages[page], at * rec, (b - a) * rec, map.pool.bytes(a), "beliefs", s.moved);
+    });
     write_buffer(s.queue, s.mean.mem, 0, n * sizeof(float), map.mean.data(), "means", s.moved);
     if (map.caches_variance()) write_buffer(s.queue, s.var.mem, 0, n * sizeof(float), map.var.data(), "variances", s.moved);
     if (map.tiered()) {
@@ -432,15 +501,25 @@ void OpenClBackend::grow(MapImpl& map) {
             s.hist.ensure(s.ctx, s.queue, n * sizeof(std::int32_t), s.voxels * sizeof(std::int32_t), s.max_alloc,
                           "histogram index");
         } else {
-            s.pool.ensure(s.ctx, s.queue, n * rec, s.voxels * rec, s.max_alloc, "belief pool");
+            s.pool.ensure(s.ctx, n);
             s.histograms = n;
         }
-        const cl_uint first = cl_uint(s.voxels), count = cl_uint(n - s.voxels), rec_u = cl_uint(rec);
+        const cl_uint first = cl_uint(s.voxels), count = cl_uint(n - s.voxels);
         const cl_int tiered = map.tiered() ? 1 : 0, caches_var = map.caches_variance() ? 1 : 0;
-        Args{s.init, "crm_init_voxels arguments"}(first)(count)(tiered)(s.pool.mem)(rec_u)(s.prior_record.mem)(s.mean.mem)(
+        Args{s.init, "crm_init_voxels arguments"}(first)(count)(tiered)(s.mean.mem)(
             map.caches_variance() ? s.var.mem : s.mean.mem)(caches_var)(map.tiered() ? s.compact.mem : s.mean.mem)(
             map.tiered() ? s.hist.mem : s.mean.mem)(map.prior_mean)(map.prior_var);
         launch(s.queue, s.init, count, s.init_multiple, "crm_init_voxels launch");
+        // Without the tier each new voxel's histogram (pool record = slot), one launch per page.
+        for (std::size_t a = s.voxels; a < n && !map.tiered();) {
+            const std::size_t page = a / s.pool.records, b = std::min(n, (page + 1) * s.pool.records);
+            const cl_uint record_first = cl_uint(a - page * s.pool.records), records = cl_uint(b - a), rec_u = cl_uint(rec);
+            Args{s.init_records, "crm_init_records arguments"}(s.pool.pages[page])(record_first)(records)(rec_u)(
+                s.prior_record.mem);
+            launch(s.queue, s.init_records, (b - a) * (rec % 4 == 0 ? rec / 4 : rec), s.init_records_multiple,
+                   "crm_init_records launch");
+            a = b;
+        }
         s.voxels = n;
     }
 }
@@ -484,6 +563,7 @@ void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
     b.none_steps = 0;
 }
 
+
 void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
     attach(map);
     grow(map);
@@ -521,38 +601,70 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     }
     const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
                  tiered_i = tiered ? 1 : 0;
-    const cl_uint vox_u = cl_uint(n_vox);
     const double tolerance = map.options.compact_tolerance;
     // Buffers a mode does not use are bound to one it has; the kernels never touch them.
     const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
                  hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem,
                  taken = tiered ? s.taken.mem : s.skipped.mem, flags = tiered ? s.promote_flags.mem : s.skipped.mem;
-    Args{s.k2, "crm_k2_resident arguments"}(s.pool.mem)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(tiered_i)(
-        tolerance)(vox_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(s.order.mem)(s.factors.mem)(s.levels_buf.mem)(table)(
-        s.log8_table.mem)(taken)(flags)(s.skipped.mem);
-    launch(s.queue, s.k2, n_vox, s.k2_multiple, "crm_k2_resident launch");
+    auto page_mem = [&](std::size_t page) { return page < s.pool.pages.size() ? s.pool.pages[page] : s.mean.mem; };
 
+    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page.
+    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
+    b.voxel_record.resize(n_vox);
+    std::vector<std::size_t> bucket(n_pages + 2, 0);
+    for (std::size_t v = 0; v < n_vox; ++v) {
+        const std::int32_t h = map.hist_slot(std::size_t(b.voxel_slot[v]));
+        b.voxel_record[v] = h;
+        ++bucket[(h < 0 ? n_pages : std::size_t(h) / records) + 1];
+    }
+    for (std::size_t k = 1; k < bucket.size(); ++k) bucket[k] += bucket[k - 1];
+    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_index, n_vox, "voxels by page", s.moved, [&](crm_u32* p) {
+        std::vector<std::size_t> at(bucket.begin(), bucket.end() - 1);
+        for (std::size_t v = 0; v < n_vox; ++v) {
+            const std::int32_t h = b.voxel_record[v];
+            p[at[h < 0 ? n_pages : std::size_t(h) / records]++] = crm_u32(v);
+        }
+    });
+    for (std::size_t page = 0; page <= n_pages; ++page) {
+        const std::size_t count = bucket[page + 1] - bucket[page];
+        if (count == 0) continue;
+        const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
+                      count_u = cl_uint(count);
+        Args{s.k2, "crm_k2_resident arguments"}(page_mem(page))(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(
+            hist)(tiered_i)(tolerance)(s.voxel_index.mem)(index_first)(count_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(
+            s.order.mem)(s.factors.mem)(s.levels_buf.mem)(table)(s.log8_table.mem)(taken)(flags)(s.skipped.mem);
+        launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
+    }
+
+    std::size_t first_promoted = 0;
     if (tiered) {
-        // Promotions: the host hands out histogram slots in ascending voxel order, as promote_voxels does,
-        // and the device materialises them.
+        // Promotions: the host hands out histogram records in ascending voxel order, as promote_voxels
+        // does, and the device materialises them, one launch per page they fall in.
         std::vector<unsigned char> promote(n_vox);
         read_buffer(s.queue, s.promote_flags.mem, 0, n_vox, promote.data(), "promotion flags", s.moved);
         b.promoted.clear();
         for (std::size_t v = 0; v < n_vox; ++v)
-            if (promote[v]) b.promoted.push_back(crm_u32(v));
+            if (b.voxel_record[v] < 0 && promote[v]) b.promoted.push_back(crm_u32(v));
         if (!b.promoted.empty()) {
             std::vector<std::int32_t> slots(b.promoted.size());
             for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
-            const std::size_t first = map.assign_histograms(slots.data(), slots.size());
-            s.pool.ensure(s.ctx, s.queue, map.pool.size() * rec, s.histograms * rec, s.max_alloc, "belief pool");
+            first_promoted = map.assign_histograms(slots.data(), slots.size());
+            s.pool.ensure(s.ctx, map.pool.size());
             s.histograms = map.pool.size();
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
-            const cl_uint n_promoted = cl_uint(b.promoted.size()), first_u = cl_uint(first), rec_u = cl_uint(rec);
-            Args{s.promote, "crm_promote arguments"}(s.pool.mem)(storage)(rec_u)(s.mean.mem)(s.compact.mem)(s.hist.mem)(
-                n_promoted)(s.promoted.mem)(first_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(s.order.mem)(s.factors.mem)(
-                s.levels_buf.mem)(s.tier_table.mem)(s.log8_table.mem)(s.taken.mem)(s.skipped.mem);
-            launch(s.queue, s.promote, b.promoted.size(), s.promote_multiple, "crm_promote launch");
+            const cl_uint first_u = cl_uint(first_promoted), rec_u = cl_uint(rec);
+            for (std::size_t k = 0; k < b.promoted.size();) {
+                const std::size_t page = (first_promoted + k) / records;
+                const std::size_t end = std::min(b.promoted.size(), (page + 1) * records - first_promoted);
+                const cl_uint page_first = cl_uint(page * records), k_first = cl_uint(k), n = cl_uint(end - k);
+                Args{s.promote, "crm_promote arguments"}(s.pool.pages[page])(page_first)(storage)(rec_u)(s.mean.mem)(
+                    s.compact.mem)(s.hist.mem)(k_first)(n)(s.promoted.mem)(first_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(
+                    s.order.mem)(s.factors.mem)(s.levels_buf.mem)(s.tier_table.mem)(s.log8_table.mem)(s.taken.mem)(
+                    s.skipped.mem);
+                launch(s.queue, s.promote, end - k, s.promote_multiple, "crm_promote launch");
+                k = end;
+            }
         }
     }
     cl_int skipped = 0;
@@ -563,11 +675,11 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     s.dirty_slots.resize(std::max(s.dirty_slots.size(), slot_pages), 0);
     s.dirty_pool.resize(std::max(s.dirty_pool.size(), pool_pages), 0);
     for (std::size_t v = 0; v < n_vox; ++v) {
-        const auto slot = std::size_t(b.voxel_slot[v]);
-        s.dirty_slots[slot >> kDirtyShift] = 1;
-        const std::int32_t h = map.hist_slot(slot);
+        s.dirty_slots[std::size_t(b.voxel_slot[v]) >> kDirtyShift] = 1;
+        const std::int32_t h = b.voxel_record[v];
         if (h >= 0) s.dirty_pool[std::size_t(h) >> kDirtyShift] = 1;
     }
+    for (std::size_t k = 0; k < b.promoted.size() && tiered; ++k) s.dirty_pool[(first_promoted + k) >> kDirtyShift] = 1;
     if (n_vox > 0) s.dirty.store(true, std::memory_order_release);
     counts.updates_skipped += std::size_t(skipped);
     counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
@@ -605,14 +717,10 @@ void OpenClBackend::pull(const MapImpl& map) {
             read_buffer(s.queue, s.compact.mem, lo * sizeof(crm_compact), (hi - lo) * sizeof(crm_compact),
                         host.compact.data() + lo, "compact records", s.moved);
     });
-    // Pool records are contiguous within a BeliefPool page, which holds a whole number of dirty pages.
-    static_assert(BeliefPool::kPageShift >= kDirtyShift, "a dirty page must lie inside one pool page");
     for_runs(s.dirty_pool, s.histograms, [&](std::size_t lo, std::size_t hi) {
-        for (std::size_t a = lo; a < hi;) {
-            const std::size_t b = std::min(hi, (a / BeliefPool::kPageVoxels + 1) * BeliefPool::kPageVoxels);
-            read_buffer(s.queue, s.pool.mem, a * rec, (b - a) * rec, host.pool.bytes(a), "beliefs", s.moved);
-            a = b;
-        }
+        for_pool_pieces(lo, hi, s.pool.records, [&](std::size_t a, std::size_t b, std::size_t page, std::size_t at) {
+            read_buffer(s.queue, s.pool.pages[page], at * rec, (b - a) * rec, host.pool.bytes(a), "beliefs", s.moved);
+        });
     });
     std::fill(s.dirty_slots.begin(), s.dirty_slots.end(), 0);
     std::fill(s.dirty_pool.begin(), s.dirty_pool.end(), 0);
@@ -627,7 +735,8 @@ void OpenClBackend::forget(const MapImpl& map) {
     s.dirty_slots.clear();
     s.dirty_pool.clear();
     s.dirty.store(false);
-    for (DeviceArray* a : {&s.pool, &s.mean, &s.var, &s.compact, &s.hist}) a->release();  // the device's memory back
+    s.pool.release();  // the device's memory back
+    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
 }
 
 }  // namespace detail

@@ -45,6 +45,8 @@ struct Batch {
     std::vector<crm_u32> tier_taken;     // per touched voxel: factors its compact record took (lean tier)
     std::vector<unsigned char> tier_promote;  // per touched voxel: 1 if it is promoted to a histogram
     std::vector<crm_u32> promoted;       // the touched voxels promoted in this batch, ascending
+    std::vector<std::int32_t> voxel_record;  // opencl: per touched voxel, its histogram's pool record before
+                                             // the batch (−1 while compact)
     std::vector<std::uint64_t> sort_keys;  // radix-sort buffers: (slot << 32) | step index
     std::vector<std::uint64_t> sort_tmp;
 

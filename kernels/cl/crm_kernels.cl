@@ -40,9 +40,8 @@ static int crm_update_record(__global uchar* pool, int storage, size_t h, const 
 }
 
 /* New voxels of a resident map, slots first .. first + count − 1: the all-zero compact record with the
- * lean tier, else the prior's record at pool record = slot; the prior's cached statistics. */
-__kernel void crm_init_voxels(const uint first, const uint count, const int tiered, __global uchar* pool,
-                              const uint record_bytes, __global const uchar* prior_record, __global float* mean,
+ * lean tier; the prior's cached statistics. (Their histograms without the tier: crm_init_records.) */
+__kernel void crm_init_voxels(const uint first, const uint count, const int tiered, __global float* mean,
                               __global float* var, const int caches_var, __global crm_compact* compact,
                               __global int* hist, const float prior_mean, const float prior_var)
 {
@@ -53,30 +52,49 @@ __kernel void crm_init_voxels(const uint first, const uint count, const int tier
         crm_compact zero = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
         compact[s] = zero;
         hist[s] = -1;
-    } else {
-        for (uint b = 0; b < record_bytes; ++b) pool[s * record_bytes + b] = prior_record[b];
     }
     mean[s] = prior_mean;
     if (caches_var) var[s] = prior_var;
 }
 
-/* K2 of a resident map: one work-item per touched voxel (slot voxel_slot[v]), updated in place, its factors
- * order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order. Without the lean tier the voxel's histogram is
- * pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there, and a
- * compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how many,
- * promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are counted
- * into *skipped_total. */
-__kernel void crm_k2_resident(__global uchar* pool, const int storage, __global float* mean, __global float* var,
-                              const int caches_var, __global crm_compact* compact, __global const int* hist,
-                              const int tiered, const double tolerance, const uint n_voxels,
+/* The prior's record (`unit` bytes wide units: 4 when the record size allows, else 1) into records
+ * record_first .. record_first + count − 1 of `page`, one work-item per unit, so that neighbouring
+ * work-items write neighbouring bytes. */
+__kernel void crm_init_records(__global uchar* page, const uint record_first, const uint count, const uint record_bytes,
+                               __global const uchar* prior_record)
+{
+    const size_t g = get_global_id(0);
+    if (record_bytes % 4 == 0) {
+        const uint words = record_bytes / 4;
+        if (g >= (size_t)count * words) return;
+        ((__global uint*)page)[(size_t)record_first * words + g] = ((__global const uint*)prior_record)[g % words];
+    } else {
+        if (g >= (size_t)count * record_bytes) return;
+        page[(size_t)record_first * record_bytes + g] = prior_record[g % record_bytes];
+    }
+}
+
+/* K2 of a resident map: one work-item per touched voxel v = voxel_index[index_first + i] (slot
+ * voxel_slot[v]), updated in place, its factors order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order.
+ * The belief pool lives in pages of device memory; one launch updates voxels whose histograms lie in one
+ * page (`page`, first record page_first), or compact voxels. Without the lean tier the voxel's histogram
+ * is pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there,
+ * and a compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how
+ * many, promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are
+ * counted into *skipped_total. */
+__kernel void crm_k2_resident(__global uchar* page, const uint page_first, const int storage, __global float* mean,
+                              __global float* var, const int caches_var, __global crm_compact* compact,
+                              __global const int* hist, const int tiered, const double tolerance,
+                              __global const uint* voxel_index, const uint index_first, const uint n_voxels,
                               __global const int* voxel_slot, __global const uint* voxel_begin,
                               __global const uint* order, __global const crm_factor* factors,
                               __global const float* levels, __global const float* tier_table,
                               __global const float* log8_table, __global uint* taken, __global uchar* promote,
                               __global int* skipped_total)
 {
-    const size_t v = get_global_id(0);
-    if (v >= n_voxels) return;
+    const size_t i = get_global_id(0);
+    if (i >= n_voxels) return;
+    const uint v = voxel_index[index_first + i];
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
     const size_t slot = (size_t)voxel_slot[v];
@@ -86,8 +104,8 @@ __kernel void crm_k2_resident(__global uchar* pool, const int storage, __global 
     float m = 0.0f, var_value = 0.0f;
     int skipped = 0;
     if (h >= 0) {
-        skipped = crm_update_record(pool, storage, (size_t)h, level, factors, order + begin, count, log8_table, &m,
-                                    caches_var ? &var_value : 0);
+        skipped = crm_update_record(page, storage, (size_t)(h - (int)page_first), level, factors, order + begin, count,
+                                    log8_table, &m, caches_var ? &var_value : 0);
         mean[slot] = m;
         if (caches_var) var[slot] = var_value;
         if (tiered) promote[v] = 0;
@@ -104,17 +122,19 @@ __kernel void crm_k2_resident(__global uchar* pool, const int storage, __global 
 /* The lean tier's promotions of a resident map's batch: promoted voxel k (touched voxel promoted_voxel[k],
  * ascending) gets pool record first + k, as the host assigned it; its compact belief is materialised there
  * in the map's storage and the factors its record did not take are applied, as promote_voxels does on the
- * host. */
-__kernel void crm_promote(__global uchar* pool, const int storage, const uint record_bytes, __global float* mean,
-                          __global const crm_compact* compact, __global int* hist, const uint n_promoted,
-                          __global const uint* promoted_voxel, const uint first, __global const int* voxel_slot,
-                          __global const uint* voxel_begin, __global const uint* order,
+ * host. One launch covers k = k_first .. k_first + n − 1, whose records lie in one page (first record
+ * page_first). */
+__kernel void crm_promote(__global uchar* page, const uint page_first, const int storage, const uint record_bytes,
+                          __global float* mean, __global const crm_compact* compact, __global int* hist,
+                          const uint k_first, const uint n, __global const uint* promoted_voxel, const uint first,
+                          __global const int* voxel_slot, __global const uint* voxel_begin, __global const uint* order,
                           __global const crm_factor* factors, __global const float* levels,
                           __global const float* tier_table, __global const float* log8_table,
                           __global const uint* taken, __global int* skipped_total)
 {
-    const size_t k = get_global_id(0);
-    if (k >= n_promoted) return;
+    const size_t i = get_global_id(0);
+    if (i >= n) return;
+    const size_t k = k_first + i;
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
     const uint v = promoted_voxel[k];
@@ -123,7 +143,7 @@ __kernel void crm_promote(__global uchar* pool, const int storage, const uint re
     hist[slot] = (int)h;
     float p[CRM_N];
     crm_compact_expand(compact[slot], tier_table, level, CRM_N, p);
-    __global uchar* record = pool + h * record_bytes;
+    __global uchar* record = page + (h - page_first) * record_bytes;
     if (storage == CRM_STORAGE_F16)
         crm_encode_f16(p, CRM_N, (__global ushort*)record);
     else if (storage == CRM_STORAGE_LOG8)
@@ -134,7 +154,8 @@ __kernel void crm_promote(__global uchar* pool, const int storage, const uint re
     const int rest = (int)(voxel_begin[v + 1] - begin);
     float m = 0.0f;
     if (rest > 0) {
-        const int skipped = crm_update_record(pool, storage, h, level, factors, order + begin, rest, log8_table, &m, 0);
+        const int skipped =
+            crm_update_record(page, storage, h - page_first, level, factors, order + begin, rest, log8_table, &m, 0);
         if (skipped) atomic_add(skipped_total, skipped);
     } else {
         /* The statistics of the belief as stored (decoded for float16 and log8). */

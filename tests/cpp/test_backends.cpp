@@ -104,9 +104,9 @@ TEST(Backends, OpenClKeepsTheMapOnTheDeviceBetweenBatches) {
                 EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * sizeof(crm_step)) << what;
                 EXPECT_LE(s.device_bytes_out, batches * sizeof(std::int32_t) + (tolerance > 0 ? s.voxels_touched : 0)) << what;
                 if (k == 0) continue;  // the first call uploads the map
-                // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots and ranges (8 B), the
-                // promoted voxels (4 B), a skip counter per batch: nothing per belief.
-                EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 12 +
+                // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots, ranges and order by
+                // device page (12 B), the promoted voxels (4 B), a skip counter per batch: nothing per belief.
+                EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 16 +
                                                  batches * 2 * sizeof(std::int32_t))
                     << what;
             }
@@ -116,10 +116,14 @@ TEST(Backends, OpenClKeepsTheMapOnTheDeviceBetweenBatches) {
 
 // A resident map changed on the host in between (set_belief, another integrator on the same map, a copy,
 // the opencl integrator destroyed and a new one made) ends bit for bit where the same steps on the cpu
-// backend end: every host change sees the device's updates first, and the device sees the host's.
+// backend end: every host change sees the device's updates first, and the device sees the host's. Also
+// with the device's belief pool in pages of 1,000 records (CRMAP_OPENCL_PAGE_RECORDS), so that batches,
+// promotions, uploads and read-backs cross page boundaries.
 TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     const auto sweeps = room_sweeps(5, 60);
+    for (const char* page_records : {"", "1000"}) {
+    crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", page_records);
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -154,8 +158,9 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
             return std::make_pair(crmap_test::snapshot(map), crmap_test::snapshot(copy));
         };
         const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
-        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance;
+        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance << ", page records '" << page_records << "'";
         EXPECT_TRUE(cpu.second == cl.second) << "tolerance " << tolerance << ", the copy";
+    }
     }
 }
 
