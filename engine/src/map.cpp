@@ -115,9 +115,10 @@ BeliefPool::BeliefPool(int levels, BeliefStorage storage)
 BeliefPool::BeliefPool(const BeliefPool& o)
     : levels_(o.levels_), storage_(o.storage_), record_bytes_(o.record_bytes_), size_(o.size_) {
     pages_.reserve(o.pages_.size());
-    for (const auto& page : o.pages_) {
-        add_page();
-        std::memcpy(pages_.back().get(), page.get(), page_bytes());
+    for (std::size_t p = 0; p < o.pages_.size(); ++p) {
+        add_page();  // only the records in use are copied: the rest of a page is never touched
+        const std::size_t first = p * kPageVoxels, used = size_ > first ? std::min(kPageVoxels, size_ - first) : 0;
+        std::memcpy(pages_.back().get(), o.pages_[p].get(), used * record_bytes_);
     }
 }
 

@@ -28,7 +28,7 @@ std::size_t record_bytes(int levels, BeliefStorage storage);
 /// 1.5 GB pool grows without a copy. Slot s lives in page s / kPageVoxels.
 class BeliefPool {
 public:
-    static constexpr std::size_t kPageShift = 16;
+    static constexpr std::size_t kPageShift = 20;  // 2^20 records: 210 MB of float32 histograms of 50 levels
     static constexpr std::size_t kPageVoxels = std::size_t(1) << kPageShift;
 
     explicit BeliefPool(int levels = 0, BeliefStorage storage = BeliefStorage::Float32);
@@ -42,6 +42,10 @@ public:
     BeliefStorage storage() const { return storage_; }
     /// Bytes of one voxel's record.
     std::size_t record_bytes() const { return record_bytes_; }
+    /// Number of pages (each page_bytes() long, one block) and the first byte of page p.
+    std::size_t num_pages() const { return pages_.size(); }
+    unsigned char* page(std::size_t p) { return pages_[p].get(); }
+    std::size_t page_bytes() const { return kPageVoxels * record_bytes_; }
     unsigned char* bytes(std::size_t slot) {
         return pages_[slot >> kPageShift].get() + (slot & (kPageVoxels - 1)) * record_bytes_;
     }
@@ -82,7 +86,6 @@ private:
         void operator()(unsigned char* p) const { release_large(p, bytes); }
     };
     std::vector<std::unique_ptr<unsigned char[], PageDeleter>> pages_;
-    std::size_t page_bytes() const { return kPageVoxels * record_bytes_; }
     void add_page();
 };
 

@@ -195,6 +195,16 @@ struct DeviceArray {
         mem = nullptr;
         bytes = 0;
     }
+    // The buffer over `size` bytes of host memory at `host` (CL_MEM_USE_HOST_PTR: zero-copy on a device
+    // that shares the host's memory); a small buffer of its own when there are none yet.
+    void wrap(cl_context ctx, void* host, std::size_t size, const char* what) {
+        release();
+        cl_int err = CL_SUCCESS;
+        mem = size > 0 ? clCreateBuffer(ctx, CL_MEM_READ_WRITE | CL_MEM_USE_HOST_PTR, size, host, &err)
+                       : clCreateBuffer(ctx, CL_MEM_READ_WRITE, 4, nullptr, &err);
+        check(err, std::string("clCreateBuffer over the map's ") + what);
+        bytes = size;
+    }
     // Room for `need` bytes, keeping the first `used`.
     void ensure(cl_context ctx, cl_command_queue q, std::size_t need, std::size_t used, std::size_t max_alloc,
                 const char* what) {
@@ -236,6 +246,16 @@ struct DevicePages {
         for (void* b : blocks) release_large(b, page_bytes);
         pages.clear();
         blocks.clear();
+    }
+    // Buffers over the host pool's pages not wrapped yet (zero-copy: records = BeliefPool::kPageVoxels).
+    void wrap(cl_context ctx, BeliefPool& pool) {
+        while (pages.size() < pool.num_pages()) {
+            cl_int err = CL_SUCCESS;
+            cl_mem m = clCreateBuffer(ctx, CL_MEM_READ_WRITE | CL_MEM_USE_HOST_PTR, pool.page_bytes(),
+                                      pool.page(pages.size()), &err);
+            check(err, "clCreateBuffer over a page of the map's beliefs");
+            pages.push_back(m);
+        }
     }
     // Room for `count` records (page_bytes each page).
     void ensure(cl_context ctx, std::size_t count) {
@@ -286,6 +306,9 @@ struct OpenClBackend::State {
     int levels = 0;
     std::size_t max_alloc = 0;  // CL_DEVICE_MAX_MEM_ALLOC_SIZE
     bool unified_memory = false;  // CL_DEVICE_HOST_UNIFIED_MEMORY
+    // The map's arrays used in place (unified memory, unless $CRMAP_OPENCL_COPY_MAP): wrapped for each
+    // batch, no copy, nothing resident; else the resident copy below.
+    bool zero_copy = false;
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
@@ -333,6 +356,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     check(clGetDeviceInfo(s.device.device, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr),
           "clGetDeviceInfo(CL_DEVICE_HOST_UNIFIED_MEMORY)");
     s.unified_memory = unified == CL_TRUE;
+    const char* copy_map = std::getenv("CRMAP_OPENCL_COPY_MAP");
+    s.zero_copy = s.unified_memory && !(copy_map && *copy_map && std::string(copy_map) != "0");
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
@@ -564,23 +589,70 @@ void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
 }
 
 
+void OpenClBackend::wrap(MapImpl& map) {
+    State& s = *s_;
+    const std::size_t n = map.size();
+    s.pool.release();
+    s.pool.records = BeliefPool::kPageVoxels;
+    s.pool.page_bytes = map.pool.page_bytes();
+    s.pool.wrap(s.ctx, map.pool);
+    s.mean.wrap(s.ctx, map.mean.data(), n * sizeof(float), "means");
+    if (map.caches_variance()) s.var.wrap(s.ctx, map.var.data(), n * sizeof(float), "variances");
+    if (map.tiered()) {
+        s.compact.wrap(s.ctx, map.compact.data(), n * sizeof(crm_compact), "compact records");
+        s.hist.wrap(s.ctx, map.hist.data(), n * sizeof(std::int32_t), "histogram index");
+        fill_buffer<float>(s.queue, s.ctx, s.tier_table, map.tier_table.size(), "tier table", s.moved,
+                           [&](float* p) { std::memcpy(p, map.tier_table.data(), map.tier_table.size() * sizeof(float)); });
+    }
+    s.voxels = n;
+    s.histograms = map.pool.size();
+}
+
+void OpenClBackend::unwrap() {
+    State& s = *s_;
+    // Mapping a buffer over host memory makes the host's bytes current (nothing moves where the memory is
+    // shared); then the wrappers go, so that the host may change its arrays until the next batch.
+    auto settle = [&](cl_mem m, std::size_t size) {
+        if (!m || size == 0) return;
+        cl_int err = CL_SUCCESS;
+        void* p = clEnqueueMapBuffer(s.queue, m, CL_TRUE, CL_MAP_READ, 0, size, 0, nullptr, nullptr, &err);
+        check(err, "mapping the map's arrays after a batch");
+        check(clEnqueueUnmapMemObject(s.queue, m, p, 0, nullptr, nullptr), "unmapping the map's arrays");
+    };
+    for (cl_mem m : s.pool.pages) settle(m, s.pool.page_bytes);
+    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) settle(a->mem, a->bytes);
+    check(clFinish(s.queue), "clFinish after a batch");
+    s.pool.release();
+    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
+}
+
 void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
-    attach(map);
-    grow(map);
+    if (s_->zero_copy) {
+        wrap(map);
+    } else {
+        attach(map);
+        grow(map);
+    }
     enqueue_ray_pass(map, b, true);
     b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
     belief_pass(map, b, counts);
     if (read_back_factors) read_factors(b);
+    if (s_->zero_copy) unwrap();
 }
 
 void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {
     State& s = *s_;
-    attach(map);
-    grow(map);
+    if (s.zero_copy) {
+        wrap(map);
+    } else {
+        attach(map);
+        grow(map);
+    }
     const std::size_t n_steps = b.num_steps();
     fill_buffer<crm_factor>(s.queue, s.ctx, s.factors, n_steps, "factors", s.moved,
                             [&](crm_factor* p) { std::memcpy(p, b.factors.data(), n_steps * sizeof(crm_factor)); });
     belief_pass(map, b, counts);
+    if (s.zero_copy) unwrap();
 }
 
 void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
@@ -612,9 +684,9 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
     b.voxel_record.resize(n_vox);
     std::vector<std::size_t> bucket(n_pages + 2, 0);
+    parallel(n_vox, [&](std::size_t v) { b.voxel_record[v] = map.hist_slot(std::size_t(b.voxel_slot[v])); });
     for (std::size_t v = 0; v < n_vox; ++v) {
-        const std::int32_t h = map.hist_slot(std::size_t(b.voxel_slot[v]));
-        b.voxel_record[v] = h;
+        const std::int32_t h = b.voxel_record[v];
         ++bucket[(h < 0 ? n_pages : std::size_t(h) / records) + 1];
     }
     for (std::size_t k = 1; k < bucket.size(); ++k) bucket[k] += bucket[k - 1];
@@ -649,7 +721,10 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
             std::vector<std::int32_t> slots(b.promoted.size());
             for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
             first_promoted = map.assign_histograms(slots.data(), slots.size());
-            s.pool.ensure(s.ctx, map.pool.size());
+            if (s.zero_copy)
+                s.pool.wrap(s.ctx, map.pool);  // the host's new pages
+            else
+                s.pool.ensure(s.ctx, map.pool.size());
             s.histograms = map.pool.size();
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
@@ -670,6 +745,9 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     cl_int skipped = 0;
     read_buffer(s.queue, s.skipped.mem, 0, sizeof skipped, &skipped, "skip count", s.moved);  // waits for the kernels
 
+    counts.updates_skipped += std::size_t(skipped);
+    counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
+    if (s.zero_copy) return;
     // What the host must copy back before it next reads these voxels.
     const std::size_t slot_pages = (map.size() >> kDirtyShift) + 1, pool_pages = (map.pool.size() >> kDirtyShift) + 1;
     s.dirty_slots.resize(std::max(s.dirty_slots.size(), slot_pages), 0);
@@ -681,8 +759,6 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     }
     for (std::size_t k = 0; k < b.promoted.size() && tiered; ++k) s.dirty_pool[(first_promoted + k) >> kDirtyShift] = 1;
     if (n_vox > 0) s.dirty.store(true, std::memory_order_release);
-    counts.updates_skipped += std::size_t(skipped);
-    counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
 }
 
 void OpenClBackend::pull(const MapImpl& map) {

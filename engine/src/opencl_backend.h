@@ -61,6 +61,8 @@ public:
 private:
     std::unique_ptr<State> s_;
     void attach(MapImpl& map);
+    void wrap(MapImpl& map);
+    void unwrap();
     void grow(MapImpl& map);
     void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);
     void belief_pass(MapImpl& map, Batch& batch, BatchCounts& counts);

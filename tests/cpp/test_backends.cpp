@@ -74,12 +74,15 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
-// The host <-> device bytes the opencl backend reports, with the map resident on the device: every ray
-// goes in with its steps and grouping, and after the first call's upload no belief crosses in either
-// direction during integration; what comes back is a skip count per batch and, in the lean tier, one
-// promotion flag per touched voxel. The host backends move nothing.
-TEST(Backends, OpenClKeepsTheMapOnTheDeviceBetweenBatches) {
+// The host <-> device bytes the opencl backend reports: every ray goes in with its steps and grouping, and
+// no belief crosses in either direction during integration, whether the map is used in place (a device
+// that shares the host's memory) or kept as a device copy (after the first call's upload); what comes
+// back is a skip count per batch and, in the lean tier, one promotion flag per touched voxel. The host
+// backends move nothing.
+TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
     const auto sweeps = room_sweeps(3, 90);
+    for (const char* copy_map : {"", "1"}) {  // in place on shared memory, and a device copy
+    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", copy_map);
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -105,24 +108,28 @@ TEST(Backends, OpenClKeepsTheMapOnTheDeviceBetweenBatches) {
                 EXPECT_LE(s.device_bytes_out, batches * sizeof(std::int32_t) + (tolerance > 0 ? s.voxels_touched : 0)) << what;
                 if (k == 0) continue;  // the first call uploads the map
                 // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots, ranges and order by
-                // device page (12 B), the promoted voxels (4 B), a skip counter per batch: nothing per belief.
+                // device page (12 B), the promoted voxels (4 B), per batch a skip counter and (used in place)
+                // the tier table: nothing per belief.
                 EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 16 +
-                                                 batches * 2 * sizeof(std::int32_t))
+                                                 batches * (2 * sizeof(std::int32_t) + map.tier_table().size() * sizeof(float)))
                     << what;
             }
         }
+    }
     }
 }
 
 // A resident map changed on the host in between (set_belief, another integrator on the same map, a copy,
 // the opencl integrator destroyed and a new one made) ends bit for bit where the same steps on the cpu
-// backend end: every host change sees the device's updates first, and the device sees the host's. Also
-// with the device's belief pool in pages of 1,000 records (CRMAP_OPENCL_PAGE_RECORDS), so that batches,
-// promotions, uploads and read-backs cross page boundaries.
+// backend end: every host change sees the device's updates first, and the device sees the host's. On a
+// device that shares the host's memory (PoCL here) the map is used in place; CRMAP_OPENCL_COPY_MAP makes
+// it keep a device copy as a discrete GPU does, also with the device's belief pool in pages of 1,000
+// records (CRMAP_OPENCL_PAGE_RECORDS), so that batches, promotions, uploads and read-backs cross pages.
 TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     const auto sweeps = room_sweeps(5, 60);
-    for (const char* page_records : {"", "1000"}) {
+    for (const auto& [copy_map, page_records] : {std::pair{"", ""}, std::pair{"1", ""}, std::pair{"1", "1000"}}) {
+    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", copy_map);
     crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", page_records);
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
@@ -158,7 +165,8 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
             return std::make_pair(crmap_test::snapshot(map), crmap_test::snapshot(copy));
         };
         const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
-        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance << ", page records '" << page_records << "'";
+        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance << ", copy '" << copy_map << "', page records '"
+                                           << page_records << "'";
         EXPECT_TRUE(cpu.second == cl.second) << "tolerance " << tolerance << ", the copy";
     }
     }
