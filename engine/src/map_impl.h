@@ -28,7 +28,9 @@ std::size_t record_bytes(int levels, BeliefStorage storage);
 /// 1.5 GB pool grows without a copy. Slot s lives in page s / kPageVoxels.
 class BeliefPool {
 public:
-    static constexpr std::size_t kPageShift = 20;  // 2^20 records: 210 MB of float32 histograms of 50 levels
+    // 2^20 records (210 MB of float32 histograms of 50 levels; a page's untouched rest is never resident):
+    // the opencl backend on a device that shares host memory runs K2 once per page, in place.
+    static constexpr std::size_t kPageShift = 20;
     static constexpr std::size_t kPageVoxels = std::size_t(1) << kPageShift;
 
     explicit BeliefPool(int levels = 0, BeliefStorage storage = BeliefStorage::Float32);

@@ -17,7 +17,6 @@
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
-#include "flat_array.h"
 
 namespace crmap {
 namespace detail {
@@ -231,21 +230,14 @@ struct DeviceArray {
 // The belief pool on the device: fixed pages of `records` records, each its own buffer, added as the pool
 // grows, so growing never copies (the pool is most of a map's bytes). A kernel that updates histograms
 // runs once per page it touches.
-// On a device that shares the host's memory (a CPU device such as PoCL's, an integrated GPU) the pages
-// are the host's large blocks (allocate_large: transparent huge pages), handed to the driver with
-// CL_MEM_USE_HOST_PTR, so that a new page costs a few huge-page faults instead of one fault per 4 KiB.
 struct DevicePages {
     std::vector<cl_mem> pages;
-    std::vector<void*> blocks;  // the host blocks behind the pages (unified memory only)
-    std::size_t records = 0;    // records per page
+    std::size_t records = 0;  // records per page
     std::size_t page_bytes = 0;
-    bool unified = false;
     ~DevicePages() { release(); }
     void release() {
         for (cl_mem m : pages) clReleaseMemObject(m);
-        for (void* b : blocks) release_large(b, page_bytes);
         pages.clear();
-        blocks.clear();
     }
     // Buffers over the host pool's pages not wrapped yet (zero-copy: records = BeliefPool::kPageVoxels).
     void wrap(cl_context ctx, BeliefPool& pool) {
@@ -261,12 +253,9 @@ struct DevicePages {
     void ensure(cl_context ctx, std::size_t count) {
         while (pages.size() * records < count) {
             cl_int err = CL_SUCCESS;
-            void* block = unified ? allocate_large(page_bytes) : nullptr;
-            cl_mem m = clCreateBuffer(ctx, CL_MEM_READ_WRITE | (unified ? CL_MEM_USE_HOST_PTR : 0), page_bytes, block, &err);
-            if (err != CL_SUCCESS && block) release_large(block, page_bytes);
+            cl_mem m = clCreateBuffer(ctx, CL_MEM_READ_WRITE, page_bytes, nullptr, &err);
             check(err, "clCreateBuffer of a belief page (" + std::to_string(page_bytes) + " bytes)");
             pages.push_back(m);
-            if (block) blocks.push_back(block);
         }
     }
 };
@@ -305,9 +294,8 @@ struct OpenClBackend::State {
     Candidate device{};
     int levels = 0;
     std::size_t max_alloc = 0;  // CL_DEVICE_MAX_MEM_ALLOC_SIZE
-    bool unified_memory = false;  // CL_DEVICE_HOST_UNIFIED_MEMORY
-    // The map's arrays used in place (unified memory, unless $CRMAP_OPENCL_COPY_MAP): wrapped for each
-    // batch, no copy, nothing resident; else the resident copy below.
+    // The map's arrays used in place (a device with CL_DEVICE_HOST_UNIFIED_MEMORY, unless
+    // $CRMAP_OPENCL_COPY_MAP): wrapped for each batch, no copy, nothing resident; else the resident copy below.
     bool zero_copy = false;
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
@@ -355,9 +343,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     cl_bool unified = CL_FALSE;
     check(clGetDeviceInfo(s.device.device, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr),
           "clGetDeviceInfo(CL_DEVICE_HOST_UNIFIED_MEMORY)");
-    s.unified_memory = unified == CL_TRUE;
     const char* copy_map = std::getenv("CRMAP_OPENCL_COPY_MAP");
-    s.zero_copy = s.unified_memory && !(copy_map && *copy_map && std::string(copy_map) != "0");
+    s.zero_copy = unified == CL_TRUE && !(copy_map && *copy_map && std::string(copy_map) != "0");
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
@@ -483,7 +470,6 @@ void OpenClBackend::attach(MapImpl& map) {
     s.pool.release();
     s.pool.records = device_page_records(rec, s.max_alloc);
     s.pool.page_bytes = s.pool.records * rec;
-    s.pool.unified = s.unified_memory;
     s.pool.ensure(s.ctx, map.pool.size());
     s.mean.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "means");
     if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, std::max<std::size_t>(n * sizeof(float), 1), 0, s.max_alloc, "variances");
