@@ -2,6 +2,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <sstream>
 
 #include "crmap/errors.h"
@@ -66,11 +67,22 @@ Integrator::Integrator(Map& map, IntegratorOptions options)
     if (backend_ == Backend::OpenCL) {
         opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
     } else if (backend_ == Backend::Auto) {
+        // A GPU (or another accelerator), or a device the caller named; a CPU device found by default
+        // is left to the cpu backend, which runs faster on the same cores (docs/performance.md).
+        const char* env = std::getenv("CRMAP_OPENCL_DEVICE");
+        const bool named = !options_.opencl_device.empty() || (env && *env);
+        backend_ = Backend::Cpu;
         try {
-            opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
-            backend_ = Backend::OpenCL;
+            const detail::OpenClBackend::Probe device = detail::OpenClBackend::probe(options_.opencl_device);
+            if (device.cpu && !named) {
+                fallback_reason_ = "auto: no OpenCL GPU; the first OpenCL device, " + device.name +
+                                   ", is a CPU device, where the cpu backend is faster (name it, or ask for "
+                                   "backend opencl, to use it)";
+            } else {
+                opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
+                backend_ = Backend::OpenCL;
+            }
         } catch (const BackendError& e) {
-            backend_ = Backend::Cpu;
             fallback_reason_ = e.what();
         }
     }

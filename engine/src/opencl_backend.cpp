@@ -83,7 +83,7 @@ struct Candidate {
     cl_platform_id platform;
     cl_device_id device;
     std::string name;
-    bool gpu;
+    bool gpu, cpu;  // CL_DEVICE_TYPE_GPU, CL_DEVICE_TYPE_CPU
     std::size_t platform_index, device_index;
 };
 
@@ -105,7 +105,7 @@ std::vector<Candidate> list_devices() {
             clGetDeviceInfo(devices[d], CL_DEVICE_TYPE, sizeof type, &type, nullptr);
             out.push_back({platforms[p], devices[d],
                            platform_info(platforms[p], CL_PLATFORM_NAME) + " / " + device_info(devices[d], CL_DEVICE_NAME),
-                           (type & CL_DEVICE_TYPE_GPU) != 0, p, d});
+                           (type & CL_DEVICE_TYPE_GPU) != 0, (type & CL_DEVICE_TYPE_CPU) != 0, p, d});
         }
     }
     if (out.empty()) throw BackendError("opencl backend: OpenCL platforms exist but expose no device");
@@ -388,6 +388,11 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     for (int j = 0; j < levels; ++j) lv[std::size_t(j)] = crm_level(j, levels);
     fill_buffer<float>(s.queue, s.ctx, s.levels_buf, lv.size(), "levels", s.moved,
                        [&](float* p) { std::memcpy(p, lv.data(), lv.size() * sizeof(float)); });
+}
+
+OpenClBackend::Probe OpenClBackend::probe(const std::string& spec) {
+    const Candidate c = pick_device(spec);
+    return {c.name, c.cpu};
 }
 
 OpenClBackend::~OpenClBackend() {

@@ -27,6 +27,15 @@ public:
     /// "platform / device".
     std::string device_name() const;
 
+    /// The device `device_spec` picks, found without building anything (Backend::Auto's first look):
+    /// its name and whether it is a CPU device. Throws BackendError as the constructor does when there
+    /// is none.
+    struct Probe {
+        std::string name;
+        bool cpu = false;
+    };
+    static Probe probe(const std::string& device_spec);
+
     /// Bytes this backend has moved between host and device since it was made: every buffer the host
     /// fills or uploads counts to_device, every buffer it reads back counts from_device (the pulls of
     /// a resident map included). On a CPU device (PoCL) mapped buffers are zero-copy; on a GPU these

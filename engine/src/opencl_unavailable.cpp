@@ -12,6 +12,10 @@ OpenClBackend::OpenClBackend(const std::string&, int) {
                        "headers and an ICD loader, e.g. Debian's ocl-icd-opencl-dev and opencl-headers)");
 }
 OpenClBackend::~OpenClBackend() = default;
+OpenClBackend::Probe OpenClBackend::probe(const std::string&) {
+    throw BackendError("opencl backend: this build of crmap has no OpenCL support (configure with OpenCL "
+                       "headers and an ICD loader, e.g. Debian's ocl-icd-opencl-dev and opencl-headers)");
+}
 void OpenClBackend::pull(const MapImpl&) {}
 void OpenClBackend::forget(const MapImpl&) {}
 void OpenClBackend::apply(MapImpl&, Batch&, BatchCounts&) {}

@@ -372,4 +372,27 @@ TEST(Backends, NamesAndErrors) {
     EXPECT_TRUE(why.find(have_opencl() ? "no-such-device-anywhere" : "no OpenCL support") != std::string::npos) << why;
 }
 
+// Auto takes OpenCL on a GPU, and on a CPU device (PoCL) only when the caller names it: by default the
+// cpu backend runs there, saying which device it passed over.
+TEST(Backends, AutoLeavesACpuDeviceToTheCpuBackendUnlessItIsNamed) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    crmap_test::ScopedEnv unnamed("CRMAP_OPENCL_DEVICE", "");
+    Map map;
+    crmap::IntegratorOptions o;
+    o.backend = Backend::OpenCL;
+    const std::string device = crmap::Integrator(map, o).device_name();
+    o.backend = Backend::Auto;
+    crmap::Integrator chosen(map, o);
+    if (chosen.backend() == Backend::OpenCL) {
+        EXPECT_EQ(chosen.device_name(), device);  // the default device is a GPU or an accelerator
+    } else {
+        EXPECT_EQ(chosen.backend(), Backend::Cpu);
+        EXPECT_NE(chosen.fallback_reason().find(device + ", is a CPU device"), std::string::npos) << chosen.fallback_reason();
+        o.opencl_device = device;
+        crmap::Integrator named(map, o);
+        EXPECT_EQ(named.backend(), Backend::OpenCL);
+        EXPECT_EQ(named.device_name(), device);
+    }
+}
+
 }  // namespace

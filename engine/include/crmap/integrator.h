@@ -33,7 +33,9 @@ namespace crmap {
 ///    (Map::set_belief, an integrator of another backend on the same map, pose-sample groups, frame
 ///    evidence), after which the next device batch uploads it again. While resident, the map takes
 ///    its memory on the device as well as on the host.
-///  - Auto: OpenCL when a usable device exists, else Cpu (Integrator::backend() tells which).
+///  - Auto: OpenCL on a GPU or another accelerator, or on the device IntegratorOptions::opencl_device or
+///    $CRMAP_OPENCL_DEVICE names; else Cpu, which on a CPU device (PoCL) runs faster than OpenCL on the
+///    same cores (docs/performance.md). Integrator::backend() tells which, fallback_reason() why.
 enum class Backend { Sequential, Cpu, OpenCL, Auto };
 
 /// "sequential", "cpu", "opencl", "auto" → Backend. Throws ConfigError listing the known names.
