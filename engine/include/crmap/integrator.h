@@ -26,13 +26,14 @@ namespace crmap {
 ///    the batch, then each voxel multiplies its factors in ray order. A batch of one ray is
 ///    sequential CRM bit for bit.
 ///  - OpenCL: the same batched pipeline with K1 and K2 compiled by the OpenCL driver from the same
-///    header; bit-identical to Cpu. The map's beliefs, compact records and cached statistics stay on
-///    the device between batches (the resident map): a batch sends rays, steps and their grouping and
-///    reads back counters. The host's copy is brought up to date when something reads the map (a
-///    query, iteration, save, copy) and handed back whole when the host changes the map
+///    header; bit-identical to Cpu. A batch sends rays, steps and their grouping and reads back
+///    counters; no belief crosses. On a device that shares the host's memory (PoCL, an integrated GPU)
+///    the kernels work on the map's own arrays. On a device with its own memory the map's beliefs,
+///    compact records and cached statistics stay there between batches (taking the map's memory a
+///    second time, on the device); the host's copy is brought up to date when something reads the map
+///    (a query, iteration, save, copy) and handed back whole when the host changes the map
 ///    (Map::set_belief, an integrator of another backend on the same map, pose-sample groups, frame
-///    evidence), after which the next device batch uploads it again. While resident, the map takes
-///    its memory on the device as well as on the host.
+///    evidence), after which the next device batch uploads it again.
 ///  - Auto: OpenCL on a GPU or another accelerator, or on the device IntegratorOptions::opencl_device or
 ///    $CRMAP_OPENCL_DEVICE names; else Cpu, which on a CPU device (PoCL) runs faster than OpenCL on the
 ///    same cores (docs/performance.md). Integrator::backend() tells which, fallback_reason() why.
