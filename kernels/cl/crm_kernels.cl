@@ -21,7 +21,7 @@ __kernel void crm_k1(__global const crm_ray* rays, const uint n_rays, __global c
 #define CRM_STORAGE_F16 1
 #define CRM_STORAGE_LOG8 2
 
-/* K2 of the histogram at pool record h, in place, in the map's storage; the statistics of the belief as
+/* K2 of the histogram at record h of a pool page, in place, in the map's storage; the statistics of the belief as
  * stored (var 0: not cached). Returns the factors skipped. */
 static int crm_update_record(__global uchar* pool, int storage, size_t h, const float* level,
                              __global const crm_factor* factors, __global const uint* order, int count,
@@ -57,9 +57,9 @@ __kernel void crm_init_voxels(const uint first, const uint count, const int tier
     if (caches_var) var[s] = prior_var;
 }
 
-/* The prior's record (`unit` bytes wide units: 4 when the record size allows, else 1) into records
- * record_first .. record_first + count − 1 of `page`, one work-item per unit, so that neighbouring
- * work-items write neighbouring bytes. */
+/* The prior's record into records record_first .. record_first + count − 1 of `page`, one work-item per
+ * 4-byte word (per byte when the record size is not a multiple of 4), so that neighbouring work-items
+ * write neighbouring bytes. */
 __kernel void crm_init_records(__global uchar* page, const uint record_first, const uint count, const uint record_bytes,
                                __global const uchar* prior_record)
 {
