@@ -133,9 +133,20 @@ auto reading(const SharedMap& m, F&& fn) -> decltype(fn(m.map)) {
 }
 
 /// A crmap.Integrator: the C++ integrator and the SharedMap it writes to (kept alive by keep_alive).
+/// Destroying an integrator writes its map (the opencl backend hands a device copy back), so it takes
+/// the map's lock exclusively. The GIL stays held while it waits: every holder of the lock runs without
+/// the GIL and lets the lock go before it takes the GIL back, so the wait ends.
 struct BoundIntegrator {
     SharedMap* owner = nullptr;
     std::unique_ptr<crmap::Integrator> integ;
+    BoundIntegrator() = default;
+    BoundIntegrator(const BoundIntegrator&) = delete;
+    BoundIntegrator& operator=(const BoundIntegrator&) = delete;
+    ~BoundIntegrator() {
+        if (!owner || !integ) return;
+        std::unique_lock<std::shared_mutex> hold(owner->lock);
+        integ.reset();
+    }
 };
 
 /// IntegratorOptions{} with the backend (crmap::backend_from_string), the rays per batch and, when

@@ -617,33 +617,50 @@ void OpenClBackend::unwrap() {
     for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
 }
 
-void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
-    if (s_->zero_copy) {
-        wrap(map);
-    } else {
-        attach(map);
-        grow(map);
+void OpenClBackend::abandon() noexcept {
+    State& s = *s_;
+    clFinish(s.queue);  // whatever was enqueued has run (or the device is lost) before the host goes on
+    if (!s.zero_copy) return;
+    s.pool.release();
+    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
+}
+
+template <class Work>
+void OpenClBackend::on_map(MapImpl& map, Work&& work) {
+    try {
+        if (s_->zero_copy) {
+            map.release_device();  // another backend's device copy back first: the batch works on the host's arrays
+            wrap(map);
+        } else {
+            attach(map);
+            grow(map);
+        }
+        work();
+        if (s_->zero_copy) unwrap();
+    } catch (...) {
+        // The wrappers go even when a batch fails, so that the host may change or free its arrays.
+        abandon();
+        throw;
     }
-    enqueue_ray_pass(map, b, true);
-    b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
-    belief_pass(map, b, counts);
-    if (read_back_factors) read_factors(b);
-    if (s_->zero_copy) unwrap();
+}
+
+void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
+    on_map(map, [&] {
+        enqueue_ray_pass(map, b, true);
+        b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
+        belief_pass(map, b, counts);
+        if (read_back_factors) read_factors(b);
+    });
 }
 
 void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {
-    State& s = *s_;
-    if (s.zero_copy) {
-        wrap(map);
-    } else {
-        attach(map);
-        grow(map);
-    }
-    const std::size_t n_steps = b.num_steps();
-    fill_buffer<crm_factor>(s.queue, s.ctx, s.factors, n_steps, "factors", s.moved,
-                            [&](crm_factor* p) { std::memcpy(p, b.factors.data(), n_steps * sizeof(crm_factor)); });
-    belief_pass(map, b, counts);
-    if (s.zero_copy) unwrap();
+    on_map(map, [&] {
+        State& s = *s_;
+        const std::size_t n_steps = b.num_steps();
+        fill_buffer<crm_factor>(s.queue, s.ctx, s.factors, n_steps, "factors", s.moved,
+                                [&](crm_factor* p) { std::memcpy(p, b.factors.data(), n_steps * sizeof(crm_factor)); });
+        belief_pass(map, b, counts);
+    });
 }
 
 void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
@@ -688,6 +705,9 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
             p[at[h < 0 ? n_pages : std::size_t(h) / records]++] = crm_u32(v);
         }
     });
+    // What the host must copy back before it next reads these voxels, marked before the kernels run, so
+    // that a batch that fails part-way is still read back as far as it went.
+    mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
     for (std::size_t page = 0; page <= n_pages; ++page) {
         const std::size_t count = bucket[page + 1] - bucket[page];
         if (count == 0) continue;
@@ -699,7 +719,6 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
         launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
     }
 
-    std::size_t first_promoted = 0;
     if (tiered) {
         // Promotions: the host hands out histogram records in ascending voxel order, as promote_voxels
         // does, and the device materialises them, one launch per page they fall in.
@@ -711,12 +730,14 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
         if (!b.promoted.empty()) {
             std::vector<std::int32_t> slots(b.promoted.size());
             for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
-            first_promoted = map.assign_histograms(slots.data(), slots.size());
-            if (s.zero_copy)
-                s.pool.wrap(s.ctx, map.pool);  // the host's new pages
-            else
-                s.pool.ensure(s.ctx, map.pool.size());
+            // The device's records first (its memory may be full), then the host's assignment.
+            if (!s.zero_copy) s.pool.ensure(s.ctx, map.pool.size() + slots.size());
+            const std::size_t first_promoted = map.assign_histograms(slots.data(), slots.size());
+            if (s.zero_copy) s.pool.wrap(s.ctx, map.pool);  // the host's new pages
             s.histograms = map.pool.size();
+            std::vector<std::int32_t> assigned(slots.size());
+            for (std::size_t k = 0; k < assigned.size(); ++k) assigned[k] = std::int32_t(first_promoted + k);
+            mark_dirty(map, slots.data(), slots.size(), assigned.data());
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
             const cl_uint first_u = cl_uint(first_promoted), rec_u = cl_uint(rec);
@@ -738,18 +759,19 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
 
     counts.updates_skipped += std::size_t(skipped);
     counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
-    if (s.zero_copy) return;
-    // What the host must copy back before it next reads these voxels.
+}
+
+void OpenClBackend::mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record) {
+    State& s = *s_;
+    if (s.zero_copy || n == 0) return;
     const std::size_t slot_pages = (map.size() >> kDirtyShift) + 1, pool_pages = (map.pool.size() >> kDirtyShift) + 1;
     s.dirty_slots.resize(std::max(s.dirty_slots.size(), slot_pages), 0);
     s.dirty_pool.resize(std::max(s.dirty_pool.size(), pool_pages), 0);
-    for (std::size_t v = 0; v < n_vox; ++v) {
-        s.dirty_slots[std::size_t(b.voxel_slot[v]) >> kDirtyShift] = 1;
-        const std::int32_t h = b.voxel_record[v];
-        if (h >= 0) s.dirty_pool[std::size_t(h) >> kDirtyShift] = 1;
+    for (std::size_t k = 0; k < n; ++k) {
+        s.dirty_slots[std::size_t(slot[k]) >> kDirtyShift] = 1;
+        if (record[k] >= 0) s.dirty_pool[std::size_t(record[k]) >> kDirtyShift] = 1;
     }
-    for (std::size_t k = 0; k < b.promoted.size() && tiered; ++k) s.dirty_pool[(first_promoted + k) >> kDirtyShift] = 1;
-    if (n_vox > 0) s.dirty.store(true, std::memory_order_release);
+    s.dirty.store(true, std::memory_order_release);
 }
 
 void OpenClBackend::pull(const MapImpl& map) {

@@ -72,6 +72,13 @@ private:
     void attach(MapImpl& map);
     void wrap(MapImpl& map);
     void unwrap();
+    // Runs a batch's device work on `map`: attached (a device copy) or wrapped (in place) around it; a
+    // failure waits for the device and lets the wrappers go before it propagates.
+    template <class Work>
+    void on_map(MapImpl& map, Work&& work);
+    void abandon() noexcept;
+    // Copy mode: the slots and pool records (−1: none) a batch updates, for the next pull.
+    void mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record);
     void grow(MapImpl& map);
     void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);
     void belief_pass(MapImpl& map, Batch& batch, BatchCounts& counts);

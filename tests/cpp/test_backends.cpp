@@ -172,6 +172,43 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
     }
 }
 
+// Two opencl integrators on one map, one holding a device copy (CRMAP_OPENCL_COPY_MAP, as on a discrete
+// GPU) and one working on the host's arrays in place (a shared-memory device), taking turns: each batch
+// sees every update of the other's, as on the cpu backend, bit for bit.
+TEST(Backends, ADeviceCopyAndAnInPlaceIntegratorTakeTurnsOnOneMap) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    const auto sweeps = room_sweeps(4, 60);
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        crmap::MapOptions mo;
+        mo.compact_tolerance = tolerance;
+        auto play = [&](Backend backend) {
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = backend;
+            o.max_rays_per_batch = 300;
+            std::unique_ptr<crmap::Integrator> copying, in_place;
+            {
+                crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
+                copying = std::make_unique<crmap::Integrator>(map, o);
+            }
+            {
+                crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "");
+                in_place = std::make_unique<crmap::Integrator>(map, o);
+            }
+            const crmap::AppliedFactor f{{1, 2, 0}, crm_factor{0.5f, 0.25f}};
+            for (std::size_t k = 0; k < sweeps.size(); ++k) {
+                crmap::Integrator& integ = k % 2 == 0 ? *copying : *in_place;
+                const Sweep& w = sweeps[k];
+                crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
+                                                 crmap::sensors::LidarModel{});
+                integ.apply_factors(&f, 1);
+            }
+            return crmap_test::snapshot(map);
+        };
+        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << "tolerance " << tolerance;
+    }
+}
+
 // What the map's readers see right after each integration call, on every backend, exact and tiered: point
 // queries and iteration, a save and load, and a teammate replaying the call's reported factors all see
 // every update of that call (the teammate replays it batch by batch, as the exchange sends it), and
