@@ -287,6 +287,10 @@ void for_pool_pieces(std::size_t lo, std::size_t hi, std::size_t device_records,
 // Slots per page of the dirty bitmaps: a host read copies back the pages a batch touched since the last
 // read (4,096 slots: 16 KiB of means, 800 KiB of float32 histograms).
 constexpr std::size_t kDirtyShift = 12;
+// How many work-items ahead K2 prefetches on a CPU device (the host's belief pass: 6 voxels). On PoCL
+// here, 8 took 10-20 % off the belief pass against none; 4, 16, and the histogram index fetched twice as
+// far ahead did no better (60 HKU keyframes at 0.1 m, two rounds).
+constexpr int kCpuPrefetchAhead = 8;
 
 }  // namespace
 
@@ -354,8 +358,11 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     s.program = clCreateProgramWithSource(s.ctx, 1, &src, nullptr, &err);
     check(err, "clCreateProgramWithSource");
     // The source hash is part of the options so that driver program caches never serve stale binaries.
+    // A CPU device runs a work-group's work-items in turn: K2 prefetches the beliefs it will need next, as
+    // the host's belief pass does (crm_kernels.cl).
     const std::string options = "-cl-std=CL1.2 -DCRM_N=" + std::to_string(levels) + " -DCRM_SOURCE_SHA256_" +
-                                std::string(kKernelSourceHash).substr(0, 16);
+                                std::string(kKernelSourceHash).substr(0, 16) +
+                                (s.device.cpu ? " -DCRM_PREFETCH_AHEAD=" + std::to_string(kCpuPrefetchAhead) : std::string());
     err = clBuildProgram(s.program, 1, &s.device.device, options.c_str(), nullptr, nullptr);
     if (err != CL_SUCCESS) {
         std::size_t n = 0;

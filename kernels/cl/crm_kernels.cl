@@ -21,6 +21,30 @@ __kernel void crm_k1(__global const crm_ray* rays, const uint n_rays, __global c
 #define CRM_STORAGE_F16 1
 #define CRM_STORAGE_LOG8 2
 
+/* On a CPU device the work-items of a work-group run one after another on one core, which then waits on
+ * memory for every belief it loads from a random place: there (the host defines CRM_PREFETCH_AHEAD when
+ * it builds the program for a CPU device) K2 and the promotions fetch the records of the work-item
+ * CRM_PREFETCH_AHEAD ahead, as the host's belief pass does. OpenCL's prefetch() does nothing on PoCL;
+ * clang's __builtin_prefetch does. A GPU hides the latency with other work-items instead. Prefetching
+ * changes no value. */
+#if defined(CRM_PREFETCH_AHEAD) && defined(__clang__)
+#define CRM_PREFETCHES 1
+static void crm_prefetch(__global const void* p, size_t bytes)
+{
+    __global const uchar* c = (__global const uchar*)p;
+    for (size_t off = 0; off < bytes; off += 64) __builtin_prefetch(c + off, 1, 3);
+    __builtin_prefetch(c + bytes - 1, 1, 3);
+}
+#else
+#define CRM_PREFETCHES 0
+#endif
+
+/* Bytes of one pool record in the map's storage. */
+static size_t crm_record_bytes(int storage)
+{
+    return storage == CRM_STORAGE_F16 ? 2 * CRM_N : storage == CRM_STORAGE_LOG8 ? CRM_N + 1 : 4 * CRM_N;
+}
+
 /* K2 of the histogram at record h of a pool page, in place, in the map's storage; the statistics of the belief as
  * stored (var 0: not cached). Returns the factors skipped. */
 static int crm_update_record(__global uchar* pool, int storage, size_t h, const float* level,
@@ -94,6 +118,19 @@ __kernel void crm_k2_resident(__global uchar* page, const uint page_first, const
 {
     const size_t i = get_global_id(0);
     if (i >= n_voxels) return;
+#if CRM_PREFETCHES
+    if (i + CRM_PREFETCH_AHEAD < n_voxels) {
+        const uint va = voxel_index[index_first + i + CRM_PREFETCH_AHEAD];
+        const size_t sa = (size_t)voxel_slot[va];
+        const int ha = tiered ? hist[sa] : (int)sa;
+        if (ha >= 0)
+            crm_prefetch(page + (size_t)(ha - (int)page_first) * crm_record_bytes(storage), crm_record_bytes(storage));
+        else
+            crm_prefetch(compact + sa, sizeof(crm_compact));
+        crm_prefetch(mean + sa, sizeof(float));
+        if (caches_var) crm_prefetch(var + sa, sizeof(float));
+    }
+#endif
     const uint v = voxel_index[index_first + i];
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
@@ -135,6 +172,14 @@ __kernel void crm_promote(__global uchar* page, const uint page_first, const int
     const size_t i = get_global_id(0);
     if (i >= n) return;
     const size_t k = k_first + i;
+#if CRM_PREFETCHES
+    if (i + CRM_PREFETCH_AHEAD < n) {
+        const size_t sa = (size_t)voxel_slot[promoted_voxel[k + CRM_PREFETCH_AHEAD]];
+        crm_prefetch(compact + sa, sizeof(crm_compact));
+        crm_prefetch(mean + sa, sizeof(float));
+        crm_prefetch(hist + sa, sizeof(int));
+    }
+#endif
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
     const uint v = promoted_voxel[k];
