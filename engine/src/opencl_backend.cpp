@@ -85,6 +85,7 @@ struct Candidate {
     std::string name;
     bool gpu, cpu;  // CL_DEVICE_TYPE_GPU, CL_DEVICE_TYPE_CPU
     std::size_t platform_index, device_index;
+    bool fp64;  // cl_khr_fp64, which the ray pass needs
 };
 
 std::vector<Candidate> list_devices() {
@@ -105,7 +106,8 @@ std::vector<Candidate> list_devices() {
             clGetDeviceInfo(devices[d], CL_DEVICE_TYPE, sizeof type, &type, nullptr);
             out.push_back({platforms[p], devices[d],
                            platform_info(platforms[p], CL_PLATFORM_NAME) + " / " + device_info(devices[d], CL_DEVICE_NAME),
-                           (type & CL_DEVICE_TYPE_GPU) != 0, (type & CL_DEVICE_TYPE_CPU) != 0, p, d});
+                           (type & CL_DEVICE_TYPE_GPU) != 0, (type & CL_DEVICE_TYPE_CPU) != 0, p, d,
+                           device_info(devices[d], CL_DEVICE_EXTENSIONS).find("cl_khr_fp64") != std::string::npos});
         }
     }
     if (out.empty()) throw BackendError("opencl backend: OpenCL platforms exist but expose no device");
@@ -119,6 +121,10 @@ Candidate pick_device(std::string spec) {
         if (env) spec = env;
     }
     if (spec.empty()) {
+        // The first GPU that can run the ray pass (a machine may hold an integrated GPU without fp64
+        // beside a discrete one with it); else the first GPU, whose lack of fp64 the caller then reports.
+        for (const auto& c : all)
+            if (c.gpu && c.fp64) return c;
         for (const auto& c : all)
             if (c.gpu) return c;
         return all.front();
@@ -337,8 +343,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     State& s = *s_;
     s.device = pick_device(spec);
     s.levels = levels;
-    const std::string ext = device_info(s.device.device, CL_DEVICE_EXTENSIONS);
-    if (ext.find("cl_khr_fp64") == std::string::npos)
+    if (!s.device.fp64)
         throw BackendError("opencl backend: " + s.device.name + " has no cl_khr_fp64; the ray pass runs in double (crm.md §4)");
     cl_ulong max_alloc = 0;
     check(clGetDeviceInfo(s.device.device, CL_DEVICE_MAX_MEM_ALLOC_SIZE, sizeof max_alloc, &max_alloc, nullptr),

@@ -91,7 +91,8 @@ struct IntegratorOptions {
     /// Default 0: u ≥ 1 lowered held-out ray consistency on HKU, TUM and Middlebury (docs/evaluation.md,
     /// "Frame evidence").
     std::uint32_t frame_evidence_rays = 0;
-    /// OpenCL device: "" picks $CRMAP_OPENCL_DEVICE, else the first GPU, else the first device. A value
+    /// OpenCL device: "" picks $CRMAP_OPENCL_DEVICE, else the first GPU with cl_khr_fp64 (which the
+    /// backend needs), else the first GPU, else the first device. A value
     /// is "P:D" (platform and device indices) or a case-insensitive substring of "platform / device".
     std::string opencl_device;
 };
