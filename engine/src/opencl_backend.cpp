@@ -297,6 +297,9 @@ constexpr std::size_t kDirtyShift = 12;
 // here, 8 took 10-20 % off the belief pass against none; 4, 16, and the histogram index fetched twice as
 // far ahead did no better (60 HKU keyframes at 0.1 m, two rounds).
 constexpr int kCpuPrefetchAhead = 8;
+// Voxels per chunk of the host's bucketing of a batch's voxels by pool page, and how far ahead it fetches
+// their histogram index.
+constexpr std::size_t kBucketChunk = 16384, kBucketPrefetch = 16;
 
 }  // namespace
 
@@ -700,22 +703,38 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
                  taken = tiered ? s.taken.mem : s.skipped.mem, flags = tiered ? s.promote_flags.mem : s.skipped.mem;
     auto page_mem = [&](std::size_t page) { return page < s.pool.pages.size() ? s.pool.pages[page] : s.mean.mem; };
 
-    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page.
-    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
+    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page:
+    // counted and placed in chunks of voxels in parallel, each page's voxels in ascending order.
+    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records, n_buckets = n_pages + 1;
+    auto page_of = [&](std::int32_t h) { return h < 0 ? n_pages : std::size_t(h) / records; };
     b.voxel_record.resize(n_vox);
-    std::vector<std::size_t> bucket(n_pages + 2, 0);
-    parallel(n_vox, [&](std::size_t v) { b.voxel_record[v] = map.hist_slot(std::size_t(b.voxel_slot[v])); });
-    for (std::size_t v = 0; v < n_vox; ++v) {
-        const std::int32_t h = b.voxel_record[v];
-        ++bucket[(h < 0 ? n_pages : std::size_t(h) / records) + 1];
-    }
-    for (std::size_t k = 1; k < bucket.size(); ++k) bucket[k] += bucket[k - 1];
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_index, n_vox, "voxels by page", s.moved, [&](crm_u32* p) {
-        std::vector<std::size_t> at(bucket.begin(), bucket.end() - 1);
-        for (std::size_t v = 0; v < n_vox; ++v) {
-            const std::int32_t h = b.voxel_record[v];
-            p[at[h < 0 ? n_pages : std::size_t(h) / records]++] = crm_u32(v);
+    const std::size_t n_chunks = (n_vox + kBucketChunk - 1) / kBucketChunk;
+    std::vector<std::size_t> at(n_chunks * n_buckets, 0);  // per chunk and page: its count, then its first place
+    tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
+        const std::size_t lo = c * kBucketChunk, hi = std::min(n_vox, lo + kBucketChunk);
+        for (std::size_t v = lo; v < hi; ++v) {
+            // The histogram index is read by slot, out of order: fetched ahead as the belief pass does.
+            if (tiered && v + kBucketPrefetch < hi) __builtin_prefetch(&map.hist[std::size_t(b.voxel_slot[v + kBucketPrefetch])]);
+            const std::int32_t h = map.hist_slot(std::size_t(b.voxel_slot[v]));
+            b.voxel_record[v] = h;
+            ++at[c * n_buckets + page_of(h)];
         }
+    });
+    std::vector<std::size_t> bucket(n_buckets + 1, n_vox);  // page p's voxels: [bucket[p], bucket[p + 1])
+    for (std::size_t p = 0, place = 0; p < n_buckets; ++p) {
+        bucket[p] = place;
+        for (std::size_t c = 0; c < n_chunks; ++c) {
+            const std::size_t count = at[c * n_buckets + p];
+            at[c * n_buckets + p] = place;
+            place += count;
+        }
+    }
+    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_index, n_vox, "voxels by page", s.moved, [&](crm_u32* index) {
+        tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
+            std::size_t* next = &at[c * n_buckets];
+            for (std::size_t v = c * kBucketChunk, hi = std::min(n_vox, v + kBucketChunk); v < hi; ++v)
+                index[next[page_of(b.voxel_record[v])]++] = crm_u32(v);
+        });
     });
     // What the host must copy back before it next reads these voxels, marked before the kernels run, so
     // that a batch that fails part-way is still read back as far as it went.
