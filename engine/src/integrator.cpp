@@ -317,8 +317,9 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
         stats.voxels_touched += batch.num_voxels();
         // Pose-sample groups are combined on the host (crm_ray_slopes); their batches run K2 on the host
         // too, with the same functions as the opencl kernels.
+        double device_k1_s = 0.0;
         if (opencl_ && !detail::has_groups(batch)) {
-            opencl_->run(impl, batch, counts, report_to_sink && bool(sink_));
+            device_k1_s = opencl_->run(impl, batch, counts, report_to_sink && bool(sink_));
         } else {
             impl.release_device();
             detail::ray_pass_host(impl, batch, !sequential, options_.pose_samples);
@@ -326,6 +327,9 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
             detail::belief_pass_host(impl, batch, !sequential, counts);
         }
         lap(stats.belief_pass_s);
+        // opencl runs K1 and K2 in one device call: K1's share, from the device's timestamps, apart.
+        stats.belief_pass_s -= device_k1_s;
+        stats.ray_pass_s += device_k1_s;
         if (report_to_sink && sink_) report_factors(batch);
     }
     if (frame_rays > 0 && frame.size() > 0) {

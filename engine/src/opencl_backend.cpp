@@ -303,6 +303,27 @@ constexpr std::size_t kBucketChunk = 16384, kBucketPrefetch = 16;
 
 }  // namespace
 
+// A kernel's event, released when it goes; seconds() is the time the device ran it (from the queue's
+// profiling timestamps), once it has finished.
+struct KernelEvent {
+    cl_event e = nullptr;
+    KernelEvent() = default;
+    KernelEvent(const KernelEvent&) = delete;
+    KernelEvent& operator=(const KernelEvent&) = delete;
+    ~KernelEvent() { reset(); }
+    void reset() {
+        if (e) clReleaseEvent(e);
+        e = nullptr;
+    }
+    double seconds() const {
+        if (!e) return 0.0;
+        cl_ulong start = 0, end = 0;
+        check(clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_START, sizeof start, &start, nullptr), "kernel start time");
+        check(clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_END, sizeof end, &end, nullptr), "kernel end time");
+        return end > start ? double(end - start) * 1e-9 : 0.0;
+    }
+};
+
 struct OpenClBackend::State {
     Candidate device{};
     int levels = 0;
@@ -333,7 +354,9 @@ struct OpenClBackend::State {
     std::atomic<bool> dirty{false};
     std::mutex pull_mutex;
 
+    KernelEvent k1_done;  // the last K1 launch
     ~State() {
+        k1_done.reset();
         for (cl_kernel k : {k1, k2, promote, init, init_records})
             if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
@@ -360,7 +383,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
-    s.queue = clCreateCommandQueue(s.ctx, s.device.device, 0, &err);  // in order: each kernel sees the last one's writes
+    // In order (each kernel sees the last one's writes), with profiling: K1's device time is reported apart.
+    s.queue = clCreateCommandQueue(s.ctx, s.device.device, CL_QUEUE_PROFILING_ENABLE, &err);
     check(err, "clCreateCommandQueue on " + s.device.name);
     const char* src = kKernelSource;
     s.program = clCreateProgramWithSource(s.ctx, 1, &src, nullptr, &err);
@@ -431,11 +455,12 @@ namespace {
 
 // One work-item per element, in work-groups of the kernel's preferred size multiple (queried from the
 // driver, never assumed); the kernels ignore the padding work-items.
-void launch(cl_command_queue q, cl_kernel k, std::size_t n, std::size_t local, const char* what) {
+void launch(cl_command_queue q, cl_kernel k, std::size_t n, std::size_t local, const char* what, cl_event* done = nullptr) {
     if (n == 0) return;
     const std::size_t global = (n + local - 1) / local * local;
-    check(clEnqueueNDRangeKernel(q, k, 1, nullptr, &global, &local, 0, nullptr, nullptr), what);
+    check(clEnqueueNDRangeKernel(q, k, 1, nullptr, &global, &local, 0, nullptr, done), what);
 }
+
 
 // Sets a kernel's arguments in order.
 struct Args {
@@ -578,7 +603,8 @@ void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool re
     const cl_uint rays_u = cl_uint(n_rays);
     Args{s.k1, "crm_k1 arguments"}(s.rays.mem)(rays_u)(s.steps.mem)(resident ? s.mean.mem : s.step_mean.mem)(s.scratch.mem)(
         s.factors.mem);
-    launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch");
+    s.k1_done.reset();
+    launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch", &s.k1_done.e);
 }
 
 void OpenClBackend::read_factors(Batch& b) {
@@ -659,13 +685,14 @@ void OpenClBackend::on_map(MapImpl& map, Work&& work) {
     }
 }
 
-void OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
+double OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
     on_map(map, [&] {
         enqueue_ray_pass(map, b, true);
         b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
-        belief_pass(map, b, counts);
+        belief_pass(map, b, counts);  // ends with a blocking read: K1 has run
         if (read_back_factors) read_factors(b);
     });
+    return s_->k1_done.seconds();
 }
 
 void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {

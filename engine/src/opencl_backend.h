@@ -52,7 +52,8 @@ public:
     /// by the host in ascending voxel order, as promote_voxels does). Rays, steps and the grouping go
     /// in; a skip count, the promotion flags and, with `read_factors`, K1's factors (into
     /// batch.factors) come back.
-    void run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
+    /// Returns the seconds the device ran K1 (part of the call's time).
+    double run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
     /// As run, for a batch whose factors are given (batch.factors: Integrator::apply_factors): no K1.
     void apply(MapImpl& map, Batch& batch, BatchCounts& counts);

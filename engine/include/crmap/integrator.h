@@ -125,8 +125,9 @@ struct IntegrationStats {
     std::size_t measurements = 0;     ///< independent rays plus pose-sample groups
     double seconds = 0.0;             ///< wall time of the call
     /// Wall time by pipeline stage (architecture.md): voxel traversal, voxel allocation, grouping of
-    /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl: K1 + K2 on the device with
-    /// their transfers, counted as belief_pass_s; ray_pass_s is then 0).
+    /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl, which runs both in one device
+    /// call: ray_pass_s is the time the device ran K1, from its profiling timestamps, and belief_pass_s
+    /// the rest of that call, transfers included).
     double traverse_s = 0.0, allocate_s = 0.0, bucket_s = 0.0, ray_pass_s = 0.0, belief_pass_s = 0.0;
     /// Bytes the opencl backend moved between host and device in the call (every buffer filled or read
     /// back through a mapping; 0 on the host backends). On a discrete GPU these cross the bus.
