@@ -301,8 +301,6 @@ constexpr int kCpuPrefetchAhead = 8;
 // their histogram index.
 constexpr std::size_t kBucketChunk = 16384, kBucketPrefetch = 16;
 
-}  // namespace
-
 // A kernel's event, released when it goes; seconds() is the time the device ran it (from the queue's
 // profiling timestamps), once it has finished.
 struct KernelEvent {
@@ -315,14 +313,17 @@ struct KernelEvent {
         if (e) clReleaseEvent(e);
         e = nullptr;
     }
+    // 0 where the driver gives no timestamps: a statistic, not worth failing a batch for.
     double seconds() const {
-        if (!e) return 0.0;
         cl_ulong start = 0, end = 0;
-        check(clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_START, sizeof start, &start, nullptr), "kernel start time");
-        check(clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_END, sizeof end, &end, nullptr), "kernel end time");
+        if (!e || clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_START, sizeof start, &start, nullptr) != CL_SUCCESS ||
+            clGetEventProfilingInfo(e, CL_PROFILING_COMMAND_END, sizeof end, &end, nullptr) != CL_SUCCESS)
+            return 0.0;
         return end > start ? double(end - start) * 1e-9 : 0.0;
     }
 };
+
+}  // namespace
 
 struct OpenClBackend::State {
     Candidate device{};
@@ -460,7 +461,6 @@ void launch(cl_command_queue q, cl_kernel k, std::size_t n, std::size_t local, c
     const std::size_t global = (n + local - 1) / local * local;
     check(clEnqueueNDRangeKernel(q, k, 1, nullptr, &global, &local, 0, nullptr, done), what);
 }
-
 
 // Sets a kernel's arguments in order.
 struct Args {
