@@ -21,7 +21,7 @@ void OpenClBackend::forget(const MapImpl&) {}
 void OpenClBackend::apply(MapImpl&, Batch&, BatchCounts&) {}
 std::string OpenClBackend::device_name() const { return {}; }
 OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
-void OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) {}
+double OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) { return 0.0; }
 void OpenClBackend::ray_pass(const MapImpl&, Batch&) {}
 
 }  // namespace detail
