@@ -250,3 +250,42 @@ def test_one_integrator_shared_by_threads_equals_the_serial_run():
     run_threads([lambda r=r: [integrate(m, integ, r, s) for s in range(STEPS)] for r in regions])
     a, b = snapshot(m), snapshot(ref)
     assert m.num_voxels == ref.num_voxels > 0 and all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_an_opencl_integrator_dropped_while_threads_read_its_map():
+    """An opencl integrator that keeps the map on its device (CRMAP_OPENCL_COPY_MAP, as on a discrete
+    GPU) hands the map back when it goes, which writes the map, so it goes under the map's lock: dropped
+    while other threads query the map, every query sees the whole integration, bit for bit as the cpu
+    backend's map holds it, before and after."""
+    os.environ["CRMAP_OPENCL_COPY_MAP"] = "1"  # read when the integrator is made
+    try:
+        m = crmap.Map(voxel_size_m=VOXEL)
+        try:
+            holder = [crmap.Integrator(m, backend="opencl")]
+        except crmap.BackendError as e:
+            pytest.skip(f"the opencl backend cannot run here: {e}")
+    finally:
+        del os.environ["CRMAP_OPENCL_COPY_MAP"]
+    ref = crmap.Map(voxel_size_m=VOXEL)
+    ref_integ = crmap.Integrator(ref, backend="cpu")
+    for s in range(STEPS):
+        integrate(m, holder[0], 0, s)
+        integrate(ref, ref_integ, 0, s)
+    probes = np.random.default_rng(11).uniform([-5, -5, -1], [5, 5, 3], size=(2000, 3))
+    want_mean, want_belief = ref.mean(probes), ref.belief(probes)
+    dropped = threading.Event()
+
+    def reader():
+        while True:
+            last = dropped.is_set()
+            assert np.array_equal(m.mean(probes), want_mean) and np.array_equal(m.belief(probes), want_belief)
+            if last:
+                return
+
+    def dropper():
+        holder.pop()  # the last reference: the integrator goes here, in this thread
+        dropped.set()
+
+    run_threads([reader] * 4 + [dropper])
+    a, b = snapshot(m), snapshot(ref)
+    assert m.num_voxels == ref.num_voxels > 0 and all(np.array_equal(a[k], b[k]) for k in a)
