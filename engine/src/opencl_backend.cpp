@@ -356,6 +356,11 @@ struct OpenClBackend::State {
     std::mutex pull_mutex;
 
     KernelEvent k1_done;  // the last K1 launch
+    // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
+    void release_map_buffers() {
+        pool.release();
+        for (DeviceArray* a : {&mean, &var, &compact, &hist}) a->release();
+    }
     ~State() {
         k1_done.reset();
         for (cl_kernel k : {k1, k2, promote, init, init_records})
@@ -654,16 +659,13 @@ void OpenClBackend::unwrap() {
     for (cl_mem m : s.pool.pages) settle(m, s.pool.page_bytes);
     for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) settle(a->mem, a->bytes);
     check(clFinish(s.queue), "clFinish after a batch");
-    s.pool.release();
-    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
+    s.release_map_buffers();
 }
 
 void OpenClBackend::abandon() noexcept {
     State& s = *s_;
     clFinish(s.queue);  // whatever was enqueued has run (or the device is lost) before the host goes on
-    if (!s.zero_copy) return;
-    s.pool.release();
-    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
+    if (s.zero_copy) s.release_map_buffers();
 }
 
 template <class Work>
@@ -793,9 +795,7 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
             const std::size_t first_promoted = map.assign_histograms(slots.data(), slots.size());
             if (s.zero_copy) s.pool.wrap(s.ctx, map.pool);  // the host's new pages
             s.histograms = map.pool.size();
-            std::vector<std::int32_t> assigned(slots.size());
-            for (std::size_t k = 0; k < assigned.size(); ++k) assigned[k] = std::int32_t(first_promoted + k);
-            mark_dirty(map, slots.data(), slots.size(), assigned.data());
+            mark_dirty(map, slots.data(), slots.size(), nullptr, first_promoted);
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
             const cl_uint first_u = cl_uint(first_promoted), rec_u = cl_uint(rec);
@@ -819,7 +819,8 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
 }
 
-void OpenClBackend::mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record) {
+void OpenClBackend::mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record,
+                               std::size_t first_record) {
     State& s = *s_;
     if (s.zero_copy || n == 0) return;
     const std::size_t slot_pages = (map.size() >> kDirtyShift) + 1, pool_pages = (map.pool.size() >> kDirtyShift) + 1;
@@ -827,7 +828,8 @@ void OpenClBackend::mark_dirty(const MapImpl& map, const std::int32_t* slot, std
     s.dirty_pool.resize(std::max(s.dirty_pool.size(), pool_pages), 0);
     for (std::size_t k = 0; k < n; ++k) {
         s.dirty_slots[std::size_t(slot[k]) >> kDirtyShift] = 1;
-        if (record[k] >= 0) s.dirty_pool[std::size_t(record[k]) >> kDirtyShift] = 1;
+        const std::int64_t r = record ? std::int64_t(record[k]) : std::int64_t(first_record + k);
+        if (r >= 0) s.dirty_pool[std::size_t(r) >> kDirtyShift] = 1;
     }
     s.dirty.store(true, std::memory_order_release);
 }
@@ -882,8 +884,7 @@ void OpenClBackend::forget(const MapImpl& map) {
     s.dirty_slots.clear();
     s.dirty_pool.clear();
     s.dirty.store(false);
-    s.pool.release();  // the device's memory back
-    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) a->release();
+    s.release_map_buffers();  // the device's memory back
 }
 
 }  // namespace detail

@@ -78,8 +78,10 @@ private:
     template <class Work>
     void on_map(MapImpl& map, Work&& work);
     void abandon() noexcept;
-    // Copy mode: the slots and pool records (−1: none) a batch updates, for the next pull.
-    void mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record);
+    // Copy mode: the slots and pool records a batch updates, for the next pull: record[k] (−1: none), or
+    // first_record + k where record is null.
+    void mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record,
+                    std::size_t first_record = 0);
     void grow(MapImpl& map);
     void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);
     void belief_pass(MapImpl& map, Batch& batch, BatchCounts& counts);

@@ -51,11 +51,12 @@ static int crm_update_record(__global uchar* pool, int storage, size_t h, const 
                              __global const crm_factor* factors, __global const uint* order, int count,
                              __global const float* log8_table, float* mean, float* var)
 {
+    __global uchar* bytes = pool + h * crm_record_bytes(storage);
     if (storage == CRM_STORAGE_F16)
-        return crm_update_voxel_f16((__global ushort*)pool + h * CRM_N, level, CRM_N, factors, order, count, mean, 0);
+        return crm_update_voxel_f16((__global ushort*)bytes, level, CRM_N, factors, order, count, mean, 0);
     if (storage == CRM_STORAGE_LOG8)
-        return crm_update_voxel_log8(pool + h * (CRM_N + 1), level, CRM_N, log8_table, factors, order, count, mean, 0);
-    __global float* record = (__global float*)pool + h * CRM_N;
+        return crm_update_voxel_log8(bytes, level, CRM_N, log8_table, factors, order, count, mean, 0);
+    __global float* record = (__global float*)bytes;
     float p[CRM_N];
     for (int j = 0; j < CRM_N; ++j) p[j] = record[j];
     const int skipped = crm_update_voxel(p, level, CRM_N, factors, order, count, mean, var);

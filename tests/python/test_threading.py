@@ -252,20 +252,17 @@ def test_one_integrator_shared_by_threads_equals_the_serial_run():
     assert m.num_voxels == ref.num_voxels > 0 and all(np.array_equal(a[k], b[k]) for k in a)
 
 
-def test_an_opencl_integrator_dropped_while_threads_read_its_map():
+def test_an_opencl_integrator_dropped_while_threads_read_its_map(monkeypatch):
     """An opencl integrator that keeps the map on its device (CRMAP_OPENCL_COPY_MAP, as on a discrete
     GPU) hands the map back when it goes, which writes the map, so it goes under the map's lock: dropped
     while other threads query the map, every query sees the whole integration, bit for bit as the cpu
     backend's map holds it, before and after."""
-    os.environ["CRMAP_OPENCL_COPY_MAP"] = "1"  # read when the integrator is made
+    monkeypatch.setenv("CRMAP_OPENCL_COPY_MAP", "1")  # read when the integrator is made
+    m = crmap.Map(voxel_size_m=VOXEL)
     try:
-        m = crmap.Map(voxel_size_m=VOXEL)
-        try:
-            holder = [crmap.Integrator(m, backend="opencl")]
-        except crmap.BackendError as e:
-            pytest.skip(f"the opencl backend cannot run here: {e}")
-    finally:
-        del os.environ["CRMAP_OPENCL_COPY_MAP"]
+        holder = [crmap.Integrator(m, backend="opencl")]
+    except crmap.BackendError as e:
+        pytest.skip(f"the opencl backend cannot run here: {e}")
     ref = crmap.Map(voxel_size_m=VOXEL)
     ref_integ = crmap.Integrator(ref, backend="cpu")
     for s in range(STEPS):
