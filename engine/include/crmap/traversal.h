@@ -14,6 +14,7 @@
 #include <limits>
 
 #include "crmap/geometry.h"
+#include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
 
 namespace crmap {
@@ -27,14 +28,16 @@ inline double shifted_index_coordinate(double x_m, double inv_voxel_size_per_m) 
 /// the segment crosses at most extent_m / voxel_size_m + 1 planes per axis. For sizing buffers ahead
 /// of a traversal.
 inline std::size_t max_traversal_steps(double extent_m, double voxel_size_m) {
-    return std::size_t(3 * (static_cast<long long>(extent_m * (1.0 / voxel_size_m)) + 2));
+    return std::size_t(crm_max_traversal_steps(extent_m, voxel_size_m));
 }
 
 /// Calls emit(voxel, r_m) for every voxel (a VoxelIndex, as Map::index_of names it) that the segment
 /// origin_world + t · direction_world, t ∈ [0, extent_m], passes through, in order from the origin,
 /// each voxel once; r_m is the distance (m) from the origin to the projection of the voxel's centre on
 /// the ray (crm.md §2). The first voxel is Map::index_of(origin_world), the last the voxel that holds
-/// the segment's end. At most max_traversal_steps(extent_m, voxel_size_m) calls.
+/// the segment's end. At most max_traversal_steps(extent_m, voxel_size_m) calls. The DDA itself is
+/// crm_dda_begin / crm_dda_next of crmap/kernels/crm_math.h, which the opencl backend's device
+/// traversal runs too.
 ///
 /// Preconditions, which Integrator::integrate checks of every ray (throwing ConfigError) and this
 /// function does not: voxel_size_m > 0, direction_world a unit vector, extent_m finite and ≥ 0, and
@@ -43,43 +46,12 @@ inline std::size_t max_traversal_steps(double extent_m, double voxel_size_m) {
 template <class Emit>
 void traverse_voxels(const Vec3& origin_world, const Vec3& direction_world, double extent_m, double voxel_size_m,
                      Emit&& emit) {
-    const double inv_s = 1.0 / voxel_size_m;
-    const double o[3] = {origin_world.x, origin_world.y, origin_world.z};
-    const double d[3] = {direction_world.x, direction_world.y, direction_world.z};
+    crm_dda t;
+    crm_dda_begin(&t, origin_world.x, origin_world.y, origin_world.z, direction_world.x, direction_world.y,
+                  direction_world.z, extent_m, voxel_size_m);
     int ijk[3];
-    int step[3];
-    double t_max[3];
-    double t_delta[3];
-    const double inf = std::numeric_limits<double>::infinity();
-    for (int a = 0; a < 3; ++a) {
-        const double u = shifted_index_coordinate(o[a], inv_s);
-        ijk[a] = int(std::floor(u));
-        if (d[a] > 0.0) {
-            step[a] = 1;
-            t_delta[a] = voxel_size_m / d[a];
-            t_max[a] = (double(ijk[a]) + 1.0 - u) * t_delta[a];
-        } else if (d[a] < 0.0) {
-            step[a] = -1;
-            t_delta[a] = -voxel_size_m / d[a];
-            t_max[a] = (u - double(ijk[a])) * t_delta[a];
-        } else {
-            step[a] = 0;
-            t_delta[a] = inf;
-            t_max[a] = inf;
-        }
-    }
-    const std::size_t max_steps = max_traversal_steps(extent_m, voxel_size_m);
-    for (std::size_t n = 0; n < max_steps; ++n) {
-        const double r_m = (double(ijk[0]) * voxel_size_m - o[0]) * d[0] + (double(ijk[1]) * voxel_size_m - o[1]) * d[1] +
-                           (double(ijk[2]) * voxel_size_m - o[2]) * d[2];
-        emit(VoxelIndex{ijk[0], ijk[1], ijk[2]}, r_m);
-        int a = 0;
-        if (t_max[1] < t_max[a]) a = 1;
-        if (t_max[2] < t_max[a]) a = 2;
-        if (!(t_max[a] <= extent_m)) break;
-        ijk[a] += step[a];
-        t_max[a] += t_delta[a];
-    }
+    double r_m;
+    while (crm_dda_next(&t, ijk, &r_m)) emit(VoxelIndex{ijk[0], ijk[1], ijk[2]}, r_m);
 }
 
 }  // namespace crmap

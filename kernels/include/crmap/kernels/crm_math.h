@@ -1101,6 +1101,80 @@ CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL f
     return taken;
 }
 
+/* ---------------------------------------------------------------------------------------------- */
+/* Traversal (crm.md §2: each voxel a ray crosses once, in order)                                 */
+
+/* Amanatides & Woo's 3D DDA in the cell-centred index convention of crmap/map.h (voxel (i, j, k) is
+ * centred at (i, j, k) · s; the continuous index coordinate of x is x / s + ½, whose floor is the voxel
+ * that holds x). Every backend traverses with it: the host through crmap/traversal.h, the device
+ * pipeline one work-item per ray. Everything is in double with contraction off, so both sides visit
+ * the same voxels with the same distances. Preconditions (the integrator checks them of every ray):
+ * s > 0, d a unit vector, extent finite and ≥ 0, both ends of the segment inside ±2^30 voxels. */
+typedef struct crm_dda {
+    double o[3], d[3];          /* origin (m) and unit direction, world frame */
+    double t_max[3], t_delta[3]; /* distance to the next plane of each axis, and between planes */
+    double s, extent;           /* voxel edge (m), segment length (m) */
+    int ijk[3], step[3];        /* the current voxel; ±1 or 0 per axis */
+    int done;                   /* the segment's last voxel was emitted */
+    crm_i64 remaining;          /* the bound on voxels still to emit (crm_max_traversal_steps) */
+} crm_dda;
+
+/* The most voxels a traversal of a segment of extent_m visits at voxel edge s: the segment crosses at
+ * most extent_m / s + 1 planes per axis. */
+CRM_FN crm_i64 crm_max_traversal_steps(double extent_m, double s) { return 3 * ((crm_i64)(extent_m * (1.0 / s)) + 2); }
+
+/* Starts the traversal of origin + t · direction, t ∈ [0, extent_m], at the voxel that holds origin. */
+CRM_FN void crm_dda_begin(crm_dda* t, double ox, double oy, double oz, double dx, double dy, double dz,
+                          double extent_m, double s)
+{
+    const double inv_s = 1.0 / s;
+    t->o[0] = ox; t->o[1] = oy; t->o[2] = oz;
+    t->d[0] = dx; t->d[1] = dy; t->d[2] = dz;
+    t->s = s;
+    t->extent = extent_m;
+    t->done = 0;
+    t->remaining = crm_max_traversal_steps(extent_m, s);
+    for (int a = 0; a < 3; ++a) {
+        const double u = t->o[a] * inv_s + 0.5;
+        t->ijk[a] = (int)CRM_M(floor)(u);
+        if (t->d[a] > 0.0) {
+            t->step[a] = 1;
+            t->t_delta[a] = s / t->d[a];
+            t->t_max[a] = ((double)t->ijk[a] + 1.0 - u) * t->t_delta[a];
+        } else if (t->d[a] < 0.0) {
+            t->step[a] = -1;
+            t->t_delta[a] = -s / t->d[a];
+            t->t_max[a] = (u - (double)t->ijk[a]) * t->t_delta[a];
+        } else {
+            t->step[a] = 0;
+            t->t_delta[a] = (double)INFINITY;
+            t->t_max[a] = (double)INFINITY;
+        }
+    }
+}
+
+/* The next voxel of the traversal into ijk, with r_m, the distance (m) from the origin to the projection
+ * of its centre on the ray; returns 0 (writing nothing) once the voxel that holds the segment's end has
+ * been emitted. */
+CRM_FN int crm_dda_next(crm_dda* t, int* ijk, double* r_m)
+{
+    if (t->done || t->remaining <= 0) return 0;
+    --t->remaining;
+    for (int a = 0; a < 3; ++a) ijk[a] = t->ijk[a];
+    *r_m = ((double)t->ijk[0] * t->s - t->o[0]) * t->d[0] + ((double)t->ijk[1] * t->s - t->o[1]) * t->d[1] +
+           ((double)t->ijk[2] * t->s - t->o[2]) * t->d[2];
+    int a = 0;
+    if (t->t_max[1] < t->t_max[a]) a = 1;
+    if (t->t_max[2] < t->t_max[a]) a = 2;
+    if (!(t->t_max[a] <= t->extent)) {
+        t->done = 1;
+    } else {
+        t->ijk[a] += t->step[a];
+        t->t_max[a] += t->t_delta[a];
+    }
+    return 1;
+}
+
 #if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic pop
 #endif

@@ -9,11 +9,13 @@
 typedef uint crm_u32;
 typedef int crm_i32;
 typedef ushort crm_u16;
+typedef long crm_i64;
 #else
 #include <cstdint>
 typedef std::uint32_t crm_u32;
 typedef std::int32_t crm_i32;
 typedef std::uint16_t crm_u16;
+typedef std::int64_t crm_i64;
 #endif
 
 /* Largest number of occupancy levels a map may have (crm.md §1: N is a map parameter). Bounded so a
