@@ -5,9 +5,11 @@ add_custom_command(
   OUTPUT ${CRMAP_KERNEL_SOURCE_CPP}
   COMMAND ${CMAKE_COMMAND} -DTYPES=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h
           -DMATH=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h -DCL=${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl
+          -DPIPELINE=${CRMAP_KERNEL_DIR}/cl/crm_pipeline.cl
           -DOUT=${CRMAP_KERNEL_SOURCE_CPP} -P ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
   DEPENDS ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h
-          ${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
+          ${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl ${CRMAP_KERNEL_DIR}/cl/crm_pipeline.cl
+          ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
   COMMENT "Embedding the OpenCL kernel sources")
 
 add_library(crmap_engine OBJECT

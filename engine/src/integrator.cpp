@@ -11,6 +11,7 @@
 #include "opencl_backend.h"
 #include "pipeline.h"
 
+#include <algorithm>
 #include <unordered_set>
 
 namespace crmap {
@@ -134,8 +135,10 @@ struct CoordHash {
 // The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
 // cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels.
 void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays) {
-    const std::size_t budget = impl.options.max_voxels, have = impl.size();
+    const std::size_t budget = impl.options.max_voxels;
     if (budget == 0) return;
+    impl.sync_host();  // the index and size as the device left them
+    const std::size_t have = impl.size();
     const double inv = 1.0 / impl.options.voxel_size_m;
     double bound = 0.0;
     for (const RayInput& r : rays) bound += 3.0 * (r.extent_m * inv + 2.0);
@@ -222,6 +225,7 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
     }
     IntegrationStats stats;
     if (count == 0) return stats;
+    impl.sync_host();  // the host's index as the device left it
     detail::Batch& b = *batch_;
     b.rays.clear();
     b.keys.resize(count);
@@ -297,6 +301,24 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     frame.clear();
     for (std::size_t k = 0; k + 1 < batch_begin.size(); ++k) {
         const std::size_t begin = batch_begin[k], count = batch_begin[k + 1] - begin;
+        // A device copy of the map takes whole batches of independent rays: the host sends the rays and
+        // reads counters back. Pose-sample groups, frame evidence and a factor sink take the host's stages.
+        const bool groups = std::any_of(ordered + begin, ordered + begin + count, [](const RayInput& r) { return r.group != 0; });
+        if (opencl_ && opencl_->device_resident() && frame_rays == 0 && !groups && !(report_to_sink && sink_)) {
+            detail::OpenClBackend::PipelineStats device;
+            if (opencl_->run_rays(impl, ordered + begin, count, counts, device)) {
+                stats.traverse_s += device.traverse_s;
+                stats.allocate_s += device.allocate_s;
+                stats.bucket_s += device.bucket_s;
+                stats.ray_pass_s += device.ray_pass_s;
+                stats.belief_pass_s += device.belief_pass_s;
+                stats.voxels_touched += device.voxels_touched;
+                double ignored = 0.0;
+                lap(ignored);
+                continue;
+            }
+        }
+        impl.sync_host();  // the host's stages read its index
         detail::traverse_batch(impl, ordered + begin, count, !sequential, batch);
         lap(stats.traverse_s);
         detail::allocate_new_voxels(impl, batch, counts, !sequential);

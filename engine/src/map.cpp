@@ -312,11 +312,18 @@ Map& Map::operator=(Map&& other) noexcept = default;
 const MapOptions& Map::options() const { return impl_->options; }
 double Map::voxel_size_m() const { return impl_->options.voxel_size_m; }
 int Map::levels() const { return impl_->options.levels; }
-std::size_t Map::num_voxels() const { return impl_->size(); }
-std::size_t Map::num_compact_voxels() const { return impl_->tiered() ? impl_->size() - impl_->pool.size() : 0; }
+std::size_t Map::num_voxels() const {
+    impl_->sync_host();
+    return impl_->size();
+}
+std::size_t Map::num_compact_voxels() const {
+    impl_->sync_host();
+    return impl_->tiered() ? impl_->size() - impl_->pool.size() : 0;
+}
 
 MemoryUsage Map::memory_usage() const {
     const detail::MapImpl& m = *impl_;
+    m.sync_host();
     MemoryUsage u;
     u.index_bytes = m.index->memUsage();
     u.belief_bytes = m.pool.used_bytes();
@@ -353,7 +360,10 @@ Vec3 Map::center_of(const VoxelIndex& v) const {
     return {v.i * s, v.j * s, v.k * s};
 }
 
-bool Map::contains(const VoxelIndex& v) const { return impl_->index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k)); }
+bool Map::contains(const VoxelIndex& v) const {
+    impl_->sync_host();
+    return impl_->index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k));
+}
 
 namespace {
 

@@ -323,6 +323,37 @@ struct KernelEvent {
     }
 };
 
+// The device pipeline (crm_pipeline.cl).
+// Elements per work-item of the pipeline's scans and radix passes (CRM_CHUNK of crm_pipeline.cl, which
+// the host defines when it builds the program).
+constexpr std::size_t kChunk = 256;
+constexpr std::size_t kRadixDigits = 256;
+// Slots of one block of the device index (8^3: an OpenVDB leaf of the host's index grid).
+constexpr std::size_t kBlockVoxels = 512;
+// The pipeline's counters (read back after the stages that size the next ones).
+enum Counter : cl_uint { kSteps = 0, kVoxels = 1, kNewVoxels = 2, kNewBlocks = 3, kPromoted = 4, kCounters = 8 };
+// How many of the batch's distinct origins and models a ray is matched against, most recent first.
+constexpr std::size_t kRecent = 8;
+// The batch keys' bits per axis: 3 · 21 fit 64.
+constexpr unsigned kMaxKeyBits = 21;
+
+std::size_t chunks_of(std::size_t n) { return (n + kChunk - 1) / kChunk; }
+
+// Fills `bytes` bytes of a buffer from `offset` with a 4-byte pattern.
+void fill_words(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_t bytes, cl_int value, const char* what) {
+    if (bytes == 0) return;
+    check(clEnqueueFillBuffer(q, mem, &value, sizeof value, offset, bytes, 0, nullptr, nullptr), std::string("filling ") + what);
+}
+
+// The index of `item` among the last kRecent entries of `list`, appended when it is not there.
+template <class T, class Same>
+cl_uint recent_index(std::vector<T>& list, const T& item, Same&& same) {
+    for (std::size_t k = list.size(), seen = 0; k > 0 && seen < kRecent; --k, ++seen)
+        if (same(list[k - 1], item)) return cl_uint(k - 1);
+    list.push_back(item);
+    return cl_uint(list.size() - 1);
+}
+
 }  // namespace
 
 struct OpenClBackend::State {
@@ -356,14 +387,39 @@ struct OpenClBackend::State {
     std::mutex pull_mutex;
 
     KernelEvent k1_done;  // the last K1 launch
+
+    // The device pipeline (copy mode: rays in, counters out; crm_pipeline.cl). The device index of the
+    // attached map: `blocks` blocks of 8^3 slots (block_slots, block_keys) found through a hash of
+    // `table_capacity` entries (table_key, table_id); the keys of the voxels the device made since the
+    // host's last pull (key_log[k]: slot log_first + k); the pages a batch touched (device bitmaps of
+    // 4,096 slots / records a page, merged into dirty_slots / dirty_pool at the next pull).
+    cl_kernel scan_sums = nullptr, scan_partials = nullptr, scan_apply = nullptr, count_steps = nullptr,
+              traverse = nullptr, radix_count = nullptr, radix_scatter = nullptr, voxel_heads = nullptr,
+              voxel_ranges = nullptr, rehash = nullptr, lookup = nullptr, insert_blocks = nullptr,
+              assign_voxels = nullptr, step_slots = nullptr, mark_dirty_k = nullptr, page_count = nullptr,
+              page_place = nullptr, widen_flags = nullptr, list_flagged = nullptr, adopt = nullptr;
+    std::size_t pipeline_multiple = 1;
+    DeviceArray block_slots, block_keys, table_key, table_id, key_log, dev_dirty_slots, dev_dirty_pool;
+    std::size_t blocks = 0, table_capacity = 0, log_first = 0, dev_dirty_slot_pages = 0, dev_dirty_pool_pages = 0;
+    // The pipeline's per-batch arrays, in device memory (only counters and the rays cross).
+    DeviceArray d_counts, d_begin, d_partial, d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
+        d_voxel_slot, d_voxel_begin, d_is_new, d_new_rank, d_is_new_block, d_block_rank, d_rays, d_steps, d_scratch,
+        d_factors, d_voxel_index, d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt;
+    Buffer rays_in, origins, models;
+
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
     void release_map_buffers() {
         pool.release();
-        for (DeviceArray* a : {&mean, &var, &compact, &hist}) a->release();
+        for (DeviceArray* a : {&mean, &var, &compact, &hist, &block_slots, &block_keys, &table_key, &table_id, &key_log,
+                               &dev_dirty_slots, &dev_dirty_pool})
+            a->release();
+        blocks = table_capacity = log_first = dev_dirty_slot_pages = dev_dirty_pool_pages = 0;
     }
     ~State() {
         k1_done.reset();
-        for (cl_kernel k : {k1, k2, promote, init, init_records})
+        for (cl_kernel k : {k1, k2, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
+                            radix_count, radix_scatter, voxel_heads, voxel_ranges, rehash, lookup, insert_blocks,
+                            assign_voxels, step_slots, mark_dirty_k, page_count, page_place, widen_flags, list_flagged, adopt})
             if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
@@ -400,7 +456,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     // the host's belief pass does (crm_kernels.cl).
     const std::string options = "-cl-std=CL1.2 -DCRM_N=" + std::to_string(levels) + " -DCRM_SOURCE_SHA256_" +
                                 std::string(kKernelSourceHash).substr(0, 16) +
-                                (s.device.cpu ? " -DCRM_PREFETCH_AHEAD=" + std::to_string(kCpuPrefetchAhead) : std::string());
+                                " -DCRM_CHUNK=" + std::to_string(kChunk) + (s.device.cpu ? " -DCRM_PREFETCH_AHEAD=" + std::to_string(kCpuPrefetchAhead) : std::string());
     err = clBuildProgram(s.program, 1, &s.device.device, options.c_str(), nullptr, nullptr);
     if (err != CL_SUCCESS) {
         std::size_t n = 0;
@@ -427,6 +483,21 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     make_kernel("crm_init_records", s.init_records, s.init_records_multiple);
+    // The device pipeline's kernels, launched with the smallest preferred multiple among them.
+    s.pipeline_multiple = 0;
+    for (auto [name, kernel] : std::initializer_list<std::pair<const char*, cl_kernel*>>{
+             {"crm_scan_sums", &s.scan_sums}, {"crm_scan_partials", &s.scan_partials}, {"crm_scan_apply", &s.scan_apply},
+             {"crm_count_steps", &s.count_steps}, {"crm_traverse", &s.traverse}, {"crm_radix_count", &s.radix_count},
+             {"crm_radix_scatter", &s.radix_scatter}, {"crm_voxel_heads", &s.voxel_heads},
+             {"crm_voxel_ranges", &s.voxel_ranges}, {"crm_rehash", &s.rehash}, {"crm_lookup_voxels", &s.lookup},
+             {"crm_insert_blocks", &s.insert_blocks}, {"crm_assign_voxels", &s.assign_voxels},
+             {"crm_step_slots", &s.step_slots}, {"crm_mark_dirty", &s.mark_dirty_k}, {"crm_page_count", &s.page_count},
+             {"crm_page_place", &s.page_place}, {"crm_widen_flags", &s.widen_flags}, {"crm_list_flagged", &s.list_flagged},
+             {"crm_adopt_voxels", &s.adopt}}) {
+        std::size_t multiple = 1;
+        make_kernel(name, *kernel, multiple);
+        s.pipeline_multiple = s.pipeline_multiple == 0 ? multiple : std::min(s.pipeline_multiple, multiple);
+    }
     fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table", s.moved,
                        [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
@@ -545,44 +616,20 @@ void OpenClBackend::attach(MapImpl& map) {
     s.dirty_slots.clear();
     s.dirty_pool.clear();
     s.dirty.store(false);
+    upload_index(map);
     s.attached = &map;
     map.device = this;
 }
 
-void OpenClBackend::grow(MapImpl& map) {
+void OpenClBackend::grow(MapImpl& map, const Batch* batch) {
+    // The voxels the host created for this batch, made on the device from the prior and entered into the
+    // device index.
     State& s = *s_;
-    const std::size_t n = map.size(), rec = map.pool.record_bytes();
-    if (n > s.voxels) {
-        // The voxels the host created since the last batch, made on the device from the prior.
-        s.mean.ensure(s.ctx, s.queue, n * sizeof(float), s.voxels * sizeof(float), s.max_alloc, "means");
-        if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, n * sizeof(float), s.voxels * sizeof(float), s.max_alloc, "variances");
-        if (map.tiered()) {
-            s.compact.ensure(s.ctx, s.queue, n * sizeof(crm_compact), s.voxels * sizeof(crm_compact), s.max_alloc,
-                             "compact records");
-            s.hist.ensure(s.ctx, s.queue, n * sizeof(std::int32_t), s.voxels * sizeof(std::int32_t), s.max_alloc,
-                          "histogram index");
-        } else {
-            s.pool.ensure(s.ctx, n);
-            s.histograms = n;
-        }
-        const cl_uint first = cl_uint(s.voxels), count = cl_uint(n - s.voxels);
-        const cl_int tiered = map.tiered() ? 1 : 0, caches_var = map.caches_variance() ? 1 : 0;
-        Args{s.init, "crm_init_voxels arguments"}(first)(count)(tiered)(s.mean.mem)(
-            map.caches_variance() ? s.var.mem : s.mean.mem)(caches_var)(map.tiered() ? s.compact.mem : s.mean.mem)(
-            map.tiered() ? s.hist.mem : s.mean.mem)(map.prior_mean)(map.prior_var);
-        launch(s.queue, s.init, count, s.init_multiple, "crm_init_voxels launch");
-        // Without the tier each new voxel's histogram (pool record = slot), one launch per page.
-        for (std::size_t a = s.voxels; a < n && !map.tiered();) {
-            const std::size_t page = a / s.pool.records, b = std::min(n, (page + 1) * s.pool.records);
-            const cl_uint record_first = cl_uint(a - page * s.pool.records), records = cl_uint(b - a), rec_u = cl_uint(rec);
-            Args{s.init_records, "crm_init_records arguments"}(s.pool.pages[page])(record_first)(records)(rec_u)(
-                s.prior_record.mem);
-            launch(s.queue, s.init_records, (b - a) * (rec % 4 == 0 ? rec / 4 : rec), s.init_records_multiple,
-                   "crm_init_records launch");
-            a = b;
-        }
-        s.voxels = n;
-    }
+    const std::size_t n = map.size(), first = s.voxels;
+    if (n <= first) return;
+    make_prior_voxels(map, first, n - first);
+    if (batch) adopt_host_voxels(map, *batch, first);
+    s.voxels = s.log_first = n;
 }
 
 void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool resident) {
@@ -669,14 +716,14 @@ void OpenClBackend::abandon() noexcept {
 }
 
 template <class Work>
-void OpenClBackend::on_map(MapImpl& map, Work&& work) {
+void OpenClBackend::on_map(MapImpl& map, const Batch* batch, Work&& work) {
     try {
         if (s_->zero_copy) {
             map.release_device();  // another backend's device copy back first: the batch works on the host's arrays
             wrap(map);
         } else {
             attach(map);
-            grow(map);
+            grow(map, batch);
         }
         work();
         if (s_->zero_copy) unwrap();
@@ -688,7 +735,7 @@ void OpenClBackend::on_map(MapImpl& map, Work&& work) {
 }
 
 double OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read_back_factors) {
-    on_map(map, [&] {
+    on_map(map, &b, [&] {
         enqueue_ray_pass(map, b, true);
         b.none_steps = 0;  // K1 marks none steps only in pose-sample groups, which run on the host
         belief_pass(map, b, counts);  // ends with a blocking read: K1 has run
@@ -698,7 +745,7 @@ double OpenClBackend::run(MapImpl& map, Batch& b, BatchCounts& counts, bool read
 }
 
 void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {
-    on_map(map, [&] {
+    on_map(map, &b, [&] {
         State& s = *s_;
         const std::size_t n_steps = b.num_steps();
         fill_buffer<crm_factor>(s.queue, s.ctx, s.factors, n_steps, "factors", s.moved,
@@ -707,10 +754,59 @@ void OpenClBackend::apply(MapImpl& map, Batch& b, BatchCounts& counts) {
     });
 }
 
+// The device arrays of a batch's belief pass: grouped by voxel (on the host or the device), its factors,
+// the touched voxels by pool page, and K2's per-voxel outputs for the lean tier.
+struct OpenClBackend::BatchMems {
+    cl_mem voxel_slot, voxel_begin, order, factors, voxel_index, taken, promote;
+};
+
+// K2, one launch per pool page: page p's voxels are voxel_index[bucket[p] .. bucket[p + 1]), compact voxels
+// (page = number of pages) last.
+void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket) {
+    State& s = *s_;
+    const bool tiered = map.tiered();
+    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
+                 tiered_i = tiered ? 1 : 0;
+    const double tolerance = map.options.compact_tolerance;
+    // Buffers a mode does not use are bound to one it has; the kernels never touch them.
+    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
+                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem;
+    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
+    for (std::size_t page = 0; page <= n_pages; ++page) {
+        const std::size_t count = bucket[page + 1] - bucket[page];
+        if (count == 0) continue;
+        const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
+                      count_u = cl_uint(count);
+        const cl_mem page_mem = page < n_pages ? s.pool.pages[page] : s.mean.mem;
+        Args{s.k2, "crm_k2_resident arguments"}(page_mem)(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(
+            tiered_i)(tolerance)(m.voxel_index)(index_first)(count_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(
+            s.levels_buf.mem)(table)(s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
+        launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
+    }
+}
+
+// The lean tier's promotions: promoted voxel k (touched voxel promoted[k], ascending) gets pool record
+// first + k, one launch per page the records fall in.
+void OpenClBackend::enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem promoted, std::size_t n, std::size_t first) {
+    State& s = *s_;
+    const cl_int storage = storage_code(map.pool.storage());
+    const std::size_t records = s.pool.records;
+    const cl_uint first_u = cl_uint(first), rec_u = cl_uint(map.pool.record_bytes());
+    for (std::size_t k = 0; k < n;) {
+        const std::size_t page = (first + k) / records;
+        const std::size_t end = std::min(n, (page + 1) * records - first);
+        const cl_uint page_first = cl_uint(page * records), k_first = cl_uint(k), count = cl_uint(end - k);
+        Args{s.promote, "crm_promote arguments"}(s.pool.pages[page])(page_first)(storage)(rec_u)(s.mean.mem)(s.compact.mem)(
+            s.hist.mem)(k_first)(count)(promoted)(first_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(
+            s.tier_table.mem)(s.log8_table.mem)(m.taken)(s.skipped.mem);
+        launch(s.queue, s.promote, end - k, s.promote_multiple, "crm_promote launch");
+        k = end;
+    }
+}
+
 void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_vox = b.num_voxels();
-    const std::size_t rec = map.pool.record_bytes();
     fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order", s.moved,
                          [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
     fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges", s.moved,
@@ -723,15 +819,6 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
         s.taken.reserve(s.ctx, n_vox * sizeof(crm_u32));
         s.promote_flags.reserve(s.ctx, n_vox);
     }
-    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
-                 tiered_i = tiered ? 1 : 0;
-    const double tolerance = map.options.compact_tolerance;
-    // Buffers a mode does not use are bound to one it has; the kernels never touch them.
-    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
-                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem,
-                 taken = tiered ? s.taken.mem : s.skipped.mem, flags = tiered ? s.promote_flags.mem : s.skipped.mem;
-    auto page_mem = [&](std::size_t page) { return page < s.pool.pages.size() ? s.pool.pages[page] : s.mean.mem; };
-
     // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page:
     // counted and placed in chunks of voxels in parallel, each page's voxels in ascending order.
     const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records, n_buckets = n_pages + 1;
@@ -768,16 +855,9 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     // What the host must copy back before it next reads these voxels, marked before the kernels run, so
     // that a batch that fails part-way is still read back as far as it went.
     mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
-    for (std::size_t page = 0; page <= n_pages; ++page) {
-        const std::size_t count = bucket[page + 1] - bucket[page];
-        if (count == 0) continue;
-        const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
-                      count_u = cl_uint(count);
-        Args{s.k2, "crm_k2_resident arguments"}(page_mem(page))(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(
-            hist)(tiered_i)(tolerance)(s.voxel_index.mem)(index_first)(count_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(
-            s.order.mem)(s.factors.mem)(s.levels_buf.mem)(table)(s.log8_table.mem)(taken)(flags)(s.skipped.mem);
-        launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
-    }
+    const BatchMems mems{s.voxel_slot.mem, s.voxel_begin.mem, s.order.mem, s.factors.mem, s.voxel_index.mem,
+                         tiered ? s.taken.mem : s.skipped.mem, tiered ? s.promote_flags.mem : s.skipped.mem};
+    enqueue_k2(map, mems, bucket.data());
 
     if (tiered) {
         // Promotions: the host hands out histogram records in ascending voxel order, as promote_voxels
@@ -798,18 +878,7 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
             mark_dirty(map, slots.data(), slots.size(), nullptr, first_promoted);
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
-            const cl_uint first_u = cl_uint(first_promoted), rec_u = cl_uint(rec);
-            for (std::size_t k = 0; k < b.promoted.size();) {
-                const std::size_t page = (first_promoted + k) / records;
-                const std::size_t end = std::min(b.promoted.size(), (page + 1) * records - first_promoted);
-                const cl_uint page_first = cl_uint(page * records), k_first = cl_uint(k), n = cl_uint(end - k);
-                Args{s.promote, "crm_promote arguments"}(s.pool.pages[page])(page_first)(storage)(rec_u)(s.mean.mem)(
-                    s.compact.mem)(s.hist.mem)(k_first)(n)(s.promoted.mem)(first_u)(s.voxel_slot.mem)(s.voxel_begin.mem)(
-                    s.order.mem)(s.factors.mem)(s.levels_buf.mem)(s.tier_table.mem)(s.log8_table.mem)(s.taken.mem)(
-                    s.skipped.mem);
-                launch(s.queue, s.promote, end - k, s.promote_multiple, "crm_promote launch");
-                k = end;
-            }
+            enqueue_promote(map, mems, s.promoted.mem, b.promoted.size(), first_promoted);
         }
     }
     cl_int skipped = 0;
@@ -843,6 +912,21 @@ void OpenClBackend::pull(const MapImpl& map) {
     // threading contract keeps writers out meanwhile; the mutex orders concurrent readers).
     MapImpl& host = const_cast<MapImpl&>(map);
     const std::size_t rec = host.pool.record_bytes();
+    // The voxels the device made since the last pull: into the index grid under the slots the device gave
+    // them (their values come with the dirty pages below, which hold every voxel a batch touched).
+    if (s.voxels > host.size()) {
+        const std::size_t first = host.size(), n = s.voxels - first;
+        std::vector<cl_int4> keys(n);
+        read_buffer(s.queue, s.key_log.mem, (first - s.log_first) * sizeof(cl_int4), n * sizeof(cl_int4), keys.data(),
+                    "new voxel keys", s.moved);
+        auto acc = host.index->getUnsafeAccessor();
+        for (std::size_t k = 0; k < n; ++k)
+            acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
+        host.add_prior_voxels(n, true);
+        s.log_first = s.voxels;
+    }
+    if (s.histograms > host.pool.size()) host.pool.grow(s.histograms - host.pool.size());
+    merge_device_dirty();
     // Runs of dirty pages [p, q), copied back array by array.
     auto for_runs = [](const std::vector<unsigned char>& dirty, std::size_t limit, auto&& copy) {
         for (std::size_t p = 0; p < dirty.size();) {
@@ -862,9 +946,13 @@ void OpenClBackend::pull(const MapImpl& map) {
         if (host.caches_variance())
             read_buffer(s.queue, s.var.mem, lo * sizeof(float), (hi - lo) * sizeof(float), host.var.data() + lo, "variances",
                         s.moved);
-        if (host.tiered())
+        if (host.tiered()) {
             read_buffer(s.queue, s.compact.mem, lo * sizeof(crm_compact), (hi - lo) * sizeof(crm_compact),
                         host.compact.data() + lo, "compact records", s.moved);
+            // The device hands out the histograms of its batches' promotions.
+            read_buffer(s.queue, s.hist.mem, lo * sizeof(std::int32_t), (hi - lo) * sizeof(std::int32_t), host.hist.data() + lo,
+                        "histogram index", s.moved);
+        }
     });
     for_runs(s.dirty_pool, s.histograms, [&](std::size_t lo, std::size_t hi) {
         for_pool_pieces(lo, hi, s.pool.records, [&](std::size_t a, std::size_t b, std::size_t page, std::size_t at) {
@@ -885,6 +973,445 @@ void OpenClBackend::forget(const MapImpl& map) {
     s.dirty_pool.clear();
     s.dirty.store(false);
     s.release_map_buffers();  // the device's memory back
+}
+
+// ---- The device pipeline (copy mode; crm_pipeline.cl) --------------------------------------------
+
+bool OpenClBackend::device_resident() const { return !s_->zero_copy; }
+
+// Exclusive prefix sums of n uints (in → out), the total into counter `at`.
+void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at) {
+    State& s = *s_;
+    const std::size_t chunks = chunks_of(n);
+    s.d_partial.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * sizeof(cl_uint), 0, s.max_alloc, "scan partials");
+    const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks), at_u = cl_uint(at);
+    Args{s.scan_sums, "crm_scan_sums arguments"}(in)(n_u)(s.d_partial.mem);
+    launch(s.queue, s.scan_sums, chunks, s.pipeline_multiple, "crm_scan_sums launch");
+    Args{s.scan_partials, "crm_scan_partials arguments"}(s.d_partial.mem)(chunks_u)(s.d_counters.mem)(at_u);
+    launch(s.queue, s.scan_partials, 1, 1, "crm_scan_partials launch");
+    Args{s.scan_apply, "crm_scan_apply arguments"}(in)(n_u)(s.d_partial.mem)(out);
+    launch(s.queue, s.scan_apply, chunks, s.pipeline_multiple, "crm_scan_apply launch");
+}
+
+// Sorts the n (key, value) pairs in d_keys[at], d_vals[at] by the low key_bits bits of the key, stably,
+// 8 bits a pass; `at` says which buffer of each pair holds the result.
+void OpenClBackend::sort_by_key(std::size_t n, unsigned key_bits, int& at) {
+    State& s = *s_;
+    const std::size_t chunks = chunks_of(n);
+    s.d_radix.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * kRadixDigits * sizeof(cl_uint), 0, s.max_alloc,
+                     "radix counts");
+    const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks);
+    for (unsigned shift = 0; shift < key_bits; shift += 8) {
+        const cl_uint shift_u = shift;
+        Args{s.radix_count, "crm_radix_count arguments"}(s.d_keys[at].mem)(n_u)(shift_u)(chunks_u)(s.d_radix.mem);
+        launch(s.queue, s.radix_count, chunks, s.pipeline_multiple, "crm_radix_count launch");
+        scan(s.d_radix.mem, chunks * kRadixDigits, s.d_radix.mem, kCounters - 1);  // in place
+        Args{s.radix_scatter, "crm_radix_scatter arguments"}(s.d_keys[at].mem)(s.d_vals[at].mem)(n_u)(shift_u)(chunks_u)(
+            s.d_radix.mem)(s.d_keys[1 - at].mem)(s.d_vals[1 - at].mem);
+        launch(s.queue, s.radix_scatter, chunks, s.pipeline_multiple, "crm_radix_scatter launch");
+        at = 1 - at;
+    }
+}
+
+// Room in the device index for `count` blocks (their slots −1) and a hash at most half full; a grown hash
+// is rebuilt from the block keys on the device.
+void OpenClBackend::ensure_blocks(std::size_t count) {
+    State& s = *s_;
+    const std::size_t slot_bytes = kBlockVoxels * sizeof(cl_int);
+    if (count > s.blocks) {
+        s.block_slots.ensure(s.ctx, s.queue, count * slot_bytes, s.blocks * slot_bytes, s.max_alloc, "device index blocks");
+        s.block_keys.ensure(s.ctx, s.queue, count * sizeof(cl_int4), s.blocks * sizeof(cl_int4), s.max_alloc,
+                            "device index block keys");
+        fill_words(s.queue, s.block_slots.mem, s.blocks * slot_bytes, (count - s.blocks) * slot_bytes, -1, "new index blocks");
+    }
+    if (s.table_capacity > 0 && 2 * count <= s.table_capacity) return;
+    std::size_t capacity = 1024;
+    while (capacity < 4 * count) capacity *= 2;
+    if (capacity > std::size_t(1) << 31)
+        throw BackendError("opencl backend: the device index would need more than 2^31 hash entries");
+    s.table_key.release();
+    s.table_id.release();
+    s.table_key.ensure(s.ctx, s.queue, capacity * sizeof(cl_int4), 0, s.max_alloc, "device index hash keys");
+    s.table_id.ensure(s.ctx, s.queue, capacity * sizeof(cl_int), 0, s.max_alloc, "device index hash");
+    fill_words(s.queue, s.table_id.mem, 0, capacity * sizeof(cl_int), -1, "the device index hash");
+    s.table_capacity = capacity;
+    const cl_uint zero = 0, blocks_u = cl_uint(s.blocks), mask = cl_uint(capacity - 1);
+    Args{s.rehash, "crm_rehash arguments"}(s.block_keys.mem)(zero)(blocks_u)(s.table_key.mem)(s.table_id.mem)(mask);
+    launch(s.queue, s.rehash, s.blocks, s.pipeline_multiple, "crm_rehash launch");
+}
+
+// The device index of a map being attached: one block per leaf of the host's index grid.
+void OpenClBackend::upload_index(const MapImpl& map) {
+    State& s = *s_;
+    std::vector<cl_int4> keys;
+    std::vector<cl_int> slots;
+    for (auto leaf = map.index->tree().cbeginLeaf(); leaf; ++leaf) {
+        const openvdb::Coord o = leaf->origin();  // a multiple of 8
+        keys.push_back(cl_int4{{o.x() / 8, o.y() / 8, o.z() / 8, 0}});
+        for (openvdb::Index k = 0; k < kBlockVoxels; ++k) slots.push_back(leaf->isValueOn(k) ? leaf->getValue(k) : -1);
+    }
+    s.blocks = 0;
+    s.table_capacity = 0;
+    ensure_blocks(keys.size());
+    write_buffer(s.queue, s.block_keys.mem, 0, keys.size() * sizeof(cl_int4), keys.data(), "device index block keys", s.moved);
+    write_buffer(s.queue, s.block_slots.mem, 0, slots.size() * sizeof(cl_int), slots.data(), "device index blocks", s.moved);
+    s.blocks = keys.size();
+    s.table_capacity = 0;
+    ensure_blocks(s.blocks);  // the hash, from the keys just uploaded
+    s.log_first = map.size();
+}
+
+// Voxels [first, first + count) made on the device from the prior (their records too, without the tier).
+void OpenClBackend::make_prior_voxels(const MapImpl& map, std::size_t first, std::size_t count) {
+    State& s = *s_;
+    const std::size_t n = first + count, rec = map.pool.record_bytes();
+    s.mean.ensure(s.ctx, s.queue, n * sizeof(float), first * sizeof(float), s.max_alloc, "means");
+    if (map.caches_variance()) s.var.ensure(s.ctx, s.queue, n * sizeof(float), first * sizeof(float), s.max_alloc, "variances");
+    if (map.tiered()) {
+        s.compact.ensure(s.ctx, s.queue, n * sizeof(crm_compact), first * sizeof(crm_compact), s.max_alloc, "compact records");
+        s.hist.ensure(s.ctx, s.queue, n * sizeof(std::int32_t), first * sizeof(std::int32_t), s.max_alloc, "histogram index");
+    } else {
+        s.pool.ensure(s.ctx, n);
+        s.histograms = n;
+    }
+    const cl_uint first_u = cl_uint(first), count_u = cl_uint(count);
+    const cl_int tiered = map.tiered() ? 1 : 0, caches_var = map.caches_variance() ? 1 : 0;
+    Args{s.init, "crm_init_voxels arguments"}(first_u)(count_u)(tiered)(s.mean.mem)(map.caches_variance() ? s.var.mem : s.mean.mem)(
+        caches_var)(map.tiered() ? s.compact.mem : s.mean.mem)(map.tiered() ? s.hist.mem : s.mean.mem)(map.prior_mean)(
+        map.prior_var);
+    launch(s.queue, s.init, count, s.init_multiple, "crm_init_voxels launch");
+    // Without the tier each new voxel's histogram (pool record = slot), one launch per page.
+    for (std::size_t a = first; a < n && !map.tiered();) {
+        const std::size_t page = a / s.pool.records, b = std::min(n, (page + 1) * s.pool.records);
+        const cl_uint record_first = cl_uint(a - page * s.pool.records), records = cl_uint(b - a), rec_u = cl_uint(rec);
+        Args{s.init_records, "crm_init_records arguments"}(s.pool.pages[page])(record_first)(records)(rec_u)(s.prior_record.mem);
+        launch(s.queue, s.init_records, (b - a) * (rec % 4 == 0 ? rec / 4 : rec), s.init_records_multiple,
+               "crm_init_records launch");
+        a = b;
+    }
+}
+
+bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count, BatchCounts& counts, PipelineStats& st) {
+    State& s = *s_;
+    const double vs = map.options.voxel_size_m, inv = 1.0 / vs;
+    // Where the batch's voxels can lie: the voxels of every segment's ends, two voxels wider (the DDA's
+    // last voxel is the end's, up to rounding), with the base on a block corner.
+    std::int64_t lo[3] = {INT64_MAX, INT64_MAX, INT64_MAX}, hi[3] = {INT64_MIN, INT64_MIN, INT64_MIN};
+    std::uint64_t bound = 0;
+    for (std::size_t i = 0; i < count; ++i) {
+        const RayInput& r = in[i];
+        const double o[3] = {r.origin_world.x, r.origin_world.y, r.origin_world.z};
+        const double d[3] = {r.direction_world.x, r.direction_world.y, r.direction_world.z};
+        for (int a = 0; a < 3; ++a)
+            for (const double x : {o[a], o[a] + d[a] * r.extent_m}) {
+                const auto v = std::int64_t(std::floor(shifted_index_coordinate(x, inv)));
+                lo[a] = std::min(lo[a], v - 2);
+                hi[a] = std::max(hi[a], v + 2);
+            }
+        bound += max_traversal_steps(r.extent_m, vs);
+    }
+    if (count == 0) return true;
+    if (bound > std::uint64_t(UINT32_MAX))
+        throw ConfigError("a batch may cross more than 2^32 voxel steps; lower max_rays_per_batch");
+    cl_int base[3];
+    unsigned bits = 3;
+    for (int a = 0; a < 3; ++a) {
+        base[a] = cl_int((lo[a] >= 0 ? lo[a] : lo[a] - 7) / 8 * 8);
+        while (bits < kMaxKeyBits + 1 && (std::uint64_t(hi[a] - base[a]) >> bits) != 0) ++bits;
+    }
+    if (bits > kMaxKeyBits) return false;
+
+    const auto t0 = std::chrono::steady_clock::now();
+    auto last = t0;
+    auto lap = [&](double& into) {
+        check(clFinish(s.queue), "clFinish in the device pipeline");
+        const auto now = std::chrono::steady_clock::now();
+        into += std::chrono::duration<double>(now - last).count();
+        last = now;
+    };
+    auto dev = [&](DeviceArray& a, std::size_t bytes, const char* what) {
+        a.ensure(s.ctx, s.queue, std::max<std::size_t>(bytes, 4), 0, s.max_alloc, what);
+    };
+    std::uint32_t counters[kCounters] = {};
+    auto read_counters = [&](cl_uint first, cl_uint n) {
+        read_buffer(s.queue, s.d_counters.mem, first * sizeof(cl_uint), n * sizeof(cl_uint), counters + first, "counters",
+                    s.moved);
+    };
+    const std::size_t n_rays = count;
+    const cl_uint rays_u = cl_uint(n_rays);
+
+    on_map(map, nullptr, [&] {
+        dev(s.d_counters, kCounters * sizeof(cl_uint), "counters");
+        // The rays in: 48 bytes each, with the batch's distinct origins and forward models.
+        std::vector<double> origins;
+        std::vector<crm_ray> models;
+        std::vector<Vec3> origin_list;
+        fill_buffer<crm_ray_in>(s.queue, s.ctx, s.rays_in, n_rays, "rays", s.moved, [&](crm_ray_in* p) {
+            for (std::size_t i = 0; i < n_rays; ++i) {
+                const RayInput& r = in[i];
+                crm_ray model = r.model;
+                model.z = 0.0;
+                model.step_begin = model.step_count = 0;
+                model.reserved = 0;
+                p[i].direction[0] = r.direction_world.x;
+                p[i].direction[1] = r.direction_world.y;
+                p[i].direction[2] = r.direction_world.z;
+                p[i].extent_m = r.extent_m;
+                p[i].z = r.model.z;
+                p[i].origin = recent_index(origin_list, r.origin_world, [](const Vec3& a, const Vec3& b) {
+                    return a.x == b.x && a.y == b.y && a.z == b.z;
+                });
+                p[i].model = recent_index(models, model, [](const crm_ray& a, const crm_ray& b) {
+                    return std::memcmp(&a, &b, sizeof a) == 0;
+                });
+            }
+        });
+        for (const Vec3& o : origin_list) origins.insert(origins.end(), {o.x, o.y, o.z});
+        fill_buffer<double>(s.queue, s.ctx, s.origins, origins.size(), "ray origins", s.moved,
+                            [&](double* p) { std::memcpy(p, origins.data(), origins.size() * sizeof(double)); });
+        fill_buffer<crm_ray>(s.queue, s.ctx, s.models, models.size(), "ray models", s.moved,
+                             [&](crm_ray* p) { std::memcpy(p, models.data(), models.size() * sizeof(crm_ray)); });
+
+        // Traversal: steps counted per ray, laid out by a prefix sum, then written.
+        dev(s.d_counts, n_rays * sizeof(cl_uint), "step counts");
+        dev(s.d_begin, n_rays * sizeof(cl_uint), "step ranges");
+        Args{s.count_steps, "crm_count_steps arguments"}(s.rays_in.mem)(rays_u)(s.origins.mem)(vs)(s.d_counts.mem);
+        launch(s.queue, s.count_steps, n_rays, s.pipeline_multiple, "crm_count_steps launch");
+        scan(s.d_counts.mem, n_rays, s.d_begin.mem, kSteps);
+        read_counters(kSteps, 1);
+        const std::size_t n_steps = counters[kSteps];
+        const cl_uint steps_u = cl_uint(n_steps), bits_u = bits;
+        for (int k = 0; k < 2; ++k) {
+            dev(s.d_keys[k], n_steps * sizeof(cl_ulong), "step keys");
+            dev(s.d_vals[k], n_steps * sizeof(cl_uint), "step order");
+        }
+        dev(s.d_rays, n_rays * sizeof(crm_ray), "rays");
+        dev(s.d_steps, n_steps * sizeof(crm_step), "steps");
+        Args{s.traverse, "crm_traverse arguments"}(s.rays_in.mem)(rays_u)(s.origins.mem)(s.models.mem)(vs)(s.d_begin.mem)(
+            base[0])(base[1])(base[2])(bits_u)(s.d_rays.mem)(s.d_steps.mem)(s.d_keys[0].mem)(s.d_vals[0].mem);
+        launch(s.queue, s.traverse, n_rays, s.pipeline_multiple, "crm_traverse launch");
+        lap(st.traverse_s);
+
+        // Grouping: a stable sort by voxel key, then the touched voxels and their ranges.
+        int at = 0;
+        sort_by_key(n_steps, 3 * bits, at);
+        cl_mem keys = s.d_keys[at].mem, order = s.d_vals[at].mem;
+        dev(s.d_head, n_steps * sizeof(cl_uint), "voxel heads");
+        dev(s.d_rank, n_steps * sizeof(cl_uint), "voxel ranks");
+        Args{s.voxel_heads, "crm_voxel_heads arguments"}(keys)(steps_u)(s.d_head.mem);
+        launch(s.queue, s.voxel_heads, n_steps, s.pipeline_multiple, "crm_voxel_heads launch");
+        scan(s.d_head.mem, n_steps, s.d_rank.mem, kVoxels);
+        read_counters(kVoxels, 1);
+        const std::size_t n_vox = counters[kVoxels];
+        const cl_uint vox_u = cl_uint(n_vox), at_voxels = kVoxels;
+        dev(s.d_voxel_begin, (n_vox + 1) * sizeof(cl_uint), "voxel ranges");
+        dev(s.d_voxel_key, n_vox * sizeof(cl_ulong), "voxel keys");
+        Args{s.voxel_ranges, "crm_voxel_ranges arguments"}(keys)(steps_u)(s.d_head.mem)(s.d_rank.mem)(s.d_counters.mem)(
+            at_voxels)(s.d_voxel_begin.mem)(s.d_voxel_key.mem);
+        launch(s.queue, s.voxel_ranges, n_steps, s.pipeline_multiple, "crm_voxel_ranges launch");
+        lap(st.bucket_s);
+        st.voxels_touched += n_vox;
+
+        // Slots: looked up in the device index; new voxels (ascending by key) and new blocks made.
+        dev(s.d_voxel_slot, n_vox * sizeof(cl_int), "voxel slots");
+        for (DeviceArray* a : {&s.d_is_new, &s.d_new_rank, &s.d_is_new_block, &s.d_block_rank})
+            dev(*a, n_vox * sizeof(cl_uint), "new voxel flags");
+        const cl_uint mask = cl_uint(s.table_capacity - 1);
+        Args{s.lookup, "crm_lookup_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
+            s.table_key.mem)(s.table_id.mem)(mask)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.d_is_new.mem)(s.d_is_new_block.mem);
+        launch(s.queue, s.lookup, n_vox, s.pipeline_multiple, "crm_lookup_voxels launch");
+        scan(s.d_is_new.mem, n_vox, s.d_new_rank.mem, kNewVoxels);
+        scan(s.d_is_new_block.mem, n_vox, s.d_block_rank.mem, kNewBlocks);
+        read_counters(kNewVoxels, 2);
+        const std::size_t n_new = counters[kNewVoxels], n_new_blocks = counters[kNewBlocks];
+        if (n_new > 0) {
+            const std::size_t first = s.voxels;
+            if (first + n_new > std::size_t(INT32_MAX)) throw ConfigError("map is full: more than 2^31 - 1 voxels");
+            const std::size_t first_block = s.blocks;
+            ensure_blocks(s.blocks + n_new_blocks);
+            const cl_uint first_block_u = cl_uint(first_block), mask_now = cl_uint(s.table_capacity - 1);
+            Args{s.insert_blocks, "crm_insert_blocks arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
+                s.d_is_new_block.mem)(s.d_block_rank.mem)(first_block_u)(s.table_key.mem)(s.table_id.mem)(mask_now)(
+                s.block_keys.mem);
+            launch(s.queue, s.insert_blocks, n_vox, s.pipeline_multiple, "crm_insert_blocks launch");
+            s.blocks += n_new_blocks;
+            s.key_log.ensure(s.ctx, s.queue, (first + n_new - s.log_first) * sizeof(cl_int4),
+                             (first - s.log_first) * sizeof(cl_int4), s.max_alloc, "new voxel keys");
+            make_prior_voxels(map, first, n_new);
+            const cl_uint first_u = cl_uint(first), log_first_u = cl_uint(s.log_first);
+            Args{s.assign_voxels, "crm_assign_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
+                s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(
+                mask_now)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
+            launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
+            s.voxels = first + n_new;
+            s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
+            counts.voxels_created += n_new;
+        }
+        Args{s.step_slots, "crm_step_slots arguments"}(order)(steps_u)(s.d_head.mem)(s.d_rank.mem)(s.d_voxel_slot.mem)(
+            s.d_steps.mem);
+        launch(s.queue, s.step_slots, n_steps, s.pipeline_multiple, "crm_step_slots launch");
+        lap(st.allocate_s);
+
+        // K1 from the resident means.
+        dev(s.d_scratch, 2 * n_steps * sizeof(double), "ray pass scratch");
+        dev(s.d_factors, n_steps * sizeof(crm_factor), "factors");
+        Args{s.k1, "crm_k1 arguments"}(s.d_rays.mem)(rays_u)(s.d_steps.mem)(s.mean.mem)(s.d_scratch.mem)(s.d_factors.mem);
+        s.k1_done.reset();
+        launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch", &s.k1_done.e);
+
+        // K2 and the promotions.
+        dev(s.d_taken, n_vox * sizeof(cl_uint), "compact factors taken");
+        dev(s.d_promote, n_vox, "promotion flags");
+        dev(s.d_voxel_index, n_vox * sizeof(cl_uint), "voxels by page");
+        const BatchMems mems{s.d_voxel_slot.mem, s.d_voxel_begin.mem, order, s.d_factors.mem, s.d_voxel_index.mem,
+                             s.d_taken.mem, s.d_promote.mem};
+        const std::size_t skipped = device_belief_pass(map, mems, n_vox);
+        counts.updates_skipped += skipped;
+        counts.voxel_updates += n_steps - skipped;
+        const auto now = std::chrono::steady_clock::now();
+        const double k1_s = s.k1_done.seconds();
+        st.ray_pass_s += k1_s;
+        st.belief_pass_s += std::max(0.0, std::chrono::duration<double>(now - last).count() - k1_s);
+    });
+    return true;
+}
+
+// K2 of a batch grouped on the device (touched voxels ascending by key) and, with the lean tier, its
+// promotions: the same kernels as belief_pass, with the bucketing by page and the promotion list made
+// on the device. Returns the factors skipped.
+std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
+    State& s = *s_;
+    if (n_vox == 0) return 0;
+    auto dev = [&](DeviceArray& a, std::size_t bytes, const char* what) {
+        a.ensure(s.ctx, s.queue, std::max<std::size_t>(bytes, 4), 0, s.max_alloc, what);
+    };
+    const bool tiered = map.tiered();
+    const cl_int tiered_i = tiered ? 1 : 0;
+    const cl_uint vox_u = cl_uint(n_vox);
+    const cl_mem hist = tiered ? s.hist.mem : s.mean.mem;
+    fill_buffer<cl_int>(s.queue, s.ctx, s.skipped, 1, "skip count", s.moved, [](cl_int* p) { *p = 0; });
+
+    // What the host must copy back before it next reads these voxels (the histogram index before K2).
+    const std::size_t slot_pages = (s.voxels >> kDirtyShift) + 1, pool_pages = (s.histograms >> kDirtyShift) + 1;
+    if (slot_pages > s.dev_dirty_slot_pages) {
+        s.dev_dirty_slots.ensure(s.ctx, s.queue, slot_pages * sizeof(cl_uint), s.dev_dirty_slot_pages * sizeof(cl_uint),
+                                 s.max_alloc, "dirty pages");
+        fill_words(s.queue, s.dev_dirty_slots.mem, s.dev_dirty_slot_pages * sizeof(cl_uint),
+                   (slot_pages - s.dev_dirty_slot_pages) * sizeof(cl_uint), 0, "dirty pages");
+        s.dev_dirty_slot_pages = slot_pages;
+    }
+    if (pool_pages > s.dev_dirty_pool_pages) {
+        s.dev_dirty_pool.ensure(s.ctx, s.queue, pool_pages * sizeof(cl_uint), s.dev_dirty_pool_pages * sizeof(cl_uint),
+                                s.max_alloc, "dirty pages");
+        fill_words(s.queue, s.dev_dirty_pool.mem, s.dev_dirty_pool_pages * sizeof(cl_uint),
+                   (pool_pages - s.dev_dirty_pool_pages) * sizeof(cl_uint), 0, "dirty pages");
+        s.dev_dirty_pool_pages = pool_pages;
+    }
+    Args{s.mark_dirty_k, "crm_mark_dirty arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(s.dev_dirty_slots.mem)(
+        s.dev_dirty_pool.mem);
+    launch(s.queue, s.mark_dirty_k, n_vox, s.pipeline_multiple, "crm_mark_dirty launch");
+    s.dirty.store(true, std::memory_order_release);
+
+    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page.
+    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
+    const cl_uint records_u = cl_uint(records), pages_u = cl_uint(n_pages);
+    dev(s.d_page, (n_pages + 1) * sizeof(cl_uint), "page counts");
+    fill_words(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), 0, "page counts");
+    Args{s.page_count, "crm_page_count arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(s.d_page.mem);
+    launch(s.queue, s.page_count, n_vox, s.pipeline_multiple, "crm_page_count launch");
+    std::vector<cl_uint> bucket(n_pages + 2, 0);
+    read_buffer(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), bucket.data() + 1, "page counts", s.moved);
+    for (std::size_t p = 1; p < bucket.size(); ++p) bucket[p] += bucket[p - 1];  // page p: [bucket[p], bucket[p + 1])
+    write_buffer(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), bucket.data(), "page starts", s.moved);
+    Args{s.page_place, "crm_page_place arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(s.d_page.mem)(
+        m.voxel_index);
+    launch(s.queue, s.page_place, n_vox, s.pipeline_multiple, "crm_page_place launch");
+    std::vector<std::size_t> starts(bucket.begin(), bucket.end());
+    enqueue_k2(map, m, starts.data());
+
+    if (tiered) {
+        // Promotions: histogram records in ascending voxel order, as promote_voxels does.
+        dev(s.d_flag, n_vox * sizeof(cl_uint), "promotion flags");
+        Args{s.widen_flags, "crm_widen_flags arguments"}(m.promote)(vox_u)(s.d_flag.mem);
+        launch(s.queue, s.widen_flags, n_vox, s.pipeline_multiple, "crm_widen_flags launch");
+        scan(s.d_flag.mem, n_vox, s.d_new_rank.mem, kPromoted);
+        std::uint32_t promoted = 0;
+        read_buffer(s.queue, s.d_counters.mem, kPromoted * sizeof(cl_uint), sizeof promoted, &promoted, "promotion count", s.moved);
+        if (promoted > 0) {
+            const std::size_t first = s.histograms;
+            s.pool.ensure(s.ctx, first + promoted);
+            dev(s.d_promoted, promoted * sizeof(cl_uint), "promoted voxels");
+            Args{s.list_flagged, "crm_list_flagged arguments"}(s.d_flag.mem)(vox_u)(s.d_new_rank.mem)(s.d_promoted.mem);
+            launch(s.queue, s.list_flagged, n_vox, s.pipeline_multiple, "crm_list_flagged launch");
+            // The new records' pages, for the next pull (their slots were marked above).
+            const std::size_t pages_now = ((first + promoted) >> kDirtyShift) + 1;
+            s.dirty_pool.resize(std::max(s.dirty_pool.size(), pages_now), 0);
+            for (std::size_t p = first >> kDirtyShift; p < pages_now; ++p) s.dirty_pool[p] = 1;
+            enqueue_promote(map, m, s.d_promoted.mem, promoted, first);
+            s.histograms = first + promoted;
+        }
+    }
+    cl_int skipped = 0;
+    read_buffer(s.queue, s.skipped.mem, 0, sizeof skipped, &skipped, "skip count", s.moved);  // waits for the kernels
+    return std::size_t(skipped);
+}
+
+// Voxels [first, map.size()) that the host made for a host-staged batch (their steps in `batch`), entered
+// into the device index: the blocks the host's index grid gained (leaves all of whose voxels are new)
+// as new blocks, then every new voxel's slot into its block.
+void OpenClBackend::adopt_host_voxels(const MapImpl& map, const Batch& batch, std::size_t first) {
+    State& s = *s_;
+    const std::size_t n = map.size() - first;
+    if (n == 0) return;
+    std::vector<cl_int4> voxels(n);  // (i, j, k, slot), by slot
+    for (std::size_t k = 0; k < batch.steps.size(); ++k) {
+        const std::int32_t slot = batch.steps[k].slot;
+        if (slot < 0 || std::size_t(slot) < first) continue;
+        const openvdb::Coord& c = batch.keys[k];
+        voxels[std::size_t(slot) - first] = cl_int4{{c.x(), c.y(), c.z(), slot}};
+    }
+    // The new voxels by leaf: a leaf is new when it holds no other voxel.
+    auto origin = [](const cl_int4& v) { return openvdb::Coord(v.s[0] & ~7, v.s[1] & ~7, v.s[2] & ~7); };
+    std::vector<cl_int4> by_leaf = voxels;
+    std::sort(by_leaf.begin(), by_leaf.end(), [&](const cl_int4& a, const cl_int4& b) { return origin(a) < origin(b); });
+    std::vector<cl_int4> new_blocks;
+    for (std::size_t a = 0; a < n;) {
+        const openvdb::Coord o = origin(by_leaf[a]);
+        std::size_t b = a;
+        while (b < n && origin(by_leaf[b]) == o) ++b;
+        const auto* leaf = map.index->tree().probeConstLeaf(o);
+        if (leaf && leaf->onVoxelCount() == b - a) new_blocks.push_back(cl_int4{{o.x() / 8, o.y() / 8, o.z() / 8, 0}});
+        a = b;
+    }
+    const std::size_t first_block = s.blocks;
+    ensure_blocks(s.blocks + new_blocks.size());
+    write_buffer(s.queue, s.block_keys.mem, first_block * sizeof(cl_int4), new_blocks.size() * sizeof(cl_int4),
+                 new_blocks.data(), "device index block keys", s.moved);
+    const cl_uint first_u = cl_uint(first_block), count_u = cl_uint(new_blocks.size()), mask = cl_uint(s.table_capacity - 1);
+    Args{s.rehash, "crm_rehash arguments"}(s.block_keys.mem)(first_u)(count_u)(s.table_key.mem)(s.table_id.mem)(mask);
+    launch(s.queue, s.rehash, new_blocks.size(), s.pipeline_multiple, "crm_rehash launch");
+    s.blocks += new_blocks.size();
+    s.d_adopt.ensure(s.ctx, s.queue, n * sizeof(cl_int4), 0, s.max_alloc, "new voxels");
+    write_buffer(s.queue, s.d_adopt.mem, 0, n * sizeof(cl_int4), voxels.data(), "new voxels", s.moved);
+    const cl_uint n_u = cl_uint(n);
+    Args{s.adopt, "crm_adopt_voxels arguments"}(s.d_adopt.mem)(n_u)(s.table_key.mem)(s.table_id.mem)(mask)(s.block_slots.mem);
+    launch(s.queue, s.adopt, n, s.pipeline_multiple, "crm_adopt_voxels launch");
+}
+
+// The pages the device pipeline's batches marked, into the host's dirty bitmaps; the device's cleared.
+void OpenClBackend::merge_device_dirty() {
+    State& s = *s_;
+    auto merge = [&](DeviceArray& d, std::size_t pages, std::vector<unsigned char>& into) {
+        if (pages == 0) return;
+        std::vector<cl_uint> marks(pages);
+        read_buffer(s.queue, d.mem, 0, pages * sizeof(cl_uint), marks.data(), "dirty pages", s.moved);
+        into.resize(std::max(into.size(), pages), 0);
+        for (std::size_t p = 0; p < pages; ++p)
+            if (marks[p]) into[p] = 1;
+        fill_words(s.queue, d.mem, 0, pages * sizeof(cl_uint), 0, "dirty pages");
+    };
+    merge(s.dev_dirty_slots, s.dev_dirty_slot_pages, s.dirty_slots);
+    merge(s.dev_dirty_pool, s.dev_dirty_pool_pages, s.dirty_pool);
 }
 
 }  // namespace detail

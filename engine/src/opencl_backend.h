@@ -10,8 +10,13 @@
 
 #include "pipeline.h"
 
+struct _cl_mem;  // OpenCL's buffer type, as CL/cl.h declares it
+
 namespace crmap {
 namespace detail {
+
+// cl_mem without the OpenCL headers.
+using cl_mem_handle = ::_cl_mem*;
 
 class OpenClBackend : public DeviceCopy {
 public:
@@ -55,6 +60,24 @@ public:
     /// Returns the seconds the device ran K1 (part of the call's time).
     double run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
+    /// Whether this backend keeps a device copy of the map (a device without host-unified memory, or
+    /// $CRMAP_OPENCL_COPY_MAP), where batches of independent rays run whole on the device (run_rays).
+    bool device_resident() const;
+
+    /// What a device batch did, by stage (device pipeline).
+    struct PipelineStats {
+        double traverse_s = 0, allocate_s = 0, bucket_s = 0, ray_pass_s = 0, belief_pass_s = 0;
+        std::size_t voxels_touched = 0;
+    };
+    /// One batch of independent rays (validated, group 0) against the device copy of the map, whole on
+    /// the device (crm_pipeline.cl): traversal, grouping by voxel, the voxels' slots from the device index
+    /// and the new voxels made there, K1, K2 and the promotions, as the host backends do them, bit for
+    /// bit. The rays (48 bytes each, with the batch's distinct origins and forward models) go in;
+    /// counters come back. The host's index and arrays learn of the new voxels and updates at its next
+    /// pull. Returns false, having done nothing, for a batch whose voxels span more than 2^21 voxels along
+    /// an axis (the batch's keys hold 21 bits an axis): the caller runs it through the host's stages.
+    bool run_rays(MapImpl& map, const RayInput* rays, std::size_t count, BatchCounts& counts, PipelineStats& stats);
+
     /// As run, for a batch whose factors are given (batch.factors: Integrator::apply_factors): no K1.
     void apply(MapImpl& map, Batch& batch, BatchCounts& counts);
 
@@ -76,13 +99,24 @@ private:
     // Runs a batch's device work on `map`: attached (a device copy) or wrapped (in place) around it; a
     // failure waits for the device and lets the wrappers go before it propagates.
     template <class Work>
-    void on_map(MapImpl& map, Work&& work);
+    void on_map(MapImpl& map, const Batch* batch, Work&& work);
     void abandon() noexcept;
     // Copy mode: the slots and pool records a batch updates, for the next pull: record[k] (−1: none), or
     // first_record + k where record is null.
     void mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record,
                     std::size_t first_record = 0);
-    void grow(MapImpl& map);
+    void grow(MapImpl& map, const Batch* batch);
+    void make_prior_voxels(const MapImpl& map, std::size_t first, std::size_t count);
+    void upload_index(const MapImpl& map);
+    void ensure_blocks(std::size_t count);
+    void adopt_host_voxels(const MapImpl& map, const Batch& batch, std::size_t first_slot);
+    void scan(cl_mem_handle in, std::size_t n, cl_mem_handle out, unsigned at);
+    void sort_by_key(std::size_t n, unsigned key_bits, int& at);
+    void merge_device_dirty();
+    struct BatchMems;
+    void enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket);
+    void enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem_handle promoted, std::size_t n, std::size_t first);
+    std::size_t device_belief_pass(MapImpl& map, const BatchMems& m, std::size_t n_vox);
     void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);
     void belief_pass(MapImpl& map, Batch& batch, BatchCounts& counts);
     void read_factors(Batch& batch);

@@ -74,15 +74,17 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
-// The host <-> device bytes the opencl backend reports: every ray goes in with its steps and grouping, and
-// no belief crosses in either direction during integration, whether the map is used in place (a device
-// that shares the host's memory) or kept as a device copy (after the first call's upload); what comes
-// back is a skip count per batch and, in the lean tier, one promotion flag per touched voxel. The host
-// backends move nothing.
+// The host <-> device bytes the opencl backend reports. Used in place (a device that shares the host's
+// memory), every ray goes in with its steps and grouping, and what comes back is a skip count per batch
+// and, in the lean tier, one promotion flag per touched voxel. Kept as a device copy (a discrete GPU),
+// the whole batch runs on the device after the first call's upload: 48 bytes per ray and the batch's
+// distinct origins and models go in, counters come back, at most 64 bytes per ray in all. No belief
+// crosses in either direction during integration. The host backends move nothing.
 TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
     const auto sweeps = room_sweeps(3, 90);
     for (const char* copy_map : {"", "1"}) {  // in place on shared memory, and a device copy
     crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", copy_map);
+    const bool device_copy = *copy_map != '\0';
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -101,15 +103,26 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
                     EXPECT_EQ(s.device_bytes_out, 0u);
                     continue;
                 }
-                const std::string what = "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k);
+                const std::string what = "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k) +
+                                         (device_copy ? ", device copy" : ", in place");
                 const std::size_t batches = (s.rays + crmap::kDefaultMaxRaysPerBatch - 1) / crmap::kDefaultMaxRaysPerBatch;
                 const std::size_t steps = s.voxel_updates + s.updates_skipped;
+                if (device_copy) {
+                    EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray_in)) << what;
+                    if (k == 0) continue;  // the first call uploads the map
+                    // Per batch: one origin and two models (returns and no-returns), the K2 launches' page
+                    // starts and skip counter in; six counters and the page counts out.
+                    EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray_in) + batches * 256) << what;
+                    EXPECT_LE(s.device_bytes_out, batches * 64) << what;
+                    EXPECT_LE(s.device_bytes_in + s.device_bytes_out, 64 * s.rays) << what;
+                    continue;
+                }
                 EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * sizeof(crm_step)) << what;
                 EXPECT_LE(s.device_bytes_out, batches * sizeof(std::int32_t) + (tolerance > 0 ? s.voxels_touched : 0)) << what;
-                if (k == 0) continue;  // the first call uploads the map
+                if (k == 0) continue;
                 // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots, ranges and order by
-                // device page (12 B), the promoted voxels (4 B), per batch a skip counter and (used in place)
-                // the tier table: nothing per belief.
+                // device page (12 B), the promoted voxels (4 B), per batch a skip counter and the tier table:
+                // nothing per belief.
                 EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 16 +
                                                  batches * (2 * sizeof(std::int32_t) + map.tier_table().size() * sizeof(float)))
                     << what;

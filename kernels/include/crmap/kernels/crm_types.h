@@ -72,6 +72,21 @@ typedef struct crm_ray {
 static_assert(sizeof(crm_ray) == 56, "crm_ray must have the same layout on the host and in OpenCL");
 #endif
 
+/* One ray as the opencl backend's device pipeline receives it (48 bytes): its direction, extent and
+ * measurement, the sensor origin it starts from (an index into the batch's origins: the rays of one scan
+ * share one) and its forward model (an index into the batch's distinct crm_ray models, whose z and step
+ * fields the pipeline fills in). */
+typedef struct crm_ray_in {
+    double direction[3]; /* unit vector, world frame */
+    double extent_m;     /* traverse [0, extent_m] along the ray */
+    double z;            /* the measurement (crm_ray.z) */
+    crm_u32 origin;      /* index of the origin (3 doubles, world frame, m) */
+    crm_u32 model;       /* index of the forward model */
+} crm_ray_in;
+#if !defined(__OPENCL_VERSION__)
+static_assert(sizeof(crm_ray_in) == 48, "crm_ray_in must have the same layout on the host and in OpenCL");
+#endif
+
 /* One voxel crossed by a ray: where its belief lives and the distance from the sensor to the
  * projection of the voxel's centre on the ray (crm.md §2: r_l). */
 typedef struct crm_step {
