@@ -339,6 +339,13 @@ constexpr unsigned kMaxKeyBits = 21;
 
 std::size_t chunks_of(std::size_t n) { return (n + kChunk - 1) / kChunk; }
 
+// Bits that hold every value below `count`.
+unsigned bits_below(std::size_t count) {
+    unsigned bits = 1;
+    while (bits < 64 && std::uint64_t(count) > (std::uint64_t(1) << bits)) ++bits;
+    return bits;
+}
+
 // Fills `bytes` bytes of a buffer from `offset` with a 4-byte pattern.
 void fill_words(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_t bytes, cl_int value, const char* what) {
     if (bytes == 0) return;
@@ -396,15 +403,15 @@ struct OpenClBackend::State {
     cl_kernel scan_sums = nullptr, scan_partials = nullptr, scan_apply = nullptr, count_steps = nullptr,
               traverse = nullptr, radix_count = nullptr, radix_scatter = nullptr, voxel_heads = nullptr,
               voxel_ranges = nullptr, rehash = nullptr, lookup = nullptr, insert_blocks = nullptr,
-              assign_voxels = nullptr, step_slots = nullptr, mark_dirty_k = nullptr, page_count = nullptr,
-              page_place = nullptr, widen_flags = nullptr, list_flagged = nullptr, adopt = nullptr;
+              assign_voxels = nullptr, step_slots = nullptr, mark_dirty_k = nullptr, page_starts = nullptr,
+              voxel_order = nullptr, widen_flags = nullptr, list_flagged = nullptr, adopt = nullptr;
     std::size_t pipeline_multiple = 1;
     DeviceArray block_slots, block_keys, table_key, table_id, key_log, dev_dirty_slots, dev_dirty_pool;
     std::size_t blocks = 0, table_capacity = 0, log_first = 0, dev_dirty_slot_pages = 0, dev_dirty_pool_pages = 0;
     // The pipeline's per-batch arrays, in device memory (only counters and the rays cross).
     DeviceArray d_counts, d_begin, d_partial, d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
         d_voxel_slot, d_voxel_begin, d_is_new, d_new_rank, d_is_new_block, d_block_rank, d_rays, d_steps, d_scratch,
-        d_factors, d_voxel_index, d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt;
+        d_factors, d_order_keys[2], d_order_vals[2], d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt;
     Buffer rays_in, origins, models;
 
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
@@ -419,7 +426,7 @@ struct OpenClBackend::State {
         k1_done.reset();
         for (cl_kernel k : {k1, k2, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
                             radix_count, radix_scatter, voxel_heads, voxel_ranges, rehash, lookup, insert_blocks,
-                            assign_voxels, step_slots, mark_dirty_k, page_count, page_place, widen_flags, list_flagged, adopt})
+                            assign_voxels, step_slots, mark_dirty_k, page_starts, voxel_order, widen_flags, list_flagged, adopt})
             if (k) clReleaseKernel(k);
         if (program) clReleaseProgram(program);
         if (queue) clReleaseCommandQueue(queue);
@@ -491,8 +498,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
              {"crm_radix_scatter", &s.radix_scatter}, {"crm_voxel_heads", &s.voxel_heads},
              {"crm_voxel_ranges", &s.voxel_ranges}, {"crm_rehash", &s.rehash}, {"crm_lookup_voxels", &s.lookup},
              {"crm_insert_blocks", &s.insert_blocks}, {"crm_assign_voxels", &s.assign_voxels},
-             {"crm_step_slots", &s.step_slots}, {"crm_mark_dirty", &s.mark_dirty_k}, {"crm_page_count", &s.page_count},
-             {"crm_page_place", &s.page_place}, {"crm_widen_flags", &s.widen_flags}, {"crm_list_flagged", &s.list_flagged},
+             {"crm_step_slots", &s.step_slots}, {"crm_mark_dirty", &s.mark_dirty_k}, {"crm_page_starts", &s.page_starts},
+             {"crm_voxel_order", &s.voxel_order}, {"crm_widen_flags", &s.widen_flags}, {"crm_list_flagged", &s.list_flagged},
              {"crm_adopt_voxels", &s.adopt}}) {
         std::size_t multiple = 1;
         make_kernel(name, *kernel, multiple);
@@ -712,7 +719,21 @@ void OpenClBackend::unwrap() {
 void OpenClBackend::abandon() noexcept {
     State& s = *s_;
     clFinish(s.queue);  // whatever was enqueued has run (or the device is lost) before the host goes on
-    if (s.zero_copy) s.release_map_buffers();
+    if (s.zero_copy) {
+        s.release_map_buffers();
+        return;
+    }
+    // A device copy that a batch failed on may hold a batch half made (voxels in the device index beyond
+    // the counts the host knows): what the counts cover comes back, and the copy goes; the next batch
+    // uploads the map again.
+    const MapImpl* map = s.attached;
+    if (!map) return;
+    try {
+        pull(*map);
+    } catch (...) {
+    }
+    if (map->device == this) map->device = nullptr;
+    forget(*map);
 }
 
 template <class Work>
@@ -993,9 +1014,9 @@ void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at) {
     launch(s.queue, s.scan_apply, chunks, s.pipeline_multiple, "crm_scan_apply launch");
 }
 
-// Sorts the n (key, value) pairs in d_keys[at], d_vals[at] by the low key_bits bits of the key, stably,
-// 8 bits a pass; `at` says which buffer of each pair holds the result.
-void OpenClBackend::sort_by_key(std::size_t n, unsigned key_bits, int& at) {
+// Sorts the n (key, value) pairs in keys[at], vals[at] by the low key_bits bits of the key, stably, 8 bits
+// a pass, between the two buffers of each; `at` says which buffer holds the result.
+void OpenClBackend::sort_by_key(cl_mem* keys, cl_mem* vals, std::size_t n, unsigned key_bits, int& at) {
     State& s = *s_;
     const std::size_t chunks = chunks_of(n);
     s.d_radix.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * kRadixDigits * sizeof(cl_uint), 0, s.max_alloc,
@@ -1003,11 +1024,11 @@ void OpenClBackend::sort_by_key(std::size_t n, unsigned key_bits, int& at) {
     const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks);
     for (unsigned shift = 0; shift < key_bits; shift += 8) {
         const cl_uint shift_u = shift;
-        Args{s.radix_count, "crm_radix_count arguments"}(s.d_keys[at].mem)(n_u)(shift_u)(chunks_u)(s.d_radix.mem);
+        Args{s.radix_count, "crm_radix_count arguments"}(keys[at])(n_u)(shift_u)(chunks_u)(s.d_radix.mem);
         launch(s.queue, s.radix_count, chunks, s.pipeline_multiple, "crm_radix_count launch");
         scan(s.d_radix.mem, chunks * kRadixDigits, s.d_radix.mem, kCounters - 1);  // in place
-        Args{s.radix_scatter, "crm_radix_scatter arguments"}(s.d_keys[at].mem)(s.d_vals[at].mem)(n_u)(shift_u)(chunks_u)(
-            s.d_radix.mem)(s.d_keys[1 - at].mem)(s.d_vals[1 - at].mem);
+        Args{s.radix_scatter, "crm_radix_scatter arguments"}(keys[at])(vals[at])(n_u)(shift_u)(chunks_u)(s.d_radix.mem)(
+            keys[1 - at])(vals[1 - at]);
         launch(s.queue, s.radix_scatter, chunks, s.pipeline_multiple, "crm_radix_scatter launch");
         at = 1 - at;
     }
@@ -1194,7 +1215,8 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
 
         // Grouping: a stable sort by voxel key, then the touched voxels and their ranges.
         int at = 0;
-        sort_by_key(n_steps, 3 * bits, at);
+        cl_mem step_keys[2] = {s.d_keys[0].mem, s.d_keys[1].mem}, step_vals[2] = {s.d_vals[0].mem, s.d_vals[1].mem};
+        sort_by_key(step_keys, step_vals, n_steps, 3 * bits, at);
         cl_mem keys = s.d_keys[at].mem, order = s.d_vals[at].mem;
         dev(s.d_head, n_steps * sizeof(cl_uint), "voxel heads");
         dev(s.d_rank, n_steps * sizeof(cl_uint), "voxel ranks");
@@ -1262,9 +1284,8 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         // K2 and the promotions.
         dev(s.d_taken, n_vox * sizeof(cl_uint), "compact factors taken");
         dev(s.d_promote, n_vox, "promotion flags");
-        dev(s.d_voxel_index, n_vox * sizeof(cl_uint), "voxels by page");
-        const BatchMems mems{s.d_voxel_slot.mem, s.d_voxel_begin.mem, order, s.d_factors.mem, s.d_voxel_index.mem,
-                             s.d_taken.mem, s.d_promote.mem};
+        const BatchMems mems{s.d_voxel_slot.mem, s.d_voxel_begin.mem, order, s.d_factors.mem, nullptr, s.d_taken.mem,
+                             s.d_promote.mem};
         const std::size_t skipped = device_belief_pass(map, mems, n_vox);
         counts.updates_skipped += skipped;
         counts.voxel_updates += n_steps - skipped;
@@ -1312,22 +1333,33 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
     launch(s.queue, s.mark_dirty_k, n_vox, s.pipeline_multiple, "crm_mark_dirty launch");
     s.dirty.store(true, std::memory_order_release);
 
-    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page.
+    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page, and
+    // each page's voxels in ascending slot order, as the host's K2 visits them (the beliefs are read in
+    // memory order where the slots are dense): a sort by (page, slot).
     const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
     const cl_uint records_u = cl_uint(records), pages_u = cl_uint(n_pages);
-    dev(s.d_page, (n_pages + 1) * sizeof(cl_uint), "page counts");
-    fill_words(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), 0, "page counts");
-    Args{s.page_count, "crm_page_count arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(s.d_page.mem);
-    launch(s.queue, s.page_count, n_vox, s.pipeline_multiple, "crm_page_count launch");
-    std::vector<cl_uint> bucket(n_pages + 2, 0);
-    read_buffer(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), bucket.data() + 1, "page counts", s.moved);
-    for (std::size_t p = 1; p < bucket.size(); ++p) bucket[p] += bucket[p - 1];  // page p: [bucket[p], bucket[p + 1])
-    write_buffer(s.queue, s.d_page.mem, 0, (n_pages + 1) * sizeof(cl_uint), bucket.data(), "page starts", s.moved);
-    Args{s.page_place, "crm_page_place arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(s.d_page.mem)(
-        m.voxel_index);
-    launch(s.queue, s.page_place, n_vox, s.pipeline_multiple, "crm_page_place launch");
+    for (int k = 0; k < 2; ++k) {
+        dev(s.d_order_keys[k], n_vox * sizeof(cl_ulong), "belief pass order");
+        dev(s.d_order_vals[k], n_vox * sizeof(cl_uint), "belief pass order");
+    }
+    const unsigned slot_bits = bits_below(s.voxels), key_bits = slot_bits + bits_below(n_pages + 1);
+    const cl_uint slot_bits_u = slot_bits;
+    Args{s.voxel_order, "crm_voxel_order arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(slot_bits_u)(
+        s.d_order_keys[0].mem)(s.d_order_vals[0].mem);
+    launch(s.queue, s.voxel_order, n_vox, s.pipeline_multiple, "crm_voxel_order launch");
+    int at = 0;
+    cl_mem order_keys[2] = {s.d_order_keys[0].mem, s.d_order_keys[1].mem},
+           order_vals[2] = {s.d_order_vals[0].mem, s.d_order_vals[1].mem};
+    sort_by_key(order_keys, order_vals, n_vox, key_bits, at);
+    BatchMems mems = m;
+    mems.voxel_index = order_vals[at];
+    dev(s.d_page, (n_pages + 2) * sizeof(cl_uint), "page starts");
+    Args{s.page_starts, "crm_page_starts arguments"}(order_keys[at])(vox_u)(slot_bits_u)(pages_u)(s.d_page.mem);
+    launch(s.queue, s.page_starts, n_vox, s.pipeline_multiple, "crm_page_starts launch");
+    std::vector<cl_uint> bucket(n_pages + 2, 0);  // page p: [bucket[p], bucket[p + 1])
+    read_buffer(s.queue, s.d_page.mem, 0, (n_pages + 2) * sizeof(cl_uint), bucket.data(), "page starts", s.moved);
     std::vector<std::size_t> starts(bucket.begin(), bucket.end());
-    enqueue_k2(map, m, starts.data());
+    enqueue_k2(map, mems, starts.data());
 
     if (tiered) {
         // Promotions: histogram records in ascending voxel order, as promote_voxels does.

@@ -349,24 +349,30 @@ static uint crm_page_of(__global const int* voxel_slot, __global const int* hist
     return h < 0 ? pages : (uint)h / records;
 }
 
-/* Touched voxels counted by page (for one K2 launch per page). */
-__kernel void crm_page_count(__global const int* voxel_slot, const uint voxels, __global const int* hist,
-                             const int tiered, const uint records, const uint pages, __global uint* count)
+/* The belief pass's order, as the host's K2 visits the voxels: touched voxel v's sort key (its page,
+ * then its slot; slot_bits bits for the slot) and value v. */
+__kernel void crm_voxel_order(__global const int* voxel_slot, const uint voxels, __global const int* hist,
+                              const int tiered, const uint records, const uint pages, const uint slot_bits,
+                              __global ulong* keys, __global uint* vals)
 {
     const size_t v = get_global_id(0);
     if (v >= voxels) return;
-    atomic_inc(&count[crm_page_of(voxel_slot, hist, tiered, records, pages, v)]);
+    keys[v] = ((ulong)crm_page_of(voxel_slot, hist, tiered, records, pages, v) << slot_bits) | (ulong)(uint)voxel_slot[v];
+    vals[v] = (uint)v;
 }
 
-/* Touched voxels placed by page: next[p] starts at page p's first place. The order within a page is the
- * atomics', which changes no value (each voxel's update is its own). */
-__kernel void crm_page_place(__global const int* voxel_slot, const uint voxels, __global const int* hist,
-                             const int tiered, const uint records, const uint pages, __global uint* next,
-                             __global uint* voxel_index)
+/* Where each page's voxels start in the belief pass's order (sorted keys, page above slot_bits):
+ * start[p] for p = 0 .. pages + 1, start[pages + 1] = n (page `pages`: the compact voxels). */
+__kernel void crm_page_starts(__global const ulong* keys, const uint n, const uint slot_bits, const uint pages,
+                              __global uint* start)
 {
-    const size_t v = get_global_id(0);
-    if (v >= voxels) return;
-    voxel_index[atomic_inc(&next[crm_page_of(voxel_slot, hist, tiered, records, pages, v)])] = (uint)v;
+    const size_t k = get_global_id(0);
+    if (k >= n) return;
+    const uint p = (uint)(keys[k] >> slot_bits);
+    const uint before = k == 0 ? 0 : (uint)(keys[k - 1] >> slot_bits) + 1;
+    for (uint q = before; q <= p; ++q) start[q] = (uint)k;
+    if (k == n - 1)
+        for (uint q = p + 1; q <= pages + 1; ++q) start[q] = n;
 }
 
 /* K2's promotion flags as uint, for the scan. */

@@ -185,6 +185,57 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
     }
 }
 
+// A batch whose rays lie further apart than the device pipeline's keys reach (2^21 voxels along an axis:
+// here two sensors 3 km apart at 1 mm voxels) runs through the host's stages on a device copy, and the
+// device index learns the voxels the host made: the device batches after it reach further along the same
+// beams, through voxels the host batch made, and every call ends where the cpu backend ends, bit for bit.
+// Only the far batches send steps.
+TEST(Backends, ADeviceCopyTakesBatchesBeyondItsKeysThroughTheHost) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
+    crmap::MapOptions mo;
+    mo.voxel_size_m = 0.001;
+    crmap::sensors::LidarModel lidar;
+    lidar.max_range_m = 1.0;
+    const Vec3 near{0.2, -0.1, 0.05}, far{3000.0, 0.0, 0.0};
+    // Returns at `radius` along 24 fixed beams from o.
+    auto beams = [&](const Vec3& o, double radius) {
+        std::vector<double> points;
+        for (int k = 0; k < 24; ++k)
+            points.insert(points.end(), {o.x + radius * std::cos(0.26 * k), o.y + radius * std::sin(0.26 * k),
+                                         o.z + radius * 0.02 * k});
+        std::size_t skipped = 0;
+        return crmap::sensors::lidar_rays(lidar, PointSpan(points.data(), points.size() / 3), o, mo.voxel_size_m, &skipped);
+    };
+    auto with_far = [&](std::vector<crmap::RayInput> rays) {
+        const auto far_rays = beams(far, 0.3);
+        rays.insert(rays.end(), far_rays.begin(), far_rays.end());
+        return rays;
+    };
+    const std::vector<std::vector<crmap::RayInput>> calls = {beams(near, 0.2), with_far(beams(near, 0.35)), beams(near, 0.5),
+                                                             with_far(beams(near, 0.6)), beams(near, 0.7)};
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        mo.compact_tolerance = tolerance;
+        auto play = [&](Backend backend) {
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = backend;
+            crmap::Integrator integ(map, o);
+            for (std::size_t k = 0; k < calls.size(); ++k) {
+                const crmap::IntegrationStats s = integ.integrate(calls[k]);
+                if (backend != Backend::OpenCL || k == 0) continue;
+                const std::size_t steps = s.voxel_updates + s.updates_skipped;
+                if (k % 2 == 1)
+                    EXPECT_GE(s.device_bytes_in, steps * sizeof(crm_step)) << "call " << k;
+                else
+                    EXPECT_LE(s.device_bytes_in, 64 * s.rays) << "call " << k;
+            }
+            return crmap_test::snapshot(map);
+        };
+        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << "tolerance " << tolerance;
+    }
+}
+
 // Two opencl integrators on one map, one holding a device copy (CRMAP_OPENCL_COPY_MAP, as on a discrete
 // GPU) and one working on the host's arrays in place (a shared-memory device), taking turns: each batch
 // sees every update of the other's, as on the cpu backend, bit for bit.
