@@ -374,7 +374,8 @@ struct OpenClBackend::State {
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
     cl_kernel k1 = nullptr, k2 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1, init_records_multiple = 1;
+    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    std::size_t init_records_max = 1;  // crm_init_records' largest work-group
     // Per-batch buffers.
     Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
         promoted, skipped;
@@ -489,7 +490,10 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
-    make_kernel("crm_init_records", s.init_records, s.init_records_multiple);
+    std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group
+    make_kernel("crm_init_records", s.init_records, init_records_multiple);
+    clGetKernelWorkGroupInfo(s.init_records, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t), &s.init_records_max,
+                             nullptr);
     // The device pipeline's kernels, launched with the smallest preferred multiple among them.
     s.pipeline_multiple = 0;
     for (auto [name, kernel] : std::initializer_list<std::pair<const char*, cl_kernel*>>{
@@ -1106,8 +1110,13 @@ void OpenClBackend::make_prior_voxels(const MapImpl& map, std::size_t first, std
         const std::size_t page = a / s.pool.records, b = std::min(n, (page + 1) * s.pool.records);
         const cl_uint record_first = cl_uint(a - page * s.pool.records), records = cl_uint(b - a), rec_u = cl_uint(rec);
         Args{s.init_records, "crm_init_records arguments"}(s.pool.pages[page])(record_first)(records)(rec_u)(s.prior_record.mem);
-        launch(s.queue, s.init_records, (b - a) * (rec % 4 == 0 ? rec / 4 : rec), s.init_records_multiple,
-               "crm_init_records launch");
+        // Work-item (word, record); a work-group holds whole records, about 256 words.
+        const std::size_t words = rec % 4 == 0 ? rec / 4 : rec;
+        const std::size_t per_group = std::max<std::size_t>(1, std::min(s.init_records_max / words, 256 / words + 1));
+        const std::size_t local[2] = {words, per_group}, global[2] = {words, (b - a + per_group - 1) / per_group * per_group};
+        const bool fits = words <= s.init_records_max;  // else the driver's work-groups
+        check(clEnqueueNDRangeKernel(s.queue, s.init_records, 2, nullptr, global, fits ? local : nullptr, 0, nullptr, nullptr),
+              "crm_init_records launch");
         a = b;
     }
 }

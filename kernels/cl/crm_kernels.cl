@@ -82,20 +82,20 @@ __kernel void crm_init_voxels(const uint first, const uint count, const int tier
     if (caches_var) var[s] = prior_var;
 }
 
-/* The prior's record into records record_first .. record_first + count − 1 of `page`, one work-item per
- * 4-byte word (per byte when the record size is not a multiple of 4), so that neighbouring work-items
- * write neighbouring bytes. */
+/* The prior's record into records record_first .. record_first + count − 1 of `page`: work-item (w, r)
+ * writes word w of record r (4-byte words, or bytes where the record size is not a multiple of 4), so
+ * that neighbouring work-items write neighbouring words. */
 __kernel void crm_init_records(__global uchar* page, const uint record_first, const uint count, const uint record_bytes,
                                __global const uchar* prior_record)
 {
-    const size_t g = get_global_id(0);
+    const size_t w = get_global_id(0), r = get_global_id(1);
+    if (r >= count) return;
+    const size_t record = (size_t)record_first + r;
     if (record_bytes % 4 == 0) {
-        const uint words = record_bytes / 4;
-        if (g >= (size_t)count * words) return;
-        ((__global uint*)page)[(size_t)record_first * words + g] = ((__global const uint*)prior_record)[g % words];
-    } else {
-        if (g >= (size_t)count * record_bytes) return;
-        page[(size_t)record_first * record_bytes + g] = prior_record[g % record_bytes];
+        if (w < record_bytes / 4)
+            ((__global uint*)page)[record * (record_bytes / 4) + w] = ((__global const uint*)prior_record)[w];
+    } else if (w < record_bytes) {
+        page[record * record_bytes + w] = prior_record[w];
     }
 }
 
