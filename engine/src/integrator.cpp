@@ -313,8 +313,8 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
                 stats.ray_pass_s += device.ray_pass_s;
                 stats.belief_pass_s += device.belief_pass_s;
                 stats.voxels_touched += device.voxels_touched;
-                double ignored = 0.0;
-                lap(ignored);
+                double device_batch_s = 0.0;  // timed by stage above
+                lap(device_batch_s);
                 continue;
             }
         }

@@ -464,7 +464,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     // the host's belief pass does (crm_kernels.cl).
     const std::string options = "-cl-std=CL1.2 -DCRM_N=" + std::to_string(levels) + " -DCRM_SOURCE_SHA256_" +
                                 std::string(kKernelSourceHash).substr(0, 16) +
-                                " -DCRM_CHUNK=" + std::to_string(kChunk) + (s.device.cpu ? " -DCRM_PREFETCH_AHEAD=" + std::to_string(kCpuPrefetchAhead) : std::string());
+                                " -DCRM_CHUNK=" + std::to_string(kChunk) +
+                                (s.device.cpu ? " -DCRM_PREFETCH_AHEAD=" + std::to_string(kCpuPrefetchAhead) : std::string());
     err = clBuildProgram(s.program, 1, &s.device.device, options.c_str(), nullptr, nullptr);
     if (err != CL_SUCCESS) {
         std::size_t n = 0;
@@ -492,8 +493,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group
     make_kernel("crm_init_records", s.init_records, init_records_multiple);
-    clGetKernelWorkGroupInfo(s.init_records, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t), &s.init_records_max,
-                             nullptr);
+    clGetKernelWorkGroupInfo(s.init_records, s.device.device, CL_KERNEL_WORK_GROUP_SIZE, sizeof(std::size_t),
+                             &s.init_records_max, nullptr);
     // The device pipeline's kernels, launched with the smallest preferred multiple among them.
     s.pipeline_multiple = 0;
     for (auto [name, kernel] : std::initializer_list<std::pair<const char*, cl_kernel*>>{

@@ -125,9 +125,10 @@ struct IntegrationStats {
     std::size_t measurements = 0;     ///< independent rays plus pose-sample groups
     double seconds = 0.0;             ///< wall time of the call
     /// Wall time by pipeline stage (architecture.md): voxel traversal, voxel allocation, grouping of
-    /// steps by voxel, the ray pass K1 and the belief pass K2 (for opencl, which runs both in one device
-    /// call: ray_pass_s is the time the device ran K1, from its profiling timestamps, and belief_pass_s
-    /// the rest of that call, transfers included).
+    /// steps by voxel, the ray pass K1 and the belief pass K2. For opencl, ray_pass_s is the time the
+    /// device ran K1, from its profiling timestamps, and belief_pass_s the rest of the device call,
+    /// transfers included; where the device keeps a copy of the map and runs whole batches, the first
+    /// three are the device's stages too, each waited for.
     double traverse_s = 0.0, allocate_s = 0.0, bucket_s = 0.0, ray_pass_s = 0.0, belief_pass_s = 0.0;
     /// Bytes the opencl backend moved between host and device in the call (every buffer filled or read
     /// back through a mapping; 0 on the host backends). On a discrete GPU these cross the bus.
