@@ -255,7 +255,8 @@ __kernel void crm_adopt_voxels(__global const int4* voxels, const uint n, __glob
     const int4 x = voxels[v];
     const int b[3] = {crm_block_of(x.x), crm_block_of(x.y), crm_block_of(x.z)};
     const uint offset = (uint)(((x.x - 8 * b[0]) << 6) | ((x.y - 8 * b[1]) << 3) | (x.z - 8 * b[2]));
-    block_slots[(size_t)crm_find_block(table_key, table_id, mask, b) * 512 + offset] = x.w;
+    const int id = crm_find_block(table_key, table_id, mask, b); /* inserted before this launch */
+    if (id >= 0) block_slots[(size_t)id * 512 + offset] = x.w;
 }
 
 /* Touched voxel v's slot from the index (−1: a new voxel), whether it is new, and whether it is the first
@@ -309,9 +310,9 @@ __kernel void crm_assign_voxels(__global const ulong* voxel_key, const uint voxe
     int ijk[3], b[3];
     uint offset;
     crm_unpack_key(voxel_key[v], bx, by, bz, bits, ijk, b, &offset);
-    const int id = crm_find_block(table_key, table_id, mask, b);
+    const int id = crm_find_block(table_key, table_id, mask, b); /* inserted before this launch */
     const int slot = (int)(first_slot + rank[v]);
-    block_slots[(size_t)id * 512 + offset] = slot;
+    if (id >= 0) block_slots[(size_t)id * 512 + offset] = slot;
     voxel_slot[v] = slot;
     key_log[(uint)slot - log_first] = (int4)(ijk[0], ijk[1], ijk[2], 0);
 }
