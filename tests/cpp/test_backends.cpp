@@ -74,6 +74,36 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
+// A device copy at fine voxels: the room at 2 cm makes thousands of the device index's 8^3 blocks in
+// two calls (over 2^19 voxels, so over 1,024 blocks) of small batches, so its hash grows and is rebuilt
+// on the device from the blocks it holds (it starts at 1,024 entries, at most half full), and the pool
+// spans pages of 1,000 records; the map ends where the cpu backend's does, bit for bit, exact and tiered.
+TEST(Backends, ADeviceCopyGrowsItsIndexAcrossManyBlocks) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
+    crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", "1000");
+    const auto sweeps = crmap_test::room_sweeps(2, 90);
+    for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        crmap::MapOptions mo;
+        mo.voxel_size_m = 0.02;
+        mo.compact_tolerance = tolerance;
+        auto play = [&](Backend backend) {
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = backend;
+            o.max_rays_per_batch = 64;  // the blocks arrive a few hundred a batch
+            crmap::Integrator integ(map, o);
+            for (const Sweep& w : sweeps)
+                crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
+                                                 crmap::sensors::LidarModel{});
+            return std::make_pair(crmap_test::snapshot(map), map.num_voxels());
+        };
+        const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
+        EXPECT_GT(cpu.second, std::size_t(1) << 19) << "fewer voxels than the test means to cover";
+        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance;
+    }
+}
+
 // The host <-> device bytes the opencl backend reports. Used in place (a device that shares the host's
 // memory), every ray goes in with its steps and grouping, and what comes back is a skip count per batch
 // and, in the lean tier, one promotion flag per touched voxel. Kept as a device copy (a discrete GPU),
