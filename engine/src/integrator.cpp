@@ -301,10 +301,10 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     frame.clear();
     for (std::size_t k = 0; k + 1 < batch_begin.size(); ++k) {
         const std::size_t begin = batch_begin[k], count = batch_begin[k + 1] - begin;
-        // A device copy of the map takes whole batches of independent rays: the host sends the rays and
-        // reads counters back. Pose-sample groups, frame evidence and a factor sink take the host's stages.
+        // A device that takes whole batches of independent rays (a GPU): the host sends the rays and reads
+        // counters back. Pose-sample groups, frame evidence and a factor sink take the host's stages.
         const bool groups = std::any_of(ordered + begin, ordered + begin + count, [](const RayInput& r) { return r.group != 0; });
-        if (opencl_ && opencl_->device_resident() && frame_rays == 0 && !groups && !(report_to_sink && sink_)) {
+        if (opencl_ && opencl_->whole_batches() && frame_rays == 0 && !groups && !(report_to_sink && sink_)) {
             detail::OpenClBackend::PipelineStats device;
             if (opencl_->run_rays(impl, ordered + begin, count, counts, device)) {
                 stats.traverse_s += device.traverse_s;

@@ -4,6 +4,7 @@
 #include <tbb/parallel_for.h>
 
 #include <algorithm>
+#include <atomic>
 #include <cmath>
 #include <cstring>
 #include <mutex>
@@ -261,7 +262,13 @@ void MapImpl::reserve_caches(std::size_t count) {
     }
 }
 
+std::uint64_t MapImpl::next_topology() {
+    static std::atomic<std::uint64_t> next{1};
+    return next.fetch_add(1, std::memory_order_relaxed);
+}
+
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
+    topology = next_topology();
     if (tiered()) {
         // A new voxel is a compact record of no evidence: its index entry, its mean and 24 bytes.
         compact.resize(compact.size() + count, crm_compact{});

@@ -127,6 +127,11 @@ struct MapImpl {
 
     /// The device copy attached to this map, if any (see DeviceCopy); null while the host holds every value.
     mutable DeviceCopy* device = nullptr;
+    /// Names the set of stored voxels: a value no other map or state of this one has had (a process-wide
+    /// counter), renewed whenever the host adds voxels (add_prior_voxels). A device index of the voxels
+    /// built or kept up to date at one value is current while the map keeps it.
+    std::uint64_t topology = next_topology();
+    static std::uint64_t next_topology();
 
     explicit MapImpl(const MapOptions& o);
     /// Copies `o` as the host holds it; call o.sync_host() first.

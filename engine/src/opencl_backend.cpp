@@ -370,6 +370,10 @@ struct OpenClBackend::State {
     // The map's arrays used in place (a device with CL_DEVICE_HOST_UNIFIED_MEMORY, unless
     // $CRMAP_OPENCL_COPY_MAP): wrapped for each batch, no copy, nothing resident; else the resident copy below.
     bool zero_copy = false;
+    // Whether batches of independent rays run whole on the device (the device pipeline): always with a
+    // device copy; in place on a GPU, or where $CRMAP_OPENCL_DEVICE_PIPELINE asks (a CPU device runs the
+    // host's stages faster on the host).
+    bool whole_batches = false;
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
@@ -409,6 +413,10 @@ struct OpenClBackend::State {
     std::size_t pipeline_multiple = 1;
     DeviceArray block_slots, block_keys, table_key, table_id, key_log, dev_dirty_slots, dev_dirty_pool;
     std::size_t blocks = 0, table_capacity = 0, log_first = 0, dev_dirty_slot_pages = 0, dev_dirty_pool_pages = 0;
+    // The map the device index describes, and at which of its topologies (MapImpl::topology): in place,
+    // the index outlives the batch's wrappers and is rebuilt when the host changed the map's voxels.
+    const MapImpl* indexed = nullptr;
+    std::uint64_t indexed_topology = 0;
     // The pipeline's per-batch arrays, in device memory (only counters and the rays cross).
     DeviceArray d_counts, d_begin, d_partial, d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
         d_voxel_slot, d_voxel_begin, d_is_new, d_new_rank, d_is_new_block, d_block_rank, d_rays, d_steps, d_scratch,
@@ -418,10 +426,15 @@ struct OpenClBackend::State {
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
     void release_map_buffers() {
         pool.release();
-        for (DeviceArray* a : {&mean, &var, &compact, &hist, &block_slots, &block_keys, &table_key, &table_id, &key_log,
-                               &dev_dirty_slots, &dev_dirty_pool})
+        for (DeviceArray* a : {&mean, &var, &compact, &hist}) a->release();
+    }
+    // Lets go of the device index and the copy mode's dirty bitmaps.
+    void release_index() {
+        for (DeviceArray* a : {&block_slots, &block_keys, &table_key, &table_id, &key_log, &dev_dirty_slots, &dev_dirty_pool})
             a->release();
         blocks = table_capacity = log_first = dev_dirty_slot_pages = dev_dirty_pool_pages = 0;
+        indexed = nullptr;
+        indexed_topology = 0;
     }
     ~State() {
         k1_done.reset();
@@ -450,6 +463,8 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
           "clGetDeviceInfo(CL_DEVICE_HOST_UNIFIED_MEMORY)");
     const char* copy_map = std::getenv("CRMAP_OPENCL_COPY_MAP");
     s.zero_copy = unified == CL_TRUE && !(copy_map && *copy_map && std::string(copy_map) != "0");
+    const char* whole = std::getenv("CRMAP_OPENCL_DEVICE_PIPELINE");
+    s.whole_batches = !s.zero_copy || s.device.gpu || (whole && *whole && std::string(whole) != "0");
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
@@ -628,6 +643,7 @@ void OpenClBackend::attach(MapImpl& map) {
     s.dirty_slots.clear();
     s.dirty_pool.clear();
     s.dirty.store(false);
+    s.release_index();
     upload_index(map);
     s.attached = &map;
     map.device = this;
@@ -685,7 +701,7 @@ void OpenClBackend::ray_pass(const MapImpl& map, Batch& b) {
 }
 
 
-void OpenClBackend::wrap(MapImpl& map) {
+void OpenClBackend::wrap(MapImpl& map, bool tables) {
     State& s = *s_;
     const std::size_t n = map.size();
     s.pool.release();
@@ -697,8 +713,10 @@ void OpenClBackend::wrap(MapImpl& map) {
     if (map.tiered()) {
         s.compact.wrap(s.ctx, map.compact.data(), n * sizeof(crm_compact), "compact records");
         s.hist.wrap(s.ctx, map.hist.data(), n * sizeof(std::int32_t), "histogram index");
-        fill_buffer<float>(s.queue, s.ctx, s.tier_table, map.tier_table.size(), "tier table", s.moved,
-                           [&](float* p) { std::memcpy(p, map.tier_table.data(), map.tier_table.size() * sizeof(float)); });
+        if (tables)
+            fill_buffer<float>(s.queue, s.ctx, s.tier_table, map.tier_table.size(), "tier table", s.moved, [&](float* p) {
+                std::memcpy(p, map.tier_table.data(), map.tier_table.size() * sizeof(float));
+            });
     }
     s.voxels = n;
     s.histograms = map.pool.size();
@@ -726,6 +744,7 @@ void OpenClBackend::abandon() noexcept {
     clFinish(s.queue);  // whatever was enqueued has run (or the device is lost) before the host goes on
     if (s.zero_copy) {
         s.release_map_buffers();
+        s.release_index();  // it may hold a batch half made: rebuilt at the next batch
         return;
     }
     // A device copy that a batch failed on may hold a batch half made (voxels in the device index beyond
@@ -747,6 +766,7 @@ void OpenClBackend::on_map(MapImpl& map, const Batch* batch, Work&& work) {
         if (s_->zero_copy) {
             map.release_device();  // another backend's device copy back first: the batch works on the host's arrays
             wrap(map);
+            if (batch) adopt_in_place(map, *batch);
         } else {
             attach(map);
             grow(map, batch);
@@ -999,11 +1019,12 @@ void OpenClBackend::forget(const MapImpl& map) {
     s.dirty_pool.clear();
     s.dirty.store(false);
     s.release_map_buffers();  // the device's memory back
+    s.release_index();
 }
 
 // ---- The device pipeline (copy mode; crm_pipeline.cl) --------------------------------------------
 
-bool OpenClBackend::device_resident() const { return !s_->zero_copy; }
+bool OpenClBackend::whole_batches() const { return s_->whole_batches; }
 
 // Exclusive prefix sums of n uints (in → out), the total into counter `at`.
 void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at) {
@@ -1085,6 +1106,8 @@ void OpenClBackend::upload_index(const MapImpl& map) {
     s.table_capacity = 0;
     ensure_blocks(s.blocks);  // the hash, from the keys just uploaded
     s.log_first = map.size();
+    s.indexed = &map;
+    s.indexed_topology = map.topology;
 }
 
 // Voxels [first, first + count) made on the device from the prior (their records too, without the tier).
@@ -1172,6 +1195,11 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
     const cl_uint rays_u = cl_uint(n_rays);
 
     on_map(map, nullptr, [&] {
+        if (s.zero_copy && (s.indexed != &map || s.indexed_topology != map.topology)) {
+            // In place, the device index of the map as the host holds it now.
+            s.release_index();
+            upload_index(map);
+        }
         dev(s.d_counters, kCounters * sizeof(cl_uint), "counters");
         // The rays in: 48 bytes each, with the batch's distinct origins and forward models.
         std::vector<double> origins;
@@ -1267,16 +1295,24 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
                 s.block_keys.mem);
             launch(s.queue, s.insert_blocks, n_vox, s.pipeline_multiple, "crm_insert_blocks launch");
             s.blocks += n_new_blocks;
+            if (s.zero_copy) {
+                // In place the host's arrays grow first (the prior written there) and the device writes the
+                // grown ones; the new voxels' keys go into the host's index after the batch.
+                map.add_prior_voxels(n_new, true);
+                wrap(map, false);
+                s.log_first = first;
+            } else {
+                make_prior_voxels(map, first, n_new);
+            }
             s.key_log.ensure(s.ctx, s.queue, (first + n_new - s.log_first) * sizeof(cl_int4),
                              (first - s.log_first) * sizeof(cl_int4), s.max_alloc, "new voxel keys");
-            make_prior_voxels(map, first, n_new);
             const cl_uint first_u = cl_uint(first), log_first_u = cl_uint(s.log_first);
             Args{s.assign_voxels, "crm_assign_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
                 s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(
                 mask_now)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
             launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
             s.voxels = first + n_new;
-            s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
+            if (!s.zero_copy) s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
             counts.voxels_created += n_new;
         }
         Args{s.step_slots, "crm_step_slots arguments"}(order)(steps_u)(s.d_head.mem)(s.d_rank.mem)(s.d_voxel_slot.mem)(
@@ -1299,6 +1335,17 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         const std::size_t skipped = device_belief_pass(map, mems, n_vox);
         counts.updates_skipped += skipped;
         counts.voxel_updates += n_steps - skipped;
+        if (s.zero_copy) {
+            // The host's index learns the new voxels now: in place the map is current after every call.
+            if (n_new > 0) {
+                std::vector<cl_int4> keys(n_new);
+                read_buffer(s.queue, s.key_log.mem, 0, n_new * sizeof(cl_int4), keys.data(), "new voxel keys", s.moved);
+                auto acc = map.index->getUnsafeAccessor();
+                for (std::size_t k = 0; k < n_new; ++k)
+                    acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(s.log_first + k));
+            }
+            s.indexed_topology = map.topology;
+        }
         const auto now = std::chrono::steady_clock::now();
         const double k1_s = s.k1_done.seconds();
         st.ray_pass_s += k1_s;
@@ -1322,26 +1369,29 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
     const cl_mem hist = tiered ? s.hist.mem : s.mean.mem;
     fill_buffer<cl_int>(s.queue, s.ctx, s.skipped, 1, "skip count", s.moved, [](cl_int* p) { *p = 0; });
 
-    // What the host must copy back before it next reads these voxels (the histogram index before K2).
+    // What the host must copy back before it next reads these voxels (the histogram index before K2);
+    // nothing in place.
     const std::size_t slot_pages = (s.voxels >> kDirtyShift) + 1, pool_pages = (s.histograms >> kDirtyShift) + 1;
-    if (slot_pages > s.dev_dirty_slot_pages) {
+    if (!s.zero_copy && slot_pages > s.dev_dirty_slot_pages) {
         s.dev_dirty_slots.ensure(s.ctx, s.queue, slot_pages * sizeof(cl_uint), s.dev_dirty_slot_pages * sizeof(cl_uint),
                                  s.max_alloc, "dirty pages");
         fill_words(s.queue, s.dev_dirty_slots.mem, s.dev_dirty_slot_pages * sizeof(cl_uint),
                    (slot_pages - s.dev_dirty_slot_pages) * sizeof(cl_uint), 0, "dirty pages");
         s.dev_dirty_slot_pages = slot_pages;
     }
-    if (pool_pages > s.dev_dirty_pool_pages) {
+    if (!s.zero_copy && pool_pages > s.dev_dirty_pool_pages) {
         s.dev_dirty_pool.ensure(s.ctx, s.queue, pool_pages * sizeof(cl_uint), s.dev_dirty_pool_pages * sizeof(cl_uint),
                                 s.max_alloc, "dirty pages");
         fill_words(s.queue, s.dev_dirty_pool.mem, s.dev_dirty_pool_pages * sizeof(cl_uint),
                    (pool_pages - s.dev_dirty_pool_pages) * sizeof(cl_uint), 0, "dirty pages");
         s.dev_dirty_pool_pages = pool_pages;
     }
-    Args{s.mark_dirty_k, "crm_mark_dirty arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(s.dev_dirty_slots.mem)(
-        s.dev_dirty_pool.mem);
-    launch(s.queue, s.mark_dirty_k, n_vox, s.pipeline_multiple, "crm_mark_dirty launch");
-    s.dirty.store(true, std::memory_order_release);
+    if (!s.zero_copy) {
+        Args{s.mark_dirty_k, "crm_mark_dirty arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(s.dev_dirty_slots.mem)(
+            s.dev_dirty_pool.mem);
+        launch(s.queue, s.mark_dirty_k, n_vox, s.pipeline_multiple, "crm_mark_dirty launch");
+        s.dirty.store(true, std::memory_order_release);
+    }
 
     // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page, and
     // each page's voxels in ascending slot order, as the host's K2 visits them (the beliefs are read in
@@ -1381,14 +1431,21 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
         read_buffer(s.queue, s.d_counters.mem, kPromoted * sizeof(cl_uint), sizeof promoted, &promoted, "promotion count", s.moved);
         if (promoted > 0) {
             const std::size_t first = s.histograms;
-            s.pool.ensure(s.ctx, first + promoted);
+            if (s.zero_copy) {
+                map.pool.grow(promoted);  // records the device fills
+                s.pool.wrap(s.ctx, map.pool);
+            } else {
+                s.pool.ensure(s.ctx, first + promoted);
+            }
             dev(s.d_promoted, promoted * sizeof(cl_uint), "promoted voxels");
             Args{s.list_flagged, "crm_list_flagged arguments"}(s.d_flag.mem)(vox_u)(s.d_new_rank.mem)(s.d_promoted.mem);
             launch(s.queue, s.list_flagged, n_vox, s.pipeline_multiple, "crm_list_flagged launch");
             // The new records' pages, for the next pull (their slots were marked above).
             const std::size_t pages_now = ((first + promoted) >> kDirtyShift) + 1;
-            s.dirty_pool.resize(std::max(s.dirty_pool.size(), pages_now), 0);
-            for (std::size_t p = first >> kDirtyShift; p < pages_now; ++p) s.dirty_pool[p] = 1;
+            if (!s.zero_copy) {
+                s.dirty_pool.resize(std::max(s.dirty_pool.size(), pages_now), 0);
+                for (std::size_t p = first >> kDirtyShift; p < pages_now; ++p) s.dirty_pool[p] = 1;
+            }
             enqueue_promote(map, m, s.d_promoted.mem, promoted, first);
             s.histograms = first + promoted;
         }
@@ -1454,6 +1511,16 @@ void OpenClBackend::merge_device_dirty() {
     };
     merge(s.dev_dirty_slots, s.dev_dirty_slot_pages, s.dirty_slots);
     merge(s.dev_dirty_pool, s.dev_dirty_pool_pages, s.dirty_pool);
+}
+
+// In place: the voxels a host-staged batch made (slots batch.size_before onwards) into a device index
+// that described the map just before it; any other change of the map's voxels leaves the index to be
+// rebuilt at the next whole batch.
+void OpenClBackend::adopt_in_place(const MapImpl& map, const Batch& batch) {
+    State& s = *s_;
+    if (!s.whole_batches || s.indexed != &map || s.indexed_topology != batch.topology_before) return;
+    if (map.size() > batch.size_before) adopt_host_voxels(map, batch, batch.size_before);
+    s.indexed_topology = map.topology;
 }
 
 }  // namespace detail

@@ -60,21 +60,22 @@ public:
     /// Returns the seconds the device ran K1 (part of the call's time).
     double run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 
-    /// Whether this backend keeps a device copy of the map (a device without host-unified memory, or
-    /// $CRMAP_OPENCL_COPY_MAP), where batches of independent rays run whole on the device (run_rays).
-    bool device_resident() const;
+    /// Whether batches of independent rays run whole on the device (run_rays): with a device copy of the
+    /// map (a device without host-unified memory, or $CRMAP_OPENCL_COPY_MAP), and in place on a GPU that
+    /// shares the host's memory (or wherever $CRMAP_OPENCL_DEVICE_PIPELINE is set).
+    bool whole_batches() const;
 
     /// What a device batch did, by stage (device pipeline).
     struct PipelineStats {
         double traverse_s = 0, allocate_s = 0, bucket_s = 0, ray_pass_s = 0, belief_pass_s = 0;
         std::size_t voxels_touched = 0;
     };
-    /// One batch of independent rays (validated, group 0) against the device copy of the map, whole on
-    /// the device (crm_pipeline.cl): traversal, grouping by voxel, the voxels' slots from the device index
-    /// and the new voxels made there, K1, K2 and the promotions, as the host backends do them, bit for
-    /// bit. The rays (48 bytes each, with the batch's distinct origins and forward models) go in;
-    /// counters come back. The host's index and arrays learn of the new voxels and updates at its next
-    /// pull. Returns false, having done nothing, for a batch whose voxels span more than 2^21 voxels along
+    /// One batch of independent rays (validated, group 0), whole on the device (crm_pipeline.cl):
+    /// traversal, grouping by voxel, the voxels' slots from the device index and the new voxels made
+    /// there, K1, K2 and the promotions, as the host backends do them, bit for bit. The rays (48 bytes
+    /// each, with the batch's distinct origins and forward models) go in; counters come back. With a
+    /// device copy the host's index and arrays learn of the new voxels and updates at its next pull; in
+    /// place the host's arrays are the device's and its index learns the new voxels before the call ends. Returns false, having done nothing, for a batch whose voxels span more than 2^21 voxels along
     /// an axis (the batch's keys hold 21 bits an axis): the caller runs it through the host's stages.
     bool run_rays(MapImpl& map, const RayInput* rays, std::size_t count, BatchCounts& counts, PipelineStats& stats);
 
@@ -94,7 +95,7 @@ public:
 private:
     std::unique_ptr<State> s_;
     void attach(MapImpl& map);
-    void wrap(MapImpl& map);
+    void wrap(MapImpl& map, bool tables = true);
     void unwrap();
     // Runs a batch's device work on `map`: attached (a device copy) or wrapped (in place) around it; a
     // failure waits for the device and lets the wrappers go before it propagates.
@@ -110,6 +111,7 @@ private:
     void upload_index(const MapImpl& map);
     void ensure_blocks(std::size_t count);
     void adopt_host_voxels(const MapImpl& map, const Batch& batch, std::size_t first_slot);
+    void adopt_in_place(const MapImpl& map, const Batch& batch);
     void scan(cl_mem_handle in, std::size_t n, cl_mem_handle out, unsigned at);
     void sort_by_key(cl_mem_handle* keys, cl_mem_handle* vals, std::size_t n, unsigned key_bits, int& at);
     void merge_device_dirty();

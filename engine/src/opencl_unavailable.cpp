@@ -23,7 +23,7 @@ std::string OpenClBackend::device_name() const { return {}; }
 OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
 double OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) { return 0.0; }
 void OpenClBackend::ray_pass(const MapImpl&, Batch&) {}
-bool OpenClBackend::device_resident() const { return false; }
+bool OpenClBackend::whole_batches() const { return false; }
 bool OpenClBackend::run_rays(MapImpl&, const RayInput*, std::size_t, BatchCounts&, PipelineStats&) { return false; }
 
 }  // namespace detail

@@ -121,6 +121,8 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
     // later step of the same new voxel finds it through the accessor. Only the index grid is written
     // here; the new records are filled with the prior afterwards, in parallel.
     const std::size_t first = map.size();
+    b.topology_before = map.topology;
+    b.size_before = first;
     std::size_t next = first;
     {
         auto acc = map.index->getUnsafeAccessor();

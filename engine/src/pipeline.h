@@ -47,6 +47,8 @@ struct Batch {
     std::vector<crm_u32> promoted;       // the touched voxels promoted in this batch, ascending
     std::vector<std::int32_t> voxel_record;  // opencl: per touched voxel, its histogram's pool record before
                                              // the batch (−1 while compact)
+    std::uint64_t topology_before = 0;   // the map's topology and size before allocate_new_voxels made
+    std::size_t size_before = 0;         // this batch's voxels (slots size_before onwards)
     std::vector<std::uint64_t> sort_keys;  // radix-sort buffers: (slot << 32) | step index
     std::vector<std::uint64_t> sort_tmp;
 

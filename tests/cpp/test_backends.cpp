@@ -27,6 +27,23 @@ using crmap::Vec3;
 using crmap_test::have_opencl;
 using crmap_test::Sweep;
 
+// The ways the opencl backend can hold a map, as the environment picks them (read when an integrator is
+// made): on a device that shares the host's memory (PoCL here) the map is used in place with the host's
+// stages; CRMAP_OPENCL_COPY_MAP keeps a device copy, as on a discrete GPU, with whole batches on the
+// device; CRMAP_OPENCL_DEVICE_PIPELINE runs whole batches in place, as on an integrated GPU (a Jetson's).
+struct DeviceMode {
+    const char* name;
+    const char* copy_map;
+    const char* pipeline;
+};
+constexpr DeviceMode kDeviceModes[] = {
+    {"in place", "", ""}, {"device copy", "1", ""}, {"whole batches in place", "", "1"}};
+struct ScopedDeviceMode {
+    crmap_test::ScopedEnv copy, pipeline;
+    explicit ScopedDeviceMode(const DeviceMode& m)
+        : copy("CRMAP_OPENCL_COPY_MAP", m.copy_map), pipeline("CRMAP_OPENCL_DEVICE_PIPELINE", m.pipeline) {}
+};
+
 std::vector<Sweep> room_sweeps(int n, int rays_azimuth = 360) {
     std::vector<Sweep> out = crmap_test::room_sweeps(n, rays_azimuth);
     // One sweep with NaNs, no-returns and a point at the origin mixed in.
@@ -74,16 +91,17 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
-// A device copy at fine voxels: the room at 2 cm makes thousands of the device index's 8^3 blocks in
+// Whole batches on the device (a device copy, and in place) at fine voxels: the room at 2 cm makes thousands of the device index's 8^3 blocks in
 // two calls (over 2^19 voxels, so over 1,024 blocks) of small batches, so its hash grows and is rebuilt
 // on the device from the blocks it holds (it starts at 1,024 entries, at most half full), and the pool
 // spans pages of 1,000 records; the map ends where the cpu backend's does, bit for bit, exact and tiered.
-TEST(Backends, ADeviceCopyGrowsItsIndexAcrossManyBlocks) {
+TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
-    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
     crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", "1000");
     const auto sweeps = crmap_test::room_sweeps(2, 90);
+    for (const DeviceMode& mode : {kDeviceModes[1], kDeviceModes[2]})
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        const ScopedDeviceMode scoped(mode);
         crmap::MapOptions mo;
         mo.voxel_size_m = 0.02;
         mo.compact_tolerance = tolerance;
@@ -100,7 +118,7 @@ TEST(Backends, ADeviceCopyGrowsItsIndexAcrossManyBlocks) {
         };
         const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
         EXPECT_GT(cpu.second, std::size_t(1) << 19) << "fewer voxels than the test means to cover";
-        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance;
+        EXPECT_TRUE(cpu.first == cl.first) << mode.name << ", tolerance " << tolerance;
     }
 }
 
@@ -112,9 +130,9 @@ TEST(Backends, ADeviceCopyGrowsItsIndexAcrossManyBlocks) {
 // crosses in either direction during integration. The host backends move nothing.
 TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
     const auto sweeps = room_sweeps(3, 90);
-    for (const char* copy_map : {"", "1"}) {  // in place on shared memory, and a device copy
-    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", copy_map);
-    const bool device_copy = *copy_map != '\0';
+    for (const DeviceMode& mode : kDeviceModes) {
+    const ScopedDeviceMode scoped(mode);
+    const bool whole = *mode.copy_map || *mode.pipeline, device_copy = *mode.copy_map;
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -133,18 +151,23 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
                     EXPECT_EQ(s.device_bytes_out, 0u);
                     continue;
                 }
-                const std::string what = "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k) +
-                                         (device_copy ? ", device copy" : ", in place");
+                const std::string what =
+                    "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k) + ", " + mode.name;
                 const std::size_t batches = (s.rays + crmap::kDefaultMaxRaysPerBatch - 1) / crmap::kDefaultMaxRaysPerBatch;
                 const std::size_t steps = s.voxel_updates + s.updates_skipped;
-                if (device_copy) {
+                if (whole) {
                     EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray_in)) << what;
-                    if (k == 0) continue;  // the first call uploads the map
+                    if (k == 0) continue;  // the first call uploads the map (or its index)
                     // Per batch: one origin and two models (returns and no-returns), the K2 launches' page
-                    // starts and skip counter in; six counters and the page counts out.
-                    EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray_in) + batches * 256) << what;
-                    EXPECT_LE(s.device_bytes_out, batches * 64) << what;
-                    EXPECT_LE(s.device_bytes_in + s.device_bytes_out, 64 * s.rays) << what;
+                    // starts and skip counter (and in place the tier table, with the map's arrays wrapped)
+                    // in; six counters and the page counts out, and in place the keys of the new voxels,
+                    // which the host's index takes after the batch (zero-copy on such a device).
+                    const std::size_t tables = device_copy ? 0 : map.tier_table().size() * sizeof(float);  // in place
+                    EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray_in) + batches * (256 + tables)) << what;
+                    EXPECT_LE(s.device_bytes_out, batches * 64 + (device_copy ? 0 : s.voxels_created * 16)) << what;
+                    if (device_copy) {
+                        EXPECT_LE(s.device_bytes_in + s.device_bytes_out, 64 * s.rays) << what;
+                    }
                     continue;
                 }
                 EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * sizeof(crm_step)) << what;
@@ -171,8 +194,9 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
 TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     const auto sweeps = room_sweeps(5, 60);
-    for (const auto& [copy_map, page_records] : {std::pair{"", ""}, std::pair{"1", ""}, std::pair{"1", "1000"}}) {
-    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", copy_map);
+    for (const auto& [mode, page_records] : {std::pair{kDeviceModes[0], ""}, std::pair{kDeviceModes[1], ""},
+                                             std::pair{kDeviceModes[1], "1000"}, std::pair{kDeviceModes[2], ""}}) {
+    const ScopedDeviceMode scoped(mode);
     crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", page_records);
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
@@ -208,7 +232,7 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
             return std::make_pair(crmap_test::snapshot(map), crmap_test::snapshot(copy));
         };
         const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
-        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance << ", copy '" << copy_map << "', page records '"
+        EXPECT_TRUE(cpu.first == cl.first) << "tolerance " << tolerance << ", " << mode.name << ", page records '"
                                            << page_records << "'";
         EXPECT_TRUE(cpu.second == cl.second) << "tolerance " << tolerance << ", the copy";
     }
@@ -216,13 +240,12 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
 }
 
 // A batch whose rays lie further apart than the device pipeline's keys reach (2^21 voxels along an axis:
-// here two sensors 3 km apart at 1 mm voxels) runs through the host's stages on a device copy, and the
-// device index learns the voxels the host made: the device batches after it reach further along the same
+// here two sensors 3 km apart at 1 mm voxels) runs through the host's stages where whole batches run on
+// the device (a device copy, and in place), and the device index learns the voxels the host made: the device batches after it reach further along the same
 // beams, through voxels the host batch made, and every call ends where the cpu backend ends, bit for bit.
 // Only the far batches send steps.
-TEST(Backends, ADeviceCopyTakesBatchesBeyondItsKeysThroughTheHost) {
+TEST(Backends, BatchesBeyondTheDeviceKeysTakeTheHostsStages) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
-    crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
     crmap::MapOptions mo;
     mo.voxel_size_m = 0.001;
     crmap::sensors::LidarModel lidar;
@@ -244,7 +267,9 @@ TEST(Backends, ADeviceCopyTakesBatchesBeyondItsKeysThroughTheHost) {
     };
     const std::vector<std::vector<crmap::RayInput>> calls = {beams(near, 0.2), with_far(beams(near, 0.35)), beams(near, 0.5),
                                                              with_far(beams(near, 0.6)), beams(near, 0.7)};
+    for (const DeviceMode& mode : {kDeviceModes[1], kDeviceModes[2]})
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
+        const ScopedDeviceMode scoped(mode);
         mo.compact_tolerance = tolerance;
         auto play = [&](Backend backend) {
             Map map(mo);
@@ -257,12 +282,12 @@ TEST(Backends, ADeviceCopyTakesBatchesBeyondItsKeysThroughTheHost) {
                 const std::size_t steps = s.voxel_updates + s.updates_skipped;
                 if (k % 2 == 1)
                     EXPECT_GE(s.device_bytes_in, steps * sizeof(crm_step)) << "call " << k;
-                else
-                    EXPECT_LE(s.device_bytes_in, 64 * s.rays) << "call " << k;
+                else  // rays, and in place the tier table
+                    EXPECT_LE(s.device_bytes_in, 64 * s.rays + map.tier_table().size() * sizeof(float)) << "call " << k;
             }
             return crmap_test::snapshot(map);
         };
-        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << "tolerance " << tolerance;
+        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << mode.name << ", tolerance " << tolerance;
     }
 }
 
@@ -272,6 +297,7 @@ TEST(Backends, ADeviceCopyTakesBatchesBeyondItsKeysThroughTheHost) {
 TEST(Backends, ADeviceCopyAndAnInPlaceIntegratorTakeTurnsOnOneMap) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     const auto sweeps = room_sweeps(4, 60);
+    for (const DeviceMode& in_place_mode : {kDeviceModes[0], kDeviceModes[2]})
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         crmap::MapOptions mo;
         mo.compact_tolerance = tolerance;
@@ -282,11 +308,11 @@ TEST(Backends, ADeviceCopyAndAnInPlaceIntegratorTakeTurnsOnOneMap) {
             o.max_rays_per_batch = 300;
             std::unique_ptr<crmap::Integrator> copying, in_place;
             {
-                crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "1");
+                const ScopedDeviceMode scoped(kDeviceModes[1]);
                 copying = std::make_unique<crmap::Integrator>(map, o);
             }
             {
-                crmap_test::ScopedEnv copy("CRMAP_OPENCL_COPY_MAP", "");
+                const ScopedDeviceMode scoped(in_place_mode);
                 in_place = std::make_unique<crmap::Integrator>(map, o);
             }
             const crmap::AppliedFactor f{{1, 2, 0}, crm_factor{0.5f, 0.25f}};
@@ -299,7 +325,7 @@ TEST(Backends, ADeviceCopyAndAnInPlaceIntegratorTakeTurnsOnOneMap) {
             }
             return crmap_test::snapshot(map);
         };
-        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << "tolerance " << tolerance;
+        EXPECT_TRUE(play(Backend::Cpu) == play(Backend::OpenCL)) << in_place_mode.name << ", tolerance " << tolerance;
     }
 }
 
