@@ -1371,22 +1371,16 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
 
     // What the host must copy back before it next reads these voxels (the histogram index before K2);
     // nothing in place.
-    const std::size_t slot_pages = (s.voxels >> kDirtyShift) + 1, pool_pages = (s.histograms >> kDirtyShift) + 1;
-    if (!s.zero_copy && slot_pages > s.dev_dirty_slot_pages) {
-        s.dev_dirty_slots.ensure(s.ctx, s.queue, slot_pages * sizeof(cl_uint), s.dev_dirty_slot_pages * sizeof(cl_uint),
-                                 s.max_alloc, "dirty pages");
-        fill_words(s.queue, s.dev_dirty_slots.mem, s.dev_dirty_slot_pages * sizeof(cl_uint),
-                   (slot_pages - s.dev_dirty_slot_pages) * sizeof(cl_uint), 0, "dirty pages");
-        s.dev_dirty_slot_pages = slot_pages;
-    }
-    if (!s.zero_copy && pool_pages > s.dev_dirty_pool_pages) {
-        s.dev_dirty_pool.ensure(s.ctx, s.queue, pool_pages * sizeof(cl_uint), s.dev_dirty_pool_pages * sizeof(cl_uint),
-                                s.max_alloc, "dirty pages");
-        fill_words(s.queue, s.dev_dirty_pool.mem, s.dev_dirty_pool_pages * sizeof(cl_uint),
-                   (pool_pages - s.dev_dirty_pool_pages) * sizeof(cl_uint), 0, "dirty pages");
-        s.dev_dirty_pool_pages = pool_pages;
-    }
     if (!s.zero_copy) {
+        // Bitmaps of `need` pages, the new ones clear.
+        auto bitmap = [&](DeviceArray& a, std::size_t& pages, std::size_t need) {
+            if (need <= pages) return;
+            a.ensure(s.ctx, s.queue, need * sizeof(cl_uint), pages * sizeof(cl_uint), s.max_alloc, "dirty pages");
+            fill_words(s.queue, a.mem, pages * sizeof(cl_uint), (need - pages) * sizeof(cl_uint), 0, "dirty pages");
+            pages = need;
+        };
+        bitmap(s.dev_dirty_slots, s.dev_dirty_slot_pages, (s.voxels >> kDirtyShift) + 1);
+        bitmap(s.dev_dirty_pool, s.dev_dirty_pool_pages, (s.histograms >> kDirtyShift) + 1);
         Args{s.mark_dirty_k, "crm_mark_dirty arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(s.dev_dirty_slots.mem)(
             s.dev_dirty_pool.mem);
         launch(s.queue, s.mark_dirty_k, n_vox, s.pipeline_multiple, "crm_mark_dirty launch");

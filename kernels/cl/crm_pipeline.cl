@@ -16,7 +16,9 @@
  * key groups them by voxel (a stable sort keeps each voxel's steps in ray order, as K2 needs) and the
  * voxels by block.
  *
- * Every kernel is deterministic: placements that race (the hash, the page bucketing) change no value.
+ * Every result is deterministic: the one placement that races, of blocks into the hash's entries, changes
+ * where a block is found, never what. The scans and radix passes give each work-item a run of CRM_CHUNK
+ * elements: simple and the same on every device, not the fastest sort a GPU could run.
  */
 
 /* Elements per work-item in the scans and radix passes (the host defines it when it builds the program). */
@@ -68,16 +70,21 @@ __kernel void crm_scan_apply(__global const uint* in, const uint n, __global con
 
 /* ---- Traversal --------------------------------------------------------------------------------- */
 
+/* The traversal of ray r at voxel edge s. */
+static void crm_ray_dda(const crm_ray_in r, __global const double* origins, const double s, crm_dda* t)
+{
+    __global const double* o = origins + 3 * (size_t)r.origin;
+    crm_dda_begin(t, o[0], o[1], o[2], r.direction[0], r.direction[1], r.direction[2], r.extent_m, s);
+}
+
 /* The steps of ray i, counted by running its traversal. */
 __kernel void crm_count_steps(__global const crm_ray_in* rays, const uint n, __global const double* origins,
                               const double s, __global uint* count)
 {
     const size_t i = get_global_id(0);
     if (i >= n) return;
-    const crm_ray_in r = rays[i];
-    __global const double* o = origins + 3 * (size_t)r.origin;
     crm_dda t;
-    crm_dda_begin(&t, o[0], o[1], o[2], r.direction[0], r.direction[1], r.direction[2], r.extent_m, s);
+    crm_ray_dda(rays[i], origins, s, &t);
     int ijk[3];
     double r_m;
     uint c = 0;
@@ -121,9 +128,8 @@ __kernel void crm_traverse(__global const crm_ray_in* rays, const uint n, __glob
     const size_t i = get_global_id(0);
     if (i >= n) return;
     const crm_ray_in r = rays[i];
-    __global const double* o = origins + 3 * (size_t)r.origin;
     crm_dda t;
-    crm_dda_begin(&t, o[0], o[1], o[2], r.direction[0], r.direction[1], r.direction[2], r.extent_m, s);
+    crm_ray_dda(r, origins, s, &t);
     int ijk[3];
     double r_m;
     const uint first = begin[i];
