@@ -1311,6 +1311,15 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
                 s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(
                 mask_now)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
             launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
+            if (s.zero_copy) {
+                // In place the host's index takes the new voxels at once, so that the map stays whole (its
+                // arrays hold them already) even if the rest of the batch fails.
+                std::vector<cl_int4> keys(n_new);
+                read_buffer(s.queue, s.key_log.mem, 0, n_new * sizeof(cl_int4), keys.data(), "new voxel keys", s.moved);
+                auto acc = map.index->getUnsafeAccessor();
+                for (std::size_t k = 0; k < n_new; ++k)
+                    acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
+            }
             s.voxels = first + n_new;
             if (!s.zero_copy) s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
             counts.voxels_created += n_new;
@@ -1335,17 +1344,7 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         const std::size_t skipped = device_belief_pass(map, mems, n_vox);
         counts.updates_skipped += skipped;
         counts.voxel_updates += n_steps - skipped;
-        if (s.zero_copy) {
-            // The host's index learns the new voxels now: in place the map is current after every call.
-            if (n_new > 0) {
-                std::vector<cl_int4> keys(n_new);
-                read_buffer(s.queue, s.key_log.mem, 0, n_new * sizeof(cl_int4), keys.data(), "new voxel keys", s.moved);
-                auto acc = map.index->getUnsafeAccessor();
-                for (std::size_t k = 0; k < n_new; ++k)
-                    acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(s.log_first + k));
-            }
-            s.indexed_topology = map.topology;
-        }
+        if (s.zero_copy) s.indexed_topology = map.topology;  // the device index holds the batch's voxels
         const auto now = std::chrono::steady_clock::now();
         const double k1_s = s.k1_done.seconds();
         st.ray_pass_s += k1_s;
