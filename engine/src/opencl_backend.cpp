@@ -382,7 +382,8 @@ struct OpenClBackend::State {
     std::size_t init_records_max = 1;  // crm_init_records' largest work-group
     // Per-batch buffers.
     Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
-        promoted, skipped;
+        promoted;
+    DeviceArray skipped;  // K2's count of skipped factors (an atomic add: device memory, not the host's)
     Buffer levels_buf, log8_table;  // uploaded once
     OpenClBackend::Transfers moved;
 
@@ -420,8 +421,8 @@ struct OpenClBackend::State {
     // The pipeline's per-batch arrays, in device memory (only counters and the rays cross).
     DeviceArray d_counts, d_begin, d_partial, d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
         d_voxel_slot, d_voxel_begin, d_is_new, d_new_rank, d_is_new_block, d_block_rank, d_rays, d_steps, d_scratch,
-        d_factors, d_order_keys[2], d_order_vals[2], d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt;
-    Buffer rays_in, origins, models;
+        d_factors, d_order_keys[2], d_order_vals[2], d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt, d_rays_in,
+        d_origins, d_models;
 
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
     void release_map_buffers() {
@@ -525,6 +526,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         make_kernel(name, *kernel, multiple);
         s.pipeline_multiple = s.pipeline_multiple == 0 ? multiple : std::min(s.pipeline_multiple, multiple);
     }
+    s.skipped.ensure(s.ctx, s.queue, sizeof(cl_int), 0, s.max_alloc, "skip count");
     fill_buffer<float>(s.queue, s.ctx, s.log8_table, CRM_LOG8_TABLE, "log8 table", s.moved,
                        [&](float* p) { std::memcpy(p, detail::log8_table(), CRM_LOG8_TABLE * sizeof(float)); });
     std::vector<float> lv(static_cast<std::size_t>(levels));
@@ -859,7 +861,7 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
                          [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
     fill_buffer<std::int32_t>(s.queue, s.ctx, s.voxel_slot, n_vox, "voxel slots", s.moved,
                               [&](std::int32_t* p) { std::memcpy(p, b.voxel_slot.data(), n_vox * sizeof(std::int32_t)); });
-    fill_buffer<cl_int>(s.queue, s.ctx, s.skipped, 1, "skip count", s.moved, [](cl_int* p) { *p = 0; });
+    fill_words(s.queue, s.skipped.mem, 0, sizeof(cl_int), 0, "the skip count");
     const bool tiered = map.tiered();
     if (tiered) {
         s.taken.reserve(s.ctx, n_vox * sizeof(crm_u32));
@@ -1201,40 +1203,40 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
             upload_index(map);
         }
         dev(s.d_counters, kCounters * sizeof(cl_uint), "counters");
-        // The rays in: 48 bytes each, with the batch's distinct origins and forward models.
-        std::vector<double> origins;
+        // The rays in: 48 bytes each, with the batch's distinct origins and forward models, copied into
+        // device memory once (both traversal passes read them).
+        std::vector<crm_ray_in> rays(n_rays);
         std::vector<crm_ray> models;
         std::vector<Vec3> origin_list;
-        fill_buffer<crm_ray_in>(s.queue, s.ctx, s.rays_in, n_rays, "rays", s.moved, [&](crm_ray_in* p) {
-            for (std::size_t i = 0; i < n_rays; ++i) {
-                const RayInput& r = in[i];
-                crm_ray model = r.model;
-                model.z = 0.0;
-                model.step_begin = model.step_count = 0;
-                model.reserved = 0;
-                p[i].direction[0] = r.direction_world.x;
-                p[i].direction[1] = r.direction_world.y;
-                p[i].direction[2] = r.direction_world.z;
-                p[i].extent_m = r.extent_m;
-                p[i].z = r.model.z;
-                p[i].origin = recent_index(origin_list, r.origin_world, [](const Vec3& a, const Vec3& b) {
-                    return a.x == b.x && a.y == b.y && a.z == b.z;
-                });
-                p[i].model = recent_index(models, model, [](const crm_ray& a, const crm_ray& b) {
-                    return std::memcmp(&a, &b, sizeof a) == 0;
-                });
-            }
-        });
+        for (std::size_t i = 0; i < n_rays; ++i) {
+            const RayInput& r = in[i];
+            crm_ray model = r.model;
+            model.z = 0.0;
+            model.step_begin = model.step_count = 0;
+            model.reserved = 0;
+            rays[i].direction[0] = r.direction_world.x;
+            rays[i].direction[1] = r.direction_world.y;
+            rays[i].direction[2] = r.direction_world.z;
+            rays[i].extent_m = r.extent_m;
+            rays[i].z = r.model.z;
+            rays[i].origin = recent_index(origin_list, r.origin_world,
+                                          [](const Vec3& a, const Vec3& b) { return a.x == b.x && a.y == b.y && a.z == b.z; });
+            rays[i].model =
+                recent_index(models, model, [](const crm_ray& a, const crm_ray& b) { return std::memcmp(&a, &b, sizeof a) == 0; });
+        }
+        std::vector<double> origins;
         for (const Vec3& o : origin_list) origins.insert(origins.end(), {o.x, o.y, o.z});
-        fill_buffer<double>(s.queue, s.ctx, s.origins, origins.size(), "ray origins", s.moved,
-                            [&](double* p) { std::memcpy(p, origins.data(), origins.size() * sizeof(double)); });
-        fill_buffer<crm_ray>(s.queue, s.ctx, s.models, models.size(), "ray models", s.moved,
-                             [&](crm_ray* p) { std::memcpy(p, models.data(), models.size() * sizeof(crm_ray)); });
+        dev(s.d_rays_in, n_rays * sizeof(crm_ray_in), "rays");
+        dev(s.d_origins, origins.size() * sizeof(double), "ray origins");
+        dev(s.d_models, models.size() * sizeof(crm_ray), "ray models");
+        write_buffer(s.queue, s.d_rays_in.mem, 0, n_rays * sizeof(crm_ray_in), rays.data(), "rays", s.moved);
+        write_buffer(s.queue, s.d_origins.mem, 0, origins.size() * sizeof(double), origins.data(), "ray origins", s.moved);
+        write_buffer(s.queue, s.d_models.mem, 0, models.size() * sizeof(crm_ray), models.data(), "ray models", s.moved);
 
         // Traversal: steps counted per ray, laid out by a prefix sum, then written.
         dev(s.d_counts, n_rays * sizeof(cl_uint), "step counts");
         dev(s.d_begin, n_rays * sizeof(cl_uint), "step ranges");
-        Args{s.count_steps, "crm_count_steps arguments"}(s.rays_in.mem)(rays_u)(s.origins.mem)(vs)(s.d_counts.mem);
+        Args{s.count_steps, "crm_count_steps arguments"}(s.d_rays_in.mem)(rays_u)(s.d_origins.mem)(vs)(s.d_counts.mem);
         launch(s.queue, s.count_steps, n_rays, s.pipeline_multiple, "crm_count_steps launch");
         scan(s.d_counts.mem, n_rays, s.d_begin.mem, kSteps);
         read_counters(kSteps, 1);
@@ -1246,7 +1248,7 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         }
         dev(s.d_rays, n_rays * sizeof(crm_ray), "rays");
         dev(s.d_steps, n_steps * sizeof(crm_step), "steps");
-        Args{s.traverse, "crm_traverse arguments"}(s.rays_in.mem)(rays_u)(s.origins.mem)(s.models.mem)(vs)(s.d_begin.mem)(
+        Args{s.traverse, "crm_traverse arguments"}(s.d_rays_in.mem)(rays_u)(s.d_origins.mem)(s.d_models.mem)(vs)(s.d_begin.mem)(
             base[0])(base[1])(base[2])(bits_u)(s.d_rays.mem)(s.d_steps.mem)(s.d_keys[0].mem)(s.d_vals[0].mem);
         launch(s.queue, s.traverse, n_rays, s.pipeline_multiple, "crm_traverse launch");
         lap(st.traverse_s);
@@ -1366,7 +1368,7 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
     const cl_int tiered_i = tiered ? 1 : 0;
     const cl_uint vox_u = cl_uint(n_vox);
     const cl_mem hist = tiered ? s.hist.mem : s.mean.mem;
-    fill_buffer<cl_int>(s.queue, s.ctx, s.skipped, 1, "skip count", s.moved, [](cl_int* p) { *p = 0; });
+    fill_words(s.queue, s.skipped.mem, 0, sizeof(cl_int), 0, "the skip count");
 
     // What the host must copy back before it next reads these voxels (the histogram index before K2);
     // nothing in place.
