@@ -419,7 +419,7 @@ struct OpenClBackend::State {
     const MapImpl* indexed = nullptr;
     std::uint64_t indexed_topology = 0;
     // The pipeline's per-batch arrays, in device memory (only counters and the rays cross).
-    DeviceArray d_counts, d_begin, d_partial, d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
+    DeviceArray d_counts, d_begin, d_partial[3], d_counters, d_keys[2], d_vals[2], d_radix, d_head, d_rank, d_voxel_key,
         d_voxel_slot, d_voxel_begin, d_is_new, d_new_rank, d_is_new_block, d_block_rank, d_rays, d_steps, d_scratch,
         d_factors, d_order_keys[2], d_order_vals[2], d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt, d_rays_in,
         d_origins, d_models;
@@ -1028,17 +1028,24 @@ void OpenClBackend::forget(const MapImpl& map) {
 
 bool OpenClBackend::whole_batches() const { return s_->whole_batches; }
 
-// Exclusive prefix sums of n uints (in → out), the total into counter `at`.
-void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at) {
+// Exclusive prefix sums of n uints (in → out, which may be in), the total into counter `at`: the sums of
+// chunks of kChunk, their own prefix sums (one work-item for at most kChunk of them, else the same scan
+// one level up, so no work-item walks more than kChunk values), then each chunk's.
+void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at, int level) {
     State& s = *s_;
     const std::size_t chunks = chunks_of(n);
-    s.d_partial.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * sizeof(cl_uint), 0, s.max_alloc, "scan partials");
+    DeviceArray& partial = s.d_partial[level];  // n < 2^32: three levels suffice
+    partial.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * sizeof(cl_uint), 0, s.max_alloc, "scan partials");
     const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks), at_u = cl_uint(at);
-    Args{s.scan_sums, "crm_scan_sums arguments"}(in)(n_u)(s.d_partial.mem);
+    Args{s.scan_sums, "crm_scan_sums arguments"}(in)(n_u)(partial.mem);
     launch(s.queue, s.scan_sums, chunks, s.pipeline_multiple, "crm_scan_sums launch");
-    Args{s.scan_partials, "crm_scan_partials arguments"}(s.d_partial.mem)(chunks_u)(s.d_counters.mem)(at_u);
-    launch(s.queue, s.scan_partials, 1, 1, "crm_scan_partials launch");
-    Args{s.scan_apply, "crm_scan_apply arguments"}(in)(n_u)(s.d_partial.mem)(out);
+    if (chunks > kChunk) {
+        scan(partial.mem, chunks, partial.mem, at, level + 1);
+    } else {
+        Args{s.scan_partials, "crm_scan_partials arguments"}(partial.mem)(chunks_u)(s.d_counters.mem)(at_u);
+        launch(s.queue, s.scan_partials, 1, 1, "crm_scan_partials launch");
+    }
+    Args{s.scan_apply, "crm_scan_apply arguments"}(in)(n_u)(partial.mem)(out);
     launch(s.queue, s.scan_apply, chunks, s.pipeline_multiple, "crm_scan_apply launch");
 }
 

@@ -112,7 +112,7 @@ private:
     void ensure_blocks(std::size_t count);
     void adopt_host_voxels(const MapImpl& map, const Batch& batch, std::size_t first_slot);
     void adopt_in_place(const MapImpl& map, const Batch& batch);
-    void scan(cl_mem_handle in, std::size_t n, cl_mem_handle out, unsigned at);
+    void scan(cl_mem_handle in, std::size_t n, cl_mem_handle out, unsigned at, int level = 0);
     void sort_by_key(cl_mem_handle* keys, cl_mem_handle* vals, std::size_t n, unsigned key_bits, int& at);
     void merge_device_dirty();
     struct BatchMems;

@@ -18,7 +18,8 @@
  *
  * Every result is deterministic: the one placement that races, of blocks into the hash's entries, changes
  * where a block is found, never what. The scans and radix passes give each work-item a run of CRM_CHUNK
- * elements: simple and the same on every device, not the fastest sort a GPU could run.
+ * elements: simple and the same on every device, not the fastest sort a GPU could run (its loads are not
+ * coalesced).
  */
 
 /* Elements per work-item in the scans and radix passes (the host defines it when it builds the program). */
@@ -41,7 +42,8 @@ __kernel void crm_scan_sums(__global const uint* in, const uint n, __global uint
     partial[g] = sum;
 }
 
-/* One work-item: the exclusive prefix of the m chunk sums, in place; the total into counters[at]. */
+/* One work-item: the exclusive prefix of the m ≤ CRM_CHUNK chunk sums, in place; the total into
+ * counters[at]. (The host scans more chunk sums than that in the same three launches, one level up.) */
 __kernel void crm_scan_partials(__global uint* partial, const uint m, __global uint* counters, const uint at)
 {
     if (get_global_id(0) != 0) return;

@@ -92,14 +92,16 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
 }
 
 // Whole batches on the device (a device copy, and in place) at fine voxels: the room at 2 cm makes thousands of the device index's 8^3 blocks in
-// two calls (over 2^19 voxels, so over 1,024 blocks) of small batches, so its hash grows and is rebuilt
-// on the device from the blocks it holds (it starts at 1,024 entries, at most half full), and the pool
-// spans pages of 1,000 records; the map ends where the cpu backend's does, bit for bit, exact and tiered.
+// two calls (over 2^19 voxels, so over 1,024 blocks). In batches of 64 rays the blocks arrive a few
+// hundred at a time, so the hash grows and is rebuilt on the device from the blocks it holds (it starts
+// at 1,024 entries, at most half full); in the default batches a batch has some 300,000 steps, whose
+// prefix sums take a second level. The pool spans pages of 1,000 records; the map ends where the cpu backend's does, bit for bit, exact and tiered.
 TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", "1000");
     const auto sweeps = crmap_test::room_sweeps(2, 90);
-    for (const DeviceMode& mode : {kDeviceModes[1], kDeviceModes[2]})
+    for (const auto& [mode, per_batch] : {std::pair{kDeviceModes[1], std::size_t(64)}, std::pair{kDeviceModes[2], std::size_t(64)},
+                                          std::pair{kDeviceModes[1], std::size_t(0)}})
     for (const double tolerance : {crmap::MapOptions{}.compact_tolerance, 0.0}) {
         const ScopedDeviceMode scoped(mode);
         crmap::MapOptions mo;
@@ -109,7 +111,7 @@ TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
             Map map(mo);
             crmap::IntegratorOptions o;
             o.backend = backend;
-            o.max_rays_per_batch = 64;  // the blocks arrive a few hundred a batch
+            o.max_rays_per_batch = per_batch;
             crmap::Integrator integ(map, o);
             for (const Sweep& w : sweeps)
                 crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
@@ -118,7 +120,7 @@ TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
         };
         const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
         EXPECT_GT(cpu.second, std::size_t(1) << 19) << "fewer voxels than the test means to cover";
-        EXPECT_TRUE(cpu.first == cl.first) << mode.name << ", tolerance " << tolerance;
+        EXPECT_TRUE(cpu.first == cl.first) << mode.name << ", " << per_batch << " rays a batch, tolerance " << tolerance;
     }
 }
 
