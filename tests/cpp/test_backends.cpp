@@ -56,8 +56,8 @@ std::vector<Sweep> room_sweeps(int n, int rays_azimuth = 360) {
 }
 
 crmap_test::MapSnapshot run(Backend backend, std::size_t per_batch, const std::vector<Sweep>& sweeps,
-                            crmap::IntegrationStats* total = nullptr) {
-    Map map;
+                            crmap::IntegrationStats* total = nullptr, const crmap::MapOptions& options = {}) {
+    Map map(options);
     crmap::IntegratorOptions o;
     o.backend = backend;
     o.max_rays_per_batch = per_batch;
@@ -107,20 +107,9 @@ TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
         crmap::MapOptions mo;
         mo.voxel_size_m = 0.02;
         mo.compact_tolerance = tolerance;
-        auto play = [&](Backend backend) {
-            Map map(mo);
-            crmap::IntegratorOptions o;
-            o.backend = backend;
-            o.max_rays_per_batch = per_batch;
-            crmap::Integrator integ(map, o);
-            for (const Sweep& w : sweeps)
-                crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
-                                                 crmap::sensors::LidarModel{});
-            return std::make_pair(crmap_test::snapshot(map), map.num_voxels());
-        };
-        const auto cpu = play(Backend::Cpu), cl = play(Backend::OpenCL);
-        EXPECT_GT(cpu.second, std::size_t(1) << 19) << "fewer voxels than the test means to cover";
-        EXPECT_TRUE(cpu.first == cl.first) << mode.name << ", " << per_batch << " rays a batch, tolerance " << tolerance;
+        const auto cpu = run(Backend::Cpu, per_batch, sweeps, nullptr, mo), cl = run(Backend::OpenCL, per_batch, sweeps, nullptr, mo);
+        EXPECT_GT(cpu.index.size(), std::size_t(1) << 19) << "fewer voxels than the test means to cover";
+        EXPECT_TRUE(cpu == cl) << mode.name << ", " << per_batch << " rays a batch, tolerance " << tolerance;
     }
 }
 
