@@ -424,6 +424,10 @@ struct OpenClBackend::State {
         d_factors, d_order_keys[2], d_order_vals[2], d_page, d_taken, d_promote, d_flag, d_promoted, d_adopt, d_rays_in,
         d_origins, d_models;
 
+    // Room for `bytes` in a device array whose contents need not survive (a batch's scratch).
+    void temporary(DeviceArray& a, std::size_t bytes, const char* what) {
+        a.ensure(ctx, queue, std::max<std::size_t>(bytes, 4), 0, max_alloc, what);
+    }
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
     void release_map_buffers() {
         pool.release();
@@ -462,10 +466,13 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     cl_bool unified = CL_FALSE;
     check(clGetDeviceInfo(s.device.device, CL_DEVICE_HOST_UNIFIED_MEMORY, sizeof unified, &unified, nullptr),
           "clGetDeviceInfo(CL_DEVICE_HOST_UNIFIED_MEMORY)");
-    const char* copy_map = std::getenv("CRMAP_OPENCL_COPY_MAP");
-    s.zero_copy = unified == CL_TRUE && !(copy_map && *copy_map && std::string(copy_map) != "0");
-    const char* whole = std::getenv("CRMAP_OPENCL_DEVICE_PIPELINE");
-    s.whole_batches = !s.zero_copy || s.device.gpu || (whole && *whole && std::string(whole) != "0");
+    // A switch in the environment is on when set to anything but "" or "0".
+    auto env_on = [](const char* name) {
+        const char* v = std::getenv(name);
+        return v && *v && std::string(v) != "0";
+    };
+    s.zero_copy = unified == CL_TRUE && !env_on("CRMAP_OPENCL_COPY_MAP");
+    s.whole_batches = !s.zero_copy || s.device.gpu || env_on("CRMAP_OPENCL_DEVICE_PIPELINE");
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
     check(err, "clCreateContext on " + s.device.name);
@@ -645,7 +652,6 @@ void OpenClBackend::attach(MapImpl& map) {
     s.dirty_slots.clear();
     s.dirty_pool.clear();
     s.dirty.store(false);
-    s.release_index();
     upload_index(map);
     s.attached = &map;
     map.device = this;
@@ -964,12 +970,7 @@ void OpenClBackend::pull(const MapImpl& map) {
     // them (their values come with the dirty pages below, which hold every voxel a batch touched).
     if (s.voxels > host.size()) {
         const std::size_t first = host.size(), n = s.voxels - first;
-        std::vector<cl_int4> keys(n);
-        read_buffer(s.queue, s.key_log.mem, (first - s.log_first) * sizeof(cl_int4), n * sizeof(cl_int4), keys.data(),
-                    "new voxel keys", s.moved);
-        auto acc = host.index->getUnsafeAccessor();
-        for (std::size_t k = 0; k < n; ++k)
-            acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
+        index_logged_voxels(host, first, n);
         host.add_prior_voxels(n, true);
         s.log_first = s.voxels;
     }
@@ -1035,7 +1036,7 @@ void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at, int 
     State& s = *s_;
     const std::size_t chunks = chunks_of(n);
     DeviceArray& partial = s.d_partial[level];  // n < 2^32: three levels suffice
-    partial.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * sizeof(cl_uint), 0, s.max_alloc, "scan partials");
+    s.temporary(partial, chunks * sizeof(cl_uint), "scan partials");
     const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks), at_u = cl_uint(at);
     Args{s.scan_sums, "crm_scan_sums arguments"}(in)(n_u)(partial.mem);
     launch(s.queue, s.scan_sums, chunks, s.pipeline_multiple, "crm_scan_sums launch");
@@ -1054,8 +1055,7 @@ void OpenClBackend::scan(cl_mem in, std::size_t n, cl_mem out, unsigned at, int 
 void OpenClBackend::sort_by_key(cl_mem* keys, cl_mem* vals, std::size_t n, unsigned key_bits, int& at) {
     State& s = *s_;
     const std::size_t chunks = chunks_of(n);
-    s.d_radix.ensure(s.ctx, s.queue, std::max<std::size_t>(chunks, 1) * kRadixDigits * sizeof(cl_uint), 0, s.max_alloc,
-                     "radix counts");
+    s.temporary(s.d_radix, chunks * kRadixDigits * sizeof(cl_uint), "radix counts");
     const cl_uint n_u = cl_uint(n), chunks_u = cl_uint(chunks);
     for (unsigned shift = 0; shift < key_bits; shift += 8) {
         const cl_uint shift_u = shift;
@@ -1069,8 +1069,7 @@ void OpenClBackend::sort_by_key(cl_mem* keys, cl_mem* vals, std::size_t n, unsig
     }
 }
 
-// Room in the device index for `count` blocks (their slots −1) and a hash at most half full; a grown hash
-// is rebuilt from the block keys on the device.
+// Room in the device index for `count` blocks (the new ones' slots −1), and a hash for them (ensure_hash).
 void OpenClBackend::ensure_blocks(std::size_t count) {
     State& s = *s_;
     const std::size_t slot_bytes = kBlockVoxels * sizeof(cl_int);
@@ -1080,6 +1079,13 @@ void OpenClBackend::ensure_blocks(std::size_t count) {
                             "device index block keys");
         fill_words(s.queue, s.block_slots.mem, s.blocks * slot_bytes, (count - s.blocks) * slot_bytes, -1, "new index blocks");
     }
+    ensure_hash(count);
+}
+
+// A hash at most half full for `count` blocks; a grown one is rebuilt on the device from the keys of the
+// blocks the index holds.
+void OpenClBackend::ensure_hash(std::size_t count) {
+    State& s = *s_;
     if (s.table_capacity > 0 && 2 * count <= s.table_capacity) return;
     std::size_t capacity = 1024;
     while (capacity < 4 * count) capacity *= 2;
@@ -1096,9 +1102,11 @@ void OpenClBackend::ensure_blocks(std::size_t count) {
     launch(s.queue, s.rehash, s.blocks, s.pipeline_multiple, "crm_rehash launch");
 }
 
-// The device index of a map being attached: one block per leaf of the host's index grid.
+// The device index of `map` as the host holds it (attached, or used in place after the host changed its
+// voxels): one block per leaf of the host's index grid, the old index let go.
 void OpenClBackend::upload_index(const MapImpl& map) {
     State& s = *s_;
+    s.release_index();
     std::vector<cl_int4> keys;
     std::vector<cl_int> slots;
     for (auto leaf = map.index->tree().cbeginLeaf(); leaf; ++leaf) {
@@ -1106,14 +1114,13 @@ void OpenClBackend::upload_index(const MapImpl& map) {
         keys.push_back(cl_int4{{o.x() / 8, o.y() / 8, o.z() / 8, 0}});
         for (openvdb::Index k = 0; k < kBlockVoxels; ++k) slots.push_back(leaf->isValueOn(k) ? leaf->getValue(k) : -1);
     }
-    s.blocks = 0;
-    s.table_capacity = 0;
-    ensure_blocks(keys.size());
+    const std::size_t slot_bytes = kBlockVoxels * sizeof(cl_int);
+    s.block_slots.ensure(s.ctx, s.queue, keys.size() * slot_bytes, 0, s.max_alloc, "device index blocks");
+    s.block_keys.ensure(s.ctx, s.queue, keys.size() * sizeof(cl_int4), 0, s.max_alloc, "device index block keys");
     write_buffer(s.queue, s.block_keys.mem, 0, keys.size() * sizeof(cl_int4), keys.data(), "device index block keys", s.moved);
     write_buffer(s.queue, s.block_slots.mem, 0, slots.size() * sizeof(cl_int), slots.data(), "device index blocks", s.moved);
     s.blocks = keys.size();
-    s.table_capacity = 0;
-    ensure_blocks(s.blocks);  // the hash, from the keys just uploaded
+    ensure_hash(s.blocks);  // built from the keys just uploaded
     s.log_first = map.size();
     s.indexed = &map;
     s.indexed_topology = map.topology;
@@ -1177,10 +1184,10 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
     if (bound > std::uint64_t(UINT32_MAX))
         throw ConfigError("a batch may cross more than 2^32 voxel steps; lower max_rays_per_batch");
     cl_int base[3];
-    unsigned bits = 3;
+    unsigned bits = 3;  // at least a block's offset
     for (int a = 0; a < 3; ++a) {
         base[a] = cl_int((lo[a] >= 0 ? lo[a] : lo[a] - 7) / 8 * 8);
-        while (bits < kMaxKeyBits + 1 && (std::uint64_t(hi[a] - base[a]) >> bits) != 0) ++bits;
+        bits = std::max(bits, bits_below(std::size_t(hi[a] - base[a]) + 1));
     }
     if (bits > kMaxKeyBits) return false;
 
@@ -1192,9 +1199,6 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         into += std::chrono::duration<double>(now - last).count();
         last = now;
     };
-    auto dev = [&](DeviceArray& a, std::size_t bytes, const char* what) {
-        a.ensure(s.ctx, s.queue, std::max<std::size_t>(bytes, 4), 0, s.max_alloc, what);
-    };
     std::uint32_t counters[kCounters] = {};
     auto read_counters = [&](cl_uint first, cl_uint n) {
         read_buffer(s.queue, s.d_counters.mem, first * sizeof(cl_uint), n * sizeof(cl_uint), counters + first, "counters",
@@ -1205,11 +1209,9 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
 
     on_map(map, nullptr, [&] {
         if (s.zero_copy && (s.indexed != &map || s.indexed_topology != map.topology)) {
-            // In place, the device index of the map as the host holds it now.
-            s.release_index();
-            upload_index(map);
+            upload_index(map);  // in place, of the map as the host holds it now
         }
-        dev(s.d_counters, kCounters * sizeof(cl_uint), "counters");
+        s.temporary(s.d_counters, kCounters * sizeof(cl_uint), "counters");
         // The rays in: 48 bytes each, with the batch's distinct origins and forward models, copied into
         // device memory once (both traversal passes read them).
         std::vector<crm_ray_in> rays(n_rays);
@@ -1233,16 +1235,16 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         }
         std::vector<double> origins;
         for (const Vec3& o : origin_list) origins.insert(origins.end(), {o.x, o.y, o.z});
-        dev(s.d_rays_in, n_rays * sizeof(crm_ray_in), "rays");
-        dev(s.d_origins, origins.size() * sizeof(double), "ray origins");
-        dev(s.d_models, models.size() * sizeof(crm_ray), "ray models");
+        s.temporary(s.d_rays_in, n_rays * sizeof(crm_ray_in), "rays");
+        s.temporary(s.d_origins, origins.size() * sizeof(double), "ray origins");
+        s.temporary(s.d_models, models.size() * sizeof(crm_ray), "ray models");
         write_buffer(s.queue, s.d_rays_in.mem, 0, n_rays * sizeof(crm_ray_in), rays.data(), "rays", s.moved);
         write_buffer(s.queue, s.d_origins.mem, 0, origins.size() * sizeof(double), origins.data(), "ray origins", s.moved);
         write_buffer(s.queue, s.d_models.mem, 0, models.size() * sizeof(crm_ray), models.data(), "ray models", s.moved);
 
         // Traversal: steps counted per ray, laid out by a prefix sum, then written.
-        dev(s.d_counts, n_rays * sizeof(cl_uint), "step counts");
-        dev(s.d_begin, n_rays * sizeof(cl_uint), "step ranges");
+        s.temporary(s.d_counts, n_rays * sizeof(cl_uint), "step counts");
+        s.temporary(s.d_begin, n_rays * sizeof(cl_uint), "step ranges");
         Args{s.count_steps, "crm_count_steps arguments"}(s.d_rays_in.mem)(rays_u)(s.d_origins.mem)(vs)(s.d_counts.mem);
         launch(s.queue, s.count_steps, n_rays, s.pipeline_multiple, "crm_count_steps launch");
         scan(s.d_counts.mem, n_rays, s.d_begin.mem, kSteps);
@@ -1250,11 +1252,11 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         const std::size_t n_steps = counters[kSteps];
         const cl_uint steps_u = cl_uint(n_steps), bits_u = bits;
         for (int k = 0; k < 2; ++k) {
-            dev(s.d_keys[k], n_steps * sizeof(cl_ulong), "step keys");
-            dev(s.d_vals[k], n_steps * sizeof(cl_uint), "step order");
+            s.temporary(s.d_keys[k], n_steps * sizeof(cl_ulong), "step keys");
+            s.temporary(s.d_vals[k], n_steps * sizeof(cl_uint), "step order");
         }
-        dev(s.d_rays, n_rays * sizeof(crm_ray), "rays");
-        dev(s.d_steps, n_steps * sizeof(crm_step), "steps");
+        s.temporary(s.d_rays, n_rays * sizeof(crm_ray), "rays");
+        s.temporary(s.d_steps, n_steps * sizeof(crm_step), "steps");
         Args{s.traverse, "crm_traverse arguments"}(s.d_rays_in.mem)(rays_u)(s.d_origins.mem)(s.d_models.mem)(vs)(s.d_begin.mem)(
             base[0])(base[1])(base[2])(bits_u)(s.d_rays.mem)(s.d_steps.mem)(s.d_keys[0].mem)(s.d_vals[0].mem);
         launch(s.queue, s.traverse, n_rays, s.pipeline_multiple, "crm_traverse launch");
@@ -1265,16 +1267,16 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         cl_mem step_keys[2] = {s.d_keys[0].mem, s.d_keys[1].mem}, step_vals[2] = {s.d_vals[0].mem, s.d_vals[1].mem};
         sort_by_key(step_keys, step_vals, n_steps, 3 * bits, at);
         cl_mem keys = s.d_keys[at].mem, order = s.d_vals[at].mem;
-        dev(s.d_head, n_steps * sizeof(cl_uint), "voxel heads");
-        dev(s.d_rank, n_steps * sizeof(cl_uint), "voxel ranks");
+        s.temporary(s.d_head, n_steps * sizeof(cl_uint), "voxel heads");
+        s.temporary(s.d_rank, n_steps * sizeof(cl_uint), "voxel ranks");
         Args{s.voxel_heads, "crm_voxel_heads arguments"}(keys)(steps_u)(s.d_head.mem);
         launch(s.queue, s.voxel_heads, n_steps, s.pipeline_multiple, "crm_voxel_heads launch");
         scan(s.d_head.mem, n_steps, s.d_rank.mem, kVoxels);
         read_counters(kVoxels, 1);
         const std::size_t n_vox = counters[kVoxels];
         const cl_uint vox_u = cl_uint(n_vox), at_voxels = kVoxels;
-        dev(s.d_voxel_begin, (n_vox + 1) * sizeof(cl_uint), "voxel ranges");
-        dev(s.d_voxel_key, n_vox * sizeof(cl_ulong), "voxel keys");
+        s.temporary(s.d_voxel_begin, (n_vox + 1) * sizeof(cl_uint), "voxel ranges");
+        s.temporary(s.d_voxel_key, n_vox * sizeof(cl_ulong), "voxel keys");
         Args{s.voxel_ranges, "crm_voxel_ranges arguments"}(keys)(steps_u)(s.d_head.mem)(s.d_rank.mem)(s.d_counters.mem)(
             at_voxels)(s.d_voxel_begin.mem)(s.d_voxel_key.mem);
         launch(s.queue, s.voxel_ranges, n_steps, s.pipeline_multiple, "crm_voxel_ranges launch");
@@ -1282,9 +1284,9 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         st.voxels_touched += n_vox;
 
         // Slots: looked up in the device index; new voxels (ascending by key) and new blocks made.
-        dev(s.d_voxel_slot, n_vox * sizeof(cl_int), "voxel slots");
+        s.temporary(s.d_voxel_slot, n_vox * sizeof(cl_int), "voxel slots");
         for (DeviceArray* a : {&s.d_is_new, &s.d_new_rank, &s.d_is_new_block, &s.d_block_rank})
-            dev(*a, n_vox * sizeof(cl_uint), "new voxel flags");
+            s.temporary(*a, n_vox * sizeof(cl_uint), "new voxel flags");
         const cl_uint mask = cl_uint(s.table_capacity - 1);
         Args{s.lookup, "crm_lookup_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
             s.table_key.mem)(s.table_id.mem)(mask)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.d_is_new.mem)(s.d_is_new_block.mem);
@@ -1320,15 +1322,9 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
                 s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(
                 mask_now)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
             launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
-            if (s.zero_copy) {
-                // In place the host's index takes the new voxels at once, so that the map stays whole (its
-                // arrays hold them already) even if the rest of the batch fails.
-                std::vector<cl_int4> keys(n_new);
-                read_buffer(s.queue, s.key_log.mem, 0, n_new * sizeof(cl_int4), keys.data(), "new voxel keys", s.moved);
-                auto acc = map.index->getUnsafeAccessor();
-                for (std::size_t k = 0; k < n_new; ++k)
-                    acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
-            }
+            // In place the host's index takes the new voxels at once, so that the map stays whole (its
+            // arrays hold them already) even if the rest of the batch fails.
+            if (s.zero_copy) index_logged_voxels(map, first, n_new);
             s.voxels = first + n_new;
             if (!s.zero_copy) s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
             counts.voxels_created += n_new;
@@ -1339,15 +1335,15 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         lap(st.allocate_s);
 
         // K1 from the resident means.
-        dev(s.d_scratch, 2 * n_steps * sizeof(double), "ray pass scratch");
-        dev(s.d_factors, n_steps * sizeof(crm_factor), "factors");
+        s.temporary(s.d_scratch, 2 * n_steps * sizeof(double), "ray pass scratch");
+        s.temporary(s.d_factors, n_steps * sizeof(crm_factor), "factors");
         Args{s.k1, "crm_k1 arguments"}(s.d_rays.mem)(rays_u)(s.d_steps.mem)(s.mean.mem)(s.d_scratch.mem)(s.d_factors.mem);
         s.k1_done.reset();
         launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch", &s.k1_done.e);
 
         // K2 and the promotions.
-        dev(s.d_taken, n_vox * sizeof(cl_uint), "compact factors taken");
-        dev(s.d_promote, n_vox, "promotion flags");
+        s.temporary(s.d_taken, n_vox * sizeof(cl_uint), "compact factors taken");
+        s.temporary(s.d_promote, n_vox, "promotion flags");
         const BatchMems mems{s.d_voxel_slot.mem, s.d_voxel_begin.mem, order, s.d_factors.mem, nullptr, s.d_taken.mem,
                              s.d_promote.mem};
         const std::size_t skipped = device_belief_pass(map, mems, n_vox);
@@ -1368,9 +1364,6 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
 std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
     State& s = *s_;
     if (n_vox == 0) return 0;
-    auto dev = [&](DeviceArray& a, std::size_t bytes, const char* what) {
-        a.ensure(s.ctx, s.queue, std::max<std::size_t>(bytes, 4), 0, s.max_alloc, what);
-    };
     const bool tiered = map.tiered();
     const cl_int tiered_i = tiered ? 1 : 0;
     const cl_uint vox_u = cl_uint(n_vox);
@@ -1401,8 +1394,8 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
     const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
     const cl_uint records_u = cl_uint(records), pages_u = cl_uint(n_pages);
     for (int k = 0; k < 2; ++k) {
-        dev(s.d_order_keys[k], n_vox * sizeof(cl_ulong), "belief pass order");
-        dev(s.d_order_vals[k], n_vox * sizeof(cl_uint), "belief pass order");
+        s.temporary(s.d_order_keys[k], n_vox * sizeof(cl_ulong), "belief pass order");
+        s.temporary(s.d_order_vals[k], n_vox * sizeof(cl_uint), "belief pass order");
     }
     const unsigned slot_bits = bits_below(s.voxels), key_bits = slot_bits + bits_below(n_pages + 1);
     const cl_uint slot_bits_u = slot_bits;
@@ -1415,7 +1408,7 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
     sort_by_key(order_keys, order_vals, n_vox, key_bits, at);
     BatchMems mems = m;
     mems.voxel_index = order_vals[at];
-    dev(s.d_page, (n_pages + 2) * sizeof(cl_uint), "page starts");
+    s.temporary(s.d_page, (n_pages + 2) * sizeof(cl_uint), "page starts");
     Args{s.page_starts, "crm_page_starts arguments"}(order_keys[at])(vox_u)(slot_bits_u)(pages_u)(s.d_page.mem);
     launch(s.queue, s.page_starts, n_vox, s.pipeline_multiple, "crm_page_starts launch");
     std::vector<cl_uint> bucket(n_pages + 2, 0);  // page p: [bucket[p], bucket[p + 1])
@@ -1425,7 +1418,7 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
 
     if (tiered) {
         // Promotions: histogram records in ascending voxel order, as promote_voxels does.
-        dev(s.d_flag, n_vox * sizeof(cl_uint), "promotion flags");
+        s.temporary(s.d_flag, n_vox * sizeof(cl_uint), "promotion flags");
         Args{s.widen_flags, "crm_widen_flags arguments"}(m.promote)(vox_u)(s.d_flag.mem);
         launch(s.queue, s.widen_flags, n_vox, s.pipeline_multiple, "crm_widen_flags launch");
         scan(s.d_flag.mem, n_vox, s.d_new_rank.mem, kPromoted);
@@ -1439,7 +1432,7 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
             } else {
                 s.pool.ensure(s.ctx, first + promoted);
             }
-            dev(s.d_promoted, promoted * sizeof(cl_uint), "promoted voxels");
+            s.temporary(s.d_promoted, promoted * sizeof(cl_uint), "promoted voxels");
             Args{s.list_flagged, "crm_list_flagged arguments"}(s.d_flag.mem)(vox_u)(s.d_new_rank.mem)(s.d_promoted.mem);
             launch(s.queue, s.list_flagged, n_vox, s.pipeline_multiple, "crm_list_flagged launch");
             // The new records' pages, for the next pull (their slots were marked above).
@@ -1492,7 +1485,7 @@ void OpenClBackend::adopt_host_voxels(const MapImpl& map, const Batch& batch, st
     Args{s.rehash, "crm_rehash arguments"}(s.block_keys.mem)(first_u)(count_u)(s.table_key.mem)(s.table_id.mem)(mask);
     launch(s.queue, s.rehash, new_blocks.size(), s.pipeline_multiple, "crm_rehash launch");
     s.blocks += new_blocks.size();
-    s.d_adopt.ensure(s.ctx, s.queue, n * sizeof(cl_int4), 0, s.max_alloc, "new voxels");
+    s.temporary(s.d_adopt, n * sizeof(cl_int4), "new voxels");
     write_buffer(s.queue, s.d_adopt.mem, 0, n * sizeof(cl_int4), voxels.data(), "new voxels", s.moved);
     const cl_uint n_u = cl_uint(n);
     Args{s.adopt, "crm_adopt_voxels arguments"}(s.d_adopt.mem)(n_u)(s.table_key.mem)(s.table_id.mem)(mask)(s.block_slots.mem);
@@ -1523,6 +1516,17 @@ void OpenClBackend::adopt_in_place(const MapImpl& map, const Batch& batch) {
     if (!s.whole_batches || s.indexed != &map || s.indexed_topology != batch.topology_before) return;
     if (map.size() > batch.size_before) adopt_host_voxels(map, batch, batch.size_before);
     s.indexed_topology = map.topology;
+}
+
+// Slots first .. first + n − 1, which the device made (their keys in the key log), into the host's index grid.
+void OpenClBackend::index_logged_voxels(MapImpl& map, std::size_t first, std::size_t n) {
+    State& s = *s_;
+    std::vector<cl_int4> keys(n);
+    read_buffer(s.queue, s.key_log.mem, (first - s.log_first) * sizeof(cl_int4), n * sizeof(cl_int4), keys.data(),
+                "new voxel keys", s.moved);
+    auto acc = map.index->getUnsafeAccessor();
+    for (std::size_t k = 0; k < n; ++k)
+        acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
 }
 
 }  // namespace detail

@@ -110,11 +110,13 @@ private:
     void make_prior_voxels(const MapImpl& map, std::size_t first, std::size_t count);
     void upload_index(const MapImpl& map);
     void ensure_blocks(std::size_t count);
+    void ensure_hash(std::size_t count);
     void adopt_host_voxels(const MapImpl& map, const Batch& batch, std::size_t first_slot);
     void adopt_in_place(const MapImpl& map, const Batch& batch);
     void scan(cl_mem_handle in, std::size_t n, cl_mem_handle out, unsigned at, int level = 0);
     void sort_by_key(cl_mem_handle* keys, cl_mem_handle* vals, std::size_t n, unsigned key_bits, int& at);
     void merge_device_dirty();
+    void index_logged_voxels(MapImpl& map, std::size_t first, std::size_t n);
     struct BatchMems;
     void enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket);
     void enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem_handle promoted, std::size_t n, std::size_t first);
