@@ -1,6 +1,7 @@
 // Writes the seeds of fuzz_ply into DIR: a small map exported by the library (binary little-endian,
 // x y z, colour, mean, std, state), the same kind of cloud written by hand as ascii (with a face
-// element) and as big-endian doubles, and a header whose vertex count the file cannot hold.
+// element) and as big-endian doubles, a header whose vertex count the file cannot hold, and a header
+// line that begins with blanks.
 #include <cstdio>
 #include <cstring>
 #include <fstream>
@@ -42,5 +43,9 @@ int main(int argc, char** argv) {
     write(dir + "/claims_too_many.ply",
           "ply\nformat binary_little_endian 1.0\nelement vertex 1000000000\nproperty float x\nproperty float y\n"
           "property float z\nend_header\n" + std::string(24, '\0'));
+    // PCL aborted on an obj_info line after blanks; crmap refuses such headers before PCL reads them.
+    write(dir + "/blank_obj_info.ply",
+          "ply\nformat ascii 1.0\n obj_info is_cyberware_data 0\nelement vertex 1\nproperty float x\nproperty float y\n"
+          "property float z\nend_header\n1 2 3\n");
     return 0;
 }

@@ -190,6 +190,10 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
         ++line_no;
         if (!line.empty() && line.back() == '\r') line.pop_back();
+        // PCL finds a line's keyword past leading blanks but then splits the whole line for obj_info,
+        // whose first token is then empty: it aborts on an assert (a fuzz find). So every header line
+        // begins with its keyword.
+        if (!line.empty() && (line[0] == ' ' || line[0] == '\t')) ply_fail(path, line_no, "a header line begins with blanks");
         const auto tok = detail::split_ws(line);
         if (line_no == 1) {
             if (tok.size() != 1 || tok[0] != "ply") ply_fail(path, 1, "not a PLY file (the first line is not 'ply')");

@@ -382,6 +382,9 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
                                        "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
                                        "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
     EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
+    // PCL aborted on an obj_info line after blanks (a fuzz find): header lines begin with their keyword.
+    write_bytes(dir + "/b.ply", std::string("ply\nformat ascii 1.0\n obj_info is_cyberware_data 0\n") + "element vertex 2\n" + body);
+    expect_ply_error(dir + "/b.ply", "b.ply:3: a header line begins with blanks");
     write_bytes(dir + "/n.ply", "VERSION 0.7\n");
     EXPECT_THROW(cs::read_ply(dir + "/n.ply"), crmap::FormatError);
     EXPECT_THROW(cs::read_ply(dir + "/missing.ply"), crmap::IoError);
