@@ -37,7 +37,8 @@ struct Maps {
 };
 
 // The decision rules the held-out consistency is also reported for (the rule study of docs/evaluation.md):
-// P(m > level) against (occupied, free) probabilities, at the map's own unknown rule.
+// P(m > level) against (occupied, free) probabilities at the default wait, then the wait
+// (unknown_std_fraction) and the free probability at the default level.
 std::vector<StateThresholds> decision_rules() {
     std::vector<StateThresholds> rules;
     for (double level : {0.5, 0.3, 0.2, 0.1})
@@ -45,6 +46,14 @@ std::vector<StateThresholds> decision_rules() {
             StateThresholds t;
             t.occupied_level = level;
             t.occupied_probability = occ;
+            t.free_probability = fre;
+            rules.push_back(t);
+        }
+    // The wait for evidence and the free threshold, at the default level and probability.
+    for (double fraction : {0.8, 0.95, 1.0})
+        for (double fre : {0.2, 0.3}) {
+            StateThresholds t;
+            t.unknown_std_fraction = fraction;
             t.free_probability = fre;
             rules.push_back(t);
         }

@@ -179,6 +179,7 @@ json to_json(const HeldOutConsistency& c, json extra) {
         rules.push_back({{"occupied_level", rule.occupied_level},
                          {"occupied_probability", rule.occupied_probability},
                          {"free_probability", rule.free_probability},
+                         {"unknown_std_fraction", rule.unknown_std_fraction},
                          {"ray_consistency_crm", consistency}});
     extra["ray_consistency_crm_by_rule"] = rules;
     auto failures = [](const RayFailures& f) {
