@@ -62,6 +62,9 @@ void run_configs(double s, const std::string& backend, const std::vector<CrmConf
                                   ? printf_string(", %.0f B/ray host <-> device", double(r.device_bytes_in + r.device_bytes_out) /
                                                                                        double(std::max<std::size_t>(1, r.rays)))
                                   : std::string()) +
+                             (r.device_memory_bytes > 0
+                                  ? printf_string(", %.1f MiB in device buffers", double(r.device_memory_bytes) / 1048576.0)
+                                  : std::string()) +
                              "\n");
             else
                 say(opt, "skipped: " + r.note + "\n");
@@ -109,6 +112,7 @@ ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
     row.memory = r.usage;
     row.device_bytes_in = r.device_bytes_in;
     row.device_bytes_out = r.device_bytes_out;
+    row.device_memory_bytes = r.device_memory_bytes;
     return row;
 }
 

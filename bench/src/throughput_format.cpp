@@ -48,7 +48,7 @@ nlohmann::json run_json(const ThroughputRun& r) {
                   {"memory", {{"index_bytes", m.index_bytes}, {"belief_bytes", m.belief_bytes}, {"cache_bytes", m.cache_bytes},
                               {"compact_bytes", m.compact_bytes}, {"other_bytes", m.other_bytes}}},
                   {"device_bytes_in", r.device_bytes_in}, {"device_bytes_out", r.device_bytes_out},
-                  {"device_bytes_per_ray", r.device_bytes_per_ray()}});
+                  {"device_bytes_per_ray", r.device_bytes_per_ray()}, {"device_memory_bytes", r.device_memory_bytes}});
     }
     e["ratio_to_exact_float32"] = r.ratio_to_exact_float32;
     return e;

@@ -73,6 +73,7 @@ RawRun run_crm(const std::string& backend, const CrmConfig& config, double s, co
         total += st;
     }
     record_totals(total, *r.map, r);
+    r.device_memory_bytes = integ->device_memory_bytes();
     return r;
 }
 

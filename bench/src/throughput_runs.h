@@ -34,6 +34,7 @@ struct RawRun {
     double seconds = 0, belief_pass_s = 0;
     std::uint64_t map_bytes = 0;
     std::uint64_t device_bytes_in = 0, device_bytes_out = 0;  ///< opencl: host ↔ device transfers
+    std::uint64_t device_memory_bytes = 0;                    ///< opencl: its own buffers at the end
     MemoryUsage usage;  ///< CRM runs: map_bytes by part
     std::vector<double> frame_s;
     StageTimes stages;

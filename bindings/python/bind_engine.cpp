@@ -282,7 +282,12 @@ void bind_integrator(py::module_& m) {
         .def_property_readonly("device_name", [](const BoundIntegrator& b) {
             // The OpenCL context is used by integrations: read it while none runs.
             return reading(*b.owner, [&](const crmap::Map&) { return b.integ->device_name(); });
-        });
+        })
+        .def_property_readonly(
+            "device_memory_bytes",
+            [](const BoundIntegrator& b) { return reading(*b.owner, [&](const crmap::Map&) { return b.integ->device_memory_bytes(); }); },
+            "opencl: bytes of the OpenCL buffers the backend holds of its own, beside Map.memory_bytes (0 for host "
+            "backends)");
 }
 
 }  // namespace

@@ -92,6 +92,7 @@ Integrator::Integrator(Map& map, IntegratorOptions options)
 Integrator::~Integrator() = default;
 
 std::string Integrator::device_name() const { return opencl_ ? opencl_->device_name() : std::string(); }
+std::size_t Integrator::device_memory_bytes() const { return opencl_ ? opencl_->memory_bytes() : 0; }
 
 namespace {
 

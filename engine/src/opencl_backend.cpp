@@ -192,6 +192,7 @@ void fill_buffer(cl_command_queue q, cl_context ctx, Buffer& b, std::size_t coun
 struct DeviceArray {
     cl_mem mem = nullptr;
     std::size_t bytes = 0;
+    bool wraps_host = false;  // over host memory the map owns (wrap), not memory of its own
     ~DeviceArray() {
         if (mem) clReleaseMemObject(mem);
     }
@@ -199,7 +200,10 @@ struct DeviceArray {
         if (mem) clReleaseMemObject(mem);
         mem = nullptr;
         bytes = 0;
+        wraps_host = false;
     }
+    // The bytes it holds of its own (0 over host memory).
+    std::size_t own_bytes() const { return wraps_host ? 0 : bytes; }
     // The buffer over `size` bytes of host memory at `host` (CL_MEM_USE_HOST_PTR: zero-copy on a device
     // that shares the host's memory); a small buffer of its own when there are none yet.
     void wrap(cl_context ctx, void* host, std::size_t size, const char* what) {
@@ -209,6 +213,7 @@ struct DeviceArray {
                        : clCreateBuffer(ctx, CL_MEM_READ_WRITE, 4, nullptr, &err);
         check(err, std::string("clCreateBuffer over the map's ") + what);
         bytes = size;
+        wraps_host = size > 0;
     }
     // Room for `need` bytes, keeping the first `used`.
     void ensure(cl_context ctx, cl_command_queue q, std::size_t need, std::size_t used, std::size_t max_alloc,
@@ -230,6 +235,7 @@ struct DeviceArray {
         if (mem) clReleaseMemObject(mem);
         mem = next;
         bytes = grown;
+        wraps_host = false;
     }
 };
 
@@ -240,11 +246,14 @@ struct DevicePages {
     std::vector<cl_mem> pages;
     std::size_t records = 0;  // records per page
     std::size_t page_bytes = 0;
+    bool wraps_host = false;  // over the host pool's pages (wrap), not memory of its own
     ~DevicePages() { release(); }
     void release() {
         for (cl_mem m : pages) clReleaseMemObject(m);
         pages.clear();
+        wraps_host = false;
     }
+    std::size_t own_bytes() const { return wraps_host ? 0 : pages.size() * page_bytes; }
     // Buffers over the host pool's pages not wrapped yet (zero-copy: records = BeliefPool::kPageVoxels).
     void wrap(cl_context ctx, BeliefPool& pool) {
         while (pages.size() < pool.num_pages()) {
@@ -253,6 +262,7 @@ struct DevicePages {
                                       pool.page(pages.size()), &err);
             check(err, "clCreateBuffer over a page of the map's beliefs");
             pages.push_back(m);
+            wraps_host = true;
         }
     }
     // Room for `count` records (page_bytes each page).
@@ -433,6 +443,23 @@ struct OpenClBackend::State {
         pool.release();
         for (DeviceArray* a : {&mean, &var, &compact, &hist}) a->release();
     }
+    // The bytes of the buffers it holds of its own: a device copy of the map, the device index, the
+    // batches' scratch, the tables; not the host memory it wraps in place.
+    std::size_t own_bytes() const {
+        std::size_t n = pool.own_bytes();
+        for (const Buffer* b : {&rays, &steps, &step_mean, &scratch, &order, &factors, &voxel_slot, &voxel_begin, &voxel_index,
+                                &taken, &promote_flags, &promoted, &levels_buf, &log8_table, &prior_record, &tier_table})
+            n += b->bytes;
+        for (const DeviceArray* a :
+             {&skipped, &mean, &var, &compact, &hist, &block_slots, &block_keys, &table_key, &table_id, &key_log,
+              &dev_dirty_slots, &dev_dirty_pool, &d_counts, &d_begin, &d_partial[0], &d_partial[1], &d_partial[2],
+              &d_counters, &d_keys[0], &d_keys[1], &d_vals[0], &d_vals[1], &d_radix, &d_head, &d_rank, &d_voxel_key,
+              &d_voxel_slot, &d_voxel_begin, &d_is_new, &d_new_rank, &d_is_new_block, &d_block_rank, &d_rays, &d_steps,
+              &d_scratch, &d_factors, &d_order_keys[0], &d_order_keys[1], &d_order_vals[0], &d_order_vals[1], &d_page,
+              &d_taken, &d_promote, &d_flag, &d_promoted, &d_adopt, &d_rays_in, &d_origins, &d_models})
+            n += a->own_bytes();
+        return n;
+    }
     // Lets go of the device index and the copy mode's dirty bitmaps.
     void release_index() {
         for (DeviceArray* a : {&block_slots, &block_keys, &table_key, &table_id, &key_log, &dev_dirty_slots, &dev_dirty_pool})
@@ -563,6 +590,7 @@ OpenClBackend::~OpenClBackend() {
 std::string OpenClBackend::device_name() const { return s_->device.name; }
 
 OpenClBackend::Transfers OpenClBackend::transfers() const { return s_->moved; }
+std::size_t OpenClBackend::memory_bytes() const { return s_->own_bytes(); }
 
 namespace {
 

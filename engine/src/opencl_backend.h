@@ -50,6 +50,9 @@ public:
     };
     Transfers transfers() const;
 
+    /// Bytes of the OpenCL buffers this backend holds of its own (Integrator::device_memory_bytes).
+    std::size_t memory_bytes() const;
+
     /// One bucketed batch against the device-resident map (the resident map: `map` is attached on first
     /// use with a full upload and stays attached, MapImpl::device): the voxels the host created since
     /// the last batch made on the device from the prior, K1 from the resident means, K2 in place on every

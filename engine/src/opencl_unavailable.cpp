@@ -21,6 +21,7 @@ void OpenClBackend::forget(const MapImpl&) {}
 void OpenClBackend::apply(MapImpl&, Batch&, BatchCounts&) {}
 std::string OpenClBackend::device_name() const { return {}; }
 OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
+std::size_t OpenClBackend::memory_bytes() const { return 0; }
 double OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) { return 0.0; }
 void OpenClBackend::ray_pass(const MapImpl&, Batch&) {}
 bool OpenClBackend::whole_batches() const { return false; }

@@ -171,6 +171,19 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
                                                  batches * (2 * sizeof(std::int32_t) + map.tier_table().size() * sizeof(float)))
                     << what;
             }
+            // What the backend holds in buffers of its own: nothing on the host backends; a device copy holds
+            // at least every histogram and mean of the map; in place, the batches' scratch (and with whole
+            // batches the device index), never the map's own arrays, which it wraps.
+            const std::size_t device_bytes = integ.device_memory_bytes();
+            const std::size_t histograms = map.num_voxels() - map.num_compact_voxels();
+            const std::size_t record_bytes = std::size_t(map.levels()) * sizeof(float);
+            if (backend == Backend::Cpu) {
+                EXPECT_EQ(device_bytes, 0u);
+            } else if (device_copy) {
+                EXPECT_GE(device_bytes, histograms * record_bytes + map.num_voxels() * sizeof(float)) << mode.name;
+            } else {
+                EXPECT_GT(device_bytes, 0u) << mode.name;
+            }
         }
     }
     }

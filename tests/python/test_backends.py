@@ -71,3 +71,15 @@ def test_an_unknown_opencl_device_is_named():
         pytest.skip(f"the opencl backend cannot run here: {missing}")
     with pytest.raises(crmap.BackendError, match="no-such-device"):
         crmap.Integrator(crmap.Map(), backend="opencl", opencl_device="no-such-device")
+
+
+def test_device_memory_is_reported_beside_the_map():
+    m = crmap.Map()
+    integ = crmap.Integrator(m, backend="cpu")
+    integ.integrate_points(room_like_points(500), np.zeros(3), crmap.LidarModel())
+    assert integ.device_memory_bytes == 0
+    if opencl_available():
+        d = crmap.Map()
+        cl = crmap.Integrator(d, backend="opencl")
+        cl.integrate_points(room_like_points(500), np.zeros(3), crmap.LidarModel())
+        assert cl.device_memory_bytes > 0  # at least the batch's buffers

@@ -175,6 +175,11 @@ public:
     const std::string& fallback_reason() const { return fallback_reason_; }
     /// The OpenCL platform and device in use ("" for host backends).
     std::string device_name() const;
+    /// Bytes the opencl backend holds in OpenCL buffers of its own, beside the map's memory
+    /// (Map::memory_usage): on a device with its own memory the map's copy there; on every device the
+    /// device index of the voxels (whole batches on the device), the largest batch's scratch and the
+    /// tables. Buffers over the map's own host memory (in place) are not counted. 0 for host backends.
+    std::size_t device_memory_bytes() const;
 
     /// Integrates `rays` in order. Every ray is validated first (finite origin inside the index
     /// range, unit direction, finite non-negative extent, a known kind with finite positive model

@@ -95,6 +95,9 @@ struct ThroughputRun {
     /// opencl: bytes moved host → device and device → host over the run (IntegrationStats); 0 on the
     /// host backends.
     std::uint64_t device_bytes_in = 0, device_bytes_out = 0;
+    /// opencl: bytes of the OpenCL buffers the backend held of its own at the end of the run, beside
+    /// map_bytes (Integrator::device_memory_bytes); 0 on the host backends.
+    std::uint64_t device_memory_bytes = 0;
     /// Their sum per ray.
     double device_bytes_per_ray() const { return double(device_bytes_in + device_bytes_out) / double(rays > 0 ? rays : 1); }
     std::optional<Agreement> vs_exact_float32;  ///< runs other than exact float32 with that run to compare
