@@ -289,6 +289,17 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
         fill(first, first + count);
 }
 
+void MapImpl::truncate_voxels(std::size_t slots, std::size_t records) {
+    topology = next_topology();
+    if (tiered()) {
+        compact.resize(std::min(compact.size(), slots));
+        hist.resize(std::min(hist.size(), slots));
+    }
+    mean.resize(std::min(mean.size(), slots));
+    if (caches_variance()) var.resize(std::min(var.size(), slots));
+    pool.truncate(records);
+}
+
 std::size_t MapImpl::assign_histograms(const std::int32_t* slots, std::size_t count) {
     const std::size_t first = pool.grow(count);
     for (std::size_t n = 0; n < count; ++n) hist[std::size_t(slots[n])] = std::int32_t(first + n);

@@ -75,6 +75,8 @@ public:
     std::size_t append_record(const unsigned char* record);
     /// Appends `count` records, uninitialised, and returns the first new slot.
     std::size_t grow(std::size_t count);
+    /// Drops the records from `count` on (a batch that failed after growing the pool); keeps the pages.
+    void truncate(std::size_t count) { size_ = count < size_ ? count : size_; }
     /// The memory the records occupy, in whole 4 KiB pages (a page's untouched rest is never resident).
     std::size_t used_bytes() const { return (size_ * record_bytes_ + 4095) / 4096 * 4096; }
 
@@ -188,6 +190,9 @@ struct MapImpl {
     /// Gives `count` compact voxels (slots[0 .. count)) histogram slots, in that order, without filling
     /// them (the caller writes each one's belief). Returns the first new pool slot.
     std::size_t assign_histograms(const std::int32_t* slots, std::size_t count);
+    /// Drops the voxels from slot `slots` on and the pool records from `records` on: what a batch that
+    /// failed had appended before the index grid took its voxels (none of them is in the grid).
+    void truncate_voxels(std::size_t slots, std::size_t records);
 };
 
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.

@@ -11,6 +11,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <functional>
+#include <map>
 #include <mutex>
 #include <string>
 #include <vector>
@@ -333,6 +334,20 @@ struct KernelEvent {
     }
 };
 
+// A test hook for the failure paths: with CRMAP_OPENCL_FAIL_AT=POINT:N the Nth time a backend reaches
+// POINT throws BackendError there, as a device error would (tests/cpp/test_backends.cpp,
+// Backends.ABatchThatFailsPartWayLeavesTheMapWhole). POINT is new_voxels (a whole batch on the device:
+// its new voxels made, their slots not yet committed) or promote (before a page of promotions is
+// enqueued). `reached` counts per backend.
+void failure_point(const char* point, std::map<std::string, long>& reached) {
+    const char* env = std::getenv("CRMAP_OPENCL_FAIL_AT");
+    if (!env || !*env) return;
+    const std::string spec(env), name(point);
+    if (spec.compare(0, name.size() + 1, name + ":") != 0) return;
+    if (++reached[name] == std::atol(spec.c_str() + name.size() + 1))
+        throw BackendError(std::string("opencl backend: failure injected at ") + point + " (CRMAP_OPENCL_FAIL_AT)");
+}
+
 // The device pipeline (crm_pipeline.cl).
 // Elements per work-item of the pipeline's scans and radix passes (CRM_CHUNK of crm_pipeline.cl, which
 // the host defines when it builds the program).
@@ -410,6 +425,17 @@ struct OpenClBackend::State {
     std::mutex pull_mutex;
 
     KernelEvent k1_done;  // the last K1 launch
+    std::map<std::string, long> failure_points;  // the test hook's counts (failure_point)
+    // The lean tier's promotions of the batch in flight, until it ends: pool records [first, first + count)
+    // of `map`, record first + k for the k-th promoted voxel, whose slot is slots[k] (a host-staged batch)
+    // or voxel_slot[listed[k]] in the device's arrays (a whole batch on the device). crm_promote writes
+    // each one's histogram index; settle_promotions puts a failed batch's promotions that did not run back.
+    struct Promotions {
+        MapImpl* map = nullptr;
+        std::size_t first = 0, count = 0, voxels = 0;
+        std::vector<std::int32_t> slots;
+        cl_mem listed = nullptr, voxel_slot = nullptr;
+    } promotions;
 
     // The device pipeline (copy mode: rays in, counters out; crm_pipeline.cl). The device index of the
     // attached map: `blocks` blocks of 8^3 slots (block_slots, block_keys) found through a hash of
@@ -694,6 +720,7 @@ void OpenClBackend::grow(MapImpl& map, const Batch* batch) {
     make_prior_voxels(map, first, n - first);
     if (batch) adopt_host_voxels(map, *batch, first);
     s.voxels = s.log_first = n;
+    if (!map.tiered()) s.histograms = n;
 }
 
 void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool resident) {
@@ -779,6 +806,10 @@ void OpenClBackend::abandon() noexcept {
     State& s = *s_;
     clFinish(s.queue);  // whatever was enqueued has run (or the device is lost) before the host goes on
     if (s.zero_copy) {
+        try {
+            settle_promotions();
+        } catch (...) {  // the device is lost: the host keeps what the promotions left
+        }
         s.release_map_buffers();
         s.release_index();  // it may hold a batch half made: rebuilt at the next batch
         return;
@@ -790,10 +821,47 @@ void OpenClBackend::abandon() noexcept {
     if (!map) return;
     try {
         pull(*map);
+        settle_promotions();
     } catch (...) {
     }
+    s.promotions = {};
     if (map->device == this) map->device = nullptr;
     forget(*map);
+}
+
+// A batch failed with promotions in flight (its device work finished, and a device copy pulled): the
+// promoted voxels whose crm_promote ran hold their histograms; the others stay compact, their records
+// (the records of the batch's factors they did absorb) with the cached mean refreshed from them, and the
+// pool drops the records after the last that a voxel holds.
+void OpenClBackend::settle_promotions() {
+    State& s = *s_;
+    State::Promotions p = std::move(s.promotions);
+    s.promotions = {};
+    if (!p.map || p.count == 0) return;
+    MapImpl& map = *p.map;
+    if (p.slots.empty()) {  // the device's list: voxel k's slot, through the batch's voxel slots
+        std::vector<cl_uint> listed(p.count);
+        std::vector<std::int32_t> voxel_slot(p.voxels);
+        read_buffer(s.queue, p.listed, 0, p.count * sizeof(cl_uint), listed.data(), "promoted voxels", s.moved);
+        read_buffer(s.queue, p.voxel_slot, 0, p.voxels * sizeof(std::int32_t), voxel_slot.data(), "voxel slots", s.moved);
+        p.slots.resize(p.count);
+        for (std::size_t k = 0; k < p.count; ++k) p.slots[k] = voxel_slot[listed[k]];
+    }
+    std::size_t kept = 0;  // records up to the last one a voxel holds
+    const int n = map.options.levels;
+    std::vector<float> belief(std::size_t(n), 0.0f);
+    for (std::size_t k = 0; k < p.count; ++k) {
+        const std::size_t slot = std::size_t(p.slots[k]);
+        if (map.hist[slot] == std::int32_t(p.first + k)) {
+            kept = k + 1;
+            continue;
+        }
+        map.hist[slot] = -1;
+        float mean = 0.0f;
+        crm_compact_belief(map.compact[slot], map.tier_table.data(), map.levels.data(), n, 0.0, belief.data(), &mean, nullptr);
+        map.mean[slot] = mean;
+    }
+    map.pool.truncate(p.first + kept);
 }
 
 template <class Work>
@@ -881,6 +949,7 @@ void OpenClBackend::enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem pro
         Args{s.promote, "crm_promote arguments"}(s.pool.pages[page])(page_first)(storage)(rec_u)(s.mean.mem)(s.compact.mem)(
             s.hist.mem)(k_first)(count)(promoted)(first_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(
             s.tier_table.mem)(s.log8_table.mem)(m.taken)(s.skipped.mem);
+        failure_point("promote", s.failure_points);
         launch(s.queue, s.promote, end - k, s.promote_multiple, "crm_promote launch");
         k = end;
     }
@@ -952,11 +1021,13 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
         if (!b.promoted.empty()) {
             std::vector<std::int32_t> slots(b.promoted.size());
             for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
-            // The device's records first (its memory may be full), then the host's assignment.
+            // The device's records first (its memory may be full), then the host's; crm_promote writes each
+            // voxel's histogram index as it fills the record.
             if (!s.zero_copy) s.pool.ensure(s.ctx, map.pool.size() + slots.size());
-            const std::size_t first_promoted = map.assign_histograms(slots.data(), slots.size());
+            const std::size_t first_promoted = map.pool.grow(slots.size());
             if (s.zero_copy) s.pool.wrap(s.ctx, map.pool);  // the host's new pages
             s.histograms = map.pool.size();
+            s.promotions = {&map, first_promoted, slots.size(), n_vox, slots, nullptr, nullptr};
             mark_dirty(map, slots.data(), slots.size(), nullptr, first_promoted);
             fill_buffer<crm_u32>(s.queue, s.ctx, s.promoted, b.promoted.size(), "promoted voxels", s.moved,
                                  [&](crm_u32* p) { std::memcpy(p, b.promoted.data(), b.promoted.size() * sizeof(crm_u32)); });
@@ -965,6 +1036,7 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     }
     cl_int skipped = 0;
     read_buffer(s.queue, s.skipped.mem, 0, sizeof skipped, &skipped, "skip count", s.moved);  // waits for the kernels
+    s.promotions = {};
 
     counts.updates_skipped += std::size_t(skipped);
     counts.voxel_updates += n_steps - std::size_t(skipped) - b.none_steps;
@@ -1018,6 +1090,13 @@ void OpenClBackend::pull(const MapImpl& map) {
             p = q;
         }
     };
+    // The beliefs first: a read that fails part-way then leaves no histogram index pointing at a record
+    // not copied yet.
+    for_runs(s.dirty_pool, s.histograms, [&](std::size_t lo, std::size_t hi) {
+        for_pool_pieces(lo, hi, s.pool.records, [&](std::size_t a, std::size_t b, std::size_t page, std::size_t at) {
+            read_buffer(s.queue, s.pool.pages[page], at * rec, (b - a) * rec, host.pool.bytes(a), "beliefs", s.moved);
+        });
+    });
     for_runs(s.dirty_slots, s.voxels, [&](std::size_t lo, std::size_t hi) {
         read_buffer(s.queue, s.mean.mem, lo * sizeof(float), (hi - lo) * sizeof(float), host.mean.data() + lo, "means", s.moved);
         if (host.caches_variance())
@@ -1030,11 +1109,6 @@ void OpenClBackend::pull(const MapImpl& map) {
             read_buffer(s.queue, s.hist.mem, lo * sizeof(std::int32_t), (hi - lo) * sizeof(std::int32_t), host.hist.data() + lo,
                         "histogram index", s.moved);
         }
-    });
-    for_runs(s.dirty_pool, s.histograms, [&](std::size_t lo, std::size_t hi) {
-        for_pool_pieces(lo, hi, s.pool.records, [&](std::size_t a, std::size_t b, std::size_t page, std::size_t at) {
-            read_buffer(s.queue, s.pool.pages[page], at * rec, (b - a) * rec, host.pool.bytes(a), "beliefs", s.moved);
-        });
     });
     std::fill(s.dirty_slots.begin(), s.dirty_slots.end(), 0);
     std::fill(s.dirty_pool.begin(), s.dirty_pool.end(), 0);
@@ -1164,8 +1238,7 @@ void OpenClBackend::make_prior_voxels(const MapImpl& map, std::size_t first, std
         s.compact.ensure(s.ctx, s.queue, n * sizeof(crm_compact), first * sizeof(crm_compact), s.max_alloc, "compact records");
         s.hist.ensure(s.ctx, s.queue, n * sizeof(std::int32_t), first * sizeof(std::int32_t), s.max_alloc, "histogram index");
     } else {
-        s.pool.ensure(s.ctx, n);
-        s.histograms = n;
+        s.pool.ensure(s.ctx, n);  // s.histograms follows s.voxels when the caller commits them
     }
     const cl_uint first_u = cl_uint(first), count_u = cl_uint(count);
     const cl_int tiered = map.tiered() ? 1 : 0, caches_var = map.caches_variance() ? 1 : 0;
@@ -1209,8 +1282,9 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
         bound += max_traversal_steps(r.extent_m, vs);
     }
     if (count == 0) return true;
-    if (bound > std::uint64_t(UINT32_MAX))
-        throw ConfigError("a batch may cross more than 2^32 voxel steps; lower max_rays_per_batch");
+    // The scans run over whole chunks of steps, counted in 32 bits.
+    if (bound > std::uint64_t(UINT32_MAX) - kChunk)
+        throw ConfigError("a batch may cross more than 2^32 - 256 voxel steps; lower max_rays_per_batch");
     cl_int base[3];
     unsigned bits = 3;  // at least a block's offset
     for (int a = 0; a < 3; ++a) {
@@ -1334,26 +1408,36 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
                 s.block_keys.mem);
             launch(s.queue, s.insert_blocks, n_vox, s.pipeline_multiple, "crm_insert_blocks launch");
             s.blocks += n_new_blocks;
-            if (s.zero_copy) {
-                // In place the host's arrays grow first (the prior written there) and the device writes the
-                // grown ones; the new voxels' keys go into the host's index after the batch.
-                map.add_prior_voxels(n_new, true);
-                wrap(map, false);
-                s.log_first = first;
-            } else {
-                make_prior_voxels(map, first, n_new);
+            const std::size_t records_before = map.pool.size();
+            try {
+                if (s.zero_copy) {
+                    // In place the host's arrays grow first (the prior written there) and the device writes
+                    // the grown ones; the new voxels' keys go into the host's index as soon as they are known.
+                    map.add_prior_voxels(n_new, true);
+                    wrap(map, false);
+                    s.log_first = first;
+                } else {
+                    make_prior_voxels(map, first, n_new);
+                }
+                failure_point("new_voxels", s.failure_points);
+                s.key_log.ensure(s.ctx, s.queue, (first + n_new - s.log_first) * sizeof(cl_int4),
+                                 (first - s.log_first) * sizeof(cl_int4), s.max_alloc, "new voxel keys");
+                const cl_uint first_u = cl_uint(first), log_first_u = cl_uint(s.log_first);
+                Args{s.assign_voxels, "crm_assign_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(
+                    bits_u)(s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(mask_now)(
+                    s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
+                launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
+                // In place the host's index takes the new voxels at once, so that the map stays whole (its
+                // arrays hold them already) even if the rest of the batch fails.
+                if (s.zero_copy) index_logged_voxels(map, first, n_new);
+            } catch (...) {
+                // The host's arrays grew for voxels its index never took: they go again (in place; a
+                // device copy's host arrays have not grown, and its counts below were not committed).
+                if (s.zero_copy) map.truncate_voxels(first, records_before);
+                throw;
             }
-            s.key_log.ensure(s.ctx, s.queue, (first + n_new - s.log_first) * sizeof(cl_int4),
-                             (first - s.log_first) * sizeof(cl_int4), s.max_alloc, "new voxel keys");
-            const cl_uint first_u = cl_uint(first), log_first_u = cl_uint(s.log_first);
-            Args{s.assign_voxels, "crm_assign_voxels arguments"}(s.d_voxel_key.mem)(vox_u)(base[0])(base[1])(base[2])(bits_u)(
-                s.d_is_new.mem)(s.d_new_rank.mem)(first_u)(s.table_key.mem)(s.table_id.mem)(
-                mask_now)(s.block_slots.mem)(s.d_voxel_slot.mem)(s.key_log.mem)(log_first_u);
-            launch(s.queue, s.assign_voxels, n_vox, s.pipeline_multiple, "crm_assign_voxels launch");
-            // In place the host's index takes the new voxels at once, so that the map stays whole (its
-            // arrays hold them already) even if the rest of the batch fails.
-            if (s.zero_copy) index_logged_voxels(map, first, n_new);
             s.voxels = first + n_new;
+            if (!map.tiered()) s.histograms = s.voxels;
             if (!s.zero_copy) s.dirty.store(true, std::memory_order_release);  // the host's next read learns of them
             counts.voxels_created += n_new;
         }
@@ -1469,12 +1553,17 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
                 s.dirty_pool.resize(std::max(s.dirty_pool.size(), pages_now), 0);
                 for (std::size_t p = first >> kDirtyShift; p < pages_now; ++p) s.dirty_pool[p] = 1;
             }
-            enqueue_promote(map, m, s.d_promoted.mem, promoted, first);
+            // The records are the map's from here: a pull after a launch below failed finds every
+            // histogram index the device wrote within them (a promotion that did not run leaves its record
+            // unowned and its voxel compact).
             s.histograms = first + promoted;
+            s.promotions = {&map, first, promoted, n_vox, {}, s.d_promoted.mem, m.voxel_slot};
+            enqueue_promote(map, m, s.d_promoted.mem, promoted, first);
         }
     }
     cl_int skipped = 0;
     read_buffer(s.queue, s.skipped.mem, 0, sizeof skipped, &skipped, "skip count", s.moved);  // waits for the kernels
+    s.promotions = {};
     return std::size_t(skipped);
 }
 

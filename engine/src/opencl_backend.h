@@ -105,6 +105,9 @@ private:
     template <class Work>
     void on_map(MapImpl& map, const Batch* batch, Work&& work);
     void abandon() noexcept;
+    // After a failed batch: its promotions that did not run put back (the voxels compact again, their
+    // cached means refreshed, the unowned records dropped).
+    void settle_promotions();
     // Copy mode: the slots and pool records a batch updates, for the next pull: record[k] (−1: none), or
     // first_record + k where record is null.
     void mark_dirty(const MapImpl& map, const std::int32_t* slot, std::size_t n, const std::int32_t* record,

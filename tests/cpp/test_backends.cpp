@@ -535,6 +535,61 @@ TEST(Backends, NamesAndErrors) {
 
 // Auto takes OpenCL on a GPU, and on a CPU device (PoCL) only when the caller names it: by default the
 // cpu backend runs there, saying which device it passed over.
+// A batch that fails part-way, as on a device error (injected with CRMAP_OPENCL_FAIL_AT), throws and
+// leaves the map whole in every device mode: every voxel the map counts is in its index grid, every
+// belief is finite and normalised, and integration goes on. new_voxels fails a whole batch on the device
+// after its new voxels were made and before their slots were committed (the host's arrays had grown
+// for voxels its index never took, or a device copy counted their histograms early); promote fails
+// before a page of promotions (with pages of 1,000 records in a device copy, also between a batch's
+// pages: histogram indices past the records the host counted).
+TEST(Backends, ABatchThatFailsPartWayLeavesTheMapWhole) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device";
+    const auto sweeps = room_sweeps(3, 90);
+    const crmap_test::ScopedEnv pages("CRMAP_OPENCL_PAGE_RECORDS", "1000");  // promotions that span pages
+    for (const DeviceMode& mode : kDeviceModes) {
+        const ScopedDeviceMode scoped(mode);
+        const bool whole = *mode.copy_map || *mode.pipeline;
+        for (const char* point : {"new_voxels:3", "promote:1", "promote:4"}) {
+            const bool promote = point[0] == 'p';
+            if (!promote && !whole) continue;  // the host makes the voxels of host-staged batches
+            const crmap_test::ScopedEnv fail("CRMAP_OPENCL_FAIL_AT", point);
+            crmap::MapOptions mo;
+            if (!promote) mo.compact_tolerance = 0.0;
+            Map map(mo);
+            crmap::IntegratorOptions o;
+            o.backend = Backend::OpenCL;
+            o.max_rays_per_batch = 64;
+            crmap::Integrator integ(map, o);
+            int failures = 0;
+            for (const Sweep& w : sweeps) {
+                try {
+                    crmap::sensors::integrate_points(integ, PointSpan(w.points.data(), w.points.size() / 3), w.origin,
+                                                     crmap::sensors::LidarModel{});
+                } catch (const crmap::BackendError&) {
+                    ++failures;
+                }
+            }
+            const std::string what = std::string(mode.name) + ", " + point;
+            EXPECT_EQ(failures, 1) << what << ": the failure point was not reached";
+            std::size_t indexed = 0, bad = 0;
+            map.for_each_voxel([&](const crmap::VoxelView& v) {
+                ++indexed;
+                double sum = 0.0;
+                bool ok = std::isfinite(v.mean) && v.mean >= 0.0 && v.mean <= 1.0;
+                for (int j = 0; j < map.levels(); ++j) {
+                    ok = ok && std::isfinite(v.belief[j]) && v.belief[j] > 0.0f;
+                    sum += v.belief[j];
+                }
+                // float32 masses summed in double: normalised within float rounding over 50 levels.
+                if (!ok || std::fabs(sum - 1.0) > 1e-4) ++bad;
+            });
+            EXPECT_EQ(map.num_voxels(), indexed) << what;
+            EXPECT_EQ(bad, 0u) << what;
+            EXPECT_GT(indexed, 0u) << what;
+        }
+    }
+}
+
 TEST(Backends, AutoLeavesACpuDeviceToTheCpuBackendUnlessItIsNamed) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     crmap_test::ScopedEnv unnamed("CRMAP_OPENCL_DEVICE", "");
