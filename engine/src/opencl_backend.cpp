@@ -830,9 +830,9 @@ void OpenClBackend::abandon() noexcept {
 }
 
 // A batch failed with promotions in flight (its device work finished, and a device copy pulled): the
-// promoted voxels whose crm_promote ran hold their histograms; the others stay compact, their records
-// (the records of the batch's factors they did absorb) with the cached mean refreshed from them, and the
-// pool drops the records after the last that a voxel holds.
+// promoted voxels whose crm_promote ran keep their histograms; the others stay compact, holding the
+// factors their records absorbed, with the cached mean refreshed from the record; the pool drops the
+// records after the last one a voxel holds.
 void OpenClBackend::settle_promotions() {
     State& s = *s_;
     State::Promotions p = std::move(s.promotions);
@@ -1554,8 +1554,8 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
                 for (std::size_t p = first >> kDirtyShift; p < pages_now; ++p) s.dirty_pool[p] = 1;
             }
             // The records are the map's from here: a pull after a launch below failed finds every
-            // histogram index the device wrote within them (a promotion that did not run leaves its record
-            // unowned and its voxel compact).
+            // histogram index the device wrote within them, and settle_promotions puts back the
+            // promotions that did not run.
             s.histograms = first + promoted;
             s.promotions = {&map, first, promoted, n_vox, {}, s.d_promoted.mem, m.voxel_slot};
             enqueue_promote(map, m, s.d_promoted.mem, promoted, first);
