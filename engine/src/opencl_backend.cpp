@@ -1642,8 +1642,14 @@ void OpenClBackend::index_logged_voxels(MapImpl& map, std::size_t first, std::si
     read_buffer(s.queue, s.key_log.mem, (first - s.log_first) * sizeof(cl_int4), n * sizeof(cl_int4), keys.data(),
                 "new voxel keys", s.moved);
     auto acc = map.index->getUnsafeAccessor();
-    for (std::size_t k = 0; k < n; ++k)
-        acc.setValue(openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]), std::int32_t(first + k));
+    auto coord = [&](std::size_t k) { return openvdb::Coord(keys[k].s[0], keys[k].s[1], keys[k].s[2]); };
+    std::size_t k = 0;
+    try {
+        for (; k < n; ++k) acc.setValue(coord(k), std::int32_t(first + k));
+    } catch (...) {  // out of memory part-way: the grid takes none of them (the caller drops their slots)
+        for (std::size_t j = 0; j < k; ++j) acc.setValueOff(coord(j), -1);
+        throw;
+    }
 }
 
 }  // namespace detail
