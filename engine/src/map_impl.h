@@ -172,6 +172,12 @@ struct MapImpl {
     void expand(const crm_compact& c, float* out) const {
         crm_compact_expand(c, tier_table.data(), levels.data(), options.levels, out);
     }
+    /// The mean of a compact record's belief, as K2 caches it (crm_compact_belief).
+    float compact_mean(const crm_compact& c) const {
+        float p[CRM_MAX_LEVELS], m = 0.0f;
+        crm_compact_belief(c, tier_table.data(), levels.data(), options.levels, 0.0, p, &m, nullptr);
+        return m;
+    }
     /// The variance of a stored voxel; `scratch` holds `levels` floats.
     float variance(std::size_t slot, float* scratch) const;
     /// Writes a voxel's cached statistics (the variance only where it is cached).

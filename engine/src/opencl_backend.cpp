@@ -848,8 +848,6 @@ void OpenClBackend::settle_promotions() {
         for (std::size_t k = 0; k < p.count; ++k) p.slots[k] = voxel_slot[listed[k]];
     }
     std::size_t kept = 0;  // records up to the last one a voxel holds
-    const int n = map.options.levels;
-    std::vector<float> belief(std::size_t(n), 0.0f);
     for (std::size_t k = 0; k < p.count; ++k) {
         const std::size_t slot = std::size_t(p.slots[k]);
         if (map.hist[slot] == std::int32_t(p.first + k)) {
@@ -857,9 +855,7 @@ void OpenClBackend::settle_promotions() {
             continue;
         }
         map.hist[slot] = -1;
-        float mean = 0.0f;
-        crm_compact_belief(map.compact[slot], map.tier_table.data(), map.levels.data(), n, 0.0, belief.data(), &mean, nullptr);
-        map.mean[slot] = mean;
+        map.mean[slot] = map.compact_mean(map.compact[slot]);
     }
     map.pool.truncate(p.first + kept);
 }

@@ -533,8 +533,6 @@ TEST(Backends, NamesAndErrors) {
     EXPECT_TRUE(why.find(have_opencl() ? "no-such-device-anywhere" : "no OpenCL support") != std::string::npos) << why;
 }
 
-// Auto takes OpenCL on a GPU, and on a CPU device (PoCL) only when the caller names it: by default the
-// cpu backend runs there, saying which device it passed over.
 // A batch that fails part-way, as on a device error (injected with CRMAP_OPENCL_FAIL_AT), throws and
 // leaves the map whole in every device mode: every voxel the map counts is in its index grid, every
 // belief is finite and normalised, and integration goes on. new_voxels fails a whole batch on the device
@@ -590,6 +588,8 @@ TEST(Backends, ABatchThatFailsPartWayLeavesTheMapWhole) {
     }
 }
 
+// Auto takes OpenCL on a GPU, and on a CPU device (PoCL) only when the caller names it: by default the
+// cpu backend runs there, saying which device it passed over.
 TEST(Backends, AutoLeavesACpuDeviceToTheCpuBackendUnlessItIsNamed) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     crmap_test::ScopedEnv unnamed("CRMAP_OPENCL_DEVICE", "");
