@@ -270,7 +270,8 @@ std::uint64_t MapImpl::next_topology() {
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     topology = next_topology();
     if (tiered()) {
-        // A new voxel is a compact record of no evidence: its index entry, its mean and 24 bytes.
+        // A new voxel is a compact record of no evidence: its index entry, its mean, its record and its
+        // histogram index (40 bytes).
         compact.resize(compact.size() + count, crm_compact{});
         hist.resize(hist.size() + count, -1);
         mean.resize(mean.size() + count, prior_mean);

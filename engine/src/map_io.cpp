@@ -34,10 +34,21 @@ constexpr std::size_t kTrailerSize = 24;
 constexpr const char* kFormatName = "crmap-map";
 // Version 2 adds the lean tier: metadata compact_tolerance and, for a map with compact records, the
 // float grids compact_passes, compact_tilt1, compact_tilt2, compact_odds1, compact_odds2 (a voxel with
-// a histogram has compact_passes = −1). Version 1 files (no tier) still load.
-constexpr int kFormatVersion = 2;
-constexpr const char* kCompactGridNames[5] = {"compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1",
-                                              "compact_odds2"};
+// a histogram has compact_passes = −1). Version 3 adds the records' lines, float grids compact_line0 to
+// compact_line3. Version 1 files (no tier) and version 2 files (records without lines) still load.
+constexpr int kFormatVersion = 3;
+constexpr int kCompactFields = 5 + CRM_COMPACT_LINES;
+constexpr const char* kCompactGridNames[kCompactFields] = {"compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1",
+                                                           "compact_odds2",  "compact_line0", "compact_line1", "compact_line2",
+                                                           "compact_line3"};
+static_assert(CRM_COMPACT_LINES == 4, "a grid name for every line of a compact record");
+
+// A record's fields in the order of kCompactGridNames.
+void compact_fields(const crm_compact& c, float* out) {
+    const float head[5] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2};
+    for (int g = 0; g < 5; ++g) out[g] = head[g];
+    for (int i = 0; i < CRM_COMPACT_LINES; ++i) out[5 + i] = c.line[i];
+}
 
 std::string belief_grid_name(int j) {
     std::string digits = std::to_string(j);
@@ -199,10 +210,13 @@ void Map::save(const std::string& path) const {
             leaves[1]->setValueOnly(offset, std::sqrt(var));
             for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
             if (!compact_grids.empty()) {
-                // A voxel with a histogram is written as passes = −1 and zero sums.
-                const crm_compact c = impl.hist[slot] < 0 ? impl.compact[slot] : crm_compact{-1.0f, 0.0f, 0.0f, 0.0f, 0.0f};
-                const float fields[5] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2};
-                for (std::size_t g = 0; g < 5; ++g) compact_leaves[g]->setValueOnly(offset, fields[g]);
+                // A voxel with a histogram is written as passes = −1 and zero sums and lines.
+                crm_compact c{};
+                if (impl.hist[slot] < 0) c = impl.compact[slot];
+                else c.passes = -1.0f;
+                float fields[kCompactFields];
+                compact_fields(c, fields);
+                for (std::size_t g = 0; g < compact_leaves.size(); ++g) compact_leaves[g]->setValueOnly(offset, fields[g]);
             }
         }
     }
@@ -347,13 +361,16 @@ struct MapGrids {
     std::vector<openvdb::FloatGrid::Ptr> belief, compact;  // compact: empty for a map saved without the tier
 };
 
-MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, const std::string& path) {
+MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, int version, const std::string& path) {
     MapGrids g;
     g.mean = read_float_grid(file, "occupancy_mean", path);
     g.std = read_float_grid(file, "occupancy_std", path);
     for (int j = 0; j < o.levels; ++j) g.belief.push_back(read_float_grid(file, belief_grid_name(j), path));
-    if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
-        for (const char* name : kCompactGridNames) g.compact.push_back(read_float_grid(file, name, path));
+    if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0])) {
+        // Version 2 records have no lines: they load as records whose lines are empty.
+        const int fields = version >= 3 ? kCompactFields : 5;
+        for (int f = 0; f < fields; ++f) g.compact.push_back(read_float_grid(file, kCompactGridNames[f], path));
+    }
     const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
     auto check_grid = [&](const openvdb::FloatGrid& grid) {
         if (grid.transform() != expected)
@@ -402,10 +419,19 @@ void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index off
     bool is_compact = false;
     crm_compact c{};
     if (!leaves.compact.empty() && leaves.compact[0]->getValue(offset) >= 0.0f) {
-        c = crm_compact{leaves.compact[0]->getValue(offset), leaves.compact[1]->getValue(offset), leaves.compact[2]->getValue(offset),
-                        leaves.compact[3]->getValue(offset), leaves.compact[4]->getValue(offset)};
-        for (float x : {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2})
+        float fields[kCompactFields] = {};
+        for (std::size_t g = 0; g < leaves.compact.size(); ++g) fields[g] = leaves.compact[g]->getValue(offset);
+        for (float x : fields)
             if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
+        c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], {}};
+        for (int i = 0; i < CRM_COMPACT_LINES; ++i) {
+            // A line is 0 (empty), w in [CRM_LINE_MIN, 1) or −δ in (−1, 0) (crm_types.h); anything else
+            // would reach a logarithm outside its domain.
+            const float w = fields[5 + i];
+            if (!(w == 0.0f || (w >= float(CRM_LINE_MIN) && w < 1.0f) || (w > -1.0f && w < 0.0f)))
+                voxel_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
+            c.line[i] = w;
+        }
         impl.expand(c, expanded.data());
         if (std::memcmp(expanded.data(), belief.data(), n * sizeof(float)) != 0)
             voxel_error(path, "compact record of voxel ", voxel, " disagrees with its belief");
@@ -433,8 +459,10 @@ Map Map::load(const std::string& path) {
         openvdb::initialize();
         openvdb::io::File file(path);
         file.open(false);
-        const MapOptions o = read_options(*file.getMetadata(), path);
-        const MapGrids grids = read_grids(file, o, path);
+        const auto meta = file.getMetadata();
+        const MapOptions o = read_options(*meta, path);  // checks the version too
+        const int version = required_meta<openvdb::Int32Metadata, int>(*meta, "crmap_format_version", path);
+        const MapGrids grids = read_grids(file, o, version, path);
         file.close();
 
         auto impl = std::make_unique<detail::MapImpl>(o);

@@ -455,8 +455,9 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
                 skipped += std::size_t(update_histogram(map, std::size_t(h), b.factors.data(), order, count, mean, var));
                 continue;
             }
-            // A compact voxel: its simple factors are sums into 20 bytes; the first one that is not, or a
-            // bound beyond the tolerance, promotes it below.
+            // A compact voxel: its simple factors are sums into its record and up to CRM_COMPACT_LINES
+            // others its lines; the first factor beyond that, or a bound beyond the tolerance, promotes it
+            // below.
             int n_skipped = 0, promote = 0;
             b.tier_taken[v] = crm_u32(crm_update_compact(&map.compact[slot], map.tier_table.data(), map.levels.data(), n_levels,
                                                          b.factors.data(), order, count, tolerance, mean, &n_skipped, &promote));

@@ -74,7 +74,7 @@ __kernel void crm_init_voxels(const uint first, const uint count, const int tier
     if (k >= count) return;
     const size_t s = first + k;
     if (tiered) {
-        crm_compact zero = {0.0f, 0.0f, 0.0f, 0.0f, 0.0f};
+        const crm_compact zero = {0.0f}; /* every member 0: no evidence */
         compact[s] = zero;
         hist[s] = -1;
     }

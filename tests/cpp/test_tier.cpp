@@ -2,13 +2,17 @@
 // independent brute-force product of the same factors, its error bound, promotion, every backend and
 // storage bit for bit, save/load, factor replay, and agreement with exact CRM on real data.
 #include <gtest/gtest.h>
+#include <openvdb/openvdb.h>
 
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <fstream>
 #include <functional>
+#include <iterator>
 #include <random>
 
+#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
@@ -75,23 +79,44 @@ std::vector<crm_factor> random_simple_factors(std::mt19937_64& rng, double tau, 
     return out;
 }
 
+// Random factors a line holds at tolerance tau, scaled as the ray pass scales them: half of them partial
+// passes (1 − m) + δ·m with tau < δ < 1, half the evidence of a stop 1 + x·m with x from tau to 1e5
+// (log-uniform), scaled to f(1) = 1.
+std::vector<crm_factor> random_line_factors(std::mt19937_64& rng, double tau, int count) {
+    std::uniform_real_distribution<double> u(0.0, 1.0);
+    std::vector<crm_factor> out;
+    for (int k = 0; k < count; ++k) {
+        if (u(rng) < 0.5) {
+            const double delta = tau + (1.0 - 2.0 * tau) * u(rng);
+            out.push_back({float(delta - 1.0), 1.0f});
+        } else {
+            const double x = tau * std::pow(1e5 / tau, u(rng)) * 1.001;
+            out.push_back({float(x / (1.0 + x)), float(1.0 / (1.0 + x))});
+        }
+    }
+    return out;
+}
+
 TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
-    // Over randomised counts and mixes of pass-throughs and near-identities, the compact record's belief
-    // is within its own total-variation bound of the exact product (plus float rounding of the masses:
-    // 2e-5 over 50 levels), and mean and variance follow.
+    // Over randomised counts and mixes of pass-throughs and near-identities, with up to a record's lines
+    // of other factors among them, the compact record's belief is within its own total-variation bound
+    // of the exact product (plus float rounding of the masses: 2e-5 over 50 levels), and mean and
+    // variance follow.
     std::mt19937_64 rng(11);
-    for (double tau : {1e-3, 1e-2}) {
+    for (double tau : {1e-3, 1e-2, 3e-2}) {
         Map map(tiered_options(tau));
         const int n = map.levels();
-        for (int trial = 0; trial < 300; ++trial) {
+        for (int trial = 0; trial < 400; ++trial) {
             const int count = 1 + int(rng() % 400);
             const double pass_share = double(rng() % 5) / 4.0;
-            const auto factors = random_simple_factors(rng, tau, count, pass_share);
+            auto factors = random_simple_factors(rng, tau, count, pass_share);
+            for (const crm_factor& f : random_line_factors(rng, tau, int(rng() % (CRM_COMPACT_LINES + 1))))
+                factors.insert(factors.begin() + std::ptrdiff_t(rng() % (factors.size() + 1)), f);
             crm_compact c{};
             std::vector<crm_u32> order(factors.size());
             for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
             int skipped = 0;
-            ASSERT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), count);
+            ASSERT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), int(factors.size()));
             std::vector<float> p(static_cast<std::size_t>(n));
             double bound = 0.0;
             float mean = 0.0f;
@@ -110,6 +135,27 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             EXPECT_LE(tv, bound + 2e-5) << "tau " << tau << " trial " << trial << " count " << count;
             EXPECT_LE(std::fabs(mean_c - mean_e), bound + 2e-5);
         }
+    }
+}
+
+TEST(Tier, ARecordHoldsItsLinesAndStopsAtTheNext) {
+    // A record takes CRM_COMPACT_LINES factors that are not simple, in order, and stops at the next; a stop
+    // so strong that its smallest value is below CRM_LINE_MIN, or a factor ∝ m, needs a histogram at once.
+    const double tau = 0.03;
+    std::mt19937_64 rng(5);
+    std::vector<crm_factor> factors = random_simple_factors(rng, tau, 10, 0.5);
+    const auto lines = random_line_factors(rng, tau, CRM_COMPACT_LINES + 1);
+    for (std::size_t i = 0; i < lines.size(); ++i) factors.insert(factors.begin() + std::ptrdiff_t(2 * i + 1), lines[i]);
+    std::vector<crm_u32> order(factors.size());
+    for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
+    crm_compact c{};
+    int skipped = 0;
+    EXPECT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), 2 * CRM_COMPACT_LINES + 1);
+    for (int i = 0; i < CRM_COMPACT_LINES; ++i) EXPECT_NE(c.line[i], 0.0f);
+    const double x = 2.0 / CRM_LINE_MIN;  // 1 / (1 + x) below CRM_LINE_MIN
+    for (const crm_factor f : {crm_factor{float(x / (1.0 + x)), float(1.0 / (1.0 + x))}, crm_factor{1.0f, 0.0f}}) {
+        double value = 0.0;
+        EXPECT_EQ(crm_factor_kind(f, tau, &value), CRM_FACTOR_FULL);
     }
 }
 
@@ -182,22 +228,29 @@ TEST(Tier, QueriesOfACompactVoxelAreItsMaterialisedBelief) {
     for (int j = 0; j < map.levels(); ++j) EXPECT_NEAR(belief[std::size_t(j)], exact[std::size_t(j)], 1e-5 * exact[std::size_t(j)] + 1e-12);
 }
 
-TEST(Tier, AHitPromotesTheVoxelAndTheRestStaysCompact) {
+TEST(Tier, HitsBeyondTheLinesPromoteTheVoxel) {
+    // One hit is a line of the hit voxel's record: every voxel stays compact, the hit voxel
+    // occupied-leaning and the voxels on the way free-leaning. More hits than a record has lines
+    // promote it.
     Map map(tiered_options());
     crmap::Integrator integ(map);
     crmap::sensors::LidarModel lidar;
     const double pts[3] = {2.0, 0.0, 0.0};
     crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
     ASSERT_GT(map.num_voxels(), 0u);
-    EXPECT_GT(map.num_compact_voxels(), 0u);
-    EXPECT_LT(map.num_compact_voxels(), map.num_voxels());  // the hit voxel needs a histogram
-    // The hit voxel is occupied-leaning; the voxels on the way are free-leaning.
+    EXPECT_EQ(map.num_compact_voxels(), map.num_voxels());
     float at_hit, on_way;
     const double way[3] = {1.0, 0.0, 0.0};
     map.mean(PointSpan(pts, 1), &at_hit);
     map.mean(PointSpan(way, 1), &on_way);
     EXPECT_GT(at_hit, map.prior_mean());
     EXPECT_LT(on_way, map.prior_mean());
+    for (int k = 0; k < CRM_COMPACT_LINES; ++k)
+        crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
+    EXPECT_LT(map.num_compact_voxels(), map.num_voxels());  // the hit voxel needs a histogram now
+    float after;
+    map.mean(PointSpan(pts, 1), &after);
+    EXPECT_GT(after, at_hit);
 }
 
 using crmap_test::have_opencl;
@@ -274,6 +327,102 @@ TEST(Tier, SaveAndLoadKeepTheTierAndContinueBitForBit) {
         }
         EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(map)) << to_string(storage);
     }
+}
+
+// Rewrites the crmap map file at `in` into `out` with `edit` applied to its grids and metadata, and a
+// fresh crmap trailer (checksum), as a file of another version or a hostile one would be.
+void rewrite_map_file(const std::string& in, const std::string& out,
+                      const std::function<void(openvdb::GridPtrVec&, openvdb::MetaMap&)>& edit) {
+    openvdb::initialize();
+    openvdb::io::File file(in);
+    file.open(false);
+    openvdb::GridPtrVec grids = *file.getGrids();
+    openvdb::MetaMap meta = *file.getMetadata();
+    file.close();
+    edit(grids, meta);
+    const std::string body_path = out + ".body";
+    openvdb::io::File(body_path).write(grids, meta);
+    std::ifstream is(body_path, std::ios::binary);
+    std::string body((std::istreambuf_iterator<char>(is)), std::istreambuf_iterator<char>());
+    std::remove(body_path.c_str());
+    crmap::Checksum64 sum;
+    sum.update(body.data(), body.size());
+    std::string bytes = body + "crmapCK1";
+    for (std::uint64_t v : {std::uint64_t(body.size()), sum.finish()})
+        for (int i = 0; i < 8; ++i) bytes.push_back(char((v >> (8 * i)) & 0xFF));
+    std::ofstream(out, std::ios::binary) << bytes;
+}
+
+TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
+    // A version 2 file (records without lines) loads as records with empty lines; a record whose line is
+    // out of its range, or that lost the lines its belief holds, is refused by name.
+    const std::string dir = crmap_test::temp_dir("tierfile");
+    auto rays_to = [](double range_m, int kind) {
+        std::vector<crmap::RayInput> rays;
+        for (int k = 0; k < 40; ++k) {
+            crmap::RayInput r;
+            r.origin_world = {0.0, 0.0, 0.0};
+            r.direction_world = {std::cos(0.01 * k), std::sin(0.01 * k), 0.0};
+            r.extent_m = range_m;
+            r.model.kind = kind;
+            rays.push_back(r);
+        }
+        return rays;
+    };
+    Map passes_only(tiered_options(0.03));
+    crmap::Integrator(passes_only).integrate(rays_to(3.0, CRM_RAY_NO_RETURN));
+    const std::string v3 = dir + "/passes.vdb", v2 = dir + "/passes_v2.vdb";
+    passes_only.save(v3);
+    auto as_version2 = [](openvdb::GridPtrVec& grids, openvdb::MetaMap& meta) {
+        grids.erase(std::remove_if(grids.begin(), grids.end(),
+                                   [](const openvdb::GridBase::Ptr& g) { return g->getName().rfind("compact_line", 0) == 0; }),
+                    grids.end());
+        meta.removeMeta("crmap_format_version");
+        meta.insertMeta("crmap_format_version", openvdb::Int32Metadata(2));
+    };
+    rewrite_map_file(v3, v2, as_version2);
+    const Map loaded = Map::load(v2);
+    EXPECT_EQ(loaded.num_compact_voxels(), passes_only.num_compact_voxels());
+    EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(passes_only));
+
+    crmap::sensors::LidarModel lidar;
+    Map hits(tiered_options(0.03));
+    {
+        crmap::Integrator integ(hits);
+        const double pts[3] = {2.0, 0.0, 0.0};
+        crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
+    }
+    ASSERT_EQ(hits.num_compact_voxels(), hits.num_voxels());  // the hit is held as a line
+    const std::string with_lines = dir + "/hits.vdb", lost = dir + "/hits_v2.vdb", bad = dir + "/hits_bad.vdb";
+    hits.save(with_lines);
+    rewrite_map_file(with_lines, lost, as_version2);
+    EXPECT_THROW(
+        {
+            try {
+                Map::load(lost);
+            } catch (const crmap::FormatError& e) {
+                EXPECT_NE(std::string(e.what()).find("disagrees with its belief"), std::string::npos) << e.what();
+                throw;
+            }
+        },
+        crmap::FormatError);
+    rewrite_map_file(with_lines, bad, [](openvdb::GridPtrVec& grids, openvdb::MetaMap&) {
+        for (auto& g : grids)
+            if (g->getName() == "compact_line0") {
+                auto& tree = openvdb::gridPtrCast<openvdb::FloatGrid>(g)->tree();
+                for (auto v = tree.beginValueOn(); v; ++v) v.setValue(1.5f);
+            }
+    });
+    EXPECT_THROW(
+        {
+            try {
+                Map::load(bad);
+            } catch (const crmap::FormatError& e) {
+                EXPECT_NE(std::string(e.what()).find("has line 0 = 1.5, outside its range"), std::string::npos) << e.what();
+                throw;
+            }
+        },
+        crmap::FormatError);
 }
 
 TEST(Tier, ReplayedFactorsReproduceATieredMap) {

@@ -844,16 +844,26 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
  * five sums (crm_compact), not N masses. At tolerance τ a factor is simple when |x| ≤ τ (near-identity)
  * or 0 ≤ δ ≤ τ (pass-through); crm_factor_kind decides. Pure pass-throughs are held exactly.
  *
+ * Lines. Up to CRM_COMPACT_LINES factors that are not simple are held exactly, each as one float (a line
+ * f ∝ A + B·m scaled to a largest value of 1 on [0, 1], crm_types.h): the partial passes of rays that may
+ * have stopped before the voxel, f ∝ (1 − m) + δ·m with τ < δ < 1, which are most of a LiDAR map's other
+ * factors, and the evidence of a stop, f ∝ 1 + x·m with x > τ, while its smallest value 1/(1 + x) is at
+ * least CRM_LINE_MIN. The materialisation multiplies e^(L_j − top) by ∏ line_i(m_j) ∈ [2^-80, 1] before it
+ * normalises: the lines' float rounding and the masses that then fall below the smallest normal float
+ * (read as 0 on every device, a share below 2e-14 of the largest) stay under CRM_LINE_ERROR per level,
+ * relative.
+ *
  * Error bound (crm_compact_belief computes it). The compact log-mass at level j < N − 1 differs from the exact one by
- * ΔL_j = −Σ R, so |ΔL_j| ≤ (τ/3)·(Σx²·m_j³/(1 − τ) + Σδ²·t_j³) (using |x|³ ≤ τx², δ³ ≤ τδ²). Beliefs whose
+ * ΔL_j = −Σ R (plus the lines' CRM_LINE_ERROR), so |ΔL_j| ≤ (τ/3)·(Σx²·m_j³/(1 − τ) + Σδ²·t_j³) (using |x|³ ≤ τx², δ³ ≤ τδ²). Beliefs whose
  * log-masses differ by ΔL differ in total variation by at most 2·E_p|ΔL| to first order, which bounds the
  * change of the mean and of P(m > 0.5). At m = 1, t is infinite: the exact mass there is
  * prior·∏δ_i·∏(1 + x_i); the compact form holds its upper bound prior·(Σδ/k)^k·e^{Σx} (the arithmetic mean
  * bounds the geometric), and 0 when Σδ = 0 (every pass exact), so its error there is at most the compact
  * mass p_top itself. Altogether
- *   TV(compact, exact) ≤ (2τ/3)·(tilt2·E_p[m³]/(1 − τ) + odds2·E_p[t³]) + p_top   (p_top only if odds1 > 0),
- * with E_p over the compact belief. The engine keeps a voxel compact while this is ≤ τ and every factor
- * is simple; otherwise it materialises the histogram (promotes the voxel) and goes on there.
+ *   TV(compact, exact) ≤ (2τ/3)·(tilt2·E_p[m³]/(1 − τ) + odds2·E_p[t³]) + p_top + 2·CRM_LINE_ERROR
+ * (p_top only if odds1 > 0, the last term only if the record holds a line), with E_p over the compact
+ * belief. The engine keeps a voxel compact while this is ≤ τ and every factor is simple or finds a free
+ * line; otherwise it materialises the histogram (promotes the voxel) and goes on there.
  */
 
 /* What the lean tier makes of a factor (crm_factor_kind). */
@@ -861,9 +871,18 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
 #define CRM_FACTOR_PASS 1     /* f ∝ (1 − m) + δ·m with 0 ≤ δ ≤ τ */
 #define CRM_FACTOR_FULL 2     /* anything else: needs a histogram */
 #define CRM_FACTOR_MARKER 3   /* a skip or none marker (b < 0) */
+#define CRM_FACTOR_LINE 4     /* not simple, but a line of a compact record can hold it exactly */
 
-/* Classifies a factor at tolerance τ; for the simple kinds, *value receives x or δ (computed in double,
- * which every fp64 device divides correctly rounded). */
+/* The smallest value on [0, 1] of a factor a line holds: CRM_COMPACT_LINES of them multiply to at least
+ * 2^-80, a normal float. */
+#define CRM_LINE_MIN 9.5367431640625e-07 /* 2^-20 */
+/* The relative error of a mass from the lines (above): 2·CRM_COMPACT_LINES roundings of 2^-24 and the
+ * masses read as 0, with room to spare. */
+#define CRM_LINE_ERROR 1.0e-6
+
+/* Classifies a factor at tolerance τ; for the simple kinds, *value receives x or δ, for a line its
+ * crm_compact.line value (w or −δ); all computed in double, which every fp64 device divides correctly
+ * rounded. */
 CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
 {
     if (f.b < 0.0f) return CRM_FACTOR_MARKER;
@@ -880,12 +899,23 @@ CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
         *value = delta;
         return CRM_FACTOR_PASS;
     }
+    if (x < 0.0 && delta > 0.0) { /* a partial pass, τ < δ < 1 */
+        *value = -delta;
+        return CRM_FACTOR_LINE;
+    }
+    if (x > 0.0) { /* evidence of a stop: f ∝ w + (1 − w)·m, w = b / (a + b) = 1 / (1 + x) */
+        const double w = (double)f.b / sum;
+        if (w >= CRM_LINE_MIN) {
+            *value = w;
+            return CRM_FACTOR_LINE;
+        }
+    }
     return CRM_FACTOR_FULL;
 }
 
-/* Adds factors[order[k]], k = 0, 1, …, in order to a compact record until the first that is not simple
- * at tolerance τ, and returns how many it took (count when all were simple). Skip markers are counted in
- * *skipped; none markers are passed over. */
+/* Adds factors[order[k]], k = 0, 1, …, in order to a compact record until the first that is neither
+ * simple at tolerance τ nor a line with a free slot, and returns how many it took (count when it took
+ * them all). Skip markers are counted in *skipped; none markers are passed over. */
 CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order,
                               int count, double tolerance, int* skipped)
 {
@@ -901,6 +931,13 @@ CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL c
             continue;
         }
         const float v = (float)value;
+        if (kind == CRM_FACTOR_LINE) {
+            int i = 0;
+            while (i < CRM_COMPACT_LINES && c.line[i] != 0.0f) ++i;
+            if (i == CRM_COMPACT_LINES) break; /* every line taken: needs a histogram */
+            c.line[i] = v;
+            continue;
+        }
         if (kind == CRM_FACTOR_IDENTITY) {
             c.tilt1 = c.tilt1 + v;
             c.tilt2 = c.tilt2 + v * v;
@@ -935,6 +972,16 @@ CRM_FN crm_f8 crm_exp8(crm_f8 x)
     return x < low ? CRM_F8_SPLAT(0.0f) : v;
 }
 
+/* e · ∏ line_i(m) over `lines` ≥ 1 lines A + B·m (crm_compact_belief), eight levels at once; products
+ * below the smallest normal float read 0, so devices that flush subnormals give the same bits. */
+CRM_FN crm_f8 crm_times_lines8(crm_f8 e, crm_f8 m, const float* a, const float* b, int lines)
+{
+    crm_f8 g = CRM_F8_SPLAT(a[0]) + CRM_F8_SPLAT(b[0]) * m;
+    for (int i = 1; i < lines; ++i) g = g * (CRM_F8_SPLAT(a[i]) + CRM_F8_SPLAT(b[i]) * m);
+    const crm_f8 v = e * g;
+    return v < CRM_F8_SPLAT(1.17549435e-38f) ? CRM_F8_SPLAT(0.0f) : v;
+}
+
 /* The map's tier table: CRM_TIER_ROWS rows of n floats. The first three the host computes in double and
  * rounds once (ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1, handled apart,
  * see above); crm_tier_table_powers derives the rest, the powers of m_j and t_j that every
@@ -963,7 +1010,8 @@ CRM_FN void crm_tier_table_powers(float* table, const float* level, int n)
  * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table (above). In the same passes, when
  * mean_out is not 0, the mean Σ m_j p_j summed exactly as crm_belief_stats sums it, and, when bound_out is
  * not 0, the total-variation bound above at tolerance τ. Three passes over the levels: the log-masses and
- * their largest value; e^(L_j − top) and its sum; the normalisation with the moments. */
+ * their largest value; e^(L_j − top) and its sum; the normalisation with the moments; before them, for a
+ * record with lines, −ln ∏ line_i(m_j) into p. */
 CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, double tolerance,
                                float* p, float* mean_out, double* bound_out)
 {
@@ -978,6 +1026,16 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
     const crm_f8 odds1 = CRM_F8_SPLAT(c.odds1), odds2 = CRM_F8_SPLAT(half_odds2);
     const int last = n - 1;
     int j;
+    /* The lines, as A + B·m (crm_types.h). */
+    float line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
+    int lines = 0;
+    for (j = 0; j < CRM_COMPACT_LINES; ++j) {
+        const float w = c.line[j];
+        if (w == 0.0f) continue;
+        line_a[lines] = w > 0.0f ? w : 1.0f;
+        line_b[lines] = w > 0.0f ? 1.0f - w : -1.0f - w;
+        ++lines;
+    }
     /* m = 1: the pass-throughs' ∏δ_i by its bound (odds1/k)^k, or exactly 0 when every pass was exact
      * (taken first: it does not depend on the levels' passes). */
     int top_zero = 0;
@@ -1020,12 +1078,14 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
         const float lanes = ab > de ? ab : de;
         top = lanes > top ? lanes : top;
     }
-    /* e^(L_j − top) and their sum in crm_normalise's order; the m = 1 level exactly 0 when top_zero. */
+    /* e^(L_j − top), times the lines, and their sum in crm_normalise's order; the m = 1 level exactly 0
+     * when top_zero. */
     const crm_f8 top_v = CRM_F8_SPLAT(top);
     crm_f8 acc = CRM_F8_SPLAT(0.0f);
     float tail = 0.0f;
     for (j = 0; j + 8 <= n; j += 8) {
         crm_f8 e = crm_exp8(CRM_F8_LOAD(p + j) - top_v);
+        if (lines > 0) e = crm_times_lines8(e, CRM_F8_LOAD(level + j), line_a, line_b, lines);
         CRM_F8_STORE(e, p + j);
         if (top_zero && j + 8 == n) {
             p[last] = 0.0f;
@@ -1037,7 +1097,13 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
         float x[8];
         int l;
         for (l = 0; l < 8; ++l) x[l] = j + l < n ? p[j + l] - top : -100.0f;
-        CRM_F8_STORE(crm_exp8(CRM_F8_LOAD(x)), x);
+        crm_f8 e = crm_exp8(CRM_F8_LOAD(x));
+        if (lines > 0) {
+            float m[8];
+            for (l = 0; l < 8; ++l) m[l] = j + l < n ? level[j + l] : 0.0f;
+            e = crm_times_lines8(e, CRM_F8_LOAD(m), line_a, line_b, lines);
+        }
+        CRM_F8_STORE(e, x);
         if (top_zero) x[last - j] = 0.0f;
         for (l = 0; j + l < n; ++l) {
             p[j + l] = x[l];
@@ -1070,6 +1136,7 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
         const double em3 = (double)(CRM_F8_SUM(m3_8) + m3_tail), et3 = (double)(CRM_F8_SUM(t3_8) + t3_tail);
         double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * em3 / (1.0 - tolerance) + (double)c.odds2 * et3);
         if (c.passes > 0.0f && !top_zero) bound += (double)p[last];
+        if (lines > 0) bound += 2.0 * CRM_LINE_ERROR;
         *bound_out = bound;
     }
 }

@@ -108,18 +108,25 @@ typedef struct crm_factor {
 } crm_factor;
 
 /* A compact belief (the lean tier, crm_compact_expand): the evidence of a voxel that has so far received
- * only pass-throughs and near-identity factors, as sums over those factors. Its belief is
- *   prior(m) · (1 − m)^passes · exp(tilt1·m − tilt2·m²/2 + odds1·t − odds2·t²/2),   t = m / (1 − m),
- * at every level below m = 1 (crm_compact_expand says what it holds at m = 1). All zero: the prior. */
+ * only pass-throughs, near-identity factors and at most CRM_COMPACT_LINES other factors. Its belief is
+ *   prior(m) · (1 − m)^passes · exp(tilt1·m − tilt2·m²/2 + odds1·t − odds2·t²/2) · ∏ line_i(m),
+ * t = m / (1 − m), at every level below m = 1 (crm_compact_expand says what it holds at m = 1). Each
+ * line_i is one factor held exactly, scaled to a largest value of 1 on [0, 1] (crm_line_factor):
+ *   line[i] = w > 0:  w + (1 − w)·m   (evidence of a stop: f ∝ 1 + x·m, x > 0, w = 1 / (1 + x));
+ *   line[i] = −δ < 0: 1 − (1 − δ)·m  (a ray that partly passed: f ∝ (1 − m) + δ·m);
+ *   line[i] = 0:      empty (slots fill in order).
+ * All zero: the prior. */
+#define CRM_COMPACT_LINES 4
 typedef struct crm_compact {
     float passes; /* k: pass-throughs, f ∝ (1 − m) + δ·m with 0 ≤ δ ≤ tolerance */
     float tilt1;  /* Σ x over near-identity factors f ∝ 1 + x·m, |x| ≤ tolerance */
     float tilt2;  /* Σ x² */
     float odds1;  /* Σ δ over the pass-throughs */
     float odds2;  /* Σ δ² */
+    float line[CRM_COMPACT_LINES]; /* the factors held exactly, as above */
 } crm_compact;
 #if !defined(__OPENCL_VERSION__)
-static_assert(sizeof(crm_compact) == 20, "crm_compact must have the same layout on the host and in OpenCL");
+static_assert(sizeof(crm_compact) == 20 + 4 * CRM_COMPACT_LINES, "crm_compact must have the same layout on the host and in OpenCL");
 #endif
 
 #endif /* CRMAP_KERNELS_CRM_TYPES_H */
