@@ -34,20 +34,22 @@ constexpr std::size_t kTrailerSize = 24;
 constexpr const char* kFormatName = "crmap-map";
 // Version 2 adds the lean tier: metadata compact_tolerance and, for a map with compact records, the
 // float grids compact_passes, compact_tilt1, compact_tilt2, compact_odds1, compact_odds2 (a voxel with
-// a histogram has compact_passes = −1). Version 3 adds the records' lines, float grids compact_line0 to
-// compact_line3. Version 1 files (no tier) and version 2 files (records without lines) still load.
+// a histogram has compact_passes = −1). Version 3 adds the series bound's compact_odds3 and the records'
+// lines, compact_line0 to compact_line3. Version 1 files (no tier) and version 2 files (records without
+// them) still load.
 constexpr int kFormatVersion = 3;
-constexpr int kCompactFields = 5 + CRM_COMPACT_LINES;
-constexpr const char* kCompactGridNames[kCompactFields] = {"compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1",
-                                                           "compact_odds2",  "compact_line0", "compact_line1", "compact_line2",
-                                                           "compact_line3"};
+constexpr int kCompactHead = 6;  // the sums before the lines
+constexpr int kCompactFields = kCompactHead + CRM_COMPACT_LINES;
+constexpr const char* kCompactGridNames[kCompactFields] = {
+    "compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1", "compact_odds2",
+    "compact_odds3",  "compact_line0", "compact_line1", "compact_line2", "compact_line3"};
 static_assert(CRM_COMPACT_LINES == 4, "a grid name for every line of a compact record");
 
 // A record's fields in the order of kCompactGridNames.
 void compact_fields(const crm_compact& c, float* out) {
-    const float head[5] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2};
-    for (int g = 0; g < 5; ++g) out[g] = head[g];
-    for (int i = 0; i < CRM_COMPACT_LINES; ++i) out[5 + i] = c.line[i];
+    const float head[kCompactHead] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2, c.odds3};
+    for (int g = 0; g < kCompactHead; ++g) out[g] = head[g];
+    for (int i = 0; i < CRM_COMPACT_LINES; ++i) out[kCompactHead + i] = c.line[i];
 }
 
 std::string belief_grid_name(int j) {
@@ -367,7 +369,7 @@ MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, int version, c
     g.std = read_float_grid(file, "occupancy_std", path);
     for (int j = 0; j < o.levels; ++j) g.belief.push_back(read_float_grid(file, belief_grid_name(j), path));
     if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0])) {
-        // Version 2 records have no lines: they load as records whose lines are empty.
+        // Version 2 records have the first five sums only (load_voxel fills in the rest).
         const int fields = version >= 3 ? kCompactFields : 5;
         for (int f = 0; f < fields; ++f) g.compact.push_back(read_float_grid(file, kCompactGridNames[f], path));
     }
@@ -423,11 +425,17 @@ void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index off
         for (std::size_t g = 0; g < leaves.compact.size(); ++g) fields[g] = leaves.compact[g]->getValue(offset);
         for (float x : fields)
             if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
-        c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], {}};
+        // A version 2 record has no lines, and its δ³ sum is bounded by τ·Σδ² (every δ it took was ≤ τ).
+        const bool former = leaves.compact.size() == 5;
+        const float odds3 = former ? float(impl.options.compact_tolerance) * fields[4] : fields[5];
+        c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], odds3, {}};
+        // Negative sums of squares or cubes would make the series bound claim less than it holds.
+        if (!(c.tilt2 >= 0.0f && c.odds2 >= 0.0f && c.odds3 >= 0.0f))
+            voxel_error(path, "compact record of voxel ", voxel, " has a negative sum of squares or cubes");
         for (int i = 0; i < CRM_COMPACT_LINES; ++i) {
             // A line is 0 (empty), w in [CRM_LINE_MIN, 1) or −δ in (−1, 0) (crm_types.h); anything else
-            // would reach a logarithm outside its domain.
-            const float w = fields[5 + i];
+            // is no factor a record holds.
+            const float w = fields[kCompactHead + i];
             if (!(w == 0.0f || (w >= float(CRM_LINE_MIN) && w < 1.0f) || (w > -1.0f && w < 0.0f)))
                 voxel_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
             c.line[i] = w;

@@ -97,11 +97,37 @@ std::vector<crm_factor> random_line_factors(std::mt19937_64& rng, double tau, in
     return out;
 }
 
+// T³, the largest t³ below m = 1 of the map's tier table (the series bound's argument).
+double t3_top(const Map& map) {
+    const int n = map.levels();
+    return double(map.tier_table()[std::size_t(CRM_TIER_ODDS3 * n + n - 2)]);
+}
+
+// The belief p times the factors, in double, normalised.
+std::vector<double> times_factors(std::vector<double> p, const std::vector<crm_factor>& factors) {
+    const std::size_t n = p.size();
+    for (const crm_factor& f : factors) {
+        double sum = 0.0;
+        for (std::size_t j = 0; j < n; ++j) sum += (p[j] *= std::max(0.0, double(f.a) * double(j) / double(n - 1) + double(f.b)));
+        for (double& x : p) x /= sum;
+    }
+    return p;
+}
+
+double total_variation(const std::vector<double>& p, const std::vector<double>& q) {
+    double tv = 0.0;
+    for (std::size_t j = 0; j < p.size(); ++j) tv += std::fabs(p[j] - q[j]);
+    return tv;
+}
+
 TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
     // Over randomised counts and mixes of pass-throughs and near-identities, with up to a record's lines
-    // of other factors among them, the compact record's belief is within its own total-variation bound
-    // of the exact product (plus float rounding of the masses: 2e-5 over 50 levels), and mean and
-    // variance follow.
+    // of other factors among them, the record takes the factors it can (a prefix) and its belief is
+    // within its own total-variation bound of the exact product of that prefix (plus float rounding of
+    // the masses: 2e-5 over 50 levels), and mean and variance follow. The bound's series part holds for
+    // every level, so it still holds after more evidence (returns, partial passes) multiplies both
+    // beliefs: within e^(2S) − 1 of the exact product then, for records whose m = 1 mass is exactly 0
+    // (an exact pass) or that hold no pass.
     std::mt19937_64 rng(11);
     for (double tau : {1e-3, 1e-2, 3e-2}) {
         Map map(tiered_options(tau));
@@ -116,7 +142,11 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             std::vector<crm_u32> order(factors.size());
             for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
             int skipped = 0;
-            ASSERT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), int(factors.size()));
+            const int taken = crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, map.tier_table().data(), map.level_values().data(), map.levels(), &skipped);
+            ASSERT_GE(taken, 1);
+            factors.resize(std::size_t(taken));
+            const double series = crm_compact_series_bound(c, tau, t3_top(map));
+            EXPECT_LE(series, 0.5 * tau);
             std::vector<float> p(static_cast<std::size_t>(n));
             double bound = 0.0;
             float mean = 0.0f;
@@ -125,15 +155,22 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             crm_belief_stats(p.data(), map.level_values().data(), n, &stats_mean, &stats_var);
             EXPECT_EQ(mean, stats_mean);  // the cached mean is exactly the statistics of the belief
             const auto exact = brute_force_belief(map, factors);
-            double tv = 0.0, mean_c = 0.0, mean_e = 0.0;
+            std::vector<double> compact(p.begin(), p.end()), floored(exact);
+            for (double& x : floored) x = std::max(x, double(CRM_MASS_FLOOR));
+            double mean_c = 0.0, mean_e = 0.0;
             for (int j = 0; j < n; ++j) {
-                const double floored = std::max(exact[std::size_t(j)], double(CRM_MASS_FLOOR));
-                tv += std::fabs(double(p[std::size_t(j)]) - floored);
-                mean_c += double(p[std::size_t(j)]) * j / (n - 1);
-                mean_e += floored * j / (n - 1);
+                mean_c += compact[std::size_t(j)] * j / (n - 1);
+                mean_e += floored[std::size_t(j)] * j / (n - 1);
             }
-            EXPECT_LE(tv, bound + 2e-5) << "tau " << tau << " trial " << trial << " count " << count;
+            EXPECT_LE(total_variation(compact, floored), bound + 2e-5) << "tau " << tau << " trial " << trial << " count " << count;
             EXPECT_LE(std::fabs(mean_c - mean_e), bound + 2e-5);
+            // More evidence: a handful of returns and partial passes, on both beliefs.
+            const bool top_exact = c.passes == 0.0f || c.odds1 / c.passes < 1e-30f;
+            if (!top_exact) continue;
+            const auto later = random_line_factors(rng, tau, 1 + int(rng() % 12));
+            const double later_tv = total_variation(times_factors(compact, later), times_factors(floored, later));
+            EXPECT_LE(later_tv, std::expm1(2.0 * (series + CRM_LINE_ERROR)) + 2e-5)
+                << "tau " << tau << " trial " << trial << " after " << later.size() << " more factors";
         }
     }
 }
@@ -141,22 +178,34 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
 TEST(Tier, ARecordHoldsItsLinesAndStopsAtTheNext) {
     // A record takes CRM_COMPACT_LINES factors that are not simple, in order, and stops at the next; a stop
     // so strong that its smallest value is below CRM_LINE_MIN, or a factor ∝ m, needs a histogram at once.
+    // A simple pass-through the series bound has no room for takes a line.
     const double tau = 0.03;
+    Map map(tiered_options(tau));
     std::mt19937_64 rng(5);
-    std::vector<crm_factor> factors = random_simple_factors(rng, tau, 10, 0.5);
+    std::vector<crm_factor> factors = random_simple_factors(rng, 1e-5, 10, 0.5);  // well within the series bound
     const auto lines = random_line_factors(rng, tau, CRM_COMPACT_LINES + 1);
     for (std::size_t i = 0; i < lines.size(); ++i) factors.insert(factors.begin() + std::ptrdiff_t(2 * i + 1), lines[i]);
     std::vector<crm_u32> order(factors.size());
     for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
     crm_compact c{};
     int skipped = 0;
-    EXPECT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, &skipped), 2 * CRM_COMPACT_LINES + 1);
+    EXPECT_EQ(crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, map.tier_table().data(), map.level_values().data(), map.levels(), &skipped), 2 * CRM_COMPACT_LINES + 1);
     for (int i = 0; i < CRM_COMPACT_LINES; ++i) EXPECT_NE(c.line[i], 0.0f);
     const double x = 2.0 / CRM_LINE_MIN;  // 1 / (1 + x) below CRM_LINE_MIN
     for (const crm_factor f : {crm_factor{float(x / (1.0 + x)), float(1.0 / (1.0 + x))}, crm_factor{1.0f, 0.0f}}) {
         double value = 0.0;
         EXPECT_EQ(crm_factor_kind(f, tau, &value), CRM_FACTOR_FULL);
     }
+    // A pass-through with δ = τ is simple, but its series term at the top level, (τ·T)³/3, is past τ/2:
+    // the record holds it as the line −δ and its sums stay as they were.
+    const crm_factor wide{float(tau - 1.0), 1.0f};
+    double value = 0.0;
+    ASSERT_EQ(crm_factor_kind(wide, tau, &value), CRM_FACTOR_PASS);
+    crm_compact d{};
+    const crm_u32 first = 0;
+    EXPECT_EQ(crm_compact_absorb(&d, &wide, &first, 1, tau, map.tier_table().data(), map.level_values().data(), map.levels(), &skipped), 1);
+    EXPECT_EQ(d.passes, 0.0f);
+    EXPECT_EQ(d.line[0], float(-value));
 }
 
 TEST(Tier, PurePassesAreHeldExactly) {
@@ -375,7 +424,9 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
     passes_only.save(v3);
     auto as_version2 = [](openvdb::GridPtrVec& grids, openvdb::MetaMap& meta) {
         grids.erase(std::remove_if(grids.begin(), grids.end(),
-                                   [](const openvdb::GridBase::Ptr& g) { return g->getName().rfind("compact_line", 0) == 0; }),
+                                   [](const openvdb::GridBase::Ptr& g) {
+                                       return g->getName().rfind("compact_line", 0) == 0 || g->getName() == "compact_odds3";
+                                   }),
                     grids.end());
         meta.removeMeta("crmap_format_version");
         meta.insertMeta("crmap_format_version", openvdb::Int32Metadata(2));

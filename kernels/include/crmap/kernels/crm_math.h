@@ -844,7 +844,8 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
  * five sums (crm_compact), not N masses. At tolerance τ a factor is simple when |x| ≤ τ (near-identity)
  * or 0 ≤ δ ≤ τ (pass-through); crm_factor_kind decides. Pure pass-throughs are held exactly.
  *
- * Lines. Up to CRM_COMPACT_LINES factors that are not simple are held exactly, each as one float (a line
+ * Lines. Up to CRM_COMPACT_LINES other factors (those that are not simple, and simple ones the series'
+ * bound below has no room for) are held exactly, each as one float (a line
  * f ∝ A + B·m scaled to a largest value of 1 on [0, 1], crm_types.h): the partial passes of rays that may
  * have stopped before the voxel, f ∝ (1 − m) + δ·m with τ < δ < 1, which are most of a LiDAR map's other
  * factors, and the evidence of a stop, f ∝ 1 + x·m with x > τ, while its smallest value 1/(1 + x) is at
@@ -853,17 +854,30 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
  * (read as 0 on every device, a share below 2e-14 of the largest) stay under CRM_LINE_ERROR per level,
  * relative.
  *
- * Error bound (crm_compact_belief computes it). The compact log-mass at level j < N − 1 differs from the exact one by
- * ΔL_j = −Σ R (plus the lines' CRM_LINE_ERROR), so |ΔL_j| ≤ (τ/3)·(Σx²·m_j³/(1 − τ) + Σδ²·t_j³) (using |x|³ ≤ τx², δ³ ≤ τδ²). Beliefs whose
- * log-masses differ by ΔL differ in total variation by at most 2·E_p|ΔL| to first order, which bounds the
- * change of the mean and of P(m > 0.5). At m = 1, t is infinite: the exact mass there is
- * prior·∏δ_i·∏(1 + x_i); the compact form holds its upper bound prior·(Σδ/k)^k·e^{Σx} (the arithmetic mean
- * bounds the geometric), and 0 when Σδ = 0 (every pass exact), so its error there is at most the compact
- * mass p_top itself. Altogether
- *   TV(compact, exact) ≤ (2τ/3)·(tilt2·E_p[m³]/(1 − τ) + odds2·E_p[t³]) + p_top + 2·CRM_LINE_ERROR
- * (p_top only if odds1 > 0, the last term only if the record holds a line), with E_p over the compact
- * belief. The engine keeps a voxel compact while this is ≤ τ and every factor is simple or finds a free
- * line; otherwise it materialises the histogram (promotes the voxel) and goes on there.
+ * The floor. Exact CRM floors every mass at CRM_MASS_FLOOR after every update, so a level that passes have
+ * pushed down to the floor climbs back from there when returns arrive; the product the record holds has
+ * no floor until it is materialised, so the same level would climb from far below it. A record therefore
+ * takes the evidence of a stop only while no level below m = 1 of its belief is under CRM_FLOOR_MARGIN
+ * (the levels a stop raises; m = 1 stays as close to its neighbour as in exact CRM); otherwise the voxel
+ * is promoted and the floor takes over, as in exact CRM. Pass-throughs only lower those levels, so
+ * between stops the floor cannot bind in a way the record misses.
+ *
+ * Error bound. The compact log-mass at level j < N − 1 differs from the exact one by ΔL_j = −Σ R (plus the
+ * lines' CRM_LINE_ERROR), so, with |x|³ ≤ τx² and t_j ≤ T = t_{N−2} (the largest odds below m = 1),
+ *   |ΔL_j| ≤ S = (τ/3)·tilt2/(1 − τ) + odds3·T³/3,      odds3 = Σδ³ over the pass-throughs.
+ * S bounds the log-mass error at every level below m = 1, however improbable that level is now, so it
+ * holds whatever evidence the voxel receives later: beliefs whose log-masses differ by at most S differ
+ * in total variation by at most e^(2S) − 1, before and after any further factors. (A bound weighted by
+ * the present belief would not: a level the passes made improbable, where the series is worst since
+ * t_j is largest, becomes the mode once returns arrive.) crm_compact_absorb keeps S ≤ τ/2: a simple
+ * factor that would take it past goes to a line instead, or promotes the voxel. At m = 1, t is
+ * infinite: the exact mass there is prior·∏δ_i·∏(1 + x_i); the compact form holds its upper bound
+ * prior·(Σδ/k)^k·e^{Σx} (the arithmetic mean bounds the geometric), and 0 when Σδ = 0 (every pass
+ * exact), so its error there is at most the compact mass p_top itself. crm_compact_belief reports
+ *   bound = 2·S + p_top + 2·CRM_LINE_ERROR
+ * (p_top only if odds1 > 0, the last term only if the record holds a line), and the engine keeps a voxel
+ * compact while bound ≤ τ; otherwise it materialises the histogram (promotes the voxel) and goes on
+ * there.
  */
 
 /* What the lean tier makes of a factor (crm_factor_kind). */
@@ -876,13 +890,30 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
 /* The smallest value on [0, 1] of a factor a line holds: CRM_COMPACT_LINES of them multiply to at least
  * 2^-80, a normal float. */
 #define CRM_LINE_MIN 9.5367431640625e-07 /* 2^-20 */
+/* The smallest mass below m = 1 a record's belief may hold when it takes the evidence of a stop: 100 times
+ * the floor (the floor, in the lean tier's comment above). */
+#define CRM_FLOOR_MARGIN 1.0e-28f
 /* The relative error of a mass from the lines (above): 2·CRM_COMPACT_LINES roundings of 2^-24 and the
  * masses read as 0, with room to spare. */
 #define CRM_LINE_ERROR 1.0e-6
 
+/* The crm_compact.line value of a factor f ∝ 1 + x·m of b > 0: −δ (δ = 1 + x) when x < 0 and δ > 0, w =
+ * 1 / (1 + x) when x > 0 and w ≥ CRM_LINE_MIN; 0 when no line holds it (δ ≤ 0, a weaker w, x = 0). In
+ * double, which every fp64 device divides correctly rounded. */
+CRM_FN double crm_line_value(crm_factor f)
+{
+    const double sum = (double)f.a + (double)f.b; /* exact in double */
+    if (f.a < 0.0f) return sum > 0.0 ? -(f.b == 1.0f ? sum : sum / (double)f.b) : 0.0;
+    if (f.a > 0.0f) {
+        const double w = (double)f.b / sum;
+        return w >= CRM_LINE_MIN ? w : 0.0;
+    }
+    return 0.0;
+}
+
 /* Classifies a factor at tolerance τ; for the simple kinds, *value receives x or δ, for a line its
- * crm_compact.line value (w or −δ); all computed in double, which every fp64 device divides correctly
- * rounded. */
+ * crm_compact.line value (crm_line_value); all computed in double, which every fp64 device divides
+ * correctly rounded. */
 CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
 {
     if (f.b < 0.0f) return CRM_FACTOR_MARKER;
@@ -899,56 +930,20 @@ CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
         *value = delta;
         return CRM_FACTOR_PASS;
     }
-    if (x < 0.0 && delta > 0.0) { /* a partial pass, τ < δ < 1 */
-        *value = -delta;
+    /* A partial pass (τ < δ < 1) or the evidence of a stop, f ∝ w + (1 − w)·m, w = b / (a + b). */
+    const double line = crm_line_value(f);
+    if (line != 0.0) {
+        *value = line;
         return CRM_FACTOR_LINE;
-    }
-    if (x > 0.0) { /* evidence of a stop: f ∝ w + (1 − w)·m, w = b / (a + b) = 1 / (1 + x) */
-        const double w = (double)f.b / sum;
-        if (w >= CRM_LINE_MIN) {
-            *value = w;
-            return CRM_FACTOR_LINE;
-        }
     }
     return CRM_FACTOR_FULL;
 }
 
-/* Adds factors[order[k]], k = 0, 1, …, in order to a compact record until the first that is neither
- * simple at tolerance τ nor a line with a free slot, and returns how many it took (count when it took
- * them all). Skip markers are counted in *skipped; none markers are passed over. */
-CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order,
-                              int count, double tolerance, int* skipped)
+/* The lean tier's series bound S (above) of a record at tolerance τ; t3_top is T³, the tier table's
+ * t³ at level N − 2 (CRM_TIER_ODDS3). */
+CRM_FN double crm_compact_series_bound(crm_compact c, double tolerance, double t3_top)
 {
-    crm_compact c = *record;
-    int k = 0;
-    for (; k < count; ++k) {
-        const crm_factor f = factors[order[k]];
-        double value = 0.0;
-        const int kind = crm_factor_kind(f, tolerance, &value);
-        if (kind == CRM_FACTOR_FULL) break;
-        if (kind == CRM_FACTOR_MARKER) {
-            if (f.b == CRM_SKIP_B) *skipped = *skipped + 1;
-            continue;
-        }
-        const float v = (float)value;
-        if (kind == CRM_FACTOR_LINE) {
-            int i = 0;
-            while (i < CRM_COMPACT_LINES && c.line[i] != 0.0f) ++i;
-            if (i == CRM_COMPACT_LINES) break; /* every line taken: needs a histogram */
-            c.line[i] = v;
-            continue;
-        }
-        if (kind == CRM_FACTOR_IDENTITY) {
-            c.tilt1 = c.tilt1 + v;
-            c.tilt2 = c.tilt2 + v * v;
-        } else {
-            c.passes = c.passes + 1.0f;
-            c.odds1 = c.odds1 + v;
-            c.odds2 = c.odds2 + v * v;
-        }
-    }
-    *record = c;
-    return k;
+    return (tolerance / 3.0) * ((double)c.tilt2 / (1.0 - tolerance)) + (double)c.odds3 * t3_top / 3.0;
 }
 
 /* e^x for x ≤ 0, eight lanes, from +, × and bit operations only (the same bits on every device): x = k·ln2 + r
@@ -985,22 +980,20 @@ CRM_FN crm_f8 crm_times_lines8(crm_f8 e, crm_f8 m, const float* a, const float* 
 /* The map's tier table: CRM_TIER_ROWS rows of n floats. The first three the host computes in double and
  * rounds once (ln prior_j, ln(1 − m_j) and t_j = m_j / (1 − m_j), the last two 0 at m = 1, handled apart,
  * see above); crm_tier_table_powers derives the rest, the powers of m_j and t_j that every
- * materialisation uses, rounded as the expressions m·m, m·m·m, t·t and t·t·t are. */
+ * materialisation and the series bound use, rounded as the expressions m·m, t·t and t·t·t are. */
 #define CRM_TIER_LN_PRIOR 0
 #define CRM_TIER_LN_1M 1
 #define CRM_TIER_ODDS 2
 #define CRM_TIER_M2 3
-#define CRM_TIER_M3 4
-#define CRM_TIER_ODDS2 5
-#define CRM_TIER_ODDS3 6
-#define CRM_TIER_ROWS 7
+#define CRM_TIER_ODDS2 4
+#define CRM_TIER_ODDS3 5
+#define CRM_TIER_ROWS 6
 
 CRM_FN void crm_tier_table_powers(float* table, const float* level, int n)
 {
     for (int j = 0; j < n; ++j) {
         const float m = level[j], t = table[CRM_TIER_ODDS * n + j];
         table[CRM_TIER_M2 * n + j] = m * m;
-        table[CRM_TIER_M3 * n + j] = m * m * m;
         table[CRM_TIER_ODDS2 * n + j] = t * t;
         table[CRM_TIER_ODDS3 * n + j] = t * t * t;
     }
@@ -1009,18 +1002,15 @@ CRM_FN void crm_tier_table_powers(float* table, const float* level, int n)
 /* Materialises a compact record: the n masses of its belief, normalised as crm_normalise does and floored
  * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table (above). In the same passes, when
  * mean_out is not 0, the mean Σ m_j p_j summed exactly as crm_belief_stats sums it, and, when bound_out is
- * not 0, the total-variation bound above at tolerance τ. Three passes over the levels: the log-masses and
- * their largest value; e^(L_j − top) and its sum; the normalisation with the moments; before them, for a
- * record with lines, −ln ∏ line_i(m_j) into p. */
+ * not 0, the bound above at tolerance τ. Three passes over the levels: the log-masses and their largest
+ * value; e^(L_j − top), times the lines, and its sum; the normalisation with the mean. */
 CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, double tolerance,
                                float* p, float* mean_out, double* bound_out)
 {
     const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
     const CRM_GLOBAL float* odds = table + CRM_TIER_ODDS * n;
     const CRM_GLOBAL float* m2 = table + CRM_TIER_M2 * n;
-    const CRM_GLOBAL float* m3 = table + CRM_TIER_M3 * n;
     const CRM_GLOBAL float* t2 = table + CRM_TIER_ODDS2 * n;
-    const CRM_GLOBAL float* t3 = table + CRM_TIER_ODDS3 * n;
     const float half_tilt2 = c.tilt2 * 0.5f, half_odds2 = c.odds2 * 0.5f;
     const crm_f8 k8 = CRM_F8_SPLAT(c.passes), tilt1 = CRM_F8_SPLAT(c.tilt1), tilt2 = CRM_F8_SPLAT(half_tilt2);
     const crm_f8 odds1 = CRM_F8_SPLAT(c.odds1), odds2 = CRM_F8_SPLAT(half_odds2);
@@ -1110,31 +1100,27 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
             tail = tail + x[l];
         }
     }
-    /* Normalise, floor, and the mean in crm_belief_stats' order, with E[m³] and E[t³] for the bound. */
+    /* Normalise, floor, and the mean in crm_belief_stats' order. */
     const float inv = crm_recip(CRM_F8_SUM(acc) + tail);
     const crm_f8 inv8 = CRM_F8_SPLAT(inv), floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
-    crm_f8 mean8 = CRM_F8_SPLAT(0.0f), m3_8 = CRM_F8_SPLAT(0.0f), t3_8 = CRM_F8_SPLAT(0.0f);
-    float mean_tail = 0.0f, m3_tail = 0.0f, t3_tail = 0.0f;
+    crm_f8 mean8 = CRM_F8_SPLAT(0.0f);
+    float mean_tail = 0.0f;
     for (j = 0; j + 8 <= n; j += 8) {
         crm_f8 v = CRM_F8_LOAD(p + j) * inv8;
         v = v > floor8 ? v : floor8;
         CRM_F8_STORE(v, p + j);
         mean8 = mean8 + v * CRM_F8_LOAD(level + j);
-        m3_8 = m3_8 + v * CRM_F8_LOAD(m3 + j);
-        t3_8 = t3_8 + v * CRM_F8_LOAD(t3 + j);
     }
     for (; j < n; ++j) {
         float v = p[j] * inv;
         v = v > CRM_MASS_FLOOR ? v : CRM_MASS_FLOOR;
         p[j] = v;
         mean_tail = mean_tail + v * level[j];
-        m3_tail = m3_tail + v * m3[j];
-        t3_tail = t3_tail + v * t3[j];
     }
     if (mean_out) *mean_out = CRM_F8_SUM(mean8) + mean_tail;
     if (bound_out) {
-        const double em3 = (double)(CRM_F8_SUM(m3_8) + m3_tail), et3 = (double)(CRM_F8_SUM(t3_8) + t3_tail);
-        double bound = (2.0 / 3.0) * tolerance * ((double)c.tilt2 * em3 / (1.0 - tolerance) + (double)c.odds2 * et3);
+        const double t3_top = n >= 2 ? (double)table[CRM_TIER_ODDS3 * n + n - 2] : 0.0;
+        double bound = 2.0 * crm_compact_series_bound(c, tolerance, t3_top);
         if (c.passes > 0.0f && !top_zero) bound += (double)p[last];
         if (lines > 0) bound += 2.0 * CRM_LINE_ERROR;
         *bound_out = bound;
@@ -1147,7 +1133,63 @@ CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, con
     crm_compact_belief(c, table, level, n, 0.0, p, 0, 0);
 }
 
-/* K2 for a compact voxel: takes its factors in order while they are simple (crm_compact_absorb, skip
+/* Adds factors[order[k]], k = 0, 1, …, in order to a compact record at tolerance τ until the first it
+ * cannot take, and returns how many it took (count when it took them all). A simple factor goes into the
+ * sums while the series bound S stays ≤ τ/2, else into a free line like any factor a line holds; a
+ * factor with neither needs a histogram. The evidence of a stop is taken only while no level below
+ * m = 1 of the record's belief is under CRM_FLOOR_MARGIN (the floor, above). `table` and `level` as
+ * crm_compact_belief takes them. Skip markers are counted in *skipped; none markers are passed over. */
+CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order,
+                              int count, double tolerance, const CRM_GLOBAL float* table, const float* level, int n, int* skipped)
+{
+    const double t3_top = n >= 2 ? (double)table[CRM_TIER_ODDS3 * n + n - 2] : 0.0;
+    crm_compact c = *record;
+    int k = 0;
+    for (; k < count; ++k) {
+        const crm_factor f = factors[order[k]];
+        double value = 0.0;
+        const int kind = crm_factor_kind(f, tolerance, &value);
+        if (kind == CRM_FACTOR_FULL) break;
+        if (kind == CRM_FACTOR_MARKER) {
+            if (f.b == CRM_SKIP_B) *skipped = *skipped + 1;
+            continue;
+        }
+        if (kind != CRM_FACTOR_LINE) {
+            const float v = (float)value;
+            crm_compact d = c;
+            if (kind == CRM_FACTOR_IDENTITY) {
+                d.tilt1 = d.tilt1 + v;
+                d.tilt2 = d.tilt2 + v * v;
+            } else {
+                d.passes = d.passes + 1.0f;
+                d.odds1 = d.odds1 + v;
+                d.odds2 = d.odds2 + v * v;
+                d.odds3 = d.odds3 + v * v * v;
+            }
+            if (crm_compact_series_bound(d, tolerance, t3_top) <= 0.5 * tolerance) {
+                c = d;
+                continue;
+            }
+            value = crm_line_value(f); /* past the series' bound: exactly, in a line */
+            if (value == 0.0) break;
+        }
+        int i = 0;
+        while (i < CRM_COMPACT_LINES && c.line[i] != 0.0f) ++i;
+        if (i == CRM_COMPACT_LINES) break; /* every line taken: needs a histogram */
+        if (value > 0.0) { /* a stop raises the levels that passes lowered: none may sit at the floor */
+            float p[CRM_BELIEF_CAPACITY];
+            crm_compact_belief(c, table, level, n, 0.0, p, 0, 0);
+            int j = 0;
+            while (j < n - 1 && p[j] >= CRM_FLOOR_MARGIN) ++j;
+            if (j < n - 1) break;
+        }
+        c.line[i] = (float)value;
+    }
+    *record = c;
+    return k;
+}
+
+/* K2 for a compact voxel: takes its factors in order while the record can (crm_compact_absorb, skip
  * markers counted in *skipped) and returns how many it took. When it took them all, *mean_out receives the
  * mean of the belief the record now holds (the value every query of it reads) and *promote is 1 if the
  * record's error bound exceeds τ; when it took fewer, *promote is 1 and the mean is left to the caller,
@@ -1156,7 +1198,7 @@ CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL f
                               const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order, int count,
                               double tolerance, float* mean_out, int* skipped, int* promote)
 {
-    const int taken = crm_compact_absorb(record, factors, order, count, tolerance, skipped);
+    const int taken = crm_compact_absorb(record, factors, order, count, tolerance, table, level, n, skipped);
     if (taken < count) {
         *promote = 1;
         return taken;

@@ -108,7 +108,8 @@ typedef struct crm_factor {
 } crm_factor;
 
 /* A compact belief (the lean tier, crm_compact_expand): the evidence of a voxel that has so far received
- * only pass-throughs, near-identity factors and at most CRM_COMPACT_LINES other factors. Its belief is
+ * only pass-throughs and near-identity factors (as sums while their series stays within its bound) and at
+ * most CRM_COMPACT_LINES other factors (held exactly). Its belief is
  *   prior(m) · (1 − m)^passes · exp(tilt1·m − tilt2·m²/2 + odds1·t − odds2·t²/2) · ∏ line_i(m),
  * t = m / (1 − m), at every level below m = 1 (crm_compact_expand says what it holds at m = 1). Each
  * line_i is one factor held exactly, scaled to a largest value of 1 on [0, 1] (crm_line_factor):
@@ -123,10 +124,11 @@ typedef struct crm_compact {
     float tilt2;  /* Σ x² */
     float odds1;  /* Σ δ over the pass-throughs */
     float odds2;  /* Σ δ² */
+    float odds3;  /* Σ δ³ (the series bound, crm_compact_series_bound) */
     float line[CRM_COMPACT_LINES]; /* the factors held exactly, as above */
 } crm_compact;
 #if !defined(__OPENCL_VERSION__)
-static_assert(sizeof(crm_compact) == 20 + 4 * CRM_COMPACT_LINES, "crm_compact must have the same layout on the host and in OpenCL");
+static_assert(sizeof(crm_compact) == 24 + 4 * CRM_COMPACT_LINES, "crm_compact must have the same layout on the host and in OpenCL");
 #endif
 
 #endif /* CRMAP_KERNELS_CRM_TYPES_H */
