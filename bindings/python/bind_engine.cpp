@@ -99,7 +99,7 @@ py::class_<SharedMap> bind_map_class(py::module_& m) {
              "mass), floored at e^-63.75 of it); every method and backend works in each. prior_mean 0: derived from "
              "prior_free_path_m (m), the prior chance 1 - exp(-voxel_size_m / prior_free_path_m) that an unknown voxel "
              "blocks a ray. compact_tolerance: the lean "
-             "tier's τ (0: exact CRM, a histogram per voxel); a voxel stays a 36-byte compact record while its factors "
+             "tier's τ (0: exact CRM, a histogram per voxel); a voxel stays a 40-byte compact record while its factors "
              "are pass-throughs or near-identities within τ or at most four others (held exactly) and its error bound "
              "stays within τ.")
         .def_property_readonly("compact_tolerance", [](const SharedMap& m) { return m.map.options().compact_tolerance; })

@@ -271,7 +271,7 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     topology = next_topology();
     if (tiered()) {
         // A new voxel is a compact record of no evidence: its index entry, its mean, its record and its
-        // histogram index (40 bytes).
+        // histogram index (44 bytes).
         compact.resize(compact.size() + count, crm_compact{});
         hist.resize(hist.size() + count, -1);
         mean.resize(mean.size() + count, prior_mean);

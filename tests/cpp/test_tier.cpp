@@ -208,6 +208,56 @@ TEST(Tier, ARecordHoldsItsLinesAndStopsAtTheNext) {
     EXPECT_EQ(d.line[0], float(-value));
 }
 
+TEST(Tier, AStopAfterPassesReachedTheFloorPromotes) {
+    // Exact CRM floors every mass after every update, so levels that passes pushed to the floor climb
+    // back from it when returns arrive; a record cannot, so it takes no stop once a level below m = 1 is
+    // under CRM_FLOOR_MARGIN. Few passes leave every level above it and the stop is taken.
+    const double tau = 0.03;
+    Map map(tiered_options(tau));
+    const double x = 200.0;
+    const crm_factor stop{float(x / (1.0 + x)), float(1.0 / (1.0 + x))};
+    for (int passes : {3, 300}) {
+        std::vector<crm_factor> factors(std::size_t(passes), crm_factor{-1.0f, 1.0f});
+        factors.push_back(stop);
+        std::vector<crm_u32> order(factors.size());
+        for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
+        crm_compact c{};
+        int skipped = 0;
+        const int taken = crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, map.tier_table().data(),
+                                             map.level_values().data(), map.levels(), &skipped);
+        EXPECT_EQ(taken, passes == 3 ? passes + 1 : passes) << passes << " passes";
+    }
+}
+
+TEST(Tier, ReturnsAfterManyPassesAgreeWithExactCrm) {
+    // Hundreds of no-returns through a voxel, then returns from it: the tiered map's mean there follows
+    // exact CRM's (the floor rule above; without it the record's levels climb from far below the floor).
+    auto mean_at_end = [](double tolerance) {
+        MapOptions o = tiered_options(tolerance);
+        Map map(o);
+        crmap::Integrator integ(map);
+        crmap::sensors::LidarModel lidar;
+        std::vector<crmap::RayInput> passes;
+        for (int k = 0; k < 400; ++k) {
+            crmap::RayInput r;
+            r.origin_world = {0.0, 0.0, 0.0};
+            r.direction_world = {1.0, 0.0, 0.0};
+            r.extent_m = 4.0;
+            r.model.kind = CRM_RAY_NO_RETURN;
+            passes.push_back(r);
+        }
+        for (int k = 0; k < 4; ++k) integ.integrate(passes);
+        const double pts[3] = {2.0, 0.0, 0.0};
+        for (int k = 0; k < 30; ++k) crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
+        float mean;
+        map.mean(PointSpan(pts, 1), &mean);
+        return mean;
+    };
+    const float exact = mean_at_end(0.0), tiered = mean_at_end(0.03);
+    EXPECT_GT(exact, 0.5f);
+    EXPECT_NEAR(tiered, exact, 1e-3);
+}
+
 TEST(Tier, PurePassesAreHeldExactly) {
     // k exact pass-throughs: prior × (1 − m)^k, to float precision of the masses (1e-5 relative where
     // the mass is above 1e-20; the exp and the tables each round once).

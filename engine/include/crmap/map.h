@@ -103,12 +103,12 @@ struct MapOptions {
     /// How beliefs are stored (memory against precision; Map::memory_bytes counts it).
     BeliefStorage storage = BeliefStorage::Float32;
     /// The lean tier's tolerance τ, in [0, 0.1]. 0: exact CRM, every voxel a histogram from its first
-    /// update. τ > 0: a voxel holds a compact record of 36 bytes (crm_compact) while every factor it
-    /// receives is a pass-through (1 − m) + δ·m with δ ≤ τ, a near-identity 1 + x·m with |x| ≤ τ or one
-    /// of the record's CRM_COMPACT_LINES other factors held exactly, and while the bound on the total
-    /// variation between that record and the exact belief stays ≤ τ (kernels/crm_math.h, "The lean
-    /// tier"); at the first factor or bound beyond that, the histogram is materialised in the map's
-    /// storage and updated exactly from then on.
+    /// update. τ > 0: a voxel holds a compact record of 40 bytes (crm_compact) while every factor it
+    /// receives is a pass-through (1 − m) + δ·m with δ ≤ τ or a near-identity 1 + x·m with |x| ≤ τ (as
+    /// sums) or one of the record's CRM_COMPACT_LINES other factors (held exactly), and while the bound
+    /// on the total variation between that record and the exact belief, which holds whatever evidence
+    /// follows, stays ≤ τ (kernels/crm_math.h, "The lean tier"); at the first factor or bound beyond
+    /// that, the histogram is materialised in the map's storage and updated exactly from then on.
     double compact_tolerance = 0.03;
     /// The scene's mean free path λ (m) behind a prior_mean of 0: the prior chance that an unknown voxel of
     /// edge s blocks a ray is 1 − e^(−s/λ), the same belief about the world at every voxel size (crm.md §1).
