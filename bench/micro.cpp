@@ -174,7 +174,8 @@ void BM_UpdateVoxelScattered(benchmark::State& state) {
 BENCHMARK(BM_UpdateVoxelScattered)->Arg(0)->Arg(1)->Arg(2)->Arg(3);
 
 // K2 of a compact voxel (the lean tier) with four simple factors: two exact passes, a near-pass and a
-// near-identity; the record absorbs them and the mean and error bound of its belief are recomputed.
+// near-identity, small enough that the series bound has room for them over the records' working range;
+// the record absorbs them and the mean and error bound of its belief are recomputed.
 void BM_UpdateCompactVoxel(benchmark::State& state) {
     crmap::MapOptions mo;
     mo.prior_mean = 0.1;
@@ -183,13 +184,14 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
     const std::size_t voxels = 4096;
     std::vector<crm_compact> records(voxels, crm_compact{});
     std::vector<float> m(voxels);
-    const crm_factor f[4] = {{-1.0f, 1.0f}, {-1.0f, 1.0f}, {-0.995f, 1.0f}, {0.004f, 0.996f}};
+    const crm_factor f[4] = {{-1.0f, 1.0f}, {-1.0f, 1.0f}, {-0.9998f, 1.0f}, {0.004f, 0.996f}};
     const crm_u32 order[4] = {0, 1, 2, 3};
     std::size_t i = 0;
     for (auto _ : state) {
         int skipped = 0, promote = 0;
         crm_update_compact(&records[i], map.tier_table().data(), map.level_values().data(), 50, f, order, 4, mo.compact_tolerance, &m[i],
                            &skipped, &promote);
+        if (promote) state.SkipWithError("the record was promoted: the benchmark's factors left the series bound");
         benchmark::DoNotOptimize(promote);
         if (records[i].passes > 3000.0f) records[i] = crm_compact{};  // keep the records in their working range
         i = (i + 1) % voxels;
