@@ -1,9 +1,10 @@
 # The research harness as a library: throughput against the peers (`crmap bench`), batched against
-# sequential CRM (`crmap divergence`) and the multi-robot exchange simulation (`crmap exchange-sim`).
+# sequential CRM (`crmap divergence`), the lean tier's factor census (`crmap census`) and the multi-robot
+# exchange simulation (`crmap exchange-sim`).
 # Typed options in, typed results out; the tool and the bindings write them as JSON or tables.
 find_package(nlohmann_json CONFIG REQUIRED)
 add_library(crmap_bench SHARED src/hku_frames.cpp src/throughput.cpp src/throughput_runs.cpp src/throughput_format.cpp
-                        src/demo.cpp src/divergence.cpp src/machine.cpp src/settings.cpp src/stats.cpp src/text.cpp
+                        src/census.cpp src/demo.cpp src/divergence.cpp src/machine.cpp src/settings.cpp src/stats.cpp src/text.cpp
                         src/exchange_sim.cpp src/exchange_sim_data.cpp src/exchange_sim_team.cpp)
 add_library(crmap::bench ALIAS crmap_bench)
 target_include_directories(crmap_bench PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "common.h"
+#include "crmap/bench/census.h"
 #include "crmap/bench/divergence.h"
 #include "crmap/bench/throughput.h"
 #include "crmap/errors.h"
@@ -29,7 +30,13 @@ struct DivergenceCommandOptions {
     std::string json_path;
 };
 
-// The HKU sequence both commands measure on; throws IoError naming the folder when it is absent.
+struct CensusCommandOptions {
+    crmap::bench::CensusOptions run;
+    std::string data_dir;
+    std::string json_path;
+};
+
+// The HKU sequence the commands measure on; throws IoError naming the folder when it is absent.
 std::string hku_dir(const std::string& data_option) {
     const std::string dir = resolve_data_dir(data_option) + "/lidar3d_hku1";
     if (!is_dir(dir)) throw crmap::IoError("no HKU data at " + dir + " (set CRMAP_DATA or --data)");
@@ -58,6 +65,16 @@ int run_divergence(DivergenceCommandOptions& o) {
     const crmap::bench::DivergenceResult result = crmap::bench::run_divergence(o.run);
     std::printf("\n%zu voxels, sequential %.0f rays/s\n\n%s", result.voxels, result.sequential_rays_per_s,
                 crmap::bench::markdown_table(result).c_str());
+    if (!o.json_path.empty()) write_file_atomic(o.json_path, crmap::bench::to_json(result).dump(2) + "\n");
+    return 0;
+}
+
+int run_census(CensusCommandOptions& o) {
+    o.run.hku_dir = hku_dir(o.data_dir);
+    o.run.progress = print_progress;
+    const crmap::bench::CensusResult result = crmap::bench::run_census(o.run);
+    std::printf("\n%zu keyframes at %.2f m, %zu voxels, factors classified at tolerance %g\n\n%s", result.keyframes, result.voxel_size_m,
+                result.voxels, result.tolerance, crmap::bench::markdown_table(result).c_str());
     if (!o.json_path.empty()) write_file_atomic(o.json_path, crmap::bench::to_json(result).dump(2) + "\n");
     return 0;
 }
@@ -94,13 +111,27 @@ CLI::App* add_divergence(CLI::App& app, DivergenceCommandOptions& o) {
     return cmd;
 }
 
+CLI::App* add_census(CLI::App& app, CensusCommandOptions& o) {
+    auto* cmd = app.add_subcommand("census", "The lean tier's factor census: the kinds of factor exact CRM applies on the HKU keyframes");
+    cmd->add_option("--data", o.data_dir, "Folder holding lidar3d_hku1/");
+    cmd->add_option("--voxel-size", o.run.voxel_size_m, "Voxel size (m)")->capture_default_str();
+    cmd->add_option("--keyframes", o.run.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
+    cmd->add_option("--tolerance", o.run.tolerance, "The tolerance the factors are classified at")
+        ->capture_default_str()
+        ->check(CLI::Range(0.0, 0.1));
+    cmd->add_option("--json", o.json_path, "Write the results as JSON here");
+    return cmd;
+}
+
 }  // namespace
 
 std::vector<Command> add_bench_commands(CLI::App& app) {
     auto bench = std::make_shared<BenchCommandOptions>();
     auto divergence = std::make_shared<DivergenceCommandOptions>();
+    auto census = std::make_shared<CensusCommandOptions>();
     return {{add_bench(app, *bench), [bench] { return run_bench(*bench); }},
-            {add_divergence(app, *divergence), [divergence] { return run_divergence(*divergence); }}};
+            {add_divergence(app, *divergence), [divergence] { return run_divergence(*divergence); }},
+            {add_census(app, *census), [census] { return run_census(*census); }}};
 }
 
 }  // namespace crmap_cli

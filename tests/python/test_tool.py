@@ -311,7 +311,28 @@ def test_map_config_integral_numbers_are_integers(tmp_path, crmap_tool):
     assert m.levels == 3 and m.voxel_size_m == 1.0 and m.num_voxels >= 3  # the wall 3 m away, 1 m voxels
 
 
+def test_census_counts_every_factor_and_voxel_once(tmp_path, crmap_tool, hku_dir):
+    """The factor census of two keyframes: its kinds add up to the factors the benchmark's exact cpu run
+    applies to the same keyframes, and its voxels to the voxels that map stores."""
+    data = str(hku_dir.parent)
+    out = tmp_path / "census.json"
+    r = subprocess.run([str(crmap_tool), "census", "--data", data, "--keyframes", "2", "--voxel-size", "0.3",
+                        "--json", str(out)], check=True, capture_output=True, text=True)
+    c = json.loads(out.read_text())
+    assert c["keyframes"] == 2 and c["tolerance"] == crmap.Map().compact_tolerance
+    assert c["identities"] + c["passes"] + c["partial_passes"] + c["stops"] + c["others"] == c["factors"]
+    assert len(c["voxels_with"]) == 10 and sum(c["voxels_with"]) == c["voxels"]
+    assert c["partial_passes"] > 0 and c["stops"] > 0 and c["passes"] > 0
+    assert "| factors that are not simple |" in r.stdout
+    bench = tmp_path / "bench.json"
+    subprocess.run([str(crmap_tool), "bench", "--data", data, "--keyframes", "2", "--voxel-sizes", "0.3", "--backends", "cpu",
+                    "--tolerances", "0", "--json", str(bench)], check=True, capture_output=True)
+    run = json.loads(bench.read_text())["runs"][0]
+    assert run["voxel_updates"] == c["factors"] and run["stored_voxels"] == c["voxels"]
+
+
 @pytest.mark.parametrize("args", [
+    ["census", "--keyframes", "-1"],
     ["exchange-sim", "--max-scans", "-3"],
     ["exchange-sim", "--seed", "-1"],
     ["exchange-sim", "--payload-bytes", " -56"],
