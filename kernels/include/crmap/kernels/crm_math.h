@@ -898,7 +898,7 @@ CRM_FN int crm_update_voxel_log8(CRM_GLOBAL unsigned char* record, const float* 
 #define CRM_LINE_ERROR 1.0e-6
 
 /* The crm_compact.line value of a factor f ∝ 1 + x·m of b > 0: −δ (δ = 1 + x) when x < 0 and δ > 0, w =
- * 1 / (1 + x) when x > 0 and w ≥ CRM_LINE_MIN; 0 when no line holds it (δ ≤ 0, a weaker w, x = 0). In
+ * 1 / (1 + x) when x > 0 and w ≥ CRM_LINE_MIN; 0 when no line holds it (δ ≤ 0, w < CRM_LINE_MIN, x = 0). In
  * double, which every fp64 device divides correctly rounded. */
 CRM_FN double crm_line_value(crm_factor f)
 {
