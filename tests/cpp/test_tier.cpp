@@ -496,17 +496,17 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
     ASSERT_EQ(hits.num_compact_voxels(), hits.num_voxels());  // the hit is held as a line
     const std::string with_lines = dir + "/hits.vdb", lost = dir + "/hits_v2.vdb", bad = dir + "/hits_bad.vdb";
     hits.save(with_lines);
+    // Map::load(path) throws a FormatError whose text holds `why`.
+    auto expect_refused = [](const std::string& path, const std::string& why) {
+        try {
+            Map::load(path);
+            ADD_FAILURE() << path << " loaded";
+        } catch (const crmap::FormatError& e) {
+            EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
+        }
+    };
     rewrite_map_file(with_lines, lost, as_version2);
-    EXPECT_THROW(
-        {
-            try {
-                Map::load(lost);
-            } catch (const crmap::FormatError& e) {
-                EXPECT_NE(std::string(e.what()).find("disagrees with its belief"), std::string::npos) << e.what();
-                throw;
-            }
-        },
-        crmap::FormatError);
+    expect_refused(lost, "disagrees with its belief");
     rewrite_map_file(with_lines, bad, [](openvdb::GridPtrVec& grids, openvdb::MetaMap&) {
         for (auto& g : grids)
             if (g->getName() == "compact_line0") {
@@ -514,16 +514,7 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
                 for (auto v = tree.beginValueOn(); v; ++v) v.setValue(1.5f);
             }
     });
-    EXPECT_THROW(
-        {
-            try {
-                Map::load(bad);
-            } catch (const crmap::FormatError& e) {
-                EXPECT_NE(std::string(e.what()).find("has line 0 = 1.5, outside its range"), std::string::npos) << e.what();
-                throw;
-            }
-        },
-        crmap::FormatError);
+    expect_refused(bad, "has line 0 = 1.5, outside its range");
 }
 
 TEST(Tier, ReplayedFactorsReproduceATieredMap) {
