@@ -7,6 +7,7 @@
 #include <sstream>
 #include <unordered_map>
 
+#include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
 #include "crmap/sensors/lidar.h"
@@ -35,6 +36,9 @@ struct VoxelKeyHash {
 }  // namespace
 
 CensusResult run_census(const CensusOptions& opt) {
+    if (!(opt.tolerance >= 0.0 && opt.tolerance <= 0.1))
+        throw ConfigError("census tolerance must be in [0, 0.1] (MapOptions::compact_tolerance's range), got " +
+                          printf_string("%g", opt.tolerance));
     const auto scans = load_hku_scans(opt.hku_dir, opt.keyframes);
     MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;
