@@ -40,6 +40,20 @@ MapOptions tiered_options(double tolerance = 1e-3, crmap::BeliefStorage storage 
     return o;
 }
 
+// `count` no-return rays from the origin along +x, `extent_m` long.
+std::vector<crmap::RayInput> no_returns_along_x(int count, double extent_m) {
+    std::vector<crmap::RayInput> rays;
+    for (int k = 0; k < count; ++k) {
+        crmap::RayInput r;
+        r.origin_world = {0.0, 0.0, 0.0};
+        r.direction_world = {1.0, 0.0, 0.0};
+        r.extent_m = extent_m;
+        r.model.kind = CRM_RAY_NO_RETURN;
+        rays.push_back(r);
+    }
+    return rays;
+}
+
 // The exact product, in double, of factors applied one at a time to the discretised prior (no
 // series, no float exp): the independent reference for a compact record.
 std::vector<double> brute_force_belief(const Map& map, const std::vector<crm_factor>& factors) {
@@ -237,15 +251,7 @@ TEST(Tier, ReturnsAfterManyPassesAgreeWithExactCrm) {
         Map map(o);
         crmap::Integrator integ(map);
         crmap::sensors::LidarModel lidar;
-        std::vector<crmap::RayInput> passes;
-        for (int k = 0; k < 400; ++k) {
-            crmap::RayInput r;
-            r.origin_world = {0.0, 0.0, 0.0};
-            r.direction_world = {1.0, 0.0, 0.0};
-            r.extent_m = 4.0;
-            r.model.kind = CRM_RAY_NO_RETURN;
-            passes.push_back(r);
-        }
+        const auto passes = no_returns_along_x(400, 4.0);
         for (int k = 0; k < 4; ++k) integ.integrate(passes);
         const double pts[3] = {2.0, 0.0, 0.0};
         for (int k = 0; k < 30; ++k) crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
@@ -295,16 +301,7 @@ TEST(Tier, QueriesOfACompactVoxelAreItsMaterialisedBelief) {
     // materialises to, recomputed here independently in double.
     Map map(tiered_options());
     crmap::Integrator integ(map);
-    std::vector<crmap::RayInput> rays;
-    for (int k = 0; k < 5; ++k) {
-        crmap::RayInput r;
-        r.origin_world = {0.0, 0.0, 0.0};
-        r.direction_world = {1.0, 0.0, 0.0};
-        r.extent_m = 2.0;
-        r.model.kind = CRM_RAY_NO_RETURN;
-        rays.push_back(r);
-    }
-    integ.integrate(rays);
+    integ.integrate(no_returns_along_x(5, 2.0));
     EXPECT_EQ(map.num_compact_voxels(), map.num_voxels());
     const double pts[3] = {1.0, 0.0, 0.0};
     std::vector<float> belief(std::size_t(map.levels()));
