@@ -116,9 +116,7 @@ CLI::App* add_census(CLI::App& app, CensusCommandOptions& o) {
     cmd->add_option("--data", o.data_dir, "Folder holding lidar3d_hku1/");
     cmd->add_option("--voxel-size", o.run.voxel_size_m, "Voxel size (m)")->capture_default_str();
     cmd->add_option("--keyframes", o.run.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
-    cmd->add_option("--tolerance", o.run.tolerance, "The tolerance the factors are classified at")
-        ->capture_default_str()
-        ->check(CLI::Range(0.0, 0.1));
+    cmd->add_option("--tolerance", o.run.tolerance, "The tolerance the factors are classified at")->capture_default_str();
     cmd->add_option("--json", o.json_path, "Write the results as JSON here");
     return cmd;
 }

@@ -7,7 +7,6 @@
 #include <sstream>
 #include <unordered_map>
 
-#include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
 #include "crmap/sensors/lidar.h"
@@ -17,28 +16,10 @@
 namespace crmap {
 namespace bench {
 
-namespace {
-
-// A voxel's three 32-bit indices in one 96-bit key, hashed.
-struct VoxelKey {
-    std::int32_t i, j, k;
-    bool operator==(const VoxelKey& o) const { return i == o.i && j == o.j && k == o.k; }
-};
-struct VoxelKeyHash {
-    std::size_t operator()(const VoxelKey& v) const {
-        std::uint64_t h = std::uint64_t(std::uint32_t(v.i)) * 0x9E3779B97F4A7C15ull;
-        h ^= std::uint64_t(std::uint32_t(v.j)) * 0xC2B2AE3D27D4EB4Full + (h >> 29);
-        h ^= std::uint64_t(std::uint32_t(v.k)) * 0x165667B19E3779F9ull + (h >> 31);
-        return std::size_t(h ^ (h >> 32));
-    }
-};
-
-}  // namespace
-
 CensusResult run_census(const CensusOptions& opt) {
-    if (!(opt.tolerance >= 0.0 && opt.tolerance <= 0.1))
-        throw ConfigError("census tolerance must be in [0, 0.1] (MapOptions::compact_tolerance's range), got " +
-                          printf_string("%g", opt.tolerance));
+    MapOptions at_tolerance;  // the tier's own check of the tolerance's range
+    at_tolerance.compact_tolerance = opt.tolerance;
+    at_tolerance.validate();
     const auto scans = load_hku_scans(opt.hku_dir, opt.keyframes);
     MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;
@@ -54,7 +35,7 @@ CensusResult run_census(const CensusOptions& opt) {
     r.keyframes = scans.size();
     r.voxel_size_m = opt.voxel_size_m;
     r.tolerance = opt.tolerance;
-    std::unordered_map<VoxelKey, std::uint32_t, VoxelKeyHash> others_per_voxel;
+    std::unordered_map<VoxelIndex, std::uint32_t, VoxelIndexHash> others_per_voxel;
     integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) {
         for (std::size_t k = 0; k < n; ++k) {
             double value = 0.0;
@@ -67,8 +48,7 @@ CensusResult run_census(const CensusOptions& opt) {
                 ++r.passes;
             } else {
                 ++(kind == CRM_FACTOR_LINE ? (value < 0.0 ? r.partial_passes : r.stops) : r.others);
-                const VoxelIndex& v = f[k].voxel;
-                ++others_per_voxel[VoxelKey{v.i, v.j, v.k}];
+                ++others_per_voxel[f[k].voxel];
             }
         }
     });

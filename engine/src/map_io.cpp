@@ -40,6 +40,7 @@ constexpr const char* kFormatName = "crmap-map";
 constexpr int kFormatVersion = 3;
 constexpr int kCompactHead = 6;  // the sums before the lines
 constexpr int kCompactFields = kCompactHead + CRM_COMPACT_LINES;
+constexpr int kFormerCompactFields = 5;  // version 2: passes, tilt1, tilt2, odds1, odds2
 constexpr const char* kCompactGridNames[kCompactFields] = {
     "compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1", "compact_odds2",
     "compact_odds3",  "compact_line0", "compact_line1", "compact_line2", "compact_line3"};
@@ -370,7 +371,7 @@ MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, int version, c
     for (int j = 0; j < o.levels; ++j) g.belief.push_back(read_float_grid(file, belief_grid_name(j), path));
     if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0])) {
         // Version 2 records have the first five sums only (load_voxel fills in the rest).
-        const int fields = version >= 3 ? kCompactFields : 5;
+        const int fields = version >= 3 ? kCompactFields : kFormerCompactFields;
         for (int f = 0; f < fields; ++f) g.compact.push_back(read_float_grid(file, kCompactGridNames[f], path));
     }
     const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
@@ -426,7 +427,7 @@ void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index off
         for (float x : fields)
             if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
         // A version 2 record has no lines, and its δ³ sum is bounded by τ·Σδ² (every δ it took was ≤ τ).
-        const bool former = leaves.compact.size() == 5;
+        const bool former = leaves.compact.size() == kFormerCompactFields;
         const float odds3 = former ? float(impl.options.compact_tolerance) * fields[4] : fields[5];
         c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], odds3, {}};
         // Negative sums of squares or cubes would make the series bound claim less than it holds.

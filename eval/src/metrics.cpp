@@ -288,29 +288,23 @@ RayCounts::RayCounts(double voxel_size_m) : voxel_size_m_(voxel_size_m) {
 
 void RayCounts::add(const PointSpan& pts, const Vec3& o, double max_range_m) {
     fraction_of_rays(voxel_size_m_, pts, o, max_range_m, 0, [&](const VoxelIndex& hit, const std::vector<VoxelIndex>& before) {
-        auto& h = counts_[as_tuple(hit)];
+        auto& h = counts_[hit];
         ++h.first;
         ++h.second;
-        for (const VoxelIndex& v : before) ++counts_[as_tuple(v)].second;
+        for (const VoxelIndex& v : before) ++counts_[v].second;
         return true;
     });
 }
 
-std::size_t RayCounts::KeyHash::operator()(const std::tuple<int, int, int>& k) const {
-    // The spatial hash of Teschner et al. (three large primes), as voxel hashing commonly uses.
-    return std::size_t(std::uint32_t(std::get<0>(k)) * 73856093u ^ std::uint32_t(std::get<1>(k)) * 19349669u ^
-                       std::uint32_t(std::get<2>(k)) * 83492791u);
-}
-
 double RayCounts::share(const VoxelIndex& v) const {
-    const auto it = counts_.find(as_tuple(v));
+    const auto it = counts_.find(v);
     if (it == counts_.end()) return std::numeric_limits<double>::quiet_NaN();
     return double(it->second.first) / double(it->second.second);
 }
 
 std::map<std::tuple<int, int, int>, double> RayCounts::shares() const {
     std::map<std::tuple<int, int, int>, double> out;
-    for (const auto& [key, c] : counts_) out.emplace(key, double(c.first) / double(c.second));
+    for (const auto& [key, c] : counts_) out.emplace(as_tuple(key), double(c.first) / double(c.second));
     return out;
 }
 

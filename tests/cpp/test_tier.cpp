@@ -111,11 +111,6 @@ std::vector<crm_factor> random_line_factors(std::mt19937_64& rng, double tau, in
     return out;
 }
 
-// T³, the largest t³ below m = 1 of the map's tier table (the series bound's argument).
-double t3_top(const Map& map) {
-    const int n = map.levels();
-    return double(map.tier_table()[std::size_t(CRM_TIER_ODDS3 * n + n - 2)]);
-}
 
 // The belief p times the factors, in double, normalised.
 std::vector<double> times_factors(std::vector<double> p, const std::vector<crm_factor>& factors) {
@@ -159,7 +154,7 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             const int taken = crm_compact_absorb(&c, factors.data(), order.data(), int(order.size()), tau, map.tier_table().data(), map.level_values().data(), map.levels(), &skipped);
             ASSERT_GE(taken, 1);
             factors.resize(std::size_t(taken));
-            const double series = crm_compact_series_bound(c, tau, t3_top(map));
+            const double series = crm_compact_series_bound(c, tau, crm_tier_t3_top(map.tier_table().data(), map.levels()));
             EXPECT_LE(series, 0.5 * tau);
             std::vector<float> p(static_cast<std::size_t>(n));
             double bound = 0.0;

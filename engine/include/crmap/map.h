@@ -134,6 +134,14 @@ struct VoxelIndex {
     bool operator==(const VoxelIndex& o) const { return i == o.i && j == o.j && k == o.k; }
 };
 
+/// A hash of VoxelIndex for unordered containers: the spatial hash of Teschner et al. (three large
+/// primes), as voxel hashing commonly uses.
+struct VoxelIndexHash {
+    std::size_t operator()(const VoxelIndex& v) const noexcept {
+        return std::size_t(std::uint32_t(v.i) * 73856093u ^ std::uint32_t(v.j) * 19349669u ^ std::uint32_t(v.k) * 83492791u);
+    }
+};
+
 /// A stored voxel as seen during iteration. `belief` points at `levels` float32 masses (decoded, for
 /// compact storage) that stay valid for the duration of the callback.
 struct VoxelView {

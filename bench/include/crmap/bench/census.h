@@ -41,8 +41,8 @@ struct CensusResult {
     std::vector<std::size_t> voxels_with = std::vector<std::size_t>(10, 0);
 };
 
-/// Runs the census. Throws ConfigError for a tolerance outside [0, 0.1], and what load_hku_scans, Map and
-/// Integrator throw.
+/// Runs the census. Throws ConfigError for a tolerance MapOptions::compact_tolerance would refuse, and
+/// what load_hku_scans, Map and Integrator throw.
 CensusResult run_census(const CensusOptions& options);
 
 /// The result as the JSON `crmap census --json` writes.

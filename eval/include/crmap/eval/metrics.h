@@ -120,11 +120,8 @@ public:
     double voxel_size_m() const { return voxel_size_m_; }
 
 private:
-    struct KeyHash {
-        std::size_t operator()(const std::tuple<int, int, int>& k) const;
-    };
     double voxel_size_m_;
-    std::unordered_map<std::tuple<int, int, int>, std::pair<std::uint32_t, std::uint32_t>, KeyHash> counts_;  // (ended, reached)
+    std::unordered_map<VoxelIndex, std::pair<std::uint32_t, std::uint32_t>, VoxelIndexHash> counts_;  // (ended, reached)
 };
 
 /// How held-out rays fail ray consistency, as fractions of the rays ray_consistency counts (walked as it

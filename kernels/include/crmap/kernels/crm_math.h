@@ -939,8 +939,7 @@ CRM_FN int crm_factor_kind(crm_factor f, double tolerance, double* value)
     return CRM_FACTOR_FULL;
 }
 
-/* The lean tier's series bound S (above) of a record at tolerance τ; t3_top is T³, the tier table's
- * t³ at level N − 2 (CRM_TIER_ODDS3). */
+/* The lean tier's series bound S (above) of a record at tolerance τ; t3_top is T³ (crm_tier_t3_top). */
 CRM_FN double crm_compact_series_bound(crm_compact c, double tolerance, double t3_top)
 {
     return (tolerance / 3.0) * ((double)c.tilt2 / (1.0 - tolerance)) + (double)c.odds3 * t3_top / 3.0;
@@ -998,6 +997,9 @@ CRM_FN void crm_tier_table_powers(float* table, const float* level, int n)
         table[CRM_TIER_ODDS3 * n + j] = t * t * t;
     }
 }
+
+/* T³, the tier table's t³ at level N − 2, the largest below m = 1 (the series bound's argument). */
+CRM_FN double crm_tier_t3_top(const CRM_GLOBAL float* table, int n) { return n >= 2 ? (double)table[CRM_TIER_ODDS3 * n + n - 2] : 0.0; }
 
 /* Materialises a compact record: the n masses of its belief, normalised as crm_normalise does and floored
  * at CRM_MASS_FLOOR as every update is. `table` is the map's tier table (above). In the same passes, when
@@ -1119,8 +1121,7 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
     }
     if (mean_out) *mean_out = CRM_F8_SUM(mean8) + mean_tail;
     if (bound_out) {
-        const double t3_top = n >= 2 ? (double)table[CRM_TIER_ODDS3 * n + n - 2] : 0.0;
-        double bound = 2.0 * crm_compact_series_bound(c, tolerance, t3_top);
+        double bound = 2.0 * crm_compact_series_bound(c, tolerance, crm_tier_t3_top(table, n));
         if (c.passes > 0.0f && !top_zero) bound += (double)p[last];
         if (lines > 0) bound += 2.0 * CRM_LINE_ERROR;
         *bound_out = bound;
@@ -1142,7 +1143,7 @@ CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, con
 CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order,
                               int count, double tolerance, const CRM_GLOBAL float* table, const float* level, int n, int* skipped)
 {
-    const double t3_top = n >= 2 ? (double)table[CRM_TIER_ODDS3 * n + n - 2] : 0.0;
+    const double t3_top = crm_tier_t3_top(table, n);
     crm_compact c = *record;
     int k = 0;
     for (; k < count; ++k) {
