@@ -7,6 +7,9 @@
 #include <chrono>
 #include <cstdlib>
 #include <fstream>
+#if defined(__GLIBC__)
+#include <malloc.h>
+#endif
 #include <memory>
 #include <string>
 
@@ -50,6 +53,27 @@ std::uint64_t status_kib(const char* key) {
 }  // namespace
 
 std::uint64_t peak_resident_bytes() { return status_kib("VmHWM") * 1024; }
+
+bool PeakResident::start() {
+    earlier_peak_ = std::max(earlier_peak_, peak_resident_bytes());
+#if defined(__GLIBC__)
+    malloc_trim(0);  // freed heap pages would otherwise be reused without showing in the peak
+#endif
+    before_ = status_kib("VmRSS") * 1024;
+    std::ofstream clear("/proc/self/clear_refs");
+    clear << "5";
+    clear.flush();
+    fresh_ = bool(clear) && before_ > 0 && peak_resident_bytes() <= before_ + (std::uint64_t(1) << 20);
+    return fresh_;
+}
+
+std::uint64_t PeakResident::added() {
+    if (!fresh_) return 0;
+    const std::uint64_t peak = peak_resident_bytes();
+    return peak > before_ ? peak - before_ : 0;
+}
+
+std::uint64_t PeakResident::process_peak() { return std::max(earlier_peak_, peak_resident_bytes()); }
 
 }  // namespace detail
 }  // namespace bench

@@ -45,7 +45,8 @@ std::vector<CrmConfig> crm_configs(const ThroughputOptions& opt) {
 // The repeats of every configuration of one (voxel size, backend), appended to `runs` in the order of
 // `configs`: the first run of each keeps its map and figures, later ones add their times.
 void run_configs(double s, const std::string& backend, const std::vector<CrmConfig>& configs,
-                 const std::vector<WorldScan>& scans, const ThroughputOptions& opt, std::vector<RawRun>& runs) {
+                 const std::vector<WorldScan>& scans, const ThroughputOptions& opt, detail::PeakResident& resident,
+                 std::vector<RawRun>& runs) {
     const std::size_t first = runs.size();
     for (int rep = 0; rep < opt.repeats; ++rep)
         for (std::size_t q = 0; q < configs.size(); ++q) {
@@ -55,7 +56,9 @@ void run_configs(double s, const std::string& backend, const std::vector<CrmConf
             const std::string label =
                 backend == "octomap" ? "" : c.storage + (c.tolerance > 0 ? " τ=" + printf_string("%g", c.tolerance) : "");
             say(opt, printf_string("  %.2f m  %-10s %-16s run %d ... ", s, backend.c_str(), label.c_str(), rep + 1));
+            resident.start();
             RawRun r = backend == "octomap" ? detail::run_octomap(s, scans, opt) : detail::run_crm(backend, c, s, scans, opt);
+            r.peak_rss_added_bytes = resident.added();
             if (r.ok)
                 say(opt, printf_string("%.2f s, %.0f rays/s", r.seconds, double(r.rays) / r.seconds) +
                              (r.device_bytes_in + r.device_bytes_out > 0
@@ -95,6 +98,7 @@ ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
     row.rays_per_s = double(r.rays) / row.seconds;
     row.stored_voxels = r.voxels;
     row.map_bytes = r.map_bytes;
+    if (r.peak_rss_added_bytes > 0) row.peak_rss_added_bytes = r.peak_rss_added_bytes;
     row.frame_s_median = detail::median(r.frame_s);
     row.frame_s_p95 = detail::percentile(r.frame_s, 0.95);
     row.frame_s_max = detail::percentile(r.frame_s, 1.0);
@@ -129,6 +133,8 @@ void relative_figures(const RawRun& r, const std::vector<RawRun>& runs, Throughp
     const double octo_bytes = octo ? double(octo->map_bytes) : 0.0;
     if (octo_rays_per_s > 0) row.ratio_to_octomap = row.rays_per_s / octo_rays_per_s;
     if (octo_bytes > 0) row.memory_ratio_to_octomap = double(r.map_bytes) / octo_bytes;
+    if (octo && octo->peak_rss_added_bytes > 0 && r.peak_rss_added_bytes > 0)
+        row.peak_rss_ratio_to_octomap = double(r.peak_rss_added_bytes) / double(octo->peak_rss_added_bytes);
     // Ratio to float32: the median over repeats of each repeat's ratio (the runs closest in time).
     if (base && base->repeat_seconds.size() == r.repeat_seconds.size()) {
         std::vector<double> ratios;
@@ -161,14 +167,15 @@ ThroughputResult run_throughput(const ThroughputOptions& opt) {
 
     const std::vector<CrmConfig> configs = crm_configs(opt);
     std::vector<RawRun> runs;
+    detail::PeakResident resident;
     for (double s : opt.voxel_sizes_m)
         for (const std::string& b : opt.backends)
-            run_configs(s, b, b == "octomap" ? std::vector<CrmConfig>{{"float32", 0.0}} : configs, scans, opt, runs);
+            run_configs(s, b, b == "octomap" ? std::vector<CrmConfig>{{"float32", 0.0}} : configs, scans, opt, resident, runs);
     for (const RawRun& r : runs) {
         result.runs.push_back(own_figures(r, result.rmw_bandwidth_bytes_per_s));
         if (r.ok) relative_figures(r, runs, result.runs.back());
     }
-    result.process_peak_rss_bytes = detail::peak_resident_bytes();
+    result.process_peak_rss_bytes = resident.process_peak();
     return result;
 }
 

@@ -35,6 +35,8 @@ nlohmann::json run_json(const ThroughputRun& r) {
               {"stored_voxels", r.stored_voxels}, {"map_bytes", r.map_bytes},
               {"bytes_per_voxel", double(r.map_bytes) / double(voxels)},
               {"memory_ratio_to_octomap", r.memory_ratio_to_octomap.value_or(0.0)},
+              {"peak_rss_added_bytes", r.peak_rss_added_bytes.value_or(0)},
+              {"peak_rss_ratio_to_octomap", r.peak_rss_ratio_to_octomap.value_or(0.0)},
               {"frame_s_median", r.frame_s_median}, {"frame_s_p95", r.frame_s_p95}, {"frame_s_max", r.frame_s_max}});
     if (r.crm()) {
         const StageTimes& t = r.stages;
@@ -66,6 +68,18 @@ const char* const kAgreementHeader =
 const char* const kStageHeader =
     "| voxel | backend | storage | tier τ | traversal | voxel creation | grouping by voxel | ray pass (K1) | belief pass (K2) | "
     "other | total |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+const char* const kPeakHeader =
+    "| voxel | backend | storage | tier τ | map memory | peak resident memory added | × OctoMap's |\n|---|---|---|---|---|---|---|\n";
+
+// The resident memory a run's first repeat added at its peak, beside its map's own count.
+void peak_row(std::ostream& md, const ThroughputRun& r) {
+    const std::string none = "–";
+    md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << (r.crm() ? r.storage : none) << " | "
+       << (r.crm() ? printf_string("%g", r.compact_tolerance) : none) << " | " << human_bytes(double(r.map_bytes)) << " | "
+       << human_bytes(double(*r.peak_rss_added_bytes)) << " | "
+       << (r.peak_rss_ratio_to_octomap ? printf_string("%.2f", *r.peak_rss_ratio_to_octomap) : none) << " |\n";
+}
 
 // Where a CRM run's first repeat spent its time (s); "other" is the rest of the integration calls
 // (batching, the frontend, the pose-sample and statistics bookkeeping).
@@ -163,6 +177,17 @@ std::string markdown_table(const ThroughputResult& result) {
         }
     if (any_stages) md << "\nWhere the time goes (s, the first run of each):\n\n" << stages.str();
     if (any_agreement) md << "\nAgainst exact CRM in float32 storage (τ = 0), same backend and rays:\n\n" << agreement.str();
+    std::ostringstream peaks;
+    bool any_peak = false;
+    for (const ThroughputRun& r : result.runs)
+        if (r.ok && r.peak_rss_added_bytes) {
+            peak_row(peaks, r);
+            any_peak = true;
+        }
+    if (any_peak)
+        md << "\nPeak resident memory each run added (the first run of each: its map and the buffers the integration held on "
+              "the way, the kernel's peak reset before it):\n\n"
+           << kPeakHeader << peaks.str();
     md << "\nProcess peak resident memory over the whole run: " << human_bytes(double(result.process_peak_rss_bytes)) << ".\n";
     return md.str();
 }

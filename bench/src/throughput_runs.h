@@ -33,6 +33,7 @@ struct RawRun {
     std::size_t rays = 0, voxel_updates = 0, voxels = 0, voxels_touched = 0, compact_voxels = 0;
     double seconds = 0, belief_pass_s = 0;
     std::uint64_t map_bytes = 0;
+    std::uint64_t peak_rss_added_bytes = 0;  ///< the resident memory the run added at its peak (0: unknown)
     std::uint64_t device_bytes_in = 0, device_bytes_out = 0;  ///< opencl: host ↔ device transfers
     std::uint64_t device_memory_bytes = 0;                    ///< opencl: its own buffers at the end
     MemoryUsage usage;  ///< CRM runs: map_bytes by part

@@ -1,5 +1,6 @@
 """The crmap tool: the demo's outputs (map, PNG slice, summary), `crmap info`, and real data."""
 import json
+import os
 import struct
 import subprocess
 import zlib
@@ -233,6 +234,30 @@ def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_to
         assert sum(runs[storage]["stages"].values()) <= runs[storage]["seconds_each_repeat"][0] + 1e-9
     bad = subprocess.run(args[:-1] + ["0"], capture_output=True, text=True)
     assert bad.returncode == 1 and "repeats" in bad.stderr
+
+
+def test_bench_reports_the_peak_resident_memory_of_each_run(tmp_path, crmap_tool, hku_dir):
+    """Each run's peak resident memory is measured from a reset kernel peak: it holds at least the map the
+    run leaves resident, and the ratio to OctoMap is the ratio of the two peaks."""
+    if not os.access("/proc/self/clear_refs", os.W_OK):
+        pytest.skip("this kernel does not let a process reset its peak resident memory")
+    out, md = tmp_path / "bench.json", tmp_path / "bench.md"
+    subprocess.run([str(crmap_tool), "bench", "--data", str(hku_dir.parent), "--keyframes", "3", "--voxel-sizes", "0.2",
+                    "--backends", "cpu", "octomap", "--tolerances", "0", "0.03", "--json", str(out), "--markdown", str(md)],
+                   check=True, capture_output=True)
+    j = json.loads(out.read_text())
+    runs = [r for r in j["runs"] if r["ok"]]
+    octo = [r for r in runs if r["backend"] == "octomap"]
+    for r in runs:
+        assert r["peak_rss_added_bytes"] > 0
+        if r["backend"] == "cpu":
+            # The map is kept after its run, so its pages stay resident (OpenVDB counts its index from
+            # its nodes' sizes, a little above what they occupy: half is far below any such slack).
+            assert r["peak_rss_added_bytes"] >= 0.5 * r["map_bytes"]
+            if octo:
+                assert r["peak_rss_ratio_to_octomap"] == pytest.approx(r["peak_rss_added_bytes"] / octo[0]["peak_rss_added_bytes"])
+        assert j["process_peak_rss_bytes"] >= r["peak_rss_added_bytes"]
+    assert "peak resident memory added" in md.read_text()
 
 
 def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):

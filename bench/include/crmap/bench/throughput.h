@@ -83,6 +83,11 @@ struct ThroughputRun {
     std::size_t stored_voxels = 0;
     std::uint64_t map_bytes = 0;
     std::optional<double> memory_ratio_to_octomap;  ///< map_bytes over OctoMap's tree, if it ran
+    /// The resident memory the run added at its peak: the map and everything the integration held on
+    /// the way (batches, the backend's buffers), measured by resetting the kernel's peak before the run
+    /// (Linux); unset where that is not possible.
+    std::optional<std::uint64_t> peak_rss_added_bytes;
+    std::optional<double> peak_rss_ratio_to_octomap;  ///< over OctoMap's run's, when both are known
     double frame_s_median = 0.0, frame_s_p95 = 0.0, frame_s_max = 0.0;  ///< keyframe latency (s)
 
     // CRM runs only (backend other than octomap):
@@ -115,7 +120,7 @@ struct ThroughputResult {
     double rmw_bandwidth_bytes_per_s = 0.0;
     int repeats = 1;
     std::vector<ThroughputRun> runs;  ///< by voxel size, backend, then configuration
-    std::uint64_t process_peak_rss_bytes = 0;  ///< over the whole run (0: unknown)
+    std::uint64_t process_peak_rss_bytes = 0;  ///< over the whole run, every map kept for comparison (0: unknown)
 };
 
 /// Runs the benchmark. Throws ConfigError for a storage, tolerance or repeat count out of range and what
