@@ -70,12 +70,10 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
         for (std::size_t c = c0; c < c1; ++c) {
             Batch::Chunk& chunk = b.chunk[c];
             const std::size_t r0 = c * kRayGrain, r1 = std::min(count, r0 + kRayGrain);
-            std::size_t room = 0;
-            for (std::size_t i = r0; i < r1; ++i) room += max_traversal_steps(in[i].extent_m, s);
-            if (chunk.keys.size() < room) {
-                chunk.keys.resize(room);
-                chunk.steps.resize(room);
-            }
+            // The buffers grow as the steps need them and are kept for the next batch: sized by the
+            // traversal's bound (three times a ray's length in voxels) they would hold 2-3 times the steps
+            // rays really cross, all of it resident.
+            std::size_t room = chunk.keys.size();
             openvdb::Coord* key_out = chunk.keys.data();
             crm_step* step_out = chunk.steps.data();
             std::size_t n = 0;
@@ -83,6 +81,13 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
                 const std::size_t before = n;
                 traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
                                 [&](const VoxelIndex& v, double r_m) {
+                                    if (n == room) {
+                                        room = std::max<std::size_t>(2 * room, 4096);
+                                        chunk.keys.resize(room);
+                                        chunk.steps.resize(room);
+                                        key_out = chunk.keys.data();
+                                        step_out = chunk.steps.data();
+                                    }
                                     const openvdb::Coord key(v.i, v.j, v.k);
                                     key_out[n] = key;
                                     step_out[n] = crm_step{acc.getValue(key), float(r_m)};
