@@ -148,6 +148,10 @@ StereoSceneResult stereo_scene(const std::string& data, const char* name, const 
     const auto share = blocked_share(PointSpan(gt_pts.data(), gt_pts.size() / 3), {0, 0, 0}, model.max_range_m, kVoxelM);
     out.crm_vs_blocked_share = vs_share(*crm_view, voxels, share);
     out.octomap_vs_blocked_share = vs_share(*octo, voxels, share);
+    out.crm_std_scale = bernoulli_std_scale(map);
+    const auto scaled = view_of(map, "CRM, scaled σ", out.crm_std_scale);
+    out.crm_scaled = error_stats(*scaled, voxels, truth_fn);
+    out.crm_scaled_vs_blocked_share = vs_share(*scaled, voxels, share);
     return out;
 }
 
@@ -174,29 +178,35 @@ json to_json(const StereoExperiment& result) {
                        {"octomap", stats_json(s.octomap)}, {"voxel_size_m", s.voxel_size_m},
                        {"crm_ic1_split", split_json(s.crm_ic1_split)}, {"octomap_ic1_split", split_json(s.octomap_ic1_split)},
                        {"crm_vs_blocked_share", stats_json(s.crm_vs_blocked_share)},
-                       {"octomap_vs_blocked_share", stats_json(s.octomap_vs_blocked_share)}};
+                       {"octomap_vs_blocked_share", stats_json(s.octomap_vs_blocked_share)},
+                       {"crm_std_scale", s.crm_std_scale},
+                       {"crm_scaled", stats_json(s.crm_scaled)},
+                       {"crm_scaled_vs_blocked_share", stats_json(s.crm_scaled_vs_blocked_share)}};
     return out;
 }
 
 std::string markdown(const StereoExperiment& result) {
     std::ostringstream md;
     md << "| scene | σ_d (px) | outliers ε | voxels compared | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | "
-          "Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel OctoMap |\n|---|---|---|---|---|---|---|---|---|---|\n";
+          "Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel CRM, scaled σ | Ic(γ=1)/voxel OctoMap |\n|---|---|---|---|---|---|---|---|---|---|---|\n";
     for (const StereoSceneResult& s : result.scenes) {
         const ErrorStats &a = s.crm, &b = s.octomap;
         md << "| " << s.name << " | " << f3(s.sigma_disparity_px) << " | " << f3(s.outlier_rate) << " | " << a.voxels << " | "
            << f4(a.mae) << " | " << f4(b.mae) << " | " << f3(a.pearson_abs_error_std) << " | " << f3(b.pearson_abs_error_std)
-           << " | " << f4(a.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
+           << " | " << f4(a.ic1_per_voxel) << " | " << f4(s.crm_scaled.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
     }
     md << "\nAgainst the share of true rays each voxel blocks (CRM's m), over the compared voxels those rays reach:\n\n"
-          "| scene | voxels | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel OctoMap |\n"
-          "|---|---|---|---|---|---|---|---|\n";
+          "| scene | voxels | MAE CRM | MAE OctoMap | Pearson CRM | Pearson OctoMap | Ic(γ=1)/voxel CRM | Ic(γ=1)/voxel CRM, scaled σ | "
+          "Ic(γ=1)/voxel OctoMap |\n|---|---|---|---|---|---|---|---|---|\n";
     for (const StereoSceneResult& s : result.scenes) {
         const ErrorStats &a = s.crm_vs_blocked_share, &b = s.octomap_vs_blocked_share;
         md << "| " << s.name << " | " << a.voxels << " | " << f4(a.mae) << " | " << f4(b.mae) << " | "
            << f3(a.pearson_abs_error_std) << " | " << f3(b.pearson_abs_error_std) << " | " << f4(a.ic1_per_voxel) << " | "
-           << f4(b.ic1_per_voxel) << " |\n";
+           << f4(s.crm_scaled_vs_blocked_share.ic1_per_voxel) << " | " << f4(b.ic1_per_voxel) << " |\n";
     }
+    if (!result.scenes.empty())
+        md << "\nScaled σ: CRM's σ times 0.5/σ_prior = " << f3(result.scenes.front().crm_std_scale)
+           << " (crm.md §5, the footing of a Bernoulli std); MAE and Pearson do not depend on the scale.\n";
     return md.str();
 }
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import crmap
-from conftest import need_octomap
+from conftest import data_dir, need_octomap
 from test_map_api import same, snapshot
 
 
@@ -258,6 +258,26 @@ def test_bench_reports_the_peak_resident_memory_of_each_run(tmp_path, crmap_tool
                 assert r["peak_rss_ratio_to_octomap"] == pytest.approx(r["peak_rss_added_bytes"] / octo[0]["peak_rss_added_bytes"])
         assert j["process_peak_rss_bytes"] >= r["peak_rss_added_bytes"]
     assert "peak resident memory added" in md.read_text()
+
+
+def test_stereo_experiment_reports_raw_and_scaled_std(tmp_path, crmap_tool):
+    """crmap experiment stereo: CRM's σ scaled by 0.5/σ_prior (crm.md §5) changes only the inconsistency, and
+    lowers it; CRM's error is far below the one-scan log-odds map's."""
+    need_octomap()
+    if not (data_dir() / "stereo_middlebury").is_dir():
+        pytest.skip("the Middlebury scenes are not in the data folder")
+    out = tmp_path / "stereo.json"
+    subprocess.run([str(crmap_tool), "experiment", "stereo", "--data", str(data_dir()), "--json", str(out)],
+                   check=True, capture_output=True)
+    scenes = json.loads(out.read_text())
+    assert set(scenes) == {"Adirondack", "Motorcycle", "Piano"}
+    for name, s in scenes.items():
+        assert s["crm_std_scale"] > 1.0  # every prior's σ is below a Bernoulli's 0.5
+        for raw, scaled in (("crm", "crm_scaled"), ("crm_vs_blocked_share", "crm_scaled_vs_blocked_share")):
+            assert s[scaled]["voxels"] == s[raw]["voxels"] and s[scaled]["mae"] == s[raw]["mae"], name
+            assert s[scaled]["pearson_abs_error_std"] == pytest.approx(s[raw]["pearson_abs_error_std"], abs=1e-9), name
+            assert s[scaled]["ic1"] < s[raw]["ic1"], name
+        assert s["crm"]["mae"] < 0.5 * s["octomap"]["mae"], name
 
 
 def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):

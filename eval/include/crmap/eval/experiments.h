@@ -47,6 +47,10 @@ struct StereoSceneResult {
     ErrorStats crm, octomap;           ///< against the true surface, over the voxels both updated
     Ic1Split crm_ic1_split, octomap_ic1_split;
     ErrorStats crm_vs_blocked_share, octomap_vs_blocked_share;  ///< over the compared voxels true rays reach
+    /// CRM's σ scaled by crm_std_scale = 0.5/σ_prior (crm.md §5, the footing of a Bernoulli std): the same
+    /// voxels and means, so the same MAE and Pearson, against either truth.
+    double crm_std_scale = 1.0;
+    ErrorStats crm_scaled, crm_scaled_vs_blocked_share;
 };
 
 struct StereoExperiment {
@@ -55,9 +59,10 @@ struct StereoExperiment {
 
 /// Throws IoError / FormatError for missing or bad data, BackendError without OctoMap or OpenCV.
 StereoExperiment run_stereo_experiment(const ExperimentOptions& options);
-/// One object per scene: the noise estimates, rays, and each map's ErrorStats and Ic(γ = 1) split.
+/// One object per scene: the noise estimates, rays, each map's ErrorStats and Ic(γ = 1) split, and CRM's
+/// with scaled σ.
 nlohmann::json to_json(const StereoExperiment& result);
-/// Two tables: against the true surface, and against the blocked share.
+/// Two tables: against the true surface, and against the blocked share; CRM's Ic with raw and scaled σ.
 std::string markdown(const StereoExperiment& result);
 
 // ---------------------------------------------------------------------------------------------------
