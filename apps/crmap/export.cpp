@@ -56,10 +56,16 @@ int run_info(const std::string& path) {
         occupied += s == crmap::VoxelState::Occupied;
         free_ += s == crmap::VoxelState::Free;
     });
-    std::printf("%s\n  voxel size   %.4g m\n  levels       %d\n  prior        mean %.4g (strength %.4g), std %.4f\n"
+    // A prior mean of 0 in the options means "from the mean free path": print the mean the map was made with.
+    char prior_from[64] = "", tier[64] = "exact (no lean tier)";
+    if (!(o.prior_mean > 0.0)) std::snprintf(prior_from, sizeof prior_from, ", from a mean free path of %.4g m", o.prior_free_path_m);
+    if (o.compact_tolerance > 0.0) std::snprintf(tier, sizeof tier, "lean tier at tolerance %.4g", o.compact_tolerance);
+    std::printf("%s\n  voxel size   %.4g m\n  levels       %d\n  prior        mean %.4g%s (strength %.4g), std %.4f\n"
+                "  beliefs      %s, %s\n"
                 "  voxels       %zu stored: %zu occupied, %zu free, %zu unknown\n  memory       %zu bytes\n",
-                path.c_str(), o.voxel_size_m, o.levels, o.prior_mean, o.prior_strength, double(map.prior_std()),
-                map.num_voxels(), occupied, free_, map.num_voxels() - occupied - free_, map.memory_bytes());
+                path.c_str(), o.voxel_size_m, o.levels, double(map.prior_mean()), prior_from, o.prior_strength,
+                double(map.prior_std()), crmap::to_string(o.storage).c_str(), tier, map.num_voxels(), occupied, free_,
+                map.num_voxels() - occupied - free_, map.memory_bytes());
     return 0;
 }
 

@@ -141,6 +141,9 @@ def test_demo_on_the_synthetic_room(tmp_path, crmap_tool):
     info = subprocess.run([str(crmap_tool), "info", str(tmp_path / "synthetic_map.vdb")],
                           capture_output=True, text=True, check=True).stdout
     assert f"{summary['voxels']} stored" in info
+    # The prior the map was made with, not the option's 0 that stands for "from the mean free path".
+    assert f"prior        mean {m.prior_mean:.4g}, from a mean free path of 2 m" in info
+    assert "float32, lean tier at tolerance 0.03" in info
 
 
 def test_tool_reports_bad_files_without_crashing(tmp_path, crmap_tool):
