@@ -358,35 +358,43 @@ MapOptions read_options(const openvdb::MetaMap& meta, const std::string& path) {
     return o;
 }
 
-// The grids of a map file, each with the map's transform, no active tiles and occupancy_mean's topology.
-struct MapGrids {
-    openvdb::FloatGrid::Ptr mean, std;
-    std::vector<openvdb::FloatGrid::Ptr> belief, compact;  // compact: empty for a map saved without the tier
+// A map file's grids are read one at a time: a grid's leaves are dense (512 values each), so holding
+// every channel at once cost 62 dense grids, many times the map (4.3 GB for a 557 MiB map of 60 HKU
+// keyframes at 0.1 m). Each grid is checked against occupancy_mean's topology and the map's transform.
+class GridReader {
+public:
+    GridReader(openvdb::io::File& file, const MapOptions& o, const std::string& path)
+        : file_(file), path_(path), transform_(openvdb::math::Transform::createLinearTransform(o.voxel_size_m)) {}
+
+    /// Reads, checks and returns grid `name`; the first one read (occupancy_mean) sets the topology
+    /// every later one must share.
+    openvdb::FloatGrid::Ptr read(const std::string& name) {
+        auto grid = read_float_grid(file_, name, path_);
+        if (grid->transform() != *transform_)
+            throw FormatError("load " + path_ + ": grid '" + name + "' does not have the map's linear transform");
+        if (grid->tree().activeTileCount() != 0) throw FormatError("load " + path_ + ": grid '" + name + "' has active tiles");
+        if (!topology_)
+            topology_ = grid;
+        else if (!grid->tree().hasSameTopology(topology_->tree()))
+            throw FormatError("load " + path_ + ": grid '" + name + "' does not share occupancy_mean's topology");
+        return grid;
+    }
+
+private:
+    openvdb::io::File& file_;
+    const std::string& path_;
+    openvdb::math::Transform::Ptr transform_;
+    openvdb::FloatGrid::Ptr topology_;
 };
 
-MapGrids read_grids(openvdb::io::File& file, const MapOptions& o, int version, const std::string& path) {
-    MapGrids g;
-    g.mean = read_float_grid(file, "occupancy_mean", path);
-    g.std = read_float_grid(file, "occupancy_std", path);
-    for (int j = 0; j < o.levels; ++j) g.belief.push_back(read_float_grid(file, belief_grid_name(j), path));
-    if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0])) {
-        // Version 2 records have the first five sums only (load_voxel fills in the rest).
-        const int fields = version >= 3 ? kCompactFields : kFormerCompactFields;
-        for (int f = 0; f < fields; ++f) g.compact.push_back(read_float_grid(file, kCompactGridNames[f], path));
+// Copies channel `channel` of every stored voxel from `grid` into values[slot · stride + channel], the
+// slots being the index grid's values (same topology).
+void gather_channel(const openvdb::Int32Grid& index, const openvdb::FloatGrid& grid, std::size_t channel, std::size_t stride,
+                    std::vector<float>& values) {
+    for (auto leaf = index.tree().cbeginLeaf(); leaf; ++leaf) {
+        const auto* source = grid.tree().probeConstLeaf(leaf->origin());
+        for (auto v = leaf->cbeginValueOn(); v; ++v) values[std::size_t(*v) * stride + channel] = source->getValue(v.pos());
     }
-    const openvdb::math::Transform expected = *openvdb::math::Transform::createLinearTransform(o.voxel_size_m);
-    auto check_grid = [&](const openvdb::FloatGrid& grid) {
-        if (grid.transform() != expected)
-            throw FormatError("load " + path + ": grid '" + grid.getName() + "' does not have the map's linear transform");
-        if (grid.tree().activeTileCount() != 0) throw FormatError("load " + path + ": grid '" + grid.getName() + "' has active tiles");
-        if (!grid.tree().hasSameTopology(g.mean->tree()))
-            throw FormatError("load " + path + ": grid '" + grid.getName() + "' does not share occupancy_mean's topology");
-    };
-    check_grid(*g.mean);
-    check_grid(*g.std);
-    for (const auto& b : g.belief) check_grid(*b);
-    for (const auto& c : g.compact) check_grid(*c);
-    return g;
 }
 
 // A FormatError "load PATH: " followed by the parts, streamed (voxel coordinates and values as the stream prints them).
@@ -398,22 +406,21 @@ template <class... Parts>
     throw FormatError(msg.str());
 }
 
-// The leaves of every grid at one leaf origin.
-struct LeafSet {
-    const openvdb::FloatTree::LeafNodeType *mean = nullptr, *std = nullptr;
-    std::vector<const openvdb::FloatTree::LeafNodeType*> belief, compact;
+// What the file says of one stored voxel: its masses, its compact record's fields (null when it was saved
+// without the tier; fields[0] < 0 for a voxel with a histogram) and its saved statistics.
+struct SavedVoxel {
+    const float* belief = nullptr;
+    const float* fields = nullptr;
+    std::size_t field_count = 0;
+    float mean = 0.0f, std = 0.0f;
 };
 
-// One stored voxel into the map: its belief checked (masses in [0, 1] summing to 1, the saved mean and
-// std its own), kept as a compact record when one was saved and materialises to exactly that belief,
-// otherwise appended to the pool in the map's storage (the file holds the beliefs as they read back, so
-// a compact storage record encodes to the same codes it was saved from).
-void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index offset, const openvdb::Coord& voxel,
-                const std::string& path, std::vector<float>& belief, std::vector<float>& expanded) {
-    const std::size_t n = belief.size();
+void load_voxel(detail::MapImpl& impl, const SavedVoxel& saved, const openvdb::Coord& voxel, const std::string& path,
+                std::vector<float>& expanded) {
+    const std::size_t n = expanded.size();
+    const float* belief = saved.belief;
     double total = 0.0;
     for (std::size_t j = 0; j < n; ++j) {
-        belief[j] = leaves.belief[j]->getValue(offset);
         if (!(belief[j] >= 0.0f && belief[j] <= 1.0f))
             voxel_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
         total += belief[j];
@@ -421,13 +428,13 @@ void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index off
     if (!(std::fabs(total - 1.0) < 1e-3)) voxel_error(path, "belief of voxel ", voxel, " sums to ", total);
     bool is_compact = false;
     crm_compact c{};
-    if (!leaves.compact.empty() && leaves.compact[0]->getValue(offset) >= 0.0f) {
+    if (saved.fields && saved.fields[0] >= 0.0f) {
         float fields[kCompactFields] = {};
-        for (std::size_t g = 0; g < leaves.compact.size(); ++g) fields[g] = leaves.compact[g]->getValue(offset);
+        for (std::size_t g = 0; g < saved.field_count; ++g) fields[g] = saved.fields[g];
         for (float x : fields)
             if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
         // A version 2 record has no lines, and its δ³ sum is bounded by τ·Σδ² (every δ it took was ≤ τ).
-        const bool former = leaves.compact.size() == kFormerCompactFields;
+        const bool former = saved.field_count == kFormerCompactFields;
         const float odds3 = former ? float(impl.options.compact_tolerance) * fields[4] : fields[5];
         c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], odds3, {}};
         // Negative sums of squares or cubes would make the series bound claim less than it holds.
@@ -442,19 +449,19 @@ void load_voxel(detail::MapImpl& impl, const LeafSet& leaves, openvdb::Index off
             c.line[i] = w;
         }
         impl.expand(c, expanded.data());
-        if (std::memcmp(expanded.data(), belief.data(), n * sizeof(float)) != 0)
+        if (std::memcmp(expanded.data(), belief, n * sizeof(float)) != 0)
             voxel_error(path, "compact record of voxel ", voxel, " disagrees with its belief");
         is_compact = true;
     }
     std::int32_t hist = -1;
-    if (!is_compact) hist = std::int32_t(impl.pool.append_record(impl.pool.encode_stored(belief.data()).data()));
+    if (!is_compact) hist = std::int32_t(impl.pool.append_record(impl.pool.encode_stored(belief).data()));
     if (impl.tiered()) {
         impl.compact.push_back(c);
         impl.hist.push_back(hist);
     }
     float m, var;
-    crm_belief_stats(belief.data(), impl.levels.data(), int(n), &m, &var);
-    if (m != leaves.mean->getValue(offset) || std::sqrt(var) != leaves.std->getValue(offset))
+    crm_belief_stats(belief, impl.levels.data(), int(n), &m, &var);
+    if (m != saved.mean || std::sqrt(var) != saved.std)
         voxel_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
     impl.mean.push_back(m);
     if (impl.caches_variance()) impl.var.push_back(var);
@@ -471,29 +478,47 @@ Map Map::load(const std::string& path) {
         const auto meta = file.getMetadata();
         const MapOptions o = read_options(*meta, path);  // checks the version too
         const int version = required_meta<openvdb::Int32Metadata, int>(*meta, "crmap_format_version", path);
-        const MapGrids grids = read_grids(file, o, version, path);
-        file.close();
+        GridReader grids(file, o, path);
+        const auto mean = grids.read("occupancy_mean");
+        const auto std_grid = grids.read("occupancy_std");
 
         auto impl = std::make_unique<detail::MapImpl>(o);
-        impl->index = openvdb::Int32Grid::create(std::make_shared<openvdb::Int32Tree>(grids.mean->tree(), -1, openvdb::TopologyCopy()));
+        impl->index = openvdb::Int32Grid::create(std::make_shared<openvdb::Int32Tree>(mean->tree(), -1, openvdb::TopologyCopy()));
         impl->index->setTransform(openvdb::math::Transform::createLinearTransform(o.voxel_size_m));
         impl->index->setName("slot");
-        const std::size_t n = std::size_t(o.levels);
-        std::vector<float> belief(n), expanded(n);
-        LeafSet leaves;
-        leaves.belief.resize(n);
-        leaves.compact.resize(grids.compact.size());
-        impl->reserve_caches(std::size_t(impl->index->activeVoxelCount()));
-        for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf) {
-            const openvdb::Coord origin = leaf->origin();
-            leaves.mean = grids.mean->tree().probeConstLeaf(origin);
-            leaves.std = grids.std->tree().probeConstLeaf(origin);
-            for (std::size_t j = 0; j < n; ++j) leaves.belief[j] = grids.belief[j]->tree().probeConstLeaf(origin);
-            for (std::size_t g = 0; g < grids.compact.size(); ++g) leaves.compact[g] = grids.compact[g]->tree().probeConstLeaf(origin);
+        // Slots in leaf order, as the voxels are appended below.
+        std::size_t voxels = 0;
+        for (auto leaf = impl->index->tree().beginLeaf(); leaf; ++leaf)
             for (auto v = leaf->beginValueOn(); v; ++v) {
-                const auto slot = std::int32_t(impl->size());
-                load_voxel(*impl, leaves, v.pos(), v.getCoord(), path, belief, expanded);
-                v.setValue(slot);
+                if (voxels == std::size_t(INT32_MAX)) throw FormatError("load " + path + ": more than 2^31 - 1 voxels");
+                v.setValue(std::int32_t(voxels++));
+            }
+        // Every voxel's masses and compact fields, gathered one grid at a time.
+        const std::size_t n = std::size_t(o.levels);
+        std::vector<float> belief(voxels * n);
+        for (std::size_t j = 0; j < n; ++j) gather_channel(*impl->index, *grids.read(belief_grid_name(int(j))), j, n, belief);
+        std::size_t field_count = 0;
+        if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
+            field_count = version >= 3 ? kCompactFields : kFormerCompactFields;  // version 2: the first five sums only
+        std::vector<float> fields(voxels * field_count);
+        for (std::size_t g = 0; g < field_count; ++g)
+            gather_channel(*impl->index, *grids.read(kCompactGridNames[g]), g, field_count, fields);
+        file.close();
+
+        std::vector<float> expanded(n);
+        impl->reserve_caches(voxels);
+        for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
+            const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
+            const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
+            for (auto v = leaf->cbeginValueOn(); v; ++v) {
+                const auto slot = std::size_t(*v);
+                SavedVoxel saved;
+                saved.belief = belief.data() + slot * n;
+                saved.fields = field_count > 0 ? fields.data() + slot * field_count : nullptr;
+                saved.field_count = field_count;
+                saved.mean = mean_leaf->getValue(v.pos());
+                saved.std = std_leaf->getValue(v.pos());
+                load_voxel(*impl, saved, v.getCoord(), path, expanded);
             }
         }
         Map map(o);

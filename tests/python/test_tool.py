@@ -283,6 +283,38 @@ def test_stereo_experiment_reports_raw_and_scaled_std(tmp_path, crmap_tool):
         assert s["crm"]["mae"] < 0.5 * s["octomap"]["mae"], name
 
 
+LOAD_PEAK_PROBE = """
+import sys
+import crmap
+def kib(key):
+    for line in open("/proc/self/status"):
+        if line.startswith(key + ":"):
+            return int(line.split()[1])
+open("/proc/self/clear_refs", "w").write("5")
+before = kib("VmRSS")
+m = crmap.Map.load(sys.argv[1])
+print(m.memory_bytes, (kib("VmHWM") - before) * 1024)
+"""
+
+
+def test_loading_a_sparse_map_holds_one_channel_at_a_time(tmp_path, crmap_tool):
+    """A planar map (the Intel log: one voxel layer in each 8-voxel-deep OpenVDB leaf) read back from its
+    file: the channel grids' leaves are dense, so holding all of them (mean, std, 50 masses, the records'
+    ten fields) took about 30 times the map; one at a time it is a few times the map."""
+    if not os.access("/proc/self/clear_refs", os.W_OK):
+        pytest.skip("this kernel does not let a process reset its peak resident memory")
+    log = data_dir() / "laser2d_carmen" / "intel-corrected.log.gz"
+    if not log.exists():
+        pytest.skip(f"{log} not found")
+    path = tmp_path / "intel.vdb"
+    subprocess.run([str(crmap_tool), "map", "--format", "carmen", str(log), "--out", str(path)], check=True,
+                   capture_output=True)
+    out = subprocess.run(["/usr/bin/python3", "-c", LOAD_PEAK_PROBE, str(path)], check=True, capture_output=True, text=True,
+                         env={**os.environ}).stdout.split()
+    map_bytes, peak_added = int(out[0]), int(out[1])
+    assert 0 < peak_added < 12 * map_bytes, (map_bytes, peak_added)
+
+
 def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):
     data = hku_dir.parent
     cfg = tmp_path / "cfg.json"
