@@ -207,8 +207,7 @@ void bucket_by_voxel(Batch& b, bool parallel) {
         return;
     }
     // Stable sort of (slot, step index) pairs packed in 64 bits by slot, kRadixBits a pass, as many
-    // passes as the largest slot needs. Stability keeps each voxel's steps in
-    // ray order.
+    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order.
     std::int32_t max_slot = 0;
     for (const crm_step& s : b.steps) max_slot = std::max(max_slot, s.slot);
     b.sort_keys.resize(n);
