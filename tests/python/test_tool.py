@@ -3,6 +3,7 @@ import json
 import os
 import struct
 import subprocess
+import sys
 import zlib
 
 import numpy as np
@@ -270,8 +271,11 @@ def test_stereo_experiment_reports_raw_and_scaled_std(tmp_path, crmap_tool):
     if not (data_dir() / "stereo_middlebury").is_dir():
         pytest.skip("the Middlebury scenes are not in the data folder")
     out = tmp_path / "stereo.json"
-    subprocess.run([str(crmap_tool), "experiment", "stereo", "--data", str(data_dir()), "--json", str(out)],
-                   check=True, capture_output=True)
+    r = subprocess.run([str(crmap_tool), "experiment", "stereo", "--data", str(data_dir()), "--json", str(out)],
+                       capture_output=True, text=True)
+    if r.returncode != 0 and "OpenCV" in r.stderr:
+        pytest.skip(f"the stereo experiment needs OpenCV's SGBM: {r.stderr.strip()}")
+    assert r.returncode == 0, r.stderr
     scenes = json.loads(out.read_text())
     assert set(scenes) == {"Adirondack", "Motorcycle", "Piano"}
     for name, s in scenes.items():
@@ -309,8 +313,8 @@ def test_loading_a_sparse_map_holds_one_channel_at_a_time(tmp_path, crmap_tool):
     path = tmp_path / "intel.vdb"
     subprocess.run([str(crmap_tool), "map", "--format", "carmen", str(log), "--out", str(path)], check=True,
                    capture_output=True)
-    out = subprocess.run(["/usr/bin/python3", "-c", LOAD_PEAK_PROBE, str(path)], check=True, capture_output=True, text=True,
-                         env={**os.environ}).stdout.split()
+    out = subprocess.run([sys.executable, "-c", LOAD_PEAK_PROBE, str(path)], check=True, capture_output=True,
+                         text=True).stdout.split()
     map_bytes, peak_added = int(out[0]), int(out[1])
     assert 0 < peak_added < 12 * map_bytes, (map_bytes, peak_added)
 
