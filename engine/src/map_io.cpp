@@ -415,6 +415,10 @@ struct SavedVoxel {
     float mean = 0.0f, std = 0.0f;
 };
 
+// One stored voxel into the map: its belief checked (masses in [0, 1] summing to 1, the saved mean and
+// std its own), kept as a compact record when one was saved and materialises to exactly that belief,
+// otherwise appended to the pool in the map's storage (the file holds the beliefs as they read back, so
+// a compact storage record encodes to the same codes it was saved from). `expanded` holds N floats.
 void load_voxel(detail::MapImpl& impl, const SavedVoxel& saved, const openvdb::Coord& voxel, const std::string& path,
                 std::vector<float>& expanded) {
     const std::size_t n = expanded.size();
