@@ -194,6 +194,7 @@ int run_map_command(const MapCommandOptions& opt) {
     }
     // Everything was read and integrated: only now is anything written (atomically).
     const bool bt_out = opt.out_path.size() > 3 && opt.out_path.compare(opt.out_path.size() - 3, 3, ".bt") == 0;
+    const auto t_write = Clock::now();
     if (bt_out) {
         const auto s = crmap::sensors::export_bt(*map, opt.out_path);
         std::printf("wrote %s: %zu occupied, %zu free voxels (%zu unknown left out)\n", opt.out_path.c_str(), s.occupied, s.free,
@@ -202,9 +203,10 @@ int run_map_command(const MapCommandOptions& opt) {
         map->save(opt.out_path);
         std::printf("wrote %s\n", opt.out_path.c_str());
     }
-    std::printf("  %zu frames, %s rays (%s points skipped), %s voxels, %s, integration %.2f s, total %.2f s\n", frames,
-                grouped(total.rays).c_str(), grouped(total.points_skipped).c_str(), grouped(map->num_voxels()).c_str(),
-                human_bytes(double(map->memory_bytes())).c_str(), total.seconds, seconds_since(t0));
+    const double write_s = seconds_since(t_write);
+    std::printf("  %zu frames, %s rays (%s points skipped), %s voxels, %s, integration %.2f s, writing %.2f s, total %.2f s\n",
+                frames, grouped(total.rays).c_str(), grouped(total.points_skipped).c_str(), grouped(map->num_voxels()).c_str(),
+                human_bytes(double(map->memory_bytes())).c_str(), total.seconds, write_s, seconds_since(t0));
     return 0;
 }
 
