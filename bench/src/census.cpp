@@ -24,9 +24,7 @@ CensusResult run_census(const CensusOptions& opt) {
     MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;
     mo.compact_tolerance = 0.0;  // exact CRM: the factors as every voxel receives them
-    sensors::LidarModel lidar;
-    lidar.max_range_m = opt.max_range_m;
-    lidar.sigma_m = opt.sigma_m;
+    const sensors::LidarModel lidar = hku_lidar_model(opt.max_range_m, opt.sigma_m);
     Map map(mo);
     IntegratorOptions io;
     io.backend = Backend::Cpu;

@@ -75,9 +75,7 @@ DivergenceResult run_divergence(const DivergenceOptions& opt) {
     MapOptions mo;
     mo.voxel_size_m = opt.voxel_size_m;
     mo.prior_mean = opt.prior_mean;
-    sensors::LidarModel lidar;
-    lidar.max_range_m = opt.max_range_m;
-    lidar.sigma_m = opt.sigma_m;
+    const sensors::LidarModel lidar = hku_lidar_model(opt.max_range_m, opt.sigma_m);
     // The map of every keyframe integrated with `backend` in batches of `per_batch` rays (0: a keyframe),
     // interleaved or in input order.
     auto build = [&](Backend backend, std::size_t per_batch, bool interleave, double* seconds) {

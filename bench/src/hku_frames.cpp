@@ -19,5 +19,12 @@ std::vector<WorldScan> load_hku_scans(const std::string& hku_dir, int max_frames
     return scans;
 }
 
+sensors::LidarModel hku_lidar_model(double max_range_m, double sigma_m) {
+    sensors::LidarModel lidar = sensors::HkuSequence::lidar_model();
+    lidar.max_range_m = max_range_m;
+    lidar.sigma_m = sigma_m;
+    return lidar;
+}
+
 }  // namespace bench
 }  // namespace crmap

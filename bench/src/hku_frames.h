@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "crmap/geometry.h"
+#include "crmap/sensors/lidar.h"
 
 namespace crmap {
 namespace bench {
@@ -19,6 +20,9 @@ struct WorldScan {
 /// The first `max_frames` (0: all) keyframes of the HKU sequence in `hku_dir`, in the world frame
 /// (HkuSequence::points_world). Throws what HkuSequence::open and the PCD reader throw.
 std::vector<WorldScan> load_hku_scans(const std::string& hku_dir, int max_frames);
+
+/// The data set's LiDAR model (HkuSequence::lidar_model) with the range and noise a run asks for.
+sensors::LidarModel hku_lidar_model(double max_range_m, double sigma_m);
 
 }  // namespace bench
 }  // namespace crmap

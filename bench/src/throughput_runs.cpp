@@ -49,9 +49,7 @@ RawRun run_crm(const std::string& backend, const CrmConfig& config, double s, co
     mo.prior_mean = opt.prior_mean;
     mo.storage = storage_from_string(config.storage);
     mo.compact_tolerance = config.tolerance;
-    sensors::LidarModel lidar;
-    lidar.max_range_m = opt.max_range_m;
-    lidar.sigma_m = opt.sigma_m;
+    const sensors::LidarModel lidar = hku_lidar_model(opt.max_range_m, opt.sigma_m);
     r.map = std::make_shared<Map>(mo);
     IntegratorOptions io;
     io.backend = backend_from_string(backend);

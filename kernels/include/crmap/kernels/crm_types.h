@@ -112,7 +112,7 @@ typedef struct crm_factor {
  * most CRM_COMPACT_LINES other factors (held exactly). Its belief is
  *   prior(m) · (1 − m)^passes · exp(tilt1·m − tilt2·m²/2 + odds1·t − odds2·t²/2) · ∏ line_i(m),
  * t = m / (1 − m), at every level below m = 1 (crm_compact_expand says what it holds at m = 1). Each
- * line_i is one factor held exactly, scaled to a largest value of 1 on [0, 1] (crm_line_factor):
+ * line_i is one factor held exactly, scaled to a largest value of 1 on [0, 1] (crm_line_value):
  *   line[i] = w > 0:  w + (1 − w)·m   (evidence of a stop: f ∝ 1 + x·m, x > 0, w = 1 / (1 + x));
  *   line[i] = −δ < 0: 1 − (1 − δ)·m  (a ray that partly passed: f ∝ (1 − m) + δ·m);
  *   line[i] = 0:      empty (slots fill in order).
