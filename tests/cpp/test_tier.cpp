@@ -54,27 +54,6 @@ std::vector<crmap::RayInput> no_returns_along_x(int count, double extent_m) {
     return rays;
 }
 
-// The exact product, in double, of factors applied one at a time to the discretised prior (no
-// series, no float exp): the independent reference for a compact record.
-std::vector<double> brute_force_belief(const Map& map, const std::vector<crm_factor>& factors) {
-    const int n = map.levels();
-    std::vector<double> lp(static_cast<std::size_t>(n));
-    // The prior as the map holds it (its own masses), so the comparison isolates the factors.
-    for (int j = 0; j < n; ++j) lp[std::size_t(j)] = std::log(double(map.prior_belief()[std::size_t(j)]));
-    for (const crm_factor& f : factors)
-        for (int j = 0; j < n; ++j) {
-            const double m = double(j) / double(n - 1);
-            const double v = double(f.a) * m + double(f.b);
-            lp[std::size_t(j)] += v > 0.0 ? std::log(v) : -1e300;
-        }
-    const double top = *std::max_element(lp.begin(), lp.end());
-    std::vector<double> p(static_cast<std::size_t>(n));
-    double sum = 0.0;
-    for (int j = 0; j < n; ++j) sum += (p[std::size_t(j)] = std::exp(lp[std::size_t(j)] - top));
-    for (double& x : p) x /= sum;
-    return p;
-}
-
 // Random simple factors at tolerance tau, scaled as the ray pass scales them (max(f(0), f(1)) = 1).
 std::vector<crm_factor> random_simple_factors(std::mt19937_64& rng, double tau, int count, double pass_share) {
     std::uniform_real_distribution<double> u(0.0, 1.0);
@@ -112,7 +91,8 @@ std::vector<crm_factor> random_line_factors(std::mt19937_64& rng, double tau, in
 }
 
 
-// The belief p times the factors, in double, normalised.
+// The belief p times the factors, one at a time in double, normalised after each (no series, no float
+// exp): the independent reference for a compact record.
 std::vector<double> times_factors(std::vector<double> p, const std::vector<crm_factor>& factors) {
     const std::size_t n = p.size();
     for (const crm_factor& f : factors) {
@@ -121,6 +101,13 @@ std::vector<double> times_factors(std::vector<double> p, const std::vector<crm_f
         for (double& x : p) x /= sum;
     }
     return p;
+}
+
+// The exact product of factors applied to the discretised prior as the map holds it (its own masses, so
+// the comparison isolates the factors).
+std::vector<double> brute_force_belief(const Map& map, const std::vector<crm_factor>& factors) {
+    const auto& prior = map.prior_belief();
+    return times_factors(std::vector<double>(prior.begin(), prior.end()), factors);
 }
 
 double total_variation(const std::vector<double>& p, const std::vector<double>& q) {
