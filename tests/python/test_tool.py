@@ -253,11 +253,11 @@ def test_bench_reports_the_peak_resident_memory_of_each_run(tmp_path, crmap_tool
     runs = [r for r in j["runs"] if r["ok"]]
     octo = [r for r in runs if r["backend"] == "octomap"]
     for r in runs:
-        assert r["peak_rss_added_bytes"] > 0
+        # Each map was resident at its run's peak (crmap's is kept after it, OctoMap's tree lives to the
+        # run's end): the kernel's count holds at least half the bytes the map counts itself (OpenVDB
+        # counts its index from its nodes' sizes, a little above what they occupy).
+        assert r["peak_rss_added_bytes"] >= 0.5 * r["map_bytes"], r["backend"]
         if r["backend"] == "cpu":
-            # The map is kept after its run, so its pages stay resident (OpenVDB counts its index from
-            # its nodes' sizes, a little above what they occupy: half is far below any such slack).
-            assert r["peak_rss_added_bytes"] >= 0.5 * r["map_bytes"]
             if octo:
                 assert r["peak_rss_ratio_to_octomap"] == pytest.approx(r["peak_rss_added_bytes"] / octo[0]["peak_rss_added_bytes"])
         assert j["process_peak_rss_bytes"] >= r["peak_rss_added_bytes"]
@@ -405,7 +405,13 @@ def test_census_counts_every_factor_and_voxel_once(tmp_path, crmap_tool, hku_dir
     c = json.loads(out.read_text())
     assert c["keyframes"] == 2 and c["tolerance"] == crmap.Map().compact_tolerance
     assert c["identities"] + c["passes"] + c["partial_passes"] + c["stops"] + c["others"] == c["factors"]
-    assert len(c["voxels_with"]) == 10 and sum(c["voxels_with"]) == c["voxels"]
+    # The per-voxel counts against the per-factor ones, kept apart by the census: every factor that is not
+    # simple lands in one voxel's count (the last bin holds nine or more).
+    vw = c["voxels_with"]
+    assert len(vw) == 10 and 0 < vw[0] < c["voxels"]
+    not_simple = c["partial_passes"] + c["stops"] + c["others"]
+    counted = sum(k * vw[k] for k in range(1, 10))
+    assert counted == not_simple if vw[9] == 0 else counted <= not_simple
     assert c["partial_passes"] > 0 and c["stops"] > 0 and c["passes"] > 0
     assert "| factors that are not simple |" in r.stdout
     bench = tmp_path / "bench.json"
