@@ -25,7 +25,7 @@ target_include_directories(crmap_engine
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 # Eigen is public: crmap/eigen.h adapts Eigen's poses and point matrices to the API's types.
-target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb)
+target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb zstd::libzstd_shared)
 
 if(CRMAP_HAVE_OPENCL)
   target_sources(crmap_engine PRIVATE src/opencl_backend.cpp ${CRMAP_KERNEL_SOURCE_CPP})

@@ -25,7 +25,7 @@ add_executable(crmap_tests
   cpp/test_frames.cpp
   cpp/test_traversal.cpp)
 find_package(nlohmann_json CONFIG REQUIRED)
-target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB)
+target_link_libraries(crmap_tests PRIVATE crmap crmap_eval crmap_exchange PkgConfig::SODIUM crmap_flags nlohmann_json::nlohmann_json GTest::gtest_main OpenVDB::openvdb TBB::tbb ZLIB::ZLIB zstd::libzstd_shared)
 target_compile_definitions(crmap_tests PRIVATE CRMAP_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 # The relay tests run `crmap exchange-relay` as a separate process when the tool is built.
 if(TARGET crmap_cli)

@@ -1,11 +1,18 @@
 // Saving and loading maps (architecture.md, Map storage): one OpenVDB file that standard tools open,
 // restoring every belief bit for bit, written atomically and verified before it is parsed.
 //
-// File = an ordinary OpenVDB file (float grids `occupancy_mean`, `occupancy_std`, `belief_000` …,
-// file metadata with the map's options) followed by a 24-byte trailer: the magic "crmapCK1", the
-// little-endian byte length of the VDB part and its Checksum64. OpenVDB readers stop at the end of
-// their own data and ignore the trailer; crmap verifies it before handing the file to OpenVDB, so a
-// truncated or corrupted file is rejected without being parsed.
+// File (format version 4) = an ordinary OpenVDB file (float grids `occupancy_mean` and `occupancy_std`,
+// file metadata with the map's options), then the belief section, then a 24-byte trailer: the magic
+// "crmapCK1", the little-endian byte length of everything before it and its Checksum64. OpenVDB readers
+// stop at the end of their own data and ignore what follows; crmap verifies the trailer before handing
+// the file to OpenVDB, so a truncated or corrupted file is rejected without being parsed.
+//
+// The belief section holds every voxel's belief as the map holds it, in the order of occupancy_mean's
+// active voxels (leaf order): the histogram record in the map's storage or the lean tier's compact
+// record, in chunks compressed with zstd. Versions 1 to 3 held the beliefs as one float grid per level
+// (`belief_000` …) and the records as ten `compact_*` grids; an OpenVDB leaf is 512 values however few
+// are active, so saving built 62 dense grids (4.35 GB for a 557 MiB map) and wrote them into a file of
+// 2.6× the map. They still load.
 #include <dirent.h>
 #include <fcntl.h>
 #include <signal.h>
@@ -18,6 +25,8 @@
 #include <cstdio>
 #include <cstring>
 #include <sstream>
+
+#include <zstd.h>
 
 #include "crmap/checksum.h"
 #include "crmap/errors.h"
@@ -35,9 +44,10 @@ constexpr const char* kFormatName = "crmap-map";
 // Version 2 adds the lean tier: metadata compact_tolerance and, for a map with compact records, the
 // float grids compact_passes, compact_tilt1, compact_tilt2, compact_odds1, compact_odds2 (a voxel with
 // a histogram has compact_passes = −1). Version 3 adds the series bound's compact_odds3 and the records'
-// lines, compact_line0 to compact_line3. Version 1 files (no tier) and version 2 files (records without
-// them) still load.
-constexpr int kFormatVersion = 3;
+// lines, compact_line0 to compact_line3. Version 4 moves the beliefs and the records out of the grids
+// into the belief section (BeliefSectionWriter). Files of every earlier version still load.
+constexpr int kFormatVersion = 4;
+constexpr int kFirstSectionVersion = 4;
 constexpr int kCompactHead = 6;  // the sums before the lines
 constexpr int kCompactFields = kCompactHead + CRM_COMPACT_LINES;
 constexpr int kFormerCompactFields = 5;  // version 2: passes, tilt1, tilt2, odds1, odds2
@@ -45,13 +55,6 @@ constexpr const char* kCompactGridNames[kCompactFields] = {
     "compact_passes", "compact_tilt1", "compact_tilt2", "compact_odds1", "compact_odds2",
     "compact_odds3",  "compact_line0", "compact_line1", "compact_line2", "compact_line3"};
 static_assert(CRM_COMPACT_LINES == 4, "a grid name for every line of a compact record");
-
-// A record's fields in the order of kCompactGridNames.
-void compact_fields(const crm_compact& c, float* out) {
-    const float head[kCompactHead] = {c.passes, c.tilt1, c.tilt2, c.odds1, c.odds2, c.odds3};
-    for (int g = 0; g < kCompactHead; ++g) out[g] = head[g];
-    for (int i = 0; i < CRM_COMPACT_LINES; ++i) out[kCompactHead + i] = c.line[i];
-}
 
 std::string belief_grid_name(int j) {
     std::string digits = std::to_string(j);
@@ -111,9 +114,8 @@ bool write_all(int fd, const void* buf, std::size_t size) {
     return true;
 }
 
-// Checksum of the first `length` bytes of fd; throws with `what` on a read error.
-std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& what) {
-    Checksum64 sum;
+// Adds the first `length` bytes of fd to `sum`; throws with `what` on a read error.
+void checksum_prefix(int fd, std::uint64_t length, Checksum64& sum, const std::string& what) {
     std::vector<char> buf(std::size_t(1) << 20);
     std::uint64_t done = 0;
     while (done < length) {
@@ -122,6 +124,11 @@ std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& w
         sum.update(buf.data(), n);
         done += n;
     }
+}
+
+std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& what) {
+    Checksum64 sum;
+    checksum_prefix(fd, length, sum, what);
     return sum.finish();
 }
 
@@ -132,6 +139,16 @@ void put_le64(unsigned char* p, std::uint64_t v) {
 std::uint64_t get_le64(const unsigned char* p) {
     std::uint64_t v = 0;
     for (int i = 7; i >= 0; --i) v = (v << 8) | p[i];
+    return v;
+}
+
+void put_le32(unsigned char* p, std::uint32_t v) {
+    for (int i = 0; i < 4; ++i) p[i] = static_cast<unsigned char>(v >> (8 * i));
+}
+
+std::uint32_t get_le32(const unsigned char* p) {
+    std::uint32_t v = 0;
+    for (int i = 3; i >= 0; --i) v = (v << 8) | p[i];
     return v;
 }
 
@@ -175,58 +192,137 @@ openvdb::FloatGrid::Ptr topology_grid(const openvdb::Int32Grid& index, float bac
     return grid;
 }
 
+// The belief section of a version 4 file:
+//   header  "crmapBS4", u64 voxels, u32 levels, u32 histogram record bytes, u32 compact record bytes
+//           (sizeof(crm_compact) for a map with the lean tier, else 0), u32 most voxels per chunk;
+//   chunks  u32 voxels, u32 of them with a histogram, u32 compressed bytes, then one zstd frame of:
+//           a tag per voxel (kTagHistogram, kTagCompact), the histogram records as the pool stores them
+//           (BeliefPool: float32, float16 codes or log8), then the compact records (crm_compact);
+//   footer  u64 offset of the header (the OpenVDB part's length), "crmapBE4".
+// Voxels come in the order of the index grid's active voxels, leaf by leaf, which is occupancy_mean's.
+// Integers are little-endian; records are the host's bytes, so files move between little-endian hosts
+// (x86-64, arm64: every host crmap builds for).
+static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__, "map files hold records in little-endian byte order");
+constexpr char kSectionMagic[8] = {'c', 'r', 'm', 'a', 'p', 'B', 'S', '4'};
+constexpr char kSectionEndMagic[8] = {'c', 'r', 'm', 'a', 'p', 'B', 'E', '4'};
+constexpr std::size_t kSectionHeaderBytes = 8 + 8 + 4 * 4;
+constexpr std::size_t kSectionFooterBytes = 8 + 8;
+constexpr std::size_t kChunkHeaderBytes = 3 * 4;
+// 2^16 voxels: at most 13 MB of records per chunk, which bounds what saving and loading hold beyond the map.
+constexpr std::uint32_t kChunkVoxels = std::uint32_t(1) << 16;
+constexpr unsigned char kTagHistogram = 0, kTagCompact = 1;
+// zstd's fastest level: levels 3 and 6 made a 60-keyframe HKU map's records 0.5 % and 2 % smaller in 1.8×
+// and 4.1× the time (docs/storage.md).
+constexpr int kCompressionLevel = 1;
+
+struct ZstdFree {
+    void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
+    void operator()(ZSTD_DCtx* d) const { ZSTD_freeDCtx(d); }
+};
+
+// Streams beliefs into a belief section at the end of an open file, one chunk in memory at a time, and
+// adds every byte it writes to `sum`.
+class BeliefSectionWriter {
+public:
+    BeliefSectionWriter(int fd, Checksum64& sum, std::uint64_t voxels, int levels, std::size_t record_bytes, bool tiered,
+                        const std::string& what)
+        : fd_(fd), sum_(sum), record_bytes_(record_bytes), what_(what), context_(ZSTD_createCCtx()) {
+        if (!context_) throw std::bad_alloc();
+        unsigned char header[kSectionHeaderBytes];
+        std::memcpy(header, kSectionMagic, 8);
+        put_le64(header + 8, voxels);
+        put_le32(header + 16, std::uint32_t(levels));
+        put_le32(header + 20, std::uint32_t(record_bytes));
+        put_le32(header + 24, tiered ? std::uint32_t(sizeof(crm_compact)) : 0u);
+        put_le32(header + 28, kChunkVoxels);
+        put(header, sizeof header);
+    }
+
+    void histogram(const unsigned char* record) {
+        tags_.push_back(kTagHistogram);
+        histograms_.insert(histograms_.end(), record, record + record_bytes_);
+        if (tags_.size() == kChunkVoxels) flush();
+    }
+
+    void compact(const crm_compact& c) {
+        tags_.push_back(kTagCompact);
+        const auto* bytes = reinterpret_cast<const unsigned char*>(&c);
+        compacts_.insert(compacts_.end(), bytes, bytes + sizeof c);
+        if (tags_.size() == kChunkVoxels) flush();
+    }
+
+    /// Writes the last chunk and the footer that points back to the header at `header_offset`.
+    void finish(std::uint64_t header_offset) {
+        flush();
+        unsigned char footer[kSectionFooterBytes];
+        put_le64(footer, header_offset);
+        std::memcpy(footer + 8, kSectionEndMagic, 8);
+        put(footer, sizeof footer);
+    }
+
+private:
+    void flush() {
+        if (tags_.empty()) return;
+        raw_.assign(tags_.begin(), tags_.end());
+        raw_.insert(raw_.end(), histograms_.begin(), histograms_.end());
+        raw_.insert(raw_.end(), compacts_.begin(), compacts_.end());
+        out_.resize(kChunkHeaderBytes + ZSTD_compressBound(raw_.size()));
+        const std::size_t packed = ZSTD_compressCCtx(context_.get(), out_.data() + kChunkHeaderBytes, out_.size() - kChunkHeaderBytes,
+                                                     raw_.data(), raw_.size(), kCompressionLevel);
+        if (ZSTD_isError(packed)) throw IoError(what_ + ": compressing beliefs failed: " + ZSTD_getErrorName(packed));
+        put_le32(out_.data(), std::uint32_t(tags_.size()));
+        put_le32(out_.data() + 4, std::uint32_t(histograms_.size() / record_bytes_));
+        put_le32(out_.data() + 8, std::uint32_t(packed));
+        put(out_.data(), kChunkHeaderBytes + packed);
+        tags_.clear();
+        histograms_.clear();
+        compacts_.clear();
+    }
+
+    void put(const unsigned char* bytes, std::size_t size) {
+        if (!write_all(fd_, bytes, size)) throw IoError(what_ + ": write failed: " + errno_text());
+        sum_.update(bytes, size);
+    }
+
+    int fd_;
+    Checksum64& sum_;
+    std::size_t record_bytes_;
+    const std::string& what_;
+    std::unique_ptr<ZSTD_CCtx, ZstdFree> context_;
+    std::vector<unsigned char> tags_, histograms_, compacts_, raw_, out_;
+};
+
 }  // namespace
 
 void Map::save(const std::string& path) const {
     const detail::MapImpl& impl = *impl_;
     impl.sync_host();
     const int n = impl.options.levels;
-    // One grid per channel, all with the index grid's topology (architecture.md).
+    // The statistics, as grids with the index grid's topology that any OpenVDB tool opens.
     auto mean_grid = topology_grid(*impl.index, impl.prior_mean, "occupancy_mean");
     auto std_grid = topology_grid(*impl.index, std::sqrt(impl.prior_var), "occupancy_std");
     mean_grid->insertMeta("description", openvdb::StringMetadata("CRM mean occupancy level in [0, 1]"));
     std_grid->insertMeta("description", openvdb::StringMetadata("CRM belief standard deviation (raw, crm.md 5)"));
-    std::vector<openvdb::FloatGrid::Ptr> belief_grids;
-    for (int j = 0; j < n; ++j)
-        belief_grids.push_back(topology_grid(*impl.index, impl.prior[std::size_t(j)], belief_grid_name(j)));
-    // The lean tier's records, so that a loaded map goes on exactly as the saved one would.
-    std::vector<openvdb::FloatGrid::Ptr> compact_grids;
-    if (impl.tiered())
-        for (const char* name : kCompactGridNames) compact_grids.push_back(topology_grid(*impl.index, 0.0f, name));
-    std::vector<openvdb::FloatTree::LeafNodeType*> compact_leaves(compact_grids.size());
-
-    std::vector<openvdb::FloatTree::LeafNodeType*> leaves(std::size_t(n) + 2);
     std::vector<float> b(static_cast<std::size_t>(n));
     for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) {
-        const openvdb::Coord origin = leaf->origin();
-        leaves[0] = mean_grid->tree().probeLeaf(origin);
-        leaves[1] = std_grid->tree().probeLeaf(origin);
-        for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2] = belief_grids[std::size_t(j)]->tree().probeLeaf(origin);
-        for (std::size_t g = 0; g < compact_grids.size(); ++g) compact_leaves[g] = compact_grids[g]->tree().probeLeaf(origin);
+        auto* mean_leaf = mean_grid->tree().probeLeaf(leaf->origin());
+        auto* std_leaf = std_grid->tree().probeLeaf(leaf->origin());
         for (auto v = leaf->cbeginValueOn(); v; ++v) {
-            const auto offset = v.pos();
             const auto slot = std::size_t(*v);
-            leaves[0]->setValueOnly(offset, impl.mean[slot]);
-            impl.read_belief(slot, b.data());
+            mean_leaf->setValueOnly(v.pos(), impl.mean[slot]);
             float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
-            if (!impl.caches_variance()) crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
-            leaves[1]->setValueOnly(offset, std::sqrt(var));
-            for (int j = 0; j < n; ++j) leaves[std::size_t(j) + 2]->setValueOnly(offset, b[std::size_t(j)]);
-            if (!compact_grids.empty()) {
-                // A voxel with a histogram is written as passes = −1 and zero sums and lines.
-                crm_compact c{};
-                if (impl.hist[slot] < 0) c = impl.compact[slot];
-                else c.passes = -1.0f;
-                float fields[kCompactFields];
-                compact_fields(c, fields);
-                for (std::size_t g = 0; g < compact_leaves.size(); ++g) compact_leaves[g]->setValueOnly(offset, fields[g]);
+            if (!impl.caches_variance()) {
+                impl.read_belief(slot, b.data());
+                crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
             }
+            std_leaf->setValueOnly(v.pos(), std::sqrt(var));
         }
     }
 
     openvdb::MetaMap meta;
     meta.insertMeta("crmap_format", openvdb::StringMetadata(kFormatName));
     meta.insertMeta("crmap_format_version", openvdb::Int32Metadata(kFormatVersion));
+    meta.insertMeta("crmap_beliefs", openvdb::StringMetadata("in crmap's belief section after the OpenVDB data"));
     meta.insertMeta("levels", openvdb::Int32Metadata(n));
     meta.insertMeta("voxel_size_m", openvdb::DoubleMetadata(impl.options.voxel_size_m));
     meta.insertMeta("prior_mean", openvdb::DoubleMetadata(impl.options.prior_mean));
@@ -240,36 +336,48 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("compact_tolerance", openvdb::DoubleMetadata(impl.options.compact_tolerance));
     meta.insertMeta("prior_free_path_m", openvdb::DoubleMetadata(impl.options.prior_free_path_m));
 
-    openvdb::GridCPtrVec grids{mean_grid, std_grid};
-    for (const auto& g : belief_grids) grids.push_back(g);
-    for (const auto& g : compact_grids) grids.push_back(g);
-
     remove_stale_temporaries(path);
-    const std::string tmp = temporary_path_for(path);
+    const std::string tmp = temporary_path_for(path), what = "save " + path;
     try {
         {
             openvdb::io::File file(tmp);
-            file.write(grids, meta);
+            file.write(openvdb::GridCPtrVec{mean_grid, std_grid}, meta);
             file.close();
         }
+        mean_grid.reset();
+        std_grid.reset();
         Fd fd(tmp, O_RDWR);
-        if (!fd.ok()) throw IoError("save " + path + ": cannot reopen " + tmp + ": " + errno_text());
+        if (!fd.ok()) throw IoError(what + ": cannot reopen " + tmp + ": " + errno_text());
         struct stat st;
-        if (::fstat(fd.get(), &st) != 0) throw IoError("save " + path + ": fstat failed: " + errno_text());
-        const auto length = std::uint64_t(st.st_size);
+        if (::fstat(fd.get(), &st) != 0) throw IoError(what + ": fstat failed: " + errno_text());
+        const auto vdb_length = std::uint64_t(st.st_size);
+        Checksum64 sum;
+        checksum_prefix(fd.get(), vdb_length, sum, what);
+        if (::lseek(fd.get(), 0, SEEK_END) < 0) throw IoError(what + ": cannot seek in " + tmp + ": " + errno_text());
+        BeliefSectionWriter section(fd.get(), sum, impl.size(), n, impl.pool.record_bytes(), impl.tiered(), what);
+        for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf)
+            for (auto v = leaf->cbeginValueOn(); v; ++v) {
+                const auto slot = std::size_t(*v);
+                const std::int32_t h = impl.hist_slot(slot);
+                if (h >= 0)
+                    section.histogram(impl.pool.bytes(std::size_t(h)));
+                else
+                    section.compact(impl.compact[slot]);
+            }
+        section.finish(vdb_length);
+        if (::fstat(fd.get(), &st) != 0) throw IoError(what + ": fstat failed: " + errno_text());
         unsigned char trailer[kTrailerSize];
         std::memcpy(trailer, kTrailerMagic, 8);
-        put_le64(trailer + 8, length);
-        put_le64(trailer + 16, checksum_prefix(fd.get(), length, "save " + path));
-        if (::lseek(fd.get(), 0, SEEK_END) < 0 || !write_all(fd.get(), trailer, kTrailerSize))
-            throw IoError("save " + path + ": cannot write " + tmp + ": " + errno_text());
-        if (::fsync(fd.get()) != 0) throw IoError("save " + path + ": fsync failed: " + errno_text());
-        if (::close(fd.release()) != 0) throw IoError("save " + path + ": close failed: " + errno_text());
+        put_le64(trailer + 8, std::uint64_t(st.st_size));
+        put_le64(trailer + 16, sum.finish());
+        if (!write_all(fd.get(), trailer, kTrailerSize)) throw IoError(what + ": cannot write " + tmp + ": " + errno_text());
+        if (::fsync(fd.get()) != 0) throw IoError(what + ": fsync failed: " + errno_text());
+        if (::close(fd.release()) != 0) throw IoError(what + ": close failed: " + errno_text());
         if (std::rename(tmp.c_str(), path.c_str()) != 0)
-            throw IoError("save " + path + ": cannot rename " + tmp + " over it: " + errno_text());
+            throw IoError(what + ": cannot rename " + tmp + " over it: " + errno_text());
     } catch (const openvdb::Exception& e) {
         std::remove(tmp.c_str());
-        throw IoError("save " + path + ": " + e.what());
+        throw IoError(what + ": " + e.what());
     } catch (...) {
         std::remove(tmp.c_str());
         throw;
@@ -278,8 +386,9 @@ void Map::save(const std::string& path) const {
 
 namespace {
 
-// Checks the trailer and the checksum of the whole VDB part before OpenVDB sees the file.
-void verify_file(const std::string& path) {
+// Checks the trailer and the checksum of everything before it before OpenVDB sees the file; returns the
+// length of what the checksum covers.
+std::uint64_t verify_file(const std::string& path) {
     Fd fd(path, O_RDONLY);
     if (!fd.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
     struct stat st;
@@ -298,6 +407,7 @@ void verify_file(const std::string& path) {
                           std::to_string(size - kTrailerSize) + " are present");
     if (checksum_prefix(fd.get(), length, "load " + path) != get_le64(trailer + 16))
         throw FormatError("load " + path + ": checksum mismatch: the file is corrupt");
+    return length;
 }
 
 template <class MetaT, class T>
@@ -358,7 +468,7 @@ MapOptions read_options(const openvdb::MetaMap& meta, const std::string& path) {
     return o;
 }
 
-// A map file's grids are read one at a time: a grid's leaves are dense (512 values each), so holding
+// A version 1 to 3 file's grids are read one at a time: a grid's leaves are dense (512 values each), so holding
 // every channel at once cost 62 dense grids, many times the map (4.3 GB for a 557 MiB map of 60 HKU
 // keyframes at 0.1 m). Each grid is checked against occupancy_mean's topology and the map's transform.
 class GridReader {
@@ -406,67 +516,161 @@ template <class... Parts>
     throw FormatError(msg.str());
 }
 
-// What the file says of one stored voxel: its masses, its compact record's fields (null when it was saved
-// without the tier; fields[0] < 0 for a voxel with a histogram) and its saved statistics.
-struct SavedVoxel {
-    const float* belief = nullptr;
-    const float* fields = nullptr;
-    std::size_t field_count = 0;
-    float mean = 0.0f, std = 0.0f;
+// Reads the belief section of a version 4 file (BeliefSectionWriter), one chunk in memory at a time,
+// and hands out its voxels in order. Every size is checked against the map it must describe before
+// anything is allocated, so a hostile file costs at most one chunk.
+class BeliefSectionReader {
+public:
+    /// The section of the checksummed `length` bytes of `path`, for `voxels` voxels of a map with
+    /// options `o` (the OpenVDB part's count and the metadata's options).
+    BeliefSectionReader(const std::string& path, std::uint64_t length, std::uint64_t voxels, const MapOptions& o)
+        : fd_(path, O_RDONLY), path_(path), voxels_(voxels), context_(ZSTD_createDCtx()) {
+        if (!fd_.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
+        if (!context_) throw std::bad_alloc();
+        unsigned char footer[kSectionFooterBytes];
+        if (length < kSectionFooterBytes || !read_at(fd_.get(), footer, sizeof footer, off_t(length - kSectionFooterBytes)) ||
+            std::memcmp(footer + 8, kSectionEndMagic, 8) != 0)
+            fail("no belief section footer before the trailer");
+        end_ = length - kSectionFooterBytes;
+        at_ = get_le64(footer);
+        unsigned char header[kSectionHeaderBytes];
+        if (at_ > end_ || end_ - at_ < kSectionHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(at_)) ||
+            std::memcmp(header, kSectionMagic, 8) != 0)
+            fail("the belief section footer does not point at a belief section");
+        at_ += kSectionHeaderBytes;
+        record_bytes_ = detail::record_bytes(o.levels, o.storage);
+        compact_bytes_ = o.compact_tolerance > 0.0 ? sizeof(crm_compact) : 0;
+        if (get_le64(header + 8) != voxels) fail("the belief section holds ", get_le64(header + 8), " voxels, occupancy_mean ", voxels);
+        if (get_le32(header + 16) != std::uint32_t(o.levels) || get_le32(header + 20) != record_bytes_ ||
+            get_le32(header + 24) != compact_bytes_)
+            fail("the belief section's records (", get_le32(header + 16), " levels, ", get_le32(header + 20), " and ",
+                 get_le32(header + 24), " bytes) are not those of the map's options");
+        chunk_voxels_ = get_le32(header + 28);
+        if (chunk_voxels_ == 0 || chunk_voxels_ > kChunkVoxels) fail("belief section chunks of ", chunk_voxels_, " voxels");
+    }
+
+    /// The next voxel's record: true and `record` at the pool record of a voxel with a histogram
+    /// (record_bytes bytes), false and `record` at the crm_compact of a voxel kept as a compact record.
+    bool next(const unsigned char*& record) {
+        if (next_tag_ == chunk_end_) read_chunk();
+        if (raw_[next_tag_++] == kTagHistogram) {
+            record = raw_.data() + next_histogram_;
+            next_histogram_ += record_bytes_;
+            return true;
+        }
+        record = raw_.data() + next_compact_;
+        next_compact_ += compact_bytes_;
+        return false;
+    }
+
+    /// Checks that every voxel was read and that the section ends at its footer.
+    void finish() {
+        if (read_ != voxels_ || next_tag_ != chunk_end_ || at_ != end_) fail("the belief section does not end after its voxels");
+    }
+
+private:
+    template <class... Parts>
+    [[noreturn]] void fail(const Parts&... parts) const {
+        std::ostringstream msg;
+        msg << "load " << path_ << ": ";
+        (msg << ... << parts);
+        throw FormatError(msg.str());
+    }
+
+    void read_chunk() {
+        unsigned char header[kChunkHeaderBytes];
+        if (end_ - at_ < kChunkHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(at_)))
+            fail("the belief section ends after ", read_, " of its ", voxels_, " voxels");
+        at_ += kChunkHeaderBytes;
+        const std::uint64_t count = get_le32(header), histograms = get_le32(header + 4), packed = get_le32(header + 8);
+        if (count == 0 || count > chunk_voxels_ || count > voxels_ - read_ || histograms > count ||
+            (compact_bytes_ == 0 && histograms != count))
+            fail("belief section chunk at voxel ", read_, " claims ", count, " voxels, ", histograms, " with a histogram");
+        if (packed > end_ - at_) fail("belief section chunk at voxel ", read_, " runs past the section");
+        const std::uint64_t size = count + histograms * record_bytes_ + (count - histograms) * compact_bytes_;
+        packed_.resize(std::size_t(packed));
+        if (!read_at(fd_.get(), packed_.data(), packed_.size(), off_t(at_))) throw IoError("load " + path_ + ": read failed");
+        at_ += packed;
+        if (ZSTD_getFrameContentSize(packed_.data(), packed_.size()) != size)
+            fail("belief section chunk at voxel ", read_, " does not hold the records it claims");
+        raw_.resize(std::size_t(size));
+        const std::size_t got = ZSTD_decompressDCtx(context_.get(), raw_.data(), raw_.size(), packed_.data(), packed_.size());
+        if (ZSTD_isError(got) || got != size) fail("belief section chunk at voxel ", read_, " does not decompress");
+        std::uint64_t tagged = 0;
+        for (std::size_t i = 0; i < count; ++i) {
+            if (raw_[i] != kTagHistogram && raw_[i] != kTagCompact) fail("voxel ", read_ + i, " has record tag ", int(raw_[i]));
+            tagged += raw_[i] == kTagHistogram;
+        }
+        if (tagged != histograms) fail("belief section chunk at voxel ", read_, " tags ", tagged, " histograms, not ", histograms);
+        next_tag_ = 0;
+        chunk_end_ = std::size_t(count);
+        next_histogram_ = chunk_end_;
+        next_compact_ = chunk_end_ + std::size_t(histograms) * record_bytes_;
+        read_ += count;
+    }
+
+    Fd fd_;
+    const std::string& path_;
+    std::uint64_t voxels_, read_ = 0, at_ = 0, end_ = 0;
+    std::uint32_t record_bytes_ = 0, compact_bytes_ = 0, chunk_voxels_ = 0;
+    std::unique_ptr<ZSTD_DCtx, ZstdFree> context_;
+    std::vector<unsigned char> packed_, raw_;
+    std::size_t next_tag_ = 0, chunk_end_ = 0, next_histogram_ = 0, next_compact_ = 0;
 };
 
+// A compact record as the file gives it, checked: finite, no negative sums of squares or cubes (the
+// series bound would claim less than it holds), every line in its range.
+crm_compact checked_compact(const crm_compact& c, const openvdb::Coord& voxel, const std::string& path) {
+    const float* fields = &c.passes;
+    for (std::size_t g = 0; g < sizeof(crm_compact) / sizeof(float); ++g)
+        if (!std::isfinite(fields[g])) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
+    if (!(c.tilt2 >= 0.0f && c.odds2 >= 0.0f && c.odds3 >= 0.0f))
+        voxel_error(path, "compact record of voxel ", voxel, " has a negative sum of squares or cubes");
+    for (int i = 0; i < CRM_COMPACT_LINES; ++i) {
+        // A line is 0 (empty), w in [CRM_LINE_MIN, 1) or −δ in (−1, 0) (crm_types.h); anything else is
+        // no factor a record holds.
+        const float w = c.line[i];
+        if (!(w == 0.0f || (w >= float(CRM_LINE_MIN) && w < 1.0f) || (w > -1.0f && w < 0.0f)))
+            voxel_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
+    }
+    return c;
+}
+
+// The compact record of a version 2 or 3 file, from its fields in the order of kCompactGridNames (a
+// version 2 record has no lines, and its δ³ sum is bounded by τ·Σδ²: every δ it took was ≤ τ).
+crm_compact former_compact(const float* fields, std::size_t field_count, double tolerance, const openvdb::Coord& voxel,
+                           const std::string& path) {
+    float f[kCompactFields] = {};
+    for (std::size_t g = 0; g < field_count; ++g) f[g] = fields[g];
+    const bool former = field_count == kFormerCompactFields;
+    crm_compact c{f[0], f[1], f[2], f[3], f[4], former ? float(tolerance) * f[4] : f[5], {}};
+    for (int i = 0; i < CRM_COMPACT_LINES; ++i) c.line[i] = f[kCompactHead + i];
+    return checked_compact(c, voxel, path);
+}
+
 // One stored voxel into the map: its belief checked (masses in [0, 1] summing to 1, the saved mean and
-// std its own), kept as a compact record when one was saved and materialises to exactly that belief,
-// otherwise appended to the pool in the map's storage (the file holds the beliefs as they read back, so
-// a compact storage record encodes to the same codes it was saved from). `expanded` holds N floats.
-void load_voxel(detail::MapImpl& impl, const SavedVoxel& saved, const openvdb::Coord& voxel, const std::string& path,
-                std::vector<float>& expanded) {
-    const std::size_t n = expanded.size();
-    const float* belief = saved.belief;
+// std its own) and kept as the compact record `compact` when there is one, else as the pool record
+// `record` or, where the file holds no record (versions 1 to 3), the record the belief was decoded from
+// (BeliefPool::encode_stored: a compact storage record encodes to the same codes it was saved from).
+void store_voxel(detail::MapImpl& impl, const float* belief, const crm_compact* compact, const unsigned char* record,
+                 float saved_mean, float saved_std, const openvdb::Coord& voxel, const std::string& path) {
+    const int n = impl.options.levels;
     double total = 0.0;
-    for (std::size_t j = 0; j < n; ++j) {
-        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f))
-            voxel_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
+    for (int j = 0; j < n; ++j) {
+        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) voxel_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
         total += belief[j];
     }
     if (!(std::fabs(total - 1.0) < 1e-3)) voxel_error(path, "belief of voxel ", voxel, " sums to ", total);
-    bool is_compact = false;
-    crm_compact c{};
-    if (saved.fields && saved.fields[0] >= 0.0f) {
-        float fields[kCompactFields] = {};
-        for (std::size_t g = 0; g < saved.field_count; ++g) fields[g] = saved.fields[g];
-        for (float x : fields)
-            if (!std::isfinite(x)) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
-        // A version 2 record has no lines, and its δ³ sum is bounded by τ·Σδ² (every δ it took was ≤ τ).
-        const bool former = saved.field_count == kFormerCompactFields;
-        const float odds3 = former ? float(impl.options.compact_tolerance) * fields[4] : fields[5];
-        c = crm_compact{fields[0], fields[1], fields[2], fields[3], fields[4], odds3, {}};
-        // Negative sums of squares or cubes would make the series bound claim less than it holds.
-        if (!(c.tilt2 >= 0.0f && c.odds2 >= 0.0f && c.odds3 >= 0.0f))
-            voxel_error(path, "compact record of voxel ", voxel, " has a negative sum of squares or cubes");
-        for (int i = 0; i < CRM_COMPACT_LINES; ++i) {
-            // A line is 0 (empty), w in [CRM_LINE_MIN, 1) or −δ in (−1, 0) (crm_types.h); anything else
-            // is no factor a record holds.
-            const float w = fields[kCompactHead + i];
-            if (!(w == 0.0f || (w >= float(CRM_LINE_MIN) && w < 1.0f) || (w > -1.0f && w < 0.0f)))
-                voxel_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
-            c.line[i] = w;
-        }
-        impl.expand(c, expanded.data());
-        if (std::memcmp(expanded.data(), belief, n * sizeof(float)) != 0)
-            voxel_error(path, "compact record of voxel ", voxel, " disagrees with its belief");
-        is_compact = true;
-    }
+    float m, var;
+    crm_belief_stats(belief, impl.levels.data(), n, &m, &var);
+    if (m != saved_mean || std::sqrt(var) != saved_std)
+        voxel_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
     std::int32_t hist = -1;
-    if (!is_compact) hist = std::int32_t(impl.pool.append_record(impl.pool.encode_stored(belief).data()));
+    if (!compact) hist = std::int32_t(record ? impl.pool.append_record(record) : impl.pool.append_record(impl.pool.encode_stored(belief).data()));
     if (impl.tiered()) {
-        impl.compact.push_back(c);
+        impl.compact.push_back(compact ? *compact : crm_compact{});
         impl.hist.push_back(hist);
     }
-    float m, var;
-    crm_belief_stats(belief, impl.levels.data(), int(n), &m, &var);
-    if (m != saved.mean || std::sqrt(var) != saved.std)
-        voxel_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
     impl.mean.push_back(m);
     if (impl.caches_variance()) impl.var.push_back(var);
 }
@@ -474,7 +678,7 @@ void load_voxel(detail::MapImpl& impl, const SavedVoxel& saved, const openvdb::C
 }  // namespace
 
 Map Map::load(const std::string& path) {
-    verify_file(path);
+    const std::uint64_t length = verify_file(path);
     try {
         openvdb::initialize();
         openvdb::io::File file(path);
@@ -497,32 +701,64 @@ Map Map::load(const std::string& path) {
                 if (voxels == std::size_t(INT32_MAX)) throw FormatError("load " + path + ": more than 2^31 - 1 voxels");
                 v.setValue(std::int32_t(voxels++));
             }
-        // Every voxel's masses and compact fields, gathered one grid at a time.
         const std::size_t n = std::size_t(o.levels);
-        std::vector<float> belief(voxels * n);
-        for (std::size_t j = 0; j < n; ++j) gather_channel(*impl->index, *grids.read(belief_grid_name(int(j))), j, n, belief);
-        std::size_t field_count = 0;
-        if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
-            field_count = version >= 3 ? kCompactFields : kFormerCompactFields;  // version 2: the first five sums only
-        std::vector<float> fields(voxels * field_count);
-        for (std::size_t g = 0; g < field_count; ++g)
-            gather_channel(*impl->index, *grids.read(kCompactGridNames[g]), g, field_count, fields);
-        file.close();
-
-        std::vector<float> expanded(n);
+        std::vector<float> belief(n);
         impl->reserve_caches(voxels);
-        for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
-            const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
-            const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
-            for (auto v = leaf->cbeginValueOn(); v; ++v) {
-                const auto slot = std::size_t(*v);
-                SavedVoxel saved;
-                saved.belief = belief.data() + slot * n;
-                saved.fields = field_count > 0 ? fields.data() + slot * field_count : nullptr;
-                saved.field_count = field_count;
-                saved.mean = mean_leaf->getValue(v.pos());
-                saved.std = std_leaf->getValue(v.pos());
-                load_voxel(*impl, saved, v.getCoord(), path, expanded);
+        if (version >= kFirstSectionVersion) {
+            // The beliefs as the map held them, from the belief section.
+            file.close();
+            BeliefSectionReader section(path, length, voxels, o);
+            for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
+                const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
+                const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
+                for (auto v = leaf->cbeginValueOn(); v; ++v) {
+                    const unsigned char* record = nullptr;
+                    const float saved_mean = mean_leaf->getValue(v.pos()), saved_std = std_leaf->getValue(v.pos());
+                    if (section.next(record)) {
+                        if (o.storage == BeliefStorage::Log8 && record[0] >= CRM_LOG8_SCALES)
+                            voxel_error(path, "log8 record of voxel ", v.getCoord(), " has scale ", int(record[0]));
+                        impl->pool.decode(record, belief.data());
+                        store_voxel(*impl, belief.data(), nullptr, record, saved_mean, saved_std, v.getCoord(), path);
+                    } else {
+                        crm_compact c;
+                        std::memcpy(&c, record, sizeof c);
+                        c = checked_compact(c, v.getCoord(), path);
+                        impl->expand(c, belief.data());
+                        store_voxel(*impl, belief.data(), &c, nullptr, saved_mean, saved_std, v.getCoord(), path);
+                    }
+                }
+            }
+            section.finish();
+        } else {
+            // Versions 1 to 3: every voxel's masses and compact fields, gathered one grid at a time.
+            std::vector<float> beliefs(voxels * n);
+            for (std::size_t j = 0; j < n; ++j) gather_channel(*impl->index, *grids.read(belief_grid_name(int(j))), j, n, beliefs);
+            std::size_t field_count = 0;
+            if (o.compact_tolerance > 0.0 && file.hasGrid(kCompactGridNames[0]))
+                field_count = version >= 3 ? kCompactFields : kFormerCompactFields;  // version 2: the first five sums only
+            std::vector<float> fields(voxels * field_count);
+            for (std::size_t g = 0; g < field_count; ++g)
+                gather_channel(*impl->index, *grids.read(kCompactGridNames[g]), g, field_count, fields);
+            file.close();
+            for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
+                const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
+                const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
+                for (auto v = leaf->cbeginValueOn(); v; ++v) {
+                    const auto slot = std::size_t(*v);
+                    const float* saved = beliefs.data() + slot * n;
+                    const float saved_mean = mean_leaf->getValue(v.pos()), saved_std = std_leaf->getValue(v.pos());
+                    // A voxel with a histogram was saved with passes = −1.
+                    const float* record_fields = field_count > 0 ? fields.data() + slot * field_count : nullptr;
+                    if (!record_fields || record_fields[0] < 0.0f) {
+                        store_voxel(*impl, saved, nullptr, nullptr, saved_mean, saved_std, v.getCoord(), path);
+                        continue;
+                    }
+                    const crm_compact c = former_compact(record_fields, field_count, o.compact_tolerance, v.getCoord(), path);
+                    impl->expand(c, belief.data());
+                    if (std::memcmp(belief.data(), saved, n * sizeof(float)) != 0)
+                        voxel_error(path, "compact record of voxel ", v.getCoord(), " disagrees with its belief");
+                    store_voxel(*impl, saved, &c, nullptr, saved_mean, saved_std, v.getCoord(), path);
+                }
             }
         }
         Map map(o);

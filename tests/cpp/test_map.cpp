@@ -12,7 +12,11 @@
 #include <fstream>
 #include <iterator>
 #include <random>
+#include <functional>
 
+#include <zstd.h>
+
+#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
@@ -239,6 +243,182 @@ TEST(MapFile, TruncatedOrCorruptFilesAreRejected) {
     // Not a file, not there.
     EXPECT_THROW(Map::load(dir + "/missing.vdb"), IoError);
     EXPECT_THROW(Map::load(dir), IoError);
+}
+
+// A version 4 map file taken apart (engine/src/map_io.cpp, the belief section): the OpenVDB part, the
+// section header, and each chunk's counts and decompressed bytes (tags, histogram records, compact records).
+struct SectionFile {
+    struct Chunk {
+        std::uint32_t voxels = 0, histograms = 0;
+        std::string raw;
+    };
+    std::string vdb, header;
+    std::vector<Chunk> chunks;
+};
+
+std::uint64_t le(const std::string& b, std::size_t at, int bytes) {
+    std::uint64_t v = 0;
+    for (int i = bytes - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(b[at + std::size_t(i)]);
+    return v;
+}
+
+void put_le(std::string& b, std::uint64_t v, int bytes) {
+    for (int i = 0; i < bytes; ++i) b.push_back(char((v >> (8 * i)) & 0xFF));
+}
+
+SectionFile take_apart(const std::string& file) {
+    SectionFile f;
+    const std::size_t end = file.size() - 24 - 16;  // before the footer
+    EXPECT_EQ(file.substr(end + 8, 8), "crmapBE4");
+    const std::size_t start = std::size_t(le(file, end, 8));
+    f.vdb = file.substr(0, start);
+    f.header = file.substr(start, 32);
+    EXPECT_EQ(f.header.substr(0, 8), "crmapBS4");
+    for (std::size_t at = start + 32; at < end;) {
+        SectionFile::Chunk c;
+        c.voxels = std::uint32_t(le(file, at, 4));
+        c.histograms = std::uint32_t(le(file, at + 4, 4));
+        const std::size_t packed = std::size_t(le(file, at + 8, 4));
+        const std::string frame = file.substr(at + 12, packed);
+        c.raw.resize(std::size_t(ZSTD_getFrameContentSize(frame.data(), frame.size())));
+        EXPECT_EQ(ZSTD_decompress(c.raw.data(), c.raw.size(), frame.data(), frame.size()), c.raw.size());
+        f.chunks.push_back(c);
+        at += 12 + packed;
+    }
+    return f;
+}
+
+// The file of `f`, its chunks compressed afresh, with a valid trailer: only crmap's own checks stand
+// between it and a map. `edit_chunk_header` may change a chunk's three counts (voxels, histograms,
+// compressed bytes) as written.
+std::string put_together(const SectionFile& f,
+                         const std::function<void(std::size_t, std::uint32_t*)>& edit_chunk_header = nullptr) {
+    std::string out = f.vdb + f.header;
+    for (std::size_t i = 0; i < f.chunks.size(); ++i) {
+        const auto& c = f.chunks[i];
+        std::string frame(ZSTD_compressBound(c.raw.size()), '\0');
+        frame.resize(ZSTD_compress(frame.data(), frame.size(), c.raw.data(), c.raw.size(), 1));
+        std::uint32_t counts[3] = {c.voxels, c.histograms, std::uint32_t(frame.size())};
+        if (edit_chunk_header) edit_chunk_header(i, counts);
+        for (std::uint32_t v : counts) put_le(out, v, 4);
+        out += frame;
+    }
+    put_le(out, f.vdb.size(), 8);
+    out += "crmapBE4";
+    crmap::Checksum64 sum;
+    sum.update(out.data(), out.size());
+    const std::uint64_t length = out.size(), checksum = sum.finish();
+    out += "crmapCK1";
+    put_le(out, length, 8);
+    put_le(out, checksum, 8);
+    return out;
+}
+
+TEST(MapFile, BeliefSectionsAreReadChunkByChunkAndHostileOnesRefused) {
+    // A map of more voxels than one chunk holds round-trips bit for bit; a belief section that
+    // contradicts the map it belongs to, in any field, is a FormatError that says what is wrong (the
+    // file's checksum being valid: these are files written to deceive, not damaged ones).
+    const std::string dir = crmap_test::temp_dir("section");
+    const std::string good = dir + "/good.vdb", bad = dir + "/bad.vdb";
+    const Map map = mapped_room(50, 0.04);
+    map.save(good);
+    EXPECT_TRUE(crmap_test::snapshot(Map::load(good)) == crmap_test::snapshot(map));
+    const std::string bytes = read_bytes(good);
+    const SectionFile f = take_apart(bytes);
+    ASSERT_GE(f.chunks.size(), 2u) << map.num_voxels() << " voxels";
+    EXPECT_EQ(put_together(f), bytes);  // the parts are all there is
+    std::size_t voxels = 0, histograms = 0;
+    for (const auto& c : f.chunks) voxels += c.voxels, histograms += c.histograms;
+    EXPECT_EQ(voxels, map.num_voxels());
+    EXPECT_EQ(histograms, map.num_voxels() - map.num_compact_voxels());
+    ASSERT_GT(histograms, 0u);
+    ASSERT_GT(map.num_compact_voxels(), 0u);
+
+    auto refused = [&](const std::string& file, const std::string& why) {
+        write_bytes(bad, file);
+        try {
+            Map::load(bad);
+            ADD_FAILURE() << "loaded; expected: " << why;
+        } catch (const FormatError& e) {
+            EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
+        }
+    };
+    // A chunk with both kinds of record: the edits below go there.
+    std::size_t k = 0;
+    while (k < f.chunks.size() && !(f.chunks[k].histograms > 0 && f.chunks[k].histograms < f.chunks[k].voxels)) ++k;
+    ASSERT_LT(k, f.chunks.size());
+    const SectionFile::Chunk& mixed = f.chunks[k];
+    const std::size_t histogram_at = mixed.voxels, compact_at = mixed.voxels + std::size_t(mixed.histograms) * 50 * sizeof(float);
+    const std::size_t first_compact = mixed.raw.find(char(1));
+    ASSERT_LT(first_compact, mixed.voxels);
+    {
+        SectionFile g = f;  // a mass that is no probability
+        const float mass = -0.25f;
+        g.chunks[k].raw.replace(histogram_at, sizeof mass, reinterpret_cast<const char*>(&mass), sizeof mass);
+        refused(put_together(g), "belief mass 0 of voxel");
+    }
+    {
+        SectionFile g = f;  // a compact record's line out of its range (lines follow the six sums)
+        const float line = 1.5f;
+        g.chunks[k].raw.replace(compact_at + 6 * sizeof(float), sizeof line, reinterpret_cast<const char*>(&line), sizeof line);
+        refused(put_together(g), "has line 0 = 1.5, outside its range");
+    }
+    {
+        SectionFile g = f;  // a voxel tagged as the wrong kind, or as none
+        g.chunks[k].raw[first_compact] = char(0);
+        refused(put_together(g), "histograms, not");
+        g.chunks[k].raw[first_compact] = char(7);
+        refused(put_together(g), "has record tag 7");
+    }
+    {
+        SectionFile g = f;  // more voxels than the map's occupancy_mean
+        g.header[8] = char(g.header[8] + 1);
+        refused(put_together(g), "voxels, occupancy_mean");
+        g = f;  // records of another storage
+        g.header[20] = char(51);
+        refused(put_together(g), "are not those of the map's options");
+    }
+    // Counts that would make a reader allocate or read what is not there.
+    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[0] = 0xFFFFFFFFu; }), "claims");
+    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[1] = c[0] + 1; }), "claims");
+    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[2] = 0xFFFFFFFFu; }), "runs past the section");
+    {
+        SectionFile g = f;  // a chunk lost, or one too many
+        g.chunks.pop_back();
+        refused(put_together(g), "the belief section ends after");
+        g = f;
+        g.chunks.push_back(f.chunks.back());
+        refused(put_together(g), "does not end after its voxels");
+    }
+    {
+        SectionFile g = f;  // records that do not add up to the counts
+        g.chunks[k].raw.push_back('\0');
+        refused(put_together(g), "does not hold the records it claims");
+    }
+    {
+        // A log8 record whose scale byte names no scale.
+        MapOptions o;
+        o.storage = crmap::BeliefStorage::Log8;
+        Map log8(o);
+        std::vector<float> belief(std::size_t(log8.levels()), 1.0f);
+        log8.set_belief({{1, 2, 3}, {4, 5, 6}}, belief.data());
+        log8.save(good);
+        SectionFile g = take_apart(read_bytes(good));
+        ASSERT_EQ(g.chunks.size(), 1u);
+        g.chunks[0].raw[2] = char(200);  // after the two tags
+        refused(put_together(g), "has scale 200");
+        map.save(good);
+    }
+    // A footer that points elsewhere.
+    std::string moved = put_together(f);
+    moved[moved.size() - 24 - 16] = char(moved[moved.size() - 24 - 16] ^ 4);
+    crmap::Checksum64 sum;
+    sum.update(moved.data(), moved.size() - 24);
+    const std::uint64_t checksum = sum.finish();
+    for (int i = 0; i < 8; ++i) moved[moved.size() - 8 + std::size_t(i)] = char((checksum >> (8 * i)) & 0xFF);
+    refused(moved, "does not point at a belief section");
+    // And nothing was left half-read: the good file still loads.
+    EXPECT_TRUE(crmap_test::snapshot(Map::load(good)) == crmap_test::snapshot(map));
 }
 
 TEST(MapFile, ForeignVdbFilesAreRejected) {

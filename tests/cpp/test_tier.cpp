@@ -11,6 +11,9 @@
 #include <functional>
 #include <iterator>
 #include <random>
+#include <stdexcept>
+
+#include <zlib.h>
 
 #include "crmap/checksum.h"
 #include "crmap/errors.h"
@@ -407,6 +410,40 @@ TEST(Tier, SaveAndLoadKeepTheTierAndContinueBitForBit) {
     }
 }
 
+// The maps of the version 3 files in tests/data/maps, each rebuilt here from the same rays (the files
+// were saved by the version 3 writer, before the beliefs moved out of the grids, and gzipped: 62 grids
+// of one leaf are 0.6 MB of OpenVDB node masks): "passes" (no-return rays: compact records only), "hits"
+// (one LiDAR return: a record with a line), "log8" (LiDAR returns on a wall in log8 storage: records and
+// histograms) and "exact" (the same returns without the tier: histograms and cached variances).
+Map former_fixture_map(const std::string& name) {
+    // Every ray stays inside the leaf of voxels (0..7)³, so that each file is 62 leaves of 2 KiB.
+    const Vec3 origin{0.1, 0.1, 0.1};
+    crmap::sensors::LidarModel lidar;
+    if (name == "passes") {
+        Map map(tiered_options(0.03));
+        std::vector<crmap::RayInput> rays;
+        for (int k = 0; k < 40; ++k) {
+            crmap::RayInput r;
+            r.origin_world = origin;
+            r.direction_world = {std::cos(0.02 * k), std::sin(0.02 * k), 0.0};
+            r.extent_m = 0.55;
+            r.model.kind = CRM_RAY_NO_RETURN;
+            rays.push_back(r);
+        }
+        crmap::Integrator(map).integrate(rays);
+        return map;
+    }
+    std::vector<double> points{0.5, 0.1, 0.1};
+    if (name != "hits")
+        for (int k = 0; k < 30; ++k) points.insert(points.end(), {0.5, 0.1 + 0.015 * k, 0.1 + 0.01 * (k % 3)});
+    Map map(name == "hits"   ? tiered_options(0.03)
+            : name == "log8" ? tiered_options(0.03, crmap::BeliefStorage::Log8)
+                             : tiered_options(0.0));
+    crmap::Integrator integ(map);
+    crmap::sensors::integrate_points(integ, PointSpan(points.data(), points.size() / 3), origin, lidar);
+    return map;
+}
+
 // Rewrites the crmap map file at `in` into `out` with `edit` applied to its grids and metadata, and a
 // fresh crmap trailer (checksum), as a file of another version or a hostile one would be.
 void rewrite_map_file(const std::string& in, const std::string& out,
@@ -431,26 +468,57 @@ void rewrite_map_file(const std::string& in, const std::string& out,
     std::ofstream(out, std::ios::binary) << bytes;
 }
 
+// The version 3 file of fixture `name`, unpacked into `dir`.
+std::string former_fixture_file(const std::string& name, const std::string& dir) {
+    const std::string packed = std::string(CRMAP_SOURCE_DIR) + "/tests/data/maps/v3_" + name + ".vdb.gz";
+    gzFile in = gzopen(packed.c_str(), "rb");
+    if (!in) throw std::runtime_error("cannot open " + packed);
+    std::string bytes;
+    char buf[1 << 16];
+    for (int got; (got = gzread(in, buf, sizeof buf)) > 0;) bytes.append(buf, std::size_t(got));
+    gzclose(in);
+    const std::string path = dir + "/v3_" + name + ".vdb";
+    std::ofstream(path, std::ios::binary) << bytes;
+    return path;
+}
+
+// Map::load(path) throws a FormatError whose text holds `why`.
+void expect_refused(const std::string& path, const std::string& why) {
+    try {
+        Map::load(path);
+        ADD_FAILURE() << path << " loaded";
+    } catch (const crmap::FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
+    }
+}
+
 TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
-    // A version 2 file (records without lines) loads as records with empty lines; a record whose line is
-    // out of its range, or that lost the lines its belief holds, is refused by name.
+    // Version 3 files load as the maps they were saved from, go on as those maps do, and save as the
+    // current version; a version 2 file (records without lines) loads as records with empty lines; a
+    // record whose line is out of its range, or that lost the lines its belief holds, is refused by name.
     const std::string dir = crmap_test::temp_dir("tierfile");
-    auto rays_to = [](double range_m, int kind) {
-        std::vector<crmap::RayInput> rays;
-        for (int k = 0; k < 40; ++k) {
-            crmap::RayInput r;
-            r.origin_world = {0.0, 0.0, 0.0};
-            r.direction_world = {std::cos(0.01 * k), std::sin(0.01 * k), 0.0};
-            r.extent_m = range_m;
-            r.model.kind = kind;
-            rays.push_back(r);
+    crmap::sensors::LidarModel lidar;
+    const double next_point[3] = {0.4, 0.3, 0.1};
+    for (const char* name : {"passes", "hits", "log8", "exact"}) {
+        Map map = former_fixture_map(name);
+        Map loaded = Map::load(former_fixture_file(name, dir));
+        EXPECT_EQ(loaded.num_voxels(), map.num_voxels()) << name;
+        EXPECT_EQ(loaded.num_compact_voxels(), map.num_compact_voxels()) << name;
+        EXPECT_EQ(loaded.options().storage, map.options().storage) << name;
+        EXPECT_EQ(loaded.options().compact_tolerance, map.options().compact_tolerance) << name;
+        EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(map)) << name;
+        for (Map* m : {&map, &loaded}) {
+            crmap::Integrator integ(*m);
+            crmap::sensors::integrate_points(integ, PointSpan(next_point, 1), Vec3{0.1, 0.1, 0.1}, lidar);
         }
-        return rays;
-    };
-    Map passes_only(tiered_options(0.03));
-    crmap::Integrator(passes_only).integrate(rays_to(3.0, CRM_RAY_NO_RETURN));
-    const std::string v3 = dir + "/passes.vdb", v2 = dir + "/passes_v2.vdb";
-    passes_only.save(v3);
+        EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(map)) << name;
+        const std::string upgraded = dir + "/upgraded.vdb";
+        loaded.save(upgraded);
+        EXPECT_TRUE(crmap_test::snapshot(Map::load(upgraded)) == crmap_test::snapshot(map)) << name;
+    }
+
+    const Map passes_only = former_fixture_map("passes");
+    const std::string v2 = dir + "/passes_v2.vdb";
     auto as_version2 = [](openvdb::GridPtrVec& grids, openvdb::MetaMap& meta) {
         grids.erase(std::remove_if(grids.begin(), grids.end(),
                                    [](const openvdb::GridBase::Ptr& g) {
@@ -460,30 +528,14 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
         meta.removeMeta("crmap_format_version");
         meta.insertMeta("crmap_format_version", openvdb::Int32Metadata(2));
     };
-    rewrite_map_file(v3, v2, as_version2);
+    rewrite_map_file(former_fixture_file("passes", dir), v2, as_version2);
     const Map loaded = Map::load(v2);
     EXPECT_EQ(loaded.num_compact_voxels(), passes_only.num_compact_voxels());
     EXPECT_TRUE(crmap_test::snapshot(loaded) == crmap_test::snapshot(passes_only));
 
-    crmap::sensors::LidarModel lidar;
-    Map hits(tiered_options(0.03));
-    {
-        crmap::Integrator integ(hits);
-        const double pts[3] = {2.0, 0.0, 0.0};
-        crmap::sensors::integrate_points(integ, PointSpan(pts, 1), Vec3{0.0, 0.0, 0.0}, lidar);
-    }
+    const Map hits = former_fixture_map("hits");
     ASSERT_EQ(hits.num_compact_voxels(), hits.num_voxels());  // the hit is held as a line
-    const std::string with_lines = dir + "/hits.vdb", lost = dir + "/hits_v2.vdb", bad = dir + "/hits_bad.vdb";
-    hits.save(with_lines);
-    // Map::load(path) throws a FormatError whose text holds `why`.
-    auto expect_refused = [](const std::string& path, const std::string& why) {
-        try {
-            Map::load(path);
-            ADD_FAILURE() << path << " loaded";
-        } catch (const crmap::FormatError& e) {
-            EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
-        }
-    };
+    const std::string with_lines = former_fixture_file("hits", dir), lost = dir + "/hits_v2.vdb", bad = dir + "/hits_bad.vdb";
     rewrite_map_file(with_lines, lost, as_version2);
     expect_refused(lost, "disagrees with its belief");
     rewrite_map_file(with_lines, bad, [](openvdb::GridPtrVec& grids, openvdb::MetaMap&) {

@@ -56,8 +56,11 @@ def test_python3_openvdb_reads_mean_and_std(tmp_path, mapped):
 
     path = tmp_path / "map.vdb"
     mapped.save(path)
+    # The grids are the statistics; the beliefs are in crmap's own section after them, which the
+    # metadata names.
     names = [g.name for g in pyopenvdb.readAllGridMetadata(str(path))]
-    assert "occupancy_mean" in names and "occupancy_std" in names and "belief_015" in names
+    assert sorted(names) == ["occupancy_mean", "occupancy_std"]
+    assert "belief section" in pyopenvdb.readMetadata(str(path))["crmap_beliefs"]
     mean = pyopenvdb.read(str(path), "occupancy_mean")
     sd = pyopenvdb.read(str(path), "occupancy_std")
     assert mean.activeVoxelCount() == mapped.num_voxels

@@ -287,24 +287,29 @@ def test_stereo_experiment_reports_raw_and_scaled_std(tmp_path, crmap_tool):
         assert s["crm"]["mae"] < 0.5 * s["octomap"]["mae"], name
 
 
-LOAD_PEAK_PROBE = """
+FILE_PEAK_PROBE = """
 import sys
 import crmap
 def kib(key):
     for line in open("/proc/self/status"):
         if line.startswith(key + ":"):
             return int(line.split()[1])
-open("/proc/self/clear_refs", "w").write("5")
-before = kib("VmRSS")
-m = crmap.Map.load(sys.argv[1])
-print(m.memory_bytes, (kib("VmHWM") - before) * 1024)
+def peak_added(action):
+    open("/proc/self/clear_refs", "w").write("5")
+    before = kib("VmRSS")
+    result = action()
+    return result, (kib("VmHWM") - before) * 1024
+m, load_peak = peak_added(lambda: crmap.Map.load(sys.argv[1]))
+_, save_peak = peak_added(lambda: m.save(sys.argv[2]))
+print(m.memory_bytes, load_peak, save_peak)
 """
 
 
-def test_loading_a_sparse_map_holds_one_channel_at_a_time(tmp_path, crmap_tool):
-    """A planar map (the Intel log: one voxel layer in each 8-voxel-deep OpenVDB leaf) read back from its
-    file: the channel grids' leaves are dense, so holding all of them (mean, std, 50 masses, the records'
-    ten fields) took about 30 times the map; one at a time it is a few times the map."""
+def test_saving_and_loading_a_sparse_map_hold_little_beyond_it(tmp_path, crmap_tool):
+    """A planar map (the Intel log: one voxel layer in each 8-voxel-deep OpenVDB leaf) saved and read back:
+    an OpenVDB leaf is dense, so when the file held a grid per channel (mean, std, 50 masses, the records'
+    ten fields) saving and loading each took about 30 times the map. The beliefs now stream through the
+    file's belief section, and only the two statistics grids are built."""
     if not os.access("/proc/self/clear_refs", os.W_OK):
         pytest.skip("this kernel does not let a process reset its peak resident memory")
     log = data_dir() / "laser2d_carmen" / "intel-corrected.log.gz"
@@ -313,10 +318,14 @@ def test_loading_a_sparse_map_holds_one_channel_at_a_time(tmp_path, crmap_tool):
     path = tmp_path / "intel.vdb"
     subprocess.run([str(crmap_tool), "map", "--format", "carmen", str(log), "--out", str(path)], check=True,
                    capture_output=True)
-    out = subprocess.run([sys.executable, "-c", LOAD_PEAK_PROBE, str(path)], check=True, capture_output=True,
-                         text=True).stdout.split()
-    map_bytes, peak_added = int(out[0]), int(out[1])
-    assert 0 < peak_added < 12 * map_bytes, (map_bytes, peak_added)
+    out = subprocess.run([sys.executable, "-c", FILE_PEAK_PROBE, str(path), str(tmp_path / "again.vdb")], check=True,
+                         capture_output=True, text=True).stdout.split()
+    map_bytes, load_peak, save_peak = (int(x) for x in out)
+    # Loading holds the map, the two grids and one chunk: 2.1x measured; saving holds the two grids and
+    # one chunk: 0.05x (the loader's freed heap may serve it, so only the bound is asserted).
+    assert 0 < load_peak < 4 * map_bytes, (map_bytes, load_peak)
+    assert save_peak < map_bytes, (map_bytes, save_peak)
+    assert crmap.Map.load(tmp_path / "again.vdb").num_voxels == crmap.Map.load(path).num_voxels
 
 
 def test_map_command_formats_and_bad_input(tmp_path, crmap_tool, hku_dir):

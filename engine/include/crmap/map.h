@@ -223,15 +223,17 @@ public:
     /// Calls fn once per stored voxel, in a deterministic order (OpenVDB leaf order).
     void for_each_voxel(const std::function<void(const VoxelView&)>& fn) const;
 
-    /// Writes the map to one OpenVDB file: float grids `occupancy_mean` and `occupancy_std`, one
-    /// float grid `belief_NNN` per level (same topology and transform), metadata with the options,
-    /// and a checksum trailer. The file is written beside `path` under a temporary name and renamed
+    /// Writes the map to one OpenVDB file: float grids `occupancy_mean` and `occupancy_std` (which
+    /// standard OpenVDB tools read) with metadata holding the options, then every voxel's belief as
+    /// the map holds it (histogram or compact record) in crmap's compressed belief section, and a
+    /// checksum trailer (docs/storage.md, "Map files"). Beyond the map it holds the two grids and one
+    /// chunk of records. The file is written beside `path` under a temporary name and renamed
     /// over it, so a failed save leaves any previous file intact; temporaries that saves killed earlier
     /// left beside `path` (their process gone) are removed first. Throws IoError.
     void save(const std::string& path) const;
 
-    /// Reads a map written by save(), restoring every belief bit for bit. The checksum is verified
-    /// before the file is parsed. Throws IoError if it cannot be read, FormatError (with the reason)
+    /// Reads a map written by save() (format versions 1 to 4), restoring every belief bit for bit. The
+    /// checksum is verified before the file is parsed. Throws IoError if it cannot be read, FormatError (with the reason)
     /// if it is truncated, corrupt, foreign or inconsistent; no partially loaded map is returned.
     static Map load(const std::string& path);
 
