@@ -26,6 +26,8 @@
 #include <cstring>
 #include <sstream>
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
 #include <zstd.h>
 
 #include "crmap/checksum.h"
@@ -196,8 +198,10 @@ openvdb::FloatGrid::Ptr topology_grid(const openvdb::Int32Grid& index, float bac
 //   header  "crmapBS4", u64 voxels, u32 levels, u32 histogram record bytes, u32 compact record bytes
 //           (sizeof(crm_compact) for a map with the lean tier, else 0), u32 most voxels per chunk;
 //   chunks  u32 voxels, u32 of them with a histogram, u32 compressed bytes, then one zstd frame of:
-//           a tag per voxel (kTagHistogram, kTagCompact), the histogram records as the pool stores them
-//           (BeliefPool: float32, float16 codes or log8), then the compact records (crm_compact);
+//           a tag per voxel (kTagHistogram, kTagCompact) padded with zeros to a multiple of 8 bytes (so
+//           that the records after it are aligned for the pool's float32 and float16 reads), the
+//           histogram records as the pool stores them (BeliefPool: float32, float16 codes or log8), then
+//           the compact records (crm_compact);
 //   footer  u64 offset of the header (the OpenVDB part's length), "crmapBE4".
 // Voxels come in the order of the index grid's active voxels, leaf by leaf, which is occupancy_mean's.
 // Integers are little-endian; records are the host's bytes, so files move between little-endian hosts
@@ -208,12 +212,20 @@ constexpr char kSectionEndMagic[8] = {'c', 'r', 'm', 'a', 'p', 'B', 'E', '4'};
 constexpr std::size_t kSectionHeaderBytes = 8 + 8 + 4 * 4;
 constexpr std::size_t kSectionFooterBytes = 8 + 8;
 constexpr std::size_t kChunkHeaderBytes = 3 * 4;
-// 2^16 voxels: at most 13 MB of records per chunk, which bounds what saving and loading hold beyond the map.
-constexpr std::uint32_t kChunkVoxels = std::uint32_t(1) << 16;
 constexpr unsigned char kTagHistogram = 0, kTagCompact = 1;
 // zstd's fastest level: levels 3 and 6 made a 60-keyframe HKU map's records 0.5 % and 2 % smaller in 1.8×
 // and 4.1× the time (docs/storage.md).
 constexpr int kCompressionLevel = 1;
+
+// The bytes a chunk's tags take, padded.
+constexpr std::uint64_t tag_bytes(std::uint64_t voxels) { return (voxels + 7) / 8 * 8; }
+
+// The most voxels a chunk holds: 2^16, fewer where records are large, so that a chunk's records stay
+// within 16 MiB (13 MB for 50 float32 levels); this bounds what saving and loading hold beyond the map.
+std::uint32_t chunk_voxels_for(std::size_t record_bytes) {
+    const std::size_t largest = std::max(record_bytes, sizeof(crm_compact)) + 1;
+    return std::uint32_t(std::max<std::size_t>(1, std::min<std::size_t>(std::size_t(1) << 16, (std::size_t(16) << 20) / largest)));
+}
 
 struct ZstdFree {
     void operator()(ZSTD_CCtx* c) const { ZSTD_freeCCtx(c); }
@@ -226,29 +238,30 @@ class BeliefSectionWriter {
 public:
     BeliefSectionWriter(int fd, Checksum64& sum, std::uint64_t voxels, int levels, std::size_t record_bytes, bool tiered,
                         const std::string& what)
-        : fd_(fd), sum_(sum), record_bytes_(record_bytes), what_(what), context_(ZSTD_createCCtx()) {
-        if (!context_) throw std::bad_alloc();
+        : fd_(fd), sum_(sum), record_bytes_(record_bytes), chunk_voxels_(chunk_voxels_for(record_bytes)), what_(what),
+          context_(ZSTD_createCCtx()) {
+        if (!context_) throw IoError(what + ": cannot create a zstd compression context");
         unsigned char header[kSectionHeaderBytes];
         std::memcpy(header, kSectionMagic, 8);
         put_le64(header + 8, voxels);
         put_le32(header + 16, std::uint32_t(levels));
         put_le32(header + 20, std::uint32_t(record_bytes));
         put_le32(header + 24, tiered ? std::uint32_t(sizeof(crm_compact)) : 0u);
-        put_le32(header + 28, kChunkVoxels);
+        put_le32(header + 28, chunk_voxels_);
         put(header, sizeof header);
     }
 
     void histogram(const unsigned char* record) {
         tags_.push_back(kTagHistogram);
         histograms_.insert(histograms_.end(), record, record + record_bytes_);
-        if (tags_.size() == kChunkVoxels) flush();
+        if (tags_.size() == chunk_voxels_) flush();
     }
 
     void compact(const crm_compact& c) {
         tags_.push_back(kTagCompact);
         const auto* bytes = reinterpret_cast<const unsigned char*>(&c);
         compacts_.insert(compacts_.end(), bytes, bytes + sizeof c);
-        if (tags_.size() == kChunkVoxels) flush();
+        if (tags_.size() == chunk_voxels_) flush();
     }
 
     /// Writes the last chunk and the footer that points back to the header at `header_offset`.
@@ -264,16 +277,17 @@ private:
     void flush() {
         if (tags_.empty()) return;
         raw_.assign(tags_.begin(), tags_.end());
+        raw_.resize(std::size_t(tag_bytes(tags_.size())), 0);
         raw_.insert(raw_.end(), histograms_.begin(), histograms_.end());
         raw_.insert(raw_.end(), compacts_.begin(), compacts_.end());
         out_.resize(kChunkHeaderBytes + ZSTD_compressBound(raw_.size()));
-        const std::size_t packed = ZSTD_compressCCtx(context_.get(), out_.data() + kChunkHeaderBytes, out_.size() - kChunkHeaderBytes,
-                                                     raw_.data(), raw_.size(), kCompressionLevel);
-        if (ZSTD_isError(packed)) throw IoError(what_ + ": compressing beliefs failed: " + ZSTD_getErrorName(packed));
+        const std::size_t packed_bytes = ZSTD_compressCCtx(context_.get(), out_.data() + kChunkHeaderBytes, out_.size() - kChunkHeaderBytes,
+                                                           raw_.data(), raw_.size(), kCompressionLevel);
+        if (ZSTD_isError(packed_bytes)) throw IoError(what_ + ": compressing beliefs failed: " + ZSTD_getErrorName(packed_bytes));
         put_le32(out_.data(), std::uint32_t(tags_.size()));
         put_le32(out_.data() + 4, std::uint32_t(histograms_.size() / record_bytes_));
-        put_le32(out_.data() + 8, std::uint32_t(packed));
-        put(out_.data(), kChunkHeaderBytes + packed);
+        put_le32(out_.data() + 8, std::uint32_t(packed_bytes));
+        put(out_.data(), kChunkHeaderBytes + packed_bytes);
         tags_.clear();
         histograms_.clear();
         compacts_.clear();
@@ -287,6 +301,7 @@ private:
     int fd_;
     Checksum64& sum_;
     std::size_t record_bytes_;
+    std::uint32_t chunk_voxels_;
     const std::string& what_;
     std::unique_ptr<ZSTD_CCtx, ZstdFree> context_;
     std::vector<unsigned char> tags_, histograms_, compacts_, raw_, out_;
@@ -303,21 +318,29 @@ void Map::save(const std::string& path) const {
     auto std_grid = topology_grid(*impl.index, std::sqrt(impl.prior_var), "occupancy_std");
     mean_grid->insertMeta("description", openvdb::StringMetadata("CRM mean occupancy level in [0, 1]"));
     std_grid->insertMeta("description", openvdb::StringMetadata("CRM belief standard deviation (raw, crm.md 5)"));
-    std::vector<float> b(static_cast<std::size_t>(n));
-    for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) {
-        auto* mean_leaf = mean_grid->tree().probeLeaf(leaf->origin());
-        auto* std_leaf = std_grid->tree().probeLeaf(leaf->origin());
-        for (auto v = leaf->cbeginValueOn(); v; ++v) {
-            const auto slot = std::size_t(*v);
-            mean_leaf->setValueOnly(v.pos(), impl.mean[slot]);
-            float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
-            if (!impl.caches_variance()) {
-                impl.read_belief(slot, b.data());
-                crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
+    // Leaf by leaf in parallel (each leaf's values are its own): most of a save's time is here, in the
+    // materialisation of compact voxels for their std.
+    std::vector<const openvdb::Int32Tree::LeafNodeType*> leaves;
+    leaves.reserve(impl.index->tree().leafCount());
+    for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) leaves.push_back(leaf.getLeaf());
+    tbb::parallel_for(tbb::blocked_range<std::size_t>(0, leaves.size(), 64), [&](const tbb::blocked_range<std::size_t>& range) {
+        std::vector<float> b(static_cast<std::size_t>(n));
+        for (std::size_t i = range.begin(); i != range.end(); ++i) {
+            const auto& leaf = *leaves[i];
+            auto* mean_leaf = mean_grid->tree().probeLeaf(leaf.origin());
+            auto* std_leaf = std_grid->tree().probeLeaf(leaf.origin());
+            for (auto v = leaf.cbeginValueOn(); v; ++v) {
+                const auto slot = std::size_t(*v);
+                mean_leaf->setValueOnly(v.pos(), impl.mean[slot]);
+                float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
+                if (!impl.caches_variance()) {
+                    impl.read_belief(slot, b.data());
+                    crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
+                }
+                std_leaf->setValueOnly(v.pos(), std::sqrt(var));
             }
-            std_leaf->setValueOnly(v.pos(), std::sqrt(var));
         }
-    }
+    });
 
     openvdb::MetaMap meta;
     meta.insertMeta("crmap_format", openvdb::StringMetadata(kFormatName));
@@ -507,9 +530,10 @@ void gather_channel(const openvdb::Int32Grid& index, const openvdb::FloatGrid& g
     }
 }
 
-// A FormatError "load PATH: " followed by the parts, streamed (voxel coordinates and values as the stream prints them).
+// A FormatError "load PATH: " followed by the parts, streamed (voxel coordinates and values as the stream
+// prints them).
 template <class... Parts>
-[[noreturn]] void voxel_error(const std::string& path, const Parts&... parts) {
+[[noreturn]] void load_error(const std::string& path, const Parts&... parts) {
     std::ostringstream msg;
     msg << "load " << path << ": ";
     (msg << ... << parts);
@@ -517,8 +541,9 @@ template <class... Parts>
 }
 
 // Reads the belief section of a version 4 file (BeliefSectionWriter), one chunk in memory at a time,
-// and hands out its voxels in order. Every size is checked against the map it must describe before
-// anything is allocated, so a hostile file costs at most one chunk.
+// and hands out its voxels in order. Every count is checked against the map it must describe, and a
+// chunk's compressed size against what its counts allow, before anything is allocated: a hostile file
+// costs at most one chunk.
 class BeliefSectionReader {
 public:
     /// The section of the checksummed `length` bytes of `path`, for `voxels` voxels of a map with
@@ -526,31 +551,34 @@ public:
     BeliefSectionReader(const std::string& path, std::uint64_t length, std::uint64_t voxels, const MapOptions& o)
         : fd_(path, O_RDONLY), path_(path), voxels_(voxels), context_(ZSTD_createDCtx()) {
         if (!fd_.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
-        if (!context_) throw std::bad_alloc();
+        if (!context_) throw IoError("load " + path + ": cannot create a zstd decompression context");
         unsigned char footer[kSectionFooterBytes];
         if (length < kSectionFooterBytes || !read_at(fd_.get(), footer, sizeof footer, off_t(length - kSectionFooterBytes)) ||
             std::memcmp(footer + 8, kSectionEndMagic, 8) != 0)
-            fail("no belief section footer before the trailer");
-        end_ = length - kSectionFooterBytes;
-        at_ = get_le64(footer);
+            load_error(path_, "no belief section footer before the trailer");
+        end_offset_ = length - kSectionFooterBytes;
+        offset_ = get_le64(footer);
         unsigned char header[kSectionHeaderBytes];
-        if (at_ > end_ || end_ - at_ < kSectionHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(at_)) ||
-            std::memcmp(header, kSectionMagic, 8) != 0)
-            fail("the belief section footer does not point at a belief section");
-        at_ += kSectionHeaderBytes;
-        record_bytes_ = detail::record_bytes(o.levels, o.storage);
-        compact_bytes_ = o.compact_tolerance > 0.0 ? sizeof(crm_compact) : 0;
-        if (get_le64(header + 8) != voxels) fail("the belief section holds ", get_le64(header + 8), " voxels, occupancy_mean ", voxels);
+        if (offset_ > end_offset_ || end_offset_ - offset_ < kSectionHeaderBytes ||
+            !read_at(fd_.get(), header, sizeof header, off_t(offset_)) || std::memcmp(header, kSectionMagic, 8) != 0)
+            load_error(path_, "the belief section footer does not point at a belief section");
+        offset_ += kSectionHeaderBytes;
+        record_bytes_ = std::uint32_t(detail::record_bytes(o.levels, o.storage));
+        compact_bytes_ = o.compact_tolerance > 0.0 ? std::uint32_t(sizeof(crm_compact)) : 0u;
+        if (get_le64(header + 8) != voxels)
+            load_error(path_, "the belief section holds ", get_le64(header + 8), " voxels, occupancy_mean ", voxels);
         if (get_le32(header + 16) != std::uint32_t(o.levels) || get_le32(header + 20) != record_bytes_ ||
             get_le32(header + 24) != compact_bytes_)
-            fail("the belief section's records (", get_le32(header + 16), " levels, ", get_le32(header + 20), " and ",
-                 get_le32(header + 24), " bytes) are not those of the map's options");
+            load_error(path_, "the belief section's records (", get_le32(header + 16), " levels, ", get_le32(header + 20), " and ",
+                        get_le32(header + 24), " bytes) are not those of the map's options");
         chunk_voxels_ = get_le32(header + 28);
-        if (chunk_voxels_ == 0 || chunk_voxels_ > kChunkVoxels) fail("belief section chunks of ", chunk_voxels_, " voxels");
+        if (chunk_voxels_ == 0 || chunk_voxels_ > chunk_voxels_for(record_bytes_))
+            load_error(path_, "belief section chunks of ", chunk_voxels_, " voxels");
     }
 
     /// The next voxel's record: true and `record` at the pool record of a voxel with a histogram
-    /// (record_bytes bytes), false and `record` at the crm_compact of a voxel kept as a compact record.
+    /// (aligned as the pool's records are), false and `record` at the crm_compact of a voxel kept as a
+    /// compact record (unaligned: copy it out).
     bool next(const unsigned char*& record) {
         if (next_tag_ == chunk_end_) read_chunk();
         if (raw_[next_tag_++] == kTagHistogram) {
@@ -565,73 +593,73 @@ public:
 
     /// Checks that every voxel was read and that the section ends at its footer.
     void finish() {
-        if (read_ != voxels_ || next_tag_ != chunk_end_ || at_ != end_) fail("the belief section does not end after its voxels");
+        if (read_ != voxels_ || next_tag_ != chunk_end_ || offset_ != end_offset_)
+            load_error(path_, "the belief section does not end after its voxels");
     }
 
 private:
-    template <class... Parts>
-    [[noreturn]] void fail(const Parts&... parts) const {
-        std::ostringstream msg;
-        msg << "load " << path_ << ": ";
-        (msg << ... << parts);
-        throw FormatError(msg.str());
-    }
-
     void read_chunk() {
         unsigned char header[kChunkHeaderBytes];
-        if (end_ - at_ < kChunkHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(at_)))
-            fail("the belief section ends after ", read_, " of its ", voxels_, " voxels");
-        at_ += kChunkHeaderBytes;
-        const std::uint64_t count = get_le32(header), histograms = get_le32(header + 4), packed = get_le32(header + 8);
+        if (end_offset_ - offset_ < kChunkHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(offset_)))
+            load_error(path_, "the belief section ends after ", read_, " of its ", voxels_, " voxels");
+        offset_ += kChunkHeaderBytes;
+        const std::uint64_t count = get_le32(header), histograms = get_le32(header + 4), packed_bytes = get_le32(header + 8);
         if (count == 0 || count > chunk_voxels_ || count > voxels_ - read_ || histograms > count ||
             (compact_bytes_ == 0 && histograms != count))
-            fail("belief section chunk at voxel ", read_, " claims ", count, " voxels, ", histograms, " with a histogram");
-        if (packed > end_ - at_) fail("belief section chunk at voxel ", read_, " runs past the section");
-        const std::uint64_t size = count + histograms * record_bytes_ + (count - histograms) * compact_bytes_;
-        packed_.resize(std::size_t(packed));
-        if (!read_at(fd_.get(), packed_.data(), packed_.size(), off_t(at_))) throw IoError("load " + path_ + ": read failed");
-        at_ += packed;
-        if (ZSTD_getFrameContentSize(packed_.data(), packed_.size()) != size)
-            fail("belief section chunk at voxel ", read_, " does not hold the records it claims");
-        raw_.resize(std::size_t(size));
+            load_error(path_, "belief section chunk at voxel ", read_, " claims ", count, " voxels, ", histograms, " with a histogram");
+        const std::uint64_t raw_bytes = tag_bytes(count) + histograms * record_bytes_ + (count - histograms) * compact_bytes_;
+        if (packed_bytes > end_offset_ - offset_ || packed_bytes > ZSTD_compressBound(std::size_t(raw_bytes)))
+            load_error(path_, "belief section chunk at voxel ", read_, " claims ", packed_bytes, " compressed bytes");
+        packed_.resize(std::size_t(packed_bytes));
+        if (!read_at(fd_.get(), packed_.data(), packed_.size(), off_t(offset_))) throw IoError("load " + path_ + ": read failed");
+        offset_ += packed_bytes;
+        if (ZSTD_findFrameCompressedSize(packed_.data(), packed_.size()) != packed_bytes ||
+            ZSTD_getFrameContentSize(packed_.data(), packed_.size()) != raw_bytes)
+            load_error(path_, "belief section chunk at voxel ", read_, " does not hold the records it claims");
+        raw_.resize(std::size_t(raw_bytes));
         const std::size_t got = ZSTD_decompressDCtx(context_.get(), raw_.data(), raw_.size(), packed_.data(), packed_.size());
-        if (ZSTD_isError(got) || got != size) fail("belief section chunk at voxel ", read_, " does not decompress");
+        if (ZSTD_isError(got) || got != raw_bytes) load_error(path_, "belief section chunk at voxel ", read_, " does not decompress");
         std::uint64_t tagged = 0;
         for (std::size_t i = 0; i < count; ++i) {
-            if (raw_[i] != kTagHistogram && raw_[i] != kTagCompact) fail("voxel ", read_ + i, " has record tag ", int(raw_[i]));
+            if (raw_[i] != kTagHistogram && raw_[i] != kTagCompact) load_error(path_, "voxel ", read_ + i, " has record tag ", int(raw_[i]));
             tagged += raw_[i] == kTagHistogram;
         }
-        if (tagged != histograms) fail("belief section chunk at voxel ", read_, " tags ", tagged, " histograms, not ", histograms);
+        if (tagged != histograms)
+            load_error(path_, "belief section chunk at voxel ", read_, " tags ", tagged, " histograms, not ", histograms);
         next_tag_ = 0;
         chunk_end_ = std::size_t(count);
-        next_histogram_ = chunk_end_;
-        next_compact_ = chunk_end_ + std::size_t(histograms) * record_bytes_;
+        next_histogram_ = std::size_t(tag_bytes(count));
+        next_compact_ = next_histogram_ + std::size_t(histograms) * record_bytes_;
         read_ += count;
     }
 
     Fd fd_;
     const std::string& path_;
-    std::uint64_t voxels_, read_ = 0, at_ = 0, end_ = 0;
+    std::uint64_t voxels_, read_ = 0, offset_ = 0, end_offset_ = 0;
     std::uint32_t record_bytes_ = 0, compact_bytes_ = 0, chunk_voxels_ = 0;
     std::unique_ptr<ZSTD_DCtx, ZstdFree> context_;
     std::vector<unsigned char> packed_, raw_;
     std::size_t next_tag_ = 0, chunk_end_ = 0, next_histogram_ = 0, next_compact_ = 0;
 };
 
-// A compact record as the file gives it, checked: finite, no negative sums of squares or cubes (the
-// series bound would claim less than it holds), every line in its range.
+// A compact record as the file gives it, checked: finite, no negative count of passes or sum of their δ,
+// no negative sum of squares or cubes (the series bound would claim less than it holds), every line in
+// its range.
 crm_compact checked_compact(const crm_compact& c, const openvdb::Coord& voxel, const std::string& path) {
-    const float* fields = &c.passes;
-    for (std::size_t g = 0; g < sizeof(crm_compact) / sizeof(float); ++g)
-        if (!std::isfinite(fields[g])) voxel_error(path, "compact record of voxel ", voxel, " is not finite");
+    float fields[sizeof(crm_compact) / sizeof(float)];
+    std::memcpy(fields, &c, sizeof fields);
+    for (float x : fields)
+        if (!std::isfinite(x)) load_error(path, "compact record of voxel ", voxel, " is not finite");
+    if (!(c.passes >= 0.0f && c.odds1 >= 0.0f))
+        load_error(path, "compact record of voxel ", voxel, " has a negative count of passes or sum of their δ");
     if (!(c.tilt2 >= 0.0f && c.odds2 >= 0.0f && c.odds3 >= 0.0f))
-        voxel_error(path, "compact record of voxel ", voxel, " has a negative sum of squares or cubes");
+        load_error(path, "compact record of voxel ", voxel, " has a negative sum of squares or cubes");
     for (int i = 0; i < CRM_COMPACT_LINES; ++i) {
         // A line is 0 (empty), w in [CRM_LINE_MIN, 1) or −δ in (−1, 0) (crm_types.h); anything else is
         // no factor a record holds.
         const float w = c.line[i];
         if (!(w == 0.0f || (w >= float(CRM_LINE_MIN) && w < 1.0f) || (w > -1.0f && w < 0.0f)))
-            voxel_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
+            load_error(path, "compact record of voxel ", voxel, " has line ", i, " = ", w, ", outside its range");
     }
     return c;
 }
@@ -657,14 +685,14 @@ void store_voxel(detail::MapImpl& impl, const float* belief, const crm_compact* 
     const int n = impl.options.levels;
     double total = 0.0;
     for (int j = 0; j < n; ++j) {
-        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) voxel_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
+        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) load_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
         total += belief[j];
     }
-    if (!(std::fabs(total - 1.0) < 1e-3)) voxel_error(path, "belief of voxel ", voxel, " sums to ", total);
+    if (!(std::fabs(total - 1.0) < 1e-3)) load_error(path, "belief of voxel ", voxel, " sums to ", total);
     float m, var;
     crm_belief_stats(belief, impl.levels.data(), n, &m, &var);
     if (m != saved_mean || std::sqrt(var) != saved_std)
-        voxel_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
+        load_error(path, "occupancy_mean/occupancy_std of voxel ", voxel, " disagree with its belief");
     std::int32_t hist = -1;
     if (!compact) hist = std::int32_t(record ? impl.pool.append_record(record) : impl.pool.append_record(impl.pool.encode_stored(belief).data()));
     if (impl.tiered()) {
@@ -716,7 +744,7 @@ Map Map::load(const std::string& path) {
                     const float saved_mean = mean_leaf->getValue(v.pos()), saved_std = std_leaf->getValue(v.pos());
                     if (section.next(record)) {
                         if (o.storage == BeliefStorage::Log8 && record[0] >= CRM_LOG8_SCALES)
-                            voxel_error(path, "log8 record of voxel ", v.getCoord(), " has scale ", int(record[0]));
+                            load_error(path, "log8 record of voxel ", v.getCoord(), " has scale ", int(record[0]));
                         impl->pool.decode(record, belief.data());
                         store_voxel(*impl, belief.data(), nullptr, record, saved_mean, saved_std, v.getCoord(), path);
                     } else {
@@ -756,7 +784,7 @@ Map Map::load(const std::string& path) {
                     const crm_compact c = former_compact(record_fields, field_count, o.compact_tolerance, v.getCoord(), path);
                     impl->expand(c, belief.data());
                     if (std::memcmp(belief.data(), saved, n * sizeof(float)) != 0)
-                        voxel_error(path, "compact record of voxel ", v.getCoord(), " disagrees with its belief");
+                        load_error(path, "compact record of voxel ", v.getCoord(), " disagrees with its belief");
                     store_voxel(*impl, saved, &c, nullptr, saved_mean, saved_std, v.getCoord(), path);
                 }
             }

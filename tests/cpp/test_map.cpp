@@ -16,7 +16,6 @@
 
 #include <zstd.h>
 
-#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
@@ -246,11 +245,13 @@ TEST(MapFile, TruncatedOrCorruptFilesAreRejected) {
 }
 
 // A version 4 map file taken apart (engine/src/map_io.cpp, the belief section): the OpenVDB part, the
-// section header, and each chunk's counts and decompressed bytes (tags, histogram records, compact records).
+// section header, and each chunk's counts and decompressed bytes: a tag per voxel padded to 8 bytes,
+// the histogram records, the compact records.
 struct SectionFile {
     struct Chunk {
         std::uint32_t voxels = 0, histograms = 0;
         std::string raw;
+        std::size_t histograms_at() const { return (voxels + 7) / 8 * 8; }
     };
     std::string vdb, header;
     std::vector<Chunk> chunks;
@@ -278,97 +279,119 @@ SectionFile take_apart(const std::string& file) {
         SectionFile::Chunk c;
         c.voxels = std::uint32_t(le(file, at, 4));
         c.histograms = std::uint32_t(le(file, at + 4, 4));
-        const std::size_t packed = std::size_t(le(file, at + 8, 4));
-        const std::string frame = file.substr(at + 12, packed);
+        const std::size_t packed_bytes = std::size_t(le(file, at + 8, 4));
+        const std::string frame = file.substr(at + 12, packed_bytes);
         c.raw.resize(std::size_t(ZSTD_getFrameContentSize(frame.data(), frame.size())));
         EXPECT_EQ(ZSTD_decompress(c.raw.data(), c.raw.size(), frame.data(), frame.size()), c.raw.size());
         f.chunks.push_back(c);
-        at += 12 + packed;
+        at += 12 + packed_bytes;
     }
     return f;
 }
 
-// The file of `f`, its chunks compressed afresh, with a valid trailer: only crmap's own checks stand
-// between it and a map. `edit_chunk_header` may change a chunk's three counts (voxels, histograms,
-// compressed bytes) as written.
+// The file of `f`, its chunks compressed afresh, with a valid trailer. `edit_chunk` may change a chunk's
+// three counts (voxels, histograms, compressed bytes) and its frame as written; `footer_xor` flips bits
+// of the footer's offset.
 std::string put_together(const SectionFile& f,
-                         const std::function<void(std::size_t, std::uint32_t*)>& edit_chunk_header = nullptr) {
-    std::string out = f.vdb + f.header;
+                         const std::function<void(std::size_t, std::uint32_t*, std::string&)>& edit_chunk = nullptr,
+                         std::uint64_t footer_xor = 0) {
+    std::string body = f.vdb + f.header;
     for (std::size_t i = 0; i < f.chunks.size(); ++i) {
         const auto& c = f.chunks[i];
         std::string frame(ZSTD_compressBound(c.raw.size()), '\0');
         frame.resize(ZSTD_compress(frame.data(), frame.size(), c.raw.data(), c.raw.size(), 1));
         std::uint32_t counts[3] = {c.voxels, c.histograms, std::uint32_t(frame.size())};
-        if (edit_chunk_header) edit_chunk_header(i, counts);
-        for (std::uint32_t v : counts) put_le(out, v, 4);
-        out += frame;
+        if (edit_chunk) edit_chunk(i, counts, frame);
+        for (std::uint32_t v : counts) put_le(body, v, 4);
+        body += frame;
     }
-    put_le(out, f.vdb.size(), 8);
-    out += "crmapBE4";
-    crmap::Checksum64 sum;
-    sum.update(out.data(), out.size());
-    const std::uint64_t length = out.size(), checksum = sum.finish();
-    out += "crmapCK1";
-    put_le(out, length, 8);
-    put_le(out, checksum, 8);
-    return out;
+    put_le(body, f.vdb.size() ^ footer_xor, 8);
+    body += "crmapBE4";
+    return crmap_test::with_map_trailer(body);
 }
 
-TEST(MapFile, BeliefSectionsAreReadChunkByChunkAndHostileOnesRefused) {
-    // A map of more voxels than one chunk holds round-trips bit for bit; a belief section that
-    // contradicts the map it belongs to, in any field, is a FormatError that says what is wrong (the
-    // file's checksum being valid: these are files written to deceive, not damaged ones).
+TEST(MapFile, BeliefSectionsRoundTripInChunks) {
+    // Maps of more voxels than a chunk holds, of none, and of an odd count of float16 histograms (their
+    // records then follow an odd count of tags: the padding keeps them aligned) come back bit for bit.
+    const std::string dir = crmap_test::temp_dir("chunks"), path = dir + "/map.vdb";
+    const Map large = mapped_room(50, 0.04);
+    large.save(path);
+    EXPECT_TRUE(crmap_test::snapshot(Map::load(path)) == crmap_test::snapshot(large));
+    const SectionFile f = take_apart(read_bytes(path));
+    EXPECT_GE(f.chunks.size(), 2u) << large.num_voxels() << " voxels";
+    std::size_t voxels = 0, histograms = 0;
+    for (const auto& c : f.chunks) voxels += c.voxels, histograms += c.histograms;
+    EXPECT_EQ(voxels, large.num_voxels());
+    EXPECT_EQ(histograms, large.num_voxels() - large.num_compact_voxels());
+    EXPECT_EQ(put_together(f), read_bytes(path));  // the parts are all there is
+
+    MapOptions exact_f16;
+    exact_f16.storage = crmap::BeliefStorage::Float16;
+    exact_f16.compact_tolerance = 0.0;
+    for (const MapOptions& o : {MapOptions(), exact_f16}) {
+        Map map(o);
+        map.save(path);
+        const Map empty = Map::load(path);
+        EXPECT_EQ(empty.num_voxels(), 0u);
+        EXPECT_EQ(empty.options().storage, o.storage);
+        std::vector<float> belief(std::size_t(map.levels()));
+        for (std::size_t j = 0; j < belief.size(); ++j) belief[j] = 1.0f + float(j % 7);
+        map.set_belief({{1, 2, 3}, {-4, 5, 6}, {7, -8, 9}}, belief.data());
+        map.save(path);
+        EXPECT_TRUE(crmap_test::snapshot(Map::load(path)) == crmap_test::snapshot(map));
+    }
+}
+
+TEST(MapFile, HostileBeliefSectionsAreRefusedByName) {
+    // A belief section that contradicts the map it belongs to, in any field, is a FormatError that says
+    // what is wrong. The file's checksum is valid: these are files written to deceive, not damaged ones.
     const std::string dir = crmap_test::temp_dir("section");
     const std::string good = dir + "/good.vdb", bad = dir + "/bad.vdb";
     const Map map = mapped_room(50, 0.04);
     map.save(good);
-    EXPECT_TRUE(crmap_test::snapshot(Map::load(good)) == crmap_test::snapshot(map));
-    const std::string bytes = read_bytes(good);
-    const SectionFile f = take_apart(bytes);
-    ASSERT_GE(f.chunks.size(), 2u) << map.num_voxels() << " voxels";
-    EXPECT_EQ(put_together(f), bytes);  // the parts are all there is
-    std::size_t voxels = 0, histograms = 0;
-    for (const auto& c : f.chunks) voxels += c.voxels, histograms += c.histograms;
-    EXPECT_EQ(voxels, map.num_voxels());
-    EXPECT_EQ(histograms, map.num_voxels() - map.num_compact_voxels());
-    ASSERT_GT(histograms, 0u);
-    ASSERT_GT(map.num_compact_voxels(), 0u);
-
+    const SectionFile f = take_apart(read_bytes(good));
     auto refused = [&](const std::string& file, const std::string& why) {
         write_bytes(bad, file);
-        try {
-            Map::load(bad);
-            ADD_FAILURE() << "loaded; expected: " << why;
-        } catch (const FormatError& e) {
-            EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
-        }
+        crmap_test::expect_load_refused(bad, why);
     };
     // A chunk with both kinds of record: the edits below go there.
     std::size_t k = 0;
     while (k < f.chunks.size() && !(f.chunks[k].histograms > 0 && f.chunks[k].histograms < f.chunks[k].voxels)) ++k;
     ASSERT_LT(k, f.chunks.size());
     const SectionFile::Chunk& mixed = f.chunks[k];
-    const std::size_t histogram_at = mixed.voxels, compact_at = mixed.voxels + std::size_t(mixed.histograms) * 50 * sizeof(float);
+    const std::size_t histogram_at = mixed.histograms_at();
+    const std::size_t compact_at = histogram_at + std::size_t(mixed.histograms) * 50 * sizeof(float);
     const std::size_t first_compact = mixed.raw.find(char(1));
     ASSERT_LT(first_compact, mixed.voxels);
-    {
-        SectionFile g = f;  // a mass that is no probability
-        const float mass = -0.25f;
-        g.chunks[k].raw.replace(histogram_at, sizeof mass, reinterpret_cast<const char*>(&mass), sizeof mass);
-        refused(put_together(g), "belief mass 0 of voxel");
-    }
-    {
-        SectionFile g = f;  // a compact record's line out of its range (lines follow the six sums)
-        const float line = 1.5f;
-        g.chunks[k].raw.replace(compact_at + 6 * sizeof(float), sizeof line, reinterpret_cast<const char*>(&line), sizeof line);
-        refused(put_together(g), "has line 0 = 1.5, outside its range");
-    }
+    auto with_float = [&](std::size_t at, float value) {
+        SectionFile g = f;
+        g.chunks[k].raw.replace(at, sizeof value, reinterpret_cast<const char*>(&value), sizeof value);
+        return put_together(g);
+    };
+    // Records that hold no belief: a mass that is no probability; compact records whose count of passes
+    // is negative, whose sums are not finite, whose line is out of its range (the lines follow the six
+    // sums: passes, tilt1, tilt2, odds1, odds2, odds3).
+    refused(with_float(histogram_at, -0.25f), "belief mass 0 of voxel");
+    refused(with_float(compact_at, -5.0f), "negative count of passes");
+    refused(with_float(compact_at + 2 * sizeof(float), std::nanf("")), "is not finite");
+    refused(with_float(compact_at + 4 * sizeof(float), -1.0f), "negative sum of squares");
+    refused(with_float(compact_at + 6 * sizeof(float), 1.5f), "has line 0 = 1.5, outside its range");
     {
         SectionFile g = f;  // a voxel tagged as the wrong kind, or as none
         g.chunks[k].raw[first_compact] = char(0);
         refused(put_together(g), "histograms, not");
         g.chunks[k].raw[first_compact] = char(7);
         refused(put_together(g), "has record tag 7");
+        g = f;  // two histograms swapped: each disagrees with the statistics saved for its voxel
+        std::string& raw = g.chunks[k].raw;
+        const std::size_t record = 50 * sizeof(float);
+        std::size_t other = 1;
+        while (raw.compare(histogram_at, record, raw, histogram_at + other * record, record) == 0) ++other;
+        ASSERT_LT(other, mixed.histograms);
+        const std::string first = raw.substr(histogram_at, record);
+        raw.replace(histogram_at, record, raw, histogram_at + other * record, record);
+        raw.replace(histogram_at + other * record, record, first);
+        refused(put_together(g), "disagree with its belief");
     }
     {
         SectionFile g = f;  // more voxels than the map's occupancy_mean
@@ -377,46 +400,63 @@ TEST(MapFile, BeliefSectionsAreReadChunkByChunkAndHostileOnesRefused) {
         g = f;  // records of another storage
         g.header[20] = char(51);
         refused(put_together(g), "are not those of the map's options");
+        g = f;  // chunks of no voxels, or of more than a chunk may hold
+        for (std::uint32_t v : {0u, 1u << 17}) {
+            for (int i = 0; i < 4; ++i) g.header[28 + std::size_t(i)] = char((v >> (8 * i)) & 0xFF);
+            refused(put_together(g), "belief section chunks of " + std::to_string(v) + " voxels");
+        }
     }
-    // Counts that would make a reader allocate or read what is not there.
-    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[0] = 0xFFFFFFFFu; }), "claims");
-    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[1] = c[0] + 1; }), "claims");
-    refused(put_together(f, [](std::size_t i, std::uint32_t* c) { if (i == 0) c[2] = 0xFFFFFFFFu; }), "runs past the section");
+    // Counts that would make a reader allocate or read what is not there, and frames that are not
+    // exactly the records the counts say.
+    using Edit = std::function<void(std::size_t, std::uint32_t*, std::string&)>;
+    auto first_chunk = [](const std::function<void(std::uint32_t*, std::string&)>& edit) -> Edit {
+        return [edit](std::size_t i, std::uint32_t* c, std::string& frame) {
+            if (i == 0) edit(c, frame);
+        };
+    };
+    refused(put_together(f, first_chunk([](std::uint32_t* c, std::string&) { c[0] = 0xFFFFFFFFu; })), "claims 4294967295 voxels");
+    refused(put_together(f, first_chunk([](std::uint32_t* c, std::string&) { c[0] = 0; })), "claims 0 voxels");
+    refused(put_together(f, first_chunk([](std::uint32_t* c, std::string&) { c[1] = c[0] + 1; })), "with a histogram");
+    refused(put_together(f, first_chunk([](std::uint32_t* c, std::string&) { c[2] = 0xFFFFFFFFu; })), "claims 4294967295 compressed bytes");
+    refused(put_together(f, first_chunk([](std::uint32_t* c, std::string& frame) {
+                frame += "extra bytes after the frame";
+                c[2] = std::uint32_t(frame.size());
+            })),
+            "does not hold the records it claims");
     {
-        SectionFile g = f;  // a chunk lost, or one too many
+        SectionFile g = f;  // records that do not add up to the counts
+        g.chunks[k].raw.push_back('\0');
+        refused(put_together(g), "does not hold the records it claims");
+        g = f;  // a chunk lost, or one too many
         g.chunks.pop_back();
         refused(put_together(g), "the belief section ends after");
         g = f;
         g.chunks.push_back(f.chunks.back());
         refused(put_together(g), "does not end after its voxels");
     }
+    refused(put_together(f, nullptr, 4), "does not point at a belief section");
     {
-        SectionFile g = f;  // records that do not add up to the counts
-        g.chunks[k].raw.push_back('\0');
-        refused(put_together(g), "does not hold the records it claims");
-    }
-    {
-        // A log8 record whose scale byte names no scale.
+        // A log8 record whose scale byte names no scale; a compact record in a map without the tier.
         MapOptions o;
         o.storage = crmap::BeliefStorage::Log8;
         Map log8(o);
         std::vector<float> belief(std::size_t(log8.levels()), 1.0f);
         log8.set_belief({{1, 2, 3}, {4, 5, 6}}, belief.data());
-        log8.save(good);
-        SectionFile g = take_apart(read_bytes(good));
+        log8.save(bad);
+        SectionFile g = take_apart(read_bytes(bad));
         ASSERT_EQ(g.chunks.size(), 1u);
-        g.chunks[0].raw[2] = char(200);  // after the two tags
+        g.chunks[0].raw[8] = char(200);  // the first record's scale byte, after the padded tags
         refused(put_together(g), "has scale 200");
-        map.save(good);
+        o.storage = crmap::BeliefStorage::Float32;
+        o.compact_tolerance = 0.0;
+        Map exact(o);
+        exact.set_belief({{1, 2, 3}, {4, 5, 6}}, belief.data());
+        exact.save(bad);
+        g = take_apart(read_bytes(bad));
+        g.chunks[0].histograms = 1;
+        g.chunks[0].raw[1] = char(1);
+        refused(put_together(g), "1 with a histogram");
     }
-    // A footer that points elsewhere.
-    std::string moved = put_together(f);
-    moved[moved.size() - 24 - 16] = char(moved[moved.size() - 24 - 16] ^ 4);
-    crmap::Checksum64 sum;
-    sum.update(moved.data(), moved.size() - 24);
-    const std::uint64_t checksum = sum.finish();
-    for (int i = 0; i < 8; ++i) moved[moved.size() - 8 + std::size_t(i)] = char((checksum >> (8 * i)) & 0xFF);
-    refused(moved, "does not point at a belief section");
     // And nothing was left half-read: the good file still loads.
     EXPECT_TRUE(crmap_test::snapshot(Map::load(good)) == crmap_test::snapshot(map));
 }

@@ -1,11 +1,15 @@
 // Helpers shared by the C++ tests.
 #pragma once
 
+#include <gtest/gtest.h>
+
+#include <cstdint>
 #include <cstdlib>
 #include <string>
 #include <sys/stat.h>
 #include <vector>
 
+#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
@@ -19,6 +23,28 @@ inline std::string data_dir() {
     const char* env = std::getenv("CRMAP_DATA");
     if (env && *env) return env;
     return std::string(CRMAP_SOURCE_DIR) + "/../shared/data";
+}
+
+/// `body` followed by the 24-byte trailer Map::load verifies (the magic "crmapCK1", the body's length and
+/// its Checksum64, little-endian): a map file crafted on purpose, with only crmap's own checks between it
+/// and a map.
+inline std::string with_map_trailer(const std::string& body) {
+    crmap::Checksum64 sum;
+    sum.update(body.data(), body.size());
+    std::string bytes = body + "crmapCK1";
+    for (std::uint64_t v : {std::uint64_t(body.size()), sum.finish()})
+        for (int i = 0; i < 8; ++i) bytes.push_back(char((v >> (8 * i)) & 0xFF));
+    return bytes;
+}
+
+/// Map::load(path) throws a FormatError whose text holds `why`.
+inline void expect_load_refused(const std::string& path, const std::string& why) {
+    try {
+        crmap::Map::load(path);
+        ADD_FAILURE() << path << " loaded; expected: " << why;
+    } catch (const crmap::FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
+    }
 }
 
 inline bool exists(const std::string& path) {

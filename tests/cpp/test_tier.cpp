@@ -15,7 +15,6 @@
 
 #include <zlib.h>
 
-#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/kernels/crm_math.h"
@@ -460,12 +459,7 @@ void rewrite_map_file(const std::string& in, const std::string& out,
     std::ifstream is(body_path, std::ios::binary);
     std::string body((std::istreambuf_iterator<char>(is)), std::istreambuf_iterator<char>());
     std::remove(body_path.c_str());
-    crmap::Checksum64 sum;
-    sum.update(body.data(), body.size());
-    std::string bytes = body + "crmapCK1";
-    for (std::uint64_t v : {std::uint64_t(body.size()), sum.finish()})
-        for (int i = 0; i < 8; ++i) bytes.push_back(char((v >> (8 * i)) & 0xFF));
-    std::ofstream(out, std::ios::binary) << bytes;
+    std::ofstream(out, std::ios::binary) << crmap_test::with_map_trailer(body);
 }
 
 // The version 3 file of fixture `name`, unpacked into `dir`.
@@ -482,16 +476,6 @@ std::string former_fixture_file(const std::string& name, const std::string& dir)
     return path;
 }
 
-// Map::load(path) throws a FormatError whose text holds `why`.
-void expect_refused(const std::string& path, const std::string& why) {
-    try {
-        Map::load(path);
-        ADD_FAILURE() << path << " loaded";
-    } catch (const crmap::FormatError& e) {
-        EXPECT_NE(std::string(e.what()).find(why), std::string::npos) << e.what();
-    }
-}
-
 TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
     // Version 3 files load as the maps they were saved from, go on as those maps do, and save as the
     // current version; a version 2 file (records without lines) loads as records with empty lines; a
@@ -501,6 +485,10 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
     const double next_point[3] = {0.4, 0.3, 0.1};
     for (const char* name : {"passes", "hits", "log8", "exact"}) {
         Map map = former_fixture_map(name);
+        if (std::string(name) == "log8") {
+            ASSERT_GT(map.num_compact_voxels(), 0u);
+            ASSERT_LT(map.num_compact_voxels(), map.num_voxels());
+        }
         Map loaded = Map::load(former_fixture_file(name, dir));
         EXPECT_EQ(loaded.num_voxels(), map.num_voxels()) << name;
         EXPECT_EQ(loaded.num_compact_voxels(), map.num_compact_voxels()) << name;
@@ -537,7 +525,7 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
     ASSERT_EQ(hits.num_compact_voxels(), hits.num_voxels());  // the hit is held as a line
     const std::string with_lines = former_fixture_file("hits", dir), lost = dir + "/hits_v2.vdb", bad = dir + "/hits_bad.vdb";
     rewrite_map_file(with_lines, lost, as_version2);
-    expect_refused(lost, "disagrees with its belief");
+    crmap_test::expect_load_refused(lost, "disagrees with its belief");
     rewrite_map_file(with_lines, bad, [](openvdb::GridPtrVec& grids, openvdb::MetaMap&) {
         for (auto& g : grids)
             if (g->getName() == "compact_line0") {
@@ -545,7 +533,7 @@ TEST(Tier, FormerFilesLoadAndRecordsWithBadLinesAreRefused) {
                 for (auto v = tree.beginValueOn(); v; ++v) v.setValue(1.5f);
             }
     });
-    expect_refused(bad, "has line 0 = 1.5, outside its range");
+    crmap_test::expect_load_refused(bad, "has line 0 = 1.5, outside its range");
 }
 
 TEST(Tier, ReplayedFactorsReproduceATieredMap) {

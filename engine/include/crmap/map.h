@@ -227,7 +227,7 @@ public:
     /// standard OpenVDB tools read) with metadata holding the options, then every voxel's belief as
     /// the map holds it (histogram or compact record) in crmap's compressed belief section, and a
     /// checksum trailer (docs/storage.md, "Map files"). Beyond the map it holds the two grids and one
-    /// chunk of records. The file is written beside `path` under a temporary name and renamed
+    /// chunk of records (at most 16 MiB). The file is written beside `path` under a temporary name and renamed
     /// over it, so a failed save leaves any previous file intact; temporaries that saves killed earlier
     /// left beside `path` (their process gone) are removed first. Throws IoError.
     void save(const std::string& path) const;
