@@ -2,6 +2,9 @@
 // levels, 0.5 m voxels), so that seeds stay small and every fuzzer starts from the library's own output.
 #pragma once
 
+#include <cstdint>
+#include <string>
+
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
@@ -17,4 +20,13 @@ inline crmap::Map small_seed_map() {
     crmap::Integrator integ(map);
     crmap::sensors::integrate_points(integ, crmap::PointSpan(kSeedPoints, 3), {0, 0, 0}, crmap::sensors::LidarModel{});
     return map;
+}
+
+/// Where the belief section of a saved map file starts: the offset its footer (the 16 bytes before the
+/// 24-byte trailer) records, the length of the OpenVDB part before it (engine/src/map_io.cpp).
+inline std::uint64_t section_offset(const std::string& file) {
+    std::uint64_t v = 0;
+    const std::size_t at = file.size() - 24 - 16;
+    for (int i = 7; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(file[at + std::size_t(i)]);
+    return v;
 }
