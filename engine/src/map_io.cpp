@@ -134,25 +134,23 @@ std::uint64_t checksum_prefix(int fd, std::uint64_t length, const std::string& w
     return sum.finish();
 }
 
-void put_le64(unsigned char* p, std::uint64_t v) {
-    for (int i = 0; i < 8; ++i) p[i] = static_cast<unsigned char>(v >> (8 * i));
+// Little-endian integers of `Bytes` bytes.
+template <int Bytes>
+void put_le(unsigned char* p, std::uint64_t v) {
+    for (int i = 0; i < Bytes; ++i) p[i] = static_cast<unsigned char>(v >> (8 * i));
 }
 
-std::uint64_t get_le64(const unsigned char* p) {
+template <int Bytes>
+std::uint64_t get_le(const unsigned char* p) {
     std::uint64_t v = 0;
-    for (int i = 7; i >= 0; --i) v = (v << 8) | p[i];
+    for (int i = Bytes - 1; i >= 0; --i) v = (v << 8) | p[i];
     return v;
 }
 
-void put_le32(unsigned char* p, std::uint32_t v) {
-    for (int i = 0; i < 4; ++i) p[i] = static_cast<unsigned char>(v >> (8 * i));
-}
-
-std::uint32_t get_le32(const unsigned char* p) {
-    std::uint32_t v = 0;
-    for (int i = 3; i >= 0; --i) v = (v << 8) | p[i];
-    return v;
-}
+void put_le64(unsigned char* p, std::uint64_t v) { put_le<8>(p, v); }
+void put_le32(unsigned char* p, std::uint32_t v) { put_le<4>(p, v); }
+std::uint64_t get_le64(const unsigned char* p) { return get_le<8>(p); }
+std::uint32_t get_le32(const unsigned char* p) { return std::uint32_t(get_le<4>(p)); }
 
 std::string temporary_path_for(const std::string& path) {
     static std::atomic<unsigned> counter{0};
