@@ -407,10 +407,9 @@ void Map::save(const std::string& path) const {
 
 namespace {
 
-// Checks the trailer and the checksum of everything before it before OpenVDB sees the file; returns the
-// length of what the checksum covers.
-std::uint64_t verify_file(const std::string& path) {
-    Fd fd(path, O_RDONLY);
+// Checks the trailer and the checksum of everything before it before OpenVDB sees the file open as `fd`;
+// returns the length of what the checksum covers.
+std::uint64_t verify_file(const Fd& fd, const std::string& path) {
     if (!fd.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
     struct stat st;
     if (::fstat(fd.get(), &st) != 0) throw IoError("load " + path + ": fstat failed: " + errno_text());
@@ -544,21 +543,20 @@ template <class... Parts>
 // costs at most one chunk.
 class BeliefSectionReader {
 public:
-    /// The section of the checksummed `length` bytes of `path`, for `voxels` voxels of a map with
-    /// options `o` (the OpenVDB part's count and the metadata's options).
-    BeliefSectionReader(const std::string& path, std::uint64_t length, std::uint64_t voxels, const MapOptions& o)
-        : fd_(path, O_RDONLY), path_(path), voxels_(voxels), context_(ZSTD_createDCtx()) {
-        if (!fd_.ok()) throw IoError("load " + path + ": cannot open: " + errno_text());
+    /// The section of the checksummed `length` bytes of the file open as `fd` (named `path` in errors),
+    /// for `voxels` voxels of a map with options `o` (the OpenVDB part's count and the metadata's options).
+    BeliefSectionReader(int fd, const std::string& path, std::uint64_t length, std::uint64_t voxels, const MapOptions& o)
+        : fd_(fd), path_(path), voxels_(voxels), context_(ZSTD_createDCtx()) {
         if (!context_) throw IoError("load " + path + ": cannot create a zstd decompression context");
         unsigned char footer[kSectionFooterBytes];
-        if (length < kSectionFooterBytes || !read_at(fd_.get(), footer, sizeof footer, off_t(length - kSectionFooterBytes)) ||
+        if (length < kSectionFooterBytes || !read_at(fd_, footer, sizeof footer, off_t(length - kSectionFooterBytes)) ||
             std::memcmp(footer + 8, kSectionEndMagic, 8) != 0)
             load_error(path_, "no belief section footer before the trailer");
         end_offset_ = length - kSectionFooterBytes;
         offset_ = get_le64(footer);
         unsigned char header[kSectionHeaderBytes];
         if (offset_ > end_offset_ || end_offset_ - offset_ < kSectionHeaderBytes ||
-            !read_at(fd_.get(), header, sizeof header, off_t(offset_)) || std::memcmp(header, kSectionMagic, 8) != 0)
+            !read_at(fd_, header, sizeof header, off_t(offset_)) || std::memcmp(header, kSectionMagic, 8) != 0)
             load_error(path_, "the belief section footer does not point at a belief section");
         offset_ += kSectionHeaderBytes;
         record_bytes_ = std::uint32_t(detail::record_bytes(o.levels, o.storage));
@@ -598,7 +596,7 @@ public:
 private:
     void read_chunk() {
         unsigned char header[kChunkHeaderBytes];
-        if (end_offset_ - offset_ < kChunkHeaderBytes || !read_at(fd_.get(), header, sizeof header, off_t(offset_)))
+        if (end_offset_ - offset_ < kChunkHeaderBytes || !read_at(fd_, header, sizeof header, off_t(offset_)))
             load_error(path_, "the belief section ends after ", read_, " of its ", voxels_, " voxels");
         offset_ += kChunkHeaderBytes;
         const std::uint64_t count = get_le32(header), histograms = get_le32(header + 4), packed_bytes = get_le32(header + 8);
@@ -609,7 +607,7 @@ private:
         if (packed_bytes > end_offset_ - offset_ || packed_bytes > ZSTD_compressBound(std::size_t(raw_bytes)))
             load_error(path_, "belief section chunk at voxel ", read_, " claims ", packed_bytes, " compressed bytes");
         packed_.resize(std::size_t(packed_bytes));
-        if (!read_at(fd_.get(), packed_.data(), packed_.size(), off_t(offset_))) throw IoError("load " + path_ + ": read failed");
+        if (!read_at(fd_, packed_.data(), packed_.size(), off_t(offset_))) throw IoError("load " + path_ + ": read failed");
         offset_ += packed_bytes;
         if (ZSTD_findFrameCompressedSize(packed_.data(), packed_.size()) != packed_bytes ||
             ZSTD_getFrameContentSize(packed_.data(), packed_.size()) != raw_bytes)
@@ -631,7 +629,7 @@ private:
         read_ += count;
     }
 
-    Fd fd_;
+    int fd_;
     const std::string& path_;
     std::uint64_t voxels_, read_ = 0, offset_ = 0, end_offset_ = 0;
     std::uint32_t record_bytes_ = 0, compact_bytes_ = 0, chunk_voxels_ = 0;
@@ -704,10 +702,16 @@ void store_voxel(detail::MapImpl& impl, const float* belief, const crm_compact* 
 }  // namespace
 
 Map Map::load(const std::string& path) {
-    const std::uint64_t length = verify_file(path);
+    // Every read goes through the descriptor whose contents the checksum verified: OpenVDB opens it as
+    // /proc/self/fd/N, so a save that renames a new file over `path` meanwhile (another process writing
+    // the map as this one reads it) changes nothing of what is read. Without /proc, OpenVDB opens `path`.
+    const Fd fd(path, O_RDONLY);
+    const std::uint64_t length = verify_file(fd, path);
+    const std::string same_file = "/proc/self/fd/" + std::to_string(fd.get());
+    const std::string& vdb_path = ::access(same_file.c_str(), R_OK) == 0 ? same_file : path;
     try {
         openvdb::initialize();
-        openvdb::io::File file(path);
+        openvdb::io::File file(vdb_path);
         file.open(false);
         const auto meta = file.getMetadata();
         const MapOptions o = read_options(*meta, path);  // checks the version too
@@ -733,7 +737,7 @@ Map Map::load(const std::string& path) {
         if (version >= kFirstSectionVersion) {
             // The beliefs as the map held them, from the belief section.
             file.close();
-            BeliefSectionReader section(path, length, voxels, o);
+            BeliefSectionReader section(fd.get(), path, length, voxels, o);
             for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
                 const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
                 const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());

@@ -482,6 +482,39 @@ TEST(MapFile, SaveIntoAMissingDirectoryFailsCleanly) {
     EXPECT_THROW(map.save("/nonexistent-dir/x/map.vdb"), IoError);
 }
 
+TEST(MapFile, LoadsWhileAnotherProcessSavesOverTheFile) {
+    // A child process saves two different maps over one path in turn (each save renames a whole file
+    // over it) while this one loads it: every load reads one whole file, the one whose checksum it
+    // verified, and returns one of the two maps.
+    const std::string dir = crmap_test::temp_dir("reload");
+    const std::string path = dir + "/map.vdb";
+    const Map small = mapped_room(7), large = mapped_room(50);
+    small.save(path);
+    const auto small_snap = crmap_test::snapshot(small), large_snap = crmap_test::snapshot(large);
+    const pid_t child = ::fork();
+    ASSERT_GE(child, 0);
+    if (child == 0) {
+        for (;;) {
+            large.save(path);
+            small.save(path);
+        }
+    }
+    int loads = 0, failures = 0;
+    std::string first_failure;
+    for (; loads < 40; ++loads) {
+        try {
+            const auto snap = crmap_test::snapshot(Map::load(path));
+            if (!(snap == small_snap || snap == large_snap)) ++failures, first_failure = "a map that was never saved";
+        } catch (const crmap::Error& e) {
+            if (failures++ == 0) first_failure = e.what();
+        }
+    }
+    ::kill(child, SIGKILL);
+    int status = 0;
+    ::waitpid(child, &status, 0);
+    EXPECT_EQ(failures, 0) << "of " << loads << " loads; the first: " << first_failure;
+}
+
 TEST(MapFile, KillDuringSaveLeavesAWholeMap) {
     // A child process saves over the file in a loop and is killed with SIGKILL while a temporary file
     // is being written; the file must then hold a whole map, the old one or a complete new one.

@@ -233,7 +233,8 @@ public:
     void save(const std::string& path) const;
 
     /// Reads a map written by save() (format versions 1 to 4), restoring every belief bit for bit. The
-    /// checksum is verified before the file is parsed. Throws IoError if it cannot be read, FormatError (with the reason)
+    /// checksum is verified before the file is parsed, and what is parsed is the file it verified (on
+    /// Linux): another process may save over `path` meanwhile. Throws IoError if it cannot be read, FormatError (with the reason)
     /// if it is truncated, corrupt, foreign or inconsistent; no partially loaded map is returned.
     static Map load(const std::string& path);
 
