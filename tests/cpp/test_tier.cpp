@@ -415,7 +415,7 @@ TEST(Tier, SaveAndLoadKeepTheTierAndContinueBitForBit) {
 // (one LiDAR return: a record with a line), "log8" (LiDAR returns on a wall in log8 storage: records and
 // histograms) and "exact" (the same returns without the tier: histograms and cached variances).
 Map former_fixture_map(const std::string& name) {
-    // Every ray stays inside the leaf of voxels (0..7)³, so that each file is 62 leaves of 2 KiB.
+    // The rays stay in or next to the leaf of voxels (0..7)³, so that each grid holds a few leaves.
     const Vec3 origin{0.1, 0.1, 0.1};
     crmap::sensors::LidarModel lidar;
     if (name == "passes") {
