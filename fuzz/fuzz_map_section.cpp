@@ -13,7 +13,6 @@
 #include <fstream>
 #include <iterator>
 
-#include "crmap/checksum.h"
 #include "crmap/map.h"
 #include "fuzz_common.h"
 #include "seed_common.h"
@@ -65,13 +64,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
         std::string body = vdb + ((input[0] & 1) ? compress_chunks(rest) : rest);
         put_le(body, vdb.size(), 8);
         body += "crmapBE4";
-        crmap::Checksum64 sum;
-        sum.update(body.data(), body.size());
-        const std::uint64_t length = body.size(), checksum = sum.finish();
-        body += "crmapCK1";
-        put_le(body, length, 8);
-        put_le(body, checksum, 8);
-        write_file(path, body);
+        write_file(path, with_map_trailer(body));
         crmap::Map::load(path);
     });
 }

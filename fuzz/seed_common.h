@@ -5,6 +5,7 @@
 #include <cstdint>
 #include <string>
 
+#include "crmap/checksum.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
@@ -29,4 +30,15 @@ inline std::uint64_t section_offset(const std::string& file) {
     const std::size_t at = file.size() - 24 - 16;
     for (int i = 7; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(file[at + std::size_t(i)]);
     return v;
+}
+
+/// `body` followed by the 24-byte trailer Map::load verifies (magic "crmapCK1", length, Checksum64,
+/// little-endian): only crmap's own checks then stand between a mutated body and a map.
+inline std::string with_map_trailer(const std::string& body) {
+    crmap::Checksum64 sum;
+    sum.update(body.data(), body.size());
+    std::string file = body + "crmapCK1";
+    for (std::uint64_t v : {std::uint64_t(body.size()), sum.finish()})
+        for (int i = 0; i < 8; ++i) file.push_back(char((v >> (8 * i)) & 0xFF));
+    return file;
 }

@@ -699,6 +699,19 @@ void store_voxel(detail::MapImpl& impl, const float* belief, const crm_compact* 
     if (impl.caches_variance()) impl.var.push_back(var);
 }
 
+// Calls fn(slot, voxel, saved mean, saved std) for every stored voxel in the index grid's leaf order, the
+// order of the slots and of the belief section.
+template <class Fn>
+void for_each_saved_voxel(const openvdb::Int32Grid& index, const openvdb::FloatGrid& mean,
+                          const openvdb::FloatGrid& std_grid, Fn&& fn) {
+    for (auto leaf = index.tree().cbeginLeaf(); leaf; ++leaf) {
+        const auto* mean_leaf = mean.tree().probeConstLeaf(leaf->origin());
+        const auto* std_leaf = std_grid.tree().probeConstLeaf(leaf->origin());
+        for (auto v = leaf->cbeginValueOn(); v; ++v)
+            fn(std::size_t(*v), v.getCoord(), mean_leaf->getValue(v.pos()), std_leaf->getValue(v.pos()));
+    }
+}
+
 }  // namespace
 
 Map Map::load(const std::string& path) {
@@ -738,26 +751,22 @@ Map Map::load(const std::string& path) {
             // The beliefs as the map held them, from the belief section.
             file.close();
             BeliefSectionReader section(fd.get(), path, length, voxels, o);
-            for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
-                const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
-                const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
-                for (auto v = leaf->cbeginValueOn(); v; ++v) {
-                    const unsigned char* record = nullptr;
-                    const float saved_mean = mean_leaf->getValue(v.pos()), saved_std = std_leaf->getValue(v.pos());
-                    if (section.next(record)) {
-                        if (o.storage == BeliefStorage::Log8 && record[0] >= CRM_LOG8_SCALES)
-                            load_error(path, "log8 record of voxel ", v.getCoord(), " has scale ", int(record[0]));
-                        impl->pool.decode(record, belief.data());
-                        store_voxel(*impl, belief.data(), nullptr, record, saved_mean, saved_std, v.getCoord(), path);
-                    } else {
-                        crm_compact c;
-                        std::memcpy(&c, record, sizeof c);
-                        c = checked_compact(c, v.getCoord(), path);
-                        impl->expand(c, belief.data());
-                        store_voxel(*impl, belief.data(), &c, nullptr, saved_mean, saved_std, v.getCoord(), path);
-                    }
+            for_each_saved_voxel(*impl->index, *mean, *std_grid, [&](std::size_t, const openvdb::Coord& voxel, float saved_mean,
+                                                                     float saved_std) {
+                const unsigned char* record = nullptr;
+                if (section.next(record)) {
+                    if (o.storage == BeliefStorage::Log8 && record[0] >= CRM_LOG8_SCALES)
+                        load_error(path, "log8 record of voxel ", voxel, " has scale ", int(record[0]));
+                    impl->pool.decode(record, belief.data());
+                    store_voxel(*impl, belief.data(), nullptr, record, saved_mean, saved_std, voxel, path);
+                } else {
+                    crm_compact c;
+                    std::memcpy(&c, record, sizeof c);
+                    c = checked_compact(c, voxel, path);
+                    impl->expand(c, belief.data());
+                    store_voxel(*impl, belief.data(), &c, nullptr, saved_mean, saved_std, voxel, path);
                 }
-            }
+            });
             section.finish();
         } else {
             // Versions 1 to 3: every voxel's masses and compact fields, gathered one grid at a time.
@@ -770,26 +779,21 @@ Map Map::load(const std::string& path) {
             for (std::size_t g = 0; g < field_count; ++g)
                 gather_channel(*impl->index, *grids.read(kCompactGridNames[g]), g, field_count, fields);
             file.close();
-            for (auto leaf = impl->index->tree().cbeginLeaf(); leaf; ++leaf) {
-                const auto* mean_leaf = mean->tree().probeConstLeaf(leaf->origin());
-                const auto* std_leaf = std_grid->tree().probeConstLeaf(leaf->origin());
-                for (auto v = leaf->cbeginValueOn(); v; ++v) {
-                    const auto slot = std::size_t(*v);
-                    const float* saved = beliefs.data() + slot * n;
-                    const float saved_mean = mean_leaf->getValue(v.pos()), saved_std = std_leaf->getValue(v.pos());
-                    // A voxel with a histogram was saved with passes = −1.
-                    const float* record_fields = field_count > 0 ? fields.data() + slot * field_count : nullptr;
-                    if (!record_fields || record_fields[0] < 0.0f) {
-                        store_voxel(*impl, saved, nullptr, nullptr, saved_mean, saved_std, v.getCoord(), path);
-                        continue;
-                    }
-                    const crm_compact c = former_compact(record_fields, field_count, o.compact_tolerance, v.getCoord(), path);
-                    impl->expand(c, belief.data());
-                    if (std::memcmp(belief.data(), saved, n * sizeof(float)) != 0)
-                        load_error(path, "compact record of voxel ", v.getCoord(), " disagrees with its belief");
-                    store_voxel(*impl, saved, &c, nullptr, saved_mean, saved_std, v.getCoord(), path);
+            for_each_saved_voxel(*impl->index, *mean, *std_grid, [&](std::size_t slot, const openvdb::Coord& voxel,
+                                                                     float saved_mean, float saved_std) {
+                const float* saved = beliefs.data() + slot * n;
+                // A voxel with a histogram was saved with passes = −1.
+                const float* record_fields = field_count > 0 ? fields.data() + slot * field_count : nullptr;
+                if (!record_fields || record_fields[0] < 0.0f) {
+                    store_voxel(*impl, saved, nullptr, nullptr, saved_mean, saved_std, voxel, path);
+                    return;
                 }
-            }
+                const crm_compact c = former_compact(record_fields, field_count, o.compact_tolerance, voxel, path);
+                impl->expand(c, belief.data());
+                if (std::memcmp(belief.data(), saved, n * sizeof(float)) != 0)
+                    load_error(path, "compact record of voxel ", voxel, " disagrees with its belief");
+                store_voxel(*impl, saved, &c, nullptr, saved_mean, saved_std, voxel, path);
+            });
         }
         Map map(o);
         map.impl_ = std::move(impl);

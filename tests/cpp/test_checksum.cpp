@@ -1,5 +1,5 @@
 // The map-file checksum (crmap/checksum.h): it is the value a saved map's trailer holds for the
-// OpenVDB data before it (docs/storage.md, "Map files": magic, length, checksum), it does not depend on
+// data before it (the OpenVDB part and the belief section) (docs/storage.md, "Map files": magic, length, checksum), it does not depend on
 // how the bytes are split between updates, and a changed byte or length changes it.
 #include <gtest/gtest.h>
 #include <unistd.h>
@@ -25,12 +25,6 @@ std::uint64_t checksum_of(const std::string& bytes) {
     return sum.finish();
 }
 
-std::uint64_t le64(const std::string& bytes, std::size_t at) {
-    std::uint64_t v = 0;
-    for (int i = 7; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(bytes[at + std::size_t(i)]);
-    return v;
-}
-
 TEST(Checksum, IsWhatASavedMapsTrailerHolds) {
     crmap::Map map;
     std::vector<float> belief(std::size_t(map.levels()), 1.0f);
@@ -47,10 +41,10 @@ TEST(Checksum, IsWhatASavedMapsTrailerHolds) {
     std::remove(path.c_str());
     ::rmdir(dir.c_str());
     ASSERT_GT(file.size(), 24u);
-    const std::size_t vdb = file.size() - 24;
-    EXPECT_EQ(file.substr(vdb, 8), "crmapCK1");
-    EXPECT_EQ(le64(file, vdb + 8), vdb);
-    EXPECT_EQ(le64(file, vdb + 16), checksum_of(file.substr(0, vdb)));
+    const std::size_t checked = file.size() - 24;  // everything before the trailer
+    EXPECT_EQ(file.substr(checked, 8), "crmapCK1");
+    EXPECT_EQ(crmap_test::little_endian(file, checked + 8, 8), checked);
+    EXPECT_EQ(crmap_test::little_endian(file, checked + 16, 8), checksum_of(file.substr(0, checked)));
 }
 
 TEST(Checksum, DependsOnTheBytesNotOnHowTheyArrive) {

@@ -257,12 +257,6 @@ struct SectionFile {
     std::vector<Chunk> chunks;
 };
 
-std::uint64_t le(const std::string& b, std::size_t at, int bytes) {
-    std::uint64_t v = 0;
-    for (int i = bytes - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(b[at + std::size_t(i)]);
-    return v;
-}
-
 void put_le(std::string& b, std::uint64_t v, int bytes) {
     for (int i = 0; i < bytes; ++i) b.push_back(char((v >> (8 * i)) & 0xFF));
 }
@@ -271,15 +265,15 @@ SectionFile take_apart(const std::string& file) {
     SectionFile f;
     const std::size_t end = file.size() - 24 - 16;  // before the footer
     EXPECT_EQ(file.substr(end + 8, 8), "crmapBE4");
-    const std::size_t start = std::size_t(le(file, end, 8));
+    const std::size_t start = std::size_t(crmap_test::little_endian(file, end, 8));
     f.vdb = file.substr(0, start);
     f.header = file.substr(start, 32);
     EXPECT_EQ(f.header.substr(0, 8), "crmapBS4");
     for (std::size_t at = start + 32; at < end;) {
         SectionFile::Chunk c;
-        c.voxels = std::uint32_t(le(file, at, 4));
-        c.histograms = std::uint32_t(le(file, at + 4, 4));
-        const std::size_t packed_bytes = std::size_t(le(file, at + 8, 4));
+        c.voxels = std::uint32_t(crmap_test::little_endian(file, at, 4));
+        c.histograms = std::uint32_t(crmap_test::little_endian(file, at + 4, 4));
+        const std::size_t packed_bytes = std::size_t(crmap_test::little_endian(file, at + 8, 4));
         const std::string frame = file.substr(at + 12, packed_bytes);
         c.raw.resize(std::size_t(ZSTD_getFrameContentSize(frame.data(), frame.size())));
         EXPECT_EQ(ZSTD_decompress(c.raw.data(), c.raw.size(), frame.data(), frame.size()), c.raw.size());

@@ -25,6 +25,13 @@ inline std::string data_dir() {
     return std::string(CRMAP_SOURCE_DIR) + "/../shared/data";
 }
 
+/// The little-endian unsigned integer of `width` bytes at byte `at` of `bytes` (map-file fields).
+inline std::uint64_t little_endian(const std::string& bytes, std::size_t at, int width) {
+    std::uint64_t v = 0;
+    for (int i = width - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(bytes[at + std::size_t(i)]);
+    return v;
+}
+
 /// `body` followed by the 24-byte trailer Map::load verifies (the magic "crmapCK1", the body's length and
 /// its Checksum64, little-endian): a map file crafted on purpose, with only crmap's own checks between it
 /// and a map.

@@ -227,15 +227,16 @@ public:
     /// standard OpenVDB tools read) with metadata holding the options, then every voxel's belief as
     /// the map holds it (histogram or compact record) in crmap's compressed belief section, and a
     /// checksum trailer (docs/storage.md, "Map files"). Beyond the map it holds the two grids and one
-    /// chunk of records (at most 16 MiB). The file is written beside `path` under a temporary name and renamed
-    /// over it, so a failed save leaves any previous file intact; temporaries that saves killed earlier
-    /// left beside `path` (their process gone) are removed first. Throws IoError.
+    /// chunk of records (at most 16 MiB). The file is written beside `path` under a temporary name and
+    /// renamed over it, so a failed save leaves any previous file intact; temporaries that saves killed
+    /// earlier left beside `path` (their process gone) are removed first. Throws IoError.
     void save(const std::string& path) const;
 
     /// Reads a map written by save() (format versions 1 to 4), restoring every belief bit for bit. The
     /// checksum is verified before the file is parsed, and what is parsed is the file it verified (on
-    /// Linux): another process may save over `path` meanwhile. Throws IoError if it cannot be read, FormatError (with the reason)
-    /// if it is truncated, corrupt, foreign or inconsistent; no partially loaded map is returned.
+    /// Linux): another process may save over `path` meanwhile. Throws IoError if it cannot be read,
+    /// FormatError (with the reason) if it is truncated, corrupt, foreign or inconsistent; no partially
+    /// loaded map is returned.
     static Map load(const std::string& path);
 
 private:
