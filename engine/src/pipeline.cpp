@@ -436,6 +436,21 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
     for_range(n_vox, kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
         const std::size_t record_bytes = map.pool.record_bytes();
+        // Compact voxels that took all their factors wait here, up to eight, for the means and bounds of
+        // their beliefs (crm_compact_stats8: the values crm_update_compact gives one at a time).
+        std::size_t waiting[8];
+        crm_compact records[8];
+        int n_waiting = 0;
+        auto settle = [&] {
+            float means[8];
+            double bounds[8];
+            crm_compact_stats8(records, n_waiting, map.tier_table.data(), map.levels.data(), n_levels, tolerance, means, bounds);
+            for (int r = 0; r < n_waiting; ++r) {
+                map.mean[std::size_t(b.voxel_slot[waiting[r]])] = means[r];
+                b.tier_promote[waiting[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);
+            }
+            n_waiting = 0;
+        };
         auto ahead = [&](std::size_t v) {
             const auto slot = std::size_t(b.voxel_slot[v]);
             const std::int32_t h = map.hist_slot(slot);
@@ -465,13 +480,21 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
             }
             // A compact voxel: its simple factors are sums into its record and up to CRM_COMPACT_LINES
             // others its lines; the first factor beyond that, or a bound beyond the tolerance, promotes it
-            // below.
-            int n_skipped = 0, promote = 0;
-            b.tier_taken[v] = crm_u32(crm_update_compact(&map.compact[slot], map.tier_table.data(), map.levels.data(), n_levels,
-                                                         b.factors.data(), order, count, tolerance, mean, &n_skipped, &promote));
-            b.tier_promote[v] = (unsigned char)promote;
+            // below (crm_update_compact, with the statistics eight voxels at a time).
+            int n_skipped = 0;
+            const int taken = crm_compact_absorb(&map.compact[slot], b.factors.data(), order, count, tolerance, map.tier_table.data(),
+                                                 map.levels.data(), n_levels, &n_skipped);
+            b.tier_taken[v] = crm_u32(taken);
             skipped += std::size_t(n_skipped);
+            if (taken < count) {
+                b.tier_promote[v] = 1;
+                continue;
+            }
+            waiting[n_waiting] = v;
+            records[n_waiting] = map.compact[slot];
+            if (++n_waiting == 8) settle();
         }
+        if (n_waiting > 0) settle();
         skipped_total.local() += skipped;
     });
     std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());

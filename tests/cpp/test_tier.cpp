@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
+#include <cstring>
 #include <fstream>
 #include <functional>
 #include <iterator>
@@ -169,6 +170,49 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
             const double later_tv = total_variation(times_factors(compact, later), times_factors(floored, later));
             EXPECT_LE(later_tv, std::expm1(2.0 * (series + CRM_LINE_ERROR)) + 2e-5)
                 << "tau " << tau << " trial " << trial << " after " << later.size() << " more factors";
+        }
+    }
+}
+
+TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
+    // The host's belief pass takes the statistics of compact voxels eight at a time
+    // (crm_compact_stats8); the device and the queries take them one at a time (crm_compact_belief). They
+    // must agree bit for bit on every record, whatever its neighbours in the batch: records built from
+    // randomised factors (passes, near-identities, lines, m = 1 masses exactly 0 or not), batches of 1 to
+    // 8, level counts that fill whole blocks of eight and ones that leave a tail.
+    std::mt19937_64 rng(23);
+    for (int levels : {2, 7, 8, 21, 50, 64, 101}) {
+        for (double tau : {1e-3, 3e-2}) {
+            MapOptions options = tiered_options(tau);
+            options.levels = levels;
+            Map map(options);
+            const float* table = map.tier_table().data();
+            const float* level = map.level_values().data();
+            for (int trial = 0; trial < 60; ++trial) {
+                const int count = 1 + int(rng() % 8);
+                crm_compact records[8];
+                for (int r = 0; r < count; ++r) {
+                    auto factors = random_simple_factors(rng, tau, int(rng() % 300), double(rng() % 5) / 4.0);
+                    for (const crm_factor& f : random_line_factors(rng, tau, int(rng() % (CRM_COMPACT_LINES + 1))))
+                        factors.insert(factors.begin() + std::ptrdiff_t(rng() % (factors.size() + 1)), f);
+                    std::vector<crm_u32> order(factors.size());
+                    for (std::size_t k = 0; k < order.size(); ++k) order[k] = crm_u32(k);
+                    records[r] = crm_compact{};
+                    int skipped = 0;
+                    crm_compact_absorb(&records[r], factors.data(), order.data(), int(order.size()), tau, table, level, levels, &skipped);
+                }
+                float means[8];
+                double bounds[8];
+                crm_compact_stats8(records, count, table, level, levels, tau, means, bounds);
+                for (int r = 0; r < count; ++r) {
+                    std::vector<float> p(static_cast<std::size_t>(levels));
+                    float mean = 0.0f;
+                    double bound = 0.0;
+                    crm_compact_belief(records[r], table, level, levels, tau, p.data(), &mean, &bound);
+                    EXPECT_EQ(std::memcmp(&means[r], &mean, sizeof mean), 0) << means[r] << " against " << mean << ", levels " << levels << " trial " << trial << " record " << r;
+                    EXPECT_EQ(std::memcmp(&bounds[r], &bound, sizeof bound), 0) << "levels " << levels << " trial " << trial << " record " << r;
+                }
+            }
         }
     }
 }

@@ -966,14 +966,55 @@ CRM_FN crm_f8 crm_exp8(crm_f8 x)
     return x < low ? CRM_F8_SPLAT(0.0f) : v;
 }
 
-/* e · ∏ line_i(m) over `lines` ≥ 1 lines A + B·m (crm_compact_belief), eight levels at once; products
- * below the smallest normal float read 0, so devices that flush subnormals give the same bits. */
-CRM_FN crm_f8 crm_times_lines8(crm_f8 e, crm_f8 m, const float* a, const float* b, int lines)
+/* e · ∏ line_i(m) over `lines` ≥ 1 lines A + B·m (crm_compact_lines), eight lanes at once: eight levels of
+ * one record (a and b splats) or one level of eight records; products below the smallest normal float
+ * read 0, so devices that flush subnormals give the same bits. */
+CRM_FN crm_f8 crm_times_lines8(crm_f8 e, crm_f8 m, const crm_f8* a, const crm_f8* b, int lines)
 {
-    crm_f8 g = CRM_F8_SPLAT(a[0]) + CRM_F8_SPLAT(b[0]) * m;
-    for (int i = 1; i < lines; ++i) g = g * (CRM_F8_SPLAT(a[i]) + CRM_F8_SPLAT(b[i]) * m);
+    crm_f8 g = a[0] + b[0] * m;
+    for (int i = 1; i < lines; ++i) g = g * (a[i] + b[i] * m);
     const crm_f8 v = e * g;
     return v < CRM_F8_SPLAT(1.17549435e-38f) ? CRM_F8_SPLAT(0.0f) : v;
+}
+
+/* A record's lines as factors A + B·m (crm_types.h), the empty slots left out; returns how many. */
+CRM_FN int crm_compact_lines(crm_compact c, float* a, float* b)
+{
+    int lines = 0;
+    for (int j = 0; j < CRM_COMPACT_LINES; ++j) {
+        const float w = c.line[j];
+        if (w == 0.0f) continue;
+        a[lines] = w > 0.0f ? w : 1.0f;
+        b[lines] = w > 0.0f ? 1.0f - w : -1.0f - w;
+        ++lines;
+    }
+    return lines;
+}
+
+/* The log-mass of one level of a compact record before the m = 1 correction, written once for a float and
+ * for eight lanes: ln prior + k·ln(1 − m) + (tilt1·m − tilt2/2·m²) + (odds1·t − odds2/2·t²), in this order. */
+#define CRM_COMPACT_LOG_MASS(ln_prior, k, ln1m, tilt1, m, half_tilt2, m2, odds1, t, half_odds2, t2)              \
+    ((ln_prior) + (k) * (ln1m) + ((tilt1) * (m) - (half_tilt2) * (m2)) + ((odds1) * (t) - (half_odds2) * (t2)))
+
+/* The m = 1 level of a compact record: 1 when its mass is exactly 0 (every pass exact); else 0, with *ratio
+ * the mean δ = odds1/k whose −ln, times k, the level's log-mass loses (1 when there are no passes). */
+CRM_FN int crm_compact_top_zero(crm_compact c, float* ratio)
+{
+    *ratio = 1.0f;
+    if (!(c.passes > 0.0f)) return 0;
+    const float r = (float)((double)c.odds1 / (double)c.passes);
+    if (!(r >= 1.0e-30f)) return 1;
+    *ratio = r;
+    return 0;
+}
+
+/* crm_compact_belief's bound (above) of a record, given the normalised mass at m = 1 and its lines. */
+CRM_FN double crm_compact_bound(crm_compact c, double tolerance, double t3_top, int top_zero, float top_mass, int lines)
+{
+    double bound = 2.0 * crm_compact_series_bound(c, tolerance, t3_top);
+    if (c.passes > 0.0f && !top_zero) bound += (double)top_mass;
+    if (lines > 0) bound += 2.0 * CRM_LINE_ERROR;
+    return bound;
 }
 
 /* The map's tier table: CRM_TIER_ROWS rows of n floats. The first three the host computes in double and
@@ -1018,42 +1059,34 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
     const crm_f8 odds1 = CRM_F8_SPLAT(c.odds1), odds2 = CRM_F8_SPLAT(half_odds2);
     const int last = n - 1;
     int j;
-    /* The lines, as A + B·m (crm_types.h). */
-    float line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
-    int lines = 0;
-    for (j = 0; j < CRM_COMPACT_LINES; ++j) {
-        const float w = c.line[j];
-        if (w == 0.0f) continue;
-        line_a[lines] = w > 0.0f ? w : 1.0f;
-        line_b[lines] = w > 0.0f ? 1.0f - w : -1.0f - w;
-        ++lines;
+    float a[CRM_COMPACT_LINES], b[CRM_COMPACT_LINES];
+    crm_f8 line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
+    const int lines = crm_compact_lines(c, a, b);
+    for (j = 0; j < lines; ++j) {
+        line_a[j] = CRM_F8_SPLAT(a[j]);
+        line_b[j] = CRM_F8_SPLAT(b[j]);
     }
     /* m = 1: the pass-throughs' ∏δ_i by its bound (odds1/k)^k, or exactly 0 when every pass was exact
      * (taken first: it does not depend on the levels' passes). */
-    int top_zero = 0;
-    float neg_ln_ratio = 0.0f;
-    if (c.passes > 0.0f) {
-        const float ratio = (float)((double)c.odds1 / (double)c.passes);
-        if (ratio >= 1.0e-30f) {
-            float r[8];
-            CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(ratio)), r);
-            neg_ln_ratio = r[0];
-        } else {
-            top_zero = 1;
-        }
+    float ratio = 1.0f, neg_ln_ratio = 0.0f;
+    const int top_zero = crm_compact_top_zero(c, &ratio);
+    if (c.passes > 0.0f && !top_zero) {
+        float r[8];
+        CRM_F8_STORE(crm_neg_ln8(CRM_F8_SPLAT(ratio)), r);
+        neg_ln_ratio = r[0];
     }
     /* Log-masses and their largest value, eight levels at a time, then one at a time (the same operations
      * in the same order); the m = 1 level last, since its pass-through term differs. */
     crm_f8 top8 = CRM_F8_SPLAT(-3.0e38f);
     float top = -3.0e38f;
     for (j = 0; j + 8 <= last; j += 8) {
-        const crm_f8 v = CRM_F8_LOAD(table + j) + k8 * CRM_F8_LOAD(ln1m + j) + (tilt1 * CRM_F8_LOAD(level + j) - tilt2 * CRM_F8_LOAD(m2 + j)) +
-                         (odds1 * CRM_F8_LOAD(odds + j) - odds2 * CRM_F8_LOAD(t2 + j));
+        const crm_f8 v = CRM_COMPACT_LOG_MASS(CRM_F8_LOAD(table + j), k8, CRM_F8_LOAD(ln1m + j), tilt1, CRM_F8_LOAD(level + j), tilt2,
+                                              CRM_F8_LOAD(m2 + j), odds1, CRM_F8_LOAD(odds + j), odds2, CRM_F8_LOAD(t2 + j));
         CRM_F8_STORE(v, p + j);
         top8 = v > top8 ? v : top8;
     }
     for (; j < n; ++j) {
-        p[j] = table[j] + c.passes * ln1m[j] + (c.tilt1 * level[j] - half_tilt2 * m2[j]) + (c.odds1 * odds[j] - half_odds2 * t2[j]);
+        p[j] = CRM_COMPACT_LOG_MASS(table[j], c.passes, ln1m[j], c.tilt1, level[j], half_tilt2, m2[j], c.odds1, odds[j], half_odds2, t2[j]);
         if (j < last) top = p[j] > top ? p[j] : top;
     }
     if (!top_zero) { /* else the level is left out of the largest value, and set to 0 below */
@@ -1064,10 +1097,10 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
         /* The largest lane, in a tree (the maximum does not depend on the order). */
         float tt[8];
         CRM_F8_STORE(top8, tt);
-        const float a = tt[0] > tt[1] ? tt[0] : tt[1], b = tt[2] > tt[3] ? tt[2] : tt[3];
-        const float d = tt[4] > tt[5] ? tt[4] : tt[5], e = tt[6] > tt[7] ? tt[6] : tt[7];
-        const float ab = a > b ? a : b, de = d > e ? d : e;
-        const float lanes = ab > de ? ab : de;
+        const float ta = tt[0] > tt[1] ? tt[0] : tt[1], tb = tt[2] > tt[3] ? tt[2] : tt[3];
+        const float td = tt[4] > tt[5] ? tt[4] : tt[5], te = tt[6] > tt[7] ? tt[6] : tt[7];
+        const float tab = ta > tb ? ta : tb, tde = td > te ? td : te;
+        const float lanes = tab > tde ? tab : tde;
         top = lanes > top ? lanes : top;
     }
     /* e^(L_j − top), times the lines, and their sum in crm_normalise's order; the m = 1 level exactly 0
@@ -1120,13 +1153,111 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
         mean_tail = mean_tail + v * level[j];
     }
     if (mean_out) *mean_out = CRM_F8_SUM(mean8) + mean_tail;
-    if (bound_out) {
-        double bound = 2.0 * crm_compact_series_bound(c, tolerance, crm_tier_t3_top(table, n));
-        if (c.passes > 0.0f && !top_zero) bound += (double)p[last];
-        if (lines > 0) bound += 2.0 * CRM_LINE_ERROR;
-        *bound_out = bound;
+    if (bound_out) *bound_out = crm_compact_bound(c, tolerance, crm_tier_t3_top(table, n), top_zero, p[last], lines);
+}
+
+#if !defined(__OPENCL_VERSION__)
+/* crm_compact_belief's mean and bound for `count` ≤ 8 records at once, one record per lane, bit for bit
+ * what crm_compact_belief gives each of them: the same operations on each level, the sums in the same
+ * order (lane l of its eight-level partial sums is accumulator l here, then the same tree and the same
+ * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so one
+ * record at a time leaves the vector units mostly idle; eight at a time fill them. Host only: a device
+ * runs one record per work-item. */
+CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const float* table, const float* level, int n, double tolerance,
+                               float* mean_out, double* bound_out)
+{
+    const float* ln1m = table + CRM_TIER_LN_1M * n;
+    const float* odds = table + CRM_TIER_ODDS * n;
+    const float* m2 = table + CRM_TIER_M2 * n;
+    const float* t2 = table + CRM_TIER_ODDS2 * n;
+    const int last = n - 1, blocks = n - n % 8;
+    const crm_f8 zero = CRM_F8_SPLAT(0.0f);
+    float k[8], tilt1[8], tilt2[8], odds1[8], odds2[8], ratio[8], top_zero[8], has_lines[8];
+    float a[8][CRM_COMPACT_LINES], b[8][CRM_COMPACT_LINES], la[CRM_COMPACT_LINES][8], lb[CRM_COMPACT_LINES][8];
+    int lines[8], most_lines = 0, r, i, j;
+    /* The records across the lanes (lanes past `count` repeat the first); a lane's missing lines read
+     * 1 + 0·m, which leaves its product as it is, and lanes without lines skip the product. */
+    for (r = 0; r < 8; ++r) {
+        const crm_compact x = c[r < count ? r : 0];
+        k[r] = x.passes;
+        tilt1[r] = x.tilt1;
+        tilt2[r] = x.tilt2 * 0.5f;
+        odds1[r] = x.odds1;
+        odds2[r] = x.odds2 * 0.5f;
+        lines[r] = crm_compact_lines(x, a[r], b[r]);
+        most_lines = lines[r] > most_lines ? lines[r] : most_lines;
+        for (i = 0; i < CRM_COMPACT_LINES; ++i) {
+            la[i][r] = i < lines[r] ? a[r][i] : 1.0f;
+            lb[i][r] = i < lines[r] ? b[r][i] : 0.0f;
+        }
+        has_lines[r] = lines[r] > 0 ? 1.0f : 0.0f;
+        top_zero[r] = crm_compact_top_zero(x, &ratio[r]) ? 1.0f : 0.0f;
+    }
+    crm_f8 line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
+    for (i = 0; i < most_lines; ++i) {
+        line_a[i] = CRM_F8_LOAD(la[i]);
+        line_b[i] = CRM_F8_LOAD(lb[i]);
+    }
+    const crm_f8 k8 = CRM_F8_LOAD(k), tilt1_8 = CRM_F8_LOAD(tilt1), tilt2_8 = CRM_F8_LOAD(tilt2);
+    const crm_f8 odds1_8 = CRM_F8_LOAD(odds1), odds2_8 = CRM_F8_LOAD(odds2);
+    const crm_f8 zero_top = CRM_F8_LOAD(top_zero), with_lines = CRM_F8_LOAD(has_lines);
+    /* −ln of the mean δ where the m = 1 level has one and there are passes, else 0 (crm_compact_belief). */
+    crm_f8 neg_ln = crm_neg_ln8(CRM_F8_LOAD(ratio));
+    neg_ln = (k8 > zero) & (zero_top == zero) ? neg_ln : zero;
+    /* Log-masses and their largest value (below m = 1, then m = 1 unless its mass is 0). */
+    crm_f8 p[CRM_BELIEF_CAPACITY];
+    crm_f8 top = CRM_F8_SPLAT(-3.0e38f);
+    for (j = 0; j < n; ++j) {
+        p[j] = CRM_COMPACT_LOG_MASS(CRM_F8_SPLAT(table[j]), k8, CRM_F8_SPLAT(ln1m[j]), tilt1_8, CRM_F8_SPLAT(level[j]), tilt2_8,
+                                    CRM_F8_SPLAT(m2[j]), odds1_8, CRM_F8_SPLAT(odds[j]), odds2_8, CRM_F8_SPLAT(t2[j]));
+        if (j < last) top = p[j] > top ? p[j] : top;
+    }
+    {
+        const crm_f8 v = p[last] - k8 * neg_ln;
+        p[last] = zero_top == zero ? v : p[last];
+        top = (zero_top == zero) & (v > top) ? v : top;
+    }
+    /* e^(L_j − top), times the lines, the m = 1 level 0 where it has no mass; the sum: accumulator l takes
+     * the levels 8·i + l of the whole blocks, then the tree, then the levels past them in order. */
+    crm_f8 acc[8], tail = zero;
+    for (i = 0; i < 8; ++i) acc[i] = zero;
+    for (j = 0; j < n; ++j) {
+        crm_f8 e = crm_exp8(p[j] - top);
+        if (most_lines > 0) {
+            const crm_f8 v = crm_times_lines8(e, CRM_F8_SPLAT(level[j]), line_a, line_b, most_lines);
+            e = with_lines > zero ? v : e;
+        }
+        if (j == last) e = zero_top > zero ? zero : e;
+        p[j] = e;
+        if (j < blocks)
+            acc[j % 8] = acc[j % 8] + e;
+        else
+            tail = tail + e;
+    }
+    const crm_f8 inv = CRM_F8_SPLAT(1.0f) / (CRM_F8_SUM(acc) + tail); /* acc[0] … acc[7] as CRM_F8_SUM's lanes */
+    /* Normalise, floor, and the mean, summed as above. */
+    const crm_f8 floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
+    for (i = 0; i < 8; ++i) acc[i] = zero;
+    tail = zero;
+    for (j = 0; j < n; ++j) {
+        crm_f8 v = p[j] * inv;
+        v = v > floor8 ? v : floor8;
+        p[j] = v;
+        if (j < blocks)
+            acc[j % 8] = acc[j % 8] + v * CRM_F8_SPLAT(level[j]);
+        else
+            tail = tail + v * CRM_F8_SPLAT(level[j]);
+    }
+    float mean[8], top_mass[8];
+    CRM_F8_STORE(CRM_F8_SUM(acc) + tail, mean);
+    CRM_F8_STORE(p[last], top_mass);
+    const double t3_top = crm_tier_t3_top(table, n);
+    for (r = 0; r < count; ++r) {
+        mean_out[r] = mean[r];
+        bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
     }
 }
+#endif
 
 /* The belief of a compact record (crm_compact_belief without the statistics). */
 CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, float* p)
@@ -1190,11 +1321,15 @@ CRM_FN int crm_compact_absorb(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL c
     return k;
 }
 
+/* Whether a record whose belief has the error bound `bound` (crm_compact_belief) must be promoted. */
+CRM_FN int crm_compact_promotes(double bound, double tolerance) { return bound > tolerance ? 1 : 0; }
+
 /* K2 for a compact voxel: takes its factors in order while the record can (crm_compact_absorb, skip
  * markers counted in *skipped) and returns how many it took. When it took them all, *mean_out receives the
  * mean of the belief the record now holds (the value every query of it reads) and *promote is 1 if the
  * record's error bound exceeds τ; when it took fewer, *promote is 1 and the mean is left to the caller,
- * which materialises the histogram (crm_compact_expand) and applies the remaining factors there. */
+ * which materialises the histogram (crm_compact_expand) and applies the remaining factors there. The host
+ * backends do the same eight voxels at a time: crm_compact_absorb for each, then crm_compact_stats8. */
 CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL float* table, const float* level, int n,
                               const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order, int count,
                               double tolerance, float* mean_out, int* skipped, int* promote)
@@ -1207,7 +1342,7 @@ CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL f
     float p[CRM_BELIEF_CAPACITY];
     double bound = 0.0;
     crm_compact_belief(*record, table, level, n, tolerance, p, mean_out, &bound);
-    *promote = bound > tolerance ? 1 : 0;
+    *promote = crm_compact_promotes(bound, tolerance);
     return taken;
 }
 
