@@ -402,8 +402,8 @@ struct OpenClBackend::State {
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    cl_kernel k1 = nullptr, k2 = nullptr, k2_compact8 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
+    std::size_t k1_multiple = 1, k2_multiple = 1, k2_compact8_multiple = 1, promote_multiple = 1, init_multiple = 1;
     std::size_t init_records_max = 1;  // crm_init_records' largest work-group
     // Per-batch buffers.
     Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
@@ -496,7 +496,7 @@ struct OpenClBackend::State {
     }
     ~State() {
         k1_done.reset();
-        for (cl_kernel k : {k1, k2, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
+        for (cl_kernel k : {k1, k2, k2_compact8, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
                             radix_count, radix_scatter, voxel_heads, voxel_ranges, rehash, lookup, insert_blocks,
                             assign_voxels, step_slots, mark_dirty_k, page_starts, voxel_order, widen_flags, list_flagged, adopt})
             if (k) clReleaseKernel(k);
@@ -565,6 +565,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
+    make_kernel("crm_k2_compact8", s.k2_compact8, s.k2_compact8_multiple);
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group
@@ -923,6 +924,13 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
         if (count == 0) continue;
         const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
                       count_u = cl_uint(count);
+        if (page == n_pages && tiered && s.device.cpu) {
+            // A CPU device's compact voxels, eight a work-item (crm_k2_compact8).
+            Args{s.k2_compact8, "crm_k2_compact8 arguments"}(s.mean.mem)(compact)(tolerance)(m.voxel_index)(index_first)(count_u)(
+                m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(table)(m.taken)(m.promote)(s.skipped.mem);
+            launch(s.queue, s.k2_compact8, (count + 7) / 8, s.k2_compact8_multiple, "crm_k2_compact8 launch");
+            continue;
+        }
         const cl_mem page_mem = page < n_pages ? s.pool.pages[page] : s.mean.mem;
         Args{s.k2, "crm_k2_resident arguments"}(page_mem)(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(
             tiered_i)(tolerance)(m.voxel_index)(index_first)(count_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(

@@ -157,6 +157,60 @@ __kernel void crm_k2_resident(__global uchar* page, const uint page_first, const
     if (skipped) atomic_add(skipped_total, skipped);
 }
 
+/* K2 of a resident map's compact voxels on a CPU device, eight touched voxels per work-item:
+ * v = voxel_index[index_first + 8·i + r], r = 0 .. 7, all compact. Each takes its simple factors into its
+ * record as crm_k2_resident does (crm_compact_absorb); the statistics of those that took them all are
+ * computed eight at a time (crm_compact_stats8), as the host's belief pass does: the same values, the
+ * vector units kept busy where one record at a time would leave them waiting. */
+__kernel void crm_k2_compact8(__global float* mean, __global crm_compact* compact, const double tolerance,
+                              __global const uint* voxel_index, const uint index_first, const uint n_voxels,
+                              __global const int* voxel_slot, __global const uint* voxel_begin,
+                              __global const uint* order, __global const crm_factor* factors,
+                              __global const float* levels, __global const float* tier_table, __global uint* taken,
+                              __global uchar* promote, __global int* skipped_total)
+{
+    const size_t first = get_global_id(0) * 8;
+    if (first >= n_voxels) return;
+    const size_t last = first + 8 < n_voxels ? first + 8 : n_voxels;
+    float level[CRM_N];
+    for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
+    crm_compact records[8];
+    size_t waiting[8];
+    uint voxel[8];
+    int n_waiting = 0, skipped = 0;
+    for (size_t i = first; i < last; ++i) {
+#if CRM_PREFETCHES
+        if (i + CRM_PREFETCH_AHEAD < n_voxels)
+            crm_prefetch(compact + voxel_slot[voxel_index[index_first + i + CRM_PREFETCH_AHEAD]], sizeof(crm_compact));
+#endif
+        const uint v = voxel_index[index_first + i];
+        const size_t slot = (size_t)voxel_slot[v];
+        const uint begin = voxel_begin[v];
+        const int count = (int)(voxel_begin[v + 1] - begin);
+        const int t = crm_compact_absorb(compact + slot, factors, order + begin, count, tolerance, tier_table, level, CRM_N, &skipped);
+        taken[v] = (uint)t;
+        if (t < count) {
+            promote[v] = 1;
+            continue;
+        }
+        records[n_waiting] = compact[slot];
+        waiting[n_waiting] = slot;
+        voxel[n_waiting] = v;
+        ++n_waiting;
+    }
+    if (n_waiting > 0) {
+        float m[8];
+        double bound[8];
+        crm_compact_stats8(records, n_waiting, tier_table, level, CRM_N, tolerance, m, bound);
+        for (int r = 0; r < n_waiting; ++r) {
+            const int promoted = crm_compact_promotes(bound[r], tolerance);
+            promote[voxel[r]] = (uchar)promoted;
+            if (!promoted) mean[waiting[r]] = m[r];
+        }
+    }
+    if (skipped) atomic_add(skipped_total, skipped);
+}
+
 /* The lean tier's promotions of a resident map's batch: promoted voxel k (touched voxel promoted_voxel[k],
  * ascending) gets pool record first + k, as the host assigned it; its compact belief is materialised there
  * in the map's storage and the factors its record did not take are applied, as promote_voxels does on the

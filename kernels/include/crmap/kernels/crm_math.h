@@ -119,6 +119,16 @@ CRM_FN float crm_recip(float s)
 #endif
 }
 
+/* crm_recip of eight lanes. */
+CRM_FN crm_f8 crm_recip8(crm_f8 s)
+{
+#if defined(__OPENCL_VERSION__)
+    return convert_float8(1.0 / convert_double8(s));
+#else
+    return CRM_F8_SPLAT(1.0f) / s;
+#endif
+}
+
 /* Occupancy level m_j = j/(N − 1) of a belief with n levels (crm.md §1), rounded once to float. */
 CRM_FN float crm_level(int j, int n) { return (float)((double)j / (double)(n - 1)); }
 
@@ -1156,20 +1166,22 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
     if (bound_out) *bound_out = crm_compact_bound(c, tolerance, crm_tier_t3_top(table, n), top_zero, p[last], lines);
 }
 
-#if !defined(__OPENCL_VERSION__)
+/* The sum of eight accumulators a[0..7] in CRM_F8_SUM's tree. */
+#define CRM_SUM8_TREE(a) ((((a)[0] + (a)[1]) + ((a)[2] + (a)[3])) + (((a)[4] + (a)[5]) + ((a)[6] + (a)[7])))
+
 /* crm_compact_belief's mean and bound for `count` ≤ 8 records at once, one record per lane, bit for bit
  * what crm_compact_belief gives each of them: the same operations on each level, the sums in the same
  * order (lane l of its eight-level partial sums is accumulator l here, then the same tree and the same
- * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so one
- * record at a time leaves the vector units mostly idle; eight at a time fill them. Host only: a device
- * runs one record per work-item. */
-CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const float* table, const float* level, int n, double tolerance,
-                               float* mean_out, double* bound_out)
+ * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
+ * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
+ * host's belief pass and a CPU device's (crm_k2_compact8) use it; a GPU runs one record per work-item. */
+CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
+                               double tolerance, float* mean_out, double* bound_out)
 {
-    const float* ln1m = table + CRM_TIER_LN_1M * n;
-    const float* odds = table + CRM_TIER_ODDS * n;
-    const float* m2 = table + CRM_TIER_M2 * n;
-    const float* t2 = table + CRM_TIER_ODDS2 * n;
+    const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
+    const CRM_GLOBAL float* odds = table + CRM_TIER_ODDS * n;
+    const CRM_GLOBAL float* m2 = table + CRM_TIER_M2 * n;
+    const CRM_GLOBAL float* t2 = table + CRM_TIER_ODDS2 * n;
     const int last = n - 1, blocks = n - n % 8;
     const crm_f8 zero = CRM_F8_SPLAT(0.0f);
     float k[8], tilt1[8], tilt2[8], odds1[8], odds2[8], ratio[8], top_zero[8], has_lines[8];
@@ -1234,7 +1246,7 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const float* tab
         else
             tail = tail + e;
     }
-    const crm_f8 inv = CRM_F8_SPLAT(1.0f) / (CRM_F8_SUM(acc) + tail); /* acc[0] … acc[7] as CRM_F8_SUM's lanes */
+    const crm_f8 inv = crm_recip8(CRM_SUM8_TREE(acc) + tail);
     /* Normalise, floor, and the mean, summed as above. */
     const crm_f8 floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
     for (i = 0; i < 8; ++i) acc[i] = zero;
@@ -1249,7 +1261,7 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const float* tab
             tail = tail + v * CRM_F8_SPLAT(level[j]);
     }
     float mean[8], top_mass[8];
-    CRM_F8_STORE(CRM_F8_SUM(acc) + tail, mean);
+    CRM_F8_STORE(CRM_SUM8_TREE(acc) + tail, mean);
     CRM_F8_STORE(p[last], top_mass);
     const double t3_top = crm_tier_t3_top(table, n);
     for (r = 0; r < count; ++r) {
@@ -1257,7 +1269,6 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const float* tab
         bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
     }
 }
-#endif
 
 /* The belief of a compact record (crm_compact_belief without the statistics). */
 CRM_FN void crm_compact_expand(crm_compact c, const CRM_GLOBAL float* table, const float* level, int n, float* p)
