@@ -200,6 +200,62 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
 }
 BENCHMARK(BM_UpdateCompactVoxel);
 
+// The statistics (mean and error bound) of compact records, one at a time (crm_compact_belief, as a
+// device's work-item and the queries take them) and eight at a time (crm_compact_stats8, as the host's
+// belief pass does), per record: 1,024 records of 40–440 passes, near-identities and pass-throughs, and
+// up to two lines (range(0)), in cache.
+std::vector<crm_compact> stats_records(int lines) {
+    std::vector<crm_compact> records(1024);
+    for (std::size_t i = 0; i < records.size(); ++i) {
+        crm_compact& c = records[i];
+        c = crm_compact{};
+        c.passes = float(40 + i % 400);
+        c.tilt1 = 0.01f;
+        c.tilt2 = 1e-5f;
+        c.odds1 = 0.001f * c.passes;
+        c.odds2 = 1e-4f;
+        c.odds3 = 1e-6f;
+        if (lines > 0) c.line[0] = -0.3f;
+        if (lines > 1) c.line[1] = 0.2f;
+    }
+    return records;
+}
+void BM_CompactStatsOneAtATime(benchmark::State& state) {
+    crmap::MapOptions mo;
+    const crmap::Map map(mo);
+    const auto records = stats_records(int(state.range(0)));
+    std::vector<float> p(std::size_t(map.levels()));
+    std::size_t i = 0;
+    for (auto _ : state) {
+        float mean;
+        double bound;
+        crm_compact_belief(records[i], map.tier_table().data(), map.level_values().data(), map.levels(), mo.compact_tolerance, p.data(),
+                           &mean, &bound);
+        benchmark::DoNotOptimize(mean);
+        benchmark::DoNotOptimize(bound);
+        i = (i + 1) % records.size();
+    }
+    state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_CompactStatsOneAtATime)->Arg(0)->Arg(2);
+void BM_CompactStatsEightAtATime(benchmark::State& state) {
+    crmap::MapOptions mo;
+    const crmap::Map map(mo);
+    const auto records = stats_records(int(state.range(0)));
+    std::size_t i = 0;
+    for (auto _ : state) {
+        float mean[8];
+        double bound[8];
+        crm_compact_stats8(&records[i], 8, map.tier_table().data(), map.level_values().data(), map.levels(), mo.compact_tolerance, mean,
+                           bound);
+        benchmark::DoNotOptimize(mean);
+        benchmark::DoNotOptimize(bound);
+        i = (i + 8) % records.size();
+    }
+    state.SetItemsProcessed(8 * state.iterations());
+}
+BENCHMARK(BM_CompactStatsEightAtATime)->Arg(0)->Arg(2);
+
 // Integration of one simulated 5,760-ray sweep per backend (0: sequential, 1: cpu, 2: opencl),
 // rays per second.
 void BM_Sweep(benchmark::State& state) {
