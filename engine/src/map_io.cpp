@@ -317,12 +317,24 @@ void Map::save(const std::string& path) const {
     mean_grid->insertMeta("description", openvdb::StringMetadata("CRM mean occupancy level in [0, 1]"));
     std_grid->insertMeta("description", openvdb::StringMetadata("CRM belief standard deviation (raw, crm.md 5)"));
     // Leaf by leaf in parallel (each leaf's values are its own): most of a save's time is here, in the
-    // materialisation of compact voxels for their std.
+    // materialisation of compact voxels for their std, which are taken eight at a time as the belief pass
+    // takes their means (crm_compact_stats8: the variance crm_belief_stats gives each).
     std::vector<const openvdb::Int32Tree::LeafNodeType*> leaves;
     leaves.reserve(impl.index->tree().leafCount());
     for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) leaves.push_back(leaf.getLeaf());
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, leaves.size(), 64), [&](const tbb::blocked_range<std::size_t>& range) {
         std::vector<float> b(static_cast<std::size_t>(n));
+        crm_compact records[8];
+        std::pair<openvdb::FloatTree::LeafNodeType*, openvdb::Index> std_of[8];
+        int waiting = 0;
+        auto settle = [&] {
+            float means[8], vars[8];
+            double bounds[8];
+            crm_compact_stats8(records, waiting, impl.tier_table.data(), impl.levels.data(), n, impl.options.compact_tolerance, means,
+                               vars, bounds);
+            for (int r = 0; r < waiting; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
+            waiting = 0;
+        };
         for (std::size_t i = range.begin(); i != range.end(); ++i) {
             const auto& leaf = *leaves[i];
             auto* mean_leaf = mean_grid->tree().probeLeaf(leaf.origin());
@@ -330,14 +342,21 @@ void Map::save(const std::string& path) const {
             for (auto v = leaf.cbeginValueOn(); v; ++v) {
                 const auto slot = std::size_t(*v);
                 mean_leaf->setValueOnly(v.pos(), impl.mean[slot]);
-                float m, var = impl.caches_variance() ? impl.var[slot] : 0.0f;
-                if (!impl.caches_variance()) {
+                if (impl.caches_variance()) {
+                    std_leaf->setValueOnly(v.pos(), std::sqrt(impl.var[slot]));
+                } else if (impl.hist_slot(slot) < 0) {
+                    records[waiting] = impl.compact[slot];
+                    std_of[waiting] = {std_leaf, v.pos()};
+                    if (++waiting == 8) settle();
+                } else {
+                    float m, var;
                     impl.read_belief(slot, b.data());
                     crm_belief_stats(b.data(), impl.levels.data(), n, &m, &var);
+                    std_leaf->setValueOnly(v.pos(), std::sqrt(var));
                 }
-                std_leaf->setValueOnly(v.pos(), std::sqrt(var));
             }
         }
+        if (waiting > 0) settle();
     });
 
     openvdb::MetaMap meta;

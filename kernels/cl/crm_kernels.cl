@@ -201,7 +201,7 @@ __kernel void crm_k2_compact8(__global float* mean, __global crm_compact* compac
     if (n_waiting > 0) {
         float m[8];
         double bound[8];
-        crm_compact_stats8(records, n_waiting, tier_table, level, CRM_N, tolerance, m, bound);
+        crm_compact_stats8(records, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound);
         for (int r = 0; r < n_waiting; ++r) {
             const int promoted = crm_compact_promotes(bound[r], tolerance);
             promote[voxel[r]] = (uchar)promoted;

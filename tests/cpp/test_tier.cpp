@@ -179,7 +179,8 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
     // (crm_compact_stats8); the device and the queries take them one at a time (crm_compact_belief). They
     // must agree bit for bit on every record, whatever its neighbours in the batch: records built from
     // randomised factors (passes, near-identities, lines, m = 1 masses exactly 0 or not), batches of 1 to
-    // 8, level counts that fill whole blocks of eight and ones that leave a tail.
+    // 8, level counts that fill whole blocks of eight and ones that leave a tail; the variance, asked for,
+    // is crm_belief_stats' of the materialised belief.
     std::mt19937_64 rng(23);
     for (int levels : {2, 7, 8, 21, 50, 64, 101}) {
         for (double tau : {1e-3, 3e-2}) {
@@ -201,17 +202,23 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     int skipped = 0;
                     crm_compact_absorb(&records[r], factors.data(), order.data(), int(order.size()), tau, table, level, levels, &skipped);
                 }
-                float means[8];
+                float means[8], vars[8];
                 double bounds[8];
-                crm_compact_stats8(records, count, table, level, levels, tau, means, bounds);
+                crm_compact_stats8(records, count, table, level, levels, tau, means, vars, bounds);
                 for (int r = 0; r < count; ++r) {
                     std::vector<float> p(static_cast<std::size_t>(levels));
-                    float mean = 0.0f;
+                    float mean = 0.0f, stats_mean = 0.0f, var = 0.0f;
                     double bound = 0.0;
                     crm_compact_belief(records[r], table, level, levels, tau, p.data(), &mean, &bound);
+                    crm_belief_stats(p.data(), level, levels, &stats_mean, &var);  // what a query of the voxel reads
                     EXPECT_EQ(std::memcmp(&means[r], &mean, sizeof mean), 0) << means[r] << " against " << mean << ", levels " << levels << " trial " << trial << " record " << r;
+                    EXPECT_EQ(std::memcmp(&vars[r], &var, sizeof var), 0) << vars[r] << " against " << var << ", levels " << levels << " trial " << trial << " record " << r;
                     EXPECT_EQ(std::memcmp(&bounds[r], &bound, sizeof bound), 0) << "levels " << levels << " trial " << trial << " record " << r;
                 }
+                float again[8];
+                double bounds_again[8];
+                crm_compact_stats8(records, count, table, level, levels, tau, again, nullptr, bounds_again);  // no variance asked
+                EXPECT_EQ(std::memcmp(again, means, sizeof(float) * std::size_t(count)), 0);
             }
         }
     }

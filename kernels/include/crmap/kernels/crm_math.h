@@ -1174,9 +1174,10 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
  * order (lane l of its eight-level partial sums is accumulator l here, then the same tree and the same
  * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
  * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
- * host's belief pass and a CPU device's (crm_k2_compact8) use it; a GPU runs one record per work-item. */
+ * host's belief pass and a CPU device's (crm_k2_compact8) use it; a GPU runs one record per work-item.
+ * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it. */
 CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
-                               double tolerance, float* mean_out, double* bound_out)
+                               double tolerance, float* mean_out, float* var_out, double* bound_out)
 {
     const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
     const CRM_GLOBAL float* odds = table + CRM_TIER_ODDS * n;
@@ -1260,12 +1261,26 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
         else
             tail = tail + v * CRM_F8_SPLAT(level[j]);
     }
-    float mean[8], top_mass[8];
-    CRM_F8_STORE(CRM_SUM8_TREE(acc) + tail, mean);
+    float mean[8], top_mass[8], var[8];
+    const crm_f8 mean8 = CRM_SUM8_TREE(acc) + tail;
+    CRM_F8_STORE(mean8, mean);
     CRM_F8_STORE(p[last], top_mass);
+    if (var_out) { /* crm_belief_var's sum, about the mean */
+        for (i = 0; i < 8; ++i) acc[i] = zero;
+        tail = zero;
+        for (j = 0; j < n; ++j) {
+            const crm_f8 d = CRM_F8_SPLAT(level[j]) - mean8;
+            if (j < blocks)
+                acc[j % 8] = acc[j % 8] + p[j] * (d * d);
+            else
+                tail = tail + p[j] * (d * d);
+        }
+        CRM_F8_STORE(CRM_SUM8_TREE(acc) + tail, var);
+    }
     const double t3_top = crm_tier_t3_top(table, n);
     for (r = 0; r < count; ++r) {
         mean_out[r] = mean[r];
+        if (var_out) var_out[r] = var[r];
         bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
     }
 }
