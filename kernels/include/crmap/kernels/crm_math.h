@@ -1216,7 +1216,7 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
     const crm_f8 zero_top = CRM_F8_LOAD(top_zero), with_lines = CRM_F8_LOAD(has_lines);
     /* −ln of the mean δ where the m = 1 level has one and there are passes, else 0 (crm_compact_belief). */
     crm_f8 neg_ln = crm_neg_ln8(CRM_F8_LOAD(ratio));
-    neg_ln = (k8 > zero) & (zero_top == zero) ? neg_ln : zero;
+    neg_ln = ((k8 > zero) & (zero_top == zero)) ? neg_ln : zero;
     /* Log-masses and their largest value (below m = 1, then m = 1 unless its mass is 0). */
     crm_f8 p[CRM_BELIEF_CAPACITY];
     crm_f8 top = CRM_F8_SPLAT(-3.0e38f);
@@ -1228,7 +1228,7 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
     {
         const crm_f8 v = p[last] - k8 * neg_ln;
         p[last] = zero_top == zero ? v : p[last];
-        top = (zero_top == zero) & (v > top) ? v : top;
+        top = ((zero_top == zero) & (v > top)) ? v : top;
     }
     /* e^(L_j − top), times the lines, the m = 1 level 0 where it has no mass; the sum: accumulator l takes
      * the levels 8·i + l of the whole blocks, then the tree, then the levels past them in order. */
