@@ -201,8 +201,8 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
 BENCHMARK(BM_UpdateCompactVoxel);
 
 // The statistics (mean and error bound) of compact records, one at a time (crm_compact_belief, as a
-// device's work-item and the queries take them) and eight at a time (crm_compact_stats8, as the host's
-// belief pass does), per record: 1,024 records of 40–440 passes, near-identities and pass-throughs, and
+// GPU's work-item and the queries take them) and eight at a time (crm_compact_stats8, as the host's
+// belief pass and a CPU device's do), per record: 1,024 records of 40–440 passes, near-identities and pass-throughs, and
 // up to two lines (range(0)), in cache.
 std::vector<crm_compact> stats_records(int lines) {
     std::vector<crm_compact> records(1024);

@@ -31,8 +31,12 @@ constexpr std::size_t kHugePage = std::size_t(2) << 20;
 // up small (measured on the HKU keyframes: 16 of 265 MiB of compact records on huge pages).
 bool huge(std::size_t bytes) { return bytes >= kHugePageFrom; }
 
-// The length mapped for a block of `bytes`.
-std::size_t mapped_length(std::size_t bytes) { return huge(bytes) ? (bytes + kHugePage - 1) / kHugePage * kHugePage : bytes; }
+// The length mapped for a block of `bytes`; throws std::bad_alloc where rounding up would overflow.
+std::size_t mapped_length(std::size_t bytes) {
+    if (!huge(bytes)) return bytes;
+    if (bytes > std::size_t(-1) - 2 * kHugePage) throw std::bad_alloc();
+    return (bytes + kHugePage - 1) / kHugePage * kHugePage;
+}
 
 // An unused, zero-filled range of `length` bytes (a multiple of kHugePage) at a 2 MiB boundary: a longer
 // mapping with its ends cut off.
@@ -74,13 +78,13 @@ void* reallocate_large(void* block, std::size_t old_bytes, std::size_t new_bytes
     if (new_length == old_length) return block;
     void* p = nullptr;
     if (huge(new_bytes) && new_length > old_length) {
-        // Moved (page tables, not bytes) to a fresh aligned range, which MREMAP_FIXED replaces.
+        // Moved (page tables, not bytes) to a fresh aligned range, which MREMAP_FIXED replaces. When the
+        // move fails the block stays where it was; the kernel may already have unmapped the range, and
+        // another thread may have mapped something there since, so the range is left as it is (address
+        // space only: nothing in it was touched).
         void* target = map_aligned(new_length);
         p = mremap(block, old_length, new_length, MREMAP_MAYMOVE | MREMAP_FIXED, target);
-        if (p == MAP_FAILED) {
-            (void)munmap(target, new_length);
-            throw std::bad_alloc();
-        }
+        if (p == MAP_FAILED) throw std::bad_alloc();
     } else {
         p = mremap(block, old_length, new_length, MREMAP_MAYMOVE);
         if (p == MAP_FAILED) throw std::bad_alloc();

@@ -329,9 +329,8 @@ void Map::save(const std::string& path) const {
         int waiting = 0;
         auto settle = [&] {
             float means[8], vars[8];
-            double bounds[8];
             crm_compact_stats8(records, waiting, impl.tier_table.data(), impl.levels.data(), n, impl.options.compact_tolerance, means,
-                               vars, bounds);
+                               vars, nullptr);
             for (int r = 0; r < waiting; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
             waiting = 0;
         };

@@ -565,7 +565,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
-    make_kernel("crm_k2_compact8", s.k2_compact8, s.k2_compact8_multiple);
+    if (s.device.cpu) make_kernel("crm_k2_compact8", s.k2_compact8, s.k2_compact8_multiple);  // enqueue_k2
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group

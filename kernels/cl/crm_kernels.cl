@@ -102,7 +102,8 @@ __kernel void crm_init_records(__global uchar* page, const uint record_first, co
 /* K2 of a resident map: one work-item per touched voxel v = voxel_index[index_first + i] (slot
  * voxel_slot[v]), updated in place, its factors order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order.
  * The belief pool lives in pages of device memory; one launch updates voxels whose histograms lie in one
- * page (`page`, first record page_first), or compact voxels. Without the lean tier the voxel's histogram
+ * page (`page`, first record page_first), or compact voxels (on a GPU; a CPU device takes those eight a
+ * work-item, crm_k2_compact8). Without the lean tier the voxel's histogram
  * is pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there,
  * and a compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how
  * many, promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are

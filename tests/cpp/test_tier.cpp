@@ -202,6 +202,12 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     int skipped = 0;
                     crm_compact_absorb(&records[r], factors.data(), order.data(), int(order.size()), tau, table, level, levels, &skipped);
                 }
+                if (trial % 5 == 0) {  // exact passes only, so m = 1 holds no mass, beside two lines
+                    records[0] = crm_compact{};
+                    records[0].passes = 30.0f;
+                    records[0].line[0] = -0.4f;
+                    records[0].line[2] = 0.3f;
+                }
                 float means[8], vars[8];
                 double bounds[8];
                 crm_compact_stats8(records, count, table, level, levels, tau, means, vars, bounds);
@@ -212,6 +218,7 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     crm_compact_belief(records[r], table, level, levels, tau, p.data(), &mean, &bound);
                     crm_belief_stats(p.data(), level, levels, &stats_mean, &var);  // what a query of the voxel reads
                     EXPECT_EQ(std::memcmp(&means[r], &mean, sizeof mean), 0) << means[r] << " against " << mean << ", levels " << levels << " trial " << trial << " record " << r;
+                    EXPECT_EQ(std::memcmp(&means[r], &stats_mean, sizeof mean), 0);
                     EXPECT_EQ(std::memcmp(&vars[r], &var, sizeof var), 0) << vars[r] << " against " << var << ", levels " << levels << " trial " << trial << " record " << r;
                     EXPECT_EQ(std::memcmp(&bounds[r], &bound, sizeof bound), 0) << "levels " << levels << " trial " << trial << " record " << r;
                 }

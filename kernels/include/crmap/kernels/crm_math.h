@@ -1006,8 +1006,9 @@ CRM_FN int crm_compact_lines(crm_compact c, float* a, float* b)
 #define CRM_COMPACT_LOG_MASS(ln_prior, k, ln1m, tilt1, m, half_tilt2, m2, odds1, t, half_odds2, t2)              \
     ((ln_prior) + (k) * (ln1m) + ((tilt1) * (m) - (half_tilt2) * (m2)) + ((odds1) * (t) - (half_odds2) * (t2)))
 
-/* The m = 1 level of a compact record: 1 when its mass is exactly 0 (every pass exact); else 0, with *ratio
- * the mean δ = odds1/k whose −ln, times k, the level's log-mass loses (1 when there are no passes). */
+/* The m = 1 level of a compact record: 1 when its mass is taken as exactly 0 (every pass exact, or their
+ * mean δ = odds1/k below 1e-30); else 0, with *ratio that mean δ, whose −ln, times k, the level's log-mass
+ * loses (1 when there are no passes). */
 CRM_FN int crm_compact_top_zero(crm_compact c, float* ratio)
 {
     *ratio = 1.0f;
@@ -1175,7 +1176,8 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
  * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
  * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
  * host's belief pass and a CPU device's (crm_k2_compact8) use it; a GPU runs one record per work-item.
- * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it. */
+ * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it; bound_out
+ * may be 0. 1 ≤ count ≤ 8. */
 CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
                                double tolerance, float* mean_out, float* var_out, double* bound_out)
 {
@@ -1281,7 +1283,7 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
     for (r = 0; r < count; ++r) {
         mean_out[r] = mean[r];
         if (var_out) var_out[r] = var[r];
-        bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
+        if (bound_out) bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
     }
 }
 
@@ -1355,7 +1357,8 @@ CRM_FN int crm_compact_promotes(double bound, double tolerance) { return bound >
  * mean of the belief the record now holds (the value every query of it reads) and *promote is 1 if the
  * record's error bound exceeds τ; when it took fewer, *promote is 1 and the mean is left to the caller,
  * which materialises the histogram (crm_compact_expand) and applies the remaining factors there. The host
- * backends do the same eight voxels at a time: crm_compact_absorb for each, then crm_compact_stats8. */
+ * backends and a CPU device do the same eight voxels at a time: crm_compact_absorb for each, then
+ * crm_compact_stats8. */
 CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL float* table, const float* level, int n,
                               const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order, int count,
                               double tolerance, float* mean_out, int* skipped, int* promote)
