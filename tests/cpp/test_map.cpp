@@ -265,7 +265,7 @@ SectionFile take_apart(const std::string& file) {
     SectionFile f;
     const std::size_t end = file.size() - 24 - 16;  // before the footer
     EXPECT_EQ(file.substr(end + 8, 8), "crmapBE4");
-    const std::size_t start = std::size_t(crmap_test::little_endian(file, end, 8));
+    const std::size_t start = std::size_t(crmap_test::section_offset(file));
     f.vdb = file.substr(0, start);
     f.header = file.substr(start, 32);
     EXPECT_EQ(f.header.substr(0, 8), "crmapBS4");

@@ -9,12 +9,12 @@
 #include <sys/stat.h>
 #include <vector>
 
-#include "crmap/checksum.h"
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
+#include "map_file_bytes.h"
 
 namespace crmap_test {
 
@@ -23,25 +23,6 @@ inline std::string data_dir() {
     const char* env = std::getenv("CRMAP_DATA");
     if (env && *env) return env;
     return std::string(CRMAP_SOURCE_DIR) + "/../shared/data";
-}
-
-/// The little-endian unsigned integer of `width` bytes at byte `at` of `bytes` (map-file fields).
-inline std::uint64_t little_endian(const std::string& bytes, std::size_t at, int width) {
-    std::uint64_t v = 0;
-    for (int i = width - 1; i >= 0; --i) v = (v << 8) | static_cast<unsigned char>(bytes[at + std::size_t(i)]);
-    return v;
-}
-
-/// `body` followed by the 24-byte trailer Map::load verifies (the magic "crmapCK1", the body's length and
-/// its Checksum64, little-endian): a map file crafted on purpose, with only crmap's own checks between it
-/// and a map.
-inline std::string with_map_trailer(const std::string& body) {
-    crmap::Checksum64 sum;
-    sum.update(body.data(), body.size());
-    std::string bytes = body + "crmapCK1";
-    for (std::uint64_t v : {std::uint64_t(body.size()), sum.finish()})
-        for (int i = 0; i < 8; ++i) bytes.push_back(char((v >> (8 * i)) & 0xFF));
-    return bytes;
 }
 
 /// Map::load(path) throws a FormatError whose text holds `why`.
