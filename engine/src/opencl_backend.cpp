@@ -402,12 +402,17 @@ struct OpenClBackend::State {
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr, k2_compact8 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1, k2_compact8_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    cl_kernel k1 = nullptr, k2 = nullptr, k2_mixed8 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
+    std::size_t k1_multiple = 1, k2_multiple = 1, k2_mixed8_multiple = 1, promote_multiple = 1, init_multiple = 1;
     std::size_t init_records_max = 1;  // crm_init_records' largest work-group
     // Per-batch buffers.
     Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
         promoted;
+    // In place (zero_copy), a batch's own arrays wrapped for its kernels instead of copied into (or read
+    // back from) the buffers above (batch_array), released with the map's wrappers; `base_align` is the
+    // device's base-address alignment in bytes, which a wrapped array must meet.
+    DeviceArray batch_rays, batch_steps, batch_order, batch_voxel_slot, batch_voxel_begin, batch_promote;
+    std::size_t base_align = 0;
     DeviceArray skipped;  // K2's count of skipped factors (an atomic add: device memory, not the host's)
     Buffer levels_buf, log8_table;  // uploaded once
     OpenClBackend::Transfers moved;
@@ -467,7 +472,9 @@ struct OpenClBackend::State {
     // Lets go of the buffers that hold the map's arrays (copy mode) or wrap them (in place).
     void release_map_buffers() {
         pool.release();
-        for (DeviceArray* a : {&mean, &var, &compact, &hist}) a->release();
+        for (DeviceArray* a : {&mean, &var, &compact, &hist, &batch_rays, &batch_steps, &batch_order, &batch_voxel_slot,
+                               &batch_voxel_begin, &batch_promote})
+            a->release();
     }
     // The bytes of the buffers it holds of its own: a device copy of the map, the device index, the
     // batches' scratch, the tables; not the host memory it wraps in place.
@@ -496,7 +503,7 @@ struct OpenClBackend::State {
     }
     ~State() {
         k1_done.reset();
-        for (cl_kernel k : {k1, k2, k2_compact8, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
+        for (cl_kernel k : {k1, k2, k2_mixed8, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
                             radix_count, radix_scatter, voxel_heads, voxel_ranges, rehash, lookup, insert_blocks,
                             assign_voxels, step_slots, mark_dirty_k, page_starts, voxel_order, widen_flags, list_flagged, adopt})
             if (k) clReleaseKernel(k);
@@ -525,6 +532,10 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
         return v && *v && std::string(v) != "0";
     };
     s.zero_copy = unified == CL_TRUE && !env_on("CRMAP_OPENCL_COPY_MAP");
+    cl_uint base_align_bits = 0;
+    check(clGetDeviceInfo(s.device.device, CL_DEVICE_MEM_BASE_ADDR_ALIGN, sizeof base_align_bits, &base_align_bits, nullptr),
+          "clGetDeviceInfo(CL_DEVICE_MEM_BASE_ADDR_ALIGN)");
+    s.base_align = std::max<std::size_t>(1, base_align_bits / 8);
     s.whole_batches = !s.zero_copy || s.device.gpu || env_on("CRMAP_OPENCL_DEVICE_PIPELINE");
     cl_int err = CL_SUCCESS;
     s.ctx = clCreateContext(nullptr, 1, &s.device.device, nullptr, nullptr, &err);
@@ -565,7 +576,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
-    if (s.device.cpu) make_kernel("crm_k2_compact8", s.k2_compact8, s.k2_compact8_multiple);  // enqueue_k2
+    if (s.device.cpu) make_kernel("crm_k2_mixed8", s.k2_mixed8, s.k2_mixed8_multiple);  // enqueue_k2_mixed
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group
@@ -658,6 +669,17 @@ void write_buffer(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_
     check(clEnqueueWriteBuffer(q, mem, CL_TRUE, offset, bytes, src, 0, nullptr, nullptr), std::string("upload of ") + what);
 }
 
+// Makes the host's bytes of a buffer over host memory (CL_MEM_USE_HOST_PTR) current with what the kernels
+// wrote, once they have run: a blocking map for reading, then its unmap (nothing moves where the memory is
+// shared).
+void make_host_current(cl_command_queue q, cl_mem mem, std::size_t bytes, const char* what) {
+    if (!mem || bytes == 0) return;
+    cl_int err = CL_SUCCESS;
+    void* p = clEnqueueMapBuffer(q, mem, CL_TRUE, CL_MAP_READ, 0, bytes, 0, nullptr, nullptr, &err);
+    check(err, std::string("mapping ") + what + " after a batch");
+    check(clEnqueueUnmapMemObject(q, mem, p, 0, nullptr, nullptr), std::string("unmapping ") + what);
+}
+
 void read_buffer(cl_command_queue q, cl_mem mem, std::size_t offset, std::size_t bytes, void* dst, const char* what,
                  OpenClBackend::Transfers& moved) {
     if (bytes == 0) return;
@@ -724,16 +746,43 @@ void OpenClBackend::grow(MapImpl& map, const Batch* batch) {
     if (!map.tiered()) s.histograms = n;
 }
 
+namespace {
+
+// Whether the kernels can use a batch's array at `p` where it lies: where the map is used in place (the
+// device shares the host's memory) and `p` meets the device's alignment.
+bool usable_in_place(const OpenClBackend::State& s, const void* p) {
+    return s.zero_copy && reinterpret_cast<std::uintptr_t>(p) % s.base_align == 0;
+}
+
+// A batch's array `v` (its first `count` elements) as a buffer the kernels read: usable in place, the
+// array itself, wrapped until the batch ends (`view`, released with the map's wrappers); else a copy in
+// `staging`, counted as moved to the device.
+template <class T, class A>
+cl_mem batch_array(OpenClBackend::State& s, DeviceArray& view, Buffer& staging, const std::vector<T, A>& v, std::size_t count,
+                   const char* what) {
+    if (usable_in_place(s, v.data())) {
+        view.wrap(s.ctx, const_cast<T*>(v.data()), count * sizeof(T), what);
+        return view.mem;
+    }
+    fill_buffer<T>(s.queue, s.ctx, staging, count, what, s.moved, [&](T* p) {
+        if (count > 0) std::memcpy(p, v.data(), count * sizeof(T));
+    });
+    return staging.mem;
+}
+
+}  // namespace
+
 void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool resident) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size();
-    fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays", s.moved,
-                         [&](crm_ray* p) { std::memcpy(p, b.rays.data(), n_rays * sizeof(crm_ray)); });
+    cl_mem rays = s.rays.mem, steps = s.steps.mem;
     if (resident) {
-        // K1 reads the resident means by slot.
-        fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved,
-                              [&](crm_step* p) { std::memcpy(p, b.steps.data(), n_steps * sizeof(crm_step)); });
+        // K1 reads the resident means by slot; the batch's rays and steps as they are.
+        rays = batch_array(s, s.batch_rays, s.rays, b.rays, n_rays, "rays");
+        steps = batch_array(s, s.batch_steps, s.steps, b.steps, n_steps, "steps");
     } else {
+        fill_buffer<crm_ray>(s.queue, s.ctx, s.rays, n_rays, "rays", s.moved,
+                             [&](crm_ray* p) { std::memcpy(p, b.rays.data(), n_rays * sizeof(crm_ray)); });
         // K1 reads means the host gathered per step; its steps index them by their own position.
         fill_buffer<crm_step>(s.queue, s.ctx, s.steps, n_steps, "steps", s.moved, [&](crm_step* p) {
             parallel(n_steps, [&](std::size_t k) { p[k] = crm_step{std::int32_t(k), b.steps[k].r_m}; });
@@ -741,11 +790,13 @@ void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool re
         fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", s.moved, [&](float* p) {
             parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
         });
+        rays = s.rays.mem;
+        steps = s.steps.mem;
     }
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
     s.factors.reserve(s.ctx, n_steps * sizeof(crm_factor));
     const cl_uint rays_u = cl_uint(n_rays);
-    Args{s.k1, "crm_k1 arguments"}(s.rays.mem)(rays_u)(s.steps.mem)(resident ? s.mean.mem : s.step_mean.mem)(s.scratch.mem)(
+    Args{s.k1, "crm_k1 arguments"}(rays)(rays_u)(steps)(resident ? s.mean.mem : s.step_mean.mem)(s.scratch.mem)(
         s.factors.mem);
     s.k1_done.reset();
     launch(s.queue, s.k1, n_rays, s.k1_multiple, "crm_k1 launch", &s.k1_done.e);
@@ -788,17 +839,10 @@ void OpenClBackend::wrap(MapImpl& map, bool tables) {
 
 void OpenClBackend::unwrap() {
     State& s = *s_;
-    // Mapping a buffer over host memory makes the host's bytes current (nothing moves where the memory is
-    // shared); then the wrappers go, so that the host may change its arrays until the next batch.
-    auto settle = [&](cl_mem m, std::size_t size) {
-        if (!m || size == 0) return;
-        cl_int err = CL_SUCCESS;
-        void* p = clEnqueueMapBuffer(s.queue, m, CL_TRUE, CL_MAP_READ, 0, size, 0, nullptr, nullptr, &err);
-        check(err, "mapping the map's arrays after a batch");
-        check(clEnqueueUnmapMemObject(s.queue, m, p, 0, nullptr, nullptr), "unmapping the map's arrays");
-    };
-    for (cl_mem m : s.pool.pages) settle(m, s.pool.page_bytes);
-    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) settle(a->mem, a->bytes);
+    // The map's bytes made current on the host; then the wrappers go, so that the host may change its
+    // arrays until the next batch.
+    for (cl_mem m : s.pool.pages) make_host_current(s.queue, m, s.pool.page_bytes, "the map's pool");
+    for (DeviceArray* a : {&s.mean, &s.var, &s.compact, &s.hist}) make_host_current(s.queue, a->mem, a->bytes, "the map's arrays");
     check(clFinish(s.queue), "clFinish after a batch");
     s.release_map_buffers();
 }
@@ -924,18 +968,38 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
         if (count == 0) continue;
         const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
                       count_u = cl_uint(count);
-        if (page == n_pages && tiered && s.device.cpu) {
-            // A CPU device's compact voxels, eight a work-item (crm_k2_compact8).
-            Args{s.k2_compact8, "crm_k2_compact8 arguments"}(s.mean.mem)(compact)(tolerance)(m.voxel_index)(index_first)(count_u)(
-                m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(table)(m.taken)(m.promote)(s.skipped.mem);
-            launch(s.queue, s.k2_compact8, (count + 7) / 8, s.k2_compact8_multiple, "crm_k2_compact8 launch");
-            continue;
-        }
         const cl_mem page_mem = page < n_pages ? s.pool.pages[page] : s.mean.mem;
         Args{s.k2, "crm_k2_resident arguments"}(page_mem)(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(
             tiered_i)(tolerance)(m.voxel_index)(index_first)(count_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(
             s.levels_buf.mem)(table)(s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
         launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
+    }
+}
+
+// K2 on a CPU device: every touched voxel in one pass, eight a work-item, histograms and compact records
+// alike (crm_k2_mixed8), as the host's belief pass visits them; no list by page. Each launch takes up to
+// eight pool pages (a map of more pages, one launch per eight, every launch reading each voxel's
+// histogram index).
+void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
+    State& s = *s_;
+    if (n_vox == 0) return;
+    const bool tiered = map.tiered();
+    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
+                 tiered_i = tiered ? 1 : 0;
+    const double tolerance = map.options.compact_tolerance;
+    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
+                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem;
+    const std::size_t n_pages = s.pool.pages.size();
+    const cl_uint records = cl_uint(s.pool.records), voxels = cl_uint(n_vox);
+    constexpr std::size_t kPagesPerLaunch = 8;
+    for (std::size_t first = 0; first == 0 || first < n_pages; first += kPagesPerLaunch) {
+        const std::size_t in_launch = std::min(kPagesPerLaunch, n_pages - std::min(first, n_pages));
+        Args args{s.k2_mixed8, "crm_k2_mixed8 arguments"};
+        for (std::size_t p = 0; p < kPagesPerLaunch; ++p) args(p < in_launch ? s.pool.pages[first + p] : s.mean.mem);
+        args(cl_uint(first))(cl_uint(in_launch))(records)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(tiered_i)(
+            tolerance)(voxels)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(table)(s.log8_table.mem)(
+            m.taken)(m.promote)(s.skipped.mem);
+        launch(s.queue, s.k2_mixed8, (n_vox + 7) / 8, s.k2_mixed8_multiple, "crm_k2_mixed8 launch");
     }
 }
 
@@ -962,66 +1026,91 @@ void OpenClBackend::enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem pro
 void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_vox = b.num_voxels();
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.order, n_steps, "voxel order", s.moved,
-                         [&](crm_u32* p) { std::memcpy(p, b.order.data(), n_steps * sizeof(crm_u32)); });
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_begin, n_vox + 1, "voxel ranges", s.moved,
-                         [&](crm_u32* p) { std::memcpy(p, b.voxel_begin.data(), (n_vox + 1) * sizeof(crm_u32)); });
-    fill_buffer<std::int32_t>(s.queue, s.ctx, s.voxel_slot, n_vox, "voxel slots", s.moved,
-                              [&](std::int32_t* p) { std::memcpy(p, b.voxel_slot.data(), n_vox * sizeof(std::int32_t)); });
+    const cl_mem order = batch_array(s, s.batch_order, s.order, b.order, n_steps, "voxel order"),
+                 voxel_begin = batch_array(s, s.batch_voxel_begin, s.voxel_begin, b.voxel_begin, n_vox + 1, "voxel ranges"),
+                 voxel_slot = batch_array(s, s.batch_voxel_slot, s.voxel_slot, b.voxel_slot, n_vox, "voxel slots");
     fill_words(s.queue, s.skipped.mem, 0, sizeof(cl_int), 0, "the skip count");
     const bool tiered = map.tiered();
+    // The lean tier's promotion flags, written by K2 into the batch's own array where it can (in place).
+    cl_mem promote_flags = s.skipped.mem;
+    bool flags_in_place = false;
     if (tiered) {
         s.taken.reserve(s.ctx, n_vox * sizeof(crm_u32));
-        s.promote_flags.reserve(s.ctx, n_vox);
+        b.tier_promote.resize(n_vox);
+        flags_in_place = usable_in_place(s, b.tier_promote.data());
+        if (flags_in_place) {
+            s.batch_promote.wrap(s.ctx, b.tier_promote.data(), n_vox, "promotion flags");
+            promote_flags = s.batch_promote.mem;
+        } else {
+            s.promote_flags.reserve(s.ctx, n_vox);
+            promote_flags = s.promote_flags.mem;
+        }
     }
-    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page:
-    // counted and placed in chunks of voxels in parallel, each page's voxels in ascending order.
-    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records, n_buckets = n_pages + 1;
-    auto page_of = [&](std::int32_t h) { return h < 0 ? n_pages : std::size_t(h) / records; };
-    b.voxel_record.resize(n_vox);
-    const std::size_t n_chunks = (n_vox + kBucketChunk - 1) / kBucketChunk;
-    std::vector<std::size_t> at(n_chunks * n_buckets, 0);  // per chunk and page: its count, then its first place
-    tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
-        const std::size_t lo = c * kBucketChunk, hi = std::min(n_vox, lo + kBucketChunk);
+    const BatchMems mems{voxel_slot, voxel_begin, order, s.factors.mem, s.voxel_index.mem,
+                         tiered ? s.taken.mem : s.skipped.mem, promote_flags};
+    // Each touched voxel's histogram record before the batch (−1: compact), read by slot out of order:
+    // fetched ahead, as the belief pass does.
+    auto read_records = [&](std::size_t lo, std::size_t hi) {
         for (std::size_t v = lo; v < hi; ++v) {
-            // The histogram index is read by slot, out of order: fetched ahead as the belief pass does.
             if (tiered && v + kBucketPrefetch < hi) __builtin_prefetch(&map.hist[std::size_t(b.voxel_slot[v + kBucketPrefetch])]);
-            const std::int32_t h = map.hist_slot(std::size_t(b.voxel_slot[v]));
-            b.voxel_record[v] = h;
-            ++at[c * n_buckets + page_of(h)];
+            b.voxel_record[v] = map.hist_slot(std::size_t(b.voxel_slot[v]));
         }
-    });
-    std::vector<std::size_t> bucket(n_buckets + 1, n_vox);  // page p's voxels: [bucket[p], bucket[p + 1])
-    for (std::size_t p = 0, place = 0; p < n_buckets; ++p) {
-        bucket[p] = place;
-        for (std::size_t c = 0; c < n_chunks; ++c) {
-            const std::size_t count = at[c * n_buckets + p];
-            at[c * n_buckets + p] = place;
-            place += count;
+    };
+    const std::size_t n_chunks = (n_vox + kBucketChunk - 1) / kBucketChunk;
+    if (s.device.cpu) {
+        // A CPU device takes the voxels as they come (enqueue_k2_mixed). A device copy marks the pages
+        // the host must copy back (below); in place there are none.
+        if (!s.zero_copy) {
+            b.voxel_record.resize(n_vox);
+            tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
+                read_records(c * kBucketChunk, std::min(n_vox, (c + 1) * kBucketChunk));
+            });
         }
-    }
-    fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_index, n_vox, "voxels by page", s.moved, [&](crm_u32* index) {
+        mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
+        enqueue_k2_mixed(map, mems, n_vox);
+    } else {
+        // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page:
+        // counted and placed in chunks of voxels in parallel, each page's voxels in ascending order.
+        const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records, n_buckets = n_pages + 1;
+        auto page_of = [&](std::int32_t h) { return h < 0 ? n_pages : std::size_t(h) / records; };
+        b.voxel_record.resize(n_vox);
+        std::vector<std::size_t> at(n_chunks * n_buckets, 0);  // per chunk and page: its count, then its first place
         tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
-            std::size_t* next = &at[c * n_buckets];
-            for (std::size_t v = c * kBucketChunk, hi = std::min(n_vox, v + kBucketChunk); v < hi; ++v)
-                index[next[page_of(b.voxel_record[v])]++] = crm_u32(v);
+            const std::size_t lo = c * kBucketChunk, hi = std::min(n_vox, lo + kBucketChunk);
+            read_records(lo, hi);
+            for (std::size_t v = lo; v < hi; ++v) ++at[c * n_buckets + page_of(b.voxel_record[v])];
         });
-    });
-    // What the host must copy back before it next reads these voxels, marked before the kernels run, so
-    // that a batch that fails part-way is still read back as far as it went.
-    mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
-    const BatchMems mems{s.voxel_slot.mem, s.voxel_begin.mem, s.order.mem, s.factors.mem, s.voxel_index.mem,
-                         tiered ? s.taken.mem : s.skipped.mem, tiered ? s.promote_flags.mem : s.skipped.mem};
-    enqueue_k2(map, mems, bucket.data());
-
+        std::vector<std::size_t> bucket(n_buckets + 1, n_vox);  // page p's voxels: [bucket[p], bucket[p + 1])
+        for (std::size_t p = 0, place = 0; p < n_buckets; ++p) {
+            bucket[p] = place;
+            for (std::size_t c = 0; c < n_chunks; ++c) {
+                const std::size_t count = at[c * n_buckets + p];
+                at[c * n_buckets + p] = place;
+                place += count;
+            }
+        }
+        fill_buffer<crm_u32>(s.queue, s.ctx, s.voxel_index, n_vox, "voxels by page", s.moved, [&](crm_u32* index) {
+            tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
+                std::size_t* next = &at[c * n_buckets];
+                for (std::size_t v = c * kBucketChunk, hi = std::min(n_vox, v + kBucketChunk); v < hi; ++v)
+                    index[next[page_of(b.voxel_record[v])]++] = crm_u32(v);
+            });
+        });
+        // What the host must copy back before it next reads these voxels, marked before the kernels run, so
+        // that a batch that fails part-way is still read back as far as it went.
+        mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
+        enqueue_k2(map, mems, bucket.data());
+    }
     if (tiered) {
         // Promotions: the host hands out histogram records in ascending voxel order, as promote_voxels
         // does, and the device materialises them, one launch per page they fall in.
-        std::vector<unsigned char> promote(n_vox);
-        read_buffer(s.queue, s.promote_flags.mem, 0, n_vox, promote.data(), "promotion flags", s.moved);
+        if (flags_in_place)
+            make_host_current(s.queue, promote_flags, n_vox, "promotion flags");  // waits for K2
+        else
+            read_buffer(s.queue, promote_flags, 0, n_vox, b.tier_promote.data(), "promotion flags", s.moved);
         b.promoted.clear();
-        for (std::size_t v = 0; v < n_vox; ++v)
-            if (b.voxel_record[v] < 0 && promote[v]) b.promoted.push_back(crm_u32(v));
+        for (std::size_t v = 0; v < n_vox; ++v)  // K2 clears the flag of every voxel with a histogram
+            if (b.tier_promote[v]) b.promoted.push_back(crm_u32(v));
         if (!b.promoted.empty()) {
             std::vector<std::int32_t> slots(b.promoted.size());
             for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
@@ -1504,33 +1593,37 @@ std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, 
         s.dirty.store(true, std::memory_order_release);
     }
 
-    // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page, and
-    // each page's voxels in ascending slot order, as the host's K2 visits them (the beliefs are read in
-    // memory order where the slots are dense): a sort by (page, slot).
-    const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
-    const cl_uint records_u = cl_uint(records), pages_u = cl_uint(n_pages);
-    for (int k = 0; k < 2; ++k) {
-        s.temporary(s.d_order_keys[k], n_vox * sizeof(cl_ulong), "belief pass order");
-        s.temporary(s.d_order_vals[k], n_vox * sizeof(cl_uint), "belief pass order");
+    if (s.device.cpu) {
+        enqueue_k2_mixed(map, m, n_vox);  // a CPU device takes the voxels as they come
+    } else {
+        // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page, and
+        // each page's voxels in ascending slot order, as the host's K2 visits them (the beliefs are read in
+        // memory order where the slots are dense): a sort by (page, slot).
+        const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
+        const cl_uint records_u = cl_uint(records), pages_u = cl_uint(n_pages);
+        for (int k = 0; k < 2; ++k) {
+            s.temporary(s.d_order_keys[k], n_vox * sizeof(cl_ulong), "belief pass order");
+            s.temporary(s.d_order_vals[k], n_vox * sizeof(cl_uint), "belief pass order");
+        }
+        const unsigned slot_bits = bits_below(s.voxels), key_bits = slot_bits + bits_below(n_pages + 1);
+        const cl_uint slot_bits_u = slot_bits;
+        Args{s.voxel_order, "crm_voxel_order arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(slot_bits_u)(
+            s.d_order_keys[0].mem)(s.d_order_vals[0].mem);
+        launch(s.queue, s.voxel_order, n_vox, s.pipeline_multiple, "crm_voxel_order launch");
+        int at = 0;
+        cl_mem order_keys[2] = {s.d_order_keys[0].mem, s.d_order_keys[1].mem},
+               order_vals[2] = {s.d_order_vals[0].mem, s.d_order_vals[1].mem};
+        sort_by_key(order_keys, order_vals, n_vox, key_bits, at);
+        BatchMems mems = m;
+        mems.voxel_index = order_vals[at];
+        s.temporary(s.d_page, (n_pages + 2) * sizeof(cl_uint), "page starts");
+        Args{s.page_starts, "crm_page_starts arguments"}(order_keys[at])(vox_u)(slot_bits_u)(pages_u)(s.d_page.mem);
+        launch(s.queue, s.page_starts, n_vox, s.pipeline_multiple, "crm_page_starts launch");
+        std::vector<cl_uint> bucket(n_pages + 2, 0);  // page p: [bucket[p], bucket[p + 1])
+        read_buffer(s.queue, s.d_page.mem, 0, (n_pages + 2) * sizeof(cl_uint), bucket.data(), "page starts", s.moved);
+        std::vector<std::size_t> starts(bucket.begin(), bucket.end());
+        enqueue_k2(map, mems, starts.data());
     }
-    const unsigned slot_bits = bits_below(s.voxels), key_bits = slot_bits + bits_below(n_pages + 1);
-    const cl_uint slot_bits_u = slot_bits;
-    Args{s.voxel_order, "crm_voxel_order arguments"}(m.voxel_slot)(vox_u)(hist)(tiered_i)(records_u)(pages_u)(slot_bits_u)(
-        s.d_order_keys[0].mem)(s.d_order_vals[0].mem);
-    launch(s.queue, s.voxel_order, n_vox, s.pipeline_multiple, "crm_voxel_order launch");
-    int at = 0;
-    cl_mem order_keys[2] = {s.d_order_keys[0].mem, s.d_order_keys[1].mem},
-           order_vals[2] = {s.d_order_vals[0].mem, s.d_order_vals[1].mem};
-    sort_by_key(order_keys, order_vals, n_vox, key_bits, at);
-    BatchMems mems = m;
-    mems.voxel_index = order_vals[at];
-    s.temporary(s.d_page, (n_pages + 2) * sizeof(cl_uint), "page starts");
-    Args{s.page_starts, "crm_page_starts arguments"}(order_keys[at])(vox_u)(slot_bits_u)(pages_u)(s.d_page.mem);
-    launch(s.queue, s.page_starts, n_vox, s.pipeline_multiple, "crm_page_starts launch");
-    std::vector<cl_uint> bucket(n_pages + 2, 0);  // page p: [bucket[p], bucket[p + 1])
-    read_buffer(s.queue, s.d_page.mem, 0, (n_pages + 2) * sizeof(cl_uint), bucket.data(), "page starts", s.moved);
-    std::vector<std::size_t> starts(bucket.begin(), bucket.end());
-    enqueue_k2(map, mems, starts.data());
 
     if (tiered) {
         // Promotions: histogram records in ascending voxel order, as promote_voxels does.

@@ -125,6 +125,7 @@ private:
     void index_logged_voxels(MapImpl& map, std::size_t first, std::size_t n);
     struct BatchMems;
     void enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket);
+    void enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size_t n_vox);
     void enqueue_promote(MapImpl& map, const BatchMems& m, cl_mem_handle promoted, std::size_t n, std::size_t first);
     std::size_t device_belief_pass(MapImpl& map, const BatchMems& m, std::size_t n_vox);
     void enqueue_ray_pass(const MapImpl& map, const Batch& batch, bool resident);

@@ -7,6 +7,8 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <limits>
+#include <new>
 #include <vector>
 
 #include "crmap/integrator.h"
@@ -19,9 +21,38 @@ namespace detail {
 /// step_unit of a step that belongs to an independent ray.
 constexpr crm_u32 kNoUnit = 0xFFFFFFFFu;
 
+/// Allocates on page boundaries, so that an OpenCL device that shares the host's memory can use a batch's
+/// array in place (CL_MEM_USE_HOST_PTR wants the device's base-address alignment: 128 bytes on PoCL, a
+/// page at most on the drivers crmap has met) instead of a copy of it each batch.
+template <class T>
+struct PageAlignedAllocator {
+    using value_type = T;
+    static constexpr std::size_t kAlignment = 4096;
+    PageAlignedAllocator() = default;
+    template <class U>
+    PageAlignedAllocator(const PageAlignedAllocator<U>&) noexcept {}
+    T* allocate(std::size_t n) {
+        if (n > std::numeric_limits<std::size_t>::max() / sizeof(T)) throw std::bad_array_new_length();
+        return static_cast<T*>(::operator new(n * sizeof(T), std::align_val_t(kAlignment)));
+    }
+    void deallocate(T* p, std::size_t) noexcept { ::operator delete(p, std::align_val_t(kAlignment)); }
+    template <class U>
+    bool operator==(const PageAlignedAllocator<U>&) const noexcept {
+        return true;
+    }
+    template <class U>
+    bool operator!=(const PageAlignedAllocator<U>&) const noexcept {
+        return false;
+    }
+};
+
+/// A batch array that a device sharing the host's memory uses in place (see PageAlignedAllocator).
+template <class T>
+using DeviceShared = std::vector<T, PageAlignedAllocator<T>>;
+
 /// One batch's arrays, reused from batch to batch.
 struct Batch {
-    std::vector<crm_ray> rays;           // per ray: forward model and step range
+    DeviceShared<crm_ray> rays;            // per ray: forward model and step range
     std::vector<std::uint32_t> ray_group;  // per ray: RayInput::group
     std::vector<double> ray_weight;        // per ray: RayInput::weight
     std::vector<double> slope;             // per step: ω_j A_jl of a pose-sample ray (crm_ray_slopes)
@@ -36,14 +67,14 @@ struct Batch {
     std::vector<Chunk> chunk;
     std::vector<std::uint64_t> chunk_begin;  // per chunk: where its steps start in the batch
     std::vector<openvdb::Coord> keys;    // per step: voxel
-    std::vector<crm_step> steps;         // per step: slot (−1 until allocated) and r_l
+    DeviceShared<crm_step> steps;        // per step: slot (−1 until allocated) and r_l
     std::vector<double> scratch;         // per step: 2 doubles for K1
     std::vector<crm_factor> factors;     // per step: its voxel's factor (K1's output)
-    std::vector<crm_u32> order;          // step indices grouped by voxel, ray order within a voxel
-    std::vector<std::int32_t> voxel_slot;  // per touched voxel, ascending slot order
-    std::vector<crm_u32> voxel_begin;    // per touched voxel + 1: its range in `order`
+    DeviceShared<crm_u32> order;         // step indices grouped by voxel, ray order within a voxel
+    DeviceShared<std::int32_t> voxel_slot;  // per touched voxel, ascending slot order
+    DeviceShared<crm_u32> voxel_begin;   // per touched voxel + 1: its range in `order`
     std::vector<crm_u32> tier_taken;     // per touched voxel: factors its compact record took (lean tier)
-    std::vector<unsigned char> tier_promote;  // per touched voxel: 1 if it is promoted to a histogram
+    DeviceShared<unsigned char> tier_promote;  // per touched voxel: 1 if it is promoted to a histogram
     std::vector<crm_u32> promoted;       // the touched voxels promoted in this batch, ascending
     std::vector<std::int32_t> voxel_record;  // opencl: per touched voxel, its histogram's pool record before
                                              // the batch (−1 while compact)

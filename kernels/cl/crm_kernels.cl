@@ -102,8 +102,8 @@ __kernel void crm_init_records(__global uchar* page, const uint record_first, co
 /* K2 of a resident map: one work-item per touched voxel v = voxel_index[index_first + i] (slot
  * voxel_slot[v]), updated in place, its factors order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order.
  * The belief pool lives in pages of device memory; one launch updates voxels whose histograms lie in one
- * page (`page`, first record page_first), or compact voxels (on a GPU; a CPU device takes those eight a
- * work-item, crm_k2_compact8). Without the lean tier the voxel's histogram
+ * page (`page`, first record page_first), or the compact voxels. (A CPU device using the map
+ * in place runs crm_k2_mixed8 instead.) Without the lean tier the voxel's histogram
  * is pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there,
  * and a compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how
  * many, promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are
@@ -158,51 +158,88 @@ __kernel void crm_k2_resident(__global uchar* page, const uint page_first, const
     if (skipped) atomic_add(skipped_total, skipped);
 }
 
-/* K2 of a resident map's compact voxels on a CPU device, eight touched voxels per work-item:
- * v = voxel_index[index_first + 8·i + r], r = 0 .. 7, all compact. Each takes its simple factors into its
- * record as crm_k2_resident does (crm_compact_absorb); the statistics of those that took them all are
- * computed eight at a time (crm_compact_stats8), as the host's belief pass does: the same values, the
- * vector units kept busy where one record at a time would leave them waiting. */
-__kernel void crm_k2_compact8(__global float* mean, __global crm_compact* compact, const double tolerance,
-                              __global const uint* voxel_index, const uint index_first, const uint n_voxels,
-                              __global const int* voxel_slot, __global const uint* voxel_begin,
-                              __global const uint* order, __global const crm_factor* factors,
-                              __global const float* levels, __global const float* tier_table, __global uint* taken,
-                              __global uchar* promote, __global int* skipped_total)
+/* K2 of a map used in place on a CPU device, as the host's belief pass runs it: work-item i takes touched
+ * voxels v = 8·i .. 8·i + 7 in voxel order, whatever their tier, so that no list by page is needed. A
+ * voxel with a histogram (hist[slot] ≥ 0, or every voxel without the lean tier) is updated in its pool
+ * record when the record lies in one of this launch's pages: pages first_page .. first_page + n_pages − 1
+ * of `records` records each, page0 .. page7 (a map with more pages takes one launch per eight). A compact
+ * voxel (in the launch with first_page 0) takes its simple factors into its record (crm_compact_absorb);
+ * the statistics of those that took them all are computed eight at a time (crm_compact_stats8): the
+ * values crm_k2_resident gives, with the vector units kept busy where one record at a time would leave
+ * them waiting. taken[v], promote[v] and *skipped_total as crm_k2_resident. */
+__kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __global uchar* page2, __global uchar* page3,
+                            __global uchar* page4, __global uchar* page5, __global uchar* page6, __global uchar* page7,
+                            const uint first_page, const uint n_pages, const uint records, const int storage,
+                            __global float* mean, __global float* var, const int caches_var, __global crm_compact* compact,
+                            __global const int* hist, const int tiered, const double tolerance, const uint n_voxels,
+                            __global const int* voxel_slot, __global const uint* voxel_begin, __global const uint* order,
+                            __global const crm_factor* factors, __global const float* levels,
+                            __global const float* tier_table, __global const float* log8_table, __global uint* taken,
+                            __global uchar* promote, __global int* skipped_total)
 {
     const size_t first = get_global_id(0) * 8;
     if (first >= n_voxels) return;
     const size_t last = first + 8 < n_voxels ? first + 8 : n_voxels;
+    const size_t record_bytes = crm_record_bytes(storage);
+    const int with_compact = tiered && first_page == 0;
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
-    crm_compact records[8];
+    crm_compact records_waiting[8];
     size_t waiting[8];
     uint voxel[8];
     int n_waiting = 0, skipped = 0;
-    for (size_t i = first; i < last; ++i) {
+    for (size_t v = first; v < last; ++v) {
 #if CRM_PREFETCHES
-        if (i + CRM_PREFETCH_AHEAD < n_voxels)
-            crm_prefetch(compact + voxel_slot[voxel_index[index_first + i + CRM_PREFETCH_AHEAD]], sizeof(crm_compact));
+        if (v + CRM_PREFETCH_AHEAD < n_voxels) {
+            const size_t sa = (size_t)voxel_slot[v + CRM_PREFETCH_AHEAD];
+            const int ha = tiered ? hist[sa] : (int)sa;
+            if (ha < 0) {
+                crm_prefetch(compact + sa, sizeof(crm_compact));
+            } else {
+                const uint pa = (uint)ha / records - first_page;
+                if (pa < n_pages) {
+                    __global uchar* pp = pa == 0 ? page0 : pa == 1 ? page1 : pa == 2 ? page2 : pa == 3 ? page3
+                                       : pa == 4 ? page4 : pa == 5 ? page5 : pa == 6 ? page6 : page7;
+                    crm_prefetch(pp + (size_t)((uint)ha % records) * record_bytes, record_bytes);
+                }
+            }
+            crm_prefetch(mean + sa, sizeof(float));
+            if (caches_var) crm_prefetch(var + sa, sizeof(float));
+        }
 #endif
-        const uint v = voxel_index[index_first + i];
         const size_t slot = (size_t)voxel_slot[v];
         const uint begin = voxel_begin[v];
         const int count = (int)(voxel_begin[v + 1] - begin);
+        const int h = tiered ? hist[slot] : (int)slot;
+        if (h >= 0) {
+            const uint p = (uint)h / records - first_page;
+            if (p >= n_pages) continue; /* another launch's page */
+            __global uchar* page = p == 0 ? page0 : p == 1 ? page1 : p == 2 ? page2 : p == 3 ? page3
+                                 : p == 4 ? page4 : p == 5 ? page5 : p == 6 ? page6 : page7;
+            float m = 0.0f, var_value = 0.0f;
+            skipped += crm_update_record(page, storage, (size_t)((uint)h % records), level, factors, order + begin, count,
+                                         log8_table, &m, caches_var ? &var_value : 0);
+            mean[slot] = m;
+            if (caches_var) var[slot] = var_value;
+            if (tiered) promote[v] = 0;
+            continue;
+        }
+        if (!with_compact) continue;
         const int t = crm_compact_absorb(compact + slot, factors, order + begin, count, tolerance, tier_table, level, CRM_N, &skipped);
         taken[v] = (uint)t;
         if (t < count) {
             promote[v] = 1;
             continue;
         }
-        records[n_waiting] = compact[slot];
+        records_waiting[n_waiting] = compact[slot];
         waiting[n_waiting] = slot;
-        voxel[n_waiting] = v;
+        voxel[n_waiting] = (uint)v;
         ++n_waiting;
     }
     if (n_waiting > 0) {
         float m[8];
         double bound[8];
-        crm_compact_stats8(records, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound);
+        crm_compact_stats8(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound);
         for (int r = 0; r < n_waiting; ++r) {
             const int promoted = crm_compact_promotes(bound[r], tolerance);
             promote[voxel[r]] = (uchar)promoted;

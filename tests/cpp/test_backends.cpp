@@ -114,8 +114,10 @@ TEST(Backends, TheDeviceIndexGrowsAcrossManyBlocks) {
 }
 
 // The host <-> device bytes the opencl backend reports. Used in place (a device that shares the host's
-// memory), every ray goes in with its steps and grouping, and what comes back is a skip count per batch
-// and, in the lean tier, one promotion flag per touched voxel. Kept as a device copy (a discrete GPU),
+// memory), the kernels read the batch's rays, steps and grouping where the host made them: what goes in
+// is the promoted voxels and the tier table (and, on a device other than a CPU, the touched voxels' order
+// by device page), and what comes back is a skip count per batch and, in the lean tier, one promotion
+// flag per touched voxel. Kept as a device copy (a discrete GPU),
 // the whole batch runs on the device after the first call's upload: 48 bytes per ray and the batch's
 // distinct origins and models go in, counters come back, at most 64 bytes per ray in all. No belief
 // crosses in either direction during integration. The host backends move nothing.
@@ -145,7 +147,6 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
                 const std::string what =
                     "tolerance " + std::to_string(tolerance) + ", call " + std::to_string(k) + ", " + mode.name;
                 const std::size_t batches = (s.rays + crmap::kDefaultMaxRaysPerBatch - 1) / crmap::kDefaultMaxRaysPerBatch;
-                const std::size_t steps = s.voxel_updates + s.updates_skipped;
                 if (whole) {
                     EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray_in)) << what;
                     if (k == 0) continue;  // the first call uploads the map (or its index)
@@ -161,13 +162,11 @@ TEST(Backends, OpenClMovesNoBeliefDuringIntegration) {
                     }
                     continue;
                 }
-                EXPECT_GE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * sizeof(crm_step)) << what;
                 EXPECT_LE(s.device_bytes_out, batches * sizeof(std::int32_t) + (tolerance > 0 ? s.voxels_touched : 0)) << what;
                 if (k == 0) continue;
-                // Rays, steps (8 B) and their grouping (4 B), the touched voxels' slots, ranges and order by
-                // device page (12 B), the promoted voxels (4 B), per batch a skip counter and the tier table:
-                // nothing per belief.
-                EXPECT_LE(s.device_bytes_in, s.rays * sizeof(crm_ray) + steps * 12 + s.voxels_touched * 16 +
+                // The touched voxels' order by device page (4 B, not on a CPU), the promoted voxels (4 B), per
+                // batch a skip counter and the tier table: nothing per belief, and nothing per ray or step.
+                EXPECT_LE(s.device_bytes_in, s.voxels_touched * 8 +
                                                  batches * (2 * sizeof(std::int32_t) + map.tier_table().size() * sizeof(float)))
                     << what;
             }
@@ -247,7 +246,7 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
 // here two sensors 3 km apart at 1 mm voxels) runs through the host's stages where whole batches run on
 // the device (a device copy, and in place), and the device index learns the voxels the host made: the device batches after it reach further along the same
 // beams, through voxels the host batch made, and every call ends where the cpu backend ends, bit for bit.
-// Only the far batches send steps.
+// Only the far batches send steps (with a device copy: in place the kernels read them where they lie).
 TEST(Backends, BatchesBeyondTheDeviceKeysTakeTheHostsStages) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     crmap::MapOptions mo;
@@ -284,10 +283,13 @@ TEST(Backends, BatchesBeyondTheDeviceKeysTakeTheHostsStages) {
                 const crmap::IntegrationStats s = integ.integrate(calls[k]);
                 if (backend != Backend::OpenCL || k == 0) continue;
                 const std::size_t steps = s.voxel_updates + s.updates_skipped;
-                if (k % 2 == 1)
-                    EXPECT_GE(s.device_bytes_in, steps * sizeof(crm_step)) << "call " << k;
-                else  // rays, and in place the tier table
+                if (k % 2 == 1) {
+                    if (*mode.copy_map) {
+                        EXPECT_GE(s.device_bytes_in, steps * sizeof(crm_step)) << "call " << k;
+                    }
+                } else {  // rays, and in place the tier table
                     EXPECT_LE(s.device_bytes_in, 64 * s.rays + map.tier_table().size() * sizeof(float)) << "call " << k;
+                }
             }
             return crmap_test::snapshot(map);
         };

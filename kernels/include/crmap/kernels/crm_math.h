@@ -1175,7 +1175,7 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
  * order (lane l of its eight-level partial sums is accumulator l here, then the same tree and the same
  * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
  * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
- * host's belief pass and a CPU device's (crm_k2_compact8) use it; a GPU runs one record per work-item.
+ * host's belief pass and a CPU device's (crm_k2_mixed8) use it; a GPU runs one record per work-item.
  * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it; bound_out
  * may be 0. 1 ≤ count ≤ 8. */
 CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
