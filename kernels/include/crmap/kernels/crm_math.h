@@ -101,6 +101,15 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 #define CRM_BELIEF_CAPACITY CRM_MAX_LEVELS
 #endif
 
+/* A hint that the memory at p will be read soon: __builtin_prefetch on the host, and in OpenCL on a CPU
+ * device (where the host defines CRM_PREFETCH_AHEAD and the compiler is clang, PoCL's); nothing on a GPU,
+ * which hides the latency with other work-items. Changes no value. */
+#if !defined(__OPENCL_VERSION__) || (defined(CRM_PREFETCH_AHEAD) && defined(__clang__))
+#define CRM_PREFETCH_READ(p) __builtin_prefetch((p), 0, 3)
+#else
+#define CRM_PREFETCH_READ(p) ((void)0)
+#endif
+
 #include "crm_types.h"
 
 /* ---------------------------------------------------------------------------------------------- */
@@ -223,6 +232,7 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
  *
  * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case every
  * factor of the ray is written as the skip marker (crm.md §4: skip the update and count it). */
+#define CRM_K1_AHEAD 8
 CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
                            CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out)
 {
@@ -241,6 +251,8 @@ CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const 
     double reach = 1.0;
     double prefix = 0.0;
     for (l = 0; l < count; ++l) {
+        /* The means are read by slot, out of order: fetched CRM_K1_AHEAD steps ahead. */
+        if (l + CRM_K1_AHEAD < count) CRM_PREFETCH_READ(mean + steps[begin + l + CRM_K1_AHEAD].slot);
         const crm_step s = steps[begin + l];
         const double m = (double)mean[s.slot];
         const double w = crm_cause_likelihood(ray, (double)s.r_m) * m * reach;
