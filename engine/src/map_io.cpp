@@ -769,6 +769,29 @@ Map Map::load(const std::string& path) {
             // The beliefs as the map held them, from the belief section.
             file.close();
             BeliefSectionReader section(fd.get(), path, length, voxels, o);
+            // Compact voxels wait here, up to eight, for the statistics of their beliefs, taken eight at a
+            // time as saving took their std (crm_compact_stats8: the mean and variance crm_belief_stats gives
+            // each record's belief): the mean and std saved beside each must be its own. (A checked record's
+            // belief is normalised by construction.)
+            struct Waiting {
+                std::size_t slot;
+                openvdb::Coord voxel;
+                float saved_mean, saved_std;
+            };
+            crm_compact records[8];
+            Waiting waiting[8];
+            int n_waiting = 0;
+            auto settle = [&] {
+                float means[8], vars[8];
+                crm_compact_stats8(records, n_waiting, impl->tier_table.data(), impl->levels.data(), o.levels, o.compact_tolerance,
+                                   means, vars, nullptr);
+                for (int r = 0; r < n_waiting; ++r) {
+                    if (means[r] != waiting[r].saved_mean || std::sqrt(vars[r]) != waiting[r].saved_std)
+                        load_error(path, "occupancy_mean/occupancy_std of voxel ", waiting[r].voxel, " disagree with its belief");
+                    impl->mean[waiting[r].slot] = means[r];
+                }
+                n_waiting = 0;
+            };
             for_each_saved_voxel(*impl->index, *mean, *std_grid, [&](std::size_t, const openvdb::Coord& voxel, float saved_mean,
                                                                      float saved_std) {
                 const unsigned char* record = nullptr;
@@ -777,14 +800,18 @@ Map Map::load(const std::string& path) {
                         load_error(path, "log8 record of voxel ", voxel, " has scale ", int(record[0]));
                     impl->pool.decode(record, belief.data());
                     store_voxel(*impl, belief.data(), nullptr, record, saved_mean, saved_std, voxel, path);
-                } else {
-                    crm_compact c;
-                    std::memcpy(&c, record, sizeof c);
-                    c = checked_compact(c, voxel, path);
-                    impl->expand(c, belief.data());
-                    store_voxel(*impl, belief.data(), &c, nullptr, saved_mean, saved_std, voxel, path);
+                    return;
                 }
+                crm_compact c;
+                std::memcpy(&c, record, sizeof c);
+                records[n_waiting] = checked_compact(c, voxel, path);
+                waiting[n_waiting] = {impl->size(), voxel, saved_mean, saved_std};
+                impl->compact.push_back(records[n_waiting]);  // a compact record exists only in a tiered map
+                impl->hist.push_back(-1);
+                impl->mean.push_back(0.0f);  // its mean when it settles
+                if (++n_waiting == 8) settle();
             });
+            if (n_waiting > 0) settle();
             section.finish();
         } else {
             // Versions 1 to 3: every voxel's masses and compact fields, gathered one grid at a time.

@@ -386,6 +386,17 @@ TEST(MapFile, HostileBeliefSectionsAreRefusedByName) {
         raw.replace(histogram_at, record, raw, histogram_at + other * record, record);
         raw.replace(histogram_at + other * record, record, first);
         refused(put_together(g), "disagree with its belief");
+        g = f;  // two compact records swapped: their statistics, taken eight at a time, are not those saved
+        std::string& records = g.chunks[k].raw;
+        const std::size_t compact = sizeof(crm_compact), compacts = mixed.voxels - mixed.histograms;
+        std::size_t second = 1;
+        while (second < compacts && records.compare(compact_at, compact, records, compact_at + second * compact, compact) == 0)
+            ++second;
+        ASSERT_LT(second, compacts);
+        const std::string one = records.substr(compact_at, compact);
+        records.replace(compact_at, compact, records, compact_at + second * compact, compact);
+        records.replace(compact_at + second * compact, compact, one);
+        refused(put_together(g), "disagree with its belief");
     }
     {
         SectionFile g = f;  // more voxels than the map's occupancy_mean
