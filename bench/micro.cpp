@@ -247,7 +247,7 @@ void BM_CompactStatsEightAtATime(benchmark::State& state) {
         float mean[8];
         double bound[8];
         crm_compact_stats8(&records[i], 8, map.tier_table().data(), map.level_values().data(), map.levels(), mo.compact_tolerance, mean,
-                           nullptr, bound);
+                           nullptr, bound, nullptr);
         benchmark::DoNotOptimize(mean);
         benchmark::DoNotOptimize(bound);
         i = (i + 8) % records.size();

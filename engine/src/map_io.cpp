@@ -330,7 +330,7 @@ void Map::save(const std::string& path) const {
         auto settle = [&] {
             float means[8], vars[8];
             crm_compact_stats8(records, waiting, impl.tier_table.data(), impl.levels.data(), n, impl.options.compact_tolerance, means,
-                               vars, nullptr);
+                               vars, nullptr, nullptr);
             for (int r = 0; r < waiting; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
             waiting = 0;
         };
@@ -771,8 +771,9 @@ Map Map::load(const std::string& path) {
             BeliefSectionReader section(fd.get(), path, length, voxels, o);
             // Compact voxels wait here, up to eight, for the statistics of their beliefs, taken eight at a
             // time as saving took their std (crm_compact_stats8: the mean and variance crm_belief_stats gives
-            // each record's belief): the mean and std saved beside each must be its own. (A checked record's
-            // belief is normalised by construction.)
+            // each record's belief): its masses must sum to 1, as store_voxel checks a histogram's (a record
+            // whose sums are large enough to overflow its log-masses fails here), and the mean and std saved
+            // beside it must be its own.
             struct Waiting {
                 std::size_t slot;
                 openvdb::Coord voxel;
@@ -782,10 +783,12 @@ Map Map::load(const std::string& path) {
             Waiting waiting[8];
             int n_waiting = 0;
             auto settle = [&] {
-                float means[8], vars[8];
+                float means[8], vars[8], totals[8];
                 crm_compact_stats8(records, n_waiting, impl->tier_table.data(), impl->levels.data(), o.levels, o.compact_tolerance,
-                                   means, vars, nullptr);
+                                   means, vars, nullptr, totals);
                 for (int r = 0; r < n_waiting; ++r) {
+                    if (!(std::fabs(double(totals[r]) - 1.0) < 1e-3))
+                        load_error(path, "belief of voxel ", waiting[r].voxel, " sums to ", totals[r]);
                     if (means[r] != waiting[r].saved_mean || std::sqrt(vars[r]) != waiting[r].saved_std)
                         load_error(path, "occupancy_mean/occupancy_std of voxel ", waiting[r].voxel, " disagree with its belief");
                     impl->mean[waiting[r].slot] = means[r];

@@ -308,8 +308,8 @@ constexpr std::size_t kDirtyShift = 12;
 // here, 8 took 10-20 % off the belief pass against none; 4, 16, and the histogram index fetched twice as
 // far ahead did no better (60 HKU keyframes at 0.1 m, two rounds).
 constexpr int kCpuPrefetchAhead = 8;
-// Voxels per chunk of the host's bucketing of a batch's voxels by pool page, and how far ahead it fetches
-// their histogram index.
+// Voxels per chunk where the host reads a batch's voxels' histogram index (to bucket them by pool page,
+// or for a device copy's dirty pages), and how far ahead it fetches the index.
 constexpr std::size_t kBucketChunk = 16384, kBucketPrefetch = 16;
 
 // A kernel's event, released when it goes; seconds() is the time the device ran it (from the queue's
@@ -775,7 +775,7 @@ cl_mem batch_array(OpenClBackend::State& s, DeviceArray& view, Buffer& staging, 
 void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool resident) {
     State& s = *s_;
     const std::size_t n_steps = b.num_steps(), n_rays = b.rays.size();
-    cl_mem rays = s.rays.mem, steps = s.steps.mem;
+    cl_mem rays = nullptr, steps = nullptr;
     if (resident) {
         // K1 reads the resident means by slot; the batch's rays and steps as they are.
         rays = batch_array(s, s.batch_rays, s.rays, b.rays, n_rays, "rays");
@@ -790,7 +790,7 @@ void OpenClBackend::enqueue_ray_pass(const MapImpl& map, const Batch& b, bool re
         fill_buffer<float>(s.queue, s.ctx, s.step_mean, n_steps, "means", s.moved, [&](float* p) {
             parallel(n_steps, [&](std::size_t k) { p[k] = map.mean[std::size_t(b.steps[k].slot)]; });
         });
-        rays = s.rays.mem;
+        rays = s.rays.mem;  // as the fills left them: a buffer that had to grow is a new one
         steps = s.steps.mem;
     }
     s.scratch.reserve(s.ctx, 2 * n_steps * sizeof(double));
@@ -1057,20 +1057,19 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
         }
     };
     const std::size_t n_chunks = (n_vox + kBucketChunk - 1) / kBucketChunk;
+    std::vector<std::size_t> bucket;  // page p's voxels: [bucket[p], bucket[p + 1]), compact voxels last
     if (s.device.cpu) {
-        // A CPU device takes the voxels as they come (enqueue_k2_mixed). A device copy marks the pages
-        // the host must copy back (below); in place there are none.
+        // A CPU device takes the voxels as they come (enqueue_k2_mixed); only a device copy needs their
+        // records, for the pages the host must copy back.
         if (!s.zero_copy) {
             b.voxel_record.resize(n_vox);
             tbb::parallel_for(std::size_t(0), n_chunks, [&](std::size_t c) {
                 read_records(c * kBucketChunk, std::min(n_vox, (c + 1) * kBucketChunk));
             });
         }
-        mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
-        enqueue_k2_mixed(map, mems, n_vox);
     } else {
-        // The touched voxels by the page of their histogram (compact voxels last), one K2 launch per page:
-        // counted and placed in chunks of voxels in parallel, each page's voxels in ascending order.
+        // The touched voxels by the page of their histogram, one K2 launch per page: counted and placed in
+        // chunks of voxels in parallel, each page's voxels in ascending order.
         const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records, n_buckets = n_pages + 1;
         auto page_of = [&](std::int32_t h) { return h < 0 ? n_pages : std::size_t(h) / records; };
         b.voxel_record.resize(n_vox);
@@ -1080,7 +1079,7 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
             read_records(lo, hi);
             for (std::size_t v = lo; v < hi; ++v) ++at[c * n_buckets + page_of(b.voxel_record[v])];
         });
-        std::vector<std::size_t> bucket(n_buckets + 1, n_vox);  // page p's voxels: [bucket[p], bucket[p + 1])
+        bucket.assign(n_buckets + 1, n_vox);
         for (std::size_t p = 0, place = 0; p < n_buckets; ++p) {
             bucket[p] = place;
             for (std::size_t c = 0; c < n_chunks; ++c) {
@@ -1096,11 +1095,14 @@ void OpenClBackend::belief_pass(MapImpl& map, Batch& b, BatchCounts& counts) {
                     index[next[page_of(b.voxel_record[v])]++] = crm_u32(v);
             });
         });
-        // What the host must copy back before it next reads these voxels, marked before the kernels run, so
-        // that a batch that fails part-way is still read back as far as it went.
-        mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
-        enqueue_k2(map, mems, bucket.data());
     }
+    // What the host must copy back before it next reads these voxels (a device copy), marked before the
+    // kernels run, so that a batch that fails part-way is still read back as far as it went.
+    mark_dirty(map, b.voxel_slot.data(), n_vox, b.voxel_record.data());
+    if (s.device.cpu)
+        enqueue_k2_mixed(map, mems, n_vox);
+    else
+        enqueue_k2(map, mems, bucket.data());
     if (tiered) {
         // Promotions: the host hands out histogram records in ascending voxel order, as promote_voxels
         // does, and the device materialises them, one launch per page they fall in.
@@ -1564,8 +1566,8 @@ bool OpenClBackend::run_rays(MapImpl& map, const RayInput* in, std::size_t count
 }
 
 // K2 of a batch grouped on the device (touched voxels ascending by key) and, with the lean tier, its
-// promotions: the same kernels as belief_pass, with the bucketing by page and the promotion list made
-// on the device. Returns the factors skipped.
+// promotions: the same kernels as belief_pass, with the voxels listed by page (on a device other than a
+// CPU) and the promotion list made on the device. Returns the factors skipped.
 std::size_t OpenClBackend::device_belief_pass(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
     State& s = *s_;
     if (n_vox == 0) return 0;

@@ -57,9 +57,9 @@ public:
     /// use with a full upload and stays attached, MapImpl::device): the voxels the host created since
     /// the last batch made on the device from the prior, K1 from the resident means, K2 in place on every
     /// touched voxel in every storage, and with the lean tier the promotions (histogram slots handed out
-    /// by the host in ascending voxel order, as promote_voxels does). Rays, steps and the grouping go
-    /// in; a skip count, the promotion flags and, with `read_factors`, K1's factors (into
-    /// batch.factors) come back.
+    /// by the host in ascending voxel order, as promote_voxels does). With a device copy, rays, steps and
+    /// the grouping go in and the promotion flags come back; in place the kernels use the batch's own
+    /// arrays. A skip count and, with `read_factors`, K1's factors (into batch.factors) come back.
     /// Returns the seconds the device ran K1 (part of the call's time).
     double run(MapImpl& map, Batch& batch, BatchCounts& counts, bool read_factors);
 

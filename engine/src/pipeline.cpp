@@ -444,7 +444,7 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
         auto settle = [&] {
             float means[8];
             double bounds[8];
-            crm_compact_stats8(records, n_waiting, map.tier_table.data(), map.levels.data(), n_levels, tolerance, means, nullptr, bounds);
+            crm_compact_stats8(records, n_waiting, map.tier_table.data(), map.levels.data(), n_levels, tolerance, means, nullptr, bounds, nullptr);
             for (int r = 0; r < n_waiting; ++r) {
                 map.mean[std::size_t(b.voxel_slot[waiting[r]])] = means[r];
                 b.tier_promote[waiting[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);

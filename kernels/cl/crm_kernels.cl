@@ -102,8 +102,8 @@ __kernel void crm_init_records(__global uchar* page, const uint record_first, co
 /* K2 of a resident map: one work-item per touched voxel v = voxel_index[index_first + i] (slot
  * voxel_slot[v]), updated in place, its factors order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order.
  * The belief pool lives in pages of device memory; one launch updates voxels whose histograms lie in one
- * page (`page`, first record page_first), or the compact voxels. (A CPU device using the map
- * in place runs crm_k2_mixed8 instead.) Without the lean tier the voxel's histogram
+ * page (`page`, first record page_first), or the compact voxels. (A CPU device runs crm_k2_mixed8
+ * instead.) Without the lean tier the voxel's histogram
  * is pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there,
  * and a compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how
  * many, promote[v] whether it needs a histogram, which crm_promote then gives it. Skipped factors are
@@ -158,7 +158,16 @@ __kernel void crm_k2_resident(__global uchar* page, const uint page_first, const
     if (skipped) atomic_add(skipped_total, skipped);
 }
 
-/* K2 of a map used in place on a CPU device, as the host's belief pass runs it: work-item i takes touched
+/* Page p (0 .. 7) of a crm_k2_mixed8 launch. */
+static __global uchar* crm_page8(uint p, __global uchar* page0, __global uchar* page1, __global uchar* page2,
+                                 __global uchar* page3, __global uchar* page4, __global uchar* page5,
+                                 __global uchar* page6, __global uchar* page7)
+{
+    return p == 0 ? page0 : p == 1 ? page1 : p == 2 ? page2 : p == 3 ? page3
+         : p == 4 ? page4 : p == 5 ? page5 : p == 6 ? page6 : page7;
+}
+
+/* K2 on a CPU device, as the host's belief pass runs it: work-item i takes touched
  * voxels v = 8·i .. 8·i + 7 in voxel order, whatever their tier, so that no list by page is needed. A
  * voxel with a histogram (hist[slot] ≥ 0, or every voxel without the lean tier) is updated in its pool
  * record when the record lies in one of this launch's pages: pages first_page .. first_page + n_pages − 1
@@ -198,8 +207,7 @@ __kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __glob
             } else {
                 const uint pa = (uint)ha / records - first_page;
                 if (pa < n_pages) {
-                    __global uchar* pp = pa == 0 ? page0 : pa == 1 ? page1 : pa == 2 ? page2 : pa == 3 ? page3
-                                       : pa == 4 ? page4 : pa == 5 ? page5 : pa == 6 ? page6 : page7;
+                    __global uchar* pp = crm_page8(pa, page0, page1, page2, page3, page4, page5, page6, page7);
                     crm_prefetch(pp + (size_t)((uint)ha % records) * record_bytes, record_bytes);
                 }
             }
@@ -214,8 +222,7 @@ __kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __glob
         if (h >= 0) {
             const uint p = (uint)h / records - first_page;
             if (p >= n_pages) continue; /* another launch's page */
-            __global uchar* page = p == 0 ? page0 : p == 1 ? page1 : p == 2 ? page2 : p == 3 ? page3
-                                 : p == 4 ? page4 : p == 5 ? page5 : p == 6 ? page6 : page7;
+            __global uchar* page = crm_page8(p, page0, page1, page2, page3, page4, page5, page6, page7);
             float m = 0.0f, var_value = 0.0f;
             skipped += crm_update_record(page, storage, (size_t)((uint)h % records), level, factors, order + begin, count,
                                          log8_table, &m, caches_var ? &var_value : 0);
@@ -239,7 +246,7 @@ __kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __glob
     if (n_waiting > 0) {
         float m[8];
         double bound[8];
-        crm_compact_stats8(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound);
+        crm_compact_stats8(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound, 0);
         for (int r = 0; r < n_waiting; ++r) {
             const int promoted = crm_compact_promotes(bound[r], tolerance);
             promote[voxel[r]] = (uchar)promoted;

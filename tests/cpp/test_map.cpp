@@ -371,6 +371,15 @@ TEST(MapFile, HostileBeliefSectionsAreRefusedByName) {
     refused(with_float(compact_at + 4 * sizeof(float), -1.0f), "negative sum of squares");
     refused(with_float(compact_at + 6 * sizeof(float), 1.5f), "has line 0 = 1.5, outside its range");
     {
+        // Sums in range one by one whose log-masses overflow together (tilt1 and odds1 near FLT_MAX): no
+        // belief, however its statistics come out.
+        SectionFile g = f;
+        const float huge = 3.0e38f;
+        for (const std::size_t field : {std::size_t(1), std::size_t(3)})
+            g.chunks[k].raw.replace(compact_at + field * sizeof(float), sizeof huge, reinterpret_cast<const char*>(&huge), sizeof huge);
+        refused(put_together(g), "sums to");
+    }
+    {
         SectionFile g = f;  // a voxel tagged as the wrong kind, or as none
         g.chunks[k].raw[first_compact] = char(0);
         refused(put_together(g), "histograms, not");
@@ -389,9 +398,15 @@ TEST(MapFile, HostileBeliefSectionsAreRefusedByName) {
         g = f;  // two compact records swapped: their statistics, taken eight at a time, are not those saved
         std::string& records = g.chunks[k].raw;
         const std::size_t compact = sizeof(crm_compact), compacts = mixed.voxels - mixed.histograms;
+        // A partner that differs in a field the belief depends on (all but odds3, the bound's alone).
+        auto same_belief = [&](std::size_t other) {
+            const std::size_t odds3 = offsetof(crm_compact, odds3), at = compact_at + other * compact;
+            return records.compare(compact_at, odds3, records, at, odds3) == 0 &&
+                   records.compare(compact_at + odds3 + sizeof(float), compact - odds3 - sizeof(float), records,
+                                   at + odds3 + sizeof(float), compact - odds3 - sizeof(float)) == 0;
+        };
         std::size_t second = 1;
-        while (second < compacts && records.compare(compact_at, compact, records, compact_at + second * compact, compact) == 0)
-            ++second;
+        while (second < compacts && same_belief(second)) ++second;
         ASSERT_LT(second, compacts);
         const std::string one = records.substr(compact_at, compact);
         records.replace(compact_at, compact, records, compact_at + second * compact, compact);

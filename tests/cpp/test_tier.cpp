@@ -208,9 +208,9 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     records[0].line[0] = -0.4f;
                     records[0].line[2] = 0.3f;
                 }
-                float means[8], vars[8];
+                float means[8], vars[8], totals[8];
                 double bounds[8];
-                crm_compact_stats8(records, count, table, level, levels, tau, means, vars, bounds);
+                crm_compact_stats8(records, count, table, level, levels, tau, means, vars, bounds, totals);
                 for (int r = 0; r < count; ++r) {
                     std::vector<float> p(static_cast<std::size_t>(levels));
                     float mean = 0.0f, stats_mean = 0.0f, var = 0.0f;
@@ -221,10 +221,12 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     EXPECT_EQ(std::memcmp(&means[r], &stats_mean, sizeof mean), 0);
                     EXPECT_EQ(std::memcmp(&vars[r], &var, sizeof var), 0) << vars[r] << " against " << var << ", levels " << levels << " trial " << trial << " record " << r;
                     EXPECT_EQ(std::memcmp(&bounds[r], &bound, sizeof bound), 0) << "levels " << levels << " trial " << trial << " record " << r;
+                    // The masses' sum: 1 up to float rounding of `levels` terms and the floor.
+                    EXPECT_NEAR(totals[r], 1.0f, 1e-5f) << "levels " << levels << " trial " << trial << " record " << r;
                 }
                 float again[8];
                 double bounds_again[8];
-                crm_compact_stats8(records, count, table, level, levels, tau, again, nullptr, bounds_again);  // no variance asked
+                crm_compact_stats8(records, count, table, level, levels, tau, again, nullptr, bounds_again, nullptr);  // no variance asked
                 EXPECT_EQ(std::memcmp(again, means, sizeof(float) * std::size_t(count)), 0);
             }
         }

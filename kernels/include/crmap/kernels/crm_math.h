@@ -216,6 +216,9 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
     return crm_scale_factor((1.0 - m) * p_on - m * p_aft, m * (1.0 - m) * p_bef + m * p_aft);
 }
 
+/* How many steps ahead K1 fetches the means it reads by slot (crm_ray_factors). */
+#define CRM_K1_AHEAD 8
+
 /* K1 for one ray: computes the factor of every voxel the ray crosses from the current means.
  *
  *   steps   the step array; this ray's steps are steps[ray.step_begin .. + ray.step_count)
@@ -232,7 +235,6 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
  *
  * Returns 1 when factors were written; 0 when η is not a positive finite number, in which case every
  * factor of the ray is written as the skip marker (crm.md §4: skip the update and count it). */
-#define CRM_K1_AHEAD 8
 CRM_FN int crm_ray_factors(crm_ray ray, const CRM_GLOBAL crm_step* steps, const CRM_GLOBAL float* mean,
                            CRM_GLOBAL double* scratch, CRM_GLOBAL crm_factor* out)
 {
@@ -1188,10 +1190,11 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
  * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
  * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
  * host's belief pass and a CPU device's (crm_k2_mixed8) use it; a GPU runs one record per work-item.
- * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it; bound_out
- * may be 0. 1 ≤ count ≤ 8. */
+ * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it; when
+ * total_out is not 0, the sum of each belief's masses (1 up to rounding, unless a record's sums are so
+ * large that its log-masses overflow: a loader's check); bound_out may be 0. 1 ≤ count ≤ 8. */
 CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
-                               double tolerance, float* mean_out, float* var_out, double* bound_out)
+                               double tolerance, float* mean_out, float* var_out, double* bound_out, float* total_out)
 {
     const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
     const CRM_GLOBAL float* odds = table + CRM_TIER_ODDS * n;
@@ -1291,10 +1294,17 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
         }
         CRM_F8_STORE(CRM_SUM8_TREE(acc) + tail, var);
     }
+    float total[8];
+    if (total_out) {
+        crm_f8 sum = zero;
+        for (j = 0; j < n; ++j) sum = sum + p[j];
+        CRM_F8_STORE(sum, total);
+    }
     const double t3_top = crm_tier_t3_top(table, n);
     for (r = 0; r < count; ++r) {
         mean_out[r] = mean[r];
         if (var_out) var_out[r] = var[r];
+        if (total_out) total_out[r] = total[r];
         if (bound_out) bound_out[r] = crm_compact_bound(c[r], tolerance, t3_top, top_zero[r] != 0.0f, top_mass[r], lines[r]);
     }
 }
