@@ -953,15 +953,32 @@ struct OpenClBackend::BatchMems {
 
 // K2, one launch per pool page: page p's voxels are voxel_index[bucket[p] .. bucket[p + 1]), compact voxels
 // (page = number of pages) last.
+namespace {
+
+// The map's side of K2's arguments: its storage and modes, and the buffers of the map's arrays; buffers
+// a mode does not use are bound to one it has (the kernels never touch them).
+struct K2Map {
+    cl_int storage, caches_var, tiered;
+    double tolerance;
+    cl_mem var, compact, hist, table;
+};
+K2Map k2_map(const MapImpl& map, const OpenClBackend::State& s) {
+    const bool tiered = map.tiered(), caches_var = map.caches_variance();
+    return {storage_code(map.pool.storage()),
+            caches_var ? 1 : 0,
+            tiered ? 1 : 0,
+            map.options.compact_tolerance,
+            caches_var ? s.var.mem : s.mean.mem,
+            tiered ? s.compact.mem : s.mean.mem,
+            tiered ? s.hist.mem : s.mean.mem,
+            tiered ? s.tier_table.mem : s.levels_buf.mem};
+}
+
+}  // namespace
+
 void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket) {
     State& s = *s_;
-    const bool tiered = map.tiered();
-    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
-                 tiered_i = tiered ? 1 : 0;
-    const double tolerance = map.options.compact_tolerance;
-    // Buffers a mode does not use are bound to one it has; the kernels never touch them.
-    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
-                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem;
+    const K2Map k = k2_map(map, s);
     const std::size_t n_pages = s.pool.pages.size(), records = s.pool.records;
     for (std::size_t page = 0; page <= n_pages; ++page) {
         const std::size_t count = bucket[page + 1] - bucket[page];
@@ -969,9 +986,9 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
         const cl_uint page_first = cl_uint(page < n_pages ? page * records : 0), index_first = cl_uint(bucket[page]),
                       count_u = cl_uint(count);
         const cl_mem page_mem = page < n_pages ? s.pool.pages[page] : s.mean.mem;
-        Args{s.k2, "crm_k2_resident arguments"}(page_mem)(page_first)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(
-            tiered_i)(tolerance)(m.voxel_index)(index_first)(count_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(
-            s.levels_buf.mem)(table)(s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
+        Args{s.k2, "crm_k2_resident arguments"}(page_mem)(page_first)(k.storage)(s.mean.mem)(k.var)(k.caches_var)(k.compact)(
+            k.hist)(k.tiered)(k.tolerance)(m.voxel_index)(index_first)(count_u)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(
+            s.levels_buf.mem)(k.table)(s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
         launch(s.queue, s.k2, count, s.k2_multiple, "crm_k2_resident launch");
     }
 }
@@ -983,12 +1000,7 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
 void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
     State& s = *s_;
     if (n_vox == 0) return;
-    const bool tiered = map.tiered();
-    const cl_int storage = storage_code(map.pool.storage()), caches_var = map.caches_variance() ? 1 : 0,
-                 tiered_i = tiered ? 1 : 0;
-    const double tolerance = map.options.compact_tolerance;
-    const cl_mem var = caches_var ? s.var.mem : s.mean.mem, compact = tiered ? s.compact.mem : s.mean.mem,
-                 hist = tiered ? s.hist.mem : s.mean.mem, table = tiered ? s.tier_table.mem : s.levels_buf.mem;
+    const K2Map k = k2_map(map, s);
     const std::size_t n_pages = s.pool.pages.size();
     const cl_uint records = cl_uint(s.pool.records), voxels = cl_uint(n_vox);
     constexpr std::size_t kPagesPerLaunch = 8;
@@ -996,9 +1008,9 @@ void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size
         const std::size_t in_launch = std::min(kPagesPerLaunch, n_pages - std::min(first, n_pages));
         Args args{s.k2_mixed8, "crm_k2_mixed8 arguments"};
         for (std::size_t p = 0; p < kPagesPerLaunch; ++p) args(p < in_launch ? s.pool.pages[first + p] : s.mean.mem);
-        args(cl_uint(first))(cl_uint(in_launch))(records)(storage)(s.mean.mem)(var)(caches_var)(compact)(hist)(tiered_i)(
-            tolerance)(voxels)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(table)(s.log8_table.mem)(
-            m.taken)(m.promote)(s.skipped.mem);
+        args(cl_uint(first))(cl_uint(in_launch))(records)(k.storage)(s.mean.mem)(k.var)(k.caches_var)(k.compact)(k.hist)(
+            k.tiered)(k.tolerance)(voxels)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(k.table)(
+            s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
         launch(s.queue, s.k2_mixed8, (n_vox + 7) / 8, s.k2_mixed8_multiple, "crm_k2_mixed8 launch");
     }
 }
