@@ -324,15 +324,12 @@ void Map::save(const std::string& path) const {
     for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) leaves.push_back(leaf.getLeaf());
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, leaves.size(), 64), [&](const tbb::blocked_range<std::size_t>& range) {
         std::vector<float> b(static_cast<std::size_t>(n));
-        crm_compact records[8];
-        std::pair<openvdb::FloatTree::LeafNodeType*, openvdb::Index> std_of[8];
-        int waiting = 0;
-        auto settle = [&] {
+        using StdAt = std::pair<openvdb::FloatTree::LeafNodeType*, openvdb::Index>;  // where a voxel's std goes
+        detail::CompactEights<StdAt> waiting;
+        auto settle = [&](const crm_compact* records, const StdAt* std_of, int count) {
             float means[8], vars[8];
-            crm_compact_stats8(records, waiting, impl.tier_table.data(), impl.levels.data(), n, impl.options.compact_tolerance, means,
-                               vars, nullptr, nullptr);
-            for (int r = 0; r < waiting; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
-            waiting = 0;
+            impl.compact_stats8(records, count, means, vars, nullptr, nullptr);
+            for (int r = 0; r < count; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
         };
         for (std::size_t i = range.begin(); i != range.end(); ++i) {
             const auto& leaf = *leaves[i];
@@ -344,9 +341,7 @@ void Map::save(const std::string& path) const {
                 if (impl.caches_variance()) {
                     std_leaf->setValueOnly(v.pos(), std::sqrt(impl.var[slot]));
                 } else if (impl.hist_slot(slot) < 0) {
-                    records[waiting] = impl.compact[slot];
-                    std_of[waiting] = {std_leaf, v.pos()};
-                    if (++waiting == 8) settle();
+                    waiting.push(impl.compact[slot], StdAt{std_leaf, v.pos()}, settle);
                 } else {
                     float m, var;
                     impl.read_belief(slot, b.data());
@@ -355,7 +350,7 @@ void Map::save(const std::string& path) const {
                 }
             }
         }
-        if (waiting > 0) settle();
+        waiting.flush(settle);
     });
 
     openvdb::MetaMap meta;
@@ -774,26 +769,22 @@ Map Map::load(const std::string& path) {
             // each record's belief): its masses must sum to 1, as store_voxel checks a histogram's (a record
             // whose sums are large enough to overflow its log-masses fails here), and the mean and std saved
             // beside it must be its own.
-            struct Waiting {
+            struct Saved {
                 std::size_t slot;
                 openvdb::Coord voxel;
-                float saved_mean, saved_std;
+                float mean, std;
             };
-            crm_compact records[8];
-            Waiting waiting[8];
-            int n_waiting = 0;
-            auto settle = [&] {
+            detail::CompactEights<Saved> waiting;
+            auto settle = [&](const crm_compact* records, const Saved* saved, int count) {
                 float means[8], vars[8], totals[8];
-                crm_compact_stats8(records, n_waiting, impl->tier_table.data(), impl->levels.data(), o.levels, o.compact_tolerance,
-                                   means, vars, nullptr, totals);
-                for (int r = 0; r < n_waiting; ++r) {
+                impl->compact_stats8(records, count, means, vars, nullptr, totals);
+                for (int r = 0; r < count; ++r) {
                     if (!(std::fabs(double(totals[r]) - 1.0) < 1e-3))
-                        load_error(path, "belief of voxel ", waiting[r].voxel, " sums to ", totals[r]);
-                    if (means[r] != waiting[r].saved_mean || std::sqrt(vars[r]) != waiting[r].saved_std)
-                        load_error(path, "occupancy_mean/occupancy_std of voxel ", waiting[r].voxel, " disagree with its belief");
-                    impl->mean[waiting[r].slot] = means[r];
+                        load_error(path, "belief of voxel ", saved[r].voxel, " sums to ", totals[r]);
+                    if (means[r] != saved[r].mean || std::sqrt(vars[r]) != saved[r].std)
+                        load_error(path, "occupancy_mean/occupancy_std of voxel ", saved[r].voxel, " disagree with its belief");
+                    impl->mean[saved[r].slot] = means[r];
                 }
-                n_waiting = 0;
             };
             for_each_saved_voxel(*impl->index, *mean, *std_grid, [&](std::size_t, const openvdb::Coord& voxel, float saved_mean,
                                                                      float saved_std) {
@@ -807,14 +798,14 @@ Map Map::load(const std::string& path) {
                 }
                 crm_compact c;
                 std::memcpy(&c, record, sizeof c);
-                records[n_waiting] = checked_compact(c, voxel, path);
-                waiting[n_waiting] = {impl->size(), voxel, saved_mean, saved_std};
-                impl->compact.push_back(records[n_waiting]);  // a compact record exists only in a tiered map
+                c = checked_compact(c, voxel, path);
+                const std::size_t slot = impl->size();
+                impl->compact.push_back(c);  // a compact record exists only in a tiered map
                 impl->hist.push_back(-1);
                 impl->mean.push_back(0.0f);  // its mean when it settles
-                if (++n_waiting == 8) settle();
+                waiting.push(c, Saved{slot, voxel, saved_mean, saved_std}, settle);
             });
-            if (n_waiting > 0) settle();
+            waiting.flush(settle);
             section.finish();
         } else {
             // Versions 1 to 3: every voxel's masses and compact fields, gathered one grid at a time.

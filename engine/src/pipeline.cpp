@@ -437,19 +437,16 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
         std::size_t skipped = 0;
         const std::size_t record_bytes = map.pool.record_bytes();
         // Compact voxels that took all their factors wait here, up to eight, for the means and bounds of
-        // their beliefs (crm_compact_stats8: the values crm_update_compact gives one at a time).
-        std::size_t waiting[8];
-        crm_compact records[8];
-        int n_waiting = 0;
-        auto settle = [&] {
+        // their beliefs (the values crm_update_compact gives one at a time).
+        CompactEights<std::size_t> waiting;  // tag: the touched voxel
+        auto settle = [&](const crm_compact* records, const std::size_t* voxel, int n) {
             float means[8];
             double bounds[8];
-            crm_compact_stats8(records, n_waiting, map.tier_table.data(), map.levels.data(), n_levels, tolerance, means, nullptr, bounds, nullptr);
-            for (int r = 0; r < n_waiting; ++r) {
-                map.mean[std::size_t(b.voxel_slot[waiting[r]])] = means[r];
-                b.tier_promote[waiting[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);
+            map.compact_stats8(records, n, means, nullptr, bounds, nullptr);
+            for (int r = 0; r < n; ++r) {
+                map.mean[std::size_t(b.voxel_slot[voxel[r]])] = means[r];
+                b.tier_promote[voxel[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);
             }
-            n_waiting = 0;
         };
         auto ahead = [&](std::size_t v) {
             const auto slot = std::size_t(b.voxel_slot[v]);
@@ -490,11 +487,9 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
                 b.tier_promote[v] = 1;
                 continue;
             }
-            waiting[n_waiting] = v;
-            records[n_waiting] = map.compact[slot];
-            if (++n_waiting == 8) settle();
+            waiting.push(map.compact[slot], v, settle);
         }
-        if (n_waiting > 0) settle();
+        waiting.flush(settle);
         skipped_total.local() += skipped;
     });
     std::size_t skipped = skipped_total.combine(std::plus<std::size_t>());
