@@ -246,7 +246,7 @@ TEST(Backends, HostChangesBetweenDeviceBatchesKeepTheMapCoherent) {
 // here two sensors 3 km apart at 1 mm voxels) runs through the host's stages where whole batches run on
 // the device (a device copy, and in place), and the device index learns the voxels the host made: the device batches after it reach further along the same
 // beams, through voxels the host batch made, and every call ends where the cpu backend ends, bit for bit.
-// Only the far batches send steps (with a device copy: in place the kernels read them where they lie).
+// Only the far batches send steps (with a device copy; in place, the voxels the host made).
 TEST(Backends, BatchesBeyondTheDeviceKeysTakeTheHostsStages) {
     if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
     crmap::MapOptions mo;
@@ -284,9 +284,13 @@ TEST(Backends, BatchesBeyondTheDeviceKeysTakeTheHostsStages) {
                 if (backend != Backend::OpenCL || k == 0) continue;
                 const std::size_t steps = s.voxel_updates + s.updates_skipped;
                 if (k % 2 == 1) {
-                    if (*mode.copy_map) {
+                    // The host's stages: a device copy receives the steps; in place the kernels read them
+                    // where they lie, and what goes in is each voxel the host made, for the device index
+                    // ((i, j, k, slot): 16 bytes).
+                    if (*mode.copy_map)
                         EXPECT_GE(s.device_bytes_in, steps * sizeof(crm_step)) << "call " << k;
-                    }
+                    else
+                        EXPECT_GE(s.device_bytes_in, s.voxels_created * 4 * sizeof(std::int32_t)) << "call " << k;
                 } else {  // rays, and in place the tier table
                     EXPECT_LE(s.device_bytes_in, 64 * s.rays + map.tier_table().size() * sizeof(float)) << "call " << k;
                 }
