@@ -232,34 +232,44 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
     return h;
 }
 
-// PCL packs red, green, blue (and alpha) into one rgb field and keeps its offsets only when they come
-// as red, green, blue in that order, one byte each: green and blue without red before a float made it
-// abort on an assert (a fuzz find). So colours come whole (or red alone, which it reads) or not at all.
+// PCL packs the vertex colours into one 4-byte rgb field, and only colours of type uchar (uint8): red
+// adds the field and marks where it goes, blue writes it, green only waits for blue, alpha amends it (a
+// char red or a float green is an ordinary property to PCL). So its record's size and the offsets it
+// writes at agree only when its colours come whole: red, green, blue (and alpha), in that order. Anything
+// else writes past its records (a char red before uchar green and blue, or green and blue without red
+// before a float, aborted on its asserts: fuzz finds) or shifts the properties after them (red alone
+// leaves x y z after it in the wrong places; as the last property it shifts nothing).
 void check_ply_colours(const PlyHeader& h, const std::string& path) {
     for (const char* prefix : {"", "diffuse_"}) {
         const std::string p(prefix);
-        auto at = [&](const std::string& name) {
-            for (std::size_t i = 0; i < h.vertex_props.size(); ++i)
-                if (h.vertex_props[i].second == p + name) return long(i);
-            return -1L;
-        };
-        const long r = at("red"), g = at("green"), b = at("blue"), a = at("alpha");
-        if (r < 0 && g < 0 && b < 0 && a < 0) continue;
-        const bool bytes = [&] {
-            for (long i : {r, g, b, a})
-                if (i >= 0 && ply_type_size(h.vertex_props[std::size_t(i)].first) != 1) return false;
-            return true;
-        }();
-        const bool red_alone = r >= 0 && g < 0 && b < 0 && a < 0;
-        const bool whole = r >= 0 && g == r + 1 && b == r + 2 && (a < 0 || a == r + 3);
-        if (!(red_alone || whole) || !bytes)
-            ply_fail(path, h.vertex_line, "vertex colours must be " + p + "red, " + p + "green, " + p + "blue (and " + p +
-                                              "alpha), one byte each, together and in that order (or " + p + "red alone)");
+        const char* names[4] = {"red", "green", "blue", "alpha"};  // PCL amends for "alpha" only, unprefixed
+        const int kinds = p.empty() ? 4 : 3;
+        long at[4] = {-1, -1, -1, -1};
+        bool twice = false, any = false;
+        for (std::size_t i = 0; i < h.vertex_props.size(); ++i) {
+            const std::string& type = h.vertex_props[i].first;
+            if (type != "uchar" && type != "uint8") continue;
+            for (int k = 0; k < kinds; ++k)
+                if (h.vertex_props[i].second == p + names[k]) {
+                    twice = twice || at[k] >= 0;
+                    at[k] = long(i);
+                    any = true;
+                }
+        }
+        if (!any) continue;
+        const long r = at[0], last = long(h.vertex_props.size()) - 1;
+        const bool whole = r >= 0 && at[1] == r + 1 && at[2] == r + 2 && (at[3] < 0 || at[3] == r + 3);
+        const bool red_last = r == last && at[1] < 0 && at[2] < 0 && at[3] < 0;
+        if (twice || !(whole || red_last))
+            ply_fail(path, h.vertex_line, "vertex colours of type uchar must be " + p + "red, " + p + "green, " + p + "blue" +
+                                              (p.empty() ? " (and alpha)" : "") +
+                                              ", each once, together and in that order (or " + p + "red alone, last)");
     }
 }
 
 // The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
-// element's count × the least bytes one of its records takes must fit what follows the header; PCL
+// element's count × the least bytes one of its records takes must fit what follows the header (and an
+// element with records has properties); PCL
 // asserts (an abort) or allocates num_cols × num_rows whatever the vertex count says, so they must agree.
 void check_ply_header(const std::string& bytes, const std::string& path) {
     const PlyHeader h = read_ply_header(bytes, path);
@@ -279,6 +289,10 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
     const std::uint64_t left = bytes.size() - h.data_offset;
     std::uint64_t total = 0;
     for (const PlyHeader::Element& e : h.elements) {
+        // A record without properties takes no bytes, so no size check bounds its count, and PCL's
+        // reader loops once per claimed record (2^64 of them in a 100-byte file: a fuzz find).
+        if (e.min_bytes == 0 && e.count > 0)
+            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records but has no properties");
         std::uint64_t need = 0;
         if (!detail::mul_u64(e.count, e.min_bytes, &need) || total + need < total)
             ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");

@@ -352,6 +352,10 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     write_bytes(dir + "/h.ply", "ply\nformat binary_little_endian 1.0\nelement vertex 1099511627776\nproperty float x\n"
                                 "property float y\nproperty float z\nend_header\n" + std::string(12, '\0'));
     expect_ply_error(dir + "/h.ply", "h.ply:3: element vertex claims 1099511627776");
+    // Records without properties take no bytes: PCL looped once per claimed record (a fuzz find).
+    write_bytes(dir + "/e.ply", "ply\nformat binary_little_endian 1.0\nelement foo 18446744073709551615\nelement vertex 1\n"
+                                "property float x\nproperty float y\nproperty float z\nend_header\n" + std::string(12, '\0'));
+    expect_ply_error(dir + "/e.ply", "e.ply:3: element foo claims 18446744073709551615 records but has no properties");
     // truncated binary data, no z, not a PLY, missing file.
     write_bytes(dir + "/t.ply", bin.substr(0, bin.size() - 5));
     EXPECT_THROW(cs::read_ply(dir + "/t.ply"), crmap::FormatError);
@@ -373,11 +377,28 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     write_bytes(dir + "/l.ply", head + "property float x\nproperty float y\nproperty float z\nproperty list uchar float n\n"
                                        "end_header\n1 2 3 1 0\n4 5 6 1 0\n");
     expect_ply_error(dir + "/l.ply", "l.ply:7: a list property in the vertex element");
-    // Colours come whole or not at all: PCL aborted on green and blue without red before a float (a
-    // fuzz find); red, green, blue in order, one byte each, read.
+    // uchar colours come whole or not at all: PCL aborted on green and blue without red before a float
+    // (a fuzz find); red, green, blue in order read.
     write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar green\n"
                                        "property uchar blue\nproperty float m\nend_header\n1 2 3 4 5 0.5\n4 5 6 7 8 0.5\n");
-    expect_ply_error(dir + "/c.ply", "vertex colours must be red, green, blue");
+    expect_ply_error(dir + "/c.ply", "vertex colours of type uchar must be red, green, blue");
+    // A char red is an ordinary property to PCL, so the uchar green and blue after it came without red
+    // and overran the records (a fuzz find); red alone made PCL shift x y z after it.
+    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty char red\n"
+                                       "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
+                                       "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
+    expect_ply_error(dir + "/c.ply", "c.ply:10: vertex colours of type uchar must be");
+    write_bytes(dir + "/c.ply", head + "property uchar red\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
+                                       "4 1 2 3\n7 4 5 6\n");
+    expect_ply_error(dir + "/c.ply", "vertex colours of type uchar must be");
+    write_bytes(dir + "/c.ply", head + "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar red\n"
+                                       "property float x\nproperty float y\nproperty float z\nend_header\n"
+                                       "4 5 6 4 1 2 3\n7 8 9 7 4 5 6\n");
+    expect_ply_error(dir + "/c.ply", "each once");
+    // Colours of other types are ordinary properties, to PCL and here.
+    write_bytes(dir + "/c.ply", head + "property char red\nproperty float green\nproperty float x\nproperty float y\n"
+                                       "property float z\nend_header\n-4 0.5 1 2 3\n7 0.5 4 5 6\n");
+    EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
     write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar red\n"
                                        "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
                                        "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
