@@ -3,10 +3,15 @@
 
 #include <gtest/gtest.h>
 
+#include <sys/stat.h>
+#include <unistd.h>
+
 #include <cstdint>
 #include <cstdlib>
+#include <filesystem>
+#include <mutex>
 #include <string>
-#include <sys/stat.h>
+#include <system_error>
 #include <vector>
 
 #include "crmap/errors.h"
@@ -92,13 +97,52 @@ inline bool have_opencl() {
     }
 }
 
-/// A fresh, empty temporary directory.
+/// The directories temp_dir made in this process, removed with their files once every test has run,
+/// unless one failed (then they stay for a look, as they do with CRMAP_KEEP_TEST_DIRS set). A forked
+/// child (the tests that kill a saving process) leaves by _exit or SIGKILL and removes nothing.
+class TempDirs : public ::testing::Environment {
+public:
+    static TempDirs& instance() {
+        static TempDirs* dirs = [] {
+            auto* d = new TempDirs;
+            ::testing::AddGlobalTestEnvironment(d);  // gtest owns it
+            return d;
+        }();
+        return *dirs;
+    }
+    void add(const std::string& dir) {
+        std::lock_guard<std::mutex> lock(mutex_);
+        dirs_.push_back(dir);
+    }
+    void TearDown() override {
+        const char* keep = std::getenv("CRMAP_KEEP_TEST_DIRS");
+        if ((keep && *keep) || !::testing::UnitTest::GetInstance()->Passed() || ::getpid() != owner_) return;
+        std::lock_guard<std::mutex> lock(mutex_);
+        for (const std::string& dir : dirs_) {
+            std::error_code ignored;
+            std::filesystem::remove_all(dir, ignored);
+        }
+        dirs_.clear();
+    }
+
+private:
+    std::mutex mutex_;
+    std::vector<std::string> dirs_;
+    const pid_t owner_ = ::getpid();
+};
+
+// Registered before RUN_ALL_TESTS starts, as gtest wants its environments.
+inline const bool kTempDirsRegistered = (TempDirs::instance(), true);
+
+/// A fresh, empty temporary directory, removed after the run (TempDirs).
 inline std::string temp_dir(const std::string& tag) {
     std::string tmpl = "/tmp/crmap-test-" + tag + "-XXXXXX";
     std::vector<char> buf(tmpl.begin(), tmpl.end());
     buf.push_back('\0');
     const char* d = ::mkdtemp(buf.data());
-    return d ? std::string(d) : std::string();
+    if (!d) return std::string();
+    TempDirs::instance().add(d);
+    return d;
 }
 
 /// Sets an environment variable for a scope ("" unsets it) and restores its earlier value.
