@@ -4,6 +4,12 @@ BUILD ?= build
 PYTHON ?= /usr/bin/python3
 JOBS ?= $(shell nproc)
 CMAKE_ARGS ?=
+# The main build's compiler. Clang 14's code maps the HKU keyframes about 10 % faster than GCC 12's, to
+# the same bits (docs/performance.md, "Compiler"); test-minimal and the sanitizer builds use the
+# system's default compiler (GCC), so both compilers build and pass the suite. Set CRMAP_CC=gcc
+# CRMAP_CXX=g++ for a GCC build (a build folder keeps the compiler it was configured with).
+CRMAP_CC ?= clang
+CRMAP_CXX ?= clang++
 
 .PHONY: all deps configure build test test-minimal demo sanitize tsan fuzz check-all clean
 
@@ -14,7 +20,7 @@ deps:
 
 configure: deps
 	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release -DCRMAP_NATIVE_ARCH=ON \
-	  -DCRMAP_PYTHON_EXECUTABLE=$(PYTHON) $(CMAKE_ARGS)
+	  -DCMAKE_C_COMPILER=$(CRMAP_CC) -DCMAKE_CXX_COMPILER=$(CRMAP_CXX) -DCRMAP_PYTHON_EXECUTABLE=$(PYTHON) $(CMAKE_ARGS)
 
 build: configure
 	cmake --build $(BUILD) -j$(JOBS)

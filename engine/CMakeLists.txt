@@ -29,6 +29,9 @@ target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE cr
 
 if(CRMAP_HAVE_OPENCL)
   target_sources(crmap_engine PRIVATE src/opencl_backend.cpp ${CRMAP_KERNEL_SOURCE_CPP})
+  # The kernels are one string literal, longer than the 65,536 characters -Wpedantic (Clang's) holds
+  # every compiler to.
+  set_source_files_properties(${CRMAP_KERNEL_SOURCE_CPP} PROPERTIES COMPILE_OPTIONS -Wno-overlength-strings)
   target_link_libraries(crmap_engine PRIVATE OpenCL::OpenCL)
 else()
   target_sources(crmap_engine PRIVATE src/opencl_unavailable.cpp)

@@ -193,6 +193,8 @@ TEST(HostileInputs, TheBoundStopsAReaderThatAllocatesWhatAFileClaims) {
     const ChildOutcome r = run_bounded(kMemorySlack, [] {
         std::vector<unsigned char> raw(std::size_t(65536) * (65536 * 8 + 1));
         raw[raw.size() / 2] = 1;
+        // The buffer escapes, so that no compiler may leave the allocation out (Clang elided it).
+        asm volatile("" : : "r"(raw.data()) : "memory");
     });
     ASSERT_TRUE(r.failure.empty()) << r.failure;
     EXPECT_EQ(r.kind, 'A');

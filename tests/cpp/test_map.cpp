@@ -176,7 +176,6 @@ TEST(Map, MemoryAccountingCoversThePool) {
 TEST(MapFile, SaveLoadIsBitExact) {
     const std::string dir = crmap_test::temp_dir("roundtrip");
     for (int levels : {50, 7}) {
-        MapOptions o;
         Map map = mapped_room(levels, 0.15);
         const std::string path = dir + "/map.vdb";
         map.save(path);

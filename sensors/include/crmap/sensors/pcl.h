@@ -25,6 +25,14 @@
 #include "crmap/sensors/export.h"
 #include "crmap/sensors/lidar.h"
 
+// PCL_ADD_POINT4D and PCL_ADD_RGB declare anonymous structs inside anonymous unions, which Clang's
+// -Wpedantic reports where they expand (GCC stays quiet about macros from system headers).
+#if defined(__clang__)
+#pragma clang diagnostic push
+#pragma clang diagnostic ignored "-Wgnu-anonymous-struct"
+#pragma clang diagnostic ignored "-Wnested-anon-types"
+#endif
+
 namespace crmap {
 
 /// A stored voxel as a PCL point: its centre x, y, z (world frame, m), mean occupancy, standard
@@ -49,6 +57,10 @@ struct EIGEN_ALIGN16 PointCrmRgb {
 };
 
 }  // namespace crmap
+
+#if defined(__clang__)
+#pragma clang diagnostic pop
+#endif
 
 POINT_CLOUD_REGISTER_POINT_STRUCT(crmap::PointCrm,
                                   (float, x, x)(float, y, y)(float, z, z)(float, mean, mean)(float, std, std)(std::uint8_t, state, state))
