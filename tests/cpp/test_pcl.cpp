@@ -377,32 +377,32 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     write_bytes(dir + "/l.ply", head + "property float x\nproperty float y\nproperty float z\nproperty list uchar float n\n"
                                        "end_header\n1 2 3 1 0\n4 5 6 1 0\n");
     expect_ply_error(dir + "/l.ply", "l.ply:7: a list property in the vertex element");
-    // uchar colours come whole or not at all: PCL aborted on green and blue without red before a float
-    // (a fuzz find); red, green, blue in order read.
-    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar green\n"
-                                       "property uchar blue\nproperty float m\nend_header\n1 2 3 4 5 0.5\n4 5 6 7 8 0.5\n");
-    expect_ply_error(dir + "/c.ply", "vertex colours of type uchar must be red, green, blue");
-    // A char red is an ordinary property to PCL, so the uchar green and blue after it came without red
-    // and overran the records (a fuzz find); red alone made PCL shift x y z after it.
-    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty char red\n"
-                                       "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
-                                       "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
-    expect_ply_error(dir + "/c.ply", "c.ply:10: vertex colours of type uchar must be");
-    write_bytes(dir + "/c.ply", head + "property uchar red\nproperty float x\nproperty float y\nproperty float z\nend_header\n"
-                                       "4 1 2 3\n7 4 5 6\n");
-    expect_ply_error(dir + "/c.ply", "vertex colours of type uchar must be");
-    write_bytes(dir + "/c.ply", head + "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar red\n"
-                                       "property float x\nproperty float y\nproperty float z\nend_header\n"
-                                       "4 5 6 4 1 2 3\n7 8 9 7 4 5 6\n");
-    expect_ply_error(dir + "/c.ply", "each once");
-    // Colours of other types are ordinary properties, to PCL and here.
-    write_bytes(dir + "/c.ply", head + "property char red\nproperty float green\nproperty float x\nproperty float y\n"
-                                       "property float z\nend_header\n-4 0.5 1 2 3\n7 0.5 4 5 6\n");
-    EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
-    write_bytes(dir + "/c.ply", head + "property float x\nproperty float y\nproperty float z\nproperty uchar red\n"
-                                       "property uchar green\nproperty uchar blue\nproperty float m\nend_header\n"
-                                       "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n");
-    EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
+    // uchar colours come whole or not at all: PCL aborted on green and blue without red before a float,
+    // and on a char red (an ordinary property to PCL) before uchar green and blue (fuzz finds); red
+    // alone before x y z made PCL shift them. Colours of other types are ordinary properties.
+    const std::string xyz = "property float x\nproperty float y\nproperty float z\n";
+    const struct {
+        std::string properties, data, refused;  // refused: "" if read
+    } colours[] = {
+        {xyz + "property uchar green\nproperty uchar blue\nproperty float m\n", "1 2 3 4 5 0.5\n4 5 6 7 8 0.5\n",
+         "c.ply:9: vertex colours of type uchar must be red, green, blue"},
+        {xyz + "property char red\nproperty uchar green\nproperty uchar blue\nproperty float m\n",
+         "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n", "c.ply:10: vertex colours of type uchar must be"},
+        {"property uchar red\n" + xyz, "4 1 2 3\n7 4 5 6\n", "c.ply:7: vertex colours of type uchar must be"},
+        {"property uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar red\n" + xyz,
+         "4 5 6 4 1 2 3\n7 8 9 7 4 5 6\n", "each once"},
+        {"property char red\nproperty float green\n" + xyz, "-4 0.5 1 2 3\n7 0.5 4 5 6\n", ""},
+        {xyz + "property uchar red\nproperty uchar green\nproperty uchar blue\nproperty float m\n",
+         "1 2 3 4 5 6 0.5\n4 5 6 7 8 9 0.5\n", ""},
+    };
+    for (const auto& c : colours) {
+        SCOPED_TRACE(c.properties);
+        write_bytes(dir + "/c.ply", head + c.properties + "end_header\n" + c.data);
+        if (c.refused.empty())
+            EXPECT_EQ(cs::read_ply(dir + "/c.ply").xyz, (std::vector<float>{1, 2, 3, 4, 5, 6}));
+        else
+            expect_ply_error(dir + "/c.ply", c.refused);
+    }
     // PCL aborted on an obj_info line after blanks (a fuzz find): header lines begin with their keyword.
     write_bytes(dir + "/b.ply", std::string("ply\nformat ascii 1.0\n obj_info is_cyberware_data 0\n") + "element vertex 2\n" + body);
     expect_ply_error(dir + "/b.ply", "b.ply:3: a header line begins with blanks");
