@@ -7,7 +7,7 @@ CMAKE_ARGS ?=
 # The main build's compiler. Clang 14's code maps the HKU keyframes about 10 % faster than GCC 12's, to
 # the same bits (docs/performance.md, "Compiler"); test-minimal and the sanitizer builds use the
 # system's default compiler (GCC), so both compilers build and pass the suite. Set CRMAP_CC=gcc
-# CRMAP_CXX=g++ for a GCC build (a build folder keeps the compiler it was configured with).
+# CRMAP_CXX=g++ for a GCC build (CMake then configures the build folder anew).
 CRMAP_CC ?= clang
 CRMAP_CXX ?= clang++
 

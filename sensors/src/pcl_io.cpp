@@ -269,8 +269,8 @@ void check_ply_colours(const PlyHeader& h, const std::string& path) {
 
 // The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
 // element's count × the least bytes one of its records takes must fit what follows the header (and an
-// element with records has properties); PCL
-// asserts (an abort) or allocates num_cols × num_rows whatever the vertex count says, so they must agree.
+// element with records has properties); PCL asserts (an abort) or allocates num_cols × num_rows
+// whatever the vertex count says, so they must agree.
 void check_ply_header(const std::string& bytes, const std::string& path) {
     const PlyHeader h = read_ply_header(bytes, path);
     if (!h.have_vertex) ply_fail(path, h.end_line, "no vertex element");
@@ -290,7 +290,7 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
     std::uint64_t total = 0;
     for (const PlyHeader::Element& e : h.elements) {
         // A record without properties takes no bytes, so no size check bounds its count, and PCL's
-        // reader loops once per claimed record (2^64 of them in a 100-byte file: a fuzz find).
+        // reader loops once per claimed record (4·10^9 took 12 s; a 150-byte file may claim 2^64 − 1).
         if (e.min_bytes == 0 && e.count > 0)
             ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records but has no properties");
         std::uint64_t need = 0;
