@@ -951,8 +951,6 @@ struct OpenClBackend::BatchMems {
     cl_mem voxel_slot, voxel_begin, order, factors, voxel_index, taken, promote;
 };
 
-// K2, one launch per pool page: page p's voxels are voxel_index[bucket[p] .. bucket[p + 1]), compact voxels
-// (page = number of pages) last.
 namespace {
 
 // The map's side of K2's arguments: its storage and modes, and the buffers of the map's arrays; buffers
@@ -976,6 +974,8 @@ K2Map k2_map(const MapImpl& map, const OpenClBackend::State& s) {
 
 }  // namespace
 
+// K2, one launch per pool page: page p's voxels are voxel_index[bucket[p] .. bucket[p + 1]), compact voxels
+// (page = number of pages) last.
 void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size_t* bucket) {
     State& s = *s_;
     const K2Map k = k2_map(map, s);
