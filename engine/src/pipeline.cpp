@@ -194,39 +194,74 @@ void bucket_by_voxel(Batch& b, bool parallel) {
     b.scratch.resize(2 * n);
     b.factors.resize(n);
     b.order.resize(n);
-    b.voxel_slot.clear();
-    b.voxel_begin.clear();
     if (b.rays.size() == 1) {
         // One ray crosses each voxel once (crm.md §2): ray order is already a grouping by voxel.
+        b.voxel_slot.resize(n);
+        b.voxel_begin.resize(n + 1);
         for (std::size_t k = 0; k < n; ++k) {
             b.order[k] = crm_u32(k);
-            b.voxel_slot.push_back(b.steps[k].slot);
-            b.voxel_begin.push_back(crm_u32(k));
+            b.voxel_slot[k] = b.steps[k].slot;
+            b.voxel_begin[k] = crm_u32(k);
         }
-        b.voxel_begin.push_back(crm_u32(n));
+        b.voxel_begin[n] = crm_u32(n);
         return;
     }
     // Stable sort of (slot, step index) pairs packed in 64 bits by slot, kRadixBits a pass, as many
-    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order.
-    std::int32_t max_slot = 0;
-    for (const crm_step& s : b.steps) max_slot = std::max(max_slot, s.slot);
+    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order. The passes
+    // around the sort (the keys, then the order and each voxel's range) run over fixed chunks of steps.
+    const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
+    auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
+    std::vector<std::int32_t> chunk_max(chunks, 0);
+    std::vector<std::size_t> chunk_voxels(chunks + 1, 0);
     b.sort_keys.resize(n);
     b.sort_tmp.resize(n);
-    for (std::size_t k = 0; k < n; ++k) b.sort_keys[k] = (std::uint64_t(std::uint32_t(b.steps[k].slot)) << 32) | k;
+    for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
+        for (std::size_t c = c0; c < c1; ++c) {
+            const auto [lo, hi] = chunk_range(c);
+            std::int32_t most = 0;
+            for (std::size_t k = lo; k < hi; ++k) {
+                const std::int32_t slot = b.steps[k].slot;
+                most = std::max(most, slot);
+                b.sort_keys[k] = (std::uint64_t(std::uint32_t(slot)) << 32) | k;
+            }
+            chunk_max[c] = most;
+        }
+    });
+    const std::int32_t max_slot = *std::max_element(chunk_max.begin(), chunk_max.end());
     for (int shift = 32; shift < 64 && (std::uint64_t(std::uint32_t(max_slot)) >> (shift - 32)) != 0; shift += kRadixBits) {
         radix_pass(b.sort_keys, b.sort_tmp, shift, parallel);
         b.sort_keys.swap(b.sort_tmp);
     }
-    for (std::size_t k = 0; k < n; ++k) {
-        const std::uint64_t key = b.sort_keys[k];
-        b.order[k] = crm_u32(key);
-        const auto slot = std::int32_t(key >> 32);
-        if (k == 0 || slot != b.voxel_slot.back()) {
-            b.voxel_slot.push_back(slot);
-            b.voxel_begin.push_back(crm_u32(k));
+    // A voxel starts where the slot changes: counted per chunk, then written at the chunk's offset.
+    auto starts_voxel = [&](std::size_t k) { return k == 0 || (b.sort_keys[k] >> 32) != (b.sort_keys[k - 1] >> 32); };
+    for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
+        for (std::size_t c = c0; c < c1; ++c) {
+            const auto [lo, hi] = chunk_range(c);
+            std::size_t voxels = 0;
+            for (std::size_t k = lo; k < hi; ++k) {
+                b.order[k] = crm_u32(b.sort_keys[k]);
+                voxels += starts_voxel(k) ? 1 : 0;
+            }
+            chunk_voxels[c + 1] = voxels;
         }
-    }
-    b.voxel_begin.push_back(crm_u32(n));
+    });
+    std::partial_sum(chunk_voxels.begin(), chunk_voxels.end(), chunk_voxels.begin());
+    const std::size_t n_vox = chunk_voxels[chunks];
+    b.voxel_slot.resize(n_vox);
+    b.voxel_begin.resize(n_vox + 1);
+    for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
+        for (std::size_t c = c0; c < c1; ++c) {
+            const auto [lo, hi] = chunk_range(c);
+            std::size_t at = chunk_voxels[c];
+            for (std::size_t k = lo; k < hi; ++k)
+                if (starts_voxel(k)) {
+                    b.voxel_slot[at] = std::int32_t(b.sort_keys[k] >> 32);
+                    b.voxel_begin[at] = crm_u32(k);
+                    ++at;
+                }
+        }
+    });
+    b.voxel_begin[n_vox] = crm_u32(n);
 }
 
 bool has_groups(const Batch& b) {
@@ -448,7 +483,20 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
                 b.tier_promote[voxel[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);
             }
         };
-        auto ahead = [&](std::size_t v) {
+        // Two stages ahead: the voxel's per-slot words (mean, variance, histogram index) and its first
+        // factors 2·kPrefetchAhead voxels ahead, then, kPrefetchAhead ahead, the record that its (by then
+        // cached) histogram index names. A record prefetched in the same step as the index it depends
+        // on waits for that index's miss, and the loop with it.
+        auto index_ahead = [&](std::size_t v) {
+            const auto slot = std::size_t(b.voxel_slot[v]);
+            prefetch(&map.mean[slot], sizeof(float));
+            if (map.caches_variance()) prefetch(&map.var[slot], sizeof(float));
+            if (tiered) prefetch(&map.hist[slot], sizeof(std::int32_t));
+            const crm_u32* order = b.order.data() + b.voxel_begin[v];
+            const crm_u32 count = std::min<crm_u32>(b.voxel_begin[v + 1] - b.voxel_begin[v], 4);
+            for (crm_u32 k = 0; k < count; ++k) prefetch(&b.factors[order[k]], sizeof(crm_factor));
+        };
+        auto record_ahead = [&](std::size_t v) {
             const auto slot = std::size_t(b.voxel_slot[v]);
             const std::int32_t h = map.hist_slot(slot);
             if (h >= 0)
@@ -456,15 +504,12 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
             else
                 prefetch(&map.compact[slot], sizeof(crm_compact));
         };
-        for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v) ahead(v);
+        constexpr std::size_t kIndexAhead = 2 * kPrefetchAhead;
+        for (std::size_t v = begin; v < std::min(end, begin + kIndexAhead); ++v) index_ahead(v);
+        for (std::size_t v = begin; v < std::min(end, begin + kPrefetchAhead); ++v) record_ahead(v);
         for (std::size_t v = begin; v < end; ++v) {
-            if (v + kPrefetchAhead < end) {
-                ahead(v + kPrefetchAhead);
-                const auto slot_ahead = std::size_t(b.voxel_slot[v + kPrefetchAhead]);
-                prefetch(&map.mean[slot_ahead], sizeof(float));
-                if (map.caches_variance()) prefetch(&map.var[slot_ahead], sizeof(float));
-                if (tiered) prefetch(&map.hist[slot_ahead], sizeof(std::int32_t));
-            }
+            if (v + kIndexAhead < end) index_ahead(v + kIndexAhead);
+            if (v + kPrefetchAhead < end) record_ahead(v + kPrefetchAhead);
             const auto slot = std::size_t(b.voxel_slot[v]);
             const crm_u32* order = b.order.data() + b.voxel_begin[v];
             const int count = int(b.voxel_begin[v + 1] - b.voxel_begin[v]);
