@@ -199,6 +199,14 @@ __kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __glob
     int n_waiting = 0, skipped = 0;
     for (size_t v = first; v < last; ++v) {
 #if CRM_PREFETCHES
+        /* Two stages, as the host's belief pass: the histogram index and the first factors twice as far
+         * ahead, then the record that the (by then cached) index names. */
+        if (v + 2 * CRM_PREFETCH_AHEAD < n_voxels) {
+            const uint va = v + 2 * CRM_PREFETCH_AHEAD;
+            if (tiered) crm_prefetch(hist + voxel_slot[va], sizeof(int));
+            const uint fa = voxel_begin[va], fn = voxel_begin[va + 1] - fa;
+            for (uint k = 0; k < fn && k < 4; ++k) crm_prefetch(factors + order[fa + k], sizeof(crm_factor));
+        }
         if (v + CRM_PREFETCH_AHEAD < n_voxels) {
             const size_t sa = (size_t)voxel_slot[v + CRM_PREFETCH_AHEAD];
             const int ha = tiered ? hist[sa] : (int)sa;
