@@ -429,11 +429,12 @@ VoxelState Map::classify(const float* belief, float std, const StateThresholds& 
     // A call the prior alone would make (free, for a prior with a small mean) needs evidence: σ narrowed
     // below unknown_std_fraction of the prior's. A call against the prior is evidence by itself, however
     // wide the belief still is (a wall voxel's σ grows above a small-mean prior's as its mean rises).
+    // The prior's probability is needed only for a call that σ alone does not allow.
     const double p = detail::probability_above(belief, levels(), t.occupied_level);
-    const double p_prior = detail::probability_above(impl_->prior.data(), levels(), t.occupied_level);
     const bool narrowed = std <= t.unknown_std_fraction * prior_std();
-    if (p >= t.occupied_probability) return (p_prior < t.occupied_probability || narrowed) ? VoxelState::Occupied : VoxelState::Unknown;
-    if (p <= t.free_probability) return (p_prior > t.free_probability || narrowed) ? VoxelState::Free : VoxelState::Unknown;
+    auto p_prior = [&] { return detail::probability_above(impl_->prior.data(), levels(), t.occupied_level); };
+    if (p >= t.occupied_probability) return (narrowed || p_prior() < t.occupied_probability) ? VoxelState::Occupied : VoxelState::Unknown;
+    if (p <= t.free_probability) return (narrowed || p_prior() > t.free_probability) ? VoxelState::Free : VoxelState::Unknown;
     return VoxelState::Unknown;
 }
 
@@ -502,8 +503,16 @@ void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const 
         VoxelView v;
         v.index = {c.x(), c.y(), c.z()};
         v.mean = impl_->mean[s];
-        v.std = std::sqrt(impl_->variance(s, belief.data()));
+        // One materialisation serves the belief and, where no variance is cached, the std.
         impl_->read_belief(s, belief.data());
+        float var = 0.0f;
+        if (impl_->caches_variance()) {
+            var = impl_->var[s];
+        } else {
+            float m;
+            crm_belief_stats(belief.data(), impl_->levels.data(), levels(), &m, &var);
+        }
+        v.std = std::sqrt(var);
         v.belief = belief.data();
         fn(v);
     }
