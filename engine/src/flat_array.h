@@ -88,6 +88,15 @@ public:
         for (std::size_t i = size_; i < count; ++i) data_[i] = value;
         size_ = count;
     }
+    /// Grows the size by `count` (the capacity as resize grows it) and returns the first new value, which
+    /// the caller must fill: memory the system gives is zero, but a grown block's tail is unspecified.
+    T* extend(std::size_t count) {
+        const std::size_t old = size_;
+        if (count > std::size_t(-1) / sizeof(T) - old) throw std::bad_alloc();
+        if (old + count > capacity_) reserve(old + count > 2 * capacity_ ? old + count : 2 * capacity_);
+        size_ = old + count;
+        return data_ + old;
+    }
     void push_back(const T& value) { resize(size_ + 1, value); }
     void clear() { size_ = 0; }
 

@@ -269,25 +269,31 @@ std::uint64_t MapImpl::next_topology() {
 
 void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     topology = next_topology();
-    if (tiered()) {
-        // A new voxel is a compact record of no evidence: its index entry, its mean, its record and its
-        // histogram index (44 bytes).
-        compact.resize(compact.size() + count, crm_compact{});
-        hist.resize(hist.size() + count, -1);
-        mean.resize(mean.size() + count, prior_mean);
-        return;
-    }
-    const std::size_t first = pool.grow(count);
-    mean.resize(first + count, prior_mean);
-    if (caches_variance()) var.resize(first + count, prior_var);
+    // A new voxel is, with the lean tier, a compact record of no evidence: its index entry, its mean, its
+    // record and its histogram index (44 bytes); without it, a histogram holding the prior and its cached
+    // statistics. Filled in parallel: the first touch of fresh pages (the kernel zeroing them) is most of
+    // the cost.
+    const bool tier = tiered();
+    const std::size_t first = tier ? mean.size() : pool.grow(count);
+    crm_compact* records = tier ? compact.extend(count) : nullptr;
+    std::int32_t* index = tier ? hist.extend(count) : nullptr;
+    float* means = mean.extend(count);
+    float* vars = caches_variance() ? var.extend(count) : nullptr;
     auto fill = [&](std::size_t lo, std::size_t hi) {
-        for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(s), prior_record.data(), prior_record.size());
+        std::fill(means + lo, means + hi, prior_mean);
+        if (vars) std::fill(vars + lo, vars + hi, prior_var);
+        if (tier) {
+            std::fill(records + lo, records + hi, crm_compact{});
+            std::fill(index + lo, index + hi, std::int32_t(-1));
+        } else {
+            for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(first + s), prior_record.data(), prior_record.size());
+        }
     };
     if (parallel && count > 4096)
-        tbb::parallel_for(tbb::blocked_range<std::size_t>(first, first + count, 1024),
+        tbb::parallel_for(tbb::blocked_range<std::size_t>(0, count, 1024),
                           [&](const tbb::blocked_range<std::size_t>& r) { fill(r.begin(), r.end()); });
     else
-        fill(first, first + count);
+        fill(0, count);
 }
 
 void MapImpl::truncate_voxels(std::size_t slots, std::size_t records) {
