@@ -5,6 +5,8 @@
 
 #include <tbb/task_arena.h>
 
+#include <chrono>
+
 #include "crmap/errors.h"
 #include "hku_frames.h"
 #include "machine.h"
@@ -42,19 +44,35 @@ std::vector<CrmConfig> crm_configs(const ThroughputOptions& opt) {
     return configs;
 }
 
+// A configuration as the progress lines name it ("float32 τ=0.03"; nothing for OctoMap).
+std::string config_label(const std::string& backend, const CrmConfig& c) {
+    return backend == "octomap" ? "" : c.storage + (c.tolerance > 0 ? " τ=" + printf_string("%g", c.tolerance) : "");
+}
+
 // The repeats of every configuration of one (voxel size, backend), appended to `runs` in the order of
 // `configs`: the first run of each keeps its map and figures, later ones add their times.
 void run_configs(double s, const std::string& backend, const std::vector<CrmConfig>& configs,
                  const std::vector<WorldScan>& scans, const ThroughputOptions& opt, detail::PeakResident& resident,
                  std::vector<RawRun>& runs) {
     const std::size_t first = runs.size();
+    // Each CRM configuration first maps the first keyframe, untimed, so that one-off costs are not counted
+    // in its runs: an OpenCL driver compiles each kernel at its first launch (PoCL: about 2 s on this
+    // project's 2-core machines with a cold kernel cache, which it then keeps across processes).
+    if (backend != "octomap" && !scans.empty())
+        for (const CrmConfig& c : configs) {
+            say(opt, printf_string("  %.2f m  %-10s %-16s warm-up (first keyframe, untimed) ... ", s, backend.c_str(),
+                                   config_label(backend, c).c_str()));
+            const auto t0 = std::chrono::steady_clock::now();
+            const RawRun w = detail::run_crm(backend, c, s, std::vector<WorldScan>(scans.begin(), scans.begin() + 1), opt);
+            say(opt, w.ok ? printf_string("%.2f s\n", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count())
+                          : "skipped: " + w.note + "\n");
+        }
     for (int rep = 0; rep < opt.repeats; ++rep)
         for (std::size_t q = 0; q < configs.size(); ++q) {
             // Rotated each repeat, so no configuration always runs first (or after the largest map).
             const std::size_t which = (q + std::size_t(rep)) % configs.size();
             const CrmConfig& c = configs[which];
-            const std::string label =
-                backend == "octomap" ? "" : c.storage + (c.tolerance > 0 ? " τ=" + printf_string("%g", c.tolerance) : "");
+            const std::string label = config_label(backend, c);
             say(opt, printf_string("  %.2f m  %-10s %-16s run %d ... ", s, backend.c_str(), label.c_str(), rep + 1));
             resident.start();
             RawRun r = backend == "octomap" ? detail::run_octomap(s, scans, opt) : detail::run_crm(backend, c, s, scans, opt);
