@@ -201,8 +201,8 @@ void BM_UpdateCompactVoxel(benchmark::State& state) {
 BENCHMARK(BM_UpdateCompactVoxel);
 
 // The statistics (mean and error bound) of compact records, one at a time (crm_compact_belief, as a
-// GPU's work-item and the queries take them) and eight at a time (crm_compact_stats8, as the host's
-// belief pass and a CPU device's do), per record: 1,024 records of 40–440 passes, near-identities and pass-throughs, and
+// GPU's work-item and the queries take them) and CRM_COMPACT_BATCH at a time (crm_compact_stats16, as
+// the host's belief pass and a CPU device's do), per record: 1,024 records of 40–440 passes, near-identities and pass-throughs, and
 // up to two lines (range(0)), in cache.
 std::vector<crm_compact> stats_records(int lines) {
     std::vector<crm_compact> records(1024);
@@ -238,23 +238,23 @@ void BM_CompactStatsOneAtATime(benchmark::State& state) {
     state.SetItemsProcessed(state.iterations());
 }
 BENCHMARK(BM_CompactStatsOneAtATime)->Arg(0)->Arg(2);
-void BM_CompactStatsEightAtATime(benchmark::State& state) {
+void BM_CompactStatsTogether(benchmark::State& state) {
     crmap::MapOptions mo;
     const crmap::Map map(mo);
     const auto records = stats_records(int(state.range(0)));
     std::size_t i = 0;
     for (auto _ : state) {
-        float mean[8];
-        double bound[8];
-        crm_compact_stats8(&records[i], 8, map.tier_table().data(), map.level_values().data(), map.levels(), mo.compact_tolerance, mean,
+        float mean[CRM_COMPACT_BATCH];
+        double bound[CRM_COMPACT_BATCH];
+        crm_compact_stats16(&records[i], CRM_COMPACT_BATCH, map.tier_table().data(), map.level_values().data(), map.levels(), mo.compact_tolerance, mean,
                            nullptr, bound, nullptr);
         benchmark::DoNotOptimize(mean);
         benchmark::DoNotOptimize(bound);
-        i = (i + 8) % records.size();
+        i = (i + CRM_COMPACT_BATCH) % records.size();
     }
-    state.SetItemsProcessed(8 * state.iterations());
+    state.SetItemsProcessed(CRM_COMPACT_BATCH * state.iterations());
 }
-BENCHMARK(BM_CompactStatsEightAtATime)->Arg(0)->Arg(2);
+BENCHMARK(BM_CompactStatsTogether)->Arg(0)->Arg(2);
 
 // Integration of one simulated 5,760-ray sweep per backend (0: sequential, 1: cpu, 2: opencl),
 // rays per second.

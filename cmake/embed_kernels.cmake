@@ -1,11 +1,14 @@
 # Concatenates the kernel sources into one OpenCL C string embedded in the library (no runtime path),
 # with its SHA-256 so that driver program caches are keyed by the exact text.
-# Inputs: TYPES, MATH, CL, PIPELINE (paths), OUT (generated .cpp).
+# Inputs: TYPES, LANES, MATH, CL, PIPELINE (paths), OUT (generated .cpp). crm_lanes.h is written out at
+# each of its includes (crm_math.h includes it once per lane width).
 file(READ ${TYPES} types)
+file(READ ${LANES} lanes)
 file(READ ${MATH} math)
 file(READ ${CL} cl)
 file(READ ${PIPELINE} pipeline)
 string(REPLACE "#include \"crm_types.h\"" "/* crm_types.h is inlined above */" math "${math}")
+string(REPLACE "#include \"crm_lanes.h\"" "${lanes}" math "${math}")
 string(REPLACE "#include \"crm_math.h\"" "/* crm_math.h is inlined above */" cl "${cl}")
 set(source "${types}\n${math}\n${cl}\n${pipeline}")
 string(SHA256 hash "${source}")

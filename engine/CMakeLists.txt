@@ -4,10 +4,12 @@ set(CRMAP_KERNEL_SOURCE_CPP ${CMAKE_CURRENT_BINARY_DIR}/kernel_source.cpp)
 add_custom_command(
   OUTPUT ${CRMAP_KERNEL_SOURCE_CPP}
   COMMAND ${CMAKE_COMMAND} -DTYPES=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h
+          -DLANES=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_lanes.h
           -DMATH=${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h -DCL=${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl
           -DPIPELINE=${CRMAP_KERNEL_DIR}/cl/crm_pipeline.cl
           -DOUT=${CRMAP_KERNEL_SOURCE_CPP} -P ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
-  DEPENDS ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h
+  DEPENDS ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_types.h ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_lanes.h
+          ${CRMAP_KERNEL_DIR}/include/crmap/kernels/crm_math.h
           ${CRMAP_KERNEL_DIR}/cl/crm_kernels.cl ${CRMAP_KERNEL_DIR}/cl/crm_pipeline.cl
           ${PROJECT_SOURCE_DIR}/cmake/embed_kernels.cmake
   COMMENT "Embedding the OpenCL kernel sources")

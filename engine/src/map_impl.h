@@ -172,11 +172,11 @@ struct MapImpl {
     void expand(const crm_compact& c, float* out) const {
         crm_compact_expand(c, tier_table.data(), levels.data(), options.levels, out);
     }
-    /// The statistics of 1 ≤ count ≤ 8 compact records at once (crm_compact_stats8 with this map's tables:
-    /// the values one record at a time gives); vars, bounds and totals may be null.
-    void compact_stats8(const crm_compact* c, int count, float* means, float* vars, double* bounds, float* totals) const {
-        crm_compact_stats8(c, count, tier_table.data(), levels.data(), options.levels, options.compact_tolerance, means, vars,
-                           bounds, totals);
+    /// The statistics of 1 ≤ count ≤ CRM_COMPACT_BATCH compact records at once (crm_compact_stats16 with
+    /// this map's tables: the values one record at a time gives); vars, bounds and totals may be null.
+    void compact_stats(const crm_compact* c, int count, float* means, float* vars, double* bounds, float* totals) const {
+        crm_compact_stats16(c, count, tier_table.data(), levels.data(), options.levels, options.compact_tolerance, means, vars,
+                            bounds, totals);
     }
     /// The mean of a compact record's belief, as K2 caches it (crm_compact_belief).
     float compact_mean(const crm_compact& c) const {
@@ -227,17 +227,17 @@ std::vector<float> make_prior(int levels, double prior_mean, double prior_streng
 /// P(m > level) of a belief; a level that equals `level` exactly counts half.
 double probability_above(const float* belief, int levels, double level);
 
-/// Compact records that wait, up to eight, for their statistics to be taken together (MapImpl::compact_stats8:
-/// one record at a time leaves the vector units idle), each with what it belongs to (`Tag`): push calls
-/// settle(records, tags, count) when eight wait, flush with whatever waits.
+/// Compact records that wait, up to CRM_COMPACT_BATCH, for their statistics to be taken together
+/// (MapImpl::compact_stats: one record at a time leaves the vector units idle), each with what it belongs
+/// to (`Tag`): push calls settle(records, tags, count) when the batch is full, flush with whatever waits.
 template <class Tag>
-class CompactEights {
+class CompactBatch {
 public:
     template <class Settle>
     void push(const crm_compact& record, const Tag& tag, Settle&& settle) {
         records_[count_] = record;
         tags_[count_] = tag;
-        if (++count_ == 8) flush(settle);
+        if (++count_ == CRM_COMPACT_BATCH) flush(settle);
     }
     template <class Settle>
     void flush(Settle&& settle) {
@@ -246,8 +246,8 @@ public:
     }
 
 private:
-    crm_compact records_[8];
-    Tag tags_[8];
+    crm_compact records_[CRM_COMPACT_BATCH];
+    Tag tags_[CRM_COMPACT_BATCH];
     int count_ = 0;
 };
 

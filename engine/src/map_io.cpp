@@ -317,18 +317,18 @@ void Map::save(const std::string& path) const {
     mean_grid->insertMeta("description", openvdb::StringMetadata("CRM mean occupancy level in [0, 1]"));
     std_grid->insertMeta("description", openvdb::StringMetadata("CRM belief standard deviation (raw, crm.md 5)"));
     // Leaf by leaf in parallel (each leaf's values are its own): most of a save's time is here, in the
-    // materialisation of compact voxels for their std, which are taken eight at a time as the belief pass
-    // takes their means (crm_compact_stats8: the variance crm_belief_stats gives each).
+    // materialisation of compact voxels for their std, which are taken CRM_COMPACT_BATCH at a time as the
+    // belief pass takes their means (crm_compact_stats16: the variance crm_belief_stats gives each).
     std::vector<const openvdb::Int32Tree::LeafNodeType*> leaves;
     leaves.reserve(impl.index->tree().leafCount());
     for (auto leaf = impl.index->tree().cbeginLeaf(); leaf; ++leaf) leaves.push_back(leaf.getLeaf());
     tbb::parallel_for(tbb::blocked_range<std::size_t>(0, leaves.size(), 64), [&](const tbb::blocked_range<std::size_t>& range) {
         std::vector<float> b(static_cast<std::size_t>(n));
         using StdAt = std::pair<openvdb::FloatTree::LeafNodeType*, openvdb::Index>;  // where a voxel's std goes
-        detail::CompactEights<StdAt> waiting;
+        detail::CompactBatch<StdAt> waiting;
         auto settle = [&](const crm_compact* records, const StdAt* std_of, int count) {
-            float means[8], vars[8];
-            impl.compact_stats8(records, count, means, vars, nullptr, nullptr);
+            float means[CRM_COMPACT_BATCH], vars[CRM_COMPACT_BATCH];
+            impl.compact_stats(records, count, means, vars, nullptr, nullptr);
             for (int r = 0; r < count; ++r) std_of[r].first->setValueOnly(std_of[r].second, std::sqrt(vars[r]));
         };
         for (std::size_t i = range.begin(); i != range.end(); ++i) {
@@ -764,8 +764,8 @@ Map Map::load(const std::string& path) {
             // The beliefs as the map held them, from the belief section.
             file.close();
             BeliefSectionReader section(fd.get(), path, length, voxels, o);
-            // Compact voxels wait here, up to eight, for the statistics of their beliefs, taken eight at a
-            // time as saving took their std (crm_compact_stats8: the mean and variance crm_belief_stats gives
+            // Compact voxels wait here, up to CRM_COMPACT_BATCH, for the statistics of their beliefs, taken
+            // together as saving took their std (crm_compact_stats16: the mean and variance crm_belief_stats gives
             // each record's belief): its masses must sum to 1, as store_voxel checks a histogram's (a record
             // whose sums are large enough to overflow its log-masses fails here), and the mean and std saved
             // beside it must be its own.
@@ -774,10 +774,10 @@ Map Map::load(const std::string& path) {
                 openvdb::Coord voxel;
                 float mean, std;
             };
-            detail::CompactEights<Saved> waiting;
+            detail::CompactBatch<Saved> waiting;
             auto settle = [&](const crm_compact* records, const Saved* saved, int count) {
-                float means[8], vars[8], totals[8];
-                impl->compact_stats8(records, count, means, vars, nullptr, totals);
+                float means[CRM_COMPACT_BATCH], vars[CRM_COMPACT_BATCH], totals[CRM_COMPACT_BATCH];
+                impl->compact_stats(records, count, means, vars, nullptr, totals);
                 for (int r = 0; r < count; ++r) {
                     if (!(std::fabs(double(totals[r]) - 1.0) < 1e-3))
                         load_error(path, "belief of voxel ", saved[r].voxel, " sums to ", totals[r]);

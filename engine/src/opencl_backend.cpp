@@ -402,8 +402,8 @@ struct OpenClBackend::State {
     cl_context ctx = nullptr;
     cl_command_queue queue = nullptr;
     cl_program program = nullptr;
-    cl_kernel k1 = nullptr, k2 = nullptr, k2_mixed8 = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
-    std::size_t k1_multiple = 1, k2_multiple = 1, k2_mixed8_multiple = 1, promote_multiple = 1, init_multiple = 1;
+    cl_kernel k1 = nullptr, k2 = nullptr, k2_mixed = nullptr, promote = nullptr, init = nullptr, init_records = nullptr;
+    std::size_t k1_multiple = 1, k2_multiple = 1, k2_mixed_multiple = 1, promote_multiple = 1, init_multiple = 1;
     std::size_t init_records_max = 1;  // crm_init_records' largest work-group
     // Per-batch buffers.
     Buffer rays, steps, step_mean, scratch, order, factors, voxel_slot, voxel_begin, voxel_index, taken, promote_flags,
@@ -503,7 +503,7 @@ struct OpenClBackend::State {
     }
     ~State() {
         k1_done.reset();
-        for (cl_kernel k : {k1, k2, k2_mixed8, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
+        for (cl_kernel k : {k1, k2, k2_mixed, promote, init, init_records, scan_sums, scan_partials, scan_apply, count_steps, traverse,
                             radix_count, radix_scatter, voxel_heads, voxel_ranges, rehash, lookup, insert_blocks,
                             assign_voxels, step_slots, mark_dirty_k, page_starts, voxel_order, widen_flags, list_flagged, adopt})
             if (k) clReleaseKernel(k);
@@ -576,7 +576,7 @@ OpenClBackend::OpenClBackend(const std::string& spec, int levels) : s_(std::make
     };
     make_kernel("crm_k1", s.k1, s.k1_multiple);
     make_kernel("crm_k2_resident", s.k2, s.k2_multiple);
-    if (s.device.cpu) make_kernel("crm_k2_mixed8", s.k2_mixed8, s.k2_mixed8_multiple);  // enqueue_k2_mixed
+    if (s.device.cpu) make_kernel("crm_k2_mixed", s.k2_mixed, s.k2_mixed_multiple);  // enqueue_k2_mixed
     make_kernel("crm_promote", s.promote, s.promote_multiple);
     make_kernel("crm_init_voxels", s.init, s.init_multiple);
     std::size_t init_records_multiple = 1;  // a 2D launch: whole records a work-group
@@ -993,10 +993,10 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
     }
 }
 
-// K2 on a CPU device: every touched voxel in one pass, eight a work-item, histograms and compact records
-// alike (crm_k2_mixed8), as the host's belief pass visits them; no list by page. Each launch takes up to
-// eight pool pages (a map of more pages, one launch per eight, every launch reading each voxel's
-// histogram index).
+// K2 on a CPU device: every touched voxel in one pass, CRM_COMPACT_BATCH a work-item, histograms and
+// compact records alike (crm_k2_mixed), as the host's belief pass visits them; no list by page. Each
+// launch takes up to eight pool pages (a map of more pages, one launch per eight, every launch reading
+// each voxel's histogram index).
 void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size_t n_vox) {
     State& s = *s_;
     if (n_vox == 0) return;
@@ -1006,12 +1006,12 @@ void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size
     constexpr std::size_t kPagesPerLaunch = 8;
     for (std::size_t first = 0; first == 0 || first < n_pages; first += kPagesPerLaunch) {
         const std::size_t in_launch = std::min(kPagesPerLaunch, n_pages - std::min(first, n_pages));
-        Args args{s.k2_mixed8, "crm_k2_mixed8 arguments"};
+        Args args{s.k2_mixed, "crm_k2_mixed arguments"};
         for (std::size_t p = 0; p < kPagesPerLaunch; ++p) args(p < in_launch ? s.pool.pages[first + p] : s.mean.mem);
         args(cl_uint(first))(cl_uint(in_launch))(records)(k.storage)(s.mean.mem)(k.var)(k.caches_var)(k.compact)(k.hist)(
             k.tiered)(k.tolerance)(voxels)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(k.table)(
             s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
-        launch(s.queue, s.k2_mixed8, (n_vox + 7) / 8, s.k2_mixed8_multiple, "crm_k2_mixed8 launch");
+        launch(s.queue, s.k2_mixed, (n_vox + CRM_COMPACT_BATCH - 1) / CRM_COMPACT_BATCH, s.k2_mixed_multiple, "crm_k2_mixed launch");
     }
 }
 

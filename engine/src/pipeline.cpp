@@ -471,13 +471,13 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
     for_range(n_vox, kVoxelGrain, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
         const std::size_t record_bytes = map.pool.record_bytes();
-        // Compact voxels that took all their factors wait here, up to eight, for the means and bounds of
-        // their beliefs (the values crm_update_compact gives one at a time).
-        CompactEights<std::size_t> waiting;  // tag: the touched voxel
+        // Compact voxels that took all their factors wait here, up to CRM_COMPACT_BATCH, for the means and
+        // bounds of their beliefs (the values crm_update_compact gives one at a time).
+        CompactBatch<std::size_t> waiting;  // tag: the touched voxel
         auto settle = [&](const crm_compact* records, const std::size_t* voxel, int n) {
-            float means[8];
-            double bounds[8];
-            map.compact_stats8(records, n, means, nullptr, bounds, nullptr);
+            float means[CRM_COMPACT_BATCH];
+            double bounds[CRM_COMPACT_BATCH];
+            map.compact_stats(records, n, means, nullptr, bounds, nullptr);
             for (int r = 0; r < n; ++r) {
                 map.mean[std::size_t(b.voxel_slot[voxel[r]])] = means[r];
                 b.tier_promote[voxel[r]] = (unsigned char)crm_compact_promotes(bounds[r], tolerance);
@@ -522,7 +522,7 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
             }
             // A compact voxel: its simple factors are sums into its record and up to CRM_COMPACT_LINES
             // others its lines; the first factor beyond that, or a bound beyond the tolerance, promotes it
-            // below (crm_update_compact, with the statistics eight voxels at a time).
+            // below (crm_update_compact, with the statistics CRM_COMPACT_BATCH voxels at a time).
             int n_skipped = 0;
             const int taken = crm_compact_absorb(&map.compact[slot], b.factors.data(), order, count, tolerance, map.tier_table.data(),
                                                  map.levels.data(), n_levels, &n_skipped);

@@ -102,7 +102,7 @@ __kernel void crm_init_records(__global uchar* page, const uint record_first, co
 /* K2 of a resident map: one work-item per touched voxel v = voxel_index[index_first + i] (slot
  * voxel_slot[v]), updated in place, its factors order[voxel_begin[v] .. voxel_begin[v + 1]) in ray order.
  * The belief pool lives in pages of device memory; one launch updates voxels whose histograms lie in one
- * page (`page`, first record page_first), or the compact voxels. (A CPU device runs crm_k2_mixed8
+ * page (`page`, first record page_first), or the compact voxels. (A CPU device runs crm_k2_mixed
  * instead.) Without the lean tier the voxel's histogram
  * is pool record slot. With it (hist given), a voxel with a histogram (hist[slot] ≥ 0) is updated there,
  * and a compact voxel takes its simple factors into its record (crm_update_compact): taken[v] says how
@@ -158,7 +158,7 @@ __kernel void crm_k2_resident(__global uchar* page, const uint page_first, const
     if (skipped) atomic_add(skipped_total, skipped);
 }
 
-/* Page p (0 .. 7) of a crm_k2_mixed8 launch. */
+/* Page p (0 .. 7) of a crm_k2_mixed launch. */
 static __global uchar* crm_page8(uint p, __global uchar* page0, __global uchar* page1, __global uchar* page2,
                                  __global uchar* page3, __global uchar* page4, __global uchar* page5,
                                  __global uchar* page6, __global uchar* page7)
@@ -167,35 +167,36 @@ static __global uchar* crm_page8(uint p, __global uchar* page0, __global uchar* 
          : p == 4 ? page4 : p == 5 ? page5 : p == 6 ? page6 : page7;
 }
 
-/* K2 on a CPU device, as the host's belief pass runs it: work-item i takes touched
- * voxels v = 8·i .. 8·i + 7 in voxel order, whatever their tier, so that no list by page is needed. A
+/* K2 on a CPU device, as the host's belief pass runs it: work-item i takes the touched voxels
+ * v = B·i .. B·i + B − 1 (B = CRM_COMPACT_BATCH) in voxel order, whatever their tier, so that no list by
+ * page is needed. A
  * voxel with a histogram (hist[slot] ≥ 0, or every voxel without the lean tier) is updated in its pool
  * record when the record lies in one of this launch's pages: pages first_page .. first_page + n_pages − 1
  * of `records` records each, page0 .. page7 (a map with more pages takes one launch per eight). A compact
  * voxel (in the launch with first_page 0) takes its simple factors into its record (crm_compact_absorb);
- * the statistics of those that took them all are computed eight at a time (crm_compact_stats8): the
+ * the statistics of those that took them all are computed together (crm_compact_stats16): the
  * values crm_k2_resident gives, with the vector units kept busy where one record at a time would leave
  * them waiting. taken[v], promote[v] and *skipped_total as crm_k2_resident. */
-__kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __global uchar* page2, __global uchar* page3,
-                            __global uchar* page4, __global uchar* page5, __global uchar* page6, __global uchar* page7,
-                            const uint first_page, const uint n_pages, const uint records, const int storage,
-                            __global float* mean, __global float* var, const int caches_var, __global crm_compact* compact,
-                            __global const int* hist, const int tiered, const double tolerance, const uint n_voxels,
-                            __global const int* voxel_slot, __global const uint* voxel_begin, __global const uint* order,
-                            __global const crm_factor* factors, __global const float* levels,
-                            __global const float* tier_table, __global const float* log8_table, __global uint* taken,
-                            __global uchar* promote, __global int* skipped_total)
+__kernel void crm_k2_mixed(__global uchar* page0, __global uchar* page1, __global uchar* page2, __global uchar* page3,
+                           __global uchar* page4, __global uchar* page5, __global uchar* page6, __global uchar* page7,
+                           const uint first_page, const uint n_pages, const uint records, const int storage,
+                           __global float* mean, __global float* var, const int caches_var, __global crm_compact* compact,
+                           __global const int* hist, const int tiered, const double tolerance, const uint n_voxels,
+                           __global const int* voxel_slot, __global const uint* voxel_begin, __global const uint* order,
+                           __global const crm_factor* factors, __global const float* levels,
+                           __global const float* tier_table, __global const float* log8_table, __global uint* taken,
+                           __global uchar* promote, __global int* skipped_total)
 {
-    const size_t first = get_global_id(0) * 8;
+    const size_t first = get_global_id(0) * CRM_COMPACT_BATCH;
     if (first >= n_voxels) return;
-    const size_t last = first + 8 < n_voxels ? first + 8 : n_voxels;
+    const size_t last = first + CRM_COMPACT_BATCH < n_voxels ? first + CRM_COMPACT_BATCH : n_voxels;
     const size_t record_bytes = crm_record_bytes(storage);
     const int with_compact = tiered && first_page == 0;
     float level[CRM_N];
     for (int j = 0; j < CRM_N; ++j) level[j] = levels[j];
-    crm_compact records_waiting[8];
-    size_t waiting[8];
-    uint voxel[8];
+    crm_compact records_waiting[CRM_COMPACT_BATCH];
+    size_t waiting[CRM_COMPACT_BATCH];
+    uint voxel[CRM_COMPACT_BATCH];
     int n_waiting = 0, skipped = 0;
     for (size_t v = first; v < last; ++v) {
 #if CRM_PREFETCHES
@@ -252,9 +253,9 @@ __kernel void crm_k2_mixed8(__global uchar* page0, __global uchar* page1, __glob
         ++n_waiting;
     }
     if (n_waiting > 0) {
-        float m[8];
-        double bound[8];
-        crm_compact_stats8(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound, 0);
+        float m[CRM_COMPACT_BATCH];
+        double bound[CRM_COMPACT_BATCH];
+        crm_compact_stats16(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound, 0);
         for (int r = 0; r < n_waiting; ++r) {
             const int promoted = crm_compact_promotes(bound[r], tolerance);
             promote[voxel[r]] = (uchar)promoted;

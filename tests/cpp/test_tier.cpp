@@ -174,13 +174,13 @@ TEST(Tier, CompactBeliefMatchesTheBruteForceProductWithinItsBound) {
     }
 }
 
-TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
-    // The host's belief pass takes the statistics of compact voxels eight at a time
-    // (crm_compact_stats8); the device and the queries take them one at a time (crm_compact_belief). They
+TEST(Tier, RecordsTakenTogetherGiveEachRecordsStatisticsBitForBit) {
+    // The host's belief pass and a CPU device take the statistics of compact voxels CRM_COMPACT_BATCH at a
+    // time (crm_compact_stats16); a GPU and the queries take them one at a time (crm_compact_belief). They
     // must agree bit for bit on every record, whatever its neighbours in the batch: records built from
     // randomised factors (passes, near-identities, lines, m = 1 masses exactly 0 or not), batches of 1 to
-    // 8, level counts that fill whole blocks of eight and ones that leave a tail; the variance, asked for,
-    // is crm_belief_stats' of the materialised belief.
+    // CRM_COMPACT_BATCH, level counts that fill whole blocks of eight and ones that leave a tail; the
+    // variance, asked for, is crm_belief_stats' of the materialised belief.
     std::mt19937_64 rng(23);
     for (int levels : {2, 7, 8, 21, 50, 64, 101}) {
         for (double tau : {1e-3, 3e-2}) {
@@ -190,8 +190,8 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
             const float* table = map.tier_table().data();
             const float* level = map.level_values().data();
             for (int trial = 0; trial < 60; ++trial) {
-                const int count = 1 + int(rng() % 8);
-                crm_compact records[8];
+                const int count = 1 + int(rng() % CRM_COMPACT_BATCH);
+                crm_compact records[CRM_COMPACT_BATCH];
                 for (int r = 0; r < count; ++r) {
                     auto factors = random_simple_factors(rng, tau, int(rng() % 300), double(rng() % 5) / 4.0);
                     for (const crm_factor& f : random_line_factors(rng, tau, int(rng() % (CRM_COMPACT_LINES + 1))))
@@ -208,9 +208,9 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     records[0].line[0] = -0.4f;
                     records[0].line[2] = 0.3f;
                 }
-                float means[8], vars[8], totals[8];
-                double bounds[8];
-                crm_compact_stats8(records, count, table, level, levels, tau, means, vars, bounds, totals);
+                float means[CRM_COMPACT_BATCH], vars[CRM_COMPACT_BATCH], totals[CRM_COMPACT_BATCH];
+                double bounds[CRM_COMPACT_BATCH];
+                crm_compact_stats16(records, count, table, level, levels, tau, means, vars, bounds, totals);
                 for (int r = 0; r < count; ++r) {
                     std::vector<float> p(static_cast<std::size_t>(levels));
                     float mean = 0.0f, stats_mean = 0.0f, var = 0.0f;
@@ -224,9 +224,9 @@ TEST(Tier, EightRecordsAtOnceGiveEachRecordsStatisticsBitForBit) {
                     // The masses' sum: 1 up to float rounding of `levels` terms and the floor.
                     EXPECT_NEAR(totals[r], 1.0f, 1e-5f) << "levels " << levels << " trial " << trial << " record " << r;
                 }
-                float again[8];
-                double bounds_again[8];
-                crm_compact_stats8(records, count, table, level, levels, tau, again, nullptr, bounds_again, nullptr);  // no variance asked
+                float again[CRM_COMPACT_BATCH];
+                double bounds_again[CRM_COMPACT_BATCH];
+                crm_compact_stats16(records, count, table, level, levels, tau, again, nullptr, bounds_again, nullptr);  // no variance asked
                 EXPECT_EQ(std::memcmp(again, means, sizeof(float) * std::size_t(count)), 0);
             }
         }

@@ -50,6 +50,19 @@ typedef int8 crm_i8v;
 /* Eight lanes of 0..255 as eight bytes. */
 #define CRM_I8_STORE_BYTES(v, ptr) vstore8(convert_uchar8(v), 0, (ptr))
 #define CRM_U8_IOTA ((uint8)(0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u))
+/* Sixteen float lanes and their int32 lanes (crm_compact_stats16: one record per lane). */
+typedef float16 crm_fx16;
+typedef uint16 crm_ux16;
+typedef int16 crm_ix16;
+#define CRM_FX16_LOAD(ptr) vload16(0, (ptr))
+#define CRM_FX16_STORE(v, ptr) vstore16((v), 0, (ptr))
+#define CRM_FX16_SPLAT(x) ((float16)(x))
+#define CRM_FX16_AS_U(v) as_uint16(v)
+#define CRM_UX16_AS_F(u) as_float16(u)
+#define CRM_UX16_AS_I(u) as_int16(u)
+#define CRM_IX16_AS_U(i) as_uint16(i)
+#define CRM_IX16_TO_F(i) convert_float16(i)
+#define CRM_FX16_TO_I(v) convert_int16(v)
 /* A belief in private memory: the map's N levels (the host defines CRM_N when it builds the program). */
 #define CRM_BELIEF_CAPACITY CRM_N
 #else
@@ -66,6 +79,9 @@ typedef int8 crm_i8v;
 /* The compact K2s fill their private belief through vector stores (F16C, table reads) that GCC's
  * flow analysis does not follow under -fsanitize=address: a false "may be used uninitialized". */
 #pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
+#elif defined(__clang__)
+#pragma clang diagnostic push
+#pragma clang diagnostic ignored "-Wpsabi"
 #endif
 typedef float crm_f8 __attribute__((vector_size(32)));
 static inline crm_f8 crm_f8_load(const float* p) { crm_f8 v; std::memcpy(&v, p, sizeof v); return v; }
@@ -94,6 +110,20 @@ typedef std::uint8_t crm_b8 __attribute__((vector_size(8)));
         std::memcpy((ptr), &crm_b8_store_, sizeof crm_b8_store_);                                       \
     } while (0)
 #define CRM_U8_IOTA (crm_u8v{0u, 1u, 2u, 3u, 4u, 5u, 6u, 7u})
+typedef float crm_fx16 __attribute__((vector_size(64)));
+typedef std::uint32_t crm_ux16 __attribute__((vector_size(64)));
+typedef std::int32_t crm_ix16 __attribute__((vector_size(64)));
+static inline crm_fx16 crm_fx16_load(const float* p) { crm_fx16 v; std::memcpy(&v, p, sizeof v); return v; }
+static inline void crm_fx16_store(crm_fx16 v, float* p) { std::memcpy(p, &v, sizeof v); }
+#define CRM_FX16_LOAD(ptr) crm_fx16_load(ptr)
+#define CRM_FX16_STORE(v, ptr) crm_fx16_store((v), (ptr))
+#define CRM_FX16_SPLAT(x) (crm_fx16{} + (x))
+#define CRM_FX16_AS_U(v) ((crm_ux16)(v))
+#define CRM_UX16_AS_F(u) ((crm_fx16)(u))
+#define CRM_UX16_AS_I(u) ((crm_ix16)(u))
+#define CRM_IX16_AS_U(i) ((crm_ux16)(i))
+#define CRM_IX16_TO_F(i) __builtin_convertvector((i), crm_fx16)
+#define CRM_FX16_TO_I(v) __builtin_convertvector((v), crm_ix16)
 static inline std::uint32_t crm_float_bits(float x) { std::uint32_t u; std::memcpy(&u, &x, sizeof u); return u; }
 static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &u, sizeof x); return x; }
 #define CRM_FLOAT_BITS(x) crm_float_bits(x)
@@ -111,6 +141,55 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 #endif
 
 #include "crm_types.h"
+
+/* The lane-wise exponential, −ln and line products at eight lanes (crm_exp8, crm_neg_ln8,
+ * crm_times_lines8) and sixteen (crm_exp16, …), from one text (crm_lanes.h). */
+#define CRM_LANES 8
+#define CRM_LV crm_f8
+#define CRM_LV_I crm_i8v
+#define CRM_LV_U crm_u8v
+#define CRM_LV_SPLAT(x) CRM_F8_SPLAT(x)
+#define CRM_LV_TO_I(v) CRM_F8_TO_I8(v)
+#define CRM_LV_I_TO_F(i) CRM_I8_TO_F8(i)
+#define CRM_LV_U_AS_F(u) CRM_U8_AS_F8(u)
+#define CRM_LV_F_AS_U(v) CRM_F8_AS_U8(v)
+#define CRM_LV_U_AS_I(u) CRM_U8_AS_I8(u)
+#define CRM_LV_I_AS_U(i) CRM_I8_AS_U8(i)
+#include "crm_lanes.h"
+#undef CRM_LANES
+#undef CRM_LV
+#undef CRM_LV_I
+#undef CRM_LV_U
+#undef CRM_LV_SPLAT
+#undef CRM_LV_TO_I
+#undef CRM_LV_I_TO_F
+#undef CRM_LV_U_AS_F
+#undef CRM_LV_F_AS_U
+#undef CRM_LV_U_AS_I
+#undef CRM_LV_I_AS_U
+#define CRM_LANES 16
+#define CRM_LV crm_fx16
+#define CRM_LV_I crm_ix16
+#define CRM_LV_U crm_ux16
+#define CRM_LV_SPLAT(x) CRM_FX16_SPLAT(x)
+#define CRM_LV_TO_I(v) CRM_FX16_TO_I(v)
+#define CRM_LV_I_TO_F(i) CRM_IX16_TO_F(i)
+#define CRM_LV_U_AS_F(u) CRM_UX16_AS_F(u)
+#define CRM_LV_F_AS_U(v) CRM_FX16_AS_U(v)
+#define CRM_LV_U_AS_I(u) CRM_UX16_AS_I(u)
+#define CRM_LV_I_AS_U(i) CRM_IX16_AS_U(i)
+#include "crm_lanes.h"
+#undef CRM_LANES
+#undef CRM_LV
+#undef CRM_LV_I
+#undef CRM_LV_U
+#undef CRM_LV_SPLAT
+#undef CRM_LV_TO_I
+#undef CRM_LV_I_TO_F
+#undef CRM_LV_U_AS_F
+#undef CRM_LV_F_AS_U
+#undef CRM_LV_U_AS_I
+#undef CRM_LV_I_AS_U
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Levels and exp                                                                                  */
@@ -135,6 +214,16 @@ CRM_FN crm_f8 crm_recip8(crm_f8 s)
     return convert_float8(1.0 / convert_double8(s));
 #else
     return CRM_F8_SPLAT(1.0f) / s;
+#endif
+}
+
+/* crm_recip of sixteen lanes. */
+CRM_FN crm_fx16 crm_recip16(crm_fx16 s)
+{
+#if defined(__OPENCL_VERSION__)
+    return convert_float16(1.0 / convert_double16(s));
+#else
+    return CRM_FX16_SPLAT(1.0f) / s;
 #endif
 }
 
@@ -741,18 +830,6 @@ CRM_FN crm_u8v crm_hash8(crm_u8v x)
     return x ^ (x >> 16);
 }
 
-/* −ln(x) for normal 0 < x ≤ 1 (slightly above 1 reads as −0), eight lanes at once: the exponent bits
- * plus a degree-5 minimax polynomial of log2 on the mantissa (error below 1.1e-5 nat). */
-CRM_FN crm_f8 crm_neg_ln8(crm_f8 x)
-{
-    const crm_u8v u = CRM_F8_AS_U8(x);
-    const crm_f8 e = CRM_I8_TO_F8(CRM_U8_AS_I8(u >> 23) - 127);
-    const crm_f8 t = CRM_U8_AS_F8((u & 0x7fffffu) | 0x3f800000u) - 1.0f;
-    const crm_f8 log2_m =
-        t * (1.4419169f + t * (-0.70909543f + t * (0.41560340f + t * (-0.19357294f + t * 0.045148044f))));
-    return -(e + log2_m) * 0.6931472f;
-}
-
 /* The codes of eight mass ratios 1e-30 ≤ x ≤ 1 at one scale with dither indices k (0..15):
  * ⌊g(x)/Δ + (k + ½)/16⌋, at most 255 (the floor code). */
 CRM_FN crm_i8v crm_log8_codes8(crm_f8 x, crm_u8v k, float inv_step)
@@ -969,38 +1046,6 @@ CRM_FN double crm_compact_series_bound(crm_compact c, double tolerance, double t
     return (tolerance / 3.0) * ((double)c.tilt2 / (1.0 - tolerance)) + (double)c.odds3 * t3_top / 3.0;
 }
 
-/* e^x for x ≤ 0, eight lanes, from +, × and bit operations only (the same bits on every device): x = k·ln2 + r
- * with a two-part ln2 (k·ln2_hi is exact), then the degree-6 Taylor polynomial of e^r for |r| ≤ ln2/2
- * (truncation below 2e-7 relative). Lanes below −87 read 0: far under the mass floor once normalised. */
-CRM_FN crm_f8 crm_exp8(crm_f8 x)
-{
-    const crm_f8 low = CRM_F8_SPLAT(-87.0f);
-    const crm_f8 xc = x < low ? low : x;
-    const crm_i8v k = CRM_F8_TO_I8(xc * 0x1.715476p+0f - 0.5f); /* truncation of y − ½ rounds y ≤ 0 */
-    const crm_f8 kf = CRM_I8_TO_F8(k);
-    crm_f8 r = xc - kf * 0x1.63p-1f;
-    r = r - kf * -0x1.bd0106p-13f;
-    crm_f8 p = r * 0x1.6c16c2p-10f + 0x1.111112p-7f;
-    p = p * r + 0x1.555556p-5f;
-    p = p * r + 0x1.555556p-3f;
-    p = p * r + 0.5f;
-    p = p * r + 1.0f;
-    p = p * r + 1.0f;
-    const crm_f8 v = p * CRM_U8_AS_F8(CRM_I8_AS_U8(k + 127) << 23);
-    return x < low ? CRM_F8_SPLAT(0.0f) : v;
-}
-
-/* e · ∏ line_i(m) over `lines` ≥ 1 lines A + B·m (crm_compact_lines), eight lanes at once: eight levels of
- * one record (a and b splats) or one level of eight records; products below the smallest normal float
- * read 0, so devices that flush subnormals give the same bits. */
-CRM_FN crm_f8 crm_times_lines8(crm_f8 e, crm_f8 m, const crm_f8* a, const crm_f8* b, int lines)
-{
-    crm_f8 g = a[0] + b[0] * m;
-    for (int i = 1; i < lines; ++i) g = g * (a[i] + b[i] * m);
-    const crm_f8 v = e * g;
-    return v < CRM_F8_SPLAT(1.17549435e-38f) ? CRM_F8_SPLAT(0.0f) : v;
-}
-
 /* A record's lines as factors A + B·m (crm_types.h), the empty slots left out; returns how many. */
 CRM_FN int crm_compact_lines(crm_compact c, float* a, float* b)
 {
@@ -1184,16 +1229,21 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
 /* The sum of eight accumulators a[0..7] in CRM_F8_SUM's tree. */
 #define CRM_SUM8_TREE(a) ((((a)[0] + (a)[1]) + ((a)[2] + (a)[3])) + (((a)[4] + (a)[5]) + ((a)[6] + (a)[7])))
 
-/* crm_compact_belief's mean and bound for `count` ≤ 8 records at once, one record per lane, bit for bit
- * what crm_compact_belief gives each of them: the same operations on each level, the sums in the same
- * order (lane l of its eight-level partial sums is accumulator l here, then the same tree and the same
- * tail). One record's three passes each wait on the last (the largest log-mass, then the sum), so a core
- * that takes one record at a time leaves its vector units mostly idle; eight at a time fill them. The
- * host's belief pass and a CPU device's (crm_k2_mixed8) use it; a GPU runs one record per work-item.
- * When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it; when
- * total_out is not 0, the sum of each belief's masses (1 up to rounding, unless a record's sums are so
- * large that its log-masses overflow: a loader's check); bound_out may be 0. 1 ≤ count ≤ 8. */
-CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
+/* Records per crm_compact_stats16 call. */
+#define CRM_COMPACT_BATCH 16
+
+/* crm_compact_belief's mean and bound for `count` ≤ CRM_COMPACT_BATCH records at once, one record per
+ * lane, bit for bit what crm_compact_belief gives each of them: the same operations on each level, the
+ * sums in the same order (lane l of its eight-level partial sums is accumulator l here, then the same
+ * tree and the same tail). One record's three passes each wait on the last (the largest log-mass, then
+ * the sum), so a core that takes one record at a time leaves its vector units mostly idle; sixteen at a
+ * time fill them (a 512-bit unit in one instruction, narrower units with two or four independent
+ * streams). The host's belief pass and a CPU device's (crm_k2_mixed) use it; a GPU runs one record per
+ * work-item. When var_out is not 0 it also receives each belief's variance, as crm_belief_stats gives it;
+ * when total_out is not 0, the sum of each belief's masses (1 up to rounding, unless a record's sums are
+ * so large that its log-masses overflow: a loader's check); bound_out may be 0. 1 ≤ count ≤
+ * CRM_COMPACT_BATCH. */
+CRM_FN void crm_compact_stats16(const crm_compact* c, int count, const CRM_GLOBAL float* table, const float* level, int n,
                                double tolerance, float* mean_out, float* var_out, double* bound_out, float* total_out)
 {
     const CRM_GLOBAL float* ln1m = table + CRM_TIER_LN_1M * n;
@@ -1201,13 +1251,15 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
     const CRM_GLOBAL float* m2 = table + CRM_TIER_M2 * n;
     const CRM_GLOBAL float* t2 = table + CRM_TIER_ODDS2 * n;
     const int last = n - 1, blocks = n - n % 8;
-    const crm_f8 zero = CRM_F8_SPLAT(0.0f);
-    float k[8], tilt1[8], tilt2[8], odds1[8], odds2[8], ratio[8], top_zero[8], has_lines[8];
-    float a[8][CRM_COMPACT_LINES], b[8][CRM_COMPACT_LINES], la[CRM_COMPACT_LINES][8], lb[CRM_COMPACT_LINES][8];
-    int lines[8], most_lines = 0, r, i, j;
+    const crm_fx16 zero = CRM_FX16_SPLAT(0.0f);
+    float k[CRM_COMPACT_BATCH], tilt1[CRM_COMPACT_BATCH], tilt2[CRM_COMPACT_BATCH], odds1[CRM_COMPACT_BATCH], odds2[CRM_COMPACT_BATCH];
+    float ratio[CRM_COMPACT_BATCH], top_zero[CRM_COMPACT_BATCH], has_lines[CRM_COMPACT_BATCH];
+    float a[CRM_COMPACT_BATCH][CRM_COMPACT_LINES], b[CRM_COMPACT_BATCH][CRM_COMPACT_LINES];
+    float la[CRM_COMPACT_LINES][CRM_COMPACT_BATCH], lb[CRM_COMPACT_LINES][CRM_COMPACT_BATCH];
+    int lines[CRM_COMPACT_BATCH], most_lines = 0, r, i, j;
     /* The records across the lanes (lanes past `count` repeat the first); a lane's missing lines read
      * 1 + 0·m, which leaves its product as it is, and lanes without lines skip the product. */
-    for (r = 0; r < 8; ++r) {
+    for (r = 0; r < CRM_COMPACT_BATCH; ++r) {
         const crm_compact x = c[r < count ? r : 0];
         k[r] = x.passes;
         tilt1[r] = x.tilt1;
@@ -1223,38 +1275,38 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
         has_lines[r] = lines[r] > 0 ? 1.0f : 0.0f;
         top_zero[r] = crm_compact_top_zero(x, &ratio[r]) ? 1.0f : 0.0f;
     }
-    crm_f8 line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
+    crm_fx16 line_a[CRM_COMPACT_LINES], line_b[CRM_COMPACT_LINES];
     for (i = 0; i < most_lines; ++i) {
-        line_a[i] = CRM_F8_LOAD(la[i]);
-        line_b[i] = CRM_F8_LOAD(lb[i]);
+        line_a[i] = CRM_FX16_LOAD(la[i]);
+        line_b[i] = CRM_FX16_LOAD(lb[i]);
     }
-    const crm_f8 k8 = CRM_F8_LOAD(k), tilt1_8 = CRM_F8_LOAD(tilt1), tilt2_8 = CRM_F8_LOAD(tilt2);
-    const crm_f8 odds1_8 = CRM_F8_LOAD(odds1), odds2_8 = CRM_F8_LOAD(odds2);
-    const crm_f8 zero_top = CRM_F8_LOAD(top_zero), with_lines = CRM_F8_LOAD(has_lines);
+    const crm_fx16 kv = CRM_FX16_LOAD(k), tilt1_v = CRM_FX16_LOAD(tilt1), tilt2_v = CRM_FX16_LOAD(tilt2);
+    const crm_fx16 odds1_v = CRM_FX16_LOAD(odds1), odds2_v = CRM_FX16_LOAD(odds2);
+    const crm_fx16 zero_top = CRM_FX16_LOAD(top_zero), with_lines = CRM_FX16_LOAD(has_lines);
     /* −ln of the mean δ where the m = 1 level has one and there are passes, else 0 (crm_compact_belief). */
-    crm_f8 neg_ln = crm_neg_ln8(CRM_F8_LOAD(ratio));
-    neg_ln = ((k8 > zero) & (zero_top == zero)) ? neg_ln : zero;
+    crm_fx16 neg_ln = crm_neg_ln16(CRM_FX16_LOAD(ratio));
+    neg_ln = ((kv > zero) & (zero_top == zero)) ? neg_ln : zero;
     /* Log-masses and their largest value (below m = 1, then m = 1 unless its mass is 0). */
-    crm_f8 p[CRM_BELIEF_CAPACITY];
-    crm_f8 top = CRM_F8_SPLAT(-3.0e38f);
+    crm_fx16 p[CRM_BELIEF_CAPACITY];
+    crm_fx16 top = CRM_FX16_SPLAT(-3.0e38f);
     for (j = 0; j < n; ++j) {
-        p[j] = CRM_COMPACT_LOG_MASS(CRM_F8_SPLAT(table[j]), k8, CRM_F8_SPLAT(ln1m[j]), tilt1_8, CRM_F8_SPLAT(level[j]), tilt2_8,
-                                    CRM_F8_SPLAT(m2[j]), odds1_8, CRM_F8_SPLAT(odds[j]), odds2_8, CRM_F8_SPLAT(t2[j]));
+        p[j] = CRM_COMPACT_LOG_MASS(CRM_FX16_SPLAT(table[j]), kv, CRM_FX16_SPLAT(ln1m[j]), tilt1_v, CRM_FX16_SPLAT(level[j]), tilt2_v,
+                                    CRM_FX16_SPLAT(m2[j]), odds1_v, CRM_FX16_SPLAT(odds[j]), odds2_v, CRM_FX16_SPLAT(t2[j]));
         if (j < last) top = p[j] > top ? p[j] : top;
     }
     {
-        const crm_f8 v = p[last] - k8 * neg_ln;
+        const crm_fx16 v = p[last] - kv * neg_ln;
         p[last] = zero_top == zero ? v : p[last];
         top = ((zero_top == zero) & (v > top)) ? v : top;
     }
     /* e^(L_j − top), times the lines, the m = 1 level 0 where it has no mass; the sum: accumulator l takes
      * the levels 8·i + l of the whole blocks, then the tree, then the levels past them in order. */
-    crm_f8 acc[8], tail = zero;
+    crm_fx16 acc[8], tail = zero;
     for (i = 0; i < 8; ++i) acc[i] = zero;
     for (j = 0; j < n; ++j) {
-        crm_f8 e = crm_exp8(p[j] - top);
+        crm_fx16 e = crm_exp16(p[j] - top);
         if (most_lines > 0) {
-            const crm_f8 v = crm_times_lines8(e, CRM_F8_SPLAT(level[j]), line_a, line_b, most_lines);
+            const crm_fx16 v = crm_times_lines16(e, CRM_FX16_SPLAT(level[j]), line_a, line_b, most_lines);
             e = with_lines > zero ? v : e;
         }
         if (j == last) e = zero_top > zero ? zero : e;
@@ -1264,41 +1316,41 @@ CRM_FN void crm_compact_stats8(const crm_compact* c, int count, const CRM_GLOBAL
         else
             tail = tail + e;
     }
-    const crm_f8 inv = crm_recip8(CRM_SUM8_TREE(acc) + tail);
+    const crm_fx16 inv = crm_recip16(CRM_SUM8_TREE(acc) + tail);
     /* Normalise, floor, and the mean, summed as above. */
-    const crm_f8 floor8 = CRM_F8_SPLAT(CRM_MASS_FLOOR);
+    const crm_fx16 floor8 = CRM_FX16_SPLAT(CRM_MASS_FLOOR);
     for (i = 0; i < 8; ++i) acc[i] = zero;
     tail = zero;
     for (j = 0; j < n; ++j) {
-        crm_f8 v = p[j] * inv;
+        crm_fx16 v = p[j] * inv;
         v = v > floor8 ? v : floor8;
         p[j] = v;
         if (j < blocks)
-            acc[j % 8] = acc[j % 8] + v * CRM_F8_SPLAT(level[j]);
+            acc[j % 8] = acc[j % 8] + v * CRM_FX16_SPLAT(level[j]);
         else
-            tail = tail + v * CRM_F8_SPLAT(level[j]);
+            tail = tail + v * CRM_FX16_SPLAT(level[j]);
     }
-    float mean[8], top_mass[8], var[8];
-    const crm_f8 mean8 = CRM_SUM8_TREE(acc) + tail;
-    CRM_F8_STORE(mean8, mean);
-    CRM_F8_STORE(p[last], top_mass);
+    float mean[CRM_COMPACT_BATCH], top_mass[CRM_COMPACT_BATCH], var[CRM_COMPACT_BATCH];
+    const crm_fx16 mean_v = CRM_SUM8_TREE(acc) + tail;
+    CRM_FX16_STORE(mean_v, mean);
+    CRM_FX16_STORE(p[last], top_mass);
     if (var_out) { /* crm_belief_var's sum, about the mean */
         for (i = 0; i < 8; ++i) acc[i] = zero;
         tail = zero;
         for (j = 0; j < n; ++j) {
-            const crm_f8 d = CRM_F8_SPLAT(level[j]) - mean8;
+            const crm_fx16 d = CRM_FX16_SPLAT(level[j]) - mean_v;
             if (j < blocks)
                 acc[j % 8] = acc[j % 8] + p[j] * (d * d);
             else
                 tail = tail + p[j] * (d * d);
         }
-        CRM_F8_STORE(CRM_SUM8_TREE(acc) + tail, var);
+        CRM_FX16_STORE(CRM_SUM8_TREE(acc) + tail, var);
     }
-    float total[8];
+    float total[CRM_COMPACT_BATCH];
     if (total_out) {
-        crm_f8 sum = zero;
+        crm_fx16 sum = zero;
         for (j = 0; j < n; ++j) sum = sum + p[j];
-        CRM_F8_STORE(sum, total);
+        CRM_FX16_STORE(sum, total);
     }
     const double t3_top = crm_tier_t3_top(table, n);
     for (r = 0; r < count; ++r) {
@@ -1379,8 +1431,8 @@ CRM_FN int crm_compact_promotes(double bound, double tolerance) { return bound >
  * mean of the belief the record now holds (the value every query of it reads) and *promote is 1 if the
  * record's error bound exceeds τ; when it took fewer, *promote is 1 and the mean is left to the caller,
  * which materialises the histogram (crm_compact_expand) and applies the remaining factors there. The host
- * backends and a CPU device do the same eight voxels at a time: crm_compact_absorb for each, then
- * crm_compact_stats8. */
+ * backends and a CPU device do the same CRM_COMPACT_BATCH voxels at a time: crm_compact_absorb for each,
+ * then crm_compact_stats16. */
 CRM_FN int crm_update_compact(CRM_GLOBAL crm_compact* record, const CRM_GLOBAL float* table, const float* level, int n,
                               const CRM_GLOBAL crm_factor* factors, const CRM_GLOBAL crm_u32* order, int count,
                               double tolerance, float* mean_out, int* skipped, int* promote)
@@ -1473,6 +1525,8 @@ CRM_FN int crm_dda_next(crm_dda* t, int* ijk, double* r_m)
 
 #if !defined(__OPENCL_VERSION__) && defined(__GNUC__) && !defined(__clang__)
 #pragma GCC diagnostic pop
+#elif !defined(__OPENCL_VERSION__) && defined(__clang__)
+#pragma clang diagnostic pop
 #endif
 
 #endif /* CRMAP_KERNELS_CRM_MATH_H */
