@@ -1511,14 +1511,24 @@ CRM_FN int crm_dda_next(crm_dda* t, int* ijk, double* r_m)
     for (int a = 0; a < 3; ++a) ijk[a] = t->ijk[a];
     *r_m = ((double)t->ijk[0] * t->s - t->o[0]) * t->d[0] + ((double)t->ijk[1] * t->s - t->o[1]) * t->d[1] +
            ((double)t->ijk[2] * t->s - t->o[2]) * t->d[2];
-    int a = 0;
-    if (t->t_max[1] < t->t_max[a]) a = 1;
-    if (t->t_max[2] < t->t_max[a]) a = 2;
-    if (!(t->t_max[a] <= t->extent)) {
+    /* The axis whose next plane is nearest (the lowest on a tie), chosen and stepped without branching
+     * on it: the choice follows the ray's direction from step to step, which a branch predictor cannot;
+     * the other axes add 0, which changes no value. */
+    const double t0 = t->t_max[0], t1 = t->t_max[1], t2 = t->t_max[2];
+    const int pick1 = t1 < t0;
+    const double t01 = pick1 ? t1 : t0;
+    const int pick2 = t2 < t01;
+    const double t_next = pick2 ? t2 : t01;
+    if (!(t_next <= t->extent)) {
         t->done = 1;
     } else {
-        t->ijk[a] += t->step[a];
-        t->t_max[a] += t->t_delta[a];
+        const int a1 = pick1 && !pick2, a2 = pick2, a0 = !a1 && !a2;
+        t->ijk[0] += a0 ? t->step[0] : 0;
+        t->ijk[1] += a1 ? t->step[1] : 0;
+        t->ijk[2] += a2 ? t->step[2] : 0;
+        t->t_max[0] += a0 ? t->t_delta[0] : 0.0;
+        t->t_max[1] += a1 ? t->t_delta[1] : 0.0;
+        t->t_max[2] += a2 ? t->t_delta[2] : 0.0;
     }
     return 1;
 }
