@@ -4,14 +4,25 @@
  * crm_math.h includes this file once per width it computes with (8 and 16 lanes), after defining
  * CRM_LANES (the width), CRM_LV / CRM_LV_I / CRM_LV_U (float, int32 and uint32 lanes) and the
  * operations CRM_LV_SPLAT, CRM_LV_TO_I (float to int, truncating), CRM_LV_I_TO_F, CRM_LV_U_AS_F,
- * CRM_LV_F_AS_U, CRM_LV_U_AS_I and CRM_LV_I_AS_U; each function's name ends in the width (crm_exp8,
- * crm_exp16). Every lane gets the same operations in the same order at every width, so a value does
- * not depend on how many lanes computed it. The OpenCL source embeds this file at each include
- * (cmake/embed_kernels.cmake). Not a header of its own: no include guard.
+ * CRM_LV_F_AS_U, CRM_LV_U_AS_I, CRM_LV_I_AS_U and, for OpenCL, CRM_LV_TO_DOUBLE / CRM_LV_FROM_DOUBLE;
+ * each function's name ends in the width (crm_exp8, crm_exp16). Every lane gets the same operations in the same order at every width, so a value does
+ * not depend on how many lanes computed it. The file undefines those parameters at its end. The OpenCL
+ * source embeds this file at each include (cmake/embed_kernels.cmake). Not a header of its own: no
+ * include guard.
  */
 #define CRM_LANE_PASTE_(name, width) name##width
 #define CRM_LANE_PASTE(name, width) CRM_LANE_PASTE_(name, width)
 #define CRM_LANE_FN(name) CRM_LANE_PASTE(name, CRM_LANES)
+
+/* crm_recip lane-wise: in OpenCL, whose float division is not correctly rounded, through double. */
+CRM_FN CRM_LV CRM_LANE_FN(crm_recip)(CRM_LV s)
+{
+#if defined(__OPENCL_VERSION__)
+    return CRM_LV_FROM_DOUBLE(1.0 / CRM_LV_TO_DOUBLE(s));
+#else
+    return CRM_LV_SPLAT(1.0f) / s;
+#endif
+}
 
 /* e^x for x ≤ 0, lane-wise, from +, × and bit operations only (the same bits on every device): x = k·ln2 + r
  * with a two-part ln2 (k·ln2_hi is exact), then the degree-6 Taylor polynomial of e^r for |r| ≤ ln2/2
@@ -60,3 +71,16 @@ CRM_FN CRM_LV CRM_LANE_FN(crm_times_lines)(CRM_LV e, CRM_LV m, const CRM_LV* a, 
 #undef CRM_LANE_FN
 #undef CRM_LANE_PASTE
 #undef CRM_LANE_PASTE_
+#undef CRM_LANES
+#undef CRM_LV
+#undef CRM_LV_I
+#undef CRM_LV_U
+#undef CRM_LV_SPLAT
+#undef CRM_LV_TO_I
+#undef CRM_LV_I_TO_F
+#undef CRM_LV_U_AS_F
+#undef CRM_LV_F_AS_U
+#undef CRM_LV_U_AS_I
+#undef CRM_LV_I_AS_U
+#undef CRM_LV_TO_DOUBLE
+#undef CRM_LV_FROM_DOUBLE

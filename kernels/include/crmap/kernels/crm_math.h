@@ -142,8 +142,9 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 
 #include "crm_types.h"
 
-/* The lane-wise exponential, −ln and line products at eight lanes (crm_exp8, crm_neg_ln8,
- * crm_times_lines8) and sixteen (crm_exp16, …), from one text (crm_lanes.h). */
+/* The lane-wise reciprocal, exponential, −ln and line products at eight lanes (crm_recip8, crm_exp8,
+ * crm_neg_ln8, crm_times_lines8) and sixteen (crm_recip16, …), from one text (crm_lanes.h); the
+ * conversions to and from double are OpenCL's only. */
 #define CRM_LANES 8
 #define CRM_LV crm_f8
 #define CRM_LV_I crm_i8v
@@ -155,18 +156,9 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 #define CRM_LV_F_AS_U(v) CRM_F8_AS_U8(v)
 #define CRM_LV_U_AS_I(u) CRM_U8_AS_I8(u)
 #define CRM_LV_I_AS_U(i) CRM_I8_AS_U8(i)
+#define CRM_LV_TO_DOUBLE(v) convert_double8(v)
+#define CRM_LV_FROM_DOUBLE(v) convert_float8(v)
 #include "crm_lanes.h"
-#undef CRM_LANES
-#undef CRM_LV
-#undef CRM_LV_I
-#undef CRM_LV_U
-#undef CRM_LV_SPLAT
-#undef CRM_LV_TO_I
-#undef CRM_LV_I_TO_F
-#undef CRM_LV_U_AS_F
-#undef CRM_LV_F_AS_U
-#undef CRM_LV_U_AS_I
-#undef CRM_LV_I_AS_U
 #define CRM_LANES 16
 #define CRM_LV crm_fx16
 #define CRM_LV_I crm_ix16
@@ -178,18 +170,9 @@ static inline float crm_bits_float(std::uint32_t u) { float x; std::memcpy(&x, &
 #define CRM_LV_F_AS_U(v) CRM_FX16_AS_U(v)
 #define CRM_LV_U_AS_I(u) CRM_UX16_AS_I(u)
 #define CRM_LV_I_AS_U(i) CRM_IX16_AS_U(i)
+#define CRM_LV_TO_DOUBLE(v) convert_double16(v)
+#define CRM_LV_FROM_DOUBLE(v) convert_float16(v)
 #include "crm_lanes.h"
-#undef CRM_LANES
-#undef CRM_LV
-#undef CRM_LV_I
-#undef CRM_LV_U
-#undef CRM_LV_SPLAT
-#undef CRM_LV_TO_I
-#undef CRM_LV_I_TO_F
-#undef CRM_LV_U_AS_F
-#undef CRM_LV_F_AS_U
-#undef CRM_LV_U_AS_I
-#undef CRM_LV_I_AS_U
 
 /* ---------------------------------------------------------------------------------------------- */
 /* Levels and exp                                                                                  */
@@ -204,26 +187,6 @@ CRM_FN float crm_recip(float s)
     return (float)(1.0 / (double)s);
 #else
     return 1.0f / s;
-#endif
-}
-
-/* crm_recip of eight lanes. */
-CRM_FN crm_f8 crm_recip8(crm_f8 s)
-{
-#if defined(__OPENCL_VERSION__)
-    return convert_float8(1.0 / convert_double8(s));
-#else
-    return CRM_F8_SPLAT(1.0f) / s;
-#endif
-}
-
-/* crm_recip of sixteen lanes. */
-CRM_FN crm_fx16 crm_recip16(crm_fx16 s)
-{
-#if defined(__OPENCL_VERSION__)
-    return convert_float16(1.0 / convert_double16(s));
-#else
-    return CRM_FX16_SPLAT(1.0f) / s;
 #endif
 }
 
