@@ -84,12 +84,16 @@ public:
     }
     /// Sets the size, filling new values with `value`; grows the capacity to at least twice the old one.
     void resize(std::size_t count, const T& value = T()) {
-        if (count > capacity_) reserve(count > 2 * capacity_ ? count : 2 * capacity_);
-        for (std::size_t i = size_; i < count; ++i) data_[i] = value;
-        size_ = count;
+        if (count <= size_) {
+            size_ = count;
+            return;
+        }
+        T* added = extend(count - size_);
+        for (T* p = added; p != data_ + size_; ++p) *p = value;
     }
-    /// Grows the size by `count` (the capacity as resize grows it) and returns the first new value, which
-    /// the caller must fill: memory the system gives is zero, but a grown block's tail is unspecified.
+    /// Grows the size by `count` (the capacity, where it must grow, to at least twice the old one) and
+    /// returns the first new value, which the caller must fill: memory the system gives is zero, but a
+    /// grown block's tail is unspecified.
     T* extend(std::size_t count) {
         const std::size_t old = size_;
         if (count > std::size_t(-1) / sizeof(T) - old) throw std::bad_alloc();

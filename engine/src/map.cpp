@@ -245,10 +245,14 @@ void MapImpl::read_belief(std::size_t slot, float* out) const {
 }
 
 float MapImpl::variance(std::size_t slot, float* scratch) const {
+    if (!caches_variance()) read_belief(slot, scratch);
+    return variance_of(slot, scratch);
+}
+
+float MapImpl::variance_of(std::size_t slot, const float* belief) const {
     if (caches_variance()) return var[slot];
-    read_belief(slot, scratch);
     float m, v;
-    crm_belief_stats(scratch, levels.data(), options.levels, &m, &v);
+    crm_belief_stats(belief, levels.data(), options.levels, &m, &v);
     return v;
 }
 
@@ -274,7 +278,7 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
     // statistics. Filled in parallel: the first touch of fresh pages (the kernel zeroing them) is most of
     // the cost.
     const bool tier = tiered();
-    const std::size_t first = tier ? mean.size() : pool.grow(count);
+    const std::size_t first_record = tier ? 0 : pool.grow(count);  // exact: the new slots' histograms
     crm_compact* records = tier ? compact.extend(count) : nullptr;
     std::int32_t* index = tier ? hist.extend(count) : nullptr;
     float* means = mean.extend(count);
@@ -286,7 +290,7 @@ void MapImpl::add_prior_voxels(std::size_t count, bool parallel) {
             std::fill(records + lo, records + hi, crm_compact{});
             std::fill(index + lo, index + hi, std::int32_t(-1));
         } else {
-            for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(first + s), prior_record.data(), prior_record.size());
+            for (std::size_t s = lo; s < hi; ++s) std::memcpy(pool.bytes(first_record + s), prior_record.data(), prior_record.size());
         }
     };
     if (parallel && count > 4096)
@@ -457,9 +461,7 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
         }
         const auto s = std::size_t(slots[n]);
         impl_->read_belief(s, belief.data());
-        float m, var = impl_->caches_variance() ? impl_->var[s] : 0.0f;
-        if (!impl_->caches_variance()) crm_belief_stats(belief.data(), impl_->levels.data(), levels(), &m, &var);
-        out[n] = classify(belief.data(), std::sqrt(var), t);
+        out[n] = classify(belief.data(), std::sqrt(impl_->variance_of(s, belief.data())), t);
     }
 }
 
@@ -511,14 +513,7 @@ void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const 
         v.mean = impl_->mean[s];
         // One materialisation serves the belief and, where no variance is cached, the std.
         impl_->read_belief(s, belief.data());
-        float var = 0.0f;
-        if (impl_->caches_variance()) {
-            var = impl_->var[s];
-        } else {
-            float m;
-            crm_belief_stats(belief.data(), impl_->levels.data(), levels(), &m, &var);
-        }
-        v.std = std::sqrt(var);
+        v.std = std::sqrt(impl_->variance_of(s, belief.data()));
         v.belief = belief.data();
         fn(v);
     }

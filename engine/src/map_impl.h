@@ -186,6 +186,9 @@ struct MapImpl {
     }
     /// The variance of a stored voxel; `scratch` holds `levels` floats.
     float variance(std::size_t slot, float* scratch) const;
+    /// The variance of a stored voxel whose belief (read_belief) is `belief`: the cached one where the
+    /// map caches it, else the belief's.
+    float variance_of(std::size_t slot, const float* belief) const;
     /// Writes a voxel's cached statistics (the variance only where it is cached).
     void set_stats(std::size_t slot, float mean_value, float var_value) {
         mean[slot] = mean_value;
