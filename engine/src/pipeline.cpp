@@ -494,7 +494,7 @@ void belief_pass_host(MapImpl& map, Batch& b, bool parallel, BatchCounts& counts
             if (tiered) prefetch(&map.hist[slot], sizeof(std::int32_t));
             const crm_u32* order = b.order.data() + b.voxel_begin[v];
             const crm_u32 count = std::min<crm_u32>(b.voxel_begin[v + 1] - b.voxel_begin[v], 4);
-            for (crm_u32 k = 0; k < count; ++k) prefetch(&b.factors[order[k]], sizeof(crm_factor));
+            for (crm_u32 k = 0; k < count; ++k) CRM_PREFETCH_READ(&b.factors[order[k]]);  // read only
         };
         auto record_ahead = [&](std::size_t v) {
             const auto slot = std::size_t(b.voxel_slot[v]);

@@ -206,7 +206,7 @@ __kernel void crm_k2_mixed(__global uchar* page0, __global uchar* page1, __globa
             const uint va = v + 2 * CRM_PREFETCH_AHEAD;
             if (tiered) crm_prefetch(hist + voxel_slot[va], sizeof(int));
             const uint fa = voxel_begin[va], fn = voxel_begin[va + 1] - fa;
-            for (uint k = 0; k < fn && k < 4; ++k) crm_prefetch(factors + order[fa + k], sizeof(crm_factor));
+            for (uint k = 0; k < fn && k < 4; ++k) CRM_PREFETCH_READ(factors + order[fa + k]); /* read only */
         }
         if (v + CRM_PREFETCH_AHEAD < n_voxels) {
             const size_t sa = (size_t)voxel_slot[v + CRM_PREFETCH_AHEAD];
