@@ -993,7 +993,7 @@ void OpenClBackend::enqueue_k2(MapImpl& map, const BatchMems& m, const std::size
     }
 }
 
-// K2 on a CPU device: every touched voxel in one pass, CRM_COMPACT_BATCH a work-item, histograms and
+// K2 on a CPU device: every touched voxel in one pass, CRM_K2_MIXED_VOXELS a work-item, histograms and
 // compact records alike (crm_k2_mixed), as the host's belief pass visits them; no list by page. Each
 // launch takes up to eight pool pages (a map of more pages, one launch per eight, every launch reading
 // each voxel's histogram index).
@@ -1011,7 +1011,7 @@ void OpenClBackend::enqueue_k2_mixed(MapImpl& map, const BatchMems& m, std::size
         args(cl_uint(first))(cl_uint(in_launch))(records)(k.storage)(s.mean.mem)(k.var)(k.caches_var)(k.compact)(k.hist)(
             k.tiered)(k.tolerance)(voxels)(m.voxel_slot)(m.voxel_begin)(m.order)(m.factors)(s.levels_buf.mem)(k.table)(
             s.log8_table.mem)(m.taken)(m.promote)(s.skipped.mem);
-        launch(s.queue, s.k2_mixed, (n_vox + CRM_COMPACT_BATCH - 1) / CRM_COMPACT_BATCH, s.k2_mixed_multiple, "crm_k2_mixed launch");
+        launch(s.queue, s.k2_mixed, (n_vox + CRM_K2_MIXED_VOXELS - 1) / CRM_K2_MIXED_VOXELS, s.k2_mixed_multiple, "crm_k2_mixed launch");
     }
 }
 

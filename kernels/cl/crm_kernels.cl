@@ -167,16 +167,33 @@ static __global uchar* crm_page8(uint p, __global uchar* page0, __global uchar* 
          : p == 4 ? page4 : p == 5 ? page5 : p == 6 ? page6 : page7;
 }
 
+/* crm_k2_mixed's compact voxels that took all their factors, n ≤ CRM_COMPACT_BATCH of them: their means
+ * (the records at slot waiting[r], touched voxel voxel[r]) and whether each promotes. */
+static void crm_k2_settle(const crm_compact* records, const size_t* waiting, const uint* voxel, int n,
+                          __global const float* tier_table, const float* level, const double tolerance,
+                          __global float* mean, __global uchar* promote)
+{
+    float m[CRM_COMPACT_BATCH];
+    double bound[CRM_COMPACT_BATCH];
+    crm_compact_stats16(records, n, tier_table, level, CRM_N, tolerance, m, 0, bound, 0);
+    for (int r = 0; r < n; ++r) {
+        const int promoted = crm_compact_promotes(bound[r], tolerance);
+        promote[voxel[r]] = (uchar)promoted;
+        if (!promoted) mean[waiting[r]] = m[r];
+    }
+}
+
 /* K2 on a CPU device, as the host's belief pass runs it: work-item i takes the touched voxels
- * v = B·i .. B·i + B − 1 (B = CRM_COMPACT_BATCH) in voxel order, whatever their tier, so that no list by
- * page is needed. A
+ * v = W·i .. W·i + W − 1 (W = CRM_K2_MIXED_VOXELS) in voxel order, whatever their tier, so that no list
+ * by page is needed. A
  * voxel with a histogram (hist[slot] ≥ 0, or every voxel without the lean tier) is updated in its pool
  * record when the record lies in one of this launch's pages: pages first_page .. first_page + n_pages − 1
  * of `records` records each, page0 .. page7 (a map with more pages takes one launch per eight). A compact
  * voxel (in the launch with first_page 0) takes its simple factors into its record (crm_compact_absorb);
- * the statistics of those that took them all are computed together (crm_compact_stats16): the
- * values crm_k2_resident gives, with the vector units kept busy where one record at a time would leave
- * them waiting. taken[v], promote[v] and *skipped_total as crm_k2_resident. */
+ * the statistics of those that took them all are computed CRM_COMPACT_BATCH at a time (crm_compact_stats16),
+ * as the host's belief pass gathers them: the values crm_k2_resident gives, with the vector units kept
+ * busy where one record at a time would leave them waiting. taken[v], promote[v] and *skipped_total as
+ * crm_k2_resident. */
 __kernel void crm_k2_mixed(__global uchar* page0, __global uchar* page1, __global uchar* page2, __global uchar* page3,
                            __global uchar* page4, __global uchar* page5, __global uchar* page6, __global uchar* page7,
                            const uint first_page, const uint n_pages, const uint records, const int storage,
@@ -187,9 +204,9 @@ __kernel void crm_k2_mixed(__global uchar* page0, __global uchar* page1, __globa
                            __global const float* tier_table, __global const float* log8_table, __global uint* taken,
                            __global uchar* promote, __global int* skipped_total)
 {
-    const size_t first = get_global_id(0) * CRM_COMPACT_BATCH;
+    const size_t first = get_global_id(0) * CRM_K2_MIXED_VOXELS;
     if (first >= n_voxels) return;
-    const size_t last = first + CRM_COMPACT_BATCH < n_voxels ? first + CRM_COMPACT_BATCH : n_voxels;
+    const size_t last = first + CRM_K2_MIXED_VOXELS < n_voxels ? first + CRM_K2_MIXED_VOXELS : n_voxels;
     const size_t record_bytes = crm_record_bytes(storage);
     const int with_compact = tiered && first_page == 0;
     float level[CRM_N];
@@ -250,18 +267,12 @@ __kernel void crm_k2_mixed(__global uchar* page0, __global uchar* page1, __globa
         records_waiting[n_waiting] = compact[slot];
         waiting[n_waiting] = slot;
         voxel[n_waiting] = (uint)v;
-        ++n_waiting;
-    }
-    if (n_waiting > 0) {
-        float m[CRM_COMPACT_BATCH];
-        double bound[CRM_COMPACT_BATCH];
-        crm_compact_stats16(records_waiting, n_waiting, tier_table, level, CRM_N, tolerance, m, 0, bound, 0);
-        for (int r = 0; r < n_waiting; ++r) {
-            const int promoted = crm_compact_promotes(bound[r], tolerance);
-            promote[voxel[r]] = (uchar)promoted;
-            if (!promoted) mean[waiting[r]] = m[r];
+        if (++n_waiting == CRM_COMPACT_BATCH) {
+            crm_k2_settle(records_waiting, waiting, voxel, n_waiting, tier_table, level, tolerance, mean, promote);
+            n_waiting = 0;
         }
     }
+    if (n_waiting > 0) crm_k2_settle(records_waiting, waiting, voxel, n_waiting, tier_table, level, tolerance, mean, promote);
     if (skipped) atomic_add(skipped_total, skipped);
 }
 

@@ -1195,6 +1195,10 @@ CRM_FN void crm_compact_belief(crm_compact c, const CRM_GLOBAL float* table, con
 /* Records per crm_compact_stats16 call. */
 #define CRM_COMPACT_BATCH 16
 
+/* Touched voxels per work-item of a CPU device's K2 (crm_k2_mixed): several CRM_COMPACT_BATCH, so that
+ * the compact voxels among them, which it gathers for crm_compact_stats16, mostly fill its lanes. */
+#define CRM_K2_MIXED_VOXELS (4 * CRM_COMPACT_BATCH)
+
 /* crm_compact_belief's mean and bound for `count` ≤ CRM_COMPACT_BATCH records at once, one record per
  * lane, bit for bit what crm_compact_belief gives each of them: the same operations on each level, the
  * sums in the same order (lane l of its eight-level partial sums is accumulator l here, then the same
