@@ -555,10 +555,41 @@ std::size_t promote_voxels(MapImpl& map, Batch& b, bool parallel) {
     for (std::size_t k = 0; k < slots.size(); ++k) slots[k] = b.voxel_slot[b.promoted[k]];
     map.assign_histograms(slots.data(), slots.size());
     tbb::combinable<std::size_t> skipped_total([] { return std::size_t(0); });
+    // Fetched ahead in three stages: the promoted voxel's words of the batch (its slot, where its factors
+    // begin, how many its record took: a few promoted voxels among many touched ones, so these too lie
+    // apart), then its record, its mean and where the factors it did not take are listed, then those
+    // factors (the voxels lie at random slots, their factors at random steps: each would wait on DRAM in
+    // turn).
+    auto voxel_ahead = [&](std::size_t k) {
+        const std::size_t v = b.promoted[k];
+        CRM_PREFETCH_READ(&b.voxel_slot[v]);
+        CRM_PREFETCH_READ(&b.voxel_begin[v]);
+        CRM_PREFETCH_READ(&b.tier_taken[v]);
+    };
+    auto listed_ahead = [&](std::size_t k) {
+        const std::size_t v = b.promoted[k];
+        const auto slot = std::size_t(b.voxel_slot[v]);
+        prefetch(&map.compact[slot], sizeof(crm_compact));
+        prefetch(&map.mean[slot], sizeof(float));
+        CRM_PREFETCH_READ(b.order.data() + b.voxel_begin[v] + b.tier_taken[v]);
+    };
+    auto factors_ahead = [&](std::size_t k) {
+        const std::size_t v = b.promoted[k];
+        const crm_u32* order = b.order.data() + b.voxel_begin[v] + b.tier_taken[v];
+        const crm_u32 count = std::min<crm_u32>(b.voxel_begin[v + 1] - b.voxel_begin[v] - b.tier_taken[v], 4);
+        for (crm_u32 i = 0; i < count; ++i) CRM_PREFETCH_READ(&b.factors[order[i]]);
+    };
+    constexpr std::size_t kListedAhead = 2 * kPrefetchAhead, kVoxelAhead = 3 * kPrefetchAhead;
     for_range(b.promoted.size(), 64, parallel, [&](std::size_t begin, std::size_t end) {
         std::size_t skipped = 0;
         float p[CRM_MAX_LEVELS];
+        for (std::size_t k = begin; k < std::min(end, begin + kVoxelAhead); ++k) voxel_ahead(k);
+        for (std::size_t k = begin; k < std::min(end, begin + kListedAhead); ++k) listed_ahead(k);
+        for (std::size_t k = begin; k < std::min(end, begin + kPrefetchAhead); ++k) factors_ahead(k);
         for (std::size_t k = begin; k < end; ++k) {
+            if (k + kVoxelAhead < end) voxel_ahead(k + kVoxelAhead);
+            if (k + kListedAhead < end) listed_ahead(k + kListedAhead);
+            if (k + kPrefetchAhead < end) factors_ahead(k + kPrefetchAhead);
             const std::size_t v = b.promoted[k];
             const auto slot = std::size_t(b.voxel_slot[v]);
             const auto h = std::size_t(map.hist[slot]);
