@@ -148,14 +148,17 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
 
 namespace {
 
-// Digits of 8 bits: three passes over a map of up to 16 M voxels scatter faster than two of 12 bits,
-// whose 4,096 output streams per chunk overrun the caches (grouping 15 % faster on the HKU keyframes).
+// Digits of 8 bits: three passes over a map of up to 16 M voxels scattered faster than two of 12 bits,
+// whose 4,096 output streams per chunk overrun the caches (grouping 15 % faster on the HKU keyframes);
+// sort_by_slot now takes the top digit over the whole array and the others range by range.
 constexpr int kRadixBits = 8;
 
 // One stable LSD radix pass over 64-bit keys by the digit at `shift`, parallel over chunks: each chunk
 // counts its digits, chunk c's share of digit d starts after every earlier digit and after digit d of
-// chunks before c, so the scatter keeps the input order within a digit.
-void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel) {
+// chunks before c, so the scatter keeps the input order within a digit. When `digit_start` is not null it
+// receives where each digit's keys begin in `out`, and the end as its last entry (kDigits + 1 entries).
+void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel,
+                std::size_t* digit_start = nullptr) {
     constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
     const std::size_t n = in.size();
     const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
@@ -174,17 +177,70 @@ void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>
         for (std::size_t k = lo; k < hi; ++k) ++h[(in[k] >> shift) & (kDigits - 1)];
     });
     std::uint32_t sum = 0;
-    for (std::size_t d = 0; d < kDigits; ++d)
+    for (std::size_t d = 0; d < kDigits; ++d) {
+        if (digit_start) digit_start[d] = sum;
         for (std::size_t c = 0; c < chunks; ++c) {
             const std::uint32_t v = count[c * kDigits + d];
             count[c * kDigits + d] = sum;
             sum += v;
         }
+    }
+    if (digit_start) digit_start[kDigits] = sum;
     each_chunk([&](std::size_t c) {
         std::uint32_t* h = &count[c * kDigits];
         const auto [lo, hi] = chunk_range(c);
         for (std::size_t k = lo; k < hi; ++k) out[h[(in[k] >> shift) & (kDigits - 1)]++] = in[k];
     });
+}
+
+// A stable LSD radix pass over the keys [lo, hi) of `in` into the same places of `out`, one thread: the
+// small ranges sort_by_slot leaves after its first pass, which fit in a core's caches.
+void radix_pass_range(const std::uint64_t* in, std::uint64_t* out, std::size_t lo, std::size_t hi, int shift) {
+    constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
+    std::uint32_t at[kDigits] = {};
+    for (std::size_t k = lo; k < hi; ++k) ++at[(in[k] >> shift) & (kDigits - 1)];
+    std::uint32_t sum = std::uint32_t(lo);
+    for (std::size_t d = 0; d < kDigits; ++d) {
+        const std::uint32_t v = at[d];
+        at[d] = sum;
+        sum += v;
+    }
+    for (std::size_t k = lo; k < hi; ++k) out[at[(in[k] >> shift) & (kDigits - 1)]++] = in[k];
+}
+
+// Stable sort of `keys` by their high 32 bits (a slot ≤ max_slot), with `tmp` as scratch of the same
+// size; the result is in `keys`. Up to two digits, LSD passes over the whole array. Beyond, one pass by the
+// top digit first (MSD), which leaves 256 ranges of keys, each a fraction of the whole that a core's
+// caches hold, and each range is sorted by the lower digits with LSD passes of its own: the whole array
+// goes through memory once, not once a digit. Stable either way, so the result is the same order.
+void sort_by_slot(std::vector<std::uint64_t>& keys, std::vector<std::uint64_t>& tmp, std::int32_t max_slot, bool parallel) {
+    int bits = 0;
+    while (bits < 32 && (std::uint64_t(std::uint32_t(max_slot)) >> bits) != 0) ++bits;
+    if (bits <= 2 * kRadixBits) {
+        for (int shift = 32; shift < 32 + bits; shift += kRadixBits) {
+            radix_pass(keys, tmp, shift, parallel);
+            keys.swap(tmp);
+        }
+        return;
+    }
+    constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
+    const int top_shift = 32 + bits - kRadixBits;
+    std::size_t start[kDigits + 1];
+    radix_pass(keys, tmp, top_shift, parallel, start);  // now in tmp, ordered by the top digit
+    const int low_passes = (bits - kRadixBits + kRadixBits - 1) / kRadixBits;
+    auto sort_range = [&](std::size_t d) {
+        std::uint64_t* src = tmp.data();
+        std::uint64_t* dst = keys.data();
+        for (int pass = 0; pass < low_passes; ++pass) {
+            radix_pass_range(src, dst, start[d], start[d + 1], 32 + pass * kRadixBits);
+            std::swap(src, dst);
+        }
+    };
+    if (parallel)
+        tbb::parallel_for(std::size_t(0), kDigits, sort_range);
+    else
+        for (std::size_t d = 0; d < kDigits; ++d) sort_range(d);
+    if (low_passes % 2 == 0) keys.swap(tmp);  // every range ended where the top digit's pass put it
 }
 
 }  // namespace
@@ -206,8 +262,7 @@ void bucket_by_voxel(Batch& b, bool parallel) {
         b.voxel_begin[n] = crm_u32(n);
         return;
     }
-    // Stable sort of (slot, step index) pairs packed in 64 bits by slot, kRadixBits a pass, as many
-    // passes as the largest slot needs. Stability keeps each voxel's steps in ray order. The passes
+    // Stable sort of (slot, step index) pairs packed in 64 bits by slot (sort_by_slot). Stability keeps each voxel's steps in ray order. The passes
     // around the sort (the keys, then the order and each voxel's range) run over fixed chunks of steps.
     const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
     auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
@@ -227,11 +282,7 @@ void bucket_by_voxel(Batch& b, bool parallel) {
             chunk_max[c] = most;
         }
     });
-    const std::int32_t max_slot = *std::max_element(chunk_max.begin(), chunk_max.end());
-    for (int shift = 32; shift < 64 && (std::uint64_t(std::uint32_t(max_slot)) >> (shift - 32)) != 0; shift += kRadixBits) {
-        radix_pass(b.sort_keys, b.sort_tmp, shift, parallel);
-        b.sort_keys.swap(b.sort_tmp);
-    }
+    sort_by_slot(b.sort_keys, b.sort_tmp, *std::max_element(chunk_max.begin(), chunk_max.end()), parallel);
     // A voxel starts where the slot changes: counted per chunk, then written at the chunk's offset.
     auto starts_voxel = [&](std::size_t k) { return k == 0 || (b.sort_keys[k] >> 32) != (b.sort_keys[k - 1] >> 32); };
     for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
