@@ -64,9 +64,13 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
     // ray order. The chunks do not depend on the thread count, so neither does the output.
     const std::size_t chunks = (count + kRayGrain - 1) / kRayGrain;
     if (b.chunk.size() < chunks) b.chunk.resize(chunks);
+    using IndexLeaf = openvdb::Int32Grid::TreeType::LeafNodeType;
     for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
         // One read-only accessor per task; unregistered, since the tree does not change while it lives.
         auto acc = map.index->getConstUnsafeAccessor();
+        // Per step of the ray at hand: its index leaf and where its value lies there (null: no leaf).
+        std::vector<const IndexLeaf*> leaf_of;
+        std::vector<const std::int32_t*> value_at;
         for (std::size_t c = c0; c < c1; ++c) {
             Batch::Chunk& chunk = b.chunk[c];
             const std::size_t r0 = c * kRayGrain, r1 = std::min(count, r0 + kRayGrain);
@@ -88,11 +92,38 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
                                         key_out = chunk.keys.data();
                                         step_out = chunk.steps.data();
                                     }
-                                    const openvdb::Coord key(v.i, v.j, v.k);
-                                    key_out[n] = key;
-                                    step_out[n] = crm_step{acc.getValue(key), float(r_m)};
+                                    key_out[n] = openvdb::Coord(v.i, v.j, v.k);
+                                    step_out[n] = crm_step{-1, float(r_m)};
                                     ++n;
                                 });
+                // The ray's slots, once its voxels are known. Each read of an index leaf's value is a
+                // miss (a leaf's 512 slots span 32 cache lines, the grid is many times the caches), and
+                // so is each leaf's header; read one after another they leave the core waiting on DRAM in
+                // turn. Here each pass over the ray's steps issues loads that do not depend on each other:
+                // the leaves it enters (fetched), then where each step's value lies (fetched), then the
+                // values.
+                const std::size_t len = n - before;
+                if (leaf_of.size() < len) {
+                    leaf_of.resize(len);
+                    value_at.resize(len);
+                }
+                const IndexLeaf* leaf = nullptr;
+                openvdb::Coord leaf_origin = openvdb::Coord::max();
+                for (std::size_t j = 0; j < len; ++j) {
+                    const openvdb::Coord origin = key_out[before + j] & ~(IndexLeaf::DIM - 1);
+                    if (origin != leaf_origin) {
+                        leaf_origin = origin;
+                        leaf = acc.probeConstLeaf(origin);
+                        if (leaf) CRM_PREFETCH_READ(leaf);
+                    }
+                    leaf_of[j] = leaf;
+                }
+                for (std::size_t j = 0; j < len; ++j) {
+                    value_at[j] = leaf_of[j] ? leaf_of[j]->buffer().data() + IndexLeaf::coordToOffset(key_out[before + j]) : nullptr;
+                    if (value_at[j]) CRM_PREFETCH_READ(value_at[j]);
+                }
+                for (std::size_t j = 0; j < len; ++j)
+                    step_out[before + j].slot = value_at[j] ? *value_at[j] : acc.getValue(key_out[before + j]);
                 crm_ray ray = in[i].model;
                 ray.step_begin = crm_u32(before);  // within the chunk until the chunks are laid out
                 ray.step_count = crm_u32(n - before);
