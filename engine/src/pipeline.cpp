@@ -161,15 +161,29 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
     b.size_before = first;
     std::size_t next = first;
     {
+        // A ray's new voxels come in runs within one index leaf: the leaf is found (or made) once per run
+        // and its values are read and set directly.
+        using IndexLeaf = openvdb::Int32Grid::TreeType::LeafNodeType;
         auto acc = map.index->getUnsafeAccessor();
+        IndexLeaf* leaf = nullptr;
+        openvdb::Coord leaf_origin = openvdb::Coord::max();
         for (std::size_t n = 0; n < b.steps.size(); ++n) {
             crm_step& step = b.steps[n];
             if (step.slot >= 0) continue;
-            if (!acc.probeValue(b.keys[n], step.slot)) {
-                if (next >= std::size_t(INT32_MAX)) throw ConfigError("map is full: more than 2^31 - 1 voxels");
-                step.slot = std::int32_t(next++);
-                acc.setValue(b.keys[n], step.slot);
+            const openvdb::Coord& key = b.keys[n];
+            const openvdb::Coord origin = key & ~(IndexLeaf::DIM - 1);
+            if (origin != leaf_origin) {
+                leaf_origin = origin;
+                leaf = acc.touchLeaf(origin);
             }
+            const openvdb::Index offset = IndexLeaf::coordToOffset(key);
+            if (leaf->isValueOn(offset)) {  // made by an earlier step of this batch
+                step.slot = leaf->getValue(offset);
+                continue;
+            }
+            if (next >= std::size_t(INT32_MAX)) throw ConfigError("map is full: more than 2^31 - 1 voxels");
+            step.slot = std::int32_t(next++);
+            leaf->setValueOn(offset, step.slot);
         }
     }
     if (next == first) return;
