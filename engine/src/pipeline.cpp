@@ -119,8 +119,10 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
                     leaf_of[j] = leaf;
                 }
                 for (std::size_t j = 0; j < len; ++j) {
-                    value_at[j] = leaf_of[j] ? leaf_of[j]->buffer().data() + IndexLeaf::coordToOffset(key_out[before + j]) : nullptr;
-                    if (value_at[j]) CRM_PREFETCH_READ(value_at[j]);
+                    value_at[j] = nullptr;
+                    if (!leaf_of[j]) continue;
+                    value_at[j] = leaf_of[j]->buffer().data() + IndexLeaf::coordToOffset(key_out[before + j]);
+                    CRM_PREFETCH_READ(value_at[j]);
                 }
                 for (std::size_t j = 0; j < len; ++j)
                     step_out[before + j].slot = value_at[j] ? *value_at[j] : acc.getValue(key_out[before + j]);
@@ -254,11 +256,13 @@ void radix_pass_range(const std::uint64_t* in, std::uint64_t* out, std::size_t l
 }
 
 // Stable sort of `keys` by their high 32 bits (a slot ≤ max_slot), with `tmp` as scratch of the same
-// size; the result is in `keys`. Up to two digits, LSD passes over the whole array. Beyond, one pass by the
-// top digit first (MSD), which leaves 256 ranges of keys, each a fraction of the whole that a core's
-// caches hold, and each range is sorted by the lower digits with LSD passes of its own: the whole array
-// goes through memory once, not once a digit. Stable either way, so the result is the same order.
-void sort_by_slot(std::vector<std::uint64_t>& keys, std::vector<std::uint64_t>& tmp, std::int32_t max_slot, bool parallel) {
+// size; the result is in `keys`. Up to two digits, LSD passes over the whole array. Beyond, one pass by
+// the top digit first (MSD), which leaves 256 ranges of keys, each a fraction of the whole that a core's
+// caches hold, and each range is sorted by the lower digits with LSD passes of its own (bits they share
+// with the top digit are the same throughout a range): the whole array goes through memory once, not
+// once a digit. Stable either way, so the result is the same order.
+void sort_by_slot(std::vector<std::uint64_t>& keys, std::vector<std::uint64_t>& tmp, std::int32_t max_slot,
+                  bool parallel) {
     int bits = 0;
     while (bits < 32 && (std::uint64_t(std::uint32_t(max_slot)) >> bits) != 0) ++bits;
     if (bits <= 2 * kRadixBits) {
@@ -307,8 +311,9 @@ void bucket_by_voxel(Batch& b, bool parallel) {
         b.voxel_begin[n] = crm_u32(n);
         return;
     }
-    // Stable sort of (slot, step index) pairs packed in 64 bits by slot (sort_by_slot). Stability keeps each voxel's steps in ray order. The passes
-    // around the sort (the keys, then the order and each voxel's range) run over fixed chunks of steps.
+    // Stable sort of (slot, step index) pairs packed in 64 bits by slot (sort_by_slot). Stability keeps
+    // each voxel's steps in ray order. The passes around the sort (the keys, then the order and each
+    // voxel's range) run over fixed chunks of steps.
     const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
     auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
     std::vector<std::int32_t> chunk_max(chunks, 0);
