@@ -93,6 +93,10 @@ CLI::App* add_bench(CLI::App& app, BenchCommandOptions& o) {
     cmd->add_option("--max-range", o.run.max_range_m, "Maximum range (m)")->capture_default_str();
     cmd->add_option("--prior-mean", o.run.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
     cmd->add_option("--max-rays-per-batch", o.run.max_rays_per_batch, "Rays per batch (0: default)")->capture_default_str()->check(kCount);
+    cmd->add_option("--early-keyframes", o.run.early_keyframes,
+                    "Also report each run's speed over its first N keyframes (0: not reported)")
+        ->capture_default_str()
+        ->check(kCount);
     cmd->add_flag("!--input-order-batches", o.run.interleave_batches,
                   "Batch each keyframe's rays in input order instead of interleaved across it");
     cmd->add_option("--json", o.json_path, "Write the results as JSON here");

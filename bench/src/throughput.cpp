@@ -89,19 +89,28 @@ void run_configs(double s, const std::string& backend, const std::vector<CrmConf
                              "\n");
             else
                 say(opt, "skipped: " + r.note + "\n");
+            const double early_s = detail::early_seconds(r, std::size_t(std::max(0, opt.early_keyframes)));
             if (rep == 0) {
                 r.repeat_seconds = {r.seconds};
                 r.repeat_belief_pass_s = {r.belief_pass_s};
+                r.repeat_early_seconds = {early_s};
                 runs.push_back(std::move(r));
             } else if (r.ok && runs[first + which].ok) {
                 runs[first + which].repeat_seconds.push_back(r.seconds);
                 runs[first + which].repeat_belief_pass_s.push_back(r.belief_pass_s);
+                runs[first + which].repeat_early_seconds.push_back(early_s);
             }
         }
 }
 
+// A run's rays per second over its first `keyframes` keyframes, the median over its repeats (0: none).
+double early_rays_per_s(const RawRun& r, std::size_t keyframes) {
+    const double seconds = r.repeat_early_seconds.empty() ? 0.0 : detail::median(r.repeat_early_seconds);
+    return seconds > 0 ? double(detail::early_rays(r, keyframes)) / seconds : 0.0;
+}
+
 // The figures of one run that need no other run.
-ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
+ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s, std::size_t early_keyframes) {
     ThroughputRun row;
     row.backend = r.backend;
     row.storage = r.storage;
@@ -120,6 +129,11 @@ ThroughputRun own_figures(const RawRun& r, double bandwidth_bytes_per_s) {
     row.frame_s_median = detail::median(r.frame_s);
     row.frame_s_p95 = detail::percentile(r.frame_s, 0.95);
     row.frame_s_max = detail::percentile(r.frame_s, 1.0);
+    if (early_keyframes > 0 && !r.frame_s.empty()) {
+        row.early_keyframes = std::min(early_keyframes, r.frame_s.size());
+        row.early_rays = detail::early_rays(r, early_keyframes);
+        row.early_rays_per_s = early_rays_per_s(r, early_keyframes);
+    }
     if (!row.crm()) return row;
     row.voxel_updates = r.voxel_updates;
     row.voxels_touched = r.voxels_touched;
@@ -150,6 +164,8 @@ void relative_figures(const RawRun& r, const std::vector<RawRun>& runs, Throughp
     const double octo_rays_per_s = octo ? double(octo->rays) / detail::median(octo->repeat_seconds) : 0.0;
     const double octo_bytes = octo ? double(octo->map_bytes) : 0.0;
     if (octo_rays_per_s > 0) row.ratio_to_octomap = row.rays_per_s / octo_rays_per_s;
+    const double octo_early = octo ? early_rays_per_s(*octo, row.early_keyframes) : 0.0;
+    if (row.early_keyframes > 0 && octo_early > 0) row.early_ratio_to_octomap = row.early_rays_per_s / octo_early;
     if (octo_bytes > 0) row.memory_ratio_to_octomap = double(r.map_bytes) / octo_bytes;
     if (octo && octo->peak_rss_added_bytes > 0 && r.peak_rss_added_bytes > 0)
         row.peak_rss_ratio_to_octomap = double(r.peak_rss_added_bytes) / double(octo->peak_rss_added_bytes);
@@ -190,7 +206,7 @@ ThroughputResult run_throughput(const ThroughputOptions& opt) {
         for (const std::string& b : opt.backends)
             run_configs(s, b, b == "octomap" ? std::vector<CrmConfig>{{"float32", 0.0}} : configs, scans, opt, resident, runs);
     for (const RawRun& r : runs) {
-        result.runs.push_back(own_figures(r, result.rmw_bandwidth_bytes_per_s));
+        result.runs.push_back(own_figures(r, result.rmw_bandwidth_bytes_per_s, std::size_t(std::max(0, opt.early_keyframes))));
         if (r.ok) relative_figures(r, runs, result.runs.back());
     }
     result.process_peak_rss_bytes = resident.process_peak();

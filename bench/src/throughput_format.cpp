@@ -37,7 +37,9 @@ nlohmann::json run_json(const ThroughputRun& r) {
               {"memory_ratio_to_octomap", r.memory_ratio_to_octomap.value_or(0.0)},
               {"peak_rss_added_bytes", r.peak_rss_added_bytes.value_or(0)},
               {"peak_rss_ratio_to_octomap", r.peak_rss_ratio_to_octomap.value_or(0.0)},
-              {"frame_s_median", r.frame_s_median}, {"frame_s_p95", r.frame_s_p95}, {"frame_s_max", r.frame_s_max}});
+              {"frame_s_median", r.frame_s_median}, {"frame_s_p95", r.frame_s_p95}, {"frame_s_max", r.frame_s_max},
+              {"early_keyframes", r.early_keyframes}, {"early_rays", r.early_rays}, {"early_rays_per_s", r.early_rays_per_s},
+              {"early_ratio_to_octomap", r.early_ratio_to_octomap.value_or(0.0)}});
     if (r.crm()) {
         const StageTimes& t = r.stages;
         const MemoryUsage& m = r.memory;
@@ -126,6 +128,16 @@ void speed_row(std::ostream& md, const ThroughputRun& r) {
        << (crm ? memory_parts(r) : none) << " |\n";
 }
 
+const char* const kEarlyHeader = "| voxel | backend | storage | tier τ | rays/s | × OctoMap |\n|---|---|---|---|---|---|\n";
+
+void early_row(std::ostream& md, const ThroughputRun& r) {
+    const bool crm = r.crm();
+    const std::string none = "–";
+    md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << (crm ? r.storage : none) << " | "
+       << (crm ? printf_string("%g", r.compact_tolerance) : none) << " | " << printf_string("%.0f", r.early_rays_per_s) << " | "
+       << (r.early_ratio_to_octomap ? printf_string("%.1f", *r.early_ratio_to_octomap) : none) << " |\n";
+}
+
 void agreement_row(std::ostream& md, const ThroughputRun& r, const Agreement& g) {
     md << "| " << r.voxel_size_m << " m | " << r.backend << " | " << r.storage << " | " << r.compact_tolerance << " | "
        << printf_string("%.3g", g.max_abs_delta_mean) << " | " << printf_string("%.3g", g.max_abs_delta_std) << " | "
@@ -175,6 +187,16 @@ std::string markdown_table(const ThroughputResult& result) {
             stage_row(stages, r);
             any_stages = true;
         }
+    std::ostringstream early;
+    std::size_t early_keyframes = 0;
+    for (const ThroughputRun& r : result.runs)
+        if (r.ok && r.early_keyframes > 0 && r.early_keyframes < result.keyframes) {
+            early_row(early, r);
+            early_keyframes = r.early_keyframes;
+        }
+    if (early_keyframes > 0)
+        md << "\nThe first " << early_keyframes << " keyframes (exploring new space; the same runs' keyframe times"
+           << (result.repeats > 1 ? ", medians over the runs" : "") << "):\n\n" << kEarlyHeader << early.str();
     if (any_stages) md << "\nWhere the time goes (s, the first run of each):\n\n" << stages.str();
     if (any_agreement) md << "\nAgainst exact CRM in float32 storage (τ = 0), same backend and rays:\n\n" << agreement.str();
     std::ostringstream peaks;

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <numeric>
 
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
@@ -68,6 +69,7 @@ RawRun run_crm(const std::string& backend, const CrmConfig& config, double s, co
         const auto st = sensors::integrate_points(*integ, PointSpan(f.points_world.data(), f.points_world.size() / 3),
                                                   f.origin_world, lidar);
         r.frame_s.push_back(st.seconds);
+        r.frame_rays.push_back(st.rays);
         total += st;
     }
     record_totals(total, *r.map, r);
@@ -92,6 +94,7 @@ RawRun run_octomap(double s, const std::vector<WorldScan>& scans, const Throughp
         tree.insertPointCloud(cloud, origin, opt.max_range_m);
         r.frame_s.push_back(std::chrono::duration<double>(Clock::now() - t).count());
         r.seconds += r.frame_s.back();
+        r.frame_rays.push_back(cloud.size());
         r.rays += cloud.size();
     }
     r.ok = true;
@@ -105,6 +108,16 @@ RawRun run_octomap(double s, const std::vector<WorldScan>& scans, const Throughp
     r.note = "built without OctoMap (liboctomap-dev)";
 #endif
     return r;
+}
+
+double early_seconds(const RawRun& run, std::size_t keyframes) {
+    const std::size_t n = std::min(keyframes, run.frame_s.size());
+    return std::accumulate(run.frame_s.begin(), run.frame_s.begin() + std::ptrdiff_t(n), 0.0);
+}
+
+std::size_t early_rays(const RawRun& run, std::size_t keyframes) {
+    const std::size_t n = std::min(keyframes, run.frame_rays.size());
+    return std::accumulate(run.frame_rays.begin(), run.frame_rays.begin() + std::ptrdiff_t(n), std::size_t(0));
 }
 
 Agreement compare_maps(const Map& a, const Map& b) {

@@ -37,10 +37,12 @@ struct RawRun {
     std::uint64_t device_bytes_in = 0, device_bytes_out = 0;  ///< opencl: host ↔ device transfers
     std::uint64_t device_memory_bytes = 0;                    ///< opencl: its own buffers at the end
     MemoryUsage usage;  ///< CRM runs: map_bytes by part
-    std::vector<double> frame_s;
+    std::vector<double> frame_s;       ///< per keyframe: its integration time (s)
+    std::vector<std::size_t> frame_rays;  ///< per keyframe: its rays
     StageTimes stages;
-    /// Every repeat's integration and belief-pass time (the first run's are seconds, belief_pass_s).
-    std::vector<double> repeat_seconds, repeat_belief_pass_s;
+    /// Every repeat's integration and belief-pass time (the first run's are seconds, belief_pass_s), and
+    /// the time of its first `early_keyframes` keyframes (early_seconds).
+    std::vector<double> repeat_seconds, repeat_belief_pass_s, repeat_early_seconds;
 };
 
 /// Integrates every scan into a fresh CRM map of voxel size `voxel_size_m` with `backend`; a backend that
@@ -51,6 +53,10 @@ RawRun run_crm(const std::string& backend, const CrmConfig& config, double voxel
 /// Inserts every scan into an OctoMap tree (insertPointCloud, its default sensor model); without
 /// OctoMap in the build, ok = false and a note saying so.
 RawRun run_octomap(double voxel_size_m, const std::vector<WorldScan>& scans, const ThroughputOptions& options);
+
+/// The time and the rays of a run's first `keyframes` keyframes (all of them when it has fewer).
+double early_seconds(const RawRun& run, std::size_t keyframes);
+std::size_t early_rays(const RawRun& run, std::size_t keyframes);
 
 /// `lossy` against `exact` over every voxel `exact` stores (both fed the same rays).
 Agreement compare_maps(const Map& exact, const Map& lossy);

@@ -240,6 +240,31 @@ def test_bench_repeats_report_every_run_and_ratios_to_float32(tmp_path, crmap_to
     assert bad.returncode == 1 and "repeats" in bad.stderr
 
 
+def test_bench_reports_the_speed_of_the_first_keyframes_from_the_same_runs(tmp_path, crmap_tool, hku_dir):
+    """Each run's speed over its first N keyframes: their rays (those of a run of only N keyframes) over
+    their time, a median over the repeats, and its ratio to OctoMap's over the same keyframes."""
+    def bench(keyframes, *extra):
+        out, md = tmp_path / f"bench{keyframes}.json", tmp_path / f"bench{keyframes}.md"
+        subprocess.run([str(crmap_tool), "bench", "--data", str(hku_dir.parent), "--keyframes", str(keyframes),
+                        "--voxel-sizes", "0.3", "--backends", "cpu", "octomap", "--tolerances", "0.03",
+                        "--json", str(out), "--markdown", str(md), *extra], check=True, capture_output=True)
+        return {r["backend"]: r for r in json.loads(out.read_text())["runs"]}, md.read_text()
+    runs, md = bench(3, "--early-keyframes", "2", "--repeats", "2")
+    only_two, _ = bench(2)
+    cpu = runs["cpu"]
+    assert cpu["early_keyframes"] == 2 and cpu["early_rays"] == only_two["cpu"]["rays"] < cpu["rays"]
+    assert 0 < cpu["early_rays_per_s"]
+    assert "The first 2 keyframes" in md and "| 0.3 m | cpu | float32 | 0.03 |" in md.split("The first 2 keyframes")[1]
+    octo = runs["octomap"]
+    if not octo["ok"]:
+        pytest.skip(f"the octomap bench run: {octo['note']}")
+    assert octo["early_rays"] == cpu["early_rays"]
+    assert cpu["early_ratio_to_octomap"] == pytest.approx(cpu["early_rays_per_s"] / octo["early_rays_per_s"], rel=1e-9)
+    # Not reported where the run has no more keyframes than that: every keyframe is already the whole run.
+    _, md_all = bench(2, "--early-keyframes", "2")
+    assert "The first" not in md_all
+
+
 def test_bench_reports_the_peak_resident_memory_of_each_run(tmp_path, crmap_tool, hku_dir):
     """Each run's peak resident memory is measured from a reset kernel peak: it holds at least the map the
     run leaves resident, and the ratio to OctoMap is the ratio of the two peaks."""

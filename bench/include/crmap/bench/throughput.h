@@ -43,6 +43,10 @@ struct ThroughputOptions {
     double prior_mean = MapOptions{}.prior_mean;  ///< 0: the mean free path's prior
     std::size_t max_rays_per_batch = 0;           ///< IntegratorOptions::max_rays_per_batch (0: its default)
     bool interleave_batches = IntegratorOptions{}.interleave_batches;  ///< IntegratorOptions::interleave_batches
+    /// Each run's speed over its first N keyframes is reported too, from the same runs' keyframe times:
+    /// the robot exploring new space, where every keyframe creates most of the voxels it crosses. 0: not
+    /// reported.
+    int early_keyframes = 20;
     /// Receives the progress text as it happens (whole and partial lines, newlines included); none: quiet.
     std::function<void(const std::string&)> progress;
 };
@@ -89,6 +93,11 @@ struct ThroughputRun {
     std::optional<std::uint64_t> peak_rss_added_bytes;
     std::optional<double> peak_rss_ratio_to_octomap;  ///< over OctoMap's run's, when both are known
     double frame_s_median = 0.0, frame_s_p95 = 0.0, frame_s_max = 0.0;  ///< keyframe latency (s)
+    /// The first early_keyframes keyframes (fewer when the run has fewer; 0: not reported): their rays
+    /// over their time, the median over the repeats, and its ratio to OctoMap's over the same keyframes.
+    std::size_t early_keyframes = 0, early_rays = 0;
+    double early_rays_per_s = 0.0;
+    std::optional<double> early_ratio_to_octomap;
 
     // CRM runs only (backend other than octomap):
     std::size_t voxel_updates = 0, voxels_touched = 0, compact_voxels = 0;
