@@ -89,7 +89,7 @@ void run_configs(double s, const std::string& backend, const std::vector<CrmConf
                              "\n");
             else
                 say(opt, "skipped: " + r.note + "\n");
-            const double early_s = detail::early_seconds(r, std::size_t(std::max(0, opt.early_keyframes)));
+            const double early_s = detail::early_seconds(r, opt.early_keyframes);
             if (rep == 0) {
                 r.repeat_seconds = {r.seconds};
                 r.repeat_belief_pass_s = {r.belief_pass_s};
@@ -206,7 +206,7 @@ ThroughputResult run_throughput(const ThroughputOptions& opt) {
         for (const std::string& b : opt.backends)
             run_configs(s, b, b == "octomap" ? std::vector<CrmConfig>{{"float32", 0.0}} : configs, scans, opt, resident, runs);
     for (const RawRun& r : runs) {
-        result.runs.push_back(own_figures(r, result.rmw_bandwidth_bytes_per_s, std::size_t(std::max(0, opt.early_keyframes))));
+        result.runs.push_back(own_figures(r, result.rmw_bandwidth_bytes_per_s, opt.early_keyframes));
         if (r.ok) relative_figures(r, runs, result.runs.back());
     }
     result.process_peak_rss_bytes = resident.process_peak();

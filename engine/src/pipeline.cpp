@@ -34,6 +34,9 @@ inline void prefetch(const void* p, std::size_t bytes) {
 
 constexpr std::size_t kPrefetchAhead = 6;
 
+// A leaf of the index grid: the slots of 8^3 voxels, which a ray's steps run through a few at a time.
+using IndexLeaf = openvdb::Int32Grid::TreeType::LeafNodeType;
+
 template <class Body>
 void for_range(std::size_t n, std::size_t grain, bool parallel, Body&& body) {
     if (!parallel || n <= grain) {
@@ -64,7 +67,6 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
     // ray order. The chunks do not depend on the thread count, so neither does the output.
     const std::size_t chunks = (count + kRayGrain - 1) / kRayGrain;
     if (b.chunk.size() < chunks) b.chunk.resize(chunks);
-    using IndexLeaf = openvdb::Int32Grid::TreeType::LeafNodeType;
     for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
         // One read-only accessor per task; unregistered, since the tree does not change while it lives.
         auto acc = map.index->getConstUnsafeAccessor();
@@ -165,7 +167,6 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
     {
         // A ray's new voxels come in runs within one index leaf: the leaf is found (or made) once per run
         // and its values are read and set directly.
-        using IndexLeaf = openvdb::Int32Grid::TreeType::LeafNodeType;
         auto acc = map.index->getUnsafeAccessor();
         IndexLeaf* leaf = nullptr;
         openvdb::Coord leaf_origin = openvdb::Coord::max();
@@ -200,59 +201,59 @@ namespace {
 // sort_by_slot now takes the top digit over the whole array and the others range by range.
 constexpr int kRadixBits = 8;
 
-// One stable LSD radix pass over 64-bit keys by the digit at `shift`, parallel over chunks: each chunk
-// counts its digits, chunk c's share of digit d starts after every earlier digit and after digit d of
-// chunks before c, so the scatter keeps the input order within a digit. When `digit_start` is not null it
-// receives where each digit's keys begin in `out`, and the end as its last entry (kDigits + 1 entries).
-void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel,
-                std::size_t* digit_start = nullptr) {
-    constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
-    const std::size_t n = in.size();
-    const std::size_t chunks = parallel ? std::max<std::size_t>(1, std::min<std::size_t>(64, n / 65536)) : 1;
-    std::vector<std::uint32_t> count(chunks * kDigits, 0u);
-    auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
-    auto each_chunk = [&](auto&& body) {
-        if (chunks == 1) {
-            body(std::size_t(0));
-        } else {
-            tbb::parallel_for(std::size_t(0), chunks, [&](std::size_t c) { body(c); });
-        }
-    };
-    each_chunk([&](std::size_t c) {
-        std::uint32_t* h = &count[c * kDigits];
-        const auto [lo, hi] = chunk_range(c);
-        for (std::size_t k = lo; k < hi; ++k) ++h[(in[k] >> shift) & (kDigits - 1)];
-    });
-    std::uint32_t sum = 0;
-    for (std::size_t d = 0; d < kDigits; ++d) {
-        if (digit_start) digit_start[d] = sum;
-        for (std::size_t c = 0; c < chunks; ++c) {
-            const std::uint32_t v = count[c * kDigits + d];
-            count[c * kDigits + d] = sum;
-            sum += v;
-        }
-    }
-    if (digit_start) digit_start[kDigits] = sum;
-    each_chunk([&](std::size_t c) {
-        std::uint32_t* h = &count[c * kDigits];
-        const auto [lo, hi] = chunk_range(c);
-        for (std::size_t k = lo; k < hi; ++k) out[h[(in[k] >> shift) & (kDigits - 1)]++] = in[k];
-    });
-}
+constexpr std::size_t kRadixDigits = std::size_t(1) << kRadixBits;
 
-// A stable LSD radix pass over the keys [lo, hi) of `in` into the same places of `out`, one thread: the
-// small ranges sort_by_slot leaves after its first pass, which fit in a core's caches.
-void radix_pass_range(const std::uint64_t* in, std::uint64_t* out, std::size_t lo, std::size_t hi, int shift) {
-    constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
-    std::uint32_t at[kDigits] = {};
-    for (std::size_t k = lo; k < hi; ++k) ++at[(in[k] >> shift) & (kDigits - 1)];
+// A stable LSD radix pass over the keys [lo, hi) of `in` by the digit at `shift`, into the same places of
+// `out`, one thread. When `digit_start` is not null it receives where each digit's keys begin in `out`,
+// and the end as its last entry (kRadixDigits + 1 entries).
+void radix_pass_range(const std::uint64_t* in, std::uint64_t* out, std::size_t lo, std::size_t hi, int shift,
+                      std::size_t* digit_start = nullptr) {
+    std::uint32_t at[kRadixDigits] = {};
+    for (std::size_t k = lo; k < hi; ++k) ++at[(in[k] >> shift) & (kRadixDigits - 1)];
     std::uint32_t sum = std::uint32_t(lo);
-    for (std::size_t d = 0; d < kDigits; ++d) {
+    for (std::size_t d = 0; d < kRadixDigits; ++d) {
+        if (digit_start) digit_start[d] = sum;
         const std::uint32_t v = at[d];
         at[d] = sum;
         sum += v;
     }
-    for (std::size_t k = lo; k < hi; ++k) out[at[(in[k] >> shift) & (kDigits - 1)]++] = in[k];
+    if (digit_start) digit_start[kRadixDigits] = sum;
+    for (std::size_t k = lo; k < hi; ++k) out[at[(in[k] >> shift) & (kRadixDigits - 1)]++] = in[k];
+}
+
+// The same pass over all of `in`, parallel over chunks when there are enough keys: each chunk counts its
+// digits, chunk c's share of digit d starts after every earlier digit and after digit d of chunks before
+// c, so the scatter keeps the input order within a digit.
+void radix_pass(const std::vector<std::uint64_t>& in, std::vector<std::uint64_t>& out, int shift, bool parallel,
+                std::size_t* digit_start = nullptr) {
+    const std::size_t n = in.size();
+    const std::size_t chunks = parallel ? std::min<std::size_t>(64, n / 65536) : 1;
+    if (chunks <= 1) {
+        radix_pass_range(in.data(), out.data(), 0, n, shift, digit_start);
+        return;
+    }
+    std::vector<std::uint32_t> count(chunks * kRadixDigits, 0u);
+    auto chunk_range = [&](std::size_t c) { return std::make_pair(n * c / chunks, n * (c + 1) / chunks); };
+    tbb::parallel_for(std::size_t(0), chunks, [&](std::size_t c) {
+        std::uint32_t* h = &count[c * kRadixDigits];
+        const auto [lo, hi] = chunk_range(c);
+        for (std::size_t k = lo; k < hi; ++k) ++h[(in[k] >> shift) & (kRadixDigits - 1)];
+    });
+    std::uint32_t sum = 0;
+    for (std::size_t d = 0; d < kRadixDigits; ++d) {
+        if (digit_start) digit_start[d] = sum;
+        for (std::size_t c = 0; c < chunks; ++c) {
+            const std::uint32_t v = count[c * kRadixDigits + d];
+            count[c * kRadixDigits + d] = sum;
+            sum += v;
+        }
+    }
+    if (digit_start) digit_start[kRadixDigits] = sum;
+    tbb::parallel_for(std::size_t(0), chunks, [&](std::size_t c) {
+        std::uint32_t* h = &count[c * kRadixDigits];
+        const auto [lo, hi] = chunk_range(c);
+        for (std::size_t k = lo; k < hi; ++k) out[h[(in[k] >> shift) & (kRadixDigits - 1)]++] = in[k];
+    });
 }
 
 // Stable sort of `keys` by their high 32 bits (a slot ≤ max_slot), with `tmp` as scratch of the same
@@ -272,11 +273,10 @@ void sort_by_slot(std::vector<std::uint64_t>& keys, std::vector<std::uint64_t>& 
         }
         return;
     }
-    constexpr std::size_t kDigits = std::size_t(1) << kRadixBits;
     const int top_shift = 32 + bits - kRadixBits;
-    std::size_t start[kDigits + 1];
+    std::size_t start[kRadixDigits + 1];
     radix_pass(keys, tmp, top_shift, parallel, start);  // now in tmp, ordered by the top digit
-    const int low_passes = (bits - kRadixBits + kRadixBits - 1) / kRadixBits;
+    const int low_bits = bits - kRadixBits, low_passes = (low_bits + kRadixBits - 1) / kRadixBits;
     auto sort_range = [&](std::size_t d) {
         std::uint64_t* src = tmp.data();
         std::uint64_t* dst = keys.data();
@@ -286,9 +286,9 @@ void sort_by_slot(std::vector<std::uint64_t>& keys, std::vector<std::uint64_t>& 
         }
     };
     if (parallel)
-        tbb::parallel_for(std::size_t(0), kDigits, sort_range);
+        tbb::parallel_for(std::size_t(0), kRadixDigits, sort_range);
     else
-        for (std::size_t d = 0; d < kDigits; ++d) sort_range(d);
+        for (std::size_t d = 0; d < kRadixDigits; ++d) sort_range(d);
     if (low_passes % 2 == 0) keys.swap(tmp);  // every range ended where the top digit's pass put it
 }
 

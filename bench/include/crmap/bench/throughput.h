@@ -46,7 +46,7 @@ struct ThroughputOptions {
     /// Each run's speed over its first N keyframes is reported too, from the same runs' keyframe times:
     /// the robot exploring new space, where every keyframe creates most of the voxels it crosses. 0: not
     /// reported.
-    int early_keyframes = 20;
+    std::size_t early_keyframes = 20;
     /// Receives the progress text as it happens (whole and partial lines, newlines included); none: quiet.
     std::function<void(const std::string&)> progress;
 };
