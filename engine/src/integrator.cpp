@@ -234,11 +234,15 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
     {
         auto acc = impl.index->getConstUnsafeAccessor();
         std::unordered_set<openvdb::Coord, CoordHash> fresh;
+        b.fresh.clear();
         for (std::size_t n = 0; n < count; ++n) {
             const VoxelIndex& v = factors[n].voxel;
             b.keys[n] = openvdb::Coord(v.i, v.j, v.k);
             b.steps[n] = crm_step{acc.getValue(b.keys[n]), 0.0f};
-            if (b.steps[n].slot < 0) fresh.insert(b.keys[n]);
+            if (b.steps[n].slot < 0) {
+                fresh.insert(b.keys[n]);
+                b.fresh.push_back(crm_u32(n));
+            }
         }
         const std::size_t budget = impl.options.max_voxels;
         if (budget != 0 && impl.size() + fresh.size() > budget)

@@ -83,6 +83,7 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
             openvdb::Coord* key_out = chunk.keys.data();
             crm_step* step_out = chunk.steps.data();
             std::size_t n = 0;
+            chunk.fresh.clear();
             for (std::size_t i = r0; i < r1; ++i) {
                 const std::size_t before = n;
                 traverse_voxels(in[i].origin_world, in[i].direction_world, in[i].extent_m, s,
@@ -126,8 +127,11 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
                     value_at[j] = leaf_of[j]->buffer().data() + IndexLeaf::coordToOffset(key_out[before + j]);
                     CRM_PREFETCH_READ(value_at[j]);
                 }
-                for (std::size_t j = 0; j < len; ++j)
-                    step_out[before + j].slot = value_at[j] ? *value_at[j] : acc.getValue(key_out[before + j]);
+                for (std::size_t j = 0; j < len; ++j) {
+                    const std::int32_t slot = value_at[j] ? *value_at[j] : acc.getValue(key_out[before + j]);
+                    step_out[before + j].slot = slot;
+                    if (slot < 0) chunk.fresh.push_back(crm_u32(before + j));  // a new voxel (or a new step of one)
+                }
                 crm_ray ray = in[i].model;
                 ray.step_begin = crm_u32(before);  // within the chunk until the chunks are laid out
                 ray.step_count = crm_u32(n - before);
@@ -136,20 +140,26 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
             chunk.size = n;
         }
     });
-    std::uint64_t total = 0;
+    std::uint64_t total = 0, total_fresh = 0;
     b.chunk_begin.resize(chunks);
+    b.fresh_begin.resize(chunks);
     for (std::size_t c = 0; c < chunks; ++c) {
         b.chunk_begin[c] = total;
+        b.fresh_begin[c] = total_fresh;
         total += b.chunk[c].size;
+        total_fresh += b.chunk[c].fresh.size();
     }
     b.keys.resize(std::size_t(total));
     b.steps.resize(std::size_t(total));
+    b.fresh.resize(std::size_t(total_fresh));
     for_range(chunks, 1, parallel, [&](std::size_t c0, std::size_t c1) {
         for (std::size_t c = c0; c < c1; ++c) {
             const Batch::Chunk& chunk = b.chunk[c];
             const auto at = std::size_t(b.chunk_begin[c]);
             std::copy_n(chunk.keys.begin(), chunk.size, b.keys.begin() + std::ptrdiff_t(at));
             std::copy_n(chunk.steps.begin(), chunk.size, b.steps.begin() + std::ptrdiff_t(at));
+            crm_u32* fresh = b.fresh.data() + b.fresh_begin[c];
+            for (std::size_t k = 0; k < chunk.fresh.size(); ++k) fresh[k] = chunk.fresh[k] + crm_u32(at);
             for (std::size_t i = c * kRayGrain; i < std::min(count, (c + 1) * kRayGrain); ++i) b.rays[i].step_begin += crm_u32(at);
         }
     });
@@ -158,8 +168,9 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
 void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool parallel) {
     // Slots are handed out serially in first-touch (ray) order: the voxels a ray creates are
     // consecutive along it and mostly share a leaf, so they land next to each other in the pool; a
-    // later step of the same new voxel finds it through the accessor. Only the index grid is written
-    // here; the new records are filled with the prior afterwards, in parallel.
+    // later step of the same new voxel finds it through the accessor. Only the steps the traversal
+    // listed as new are visited (most steps of a map being revisited are not). Only the index grid is
+    // written here; the new records are filled with the prior afterwards, in parallel.
     const std::size_t first = map.size();
     b.topology_before = map.topology;
     b.size_before = first;
@@ -170,9 +181,8 @@ void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool paral
         auto acc = map.index->getUnsafeAccessor();
         IndexLeaf* leaf = nullptr;
         openvdb::Coord leaf_origin = openvdb::Coord::max();
-        for (std::size_t n = 0; n < b.steps.size(); ++n) {
+        for (const crm_u32 n : b.fresh) {
             crm_step& step = b.steps[n];
-            if (step.slot >= 0) continue;
             const openvdb::Coord& key = b.keys[n];
             const openvdb::Coord origin = key & ~(IndexLeaf::DIM - 1);
             if (origin != leaf_origin) {

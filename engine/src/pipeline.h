@@ -62,12 +62,15 @@ struct Batch {
     struct Chunk {                       // traversal output of consecutive rays: the first `size` entries
         std::vector<openvdb::Coord> keys;
         std::vector<crm_step> steps;
+        std::vector<crm_u32> fresh;      // its steps whose voxel is new, ascending, within the chunk
         std::size_t size = 0;
     };
     std::vector<Chunk> chunk;
     std::vector<std::uint64_t> chunk_begin;  // per chunk: where its steps start in the batch
+    std::vector<std::uint64_t> fresh_begin;  // per chunk: where its new steps start in `fresh`
     std::vector<openvdb::Coord> keys;    // per step: voxel
     DeviceShared<crm_step> steps;        // per step: slot (−1 until allocated) and r_l
+    std::vector<crm_u32> fresh;          // the steps with slot −1 (new voxels), ascending
     std::vector<double> scratch;         // per step: 2 doubles for K1
     std::vector<crm_factor> factors;     // per step: its voxel's factor (K1's output)
     DeviceShared<crm_u32> order;         // step indices grouped by voxel, ray order within a voxel
@@ -120,11 +123,12 @@ struct BatchCounts {
 };
 
 /// Traverses rays [begin, end) (crm.md §2: each voxel once per ray, in order), filling rays, keys and
-/// steps with the slots of voxels that exist (−1 for new ones). Parallel over rays when `parallel`.
+/// steps with the slots of voxels that exist (−1 for new ones, listed in `fresh`). Parallel over rays
+/// when `parallel`.
 void traverse_batch(const MapImpl& map, const RayInput* rays, std::size_t count, bool parallel, Batch& batch);
 
-/// Creates the voxels of steps with slot −1 (each once, with the prior, in first-touch order) and
-/// fills in every step's slot.
+/// Creates the voxels of the steps listed in `fresh` (slot −1; each voxel once, with the prior, in
+/// first-touch order) and fills in those steps' slots.
 void allocate_new_voxels(MapImpl& map, Batch& batch, BatchCounts& counts, bool parallel);
 
 /// Groups the steps by voxel: a stable sort by slot, so each voxel's factors stay in ray order.
