@@ -130,7 +130,7 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
                 for (std::size_t j = 0; j < len; ++j) {
                     const std::int32_t slot = value_at[j] ? *value_at[j] : acc.getValue(key_out[before + j]);
                     step_out[before + j].slot = slot;
-                    if (slot < 0) chunk.fresh.push_back(crm_u32(before + j));  // a new voxel (or a new step of one)
+                    if (slot < 0) chunk.fresh.push_back(crm_u32(before + j));  // not in the map yet (other rays may reach it too)
                 }
                 crm_ray ray = in[i].model;
                 ray.step_begin = crm_u32(before);  // within the chunk until the chunks are laid out
@@ -168,9 +168,9 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
 void allocate_new_voxels(MapImpl& map, Batch& b, BatchCounts& counts, bool parallel) {
     // Slots are handed out serially in first-touch (ray) order: the voxels a ray creates are
     // consecutive along it and mostly share a leaf, so they land next to each other in the pool; a
-    // later step of the same new voxel finds it through the accessor. Only the steps the traversal
-    // listed as new are visited (most steps of a map being revisited are not). Only the index grid is
-    // written here; the new records are filled with the prior afterwards, in parallel.
+    // later step of the same new voxel finds it through the accessor. The pass visits only the steps
+    // the traversal listed as new (most steps of a map being revisited are not) and writes only the index
+    // grid; the new records are filled with the prior afterwards, in parallel.
     const std::size_t first = map.size();
     b.topology_before = map.topology;
     b.size_before = first;
