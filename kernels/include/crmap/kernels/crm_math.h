@@ -268,8 +268,10 @@ CRM_FN crm_factor crm_make_factor(double m, double p_on, double p_bef, double p_
     return crm_scale_factor((1.0 - m) * p_on - m * p_aft, m * (1.0 - m) * p_bef + m * p_aft);
 }
 
-/* How many steps ahead K1 fetches the means it reads by slot (crm_ray_factors). */
-#define CRM_K1_AHEAD 8
+/* How many steps ahead K1 fetches the means it reads by slot (crm_ray_factors). Most of a ray's steps
+ * lie far from its return, where a step's arithmetic is short, so eight steps ahead left each read
+ * waiting; 32 took 15-20 % off the ray pass on the host and on PoCL, 64 no more (docs/performance.md). */
+#define CRM_K1_AHEAD 32
 
 /* K1 for one ray: computes the factor of every voxel the ray crosses from the current means.
  *
