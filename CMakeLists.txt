@@ -120,6 +120,9 @@ add_library(crmap SHARED $<TARGET_OBJECTS:crmap_engine> $<TARGET_OBJECTS:crmap_s
 add_library(crmap::crmap ALIAS crmap)
 target_link_libraries(crmap PUBLIC Eigen3::Eigen)  # crmap/eigen.h and crmap/sensors/eigen.h include Eigen
 target_link_libraries(crmap PUBLIC crmap_kernels PRIVATE OpenVDB::openvdb TBB::tbb ZLIB::ZLIB zstd::libzstd_shared BZip2::BZip2 PNG::PNG)
+if(OpenVDB_USES_BLOSC)
+  target_link_libraries(crmap PRIVATE Blosc::blosc)  # the map-file check (engine/src/vdb_check.cpp)
+endif()
 if(CRMAP_HAVE_OPENCL)
   target_link_libraries(crmap PRIVATE OpenCL::OpenCL)
 endif()

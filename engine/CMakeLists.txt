@@ -22,12 +22,18 @@ add_library(crmap_engine OBJECT
   src/map.cpp
   src/map_io.cpp
   src/pipeline.cpp
-  src/prior.cpp)
+  src/prior.cpp
+  src/vdb_check.cpp)
 target_include_directories(crmap_engine
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 # Eigen is public: crmap/eigen.h adapts Eigen's poses and point matrices to the API's types.
-target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb zstd::libzstd_shared)
+target_link_libraries(crmap_engine PUBLIC crmap_kernels Eigen3::Eigen PRIVATE crmap_flags OpenVDB::openvdb TBB::tbb zstd::libzstd_shared ZLIB::ZLIB)
+# The map-file check (src/vdb_check.cpp) reads OpenVDB's compressed chunks as OpenVDB does: zlib, and
+# blosc where this OpenVDB was built with it (Debian's is).
+if(OpenVDB_USES_BLOSC)
+  target_link_libraries(crmap_engine PRIVATE Blosc::blosc)
+endif()
 
 if(CRMAP_HAVE_OPENCL)
   target_sources(crmap_engine PRIVATE src/opencl_backend.cpp ${CRMAP_KERNEL_SOURCE_CPP})

@@ -35,6 +35,7 @@
 #include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
 #include "map_impl.h"
+#include "vdb_check.h"
 
 namespace crmap {
 
@@ -733,6 +734,9 @@ Map Map::load(const std::string& path) {
     // the map as this one reads it) changes nothing of what is read. Without /proc, OpenVDB opens `path`.
     const Fd fd(path, O_RDONLY);
     const std::uint64_t length = verify_file(fd, path);
+    // A checksum proves only that the file is whole; a file crafted to carry a valid one would meet
+    // OpenVDB's reader, which allocates what the stream declares, with nothing in between.
+    detail::check_vdb_structure(fd.get(), length, path);
     const std::string same_file = "/proc/self/fd/" + std::to_string(fd.get());
     const std::string& vdb_path = ::access(same_file.c_str(), R_OK) == 0 ? same_file : path;
     try {

@@ -20,13 +20,17 @@
 
 #include "../../fuzz/hostile_cases.h"
 #include "crmap/errors.h"
+#include "crmap/integrator.h"
+#include "crmap/map.h"
 #include "crmap/sensors/camera.h"
 #include "crmap/sensors/datasets.h"
 #include "crmap/sensors/hku.h"
 #include "crmap/sensors/image.h"
+#include "crmap/sensors/lidar.h"
 #include "crmap/sensors/limits.h"
 #include "crmap/sensors/octomap_io.h"
 #include "crmap/sensors/pcd.h"
+#include "map_file_bytes.h"
 #include "test_support.h"
 
 #if defined(__SANITIZE_ADDRESS__)
@@ -199,6 +203,172 @@ TEST(HostileInputs, TheBoundStopsAReaderThatAllocatesWhatAFileClaims) {
     ASSERT_TRUE(r.failure.empty()) << r.failure;
     EXPECT_EQ(r.kind, 'A');
 #endif
+}
+
+// --- map files crafted to carry a valid checksum ----------------------------------------------
+
+// The offset of the `nth` occurrence of `pattern` in `bytes`; fails the test if there is none.
+std::size_t find_in(const std::string& bytes, const std::string& pattern, int nth = 0) {
+    std::size_t at = 0;
+    for (int k = 0;; ++k, ++at) {
+        at = bytes.find(pattern, at);
+        if (at == std::string::npos) {
+            ADD_FAILURE() << "pattern not found in the saved map";
+            return 0;
+        }
+        if (k == nth) return at;
+    }
+}
+
+// An OpenVDB string as OpenVDB writes it: uint32 length, then the bytes.
+std::string vdb_string(const std::string& s) {
+    std::string out(4, '\0');
+    const std::uint32_t n = std::uint32_t(s.size());
+    std::memcpy(&out[0], &n, 4);
+    return out + s;
+}
+
+template <class T>
+void put(std::string& bytes, std::size_t at, T value) {
+    std::memcpy(&bytes[at], &value, sizeof value);
+}
+
+template <class T>
+T got(const std::string& bytes, std::size_t at) {
+    T value;
+    std::memcpy(&value, &bytes[at], sizeof value);
+    return value;
+}
+
+TEST(HostileInputs, MapFilesCraftedToPassTheChecksumAreRefusedBeforeOpenVdbReadsThem) {
+    // OpenVDB 10's reader takes every size in its stream on trust: it zero-fills strings and metadata
+    // of any declared length (a 1 GB string from a 4-byte field), reads a negative chunk size's bytes
+    // into a leaf's 2 KiB buffer before checking it, and leaks the node it is reading when a chunk fails
+    // to decompress. The checksum keeps out damaged files, not crafted ones: each field below is changed
+    // in a saved map, the trailer recomputed, and the load must be a FormatError naming the file and
+    // the field, within the readers' memory bound, with the map file's every other check passed.
+    const std::string dir = crmap_test::temp_dir("vdbcraft");
+    crmap::MapOptions o;
+    o.levels = 4;
+    o.voxel_size_m = 0.5;
+    crmap::Map map(o);
+    {
+        crmap::Integrator integ(map);
+        const double points[] = {2.0, 0.0, 0.0, 0.0, 1.6, 0.3, -1.2, -1.2, 0.0};
+        cs::integrate_points(integ, crmap::PointSpan(points, 3), {0, 0, 0}, cs::LidarModel{});
+    }
+    const std::string saved = dir + "/saved.vdb";
+    map.save(saved);
+    std::string file;
+    {
+        std::ifstream in(saved, std::ios::binary);
+        file.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+    }
+    const std::string body = file.substr(0, file.size() - 24);  // without the trailer
+    ASSERT_EQ(crmap_test::with_map_trailer(body), file);
+
+    // Where the fields are, from the layout OpenVDB writes (magic 8, version 4, library 8, offsets flag 1,
+    // then the UUID; each grid's descriptor: name, type, parent, then its three int64 positions).
+    const std::size_t uuid = 21;
+    const std::size_t format_size = find_in(body, vdb_string("crmap_format") + vdb_string("string")) + 4 + 12 + 4 + 6;
+    const std::size_t delayed = find_in(body, vdb_string("__delayedload")) + 4 + 13;  // its value size; the count follows
+    const std::size_t descriptor = find_in(body, vdb_string("occupancy_mean") + vdb_string("Tree_float_5_4_3") + vdb_string(""));
+    const std::size_t positions = descriptor + 4 + 14 + 4 + 16 + 4;
+    const auto grid_pos = got<std::int64_t>(body, positions), block_pos = got<std::int64_t>(body, positions + 8);
+    const std::size_t half = find_in(body, vdb_string("is_saved_as_half_float") + vdb_string("bool")) + 4 + 22 + 4 + 4 + 4;
+    const std::size_t transform = find_in(body, vdb_string("UniformScaleMap"));
+    const std::size_t children = transform + 4 + 15 + 120 + 4 + 4 + 4;  // buffer count, background, tiles
+    const std::size_t upper_code = children + 4 + 12 + 4096 + 4096;      // the first child's values
+    const std::size_t leaf_code = std::size_t(block_pos) + 64;           // the first leaf's values
+    ASSERT_GT(std::uint64_t(grid_pos), descriptor);
+    ASSERT_EQ(got<std::uint32_t>(body, children - 4), 0u) << "a saved map's root has no tiles";
+    ASSERT_GE(got<std::uint32_t>(body, children), 1u);
+    ASSERT_EQ(body[upper_code], 0) << "node values stored under their active mask, no inactive values";
+    ASSERT_EQ(body[leaf_code], 0);
+    ASSERT_EQ(body[half], 0);
+
+    struct Craft {
+        const char* name;
+        std::function<void(std::string&)> change;
+        const char* phrase;
+    };
+    const std::vector<Craft> crafts = {
+        {"a metadata string of 1 GiB", [&](std::string& b) { put<std::uint32_t>(b, format_size, 1u << 30); },
+         "metadata 'crmap_format' claims 1073741824 bytes"},
+        {"delayed-load metadata for 2^31 leaves", [&](std::string& b) { put<std::uint32_t>(b, delayed + 4, 1u << 31); },
+         "delayed-load metadata claims 2147483648 leaves"},
+        {"a UUID with a blank, which OpenVDB's parser skips", [&](std::string& b) { b[uuid + 3] = ' '; }, "UUID"},
+        {"a grid whose end position is its own descriptor",
+         [&](std::string& b) { put<std::int64_t>(b, positions + 16, std::int64_t(descriptor)); }, "do not follow its descriptor"},
+        {"a grid stored as half floats", [&](std::string& b) { b[half] = 1; }, "half floats"},
+        {"a transform of another type", [&](std::string& b) { b[transform + 4 + 14] = 'q'; }, "has a transform of type 'UniformScaleMaq'"},
+        {"a root that claims 2^31 more children",
+         [&](std::string& b) { put<std::uint32_t>(b, children, got<std::uint32_t>(b, children) + (1u << 31)); }, "OpenVDB data, byte"},
+        {"an upper node that claims all 32768 of its values stored", [&](std::string& b) { b[upper_code] = 6; },
+         "does not decompress to 131072 bytes"},
+        {"a mask compression code that does not exist", [&](std::string& b) { b[upper_code] = 7; }, "mask compression code 7"},
+        {"a leaf's chunk of 1 MiB raw bytes (OpenVDB reads them into its 2 KiB buffer)",
+         [&](std::string& b) { put<std::int64_t>(b, leaf_code + 1, -(std::int64_t(1) << 20)); }, "an uncompressed chunk of -1048576 bytes"},
+        {"a leaf's chunk of 2^40 compressed bytes",
+         [&](std::string& b) { put<std::int64_t>(b, leaf_code + 1, std::int64_t(1) << 40); }, "a compressed chunk claims 1099511627776 bytes"},
+    };
+    for (const Craft& c : crafts) {
+        SCOPED_TRACE(c.name);
+        std::string crafted = body;
+        c.change(crafted);
+        ASSERT_NE(crafted, body);
+        const std::string path = dir + "/crafted.vdb";
+        const std::string bytes = crmap_test::with_map_trailer(crafted);
+        write_bytes(path, bytes);
+        const std::uint64_t bound = kMemoryRatio * bytes.size() + kMemorySlack;
+        const ChildOutcome r = run_bounded(bound, [&] { crmap::Map::load(path); });
+        ASSERT_TRUE(r.failure.empty()) << r.failure;
+        EXPECT_EQ(r.kind, 'F') << "got '" << r.kind << "': " << r.message;
+        EXPECT_NE(r.message.find("load " + path + ": "), std::string::npos) << r.message;
+        EXPECT_NE(r.message.find(c.phrase), std::string::npos) << "expected '" << c.phrase << "' in: " << r.message;
+#ifndef CRMAP_TEST_ASAN
+        ASSERT_GE(r.rss_growth_kb, 0);
+        EXPECT_LE(std::uint64_t(r.rss_growth_kb) * 1024, bound) << bytes.size() << "-byte file";
+#endif
+    }
+    // The same bytes unchanged load as the map that was saved.
+    write_bytes(dir + "/again.vdb", crmap_test::with_map_trailer(body));
+    EXPECT_EQ(crmap::Map::load(dir + "/again.vdb").num_voxels(), map.num_voxels());
+}
+
+TEST(HostileInputs, TheCheckOfTheOpenVdbPartPassesEveryMapItWrites) {
+    // The check before OpenVDB's reader must refuse nothing OpenVDB writes: the arrays of its delayed-load
+    // metadata (a byte and 8 bytes a leaf) are stored raw up to 48 bytes, padded to 128 below that and
+    // compressed above, so leaf counts on both sides of each threshold (1 to 20, 40 to 60, 120 to 135) and
+    // two larger ones are saved and loaded, with leaves spread over lower nodes, upper nodes and root
+    // children (a leaf every 37 leaves along x and, for odd counts, below the origin too), in every
+    // storage, with and without the lean tier.
+    const std::string dir = crmap_test::temp_dir("vdbwalk");
+    std::vector<int> counts = {300, 1000};
+    for (int n = 1; n <= 20; ++n) counts.push_back(n);
+    for (int n = 40; n <= 60; ++n) counts.push_back(n);
+    for (int n = 120; n <= 135; ++n) counts.push_back(n);
+    std::vector<float> belief;
+    for (int leaves : counts) {
+        crmap::MapOptions o;
+        o.levels = 8;
+        o.storage = leaves % 3 == 0 ? crmap::BeliefStorage::Float32 : leaves % 3 == 1 ? crmap::BeliefStorage::Float16 : crmap::BeliefStorage::Log8;
+        o.compact_tolerance = leaves % 2 == 0 ? 0.03 : 0.0;
+        crmap::Map map(o);
+        belief.assign(8, 0.0f);
+        belief[std::size_t(leaves % 8)] = 1.0f;
+        std::vector<crmap::VoxelIndex> keys;
+        for (int l = 0; l < leaves; ++l) keys.push_back({(l % 2 == 1 && leaves % 2 == 1 ? -1 : 1) * 8 * 37 * l, 8 * (l % 5), -8 * (l % 3)});
+        map.set_belief(keys, belief.data());
+        const std::string path = dir + "/map.vdb";
+        map.save(path);
+        try {
+            const crmap::Map back = crmap::Map::load(path);
+            ASSERT_EQ(back.num_voxels(), std::size_t(leaves));
+        } catch (const crmap::FormatError& e) {
+            FAIL() << leaves << " leaves: " << e.what();
+        }
+    }
 }
 
 // --- paths that are not readable files ---------------------------------------------------------
