@@ -1,6 +1,6 @@
 // Fuzzes the belief section of a map file (engine/src/map_io.cpp) behind a fixed, valid OpenVDB part, so
 // that every mutation reaches crmap's section reader and its checks of every voxel, which
-// fuzz_map_file_parsed seldom does (OpenVDB's parser of the grids fails first, or runs out of memory).
+// fuzz_map_file_parsed seldom does (the check of the OpenVDB part, engine/src/vdb_check.cpp, or OpenVDB fails first).
 // The input's first byte picks how the rest is read:
 //   even: the section as the file holds it, up to its footer (zstd frames included);
 //   odd:  the section's header, then chunks as u32 voxels, u32 histograms, u32 n and n bytes of records
