@@ -1,5 +1,6 @@
 // Writes a small crmap map (the seed of the map-file fuzzers): a few rays into a room; and, when asked,
-// the two seeds of fuzz_map_section made from its belief section (that target's input forms).
+// the two seeds of fuzz_map_section made from its belief section (that target's input forms) and a
+// wider map (wide_seed_map) for fuzz_map_file_parsed.
 #include <zstd.h>
 
 #include <cstdio>
@@ -9,13 +10,14 @@
 #include "seed_common.h"
 
 int main(int argc, char** argv) {
-    if (argc != 2 && argc != 3) {
-        std::fprintf(stderr, "usage: fuzz_seed_map OUT.vdb [SECTION_SEED_DIR]\n");
+    if (argc < 2 || argc > 4) {
+        std::fprintf(stderr, "usage: fuzz_seed_map OUT.vdb [SECTION_SEED_DIR [WIDE.vdb]]\n");
         return 2;
     }
     const crmap::Map map = small_seed_map();
     map.save(argv[1]);
-    if (argc == 3) {
+    if (argc == 4) wide_seed_map().save(argv[3]);
+    if (argc >= 3) {
         std::ifstream in(argv[1], std::ios::binary);
         const std::string file((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
         const std::size_t start = std::size_t(section_offset(file)), end = file.size() - 24 - 16;
