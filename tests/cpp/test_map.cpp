@@ -303,6 +303,45 @@ std::string put_together(const SectionFile& f,
     return crmap_test::with_map_trailer(body);
 }
 
+TEST(MapFile, OpenVdbPartsRewrittenUnderEveryCompressionLoad) {
+    // An OpenVDB built without blosc (as on some Jetson images) writes zlib chunks or raw values, and any
+    // OpenVDB tool may rewrite a map's grids; the check before OpenVDB's reader (vdb_check.cpp) walks
+    // each compression as OpenVDB writes it. The map's OpenVDB part is rewritten by OpenVDB under every
+    // combination of zlib, blosc and active-mask compression, behind the same belief section, and the
+    // file must load as the map that was saved.
+    const std::string dir = crmap_test::temp_dir("rewrite"), path = dir + "/map.vdb", part = dir + "/part.vdb";
+    const Map map = mapped_room(8, 0.2);
+    map.save(path);
+    const SectionFile f = take_apart(read_bytes(path));
+    openvdb::initialize();
+    namespace io = openvdb::io;
+    const std::uint32_t zip = io::COMPRESS_ZIP, blosc = io::COMPRESS_BLOSC, mask = io::COMPRESS_ACTIVE_MASK;
+    for (const std::uint32_t compression : {0u, zip, mask, zip | mask, blosc, blosc | mask}) {
+        SCOPED_TRACE("compression " + std::to_string(compression));
+        {
+            io::File in(path);
+            in.open(false);
+            const auto grids = in.getGrids();
+            const auto meta = in.getMetadata();
+            in.close();
+            io::File out(part);
+            out.setCompression(compression);
+            out.write(*grids, *meta);
+        }
+        SectionFile rewritten = f;
+        rewritten.vdb = read_bytes(part);
+        // The first grid's compression flags (at its position, which its descriptor gives) are the asked ones.
+        const std::string descriptor = std::string("\x0e\0\0\0occupancy_mean\x10\0\0\0Tree_float_5_4_3\0\0\0\0", 42);
+        const std::size_t at = rewritten.vdb.find(descriptor);
+        ASSERT_NE(at, std::string::npos);
+        const std::size_t grid_pos = std::size_t(crmap_test::little_endian(rewritten.vdb, at + descriptor.size(), 8));
+        EXPECT_EQ(crmap_test::little_endian(rewritten.vdb, grid_pos, 4), compression);
+        const std::string crafted = dir + "/crafted.vdb";
+        std::ofstream(crafted, std::ios::binary | std::ios::trunc) << put_together(rewritten);
+        EXPECT_TRUE(crmap_test::snapshot(Map::load(crafted)) == crmap_test::snapshot(map));
+    }
+}
+
 TEST(MapFile, BeliefSectionsRoundTripInChunks) {
     // Maps of more voxels than a chunk holds, of none, and of an odd count of float16 histograms (their
     // records then follow an odd count of tags: the padding keeps them aligned) come back bit for bit.
