@@ -22,6 +22,7 @@
 #include <unistd.h>
 #include <zlib.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cstring>
 #include <limits>
@@ -45,7 +46,8 @@ constexpr std::uint32_t kNewestVersion = openvdb::OPENVDB_FILE_VERSION;
 constexpr std::uint32_t kZip = 0x1, kActiveMask = 0x2, kBlosc = 0x4;  // io::COMPRESS_*
 // The float tree's node sizes: 2^(3·log2dim) values, masks of that many bits.
 constexpr int kLog2Dim[3] = {5, 4, 3};  // upper internal node, lower internal node, leaf
-constexpr int kChildSpan = 1 << (5 + 4 + 3);  // a root child's edge in voxels
+constexpr int kLeafValues = 1 << (3 * kLog2Dim[2]);
+constexpr int kChildSpan = 1 << (kLog2Dim[0] + kLog2Dim[1] + kLog2Dim[2]);  // a root child's edge in voxels
 
 // Reads the file through a window of 1 MiB, never past `end`; every failure names the byte it was at.
 class Cursor {
@@ -204,9 +206,9 @@ void walk_chunk(Cursor& in, std::uint32_t compression, std::size_t bytes, bool d
         in.fail(std::string(what) + ": the " + (blosc ? "blosc" : "zlib") + " chunk does not decompress to " + std::to_string(bytes) + " bytes");
 }
 
-int popcount(const std::vector<std::uint64_t>& mask) {
+int popcount(const std::uint64_t* words, std::size_t count) {
     int n = 0;
-    for (std::uint64_t w : mask) n += __builtin_popcountll(w);
+    for (std::size_t w = 0; w < count; ++w) n += __builtin_popcountll(words[w]);
     return n;
 }
 
@@ -237,13 +239,13 @@ void walk_node(Cursor& in, std::uint32_t compression, int level, std::vector<std
     const char* what = level == 0 ? "an upper internal node" : "a lower internal node";
     const auto child_mask = read_mask(in, bits, what);
     const auto value_mask = read_mask(in, bits, what);
-    walk_values(in, compression, bits, popcount(value_mask), true, what);
+    walk_values(in, compression, bits, popcount(value_mask.data(), value_mask.size()), true, what);
     for (int i = 0; i < bits; ++i) {
         if (!bit(child_mask, i)) continue;
         if (level == 0) {
             walk_node(in, compression, 1, leaf_masks);
         } else {
-            const auto mask = read_mask(in, 512, "a leaf's value mask");
+            const auto mask = read_mask(in, kLeafValues, "a leaf's value mask");
             leaf_masks.insert(leaf_masks.end(), mask.begin(), mask.end());
         }
     }
@@ -343,7 +345,8 @@ void walk_grid(Cursor& in, const std::string& name, std::uint64_t block_pos, std
     constexpr std::uint64_t kTileBytes = 3 * 4 + sizeof(float) + 1;
     if (tiles > in.left() / kTileBytes) in.fail("grid '" + name + "' claims " + std::to_string(tiles) + " root tiles; the bytes left hold fewer");
     in.skip(std::uint64_t(tiles) * kTileBytes, "a root's tiles");
-    std::vector<std::uint64_t> leaf_masks;  // 8 words a leaf: at most the 64 bytes each took in the file
+    constexpr std::size_t kMaskWords = kLeafValues / 64;
+    std::vector<std::uint64_t> leaf_masks;  // kMaskWords a leaf: at most the bytes each took in the file
     std::int32_t last[3] = {0, 0, 0};
     for (std::uint32_t c = 0; c < children; ++c) {
         std::int32_t origin[3];
@@ -353,12 +356,12 @@ void walk_grid(Cursor& in, const std::string& name, std::uint64_t block_pos, std
         // OpenVDB keeps the root's children in a map by origin and reads their buffers in the map's
         // order, and a child at an origin already taken would be dropped without being freed: the
         // origins must come in ascending order, as OpenVDB writes them.
-        if (c > 0 && !(last[0] < origin[0] || (last[0] == origin[0] && (last[1] < origin[1] || (last[1] == origin[1] && last[2] < origin[2])))))
+        if (c > 0 && !std::lexicographical_compare(last, last + 3, origin, origin + 3))
             in.fail("grid '" + name + "': the root's children are not in ascending order of their origins");
         std::memcpy(last, origin, sizeof last);
         walk_node(in, compression, 0, leaf_masks);
     }
-    const std::size_t leaves = leaf_masks.size() / 8;
+    const std::size_t leaves = leaf_masks.size() / kMaskWords;
     if (in.pos() != block_pos) in.fail("grid '" + name + "': its topology ends at byte " + std::to_string(in.pos()) + ", not at its block position " + std::to_string(block_pos));
     for (std::uint32_t n : leaf_counts)
         if (n != leaves)
@@ -366,12 +369,10 @@ void walk_grid(Cursor& in, const std::string& name, std::uint64_t block_pos, std
     for (std::size_t l = 0; l < leaves; ++l) {
         // A leaf's buffer repeats its value mask; OpenVDB reads the values under the topology's (it seeks
         // over this one), so the two must agree for the stored count to be the same either way.
-        std::uint64_t mask[8];
+        std::uint64_t mask[kMaskWords];
         in.read(mask, sizeof mask, "a leaf's value mask");
-        if (std::memcmp(mask, &leaf_masks[8 * l], sizeof mask) != 0) in.fail("grid '" + name + "': a leaf's value mask differs from its topology's");
-        int active = 0;
-        for (std::uint64_t w : mask) active += __builtin_popcountll(w);
-        walk_values(in, compression, 512, active, false, "a leaf's values");
+        if (std::memcmp(mask, &leaf_masks[kMaskWords * l], sizeof mask) != 0) in.fail("grid '" + name + "': a leaf's value mask differs from its topology's");
+        walk_values(in, compression, kLeafValues, popcount(mask, kMaskWords), false, "a leaf's values");
     }
     if (in.pos() != end_pos) in.fail("grid '" + name + "': its values end at byte " + std::to_string(in.pos()) + ", not at its end position " + std::to_string(end_pos));
 }
