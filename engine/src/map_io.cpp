@@ -35,6 +35,7 @@
 #include "crmap/kernels/crm_math.h"
 #include "crmap/map.h"
 #include "map_impl.h"
+#include "read_at.h"
 #include "vdb_check.h"
 
 namespace crmap {
@@ -87,21 +88,7 @@ private:
     int fd_;
 };
 
-// Reads exactly `size` bytes at `offset`; false on a short read or error.
-bool read_at(int fd, void* buf, std::size_t size, off_t offset) {
-    auto* p = static_cast<char*>(buf);
-    while (size > 0) {
-        const ssize_t got = ::pread(fd, p, size, offset);
-        if (got <= 0) {
-            if (got < 0 && errno == EINTR) continue;
-            return false;
-        }
-        p += got;
-        size -= std::size_t(got);
-        offset += got;
-    }
-    return true;
-}
+using detail::read_at;
 
 bool write_all(int fd, const void* buf, std::size_t size) {
     const auto* p = static_cast<const char*>(buf);

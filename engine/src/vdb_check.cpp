@@ -19,11 +19,9 @@
 #include "vdb_check.h"
 
 #include <openvdb/version.h>
-#include <unistd.h>
 #include <zlib.h>
 
 #include <algorithm>
-#include <cerrno>
 #include <cstring>
 #include <limits>
 #include <vector>
@@ -33,6 +31,7 @@
 #endif
 
 #include "crmap/errors.h"
+#include "read_at.h"
 
 namespace crmap {
 namespace detail {
@@ -90,15 +89,8 @@ public:
 private:
     void refill() {
         start_ = pos_;
-        const std::size_t want = std::size_t(std::min<std::uint64_t>(window_.size(), end_ - pos_));
-        std::size_t got = 0;
-        while (got < want) {
-            const ssize_t r = ::pread(fd_, window_.data() + got, want - got, off_t(start_ + got));
-            if (r < 0 && errno == EINTR) continue;
-            if (r <= 0) throw IoError("load " + path_ + ": read failed at byte " + std::to_string(start_ + got));
-            got += std::size_t(r);
-        }
-        filled_ = got;
+        filled_ = std::size_t(std::min<std::uint64_t>(window_.size(), end_ - pos_));
+        if (!read_at(fd_, window_.data(), filled_, off_t(start_))) throw IoError("load " + path_ + ": read failed at byte " + std::to_string(start_));
     }
 
     int fd_;
@@ -150,14 +142,14 @@ bool blosc_header_fits(const char* header, std::uint64_t chunk_bytes, std::size_
 bool blosc_gives(const std::vector<char>& chunk, std::size_t bytes, bool padded = false) {
 #ifdef OPENVDB_USE_BLOSC
     constexpr std::size_t kPadBytes = 128;  // compression::BLOSC_PAD_BYTES
-    const std::size_t holds = padded && bytes <= kPadBytes && bytes > 0 ? kPadBytes : bytes;
     if (chunk.size() < BLOSC_MIN_HEADER_LENGTH) return false;
-    if (!blosc_header_fits(chunk.data(), chunk.size(), holds) && !(holds != bytes && blosc_header_fits(chunk.data(), chunk.size(), bytes)))
-        return false;
+    std::size_t nbytes = 0, cbytes = 0, blocksize = 0;
+    ::blosc_cbuffer_sizes(chunk.data(), &nbytes, &cbytes, &blocksize);
+    const std::size_t holds = padded && bytes <= kPadBytes && nbytes == kPadBytes ? kPadBytes : bytes;
+    if (!blosc_header_fits(chunk.data(), chunk.size(), holds)) return false;
     std::vector<char> out(holds + BLOSC_MAX_OVERHEAD);
-    const int got = ::blosc_decompress_ctx(chunk.data(), out.data(), out.size(), 1);
     // An empty array is a chunk of its header alone, from which blosc returns 0, as for an error.
-    return got >= 0 && (std::size_t(got) == bytes || std::size_t(got) == holds);
+    return ::blosc_decompress_ctx(chunk.data(), out.data(), out.size(), 1) == int(holds);
 #else
     (void)chunk, (void)bytes, (void)padded;
     return false;

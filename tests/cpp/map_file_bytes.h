@@ -17,6 +17,14 @@ inline std::uint64_t little_endian(const std::string& bytes, std::size_t at, int
     return v;
 }
 
+/// A string as OpenVDB writes it into a file: its uint32 length, little-endian, then its bytes (names,
+/// type names and descriptors, to find fields in a saved map's OpenVDB part).
+inline std::string vdb_string(const std::string& s) {
+    std::string out;
+    for (int i = 0; i < 4; ++i) out.push_back(char((s.size() >> (8 * i)) & 0xFF));
+    return out + s;
+}
+
 /// Where the belief section of a saved map file starts: the offset its footer (the 16 bytes before the
 /// 24-byte trailer) records, the length of the OpenVDB part before it.
 inline std::uint64_t section_offset(const std::string& file) { return little_endian(file, file.size() - 24 - 16, 8); }

@@ -220,25 +220,13 @@ std::size_t find_in(const std::string& bytes, const std::string& pattern, int nt
     }
 }
 
-// An OpenVDB string as OpenVDB writes it: uint32 length, then the bytes.
-std::string vdb_string(const std::string& s) {
-    std::string out(4, '\0');
-    const std::uint32_t n = std::uint32_t(s.size());
-    std::memcpy(&out[0], &n, 4);
-    return out + s;
-}
-
 template <class T>
 void put(std::string& bytes, std::size_t at, T value) {
     std::memcpy(&bytes[at], &value, sizeof value);
 }
 
-template <class T>
-T got(const std::string& bytes, std::size_t at) {
-    T value;
-    std::memcpy(&value, &bytes[at], sizeof value);
-    return value;
-}
+using crmap_test::little_endian;
+using crmap_test::vdb_string;
 
 TEST(HostileInputs, MapFilesCraftedToPassTheChecksumAreRefusedBeforeOpenVdbReadsThem) {
     // OpenVDB 10's reader takes every size in its stream on trust: it zero-fills strings and metadata
@@ -274,15 +262,15 @@ TEST(HostileInputs, MapFilesCraftedToPassTheChecksumAreRefusedBeforeOpenVdbReads
     const std::size_t delayed = find_in(body, vdb_string("__delayedload")) + 4 + 13;  // its value size; the count follows
     const std::size_t descriptor = find_in(body, vdb_string("occupancy_mean") + vdb_string("Tree_float_5_4_3") + vdb_string(""));
     const std::size_t positions = descriptor + 4 + 14 + 4 + 16 + 4;
-    const auto grid_pos = got<std::int64_t>(body, positions), block_pos = got<std::int64_t>(body, positions + 8);
+    const auto grid_pos = std::int64_t(little_endian(body, positions, 8)), block_pos = std::int64_t(little_endian(body, positions + 8, 8));
     const std::size_t half = find_in(body, vdb_string("is_saved_as_half_float") + vdb_string("bool")) + 4 + 22 + 4 + 4 + 4;
     const std::size_t transform = find_in(body, vdb_string("UniformScaleMap"));
     const std::size_t children = transform + 4 + 15 + 120 + 4 + 4 + 4;  // buffer count, background, tiles
     const std::size_t upper_code = children + 4 + 12 + 4096 + 4096;      // the first child's values
     const std::size_t leaf_code = std::size_t(block_pos) + 64;           // the first leaf's values
     ASSERT_GT(std::uint64_t(grid_pos), descriptor);
-    ASSERT_EQ(got<std::uint32_t>(body, children - 4), 0u) << "a saved map's root has no tiles";
-    ASSERT_GE(got<std::uint32_t>(body, children), 1u);
+    ASSERT_EQ(little_endian(body, children - 4, 4), 0u) << "a saved map's root has no tiles";
+    ASSERT_GE(little_endian(body, children, 4), 1u);
     ASSERT_EQ(body[upper_code], 0) << "node values stored under their active mask, no inactive values";
     ASSERT_EQ(body[leaf_code], 0);
     ASSERT_EQ(body[half], 0);
@@ -303,7 +291,7 @@ TEST(HostileInputs, MapFilesCraftedToPassTheChecksumAreRefusedBeforeOpenVdbReads
         {"a grid stored as half floats", [&](std::string& b) { b[half] = 1; }, "half floats"},
         {"a transform of another type", [&](std::string& b) { b[transform + 4 + 14] = 'q'; }, "has a transform of type 'UniformScaleMaq'"},
         {"a root that claims 2^31 more children",
-         [&](std::string& b) { put<std::uint32_t>(b, children, got<std::uint32_t>(b, children) + (1u << 31)); }, "OpenVDB data, byte"},
+         [&](std::string& b) { put<std::uint32_t>(b, children, std::uint32_t(little_endian(b, children, 4)) + (1u << 31)); }, "OpenVDB data, byte"},
         {"an upper node that claims all 32768 of its values stored", [&](std::string& b) { b[upper_code] = 6; },
          "does not decompress to 131072 bytes"},
         {"a mask compression code that does not exist", [&](std::string& b) { b[upper_code] = 7; }, "mask compression code 7"},

@@ -331,7 +331,8 @@ TEST(MapFile, OpenVdbPartsRewrittenUnderEveryCompressionLoad) {
         SectionFile rewritten = f;
         rewritten.vdb = read_bytes(part);
         // The first grid's compression flags (at its position, which its descriptor gives) are the asked ones.
-        const std::string descriptor = std::string("\x0e\0\0\0occupancy_mean\x10\0\0\0Tree_float_5_4_3\0\0\0\0", 42);
+        const std::string descriptor =
+            crmap_test::vdb_string("occupancy_mean") + crmap_test::vdb_string("Tree_float_5_4_3") + crmap_test::vdb_string("");
         const std::size_t at = rewritten.vdb.find(descriptor);
         ASSERT_NE(at, std::string::npos);
         const std::size_t grid_pos = std::size_t(crmap_test::little_endian(rewritten.vdb, at + descriptor.size(), 8));
