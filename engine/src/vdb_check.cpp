@@ -65,7 +65,7 @@ public:
         pos_ = to;
     }
     void read(void* dst, std::size_t n, const char* what) {
-        if (n > left()) fail(std::string(what) + " (" + std::to_string(n) + " bytes) runs past the end");
+        need(n, what);
         auto* out = static_cast<char*>(dst);
         while (n > 0) {
             if (pos_ < start_ || pos_ >= start_ + filled_) refill();
@@ -82,11 +82,14 @@ public:
         return v;
     }
     void skip(std::uint64_t n, const char* what) {
-        if (n > left()) fail(std::string(what) + " (" + std::to_string(n) + " bytes) runs past the end");
+        need(n, what);
         pos_ += n;
     }
 
 private:
+    void need(std::uint64_t n, const char* what) const {
+        if (n > left()) fail(std::string(what) + " (" + std::to_string(n) + " bytes) runs past the end");
+    }
     void refill() {
         start_ = pos_;
         filled_ = std::size_t(std::min<std::uint64_t>(window_.size(), end_ - pos_));
