@@ -57,7 +57,7 @@ void bind_point_readers(py::module_& m) {
               return out;
           }, py::arg("path"), py::arg("no_return_at_m") = carmen.no_return_at_m, py::arg("max_range_m") = carmen.max_range_m,
           "The FLASER scans of a CARMEN log (plain or .gz): dicts with points_world (N, 3) in the plane z = 0 "
-          "(readings at or beyond no_return_at_m placed at max_range_m), origin_world, theta_rad, time_s, ranges_m.");
+          "(readings at or beyond no_return_at_m placed just beyond max_range_m, as no-returns), origin_world, theta_rad, time_s, ranges_m.");
 }
 
 void bind_image_readers(py::module_& m) {

@@ -48,11 +48,19 @@ double LidarModel::return_extent_m(double range_m, double s) const {
 std::vector<double> planar_scan_points_world(double x_m, double y_m, double theta_rad, double first_angle_rad,
                                              double angle_step_rad, const std::vector<double>& ranges_m,
                                              double no_return_at_m, double max_range_m) {
+    if (!(std::isfinite(max_range_m) && max_range_m > 0.0))
+        throw ConfigError("max_range_m must be finite and > 0, got " + detail::describe(max_range_m));
+    if (!(no_return_at_m > 0.0))  // +inf: the laser has no no-return value
+        throw ConfigError("no_return_at_m must be > 0 (inf: no reading is a no-return), got " + detail::describe(no_return_at_m));
+    // A no-return lies a millionth beyond max_range_m: exactly at it, the range recomputed from the world
+    // point can round to just below it (39.99999999999999 for 40 m) and read as a return there. The margin
+    // is far above that rounding for any origin within the map's index range, and far below any voxel.
+    const double no_return_range_m = max_range_m * (1.0 + 1e-6);
     std::vector<double> points;
     points.reserve(3 * ranges_m.size());
     for (std::size_t n = 0; n < ranges_m.size(); ++n) {
         const double angle = theta_rad + first_angle_rad + double(n) * angle_step_rad;
-        const double range = ranges_m[n] >= no_return_at_m ? max_range_m : ranges_m[n];
+        const double range = ranges_m[n] >= no_return_at_m ? no_return_range_m : ranges_m[n];
         points.insert(points.end(), {x_m + range * std::cos(angle), y_m + range * std::sin(angle), 0.0});
     }
     return points;

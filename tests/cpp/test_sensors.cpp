@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <random>
 
 #include "crmap/errors.h"
@@ -360,6 +361,30 @@ TEST(RealData, CarmenLogs) {
     const auto pts = intel[0].points_world(81.0, 40.0);
     EXPECT_EQ(pts.size(), 3 * 180u);
     EXPECT_EQ(pts[2], 0.0);  // the plane z = 0
+    // Every reading at the lasers' no-return value is a no-return ray of the logs' model, whatever the
+    // rounding of its world point (placed exactly at the max range, about 7 % of them read as returns).
+    const cs::LidarModel lidar = cs::CarmenScan::lidar_model();
+    for (const auto* log : {&intel, &fr079}) {
+        std::size_t no_return_readings = 0, no_return_rays = 0, returns_at_max = 0;
+        for (const cs::CarmenScan& scan : *log) {
+            const auto world = scan.points_world(cs::CarmenScan::kNoReturnAtM, lidar.max_range_m);
+            const auto rays = cs::lidar_rays(lidar, crmap::PointSpan(world.data(), world.size() / 3), scan.origin_world(), 0.1, nullptr);
+            ASSERT_EQ(rays.size(), scan.ranges_m.size());
+            for (std::size_t n = 0; n < rays.size(); ++n) {
+                const bool no_return = scan.ranges_m[n] >= cs::CarmenScan::kNoReturnAtM;
+                no_return_readings += no_return;
+                no_return_rays += rays[n].model.kind == CRM_RAY_NO_RETURN;
+                returns_at_max += no_return && rays[n].model.kind != CRM_RAY_NO_RETURN;
+            }
+        }
+        EXPECT_GT(no_return_readings, 1000u);  // both logs have thousands (4,172 Intel, 36,004 fr079)
+        EXPECT_EQ(returns_at_max, 0u);
+        EXPECT_EQ(no_return_rays, no_return_readings);  // every other reading is under 40 m (25.4 and 36.6 at most)
+    }
+    EXPECT_THROW(intel[0].points_world(81.0, -5.0), crmap::ConfigError);
+    EXPECT_THROW(intel[0].points_world(81.0, std::nan("")), crmap::ConfigError);
+    EXPECT_THROW(intel[0].points_world(-1.0, 40.0), crmap::ConfigError);
+    EXPECT_EQ(intel[0].points_world(std::numeric_limits<double>::infinity(), 40.0).size(), 3 * 180u);
     const std::string dir = crmap_test::temp_dir("carmen");
     write_bytes(dir + "/x.log", "# comment\nFLASER 180 1 2 3\n");
     try {

@@ -86,15 +86,15 @@ DeltaReceiver::ScanHandler scan_integrator(Integrator& integrator, ScanRays rays
 /// range a no-return reads as.
 struct PlanarScanModel {
     sensors::LidarModel lidar;
-    /// Ranges at or beyond this are no-returns: placed at lidar.max_range_m along their beam, so the
+    /// Ranges at or beyond this are no-returns: placed just beyond lidar.max_range_m along their beam, so the
     /// model carves the beam without a return (e.g. 81.0 for the CARMEN logs' 81.83 m readings). The
     /// default, +∞: every range is a return.
     double no_return_at_m = std::numeric_limits<double>::infinity();
 };
 
 /// The beams of a planar scan as world points in the plane z = 0 (x, y, z per beam): beam n at angle
-/// theta_rad + first_angle_rad + n·angle_step_rad from (x_m, y_m), at its range, or at max_range_m when
-/// its range is at or beyond no_return_at_m.
+/// theta_rad + first_angle_rad + n·angle_step_rad from (x_m, y_m), at its range, or just beyond max_range_m
+/// (a no-return, sensors::planar_scan_points_world) when its range is at or beyond no_return_at_m.
 std::vector<double> planar_scan_points_world(const PlanarScan& scan, double no_return_at_m, double max_range_m);
 
 /// The rays of a planar scan under a model (sensors::lidar_rays of planar_scan_points_world from the

@@ -54,8 +54,8 @@ struct CarmenScan {
     double time_s = 0;
     double angle_step_rad = 0;  ///< first beam at −π/2
     /// The beams as world points in the plane z = 0; beams at or beyond `no_return_at_m` (the laser's
-    /// maximum reading, e.g. 81.83 m for the Intel log) are placed at `max_range_m` along their beam so
-    /// that a LidarModel with that max range treats them as no-returns.
+    /// maximum reading, e.g. 81.83 m for the Intel log) are placed just beyond `max_range_m` along their
+    /// beam so that a LidarModel with that max range treats them as no-returns (planar_scan_points_world).
     std::vector<double> points_world(double no_return_at_m, double max_range_m) const;
     Vec3 origin_world() const { return {x_m, y_m, 0.0}; }
     /// The scan as a Points frame through `lidar` (points_world(no_return_at_m, lidar.max_range_m), the
