@@ -298,6 +298,22 @@ private:
 void Map::save(const std::string& path) const {
     const detail::MapImpl& impl = *impl_;
     impl.sync_host();
+    remove_stale_temporaries(path);
+    const std::string tmp = temporary_path_for(path), what = "save " + path;
+    // The temporary is made first: a folder that is missing or cannot be written fails here, with the
+    // reason, before the grids are built. It is removed unless the rename below takes it over.
+    {
+        const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+        if (fd < 0) throw IoError(what + ": cannot create " + tmp + ": " + errno_text());
+        ::close(fd);
+    }
+    struct RemovedUnlessRenamed {
+        const std::string& path;
+        bool renamed = false;
+        ~RemovedUnlessRenamed() {
+            if (!renamed) std::remove(path.c_str());
+        }
+    } temporary{tmp};
     const int n = impl.options.levels;
     // The statistics, as grids with the index grid's topology that any OpenVDB tool opens.
     auto mean_grid = topology_grid(*impl.index, impl.prior_mean, "occupancy_mean");
@@ -358,8 +374,6 @@ void Map::save(const std::string& path) const {
     meta.insertMeta("compact_tolerance", openvdb::DoubleMetadata(impl.options.compact_tolerance));
     meta.insertMeta("prior_free_path_m", openvdb::DoubleMetadata(impl.options.prior_free_path_m));
 
-    remove_stale_temporaries(path);
-    const std::string tmp = temporary_path_for(path), what = "save " + path;
     try {
         {
             openvdb::io::File file(tmp);
@@ -397,12 +411,9 @@ void Map::save(const std::string& path) const {
         if (::close(fd.release()) != 0) throw IoError(what + ": close failed: " + errno_text());
         if (std::rename(tmp.c_str(), path.c_str()) != 0)
             throw IoError(what + ": cannot rename " + tmp + " over it: " + errno_text());
+        temporary.renamed = true;
     } catch (const openvdb::Exception& e) {
-        std::remove(tmp.c_str());
         throw IoError(what + ": " + e.what());
-    } catch (...) {
-        std::remove(tmp.c_str());
-        throw;
     }
 }
 

@@ -46,8 +46,9 @@ def test_truncated_corrupt_and_missing_files(tmp_path, mapped):
         crmap.Map.load(bad)
     with pytest.raises(crmap.IoError):
         crmap.Map.load(tmp_path / "missing.vdb")
-    with pytest.raises(OSError):
+    with pytest.raises(crmap.IoError, match="dir.vdb.tmp.* No such file or directory"):  # the reason, before any work
         mapped.save(tmp_path / "no" / "such" / "dir.vdb")
+    assert not (tmp_path / "no").exists()
 
 
 @pytest.mark.skipif(importlib.util.find_spec("pyopenvdb") is None, reason="python3-openvdb not installed")
