@@ -26,6 +26,23 @@ namespace sensors {
 namespace {
 
 constexpr int kKeyOffset = 32768;
+
+// OctoMap's binary file of a tree whose values are already at the clamping thresholds and pruned (what
+// OcTree::writeBinary makes of it), byte for byte: the header as AbstractOccupancyOcTree::writeBinaryConst
+// writes it, then the tree's own writeBinaryData. Not writeBinary itself, which also prints " done." on
+// stderr (Debian's liboctomap is built with its debug output on), and the library never prints.
+struct BtWriter : octomap::OcTree {
+    static bool write(const octomap::OcTree& tree, std::ostream& out) {
+        out << binaryFileHeader << "\n# (feel free to add / change comments, but leave the first line as it is!)\n#\n";
+        out << "id " << tree.getTreeType() << std::endl;
+        out << "size " << tree.size() << std::endl;
+        out << "res " << tree.getResolution() << std::endl;
+        out << "data" << std::endl;
+        tree.writeBinaryData(out);
+        return bool(out);
+    }
+};
+bool write_bt(const octomap::OcTree& tree, std::ostream& out) { return BtWriter::write(tree, out); }
 constexpr int kTreeDepth = 16;
 
 // Walks the .bt node stream as OctoMap's reader will (depth first; per inner node two bytes holding
@@ -187,7 +204,7 @@ BtExportStats export_bt(const Map& map, const std::string& path) {
     const std::string tmp = path + ".tmp";
     {
         std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-        if (!out || !tree.writeBinary(out) || !out.flush()) {
+        if (!out || !write_bt(tree, out) || !out.flush()) {
             std::remove(tmp.c_str());
             throw IoError(path + ": cannot write " + tmp);
         }

@@ -420,8 +420,17 @@ TEST(RealData, BtExportOpensInOctoMapAndImportRestoresTheStates) {
     EXPECT_DOUBLE_EQ(imported.voxel_size_m(), 0.08);
     EXPECT_GT(imported.num_voxels(), 100000u);
     const std::string dir = crmap_test::temp_dir("bt");
+    testing::internal::CaptureStderr();
     const auto stats = cs::export_bt(imported, dir + "/back.bt");
+    EXPECT_EQ(testing::internal::GetCapturedStderr(), "");  // the library never prints (OctoMap's writeBinary does)
     EXPECT_EQ(stats.occupied + stats.free, imported.num_voxels());
+    // OctoMap's own file again, byte for byte: the fixture holds only voxels of known state at the clamping
+    // thresholds, which is what an export writes.
+    auto bytes_of = [](const std::string& path) {
+        std::ifstream in(path, std::ios::binary);
+        return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    };
+    EXPECT_EQ(bytes_of(dir + "/back.bt"), bytes_of(data("octomap_fixtures/geb079.bt")));
     const Map again = cs::import_bt(dir + "/back.bt");
     std::size_t same = 0, total = 0;
     imported.for_each_voxel([&](const crmap::VoxelView& v) {
