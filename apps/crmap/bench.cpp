@@ -99,8 +99,8 @@ CLI::App* add_bench(CLI::App& app, BenchCommandOptions& o) {
         ->check(kCount);
     cmd->add_flag("!--input-order-batches", o.run.interleave_batches,
                   "Batch each keyframe's rays in input order instead of interleaved across it");
-    cmd->add_option("--json", o.json_path, "Write the results as JSON here");
-    cmd->add_option("--markdown", o.markdown_path, "Write the results table as markdown here");
+    cmd->add_option("--json", o.json_path, "Write the results as JSON here")->check(kOutputFile);
+    cmd->add_option("--markdown", o.markdown_path, "Write the results table as markdown here")->check(kOutputFile);
     return cmd;
 }
 
@@ -111,7 +111,7 @@ CLI::App* add_divergence(CLI::App& app, DivergenceCommandOptions& o) {
     cmd->add_option("--keyframes", o.run.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
     cmd->add_option("--batches", o.run.batches, "Rays per batch to compare (0: a whole keyframe)")->capture_default_str()->check(kCount);
     cmd->add_option("--prior-mean", o.run.prior_mean, "Prior mean occupancy (0: from the mean free path)")->capture_default_str();
-    cmd->add_option("--json", o.json_path, "Write the results as JSON here");
+    cmd->add_option("--json", o.json_path, "Write the results as JSON here")->check(kOutputFile);
     return cmd;
 }
 
@@ -121,7 +121,7 @@ CLI::App* add_census(CLI::App& app, CensusCommandOptions& o) {
     cmd->add_option("--voxel-size", o.run.voxel_size_m, "Voxel size (m)")->capture_default_str();
     cmd->add_option("--keyframes", o.run.keyframes, "Use the first N keyframes (0: all)")->capture_default_str()->check(kCount);
     cmd->add_option("--tolerance", o.run.tolerance, "The tolerance the factors are classified at")->capture_default_str();
-    cmd->add_option("--json", o.json_path, "Write the results as JSON here");
+    cmd->add_option("--json", o.json_path, "Write the results as JSON here")->check(kOutputFile);
     return cmd;
 }
 

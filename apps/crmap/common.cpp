@@ -19,6 +19,17 @@ const CLI::Validator kCount(
     },
     ">= 0");
 
+const CLI::Validator kOutputFile(
+    [](std::string& value) -> std::string {
+        if (value.empty()) return "names no file";
+        if (is_dir(value)) return value + " is a folder; name a file";
+        const auto slash = value.find_last_of('/');
+        const std::string folder = slash == std::string::npos ? "." : value.substr(0, slash == 0 ? 1 : slash);
+        if (!is_dir(folder)) return "the folder " + folder + " does not exist";
+        return {};
+    },
+    "FILE");
+
 std::string resolve_data_dir(const std::string& option) {
     if (!option.empty()) return option;
     const char* env = std::getenv("CRMAP_DATA");

@@ -27,6 +27,10 @@ struct Command {
 /// option by wrapping it to 2^64 - 3 and lets a negative int through, so the text is checked first.
 extern const CLI::Validator kCount;
 
+/// An output file's path: checked when the command line is read, so that a missing folder fails before
+/// the work, not after it. The path must not be a folder, and its folder must exist.
+extern const CLI::Validator kOutputFile;
+
 using Clock = std::chrono::steady_clock;
 inline double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 

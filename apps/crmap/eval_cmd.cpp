@@ -29,13 +29,14 @@ struct EvalCommand {
     ev::RealDataOptions real;  // --data, --sets; the CRM settings are the scenario's
 };
 
-// The output folder: --out, else crmap-eval-<scenario> unless --json. Created if missing.
+// The output folder: --out, else crmap-eval-<scenario> unless --json. Made with its parents where missing,
+// before the evaluation runs, so that a folder that cannot be made fails first.
 std::string output_folder(const EvalCommand& cmd, const std::string& scenario) {
     const std::string dir = !cmd.out_dir.empty() ? cmd.out_dir : cmd.json ? std::string() : "crmap-eval-" + scenario;
     if (dir.empty()) return dir;
     std::error_code ec;
-    std::filesystem::create_directory(dir, ec);
-    if (!is_dir(dir)) throw crmap::IoError(dir + ": cannot create the output folder");
+    std::filesystem::create_directories(dir, ec);
+    if (!is_dir(dir)) throw crmap::IoError(dir + ": cannot create the output folder" + (ec ? ": " + ec.message() : std::string()));
     return dir;
 }
 
@@ -53,9 +54,9 @@ int run_real(const EvalCommand& cmd) {
     ev::RealDataOptions o = cmd.real;
     o.data_dir = resolve_data_dir(o.data_dir);
     o.crm = cmd.sweep.scenario.crm;
+    const std::string out_dir = output_folder(cmd, "real");
     const ev::RealDataResult result = ev::run_real_data(o);
     const nlohmann::json j = ev::to_json(result);
-    const std::string out_dir = output_folder(cmd, "real");
     if (!out_dir.empty()) write_file_atomic(out_dir + "/real.json", j.dump(1) + "\n");
     if (cmd.json)
         std::printf("%s\n", j.dump().c_str());
@@ -72,6 +73,7 @@ int run(EvalCommand& cmd) {
     ev::SweepOptions o = cmd.sweep;
     o.scenario.name = sweep ? "default" : cmd.scenario;
     o.scenario.validate();
+    const std::string out_dir = output_folder(cmd, cmd.scenario);
     std::string text;
     nlohmann::json j;
     if (sweep) {
@@ -83,7 +85,6 @@ int run(EvalCommand& cmd) {
         text = ev::summary_markdown(r);
         j = ev::to_json(r);
     }
-    const std::string out_dir = output_folder(cmd, cmd.scenario);
     const std::string json_path = out_dir + (sweep ? "/sweep.json" : "/result.json");
     if (!out_dir.empty()) write_file_atomic(json_path, j.dump(1) + "\n");
     if (cmd.json)

@@ -55,7 +55,7 @@ Command add_experiment_command(CLI::App& app) {
     sub->add_option("name", cmd->name, "stereo, tum, fusion or veiling")->required();
     sub->add_option("--data", cmd->options.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     sub->add_option("--backend", cmd->backend, "Integration backend")->capture_default_str();
-    sub->add_option("--json", cmd->json_path, "Write the results as JSON here");
+    sub->add_option("--json", cmd->json_path, "Write the results as JSON here")->check(kOutputFile);
     sub->add_option("--prior-mean", cmd->options.crm.map.prior_mean, "Prior mean occupancy of the CRM maps (0: from the mean free path)")->capture_default_str();
     sub->add_option("--frame-evidence-rays", cmd->options.crm.integrator.frame_evidence_rays,
                     "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();

@@ -14,6 +14,8 @@ int run_export(const ExportCommandOptions& opt) {
         throw crmap::ConfigError("crmap export: give --ply PATH and / or --pcd PATH");
     for (const std::string* out : {&opt.ply_path, &opt.pcd_path})
         if (!out->empty() && is_dir(*out)) throw crmap::ConfigError("crmap export: " + *out + " is a folder; name a file");
+    if (opt.ply_path == opt.pcd_path)
+        throw crmap::ConfigError("crmap export: --ply and --pcd name the same file " + opt.ply_path + "; give each its own");
     crmap::sensors::ExportOptions eo;
     eo.color = crmap::sensors::export_color_from_string(opt.color, "crmap export --color");
     eo.voxels = crmap::sensors::export_voxels_from_string(opt.voxels, "crmap export --voxels");
@@ -37,8 +39,8 @@ Command add_export_command(CLI::App& app) {
     auto& o = *opt;
     CLI::App* cmd = app.add_subcommand("export", "Write a saved map as a PLY coloured by mean or std and/or a PCD (needs PCL)");
     cmd->add_option("map", o.map_path, "A .vdb map written by crmap")->required();
-    cmd->add_option("--ply", o.ply_path, "PLY output: x y z, red green blue (viridis), mean, std, state");
-    cmd->add_option("--pcd", o.pcd_path, "PCD output: x y z mean std state");
+    cmd->add_option("--ply", o.ply_path, "PLY output: x y z, red green blue (viridis), mean, std, state")->check(kOutputFile);
+    cmd->add_option("--pcd", o.pcd_path, "PCD output: x y z mean std state")->check(kOutputFile);
     cmd->add_option("--color", o.color, "PLY colour: mean (0..1) or std (0..the prior's std)")->capture_default_str();
     cmd->add_option("--voxels", o.voxels, "all stored voxels, or known (free or occupied) only")->capture_default_str();
     return {cmd, [opt] { return run_export(*opt); }};

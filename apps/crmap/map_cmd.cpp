@@ -219,7 +219,7 @@ Command add_map_command(CLI::App& app) {
     cmd->add_option("--format", o.format, formats + "bt (an OctoMap tree)");
     cmd->add_option("inputs", o.inputs, "Input files or folders");
     cmd->add_option("--config", o.config_path, "JSON settings (see --print-config for every default)");
-    cmd->add_option("--out", o.out_path, "Output map: .vdb, or .bt for an OctoMap tree");
+    cmd->add_option("--out", o.out_path, "Output map: .vdb, or .bt for an OctoMap tree")->check(kOutputFile);
     cmd->add_flag("--print-config", o.print_config, "Print the default settings and exit");
     cmd->add_flag("--allow-empty", o.allow_empty,
                       "Write the map even if an input gives no rays (by default that is an error naming the input)");

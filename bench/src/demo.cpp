@@ -8,6 +8,7 @@
 #include <vector>
 
 #include "crmap/bench/text.h"
+#include "crmap/errors.h"
 #include "crmap/sensors/frame.h"
 #include "crmap/sensors/scene.h"
 
@@ -93,8 +94,6 @@ std::vector<Vec3> map_frames(const DemoOptions& opt, const Map& map, Integrator&
 
 // Saves the map and draws its slice at the sensor's median height.
 void write_outputs(const DemoOptions& opt, const Map& map, const std::vector<Vec3>& path, DemoResult& r) {
-    std::error_code made;
-    std::filesystem::create_directory(opt.out_dir, made);  // a folder that cannot be made fails the save below, naming it
     const std::string stem = opt.out_dir + (r.real ? "/hku_map" : "/synthetic_map");
     r.map_file = stem + ".vdb";
     r.slice_png = stem + "_slice.png";
@@ -151,8 +150,14 @@ nlohmann::json slice_json(const std::string& png, const sensors::SliceLayout& sl
 
 DemoResult run_demo(const DemoOptions& opt) {
     const auto t_start = Clock::now();
-    DemoResult r;
+    // The output folder first (with its parents), so that a folder that cannot be made fails before the
+    // mapping, not after it.
+    if (opt.out_dir.empty()) throw ConfigError("demo: out_dir is empty (\".\" is the current folder)");
     std::error_code ec;
+    std::filesystem::create_directories(opt.out_dir, ec);
+    if (ec || !std::filesystem::is_directory(opt.out_dir))
+        throw IoError("demo: cannot make the output folder " + opt.out_dir + (ec ? ": " + ec.message() : ": not a folder"));
+    DemoResult r;
     r.real = !opt.synthetic && std::filesystem::is_directory(opt.hku_dir, ec);
     r.data = r.real ? opt.hku_dir : "synthetic";
     MapOptions mo;

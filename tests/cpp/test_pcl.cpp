@@ -430,6 +430,9 @@ TEST(Pcl, ExportCommand) {
     EXPECT_NE(run("export " + dir + "/map.vdb"), 0);  // no output named
     EXPECT_NE(run("export " + dir + "/missing.vdb --ply " + dir + "/y.ply"), 0);
     EXPECT_FALSE(crmap_test::exists(dir + "/y.ply"));
+    EXPECT_NE(run("export " + dir + "/map.vdb --ply " + dir + "/z.ply --pcd " + dir + "/z.ply"), 0);  // one file for both
+    EXPECT_FALSE(crmap_test::exists(dir + "/z.ply"));
+    EXPECT_NE(run("export " + dir + "/map.vdb --ply " + dir + "/nodir/z.ply"), 0);  // a folder that does not exist
 }
 #endif
 

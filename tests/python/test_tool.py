@@ -138,6 +138,13 @@ def test_demo_on_the_synthetic_room(tmp_path, crmap_tool):
     O, F, U = crmap.OCCUPIED, crmap.FREE, crmap.UNKNOWN
     assert m.state(probes).tolist() == [O, O, O, O, F, U, U]
     check_slice_picture(tmp_path / "synthetic_map_slice.png", summary, m)
+    # The output folder is made with its parents before the mapping; an empty one is refused.
+    nested = tmp_path / "a" / "b"
+    subprocess.run([str(crmap_tool), "demo", "--synthetic", "--out", str(nested), "--voxel-size", "0.4"],
+                   capture_output=True, text=True, check=True)
+    assert (nested / "synthetic_map.vdb").exists() and (nested / "summary.json").exists()
+    r = subprocess.run([str(crmap_tool), "demo", "--synthetic", "--out", ""], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 1 and "out_dir is empty" in r.stderr, r.stderr
 
     info = subprocess.run([str(crmap_tool), "info", str(tmp_path / "synthetic_map.vdb")],
                           capture_output=True, text=True, check=True).stdout
@@ -527,8 +534,15 @@ def test_folders_and_files_given_for_each_other_are_named(tmp_path, crmap_tool):
         assert r.returncode == 1 and message in r.stderr, r.stderr
         assert not out.exists()
     r = run_map(crmap_tool, "xyz", [xyz], folder)
-    assert r.returncode == 1 and f"--out {folder} is a folder" in r.stderr
+    assert r.returncode != 0 and f"--out: {folder} is a folder" in r.stderr, r.stderr
     assert list(folder.iterdir()) == []
+    # An output whose folder does not exist is refused before any work, naming the folder.
+    for argv in (["map", "--format", "xyz", "--out", str(tmp_path / "nodir" / "x.vdb"), str(xyz)],
+                 ["experiment", "stereo", "--json", str(tmp_path / "nodir" / "x.json")],
+                 ["bench", "--keyframes", "1", "--json", str(tmp_path / "nodir" / "x.json")]):
+        r = subprocess.run([str(crmap_tool), *argv], capture_output=True, text=True, timeout=60)
+        assert r.returncode != 0 and f"the folder {tmp_path / 'nodir'} does not exist" in r.stderr, (argv, r.stderr)
+    assert not (tmp_path / "nodir").exists()
     r = subprocess.run([str(crmap_tool), "info", str(folder)], capture_output=True, text=True)
     assert r.returncode == 1 and str(folder) in r.stderr
 

@@ -50,8 +50,9 @@ struct DemoResult {
     sensors::SliceLayout slice;  ///< where things are in the picture
 };
 
-/// Maps, saves the map (out_dir/hku_map.vdb or synthetic_map.vdb, out_dir created if missing) and draws
-/// its slice (…_slice.png). Throws what the readers, the integrator and the writers throw.
+/// Maps, saves the map (out_dir/hku_map.vdb or synthetic_map.vdb) and draws its slice (…_slice.png). Makes
+/// out_dir and its parents first where they are missing: ConfigError if out_dir is empty, IoError if it
+/// cannot be made, before anything is mapped. Throws what the readers, the integrator and the writers throw.
 DemoResult run_demo(const DemoOptions& options);
 
 /// The summary the demo writes beside its map (summary.json): every figure of the result and the
