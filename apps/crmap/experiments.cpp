@@ -52,7 +52,9 @@ void run(const ExperimentCommand& cmd) {
 Command add_experiment_command(CLI::App& app) {
     auto cmd = std::make_shared<ExperimentCommand>();
     auto* sub = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
-    sub->add_option("name", cmd->name, "stereo, tum, fusion or veiling")->required();
+    std::string names;
+    for (const std::string& n : ev::experiment_names()) names += (names.empty() ? "" : ", ") + n;
+    sub->add_option("name", cmd->name, names)->required();
     sub->add_option("--data", cmd->options.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     sub->add_option("--backend", cmd->backend, "Integration backend")->capture_default_str();
     sub->add_option("--json", cmd->json_path, "Write the results as JSON here")->check(kOutputFile);

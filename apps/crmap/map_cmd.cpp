@@ -216,7 +216,7 @@ Command add_map_command(CLI::App& app) {
     CLI::App* cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
     std::string formats;
     for (const std::string& f : crmap::sensors::dataset_formats()) formats += f + ", ";
-    cmd->add_option("--format", o.format, formats + "bt (an OctoMap tree)");
+    cmd->add_option("--format", o.format, formats + "bt (an OctoMap tree)")->required();
     cmd->add_option("inputs", o.inputs, "Input files or folders");
     cmd->add_option("--config", o.config_path, "JSON settings (see --print-config for every default)");
     cmd->add_option("--out", o.out_path, "Output map: .vdb, or .bt for an OctoMap tree")->check(kOutputFile);
