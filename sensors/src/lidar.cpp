@@ -80,6 +80,10 @@ std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& point
         const double dx = p.x - origin.x, dy = p.y - origin.y, dz = p.z - origin.z;
         const double range = std::sqrt(dx * dx + dy * dy + dz * dz);
         if (!std::isfinite(range) || !(range > 0.0)) {
+            // A finite point whose distance overflows is not a bad point but an origin (or point) far
+            // outside any map: an error, not a skip.
+            if (std::isfinite(p.x) && std::isfinite(p.y) && std::isfinite(p.z) && !std::isfinite(range))
+                throw ConfigError("point " + std::to_string(n) + ": its distance from origin_world overflows (an origin or point far outside any map)");
             ++n_skipped;
             continue;
         }

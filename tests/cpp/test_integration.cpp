@@ -191,6 +191,10 @@ TEST(Integration, NonFinitePointsAreSkippedAndCounted) {
     EXPECT_EQ(stats.points_skipped, 3u);
     EXPECT_EQ(stats.rays, 2u);
     EXPECT_EQ(stats.returns, 2u);
+    // A finite point whose distance overflows names an origin far outside any map: an error, nothing changed.
+    const auto before = crmap_test::snapshot(map);
+    EXPECT_THROW(crmap::sensors::integrate_points(integ, PointSpan(pts, 1), {0, 0, 1e200}, LidarModel{}), crmap::ConfigError);
+    EXPECT_TRUE(crmap_test::snapshot(map) == before);
 }
 
 TEST(Integration, PointsBeyondRangeCarveFreeSpaceToMaxRange) {
