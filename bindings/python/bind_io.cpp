@@ -16,6 +16,16 @@ namespace crmap_py {
 
 namespace {
 
+// A sensor model argument: a model of another type is a TypeError naming both, not pybind11's
+// RuntimeError "Unable to cast".
+template <class Model>
+Model model_of(const py::object& given, const char* name, const char* kind) {
+    if (!py::isinstance<Model>(given))
+        throw py::type_error(std::string(name) + ": expected a crmap." + kind + " or None, got " +
+                             std::string(py::str(py::type::of(given).attr("__name__"))));
+    return given.cast<Model>();
+}
+
 // read_carmen's defaults: the data set's conventions (CarmenScan::kNoReturnAtM and the range of its
 // lidar_model).
 struct CarmenPointDefaults {
@@ -116,8 +126,8 @@ void bind_dataset(py::module_& m) {
                  if (py::isinstance<py::str>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
                  else
                      for (const py::handle& in : inputs) spec.inputs.push_back(fspath(py::reinterpret_borrow<py::object>(in)));
-                 if (!lidar.is_none()) spec.lidar = lidar.cast<crmap::sensors::LidarModel>();
-                 if (!stereo.is_none()) spec.stereo = stereo.cast<crmap::sensors::StereoModel>();
+                 if (!lidar.is_none()) spec.lidar = model_of<crmap::sensors::LidarModel>(lidar, "lidar", "LidarModel");
+                 if (!stereo.is_none()) spec.stereo = model_of<crmap::sensors::StereoModel>(stereo, "stereo", "StereoModel");
                  spec.image.stride = stride;
                  spec.cloud_origin_world = vec3_arg(origin, "origin_world");
                  spec.middlebury_sgbm = middlebury_sgbm;

@@ -12,6 +12,11 @@ def test_dataset_formats_come_from_the_library():
     assert crmap.DATASET_FORMATS == ["hku", "pcd", "xyz", "ply", "graph", "carmen", "tum", "middlebury"]
     with pytest.raises(crmap.ConfigError, match="unknown data set format 'velodyne'"):
         crmap.Dataset("velodyne", ["x"])
+    # A sensor model of the other kind is a TypeError naming both.
+    with pytest.raises(TypeError, match="lidar: expected a crmap.LidarModel or None, got StereoModel"):
+        crmap.Dataset("xyz", ["x"], lidar=crmap.StereoModel())
+    with pytest.raises(TypeError, match="stereo: expected a crmap.StereoModel or None, got LidarModel"):
+        crmap.Dataset("tum", ["x"], stereo=crmap.LidarModel())
 
 
 def test_a_points_file_is_one_frame_seen_from_its_origin(tmp_path):
