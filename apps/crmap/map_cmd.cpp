@@ -131,6 +131,13 @@ crmap::sensors::DatasetSpec dataset_spec(const MapCommandOptions& opt, const jso
     return spec;
 }
 
+// The formats --format takes: the data sets', then bt.
+std::string formats() {
+    std::string list;
+    for (const std::string& f : crmap::sensors::dataset_formats()) list += f + ", ";
+    return list + "bt";
+}
+
 // An OctoMap tree imported as a map (not a data set of frames).
 std::unique_ptr<crmap::Map> import_tree(const MapCommandOptions& opt, int levels) {
     if (opt.inputs.size() != 1)
@@ -152,6 +159,7 @@ int run_map_command(const MapCommandOptions& opt) {
         return 0;
     }
     const json cfg = load_config(opt.config_path);
+    if (opt.format.empty()) throw crmap::ConfigError("crmap map: --format is required (" + formats() + ")");
     if (opt.out_path.empty()) throw crmap::ConfigError("crmap map: --out is required");
     if (is_dir(opt.out_path)) throw crmap::ConfigError("crmap map: --out " + opt.out_path + " is a folder; name a .vdb or .bt file");
     const auto t0 = Clock::now();
@@ -165,6 +173,13 @@ int run_map_command(const MapCommandOptions& opt) {
     crmap::IntegrationStats total;
     std::size_t frames = 0;
     if (opt.format == "bt") {
+        // The tree sets the voxel size (its resolution) and the beliefs (its states): of the map's
+        // settings only levels applies, and a changed one that would be ignored is refused.
+        const json defaults = default_config();
+        for (const char* key : {"voxel_size_m", "prior_mean", "backend", "max_frames"})
+            if (cfg.at(key) != defaults.at(key))
+                throw crmap::ConfigError(std::string("format bt: the config's ") + key +
+                                         " does not apply to an OctoMap tree (its resolution is the voxel size, its states the beliefs); only levels does");
         map = import_tree(opt, mo.levels);
     } else {
         const crmap::sensors::DatasetSpec spec = dataset_spec(opt, cfg);
@@ -214,9 +229,7 @@ Command add_map_command(CLI::App& app) {
     auto opt = std::make_shared<MapCommandOptions>();
     auto& o = *opt;
     CLI::App* cmd = app.add_subcommand("map", "Map any supported input (--format) and write a .vdb (or .bt)");
-    std::string formats;
-    for (const std::string& f : crmap::sensors::dataset_formats()) formats += f + ", ";
-    cmd->add_option("--format", o.format, formats + "bt (an OctoMap tree)")->required();
+    cmd->add_option("--format", o.format, formats() + " (an OctoMap tree)");
     cmd->add_option("inputs", o.inputs, "Input files or folders");
     cmd->add_option("--config", o.config_path, "JSON settings (see --print-config for every default)");
     cmd->add_option("--out", o.out_path, "Output map: .vdb, or .bt for an OctoMap tree")->check(kOutputFile);

@@ -1,5 +1,6 @@
 #include "crmap/bench/exchange_sim.h"
 
+#include <cmath>
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
@@ -181,6 +182,8 @@ void add_scan(MessageSizeTable& t, const sensors::CarmenScan& sc, const std::vec
 void ExchangeSimOptions::validate() const {
     if (robots < 1 || robots > 64) throw ConfigError("exchange-sim: --robots must be in [1, 64]");
     if (!(rate_hz > 0.0)) throw ConfigError("exchange-sim: --rate-hz must be > 0");
+    if (every < 1) throw ConfigError("exchange-sim: --every must be >= 1 (1: every scan)");
+    if (!(drain_s >= 0.0 && std::isfinite(drain_s))) throw ConfigError("exchange-sim: --drain must be finite and >= 0");
 }
 
 ExchangeSimResult run_exchange_sim(const ExchangeSimOptions& o) {

@@ -43,8 +43,9 @@ def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
     t = json.loads(out)["bytes_total"]
     assert t["best_grid"] <= min(t["cell_list"], t["bounding_box"])
     assert 0 < t["scan_mode"] < t["voxel_mode_56"] < t["cell_list"]
-    bad = subprocess.run([str(crmap_tool), "exchange-sim", "--robots", "0"], capture_output=True, text=True)
-    assert bad.returncode == 1 and "robots" in bad.stderr
+    for flag, value in (("--robots", "0"), ("--every", "0"), ("--drain", "-5"), ("--drain", "nan")):
+        bad = subprocess.run([str(crmap_tool), "exchange-sim", flag, value], capture_output=True, text=True)
+        assert bad.returncode == 1 and flag in bad.stderr, (flag, value, bad.stderr)
 
 
 def test_exchange_sim_on_hku_keyframes(crmap_tool):

@@ -513,6 +513,11 @@ def test_an_input_without_rays_is_an_error_naming_it_unless_allowed(tmp_path, cr
     out.unlink()
     r = run_map(crmap_tool, "bt", [bt], out)
     assert r.returncode == 1 and "empty.bt: the tree holds no voxels" in r.stderr and not out.exists()
+    # A tree sets its own voxel size and beliefs: a config that changes them is refused, not ignored.
+    cfg = tmp_path / "bt.json"
+    cfg.write_text('{"voxel_size_m": 0.5}')
+    r = run_map(crmap_tool, "bt", [bt], out, "--allow-empty", config=cfg)
+    assert r.returncode == 1 and "voxel_size_m does not apply to an OctoMap tree" in r.stderr and not out.exists()
 
 
 def test_folders_and_files_given_for_each_other_are_named(tmp_path, crmap_tool):
