@@ -5,8 +5,8 @@
     q = crmap.quaternion_from_pose(T_world_sensor)                                         # [qx, qy, qz, qw]
     T = crmap.pose_from_rpy([x, y, z], roll, pitch, yaw)                                   # R = Rz(yaw) Ry(pitch) Rx(roll)
 
-A quaternion's component order is named, never guessed: "xyzw" (ROS, Eigen's coeffs(), SciPy) or
-"wxyz" (TUM files list x y z w; Eigen's constructor and many papers take w first). Quaternions are
+A quaternion's component order is never guessed from its values: "xyzw" (the default; ROS, Eigen's
+coeffs(), SciPy) or "wxyz" (TUM files list x y z w; Eigen's constructor and many papers take w first). Quaternions are
 normalised, so one printed to a few decimals gives an exact rotation. Every pose argument of the
 bindings also accepts a 4×4 whose rotation is orthonormal only to 1e-3 (max |RᵀR − I|; float32 matrices
 and rounded quaternions are ~1e-4): it becomes the nearest rotation (Pose::from_matrix4).
