@@ -21,10 +21,6 @@ struct Field {
     std::size_t offset = 0;
 };
 
-[[noreturn]] void fail_line(const std::string& path, std::size_t line, const std::string& what) {
-    throw FormatError(path + ":" + std::to_string(line) + ": " + what);
-}
-
 float read_float_field(const char* p, std::size_t size) {
     if (size == 4) {
         float f;
@@ -141,7 +137,7 @@ PointCloudXYZ read_pcd_ascii(const PcdData& d) {
         tokens_per_point += f.count;
     }
     if (d.points > d.bytes.size())
-        fail_line(d.name, line_no, "POINTS " + std::to_string(d.points) + " exceeds what the " + std::to_string(d.bytes.size()) +
+        detail::fail_line(d.name, line_no, "POINTS " + std::to_string(d.points) + " exceeds what the " + std::to_string(d.bytes.size()) +
                                      " bytes of the file can hold");
     // Every point takes at least one byte per value and a separator after it (but the last): reserve
     // no more than the data can hold; a shorter file ends in the loop, with the line it ends at.
@@ -149,7 +145,7 @@ PointCloudXYZ read_pcd_ascii(const PcdData& d) {
     std::size_t got = 0;
     while (got < d.points) {
         if (pos >= d.bytes.size())
-            fail_line(d.name, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(d.points) + " points");
+            detail::fail_line(d.name, line_no + 1, "end of file after " + std::to_string(got) + " of " + std::to_string(d.points) + " points");
         const std::size_t eol = d.bytes.find('\n', pos);
         const std::string line = d.bytes.substr(pos, (eol == std::string::npos ? d.bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? d.bytes.size() : eol + 1;
@@ -157,11 +153,11 @@ PointCloudXYZ read_pcd_ascii(const PcdData& d) {
         const auto tok = detail::split_ws(line);
         if (tok.empty()) continue;
         if (tok.size() != tokens_per_point)
-            fail_line(d.name, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
+            detail::fail_line(d.name, line_no, "expected " + std::to_string(tokens_per_point) + " values, found " + std::to_string(tok.size()));
         for (int a = 0; a < 3; ++a) {
             double v;
             if (!detail::parse_double(tok[token_index[a]], &v))
-                fail_line(d.name, line_no, "'" + tok[token_index[a]] + "' is not a number");
+                detail::fail_line(d.name, line_no, "'" + detail::quoted_text(tok[token_index[a]]) + "' is not a number");
             cloud.xyz.push_back(static_cast<float>(v));
         }
         ++got;
@@ -181,7 +177,7 @@ PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const
     std::vector<std::string> sizes, types, counts;
     std::size_t sizes_line = 0, types_line = 0, counts_line = 0;
     while (data_kind.empty()) {
-        if (pos >= bytes.size()) fail_line(name, line_no + 1, "end of file before the DATA line");
+        if (pos >= bytes.size()) detail::fail_line(name, line_no + 1, "end of file before the DATA line");
         const std::size_t eol = bytes.find('\n', pos);
         const std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
@@ -192,7 +188,7 @@ PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const
         if (key == "VERSION" || key == "VIEWPOINT") continue;
         if (key == "FIELDS") {
             for (std::size_t i = 1; i < tok.size(); ++i) fields.push_back(Field{tok[i]});
-            if (fields.empty()) fail_line(name, line_no, "FIELDS lists no field");
+            if (fields.empty()) detail::fail_line(name, line_no, "FIELDS lists no field");
         } else if (key == "SIZE") {
             sizes.assign(tok.begin() + 1, tok.end());
             sizes_line = line_no;
@@ -205,7 +201,7 @@ PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const
         } else if (key == "WIDTH" || key == "HEIGHT" || key == "POINTS") {
             unsigned long long v = 0;
             if (tok.size() != 2 || !detail::parse_count(tok[1], 1ull << 40, &v))
-                fail_line(name, line_no, key + " needs one non-negative integer");
+                detail::fail_line(name, line_no, key + " needs one non-negative integer");
             if (key == "WIDTH") {
                 width = v;
                 have_width = true;
@@ -216,27 +212,27 @@ PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const
                 have_points = true;
             }
         } else if (key == "DATA") {
-            if (tok.size() != 2) fail_line(name, line_no, "DATA needs one of ascii, binary");
+            if (tok.size() != 2) detail::fail_line(name, line_no, "DATA needs one of ascii, binary");
             data_kind = tok[1];
             if (data_kind != "ascii" && data_kind != "binary" && data_kind != "binary_compressed")
-                fail_line(name, line_no, "unknown DATA kind '" + data_kind + "' (expected ascii, binary or binary_compressed)");
+                detail::fail_line(name, line_no, "unknown DATA kind '" + detail::quoted_text(data_kind) + "' (expected ascii, binary or binary_compressed)");
         } else {
-            fail_line(name, line_no, "unknown header key '" + key + "'");
+            detail::fail_line(name, line_no, "unknown header key '" + detail::quoted_text(key) + "'");
         }
     }
-    if (fields.empty()) fail_line(name, line_no, "no FIELDS line before DATA");
-    if (sizes.size() != fields.size()) fail_line(name, sizes_line ? sizes_line : line_no, "SIZE must list one size per field");
-    if (types.size() != fields.size()) fail_line(name, types_line ? types_line : line_no, "TYPE must list one type per field");
-    if (!counts.empty() && counts.size() != fields.size()) fail_line(name, counts_line, "COUNT must list one count per field");
+    if (fields.empty()) detail::fail_line(name, line_no, "no FIELDS line before DATA");
+    if (sizes.size() != fields.size()) detail::fail_line(name, sizes_line ? sizes_line : line_no, "SIZE must list one size per field");
+    if (types.size() != fields.size()) detail::fail_line(name, types_line ? types_line : line_no, "TYPE must list one type per field");
+    if (!counts.empty() && counts.size() != fields.size()) detail::fail_line(name, counts_line, "COUNT must list one count per field");
     std::size_t record = 0;
     for (std::size_t i = 0; i < fields.size(); ++i) {
         unsigned long long size = 0, count = 1;
         if (!detail::parse_count(sizes[i], 8, &size) || (size != 1 && size != 2 && size != 4 && size != 8))
-            fail_line(name, sizes_line, "field '" + fields[i].name + "' has invalid SIZE '" + sizes[i] + "'");
+            detail::fail_line(name, sizes_line, "field '" + detail::quoted_text(fields[i].name) + "' has invalid SIZE '" + detail::quoted_text(sizes[i]) + "'");
         if (types[i].size() != 1 || std::strchr("FIU", types[i][0]) == nullptr)
-            fail_line(name, types_line, "field '" + fields[i].name + "' has invalid TYPE '" + types[i] + "'");
+            detail::fail_line(name, types_line, "field '" + detail::quoted_text(fields[i].name) + "' has invalid TYPE '" + detail::quoted_text(types[i]) + "'");
         if (!counts.empty() && (!detail::parse_count(counts[i], 1u << 20, &count) || count == 0))
-            fail_line(name, counts_line, "field '" + fields[i].name + "' has invalid COUNT '" + counts[i] + "'");
+            detail::fail_line(name, counts_line, "field '" + detail::quoted_text(fields[i].name) + "' has invalid COUNT '" + detail::quoted_text(counts[i]) + "'");
         fields[i].size = std::size_t(size);
         fields[i].type = types[i][0];
         fields[i].count = std::size_t(count);
@@ -249,20 +245,20 @@ PointCloudXYZ parse_pcd(const std::string& bytes, const std::string& name, const
             if (f.name == std::string(1, char('x' + a))) xyz[a] = &f;
     for (int a = 0; a < 3; ++a) {
         const std::string axis(1, char('x' + a));
-        if (!xyz[a]) fail_line(name, line_no, "no '" + axis + "' field");
+        if (!xyz[a]) detail::fail_line(name, line_no, "no '" + axis + "' field");
         if (xyz[a]->type != 'F' || (xyz[a]->size != 4 && xyz[a]->size != 8) || xyz[a]->count != 1)
-            fail_line(name, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
+            detail::fail_line(name, line_no, "field '" + axis + "' must be TYPE F, SIZE 4 or 8, COUNT 1");
     }
     // WIDTH, HEIGHT and POINTS are each at most 2^40, so their products are checked, never wrapped.
     std::uint64_t grid = 0;
     if (have_width && !detail::mul_u64(width, height, &grid))
-        fail_line(name, line_no, "WIDTH " + std::to_string(width) + " x HEIGHT " + std::to_string(height) + " overflows 64 bits");
+        detail::fail_line(name, line_no, "WIDTH " + std::to_string(width) + " x HEIGHT " + std::to_string(height) + " overflows 64 bits");
     if (!have_points) points = grid;
     if (have_width && points != grid)
-        fail_line(name, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " + std::to_string(grid));
+        detail::fail_line(name, line_no, "POINTS " + std::to_string(points) + " differs from WIDTH x HEIGHT = " + std::to_string(grid));
     std::uint64_t data_bytes = 0;  // what the binary kinds' point data must hold
     if (!detail::mul_u64(points, record, &data_bytes))
-        fail_line(name, line_no, std::to_string(points) + " points of " + std::to_string(record) + " bytes overflow 64 bits");
+        detail::fail_line(name, line_no, std::to_string(points) + " points of " + std::to_string(record) + " bytes overflow 64 bits");
 
     PcdData d{bytes, name, pos, line_no, points, data_bytes, record, fields, {xyz[0], xyz[1], xyz[2]}};
     if (data_kind == "binary_compressed") return read_pcd_compressed(d, limits);

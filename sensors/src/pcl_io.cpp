@@ -150,21 +150,17 @@ struct PlyHeader {
     std::size_t organised_line = 0;
 };
 
-[[noreturn]] void ply_fail(const std::string& path, std::size_t line, const std::string& what) {
-    throw FormatError(path + ":" + std::to_string(line) + ": " + what);
-}
-
 // One "property" line of the current element: the least bytes it adds to a record (binary: its size,
 // one count per list; ascii: two characters, a value and a separator), and the vertex's x y z and order.
 void read_ply_property(const std::vector<std::string>& tok, bool ascii, bool in_vertex, std::size_t line_no,
                        const std::string& path, PlyHeader& h) {
-    if (h.elements.empty()) ply_fail(path, line_no, "property before any element");
+    if (h.elements.empty()) detail::fail_line(path, line_no, "property before any element");
     std::uint64_t least = 0;
     if (tok.size() == 5 && tok[1] == "list") {
         // PCL sizes every vertex record by the first vertex's list, so one list could claim any size.
-        if (in_vertex) ply_fail(path, line_no, "a list property in the vertex element is not supported");
+        if (in_vertex) detail::fail_line(path, line_no, "a list property in the vertex element is not supported");
         least = ascii ? 2 : ply_type_size(tok[2]);
-        if (ply_type_size(tok[2]) == 0 || ply_type_size(tok[3]) == 0) ply_fail(path, line_no, "unknown list property types");
+        if (ply_type_size(tok[2]) == 0 || ply_type_size(tok[3]) == 0) detail::fail_line(path, line_no, "unknown list property types");
     } else if (tok.size() == 3 && ply_type_size(tok[1]) != 0) {
         least = ascii ? 2 : ply_type_size(tok[1]);
         if (in_vertex) {
@@ -174,7 +170,7 @@ void read_ply_property(const std::vector<std::string>& tok, bool ascii, bool in_
                 if (tok[2] == std::string(1, char('x' + a))) h.xyz[a] = true;
         }
     } else {
-        ply_fail(path, line_no, "property needs a known type and a name (or list, two types and a name)");
+        detail::fail_line(path, line_no, "property needs a known type and a name (or list, two types and a name)");
     }
     h.elements.back().min_bytes += least;
 }
@@ -184,7 +180,7 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
     std::size_t pos = 0, line_no = 0;
     bool ascii = false, have_format = false, in_vertex = false;
     for (;;) {
-        if (pos >= bytes.size()) ply_fail(path, line_no + 1, "end of file before end_header");
+        if (pos >= bytes.size()) detail::fail_line(path, line_no + 1, "end of file before end_header");
         const std::size_t eol = bytes.find('\n', pos);
         std::string line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
         pos = eol == std::string::npos ? bytes.size() : eol + 1;
@@ -193,15 +189,15 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
         // PCL finds a line's keyword past leading blanks but then splits the whole line for obj_info,
         // whose first token is then empty: it aborts on an assert (a fuzz find). So every header line
         // begins with its keyword.
-        if (!line.empty() && (line[0] == ' ' || line[0] == '\t')) ply_fail(path, line_no, "a header line begins with blanks");
+        if (!line.empty() && (line[0] == ' ' || line[0] == '\t')) detail::fail_line(path, line_no, "a header line begins with blanks");
         const auto tok = detail::split_ws(line);
         if (line_no == 1) {
-            if (tok.size() != 1 || tok[0] != "ply") ply_fail(path, 1, "not a PLY file (the first line is not 'ply')");
+            if (tok.size() != 1 || tok[0] != "ply") detail::fail_line(path, 1, "not a PLY file (the first line is not 'ply')");
             continue;
         }
         if (tok.size() >= 2 && tok[0] == "obj_info" && (tok[1] == "num_cols" || tok[1] == "num_rows")) {
             unsigned long long v = 0;
-            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &v)) ply_fail(path, line_no, "obj_info " + tok[1] + " needs a count");
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &v)) detail::fail_line(path, line_no, "obj_info " + tok[1] + " needs a count");
             (tok[1] == "num_cols" ? h.cols : h.rows) = v;
             (tok[1] == "num_cols" ? h.have_cols : h.have_rows) = true;
             h.organised_line = line_no;
@@ -211,22 +207,22 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
         if (tok[0] == "end_header") break;
         if (tok[0] == "format") {
             if (tok.size() != 3 || (tok[1] != "ascii" && tok[1] != "binary_little_endian" && tok[1] != "binary_big_endian"))
-                ply_fail(path, line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
+                detail::fail_line(path, line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
             ascii = tok[1] == "ascii";
             have_format = true;
         } else if (tok[0] == "element") {
             unsigned long long n = 0;
-            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &n)) ply_fail(path, line_no, "element needs a name and a count");
+            if (tok.size() != 3 || !detail::parse_count(tok[2], ~0ull, &n)) detail::fail_line(path, line_no, "element needs a name and a count");
             h.elements.push_back({tok[1], n, 0, line_no});
             in_vertex = tok[1] == "vertex";
             h.have_vertex = h.have_vertex || in_vertex;
         } else if (tok[0] == "property") {
             read_ply_property(tok, ascii, in_vertex, line_no, path, h);
         } else {
-            ply_fail(path, line_no, "unknown header keyword '" + tok[0] + "'");
+            detail::fail_line(path, line_no, "unknown header keyword '" + detail::quoted_text(tok[0]) + "'");
         }
     }
-    if (!have_format) ply_fail(path, line_no, "no format line before end_header");
+    if (!have_format) detail::fail_line(path, line_no, "no format line before end_header");
     h.end_line = line_no;
     h.data_offset = pos;
     return h;
@@ -261,7 +257,7 @@ void check_ply_colours(const PlyHeader& h, const std::string& path) {
         const bool whole = r >= 0 && at[1] == r + 1 && at[2] == r + 2 && (at[3] < 0 || at[3] == r + 3);
         const bool red_last = r == last && at[1] < 0 && at[2] < 0 && at[3] < 0;
         if (twice || !(whole || red_last))
-            ply_fail(path, h.vertex_line, "vertex colours of type uchar must be " + p + "red, " + p + "green, " + p + "blue" +
+            detail::fail_line(path, h.vertex_line, "vertex colours of type uchar must be " + p + "red, " + p + "green, " + p + "blue" +
                                               (p.empty() ? " (and alpha)" : "") +
                                               ", each once, together and in that order (or " + p + "red alone, last)");
     }
@@ -273,7 +269,7 @@ void check_ply_colours(const PlyHeader& h, const std::string& path) {
 // whatever the vertex count says, so they must agree.
 void check_ply_header(const std::string& bytes, const std::string& path) {
     const PlyHeader h = read_ply_header(bytes, path);
-    if (!h.have_vertex) ply_fail(path, h.end_line, "no vertex element");
+    if (!h.have_vertex) detail::fail_line(path, h.end_line, "no vertex element");
     check_ply_colours(h, path);
     if (h.have_cols || h.have_rows) {
         std::uint64_t vertices = 0;
@@ -281,24 +277,24 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
             if (e.name == "vertex") vertices = e.count;
         const unsigned long long c = h.have_cols ? h.cols : 1, r = h.have_rows ? h.rows : 1;
         if (c == 0 || vertices % c != 0 || vertices / c != r)  // c · r = vertices, without overflow
-            ply_fail(path, h.organised_line, "obj_info num_cols x num_rows (" + std::to_string(c) + " x " + std::to_string(r) +
+            detail::fail_line(path, h.organised_line, "obj_info num_cols x num_rows (" + std::to_string(c) + " x " + std::to_string(r) +
                                                  ") is not the vertex count " + std::to_string(vertices));
     }
     for (int a = 0; a < 3; ++a)
-        if (!h.xyz[a]) ply_fail(path, h.end_line, std::string("the vertex element has no '") + char('x' + a) + "' property");
+        if (!h.xyz[a]) detail::fail_line(path, h.end_line, std::string("the vertex element has no '") + char('x' + a) + "' property");
     const std::uint64_t left = bytes.size() - h.data_offset;
     std::uint64_t total = 0;
     for (const PlyHeader::Element& e : h.elements) {
         // A record without properties takes no bytes, so no size check bounds its count, and PCL's
         // reader loops once per claimed record (4·10^9 took 12 s; a 150-byte file may claim 2^64 − 1).
         if (e.min_bytes == 0 && e.count > 0)
-            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records but has no properties");
+            detail::fail_line(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records but has no properties");
         std::uint64_t need = 0;
         if (!detail::mul_u64(e.count, e.min_bytes, &need) || total + need < total)
-            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");
+            detail::fail_line(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records: the sizes overflow 64 bits");
         total += need;
         if (total > left)
-            ply_fail(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records of at least " +
+            detail::fail_line(path, e.line, "element " + e.name + " claims " + std::to_string(e.count) + " records of at least " +
                                        std::to_string(e.min_bytes) + " bytes; the " + std::to_string(left) +
                                        " bytes after the header cannot hold them");
     }

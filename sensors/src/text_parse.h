@@ -108,6 +108,29 @@ inline std::string describe(double v) {
     return s.str();
 }
 
+/// Text from a file as an error message quotes it: printable ASCII as it is, every other byte as \xNN (a
+/// binary file's header is not printed raw), at most 64 bytes of it and then "...".
+inline std::string quoted_text(const std::string& text) {
+    static const char kHex[] = "0123456789abcdef";
+    std::string out;
+    for (std::size_t i = 0; i < text.size() && i < 64; ++i) {
+        const auto c = static_cast<unsigned char>(text[i]);
+        if (c >= 0x20 && c < 0x7f) {
+            out += char(c);
+        } else {
+            out += "\\x";
+            out += kHex[c >> 4];
+            out += kHex[c & 15];
+        }
+    }
+    return text.size() > 64 ? out + "..." : out;
+}
+
+/// A FormatError "path:line: what" (the line counted from 1).
+[[noreturn]] inline void fail_line(const std::string& path, std::size_t line, const std::string& what) {
+    throw FormatError(path + ":" + std::to_string(line) + ": " + what);
+}
+
 }  // namespace detail
 }  // namespace sensors
 }  // namespace crmap

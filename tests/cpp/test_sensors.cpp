@@ -305,6 +305,21 @@ TEST(Pcd, BinaryCompressedAndMalformedHeaders) {
     } catch (const FormatError& e) {
         EXPECT_NE(std::string(e.what()).find(":8:"), std::string::npos) << e.what();  // file:line
     }
+    // A binary header's bytes are quoted as \xNN, not printed raw, and a long token is cut.
+    write_bytes(dir + "/b.pcd", std::string("VERSION 0.7\nK\xffy&\x01\nFIELDS x y z\n", 30));
+    try {
+        cs::read_pcd(dir + "/b.pcd");
+        ADD_FAILURE();
+    } catch (const FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("b.pcd:2: unknown header key 'K\\xffy&\\x01'"), std::string::npos) << e.what();
+    }
+    write_bytes(dir + "/l.pcd", "VERSION 0.7\n" + std::string(1000, 'Q') + "\n");
+    try {
+        cs::read_pcd(dir + "/l.pcd");
+        ADD_FAILURE();
+    } catch (const FormatError& e) {
+        EXPECT_NE(std::string(e.what()).find("'" + std::string(64, 'Q') + "...'"), std::string::npos) << e.what();
+    }
 }
 
 TEST(Regression, FuzzedCalibrationWithAHugeHeightIsAFormatError) {
