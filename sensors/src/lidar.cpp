@@ -52,10 +52,11 @@ std::vector<double> planar_scan_points_world(double x_m, double y_m, double thet
         throw ConfigError("max_range_m must be finite and > 0, got " + detail::describe(max_range_m));
     if (!(no_return_at_m > 0.0))  // +inf: the laser has no no-return value
         throw ConfigError("no_return_at_m must be > 0 (inf: no reading is a no-return), got " + detail::describe(no_return_at_m));
-    // A no-return lies a millionth beyond max_range_m: exactly at it, the range recomputed from the world
-    // point can round to just below it (39.99999999999999 for 40 m) and read as a return there. The margin
-    // is far above that rounding for any origin within the map's index range, and far below any voxel.
-    const double no_return_range_m = max_range_m * (1.0 + 1e-6);
+    // A no-return lies a ten-thousandth beyond max_range_m (4 mm at 40 m): exactly at it, the range
+    // recomputed from the world point can round to just below it (39.99999999999999 for 40 m) and read as
+    // a return there. The margin is above that rounding for double coordinates anywhere in a map and for
+    // float32 ones within kilometres of the origin, and below a voxel.
+    const double no_return_range_m = max_range_m * (1.0 + 1e-4);
     std::vector<double> points;
     points.reserve(3 * ranges_m.size());
     for (std::size_t n = 0; n < ranges_m.size(); ++n) {

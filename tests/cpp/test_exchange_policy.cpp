@@ -180,8 +180,8 @@ TEST(ExchangePolicy, PlanarScanPointsFollowTheBeamGeometry) {
     s.first_angle_rad = -M_PI / 2, s.angle_step_rad = M_PI / 2;
     s.ranges_m = {1.0, 2.0, 100.0};
     const auto p = ex::planar_scan_points_world(s, 50.0, 20.0);
-    // The last a no-return, just beyond 20 m (a millionth of it).
-    const std::vector<double> expected = {2.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.0 - 20.0 * (1.0 + 1e-6), 2.0, 0.0};
+    // The last a no-return, just beyond 20 m (a ten-thousandth of it).
+    const std::vector<double> expected = {2.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.0 - 20.0 * (1.0 + 1e-4), 2.0, 0.0};
     ASSERT_EQ(p.size(), expected.size());
     for (std::size_t n = 0; n < p.size(); ++n) EXPECT_NEAR(p[n], expected[n], 1e-12) << n;
 }

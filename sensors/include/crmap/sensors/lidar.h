@@ -35,7 +35,7 @@ struct LidarModel {
 /// The world points (packed x y z, in the plane z = 0) of a planar scan taken at (x_m, y_m) with heading
 /// theta_rad: beam n points at theta_rad + first_angle_rad + n·angle_step_rad. Readings at or beyond
 /// `no_return_at_m` (a laser's no-return value; infinity: none) are placed just beyond `max_range_m` along
-/// their beam (a millionth of it), so that a LidarModel of that max range treats them as no-returns
+/// their beam (a ten-thousandth of it), so that a LidarModel of that max range treats them as no-returns
 /// whatever the rounding of the point. Throws ConfigError unless max_range_m is finite and > 0 and
 /// no_return_at_m > 0.
 std::vector<double> planar_scan_points_world(double x_m, double y_m, double theta_rad, double first_angle_rad,
