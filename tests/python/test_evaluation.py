@@ -95,7 +95,7 @@ def test_sweep_rows_and_plot(tmp_path):
 
 def test_cli_default_json_and_the_plot_command(crmap_tool, tmp_path):
     bad = subprocess.run([str(crmap_tool), "eval", "nonsense"], capture_output=True, text=True)
-    assert bad.returncode == 1 and "unknown name 'nonsense'" in bad.stderr
+    assert bad.returncode == 1 and "unknown scenario 'nonsense' (known: default, lidar, stereo, sweep, real)" in bad.stderr
     # `crmap eval --scenario default --json` prints one JSON object (one round here, to keep it short).
     run = subprocess.run([str(crmap_tool), "eval", "--scenario", "default", "--json", "--rounds", "1"],
                          capture_output=True, text=True)
