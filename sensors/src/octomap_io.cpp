@@ -42,7 +42,7 @@ struct BtWriter : octomap::OcTree {
         return bool(out);
     }
 };
-bool write_bt(const octomap::OcTree& tree, std::ostream& out) { return BtWriter::write(tree, out); }
+
 constexpr int kTreeDepth = 16;
 
 // Walks the .bt node stream as OctoMap's reader will (depth first; per inner node two bytes holding
@@ -204,7 +204,7 @@ BtExportStats export_bt(const Map& map, const std::string& path) {
     const std::string tmp = path + ".tmp";
     {
         std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-        if (!out || !write_bt(tree, out) || !out.flush()) {
+        if (!out || !BtWriter::write(tree, out) || !out.flush()) {
             std::remove(tmp.c_str());
             throw IoError(path + ": cannot write " + tmp);
         }
