@@ -225,7 +225,7 @@ StereoCalibration parse_middlebury_calib(const std::string& text, const std::str
             double k[9];
             if (tok.size() != 9) throw FormatError(where + ": cam0 needs 9 numbers [f 0 cx; 0 f cy; 0 0 1]");
             for (int i = 0; i < 9; ++i)
-                if (!detail::parse_double(tok[std::size_t(i)], &k[i])) throw FormatError(where + ": cam0 entry '" + tok[std::size_t(i)] + "' is not a number");
+                if (!detail::parse_double(tok[std::size_t(i)], &k[i])) throw FormatError(where + ": cam0 entry '" + detail::quoted_text(tok[std::size_t(i)]) + "' is not a number");
             try {
                 const auto K = PinholeIntrinsics::from_matrix3(k);
                 c.focal_px = K.fx;

@@ -243,7 +243,7 @@ std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string&
         if (tok[0] != "FLASER") return;
         const std::string where = name + ":" + std::to_string(line_no);
         const double n = number(tok, 1, where, "the beam count");
-        if (!(n >= 1 && n <= 100000 && n == std::floor(n))) throw FormatError(where + ": invalid beam count '" + tok[1] + "'");
+        if (!(n >= 1 && n <= 100000 && n == std::floor(n))) throw FormatError(where + ": invalid beam count '" + detail::quoted_text(tok[1]) + "'");
         const std::size_t beams = std::size_t(n);
         if (tok.size() < 2 + beams + 6) throw FormatError(where + ": expected " + std::to_string(beams) + " ranges and two poses");
         CarmenScan s;

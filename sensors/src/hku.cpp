@@ -51,7 +51,7 @@ std::vector<Pose> parse_kitti_poses(const std::string& text, const std::string& 
         if (tok.size() != 12) throw FormatError(where + ": expected 12 numbers (3x4 [R|t]), found " + std::to_string(tok.size()));
         double m[12];
         for (int i = 0; i < 12; ++i)
-            if (!detail::parse_double(tok[std::size_t(i)], &m[i])) throw FormatError(where + ": '" + tok[std::size_t(i)] + "' is not a number");
+            if (!detail::parse_double(tok[std::size_t(i)], &m[i])) throw FormatError(where + ": '" + detail::quoted_text(tok[std::size_t(i)]) + "' is not a number");
         try {
             poses.push_back(Pose::from_matrix3x4(m, "pose"));
         } catch (const ConfigError& e) {

@@ -129,11 +129,11 @@ FloatImage parse_pfm(const std::string& b, const std::string& name) {
     char* end = nullptr;
     const std::string ws = token("the width"), hs = token("the height"), ss = token("the scale");
     const long w = std::strtol(ws.c_str(), &end, 10);
-    if (*end || w <= 0 || w > (1 << 16)) fail_at(name, at_w, "invalid width '" + ws + "'");
+    if (*end || w <= 0 || w > (1 << 16)) fail_at(name, at_w, "invalid width '" + detail::quoted_text(ws) + "'");
     const long h = std::strtol(hs.c_str(), &end, 10);
-    if (*end || h <= 0 || h > (1 << 16)) fail_at(name, at_w, "invalid height '" + hs + "'");
+    if (*end || h <= 0 || h > (1 << 16)) fail_at(name, at_w, "invalid height '" + detail::quoted_text(hs) + "'");
     const double scale = std::strtod(ss.c_str(), &end);
-    if (*end || !std::isfinite(scale) || scale == 0.0) fail_at(name, at_w, "invalid scale '" + ss + "'");
+    if (*end || !std::isfinite(scale) || scale == 0.0) fail_at(name, at_w, "invalid scale '" + detail::quoted_text(ss) + "'");
     if (pos >= b.size()) fail_at(name, pos, "the header ends without the whitespace byte before the pixel data");
     ++pos;  // the single whitespace byte that ends the header
     const std::size_t need = std::size_t(w) * std::size_t(h) * 4;  // w, h ≤ 2^16: at most 2^34

@@ -79,9 +79,9 @@ void validate_bt(const std::string& b, const std::string& path) {
             if (*end || !(r > 0.0 && std::isfinite(r))) throw FormatError(path + ": byte " + std::to_string(at) + ": invalid res");
             have_res = true;
         } else if (l.rfind("id ", 0) == 0) {
-            if (l != "id OcTree") throw FormatError(path + ": byte " + std::to_string(at) + ": '" + l + "' (only OcTree is supported)");
+            if (l != "id OcTree") throw FormatError(path + ": byte " + std::to_string(at) + ": '" + detail::quoted_text(l) + "' (only OcTree is supported)");
         } else {
-            throw FormatError(path + ": byte " + std::to_string(at) + ": unknown header line '" + l.substr(0, 40) + "'");
+            throw FormatError(path + ": byte " + std::to_string(at) + ": unknown header line '" + detail::quoted_text(l) + "'");
         }
     }
     if (size < 0 || !have_res) throw FormatError(path + ": header needs size and res");

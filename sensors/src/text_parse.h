@@ -108,8 +108,8 @@ inline std::string describe(double v) {
     return s.str();
 }
 
-/// Text from a file as an error message quotes it: printable ASCII as it is, every other byte as \xNN (a
-/// binary file's header is not printed raw), at most 64 bytes of it and then "...".
+/// Text from a file as every reader's error message quotes it: printable ASCII as it is, every other byte
+/// as \xNN (a binary file's header is not printed raw), at most 64 bytes of it and then "...".
 inline std::string quoted_text(const std::string& text) {
     static const char kHex[] = "0123456789abcdef";
     std::string out;

@@ -100,6 +100,11 @@ TEST(Parse, ErrorsNameTheSourceAndWhereItBreaks) {
     std::memcpy(&graph[0], &nodes, 4);
     EXPECT_EQ(format_error([&] { cs::parse_scan_graph(graph, "graph"); }).rfind("graph: byte 0: ", 0), 0u);
     EXPECT_EQ(format_error([] { cs::parse_pcd("VERSION .7\nFIELDS x y z\n", "pcd"); }).rfind("pcd:3: ", 0), 0u);
+    // Whatever the reader, a file's own bytes are quoted as \xNN, never printed raw.
+    const std::string binary_width = std::string("Pf\n\xff\x01 2\n-1\n") + std::string(16, '\0');
+    EXPECT_NE(format_error([&] { cs::parse_pfm(binary_width, "pfm"); }).find("invalid width '\\xff\\x01'"), std::string::npos);
+    EXPECT_NE(format_error([] { cs::parse_kitti_poses("1 0 0 0 0 1 0 0 0 0 1 \x80\x7f\n", "poses"); }).find("'\\x80\\x7f' is not a number"),
+              std::string::npos);
 }
 
 }  // namespace
