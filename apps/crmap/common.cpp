@@ -30,6 +30,12 @@ const CLI::Validator kOutputFile(
     },
     "FILE");
 
+std::string joined(const std::vector<std::string>& names) {
+    std::string list;
+    for (const std::string& n : names) list += (list.empty() ? "" : ", ") + n;
+    return list;
+}
+
 std::string resolve_data_dir(const std::string& option) {
     if (!option.empty()) return option;
     const char* env = std::getenv("CRMAP_DATA");

@@ -34,6 +34,9 @@ extern const CLI::Validator kOutputFile;
 using Clock = std::chrono::steady_clock;
 inline double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
+/// The names, separated by ", " (the tool's lists of what an option takes).
+std::string joined(const std::vector<std::string>& names);
+
 /// --data if given, else $CRMAP_DATA, else ../shared/data.
 std::string resolve_data_dir(const std::string& option);
 bool is_dir(const std::string& path);

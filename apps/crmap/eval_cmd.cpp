@@ -21,7 +21,7 @@ namespace ev = crmap::eval;
 
 struct EvalCommand {
     std::string scenario = ev::ScenarioOptions{}.name;  // a scenario name, sweep or real
-    bool scenario_given = false;                        // --scenario was on the command line
+    CLI::Option* scenario_option = nullptr;             // --scenario, to tell whether it was given
     std::string positional;                             // the same, as the positional argument
     bool json = false;                                  // print the result JSON (files only with --out)
     std::string out_dir;                                // empty: crmap-eval-<scenario> (unless --json)
@@ -67,19 +67,22 @@ int run_real(const EvalCommand& cmd) {
     return 0;
 }
 
+// What the command runs: the library's scenarios, sweep and real.
+std::vector<std::string> scenarios() {
+    std::vector<std::string> all = ev::scenario_names();
+    all.insert(all.end(), {"sweep", "real"});
+    return all;
+}
+
 int run(EvalCommand& cmd) {
     if (!cmd.positional.empty()) {
-        if (cmd.scenario_given && cmd.scenario != cmd.positional)
+        if (cmd.scenario_option->count() > 0 && cmd.scenario != cmd.positional)
             throw crmap::ConfigError("crmap eval: the scenario is given twice, as " + cmd.positional + " and --scenario " + cmd.scenario);
         cmd.scenario = cmd.positional;
     }
-    std::vector<std::string> known = ev::scenario_names();
-    known.insert(known.end(), {"sweep", "real"});
-    if (std::find(known.begin(), known.end(), cmd.scenario) == known.end()) {
-        std::string list;
-        for (const std::string& n : known) list += (list.empty() ? "" : ", ") + n;
-        throw crmap::ConfigError("crmap eval: unknown scenario '" + cmd.scenario + "' (known: " + list + ")");
-    }
+    const std::vector<std::string> known = scenarios();
+    if (std::find(known.begin(), known.end(), cmd.scenario) == known.end())
+        throw crmap::ConfigError("crmap eval: unknown scenario '" + cmd.scenario + "' (known: " + joined(known) + ")");
     cmd.sweep.scenario.crm.integrator.backend = crmap::backend_from_string(cmd.backend);
     if (cmd.scenario == "real") return run_real(cmd);
     const bool sweep = cmd.scenario == "sweep";
@@ -119,9 +122,8 @@ Command add_eval_command(CLI::App& app) {
     ev::ScenarioOptions& so = cmd->sweep.scenario;
     auto* sub = app.add_subcommand("eval", "Evaluation against exact truth: CRM against log-odds maps fed the same rays "
                                            "(scenarios: default, lidar, stereo; sweep: default over noise levels; real: held-out real data)");
-    sub->add_option("scenario", cmd->positional, "default, lidar, stereo, sweep or real");
-    sub->add_option("--scenario", cmd->scenario, "The same as the positional argument")->capture_default_str()->each(
-        [c = cmd.get()](const std::string&) { c->scenario_given = true; });
+    sub->add_option("scenario", cmd->positional, joined(scenarios()));
+    cmd->scenario_option = sub->add_option("--scenario", cmd->scenario, "The same as the positional argument")->capture_default_str();
     sub->add_flag("--json", cmd->json, "Print the result as one JSON object on stdout (files only with --out)");
     sub->add_option("--out", cmd->out_dir, "Folder for result.json (sweep.json, real.json) and the plots the printed command draws (default crmap-eval-<scenario>)");
     sub->add_flag("!--no-plots", cmd->plot_command, "Do not print the command that draws the plots (python3 -m crmap.plots; crmap itself draws none)");

@@ -33,9 +33,7 @@ std::pair<std::string, nlohmann::json> run_named(const std::string& name, const 
     if (name == "fusion") return both(ev::run_fusion_experiment(o));
     if (name == "veiling") return both(ev::run_veiling_experiment(o));
     if (name == "pose") return both(ev::run_pose_experiment(o));
-    std::string known;
-    for (const std::string& n : ev::experiment_names()) known += (known.empty() ? "" : ", ") + n;
-    throw crmap::ConfigError("experiment: unknown name '" + name + "' (known: " + known + ")");
+    throw crmap::ConfigError("experiment: unknown name '" + name + "' (known: " + joined(ev::experiment_names()) + ")");
 }
 
 void run(const ExperimentCommand& cmd) {
@@ -52,9 +50,7 @@ void run(const ExperimentCommand& cmd) {
 Command add_experiment_command(CLI::App& app) {
     auto cmd = std::make_shared<ExperimentCommand>();
     auto* sub = app.add_subcommand("experiment", "Sensor experiments: stereo (Middlebury), tum (Kinect), fusion (analytic), veiling (HKU), pose (Intel log, pose uncertainty)");
-    std::string names;
-    for (const std::string& n : ev::experiment_names()) names += (names.empty() ? "" : ", ") + n;
-    sub->add_option("name", cmd->name, names)->required();
+    sub->add_option("name", cmd->name, joined(ev::experiment_names()))->required();
     sub->add_option("--data", cmd->options.data_dir, "Folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
     sub->add_option("--backend", cmd->backend, "Integration backend")->capture_default_str();
     sub->add_option("--json", cmd->json_path, "Write the results as JSON here")->check(kOutputFile);

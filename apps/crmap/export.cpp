@@ -12,8 +12,6 @@ namespace crmap_cli {
 int run_export(const ExportCommandOptions& opt) {
     if (opt.ply_path.empty() && opt.pcd_path.empty())
         throw crmap::ConfigError("crmap export: give --ply PATH and / or --pcd PATH");
-    for (const std::string* out : {&opt.ply_path, &opt.pcd_path})
-        if (!out->empty() && is_dir(*out)) throw crmap::ConfigError("crmap export: " + *out + " is a folder; name a file");
     if (opt.ply_path == opt.pcd_path)
         throw crmap::ConfigError("crmap export: --ply and --pcd name the same file " + opt.ply_path + "; give each its own");
     crmap::sensors::ExportOptions eo;

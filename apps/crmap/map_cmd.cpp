@@ -133,9 +133,9 @@ crmap::sensors::DatasetSpec dataset_spec(const MapCommandOptions& opt, const jso
 
 // The formats --format takes: the data sets', then bt.
 std::string formats() {
-    std::string list;
-    for (const std::string& f : crmap::sensors::dataset_formats()) list += f + ", ";
-    return list + "bt";
+    std::vector<std::string> all = crmap::sensors::dataset_formats();
+    all.push_back("bt");
+    return joined(all);
 }
 
 // An OctoMap tree imported as a map (not a data set of frames).
@@ -160,8 +160,7 @@ int run_map_command(const MapCommandOptions& opt) {
     }
     const json cfg = load_config(opt.config_path);
     if (opt.format.empty()) throw crmap::ConfigError("crmap map: --format is required (" + formats() + ")");
-    if (opt.out_path.empty()) throw crmap::ConfigError("crmap map: --out is required");
-    if (is_dir(opt.out_path)) throw crmap::ConfigError("crmap map: --out " + opt.out_path + " is a folder; name a .vdb or .bt file");
+    if (opt.out_path.empty()) throw crmap::ConfigError("crmap map: --out is required");  // kOutputFile checked the rest
     const auto t0 = Clock::now();
     crmap::MapOptions mo;
     mo.voxel_size_m = setting_number(cfg, nullptr, "voxel_size_m");
