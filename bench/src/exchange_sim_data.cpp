@@ -55,8 +55,7 @@ private:
 // set's model); every step-th is read, once.
 class HkuData final : public SimData {
 public:
-    HkuData(const std::string& dir, std::size_t every, std::size_t max_scans) {
-        const std::size_t step = std::max<std::size_t>(1, every);
+    HkuData(const std::string& dir, std::size_t step, std::size_t max_scans) {
         const auto seq = sensors::HkuSequence::open(dir);
         std::size_t kept = (seq.size() + step - 1) / step;
         if (max_scans > 0) kept = std::min(kept, max_scans);
@@ -100,7 +99,7 @@ std::vector<sensors::CarmenScan> load_carmen_scans(const ExchangeSimOptions& o) 
     const auto all = sensors::read_carmen(path);
     std::vector<sensors::CarmenScan> scans;
     for (std::size_t k = 0; k < all.size() && (o.max_scans == 0 || scans.size() < o.max_scans);
-         k += std::max<std::size_t>(1, o.every))
+         k += o.every)
         scans.push_back(all[k]);
     if (scans.empty()) throw ConfigError("exchange-sim: " + path + " holds no scans");
     return scans;

@@ -24,7 +24,8 @@ MapOptions map_options(double voxel_size_m);
 IntegratorOptions cpu_backend();
 
 /// The scans of the CARMEN log options.data names (intel, fr079 or a path): every `every`-th, at most
-/// max_scans. Throws ConfigError if none is left, and what read_carmen throws.
+/// max_scans, of options that passed ExchangeSimOptions::validate (every ≥ 1). Throws ConfigError if
+/// none is left, and what read_carmen throws.
 std::vector<sensors::CarmenScan> load_carmen_scans(const ExchangeSimOptions& options);
 
 /// One CARMEN scan integrated into `integ` with the logs' LiDAR model (CarmenScan::simulation_lidar_model),
@@ -58,8 +59,8 @@ public:
     double ray_consistency(const eval::OccupancyView& view) const;
 };
 
-/// The data set options.data names: the HKU keyframes for "hku", else a CARMEN log. Throws
-/// ConfigError if it holds no scans, and what its reader throws.
+/// The data set options.data names: the HKU keyframes for "hku", else a CARMEN log, of options that
+/// passed ExchangeSimOptions::validate. Throws ConfigError if it holds no scans, and what its reader throws.
 std::unique_ptr<SimData> load_sim_data(const ExchangeSimOptions& options);
 
 }  // namespace xsim
