@@ -19,10 +19,11 @@ namespace {
 // A sensor model argument: a model of another type is a TypeError naming both, not pybind11's
 // RuntimeError "Unable to cast".
 template <class Model>
-Model model_of(const py::object& given, const char* name, const char* kind) {
+Model model_of(const py::object& given, const char* name) {
+    auto type_name = [](const py::handle& type) { return std::string(py::str(type.attr("__name__"))); };
     if (!py::isinstance<Model>(given))
-        throw py::type_error(std::string(name) + ": expected a crmap." + kind + " or None, got " +
-                             std::string(py::str(py::type::of(given).attr("__name__"))));
+        throw py::type_error(std::string(name) + ": expected a crmap." + type_name(py::type::of<Model>()) + " or None, got " +
+                             type_name(py::type::of(given)));
     return given.cast<Model>();
 }
 
@@ -126,8 +127,8 @@ void bind_dataset(py::module_& m) {
                  if (py::isinstance<py::str>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
                  else
                      for (const py::handle& in : inputs) spec.inputs.push_back(fspath(py::reinterpret_borrow<py::object>(in)));
-                 if (!lidar.is_none()) spec.lidar = model_of<crmap::sensors::LidarModel>(lidar, "lidar", "LidarModel");
-                 if (!stereo.is_none()) spec.stereo = model_of<crmap::sensors::StereoModel>(stereo, "stereo", "StereoModel");
+                 if (!lidar.is_none()) spec.lidar = model_of<crmap::sensors::LidarModel>(lidar, "lidar");
+                 if (!stereo.is_none()) spec.stereo = model_of<crmap::sensors::StereoModel>(stereo, "stereo");
                  spec.image.stride = stride;
                  spec.cloud_origin_world = vec3_arg(origin, "origin_world");
                  spec.middlebury_sgbm = middlebury_sgbm;
