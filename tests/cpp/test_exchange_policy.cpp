@@ -180,10 +180,23 @@ TEST(ExchangePolicy, PlanarScanPointsFollowTheBeamGeometry) {
     s.first_angle_rad = -M_PI / 2, s.angle_step_rad = M_PI / 2;
     s.ranges_m = {1.0, 2.0, 100.0};
     const auto p = ex::planar_scan_points_world(s, 50.0, 20.0);
-    // The last a no-return, just beyond 20 m (a ten-thousandth of it).
-    const std::vector<double> expected = {2.0, 2.0, 0.0, 1.0, 4.0, 0.0, 1.0 - 20.0 * (1.0 + 1e-4), 2.0, 0.0};
-    ASSERT_EQ(p.size(), expected.size());
-    for (std::size_t n = 0; n < p.size(); ++n) EXPECT_NEAR(p[n], expected[n], 1e-12) << n;
+    const std::vector<double> expected = {2.0, 2.0, 0.0, 1.0, 4.0, 0.0};  // the two returns
+    ASSERT_EQ(p.size(), expected.size() + 3);
+    for (std::size_t n = 0; n < expected.size(); ++n) EXPECT_NEAR(p[n], expected[n], 1e-12) << n;
+    // The last a no-return: along its beam (−x from (1, 2)), strictly beyond the 20 m max range (at it,
+    // rounding can put the recomputed range below it and make a return of it), and within 1 cm of it
+    // (less than a voxel) so that the point stays where a viewer expects the beam's end.
+    EXPECT_NEAR(p[7], 2.0, 1e-12);
+    EXPECT_EQ(p[8], 0.0);
+    EXPECT_GT(1.0 - p[6], 20.0);
+    EXPECT_LT(1.0 - p[6], 20.01);
+    ex::PlanarScanModel model;
+    model.lidar.max_range_m = 20.0;
+    model.no_return_at_m = 50.0;
+    const auto rays = ex::planar_scan_rays(s, model, 0.1);
+    ASSERT_EQ(rays.size(), 3u);
+    EXPECT_EQ(rays[2].model.kind, CRM_RAY_NO_RETURN);
+    EXPECT_NE(rays[0].model.kind, CRM_RAY_NO_RETURN);
 }
 
 TEST(ExchangePolicy, AReceivedScanIntegratesAsTheDecodedScanDoesLocally) {
