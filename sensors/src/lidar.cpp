@@ -72,7 +72,6 @@ std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& point
     model.validate();
     if (!(std::isfinite(origin.x) && std::isfinite(origin.y) && std::isfinite(origin.z)))
         throw ConfigError("origin_world is not finite");
-    if (points.empty()) throw ConfigError("points: the cloud is empty");
     std::vector<RayInput> rays;
     rays.reserve(points.size());
     std::size_t n_skipped = 0;

@@ -88,8 +88,20 @@ def test_bad_poses_origins_models_and_backends_raise_and_change_nothing():
         m.integrate_scan(pts, scaled, lidar)
     with pytest.raises(crmap.ConfigError, match="backend"):
         m.integrate_points(pts, np.zeros(3), lidar, backend="quantum")
-    with pytest.raises(crmap.ConfigError, match="empty"):
-        m.integrate_points(np.zeros((0, 3)), np.zeros(3), lidar)
+    assert same(before, snapshot(m))
+
+
+def test_an_empty_cloud_integrates_nothing_like_a_cloud_of_skipped_points():
+    # A sensor facing open sky or a filter that kept nothing gives an empty scan: no rays, no change,
+    # as a cloud whose every point is skipped.
+    m = crmap.Map()
+    lidar = crmap.LidarModel()
+    m.integrate_points(wall_scan(20), np.zeros(3), lidar)
+    before = snapshot(m)
+    empty = m.integrate_scan(np.zeros((0, 3)), np.eye(4), lidar)
+    skipped = m.integrate_scan(np.full((3, 3), np.nan), np.eye(4), lidar)
+    assert (empty.rays, empty.voxel_updates, empty.points_skipped) == (0, 0, 0)
+    assert (skipped.rays, skipped.voxel_updates, skipped.points_skipped) == (0, 0, 3)
     assert same(before, snapshot(m))
 
 

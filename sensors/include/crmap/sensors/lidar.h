@@ -44,8 +44,9 @@ std::vector<double> planar_scan_points_world(double x_m, double y_m, double thet
 
 /// Forms the rays of one sweep of points measured from one origin (world frame). Points at or
 /// beyond max_range_m become no-returns along their direction, carving to max_range_m; non-finite
-/// points and points at the origin are skipped and counted in *skipped. Throws ConfigError if the
-/// model or origin is invalid, the cloud is empty, or a finite point's distance from the origin
+/// points and points at the origin are skipped and counted in *skipped. An empty cloud gives no rays,
+/// as a cloud of skipped points does (a sensor facing open sky, a filter that kept nothing). Throws
+/// ConfigError if the model or origin is invalid, or a finite point's distance from the origin
 /// overflows (an origin or point far outside any map).
 std::vector<RayInput> lidar_rays(const LidarModel& model, const PointSpan& points_world, const Vec3& origin_world,
                                  double voxel_size_m, std::size_t* skipped);

@@ -134,7 +134,7 @@ Pose viewpoint_pose(const pcl::PointCloud<PointT>& cloud) {
 /// (NaN in organised or non-dense clouds) are skipped and counted in the stats. The points are read in
 /// place when cloud_read_in_place_v<PointT> and the frame needs no move (Ignore, SensorPose, SensorOrigin
 /// at an identity T_world_cloud), else copied once. Throws ConfigError if the pose, the viewpoint or the
-/// model is invalid or the cloud is empty, as integrate_scan does.
+/// model is invalid, as integrate_scan does; an empty cloud integrates nothing.
 template <class PointT>
 IntegrationStats integrate_cloud(Integrator& integrator, const pcl::PointCloud<PointT>& cloud, const Pose& T_given,
                                  const LidarModel& model, CloudViewpoint viewpoint = CloudViewpoint::Ignore) {
