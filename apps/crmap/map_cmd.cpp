@@ -218,8 +218,8 @@ int run_map_command(const MapCommandOptions& opt) {
         std::printf("wrote %s\n", opt.out_path.c_str());
     }
     const double write_s = seconds_since(t_write);
-    std::printf("  %zu frames, %s rays (%s points skipped), %s voxels, %s, integration %.2f s, writing %.2f s, total %.2f s\n",
-                frames, grouped(total.rays).c_str(), grouped(total.points_skipped).c_str(), grouped(map->num_voxels()).c_str(),
+    std::printf("  %zu frame%s, %s rays (%s points skipped), %s voxels, %s, integration %.2f s, writing %.2f s, total %.2f s\n",
+                frames, frames == 1 ? "" : "s", grouped(total.rays).c_str(), grouped(total.points_skipped).c_str(), grouped(map->num_voxels()).c_str(),
                 human_bytes(double(map->memory_bytes())).c_str(), total.seconds, write_s, seconds_since(t0));
     return 0;
 }
