@@ -30,12 +30,22 @@ DeltaReceiver::DeltaReceiver(Integrator& integrator, const ReceiverOptions& opti
 // 0 < d < 2^31; anything else is behind by highest − seq mod 2^32 (d = 2^31, undefined in RFC 1982, is
 // taken as behind: never ahead, so never a reason to move the window). The window is a power of two,
 // so sequence mod window is continuous across the wrap from 2^32 − 1 to 0.
+namespace {
+bool is_ahead(std::uint32_t seq, std::uint32_t highest) {
+    const std::uint32_t ahead = seq - highest;
+    return ahead != 0 && ahead < (std::uint32_t(1) << 31);
+}
+}  // namespace
+
 DeltaReceiver::Seen DeltaReceiver::classify(const Window& w, std::uint32_t session, std::uint32_t seq) const {
     if (!w.any) return Seen::NewSession;
-    if (session != w.session)
-        return std::find(w.retired.begin(), w.retired.end(), session) != w.retired.end() ? Seen::Stale : Seen::NewSession;
-    const std::uint32_t ahead = seq - w.highest;
-    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) return Seen::Fresh;
+    if (session != w.session) {
+        const auto r = std::find_if(w.retired.begin(), w.retired.end(), [&](const Retired& x) { return x.session == session; });
+        if (r == w.retired.end()) return Seen::NewSession;
+        // Every packet seen of a superseded session lies at or behind its highest: one beyond it is new.
+        return r->resumable && is_ahead(seq, r->highest) ? Seen::Resumed : Seen::Stale;
+    }
+    if (is_ahead(seq, w.highest)) return Seen::Fresh;
     const std::uint32_t behind = w.highest - seq;
     if (behind >= options_.window) return Seen::Stale;
     const std::uint32_t b = seq & (options_.window - 1);
@@ -46,10 +56,19 @@ void DeltaReceiver::mark(Window& w, Seen how, std::uint32_t session, std::uint32
     const std::uint32_t n = options_.window;
     auto set = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] |= std::uint64_t(1) << ((s & (n - 1)) % 64); };
     auto clear = [&](std::uint32_t s) { w.seen[(s & (n - 1)) / 64] &= ~(std::uint64_t(1) << ((s & (n - 1)) % 64)); };
-    if (how == Seen::NewSession) {
-        // A newer session of this origin (it restarted): the old one is retired, its late packets Stale.
+    if (how == Seen::NewSession || how == Seen::Resumed) {
+        // Another session of this origin (it restarted, or a superseded one goes on): the current one is
+        // retired with its highest sequence, its late packets up to it Stale.
+        bool resumed = false;
+        std::uint32_t resumed_highest = 0;
+        if (how == Seen::Resumed) {
+            const auto r = std::find_if(w.retired.begin(), w.retired.end(), [&](const Retired& x) { return x.session == session; });
+            resumed = true;
+            resumed_highest = r->highest;
+            w.retired.erase(r);
+        }
         if (w.any) {
-            w.retired.push_back(w.session);
+            w.retired.push_back({w.session, w.highest, true});
             if (w.retired.size() > options_.retired_sessions)
                 w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
         }
@@ -58,10 +77,14 @@ void DeltaReceiver::mark(Window& w, Seen how, std::uint32_t session, std::uint32
         w.highest = seq;
         w.seen.assign(n / 64, 0);
         set(seq);
+        // A resumed session's sequences at or behind its old highest may have been seen: within the new
+        // window they read as seen (Duplicate), beyond it they are Stale.
+        if (resumed)
+            for (std::uint32_t s = resumed_highest; seq - s < n; --s) set(s);
         return;
     }
-    const std::uint32_t ahead = seq - w.highest;
-    if (ahead != 0 && ahead < (std::uint32_t(1) << 31)) {
+    if (is_ahead(seq, w.highest)) {
+        const std::uint32_t ahead = seq - w.highest;
         // Forget the sequences that leave the window.
         if (ahead >= n)
             std::fill(w.seen.begin(), w.seen.end(), 0);
@@ -112,6 +135,7 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
                 s = PacketStatus::Overloaded;  // not marked as seen: a later copy may still be applied
             else {
                 if (seen == Seen::NewSession) ++stats_.sessions_started;
+                if (seen == Seen::Resumed) ++stats_.sessions_resumed;
                 mark(w, seen, p.header.session, p.header.sequence);
                 w.staged += units;
                 ++w.staged_packets;

@@ -28,7 +28,9 @@ using wire::put_u64;
 namespace {
 
 constexpr char kStateMagic[8] = {'C', 'R', 'M', 'R', 'X', 'W', 'I', 'N'};
-constexpr std::uint32_t kStateVersion = 1;
+// Version 2 keeps each superseded session's highest sequence (a packet beyond it resumes the session);
+// version 1 kept only the session, and its superseded sessions stay Stale for good when restored.
+constexpr std::uint32_t kStateVersion = 2;
 constexpr std::size_t kStateCheckBytes = 32;  // BLAKE2b-256 of everything before it
 
 // Reads little-endian fields, throwing FormatError with the offset when the bytes run out.
@@ -63,8 +65,9 @@ private:
 }  // namespace
 
 // Layout (little-endian): magic "CRMRXWIN", u32 version, u32 window, u32 origins, then per origin in
-// ascending order: u16 origin, u32 session, u32 highest, u16 retired count, u32 × retired (oldest
-// first), u64 × window/64 bits of the window; then the BLAKE2b-256 of all that.
+// ascending order: u16 origin, u32 session, u32 highest, u16 retired count, per retired session (oldest
+// first) u32 session, u32 highest and u8 resumable (0 or 1; version 1: the u32 session alone), u64 ×
+// window/64 bits of the window; then the BLAKE2b-256 of all that.
 std::vector<std::uint8_t> DeltaReceiver::save_state() const {
     // Staged packets are not applied yet: leave them out, so that a copy received after a restore is
     // applied (their bits cleared; a session they started stays, with an empty window).
@@ -86,7 +89,11 @@ std::vector<std::uint8_t> DeltaReceiver::save_state() const {
         put_u32(out, w.session);
         put_u32(out, w.highest);
         put_u16(out, std::uint16_t(w.retired.size()));  // retired_sessions of them at most
-        for (std::uint32_t r : w.retired) put_u32(out, r);
+        for (const Retired& r : w.retired) {
+            put_u32(out, r.session);
+            put_u32(out, r.highest);
+            out.push_back(r.resumable ? 1 : 0);
+        }
         for (std::uint64_t word : w.seen) put_u64(out, word);
     }
     unsigned char check[kStateCheckBytes];
@@ -116,9 +123,10 @@ void DeltaReceiver::restore_state(const std::uint8_t* data, std::size_t size) {
     StateReader r(data, body);
     r.get(8, "magic");
     const std::uint64_t version = r.get(4, "version");
-    if (version != kStateVersion)
-        throw FormatError("receiver state: version " + std::to_string(version) + " at offset 8, this library reads version " +
+    if (version != 1 && version != kStateVersion)
+        throw FormatError("receiver state: version " + std::to_string(version) + " at offset 8, this library reads versions 1 to " +
                           std::to_string(kStateVersion));
+    const std::size_t retired_bytes = version == 1 ? 4 : 9;
     const std::uint64_t window = r.get(4, "window");
     if (window != options_.window)
         throw ConfigError("receiver state: saved with a window of " + std::to_string(window) + ", this receiver's is " +
@@ -141,9 +149,20 @@ void DeltaReceiver::restore_state(const std::uint8_t* data, std::size_t size) {
         w.session = std::uint32_t(r.get(4, "session"));
         w.highest = std::uint32_t(r.get(4, "highest sequence"));
         const std::uint64_t retired = r.get(2, "retired session count");
-        r.need(retired, 4, "retired session count");
+        r.need(retired, retired_bytes, "retired session count");
         w.retired.resize(std::size_t(retired));
-        for (std::uint32_t& s : w.retired) s = std::uint32_t(r.get(4, "retired session"));
+        for (Retired& s : w.retired) {
+            s.session = std::uint32_t(r.get(4, "retired session"));
+            s.resumable = false;
+            if (version == 1) continue;
+            s.highest = std::uint32_t(r.get(4, "retired session's highest sequence"));
+            const std::size_t flag_at = r.offset();
+            const std::uint64_t flag = r.get(1, "retired session's resumable flag");
+            if (flag > 1)
+                throw FormatError("receiver state: the resumable flag at offset " + std::to_string(flag_at) + " is " +
+                                  std::to_string(flag) + ", not 0 or 1");
+            s.resumable = flag == 1;
+        }
         if (w.retired.size() > options_.retired_sessions)  // keep the newest, as receive() would
             w.retired.erase(w.retired.begin(), w.retired.begin() + long(w.retired.size() - options_.retired_sessions));
         r.need(words, 8, "window bits");

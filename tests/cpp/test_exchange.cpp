@@ -637,6 +637,73 @@ TEST(DeltaReceiver, SequenceAllOnesDoesNotLockOutTheOrigin) {
     EXPECT_EQ(rx.stats().applied, 15u);
 }
 
+// A receiver that first hears a sender's live session B and then a late or replayed packet of its old
+// session A (it joined late, or restarted without its state) takes A as newer, having no order between
+// random sessions. A packet of B beyond the highest seen in B cannot have been seen: it resumes B, so the
+// live sender is not locked out; A's packets are then applied while new and Stale once seen, and no
+// packet is applied twice, also across a save and restore of the state. A version-1 state (superseded
+// sessions without their highest) still loads, its superseded sessions Stale for good.
+TEST(DeltaReceiver, AnOldSessionsLatePacketDoesNotLockTheLiveSessionOut) {
+    Map m(map_options());
+    Integrator integ(m);
+    ex::DeltaReceiver rx(integ, team_receiver(), kKey);
+    const std::vector<ex::DeltaEntry> e = {{{1, 1, 1}, 200}};
+    auto packet = [&](std::uint32_t session, std::uint32_t seq) { return ex::encode_packet(session_header(1, session, seq), e, kKey, 8); };
+    auto recv = [&](ex::DeltaReceiver& r, std::uint32_t session, std::uint32_t seq) {
+        const auto p = packet(session, seq);
+        return r.receive(p.data(), p.size());
+    };
+    const std::uint32_t A = 111, B = 222;
+    for (std::uint32_t q = 0; q < 3; ++q) EXPECT_EQ(recv(rx, B, q), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(rx, A, 0), ex::PacketStatus::Applied);  // unknown: it supersedes B
+    EXPECT_EQ(recv(rx, B, 1), ex::PacketStatus::Stale);    // seen in B
+    EXPECT_EQ(recv(rx, B, 3), ex::PacketStatus::Applied);  // beyond B's highest: B resumes
+    EXPECT_EQ(recv(rx, B, 2), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(recv(rx, B, 0), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(recv(rx, A, 0), ex::PacketStatus::Stale);
+    EXPECT_EQ(recv(rx, A, 1), ex::PacketStatus::Applied);  // A's next (never seen) resumes A
+    EXPECT_EQ(recv(rx, B, 4), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(rx, B, 3), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(rx.stats().sessions_started, 2u);
+    EXPECT_EQ(rx.stats().sessions_resumed, 3u);
+    rx.apply();
+    EXPECT_EQ(rx.stats().applied, 7u);
+    EXPECT_EQ(rx.stats().factors_applied, 7u);  // one factor a packet
+    // Across the receiver's own restart: the superseded session's highest is part of the state.
+    const auto state = rx.save_state();
+    Integrator i2(m);
+    ex::DeltaReceiver restarted(i2, team_receiver(), kKey);
+    restarted.restore_state(state.data(), state.size());
+    EXPECT_EQ(restarted.save_state(), state);
+    EXPECT_EQ(recv(restarted, A, 1), ex::PacketStatus::Stale);
+    EXPECT_EQ(recv(restarted, B, 4), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(recv(restarted, A, 2), ex::PacketStatus::Applied);
+    // A version-1 state: origin 1 in session B (highest 4, its window holding 0..4) with A superseded.
+    std::vector<std::uint8_t> v1 = {'C', 'R', 'M', 'R', 'X', 'W', 'I', 'N'};
+    auto put = [&](std::uint64_t v, int bytes) {
+        for (int b = 0; b < bytes; ++b) v1.push_back(std::uint8_t(v >> (8 * b)));
+    };
+    put(1, 4);
+    put(4096, 4);
+    put(1, 4);
+    put(1, 2);
+    put(B, 4);
+    put(4, 4);
+    put(1, 2);
+    put(A, 4);
+    put(0x1f, 8);
+    for (int w = 1; w < 4096 / 64; ++w) put(0, 8);
+    unsigned char check[32];
+    crypto_generichash(check, 32, v1.data(), v1.size(), nullptr, 0);
+    v1.insert(v1.end(), check, check + 32);
+    Integrator i3(m);
+    ex::DeltaReceiver old(i3, team_receiver(), kKey);
+    old.restore_state(v1.data(), v1.size());
+    EXPECT_EQ(recv(old, B, 4), ex::PacketStatus::Duplicate);
+    EXPECT_EQ(recv(old, A, 50), ex::PacketStatus::Stale);  // its highest was not kept: Stale for good
+    EXPECT_EQ(recv(old, B, 5), ex::PacketStatus::Applied);
+}
+
 // A sender that starts near 2^32 wraps to 0: every packet is applied once, duplicates and reordering
 // across the wrap leave the map bit-identical to in-order delivery; a sender that rolls its session
 // over every few packets is applied in full when delivered in order.

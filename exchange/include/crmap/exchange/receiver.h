@@ -42,8 +42,10 @@ struct ReceiverOptions {
     std::size_t max_staged_packets = 4096;
     /// Factors per Integrator::apply_factors call in apply(): bounds the memory apply() expands into.
     std::size_t apply_chunk_factors = kDefaultApplyChunkFactors;
-    /// Superseded sessions remembered per origin, in [1, 65535]: their late packets and replays are
-    /// Stale. (Forgetting a session at once would let its late packets supersede its successor.)
+    /// Superseded sessions remembered per origin, in [1, 65535], each with the highest sequence seen in
+    /// it: their late packets and replays up to it are Stale, and a packet beyond it resumes the session
+    /// (it cannot have been seen). (Forgetting a session at once would let its late packets supersede
+    /// its successor.)
     std::size_t retired_sessions = 64;
 
     void validate() const;
@@ -57,6 +59,7 @@ struct ReceiverStats {
     std::size_t scans_applied = 0, unsupported = 0;
     std::size_t wrong_version = 0, overloaded = 0;
     std::size_t sessions_started = 0;  ///< first packets of a session (an origin's first, or a restart)
+    std::size_t sessions_resumed = 0;  ///< packets that made a superseded session current again
     std::size_t chunks_applied = 0;    ///< Integrator::apply_factors calls made by apply()
 };
 
@@ -65,8 +68,11 @@ struct ReceiverStats {
 /// origin: the origin's current session and a sliding window of `window` sequence numbers below the
 /// highest seen (serial-number arithmetic, so sequences wrap). A packet of a session not seen before
 /// supersedes the current one (a restarted sender) and starts a fresh window; packets of superseded
-/// sessions (the last retired_sessions of them) and packets older than the window are dropped as Stale
-/// rather than risk a double application. save_state() / restore_state() carry the windows across the
+/// sessions (the last retired_sessions of them) up to the highest sequence seen in them, and packets
+/// older than the window, are dropped as Stale rather than risk a double application. A packet of a
+/// superseded session beyond its highest was never seen: it makes that session current again, so a
+/// late or replayed packet of an old session cannot lock a live sender out (its next packet resumes
+/// it). save_state() / restore_state() carry the windows across the
 /// receiver's own restart (docs/exchange-protocol.md gives the rule for persisting them with the map).
 ///
 /// apply() multiplies the staged factors into the map in (origin, session, sequence) order, in chunks of
@@ -113,16 +119,21 @@ public:
     void restore_state(const std::uint8_t* data, std::size_t size);
 
 private:
+    struct Retired {
+        std::uint32_t session = 0;
+        std::uint32_t highest = 0;  // the highest sequence seen in it
+        bool resumable = true;      // false when restored from a state that did not keep `highest`
+    };
     struct Window {
         bool any = false;
         std::uint32_t session = 0;
         std::uint32_t highest = 0;
         std::vector<std::uint64_t> seen;  // bit (sequence mod window) for sequences in (highest − window, highest]
-        std::vector<std::uint32_t> retired;  // superseded sessions, oldest first
+        std::vector<Retired> retired;        // superseded sessions, oldest first
         std::size_t staged = 0;              // factors and beams staged now
         std::size_t staged_packets = 0;
     };
-    enum class Seen { Fresh, NewSession, Duplicate, Stale };
+    enum class Seen { Fresh, NewSession, Resumed, Duplicate, Stale };
     Seen classify(const Window& w, std::uint32_t session, std::uint32_t sequence) const;
     void mark(Window& w, Seen how, std::uint32_t session, std::uint32_t sequence) const;
 
