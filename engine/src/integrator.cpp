@@ -209,8 +209,16 @@ void Integrator::report_factors(const detail::Batch& batch) {
     if (!sink_buffer_.empty()) sink_(sink_buffer_.data(), sink_buffer_.size());
 }
 
+void Integrator::match_map_levels() {
+    if (opencl_ && opencl_->levels() != map_.levels()) {
+        opencl_.reset();  // hands back anything it holds before the next is built
+        opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
+    }
+}
+
 IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::size_t count) {
     const auto t0 = std::chrono::steady_clock::now();
+    match_map_levels();
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < count; ++n) {
         const crm_factor f = factors[n].factor;
@@ -271,6 +279,7 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
 
 IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool report_to_sink) {
     const auto t0 = std::chrono::steady_clock::now();
+    match_map_levels();
     const detail::OpenClBackend::Transfers moved_before = opencl_ ? opencl_->transfers() : detail::OpenClBackend::Transfers{};
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);

@@ -626,6 +626,7 @@ OpenClBackend::~OpenClBackend() {
 }
 
 std::string OpenClBackend::device_name() const { return s_->device.name; }
+int OpenClBackend::levels() const { return s_->levels; }
 
 OpenClBackend::Transfers OpenClBackend::transfers() const { return s_->moved; }
 std::size_t OpenClBackend::memory_bytes() const { return s_->own_bytes(); }

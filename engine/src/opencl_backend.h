@@ -31,6 +31,8 @@ public:
 
     /// "platform / device".
     std::string device_name() const;
+    /// The number of levels the program was built for.
+    int levels() const;
 
     /// The device `device_spec` picks, found without building anything (Backend::Auto's first look):
     /// its name and whether it is a CPU device. Throws BackendError as the constructor does when there

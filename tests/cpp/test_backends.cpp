@@ -91,6 +91,32 @@ TEST(Backends, OpenClEqualsCpuBitForBit) {
     }
 }
 
+// The OpenCL program is built for the map's number of levels: an integrator whose map is assigned
+// another number builds one for it, and maps as the cpu backend does, bit for bit.
+TEST(Backends, OpenClFollowsItsMapToAnotherNumberOfLevels) {
+    if (!have_opencl()) GTEST_SKIP() << "no OpenCL device (install pocl-opencl-icd)";
+    const auto sweeps = crmap_test::room_sweeps(2, 36);
+    crmap::sensors::LidarModel lidar;
+    for (const int levels : {10, 100}) {
+        Map cl_map, cpu_map;
+        crmap::IntegratorOptions o;
+        o.backend = Backend::OpenCL;
+        crmap::Integrator cl(cl_map, o);
+        crmap::sensors::integrate_points(cl, PointSpan(sweeps[0].points.data(), sweeps[0].points.size() / 3), sweeps[0].origin, lidar);
+        crmap::MapOptions mo;
+        mo.levels = levels;
+        cl_map = Map(mo);
+        cpu_map = Map(mo);
+        o.backend = Backend::Cpu;
+        crmap::Integrator cpu(cpu_map, o);
+        for (const Sweep& s : sweeps) {
+            crmap::sensors::integrate_points(cl, PointSpan(s.points.data(), s.points.size() / 3), s.origin, lidar);
+            crmap::sensors::integrate_points(cpu, PointSpan(s.points.data(), s.points.size() / 3), s.origin, lidar);
+        }
+        EXPECT_TRUE(crmap_test::snapshot(cl_map) == crmap_test::snapshot(cpu_map)) << levels << " levels";
+    }
+}
+
 // Whole batches on the device (a device copy, and in place) at fine voxels: the room at 2 cm makes thousands of the device index's 8^3 blocks in
 // two calls (over 2^19 voxels, so over 1,024 blocks). In batches of 64 rays the blocks arrive a few
 // hundred at a time, so the hash grows and is rebuilt on the device from the blocks it holds (it starts

@@ -212,6 +212,9 @@ private:
     FactorSink sink_;
     std::vector<AppliedFactor> sink_buffer_;  // one batch's factors for the sink
     void report_factors(const detail::Batch& batch);
+    // The OpenCL program is built for the map's number of levels: a map assigned since with another
+    // number gets a backend built for it (the same device) before it is touched.
+    void match_map_levels();
 };
 
 }  // namespace crmap
