@@ -327,31 +327,36 @@ Map::Map(const MapOptions& options) {
 }
 
 Map::~Map() = default;
-Map::Map(const Map& other) : impl_((other.impl_->sync_host(), std::make_unique<MapImpl>(*other.impl_))) {}
+Map::Map(const Map& other) : impl_((other.impl().sync_host(), std::make_unique<MapImpl>(other.impl()))) {}
 Map& Map::operator=(const Map& other) {
     if (this != &other) {
-        other.impl_->sync_host();
-        impl_ = std::make_unique<MapImpl>(*other.impl_);
+        other.impl().sync_host();
+        impl_ = std::make_unique<MapImpl>(other.impl());
     }
     return *this;
 }
 Map::Map(Map&& other) noexcept = default;
 Map& Map::operator=(Map&& other) noexcept = default;
 
-const MapOptions& Map::options() const { return impl_->options; }
-double Map::voxel_size_m() const { return impl_->options.voxel_size_m; }
-int Map::levels() const { return impl_->options.levels; }
+MapImpl& Map::impl() const {
+    if (!impl_) throw ConfigError("Map: this map was moved from; assign a map to it before using it");
+    return *impl_;
+}
+
+const MapOptions& Map::options() const { return impl().options; }
+double Map::voxel_size_m() const { return impl().options.voxel_size_m; }
+int Map::levels() const { return impl().options.levels; }
 std::size_t Map::num_voxels() const {
-    impl_->sync_host();
-    return impl_->size();
+    impl().sync_host();
+    return impl().size();
 }
 std::size_t Map::num_compact_voxels() const {
-    impl_->sync_host();
-    return impl_->tiered() ? impl_->size() - impl_->pool.size() : 0;
+    impl().sync_host();
+    return impl().tiered() ? impl().size() - impl().pool.size() : 0;
 }
 
 MemoryUsage Map::memory_usage() const {
-    const detail::MapImpl& m = *impl_;
+    const detail::MapImpl& m = impl();
     m.sync_host();
     MemoryUsage u;
     u.index_bytes = m.index->memUsage();
@@ -365,14 +370,14 @@ MemoryUsage Map::memory_usage() const {
 
 std::size_t Map::memory_bytes() const { return memory_usage().total(); }
 
-const std::vector<float>& Map::prior_belief() const { return impl_->prior; }
-float Map::prior_mean() const { return impl_->prior_mean; }
-float Map::prior_std() const { return std::sqrt(impl_->prior_var); }
-const std::vector<float>& Map::level_values() const { return impl_->levels; }
-const std::vector<float>& Map::tier_table() const { return impl_->tier_table; }
+const std::vector<float>& Map::prior_belief() const { return impl().prior; }
+float Map::prior_mean() const { return impl().prior_mean; }
+float Map::prior_std() const { return std::sqrt(impl().prior_var); }
+const std::vector<float>& Map::level_values() const { return impl().levels; }
+const std::vector<float>& Map::tier_table() const { return impl().tier_table; }
 
 VoxelIndex Map::index_of(const Vec3& p) const {
-    const double inv = 1.0 / impl_->options.voxel_size_m;
+    const double inv = 1.0 / impl().options.voxel_size_m;
     const double u[3] = {detail::shifted_index_coordinate(p.x, inv), detail::shifted_index_coordinate(p.y, inv),
                          detail::shifted_index_coordinate(p.z, inv)};
     for (double v : u)
@@ -385,13 +390,13 @@ VoxelIndex Map::index_of(const Vec3& p) const {
 }
 
 Vec3 Map::center_of(const VoxelIndex& v) const {
-    const double s = impl_->options.voxel_size_m;
+    const double s = impl().options.voxel_size_m;
     return {v.i * s, v.j * s, v.k * s};
 }
 
 bool Map::contains(const VoxelIndex& v) const {
-    impl_->sync_host();
-    return impl_->index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k));
+    impl().sync_host();
+    return impl().index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k));
 }
 
 namespace {
@@ -412,26 +417,26 @@ std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const Po
 }  // namespace
 
 void Map::mean(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, *impl_, points);
+    const auto slots = slots_of(*this, impl(), points);
     for (std::size_t n = 0; n < slots.size(); ++n)
-        out[n] = slots[n] < 0 ? impl_->prior_mean : impl_->mean[std::size_t(slots[n])];
+        out[n] = slots[n] < 0 ? impl().prior_mean : impl().mean[std::size_t(slots[n])];
 }
 
 void Map::std(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, *impl_, points);
+    const auto slots = slots_of(*this, impl(), points);
     std::vector<float> scratch(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n)
-        out[n] = std::sqrt(slots[n] < 0 ? impl_->prior_var : impl_->variance(std::size_t(slots[n]), scratch.data()));
+        out[n] = std::sqrt(slots[n] < 0 ? impl().prior_var : impl().variance(std::size_t(slots[n]), scratch.data()));
 }
 
 void Map::belief(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, *impl_, points);
+    const auto slots = slots_of(*this, impl(), points);
     const std::size_t n_levels = std::size_t(levels());
     for (std::size_t n = 0; n < slots.size(); ++n) {
         if (slots[n] < 0)
-            std::memcpy(out + n * n_levels, impl_->prior.data(), n_levels * sizeof(float));
+            std::memcpy(out + n * n_levels, impl().prior.data(), n_levels * sizeof(float));
         else
-            impl_->read_belief(std::size_t(slots[n]), out + n * n_levels);
+            impl().read_belief(std::size_t(slots[n]), out + n * n_levels);
     }
 }
 
@@ -442,17 +447,17 @@ VoxelState Map::classify(const float* belief, float std, const StateThresholds& 
     // The prior's probability is needed only for a call that σ alone does not allow.
     const double p = detail::probability_above(belief, levels(), t.occupied_level);
     const bool narrowed = std <= t.unknown_std_fraction * prior_std();
-    auto p_prior = [&] { return detail::probability_above(impl_->prior.data(), levels(), t.occupied_level); };
+    auto p_prior = [&] { return detail::probability_above(impl().prior.data(), levels(), t.occupied_level); };
     if (p >= t.occupied_probability) return (narrowed || p_prior() < t.occupied_probability) ? VoxelState::Occupied : VoxelState::Unknown;
     if (p <= t.free_probability) return (narrowed || p_prior() > t.free_probability) ? VoxelState::Free : VoxelState::Unknown;
     return VoxelState::Unknown;
 }
 
-void Map::state(const PointSpan& points, VoxelState* out) const { state(points, out, impl_->options.state); }
+void Map::state(const PointSpan& points, VoxelState* out) const { state(points, out, impl().options.state); }
 
 void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds& t) const {
     t.validate();
-    const auto slots = slots_of(*this, *impl_, points);
+    const auto slots = slots_of(*this, impl(), points);
     std::vector<float> belief(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n) {
         if (slots[n] < 0) {
@@ -460,8 +465,8 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
             continue;
         }
         const auto s = std::size_t(slots[n]);
-        impl_->read_belief(s, belief.data());
-        out[n] = classify(belief.data(), std::sqrt(impl_->variance_of(s, belief.data())), t);
+        impl().read_belief(s, belief.data());
+        out[n] = classify(belief.data(), std::sqrt(impl().variance_of(s, belief.data())), t);
     }
 }
 
@@ -478,42 +483,42 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
         if (!(std::abs(double(v.i)) < detail::kMaxIndex && std::abs(double(v.j)) < detail::kMaxIndex &&
               std::abs(double(v.k)) < detail::kMaxIndex))
             throw ConfigError("set_belief: voxel outside the map's index range");
-    impl_->release_device();
+    impl().release_device();
     std::vector<float> p(static_cast<std::size_t>(n));
     for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);
     // The statistics of the belief as stored (for compact storage: encoded, then decoded).
-    const std::vector<unsigned char> record = impl_->pool.encode(p.data());
-    impl_->pool.decode(record.data(), p.data());
+    const std::vector<unsigned char> record = impl().pool.encode(p.data());
+    impl().pool.decode(record.data(), p.data());
     float m, var;
-    crm_belief_stats(p.data(), impl_->levels.data(), n, &m, &var);
-    auto acc = impl_->index->getUnsafeAccessor();
+    crm_belief_stats(p.data(), impl().levels.data(), n, &m, &var);
+    auto acc = impl().index->getUnsafeAccessor();
     for (const VoxelIndex& v : voxels) {
         const openvdb::Coord c(v.i, v.j, v.k);
         std::int32_t slot;
         if (!acc.probeValue(c, slot)) {
-            slot = std::int32_t(impl_->size());
-            impl_->add_prior_voxels(1, false);
+            slot = std::int32_t(impl().size());
+            impl().add_prior_voxels(1, false);
             acc.setValue(c, slot);
         }
         // A belief set from outside has no compact form: the voxel holds a histogram from now on.
-        if (impl_->hist_slot(std::size_t(slot)) < 0) impl_->assign_histograms(&slot, 1);
-        std::memcpy(impl_->pool.bytes(std::size_t(impl_->hist_slot(std::size_t(slot)))), record.data(), record.size());
-        impl_->set_stats(std::size_t(slot), m, var);
+        if (impl().hist_slot(std::size_t(slot)) < 0) impl().assign_histograms(&slot, 1);
+        std::memcpy(impl().pool.bytes(std::size_t(impl().hist_slot(std::size_t(slot)))), record.data(), record.size());
+        impl().set_stats(std::size_t(slot), m, var);
     }
 }
 
 void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const {
-    impl_->sync_host();
+    impl().sync_host();
     std::vector<float> belief(static_cast<std::size_t>(levels()));
-    for (auto it = impl_->index->tree().cbeginValueOn(); it; ++it) {
+    for (auto it = impl().index->tree().cbeginValueOn(); it; ++it) {
         const openvdb::Coord c = it.getCoord();
         const auto s = std::size_t(*it);
         VoxelView v;
         v.index = {c.x(), c.y(), c.z()};
-        v.mean = impl_->mean[s];
+        v.mean = impl().mean[s];
         // One materialisation serves the belief and, where no variance is cached, the std.
-        impl_->read_belief(s, belief.data());
-        v.std = std::sqrt(impl_->variance_of(s, belief.data()));
+        impl().read_belief(s, belief.data());
+        v.std = std::sqrt(impl().variance_of(s, belief.data()));
         v.belief = belief.data();
         fn(v);
     }

@@ -212,8 +212,8 @@ struct MapImpl {
 
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.
 struct MapAccess {
-    static MapImpl& impl(Map& m) { return *m.impl_; }
-    static const MapImpl& impl(const Map& m) { return *m.impl_; }
+    static MapImpl& impl(Map& m) { return m.impl(); }
+    static const MapImpl& impl(const Map& m) { return m.impl(); }
 };
 
 /// The cell-centred convention x/s + ½, whose floor is the index of the voxel containing x: defined once,

@@ -296,7 +296,7 @@ private:
 }  // namespace
 
 void Map::save(const std::string& path) const {
-    const detail::MapImpl& impl = *impl_;
+    const detail::MapImpl& impl = this->impl();
     impl.sync_host();
     remove_stale_temporaries(path);
     const std::string tmp = temporary_path_for(path), what = "save " + path;

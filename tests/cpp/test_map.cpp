@@ -146,6 +146,24 @@ TEST(Map, BadQueryPointsThrowAndWriteNothing) {
     EXPECT_EQ(out[0], -1.0f);
 }
 
+// A moved-from map may be assigned to or destroyed; anything else is a ConfigError, not a crash.
+TEST(Map, AMovedFromMapIsRefusedUntilAssigned) {
+    Map a = mapped_room();
+    const auto before = crmap_test::snapshot(a);
+    Map b(std::move(a));
+    EXPECT_TRUE(crmap_test::snapshot(b) == before);
+    const double p[] = {0.5, 0.0, 1.2};
+    float out = -1.0f;
+    EXPECT_THROW(a.num_voxels(), ConfigError);  // NOLINT(bugprone-use-after-move): the point of the test
+    EXPECT_THROW(a.mean(PointSpan(p, 1), &out), ConfigError);
+    EXPECT_THROW(Map copy(a), ConfigError);
+    crmap::Integrator integ(a);
+    EXPECT_THROW(crmap::sensors::integrate_points(integ, PointSpan(p, 1), {0.0, 0.0, 1.2}, crmap::sensors::LidarModel{}), ConfigError);
+    EXPECT_EQ(out, -1.0f);
+    a = b;
+    EXPECT_TRUE(crmap_test::snapshot(a) == before);
+}
+
 TEST(Map, CopyIsDeep) {
     Map a = mapped_room();
     Map b = a;

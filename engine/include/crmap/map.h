@@ -158,6 +158,8 @@ public:
     ~Map();
     Map(const Map& other);
     Map& operator=(const Map& other);
+    /// Moves the map; `other` may then only be assigned to or destroyed: any other use throws
+    /// ConfigError ("moved from"), as does an integrator over it.
     Map(Map&& other) noexcept;
     Map& operator=(Map&& other) noexcept;
 
@@ -242,6 +244,7 @@ public:
 private:
     friend struct detail::MapAccess;
     std::unique_ptr<detail::MapImpl> impl_;
+    detail::MapImpl& impl() const;  // throws ConfigError when moved from
 };
 
 }  // namespace crmap
