@@ -15,6 +15,10 @@ namespace sensors {
 IntegrationStats integrate_frame(Integrator& integrator, const SensorFrame& f, const FrameFilters& filters) {
     switch (f.kind) {
         case FrameKind::Points: {
+            f.lidar.validate();
+            if (f.points_world.size() % 3 != 0)
+                throw ConfigError("integrate_frame: points_world holds " + std::to_string(f.points_world.size()) +
+                                  " values, not a multiple of 3 (x, y, z per point)");
             if (f.points_world.empty()) return IntegrationStats{};  // a frame without returns says nothing
             if (!filters.remove_veiling)
                 return integrate_points(integrator, PointSpan(f.points_world.data(), f.num_points()), f.T_world_sensor.t, f.lidar);
@@ -32,6 +36,9 @@ IntegrationStats integrate_frame(Integrator& integrator, const SensorFrame& f, c
             return integrate_scan(integrator, PointSpan(kept.data(), kept.size() / 3), f.T_world_sensor, f.lidar);
         }
         case FrameKind::DepthImage:
+            if (f.image.width < 0 || f.image.height < 0 || f.image.pixels.size() != std::size_t(f.image.width) * std::size_t(f.image.height))
+                throw ConfigError("integrate_frame: the depth image is " + std::to_string(f.image.width) + " × " +
+                                  std::to_string(f.image.height) + " pixels but holds " + std::to_string(f.image.pixels.size()));
             return integrate_depth_image(integrator, {f.image.pixels.data(), f.image.width, f.image.height, 0}, f.intrinsics,
                                          f.T_world_sensor, f.stereo, f.image_options);
         case FrameKind::DisparityImage:
@@ -102,7 +109,12 @@ FrameSource source_over(std::string name, std::shared_ptr<const Data> data, std:
     FrameSource s;
     s.name = std::move(name);
     s.size = size;
-    s.frame = [data = std::move(data), make](std::size_t i) { return make(*data, i); };
+    s.frame = [data = std::move(data), make, size, name = s.name](std::size_t i) {
+        if (i >= size)
+            throw ConfigError(name + ": frame " + std::to_string(i) + " asked for, the data set has " + std::to_string(size) +
+                              (size == 1 ? " frame" : " frames"));
+        return make(*data, i);
+    };
     return s;
 }
 

@@ -227,6 +227,32 @@ TEST(Frames, WrongInputsAreNamedBeforeAnythingIsRead) {
     EXPECT_EQ(f.source, file);
     EXPECT_EQ(f.points_world, (std::vector<double>{1.0, 0.0, 0.0}));
     EXPECT_EQ(f.T_world_sensor.t.z, 0.5);
+    // A frame past the end is named, not read out of bounds.
+    try {
+        source.frame(1);
+        ADD_FAILURE() << "frame 1 of 1 was read";
+    } catch (const crmap::ConfigError& e) {
+        EXPECT_EQ(std::string(e.what()), "xyz " + file + ": frame 1 asked for, the data set has 1 frame");
+    }
+}
+
+// A frame whose parts disagree is refused before anything is integrated: an image whose pixels are
+// not width × height, points that are not triples, a bad model even without points.
+TEST(Frames, InconsistentFramesAreRefusedAndChangeNothing) {
+    crmap::Map map(map_options(0.1));
+    crmap::Integrator integ(map);
+    cs::SensorFrame depth;
+    depth.kind = cs::FrameKind::DepthImage;
+    depth.image.width = 640;
+    depth.image.height = 480;
+    depth.image.pixels.assign(10, 2.0f);
+    EXPECT_THROW(cs::integrate_frame(integ, depth), crmap::ConfigError);
+    cs::SensorFrame points = cs::points_frame({1.0, 0.0, 0.0, 2.0}, {0, 0, 0}, cs::LidarModel{});
+    EXPECT_THROW(cs::integrate_frame(integ, points), crmap::ConfigError);
+    cs::LidarModel bad;
+    bad.sigma_m = -1.0;
+    EXPECT_THROW(cs::integrate_frame(integ, cs::points_frame({}, {0, 0, 0}, bad)), crmap::ConfigError);
+    EXPECT_EQ(map.num_voxels(), 0u);
 }
 
 TEST(Png, WrittenPicturesReadBackPixelForPixel) {
