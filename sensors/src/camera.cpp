@@ -45,11 +45,16 @@ void validate_image(const DepthImageView& depth, const DepthImageOptions& option
     if (options.stride < 1) throw ConfigError("stride must be >= 1, got " + std::to_string(options.stride));
 }
 
+// How a forward model's max_range_m reads: a camera's is a depth along the optical axis (StereoModel),
+// a LiDAR's a range along the ray (LidarModel).
+enum class MaxRange { Depth, Range };
+
 // Forms the rays of a depth image; `make_return(ray, depth, pixel)` fills a return's model and extent.
+// A pixel at or beyond the max range, or an invalid one taken as a no-return, carves to it.
 template <class MakeReturn>
 std::vector<RayInput> depth_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T,
-                                 double max_range_m, double spurious, const DepthImageOptions& opt, std::size_t* skipped,
-                                 MakeReturn&& make_return) {
+                                 double max_range_m, MaxRange limit, double spurious, const DepthImageOptions& opt,
+                                 std::size_t* skipped, MakeReturn&& make_return) {
     std::vector<RayInput> rays;
     const std::size_t stride = depth.row_stride ? depth.row_stride : std::size_t(depth.width);
     for (int v = 0; v < depth.height; v += opt.stride)
@@ -64,11 +69,12 @@ std::vector<RayInput> depth_rays(const DepthImageView& depth, const PinholeIntri
                 ++*skipped;
                 continue;
             }
-            if (!valid || double(z) >= max_range_m) {
-                // Along the ray, the camera's max range is reached at depth max_range.
+            // Along the ray, a camera's max range is reached at depth max_range, a LiDAR's at range max_range.
+            const double limit_depth_m = limit == MaxRange::Depth ? max_range_m : max_range_m * pr.cos_theta;
+            if (!valid || double(z) >= limit_depth_m) {
                 ray.model.kind = CRM_RAY_NO_RETURN;
                 ray.model.spurious = spurious;
-                ray.extent_m = max_range_m / pr.cos_theta;
+                ray.extent_m = limit == MaxRange::Depth ? max_range_m / pr.cos_theta : max_range_m;
             } else {
                 make_return(ray, double(z), pr);
             }
@@ -137,13 +143,13 @@ namespace {
 // counting skipped pixels.
 template <class MakeReturn>
 std::vector<RayInput> pixel_rays(const DepthImageView& depth, const PinholeIntrinsics& K, const Pose& T_given,
-                                 const DepthImageOptions& opt, double max_range_m, double spurious, std::size_t* skipped,
-                                 MakeReturn&& make_return) {
+                                 const DepthImageOptions& opt, double max_range_m, MaxRange limit, double spurious,
+                                 std::size_t* skipped, MakeReturn&& make_return) {
     validate_image(depth, opt);
     K.validate();
     const Pose T = T_given.orthonormalized("T_world_camera");  // within the pose tolerance: its nearest rotation
     std::size_t n_skipped = 0;
-    auto rays = depth_rays(depth, K, T, max_range_m, spurious, opt, &n_skipped, make_return);
+    auto rays = depth_rays(depth, K, T, max_range_m, limit, spurious, opt, &n_skipped, make_return);
     if (skipped) *skipped = n_skipped;
     return rays;
 }
@@ -161,7 +167,7 @@ std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const Pinhol
                                        std::size_t* skipped) {
     model.validate();
     const double spurious = model.spurious_rate * model.min_range_m / (model.focal_px * model.baseline_m);
-    return pixel_rays(depth, K, T, opt, model.max_range_m, spurious, skipped, [&](RayInput& ray, double z, const PixelRay& pr) {
+    return pixel_rays(depth, K, T, opt, model.max_range_m, MaxRange::Depth, spurious, skipped, [&](RayInput& ray, double z, const PixelRay& pr) {
         ray.model = model.return_model(z, pr.cos_theta, s);
         ray.extent_m = model.return_extent_m(z / pr.cos_theta, z, pr.cos_theta, s);
     });
@@ -171,7 +177,7 @@ std::vector<RayInput> depth_image_rays(const DepthImageView& depth, const Pinhol
                                        const LidarModel& model, double s, const DepthImageOptions& opt,
                                        std::size_t* skipped) {
     model.validate();
-    return pixel_rays(depth, K, T, opt, model.max_range_m, model.spurious_rate / model.max_range_m, skipped,
+    return pixel_rays(depth, K, T, opt, model.max_range_m, MaxRange::Range, model.spurious_rate / model.max_range_m, skipped,
                       [&](RayInput& ray, double z, const PixelRay& pr) {
                           const double range = z / pr.cos_theta;
                           ray.model = model.return_model(range, s);

@@ -178,6 +178,40 @@ TEST(DisparityImage, MiddleburyConventionsEqualTheDepthImage) {
     EXPECT_GT(mean, a.prior_mean());
 }
 
+// Through the LiDAR model a depth image's max range is a range along each pixel's ray, as for a point
+// cloud: a wide camera's corner pixels at a depth below max_range_m but a range beyond it are no-returns,
+// and nothing is carved past max_range_m. The counts against the geometry, pixel by pixel.
+TEST(Sensors, DepthImageThroughTheLidarModelLimitsRangeNotDepth) {
+    const cs::PinholeIntrinsics K{20.0, 20.0, 31.5, 23.5};  // corners at about 65° from the axis
+    const int w = 64, h = 48;
+    const float depth_m = 4.5f;
+    std::vector<float> depth(std::size_t(w * h), depth_m);
+    crmap::sensors::LidarModel lidar;
+    lidar.max_range_m = 5.0;
+    std::size_t beyond = 0;  // pixels whose range depth·|ray| reaches the max range
+    for (int v = 0; v < h; ++v)
+        for (int u = 0; u < w; ++u) {
+            const double x = (u - K.cx) / K.fx, y = (v - K.cy) / K.fy;
+            beyond += depth_m * std::sqrt(x * x + y * y + 1.0) >= lidar.max_range_m;
+        }
+    ASSERT_GT(beyond, std::size_t(w * h / 2));
+    ASSERT_LT(beyond, std::size_t(w * h));
+    Map map;
+    crmap::Integrator integ(map);
+    const auto stats = cs::integrate_depth_image(integ, {depth.data(), w, h, 0}, K, crmap::Pose{}, lidar);
+    EXPECT_EQ(stats.no_returns, beyond);
+    EXPECT_EQ(stats.returns, std::size_t(w * h) - beyond);
+    // No voxel lies beyond the max range: a crossed voxel's centre is within its diagonal of the ray.
+    const double reach_m = lidar.max_range_m + map.voxel_size_m() * std::sqrt(3.0);
+    double farthest_m = 0.0;
+    map.for_each_voxel([&](const crmap::VoxelView& v) {
+        const Vec3 c = map.center_of(v.index);
+        farthest_m = std::max(farthest_m, std::sqrt(c.x * c.x + c.y * c.y + c.z * c.z));
+    });
+    EXPECT_GT(farthest_m, lidar.max_range_m - map.voxel_size_m());
+    EXPECT_LE(farthest_m, reach_m);
+}
+
 // --- image decoders against encoders written here -------------------------------------------
 
 std::string be32(std::uint32_t v) {

@@ -86,7 +86,8 @@ IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageV
                                        const DepthImageOptions& options = DepthImageOptions{});
 
 /// The same for a time-of-flight camera or any range sensor: the range along each pixel's ray is
-/// depth·|ray| and the LiDAR model applies.
+/// depth·|ray| and the LiDAR model applies, its max_range_m a range: pixels whose range reaches it
+/// (and invalid pixels taken as no-returns) carve to max_range_m along their ray, as lidar_rays does.
 IntegrationStats integrate_depth_image(Integrator& integrator, const DepthImageView& depth, const PinholeIntrinsics& K,
                                        const Pose& T_world_camera, const LidarModel& model,
                                        const DepthImageOptions& options = DepthImageOptions{});
