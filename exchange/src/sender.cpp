@@ -22,8 +22,20 @@ void SenderOptions::validate() const {
     codec.validate();
     resolution_tag(voxel_size_m);
     if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("sender: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
-    if (payload_bytes != 0 && payload_bytes < 40)
-        throw ConfigError("sender: payload_bytes must be 0 (unbounded) or at least 40, got " + std::to_string(payload_bytes));
+    if (payload_bytes != 0) {
+        // Every entry must fit a packet of its own, or poll() could not send it: the largest one-entry
+        // packet has a voxel at the corner of the delta range, the largest code and the largest count.
+        PacketHeader h;
+        h.codec = codec;
+        h.resolution_tag = resolution_tag(voxel_size_m);
+        const FactorCodec c(codec);
+        const DeltaEntry corner{{-kMaxDeltaIndex, -kMaxDeltaIndex, -kMaxDeltaIndex}, c.num_codes() - 1, kMaxEntryCount};
+        const std::size_t largest = encode_packet(h, {corner}, TeamKey{}, tag_bytes).size();
+        if (payload_bytes < largest)
+            throw ConfigError("sender: payload_bytes must be 0 (unbounded) or at least " + std::to_string(largest) +
+                              " (one entry in a packet, with " + std::to_string(tag_bytes) + " tag bytes), got " +
+                              std::to_string(payload_bytes));
+    }
     if (!(budget_bytes_per_s >= 0.0 && std::isfinite(budget_bytes_per_s)))
         throw ConfigError("sender: budget_bytes_per_s must be finite and >= 0");
     if (!(ageing_s > 0.0 && std::isfinite(ageing_s))) throw ConfigError("sender: ageing_s must be finite and > 0");
@@ -67,14 +79,20 @@ void DeltaSender::packet_sent() {
 }
 
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
-    // Validate everything first, so a bad factor changes nothing.
+    // Encode everything first, so a bad factor changes nothing. A voxel beyond the delta range is not
+    // bad input but a map larger than packets can address: its evidence stays local and is counted.
     std::vector<std::uint32_t> codes(count);
+    std::size_t out_of_range = 0;
     for (std::size_t n = 0; n < count; ++n) {
-        if (!wire::in_delta_range(factors[n].voxel)) throw ConfigError("sender: a voxel index is beyond the delta range ±2^20");
         codes[n] = codec_.encode(factors[n].factor);
+        if (!wire::in_delta_range(factors[n].voxel)) {
+            codes[n] = codec_.unit_code();
+            ++out_of_range;
+        }
     }
+    stats_.factors_out_of_range += out_of_range;
     for (std::size_t n = 0; n < count; ++n) {
-        if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing
+        if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing (or out of range, above)
         const std::uint64_t key = morton(factors[n].voxel);
         auto [bit, fresh_block] = blocks_.try_emplace(key >> kBlockShift);
         Block& b = bit->second;
@@ -183,9 +201,7 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
             auto size_of = [&](std::size_t n) {
                 return make_packet(std::vector<DeltaEntry>(queue.begin() + long(done), queue.begin() + long(done + n))).size();
             };
-            std::size_t lo = 1, hi = 1;
-            if (size_of(1) > options_.payload_bytes)
-                throw ConfigError("sender: payload_bytes " + std::to_string(options_.payload_bytes) + " cannot hold one entry");
+            std::size_t lo = 1, hi = 1;  // one entry always fits (SenderOptions::validate)
             while (hi < fit && size_of(std::min(fit, 2 * hi)) <= options_.payload_bytes) hi = std::min(fit, 2 * hi);
             lo = hi;
             hi = std::min(fit, 2 * hi);

@@ -1001,6 +1001,61 @@ TEST(LossyChannel, LossRepeatsAndDuplicationMatchTheirRates) {
     EXPECT_THROW(ex::LossyChannel{bad}, crmap::ConfigError);
 }
 
+// Every entry fits a packet of its own (payload_bytes below the largest one-entry packet is refused at
+// construction), so poll() sends whatever is pending, however far apart the voxels lie; a voxel
+// beyond the delta range is the map outgrowing what packets address: its factor stays local and is
+// counted, and the integration that produced it does not fail.
+TEST(DeltaSender, EveryEntryFitsAPacketAndVoxelsBeyondTheDeltaRangeStayLocal) {
+    ex::SenderOptions so;
+    so.origin = 1;
+    so.tag_bytes = 12;
+    so.payload_bytes = 40;
+    EXPECT_THROW(ex::DeltaSender(so, kKey), crmap::ConfigError);
+    so.payload_bytes = 44;  // the largest one-entry packet with 12 tag bytes and 8-bit codes
+    ex::DeltaSender sender(so, kKey);
+    const crm_factor f{0.5f, 1.0f};
+    std::vector<AppliedFactor> factors;
+    for (int n = 0; n < 50; ++n) factors.push_back({{n, 0, 0}, f});
+    factors.push_back({{ex::kMaxDeltaIndex, -ex::kMaxDeltaIndex, ex::kMaxDeltaIndex}, f});  // the far corner
+    factors.push_back({{ex::kMaxDeltaIndex + 1, 0, 0}, f});                                 // beyond it
+    sender.add(factors.data(), factors.size(), 0.0);
+    EXPECT_EQ(sender.stats().factors_out_of_range, 1u);
+    EXPECT_EQ(sender.pending_factors(), 51u);
+    const auto packets = sender.poll(0.0);
+    EXPECT_EQ(sender.pending_factors(), 0u);
+    EXPECT_EQ(sender.stats().factors_sent, 51u);
+    Map m(map_options());
+    Integrator integ(m);
+    ex::ReceiverOptions ro = team_receiver();
+    ro.tag_bytes = 12;
+    ex::DeltaReceiver rx(integ, ro, kKey);
+    for (const auto& p : packets) {
+        EXPECT_LE(p.size(), 44u);
+        EXPECT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    }
+    rx.apply();
+    EXPECT_EQ(rx.stats().factors_applied, 51u);
+    // Through the factor sink: a ray that ends beyond the delta range integrates, its in-range factors go out.
+    crmap::MapOptions fine = map_options();
+    fine.voxel_size_m = 0.01;
+    Map robot(fine);
+    Integrator ri(robot);
+    ex::SenderOptions own;
+    own.origin = 1;
+    own.voxel_size_m = 0.01;
+    ex::DeltaSender out(own, kKey);
+    ri.set_factor_sink([&](const AppliedFactor* a, std::size_t n) { out.add(a, n, 0.0); });
+    const double edge_m = ex::kMaxDeltaIndex * 0.01;
+    const double points[] = {edge_m + 0.3, 0.0, 0.0};
+    const double origin[] = {edge_m - 0.3, 0.0, 0.0};
+    crmap::sensors::LidarModel lidar;
+    const auto stats = crmap::sensors::integrate_points(ri, crmap::PointSpan(points, 1), {origin[0], origin[1], origin[2]}, lidar);
+    EXPECT_EQ(stats.returns, 1u);
+    EXPECT_GT(out.stats().factors_out_of_range, 0u);
+    EXPECT_GT(out.pending_factors(), 0u);
+    EXPECT_EQ(out.stats().factors_added, stats.voxel_updates);
+}
+
 TEST(DeltaSender, BudgetLimitsTheRateAndAgeingLetsEverythingThrough) {
     Map a(map_options());
     const auto f = recorded_factors(a, Backend::Cpu, 1);

@@ -22,7 +22,9 @@ struct SenderOptions {
     std::uint16_t origin = 0;
     double voxel_size_m = 0.1;
     CodecOptions codec;
-    std::size_t payload_bytes = 250;  ///< whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll
+    /// Whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll. At least the largest
+    /// packet of one entry (validate() names it: 40 bytes with 8 tag bytes and the default codec).
+    std::size_t payload_bytes = 250;
     std::size_t tag_bytes = 8;
     double budget_bytes_per_s = 0.0;  ///< 0: unlimited; else a token bucket of this rate, one second deep
     double ageing_s = 2.0;            ///< a pending block's priority grows by its weight every ageing_s
@@ -46,6 +48,9 @@ struct SenderStats {
     std::size_t scans_sent = 0;     ///< scan packets so far
     std::size_t packets_sent = 0;
     std::size_t bytes_sent = 0;
+    /// Factors add() kept local because their voxel lies beyond the delta range (±2^20 voxels of the
+    /// map's origin on an axis: ±105 km at 0.1 m, ±10.5 km at 1 cm), which packets cannot address.
+    std::size_t factors_out_of_range = 0;
 };
 
 /// Aggregates a robot's own factors and emits packets, heaviest evidence first. Pending evidence is an
@@ -61,7 +66,10 @@ class DeltaSender {
 public:
     DeltaSender(const SenderOptions& options, const TeamKey& key);
 
-    /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s.
+    /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s. Factors of
+    /// voxels beyond the delta range are kept local and counted (SenderStats::factors_out_of_range),
+    /// so the map's own integration never fails for them; a factor the codec refuses throws
+    /// ConfigError and adds nothing.
     void add(const AppliedFactor* factors, std::size_t count, double now_s);
     /// Queues a scan in scan mode; scans go before voxel evidence, each in one packet. Throws ConfigError
     /// if it does not fit payload_bytes. A scan sent this way must not also be add()ed (exchange.md:
