@@ -1,6 +1,7 @@
 // The receiver's saved state (receiver.h): its replay windows as checked, versioned bytes, and the
 // atomic file those bytes are persisted in.
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <sodium.h>
 #include <unistd.h>
 
@@ -219,19 +220,40 @@ void write_receiver_state(const std::string& path, const std::vector<std::uint8_
     }
 }
 
-std::vector<std::uint8_t> read_receiver_state(const std::string& path) {
-    std::FILE* f = std::fopen(path.c_str(), "rb");
-    if (f == nullptr) throw IoError("receiver state " + path + ": cannot open: " + std::strerror(errno));
+std::vector<std::uint8_t> read_receiver_state(const std::string& path, std::size_t max_bytes) {
+    const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+    if (fd < 0) throw IoError("receiver state " + path + ": cannot open: " + std::strerror(errno));
+    struct stat st;
+    std::string wrong;
+    if (::fstat(fd, &st) != 0)
+        wrong = std::string("cannot stat: ") + std::strerror(errno);
+    else if (S_ISDIR(st.st_mode))
+        wrong = "is a directory, not a file";
+    else if (S_ISREG(st.st_mode) && std::uint64_t(st.st_size) > max_bytes)
+        wrong = std::to_string(st.st_size) + " bytes, more than the " + std::to_string(max_bytes) + " a state may have";
+    if (!wrong.empty()) {
+        ::close(fd);
+        throw IoError("receiver state " + path + ": " + wrong);
+    }
+    // A pipe or a device is read up to the same bound: nothing here grows without one.
     std::vector<std::uint8_t> out;
     unsigned char buf[65536];
     for (;;) {
-        const std::size_t n = std::fread(buf, 1, sizeof buf, f);
+        const ssize_t n = ::read(fd, buf, sizeof buf);
+        if (n == 0) break;
+        if (n < 0) {
+            if (errno == EINTR) continue;
+            const std::string why = std::strerror(errno);
+            ::close(fd);
+            throw IoError("receiver state " + path + ": read failed after " + std::to_string(out.size()) + " bytes: " + why);
+        }
+        if (out.size() + std::size_t(n) > max_bytes) {
+            ::close(fd);
+            throw IoError("receiver state " + path + ": more than the " + std::to_string(max_bytes) + " bytes a state may have");
+        }
         out.insert(out.end(), buf, buf + n);
-        if (n < sizeof buf) break;
     }
-    const bool failed = std::ferror(f) != 0;
-    std::fclose(f);
-    if (failed) throw IoError("receiver state " + path + ": read failed");
+    ::close(fd);
     return out;
 }
 

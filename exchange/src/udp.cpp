@@ -113,7 +113,7 @@ void UdpSocket::send_to(const std::vector<std::uint8_t>& packet, const UdpEndpoi
 std::vector<std::vector<std::uint8_t>> UdpSocket::receive(int timeout_ms, std::size_t max_packets) {
     std::vector<std::vector<std::uint8_t>> out;
     std::vector<std::uint8_t> buf(65536);
-    int wait = timeout_ms;
+    int wait = timeout_ms > 0 ? timeout_ms : 0;  // a negative timeout is no wait, as on every link (poll() would block)
     while (out.size() < max_packets) {
         pollfd p{fd_, POLLIN, 0};
         const int r = ::poll(&p, 1, wait);

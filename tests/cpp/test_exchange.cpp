@@ -892,6 +892,19 @@ TEST(DeltaReceiver, StateBytesAreCheckedVersionedAndWrittenAtomically) {
     EXPECT_EQ(files, 1u);
     EXPECT_THROW(ex::write_receiver_state(dir.path + "/no/such/dir/rx.state", state), crmap::IoError);
     EXPECT_THROW(ex::read_receiver_state(dir.path + "/missing"), crmap::IoError);
+    // Bounded: a directory, a file over the bound and an endless device are refused by name.
+    auto refusal = [](const std::string& p, std::size_t max_bytes) {
+        try {
+            ex::read_receiver_state(p, max_bytes);
+        } catch (const crmap::IoError& err) {
+            return std::string(err.what());
+        }
+        return std::string("read");
+    };
+    EXPECT_NE(refusal(dir.path, ex::kDefaultMaxStateBytes).find("is a directory"), std::string::npos);
+    EXPECT_NE(refusal(path, state.size() - 1).find("more than the"), std::string::npos);
+    EXPECT_EQ(ex::read_receiver_state(path, state.size()), state);
+    EXPECT_NE(refusal("/dev/zero", 1 << 20).find("more than the 1048576 bytes"), std::string::npos);
 }
 
 // Version-2 packets (no session) are authentic but refused: with no session a receiver could not tell
@@ -1227,6 +1240,11 @@ TEST(Udp, UdpAndSimulatedLinksShareThePacketLinkShape) {
     EXPECT_DOUBLE_EQ(sim.time_s(), 1.0 * double(r.packets.size()) + 0.3);
     EXPECT_THROW(rx.set_max_packets(0), crmap::ConfigError);
     EXPECT_THROW(ex::UdpLink({"127.0.0.1", 0}, {{"no.such.host.invalid", 9}}), crmap::ConfigError);
+    // A negative timeout waits for nothing on every link (poll(2) would take it as forever).
+    const auto t0 = std::chrono::steady_clock::now();
+    EXPECT_TRUE(rx.receive(-5).empty());
+    EXPECT_TRUE(sim.receive(-5).empty());
+    EXPECT_LT(std::chrono::steady_clock::now() - t0, std::chrono::seconds(5));
 }
 
 TEST(Udp, MulticastGroupOnLoopback) {

@@ -19,8 +19,8 @@ public:
     /// Hands one packet to the link. Throws what the transport throws (ConfigError for a packet it
     /// cannot carry, IoError or BackendError when the system refuses).
     virtual void send(const std::vector<std::uint8_t>& packet) = 0;
-    /// The packets that arrive within timeout_ms (0: those already there), in arrival order; a link
-    /// may return as soon as it has some.
+    /// The packets that arrive within timeout_ms (0 or less: those already there), in arrival order; a
+    /// link may return as soon as it has some.
     virtual std::vector<std::vector<std::uint8_t>> receive(int timeout_ms) = 0;
 };
 

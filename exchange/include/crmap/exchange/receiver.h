@@ -159,8 +159,13 @@ private:
 /// the same directory, fsync, rename over `path`, fsync of the directory. Throws IoError naming the
 /// path and the failed step; `path` then still holds its previous content.
 void write_receiver_state(const std::string& path, const std::vector<std::uint8_t>& bytes);
-/// Reads the bytes write_receiver_state wrote (they are checked by restore_state). Throws IoError.
-std::vector<std::uint8_t> read_receiver_state(const std::string& path);
+/// Default of read_receiver_state's max_bytes: 64 MiB hold some 61,000 origins at the default window
+/// and 64 retired sessions (1,100 bytes each), or 509 at the largest window.
+constexpr std::size_t kDefaultMaxStateBytes = std::size_t(64) << 20;
+/// Reads the bytes write_receiver_state wrote (they are checked by restore_state), at most max_bytes of
+/// them. Throws IoError naming the path and what is wrong (cannot open, a directory, larger than
+/// max_bytes, a read error), so a wrong path cannot exhaust memory.
+std::vector<std::uint8_t> read_receiver_state(const std::string& path, std::size_t max_bytes = kDefaultMaxStateBytes);
 
 }  // namespace exchange
 }  // namespace crmap

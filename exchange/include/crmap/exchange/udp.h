@@ -46,7 +46,7 @@ public:
     std::size_t set_receive_buffer(std::size_t bytes);
     /// Sends one datagram (at most 65,507 bytes; throws ConfigError beyond, IoError on failure).
     void send_to(const std::vector<std::uint8_t>& packet, const UdpEndpoint& to);
-    /// Datagrams that arrive within timeout_ms (0: only those already queued), up to max_packets.
+    /// Datagrams that arrive within timeout_ms (0 or less: only those already queued), up to max_packets.
     std::vector<std::vector<std::uint8_t>> receive(int timeout_ms, std::size_t max_packets = 1024);
 
 private:
