@@ -97,9 +97,11 @@ Command add_exchange_relay_command(CLI::App& app) {
     cmd->add_option("--max-time", o.max_time_s, "Exit after this long (s; 0: never)")->capture_default_str();
     cmd->add_option("--max-queue-packets", o.relay.max_queue_packets,
                           "Copies held back by delays per destination, at most (more are dropped and counted)")
-        ->capture_default_str();
+        ->capture_default_str()
+        ->check(kCount);
     cmd->add_option("--max-queue-bytes", o.relay.max_queue_bytes, "Bytes held back by delays per destination, at most")
-        ->capture_default_str();
+        ->capture_default_str()
+        ->check(kCount);
     return {cmd, [opt] { return run_exchange_relay(*opt); }};
 }
 

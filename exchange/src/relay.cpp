@@ -1,6 +1,10 @@
 // The fault-injecting UDP relay (relay.h).
 #include "crmap/exchange/relay.h"
 
+#include <arpa/inet.h>
+#include <ifaddrs.h>
+#include <netinet/in.h>
+
 #include <string>
 
 #include "crmap/errors.h"
@@ -18,6 +22,23 @@ void RelayOptions::validate() const {
     faults.validate();
 }
 
+namespace {
+// Whether a dotted IPv4 address is one of this machine's (any interface's, loopback included).
+bool is_own_address(const std::string& host) {
+    in_addr a{};
+    if (::inet_pton(AF_INET, host.c_str(), &a) != 1) return false;
+    if ((ntohl(a.s_addr) >> 24) == 127) return true;
+    ifaddrs* list = nullptr;
+    if (::getifaddrs(&list) != 0) return false;
+    bool own = false;
+    for (const ifaddrs* i = list; i && !own; i = i->ifa_next)
+        if (i->ifa_addr && i->ifa_addr->sa_family == AF_INET)
+            own = reinterpret_cast<const sockaddr_in*>(i->ifa_addr)->sin_addr.s_addr == a.s_addr;
+    ::freeifaddrs(list);
+    return own;
+}
+}  // namespace
+
 UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std::chrono::steady_clock::now()) {
     options_.validate();
     // Resolve now: a destination that cannot be reached by name fails at start, not at the first packet.
@@ -25,6 +46,12 @@ UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std:
     options_.listen = resolve_endpoint(options_.listen);
     socket_ = std::make_unique<UdpSocket>(options_.listen, options_.broadcast);
     socket_->set_receive_buffer(options_.receive_buffer_bytes);
+    // A destination that is the relay's own socket would send every datagram back to it, forever.
+    const UdpEndpoint self = socket_->local();
+    for (const UdpEndpoint& e : options_.forward_to)
+        if (e.port == self.port && (e.host == self.host || (self.host == "0.0.0.0" && is_own_address(e.host))))
+            throw ConfigError("relay: destination " + e.host + ":" + std::to_string(e.port) +
+                              " is the relay's own listening socket; every datagram would come back to it");
     for (std::size_t i = 0; i < options_.forward_to.size(); ++i) {
         ChannelOptions link = options_.faults;
         link.seed = options_.faults.seed + i;

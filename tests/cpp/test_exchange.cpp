@@ -1334,6 +1334,24 @@ TEST(UdpRelay, DelayQueueIsBoundedAndBadHostsFailAtStart) {
     named.forward_to = {rx.local()};
     named.max_queue_bytes = 0;
     EXPECT_THROW(ex::UdpRelay{named}, crmap::ConfigError);
+    // A destination that is the relay's own socket (the same address, or any of this machine's on a
+    // socket bound to all of them) would loop every datagram back: refused at start.
+    std::uint16_t port = 0;
+    {
+        ex::UdpSocket probe({"127.0.0.1", 0});
+        port = probe.local().port;
+    }
+    for (const char* listen : {"127.0.0.1", "0.0.0.0"}) {
+        ex::RelayOptions loop;
+        loop.listen = {listen, port};
+        loop.forward_to = {rx.local(), {"127.0.0.1", port}};
+        try {
+            ex::UdpRelay relay(loop);
+            ADD_FAILURE() << "a relay forwarding to itself was made, listening on " << listen;
+        } catch (const crmap::ConfigError& e) {
+            EXPECT_NE(std::string(e.what()).find("own listening socket"), std::string::npos) << e.what();
+        }
+    }
 }
 
 #ifdef CRMAP_CLI_PATH
