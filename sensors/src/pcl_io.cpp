@@ -148,6 +148,7 @@ struct PlyHeader {
     unsigned long long cols = 0, rows = 0;
     bool have_cols = false, have_rows = false;
     std::size_t organised_line = 0;
+    bool ascii = false;
 };
 
 // One "property" line of the current element: the least bytes it adds to a record (binary: its size,
@@ -209,6 +210,7 @@ PlyHeader read_ply_header(const std::string& bytes, const std::string& path) {
             if (tok.size() != 3 || (tok[1] != "ascii" && tok[1] != "binary_little_endian" && tok[1] != "binary_big_endian"))
                 detail::fail_line(path, line_no, "format must be ascii, binary_little_endian or binary_big_endian and a version");
             ascii = tok[1] == "ascii";
+            h.ascii = ascii;
             have_format = true;
         } else if (tok[0] == "element") {
             unsigned long long n = 0;
@@ -263,11 +265,11 @@ void check_ply_colours(const PlyHeader& h, const std::string& path) {
     }
 }
 
-// The PLY header's claims, checked against the bytes after it before PCL allocates for them: every
+// The PLY header's claims, checked against the bytes after it before PCL allocates for them (returned): every
 // element's count × the least bytes one of its records takes must fit what follows the header (and an
 // element with records has properties); PCL asserts (an abort) or allocates num_cols × num_rows
 // whatever the vertex count says, so they must agree.
-void check_ply_header(const std::string& bytes, const std::string& path) {
+PlyHeader check_ply_header(const std::string& bytes, const std::string& path) {
     const PlyHeader h = read_ply_header(bytes, path);
     if (!h.have_vertex) detail::fail_line(path, h.end_line, "no vertex element");
     check_ply_colours(h, path);
@@ -298,12 +300,54 @@ void check_ply_header(const std::string& bytes, const std::string& path) {
                                        std::to_string(e.min_bytes) + " bytes; the " + std::to_string(left) +
                                        " bytes after the header cannot hold them");
     }
+    return h;
+}
+
+// An ascii PLY's vertex values, each a number: PCL's reader takes "five" or "1e999" as NaN, which the
+// frontends then skip as a missing point (silent garbage). The elements before the vertices take a line
+// per record; the vertex element has no lists (read_ply_property), so each of its lines holds one value
+// per property.
+void check_ply_ascii_values(const std::string& bytes, const PlyHeader& h, const std::string& path) {
+    std::size_t pos = h.data_offset, line_no = h.end_line;
+    auto next_line = [&](std::string& line) {
+        if (pos >= bytes.size()) return false;
+        const std::size_t eol = bytes.find('\n', pos);
+        line = bytes.substr(pos, (eol == std::string::npos ? bytes.size() : eol) - pos);
+        pos = eol == std::string::npos ? bytes.size() : eol + 1;
+        if (!line.empty() && line.back() == '\r') line.pop_back();
+        ++line_no;
+        return true;
+    };
+    std::string line;
+    for (const PlyHeader::Element& e : h.elements) {
+        if (e.name != "vertex") {
+            for (std::uint64_t k = 0; k < e.count; ++k)
+                if (!next_line(line)) detail::fail_line(path, line_no + 1, "end of file in element " + e.name);
+            continue;
+        }
+        for (std::uint64_t k = 0; k < e.count; ++k) {
+            if (!next_line(line))
+                detail::fail_line(path, line_no + 1, "end of file after " + std::to_string(k) + " of " + std::to_string(e.count) + " vertices");
+            const auto tok = detail::split_ws(line);
+            if (tok.size() != h.vertex_props.size())
+                detail::fail_line(path, line_no, "expected " + std::to_string(h.vertex_props.size()) + " vertex values, found " +
+                                                     std::to_string(tok.size()));
+            for (const std::string& t : tok) {
+                double v;
+                if (!detail::parse_double(t, &v))
+                    detail::fail_line(path, line_no, "'" + detail::quoted_text(t) + "' is not a number (or overflows a double)");
+            }
+        }
+        return;
+    }
 }
 
 }  // namespace
 
 PointCloudXYZ read_ply(const std::string& path) {
-    check_ply_header(detail::read_whole_file(path), path);
+    const std::string bytes = detail::read_whole_file(path);
+    const PlyHeader header = check_ply_header(bytes, path);
+    if (header.ascii) check_ply_ascii_values(bytes, header, path);
     pcl::PCLPointCloud2 blob;
     Eigen::Vector4f origin;
     Eigen::Quaternionf orientation;

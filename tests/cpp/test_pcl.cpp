@@ -361,6 +361,20 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     EXPECT_THROW(cs::read_ply(dir + "/t.ply"), crmap::FormatError);
     write_bytes(dir + "/z.ply", "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n");
     expect_ply_error(dir + "/z.ply", "no 'z' property");
+    // ascii values that are not numbers, or overflow, are named where they are (PCL read them as NaN, a
+    // point the frontends then skip); "nan", as PCL writes a missing point, is a number.
+    const std::string vertices = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n";
+    write_bytes(dir + "/w.ply", vertices + "1 2 3\nfive 5 6\n");
+    expect_ply_error(dir + "/w.ply", "w.ply:9: 'five' is not a number");
+    write_bytes(dir + "/w.ply", vertices + "1e999 2 3\n4 5 6\n");
+    expect_ply_error(dir + "/w.ply", "w.ply:8: '1e999' is not a number (or overflows a double)");
+    write_bytes(dir + "/w.ply", vertices + "1 2 3\n4 5 6 7\n");
+    expect_ply_error(dir + "/w.ply", "w.ply:9: expected 3 vertex values, found 4");
+    write_bytes(dir + "/w.ply", vertices + "1 2 3\r\nnan nan nan\r\n");
+    cloud = cs::read_ply(dir + "/w.ply");
+    ASSERT_EQ(cloud.xyz.size(), 6u);
+    EXPECT_EQ(cloud.xyz[2], 3.0f);
+    EXPECT_TRUE(std::isnan(cloud.xyz[3]));
     // PCL takes its width and height from obj_info num_cols / num_rows (it aborts on fewer cells than
     // vertices and allocates their product when there are more), and sizes every vertex record by the
     // first vertex's list: both are refused before PCL reads.
