@@ -420,16 +420,46 @@ int drop_empty_face_element(const std::string& file) {
     return std::fclose(f) == 0 ? rc : -1;
 }
 
+// PCL's PLY writer refuses a cloud without points. An export of no voxels is a file of no vertices with
+// the properties of every other export: PCL writes one point, which is then cut off, its count set to 0
+// and the cloud's shape (obj_info num_cols 1, num_rows 1) dropped.
+int make_empty_ply(const std::string& file) {
+    std::string bytes;
+    try {
+        bytes = detail::read_whole_file(file);
+    } catch (const Error&) {
+        return -1;
+    }
+    const std::size_t end = bytes.find("end_header\n");
+    if (end == std::string::npos) return -1;
+    bytes.resize(end + std::strlen("end_header\n"));
+    for (const char* line : {"\nobj_info num_cols 1\n", "\nobj_info num_rows 1\n"}) {
+        const std::size_t at = bytes.find(line);
+        if (at != std::string::npos) bytes.erase(at, std::strlen(line) - 1);
+    }
+    const std::size_t count = bytes.find("\nelement vertex 1\n");
+    if (count == std::string::npos) return -1;
+    bytes.replace(count, std::strlen("\nelement vertex 1\n"), "\nelement vertex 0\n");
+    std::FILE* f = std::fopen(file.c_str(), "wb");
+    if (!f) return -1;
+    const bool written = std::fwrite(bytes.data(), 1, bytes.size(), f) == bytes.size();
+    return std::fclose(f) == 0 && written ? 0 : -1;
+}
+
 ExportStats export_ply(const Map& map, const std::string& path, const ExportOptions& options) {
     ExportStats stats;
-    const auto cloud = to_pcl_cloud_rgb(map, options, &stats);
+    auto cloud = to_pcl_cloud_rgb(map, options, &stats);
+    const bool empty = cloud.empty();
+    if (empty) cloud.push_back(PointCrmRgb{});
     pcl::PCLPointCloud2 blob;
     pcl::toPCLPointCloud2(cloud, blob);
     write_atomic(path, "export_ply", [&](const std::string& tmp) {
         pcl::PLYWriter writer;
         // Binary little-endian, no 'camera' element (a PCL extension other viewers do not expect).
-        const int rc = writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
-        return rc < 0 ? rc : drop_empty_face_element(tmp);
+        int rc = writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
+        if (rc >= 0) rc = drop_empty_face_element(tmp);
+        if (rc >= 0 && empty) rc = make_empty_ply(tmp);
+        return rc;
     });
     return stats;
 }

@@ -287,6 +287,30 @@ TEST(Pcl, ExportPlyColoursByMeanOrStd) {
     }
 }
 
+// A map with no voxels to export (empty, or none known) is a file of no vertices with the usual header,
+// read back as no points, as export_pcd's is (PCL's PLY writer refuses an empty cloud).
+TEST(Pcl, ExportsOfNoVoxelsAreFilesOfNoPoints) {
+    const std::string dir = crmap_test::temp_dir("pclempty");
+    const Map empty;
+    const Map full = scanned_map();
+    EXPECT_EQ(cs::export_ply(empty, dir + "/e.ply").points, 0u);
+    EXPECT_EQ(cs::read_ply(dir + "/e.ply").size(), 0u);
+    // The same properties as a map's export, no vertices.
+    const std::string text = slurp(dir + "/e.ply"), full_text = (cs::export_ply(full, dir + "/f.ply"), slurp(dir + "/f.ply"));
+    auto property_lines = [](const std::string& t) {
+        std::string out;
+        std::istringstream in(t.substr(0, t.find("end_header")));
+        for (std::string line; std::getline(in, line);)
+            if (line.rfind("property ", 0) == 0 || line.rfind("format ", 0) == 0) out += line + "\n";
+        return out;
+    };
+    EXPECT_EQ(property_lines(text), property_lines(full_text));
+    EXPECT_NE(text.find("\nelement vertex 0\n"), std::string::npos) << text;
+    EXPECT_EQ(text.size(), text.find("end_header\n") + 11);
+    EXPECT_EQ(cs::export_pcd(empty, dir + "/e.pcd").points, 0u);
+    EXPECT_EQ(cs::read_pcd(dir + "/e.pcd").size(), 0u);
+}
+
 // A failed export leaves the previous file and no temporary; a successful one replaces it whole.
 TEST(Pcl, ExportsAreAtomic) {
     const Map map = scanned_map();
