@@ -8,7 +8,9 @@
 #include <cmath>
 #include <cstring>
 #include <mutex>
+#include <set>
 #include <sstream>
+#include <tuple>
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
@@ -483,6 +485,16 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
         if (!(std::abs(double(v.i)) < detail::kMaxIndex && std::abs(double(v.j)) < detail::kMaxIndex &&
               std::abs(double(v.k)) < detail::kMaxIndex))
             throw ConfigError("set_belief: voxel outside the map's index range");
+    impl().sync_host();
+    if (const std::size_t budget = impl().options.max_voxels) {  // the budget, as integration keeps it
+        std::set<std::tuple<std::int32_t, std::int32_t, std::int32_t>> fresh;
+        auto acc = impl().index->getConstUnsafeAccessor();
+        for (const VoxelIndex& v : voxels)
+            if (!acc.isValueOn(openvdb::Coord(v.i, v.j, v.k))) fresh.insert({v.i, v.j, v.k});
+        if (impl().size() + fresh.size() > budget)
+            throw CapacityError("set_belief: map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
+                                std::to_string(impl().size()) + " and these voxels would add " + std::to_string(fresh.size()));
+    }
     impl().release_device();
     std::vector<float> p(static_cast<std::size_t>(n));
     for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);

@@ -164,6 +164,21 @@ TEST(Map, AMovedFromMapIsRefusedUntilAssigned) {
     EXPECT_TRUE(crmap_test::snapshot(a) == before);
 }
 
+// set_belief keeps the voxel budget as integration does: new voxels beyond it are refused whole.
+TEST(Map, SetBeliefKeepsTheVoxelBudget) {
+    MapOptions o;
+    o.max_voxels = 2;
+    Map map(o);
+    std::vector<float> belief(std::size_t(map.levels()), 1.0f);
+    EXPECT_THROW(map.set_belief({{0, 0, 0}, {1, 0, 0}, {2, 0, 0}}, belief.data()), crmap::CapacityError);
+    EXPECT_EQ(map.num_voxels(), 0u);
+    map.set_belief({{0, 0, 0}, {1, 0, 0}, {1, 0, 0}}, belief.data());
+    EXPECT_EQ(map.num_voxels(), 2u);
+    map.set_belief({{1, 0, 0}}, belief.data());  // stored already: no new voxel
+    EXPECT_THROW(map.set_belief({{5, 0, 0}}, belief.data()), crmap::CapacityError);
+    EXPECT_EQ(map.num_voxels(), 2u);
+}
+
 TEST(Map, CopyIsDeep) {
     Map a = mapped_room();
     Map b = a;

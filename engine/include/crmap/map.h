@@ -219,7 +219,8 @@ public:
     /// Sets the belief of every voxel in `voxels` (creating those not stored) to `belief`, `levels`
     /// masses that are finite, ≥ 0 and of positive sum; they are renormalised and floored as updates
     /// are (crm.md §4), and the cached mean and variance refreshed. For imports and tests. Throws
-    /// ConfigError (naming the first bad mass or voxel) and changes nothing.
+    /// ConfigError (naming the first bad mass or voxel), or CapacityError when the new voxels would
+    /// exceed MapOptions::max_voxels, and changes nothing.
     void set_belief(const std::vector<VoxelIndex>& voxels, const float* belief);
 
     /// Calls fn once per stored voxel, in a deterministic order (OpenVDB leaf order).
