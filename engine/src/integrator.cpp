@@ -64,6 +64,11 @@ Integrator::Integrator(Map& map, IntegratorOptions options)
       options_(std::move(options)),
       batch_(std::make_unique<detail::Batch>()),
       frame_(std::make_unique<detail::FrameEvidence>()) {
+    if (options_.backend != Backend::Sequential && options_.backend != Backend::Cpu && options_.backend != Backend::OpenCL &&
+        options_.backend != Backend::Auto)
+        throw ConfigError("IntegratorOptions::backend: " + std::to_string(int(options_.backend)) + " is not a Backend");
+    if (options_.pose_samples != SampleCombination::Marginal && options_.pose_samples != SampleCombination::Tempered)
+        throw ConfigError("IntegratorOptions::pose_samples: " + std::to_string(int(options_.pose_samples)) + " is not a SampleCombination");
     backend_ = options_.backend;
     if (backend_ == Backend::OpenCL) {
         opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
@@ -283,6 +288,18 @@ IntegrationStats Integrator::integrate(const std::vector<RayInput>& rays, bool r
     const detail::OpenClBackend::Transfers moved_before = opencl_ ? opencl_->transfers() : detail::OpenClBackend::Transfers{};
     auto& impl = detail::MapAccess::impl(map_);
     for (std::size_t n = 0; n < rays.size(); ++n) validate_ray(rays[n], n, impl.options.voxel_size_m);
+    // A pose-sample group's weights are a distribution over the poses: they sum to 1 (to the rounding
+    // of a sum of doubles; 1e-9 is far above it and far below any weight that matters).
+    for (std::size_t n = 0; n < rays.size();) {
+        std::size_t end = n + 1;
+        double sum = rays[n].weight;
+        if (rays[n].group != 0)
+            for (; end < rays.size() && rays[end].group == rays[n].group; ++end) sum += rays[end].weight;
+        if (rays[n].group != 0 && !(std::fabs(sum - 1.0) <= 1e-9))
+            throw ConfigError("rays[" + std::to_string(n) + ".." + std::to_string(end - 1) + "]: the weights of pose-sample group " +
+                              std::to_string(rays[n].group) + " sum to " + std::to_string(sum) + ", not 1");
+        n = end;
+    }
     check_budget(impl, rays);
 
     IntegrationStats stats;

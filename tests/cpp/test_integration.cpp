@@ -234,7 +234,7 @@ TEST(Integration, BadInputThrowsAndLeavesTheMapUnchanged) {
     LidarModel bad_model;
     bad_model.sigma_m = -1.0;
     EXPECT_THROW(crmap::sensors::integrate_points(integ, PointSpan(pts, 2), {0, 0, 1}, bad_model), crmap::ConfigError);
-    EXPECT_THROW(crmap::sensors::integrate_points(integ, PointSpan(pts, 0), {0, 0, 1}, LidarModel{}), crmap::ConfigError);
+    EXPECT_EQ(crmap::sensors::integrate_points(integ, PointSpan(pts, 0), {0, 0, 1}, LidarModel{}).rays, 0u);  // nothing seen
     EXPECT_THROW(crmap::sensors::integrate_points(integ, PointSpan(pts, 2), {std::nan(""), 0, 1}, LidarModel{}),
                  crmap::ConfigError);
     crmap::Pose T;
@@ -255,7 +255,24 @@ TEST(Integration, BadInputThrowsAndLeavesTheMapUnchanged) {
     rays[1].model.spurious = 1e-3;
     rays[2].direction_world = {1, 1, 0};
     EXPECT_THROW(integ.integrate(rays), crmap::ConfigError);
+    rays[2].direction_world = {1, 0, 0};
+    // Pose samples whose weights are not a distribution.
+    for (auto& r : rays) {
+        r.group = 7;
+        r.weight = 0.6;
+    }
+    EXPECT_THROW(integ.integrate(rays), crmap::ConfigError);
     EXPECT_TRUE(crmap_test::snapshot(s.map) == before);
+    rays[0].weight = rays[1].weight = 0.25;
+    rays[2].weight = 0.5;
+    integ.integrate(rays);  // now they are
+    // Options that are no enumerator.
+    crmap::IntegratorOptions o;
+    o.backend = crmap::Backend(9);
+    EXPECT_THROW(crmap::Integrator(s.map, o), crmap::ConfigError);
+    o = crmap::IntegratorOptions{};
+    o.pose_samples = crmap::SampleCombination(9);
+    EXPECT_THROW(crmap::Integrator(s.map, o), crmap::ConfigError);
 }
 
 TEST(Integration, AVoxelBudgetStopsTheCallBeforeItChangesAnything) {

@@ -108,7 +108,8 @@ struct RayInput {
     /// 0: an independent ray. Otherwise consecutive rays with the same group are the pose samples of
     /// one measurement, combined per IntegratorOptions::pose_samples into one update per voxel.
     std::uint32_t group = 0;
-    /// The sample's weight ω_j within its group (> 0; a group's weights sum to 1).
+    /// The sample's weight ω_j within its group (> 0; a group's weights sum to 1 within 1e-9, else
+    /// integrate() throws ConfigError).
     double weight = 1.0;
 };
 
