@@ -1,6 +1,8 @@
 """Quaternion and roll-pitch-yaw helpers (crmap.transforms) against known rotations, the Hamilton
 product, round trips and both component orders; poses as users have them (a quaternion printed to 4
 decimals, a float32 matrix) through the bindings."""
+import warnings
+
 import numpy as np
 import pytest
 
@@ -89,6 +91,19 @@ def test_unnormalised_quaternions_are_normalised():
                                atol=1e-15)
     np.testing.assert_allclose(crmap.pose_from_quaternion([0, 0, 0], -q), crmap.pose_from_quaternion([0, 0, 0], q),
                                atol=1e-15)
+    # Components whose squares overflow or vanish are the same rotation, without a NumPy warning.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for factor in (1e200, 1e-200):
+            np.testing.assert_allclose(crmap.pose_from_quaternion([0, 0, 0], factor * q),
+                                       crmap.pose_from_quaternion([0, 0, 0], q), atol=1e-15)
+
+
+def test_quaternion_from_pose_refuses_a_4x4_that_is_not_a_pose():
+    T = crmap.pose_from_quaternion([1, 2, 3], [0, 0, S45, S45])
+    T[3] = [1, 2, 3, 4]
+    with pytest.raises(crmap.ConfigError, match="last row"):
+        crmap.quaternion_from_pose(T)
 
 
 def test_roll_pitch_yaw_about_the_fixed_axes():

@@ -54,9 +54,15 @@ def pose_from_quaternion(translation, quaternion, order="xyzw"):
     _check_order(order)
     q = _vector(quaternion, 4, "quaternion")
     x, y, z, w = q if order == "xyzw" else (q[1], q[2], q[3], q[0])
-    n = np.sqrt(w * w + x * x + y * y + z * z)
-    if not n > 1e-12:
+    scale = max(abs(x), abs(y), abs(z), abs(w))
+    if not scale > 0.0:
         raise ConfigError(f"quaternion: must not be zero, got {q.tolist()}")
+    with np.errstate(over="ignore", under="ignore"):
+        n = np.sqrt(w * w + x * x + y * y + z * z)
+    if not (np.isfinite(n) and n > 1e-100):
+        # Squares that overflow (components of 1e200) or vanish: scaled by the largest component first.
+        x, y, z, w = x / scale, y / scale, z / scale, w / scale
+        n = np.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     R = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -76,6 +82,8 @@ def quaternion_from_pose(T, order="xyzw"):
         raise ConfigError(f"T: expected shape (4, 4), (3, 4) or (3, 3), got {M.shape}")
     if not np.all(np.isfinite(M)):
         raise ConfigError("T: entries must be finite")
+    if M.shape == (4, 4) and not np.array_equal(M[3], [0.0, 0.0, 0.0, 1.0]):
+        raise ConfigError(f"T: the last row of a 4×4 pose must be [0 0 0 1], got {M[3].tolist()}")
     R = M[:3, :3]
     deviation = float(np.max(np.abs(R.T @ R - np.eye(3))))
     det = float(np.linalg.det(R))
