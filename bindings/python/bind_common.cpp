@@ -112,7 +112,9 @@ std::string shape_of(const py::array& a) {
 py::array float_array(const py::handle& obj, const char* name, py::ssize_t rows, py::ssize_t cols) {
     py::array a = py::array::ensure(obj);
     if (!a) throw py::type_error(std::string(name) + ": expected a NumPy array or array-like of numbers");
-    const bool f32 = a.dtype().is(py::dtype::of<float>()), f64 = a.dtype().is(py::dtype::of<double>());
+    // Either byte order (a big-endian '>f8' is float64 too): ensure() below converts to the native one.
+    const bool is_float = a.dtype().kind() == 'f';
+    const bool f32 = is_float && a.dtype().itemsize() == 4, f64 = is_float && a.dtype().itemsize() == 8;
     if (!f32 && !f64)
         throw py::type_error(std::string(name) + ": dtype " + std::string(py::str(a.dtype())) +
                              " is not supported; pass float32 or float64");
@@ -126,8 +128,8 @@ py::array float_array(const py::handle& obj, const char* name, py::ssize_t rows,
             want << '(' << (rows < 0 ? std::string("N") : std::to_string(rows)) << ", " << cols << ')';
         throw py::value_error(std::string(name) + ": expected shape " + want.str() + ", got " + shape_of(a));
     }
-    if (f32) return py::array_t<float, py::array::c_style>::ensure(a);
-    return py::array_t<double, py::array::c_style>::ensure(a);
+    if (f32) return py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(a);
+    return py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
 }
 
 crmap::PointSpan span_of(const py::array& a) {
@@ -160,7 +162,7 @@ crmap::Pose pose_arg(const py::handle& obj, const char* name) {
 py::array_t<float, py::array::c_style> image_arg(const py::handle& obj, const char* name) {
     py::array a = py::array::ensure(obj);
     if (!a) throw py::type_error(std::string(name) + ": expected a NumPy array");
-    if (!a.dtype().is(py::dtype::of<float>()) && !a.dtype().is(py::dtype::of<double>()))
+    if (a.dtype().kind() != 'f' || (a.dtype().itemsize() != 4 && a.dtype().itemsize() != 8))
         throw py::type_error(std::string(name) + ": dtype " + std::string(py::str(a.dtype())) + " is not supported; pass float32 or float64");
     if (a.ndim() != 2) throw py::value_error(std::string(name) + ": expected shape (H, W), got " + shape_of(a));
     return py::array_t<float, py::array::c_style | py::array::forcecast>::ensure(a);

@@ -11,13 +11,21 @@ namespace crmap_py {
 
 namespace {
 
+// A keyword given as a number (a TypeError naming it otherwise, not pybind11's "Unable to cast").
+double number_arg(const py::object& value, const char* name) {
+    if (py::isinstance<py::bool_>(value) || !(py::isinstance<py::float_>(value) || py::isinstance<py::int_>(value) ||
+                                               py::hasattr(value, "__float__")))
+        throw py::type_error(std::string(name) + ": expected a number, got " + std::string(py::str(value.get_type().attr("__name__"))));
+    return py::float_(value).cast<double>();
+}
+
 crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, const py::object& free_,
                                   const py::object& unknown, const py::object& level) {
     crmap::StateThresholds t = map.options().state;
-    if (!level.is_none()) t.occupied_level = level.cast<double>();
-    if (!occ.is_none()) t.occupied_probability = occ.cast<double>();
-    if (!free_.is_none()) t.free_probability = free_.cast<double>();
-    if (!unknown.is_none()) t.unknown_std_fraction = unknown.cast<double>();
+    if (!level.is_none()) t.occupied_level = number_arg(level, "occupied_level");
+    if (!occ.is_none()) t.occupied_probability = number_arg(occ, "occupied_probability");
+    if (!free_.is_none()) t.free_probability = number_arg(free_, "free_probability");
+    if (!unknown.is_none()) t.unknown_std_fraction = number_arg(unknown, "unknown_std_fraction");
     return t;
 }
 

@@ -48,6 +48,24 @@ def test_queries_have_documented_shapes_and_dtypes():
     assert m.index_of(np.array([[0.049, 0.05, -0.051]])).tolist() == [[0, 1, -1]]
 
 
+def test_float_arrays_of_either_byte_order_are_the_same_points():
+    m = crmap.Map()
+    pts = wall_scan(20)
+    m.integrate_points(pts.astype(">f8"), np.zeros(3).astype(">f4"), crmap.LidarModel())
+    native = crmap.Map()
+    native.integrate_points(pts, np.zeros(3), crmap.LidarModel())
+    assert same(snapshot(m), snapshot(native))
+    assert np.array_equal(m.mean(pts.astype(">f4")), m.mean(pts.astype(np.float32)))
+
+
+def test_a_threshold_that_is_not_a_number_is_a_type_error_naming_it():
+    m = crmap.Map()
+    for name in ("free_probability", "occupied_probability", "occupied_level", "unknown_std_fraction"):
+        with pytest.raises(TypeError, match=name + ": expected a number, got str"):
+            m.state(np.zeros((1, 3)), **{name: "a"})
+    assert m.state(np.zeros((1, 3)), free_probability=np.float32(0.1)).shape == (1,)
+
+
 @pytest.mark.parametrize(
     "bad, error",
     [
