@@ -138,9 +138,10 @@ void bind_dataset(py::module_& m) {
              py::arg("stride") = crmap::sensors::DepthImageOptions{}.stride, py::arg("origin_world") = vec3_tuple(crmap::sensors::DatasetSpec{}.cloud_origin_world),
              py::arg("middlebury_sgbm") = crmap::sensors::DatasetSpec{}.middlebury_sgbm)
         .def("__len__", [](const crmap::sensors::FrameSource& s) { return s.size; })
-        .def("__getitem__", [](const crmap::sensors::FrameSource& s, std::size_t i) {
-                 if (i >= s.size) throw py::index_error("frame index out of range");
-                 return s.frame(i);
+        .def("__getitem__", [](const crmap::sensors::FrameSource& s, py::ssize_t i) {
+                 const auto n = py::ssize_t(s.size);
+                 if (i < -n || i >= n) throw py::index_error("frame index " + std::to_string(i) + " out of range (" + std::to_string(n) + " frames)");
+                 return s.frame(std::size_t(i < 0 ? i + n : i));  // d[-1] is the last frame, as for any sequence
              }, py::arg("i"))
         .def_readonly("name", &crmap::sensors::FrameSource::name);
     m.attr("DATASET_FORMATS") = py::cast(crmap::sensors::dataset_formats());

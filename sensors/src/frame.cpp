@@ -93,6 +93,10 @@ const Format& check_inputs(const DatasetSpec& spec) {
     const std::size_t n = spec.inputs.size();
     if (it->many ? n == 0 : n != 1)
         throw ConfigError("format " + spec.format + ": expected " + it->what + ", got " + std::to_string(n) + " inputs");
+    if (spec.image.stride < 1)  // checked here, not at the first frame
+        throw ConfigError("format " + spec.format + ": image stride must be >= 1, got " + std::to_string(spec.image.stride));
+    if (spec.lidar) spec.lidar->validate();
+    if (spec.stereo) spec.stereo->validate();
     for (const std::string& in : spec.inputs) {
         std::error_code ec;  // a path that cannot be examined is left to the reader, as a missing one
         const bool folder = std::filesystem::is_directory(in, ec);

@@ -31,6 +31,12 @@ def test_a_points_file_is_one_frame_seen_from_its_origin(tmp_path):
     np.testing.assert_array_equal(f.T_world_sensor[:3, 3], [0.0, 0.0, 0.5])
     with pytest.raises(IndexError):
         d[1]
+    np.testing.assert_array_equal(d[-1].points_world, pts)  # negative indices count from the end
+    with pytest.raises(IndexError):
+        d[-2]
+    for stride in (0, -3):  # refused when the data set is opened, not at its first frame
+        with pytest.raises(crmap.ConfigError, match="image stride must be >= 1"):
+            crmap.Dataset("xyz", xyz, stride=stride)
     a, b = crmap.Map(voxel_size_m=0.25), crmap.Map(voxel_size_m=0.25)
     a.integrate_frame(f)
     b.integrate_points(pts, (0.0, 0.0, 0.5), f.lidar)
