@@ -203,6 +203,8 @@ ExchangeSimResult run_exchange_sim(const ExchangeSimOptions& o) {
 
 MessageSizeTable message_size_table(const ExchangeSimOptions& o) {
     o.validate();
+    if (o.data == "hku")  // planar scans are what the table compares: its formats carry 2-D laser scans
+        throw ConfigError("exchange-sim: the message-size table is made from a CARMEN log (intel, fr079 or a log's path), not hku");
     const auto scans = xsim::load_carmen_scans(o);
     Map map(xsim::map_options(o.voxel_size_m));
     Integrator integ(map);

@@ -46,6 +46,9 @@ def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
     for flag, value in (("--robots", "0"), ("--every", "0"), ("--drain", "-5"), ("--drain", "nan")):
         bad = subprocess.run([str(crmap_tool), "exchange-sim", flag, value], capture_output=True, text=True)
         assert bad.returncode == 1 and flag in bad.stderr, (flag, value, bad.stderr)
+    # The table compares formats of planar scans: the 3-D keyframes are named as the wrong input.
+    bad = subprocess.run([str(crmap_tool), "exchange-sim", "--data", "hku", "--table"], capture_output=True, text=True)
+    assert bad.returncode == 1 and "made from a CARMEN log" in bad.stderr, bad.stderr
 
 
 def test_exchange_sim_on_hku_keyframes(crmap_tool):

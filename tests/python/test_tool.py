@@ -472,6 +472,8 @@ def test_census_counts_every_factor_and_voxel_once(tmp_path, crmap_tool, hku_dir
     ["demo", "--synthetic", "--keyframes", "-2"],
     ["eval", "--seed", "-1"],
     ["exchange-relay", "--to", "127.0.0.1:9", "--repeats", "-1"],
+    ["exchange-relay", "--to", "127.0.0.1:9", "--max-queue-packets", "-1"],
+    ["exchange-relay", "--to", "127.0.0.1:9", "--max-queue-bytes", "-1"],
 ])
 def test_negative_counts_are_rejected_before_anything_runs(tmp_path, crmap_tool, args):
     r = subprocess.run([str(crmap_tool), *args], capture_output=True, text=True, cwd=tmp_path, timeout=60)
