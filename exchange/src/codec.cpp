@@ -37,6 +37,17 @@ std::uint32_t FactorCodec::encode(const crm_factor& f) const {
     return std::uint32_t(std::clamp(q, 1.0, double(infinite_code() - 1)));
 }
 
+std::uint32_t FactorCodec::encode(const crm_factor& f, double* owed) const {
+    const std::uint32_t nearest = encode(f);  // validates
+    if (nearest == 0 || nearest == infinite_code()) return nearest;  // L = 0 or ∞: exact (finite L never codes so)
+    const double log_l = std::log((double(f.a) + double(f.b)) / double(f.b)) + *owed;
+    const double q = std::nearbyint(log_l / step_) + double(unit_code());
+    const double clamped = std::clamp(q, 1.0, double(infinite_code() - 1));
+    const auto code = std::uint32_t(clamped);
+    *owed = clamped == q ? log_l - log_ratio(code) : 0.0;
+    return code;
+}
+
 double FactorCodec::log_ratio(std::uint32_t code) const {
     if (code >= num_codes()) throw FormatError("codec: code " + std::to_string(code) + " is beyond " + std::to_string(bits()) + " bits");
     if (code == 0) return -std::numeric_limits<double>::infinity();

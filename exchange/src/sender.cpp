@@ -81,14 +81,19 @@ void DeltaSender::packet_sent() {
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
     // Encode everything first, so a bad factor changes nothing. A voxel beyond the delta range is not
     // bad input but a map larger than packets can address: its evidence stays local and is counted.
+    // Within the call, each voxel's rounding is fed forward into its next factor (FactorCodec's error
+    // feedback): one frame's many weak factors on a voxel are not all rounded to L = 1 and lost.
     std::vector<std::uint32_t> codes(count);
     std::size_t out_of_range = 0;
+    std::unordered_map<std::uint64_t, double> owed;
     for (std::size_t n = 0; n < count; ++n) {
-        codes[n] = codec_.encode(factors[n].factor);
         if (!wire::in_delta_range(factors[n].voxel)) {
+            codes[n] = codec_.encode(factors[n].factor);  // validated all the same
             codes[n] = codec_.unit_code();
             ++out_of_range;
+            continue;
         }
+        codes[n] = codec_.encode(factors[n].factor, &owed[morton(factors[n].voxel)]);
     }
     stats_.factors_out_of_range += out_of_range;
     for (std::size_t n = 0; n < count; ++n) {

@@ -941,10 +941,11 @@ TEST(DeltaExchange, QuantisedFactorsStayCloseToExactProducts) {
     ASSERT_GE(runs_of_100.size(), 100u);
     const int n_levels = 50;
     const std::vector<float>& prior = a.prior_belief();
-    auto mean_after = [&](const std::vector<crm_factor>& run, const ex::FactorCodec* codec) {
+    auto mean_after = [&](const std::vector<crm_factor>& run, const ex::FactorCodec* codec, bool feedback = false) {
         std::vector<double> p(prior.begin(), prior.end());
+        double owed = 0.0;
         for (const crm_factor& f : run) {
-            const crm_factor g = codec ? codec->decode(codec->encode(f)) : f;
+            const crm_factor g = codec ? codec->decode(feedback ? codec->encode(f, &owed) : codec->encode(f)) : f;
             double s = 0.0;
             for (int j = 0; j < n_levels; ++j) {
                 p[std::size_t(j)] *= double(g.a) * (j / double(n_levels - 1)) + double(g.b);
@@ -956,20 +957,93 @@ TEST(DeltaExchange, QuantisedFactorsStayCloseToExactProducts) {
         for (int j = 0; j < n_levels; ++j) m += p[std::size_t(j)] * (j / double(n_levels - 1));
         return m;
     };
-    for (int bits : {6, 8}) {
-        const ex::FactorCodec codec(ex::CodecOptions{bits, 8.0});
-        double sum = 0.0, worst = 0.0;
-        const auto runs = double(runs_of_100.size());
-        for (const auto& run : runs_of_100) {
-            const double d = std::fabs(mean_after(run, &codec) - mean_after(run, nullptr));
-            sum += d;
-            worst = std::max(worst, d);
+    for (int bits : {6, 8})
+        for (const bool feedback : {false, true}) {
+            const ex::FactorCodec codec(ex::CodecOptions{bits, 8.0});
+            double sum = 0.0, worst = 0.0;
+            const auto runs = double(runs_of_100.size());
+            for (const auto& run : runs_of_100) {
+                const double d = std::fabs(mean_after(run, &codec, feedback) - mean_after(run, nullptr));
+                sum += d;
+                worst = std::max(worst, d);
+            }
+            std::printf("codes of %d bits%s: mean |d mean| %.2e, max %.2e over %zu voxels' first 100 factors\n", bits,
+                        feedback ? " with error feedback" : "", sum / runs, worst, runs_of_100.size());
+            EXPECT_LE(sum / runs, bits == 6 ? 3e-3 : 1e-3);
+            EXPECT_LE(worst, bits == 6 ? 1.5e-2 : 3e-3);
         }
-        std::printf("codes of %d bits: mean |d mean| %.2e, max %.2e over %zu voxels' first 100 factors\n", bits, sum / runs, worst,
-                    runs_of_100.size());
-        EXPECT_LE(sum / runs, bits == 6 ? 3e-3 : 1e-3);
-        EXPECT_LE(worst, bits == 6 ? 1.5e-2 : 3e-3);
+}
+
+// One dense frame end to end: a wall scanned with 861 rays at 0.1 m gives each voxel near it tens of
+// weak factors in one call; the receiver's map against the same factors applied exactly. Rounded to
+// the nearest code one by one they were lost together (max |Δ mean| 0.033 at 6 bits, 0.010 at 8); with
+// error feedback each voxel's sum of log L arrives to half a step (0.009 and 0.005 when written). The
+// bounds lie between the two.
+TEST(DeltaExchange, OneDenseFrameArrivesCloseToItsExactFactors) {
+    std::vector<double> wall;
+    for (int i = -20; i <= 20; ++i)
+        for (int k = -10; k <= 10; ++k) wall.insert(wall.end(), {2.0, 0.025 * i, 1.0 + 0.025 * k});
+    Map own(map_options());
+    Integrator integ(own);
+    std::vector<AppliedFactor> factors;
+    integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) { factors.insert(factors.end(), f, f + n); });
+    for (int scan = 0; scan < 2; ++scan)
+        crmap::sensors::integrate_points(integ, crmap::PointSpan(wall.data(), wall.size() / 3), {0.0, 0.0, 1.0},
+                                         crmap::sensors::LidarModel{});
+    for (const int bits : {6, 8}) {
+        ex::SenderOptions so;
+        so.origin = 1;
+        so.codec.code_bits = bits;
+        ex::DeltaSender sender(so, kKey);
+        sender.add(factors.data(), factors.size() / 2, 0.0);  // one call per scan, as a factor sink makes them
+        sender.add(factors.data() + factors.size() / 2, factors.size() - factors.size() / 2, 0.0);
+        Map got(map_options()), exact(map_options());
+        Integrator ig(got), ie(exact);
+        ex::DeltaReceiver rx(ig, team_receiver(), kKey);
+        for (const auto& p : sender.poll(0.0)) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+        rx.apply();
+        ie.apply_factors(factors.data(), factors.size());
+        double worst = 0.0;
+        exact.for_each_voxel([&](const crmap::VoxelView& v) {
+            const crmap::Vec3 c = exact.center_of(v.index);
+            float m = 0.0f;
+            got.mean(crmap::PointSpan(&c.x, 1), &m);
+            worst = std::max(worst, std::fabs(double(m) - double(v.mean)));
+        });
+        std::printf("one dense frame, %d-bit codes: max |d mean| %.4f over %zu voxels (%zu never sent: all their factors near L = 1)\n",
+                    bits, worst, exact.num_voxels(), exact.num_voxels() - got.num_voxels());
+        EXPECT_LE(worst, bits == 6 ? 0.02 : 0.007);
     }
+}
+
+// Error feedback keeps a voxel's sum of log L within half a step of the exact sum, however weak each
+// factor: a thousand factors of 0.3 steps each, which the nearest code rounds to L = 1 one by one.
+TEST(FactorCodec, ErrorFeedbackKeepsTheSumOfLogRatios) {
+    const ex::FactorCodec c(ex::CodecOptions{6, 8.0});
+    std::mt19937 rng(5);
+    std::uniform_real_distribution<double> weak(0.05, 0.45), any(-8.0, 8.0);
+    for (const bool mixed : {false, true}) {
+        double owed = 0.0, exact = 0.0, sent = 0.0, nearest = 0.0;
+        for (int n = 0; n < 1000; ++n) {
+            const double log_l = (mixed && n % 3 == 0 ? any(rng) : weak(rng) * c.step()) * (n % 7 == 0 ? -1.0 : 1.0);
+            const double l = std::exp(log_l);
+            const crm_factor f = l >= 1.0 ? crm_factor{float(1.0 - 1.0 / l), float(1.0 / l)} : crm_factor{float(l - 1.0), 1.0f};
+            const double f_log_l = std::log((double(f.a) + double(f.b)) / double(f.b));  // as the float factor holds it
+            exact += f_log_l;
+            sent += c.log_ratio(c.encode(f, &owed));
+            nearest += c.log_ratio(c.encode(f));
+            ASSERT_LE(std::fabs(owed), c.step() / 2 + 1e-12);
+            ASSERT_NEAR(sent + owed, exact, 1e-9);
+        }
+        EXPECT_LE(std::fabs(sent - exact), c.step() / 2 + 1e-9) << mixed;
+        if (!mixed) EXPECT_GT(std::fabs(nearest - exact), 100 * c.step());  // nearest codes lose them
+    }
+    double owed = 0.25;
+    EXPECT_EQ(c.encode({-1.0f, 1.0f}, &owed), 0u);  // exact codes leave what is owed
+    EXPECT_EQ(c.encode({1.0f, 0.0f}, &owed), c.infinite_code());
+    EXPECT_EQ(owed, 0.25);
+    EXPECT_EQ(c.encode({1.0f, 1e-30f}, &owed), c.infinite_code() - 1);  // clamped: nothing carried
+    EXPECT_EQ(owed, 0.0);
 }
 
 TEST(LossyChannel, LossRepeatsAndDuplicationMatchTheirRates) {

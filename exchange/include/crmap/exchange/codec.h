@@ -42,6 +42,11 @@ public:
 
     /// The nearest code of a factor (a + b ≥ 0, b ≥ 0, not both 0; throws ConfigError otherwise).
     std::uint32_t encode(const crm_factor& f) const;
+    /// The same with error feedback: the nearest code of log L + *owed_log_ratio, and *owed_log_ratio
+    /// becomes what that code leaves unsent (|·| ≤ step/2), so that a voxel's many weak factors, each
+    /// nearer L = 1 than the next code, still add up to the codes their sum of log L needs. L = 0 and
+    /// L = ∞ are exact and leave it as it is; a log L clamped to the grid's ends sets it to 0.
+    std::uint32_t encode(const crm_factor& f, double* owed_log_ratio) const;
     /// log L of a code: −∞ for 0, +∞ for infinite_code(). Throws FormatError for code ≥ num_codes().
     double log_ratio(std::uint32_t code) const;
     /// The factor of a code, scaled so that max(f(0), f(1)) = 1 (crm_scale_factor's rule, as K1's are).
