@@ -474,6 +474,7 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
 
 void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief) {
     const int n = levels();
+    if (belief == nullptr) throw ConfigError("set_belief: belief is null (expected " + std::to_string(n) + " masses)");
     double total = 0.0;
     for (int j = 0; j < n; ++j) {
         if (!(std::isfinite(belief[j]) && belief[j] >= 0.0f))

@@ -107,7 +107,6 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
     const bool is_scan = is_scan_packet(data, size);
     PacketStatus s = is_scan ? decode_scan_packet(data, size, key_, options_.tag_bytes, p.header, scan)
                              : decode_packet(data, size, key_, options_.tag_bytes, p);
-    if (s == PacketStatus::Applied && is_scan && !scan_handler_) s = PacketStatus::Unsupported;
     if (s == PacketStatus::Applied) {
         const std::uint16_t origin = p.header.origin;
         if (origin == options_.own_origin)
@@ -116,6 +115,8 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
             s = PacketStatus::UnknownOrigin;
         else if (p.header.resolution_tag != resolution_)
             s = PacketStatus::WrongResolution;
+        else if (is_scan && !scan_handler_)
+            s = PacketStatus::Unsupported;  // a teammate's scan this receiver cannot ray-cast
         else {
             Window& w = windows_[origin];  // team members only: bounded by the team
             const Seen seen = classify(w, p.header.session, p.header.sequence);

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <limits>
 #include <string>
+#include <utility>
 
 #include "crmap/errors.h"
 #include "crypto.h"
@@ -56,6 +57,16 @@ std::uint32_t random_session() {
 DeltaSender::DeltaSender(const SenderOptions& options, const TeamKey& key)
     : options_(options), key_(key), codec_((options.validate(), options.codec)), resolution_(resolution_tag(options.voxel_size_m)),
       session_(options.session != 0 ? options.session : random_session()), next_sequence_(options.first_sequence) {}
+
+namespace {
+SenderOptions with_voxel_size(SenderOptions o, double voxel_size_m) {
+    o.voxel_size_m = voxel_size_m;
+    return o;
+}
+}  // namespace
+
+DeltaSender::DeltaSender(const Map& map, SenderOptions options, const TeamKey& key)
+    : DeltaSender(with_voxel_size(std::move(options), map.voxel_size_m()), key) {}
 
 PacketHeader DeltaSender::next_header() const {
     PacketHeader h;

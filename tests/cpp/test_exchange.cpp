@@ -1129,8 +1129,8 @@ TEST(DeltaSender, EveryEntryFitsAPacketAndVoxelsBeyondTheDeltaRangeStayLocal) {
     Integrator ri(robot);
     ex::SenderOptions own;
     own.origin = 1;
-    own.voxel_size_m = 0.01;
-    ex::DeltaSender out(own, kKey);
+    ex::DeltaSender out(robot, own, kKey);  // the map's voxel size, not the options' 0.1 m
+    EXPECT_EQ(out.options().voxel_size_m, 0.01);
     ri.set_factor_sink([&](const AppliedFactor* a, std::size_t n) { out.add(a, n, 0.0); });
     const double edge_m = ex::kMaxDeltaIndex * 0.01;
     const double points[] = {edge_m + 0.3, 0.0, 0.0};
@@ -1205,6 +1205,16 @@ TEST(ScanMode, ScansTravelOnceAndNeverReachTheSink) {
     integ.set_factor_sink([&](const AppliedFactor*, std::size_t) { sink_called = true; });
     ex::DeltaReceiver rx(integ, team_receiver(), kKey);
     EXPECT_EQ(rx.receive(packets[0].data(), packets[0].size()), ex::PacketStatus::Unsupported);
+    // Whose scan it is comes first: one's own or a stranger's scan is counted as that, not as unsupported.
+    ex::ReceiverOptions own = team_receiver();
+    own.own_origin = 1;
+    ex::DeltaReceiver self(integ, own, kKey), outsider(integ, [] {
+        ex::ReceiverOptions o = team_receiver();
+        o.team = {2, 3};
+        return o;
+    }(), kKey);
+    EXPECT_EQ(self.receive(packets[0].data(), packets[0].size()), ex::PacketStatus::OwnOrigin);
+    EXPECT_EQ(outsider.receive(packets[0].data(), packets[0].size()), ex::PacketStatus::UnknownOrigin);
     ex::DeltaReceiver rx2(integ, team_receiver(), kKey);
     int handled = 0;
     rx2.set_scan_handler([&](std::uint16_t origin, const ex::PlanarScan& got) {

@@ -13,6 +13,7 @@
 #include "crmap/exchange/codec.h"
 #include "crmap/exchange/packet.h"
 #include "crmap/integrator.h"
+#include "crmap/map.h"
 
 namespace crmap {
 namespace exchange {
@@ -20,6 +21,8 @@ namespace exchange {
 /// The sender's settings.
 struct SenderOptions {
     std::uint16_t origin = 0;
+    /// The voxel size of the map whose factors are added: packets carry it, and receivers refuse a
+    /// packet of another size. DeltaSender(map, options, key) takes it from the map.
     double voxel_size_m = 0.1;
     CodecOptions codec;
     /// Whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll. At least the largest
@@ -64,7 +67,11 @@ struct SenderStats {
 /// 1 + age/ageing_s, the age of its oldest pending factor, so nothing starves.
 class DeltaSender {
 public:
+    /// Throws ConfigError for invalid options (SenderOptions::validate).
     DeltaSender(const SenderOptions& options, const TeamKey& key);
+    /// The sender of `map`'s evidence: options.voxel_size_m is replaced by the map's, so the two cannot
+    /// disagree (packets of a wrong size would be applied at the wrong scale by a receiver of that size).
+    DeltaSender(const Map& map, SenderOptions options, const TeamKey& key);
 
     /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s. Factors of
     /// voxels beyond the delta range are kept local and counted (SenderStats::factors_out_of_range),
