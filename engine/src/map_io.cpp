@@ -431,8 +431,8 @@ std::uint64_t verify_file(const Fd& fd, const std::string& path) {
     if (size < kTrailerSize || !read_at(fd.get(), trailer, kTrailerSize, off_t(size - kTrailerSize)) ||
         std::memcmp(trailer, kTrailerMagic, 8) != 0)
         throw FormatError("load " + path +
-                          ": no crmap checksum trailer at the end of the file (it is truncated, or was not written "
-                          "by crmap)");
+                          ": no crmap checksum trailer at the end of the file (it is truncated, has bytes appended, or "
+                          "was not written by crmap)");
     const std::uint64_t length = get_le64(trailer + 8);
     if (length != size - kTrailerSize)
         throw FormatError("load " + path + ": the trailer records " + std::to_string(length) + " bytes of map data but " +

@@ -115,7 +115,9 @@ void write_atomic(const std::string& path, const char* what, Write write) {
         throw;
     } catch (const std::exception& e) {  // pcl::IOException, std::bad_alloc
         std::remove(tmp.c_str());
-        throw IoError(std::string(what) + " " + path + ": cannot write " + tmp + ": " + e.what());
+        std::string why = e.what();
+        while (!why.empty() && (why[0] == ':' || why[0] == ' ')) why.erase(0, 1);  // PCL's messages begin with ": "
+        throw IoError(std::string(what) + " " + path + ": cannot write " + tmp + ": " + why);
     }
     if (std::rename(tmp.c_str(), path.c_str()) != 0) {
         const std::string reason = std::strerror(errno);
