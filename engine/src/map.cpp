@@ -419,26 +419,28 @@ std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const Po
 }  // namespace
 
 void Map::mean(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, impl(), points);
-    for (std::size_t n = 0; n < slots.size(); ++n)
-        out[n] = slots[n] < 0 ? impl().prior_mean : impl().mean[std::size_t(slots[n])];
+    const MapImpl& m = impl();
+    const auto slots = slots_of(*this, m, points);
+    for (std::size_t n = 0; n < slots.size(); ++n) out[n] = slots[n] < 0 ? m.prior_mean : m.mean[std::size_t(slots[n])];
 }
 
 void Map::std(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, impl(), points);
+    const MapImpl& m = impl();
+    const auto slots = slots_of(*this, m, points);
     std::vector<float> scratch(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n)
-        out[n] = std::sqrt(slots[n] < 0 ? impl().prior_var : impl().variance(std::size_t(slots[n]), scratch.data()));
+        out[n] = std::sqrt(slots[n] < 0 ? m.prior_var : m.variance(std::size_t(slots[n]), scratch.data()));
 }
 
 void Map::belief(const PointSpan& points, float* out) const {
-    const auto slots = slots_of(*this, impl(), points);
+    const MapImpl& m = impl();
+    const auto slots = slots_of(*this, m, points);
     const std::size_t n_levels = std::size_t(levels());
     for (std::size_t n = 0; n < slots.size(); ++n) {
         if (slots[n] < 0)
-            std::memcpy(out + n * n_levels, impl().prior.data(), n_levels * sizeof(float));
+            std::memcpy(out + n * n_levels, m.prior.data(), n_levels * sizeof(float));
         else
-            impl().read_belief(std::size_t(slots[n]), out + n * n_levels);
+            m.read_belief(std::size_t(slots[n]), out + n * n_levels);
     }
 }
 
@@ -459,7 +461,8 @@ void Map::state(const PointSpan& points, VoxelState* out) const { state(points, 
 
 void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds& t) const {
     t.validate();
-    const auto slots = slots_of(*this, impl(), points);
+    const MapImpl& m = impl();
+    const auto slots = slots_of(*this, m, points);
     std::vector<float> belief(static_cast<std::size_t>(levels()));
     for (std::size_t n = 0; n < slots.size(); ++n) {
         if (slots[n] < 0) {
@@ -467,8 +470,8 @@ void Map::state(const PointSpan& points, VoxelState* out, const StateThresholds&
             continue;
         }
         const auto s = std::size_t(slots[n]);
-        impl().read_belief(s, belief.data());
-        out[n] = classify(belief.data(), std::sqrt(impl().variance_of(s, belief.data())), t);
+        m.read_belief(s, belief.data());
+        out[n] = classify(belief.data(), std::sqrt(m.variance_of(s, belief.data())), t);
     }
 }
 
@@ -486,52 +489,54 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
         if (!(std::abs(double(v.i)) < detail::kMaxIndex && std::abs(double(v.j)) < detail::kMaxIndex &&
               std::abs(double(v.k)) < detail::kMaxIndex))
             throw ConfigError("set_belief: voxel outside the map's index range");
-    impl().sync_host();
-    if (const std::size_t budget = impl().options.max_voxels) {  // the budget, as integration keeps it
+    MapImpl& m = impl();
+    m.sync_host();
+    if (const std::size_t budget = m.options.max_voxels) {  // the budget, as integration keeps it
         std::set<std::tuple<std::int32_t, std::int32_t, std::int32_t>> fresh;
-        auto acc = impl().index->getConstUnsafeAccessor();
+        auto acc = m.index->getConstUnsafeAccessor();
         for (const VoxelIndex& v : voxels)
             if (!acc.isValueOn(openvdb::Coord(v.i, v.j, v.k))) fresh.insert({v.i, v.j, v.k});
-        if (impl().size() + fresh.size() > budget)
+        if (m.size() + fresh.size() > budget)
             throw CapacityError("set_belief: map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                                std::to_string(impl().size()) + " and these voxels would add " + std::to_string(fresh.size()));
+                                std::to_string(m.size()) + " and these voxels would add " + std::to_string(fresh.size()));
     }
-    impl().release_device();
+    m.release_device();
     std::vector<float> p(static_cast<std::size_t>(n));
     for (int j = 0; j < n; ++j) p[std::size_t(j)] = std::max(float(belief[j] / total), CRM_MASS_FLOOR);
     // The statistics of the belief as stored (for compact storage: encoded, then decoded).
-    const std::vector<unsigned char> record = impl().pool.encode(p.data());
-    impl().pool.decode(record.data(), p.data());
-    float m, var;
-    crm_belief_stats(p.data(), impl().levels.data(), n, &m, &var);
-    auto acc = impl().index->getUnsafeAccessor();
+    const std::vector<unsigned char> record = m.pool.encode(p.data());
+    m.pool.decode(record.data(), p.data());
+    float mean, var;
+    crm_belief_stats(p.data(), m.levels.data(), n, &mean, &var);
+    auto acc = m.index->getUnsafeAccessor();
     for (const VoxelIndex& v : voxels) {
         const openvdb::Coord c(v.i, v.j, v.k);
         std::int32_t slot;
         if (!acc.probeValue(c, slot)) {
-            slot = std::int32_t(impl().size());
-            impl().add_prior_voxels(1, false);
+            slot = std::int32_t(m.size());
+            m.add_prior_voxels(1, false);
             acc.setValue(c, slot);
         }
         // A belief set from outside has no compact form: the voxel holds a histogram from now on.
-        if (impl().hist_slot(std::size_t(slot)) < 0) impl().assign_histograms(&slot, 1);
-        std::memcpy(impl().pool.bytes(std::size_t(impl().hist_slot(std::size_t(slot)))), record.data(), record.size());
-        impl().set_stats(std::size_t(slot), m, var);
+        if (m.hist_slot(std::size_t(slot)) < 0) m.assign_histograms(&slot, 1);
+        std::memcpy(m.pool.bytes(std::size_t(m.hist_slot(std::size_t(slot)))), record.data(), record.size());
+        m.set_stats(std::size_t(slot), mean, var);
     }
 }
 
 void Map::for_each_voxel(const std::function<void(const VoxelView&)>& fn) const {
-    impl().sync_host();
+    const MapImpl& m = impl();
+    m.sync_host();
     std::vector<float> belief(static_cast<std::size_t>(levels()));
-    for (auto it = impl().index->tree().cbeginValueOn(); it; ++it) {
+    for (auto it = m.index->tree().cbeginValueOn(); it; ++it) {
         const openvdb::Coord c = it.getCoord();
         const auto s = std::size_t(*it);
         VoxelView v;
         v.index = {c.x(), c.y(), c.z()};
-        v.mean = impl().mean[s];
+        v.mean = m.mean[s];
         // One materialisation serves the belief and, where no variance is cached, the std.
-        impl().read_belief(s, belief.data());
-        v.std = std::sqrt(impl().variance_of(s, belief.data()));
+        m.read_belief(s, belief.data());
+        v.std = std::sqrt(m.variance_of(s, belief.data()));
         v.belief = belief.data();
         fn(v);
     }

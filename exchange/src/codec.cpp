@@ -26,23 +26,20 @@ FactorCodec::FactorCodec(const CodecOptions& options) : options_(options) {
 }
 
 std::uint32_t FactorCodec::encode(const crm_factor& f) const {
+    double owed = 0.0;
+    return encode(f, &owed);
+}
+
+std::uint32_t FactorCodec::encode(const crm_factor& f, double* owed) const {
     const double a = f.a, b = f.b;
     if (!(std::isfinite(a) && std::isfinite(b) && b >= 0.0 && a + b >= 0.0 && (a + b > 0.0 || b > 0.0)))
         throw ConfigError("codec: (a = " + std::to_string(a) + ", b = " + std::to_string(b) +
                           ") is not a linear factor with a + b >= 0, b >= 0");
-    if (b == 0.0) return infinite_code();
+    if (b == 0.0) return infinite_code();  // L = ∞ and L = 0 are exact: nothing owed changes
     if (a + b == 0.0) return 0;
-    const double log_l = std::log((a + b) / b);
+    const double log_l = std::log((a + b) / b) + *owed;
     const double q = std::nearbyint(log_l / step_) + double(unit_code());
-    return std::uint32_t(std::clamp(q, 1.0, double(infinite_code() - 1)));
-}
-
-std::uint32_t FactorCodec::encode(const crm_factor& f, double* owed) const {
-    const std::uint32_t nearest = encode(f);  // validates
-    if (nearest == 0 || nearest == infinite_code()) return nearest;  // L = 0 or ∞: exact (finite L never codes so)
-    const double log_l = std::log((double(f.a) + double(f.b)) / double(f.b)) + *owed;
-    const double q = std::nearbyint(log_l / step_) + double(unit_code());
-    const double clamped = std::clamp(q, 1.0, double(infinite_code() - 1));
+    const double clamped = std::clamp(q, 1.0, double(infinite_code() - 1));  // never to the exact codes
     const auto code = std::uint32_t(clamped);
     *owed = clamped == q ? log_l - log_ratio(code) : 0.0;
     return code;
