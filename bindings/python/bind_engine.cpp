@@ -249,7 +249,8 @@ void bind_map_files(py::class_<SharedMap>& cls) {
         .def("__repr__", [](const SharedMap& m) {
             const std::size_t n = reading(m, [](const crmap::Map& map) { return map.num_voxels(); });
             std::ostringstream s;
-            s << "crmap.Map(voxel_size_m=" << m.map.voxel_size_m() << ", levels=" << m.map.levels() << ", num_voxels=" << n << ")";
+            s << "crmap.Map(voxel_size_m=" << m.map.voxel_size_m() << ", levels=" << m.map.levels() << ", storage='"
+              << crmap::to_string(m.map.options().storage) << "', num_voxels=" << n << ")";
             return s.str();
         });
 }

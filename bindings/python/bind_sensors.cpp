@@ -25,6 +25,9 @@ namespace {
 // ---------------------------------------------------------------------------------------------------
 // Models.
 
+// A number as Python's repr writes it (the shortest that reads back the same).
+std::string py_number(double v) { return py::repr(py::float_(v)); }
+
 void bind_lidar_model(py::module_& m) {
     const crmap::sensors::LidarModel defaults;
     py::class_<crmap::sensors::LidarModel>(m, "LidarModel",
@@ -47,11 +50,21 @@ void bind_lidar_model(py::module_& m) {
         .def_readonly("spurious_rate", &crmap::sensors::LidarModel::spurious_rate)
         .def_readonly("sigma_per_m", &crmap::sensors::LidarModel::sigma_per_m)
         .def("__repr__", [](const crmap::sensors::LidarModel& l) {
-            std::ostringstream s;
-            s << "LidarModel(sigma_m=" << l.sigma_m << ", max_range_m=" << l.max_range_m
-              << ", spurious_rate=" << l.spurious_rate << ", sigma_per_m=" << l.sigma_per_m << ")";
-            return s.str();
-        });
+            return "LidarModel(sigma_m=" + py_number(l.sigma_m) + ", max_range_m=" + py_number(l.max_range_m) +
+                   ", spurious_rate=" + py_number(l.spurious_rate) + ", sigma_per_m=" + py_number(l.sigma_per_m) + ")";
+        })
+        // Values, so copy, deepcopy and pickle work (multiprocessing hands models to workers).
+        .def(py::pickle([](const crmap::sensors::LidarModel& l) { return py::make_tuple(l.sigma_m, l.max_range_m, l.spurious_rate, l.sigma_per_m); },
+                        [](const py::tuple& t) {
+                            if (t.size() != 4) throw py::value_error("LidarModel: a pickled state has 4 values, got " + std::to_string(t.size()));
+                            crmap::sensors::LidarModel l;
+                            l.sigma_m = t[0].cast<double>();
+                            l.max_range_m = t[1].cast<double>();
+                            l.spurious_rate = t[2].cast<double>();
+                            l.sigma_per_m = t[3].cast<double>();
+                            l.validate();
+                            return l;
+                        }));
 }
 
 void bind_stereo_model(py::module_& m) {
@@ -81,7 +94,27 @@ void bind_stereo_model(py::module_& m) {
         .def_readonly("spurious_rate", &crmap::sensors::StereoModel::spurious_rate)
         .def_readonly("min_range_m", &crmap::sensors::StereoModel::min_range_m)
         .def("sigma_depth_m", &crmap::sensors::StereoModel::sigma_depth_m, py::arg("depth_m"),
-             "depth² σ_d / (f b): the depth σ the disparity noise implies.");
+             "depth² σ_d / (f b): the depth σ the disparity noise implies.")
+        .def("__repr__", [](const crmap::sensors::StereoModel& m) {
+            return "StereoModel(focal_px=" + py_number(m.focal_px) + ", baseline_m=" + py_number(m.baseline_m) +
+                   ", sigma_disparity_px=" + py_number(m.sigma_disparity_px) + ", max_range_m=" + py_number(m.max_range_m) +
+                   ", spurious_rate=" + py_number(m.spurious_rate) + ", min_range_m=" + py_number(m.min_range_m) + ")";
+        })
+        .def(py::pickle([](const crmap::sensors::StereoModel& m) {
+                            return py::make_tuple(m.focal_px, m.baseline_m, m.sigma_disparity_px, m.max_range_m, m.spurious_rate, m.min_range_m);
+                        },
+                        [](const py::tuple& t) {
+                            if (t.size() != 6) throw py::value_error("StereoModel: a pickled state has 6 values, got " + std::to_string(t.size()));
+                            crmap::sensors::StereoModel m;
+                            m.focal_px = t[0].cast<double>();
+                            m.baseline_m = t[1].cast<double>();
+                            m.sigma_disparity_px = t[2].cast<double>();
+                            m.max_range_m = t[3].cast<double>();
+                            m.spurious_rate = t[4].cast<double>();
+                            m.min_range_m = t[5].cast<double>();
+                            m.validate();
+                            return m;
+                        }));
 }
 
 void bind_stereo_calibration(py::module_& m) {

@@ -238,3 +238,16 @@ def test_the_occupied_level_decides_which_share_of_blocked_rays_is_an_obstacle()
     assert m.state(wall, occupied_probability=threshold, occupied_level=0.5)[0] != crmap.OCCUPIED
     with pytest.raises(crmap.ConfigError):
         m.state(wall, occupied_level=1.0)
+
+
+def test_models_are_values_that_copy_pickle_and_repr_as_they_are_made():
+    import copy
+    import pickle
+    lidar = crmap.LidarModel(sigma_m=0.02, max_range_m=12.5, spurious_rate=0.03, sigma_per_m=0.001)
+    stereo = crmap.StereoModel(focal_px=500.0, baseline_m=0.12, sigma_disparity_px=0.4, max_range_m=6.0)
+    for model in (lidar, stereo):
+        for twin in (copy.copy(model), copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
+            assert type(twin) is type(model) and repr(twin) == repr(model)
+        assert eval(repr(model), {"LidarModel": crmap.LidarModel, "StereoModel": crmap.StereoModel}).__repr__() == repr(model)
+    assert repr(lidar) == "LidarModel(sigma_m=0.02, max_range_m=12.5, spurious_rate=0.03, sigma_per_m=0.001)"
+    assert "storage='float32'" in repr(crmap.Map())
