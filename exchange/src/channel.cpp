@@ -18,6 +18,8 @@ void ChannelOptions::validate() const {
     probability(burst_enter, "burst_enter");
     probability(burst_exit, "burst_exit");
     probability(duplicate, "duplicate");
+    if (burst_enter > 0.0 && burst_exit == 0.0)
+        throw ConfigError("channel: burst_exit must be > 0 when burst_enter is (a burst would never end: every later copy lost)");
     if (repeats < 1 || repeats > 64) throw ConfigError("channel: repeats must be in [1, 64], got " + std::to_string(repeats));
     if (!(max_delay_s >= 0.0 && std::isfinite(max_delay_s))) throw ConfigError("channel: max_delay_s must be finite and >= 0");
     if (!(rate_bytes_per_s >= 0.0 && std::isfinite(rate_bytes_per_s)))

@@ -1086,6 +1086,10 @@ TEST(LossyChannel, LossRepeatsAndDuplicationMatchTheirRates) {
     ex::ChannelOptions bad;
     bad.loss = 1.5;
     EXPECT_THROW(ex::LossyChannel{bad}, crmap::ConfigError);
+    ex::ChannelOptions endless;  // a burst that is entered and never left
+    endless.burst_enter = 0.1;
+    endless.burst_exit = 0.0;
+    EXPECT_THROW(ex::LossyChannel{endless}, crmap::ConfigError);
 }
 
 // Every entry fits a packet of its own (payload_bytes below the largest one-entry packet is refused at

@@ -16,7 +16,7 @@ namespace exchange {
 struct ChannelOptions {
     double loss = 0.0;            ///< probability that one copy is lost (independently per copy)
     /// Gilbert–Elliott bursts: the link enters a bad state with this probability per copy and leaves it
-    /// with burst_exit; in the bad state every copy is lost. 0 disables bursts.
+    /// with burst_exit (> 0 when burst_enter is); in the bad state every copy is lost. 0 disables bursts.
     double burst_enter = 0.0;
     double burst_exit = 0.5;
     int repeats = 1;              ///< copies the radio sends of each packet (XBee-style repeats), ≥ 1
