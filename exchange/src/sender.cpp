@@ -92,20 +92,29 @@ void DeltaSender::packet_sent() {
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
     // Encode everything first, so a bad factor changes nothing. A voxel beyond the delta range is not
     // bad input but a map larger than packets can address: its evidence stays local and is counted.
-    // Within the call, each voxel's rounding is fed forward into its next factor (FactorCodec's error
-    // feedback): one frame's many weak factors on a voxel are not all rounded to L = 1 and lost.
+    // Each voxel's rounding is fed forward into its next factor (FactorCodec's error feedback), across
+    // add() calls until the next poll(): the many weak factors one frame gives a voxel (a factor sink
+    // hands them over batch by batch, one ray at a time on the sequential backend) are not all rounded
+    // to L = 1 and lost.
     std::vector<std::uint32_t> codes(count);
     std::size_t out_of_range = 0;
-    std::unordered_map<std::uint64_t, double> owed;
+    std::unordered_map<std::uint64_t, double> owed;  // this call's, from owed_
     for (std::size_t n = 0; n < count; ++n) {
         if (!wire::in_delta_range(factors[n].voxel)) {
-            codes[n] = codec_.encode(factors[n].factor);  // validated all the same
+            (void)codec_.encode(factors[n].factor);  // validated all the same
             codes[n] = codec_.unit_code();
             ++out_of_range;
             continue;
         }
-        codes[n] = codec_.encode(factors[n].factor, &owed[morton(factors[n].voxel)]);
+        const std::uint64_t key = morton(factors[n].voxel);
+        auto [it, fresh] = owed.try_emplace(key, 0.0);
+        if (fresh) {
+            const auto before = owed_.find(key);
+            if (before != owed_.end()) it->second = before->second;
+        }
+        codes[n] = codec_.encode(factors[n].factor, &it->second);
     }
+    for (const auto& [key, value] : owed) owed_[key] = value;
     stats_.factors_out_of_range += out_of_range;
     for (std::size_t n = 0; n < count; ++n) {
         if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing (or out of range, above)
@@ -160,6 +169,7 @@ std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>
 }
 
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
+    owed_.clear();  // what the codes owe is carried within a frame's add() calls, not beyond
     std::vector<std::vector<std::uint8_t>> packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {

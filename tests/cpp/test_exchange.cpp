@@ -702,6 +702,25 @@ TEST(DeltaReceiver, AnOldSessionsLatePacketDoesNotLockTheLiveSessionOut) {
     EXPECT_EQ(recv(old, B, 4), ex::PacketStatus::Duplicate);
     EXPECT_EQ(recv(old, A, 50), ex::PacketStatus::Stale);  // its highest was not kept: Stale for good
     EXPECT_EQ(recv(old, B, 5), ex::PacketStatus::Applied);
+    // Across the wrap: B's highest 2^32 − 2, superseded, resumed at 1 (3 ahead); 2^32 − 1 was never seen.
+    Integrator i4(m);
+    ex::DeltaReceiver wrap(i4, team_receiver(), kKey);
+    EXPECT_EQ(recv(wrap, B, 0xFFFFFFFEu), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(wrap, A, 7), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(wrap, B, 1), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(wrap, B, 0xFFFFFFFEu), ex::PacketStatus::Duplicate);
+    wrap.apply();
+    EXPECT_EQ(recv(wrap, B, 0xFFFFFFFFu), ex::PacketStatus::Applied);
+    EXPECT_EQ(recv(wrap, B, 0), ex::PacketStatus::Applied);
+    // Saved while the resumed session's later packets are staged: received again after a restore, those
+    // apply once; the ones applied before the save stay seen.
+    const auto staged = wrap.save_state();
+    Integrator i5(m);
+    ex::DeltaReceiver again(i5, team_receiver(), kKey);
+    again.restore_state(staged.data(), staged.size());
+    for (const std::uint32_t q : {0xFFFFFFFFu, 0u}) EXPECT_EQ(recv(again, B, q), ex::PacketStatus::Applied) << q;
+    for (const std::uint32_t q : {0xFFFFFFFEu, 1u, 0xFFFFFFFFu}) EXPECT_EQ(recv(again, B, q), ex::PacketStatus::Duplicate) << q;
+    EXPECT_EQ(recv(again, A, 7), ex::PacketStatus::Stale);
 }
 
 // A sender that starts near 2^32 wraps to 0: every packet is applied once, duplicates and reordering
@@ -974,29 +993,33 @@ TEST(DeltaExchange, QuantisedFactorsStayCloseToExactProducts) {
         }
 }
 
-// One dense frame end to end: a wall scanned with 861 rays at 0.1 m gives each voxel near it tens of
-// weak factors in one call; the receiver's map against the same factors applied exactly. Rounded to
-// the nearest code one by one they were lost together (max |Δ mean| 0.033 at 6 bits, 0.010 at 8); with
-// error feedback each voxel's sum of log L arrives to half a step (0.009 and 0.005 when written). The
-// bounds lie between the two.
+// Dense frames end to end: a wall scanned twice with 861 rays at 0.1 m gives each voxel near it tens of
+// weak factors, handed to the sender as the factor sink makes them (one call per ray here) and sent by
+// one poll(); the receiver's map against the same factors applied exactly. Rounded to the nearest code
+// one by one they were lost together (max |Δ mean| 0.033 at 6 bits, 0.010 at 8); with error feedback
+// each voxel's sum of log L arrives to half a step. The bounds lie between the two.
 TEST(DeltaExchange, OneDenseFrameArrivesCloseToItsExactFactors) {
     std::vector<double> wall;
     for (int i = -20; i <= 20; ++i)
         for (int k = -10; k <= 10; ++k) wall.insert(wall.end(), {2.0, 0.025 * i, 1.0 + 0.025 * k});
     Map own(map_options());
-    Integrator integ(own);
+    Integrator integ(own);  // the default (sequential) backend: the sink is called once per ray
+    std::vector<std::vector<AppliedFactor>> calls;
     std::vector<AppliedFactor> factors;
-    integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) { factors.insert(factors.end(), f, f + n); });
+    integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) {
+        calls.emplace_back(f, f + n);
+        factors.insert(factors.end(), f, f + n);
+    });
     for (int scan = 0; scan < 2; ++scan)
         crmap::sensors::integrate_points(integ, crmap::PointSpan(wall.data(), wall.size() / 3), {0.0, 0.0, 1.0},
                                          crmap::sensors::LidarModel{});
+    ASSERT_GE(calls.size(), 2u * 861u);
     for (const int bits : {6, 8}) {
         ex::SenderOptions so;
         so.origin = 1;
         so.codec.code_bits = bits;
-        ex::DeltaSender sender(so, kKey);
-        sender.add(factors.data(), factors.size() / 2, 0.0);  // one call per scan, as a factor sink makes them
-        sender.add(factors.data() + factors.size() / 2, factors.size() - factors.size() / 2, 0.0);
+        ex::DeltaSender sender(own, so, kKey);
+        for (const auto& call : calls) sender.add(call.data(), call.size(), 0.0);  // as the sink hands them over
         Map got(map_options()), exact(map_options());
         Integrator ig(got), ie(exact);
         ex::DeltaReceiver rx(ig, team_receiver(), kKey);
@@ -1010,7 +1033,7 @@ TEST(DeltaExchange, OneDenseFrameArrivesCloseToItsExactFactors) {
             got.mean(crmap::PointSpan(&c.x, 1), &m);
             worst = std::max(worst, std::fabs(double(m) - double(v.mean)));
         });
-        std::printf("one dense frame, %d-bit codes: max |d mean| %.4f over %zu voxels (%zu never sent: all their factors near L = 1)\n",
+        std::printf("two dense scans, %d-bit codes: max |d mean| %.4f over %zu voxels (%zu never sent: all their factors near L = 1)\n",
                     bits, worst, exact.num_voxels(), exact.num_voxels() - got.num_voxels());
         EXPECT_LE(worst, bits == 6 ? 0.02 : 0.007);
     }
@@ -1100,7 +1123,7 @@ TEST(DeltaSender, EveryEntryFitsAPacketAndVoxelsBeyondTheDeltaRangeStayLocal) {
     ex::SenderOptions so;
     so.origin = 1;
     so.tag_bytes = 12;
-    so.payload_bytes = 40;
+    so.payload_bytes = 43;
     EXPECT_THROW(ex::DeltaSender(so, kKey), crmap::ConfigError);
     so.payload_bytes = 44;  // the largest one-entry packet with 12 tag bytes and 8-bit codes
     ex::DeltaSender sender(so, kKey);
@@ -1429,13 +1452,15 @@ TEST(UdpRelay, DelayQueueIsBoundedAndBadHostsFailAtStart) {
         ex::UdpSocket probe({"127.0.0.1", 0});
         port = probe.local().port;
     }
-    for (const char* listen : {"127.0.0.1", "0.0.0.0"}) {
+    for (const auto& [listen, to] : {std::pair{"127.0.0.1", "127.0.0.1"}, std::pair{"0.0.0.0", "127.0.0.1"},
+                                     std::pair{"127.0.0.1", "0.0.0.0"}, std::pair{"0.0.0.0", "255.255.255.255"}}) {
         ex::RelayOptions loop;
         loop.listen = {listen, port};
-        loop.forward_to = {rx.local(), {"127.0.0.1", port}};
+        loop.broadcast = true;
+        loop.forward_to = {rx.local(), {to, port}};
         try {
             ex::UdpRelay relay(loop);
-            ADD_FAILURE() << "a relay forwarding to itself was made, listening on " << listen;
+            ADD_FAILURE() << "a relay forwarding to itself was made, listening on " << listen << ", sending to " << to;
         } catch (const crmap::ConfigError& e) {
             EXPECT_NE(std::string(e.what()).find("own listening socket"), std::string::npos) << e.what();
         }

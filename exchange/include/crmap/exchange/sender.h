@@ -73,7 +73,8 @@ public:
     /// disagree (packets of a wrong size would be applied at the wrong scale by a receiver of that size).
     DeltaSender(const Map& map, SenderOptions options, const TeamKey& key);
 
-    /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s. Factors of
+    /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s, each voxel's
+    /// rounding fed into its next factor until the next poll() (FactorCodec's error feedback). Factors of
     /// voxels beyond the delta range are kept local and counted (SenderStats::factors_out_of_range),
     /// so the map's own integration never fails for them; a factor the codec refuses throws
     /// ConfigError and adds nothing.
@@ -117,6 +118,8 @@ private:
     FactorCodec codec_;
     std::uint16_t resolution_ = 0;
     std::unordered_map<std::uint64_t, Block> blocks_;  // by Morton key >> kBlockShift
+    // Per voxel (Morton key), the log L its codes owe its factors since the last poll() (error feedback).
+    std::unordered_map<std::uint64_t, double> owed_;
     std::size_t pending_count_ = 0;
     std::uint32_t session_ = 0, next_sequence_ = 0, session_sent_ = 0;
     std::vector<PlanarScan> scans_;  // queued in scan mode
