@@ -156,9 +156,7 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
             const openvdb::Coord c(v.i, v.j, v.k);
             if (!acc.isValueOn(c)) fresh.insert(c);
         });
-    if (have + fresh.size() > budget)
-        throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                            std::to_string(have) + " and this call would add " + std::to_string(fresh.size()));
+    impl.check_room(fresh.size(), "this call");
 }
 
 // Splits a call's rays into batches of up to per_batch rays, a pose-sample group (consecutive rays of one
@@ -215,10 +213,10 @@ void Integrator::report_factors(const detail::Batch& batch) {
 }
 
 void Integrator::match_map_levels() {
-    if (opencl_ && opencl_->levels() != map_.levels()) {
-        opencl_.reset();  // hands back anything it holds before the next is built
+    // Built before the old one goes: if the device refuses, this integrator stays as it was and the
+    // error propagates (at every call until a build succeeds), never a silent fall back to the host.
+    if (opencl_ && opencl_->levels() != map_.levels())
         opencl_ = std::make_unique<detail::OpenClBackend>(options_.opencl_device, map_.levels());
-    }
 }
 
 IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::size_t count) {
@@ -257,11 +255,7 @@ IntegrationStats Integrator::apply_factors(const AppliedFactor* factors, std::si
                 b.fresh.push_back(crm_u32(n));
             }
         }
-        const std::size_t budget = impl.options.max_voxels;
-        if (budget != 0 && impl.size() + fresh.size() > budget)
-            throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                                std::to_string(impl.size()) + " and these factors would add " +
-                                std::to_string(fresh.size()));
+        impl.check_room(fresh.size(), "these factors");
     }
     detail::BatchCounts counts;
     detail::allocate_new_voxels(impl, b, counts, true);

@@ -20,6 +20,7 @@ void OpenClBackend::pull(const MapImpl&) {}
 void OpenClBackend::forget(const MapImpl&) {}
 void OpenClBackend::apply(MapImpl&, Batch&, BatchCounts&) {}
 std::string OpenClBackend::device_name() const { return {}; }
+int OpenClBackend::levels() const { return 0; }
 OpenClBackend::Transfers OpenClBackend::transfers() const { return {}; }
 std::size_t OpenClBackend::memory_bytes() const { return 0; }
 double OpenClBackend::run(MapImpl&, Batch&, BatchCounts&, bool) { return 0.0; }
