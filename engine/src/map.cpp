@@ -340,6 +340,13 @@ Map& Map::operator=(const Map& other) {
 Map::Map(Map&& other) noexcept = default;
 Map& Map::operator=(Map&& other) noexcept = default;
 
+void MapImpl::check_room(std::size_t fresh, const std::string& what) const {
+    const std::size_t budget = options.max_voxels;
+    if (budget != 0 && size() + fresh > budget)
+        throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
+                            std::to_string(size()) + " and " + what + " would add " + std::to_string(fresh));
+}
+
 MapImpl& Map::impl() const {
     if (!impl_) throw ConfigError("Map: this map was moved from; assign a map to it before using it");
     return *impl_;
@@ -491,14 +498,12 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
             throw ConfigError("set_belief: voxel outside the map's index range");
     MapImpl& m = impl();
     m.sync_host();
-    if (const std::size_t budget = m.options.max_voxels) {  // the budget, as integration keeps it
+    if (m.options.max_voxels != 0) {  // the budget, as integration keeps it
         std::set<std::tuple<std::int32_t, std::int32_t, std::int32_t>> fresh;
         auto acc = m.index->getConstUnsafeAccessor();
         for (const VoxelIndex& v : voxels)
             if (!acc.isValueOn(openvdb::Coord(v.i, v.j, v.k))) fresh.insert({v.i, v.j, v.k});
-        if (m.size() + fresh.size() > budget)
-            throw CapacityError("set_belief: map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                                std::to_string(m.size()) + " and these voxels would add " + std::to_string(fresh.size()));
+        m.check_room(fresh.size(), "set_belief's voxels");
     }
     m.release_device();
     std::vector<float> p(static_cast<std::size_t>(n));

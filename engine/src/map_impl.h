@@ -202,6 +202,9 @@ struct MapImpl {
     /// pool.size() onwards; the caller has written them into the index grid). Fills the records in
     /// parallel when asked.
     void add_prior_voxels(std::size_t count, bool parallel);
+    /// Throws CapacityError when `fresh` new voxels would exceed MapOptions::max_voxels (0: no budget);
+    /// `what` names what would add them ("this call", "these factors").
+    void check_room(std::size_t fresh, const std::string& what) const;
     /// Gives `count` compact voxels (slots[0 .. count)) histogram slots, in that order, without filling
     /// them (the caller writes each one's belief). Returns the first new pool slot.
     std::size_t assign_histograms(const std::int32_t* slots, std::size_t count);
