@@ -268,9 +268,7 @@ StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
 
 IntegrationStats integrate_disparity_image(Integrator& integ, const FloatImage& disparity, const StereoCalibration& calib,
                                            const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
-    if (disparity.width <= 0 || disparity.height <= 0 ||
-        disparity.pixels.size() != std::size_t(disparity.width) * std::size_t(disparity.height))
-        throw ConfigError("disparity image: size and pixels disagree");
+    disparity.validate("disparity image");
     StereoModel m = model;
     m.focal_px = calib.focal_px;
     m.baseline_m = calib.baseline_m;

@@ -36,9 +36,7 @@ IntegrationStats integrate_frame(Integrator& integrator, const SensorFrame& f, c
             return integrate_scan(integrator, PointSpan(kept.data(), kept.size() / 3), f.T_world_sensor, f.lidar);
         }
         case FrameKind::DepthImage:
-            if (f.image.width < 0 || f.image.height < 0 || f.image.pixels.size() != std::size_t(f.image.width) * std::size_t(f.image.height))
-                throw ConfigError("integrate_frame: the depth image is " + std::to_string(f.image.width) + " × " +
-                                  std::to_string(f.image.height) + " pixels but holds " + std::to_string(f.image.pixels.size()));
+            f.image.validate("integrate_frame: the depth image");
             return integrate_depth_image(integrator, {f.image.pixels.data(), f.image.width, f.image.height, 0}, f.intrinsics,
                                          f.T_world_sensor, f.stereo, f.image_options);
         case FrameKind::DisparityImage:

@@ -57,6 +57,12 @@ struct PngReader {
 
 }  // namespace
 
+void FloatImage::validate(const char* what) const {
+    if (width <= 0 || height <= 0 || pixels.size() != std::size_t(width) * std::size_t(height))
+        throw ConfigError(std::string(what) + ": the image is " + std::to_string(width) + " × " + std::to_string(height) +
+                          " pixels but holds " + std::to_string(pixels.size()));
+}
+
 PngImage parse_png(const std::string& b, const std::string& name) {
     if (b.size() < 8 || png_sig_cmp(reinterpret_cast<png_const_bytep>(b.data()), 0, 8) != 0)
         fail_at(name, 0, "not a PNG file (bad signature)");

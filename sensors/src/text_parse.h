@@ -7,6 +7,7 @@
 #include <unistd.h>
 
 #include <cerrno>
+#include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
@@ -34,13 +35,15 @@ inline std::vector<std::string> split_ws(const std::string& line) {
     return out;
 }
 
-/// Parses the whole token as a double (accepting nan/inf spellings); false if anything is left over.
+/// Parses the whole token as a double (accepting nan/inf spellings); false if anything is left over or
+/// it overflows a double.
 inline bool parse_double(const std::string& token, double* out) {
     if (token.empty()) return false;
     char* end = nullptr;
     errno = 0;
     const double v = std::strtod(token.c_str(), &end);
-    if (end != token.c_str() + token.size() || errno == ERANGE) return false;
+    // ERANGE also reports an underflow (1e-310 gives a subnormal or 0, a fine value); only an overflow fails.
+    if (end != token.c_str() + token.size() || (errno == ERANGE && std::isinf(v))) return false;
     *out = v;
     return true;
 }

@@ -394,6 +394,8 @@ TEST(Pcl, ReadPlyAsciiBinaryAndHostileHeaders) {
     expect_ply_error(dir + "/w.ply", "w.ply:8: '1e999' is not a number (or overflows a double)");
     write_bytes(dir + "/w.ply", vertices + "1 2 3\n4 5 6 7\n");
     expect_ply_error(dir + "/w.ply", "w.ply:9: expected 3 vertex values, found 4");
+    write_bytes(dir + "/w.ply", vertices + "1e-310 2 3\n4 5 6\n");  // an underflow is a value (0 in float)
+    EXPECT_EQ(cs::read_ply(dir + "/w.ply").size(), 2u);
     write_bytes(dir + "/w.ply", vertices + "1 2 3\r\nnan nan nan\r\n");
     cloud = cs::read_ply(dir + "/w.ply");
     ASSERT_EQ(cloud.xyz.size(), 6u);

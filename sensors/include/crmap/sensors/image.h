@@ -28,6 +28,9 @@ struct FloatImage {
     std::vector<float> pixels;
     float at(int x, int y) const { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
     float& at(int x, int y) { return pixels[std::size_t(y) * std::size_t(width) + std::size_t(x)]; }
+    /// Throws ConfigError, naming the image as `what`, unless it has a positive size and width × height
+    /// pixels.
+    void validate(const char* what) const;
 };
 
 /// An 8-bit RGB picture, row-major, 3 bytes per pixel, top row first (what write_png writes).
