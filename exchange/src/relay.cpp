@@ -3,6 +3,7 @@
 
 #include <arpa/inet.h>
 #include <ifaddrs.h>
+#include <net/if.h>
 #include <netinet/in.h>
 
 #include <string>
@@ -23,17 +24,22 @@ void RelayOptions::validate() const {
 }
 
 namespace {
-// Whether a dotted IPv4 address is one of this machine's (any interface's, loopback included).
-bool is_own_address(const std::string& host) {
+// Whether datagrams sent to a dotted IPv4 address reach this machine: one of its interfaces' addresses
+// (loopback included), 0.0.0.0 (Linux delivers it locally), the limited broadcast 255.255.255.255 or an
+// interface's broadcast address.
+bool reaches_this_machine(const std::string& host) {
     in_addr a{};
     if (::inet_pton(AF_INET, host.c_str(), &a) != 1) return false;
-    if ((ntohl(a.s_addr) >> 24) == 127) return true;
+    const std::uint32_t h = ntohl(a.s_addr);
+    if ((h >> 24) == 127 || h == 0 || h == 0xFFFFFFFFu) return true;
     ifaddrs* list = nullptr;
     if (::getifaddrs(&list) != 0) return false;
     bool own = false;
+    auto same = [&](const sockaddr* s) {
+        return s && s->sa_family == AF_INET && reinterpret_cast<const sockaddr_in*>(s)->sin_addr.s_addr == a.s_addr;
+    };
     for (const ifaddrs* i = list; i && !own; i = i->ifa_next)
-        if (i->ifa_addr && i->ifa_addr->sa_family == AF_INET)
-            own = reinterpret_cast<const sockaddr_in*>(i->ifa_addr)->sin_addr.s_addr == a.s_addr;
+        own = same(i->ifa_addr) || ((i->ifa_flags & IFF_BROADCAST) && same(i->ifa_broadaddr));
     ::freeifaddrs(list);
     return own;
 }
@@ -49,7 +55,7 @@ UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std:
     // A destination that is the relay's own socket would send every datagram back to it, forever.
     const UdpEndpoint self = socket_->local();
     for (const UdpEndpoint& e : options_.forward_to)
-        if (e.port == self.port && (e.host == self.host || (self.host == "0.0.0.0" && is_own_address(e.host))))
+        if (e.port == self.port && (e.host == self.host || e.host == "0.0.0.0" || (self.host == "0.0.0.0" && reaches_this_machine(e.host))))
             throw ConfigError("relay: destination " + e.host + ":" + std::to_string(e.port) +
                               " is the relay's own listening socket; every datagram would come back to it");
     for (std::size_t i = 0; i < options_.forward_to.size(); ++i) {

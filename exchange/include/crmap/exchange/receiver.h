@@ -109,12 +109,13 @@ public:
 
     /// The deduplication state of the packets applied so far (sessions, windows, superseded
     /// sessions), as versioned bytes with their own BLAKE2b-256 check. Packets staged but not yet
-    /// applied are not in it: received again after a restore, they are applied. Persist it with the
+    /// applied are not in it: received again after a restore, they are applied, unless their session
+    /// was superseded meanwhile (then they are Stale; apply() first to lose none). Persist it with the
     /// map, written before the map (write_receiver_state): a crash between the two then loses
     /// evidence, never counts it twice.
     std::vector<std::uint8_t> save_state() const;
     /// Replaces the deduplication state with saved bytes. Throws FormatError (what, at which offset)
-    /// for bytes that are not a state of this version or fail their check, ConfigError when the state's
+    /// for bytes that are not a state of version 1 or 2 or fail their check, ConfigError when the state's
     /// window differs from this receiver's or packets are staged; the receiver is then unchanged.
     void restore_state(const std::uint8_t* data, std::size_t size);
 
