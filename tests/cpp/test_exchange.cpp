@@ -1059,7 +1059,9 @@ TEST(FactorCodec, ErrorFeedbackKeepsTheSumOfLogRatios) {
             ASSERT_NEAR(sent + owed, exact, 1e-9);
         }
         EXPECT_LE(std::fabs(sent - exact), c.step() / 2 + 1e-9) << mixed;
-        if (!mixed) EXPECT_GT(std::fabs(nearest - exact), 100 * c.step());  // nearest codes lose them
+        if (!mixed) {
+            EXPECT_GT(std::fabs(nearest - exact), 100 * c.step());  // nearest codes lose them
+        }
     }
     double owed = 0.25;
     EXPECT_EQ(c.encode({-1.0f, 1.0f}, &owed), 0u);  // exact codes leave what is owed
