@@ -90,31 +90,23 @@ void DeltaSender::packet_sent() {
 }
 
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
-    // Encode everything first, so a bad factor changes nothing. A voxel beyond the delta range is not
-    // bad input but a map larger than packets can address: its evidence stays local and is counted.
-    // Each voxel's rounding is fed forward into its next factor (FactorCodec's error feedback), across
-    // add() calls until the next poll(): the many weak factors one frame gives a voxel (a factor sink
-    // hands them over batch by batch, one ray at a time on the sequential backend) are not all rounded
-    // to L = 1 and lost.
+    // Every factor is checked first (the codec throws for one that is not linear), so a bad factor
+    // changes nothing. A voxel beyond the delta range is not bad input but a map larger than packets can
+    // address: its evidence stays local and is counted. Each voxel's rounding is fed forward into its
+    // next factor (FactorCodec's error feedback), across add() calls until the next poll(): the many weak
+    // factors one frame gives a voxel (a factor sink hands them over batch by batch, one ray at a time on
+    // the sequential backend) are not all rounded to L = 1 and lost.
+    for (std::size_t n = 0; n < count; ++n) (void)codec_.encode(factors[n].factor);
     std::vector<std::uint32_t> codes(count);
     std::size_t out_of_range = 0;
-    std::unordered_map<std::uint64_t, double> owed;  // this call's, from owed_
     for (std::size_t n = 0; n < count; ++n) {
         if (!wire::in_delta_range(factors[n].voxel)) {
-            (void)codec_.encode(factors[n].factor);  // validated all the same
             codes[n] = codec_.unit_code();
             ++out_of_range;
             continue;
         }
-        const std::uint64_t key = morton(factors[n].voxel);
-        auto [it, fresh] = owed.try_emplace(key, 0.0);
-        if (fresh) {
-            const auto before = owed_.find(key);
-            if (before != owed_.end()) it->second = before->second;
-        }
-        codes[n] = codec_.encode(factors[n].factor, &it->second);
+        codes[n] = codec_.encode(factors[n].factor, &owed_[morton(factors[n].voxel)]);
     }
-    for (const auto& [key, value] : owed) owed_[key] = value;
     stats_.factors_out_of_range += out_of_range;
     for (std::size_t n = 0; n < count; ++n) {
         if (codes[n] == codec_.unit_code()) continue;  // L = 1 changes nothing (or out of range, above)
