@@ -131,12 +131,7 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
     if (!(std::isfinite(m.spurious) && m.spurious > 0.0)) fail("model.spurious is not finite and > 0");
 }
 
-struct CoordHash {
-    std::size_t operator()(const openvdb::Coord& c) const {
-        return std::size_t(std::uint32_t(c.x())) * 0x9E3779B97F4A7C15ull ^ std::size_t(std::uint32_t(c.y())) * 0xC2B2AE3D27D4EB4Full ^
-               std::size_t(std::uint32_t(c.z())) * 0x165667B19E3779F9ull;
-    }
-};
+using detail::CoordHash;
 
 // The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
 // cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels.

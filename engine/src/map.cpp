@@ -8,9 +8,8 @@
 #include <cmath>
 #include <cstring>
 #include <mutex>
-#include <set>
 #include <sstream>
-#include <tuple>
+#include <unordered_set>
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
@@ -499,10 +498,12 @@ void Map::set_belief(const std::vector<VoxelIndex>& voxels, const float* belief)
     MapImpl& m = impl();
     m.sync_host();
     if (m.options.max_voxels != 0) {  // the budget, as integration keeps it
-        std::set<std::tuple<std::int32_t, std::int32_t, std::int32_t>> fresh;
+        std::unordered_set<openvdb::Coord, detail::CoordHash> fresh;
         auto acc = m.index->getConstUnsafeAccessor();
-        for (const VoxelIndex& v : voxels)
-            if (!acc.isValueOn(openvdb::Coord(v.i, v.j, v.k))) fresh.insert({v.i, v.j, v.k});
+        for (const VoxelIndex& v : voxels) {
+            const openvdb::Coord c(v.i, v.j, v.k);
+            if (!acc.isValueOn(c)) fresh.insert(c);
+        }
         m.check_room(fresh.size(), "set_belief's voxels");
     }
     m.release_device();

@@ -213,6 +213,14 @@ struct MapImpl {
     void truncate_voxels(std::size_t slots, std::size_t records);
 };
 
+/// A hash of voxel coordinates, for sets of the voxels a call would create (the voxel budget).
+struct CoordHash {
+    std::size_t operator()(const openvdb::Coord& c) const {
+        return std::size_t(std::uint32_t(c.x())) * 0x9E3779B97F4A7C15ull ^ std::size_t(std::uint32_t(c.y())) * 0xC2B2AE3D27D4EB4Full ^
+               std::size_t(std::uint32_t(c.z())) * 0x165667B19E3779F9ull;
+    }
+};
+
 /// The engine's back door into a Map (integrators, I/O). Not part of the public API.
 struct MapAccess {
     static MapImpl& impl(Map& m) { return m.impl(); }
