@@ -12,8 +12,8 @@ endif()
 set(CRMAP_HAVE_PYTHON ON PARENT_SCOPE)
 # One file per layer (bind.h declares them); _crmap.cpp binds them in layer order.
 pybind11_add_module(_crmap MODULE _crmap.cpp bind_common.cpp bind_engine.cpp bind_sensors.cpp bind_io.cpp bind_eval.cpp
-                    bind_defaults.cpp)
-target_link_libraries(_crmap PRIVATE crmap crmap_eval crmap_flags)
+                    bind_exchange.cpp bind_defaults.cpp)
+target_link_libraries(_crmap PRIVATE crmap crmap_eval crmap_exchange crmap_flags)
 set(CRMAP_PYTHON_DIR ${PROJECT_BINARY_DIR}/python/crmap)
 set_target_properties(_crmap PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CRMAP_PYTHON_DIR})
 configure_file(crmap/__init__.py ${CRMAP_PYTHON_DIR}/__init__.py COPYONLY)
@@ -24,7 +24,7 @@ configure_file(crmap/transforms.py ${CRMAP_PYTHON_DIR}/transforms.py COPYONLY)
 
 # Installed where Debian's /usr/bin/python3 looks under a prefix: <prefix>/lib/python3/dist-packages
 # (on sys.path for the prefix /usr; for another prefix, PYTHONPATH=<prefix>/lib/python3/dist-packages).
-# The extension finds libcrmap and libcrmap_eval in the prefix's library folder through a relative RPATH.
+# The extension finds libcrmap, libcrmap_eval and libcrmap_exchange in the prefix's library folder through a relative RPATH.
 set(CRMAP_PYTHON_INSTALL_DIR "lib/python3/dist-packages" CACHE STRING "Where the Python package is installed, relative to the prefix")
 file(RELATIVE_PATH CRMAP_PYTHON_TO_LIBDIR /${CRMAP_PYTHON_INSTALL_DIR}/crmap /${CMAKE_INSTALL_LIBDIR})
 set_target_properties(_crmap PROPERTIES INSTALL_RPATH "$ORIGIN/${CRMAP_PYTHON_TO_LIBDIR}")

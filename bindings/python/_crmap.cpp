@@ -12,5 +12,6 @@ PYBIND11_MODULE(_crmap, m) {
     crmap_py::bind_sensors(m);   // sensor models, stereo, filters, the integrate_* frontends
     crmap_py::bind_io(m);        // readers and writers of files and data sets
     crmap_py::bind_eval(m);      // the evaluation suite (crmap.evaluation)
+    crmap_py::bind_exchange(m);  // DeltaSender, DeltaReceiver, LossyChannel (bind_exchange.cpp)
     crmap_py::bind_defaults(m);  // _cpp_defaults(): the C++ options structs' defaults
 }

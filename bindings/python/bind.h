@@ -56,6 +56,8 @@ void bind_sensors(py::module_& m);
 void bind_io(py::module_& m);
 /// The evaluation suite behind crmap.evaluation: scenarios and metrics.
 void bind_eval(py::module_& m);
+/// The exchange: DeltaSender (fed by an Integrator's factors), DeltaReceiver, LossyChannel, team keys.
+void bind_exchange(py::module_& m);
 /// _cpp_defaults(): the defaults of the C++ options structs the bindings expose.
 void bind_defaults(py::module_& m);
 
@@ -139,6 +141,7 @@ auto reading(const SharedMap& m, F&& fn) -> decltype(fn(m.map)) {
 struct BoundIntegrator {
     SharedMap* owner = nullptr;
     std::unique_ptr<crmap::Integrator> integ;
+    bool feeds_sender = false;  // a crmap.DeltaSender is its factor sink (bind_exchange.cpp; under the map's lock)
     BoundIntegrator() = default;
     BoundIntegrator(const BoundIntegrator&) = delete;
     BoundIntegrator& operator=(const BoundIntegrator&) = delete;

@@ -4,6 +4,9 @@
 // default of the bindings and of the package against it.
 #include "bind.h"
 #include "crmap/eval/scenario.h"
+#include "crmap/exchange/channel.h"
+#include "crmap/exchange/receiver.h"
+#include "crmap/exchange/sender.h"
 #include "crmap/geometry.h"
 #include "crmap/sensors/datasets.h"
 #include "crmap/sensors/frame.h"
@@ -124,6 +127,48 @@ py::dict cpp_defaults() {
     carmen["kNoReturnAtM"] = crmap::sensors::CarmenScan::kNoReturnAtM;
     carmen["max_range_m"] = crmap::sensors::CarmenScan::lidar_model().max_range_m;
     out["CarmenScan"] = carmen;
+
+    const crmap::exchange::SenderOptions sender;
+    py::dict so;
+    so["origin"] = sender.origin;
+    so["payload_bytes"] = sender.payload_bytes;
+    so["tag_bytes"] = sender.tag_bytes;
+    so["budget_bytes_per_s"] = sender.budget_bytes_per_s;
+    so["ageing_s"] = sender.ageing_s;
+    so["session"] = sender.session;
+    so["first_sequence"] = sender.first_sequence;
+    so["session_packets"] = sender.session_packets;
+    py::dict codec;
+    codec["code_bits"] = sender.codec.code_bits;
+    codec["max_abs_log_ratio"] = sender.codec.max_abs_log_ratio;
+    so["codec"] = codec;
+    out["SenderOptions"] = so;
+
+    const crmap::exchange::ReceiverOptions receiver;
+    py::dict ro;
+    ro["own_origin"] = receiver.own_origin;
+    ro["team"] = py::cast(receiver.team);
+    ro["tag_bytes"] = receiver.tag_bytes;
+    ro["window"] = receiver.window;
+    ro["max_staged_factors"] = receiver.max_staged_factors;
+    ro["max_staged_packets"] = receiver.max_staged_packets;
+    ro["apply_chunk_factors"] = receiver.apply_chunk_factors;
+    ro["retired_sessions"] = receiver.retired_sessions;
+    out["ReceiverOptions"] = ro;
+
+    const crmap::exchange::ChannelOptions channel;
+    py::dict co;
+    co["loss"] = channel.loss;
+    co["burst_enter"] = channel.burst_enter;
+    co["burst_exit"] = channel.burst_exit;
+    co["repeats"] = channel.repeats;
+    co["duplicate"] = channel.duplicate;
+    co["max_delay_s"] = channel.max_delay_s;
+    co["rate_bytes_per_s"] = channel.rate_bytes_per_s;
+    co["seed"] = channel.seed;
+    co["max_pending_packets"] = channel.max_pending_packets;
+    co["max_pending_bytes"] = channel.max_pending_bytes;
+    out["ChannelOptions"] = co;
 
     py::dict pose;
     pose["kMaxRotationDeviation"] = crmap::Pose::kMaxRotationDeviation;

@@ -56,6 +56,17 @@ EXPECTED = {
                           "max_samples": SAMPLING + ("max_samples",)},
     "import_bt": {"levels": ("BtImportOptions", "levels")},
     "read_carmen": {"no_return_at_m": ("CarmenScan", "kNoReturnAtM"), "max_range_m": ("CarmenScan", "max_range_m")},
+    "DeltaSender.__init__": {
+        **{f: ("SenderOptions", f) for f in ("origin", "payload_bytes", "tag_bytes", "budget_bytes_per_s", "ageing_s",
+                                             "session", "first_sequence", "session_packets")},
+        **{f: ("SenderOptions", "codec", f) for f in ("code_bits", "max_abs_log_ratio")},
+    },
+    "DeltaReceiver.__init__": {f: ("ReceiverOptions", f) for f in ("own_origin", "team", "tag_bytes", "window",
+                                                                  "max_staged_factors", "max_staged_packets",
+                                                                  "apply_chunk_factors", "retired_sessions")},
+    "LossyChannel.__init__": {f: ("ChannelOptions", f) for f in ("loss", "burst_enter", "burst_exit", "repeats",
+                                                                "duplicate", "max_delay_s", "rate_bytes_per_s", "seed",
+                                                                "max_pending_packets", "max_pending_bytes")},
     "_run_scenario": {
         **{f: SCENARIO + (f,) for f in ("voxel_size_m", "sigma_voxels", "rounds", "seed", "slice_z_m")},
         "backend": SCENARIO + ("crm", "integrator", "backend"),

@@ -16,6 +16,17 @@ reports a mean *and* a standard deviation. See README.md and docs/model.md for t
     m.save("map.vdb"); crmap.Map.load("map.vdb")                                # str, bytes or pathlib paths
     T = crmap.pose_from_quaternion([x, y, z], [qx, qy, qz, qw])                  # order="xyzw" or "wxyz"
 
+Sharing a map over a lossy link (docs/exchange.md): a DeltaSender taps one robot's Integrator, a
+DeltaReceiver applies the packets into a teammate's map, each packet at most once.
+
+    key = crmap.team_key_from_passphrase("team")                                 # or 32 random bytes
+    sender = crmap.DeltaSender(integ, key, origin=1, payload_bytes=250)
+    receiver = crmap.DeltaReceiver(integ_b, key, own_origin=2, team=[1])
+    link = crmap.LossyChannel(loss=0.3, repeats=3, seed=1)
+    for p in sender.poll(now_s=t): link.send(p, now_s=t)
+    for p in link.receive(now_s=t): receiver.receive(p)                          # 'applied', 'duplicate', ...
+    receiver.apply()
+
 A Map may be shared between threads: queries and saves run concurrently, an integration holds the map
 alone (the others wait, with the GIL released). See docs/threading.md.
 """
@@ -42,6 +53,8 @@ from ._crmap import (  # noqa: F401
     read_scan_graph,
     read_xyz,
     ConfigError,
+    DeltaReceiver,
+    DeltaSender,
     Error,
     FormatError,
     FREE,
@@ -49,11 +62,13 @@ from ._crmap import (  # noqa: F401
     Integrator,
     IoError,
     LidarModel,
+    LossyChannel,
     Map,
     OCCUPIED,
     HKU_LIDAR_IN_BODY,
     UNKNOWN,
     __version__,
+    team_key_from_passphrase,
 )
 from .transforms import pose_from_quaternion, pose_from_rpy, quaternion_from_pose  # noqa: F401
 
@@ -85,6 +100,10 @@ __all__ = [
     "FREE",
     "OCCUPIED",
     "HKU_LIDAR_IN_BODY",
+    "DeltaSender",
+    "DeltaReceiver",
+    "LossyChannel",
+    "team_key_from_passphrase",
     "Error",
     "ConfigError",
     "IoError",
