@@ -79,10 +79,11 @@ double MapOptions::effective_prior_mean() const {
 
 std::string to_string(BeliefStorage storage) {
     switch (storage) {
+    case BeliefStorage::Float32: return "float32";
     case BeliefStorage::Float16: return "float16";
     case BeliefStorage::Log8: return "log8";
-    default: return "float32";
     }
+    return "unknown";  // not a BeliefStorage (MapOptions::validate refuses it)
 }
 
 BeliefStorage storage_from_string(const std::string& name) {

@@ -113,8 +113,8 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
             s = PacketStatus::OwnOrigin;
         else if (std::find(options_.team.begin(), options_.team.end(), origin) == options_.team.end())
             s = PacketStatus::UnknownOrigin;
-        else if (p.header.resolution_tag != resolution_)
-            s = PacketStatus::WrongResolution;
+        else if (!is_scan && p.header.resolution_tag != resolution_)
+            s = PacketStatus::WrongResolution;  // voxel factors hold at one voxel size; a scan is in metres
         else if (is_scan && !scan_handler_)
             s = PacketStatus::Unsupported;  // a teammate's scan this receiver cannot ray-cast
         else {

@@ -239,7 +239,10 @@ std::vector<double> CarmenScan::points_world(double no_return_at_m, double max_r
 
 std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string& name) {
     std::vector<CarmenScan> scans;
+    std::size_t lines = 0;
+    std::string first_message;  // the first line's first token, for the error of a log without FLASER lines
     for_each_line(text, [&](const std::vector<std::string>& tok, std::size_t line_no) {
+        if (lines++ == 0) first_message = tok[0];
         if (tok[0] != "FLASER") return;
         const std::string where = name + ":" + std::to_string(line_no);
         const double n = number(tok, 1, where, "the beam count");
@@ -265,6 +268,12 @@ std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string&
         if (tok.size() > 8 + beams) s.time_s = number(tok, 8 + beams, where, "the time");
         scans.push_back(std::move(s));
     });
+    // A file with no FLASER line is not a log this reader can use (another file, or a log whose laser
+    // messages are ROBOTLASER1 or RAWLASER): say so rather than return no scans.
+    if (scans.empty())
+        throw FormatError(name + ": no FLASER line in " + std::to_string(lines) + " lines" +
+                          (lines ? " (the first starts with '" + detail::quoted_text(first_message.substr(0, 32)) + "')" : "") +
+                          ": not a CARMEN log with FLASER laser messages, the only ones this reader reads");
     return scans;
 }
 

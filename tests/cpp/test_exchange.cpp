@@ -1272,6 +1272,29 @@ TEST(ScanMode, ScansTravelOnceAndNeverReachTheSink) {
     so.payload_bytes = 56;
     ex::DeltaSender small(so, kKey);
     EXPECT_THROW(small.add_scan(scan), crmap::ConfigError);
+
+    // A teammate mapping at another voxel size: the scan (in metres) is integrated with its own model at
+    // its own size, the voxel factors (which hold at the sender's size only) are refused.
+    crmap::MapOptions coarse_options = map_options();
+    coarse_options.voxel_size_m = 2 * map_options().voxel_size_m;
+    Map coarse(coarse_options);
+    Integrator coarse_integ(coarse);
+    ex::DeltaReceiver rx3(coarse_integ, team_receiver(), kKey);
+    rx3.set_scan_handler(ex::scan_integrator(coarse_integ, ex::PlanarScanModel{}));
+    EXPECT_EQ(rx3.receive(packets[0].data(), packets[0].size()), ex::PacketStatus::Applied);
+    EXPECT_EQ(rx3.receive(packets[1].data(), packets[1].size()), ex::PacketStatus::WrongResolution);
+    rx3.apply();
+    EXPECT_EQ(rx3.stats().scans_applied, 1u);
+    // Its map is what integrating the decoded scan at its own size gives.
+    Map direct(coarse_options);
+    Integrator direct_integ(direct);
+    ex::PacketHeader h;
+    ex::PlanarScan decoded;
+    ASSERT_EQ(ex::decode_scan_packet(packets[0].data(), packets[0].size(), kKey, 8, h, decoded), ex::PacketStatus::Applied);
+    ex::integrate_planar_scan(direct_integ, decoded, ex::PlanarScanModel{}, false);
+    EXPECT_EQ(coarse.num_voxels(), direct.num_voxels());
+    EXPECT_GT(coarse.num_voxels(), 50u);
+    EXPECT_TRUE(crmap_test::snapshot(coarse) == crmap_test::snapshot(direct));
 }
 
 // Sends each packet over a transport and takes what arrives: every packet must arrive once and be

@@ -89,6 +89,11 @@ TEST(Parse, ErrorsNameTheSourceAndWhereItBreaks) {
                   .rfind("poses from the net:3: ", 0),
               0u);
     EXPECT_EQ(format_error([] { cs::parse_carmen("PARAM x\nFLASER 3 1 2 3 0 0 0 0 0 0\n", "log"); }).rfind("log:2: ", 0), 0u);
+    // A file without a FLASER line (another file, or other laser messages) is no log this reader can
+    // use: an error naming it and what it starts with, not an empty list of scans.
+    const std::string robotlaser = format_error([] { cs::parse_carmen("# c\nODOM 0 0 0\nROBOTLASER1 0 -1.5\n", "new.log"); });
+    EXPECT_EQ(robotlaser.rfind("new.log: no FLASER line in 2 lines (the first starts with 'ODOM')", 0), 0u) << robotlaser;
+    EXPECT_EQ(format_error([] { cs::parse_carmen("", "empty.log"); }).rfind("empty.log: no FLASER line in 0 lines:", 0), 0u);
     EXPECT_EQ(format_error([] { cs::parse_tum_association("a.png b.png 1 2 3\n", "assoc", "/nonexistent"); }).rfind("assoc:1: ", 0), 0u);
     // Binary formats: the name and the byte offset. "Pf\n2 2\n-1\n" is 10 bytes; the 2 × 2 floats that
     // follow need 16 and only 8 are there.

@@ -301,6 +301,9 @@ TEST(Storage, NamesParseAndUnknownNamesAreRejected) {
     crmap::MapOptions mo;
     mo.storage = BeliefStorage(7);
     EXPECT_THROW(Map{mo}, crmap::ConfigError);
+    // A value that is no storage has no storage's name (it used to read "float32").
+    EXPECT_EQ(crmap::to_string(BeliefStorage(7)), "unknown");
+    EXPECT_EQ(crmap::to_string(BeliefStorage::Float32), "float32");
 }
 
 }  // namespace

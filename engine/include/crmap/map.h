@@ -68,7 +68,7 @@ enum class BeliefStorage : std::uint8_t {
     Log8 = 2,
 };
 
-/// "float32", "float16", "log8".
+/// "float32", "float16", "log8" ("unknown" for a value that is none of them).
 std::string to_string(BeliefStorage storage);
 /// Parses to_string's names; throws ConfigError for anything else.
 BeliefStorage storage_from_string(const std::string& name);

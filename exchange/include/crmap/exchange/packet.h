@@ -92,7 +92,7 @@ enum class PacketStatus {
     WrongVersion,     ///< authentic but of another packet version (kPacketVersion)
     UnknownOrigin,    ///< not in the team
     OwnOrigin,        ///< our own evidence relayed back to us
-    WrongResolution,  ///< another voxel size
+    WrongResolution,  ///< a delta packet of another voxel size (scan packets, in metres, fit every map)
     Unsupported,      ///< a scan packet, and the receiver has no scan handler
     Overloaded,       ///< its origin's staged evidence would exceed ReceiverOptions::max_staged_factors
 };

@@ -75,7 +75,8 @@ struct CarmenScan {
 };
 
 /// Reads the FLASER lines of a CARMEN log (plain, .gz or .bz2; decompressed up to `limits`, past which
-/// it is a CapacityError); other message types are skipped.
+/// it is a CapacityError); other message types are skipped. A file without any FLASER line is a
+/// FormatError naming it.
 std::vector<CarmenScan> read_carmen(const std::string& path, const InflateLimits& limits = InflateLimits{});
 
 /// The TUM RGB-D frames whose depth image is present, with the colour camera's pose (mocap).

@@ -50,7 +50,8 @@ PointCloudXYZ parse_xyz(const std::string& text, const std::string& name);
 std::vector<ScanNode> parse_scan_graph(const std::string& bytes, const std::string& name);
 
 /// The FLASER lines of a CARMEN log (other message types skipped), as read_carmen reads an
-/// uncompressed log. FormatError naming `name` and the line.
+/// uncompressed log. FormatError naming `name` and the line, or only `name` when no line is a FLASER
+/// line (another kind of file, or a log of other laser messages).
 std::vector<CarmenScan> parse_carmen(const std::string& text, const std::string& name);
 
 /// A Middlebury 2014 calib.txt (key=value lines, cam0=[f 0 cx; 0 f cy; 0 0 1], doffs, baseline in
