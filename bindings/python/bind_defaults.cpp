@@ -138,6 +138,7 @@ py::dict cpp_defaults() {
     so["session"] = sender.session;
     so["first_sequence"] = sender.first_sequence;
     so["session_packets"] = sender.session_packets;
+    so["max_owed_voxels"] = sender.max_owed_voxels;
     py::dict codec;
     codec["code_bits"] = sender.codec.code_bits;
     codec["max_abs_log_ratio"] = sender.codec.max_abs_log_ratio;

@@ -150,7 +150,7 @@ void bind_sender(py::module_& m) {
         .def(py::init([](BoundIntegrator& integ, const py::bytes& key, std::uint16_t origin, std::size_t payload_bytes,
                          std::size_t tag_bytes, double budget_bytes_per_s, double ageing_s, int code_bits,
                          double max_abs_log_ratio, std::uint32_t session, std::uint32_t first_sequence,
-                         std::uint32_t session_packets) {
+                         std::uint32_t session_packets, std::size_t max_owed_voxels) {
                  ex::SenderOptions o;
                  o.origin = origin;
                  o.payload_bytes = payload_bytes;
@@ -162,6 +162,7 @@ void bind_sender(py::module_& m) {
                  o.session = session;
                  o.first_sequence = first_sequence;
                  o.session_packets = session_packets;
+                 o.max_owed_voxels = max_owed_voxels;
                  const ex::TeamKey k = key_arg(key);
                  auto s = std::make_unique<PySender>();
                  py::gil_scoped_release nogil;
@@ -182,7 +183,7 @@ void bind_sender(py::module_& m) {
              py::arg("ageing_s") = so.ageing_s, py::arg("code_bits") = so.codec.code_bits,
              py::arg("max_abs_log_ratio") = so.codec.max_abs_log_ratio, py::arg("session") = so.session,
              py::arg("first_sequence") = so.first_sequence, py::arg("session_packets") = so.session_packets,
-             py::keep_alive<1, 2>(),
+             py::arg("max_owed_voxels") = so.max_owed_voxels, py::keep_alive<1, 2>(),
              "key: 32 bytes (team_key_from_passphrase, or random bytes shared by the team). payload_bytes: whole "
              "packets, tag included (0: one packet per poll); session 0 draws a random one. Raises ConfigError for "
              "invalid options or an Integrator that already feeds a sender.")

@@ -93,9 +93,9 @@ void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double no
     // Every factor is checked first (the codec throws for one that is not linear), so a bad factor
     // changes nothing. A voxel beyond the delta range is not bad input but a map larger than packets can
     // address: its evidence stays local and is counted. Each voxel's rounding is fed forward into its
-    // next factor (FactorCodec's error feedback), across add() calls until the next poll(): the many weak
-    // factors one frame gives a voxel (a factor sink hands them over batch by batch, one ray at a time on
-    // the sequential backend) are not all rounded to L = 1 and lost.
+    // next factor (FactorCodec's error feedback), across add() calls and polls: the many weak factors
+    // one frame gives a voxel (a factor sink hands them over batch by batch, one ray at a time on the
+    // sequential backend), and the weak factors of many frames, are not all rounded to L = 1 and lost.
     for (std::size_t n = 0; n < count; ++n) (void)codec_.encode(factors[n].factor);
     std::vector<std::uint32_t> codes(count);
     std::size_t out_of_range = 0;
@@ -105,7 +105,9 @@ void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double no
             ++out_of_range;
             continue;
         }
-        codes[n] = codec_.encode(factors[n].factor, &owed_[morton(factors[n].voxel)]);
+        Owed& owed = owed_[morton(factors[n].voxel)];
+        codes[n] = codec_.encode(factors[n].factor, &owed.log_ratio);
+        owed.poll = polls_;
     }
     stats_.factors_out_of_range += out_of_range;
     for (std::size_t n = 0; n < count; ++n) {
@@ -160,8 +162,35 @@ std::vector<std::uint8_t> DeltaSender::make_packet(const std::vector<DeltaEntry>
     return encode_packet(next_header(), entries, key_, options_.tag_bytes);
 }
 
+void DeltaSender::trim_owed() {
+    if (options_.max_owed_voxels == 0) {
+        owed_.clear();
+        return;
+    }
+    for (auto it = owed_.begin(); it != owed_.end();) it = it->second.log_ratio == 0.0 ? owed_.erase(it) : std::next(it);
+    if (owed_.size() <= options_.max_owed_voxels) return;
+    // Keep three quarters of the bound (so trimming is not every poll): the voxels added to most recently,
+    // then those owed the most (the nearest to their next code), the key breaking ties.
+    struct Rank {
+        std::uint32_t age;
+        double owed;
+        std::uint64_t key;
+        bool operator<(const Rank& o) const {
+            if (age != o.age) return age < o.age;
+            return owed != o.owed ? owed > o.owed : key < o.key;
+        }
+    };
+    std::vector<Rank> ranks;
+    ranks.reserve(owed_.size());
+    for (const auto& [key, o] : owed_) ranks.push_back({polls_ - o.poll, std::fabs(o.log_ratio), key});
+    const std::size_t keep = options_.max_owed_voxels - options_.max_owed_voxels / 4;
+    std::nth_element(ranks.begin(), ranks.begin() + std::ptrdiff_t(keep), ranks.end());
+    for (std::size_t i = keep; i < ranks.size(); ++i) owed_.erase(ranks[i].key);
+}
+
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
-    owed_.clear();  // what the codes owe is carried within a frame's add() calls, not beyond
+    trim_owed();  // what the codes owe is carried to the next frames, within max_owed_voxels
+    ++polls_;
     std::vector<std::vector<std::uint8_t>> packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {

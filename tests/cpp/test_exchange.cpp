@@ -1039,6 +1039,53 @@ TEST(DeltaExchange, OneDenseFrameArrivesCloseToItsExactFactors) {
     }
 }
 
+// Many frames end to end: the wall scanned 20 times (a new noise draw each), the sender polled after
+// every scan as a robot does, the receiver's map against the sender's own. Each poll forgetting what the
+// voxels owed (max_owed_voxels 0, what every poll did before) loses the weak factors of every frame
+// (max |Δ mean| 0.049 at 6 bits, 0.018 at 8; the test prints them); carried across polls, a voxel's
+// sum of log L arrives to half a step however many frames it took (0.014 and 0.003).
+TEST(DeltaExchange, ManyFramesArriveCloseToTheSendersMap) {
+    std::mt19937 rng(3);
+    std::normal_distribution<double> noise(0.0, 0.02);
+    std::vector<std::vector<double>> scans(20);
+    for (auto& wall : scans)
+        for (int i = -30; i <= 30; ++i)
+            for (int k = -10; k <= 10; ++k) wall.insert(wall.end(), {4.0 + noise(rng), 0.05 * i, 1.0 + 0.05 * k});
+    for (const int bits : {6, 8}) {
+        double worst[2] = {0.0, 0.0};
+        for (const std::size_t max_owed : {std::size_t(0), ex::SenderOptions{}.max_owed_voxels}) {
+            Map own(map_options()), got(map_options());
+            crmap::IntegratorOptions io;
+            io.backend = crmap::Backend::Cpu;
+            Integrator integ(own, io), ig(got);
+            ex::SenderOptions so;
+            so.origin = 1;
+            so.codec.code_bits = bits;
+            so.max_owed_voxels = max_owed;
+            ex::DeltaSender sender(own, so, kKey);
+            integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) { sender.add(f, n, 0.0); });
+            ex::DeltaReceiver rx(ig, team_receiver(), kKey);
+            for (std::size_t t = 0; t < scans.size(); ++t) {
+                crmap::sensors::integrate_points(integ, crmap::PointSpan(scans[t].data(), scans[t].size() / 3), {0.0, 0.0, 1.0},
+                                                 crmap::sensors::LidarModel{});
+                for (const auto& p : sender.poll(double(t))) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+                rx.apply();
+            }
+            double& w = worst[max_owed == 0 ? 0 : 1];
+            own.for_each_voxel([&](const crmap::VoxelView& v) {
+                const crmap::Vec3 c = own.center_of(v.index);
+                float m = 0.0f;
+                got.mean(crmap::PointSpan(&c.x, 1), &m);
+                w = std::max(w, std::fabs(double(m) - double(v.mean)));
+            });
+        }
+        std::printf("20 scans, a poll after each, %d-bit codes: max |d mean| %.4f forgetting the rounding at each poll, %.4f carrying it\n",
+                    bits, worst[0], worst[1]);
+        EXPECT_LE(worst[1], bits == 6 ? 0.03 : 0.008);
+        EXPECT_LT(worst[1], 0.5 * worst[0]);
+    }
+}
+
 // Error feedback keeps a voxel's sum of log L within half a step of the exact sum, however weak each
 // factor: a thousand factors of 0.3 steps each, which the nearest code rounds to L = 1 one by one.
 TEST(FactorCodec, ErrorFeedbackKeepsTheSumOfLogRatios) {
@@ -1170,6 +1217,57 @@ TEST(DeltaSender, EveryEntryFitsAPacketAndVoxelsBeyondTheDeltaRangeStayLocal) {
     EXPECT_GT(out.stats().factors_out_of_range, 0u);
     EXPECT_GT(out.pending_factors(), 0u);
     EXPECT_EQ(out.stats().factors_added, stats.voxel_updates);
+}
+
+// Error feedback across polls: a voxel given one weak factor per frame, each nearer L = 1 than the next
+// code, and polled after every frame, reaches a teammate with the product of its factors (within half
+// a code step of log L), not at the prior; beyond max_owed_voxels the least recently added voxels are
+// forgotten, and at 0 every voxel's rounding is forgotten at each poll, as each poll used to.
+TEST(DeltaSender, WeakFactorsOfManyFramesAddUpAcrossPolls) {
+    const double log_l = 0.3 * ex::FactorCodec(ex::CodecOptions{}).step();  // each rounds to L = 1 alone
+    const double l = std::exp(log_l);
+    const crm_factor weak{float(1.0 - 1.0 / l), float(1.0 / l)};
+    const double weak_log_l = std::log((double(weak.a) + double(weak.b)) / double(weak.b));
+    // The voxels that reach a receiver after `frames` polls, and the log L they carry in all.
+    auto run = [&](std::size_t max_owed, int voxels, int frames) {
+        ex::SenderOptions so;
+        so.origin = 1;
+        so.max_owed_voxels = max_owed;
+        ex::DeltaSender sender(so, kKey);
+        std::map<std::tuple<int, int, int>, double> sent;
+        for (int t = 0; t < frames; ++t) {
+            for (int v = 0; v < voxels; ++v) {
+                const AppliedFactor f{{v, 0, 0}, weak};
+                sender.add(&f, 1, double(t));
+            }
+            for (const auto& p : sender.poll(double(t))) {
+                ex::DecodedPacket d;
+                EXPECT_EQ(ex::decode_packet(p.data(), p.size(), kKey, so.tag_bytes, d), ex::PacketStatus::Applied);
+                for (const ex::DeltaEntry& e : d.entries)
+                    sent[{e.voxel.i, e.voxel.j, e.voxel.k}] += e.count * sender.codec().log_ratio(e.code);
+            }
+        }
+        return sent;
+    };
+    const int frames = 100;
+    const auto all = run(ex::SenderOptions{}.max_owed_voxels, 8, frames);
+    ASSERT_EQ(all.size(), 8u);
+    for (const auto& [voxel, sum] : all) EXPECT_NEAR(sum, frames * weak_log_l, ex::FactorCodec(ex::CodecOptions{}).step() / 2 + 1e-9);
+    EXPECT_TRUE(run(0, 8, frames).empty());  // rounded away frame by frame
+    // Four carried at most: three voxels lose nothing; eight lose part of what each owes whenever a
+    // trim forgets it, and none is sent more than its factors hold.
+    const double half_step = ex::FactorCodec(ex::CodecOptions{}).step() / 2 + 1e-9;
+    const auto few = run(4, 3, frames);
+    ASSERT_EQ(few.size(), 3u);
+    for (const auto& [voxel, sum] : few) EXPECT_NEAR(sum, frames * weak_log_l, half_step);
+    const auto bounded = run(4, 8, frames);
+    double total = 0.0;
+    for (const auto& [voxel, sum] : bounded) {
+        EXPECT_LE(sum, frames * weak_log_l + half_step);
+        total += sum;
+    }
+    EXPECT_GT(total, 0.0);
+    EXPECT_LT(total, 8 * frames * weak_log_l - 1.0);
 }
 
 TEST(DeltaSender, BudgetLimitsTheRateAndAgeingLetsEverythingThrough) {

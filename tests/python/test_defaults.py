@@ -58,7 +58,7 @@ EXPECTED = {
     "read_carmen": {"no_return_at_m": ("CarmenScan", "kNoReturnAtM"), "max_range_m": ("CarmenScan", "max_range_m")},
     "DeltaSender.__init__": {
         **{f: ("SenderOptions", f) for f in ("origin", "payload_bytes", "tag_bytes", "budget_bytes_per_s", "ageing_s",
-                                             "session", "first_sequence", "session_packets")},
+                                             "session", "first_sequence", "session_packets", "max_owed_voxels")},
         **{f: ("SenderOptions", "codec", f) for f in ("code_bits", "max_abs_log_ratio")},
     },
     "DeltaReceiver.__init__": {f: ("ReceiverOptions", f) for f in ("own_origin", "team", "tag_bytes", "window",

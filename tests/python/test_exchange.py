@@ -66,9 +66,9 @@ def test_a_teammate_map_agrees_with_the_senders_to_the_codecs_precision():
     prior = (b.prior_mean, b.prior_std)
     d_mean = max(abs(va[k][0] - vb.get(k, prior)[0]) for k in va)
     d_std = max(abs(va[k][1] - vb.get(k, prior)[1]) for k in va)
-    # 8-bit codes with error feedback: each voxel owes its sender less than half a code step of log
-    # likelihood ratio per poll; measured here: max |Δ mean| 0.007, |Δ std| 0.006 over five polls.
-    # 0.02 is that with room for another draw of the scans, and far below the 0.4 a voxel moves.
+    # 8-bit codes with error feedback: each voxel's codes stay within half a code step of log
+    # likelihood ratio of its factors, across polls; measured here: max |Δ mean| and |Δ std| below
+    # 0.003 over five polls. 0.02 leaves room for another draw of the scans, far below the 0.4 a voxel moves.
     assert d_mean < 0.02 and d_std < 0.02
     assert max(abs(v[0] - a.prior_mean) for v in va.values()) > 0.4
 

@@ -40,6 +40,11 @@ struct SenderOptions {
     /// comparison only orders sequences less than 2^31 apart, so a longer session could make a replay of
     /// its own early packets look new.
     std::uint32_t session_packets = std::uint32_t(1) << 31;
+    /// Voxels whose rounding the sender carries from one poll() to the next (error feedback, below), at
+    /// most: about 50 bytes each, 12.5 MiB at the default. Beyond it poll() keeps the voxels added to
+    /// most recently (then those owed the most) and forgets the rest, whose rounding (less than half a
+    /// code step each) is lost; 0 forgets every voxel's at every poll().
+    std::size_t max_owed_voxels = std::size_t(1) << 18;
 
     void validate() const;
 };
@@ -74,7 +79,9 @@ public:
     DeltaSender(const Map& map, SenderOptions options, const TeamKey& key);
 
     /// Quantises and adds factors (e.g. from an Integrator's FactorSink) at time now_s, each voxel's
-    /// rounding fed into its next factor until the next poll() (FactorCodec's error feedback). Factors of
+    /// rounding fed into its next factor, in this call or a later one (FactorCodec's error feedback;
+    /// across polls up to max_owed_voxels voxels), so weak factors that each code to L = 1 still add
+    /// up to codes over many frames instead of being lost one frame at a time. Factors of
     /// voxels beyond the delta range are kept local and counted (SenderStats::factors_out_of_range),
     /// so the map's own integration never fails for them; a factor the codec refuses throws
     /// ConfigError and adds nothing.
@@ -118,8 +125,15 @@ private:
     FactorCodec codec_;
     std::uint16_t resolution_ = 0;
     std::unordered_map<std::uint64_t, Block> blocks_;  // by Morton key >> kBlockShift
-    // Per voxel (Morton key), the log L its codes owe its factors since the last poll() (error feedback).
-    std::unordered_map<std::uint64_t, double> owed_;
+    // Per voxel (Morton key), the log L its codes owe its factors (error feedback), and the poll it was
+    // last added to in (so the least recently added are the ones forgotten beyond max_owed_voxels).
+    struct Owed {
+        double log_ratio = 0.0;
+        std::uint32_t poll = 0;
+    };
+    std::unordered_map<std::uint64_t, Owed> owed_;
+    std::uint32_t polls_ = 0;
+    void trim_owed();
     std::size_t pending_count_ = 0;
     std::uint32_t session_ = 0, next_sequence_ = 0, session_sent_ = 0;
     std::vector<PlanarScan> scans_;  // queued in scan mode
