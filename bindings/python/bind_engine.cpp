@@ -174,13 +174,14 @@ void bind_map_queries(py::class_<SharedMap>& cls) {
                  const crmap::Map& map = m.map;
                  const py::array pts = float_array(xyz, "xyz", -1, 3);
                  const auto span = span_of(pts);
+                 std::vector<crmap::VoxelIndex> index(span.size());
+                 map.index_of(span, index.data());
                  py::array_t<std::int32_t> out({pts.shape(0), py::ssize_t(3)});
                  auto* o = out.mutable_data();
                  for (std::size_t n = 0; n < span.size(); ++n) {
-                     const auto v = map.index_of(span[n]);
-                     o[3 * n] = v.i;
-                     o[3 * n + 1] = v.j;
-                     o[3 * n + 2] = v.k;
+                     o[3 * n] = index[n].i;
+                     o[3 * n + 1] = index[n].j;
+                     o[3 * n + 2] = index[n].k;
                  }
                  return out;
              }, py::arg("xyz"), "(N, 3) int32 voxel indices of the points: floor(p / s + 1/2).")

@@ -403,6 +403,16 @@ Vec3 Map::center_of(const VoxelIndex& v) const {
     return {v.i * s, v.j * s, v.k * s};
 }
 
+void Map::index_of(const PointSpan& points, VoxelIndex* out) const {
+    for (std::size_t n = 0; n < points.size(); ++n) {
+        try {
+            out[n] = index_of(points[n]);
+        } catch (const ConfigError& e) {
+            throw ConfigError("point " + std::to_string(n) + " of " + std::to_string(points.size()) + ": " + e.what());
+        }
+    }
+}
+
 bool Map::contains(const VoxelIndex& v) const {
     impl().sync_host();
     return impl().index->tree().isValueOn(openvdb::Coord(v.i, v.j, v.k));
@@ -416,10 +426,9 @@ std::vector<std::int32_t> slots_of(const Map& map, const MapImpl& impl, const Po
     impl.sync_host();
     std::vector<std::int32_t> slots(points.size());
     auto acc = impl.index->getConstUnsafeAccessor();
-    for (std::size_t n = 0; n < points.size(); ++n) {
-        const VoxelIndex v = map.index_of(points[n]);
-        slots[n] = acc.getValue(openvdb::Coord(v.i, v.j, v.k));
-    }
+    std::vector<VoxelIndex> index(points.size());
+    map.index_of(points, index.data());
+    for (std::size_t n = 0; n < points.size(); ++n) slots[n] = acc.getValue(openvdb::Coord(index[n].i, index[n].j, index[n].k));
     return slots;
 }
 

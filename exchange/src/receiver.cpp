@@ -3,7 +3,12 @@
 #include "crmap/exchange/receiver.h"
 
 #include <algorithm>
+#include <cmath>
+#include <limits>
 #include <string>
+#include <unordered_map>
+#include <utility>
+#include <vector>
 
 #include "crmap/errors.h"
 
@@ -161,6 +166,52 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
     return s;
 }
 
+namespace {
+// One voxel's received evidence: a factor and how many copies of it.
+struct Copies {
+    crm_factor factor;
+    double log_ratio;  // log L of the factor (±∞ for 1 − m and m)
+    std::uint32_t count;
+};
+
+double log_ratio_of(const crm_factor& f) {
+    const double a = f.a, b = f.b;
+    if (b == 0.0) return std::numeric_limits<double>::infinity();
+    if (a + b == 0.0) return -std::numeric_limits<double>::infinity();
+    return std::log((a + b) / b);
+}
+
+// The order one voxel's received factors are applied in. Packets hold a voxel's factors as a code
+// histogram, which has no order (and the sender fills its packets code after code, so one voxel's
+// codes may span packets), while the map floors every mass after each factor (crm.md §4, 1e-30 of the
+// largest): the order matters. Hundreds of pass-throughs applied before a voxel's returns floor its
+// high levels and the returns cannot raise them again, where the sender's map took them interleaved as
+// its rays came (a receiver's voxel read 0.99 where the sender's read 0.07). So the factors that lower
+// the high levels (L < 1) and those that raise them (L ≥ 1) are spread evenly through the voxel's
+// sequence, each group strongest first (a strong pass meets a strong return), each factor's copies
+// spread through its group (copy k of n at (k + ½)/n).
+void interleave(std::vector<Copies>& copies, std::vector<const crm_factor*>& out) {
+    std::sort(copies.begin(), copies.end(), [](const Copies& x, const Copies& y) {
+        const bool xl = x.log_ratio < 0.0, yl = y.log_ratio < 0.0;
+        if (xl != yl) return xl;
+        return xl ? x.log_ratio < y.log_ratio : x.log_ratio > y.log_ratio;  // strongest first
+    });
+    std::vector<std::pair<double, const crm_factor*>> order, group;
+    order.clear();
+    for (const bool lowering : {true, false}) {
+        group.clear();
+        for (const Copies& c : copies)
+            if ((c.log_ratio < 0.0) == lowering)
+                for (std::uint32_t k = 0; k < c.count; ++k) group.push_back({(double(k) + 0.5) / double(c.count), &c.factor});
+        std::stable_sort(group.begin(), group.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+        for (std::size_t i = 0; i < group.size(); ++i) order.push_back({(double(i) + 0.5) / double(group.size()), group[i].second});
+    }
+    std::stable_sort(order.begin(), order.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
+    out.clear();
+    for (const auto& o : order) out.push_back(o.second);
+}
+}  // namespace
+
 IntegrationStats DeltaReceiver::apply() {
     // Taken out first: if the map refuses (its voxel budget) or a scan handler throws, nothing stays
     // staged to be applied a second time.
@@ -170,7 +221,7 @@ IntegrationStats DeltaReceiver::apply() {
     std::sort(staged.begin(), staged.end(), [](const Staged& x, const Staged& y) { return x.id < y.id; });
     IntegrationStats total;
     // One chunk of factors at a time: apply() never holds more than apply_chunk_factors expanded
-    // factors, whatever the packets' counts. The cuts fall at fixed positions of the sorted order.
+    // factors, whatever the packets' counts. The cuts fall at fixed positions of the applied order.
     std::vector<AppliedFactor> factors;
     factors.reserve(std::min<std::size_t>(options_.apply_chunk_factors, 4096));
     auto flush = [&] {
@@ -181,25 +232,53 @@ IntegrationStats DeltaReceiver::apply() {
         factors.clear();
     };
     last_applied_.clear();
-    for (const Staged& sp : staged) {
-        if (sp.is_scan) {
-            flush();
-            scan_handler_(sp.id.origin, sp.scan);
-            ++stats_.scans_applied;
-        } else {
-            const FactorCodec codec(sp.delta.header.codec);
-            for (const DeltaEntry& e : sp.delta.entries) {
-                const crm_factor f = codec.decode(e.code);
-                for (std::uint32_t c = 0; c < e.count; ++c) {
-                    factors.push_back({e.voxel, f});
-                    if (factors.size() == options_.apply_chunk_factors) flush();
+    // Delta packets between two scans are applied together, voxel by voxel (in the order each voxel
+    // first appears in the sorted packets), each voxel's factors from all of them interleaved; a packet
+    // counts as applied once all of its factors are.
+    std::size_t first = 0;
+    std::vector<std::vector<Copies>> by_voxel;
+    std::vector<VoxelIndex> voxels;
+    std::unordered_map<VoxelIndex, std::size_t, VoxelIndexHash> where;
+    std::vector<const crm_factor*> order;
+    auto apply_deltas = [&](std::size_t end) {
+        by_voxel.clear();
+        voxels.clear();
+        where.clear();
+        for (std::size_t n = first; n < end; ++n) {
+            const FactorCodec codec(staged[n].delta.header.codec);
+            for (const DeltaEntry& e : staged[n].delta.entries) {
+                const auto [it, fresh] = where.try_emplace(e.voxel, voxels.size());
+                if (fresh) {
+                    voxels.push_back(e.voxel);
+                    by_voxel.emplace_back();
                 }
+                const crm_factor f = codec.decode(e.code);
+                by_voxel[it->second].push_back({f, log_ratio_of(f), e.count});
             }
         }
-        last_applied_.push_back(sp.id);
+        for (std::size_t v = 0; v < voxels.size(); ++v) {
+            interleave(by_voxel[v], order);
+            for (const crm_factor* f : order) {
+                factors.push_back({voxels[v], *f});
+                if (factors.size() == options_.apply_chunk_factors) flush();
+            }
+        }
+        flush();
+        for (std::size_t n = first; n < end; ++n) {
+            last_applied_.push_back(staged[n].id);
+            ++stats_.applied;
+        }
+    };
+    for (std::size_t n = 0; n < staged.size(); ++n) {
+        if (!staged[n].is_scan) continue;
+        apply_deltas(n);
+        scan_handler_(staged[n].id.origin, staged[n].scan);
+        ++stats_.scans_applied;
+        last_applied_.push_back(staged[n].id);
         ++stats_.applied;
+        first = n + 1;
     }
-    flush();
+    apply_deltas(staged.size());
     return total;
 }
 

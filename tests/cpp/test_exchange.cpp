@@ -85,6 +85,13 @@ crmap::MapOptions map_options(BeliefStorage storage = BeliefStorage::Float32) {
     return mo;
 }
 
+ex::ReceiverOptions team_receiver() {
+    ex::ReceiverOptions ro;
+    ro.own_origin = 2;
+    ro.team = {1, 2, 3};
+    return ro;
+}
+
 TEST(FactorCodec, ExactCodesAndNearestLogRatio) {
     for (int bits : {4, 6, 8, 12}) {
         const ex::FactorCodec c(ex::CodecOptions{bits, 8.0});
@@ -365,6 +372,17 @@ TEST(FactorSink, ApplyFactorsRejectsBadInputAndChangesNothing) {
     const AppliedFactor two[2] = {{{0, 0, 0}, {0.5f, 0.5f}}, {{0, 0, 1}, {0.5f, 0.5f}}};
     EXPECT_THROW(is.apply_factors(two, 2), crmap::CapacityError);
     EXPECT_EQ(s.num_voxels(), 0u);
+    // Through a receiver: packets whose evidence the map refused are not counted as applied.
+    ex::SenderOptions so;
+    so.origin = 1;
+    ex::DeltaSender sender(so, kKey);
+    sender.add(two, 2, 0.0);
+    ex::DeltaReceiver rx(is, team_receiver(), kKey);
+    for (const auto& p : sender.poll(0.0)) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+    EXPECT_THROW(rx.apply(), crmap::CapacityError);
+    EXPECT_EQ(rx.stats().applied, 0u);
+    EXPECT_TRUE(rx.last_applied().empty());
+    EXPECT_EQ(s.num_voxels(), 0u);
 }
 
 struct Robots {
@@ -385,13 +403,6 @@ Robots sent_packets(std::size_t payload, int bits) {
     r.packets = sender.poll(0.0);
     EXPECT_EQ(sender.pending_factors(), 0u);
     return r;
-}
-
-ex::ReceiverOptions team_receiver() {
-    ex::ReceiverOptions ro;
-    ro.own_origin = 2;
-    ro.team = {1, 2, 3};
-    return ro;
 }
 
 TEST(DeltaExchange, DuplicatesAndReorderingLeaveTheMapBitIdentical) {
@@ -1036,6 +1047,55 @@ TEST(DeltaExchange, OneDenseFrameArrivesCloseToItsExactFactors) {
         std::printf("two dense scans, %d-bit codes: max |d mean| %.4f over %zu voxels (%zu never sent: all their factors near L = 1)\n",
                     bits, worst, exact.num_voxels(), exact.num_voxels() - got.num_voxels());
         EXPECT_LE(worst, bits == 6 ? 0.02 : 0.007);
+    }
+}
+
+// A voxel that many rays pass and a few end in (0.2 m, 1 m from the sensor: 800 rays to a wall at 6 m
+// through it, 60 returns in it, in random order). Its packets hold a histogram of codes, which has no
+// order; applied one code after another (every pass-through first, and at 250 B its codes span
+// packets) its high levels were floored before the returns came, and the receiver read 0.99
+// (OCCUPIED) where the sender read 0.07 (FREE). Interleaved as the receiver applies them now, they
+// agree to the codec's precision.
+TEST(DeltaExchange, AVoxelsPassesAndReturnsArriveInterleaved) {
+    std::mt19937 rng(1);
+    std::uniform_real_distribution<double> angle(-0.07, 0.07);
+    std::normal_distribution<double> noise(0.0, 0.02);
+    std::vector<double> points;
+    std::vector<int> kinds(860, 0);
+    for (int n = 0; n < 60; ++n) kinds[std::size_t(n)] = 1;
+    std::shuffle(kinds.begin(), kinds.end(), rng);
+    for (const int hit : kinds) {
+        const double a = angle(rng), b = angle(rng);
+        crmap::Vec3 d{1.0, std::tan(a), std::tan(b)};
+        const double len = std::sqrt(d.x * d.x + d.y * d.y + d.z * d.z), r = hit ? 1.0 + noise(rng) : 6.0;
+        points.insert(points.end(), {d.x / len * r, d.y / len * r, d.z / len * r});
+    }
+    crmap::MapOptions mo = map_options();
+    mo.voxel_size_m = 0.2;
+    crmap::sensors::LidarModel lidar;
+    lidar.max_range_m = 10.0;
+    for (const int bits : {6, 8, 12}) {
+        Map own(mo), got(mo);
+        Integrator integ(own), ig(got);  // the sender's map in ray order (sequential)
+        ex::SenderOptions so;
+        so.origin = 1;
+        so.codec.code_bits = bits;
+        ex::DeltaSender sender(own, so, kKey);
+        integ.set_factor_sink([&](const AppliedFactor* f, std::size_t n) { sender.add(f, n, 0.0); });
+        crmap::sensors::integrate_points(integ, crmap::PointSpan(points.data(), points.size() / 3), {0.0, 0.0, 0.0}, lidar);
+        ex::DeltaReceiver rx(ig, team_receiver(), kKey);
+        for (const auto& p : sender.poll(0.0)) ASSERT_EQ(rx.receive(p.data(), p.size()), ex::PacketStatus::Applied);
+        rx.apply();
+        const double q[] = {1.0, 0.0, 0.0};
+        float sent = 0.0f, received = 0.0f;
+        crmap::VoxelState s_sent, s_received;
+        own.mean(crmap::PointSpan(q, 1), &sent);
+        got.mean(crmap::PointSpan(q, 1), &received);
+        own.state(crmap::PointSpan(q, 1), &s_sent);
+        got.state(crmap::PointSpan(q, 1), &s_received);
+        EXPECT_LT(sent, 0.2f);
+        EXPECT_NEAR(received, sent, 0.005) << bits << " bits";  // measured: within 2e-4 at every width
+        EXPECT_EQ(s_received, s_sent) << bits << " bits";
     }
 }
 

@@ -142,7 +142,12 @@ TEST(Map, BadQueryPointsThrowAndWriteNothing) {
     Map map;
     const double pts[] = {0.0, 0.0, 0.0, 1.0, std::numeric_limits<double>::infinity(), 0.0};
     float out[2] = {-1.0f, -1.0f};
-    EXPECT_THROW(map.mean(PointSpan(pts, 2), out), ConfigError);
+    try {
+        map.mean(PointSpan(pts, 2), out);
+        ADD_FAILURE() << "no error";
+    } catch (const ConfigError& e) {
+        EXPECT_EQ(std::string(e.what()).rfind("point 1 of 2: ", 0), 0u) << e.what();  // which point
+    }
     EXPECT_EQ(out[0], -1.0f);
 }
 

@@ -193,6 +193,9 @@ public:
     /// The voxel that contains a world point (floor(p/s + ½) per axis). Throws ConfigError if the
     /// point is not finite or lies outside the ±2^30-voxel index range.
     VoxelIndex index_of(const Vec3& p_world) const;
+    /// index_of for every point into `out` (room for points_world.size()); the ConfigError of a bad
+    /// point names its position ("point 3 of 10: ..."), and `out` may then be partly written.
+    void index_of(const PointSpan& points_world, VoxelIndex* out) const;
     /// The centre of a voxel in world coordinates (m).
     Vec3 center_of(const VoxelIndex& index) const;
     /// Whether the voxel is stored (has been crossed by a ray).
@@ -200,7 +203,7 @@ public:
 
     // Batched point queries. `out` has room for points.size() values (belief: size × levels,
     // row-major). Points in never-seen voxels report the prior. Throws ConfigError, writing nothing,
-    // if a point is not finite or out of range.
+    // if a point is not finite or out of range, naming the first such point's position in points_world.
 
     /// Mean occupancy m̂ of the voxel containing each point.
     void mean(const PointSpan& points_world, float* out) const;

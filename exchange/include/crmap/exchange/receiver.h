@@ -75,10 +75,12 @@ struct ReceiverStats {
 /// it). save_state() / restore_state() carry the windows across the
 /// receiver's own restart (docs/exchange-protocol.md gives the rule for persisting them with the map).
 ///
-/// apply() multiplies the staged factors into the map in (origin, session, sequence) order, in chunks of
-/// apply_chunk_factors factors through Integrator::apply_factors. The chunks are cut from that sorted
-/// order, so the same set of staged packets, staged in any order and with any duplicates, gives
-/// bit-identical beliefs. (Across apply() calls the order of arrival decides the order of the float
+/// apply() takes the staged packets in (origin, session, sequence) order; the delta packets between two
+/// scans are applied voxel by voxel, each voxel's factors from all of them interleaved (those that
+/// lower its high levels spread evenly among those that raise them: a code histogram has no order, and
+/// the map's mass floor makes the order matter), in chunks of apply_chunk_factors factors through
+/// Integrator::apply_factors. The order and the chunks' cuts follow from the sorted packets, so the same
+/// set of staged packets, staged in any order and with any duplicates, gives bit-identical beliefs. (Across apply() calls the order of arrival decides the order of the float
 /// products: beliefs then agree to rounding, not bit for bit; which packets of a flood are refused as
 /// Overloaded also depends on their order of arrival.) Received evidence never reaches the integrator's
 /// factor sink, so it is never sent on as one's own.
@@ -94,11 +96,12 @@ public:
 
     /// Handles one packet as it came off the link; never throws for bad input.
     PacketStatus receive(const std::uint8_t* data, std::size_t size);
-    /// Applies every staged packet in (origin, session, sequence) order: delta packets' factors in chunks
-    /// of at most apply_chunk_factors through apply_factors, scans through the scan handler; returns
-    /// what apply_factors did. The staged packets are taken out first: if the map refuses a chunk (its
-    /// voxel budget) or a scan handler throws, the chunks before it stay applied, the rest is dropped
-    /// (never applied twice), and the error propagates.
+    /// Applies every staged packet as the class comment says (delta packets' factors in chunks of at most
+    /// apply_chunk_factors through apply_factors, scans through the scan handler); returns what
+    /// apply_factors did. The staged packets are taken out first: if the map refuses a chunk (its voxel
+    /// budget) or a scan handler throws, the chunks before it stay applied, the rest is dropped (never
+    /// applied twice), and the error propagates; ReceiverStats::applied and last_applied() then count
+    /// only the packets all of whose evidence was applied.
     IntegrationStats apply();
 
     const ReceiverStats& stats() const { return stats_; }
