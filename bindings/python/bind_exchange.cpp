@@ -17,6 +17,7 @@
 #include "bind.h"
 #include "crmap/errors.h"
 #include "crmap/exchange/channel.h"
+#include "crmap/exchange/policy.h"
 #include "crmap/exchange/receiver.h"
 #include "crmap/exchange/sender.h"
 
@@ -178,13 +179,14 @@ void bind_sender(py::module_& m) {
                  s->integ = &integ;
                  return s;
              }),
-             py::arg("integrator"), py::arg("key"), py::arg("origin") = so.origin, py::arg("payload_bytes") = so.payload_bytes,
+             py::arg("integrator"), py::arg("key"), py::arg("origin"), py::arg("payload_bytes") = so.payload_bytes,
              py::arg("tag_bytes") = so.tag_bytes, py::arg("budget_bytes_per_s") = so.budget_bytes_per_s,
              py::arg("ageing_s") = so.ageing_s, py::arg("code_bits") = so.codec.code_bits,
              py::arg("max_abs_log_ratio") = so.codec.max_abs_log_ratio, py::arg("session") = so.session,
              py::arg("first_sequence") = so.first_sequence, py::arg("session_packets") = so.session_packets,
              py::arg("max_owed_voxels") = so.max_owed_voxels, py::keep_alive<1, 2>(),
-             "key: 32 bytes (team_key_from_passphrase, or random bytes shared by the team). payload_bytes: whole "
+             "key: 32 bytes (team_key_from_passphrase, or random bytes shared by the team); origin: this robot's "
+             "number, which its teammates' receivers list (no default: two robots must not share one). payload_bytes: whole "
              "packets, tag included (0: one packet per poll); session 0 draws a random one. Raises ConfigError for "
              "invalid options or an Integrator that already feeds a sender.")
         .def(
@@ -240,12 +242,13 @@ void bind_receiver(py::module_& m) {
                  r->receiver = std::make_unique<ex::DeltaReceiver>(*integ.integ, o, k);
                  return r;
              }),
-             py::arg("integrator"), py::arg("key"), py::arg("own_origin") = ro.own_origin, py::arg("team") = ro.team,
+             py::arg("integrator"), py::arg("key"), py::arg("own_origin"), py::arg("team"),
              py::arg("tag_bytes") = ro.tag_bytes, py::arg("window") = ro.window,
              py::arg("max_staged_factors") = ro.max_staged_factors, py::arg("max_staged_packets") = ro.max_staged_packets,
              py::arg("apply_chunk_factors") = ro.apply_chunk_factors, py::arg("retired_sessions") = ro.retired_sessions,
              py::keep_alive<1, 2>(),
-             "team: the origins accepted. Raises ConfigError for invalid options.")
+             "own_origin: this robot's number (its own packets, relayed back, are refused); team: the origins "
+             "accepted, not empty. Raises ConfigError for invalid options.")
         .def(
             "receive",
             [](PyReceiver& r, const py::buffer& packet) {
@@ -267,6 +270,28 @@ void bind_receiver(py::module_& m) {
             "Applies every staged packet into the map, in (origin, session, sequence) order; returns the "
             "IntegrationStats. If the map refuses a chunk (its voxel budget: CapacityError) the chunks before it stay "
             "applied and the rest is dropped, never applied twice.")
+        .def(
+            "receive_and_apply",
+            [](PyReceiver& r, const py::iterable& packets) {
+                std::vector<std::vector<std::uint8_t>> copies;
+                for (const py::handle p : packets) copies.push_back(packet_arg(py::reinterpret_borrow<py::buffer>(p)));
+                const ex::ReceiveReport report = [&] {
+                    py::gil_scoped_release nogil;
+                    std::lock_guard<std::mutex> hold(r.mutex);
+                    std::unique_lock<std::shared_mutex> map_hold(r.integ->owner->lock);
+                    return ex::receive_and_apply(*r.receiver, copies);
+                }();
+                py::dict d;
+                d["packets"] = report.packets;
+                d["accepted"] = report.accepted;
+                d["refused"] = report.refused;
+                d["integration"] = report.integration;
+                return d;
+            },
+            py::arg("packets"),
+            "receive() each packet, then apply(); a packet refused as 'overloaded' (more evidence than the "
+            "receiver stages at once, such as one dense frame's) is received again after applying what is "
+            "staged. Returns {'packets', 'accepted', 'refused', 'integration': IntegrationStats}.")
         .def(
             "staged_factors",
             [](PyReceiver& r, std::uint16_t origin) { return with_receiver(r, [&](ex::DeltaReceiver& d) { return d.staged_factors(origin); }); },

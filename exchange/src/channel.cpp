@@ -28,7 +28,14 @@ void ChannelOptions::validate() const {
 
 LossyChannel::LossyChannel(const ChannelOptions& options) : options_(options), rng_(options.seed) { options_.validate(); }
 
+namespace {
+void require_finite_time(double now_s, const char* call) {
+    if (!std::isfinite(now_s)) throw ConfigError(std::string("channel: ") + call + ": now_s must be finite, got " + std::to_string(now_s));
+}
+}  // namespace
+
 void LossyChannel::send(const std::vector<std::uint8_t>& packet, double now_s) {
+    require_finite_time(now_s, "send");
     std::uniform_real_distribution<double> u(0.0, 1.0);
     ++stats_.sent;
     if (options_.rate_bytes_per_s > 0.0) {
@@ -68,6 +75,7 @@ void LossyChannel::send(const std::vector<std::uint8_t>& packet, double now_s) {
 }
 
 std::vector<std::vector<std::uint8_t>> LossyChannel::receive(double now_s) {
+    require_finite_time(now_s, "receive");
     std::sort(in_flight_.begin(), in_flight_.end(), [](const InFlight& a, const InFlight& b) {
         return a.due_s != b.due_s ? a.due_s < b.due_s : a.order < b.order;
     });

@@ -66,15 +66,24 @@ DeltaReceiver::ScanHandler scan_integrator(Integrator& integrator, const PlanarS
 
 ReceiveReport receive_and_apply(DeltaReceiver& receiver, const std::vector<std::vector<std::uint8_t>>& packets) {
     ReceiveReport report;
+    auto apply = [&] {
+        report.integration += receiver.apply();
+        const auto& applied = receiver.last_applied();
+        report.applied.insert(report.applied.end(), applied.begin(), applied.end());
+    };
     for (const auto& packet : packets) {
         ++report.packets;
-        if (receiver.receive(packet.data(), packet.size()) == PacketStatus::Applied)
+        PacketStatus s = receiver.receive(packet.data(), packet.size());
+        if (s == PacketStatus::Overloaded) {  // more than the receiver stages at once: apply, then again
+            apply();
+            s = receiver.receive(packet.data(), packet.size());
+        }
+        if (s == PacketStatus::Applied)
             ++report.accepted;
         else
             ++report.refused;
     }
-    report.integration = receiver.apply();
-    report.applied = receiver.last_applied();
+    apply();
     return report;
 }
 

@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <string>
 #include <utility>
@@ -89,7 +90,14 @@ void DeltaSender::packet_sent() {
     }
 }
 
+namespace {
+void require_finite_time(double now_s, const char* call) {
+    if (!std::isfinite(now_s)) throw ConfigError(std::string("sender: ") + call + ": now_s must be finite, got " + std::to_string(now_s));
+}
+}  // namespace
+
 void DeltaSender::add(const AppliedFactor* factors, std::size_t count, double now_s) {
+    require_finite_time(now_s, "add");
     // Every factor is checked first (the codec throws for one that is not linear), so a bad factor
     // changes nothing. A voxel beyond the delta range is not bad input but a map larger than packets can
     // address: its evidence stays local and is counted. Each voxel's rounding is fed forward into its
@@ -167,6 +175,7 @@ void DeltaSender::trim_owed() {
         owed_.clear();
         return;
     }
+    if (owed_.size() <= options_.max_owed_voxels) return;  // nothing to do below the bound (no scan per poll)
     for (auto it = owed_.begin(); it != owed_.end();) it = it->second.log_ratio == 0.0 ? owed_.erase(it) : std::next(it);
     if (owed_.size() <= options_.max_owed_voxels) return;
     // Keep three quarters of the bound (so trimming is not every poll): the voxels added to most recently,
@@ -189,6 +198,7 @@ void DeltaSender::trim_owed() {
 }
 
 std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
+    require_finite_time(now_s, "poll");
     trim_owed();  // what the codes owe is carried to the next frames, within max_owed_voxels
     ++polls_;
     std::vector<std::vector<std::uint8_t>> packets;
@@ -227,11 +237,33 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     // An entry takes at least 2 bits (a key delta and a rank of one bit each).
     const std::size_t entry_cap =
         limited ? std::size_t(std::max(tokens_, 0.0) * 4.0) + 1 : std::numeric_limits<std::size_t>::max();
+    // A voxel's bins alternate between those that lower its high levels (L < 1) and those that raise
+    // them, strongest first, in proportion to their counts: a voxel whose bins span packets (or polls,
+    // under a budget) then sends a balanced share in each, not its passes in one and its returns later
+    // (the receiver interleaves what one apply() takes; the map's mass floor makes the order matter).
     std::vector<DeltaEntry> queue;
+    std::vector<std::pair<std::uint32_t, std::uint32_t>> lower, raise;
     for (const auto& o : order) {
         if (queue.size() >= entry_cap) break;
-        for (const auto& kv : blocks_[o.second].voxels)
-            for (const auto& hc : kv.second) queue.push_back({from_morton(kv.first), hc.first, hc.second});
+        for (const auto& kv : blocks_[o.second].voxels) {
+            lower.clear();
+            raise.clear();
+            for (const auto& hc : kv.second) (hc.first < codec_.unit_code() ? lower : raise).push_back(hc);
+            std::sort(lower.begin(), lower.end());
+            std::sort(raise.begin(), raise.end(), std::greater<>());
+            std::uint64_t lowered = 0, raised = 0, lower_total = 0, raise_total = 0;
+            for (const auto& hc : lower) lower_total += hc.second;
+            for (const auto& hc : raise) raise_total += hc.second;
+            const VoxelIndex voxel = from_morton(kv.first);
+            for (std::size_t i = 0, j = 0; i < lower.size() || j < raise.size();) {
+                // The group whose share so far lags its total more goes next.
+                const bool take_lower = j == raise.size() ||
+                                        (i < lower.size() && double(lowered) * double(raise_total) <= double(raised) * double(lower_total));
+                const auto& hc = take_lower ? lower[i++] : raise[j++];
+                (take_lower ? lowered : raised) += hc.second;
+                queue.push_back({voxel, hc.first, hc.second});
+            }
+        }
     }
 
     std::size_t done = 0;

@@ -857,6 +857,9 @@ TEST(DeltaReceiver, StagedEvidencePerOriginStaysUnderTheCap) {
     ro = team_receiver();
     ro.retired_sessions = 0;  // a forgotten session's late packets would supersede its successor
     EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
+    ro = team_receiver();
+    ro.team.clear();  // would refuse every packet as an unknown origin
+    EXPECT_THROW(ex::DeltaReceiver(integ, ro, kKey), crmap::ConfigError);
 }
 
 // Receiver state bytes: every corruption and truncation is a FormatError naming an offset, a state

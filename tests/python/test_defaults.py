@@ -57,11 +57,11 @@ EXPECTED = {
     "import_bt": {"levels": ("BtImportOptions", "levels")},
     "read_carmen": {"no_return_at_m": ("CarmenScan", "kNoReturnAtM"), "max_range_m": ("CarmenScan", "max_range_m")},
     "DeltaSender.__init__": {
-        **{f: ("SenderOptions", f) for f in ("origin", "payload_bytes", "tag_bytes", "budget_bytes_per_s", "ageing_s",
+        **{f: ("SenderOptions", f) for f in ("payload_bytes", "tag_bytes", "budget_bytes_per_s", "ageing_s",
                                              "session", "first_sequence", "session_packets", "max_owed_voxels")},
         **{f: ("SenderOptions", "codec", f) for f in ("code_bits", "max_abs_log_ratio")},
     },
-    "DeltaReceiver.__init__": {f: ("ReceiverOptions", f) for f in ("own_origin", "team", "tag_bytes", "window",
+    "DeltaReceiver.__init__": {f: ("ReceiverOptions", f) for f in ("tag_bytes", "window",
                                                                   "max_staged_factors", "max_staged_packets",
                                                                   "apply_chunk_factors", "retired_sessions")},
     "LossyChannel.__init__": {f: ("ChannelOptions", f) for f in ("loss", "burst_enter", "burst_exit", "repeats",

@@ -157,7 +157,7 @@ def test_a_restarted_receiver_with_its_saved_state_applies_nothing_twice():
     with pytest.raises(crmap.FormatError):
         restarted.restore_state(state[:-1])
     with pytest.raises(crmap.ConfigError, match="window"):
-        crmap.DeltaReceiver(integ, KEY, team=[1], window=8192).restore_state(state)
+        crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[1], window=8192).restore_state(state)
     assert {restarted.receive(p) for p in packets[half:]} == {"applied"}
     with pytest.raises(crmap.ConfigError, match="staged"):
         restarted.restore_state(state)
@@ -183,17 +183,62 @@ def test_one_sender_per_integrator_and_a_dropped_sender_detaches():
 def test_bad_keys_and_options_are_refused():
     integ = crmap.Integrator(crmap.Map(voxel_size_m=VOXEL))
     with pytest.raises(ValueError, match="32 bytes"):
-        crmap.DeltaSender(integ, b"short")
+        crmap.DeltaSender(integ, b"short", origin=1)
     with pytest.raises(crmap.ConfigError, match="payload_bytes"):
-        crmap.DeltaSender(integ, KEY, payload_bytes=20)
+        crmap.DeltaSender(integ, KEY, origin=1, payload_bytes=20)
     with pytest.raises(crmap.ConfigError):
-        crmap.DeltaSender(integ, KEY, code_bits=3)
+        crmap.DeltaSender(integ, KEY, origin=1, code_bits=3)
+    with pytest.raises(TypeError):
+        crmap.DeltaSender(integ, KEY)
     with pytest.raises(crmap.ConfigError):
-        crmap.DeltaReceiver(integ, KEY, team=[1], window=100)
+        crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[1], window=100)
+    with pytest.raises(crmap.ConfigError, match="team"):
+        crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[])
+    with pytest.raises(TypeError):  # whose packets are whose is the caller's to say
+        crmap.DeltaReceiver(integ, KEY)
     with pytest.raises(crmap.ConfigError):
         crmap.LossyChannel(loss=1.5)
     # A refused sender attached nothing: a valid one can still be made.
-    crmap.DeltaSender(integ, KEY)
+    crmap.DeltaSender(integ, KEY, origin=1)
+
+
+def test_a_dense_frame_beyond_the_staging_cap_arrives_whole_through_receive_and_apply():
+    a, sender, packets = packets_of_scans(3)
+    factors = sender.stats["factors_sent"]
+    # A cap far below the frames' evidence, as one dense depth frame exceeds the default cap.
+    small = dict(max_staged_factors=20000)
+    b1 = crmap.Map(voxel_size_m=VOXEL)
+    i1 = crmap.Integrator(b1)
+    plain = crmap.DeltaReceiver(i1, KEY, own_origin=2, team=[1], **small)
+    statuses = [plain.receive(p) for p in packets]
+    plain.apply()
+    assert statuses.count("overloaded") > 0 and plain.stats["factors_applied"] < factors
+    b2 = crmap.Map(voxel_size_m=VOXEL)
+    i2 = crmap.Integrator(b2)
+    whole = crmap.DeltaReceiver(i2, KEY, own_origin=2, team=[1], **small)
+    report = whole.receive_and_apply(packets)
+    assert report["packets"] == report["accepted"] == len(packets) and report["refused"] == 0
+    assert whole.stats["factors_applied"] == factors == report["integration"].voxel_updates
+    # Applied in several calls, its voxels still agree with the sender's to the codec's precision.
+    va, vb = by_voxel(a), by_voxel(b2)
+    assert set(vb) <= set(va)
+    assert max(abs(va[k][0] - vb.get(k, (b2.prior_mean, 0))[0]) for k in va) < 0.02
+
+
+def test_times_that_are_not_finite_are_refused():
+    _, integ, sender = robot()
+    link = crmap.LossyChannel()
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(crmap.ConfigError, match="now_s"):
+            sender.poll(now_s=bad)
+        with pytest.raises(crmap.ConfigError, match="now_s"):
+            link.send(b"x", now_s=bad)
+        with pytest.raises(crmap.ConfigError, match="now_s"):
+            link.receive(now_s=bad)
+    sender.clock_s = float("nan")  # factors are added at clock_s: the integration refuses them
+    with pytest.raises(crmap.ConfigError, match="now_s"):
+        integ.integrate_points(*wall_scan(0), LIDAR)
+    assert link.stats["sent"] == 0
 
 
 def test_polling_while_another_thread_integrates_loses_no_factor():

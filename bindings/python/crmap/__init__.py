@@ -24,8 +24,7 @@ DeltaReceiver applies the packets into a teammate's map, each packet at most onc
     receiver = crmap.DeltaReceiver(integ_b, key, own_origin=2, team=[1])
     link = crmap.LossyChannel(loss=0.3, repeats=3, seed=1)
     for p in sender.poll(now_s=t): link.send(p, now_s=t)
-    for p in link.receive(now_s=t): receiver.receive(p)                          # 'applied', 'duplicate', ...
-    receiver.apply()
+    receiver.receive_and_apply(link.receive(now_s=t))                             # each packet at most once
 
 A Map may be shared between threads: queries and saves run concurrently, an integration holds the map
 alone (the others wait, with the GIL released). See docs/threading.md.

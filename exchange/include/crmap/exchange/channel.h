@@ -50,8 +50,9 @@ class LossyChannel {
 public:
     explicit LossyChannel(const ChannelOptions& options);
 
+    /// Puts a packet on the air at now_s (ConfigError if it is not finite).
     void send(const std::vector<std::uint8_t>& packet, double now_s);
-    /// Every delivery due by now_s, earliest first.
+    /// Every delivery due by now_s, earliest first (ConfigError if now_s is not finite).
     std::vector<std::vector<std::uint8_t>> receive(double now_s);
 
     /// Copies sent but not yet delivered (held back by a delay).

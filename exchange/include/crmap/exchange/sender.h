@@ -84,7 +84,7 @@ public:
     /// up to codes over many frames instead of being lost one frame at a time. Factors of
     /// voxels beyond the delta range are kept local and counted (SenderStats::factors_out_of_range),
     /// so the map's own integration never fails for them; a factor the codec refuses throws
-    /// ConfigError and adds nothing.
+    /// ConfigError and adds nothing, as does a non-finite now_s.
     void add(const AppliedFactor* factors, std::size_t count, double now_s);
     /// Queues a scan in scan mode; scans go before voxel evidence, each in one packet. Throws ConfigError
     /// if it does not fit payload_bytes. A scan sent this way must not also be add()ed (exchange.md:
@@ -94,7 +94,8 @@ public:
     std::size_t scan_packet_bytes(const PlanarScan& scan) const;
     /// The bytes these factors alone would take in packets of this sender's payload (nothing is queued).
     std::size_t voxel_packet_bytes(const AppliedFactor* factors, std::size_t count) const;
-    /// The packets the budget allows at now_s (all pending evidence when unlimited).
+    /// The packets the budget allows at now_s (all pending evidence when unlimited). Throws ConfigError
+    /// for a non-finite now_s.
     std::vector<std::vector<std::uint8_t>> poll(double now_s);
 
     std::size_t pending_factors() const { return pending_count_; }
