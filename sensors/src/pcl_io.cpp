@@ -103,13 +103,25 @@ private:
     pcl::console::VERBOSITY_LEVEL saved_;
 };
 
-// Runs write(tmp) (a PCL writer returning < 0 or throwing on failure), then renames tmp over path.
-template <class Write>
-void write_atomic(const std::string& path, const char* what, Write write) {
+// Runs write(tmp) (a PCL writer returning < 0 or throwing on failure), checks what it wrote with
+// points_in(tmp) (our own reader of the format: PCL's writers do not see a stream's errors, so a full
+// disk left a truncated file they reported written), flushes it to the disk, then renames tmp over path.
+template <class Write, class Count>
+void write_atomic(const std::string& path, const char* what, std::size_t points, Write write, Count points_in) {
     const std::string tmp = detail::temporary_beside(path);
     try {
         QuietPcl quiet;
         if (write(tmp) < 0) throw IoError(std::string(what) + " " + path + ": cannot write " + tmp);
+        std::size_t read_back = 0;
+        try {
+            read_back = points_in(tmp);
+        } catch (const FormatError& e) {
+            throw IoError(std::string(what) + " " + path + ": " + tmp + " was not written whole (a full disk?): " + e.what());
+        }
+        if (read_back != points)
+            throw IoError(std::string(what) + " " + path + ": " + tmp + " holds " + std::to_string(read_back) + " of the " +
+                          std::to_string(points) + " points written (a full disk?)");
+        detail::sync_file(tmp, what);
     } catch (const Error&) {
         std::remove(tmp.c_str());
         throw;
@@ -455,21 +467,26 @@ ExportStats export_ply(const Map& map, const std::string& path, const ExportOpti
     if (empty) cloud.push_back(PointCrmRgb{});
     pcl::PCLPointCloud2 blob;
     pcl::toPCLPointCloud2(cloud, blob);
-    write_atomic(path, "export_ply", [&](const std::string& tmp) {
-        pcl::PLYWriter writer;
-        // Binary little-endian, no 'camera' element (a PCL extension other viewers do not expect).
-        int rc = writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
-        if (rc >= 0) rc = drop_empty_face_element(tmp);
-        if (rc >= 0 && empty) rc = make_empty_ply(tmp);
-        return rc;
-    });
+    write_atomic(
+        path, "export_ply", empty ? 0 : cloud.size(),
+        [&](const std::string& tmp) {
+            pcl::PLYWriter writer;
+            // Binary little-endian, no 'camera' element (a PCL extension other viewers do not expect).
+            int rc = writer.write(tmp, blob, Eigen::Vector4f::Zero(), Eigen::Quaternionf::Identity(), true, false);
+            if (rc >= 0) rc = drop_empty_face_element(tmp);
+            if (rc >= 0 && empty) rc = make_empty_ply(tmp);
+            return rc;
+        },
+        [](const std::string& tmp) { return read_ply(tmp).size(); });
     return stats;
 }
 
 ExportStats export_pcd(const Map& map, const std::string& path, const ExportOptions& options) {
     ExportStats stats;
     const auto cloud = to_pcl_cloud(map, options, &stats);
-    write_atomic(path, "export_pcd", [&](const std::string& tmp) { return pcl::io::savePCDFileBinary(tmp, cloud); });
+    write_atomic(
+        path, "export_pcd", cloud.size(), [&](const std::string& tmp) { return pcl::io::savePCDFileBinary(tmp, cloud); },
+        [](const std::string& tmp) { return read_pcd(tmp).size(); });
     return stats;
 }
 

@@ -5,7 +5,10 @@
 #include <pcl/io/pcd_io.h>
 #include <pcl/io/ply_io.h>
 
+#include <sys/resource.h>
+
 #include <cmath>
+#include <csignal>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -323,6 +326,36 @@ TEST(Pcl, ExportsAreAtomic) {
     EXPECT_EQ(cs::read_pcd(path).size(), map.num_voxels());
     const std::string command = "ls " + dir + " | grep -c tmp > /dev/null";
     EXPECT_NE(std::system(command.c_str()), 0) << "a temporary was left in " << dir;
+
+    // A full disk (here: a file-size limit, whose writes fail as a full disk's do): PCL's writers do not
+    // see the failed writes, so the truncated file used to be renamed over the old one and reported
+    // written. Now an IoError, the old file intact, no temporary left.
+    for (const bool ply : {true, false}) {
+        const std::string target = dir + (ply ? "/full.ply" : "/full.pcd");
+        std::ofstream(target) << "old";
+        struct rlimit saved {};
+        ASSERT_EQ(getrlimit(RLIMIT_FSIZE, &saved), 0);
+        const auto old_handler = std::signal(SIGXFSZ, SIG_IGN);  // a write past the limit fails (EFBIG)
+        struct rlimit small = saved;
+        small.rlim_cur = 4096;  // the map's export takes tens of kB
+        ASSERT_EQ(setrlimit(RLIMIT_FSIZE, &small), 0);
+        bool refused = false;
+        try {
+            if (ply)
+                cs::export_ply(map, target);
+            else
+                cs::export_pcd(map, target);
+        } catch (const crmap::IoError&) {
+            refused = true;
+        }
+        setrlimit(RLIMIT_FSIZE, &saved);
+        std::signal(SIGXFSZ, old_handler);
+        EXPECT_TRUE(refused) << target;
+        std::ifstream in(target);
+        std::string content((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+        EXPECT_EQ(content, "old") << target;
+        EXPECT_NE(std::system(command.c_str()), 0) << "a temporary was left in " << dir;
+    }
 }
 
 // viridis against matplotlib's published end and middle colours (#440154, #21918c, #fde725); the
