@@ -37,6 +37,11 @@ json default_config() {
         {"voxel_size_m", map.voxel_size_m},
         {"levels", map.levels},
         {"prior_mean", map.prior_mean},
+        {"prior_free_path_m", map.prior_free_path_m},
+        {"prior_strength", map.prior_strength},
+        {"storage", crmap::to_string(map.storage)},
+        {"compact_tolerance", map.compact_tolerance},
+        {"max_voxels", map.max_voxels},
         {"backend", "cpu"},
         {"max_frames", 0},
         {"lidar", lidar_config(crmap::sensors::LidarModel{})},
@@ -166,6 +171,18 @@ int run_map_command(const MapCommandOptions& opt) {
     mo.voxel_size_m = setting_number(cfg, nullptr, "voxel_size_m");
     mo.levels = setting_integer(cfg, nullptr, "levels", 2, CRM_MAX_LEVELS);
     mo.prior_mean = setting_number(cfg, nullptr, "prior_mean");
+    mo.prior_free_path_m = setting_number(cfg, nullptr, "prior_free_path_m");
+    mo.prior_strength = setting_number(cfg, nullptr, "prior_strength");
+    mo.storage = crmap::storage_from_string(setting_text(cfg, nullptr, "storage"));
+    mo.compact_tolerance = setting_number(cfg, nullptr, "compact_tolerance");
+    {
+        // The voxel budget (0: none): a map that would pass it fails with a CapacityError, not by
+        // exhausting memory (a voxel size far below the data's scale).
+        const double budget = setting_number(cfg, nullptr, "max_voxels");
+        if (!(budget >= 0.0 && budget <= 9.0e15 && budget == std::floor(budget)))
+            throw crmap::ConfigError("config: 'max_voxels' must be a whole number >= 0 (0: no budget)");
+        mo.max_voxels = std::size_t(budget);
+    }
     const int max_frames = setting_integer(cfg, nullptr, "max_frames", 0, std::numeric_limits<int>::max());
 
     std::unique_ptr<crmap::Map> map;
@@ -175,7 +192,8 @@ int run_map_command(const MapCommandOptions& opt) {
         // The tree sets the voxel size (its resolution) and the beliefs (its states): of the map's
         // settings only levels applies, and a changed one that would be ignored is refused.
         const json defaults = default_config();
-        for (const char* key : {"voxel_size_m", "prior_mean", "backend", "max_frames"})
+        for (const char* key : {"voxel_size_m", "prior_mean", "prior_free_path_m", "prior_strength", "storage",
+                                "compact_tolerance", "max_voxels", "backend", "max_frames"})
             if (cfg.at(key) != defaults.at(key))
                 throw crmap::ConfigError(std::string("format bt: the config's ") + key +
                                          " does not apply to an OctoMap tree (its resolution is the voxel size, its states the beliefs); only levels does");

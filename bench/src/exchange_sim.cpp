@@ -181,7 +181,9 @@ void add_scan(MessageSizeTable& t, const sensors::CarmenScan& sc, const std::vec
 
 void ExchangeSimOptions::validate() const {
     if (robots < 1 || robots > 64) throw ConfigError("exchange-sim: --robots must be in [1, 64]");
-    if (!(rate_hz > 0.0)) throw ConfigError("exchange-sim: --rate-hz must be > 0");
+    // The simulation steps every 1/rate_hz s of simulated time, so the rate bounds its work per second.
+    if (!(rate_hz >= 1e-3 && rate_hz <= 1e3))
+        throw ConfigError("exchange-sim: --rate-hz must be in [0.001, 1000] (the simulation steps every 1/rate s)");
     if (every < 1) throw ConfigError("exchange-sim: --every must be >= 1 (1: every scan)");
     if (!(drain_s >= 0.0 && std::isfinite(drain_s))) throw ConfigError("exchange-sim: --drain must be finite and >= 0");
 }

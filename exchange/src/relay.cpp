@@ -43,6 +43,20 @@ bool reaches_this_machine(const std::string& host) {
     ::freeifaddrs(list);
     return own;
 }
+// Whether a dotted IPv4 address is a broadcast address: the limited broadcast or an interface's.
+bool is_broadcast(const std::string& host) {
+    in_addr a{};
+    if (::inet_pton(AF_INET, host.c_str(), &a) != 1) return false;
+    if (ntohl(a.s_addr) == 0xFFFFFFFFu) return true;
+    ifaddrs* list = nullptr;
+    if (::getifaddrs(&list) != 0) return false;
+    bool broadcast = false;
+    for (const ifaddrs* i = list; i && !broadcast; i = i->ifa_next)
+        broadcast = (i->ifa_flags & IFF_BROADCAST) && i->ifa_broadaddr && i->ifa_broadaddr->sa_family == AF_INET &&
+                    reinterpret_cast<const sockaddr_in*>(i->ifa_broadaddr)->sin_addr.s_addr == a.s_addr;
+    ::freeifaddrs(list);
+    return broadcast;
+}
 }  // namespace
 
 UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std::chrono::steady_clock::now()) {
@@ -50,6 +64,12 @@ UdpRelay::UdpRelay(const RelayOptions& options) : options_(options), start_(std:
     // Resolve now: a destination that cannot be reached by name fails at start, not at the first packet.
     for (UdpEndpoint& e : options_.forward_to) e = resolve_endpoint(e);
     options_.listen = resolve_endpoint(options_.listen);
+    // Without broadcast allowed the system refuses every send to a broadcast address: say so at start.
+    if (!options_.broadcast)
+        for (const UdpEndpoint& e : options_.forward_to)
+            if (is_broadcast(e.host))
+                throw ConfigError("relay: destination " + e.host + ":" + std::to_string(e.port) +
+                                  " is a broadcast address; allow broadcast (RelayOptions::broadcast, --broadcast) to send there");
     socket_ = std::make_unique<UdpSocket>(options_.listen, options_.broadcast);
     socket_->set_receive_buffer(options_.receive_buffer_bytes);
     // A destination that is the relay's own socket would send every datagram back to it, forever.

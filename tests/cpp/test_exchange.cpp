@@ -1651,6 +1651,16 @@ TEST(UdpRelay, DelayQueueIsBoundedAndBadHostsFailAtStart) {
             EXPECT_NE(std::string(e.what()).find("own listening socket"), std::string::npos) << e.what();
         }
     }
+    // A broadcast destination without broadcast allowed: every send would fail; refused at start.
+    ex::RelayOptions no_broadcast;
+    no_broadcast.listen = {"127.0.0.1", 0};
+    no_broadcast.forward_to = {{"255.255.255.255", 9}};
+    try {
+        ex::UdpRelay relay(no_broadcast);
+        ADD_FAILURE() << "a relay to a broadcast address without broadcast allowed was made";
+    } catch (const crmap::ConfigError& e) {
+        EXPECT_NE(std::string(e.what()).find("broadcast address"), std::string::npos) << e.what();
+    }
 }
 
 #ifdef CRMAP_CLI_PATH

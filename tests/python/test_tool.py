@@ -416,6 +416,9 @@ def wall_xyz(path, n=50):
     ({"veiling_filter": 1}, "'veiling_filter' must be true or false, got 1"),
     ({"xyz": {"origin": [0, 0]}}, "'xyz.origin' must be 3 numbers, got [0,0]"),
     ({"xyz": {"origin": [0, 0, False]}}, "'xyz.origin' must be 3 numbers"),
+    ({"storage": "float8"}, "storage: must be 'float32', 'float16' or 'log8', got 'float8'"),
+    ({"max_voxels": -1}, "'max_voxels' must be a whole number >= 0"),
+    ({"voxel_size_m": 0.001, "max_voxels": 1000}, "voxel budget exceeded: max_voxels = 1000"),
 ])
 def test_map_config_errors_name_the_full_key_and_write_nothing(tmp_path, crmap_tool, settings, message):
     cfg = tmp_path / "cfg.json"
@@ -434,6 +437,12 @@ def test_map_config_integral_numbers_are_integers(tmp_path, crmap_tool):
     assert r.returncode == 0, r.stderr
     m = crmap.Map.load(out)
     assert m.levels == 3 and m.voxel_size_m == 1.0 and m.num_voxels >= 3  # the wall 3 m away, 1 m voxels
+    # The map's storage, tier and prior are settings too.
+    cfg.write_text(json.dumps({"storage": "log8", "compact_tolerance": 0, "prior_free_path_m": 0.5, "max_voxels": 10**6}))
+    r = run_map(crmap_tool, "xyz", [wall_xyz(tmp_path / "w.xyz")], out, config=cfg)
+    assert r.returncode == 0, r.stderr
+    m = crmap.Map.load(out)
+    assert m.storage == "log8" and m.compact_tolerance == 0 and m.prior_free_path_m == 0.5
 
 
 def test_census_counts_every_factor_and_voxel_once(tmp_path, crmap_tool, hku_dir):

@@ -24,7 +24,7 @@ struct ExchangeSimOptions {
     std::string data_dir;
     int robots = 3;                   ///< virtual robots, each owning one time segment, in [1, 64]
     std::size_t payload_bytes = 56;   ///< whole packet, tag included; 0: one message per send
-    double rate_hz = 3.0;             ///< packets per second per robot (the budget is payload × rate), > 0
+    double rate_hz = 3.0;             ///< packets per second per robot (the budget is payload × rate), in [0.001, 1000]
     double loss = 0.4;                ///< loss probability per copy, per receiving robot
     int repeats = 3;                  ///< copies the radio sends of each packet
     double duplicate = 0.05;          ///< probability of an extra delivery (relays)
@@ -39,7 +39,7 @@ struct ExchangeSimOptions {
     bool forge = true;                ///< per packet sent, inject a corrupted copy and a forgery to each teammate
     std::string mode = "auto";        ///< voxel, scan, or auto (per scan, whichever is smaller)
 
-    /// Throws ConfigError if robots is outside [1, 64] or rate_hz is not > 0 (both functions below
+    /// Throws ConfigError if robots is outside [1, 64] or rate_hz outside [0.001, 1000] (both functions below
     /// check this first).
     void validate() const;
 };
