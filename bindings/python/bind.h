@@ -78,7 +78,7 @@ crmap::PointSpan span_of(const py::array& a);
 /// The entries of a float_array as doubles.
 std::vector<double> as_doubles(const py::array& a);
 
-/// A (3,) array-like as a vector; `name` names it in errors.
+/// A (3,) array-like of floats or integers as a vector; `name` names it in errors.
 crmap::Vec3 vec3_arg(const py::handle& obj, const char* name);
 
 /// A (4, 4) array-like as a pose (Pose::from_matrix4: a rotation within its tolerance is orthonormalised).

@@ -150,7 +150,12 @@ std::vector<double> as_doubles(const py::array& a) {
 }
 
 crmap::Vec3 vec3_arg(const py::handle& obj, const char* name) {
-    const auto v = as_doubles(float_array(obj, name, 3, -1));
+    // Three numbers: integers too (an origin is often written [0, 0, 0]); they convert exactly. Booleans
+    // are not numbers here.
+    py::array a = py::array::ensure(obj);
+    if (a && (a.dtype().kind() == 'i' || a.dtype().kind() == 'u'))
+        a = py::array_t<double, py::array::c_style | py::array::forcecast>::ensure(a);
+    const auto v = as_doubles(float_array(a ? py::object(a) : py::reinterpret_borrow<py::object>(obj), name, 3, -1));
     return {v[0], v[1], v[2]};
 }
 

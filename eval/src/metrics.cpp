@@ -190,6 +190,16 @@ namespace {
 // origin up to `stop_voxels` voxels short of the return; judge says whether the ray counts.
 template <class Judge>
 double fraction_of_rays(double s, const PointSpan& pts, const Vec3& o, double max_range_m, int stop_voxels, Judge&& judge) {
+    // Every walked voxel index must fit an int: the origin inside ±2^30 voxels and the rays at most
+    // 2^26 voxels long (then no point they reach is beyond ±2^31, and a ray takes at most 2^28 samples).
+    if (!(std::isfinite(max_range_m) && max_range_m > 0.0))
+        throw ConfigError("ray consistency: max_range_m must be finite and > 0, got " + std::to_string(max_range_m));
+    if (max_range_m / s > double(1 << 26))
+        throw ConfigError("ray consistency: max_range_m " + std::to_string(max_range_m) + " m spans more than 2^26 voxels of " +
+                          std::to_string(s) + " m");
+    for (const double c : {o.x, o.y, o.z})
+        if (!(std::fabs(c / s) < double(1 << 30)))
+            throw ConfigError("ray consistency: origin_world is not finite or lies beyond 2^30 voxels of the map's origin");
     auto voxel = [&](double x, double y, double z) {
         return VoxelIndex{int(std::floor(x / s + 0.5)), int(std::floor(y / s + 0.5)), int(std::floor(z / s + 0.5))};
     };

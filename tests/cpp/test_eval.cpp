@@ -236,6 +236,11 @@ TEST(EvalMetrics, RayFailuresSayWhereEachRayFails) {
     EXPECT_DOUBLE_EQ(f.return_unknown, two);
     EXPECT_DOUBLE_EQ(f.before_unknown, two);
     EXPECT_DOUBLE_EQ(f.return_free, third);
+    // Ranges and origins whose voxel indices would overflow an int, and ranges that are no range.
+    const LineView view(VoxelState::Free, VoxelState::Occupied);
+    for (const double bad : {std::nan(""), -1.0, 0.0, 1e31})
+        EXPECT_THROW(ev::ray_consistency(view, span, o, bad), crmap::ConfigError) << bad;
+    EXPECT_THROW(ev::ray_consistency(view, span, Vec3{1e30, 0, 0}, 10.0), crmap::ConfigError);
 }
 
 // At FREE returns, the mapped rays' share that ended there, averaged over the held-out rays: mapped rays

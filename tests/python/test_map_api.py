@@ -106,7 +106,14 @@ def test_bad_poses_origins_models_and_backends_raise_and_change_nothing():
         m.integrate_scan(pts, scaled, lidar)
     with pytest.raises(crmap.ConfigError, match="backend"):
         m.integrate_points(pts, np.zeros(3), lidar, backend="quantum")
+    with pytest.raises(TypeError, match="origin_world"):
+        m.integrate_points(pts, [True, False, False], lidar)
     assert same(before, snapshot(m))
+    # An origin of integers is three numbers like any other (points stay float arrays).
+    a, b = crmap.Map(), crmap.Map()
+    a.integrate_points(pts, [0, 0, 0], lidar)
+    b.integrate_points(pts, np.zeros(3), lidar)
+    assert same(snapshot(a), snapshot(b))
 
 
 def test_an_empty_cloud_integrates_nothing_like_a_cloud_of_skipped_points():

@@ -99,7 +99,9 @@ Confusion confusion(const std::vector<double>& truth, const std::vector<VoxelSta
 std::vector<VoxelIndex> common_known_voxels(const std::vector<const OccupancyView*>& views);
 
 /// Ray consistency (crm.md §6): the fraction of held-out rays (origin to each finite point closer than
-/// max_range_m) for which every voxel before the hit voxel is free and the hit voxel occupied.
+/// max_range_m) for which every voxel before the hit voxel is free and the hit voxel occupied. Throws
+/// ConfigError (as ray_failures and RayCounts::add do) for a max_range_m that is not finite and > 0 or
+/// spans more than 2^26 voxels, or an origin beyond ±2^30 voxels.
 double ray_consistency(const OccupancyView& map, const PointSpan& points_world, const Vec3& origin_world,
                        double max_range_m);
 
