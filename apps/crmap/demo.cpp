@@ -6,6 +6,7 @@
 #include <string>
 
 #include "crmap/bench/demo.h"
+#include "crmap/errors.h"
 
 namespace crmap_cli {
 
@@ -44,6 +45,9 @@ void print_summary(const crmap::bench::DemoResult& r) {
 int run_demo(DemoCommand& cmd) {
     crmap::bench::DemoOptions& o = cmd.options;
     o.hku_dir = resolve_data_dir(cmd.data_dir) + "/lidar3d_hku1";
+    // A folder named with --data that holds no data is a mistake to report; only the default falls back.
+    if (!o.synthetic && !cmd.data_dir.empty() && !is_dir(o.hku_dir))
+        throw crmap::ConfigError("crmap demo: --data " + cmd.data_dir + " holds no lidar3d_hku1/ folder (--synthetic maps the built-in room)");
     if (!o.synthetic && !is_dir(o.hku_dir))
         std::printf("crmap demo: no real data at %s (set CRMAP_DATA or --data to the folder holding lidar3d_hku1/);\n"
                     "            mapping the built-in synthetic room instead.\n",

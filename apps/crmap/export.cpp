@@ -1,6 +1,7 @@
 #include "export.h"
 
 #include <cstdio>
+#include <filesystem>
 #include <memory>
 
 #include "common.h"
@@ -12,7 +13,14 @@ namespace crmap_cli {
 int run_export(const ExportCommandOptions& opt) {
     if (opt.ply_path.empty() && opt.pcd_path.empty())
         throw crmap::ConfigError("crmap export: give --ply PATH and / or --pcd PATH");
-    if (opt.ply_path == opt.pcd_path)
+    // The same file under two spellings (./a.x and a.x, a link) too: the second write would replace the first.
+    auto same_file = [](const std::string& a, const std::string& b) {
+        std::error_code ea, eb;
+        const auto ca = std::filesystem::weakly_canonical(std::filesystem::absolute(a), ea);
+        const auto cb = std::filesystem::weakly_canonical(std::filesystem::absolute(b), eb);
+        return a == b || (!ea && !eb && ca == cb);
+    };
+    if (!opt.ply_path.empty() && !opt.pcd_path.empty() && same_file(opt.ply_path, opt.pcd_path))
         throw crmap::ConfigError("crmap export: --ply and --pcd name the same file " + opt.ply_path + "; give each its own");
     crmap::sensors::ExportOptions eo;
     eo.color = crmap::sensors::export_color_from_string(opt.color, "crmap export --color");

@@ -1,6 +1,8 @@
 #include "map_cmd.h"
 
+#include <cctype>
 #include <cmath>
+#include <filesystem>
 #include <cstdio>
 #include <limits>
 #include <memory>
@@ -225,7 +227,9 @@ int run_map_command(const MapCommandOptions& opt) {
                       frames == 0 ? "it holds no frames" : std::to_string(frames) + " frames without a usable point");
     }
     // Everything was read and integrated: only now is anything written (atomically).
-    const bool bt_out = opt.out_path.size() > 3 && opt.out_path.compare(opt.out_path.size() - 3, 3, ".bt") == 0;
+    std::string extension = std::filesystem::path(opt.out_path).extension().string();
+    for (char& c : extension) c = char(std::tolower(static_cast<unsigned char>(c)));
+    const bool bt_out = extension == ".bt";  // .BT too
     const auto t_write = Clock::now();
     if (bt_out) {
         const auto s = crmap::sensors::export_bt(*map, opt.out_path);

@@ -633,3 +633,20 @@ def test_map_command_names_a_bad_ply_and_writes_nothing(tmp_path, crmap_tool):
             pytest.skip("crmap built without PCL: " + r.stderr.strip())
         assert r.returncode == 1 and message in r.stderr, r.stderr
         assert not out.exists()
+
+
+def test_output_names_are_read_as_the_user_means_them(tmp_path, crmap_tool):
+    """An upper-case .BT is an OctoMap tree; two spellings of one file are one file; a --data folder
+    without the data is an error, not a silent switch to the synthetic room."""
+    out = tmp_path / "tree.BT"
+    r = run_map(crmap_tool, "xyz", [wall_xyz(tmp_path / "w.xyz")], out)
+    assert r.returncode == 0, r.stderr
+    assert out.read_bytes().startswith(b"# Octomap OcTree binary file")
+    vdb = tmp_path / "m.vdb"
+    assert run_map(crmap_tool, "xyz", [tmp_path / "w.xyz"], vdb).returncode == 0
+    r = subprocess.run([str(crmap_tool), "export", str(vdb), "--ply", str(tmp_path / "same.x"),
+                        "--pcd", str(tmp_path / "." / "same.x")], capture_output=True, text=True)
+    assert r.returncode == 1 and "name the same file" in r.stderr and not (tmp_path / "same.x").exists()
+    r = subprocess.run([str(crmap_tool), "demo", "--data", str(tmp_path / "nowhere"), "--out", str(tmp_path / "d")],
+                       capture_output=True, text=True)
+    assert r.returncode == 1 and "holds no lidar3d_hku1/" in r.stderr and not (tmp_path / "d").exists()
