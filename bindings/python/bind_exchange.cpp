@@ -187,7 +187,7 @@ void bind_sender(py::module_& m) {
              py::arg("max_owed_voxels") = so.max_owed_voxels, py::keep_alive<1, 2>(),
              "key: 32 bytes (team_key_from_passphrase, or random bytes shared by the team); origin: this robot's "
              "number, which its teammates' receivers list (no default: two robots must not share one). payload_bytes: whole "
-             "packets, tag included (0: one packet per poll); session 0 draws a random one. Raises ConfigError for "
+             "packets, tag included (0: as large as the format allows); session 0 draws a random one. Raises ConfigError for "
              "invalid options or an Integrator that already feeds a sender.")
         .def(
             "poll",

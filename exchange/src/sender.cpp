@@ -204,7 +204,8 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     std::vector<std::vector<std::uint8_t>> packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {
-        if (polled_) tokens_ += options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_);
+        // The bucket starts full (one second of budget), so the first poll sends as a later one would.
+        tokens_ = polled_ ? tokens_ + options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_) : options_.budget_bytes_per_s;
         // One second deep, and never too shallow for one packet.
         tokens_ = std::min(tokens_, std::max(options_.budget_bytes_per_s, double(options_.payload_bytes)));
         polled_ = true;

@@ -39,7 +39,9 @@ struct RelayStats {
     std::size_t received = 0;      ///< datagrams received
     std::size_t forwarded = 0;     ///< datagrams sent on, over all destinations
     std::size_t send_errors = 0;   ///< sends the operating system refused (counted, never fatal)
-    std::vector<ChannelStats> links;  ///< faults applied, per destination (in forward_to order)
+    /// Faults applied, per destination (in forward_to order): a link's `delivered` counts the copies its
+    /// faults let through, of which `forwarded` counts those the system then sent, `send_errors` the rest.
+    std::vector<ChannelStats> links;
 };
 
 class UdpRelay {

@@ -25,11 +25,12 @@ struct SenderOptions {
     /// packet of another size. DeltaSender(map, options, key) takes it from the map.
     double voxel_size_m = 0.1;
     CodecOptions codec;
-    /// Whole packet, tag included (56, 250, 1344 ...); 0: one packet per poll. At least the largest
+    /// Whole packet, tag included (56, 250, 1344 ...); 0: packets as large as the format allows
+    /// (kMaxPacketFactors factors each: a poll of a few thousand voxels is one packet). At least the largest
     /// packet of one entry (validate() names it: 40 bytes with 8 tag bytes and the default codec).
     std::size_t payload_bytes = 250;
     std::size_t tag_bytes = 8;
-    double budget_bytes_per_s = 0.0;  ///< 0: unlimited; else a token bucket of this rate, one second deep
+    double budget_bytes_per_s = 0.0;  ///< 0: unlimited; else a token bucket of this rate, one second deep, full at the first poll
     double ageing_s = 2.0;            ///< a pending block's priority grows by its weight every ageing_s
     /// This boot's session: 0 draws a random non-zero one at construction (libsodium randombytes), so a
     /// restarted sender is told apart from its earlier life without storing anything. A caller that
