@@ -269,6 +269,11 @@ StereoCalibration StereoCalibration::read_middlebury(const std::string& path) {
 IntegrationStats integrate_disparity_image(Integrator& integ, const FloatImage& disparity, const StereoCalibration& calib,
                                            const Pose& T, const StereoModel& model, const DepthImageOptions& opt) {
     disparity.validate("disparity image");
+    // A calibration that states its image size (Middlebury's width and height) holds for that size only:
+    // another image's pixels would be cast through the wrong principal point.
+    if (calib.width > 0 && calib.height > 0 && (disparity.width != calib.width || disparity.height != calib.height))
+        throw ConfigError("disparity image: " + std::to_string(disparity.width) + " x " + std::to_string(disparity.height) +
+                          " pixels, but the calibration is for " + std::to_string(calib.width) + " x " + std::to_string(calib.height));
     StereoModel m = model;
     m.focal_px = calib.focal_px;
     m.baseline_m = calib.baseline_m;

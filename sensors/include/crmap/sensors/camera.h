@@ -106,7 +106,8 @@ struct StereoCalibration {
 
 /// One ray per pixel of a disparity image (px, the left view) of a rectified pair: depth
 /// Z = b f / (d + doffs), measured disparity d + doffs, through `model` with f and b taken from the
-/// calibration (σ_d, ε and ranges from the model). NaN, ±inf and d + doffs ≤ 0 are invalid pixels.
+/// calibration (σ_d, ε and ranges from the model). NaN, ±inf and d + doffs ≤ 0 are invalid pixels. An
+/// image of another size than a calibration that states one (width and height > 0) is a ConfigError.
 IntegrationStats integrate_disparity_image(Integrator& integrator, const FloatImage& disparity_px,
                                            const StereoCalibration& calib, const Pose& T_world_camera,
                                            const StereoModel& model, const DepthImageOptions& options = DepthImageOptions{});
