@@ -179,11 +179,11 @@ TEST(DisparityImage, MiddleburyConventionsEqualTheDepthImage) {
     // A calibration that states its image size holds for that size only; one that states none, for any.
     c.width = 64;
     c.height = 48;
-    const auto before = crmap_test::snapshot(a);
     EXPECT_NO_THROW(cs::integrate_disparity_image(ia, disp, c, crmap::Pose{}, m));
+    const auto before = crmap_test::snapshot(a);
     c.width = 128;
     EXPECT_THROW(cs::integrate_disparity_image(ia, disp, c, crmap::Pose{}, m), crmap::ConfigError);
-    EXPECT_FALSE(crmap_test::snapshot(a) == before);  // the first call integrated
+    EXPECT_TRUE(crmap_test::snapshot(a) == before);  // refused, nothing changed
 }
 
 // Through the LiDAR model a depth image's max range is a range along each pixel's ray, as for a point
