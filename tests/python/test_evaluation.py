@@ -131,3 +131,11 @@ def test_cli_default_json_and_the_plot_command(crmap_tool, tmp_path):
                           str(tmp_path / "quiet"), "--no-plots"], capture_output=True, text=True, check=True)
     assert json.loads(run.stdout)["scenario"] == "stereo"
     assert "crmap.plots" not in run.stderr and (tmp_path / "quiet" / "result.json").is_file()
+
+
+def test_plots_of_a_result_without_series_say_so(tmp_path):
+    """`crmap eval real` writes tables, not a scenario's series: plotting its JSON is a clear error."""
+    from crmap import plots
+    with pytest.raises(ValueError, match="not a scenario's or a sweep's result"):
+        plots.plot({"sets": []}, str(tmp_path / "out"))
+    assert not (tmp_path / "out").exists()

@@ -121,7 +121,11 @@ def plot_sweep(result, path):
 
 
 def plot(result, out_dir):
-    """Writes the plots of a scenario result (or of a sweep) into out_dir; returns their paths."""
+    """Writes the plots of a scenario result (or of a sweep) into out_dir; returns their paths. Raises
+    ValueError for a result that is neither (such as `crmap eval real`'s, which has no series to plot)."""
+    if not isinstance(result, dict) or not ("rows" in result or "series" in result):
+        raise ValueError("not a scenario's or a sweep's result (crmap eval NAME --out DIR writes one as result.json; "
+                         "eval real's figures are its tables)")
     os.makedirs(out_dir, exist_ok=True)
     if "rows" in result:
         paths = [os.path.join(out_dir, "sweep.png")]
@@ -144,3 +148,5 @@ if __name__ == "__main__":
             print(p)
     except ImportError as e:
         sys.exit(f"crmap.plots: {e} (install python3-matplotlib)")
+    except (OSError, ValueError) as e:
+        sys.exit(f"crmap.plots: {sys.argv[1]}: {e}")
