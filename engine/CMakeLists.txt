@@ -16,6 +16,7 @@ add_custom_command(
 
 add_library(crmap_engine OBJECT
   src/checksum.cpp
+  src/files.cpp
   src/geometry.cpp
   src/integrator.cpp
   src/flat_array.cpp

@@ -1,10 +1,5 @@
 #include "common.h"
 
-#include <fcntl.h>
-#include <unistd.h>
-
-#include <cerrno>
-#include <cstring>
 #include <filesystem>
 
 #include <cstdio>
@@ -13,6 +8,7 @@
 #include <sstream>
 
 #include "crmap/errors.h"
+#include "crmap/files.h"
 
 namespace crmap_cli {
 
@@ -49,25 +45,7 @@ std::string resolve_data_dir(const std::string& option) {
 
 void write_file_atomic(const std::string& path, const std::string& bytes) {
     if (is_dir(path)) throw crmap::IoError(path + ": is a folder; cannot write a file there");
-    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-    auto fail = [&](const std::string& what) {
-        const std::string reason = std::strerror(errno);
-        std::remove(tmp.c_str());
-        throw crmap::IoError(path + ": cannot " + what + ": " + reason);
-    };
-    {
-        std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-        if (!f) fail("create " + tmp);
-        f.write(bytes.data(), std::streamsize(bytes.size()));
-        f.close();  // a small file fails only here, when its buffer meets a full disk
-        if (!f) fail("write " + tmp);
-    }
-    const int fd = ::open(tmp.c_str(), O_RDONLY | O_CLOEXEC);
-    if (fd < 0) fail("open " + tmp);
-    const int synced = ::fsync(fd);
-    ::close(fd);
-    if (synced != 0) fail("flush " + tmp + " to the disk");
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) fail("rename " + tmp + " over it");
+    crmap::write_file_atomic(path, bytes, "write");
 }
 
 bool is_dir(const std::string& p) {

@@ -8,6 +8,7 @@
 // exclusively (receiver before map; the sink takes map before sender, never the reverse, so no cycle).
 // No thread waits on either mutex while holding the GIL, and none takes the GIL while holding one.
 #include <algorithm>
+#include <cmath>
 #include <memory>
 #include <mutex>
 #include <string>
@@ -40,7 +41,7 @@ ex::TeamKey key_arg(const py::bytes& key) {
 // A packet argument: any buffer of bytes (bytes, bytearray, memoryview, a uint8 array), copied.
 std::vector<std::uint8_t> packet_arg(const py::buffer& packet) {
     const py::buffer_info info = packet.request();
-    if (info.ndim != 1 || info.itemsize != 1 || (info.ndim == 1 && info.strides[0] != 1))
+    if (info.ndim != 1 || info.itemsize != 1 || info.strides[0] != 1)
         throw py::type_error("packet: expected bytes (a contiguous one-dimensional buffer of bytes)");
     const auto* p = static_cast<const std::uint8_t*>(info.ptr);
     return std::vector<std::uint8_t>(p, p + info.size);
@@ -193,8 +194,9 @@ void bind_sender(py::module_& m) {
             "poll",
             [](PySender& s, double now_s) {
                 auto packets = with_sender(s, [&](ex::DeltaSender& d) {
+                    auto p = d.poll(now_s);  // refuses a time that is not finite, changing nothing
                     s.box->clock_s = now_s;
-                    return d.poll(now_s);
+                    return p;
                 });
                 return packet_list(packets);
             },
@@ -203,7 +205,12 @@ void bind_sender(py::module_& m) {
             "to now_s.")
         .def_property(
             "clock_s", [](PySender& s) { return with_sender(s, [&](ex::DeltaSender&) { return s.box->clock_s; }); },
-            [](PySender& s, double t) { with_sender(s, [&](ex::DeltaSender&) { s.box->clock_s = t; }); },
+            [](PySender& s, double t) {
+                // Checked here, not when the integrator's factors arrive: a sink that refused them would
+                // leave the map integrated and its evidence unsent.
+                if (!std::isfinite(t)) throw crmap::ConfigError("DeltaSender.clock_s: must be finite, got " + std::to_string(t));
+                with_sender(s, [&](ex::DeltaSender&) { s.box->clock_s = t; });
+            },
             "The time (s) factors from the Integrator are added at (their age orders the packets); poll(now_s) sets it.")
         .def_property_readonly("pending_factors",
                                [](PySender& s) { return with_sender(s, [](ex::DeltaSender& d) { return d.pending_factors(); }); })
@@ -237,9 +244,7 @@ void bind_receiver(py::module_& m) {
                  const ex::TeamKey k = key_arg(key);
                  auto r = std::make_unique<PyReceiver>();
                  r->integ = &integ;
-                 py::gil_scoped_release nogil;
-                 std::shared_lock<std::shared_mutex> hold(integ.owner->lock);  // reads the map's voxel size
-                 r->receiver = std::make_unique<ex::DeltaReceiver>(*integ.integ, o, k);
+                 r->receiver = std::make_unique<ex::DeltaReceiver>(*integ.integ, o, k);  // reads the fixed voxel size
                  return r;
              }),
              py::arg("integrator"), py::arg("key"), py::arg("own_origin"), py::arg("team"),
@@ -291,7 +296,8 @@ void bind_receiver(py::module_& m) {
             py::arg("packets"),
             "receive() each packet, then apply(); a packet refused as 'overloaded' (more evidence than the "
             "receiver stages at once, such as one dense frame's) is received again after applying what is "
-            "staged. Returns {'packets', 'accepted', 'refused', 'integration': IntegrationStats}.")
+            "staged (one larger than the cap by itself stays refused). Returns {'packets', 'accepted', 'refused', "
+            "'integration': IntegrationStats}.")
         .def(
             "staged_factors",
             [](PyReceiver& r, std::uint16_t origin) { return with_receiver(r, [&](ex::DeltaReceiver& d) { return d.staged_factors(origin); }); },

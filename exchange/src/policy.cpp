@@ -66,22 +66,28 @@ DeltaReceiver::ScanHandler scan_integrator(Integrator& integrator, const PlanarS
 
 ReceiveReport receive_and_apply(DeltaReceiver& receiver, const std::vector<std::vector<std::uint8_t>>& packets) {
     ReceiveReport report;
+    bool staged = false;  // packets staged since the last apply()
     auto apply = [&] {
         report.integration += receiver.apply();
         const auto& applied = receiver.last_applied();
         report.applied.insert(report.applied.end(), applied.begin(), applied.end());
+        staged = false;
     };
     for (const auto& packet : packets) {
         ++report.packets;
         PacketStatus s = receiver.receive(packet.data(), packet.size());
-        if (s == PacketStatus::Overloaded) {  // more than the receiver stages at once: apply, then again
+        // More than the receiver stages at once: apply what is staged, then once more. A packet that is
+        // refused with nothing staged is larger than the cap, and always refused.
+        if (s == PacketStatus::Overloaded && staged) {
             apply();
             s = receiver.receive(packet.data(), packet.size());
         }
-        if (s == PacketStatus::Applied)
+        if (s == PacketStatus::Applied) {
             ++report.accepted;
-        else
+            staged = true;
+        } else {
             ++report.refused;
+        }
     }
     apply();
     return report;

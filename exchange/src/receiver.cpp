@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <string>
 #include <unordered_map>
@@ -168,7 +169,7 @@ PacketStatus DeltaReceiver::receive(const std::uint8_t* data, std::size_t size) 
 }
 
 namespace {
-// One voxel's received evidence: a factor and how many copies of it.
+// One entry of a voxel's received evidence: a factor and how many copies of it.
 struct Copies {
     crm_factor factor;
     double log_ratio;  // log L of the factor (±∞ for 1 − m and m)
@@ -183,33 +184,61 @@ double log_ratio_of(const crm_factor& f) {
 }
 
 // The order one voxel's received factors are applied in. Packets hold a voxel's factors as a code
-// histogram, which has no order (and the sender fills its packets code after code, so one voxel's
-// codes may span packets), while the map floors every mass after each factor (crm.md §4, 1e-30 of the
-// largest): the order matters. Hundreds of pass-throughs applied before a voxel's returns floor its
-// high levels and the returns cannot raise them again, where the sender's map took them interleaved as
-// its rays came (a receiver's voxel read 0.99 where the sender's read 0.07). So the factors that lower
-// the high levels (L < 1) and those that raise them (L ≥ 1) are spread evenly through the voxel's
-// sequence, each group strongest first (a strong pass meets a strong return), each factor's copies
-// spread through its group (copy k of n at (k + ½)/n).
-void interleave(std::vector<Copies>& copies, std::vector<const crm_factor*>& out) {
-    std::sort(copies.begin(), copies.end(), [](const Copies& x, const Copies& y) {
+// histogram, which has no order, while the map floors every mass after each factor (crm.md §4, 1e-30
+// of the largest), so the order matters: hundreds of pass-throughs applied before a voxel's returns
+// floor its high levels and the returns cannot raise them again, where the sender's map took them
+// interleaved as its rays came (a receiver's voxel read 0.99 where the sender's read 0.07). So the
+// factors that lower the high levels (L < 1) and those that raise them (L ≥ 1) are spread evenly
+// through the voxel's sequence (the i-th of a group's G copies at (i + ½)/G, the lowering group first
+// on a tie), and within a group each entry's copies are spread too (the k-th of its n at (k + ½)/n,
+// the stronger entry first on a tie). Streamed by a merge: memory grows with the voxel's entries, not
+// its copies. Calls emit(factor) once per copy.
+template <class Emit>
+void interleave(Copies* entries, std::size_t count, Emit&& emit) {
+    std::sort(entries, entries + count, [](const Copies& x, const Copies& y) {
         const bool xl = x.log_ratio < 0.0, yl = y.log_ratio < 0.0;
         if (xl != yl) return xl;
         return xl ? x.log_ratio < y.log_ratio : x.log_ratio > y.log_ratio;  // strongest first
     });
-    std::vector<std::pair<double, const crm_factor*>> order, group;
-    order.clear();
-    for (const bool lowering : {true, false}) {
-        group.clear();
-        for (const Copies& c : copies)
-            if ((c.log_ratio < 0.0) == lowering)
-                for (std::uint32_t k = 0; k < c.count; ++k) group.push_back({(double(k) + 0.5) / double(c.count), &c.factor});
-        std::stable_sort(group.begin(), group.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
-        for (std::size_t i = 0; i < group.size(); ++i) order.push_back({(double(i) + 0.5) / double(group.size()), group[i].second});
+    if (count == 1) {
+        for (std::uint32_t k = 0; k < entries[0].count; ++k) emit(entries[0].factor);
+        return;
     }
-    std::stable_sort(order.begin(), order.end(), [](const auto& x, const auto& y) { return x.first < y.first; });
-    out.clear();
-    for (const auto& o : order) out.push_back(o.second);
+    const std::size_t lowering = std::size_t(std::find_if(entries, entries + count, [](const Copies& c) { return c.log_ratio >= 0.0; }) - entries);
+    // A group's entries by their next copy's position, then their rank (strength).
+    struct Next {
+        double position;
+        std::size_t rank;
+        std::uint32_t k;
+        bool operator>(const Next& o) const { return position != o.position ? position > o.position : rank > o.rank; }
+    };
+    struct Group {
+        std::vector<Next> heap;
+        std::uint64_t total = 0, taken = 0;
+    } group[2];
+    for (std::size_t e = 0; e < count; ++e) {
+        Group& g = group[e < lowering ? 0 : 1];
+        g.heap.push_back({0.5 / double(entries[e].count), e, 0});
+        g.total += entries[e].count;
+    }
+    for (Group& g : group) std::make_heap(g.heap.begin(), g.heap.end(), std::greater<>());
+    for (;;) {
+        const bool left[2] = {group[0].taken < group[0].total, group[1].taken < group[1].total};
+        if (!left[0] && !left[1]) return;
+        const double at[2] = {left[0] ? (double(group[0].taken) + 0.5) / double(group[0].total) : 2.0,
+                              left[1] ? (double(group[1].taken) + 0.5) / double(group[1].total) : 2.0};
+        Group& g = group[at[0] <= at[1] ? 0 : 1];
+        std::pop_heap(g.heap.begin(), g.heap.end(), std::greater<>());
+        Next& n = g.heap.back();
+        emit(entries[n.rank].factor);
+        ++g.taken;
+        if (++n.k < entries[n.rank].count) {
+            n.position = (double(n.k) + 0.5) / double(entries[n.rank].count);
+            std::push_heap(g.heap.begin(), g.heap.end(), std::greater<>());
+        } else {
+            g.heap.pop_back();
+        }
+    }
 }
 }  // namespace
 
@@ -221,8 +250,8 @@ IntegrationStats DeltaReceiver::apply() {
     for (auto& kv : windows_) kv.second.staged = kv.second.staged_packets = 0;
     std::sort(staged.begin(), staged.end(), [](const Staged& x, const Staged& y) { return x.id < y.id; });
     IntegrationStats total;
-    // One chunk of factors at a time: apply() never holds more than apply_chunk_factors expanded
-    // factors, whatever the packets' counts. The cuts fall at fixed positions of the applied order.
+    // One chunk of factors at a time: apply() expands at most apply_chunk_factors factors at once,
+    // whatever the packets' counts. The cuts fall at fixed positions of the applied order.
     std::vector<AppliedFactor> factors;
     factors.reserve(std::min<std::size_t>(options_.apply_chunk_factors, 4096));
     auto flush = [&] {
@@ -233,36 +262,43 @@ IntegrationStats DeltaReceiver::apply() {
         factors.clear();
     };
     last_applied_.clear();
-    // Delta packets between two scans are applied together, voxel by voxel (in the order each voxel
-    // first appears in the sorted packets), each voxel's factors from all of them interleaved; a packet
-    // counts as applied once all of its factors are.
+    // Delta packets between two scans are applied together, voxel by voxel (in voxel order), each
+    // voxel's factors from all of them interleaved; a packet counts as applied once all of its factors
+    // are. Besides the staged packets this holds one record per staged entry (about 40 bytes).
+    struct Entry {
+        VoxelIndex voxel;
+        std::uint32_t seq;  // its place in the sorted packets: a total order
+        Copies copies;
+    };
+    std::vector<Entry> entries;
+    std::vector<Copies> voxel;
     std::size_t first = 0;
-    std::vector<std::vector<Copies>> by_voxel;
-    std::vector<VoxelIndex> voxels;
-    std::unordered_map<VoxelIndex, std::size_t, VoxelIndexHash> where;
-    std::vector<const crm_factor*> order;
     auto apply_deltas = [&](std::size_t end) {
-        by_voxel.clear();
-        voxels.clear();
-        where.clear();
+        entries.clear();
         for (std::size_t n = first; n < end; ++n) {
             const FactorCodec codec(staged[n].delta.header.codec);
             for (const DeltaEntry& e : staged[n].delta.entries) {
-                const auto [it, fresh] = where.try_emplace(e.voxel, voxels.size());
-                if (fresh) {
-                    voxels.push_back(e.voxel);
-                    by_voxel.emplace_back();
-                }
                 const crm_factor f = codec.decode(e.code);
-                by_voxel[it->second].push_back({f, log_ratio_of(f), e.count});
+                entries.push_back({e.voxel, std::uint32_t(entries.size()), {f, log_ratio_of(f), e.count}});
             }
         }
-        for (std::size_t v = 0; v < voxels.size(); ++v) {
-            interleave(by_voxel[v], order);
-            for (const crm_factor* f : order) {
-                factors.push_back({voxels[v], *f});
+        std::sort(entries.begin(), entries.end(), [](const Entry& x, const Entry& y) {
+            if (x.voxel.i != y.voxel.i) return x.voxel.i < y.voxel.i;
+            if (x.voxel.j != y.voxel.j) return x.voxel.j < y.voxel.j;
+            if (x.voxel.k != y.voxel.k) return x.voxel.k < y.voxel.k;
+            return x.seq < y.seq;
+        });
+        for (std::size_t a = 0; a < entries.size();) {
+            std::size_t b = a + 1;
+            while (b < entries.size() && entries[b].voxel == entries[a].voxel) ++b;
+            voxel.clear();
+            for (std::size_t e = a; e < b; ++e) voxel.push_back(entries[e].copies);
+            const VoxelIndex v = entries[a].voxel;
+            interleave(voxel.data(), voxel.size(), [&](const crm_factor& f) {
+                factors.push_back({v, f});
                 if (factors.size() == options_.apply_chunk_factors) flush();
-            }
+            });
+            a = b;
         }
         flush();
         for (std::size_t n = first; n < end; ++n) {

@@ -12,6 +12,7 @@
 #include <string>
 
 #include "crmap/errors.h"
+#include "crmap/files.h"
 #include "crmap/exchange/receiver.h"
 #include "crypto.h"
 #include "wire.h"
@@ -181,43 +182,7 @@ void DeltaReceiver::restore_state(const std::uint8_t* data, std::size_t size) {
 // Receiver state files
 
 void write_receiver_state(const std::string& path, const std::vector<std::uint8_t>& bytes) {
-    const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-    auto fail = [&](const std::string& step) {
-        const std::string why = std::strerror(errno);
-        std::remove(tmp.c_str());
-        throw IoError("receiver state " + path + ": " + step + ": " + why);
-    };
-    const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
-    if (fd < 0) {
-        const std::string why = std::strerror(errno);
-        throw IoError("receiver state " + path + ": cannot create " + tmp + ": " + why);
-    }
-    std::size_t done = 0;
-    while (done < bytes.size()) {
-        const ssize_t n = ::write(fd, bytes.data() + done, bytes.size() - done);
-        if (n < 0 && errno == EINTR) continue;
-        if (n <= 0) {
-            ::close(fd);
-            fail("cannot write " + tmp);
-        }
-        done += std::size_t(n);
-    }
-    if (::fsync(fd) != 0) {
-        ::close(fd);
-        fail("fsync of " + tmp);
-    }
-    if (::close(fd) != 0) fail("close of " + tmp);
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) fail("cannot rename " + tmp + " over it");
-    // The rename itself must reach the disk: fsync the directory (best effort where it cannot be opened).
-    const auto slash = path.rfind('/');
-    const std::string dir = slash == std::string::npos ? "." : (slash == 0 ? "/" : path.substr(0, slash));
-    const int dfd = ::open(dir.c_str(), O_RDONLY | O_DIRECTORY | O_CLOEXEC);
-    if (dfd >= 0) {
-        const int synced = ::fsync(dfd);
-        const std::string why = synced != 0 ? std::strerror(errno) : "";
-        ::close(dfd);
-        if (synced != 0) throw IoError("receiver state " + path + ": fsync of directory " + dir + ": " + why);
-    }
+    write_file_atomic(path, bytes.data(), bytes.size(), "receiver state");
 }
 
 std::vector<std::uint8_t> read_receiver_state(const std::string& path, std::size_t max_bytes) {

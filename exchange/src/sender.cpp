@@ -204,10 +204,10 @@ std::vector<std::vector<std::uint8_t>> DeltaSender::poll(double now_s) {
     std::vector<std::vector<std::uint8_t>> packets;
     const bool limited = options_.budget_bytes_per_s > 0.0;
     if (limited) {
-        // The bucket starts full (one second of budget), so the first poll sends as a later one would.
-        tokens_ = polled_ ? tokens_ + options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_) : options_.budget_bytes_per_s;
-        // One second deep, and never too shallow for one packet.
-        tokens_ = std::min(tokens_, std::max(options_.budget_bytes_per_s, double(options_.payload_bytes)));
+        // One second deep, and never too shallow for one packet; full at the first poll, so it sends as a
+        // later one would.
+        const double depth = std::max(options_.budget_bytes_per_s, double(options_.payload_bytes));
+        tokens_ = polled_ ? std::min(depth, tokens_ + options_.budget_bytes_per_s * std::max(0.0, now_s - last_poll_s_)) : depth;
         polled_ = true;
         last_poll_s_ = now_s;
     }

@@ -8,6 +8,7 @@
 #include <cstdio>
 
 #include "crmap/errors.h"
+#include "crmap/files.h"
 #include "crmap/sensors/datasets.h"
 
 #if CRMAP_HAVE_PCL
@@ -121,7 +122,7 @@ void write_atomic(const std::string& path, const char* what, std::size_t points,
         if (read_back != points)
             throw IoError(std::string(what) + " " + path + ": " + tmp + " holds " + std::to_string(read_back) + " of the " +
                           std::to_string(points) + " points written (a full disk?)");
-        detail::sync_file(tmp, what);
+        sync_file(tmp, what);
     } catch (const Error&) {
         std::remove(tmp.c_str());
         throw;

@@ -1,16 +1,16 @@
 // PNG encoding through libpng into memory, then one atomic write.
 #include <png.h>
 
+#include <unistd.h>
+
+#include <atomic>
 #include <csetjmp>
 #include <cstdio>
 #include <cstring>
-#include <fstream>
-#include <atomic>
-#include <fcntl.h>
-#include <unistd.h>
 
 #include "atomic_file.h"
 #include "crmap/errors.h"
+#include "crmap/files.h"
 #include "crmap/sensors/image.h"
 
 namespace crmap {
@@ -23,39 +23,8 @@ std::string temporary_beside(const std::string& path) {
     return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
 }
 
-void sync_file(const std::string& file, const char* what) {
-    const int fd = ::open(file.c_str(), O_RDONLY | O_CLOEXEC);
-    if (fd < 0) throw IoError(std::string(what) + ": cannot open " + file + " to flush it: " + std::strerror(errno));
-    const int rc = ::fsync(fd);
-    const int err = errno;
-    ::close(fd);
-    if (rc != 0) throw IoError(std::string(what) + ": cannot flush " + file + " to the disk: " + std::strerror(err));
-}
-
 void write_bytes_atomic(const std::string& path, const std::string& bytes, const char* what) {
-    const std::string tmp = temporary_beside(path);
-    {
-        std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
-        if (!out) throw IoError(std::string(what) + " " + path + ": cannot create " + tmp + ": " + std::strerror(errno));
-        out.write(bytes.data(), std::streamsize(bytes.size()));
-        out.close();
-        if (!out) {
-            const std::string reason = std::strerror(errno);
-            std::remove(tmp.c_str());
-            throw IoError(std::string(what) + " " + path + ": cannot write " + tmp + ": " + reason);
-        }
-    }
-    try {
-        sync_file(tmp, what);
-    } catch (const IoError&) {
-        std::remove(tmp.c_str());
-        throw;
-    }
-    if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-        const std::string reason = std::strerror(errno);
-        std::remove(tmp.c_str());
-        throw IoError(std::string(what) + " " + path + ": cannot rename " + tmp + " over it: " + reason);
-    }
+    write_file_atomic(path, bytes, what);
 }
 
 }  // namespace detail

@@ -67,9 +67,10 @@ def test_a_teammate_map_agrees_with_the_senders_to_the_codecs_precision():
     d_mean = max(abs(va[k][0] - vb.get(k, prior)[0]) for k in va)
     d_std = max(abs(va[k][1] - vb.get(k, prior)[1]) for k in va)
     # 8-bit codes with error feedback: each voxel's codes stay within half a code step of log
-    # likelihood ratio of its factors, across polls; measured here: max |Δ mean| and |Δ std| below
-    # 0.003 over five polls. 0.02 leaves room for another draw of the scans, far below the 0.4 a voxel moves.
-    assert d_mean < 0.02 and d_std < 0.02
+    # likelihood ratio of its factors, across polls; measured here: max |Δ mean| 0.0028 and |Δ std|
+    # 0.0018 over five polls (0.0073 in mean when each poll forgets the rounding: max_owed_voxels=0).
+    # 0.005 lies between the two, far below the 0.4 a voxel moves.
+    assert d_mean < 0.005 and d_std < 0.005
     assert max(abs(v[0] - a.prior_mean) for v in va.values()) > 0.4
 
 
@@ -235,9 +236,11 @@ def test_times_that_are_not_finite_are_refused():
             link.send(b"x", now_s=bad)
         with pytest.raises(crmap.ConfigError, match="now_s"):
             link.receive(now_s=bad)
-    sender.clock_s = float("nan")  # factors are added at clock_s: the integration refuses them
-    with pytest.raises(crmap.ConfigError, match="now_s"):
-        integ.integrate_points(*wall_scan(0), LIDAR)
+    with pytest.raises(crmap.ConfigError, match="clock_s"):
+        sender.clock_s = float("nan")  # factors are added at clock_s
+    assert sender.clock_s == 0.0  # a refused poll or clock left it
+    integ.integrate_points(*wall_scan(0), LIDAR)
+    assert sender.stats["factors_added"] > 0
     assert link.stats["sent"] == 0
 
 

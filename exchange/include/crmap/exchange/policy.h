@@ -123,9 +123,10 @@ struct ReceiveReport {
 };
 
 /// Hands every packet to the receiver in order (DeltaReceiver::receive, which never throws for bad
-/// input), then applies everything staged (DeltaReceiver::apply, which throws as it says). A packet
-/// refused as Overloaded (more evidence than the receiver stages at once: a dense frame's, or a backlog)
-/// is handed over again after applying what is staged, so no packet that arrived is dropped for that.
+/// input), then applies everything staged (DeltaReceiver::apply, which throws as it says: the applies
+/// before stay done, the packets not yet handed over are not received). A packet refused as Overloaded
+/// while others are staged (more evidence than the receiver stages at once: a dense frame's, or a
+/// backlog) is handed over again after applying them; one larger than the cap by itself stays refused.
 ReceiveReport receive_and_apply(DeltaReceiver& receiver, const std::vector<std::vector<std::uint8_t>>& packets);
 
 /// receive_and_apply of what the link delivers within timeout_ms (PacketLink::receive).

@@ -42,9 +42,10 @@ struct SenderOptions {
     /// its own early packets look new.
     std::uint32_t session_packets = std::uint32_t(1) << 31;
     /// Voxels whose rounding the sender carries from one poll() to the next (error feedback, below), at
-    /// most: about 50 bytes each, 12.5 MiB at the default. Beyond it poll() keeps the voxels added to
-    /// most recently (then those owed the most) and forgets the rest, whose rounding (less than half a
-    /// code step each) is lost; 0 forgets every voxel's at every poll().
+    /// most: about 50 bytes each, 12.5 MiB at the default. A poll() that finds more (add() may exceed it
+    /// between polls) drops the voxels that owe nothing, then keeps three quarters of the bound: those
+    /// added to most recently, then those owed the most; the others' rounding (less than half a code
+    /// step each) is lost. 0 forgets every voxel's at every poll().
     std::size_t max_owed_voxels = std::size_t(1) << 18;
 
     void validate() const;
