@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import crmap
-from conftest import data_dir, need_octomap
+from conftest import data_dir, need_octomap, octomap_missing
 from test_map_api import same, snapshot
 
 
@@ -640,8 +640,11 @@ def test_output_names_are_read_as_the_user_means_them(tmp_path, crmap_tool):
     without the data is an error, not a silent switch to the synthetic room."""
     out = tmp_path / "tree.BT"
     r = run_map(crmap_tool, "xyz", [wall_xyz(tmp_path / "w.xyz")], out)
-    assert r.returncode == 0, r.stderr
-    assert out.read_bytes().startswith(b"# Octomap OcTree binary file")
+    if octomap_missing() is None:
+        assert r.returncode == 0, r.stderr
+        assert out.read_bytes().startswith(b"# Octomap OcTree binary file")
+    else:  # a build without OctoMap says so: it is a .bt all the same
+        assert r.returncode == 1 and "no OctoMap support" in r.stderr and not out.exists()
     vdb = tmp_path / "m.vdb"
     assert run_map(crmap_tool, "xyz", [tmp_path / "w.xyz"], vdb).returncode == 0
     r = subprocess.run([str(crmap_tool), "export", str(vdb), "--ply", str(tmp_path / "same.x"),
