@@ -131,6 +131,7 @@ py::dict cpp_defaults() {
     const crmap::exchange::SenderOptions sender;
     py::dict so;
     so["origin"] = sender.origin;
+    so["voxel_size_m"] = sender.voxel_size_m;  // not a keyword: a DeltaSender takes its map's
     so["payload_bytes"] = sender.payload_bytes;
     so["tag_bytes"] = sender.tag_bytes;
     so["budget_bytes_per_s"] = sender.budget_bytes_per_s;

@@ -77,11 +77,17 @@ struct PySender {
     }
 };
 
+// Runs fn(object) with the GIL released and the object's mutex held (the rule of the file comment).
+template <class T, class F>
+auto holding(std::mutex& mutex, T& object, F&& fn) -> decltype(fn(object)) {
+    py::gil_scoped_release nogil;
+    std::lock_guard<std::mutex> hold(mutex);
+    return fn(object);
+}
+
 template <class F>
 auto with_sender(const PySender& s, F&& fn) -> decltype(fn(s.box->sender)) {
-    py::gil_scoped_release nogil;
-    std::lock_guard<std::mutex> hold(s.box->mutex);
-    return fn(s.box->sender);
+    return holding(s.box->mutex, s.box->sender, std::forward<F>(fn));
 }
 
 py::dict sender_stats(const ex::SenderStats& s) {
@@ -103,9 +109,16 @@ struct PyReceiver {
 
 template <class F>
 auto with_receiver(PyReceiver& r, F&& fn) -> decltype(fn(*r.receiver)) {
-    py::gil_scoped_release nogil;
-    std::lock_guard<std::mutex> hold(r.mutex);
-    return fn(*r.receiver);
+    return holding(r.mutex, *r.receiver, std::forward<F>(fn));
+}
+
+// with_receiver for what changes its map: the map's lock taken exclusively too (receiver, then map).
+template <class F>
+auto applying(PyReceiver& r, F&& fn) -> decltype(fn(*r.receiver)) {
+    return with_receiver(r, [&](ex::DeltaReceiver& d) {
+        std::unique_lock<std::shared_mutex> map_hold(r.integ->owner->lock);
+        return fn(d);
+    });
 }
 
 py::dict receiver_stats(const ex::ReceiverStats& s) {
@@ -266,12 +279,7 @@ void bind_receiver(py::module_& m) {
             "or 'overloaded'. Never raises for bad packets.")
         .def(
             "apply",
-            [](PyReceiver& r) {
-                py::gil_scoped_release nogil;
-                std::lock_guard<std::mutex> hold(r.mutex);
-                std::unique_lock<std::shared_mutex> map_hold(r.integ->owner->lock);
-                return r.receiver->apply();
-            },
+            [](PyReceiver& r) { return applying(r, [](ex::DeltaReceiver& d) { return d.apply(); }); },
             "Applies every staged packet into the map, in (origin, session, sequence) order; returns the "
             "IntegrationStats. If the map refuses a chunk (its voxel budget: CapacityError) the chunks before it stay "
             "applied and the rest is dropped, never applied twice.")
@@ -280,12 +288,7 @@ void bind_receiver(py::module_& m) {
             [](PyReceiver& r, const py::iterable& packets) {
                 std::vector<std::vector<std::uint8_t>> copies;
                 for (const py::handle p : packets) copies.push_back(packet_arg(py::reinterpret_borrow<py::buffer>(p)));
-                const ex::ReceiveReport report = [&] {
-                    py::gil_scoped_release nogil;
-                    std::lock_guard<std::mutex> hold(r.mutex);
-                    std::unique_lock<std::shared_mutex> map_hold(r.integ->owner->lock);
-                    return ex::receive_and_apply(*r.receiver, copies);
-                }();
+                const ex::ReceiveReport report = applying(r, [&](ex::DeltaReceiver& d) { return ex::receive_and_apply(d, copies); });
                 py::dict d;
                 d["packets"] = report.packets;
                 d["accepted"] = report.accepted;

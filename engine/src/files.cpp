@@ -22,9 +22,13 @@ void sync_file(const std::string& file, const std::string& what) {
     if (synced != 0) throw IoError(what + ": cannot flush " + file + " to the disk: " + why);
 }
 
-void write_file_atomic(const std::string& path, const void* data, std::size_t size, const std::string& what) {
+std::string temporary_beside(const std::string& path) {
     static std::atomic<unsigned> counter{0};
-    const std::string tmp = path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
+}
+
+void write_file_atomic(const std::string& path, const void* data, std::size_t size, const std::string& what) {
+    const std::string tmp = temporary_beside(path);
     const std::string where = what + " " + path + ": ";
     int fd = -1;
     auto fail = [&](const std::string& step) {

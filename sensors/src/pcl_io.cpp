@@ -24,7 +24,6 @@
 #include <exception>
 
 #include "crmap/sensors/pcl.h"
-#include "atomic_file.h"
 #include "text_parse.h"
 #endif
 
@@ -109,7 +108,7 @@ private:
 // disk left a truncated file they reported written), flushes it to the disk, then renames tmp over path.
 template <class Write, class Count>
 void write_atomic(const std::string& path, const char* what, std::size_t points, Write write, Count points_in) {
-    const std::string tmp = detail::temporary_beside(path);
+    const std::string tmp = temporary_beside(path);
     try {
         QuietPcl quiet;
         if (write(tmp) < 0) throw IoError(std::string(what) + " " + path + ": cannot write " + tmp);

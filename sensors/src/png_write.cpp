@@ -1,33 +1,16 @@
 // PNG encoding through libpng into memory, then one atomic write.
 #include <png.h>
 
-#include <unistd.h>
-
-#include <atomic>
 #include <csetjmp>
 #include <cstdio>
 #include <cstring>
 
-#include "atomic_file.h"
 #include "crmap/errors.h"
 #include "crmap/files.h"
 #include "crmap/sensors/image.h"
 
 namespace crmap {
 namespace sensors {
-
-namespace detail {
-
-std::string temporary_beside(const std::string& path) {
-    static std::atomic<unsigned> counter{0};
-    return path + ".tmp." + std::to_string(::getpid()) + "." + std::to_string(counter++);
-}
-
-void write_bytes_atomic(const std::string& path, const std::string& bytes, const char* what) {
-    write_file_atomic(path, bytes, what);
-}
-
-}  // namespace detail
 
 namespace {
 
@@ -76,7 +59,7 @@ void write_png(const std::string& path, const RgbImage& image) {
         png_write_row(png, const_cast<png_bytep>(&image.rgb[std::size_t(y) * std::size_t(image.width) * 3]));
     png_write_end(png, nullptr);
     png_destroy_write_struct(&png, &info);
-    detail::write_bytes_atomic(path, sink.bytes, "write_png");
+    write_file_atomic(path, sink.bytes, "write_png");
 }
 
 }  // namespace sensors

@@ -165,12 +165,13 @@ def test_a_restarted_receiver_with_its_saved_state_applies_nothing_twice():
 
 
 def test_one_sender_per_integrator_and_a_dropped_sender_detaches():
-    m = crmap.Map(voxel_size_m=VOXEL)
+    m = crmap.Map(voxel_size_m=0.25)  # not SenderOptions' default voxel size
+    assert crmap._crmap._cpp_defaults()["SenderOptions"]["voxel_size_m"] != 0.25
     integ = crmap.Integrator(m)
     sender = crmap.DeltaSender(integ, KEY, origin=1)
     with pytest.raises(crmap.ConfigError, match="already feeds"):
         crmap.DeltaSender(integ, KEY, origin=2)
-    assert sender.voxel_size_m == VOXEL and sender.origin == 1  # the map's voxel size
+    assert sender.voxel_size_m == 0.25 and sender.origin == 1  # the map's voxel size, not the default
     del sender
     second = crmap.DeltaSender(integ, KEY, origin=2)
     integ.integrate_points(*wall_scan(0), LIDAR)

@@ -18,6 +18,10 @@ inline void write_file_atomic(const std::string& path, const std::string& bytes,
     write_file_atomic(path, bytes.data(), bytes.size(), what);
 }
 
+/// A name beside `path` that no other write of this process uses (path.tmp.<pid>.<n>): where a writer
+/// that must write a file itself (a library's writer) puts it before sync_file and a rename.
+std::string temporary_beside(const std::string& path);
+
 /// Flushes a file already written to the disk (fsync), before a caller renames it over another.
 /// Throws IoError "<what>: <step> <file>: <reason>".
 void sync_file(const std::string& file, const std::string& what);
