@@ -14,4 +14,5 @@ PYBIND11_MODULE(_crmap, m) {
     crmap_py::bind_eval(m);      // the evaluation suite (crmap.evaluation)
     crmap_py::bind_exchange(m);  // DeltaSender, DeltaReceiver, LossyChannel (bind_exchange.cpp)
     crmap_py::bind_defaults(m);  // _cpp_defaults(): the C++ options structs' defaults
+    crmap_py::refuse_unconstructed_objects(m);  // last: it guards every class bound above
 }

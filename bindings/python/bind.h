@@ -60,6 +60,9 @@ void bind_eval(py::module_& m);
 void bind_exchange(py::module_& m);
 /// _cpp_defaults(): the defaults of the C++ options structs the bindings expose.
 void bind_defaults(py::module_& m);
+/// Last: every class bound in `m` refuses to be used before its __init__ ran (an object made by
+/// cls.__new__(cls) alone): such a use raises TypeError instead of running on uninitialised memory.
+void refuse_unconstructed_objects(py::module_& m);
 
 // ---------------------------------------------------------------------------------------------------
 // NumPy and path arguments.

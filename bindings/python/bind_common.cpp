@@ -1,5 +1,6 @@
 // What the per-layer binding files share (bind.h): the error types and their translation, NumPy and
 // path conversions, the names of string-valued options.
+#include <array>
 #include <cstring>
 #include <sstream>
 #include <stdexcept>
@@ -99,6 +100,45 @@ void bind_errors(py::module_& m) {
             set_error(g_error, e.what());
         }
     });
+}
+
+namespace {
+
+// An object whose __init__ never ran (cls.__new__(cls), or an __init__ that raised) holds no C++ value.
+// pybind11 2.10 then hands a method fresh uninitialised memory for it, taken through the class's
+// operator_new hook (type_caster_generic::load_value, its only use: construction goes through py::init,
+// which allocates by itself). Each class bound here gets a hook that raises TypeError instead, naming the
+// class; kRefusers holds one function per class, since the hook receives only a size.
+constexpr std::size_t kMaxGuardedClasses = 64;
+std::string g_guarded_names[kMaxGuardedClasses];
+
+template <std::size_t I>
+void* refuse_unconstructed(std::size_t) {
+    throw py::type_error(g_guarded_names[I] + " object used before its __init__ ran (made by __new__ alone?): call " +
+                         g_guarded_names[I] + "(...) to make one");
+}
+
+template <std::size_t... I>
+constexpr std::array<void* (*)(std::size_t), sizeof...(I)> refusers(std::index_sequence<I...>) {
+    return {&refuse_unconstructed<I>...};
+}
+constexpr auto kRefusers = refusers(std::make_index_sequence<kMaxGuardedClasses>{});
+
+}  // namespace
+
+void refuse_unconstructed_objects(py::module_& m) {
+    const std::string module = py::str(m.attr("__name__"));
+    std::size_t next = 0;
+    for (auto& [type, infos] : py::detail::get_internals().registered_types_py) {
+        const py::handle cls(reinterpret_cast<PyObject*>(type));
+        if (!py::hasattr(cls, "__module__") || py::str(cls.attr("__module__")).cast<std::string>() != module) continue;
+        for (py::detail::type_info* info : infos) {
+            if (info->type != type) continue;  // a Python subclass lists its C++ base's record
+            if (next == kMaxGuardedClasses) throw std::logic_error("refuse_unconstructed_objects: raise kMaxGuardedClasses");
+            g_guarded_names[next] = "crmap." + py::str(cls.attr("__qualname__")).cast<std::string>();
+            info->operator_new = kRefusers[next++];
+        }
+    }
 }
 
 std::string shape_of(const py::array& a) {
