@@ -124,7 +124,7 @@ void bind_dataset(py::module_& m) {
                          int stride, const py::handle& origin, bool middlebury_sgbm) {
                  crmap::sensors::DatasetSpec spec;
                  spec.format = format;
-                 if (py::isinstance<py::str>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
+                 if (py::isinstance<py::str>(inputs) || py::isinstance<py::bytes>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
                  else
                      for (const py::handle& in : inputs) spec.inputs.push_back(fspath(py::reinterpret_borrow<py::object>(in)));
                  if (!lidar.is_none()) spec.lidar = model_of<crmap::sensors::LidarModel>(lidar, "lidar");

@@ -85,3 +85,6 @@ def test_every_reader_and_writer_takes_bytes_and_pathlib(tmp_path):
     assert len(focal) == 1 and focal.pop() > 100
     scene_widths = {crmap.MiddleburyScene(p).calib.width for p in spellings(calib.parent)}
     assert len(scene_widths) == 1
+    # A data set's one input as bytes is a path, not a sequence of paths byte by byte.
+    hku = d / "lidar3d_hku1"
+    assert len({len(crmap.Dataset("hku", p)) for p in spellings(hku)} | {len(crmap.Dataset("hku", [os.fsencode(hku)]))}) == 1

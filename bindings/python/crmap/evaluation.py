@@ -60,8 +60,8 @@ def error_stats(truth, mean, std):
 
 
 def confusion(truth, states, mean, std):
-    """Planner states (crmap.UNKNOWN, FREE, OCCUPIED) against binary truth: counts[truth][state], rates,
-    and Ic(γ = 1) split by state."""
+    """Planner states (crmap.UNKNOWN, FREE, OCCUPIED) against binary truth (a value ≥ 0.5 counts as
+    occupied): counts[truth][state], rates, and Ic(γ = 1) split by state."""
     st = np.asarray(states)
     if st.ndim != 1:
         raise ValueError(f"states: expected a 1-D array, got shape {st.shape}")
