@@ -22,6 +22,7 @@
 #include <atomic>
 #include <cerrno>
 #include <cmath>
+#include <iomanip>
 #include <cstdio>
 #include <cstring>
 #include <sstream>
@@ -684,6 +685,11 @@ crm_compact former_compact(const float* fields, std::size_t field_count, double 
     return checked_compact(c, voxel, path);
 }
 
+// A belief is normalised in float: its sum is 1 up to rounding, and a mass that holds nearly all of it
+// may come out a rounding above 1 (1 + 2^-23 is common at 2 levels). Loading checks both against this
+// allowance, far above any rounding and far below any belief that is not one.
+constexpr double kNormalisationSlack = 1e-3;
+
 // One stored voxel into the map: its belief checked (masses in [0, 1] summing to 1, the saved mean and
 // std its own) and kept as the compact record `compact` when there is one, else as the pool record
 // `record` or, where the file holds no record (versions 1 to 3), the record the belief was decoded from
@@ -693,10 +699,12 @@ void store_voxel(detail::MapImpl& impl, const float* belief, const crm_compact* 
     const int n = impl.options.levels;
     double total = 0.0;
     for (int j = 0; j < n; ++j) {
-        if (!(belief[j] >= 0.0f && belief[j] <= 1.0f)) load_error(path, "belief mass ", j, " of voxel ", voxel, " is ", belief[j]);
+        if (!(belief[j] >= 0.0f && double(belief[j]) < 1.0 + kNormalisationSlack))
+            load_error(path, "belief mass ", j, " of voxel ", voxel, " is ", std::setprecision(9), belief[j]);
         total += belief[j];
     }
-    if (!(std::fabs(total - 1.0) < 1e-3)) load_error(path, "belief of voxel ", voxel, " sums to ", total);
+    if (!(std::fabs(total - 1.0) < kNormalisationSlack))
+        load_error(path, "belief of voxel ", voxel, " sums to ", std::setprecision(9), total);
     float m, var;
     crm_belief_stats(belief, impl.levels.data(), n, &m, &var);
     if (m != saved_mean || std::sqrt(var) != saved_std)
@@ -781,8 +789,8 @@ Map Map::load(const std::string& path) {
                 float means[CRM_COMPACT_BATCH], vars[CRM_COMPACT_BATCH], totals[CRM_COMPACT_BATCH];
                 impl->compact_stats(records, count, means, vars, nullptr, totals);
                 for (int r = 0; r < count; ++r) {
-                    if (!(std::fabs(double(totals[r]) - 1.0) < 1e-3))
-                        load_error(path, "belief of voxel ", saved[r].voxel, " sums to ", totals[r]);
+                    if (!(std::fabs(double(totals[r]) - 1.0) < kNormalisationSlack))
+                        load_error(path, "belief of voxel ", saved[r].voxel, " sums to ", std::setprecision(9), totals[r]);
                     if (means[r] != saved[r].mean || std::sqrt(vars[r]) != saved[r].std)
                         load_error(path, "occupancy_mean/occupancy_std of voxel ", saved[r].voxel, " disagree with its belief");
                     impl->mean[saved[r].slot] = means[r];

@@ -19,6 +19,7 @@
 #include "crmap/errors.h"
 #include "crmap/integrator.h"
 #include "crmap/map.h"
+#include "crmap/sensors/hku.h"
 #include "crmap/sensors/lidar.h"
 #include "crmap/sensors/scene.h"
 #include "test_support.h"
@@ -228,6 +229,36 @@ TEST(MapFile, SaveLoadIsBitExact) {
         EXPECT_EQ(files_in(dir), 1u);
         std::remove(path.c_str());
     }
+}
+
+TEST(MapFile, BeliefsARoundingAboveOneLoadBack) {
+    // Float normalisation can leave the mass that holds nearly all of a belief at 1 + 2^-23: at 2 levels
+    // the cpu backend does so on the first HKU keyframe at 0.2 m. Such a map must load back as it was.
+    const std::string dir = crmap_test::data_dir() + "/lidar3d_hku1";
+    if (!crmap_test::exists(dir)) GTEST_SKIP() << "real data not found at " << dir;
+    const auto seq = crmap::sensors::HkuSequence::open(dir);
+    MapOptions o;
+    o.levels = 2;
+    o.voxel_size_m = 0.2;
+    o.compact_tolerance = 0.0;
+    Map map(o);
+    {
+        crmap::IntegratorOptions io;
+        io.backend = crmap::Backend::Cpu;
+        crmap::Integrator integ(map, io);
+        const auto cloud = seq.points_world(0);
+        crmap::sensors::integrate_points(integ, PointSpan(cloud.xyz.data(), cloud.size()), seq[0].origin_world,
+                                         crmap::sensors::LidarModel{});
+    }
+    std::size_t above_one = 0;
+    map.for_each_voxel([&](const crmap::VoxelView& v) {
+        for (int j = 0; j < map.levels(); ++j) above_one += v.belief[j] > 1.0f;
+    });
+    ASSERT_GT(above_one, 0u) << "no mass above 1: the case this test covers did not arise";
+    const std::string path = crmap_test::temp_dir("above_one") + "/map.vdb";
+    map.save(path);
+    const Map back = Map::load(path);
+    EXPECT_TRUE(crmap_test::snapshot(back) == crmap_test::snapshot(map));
 }
 
 TEST(MapFile, StandardOpenVdbReadersSeeMeanAndStd) {
