@@ -134,7 +134,10 @@ void validate_ray(const RayInput& ray, std::size_t n, double voxel_size_m) {
 using detail::CoordHash;
 
 // The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
-// cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels.
+// cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels. The
+// count stops as soon as they exceed the room left, and a ray that alone crosses more voxels than the
+// budget is refused before any traversal, so the check costs at most the budget's memory and time
+// whatever the rays' extents.
 void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays) {
     const std::size_t budget = impl.options.max_voxels;
     if (budget == 0) return;
@@ -142,14 +145,27 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
     const std::size_t have = impl.size();
     const double inv = 1.0 / impl.options.voxel_size_m;
     double bound = 0.0;
-    for (const RayInput& r : rays) bound += 3.0 * (r.extent_m * inv + 2.0);
+    for (std::size_t n = 0; n < rays.size(); ++n) {
+        // A voxel's diagonal is s·√3, so a segment of extent L crosses at least L / (s·√3) distinct voxels.
+        const double crossed = std::floor(rays[n].extent_m * inv / std::sqrt(3.0));
+        if (crossed > double(budget)) {
+            std::ostringstream msg;
+            msg << "map voxel budget exceeded: max_voxels = " << budget << ", and rays[" << n << "] alone (extent "
+                << rays[n].extent_m << " m) crosses at least " << std::size_t(std::fmin(crossed, 1e18)) << " voxels";
+            throw CapacityError(msg.str());
+        }
+        bound += 3.0 * (rays[n].extent_m * inv + 2.0);
+    }
     if (double(have) + bound <= double(budget)) return;
+    const std::size_t room = budget > have ? budget - have : 0;
     std::unordered_set<openvdb::Coord, CoordHash> fresh;
     auto acc = impl.index->getConstUnsafeAccessor();
     for (const RayInput& r : rays)
         traverse_voxels(r.origin_world, r.direction_world, r.extent_m, impl.options.voxel_size_m, [&](const VoxelIndex& v, double) {
             const openvdb::Coord c(v.i, v.j, v.k);
-            if (!acc.isValueOn(c)) fresh.insert(c);
+            if (acc.isValueOn(c) || !fresh.insert(c).second || fresh.size() <= room) return;
+            throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
+                                std::to_string(have) + " and this call would add more than " + std::to_string(room));
         });
     impl.check_room(fresh.size(), "this call");
 }

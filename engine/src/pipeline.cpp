@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <numeric>
+#include <sstream>
 
 #include "crmap/errors.h"
 #include "crmap/kernels/crm_math.h"
@@ -60,9 +61,20 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
     }
     // The step indices must fit 32 bits: checked on the traversal's bound before any memory is taken.
     std::uint64_t bound = 0;
-    for (std::size_t i = 0; i < count; ++i) bound += max_traversal_steps(in[i].extent_m, s);
-    if (bound > std::uint64_t(UINT32_MAX))
-        throw ConfigError("a batch may cross more than 2^32 voxel steps; lower max_rays_per_batch");
+    std::size_t longest = 0;
+    for (std::size_t i = 0; i < count; ++i) {
+        bound += max_traversal_steps(in[i].extent_m, s);
+        if (in[i].extent_m > in[longest].extent_m) longest = i;
+    }
+    if (bound > std::uint64_t(UINT32_MAX)) {
+        // Long rays come from a sensor's max_range_m or a pose covariance's translation variance (its 4σ
+        // along each ray); many rays from max_rays_per_batch.
+        std::ostringstream msg;
+        msg << "a batch of " << count << " rays may cross more than 2^32 voxel steps (its longest ray extends " << in[longest].extent_m
+            << " m, " << max_traversal_steps(in[longest].extent_m, s)
+            << " steps at most): lower max_rays_per_batch, or the rays' extent (a sensor's max_range_m, a pose covariance)";
+        throw ConfigError(msg.str());
+    }
     // One DDA pass: fixed chunks of rays, each into its own buffer, then the buffers laid end to end in
     // ray order. The chunks do not depend on the thread count, so neither does the output.
     const std::size_t chunks = (count + kRayGrain - 1) / kRayGrain;

@@ -304,4 +304,47 @@ TEST(Integration, AVoxelBudgetStopsTheCallBeforeItChangesAnything) {
     EXPECT_EQ(Map::load(dir + "/m.vdb").options().max_voxels, 60u);
 }
 
+// The budget's own check costs at most the budget: a ray of 10^7 voxels, whose traversal took 75 s and
+// 5.5 GB before the budget refused it, is refused from its extent alone, and many shorter rays are counted only
+// until their new voxels pass the room left. Both before the map changes, on every backend.
+TEST(Integration, AVoxelBudgetRefusesLongRaysWithoutTraversingThem) {
+    for (crmap::Backend backend : {crmap::Backend::Sequential, crmap::Backend::Cpu}) {
+        crmap::MapOptions o;
+        o.max_voxels = 1000;
+        Map map(o);
+        crmap::IntegratorOptions io;
+        io.backend = backend;
+        crmap::Integrator integ(map, io);
+        crmap::RayInput ray;
+        ray.origin_world = {0.0, 0.0, 0.0};
+        ray.direction_world = {1.0, 0.0, 0.0};
+        ray.extent_m = 1e6;  // 10^7 voxels of 0.1 m
+        ray.model.kind = CRM_RAY_NO_RETURN;
+        ray.model.spurious = 1e-3;
+        try {
+            integ.integrate({ray});
+            ADD_FAILURE() << "the budget was not enforced";
+        } catch (const crmap::CapacityError& e) {
+            EXPECT_NE(std::string(e.what()).find("rays[0] alone"), std::string::npos) << e.what();
+        }
+        // 600 rays of 3 m (31 voxels each, 18,600 in all, no two alike): the count stops past 1,000.
+        std::vector<crmap::RayInput> rays;
+        for (int k = 0; k < 600; ++k) {
+            crmap::RayInput r = ray;
+            const double a = 2.0 * 3.14159265358979 * k / 600.0;
+            r.origin_world = {0.0, 0.0, 0.1 * k};
+            r.direction_world = {std::cos(a), std::sin(a), 0.0};
+            r.extent_m = 3.0;
+            rays.push_back(r);
+        }
+        try {
+            integ.integrate(rays);
+            ADD_FAILURE() << "the budget was not enforced";
+        } catch (const crmap::CapacityError& e) {
+            EXPECT_NE(std::string(e.what()).find("would add more than 1000"), std::string::npos) << e.what();
+        }
+        EXPECT_EQ(map.num_voxels(), 0u);
+    }
+}
+
 }  // namespace
