@@ -184,6 +184,7 @@ TEST(Pcl, NonFinitePointsAreSkippedAndBadViewpointsRefused) {
     const std::size_t before = map.num_voxels();
     cloud.sensor_orientation_ = Eigen::Quaternionf(0, 0, 0, 0);
     EXPECT_THROW(cs::integrate_cloud(integ, cloud, Pose{}, lidar(), cs::CloudViewpoint::SensorPose), crmap::ConfigError);
+    EXPECT_THROW(cs::integrate_cloud(integ, cloud, Pose{}, lidar(), cs::CloudViewpoint(7)), crmap::ConfigError);  // not a viewpoint
     EXPECT_EQ(map.num_voxels(), before);  // nothing changed
 }
 

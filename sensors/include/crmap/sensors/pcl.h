@@ -14,6 +14,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <string>
 #include <type_traits>
 #include <vector>
 
@@ -139,6 +140,9 @@ template <class PointT>
 IntegrationStats integrate_cloud(Integrator& integrator, const pcl::PointCloud<PointT>& cloud, const Pose& T_given,
                                  const LidarModel& model, CloudViewpoint viewpoint = CloudViewpoint::Ignore) {
     static_assert(detail::HasXyz<PointT>::value, "integrate_cloud: the point type has no x, y, z fields");
+    if (viewpoint != CloudViewpoint::Ignore && viewpoint != CloudViewpoint::SensorPose && viewpoint != CloudViewpoint::SensorOrigin)
+        throw ConfigError("integrate_cloud: viewpoint must be Ignore, SensorPose or SensorOrigin, got " +
+                          std::to_string(int(viewpoint)));
     const Pose T_world_cloud = T_given.orthonormalized("T_world_cloud");  // within the pose tolerance: its nearest rotation
     auto copy = [&cloud](const Pose* T) {
         std::vector<double> xyz;
