@@ -106,6 +106,28 @@ py::array_t<double> pose_array(const crmap::Pose& p);
 py::array_t<float> image_array(const crmap::sensors::FloatImage& img);
 
 // ---------------------------------------------------------------------------------------------------
+// Option arguments that keep Python's bools and numbers apart: True is not a voxel size of 1 m, and 0
+// is not "no". Each converts as its plain C++ type does (an int or anything with __float__ for a Real,
+// an int or anything with __index__ for a Whole) but refuses a bool, or, for a Flag, anything but a bool,
+// with pybind11's TypeError listing the signature; signatures show them as float, int and bool.
+
+/// A real-number option.
+struct Real {
+    double value = 0.0;
+};
+/// A whole-number option of C++ type T.
+template <class T>
+struct Whole {
+    T value{};
+};
+/// A yes/no option: True or False (or a NumPy bool).
+struct Flag {
+    bool value = false;
+};
+/// Whether obj is a Python or NumPy bool.
+bool is_boolean(const py::handle& obj);
+
+// ---------------------------------------------------------------------------------------------------
 // Names of the options that the bindings take as strings. Each table is the one place a name is
 // written; parsing throws ConfigError naming the argument and the accepted names.
 
@@ -161,3 +183,46 @@ crmap::IntegratorOptions integrator_options(const std::string& backend, std::siz
                                             const std::optional<std::string>& pose_samples = std::nullopt);
 
 }  // namespace crmap_py
+
+namespace pybind11 {
+namespace detail {
+
+template <>
+struct type_caster<crmap_py::Real> {
+    PYBIND11_TYPE_CASTER(crmap_py::Real, const_name("float"));
+    bool load(handle src, bool convert) {
+        make_caster<double> inner;
+        if (!src || crmap_py::is_boolean(src) || !inner.load(src, convert)) return false;
+        value.value = cast_op<double>(inner);
+        return true;
+    }
+    static handle cast(const crmap_py::Real& v, return_value_policy, handle) { return PyFloat_FromDouble(v.value); }
+};
+
+template <class T>
+struct type_caster<crmap_py::Whole<T>> {
+    PYBIND11_TYPE_CASTER(crmap_py::Whole<T>, const_name("int"));
+    bool load(handle src, bool convert) {
+        make_caster<T> inner;
+        if (!src || crmap_py::is_boolean(src) || !inner.load(src, convert)) return false;
+        value.value = cast_op<T>(inner);
+        return true;
+    }
+    static handle cast(const crmap_py::Whole<T>& v, return_value_policy policy, handle parent) {
+        return make_caster<T>::cast(v.value, policy, parent);
+    }
+};
+
+template <>
+struct type_caster<crmap_py::Flag> {
+    PYBIND11_TYPE_CASTER(crmap_py::Flag, const_name("bool"));
+    bool load(handle src, bool) {
+        if (!src || !crmap_py::is_boolean(src)) return false;
+        value.value = PyObject_IsTrue(src.ptr()) == 1;
+        return true;
+    }
+    static handle cast(const crmap_py::Flag& v, return_value_policy, handle) { return handle(v.value ? Py_True : Py_False).inc_ref(); }
+};
+
+}  // namespace detail
+}  // namespace pybind11

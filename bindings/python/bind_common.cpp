@@ -126,6 +126,12 @@ constexpr auto kRefusers = refusers(std::make_index_sequence<kMaxGuardedClasses>
 
 }  // namespace
 
+bool is_boolean(const py::handle& obj) {
+    if (PyBool_Check(obj.ptr())) return true;
+    const char* type = Py_TYPE(obj.ptr())->tp_name;
+    return std::strcmp(type, "numpy.bool_") == 0 || std::strcmp(type, "numpy.bool") == 0;
+}
+
 void refuse_unconstructed_objects(py::module_& m) {
     const std::string module = py::str(m.attr("__name__"));
     std::size_t next = 0;

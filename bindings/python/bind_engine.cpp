@@ -75,22 +75,22 @@ py::class_<SharedMap> bind_map_class(py::module_& m) {
                           "A CRM map: per-voxel beliefs over the occupancy level, stored sparsely. Safe to share "
                           "between threads: queries and saves run concurrently with each other, an integration "
                           "runs alone (others wait; the GIL is released meanwhile). See docs/threading.md.");
-    cls.def(py::init([](double voxel_size_m, int levels, double prior_mean, double prior_strength,
-                         double occupied_probability, double free_probability, double unknown_std_fraction,
-                         double occupied_level, std::size_t max_voxels, const std::string& storage, double compact_tolerance, double prior_free_path_m) {
+    cls.def(py::init([](Real voxel_size_m, Whole<int> levels, Real prior_mean, Real prior_strength, Real occupied_probability,
+                         Real free_probability, Real unknown_std_fraction, Real occupied_level, Whole<std::size_t> max_voxels,
+                         const std::string& storage, Real compact_tolerance, Real prior_free_path_m) {
                  crmap::MapOptions o;
-                 o.prior_free_path_m = prior_free_path_m;
+                 o.prior_free_path_m = prior_free_path_m.value;
                  o.storage = crmap::storage_from_string(storage);
-                 o.compact_tolerance = compact_tolerance;
-                 o.voxel_size_m = voxel_size_m;
-                 o.levels = levels;
-                 o.prior_mean = prior_mean;
-                 o.prior_strength = prior_strength;
-                 o.state.occupied_probability = occupied_probability;
-                 o.state.free_probability = free_probability;
-                 o.state.unknown_std_fraction = unknown_std_fraction;
-                 o.state.occupied_level = occupied_level;
-                 o.max_voxels = max_voxels;
+                 o.compact_tolerance = compact_tolerance.value;
+                 o.voxel_size_m = voxel_size_m.value;
+                 o.levels = levels.value;
+                 o.prior_mean = prior_mean.value;
+                 o.prior_strength = prior_strength.value;
+                 o.state.occupied_probability = occupied_probability.value;
+                 o.state.free_probability = free_probability.value;
+                 o.state.unknown_std_fraction = unknown_std_fraction.value;
+                 o.state.occupied_level = occupied_level.value;
+                 o.max_voxels = max_voxels.value;
                  return std::make_unique<SharedMap>(crmap::Map(o));
              }),
              py::arg("voxel_size_m") = map_defaults.voxel_size_m, py::arg("levels") = map_defaults.levels,
@@ -268,13 +268,13 @@ void bind_integrator(py::module_& m) {
                                 "A backend bound to one map, set up once (OpenCL builds its program here) and "
                                 "reused by every call. Each call holds the map exclusively, as Map.integrate_* do: "
                                 "other threads' queries, saves and integrations of that map wait for it.")
-        .def(py::init([](SharedMap& map, const std::string& backend, std::size_t max_rays_per_batch,
-                         const std::string& device, const std::string& pose_samples, std::uint32_t frame_evidence_rays,
-                         bool interleave_batches) {
-                 crmap::IntegratorOptions io = integrator_options(backend, max_rays_per_batch, pose_samples);
+        .def(py::init([](SharedMap& map, const std::string& backend, Whole<std::size_t> max_rays_per_batch,
+                         const std::string& device, const std::string& pose_samples, Whole<std::uint32_t> frame_evidence_rays,
+                         Flag interleave_batches) {
+                 crmap::IntegratorOptions io = integrator_options(backend, max_rays_per_batch.value, pose_samples);
                  io.opencl_device = device;
-                 io.frame_evidence_rays = frame_evidence_rays;
-                 io.interleave_batches = interleave_batches;
+                 io.frame_evidence_rays = frame_evidence_rays.value;
+                 io.interleave_batches = interleave_batches.value;
                  auto b = std::make_unique<BoundIntegrator>();
                  b->owner = &map;
                  py::gil_scoped_release nogil;  // OpenCL set-up may take a while; it reads only the levels

@@ -34,12 +34,12 @@ void bind_lidar_model(py::module_& m) {
                                            "Range-sensor forward model of crm.md §3: a Gaussian about the voxel's "
                                            "range, sigma_eff² = (sigma_m + sigma_per_m·z)² + s²/12, mixed with a "
                                            "spurious rate over [0, max_range_m].")
-        .def(py::init([](double sigma_m, double max_range_m, double spurious_rate, double sigma_per_m) {
+        .def(py::init([](Real sigma_m, Real max_range_m, Real spurious_rate, Real sigma_per_m) {
                  crmap::sensors::LidarModel l;
-                 l.sigma_m = sigma_m;
-                 l.max_range_m = max_range_m;
-                 l.spurious_rate = spurious_rate;
-                 l.sigma_per_m = sigma_per_m;
+                 l.sigma_m = sigma_m.value;
+                 l.max_range_m = max_range_m.value;
+                 l.spurious_rate = spurious_rate.value;
+                 l.sigma_per_m = sigma_per_m.value;
                  l.validate();
                  return l;
              }),
@@ -72,15 +72,15 @@ void bind_stereo_model(py::module_& m) {
     py::class_<crmap::sensors::StereoModel>(m, "StereoModel",
                                             "Stereo / structured-light camera forward model of crm.md §3, in disparity "
                                             "space: N(z_d; f·b/depth, σ_d²) mixed with ε/d_max, d_max = f·b/min_range_m.")
-        .def(py::init([](double focal_px, double baseline_m, double sigma_disparity_px, double max_range_m,
-                         double spurious_rate, double min_range_m) {
+        .def(py::init([](Real focal_px, Real baseline_m, Real sigma_disparity_px, Real max_range_m, Real spurious_rate,
+                         Real min_range_m) {
                  crmap::sensors::StereoModel s;
-                 s.focal_px = focal_px;
-                 s.baseline_m = baseline_m;
-                 s.sigma_disparity_px = sigma_disparity_px;
-                 s.max_range_m = max_range_m;
-                 s.spurious_rate = spurious_rate;
-                 s.min_range_m = min_range_m;
+                 s.focal_px = focal_px.value;
+                 s.baseline_m = baseline_m.value;
+                 s.sigma_disparity_px = sigma_disparity_px.value;
+                 s.max_range_m = max_range_m.value;
+                 s.spurious_rate = spurious_rate.value;
+                 s.min_range_m = min_range_m.value;
                  s.validate();
                  return s;
              }),
@@ -358,43 +358,43 @@ void bind_sensor_frame(py::module_& m) {
 void bind_map_frontends(py::class_<SharedMap>& cls, const FrontendArgs& a) {
     cls.def("integrate_points",
             [](SharedMap& map, const py::handle& points, const py::handle& origin, const crmap::sensors::LidarModel& sensor,
-               const std::string& backend, std::size_t max_rays_per_batch) {
-                return integrate_points(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch)}, points, origin, sensor);
+               const std::string& backend, Whole<std::size_t> max_rays_per_batch) {
+                return integrate_points(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch.value)}, points, origin, sensor);
             },
             py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"), a.backend, a.max_rays_per_batch, kPointsDoc)
         .def("integrate_scan",
              [](SharedMap& map, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
-                const std::string& backend, std::size_t max_rays_per_batch, const py::object& cov, const std::string& how,
-                double eps, int max_samples, std::uint64_t seed) {
-                 const auto u = pose_uncertainty(cov, eps, max_samples, seed);
-                 return integrate_scan(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, how)}, points, T,
+                const std::string& backend, Whole<std::size_t> max_rays_per_batch, const py::object& cov, const std::string& how,
+                Real eps, Whole<int> max_samples, Whole<std::uint64_t> seed) {
+                 const auto u = pose_uncertainty(cov, eps.value, max_samples.value, seed.value);
+                 return integrate_scan(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch.value, how)}, points, T,
                                        sensor, u);
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), a.backend, a.max_rays_per_batch,
              a.pose_covariance, a.pose_samples, a.max_mean_error_rad, a.max_samples, a.seed, kScanDoc)
         .def("integrate_depth_image",
              [](SharedMap& map, const py::handle& depth, const py::handle& K, const py::handle& T, const py::object& sensor,
-                int stride, const std::string& invalid, const std::string& backend, std::size_t max_rays_per_batch,
-                const py::object& cov, const std::string& how, double eps, int max_samples, std::uint64_t seed) {
-                 const auto u = pose_uncertainty(cov, eps, max_samples, seed);
-                 return integrate_depth(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch, how)}, depth, K, T,
-                                        sensor, stride, invalid, u);
+                Whole<int> stride, const std::string& invalid, const std::string& backend, Whole<std::size_t> max_rays_per_batch,
+                const py::object& cov, const std::string& how, Real eps, Whole<int> max_samples, Whole<std::uint64_t> seed) {
+                 const auto u = pose_uncertainty(cov, eps.value, max_samples.value, seed.value);
+                 return integrate_depth(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch.value, how)}, depth, K, T,
+                                        sensor, stride.value, invalid, u);
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid, a.backend,
              a.max_rays_per_batch, a.pose_covariance, a.pose_samples, a.max_mean_error_rad, a.max_samples, a.seed, kDepthDoc)
         .def("integrate_disparity_image",
              [](SharedMap& map, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib, const py::handle& T,
-                const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid, const std::string& backend,
-                std::size_t max_rays_per_batch) {
-                 return integrate_disparity(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch)}, disparity,
-                                            calib, T, sensor, stride, invalid);
+                const crmap::sensors::StereoModel& sensor, Whole<int> stride, const std::string& invalid, const std::string& backend,
+                Whole<std::size_t> max_rays_per_batch) {
+                 return integrate_disparity(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch.value)}, disparity,
+                                            calib, T, sensor, stride.value, invalid);
              },
              py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid,
              a.backend, a.max_rays_per_batch, kDisparityDoc)
         .def("integrate_frame",
-             [](SharedMap& map, const crmap::sensors::SensorFrame& frame, bool remove_veiling, const std::string& backend,
-                std::size_t max_rays_per_batch) {
-                 return integrate_frame(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch)}, frame, remove_veiling);
+             [](SharedMap& map, const crmap::sensors::SensorFrame& frame, Flag remove_veiling, const std::string& backend,
+                Whole<std::size_t> max_rays_per_batch) {
+                 return integrate_frame(FreshIntegrator{map, integrator_options(backend, max_rays_per_batch.value)}, frame, remove_veiling.value);
              },
              py::arg("frame"), py::arg("remove_veiling") = crmap::sensors::FrameFilters{}.remove_veiling, a.backend,
              a.max_rays_per_batch, kFrameDoc);
@@ -408,30 +408,30 @@ void bind_integrator_frontends(py::class_<BoundIntegrator>& cls, const FrontendA
             py::arg("points_world"), py::arg("origin_world"), py::arg("sensor"), "As Map.integrate_points, on this integrator's backend.")
         .def("integrate_scan",
              [](BoundIntegrator& b, const py::handle& points, const py::handle& T, const crmap::sensors::LidarModel& sensor,
-                const py::object& cov, double eps, int max_samples, std::uint64_t seed) {
-                 return integrate_scan(UseBound{b}, points, T, sensor, pose_uncertainty(cov, eps, max_samples, seed));
+                const py::object& cov, Real eps, Whole<int> max_samples, Whole<std::uint64_t> seed) {
+                 return integrate_scan(UseBound{b}, points, T, sensor, pose_uncertainty(cov, eps.value, max_samples.value, seed.value));
              },
              py::arg("points_sensor"), py::arg("T_world_sensor"), py::arg("sensor"), a.pose_covariance, a.max_mean_error_rad,
              a.max_samples, a.seed, "As Map.integrate_scan; the samples combine per the integrator's pose_samples.")
         .def("integrate_depth_image",
              [](BoundIntegrator& b, const py::handle& depth, const py::handle& K, const py::handle& T,
-                const py::object& sensor, int stride, const std::string& invalid, const py::object& cov, double eps,
-                int max_samples, std::uint64_t seed) {
-                 return integrate_depth(UseBound{b}, depth, K, T, sensor, stride, invalid, pose_uncertainty(cov, eps, max_samples, seed));
+                const py::object& sensor, Whole<int> stride, const std::string& invalid, const py::object& cov, Real eps,
+                Whole<int> max_samples, Whole<std::uint64_t> seed) {
+                 return integrate_depth(UseBound{b}, depth, K, T, sensor, stride.value, invalid, pose_uncertainty(cov, eps.value, max_samples.value, seed.value));
              },
              py::arg("depth_m"), py::arg("K"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid,
              a.pose_covariance, a.max_mean_error_rad, a.max_samples, a.seed,
              "As Map.integrate_depth_image; the samples combine per the integrator's pose_samples.")
         .def("integrate_disparity_image",
              [](BoundIntegrator& b, const py::handle& disparity, const crmap::sensors::StereoCalibration& calib,
-                const py::handle& T, const crmap::sensors::StereoModel& sensor, int stride, const std::string& invalid) {
-                 return integrate_disparity(UseBound{b}, disparity, calib, T, sensor, stride, invalid);
+                const py::handle& T, const crmap::sensors::StereoModel& sensor, Whole<int> stride, const std::string& invalid) {
+                 return integrate_disparity(UseBound{b}, disparity, calib, T, sensor, stride.value, invalid);
              },
              py::arg("disparity_px"), py::arg("calib"), py::arg("T_world_camera"), py::arg("sensor"), a.stride, a.invalid,
              "As Map.integrate_disparity_image, on this integrator's backend.")
         .def("integrate_frame",
-             [](BoundIntegrator& b, const crmap::sensors::SensorFrame& frame, bool remove_veiling) {
-                 return integrate_frame(UseBound{b}, frame, remove_veiling);
+             [](BoundIntegrator& b, const crmap::sensors::SensorFrame& frame, Flag remove_veiling) {
+                 return integrate_frame(UseBound{b}, frame, remove_veiling.value);
              },
              py::arg("frame"), py::arg("remove_veiling") = crmap::sensors::FrameFilters{}.remove_veiling,
              "As Map.integrate_frame, on this integrator's backend.");

@@ -66,6 +66,29 @@ def test_a_threshold_that_is_not_a_number_is_a_type_error_naming_it():
     assert m.state(np.zeros((1, 3)), free_probability=np.float32(0.1)).shape == (1,)
 
 
+def test_options_keep_bools_and_numbers_apart():
+    # True is not a 1 m voxel nor a batch of one ray, and 0 is not "no": each is a TypeError.
+    m = crmap.Map()
+    pts = np.array([[2.0, 0.0, 0.0]])
+    for bad in (True, np.bool_(False)):
+        for make in (lambda: crmap.Map(voxel_size_m=bad), lambda: crmap.Map(levels=bad), lambda: crmap.Map(max_voxels=bad),
+                     lambda: crmap.LidarModel(sigma_m=bad), lambda: crmap.StereoModel(focal_px=bad),
+                     lambda: crmap.Integrator(m, max_rays_per_batch=bad),
+                     lambda: m.integrate_points(pts, [0, 0, 0], crmap.LidarModel(), max_rays_per_batch=bad)):
+            with pytest.raises(TypeError):
+                make()
+    for bad in (0, 1, 1.0):
+        with pytest.raises(TypeError):
+            crmap.Integrator(m, interleave_batches=bad)
+    with pytest.raises(TypeError):
+        crmap.Map(levels=20.0)  # a whole number of levels
+    # Numbers of any NumPy type, and NumPy bools for yes/no, are taken as they are.
+    assert crmap.Map(voxel_size_m=np.float32(0.25), levels=np.int64(20), max_voxels=np.uint32(10**6)).levels == 20
+    assert crmap.Map(voxel_size_m=1).voxel_size_m == 1.0
+    assert crmap.Integrator(m, interleave_batches=np.bool_(False)).interleave_batches is False
+    assert m.num_voxels == 0
+
+
 @pytest.mark.parametrize(
     "bad, error",
     [
