@@ -465,6 +465,7 @@ VoxelState Map::classify(const float* belief, float std, const StateThresholds& 
     // below unknown_std_fraction of the prior's. A call against the prior is evidence by itself, however
     // wide the belief still is (a wall voxel's σ grows above a small-mean prior's as its mean rises).
     // The prior's probability is needed only for a call that σ alone does not allow.
+    if (belief == nullptr) throw ConfigError("classify: belief is null (expected " + std::to_string(levels()) + " masses)");
     const double p = detail::probability_above(belief, levels(), t.occupied_level);
     const bool narrowed = std <= t.unknown_std_fraction * prior_std();
     auto p_prior = [&] { return detail::probability_above(impl().prior.data(), levels(), t.occupied_level); };

@@ -170,6 +170,14 @@ TEST(Map, AMovedFromMapIsRefusedUntilAssigned) {
     EXPECT_TRUE(crmap_test::snapshot(a) == before);
 }
 
+// A null belief is a ConfigError wherever a belief is taken, not a crash.
+TEST(Map, NullBeliefsAreRefused) {
+    Map map;
+    EXPECT_THROW(map.set_belief({{0, 0, 0}}, nullptr), crmap::ConfigError);
+    EXPECT_THROW(map.classify(nullptr, 0.1f, map.options().state), crmap::ConfigError);
+    EXPECT_EQ(map.num_voxels(), 0u);
+}
+
 // set_belief keeps the voxel budget as integration does: new voxels beyond it are refused whole.
 TEST(Map, SetBeliefKeepsTheVoxelBudget) {
     MapOptions o;

@@ -217,7 +217,7 @@ public:
     /// Planner state with explicit thresholds.
     void state(const PointSpan& points_world, VoxelState* out, const StateThresholds& thresholds) const;
 
-    /// Classifies one belief (levels masses) with the given thresholds.
+    /// Classifies one belief (levels masses) with the given thresholds. Throws ConfigError if belief is null.
     VoxelState classify(const float* belief, float std, const StateThresholds& thresholds) const;
 
     /// Sets the belief of every voxel in `voxels` (creating those not stored) to `belief`, `levels`
