@@ -17,9 +17,6 @@ namespace exchange {
 
 void ReceiverOptions::validate() const {
     if (team.empty()) throw ConfigError("receiver: team is empty: list the origins whose packets it accepts");
-    if (std::all_of(team.begin(), team.end(), [&](std::uint16_t o) { return o == own_origin; }))
-        throw ConfigError("receiver: team lists only own_origin " + std::to_string(own_origin) +
-                          ", whose packets it drops: list the teammates' origins");
     if (tag_bytes < 4 || tag_bytes > 32) throw ConfigError("receiver: tag_bytes must be in [4, 32], got " + std::to_string(tag_bytes));
     if (window < 64 || window > kMaxWindow || (window & (window - 1)) != 0)
         throw ConfigError("receiver: window must be a power of two in [64, 2^20], got " + std::to_string(window));

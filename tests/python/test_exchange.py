@@ -124,7 +124,7 @@ def test_forged_corrupted_and_foreign_packets_change_nothing():
     assert other_key.receive(p) == "bad tag"
     _, _, outsider = teammate(team=(3,))
     assert outsider.receive(p) == "unknown origin"
-    _, _, itself = teammate(team=(1, 3), own_origin=1)
+    _, _, itself = teammate(team=(1,), own_origin=1)
     assert itself.receive(p) == "own origin"
     _, _, coarse = teammate(voxel_size_m=0.2)
     assert coarse.receive(p) == "wrong resolution"
@@ -196,8 +196,6 @@ def test_bad_keys_and_options_are_refused():
         crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[1], window=100)
     with pytest.raises(crmap.ConfigError, match="team"):
         crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[])
-    with pytest.raises(crmap.ConfigError, match="only own_origin"):  # its own packets are dropped
-        crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[2, 2])
     crmap.DeltaReceiver(integ, KEY, own_origin=2, team=[1, 2])  # one list for the whole team
     with pytest.raises(TypeError):  # whose packets are whose is the caller's to say
         crmap.DeltaReceiver(integ, KEY)

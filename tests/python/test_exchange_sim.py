@@ -37,6 +37,16 @@ def test_exchange_sim_json_on_the_intel_log(crmap_tool, carmen_dir):
         assert r["scan_modes"].count("s") == r["scans_sent_as_scans"]
 
 
+def test_one_robot_is_its_own_joint_map(crmap_tool, carmen_dir):
+    # A team of one: its receiver lists only its own origin (dropped), so nothing is applied and its map
+    # is the joint map.
+    out = subprocess.run([str(crmap_tool), "exchange-sim", "--data", "intel", "--data-dir", str(carmen_dir.parent),
+                          "--robots", "1", "--every", "16", "--json"], check=True, capture_output=True, text=True).stdout
+    j = json.loads(out)
+    assert len(j["per_robot"]) == 1 and j["packets_sent"] > 0
+    assert j["packets_applied"] == 0 and j["mae_vs_joint"] == 0.0
+
+
 def test_exchange_sim_table_and_bad_options(crmap_tool, carmen_dir):
     out = subprocess.run([str(crmap_tool), "exchange-sim", "--data", "fr079", "--data-dir", str(carmen_dir.parent),
                           "--table", "--every", "50", "--json"], check=True, capture_output=True, text=True).stdout

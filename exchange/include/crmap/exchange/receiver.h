@@ -29,7 +29,7 @@ constexpr std::uint32_t kMaxWindow = std::uint32_t(1) << 20;
 /// The receiver's settings.
 struct ReceiverOptions {
     std::uint16_t own_origin = 0;
-    std::vector<std::uint16_t> team;  ///< origins accepted: own_origin may be listed (it is dropped), but not alone
+    std::vector<std::uint16_t> team;  ///< origins accepted, not empty (own_origin may be listed: it is dropped)
     std::size_t tag_bytes = 8;
     std::uint32_t window = 4096;      ///< sequence numbers remembered per origin: a power of two in [64, kMaxWindow]
     /// Evidence one origin may have staged (received, not yet applied): factors of delta packets plus
