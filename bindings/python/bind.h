@@ -124,7 +124,7 @@ struct Whole {
 struct Flag {
     bool value = false;
 };
-/// Whether obj is a Python or NumPy bool.
+/// Whether obj is a Python or NumPy bool (a NumPy scalar or array of dtype bool).
 bool is_boolean(const py::handle& obj);
 
 // ---------------------------------------------------------------------------------------------------

@@ -129,7 +129,8 @@ constexpr auto kRefusers = refusers(std::make_index_sequence<kMaxGuardedClasses>
 bool is_boolean(const py::handle& obj) {
     if (PyBool_Check(obj.ptr())) return true;
     const char* type = Py_TYPE(obj.ptr())->tp_name;
-    return std::strcmp(type, "numpy.bool_") == 0 || std::strcmp(type, "numpy.bool") == 0;
+    if (std::strcmp(type, "numpy.bool_") == 0 || std::strcmp(type, "numpy.bool") == 0) return true;
+    return py::isinstance<py::array>(obj) && py::reinterpret_borrow<py::array>(obj).dtype().kind() == 'b';  // np.array(True)
 }
 
 void refuse_unconstructed_objects(py::module_& m) {

@@ -13,7 +13,7 @@ namespace {
 
 // A keyword given as a number (a TypeError naming it otherwise, not pybind11's "Unable to cast").
 double number_arg(const py::object& value, const char* name) {
-    if (py::isinstance<py::bool_>(value) || !(py::isinstance<py::float_>(value) || py::isinstance<py::int_>(value) ||
+    if (is_boolean(value) || !(py::isinstance<py::float_>(value) || py::isinstance<py::int_>(value) ||
                                                py::hasattr(value, "__float__")))
         throw py::type_error(std::string(name) + ": expected a number, got " + std::string(py::str(value.get_type().attr("__name__"))));
     return py::float_(value).cast<double>();

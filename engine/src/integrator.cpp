@@ -136,8 +136,8 @@ using detail::CoordHash;
 // The voxel budget (MapOptions::max_voxels) is checked for the whole call before anything changes:
 // cheaply when even every step creating a voxel would fit, else by counting the distinct new voxels. The
 // count stops as soon as they exceed the room left, and a ray that alone crosses more voxels than the
-// budget is refused before any traversal, so the check costs at most the budget's memory and time
-// whatever the rays' extents.
+// budget is refused before any traversal: the check holds at most the budget's voxels in memory, and
+// takes no longer than the call's own traversal (rays through voxels the map holds are walked uncounted).
 void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays) {
     const std::size_t budget = impl.options.max_voxels;
     if (budget == 0) return;

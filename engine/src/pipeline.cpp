@@ -69,10 +69,15 @@ void traverse_batch(const MapImpl& map, const RayInput* in, std::size_t count, b
     if (bound > std::uint64_t(UINT32_MAX)) {
         // Long rays come from a sensor's max_range_m or a pose covariance's translation variance (its 4σ
         // along each ray); many rays from max_rays_per_batch.
+        const std::uint64_t longest_steps = max_traversal_steps(in[longest].extent_m, s);
         std::ostringstream msg;
-        msg << "a batch of " << count << " rays may cross more than 2^32 voxel steps (its longest ray extends " << in[longest].extent_m
-            << " m, " << max_traversal_steps(in[longest].extent_m, s)
-            << " steps at most): lower max_rays_per_batch, or the rays' extent (a sensor's max_range_m, a pose covariance)";
+        if (longest_steps > std::uint64_t(UINT32_MAX))
+            msg << "a ray extends " << in[longest].extent_m << " m, up to " << longest_steps
+                << " voxel steps, more than 2^32: shorten the rays (a sensor's max_range_m, a pose covariance)";
+        else
+            msg << "a batch of " << count << " rays may cross more than 2^32 voxel steps (its longest ray extends "
+                << in[longest].extent_m << " m, up to " << longest_steps
+                << " steps): lower max_rays_per_batch, or shorten the rays (a sensor's max_range_m, a pose covariance)";
         throw ConfigError(msg.str());
     }
     // One DDA pass: fixed chunks of rays, each into its own buffer, then the buffers laid end to end in

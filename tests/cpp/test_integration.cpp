@@ -306,7 +306,8 @@ TEST(Integration, AVoxelBudgetStopsTheCallBeforeItChangesAnything) {
 
 // The budget's own check costs at most the budget: a ray of 10^7 voxels, whose traversal took 75 s and
 // 5.5 GB before the budget refused it, is refused from its extent alone, and many shorter rays are counted only
-// until their new voxels pass the room left. Both before the map changes, on every backend.
+// until their new voxels pass the room left. Both before the map changes, on the host backends (the
+// opencl backend's calls take the same check on the host first).
 TEST(Integration, AVoxelBudgetRefusesLongRaysWithoutTraversingThem) {
     for (crmap::Backend backend : {crmap::Backend::Sequential, crmap::Backend::Cpu}) {
         crmap::MapOptions o;
@@ -327,7 +328,8 @@ TEST(Integration, AVoxelBudgetRefusesLongRaysWithoutTraversingThem) {
         } catch (const crmap::CapacityError& e) {
             EXPECT_NE(std::string(e.what()).find("rays[0] alone"), std::string::npos) << e.what();
         }
-        // 600 rays of 3 m (31 voxels each, 18,600 in all, no two alike): the count stops past 1,000.
+        // 600 rays of 3 m (30 to 60 voxels each, none shared: each at its own height), far more than 1,000
+        // new voxels together: the count stops past 1,000.
         std::vector<crmap::RayInput> rays;
         for (int k = 0; k < 600; ++k) {
             crmap::RayInput r = ray;
@@ -345,6 +347,30 @@ TEST(Integration, AVoxelBudgetRefusesLongRaysWithoutTraversingThem) {
         }
         EXPECT_EQ(map.num_voxels(), 0u);
     }
+}
+
+// Without a budget, a ray whose traversal could take more than 2^32 steps is refused before any memory is
+// taken, by a message that says the ray itself is too long (no batch size can help it).
+TEST(Integration, ARayBeyondTwoToThe32StepsIsRefusedAsTooLong) {
+    Map map;
+    crmap::IntegratorOptions io;
+    io.backend = crmap::Backend::Cpu;
+    crmap::Integrator integ(map, io);
+    crmap::RayInput ray;
+    ray.origin_world = {-1e8, -1e8, -1e8};  // corner to corner, within the index range (±2^30 voxels)
+    const double d = 1.0 / std::sqrt(3.0);
+    ray.direction_world = {d, d, d};
+    ray.extent_m = 2e8 * std::sqrt(3.0);
+    ray.model.kind = CRM_RAY_NO_RETURN;
+    ray.model.spurious = 1e-3;
+    try {
+        integ.integrate({ray});
+        ADD_FAILURE() << "the ray was taken";
+    } catch (const crmap::ConfigError& e) {
+        EXPECT_NE(std::string(e.what()).find("shorten the rays"), std::string::npos) << e.what();
+        EXPECT_EQ(std::string(e.what()).find("max_rays_per_batch"), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(map.num_voxels(), 0u);
 }
 
 }  // namespace

@@ -262,11 +262,13 @@ TEST(MapFile, BeliefsARoundingAboveOneLoadBack) {
     map.for_each_voxel([&](const crmap::VoxelView& v) {
         for (int j = 0; j < map.levels(); ++j) above_one += v.belief[j] > 1.0f;
     });
-    ASSERT_GT(above_one, 0u) << "no mass above 1: the case this test covers did not arise";
     const std::string path = crmap_test::temp_dir("above_one") + "/map.vdb";
     map.save(path);
     const Map back = Map::load(path);
     EXPECT_TRUE(crmap_test::snapshot(back) == crmap_test::snapshot(map));
+    // Every backend and architecture computes these bits alike (scripts/arm64-check); if a change to the
+    // belief pass stops making such masses here, this test no longer covers its case and says so.
+    EXPECT_GT(above_one, 0u) << "no mass above 1 arose: find another map that makes one";
 }
 
 TEST(MapFile, StandardOpenVdbReadersSeeMeanAndStd) {

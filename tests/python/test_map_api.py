@@ -63,6 +63,9 @@ def test_a_threshold_that_is_not_a_number_is_a_type_error_naming_it():
     for name in ("free_probability", "occupied_probability", "occupied_level", "unknown_std_fraction"):
         with pytest.raises(TypeError, match=name + ": expected a number, got str"):
             m.state(np.zeros((1, 3)), **{name: "a"})
+        for flag in (True, np.bool_(True)):
+            with pytest.raises(TypeError, match=name + ": expected a number"):
+                m.state(np.zeros((1, 3)), **{name: flag})
     assert m.state(np.zeros((1, 3)), free_probability=np.float32(0.1)).shape == (1,)
 
 
@@ -70,7 +73,7 @@ def test_options_keep_bools_and_numbers_apart():
     # True is not a 1 m voxel nor a batch of one ray, and 0 is not "no": each is a TypeError.
     m = crmap.Map()
     pts = np.array([[2.0, 0.0, 0.0]])
-    for bad in (True, np.bool_(False)):
+    for bad in (True, np.bool_(False), np.array(True)):
         for make in (lambda: crmap.Map(voxel_size_m=bad), lambda: crmap.Map(levels=bad), lambda: crmap.Map(max_voxels=bad),
                      lambda: crmap.LidarModel(sigma_m=bad), lambda: crmap.StereoModel(focal_px=bad),
                      lambda: crmap.Integrator(m, max_rays_per_batch=bad),

@@ -88,7 +88,7 @@ struct MemoryUsage {
 /// Everything a map is made with. Defaults are the ISER setting (crm.md §1).
 struct MapOptions {
     double voxel_size_m = 0.1;  ///< voxel edge length s (m), in [1e-4, 1e3]; with a prior from
-                                ///< prior_free_path_m λ, also 1 − e^(−s/λ) < 1 (s below about 36 λ)
+                                ///< prior_free_path_m λ, also 1 − e^(−s/λ) < 1 (s below about 37 λ)
     int levels = 50;            ///< N, number of occupancy levels m_j = j/(N − 1), 2..256
     /// μ of the prior, in (0, 1); 0.5 with strength 2 is the uniform prior of the papers (which learns
     /// nothing from far returns at fine voxels, crm.md §1). 0, the default: derived from
