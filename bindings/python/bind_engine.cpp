@@ -185,7 +185,8 @@ void bind_map_queries(py::class_<SharedMap>& cls) {
                  }
                  return out;
              }, py::arg("xyz"), "(N, 3) int32 voxel indices of the points: floor(p / s + 1/2).")
-        .def("voxels", [](const SharedMap& m, bool with_belief) {
+        .def("voxels", [](const SharedMap& m, Flag with_belief_flag) {
+                 const bool with_belief = with_belief_flag.value;
                  // The arrays are sized by the voxel count, which only the lock makes stable, and numpy
                  // allocates only with the GIL, which is never taken while a map lock is held. So: count
                  // under the lock, allocate with the GIL, then fill under the lock if the count is still

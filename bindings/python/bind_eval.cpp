@@ -14,19 +14,19 @@ void bind_eval(py::module_& m) {
     m.def("_scenario_names", &crmap::eval::scenario_names);
     m.def("_scenario_description", &crmap::eval::scenario_description, py::arg("name"));
     m.def("_run_scenario",
-          [](const std::string& name, double voxel_size_m, double sigma_voxels, int rounds, std::uint64_t seed,
-             const std::string& backend, double slice_z_m, double prior_mean, std::uint32_t frame_evidence_rays,
+          [](const std::string& name, Real voxel_size_m, Real sigma_voxels, Whole<int> rounds, Whole<std::uint64_t> seed,
+             const std::string& backend, Real slice_z_m, Real prior_mean, Whole<std::uint32_t> frame_evidence_rays,
              const std::vector<double>& sweep) {
               crmap::eval::ScenarioOptions o;
               o.name = name;
-              o.voxel_size_m = voxel_size_m;
-              o.sigma_voxels = sigma_voxels;
-              o.rounds = rounds;
-              o.seed = seed;
+              o.voxel_size_m = voxel_size_m.value;
+              o.sigma_voxels = sigma_voxels.value;
+              o.rounds = rounds.value;
+              o.seed = seed.value;
               o.crm.integrator.backend = crmap::backend_from_string(backend);
-              o.slice_z_m = slice_z_m;
-              o.crm.map.prior_mean = prior_mean;
-              o.crm.integrator.frame_evidence_rays = frame_evidence_rays;
+              o.slice_z_m = slice_z_m.value;
+              o.crm.map.prior_mean = prior_mean.value;
+              o.crm.integrator.frame_evidence_rays = frame_evidence_rays.value;
               py::gil_scoped_release release;
               if (sweep.empty()) return crmap::eval::to_json(crmap::eval::run_scenario(o)).dump();
               crmap::eval::SweepOptions so;

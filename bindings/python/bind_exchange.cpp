@@ -162,22 +162,22 @@ void bind_sender(py::module_& m) {
                          "through that Integrator reports them here, stamped with clock_s), keeps them as quantised "
                          "evidence per voxel, and poll() emits authenticated packets under the byte budget, heaviest "
                          "evidence first. One sender per Integrator; dropping the sender detaches it.")
-        .def(py::init([](BoundIntegrator& integ, const py::bytes& key, std::uint16_t origin, std::size_t payload_bytes,
-                         std::size_t tag_bytes, double budget_bytes_per_s, double ageing_s, int code_bits,
-                         double max_abs_log_ratio, std::uint32_t session, std::uint32_t first_sequence,
-                         std::uint32_t session_packets, std::size_t max_owed_voxels) {
+        .def(py::init([](BoundIntegrator& integ, const py::bytes& key, Whole<std::uint16_t> origin, Whole<std::size_t> payload_bytes,
+                         Whole<std::size_t> tag_bytes, Real budget_bytes_per_s, Real ageing_s, Whole<int> code_bits,
+                         Real max_abs_log_ratio, Whole<std::uint32_t> session, Whole<std::uint32_t> first_sequence,
+                         Whole<std::uint32_t> session_packets, Whole<std::size_t> max_owed_voxels) {
                  ex::SenderOptions o;
-                 o.origin = origin;
-                 o.payload_bytes = payload_bytes;
-                 o.tag_bytes = tag_bytes;
-                 o.budget_bytes_per_s = budget_bytes_per_s;
-                 o.ageing_s = ageing_s;
-                 o.codec.code_bits = code_bits;
-                 o.codec.max_abs_log_ratio = max_abs_log_ratio;
-                 o.session = session;
-                 o.first_sequence = first_sequence;
-                 o.session_packets = session_packets;
-                 o.max_owed_voxels = max_owed_voxels;
+                 o.origin = origin.value;
+                 o.payload_bytes = payload_bytes.value;
+                 o.tag_bytes = tag_bytes.value;
+                 o.budget_bytes_per_s = budget_bytes_per_s.value;
+                 o.ageing_s = ageing_s.value;
+                 o.codec.code_bits = code_bits.value;
+                 o.codec.max_abs_log_ratio = max_abs_log_ratio.value;
+                 o.session = session.value;
+                 o.first_sequence = first_sequence.value;
+                 o.session_packets = session_packets.value;
+                 o.max_owed_voxels = max_owed_voxels.value;
                  const ex::TeamKey k = key_arg(key);
                  auto s = std::make_unique<PySender>();
                  py::gil_scoped_release nogil;
@@ -242,18 +242,18 @@ void bind_receiver(py::module_& m) {
                            "A teammate's receiver (docs/exchange-protocol.md): receive() authenticates, deduplicates and "
                            "stages each packet; apply() multiplies the staged evidence into the Integrator's map (never "
                            "into a sender it feeds), each packet at most once per origin and session.")
-        .def(py::init([](BoundIntegrator& integ, const py::bytes& key, std::uint16_t own_origin, std::vector<std::uint16_t> team,
-                         std::size_t tag_bytes, std::uint32_t window, std::size_t max_staged_factors,
-                         std::size_t max_staged_packets, std::size_t apply_chunk_factors, std::size_t retired_sessions) {
+        .def(py::init([](BoundIntegrator& integ, const py::bytes& key, Whole<std::uint16_t> own_origin, std::vector<std::uint16_t> team,
+                         Whole<std::size_t> tag_bytes, Whole<std::uint32_t> window, Whole<std::size_t> max_staged_factors,
+                         Whole<std::size_t> max_staged_packets, Whole<std::size_t> apply_chunk_factors, Whole<std::size_t> retired_sessions) {
                  ex::ReceiverOptions o;
-                 o.own_origin = own_origin;
+                 o.own_origin = own_origin.value;
                  o.team = std::move(team);
-                 o.tag_bytes = tag_bytes;
-                 o.window = window;
-                 o.max_staged_factors = max_staged_factors;
-                 o.max_staged_packets = max_staged_packets;
-                 o.apply_chunk_factors = apply_chunk_factors;
-                 o.retired_sessions = retired_sessions;
+                 o.tag_bytes = tag_bytes.value;
+                 o.window = window.value;
+                 o.max_staged_factors = max_staged_factors.value;
+                 o.max_staged_packets = max_staged_packets.value;
+                 o.apply_chunk_factors = apply_chunk_factors.value;
+                 o.retired_sessions = retired_sessions.value;
                  const ex::TeamKey k = key_arg(key);
                  auto r = std::make_unique<PyReceiver>();
                  r->integ = &integ;
@@ -334,20 +334,20 @@ void bind_channel(py::module_& m) {
     py::class_<ex::LossyChannel>(m, "LossyChannel",
                                  "A simulated one-way lossy broadcast link (seeded): loss per copy, Gilbert-Elliott "
                                  "bursts, radio repeats, duplication, delay (reordering) and a rate limit.")
-        .def(py::init([](double loss, double burst_enter, double burst_exit, int repeats, double duplicate, double max_delay_s,
-                         double rate_bytes_per_s, std::uint64_t seed, std::size_t max_pending_packets,
-                         std::size_t max_pending_bytes) {
+        .def(py::init([](Real loss, Real burst_enter, Real burst_exit, Whole<int> repeats, Real duplicate, Real max_delay_s,
+                         Real rate_bytes_per_s, Whole<std::uint64_t> seed, Whole<std::size_t> max_pending_packets,
+                         Whole<std::size_t> max_pending_bytes) {
                  ex::ChannelOptions o;
-                 o.loss = loss;
-                 o.burst_enter = burst_enter;
-                 o.burst_exit = burst_exit;
-                 o.repeats = repeats;
-                 o.duplicate = duplicate;
-                 o.max_delay_s = max_delay_s;
-                 o.rate_bytes_per_s = rate_bytes_per_s;
-                 o.seed = seed;
-                 o.max_pending_packets = max_pending_packets;
-                 o.max_pending_bytes = max_pending_bytes;
+                 o.loss = loss.value;
+                 o.burst_enter = burst_enter.value;
+                 o.burst_exit = burst_exit.value;
+                 o.repeats = repeats.value;
+                 o.duplicate = duplicate.value;
+                 o.max_delay_s = max_delay_s.value;
+                 o.rate_bytes_per_s = rate_bytes_per_s.value;
+                 o.seed = seed.value;
+                 o.max_pending_packets = max_pending_packets.value;
+                 o.max_pending_bytes = max_pending_bytes.value;
                  return std::make_unique<ex::LossyChannel>(o);
              }),
              py::arg("loss") = co.loss, py::arg("burst_enter") = co.burst_enter, py::arg("burst_exit") = co.burst_exit,

@@ -51,10 +51,10 @@ void bind_point_readers(py::module_& m) {
               return out;
           }, py::arg("path"), "An OctoMap ScanGraph as a list of (points_sensor (N, 3), T_world_sensor (4, 4), id).");
     const CarmenPointDefaults carmen;
-    m.def("read_carmen", [](const py::object& path, double no_return_at_m, double max_range_m) {
+    m.def("read_carmen", [](const py::object& path, Real no_return_at_m, Real max_range_m) {
               py::list out;
               for (const auto& s : crmap::sensors::read_carmen(fspath(path))) {
-                  const auto pts = s.points_world(no_return_at_m, max_range_m);
+                  const auto pts = s.points_world(no_return_at_m.value, max_range_m.value);
                   py::array_t<double> a({py::ssize_t(pts.size() / 3), py::ssize_t(3)});
                   std::memcpy(a.mutable_data(), pts.data(), pts.size() * sizeof(double));
                   py::dict d;
@@ -91,9 +91,9 @@ void bind_image_readers(py::module_& m) {
 }
 
 void bind_octomap(py::module_& m) {
-    m.def("import_bt", [](const py::object& path, int levels) {
+    m.def("import_bt", [](const py::object& path, Whole<int> levels) {
               crmap::sensors::BtImportOptions o;
-              o.levels = levels;
+              o.levels = levels.value;
               const std::string p = fspath(path);
               py::gil_scoped_release release;
               return std::make_unique<SharedMap>(crmap::sensors::import_bt(p, o));
@@ -121,7 +121,7 @@ void bind_dataset(py::module_& m) {
         "image pixel stride; origin_world: where the world points of pcd/xyz/ply files were seen from; "
         "middlebury_sgbm: SGBM disparity of the pair (True) or the ground truth.")
         .def(py::init([](const std::string& format, const py::object& inputs, const py::object& lidar, const py::object& stereo,
-                         int stride, const py::handle& origin, bool middlebury_sgbm) {
+                         Whole<int> stride, const py::handle& origin, Flag middlebury_sgbm) {
                  crmap::sensors::DatasetSpec spec;
                  spec.format = format;
                  if (py::isinstance<py::str>(inputs) || py::isinstance<py::bytes>(inputs) || py::hasattr(inputs, "__fspath__")) spec.inputs.push_back(fspath(inputs));
@@ -129,9 +129,9 @@ void bind_dataset(py::module_& m) {
                      for (const py::handle& in : inputs) spec.inputs.push_back(fspath(py::reinterpret_borrow<py::object>(in)));
                  if (!lidar.is_none()) spec.lidar = model_of<crmap::sensors::LidarModel>(lidar, "lidar");
                  if (!stereo.is_none()) spec.stereo = model_of<crmap::sensors::StereoModel>(stereo, "stereo");
-                 spec.image.stride = stride;
+                 spec.image.stride = stride.value;
                  spec.cloud_origin_world = vec3_arg(origin, "origin_world");
-                 spec.middlebury_sgbm = middlebury_sgbm;
+                 spec.middlebury_sgbm = middlebury_sgbm.value;
                  return crmap::sensors::open_dataset(spec);
              }),
              py::arg("format"), py::arg("inputs"), py::arg("lidar") = py::none(), py::arg("stereo") = py::none(),

@@ -142,17 +142,17 @@ void bind_stereo_calibration(py::module_& m) {
 void bind_sensor_functions(py::module_& m) {
     const crmap::sensors::PoseSamplingOptions sampling;
     m.def("pose_sample_count",
-          [](double rotation_variance_rad2, double max_mean_error_rad, int max_samples) {
+          [](Real rotation_variance_rad2, Real max_mean_error_rad, Whole<int> max_samples) {
               crmap::sensors::PoseSamplingOptions o;
-              o.max_mean_error_rad = max_mean_error_rad;
-              o.max_samples = max_samples;
-              return crmap::sensors::pose_sample_count(rotation_variance_rad2, o);
+              o.max_mean_error_rad = max_mean_error_rad.value;
+              o.max_samples = max_samples.value;
+              return crmap::sensors::pose_sample_count(rotation_variance_rad2.value, o);
           },
           py::arg("rotation_variance_rad2"), py::arg("max_mean_error_rad") = sampling.max_mean_error_rad,
           py::arg("max_samples") = sampling.max_samples,
           "M = ceil(4 σ_θ² / ε²) clamped to [1, max_samples]: the pose samples per ray for a rotation variance.");
-    m.def("match_stereo_sgbm", [](const py::object& left, const py::object& right, int ndisp) {
-              return image_array(crmap::sensors::match_stereo_sgbm(fspath(left), fspath(right), ndisp));
+    m.def("match_stereo_sgbm", [](const py::object& left, const py::object& right, Whole<int> ndisp) {
+              return image_array(crmap::sensors::match_stereo_sgbm(fspath(left), fspath(right), ndisp.value));
           }, py::arg("left_png"), py::arg("right_png"), py::arg("ndisp"),
           "Disparity (px) of the left view by OpenCV's StereoSGBM, NaN where unmatched.");
     m.def("find_veiling_points", [](const py::handle& points) {

@@ -77,12 +77,16 @@ def test_options_keep_bools_and_numbers_apart():
         for make in (lambda: crmap.Map(voxel_size_m=bad), lambda: crmap.Map(levels=bad), lambda: crmap.Map(max_voxels=bad),
                      lambda: crmap.LidarModel(sigma_m=bad), lambda: crmap.StereoModel(focal_px=bad),
                      lambda: crmap.Integrator(m, max_rays_per_batch=bad),
-                     lambda: m.integrate_points(pts, [0, 0, 0], crmap.LidarModel(), max_rays_per_batch=bad)):
+                     lambda: m.integrate_points(pts, [0, 0, 0], crmap.LidarModel(), max_rays_per_batch=bad),
+                     lambda: crmap.pose_sample_count(0.01, max_samples=bad), lambda: crmap.LossyChannel(loss=bad),
+                     lambda: crmap.DeltaReceiver(crmap.Integrator(m), b"k" * 32, own_origin=bad, team=[1])):
             with pytest.raises(TypeError):
                 make()
     for bad in (0, 1, 1.0):
         with pytest.raises(TypeError):
             crmap.Integrator(m, interleave_batches=bad)
+        with pytest.raises(TypeError):
+            m.voxels(with_belief=bad)
     with pytest.raises(TypeError):
         crmap.Map(levels=20.0)  # a whole number of levels
     # Numbers of any NumPy type, and NumPy bools for yes/no, are taken as they are.
