@@ -29,7 +29,18 @@ struct EvalCommand {
     std::string backend = crmap::to_string(ev::ScenarioOptions{}.crm.integrator.backend);
     ev::SweepOptions sweep;    // .scenario: the scenario's options (--voxel-size ... --frame-evidence-rays)
     ev::RealDataOptions real;  // --data, --sets; the CRM settings are the scenario's
+    std::vector<CLI::Option*> scenes_only;  // options of the analytic scenes, which real does not take
+    std::vector<CLI::Option*> sweep_only;   // --sweep-sigmas
+    std::vector<CLI::Option*> real_only;    // --data, --sets
 };
+
+// Options given that the scenario does not take: a ConfigError naming them, rather than ignoring them.
+void refuse_options(const std::vector<CLI::Option*>& options, const std::string& scenario) {
+    std::vector<std::string> given;
+    for (const CLI::Option* o : options)
+        if (o->count() > 0) given.push_back(o->get_name());
+    if (!given.empty()) throw crmap::ConfigError("crmap eval " + scenario + " does not take " + joined(given));
+}
 
 // The output folder: --out, else crmap-eval-<scenario> unless --json. Made with its parents where missing,
 // before the evaluation runs, so that a folder that cannot be made fails first.
@@ -53,9 +64,12 @@ std::string shell_word(const std::string& text) {
 }
 
 int run_real(const EvalCommand& cmd) {
+    refuse_options(cmd.scenes_only, "real");
+    refuse_options(cmd.sweep_only, "real");
     ev::RealDataOptions o = cmd.real;
     o.data_dir = resolve_data_dir(o.data_dir);
     o.crm = cmd.sweep.scenario.crm;
+    o.validate();  // before the output folder is made
     const std::string out_dir = output_folder(cmd, "real");
     const ev::RealDataResult result = ev::run_real_data(o);
     const nlohmann::json j = ev::to_json(result);
@@ -85,7 +99,9 @@ int run(EvalCommand& cmd) {
         throw crmap::ConfigError("crmap eval: unknown scenario '" + cmd.scenario + "' (known: " + joined(known) + ")");
     cmd.sweep.scenario.crm.integrator.backend = crmap::backend_from_string(cmd.backend);
     if (cmd.scenario == "real") return run_real(cmd);
+    refuse_options(cmd.real_only, cmd.scenario);
     const bool sweep = cmd.scenario == "sweep";
+    if (!sweep) refuse_options(cmd.sweep_only, cmd.scenario);
     ev::SweepOptions o = cmd.sweep;
     o.scenario.name = sweep ? "default" : cmd.scenario;
     o.scenario.validate();
@@ -127,19 +143,22 @@ Command add_eval_command(CLI::App& app) {
     sub->add_flag("--json", cmd->json, "Print the result as one JSON object on stdout (files only with --out)");
     sub->add_option("--out", cmd->out_dir, "Folder for result.json (sweep.json, real.json) and the plots the printed command draws (default crmap-eval-<scenario>)");
     sub->add_flag("!--no-plots", cmd->plot_command, "Do not print the command that draws the plots (python3 -m crmap.plots; crmap itself draws none)");
-    sub->add_option("--voxel-size", so.voxel_size_m, "Voxel size (m)")->capture_default_str();
-    sub->add_option("--sigma-voxels", so.sigma_voxels, "Sensor noise in voxel sizes")->capture_default_str();
-    sub->add_option("--rounds", so.rounds, "Passes along the 8-pose path")->capture_default_str()->check(kCount);
-    sub->add_option("--seed", so.seed, "Sensor noise seed")->capture_default_str()->check(kCount);
+    cmd->scenes_only = {
+        sub->add_option("--voxel-size", so.voxel_size_m, "Voxel size (m)")->capture_default_str(),
+        sub->add_option("--sigma-voxels", so.sigma_voxels, "Sensor noise in voxel sizes")->capture_default_str(),
+        sub->add_option("--rounds", so.rounds, "Passes along the 8-pose path")->capture_default_str()->check(kCount),
+        sub->add_option("--seed", so.seed, "Sensor noise seed")->capture_default_str()->check(kCount)};
     sub->add_option("--backend", cmd->backend, "CRM integration backend")->capture_default_str();
     sub->add_option("--prior-mean", so.crm.map.prior_mean, "Prior mean occupancy of the CRM map (0: from the mean free path)")->capture_default_str();
     sub->add_option("--frame-evidence-rays", so.crm.integrator.frame_evidence_rays,
                     "Rays' worth one frame may say about one voxel (0: every ray independent)")->capture_default_str();
     sub->add_flag("!--input-order-batches", so.crm.integrator.interleave_batches,
                   "Batch each frame's rays in input order instead of interleaved across the frame");
-    sub->add_option("--sweep-sigmas", cmd->sweep.sigmas_voxels, "Noise levels of the sweep (voxel sizes)")->capture_default_str();
-    sub->add_option("--data", cmd->real.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)");
-    sub->add_option("--sets", cmd->real.sets, "real: tum, middlebury, hku")->capture_default_str();
+    cmd->sweep_only = {
+        sub->add_option("--sweep-sigmas", cmd->sweep.sigmas_voxels, "Noise levels of the sweep (voxel sizes)")->capture_default_str()};
+    cmd->real_only = {
+        sub->add_option("--data", cmd->real.data_dir, "real: folder holding the data sets (default: $CRMAP_DATA, else ../shared/data)"),
+        sub->add_option("--sets", cmd->real.sets, "real: tum, middlebury, hku")->capture_default_str()};
     return {sub, [cmd] { return run(*cmd); }};
 }
 

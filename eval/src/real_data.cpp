@@ -1,4 +1,5 @@
 // Ray consistency of held-out real data for CRM and the log-odds maps (scenario.h: run_real_data).
+#include <algorithm>
 #include <cmath>
 
 #include "crmap/errors.h"
@@ -231,8 +232,16 @@ HkuHeldOut hku(const std::string& data, const CrmSettings& crm) {
 
 }  // namespace
 
+void RealDataOptions::validate() const {
+    if (data_dir.empty()) throw ConfigError("run_real_data: RealDataOptions.data_dir is empty (the folder holding the data sets)");
+    const std::vector<std::string> known = RealDataOptions{}.sets;
+    for (const std::string& s : sets)
+        if (std::find(known.begin(), known.end(), s) == known.end())
+            throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
+}
+
 RealDataResult run_real_data(const RealDataOptions& options) {
-    if (options.data_dir.empty()) throw ConfigError("run_real_data: RealDataOptions.data_dir is empty (the folder holding the data sets)");
+    options.validate();
     const std::string& data = options.data_dir;
     RealDataResult out;
     for (const std::string& s : options.sets) {
@@ -240,10 +249,8 @@ RealDataResult run_real_data(const RealDataOptions& options) {
             out.tum = tum(data, options.crm);
         else if (s == "middlebury")
             out.middlebury = middlebury(data, options.crm);
-        else if (s == "hku")
-            out.hku = hku(data, options.crm);
         else
-            throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
+            out.hku = hku(data, options.crm);
     }
     return out;
 }

@@ -491,6 +491,20 @@ def test_negative_counts_are_rejected_before_anything_runs(tmp_path, crmap_tool,
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("args, message", [
+    (["eval", "real", "--voxel-size", "0.2"], "crmap eval real does not take --voxel-size"),
+    (["eval", "real", "--sweep-sigmas", "1"], "crmap eval real does not take --sweep-sigmas"),
+    (["eval", "real", "--sets", "tum", "lidar"], "unknown data set 'lidar'"),
+    (["eval", "default", "--sets", "tum"], "crmap eval default does not take --sets"),
+    (["eval", "lidar", "--sweep-sigmas", "1", "2"], "crmap eval lidar does not take --sweep-sigmas"),
+    (["eval", "sweep", "--data", "."], "crmap eval sweep does not take --data"),
+])
+def test_eval_refuses_options_its_scenario_does_not_take_before_anything_runs(tmp_path, crmap_tool, args, message):
+    r = subprocess.run([str(crmap_tool), *args, "--out", str(tmp_path / "out")], capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0 and message in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []  # no output folder made
+
+
 def test_an_input_without_rays_is_an_error_naming_it_unless_allowed(tmp_path, crmap_tool):
     good = wall_xyz(tmp_path / "good.xyz")
     empty = tmp_path / "empty.xyz"

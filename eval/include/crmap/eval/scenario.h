@@ -164,6 +164,9 @@ struct RealDataOptions {
     std::string data_dir;  ///< the folder holding the data sets (../shared/data/README.md); required
     std::vector<std::string> sets{"tum", "middlebury", "hku"};  ///< any of these, in this order of output
     CrmSettings crm;
+    /// Throws ConfigError for an empty data_dir or a set that is none of those above (run_real_data checks
+    /// this before it maps anything).
+    void validate() const;
 };
 
 /// Held-out ray consistency (crm.md §6) of one set of rays: the share of rays consistent with each map,
