@@ -304,6 +304,17 @@ TEST(Integration, AVoxelBudgetStopsTheCallBeforeItChangesAnything) {
     EXPECT_EQ(Map::load(dir + "/m.vdb").options().max_voxels, 60u);
 }
 
+// A no-return ray from origin_world along direction_world (a unit vector) to extent_m.
+crmap::RayInput no_return_ray(const crmap::Vec3& origin_world, const crmap::Vec3& direction_world, double extent_m) {
+    crmap::RayInput ray;
+    ray.origin_world = origin_world;
+    ray.direction_world = direction_world;
+    ray.extent_m = extent_m;
+    ray.model.kind = CRM_RAY_NO_RETURN;
+    ray.model.spurious = 1e-3;
+    return ray;
+}
+
 // The budget's own check costs at most the budget: a ray of 10^7 voxels, whose traversal took 75 s and
 // 5.5 GB before the budget refused it, is refused from its extent alone, and many shorter rays are counted only
 // until their new voxels pass the room left. Both before the map changes, on the host backends (the
@@ -316,12 +327,7 @@ TEST(Integration, AVoxelBudgetRefusesLongRaysWithoutTraversingThem) {
         crmap::IntegratorOptions io;
         io.backend = backend;
         crmap::Integrator integ(map, io);
-        crmap::RayInput ray;
-        ray.origin_world = {0.0, 0.0, 0.0};
-        ray.direction_world = {1.0, 0.0, 0.0};
-        ray.extent_m = 1e6;  // 10^7 voxels of 0.1 m
-        ray.model.kind = CRM_RAY_NO_RETURN;
-        ray.model.spurious = 1e-3;
+        const crmap::RayInput ray = no_return_ray({0.0, 0.0, 0.0}, {1.0, 0.0, 0.0}, 1e6);  // 10^7 voxels of 0.1 m
         try {
             integ.integrate({ray});
             ADD_FAILURE() << "the budget was not enforced";
@@ -356,13 +362,9 @@ TEST(Integration, ARayBeyondTwoToThe32StepsIsRefusedAsTooLong) {
     crmap::IntegratorOptions io;
     io.backend = crmap::Backend::Cpu;
     crmap::Integrator integ(map, io);
-    crmap::RayInput ray;
-    ray.origin_world = {-1e8, -1e8, -1e8};  // corner to corner, within the index range (±2^30 voxels)
+    // Corner to corner, within the index range (±2^30 voxels).
     const double d = 1.0 / std::sqrt(3.0);
-    ray.direction_world = {d, d, d};
-    ray.extent_m = 2e8 * std::sqrt(3.0);
-    ray.model.kind = CRM_RAY_NO_RETURN;
-    ray.model.spurious = 1e-3;
+    const crmap::RayInput ray = no_return_ray({-1e8, -1e8, -1e8}, {d, d, d}, 2e8 * std::sqrt(3.0));
     try {
         integ.integrate({ray});
         ADD_FAILURE() << "the ray was taken";
