@@ -11,12 +11,13 @@ namespace crmap_py {
 
 namespace {
 
-// A keyword given as a number (a TypeError naming it otherwise, not pybind11's "Unable to cast").
+// A keyword given as a number, as a Real option takes it (a TypeError naming it otherwise, not pybind11's
+// "Unable to cast").
 double number_arg(const py::object& value, const char* name) {
-    if (is_boolean(value) || !(py::isinstance<py::float_>(value) || py::isinstance<py::int_>(value) ||
-                                               py::hasattr(value, "__float__")))
+    py::detail::make_caster<Real> number;
+    if (!number.load(value, true))
         throw py::type_error(std::string(name) + ": expected a number, got " + std::string(py::str(value.get_type().attr("__name__"))));
-    return py::float_(value).cast<double>();
+    return py::detail::cast_op<Real>(number).value;
 }
 
 crmap::StateThresholds thresholds(const crmap::Map& map, const py::object& occ, const py::object& free_,

@@ -149,10 +149,10 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
         // A voxel's diagonal is s·√3, so a segment of extent L crosses at least L / (s·√3) distinct voxels.
         const double crossed = std::floor(rays[n].extent_m * inv / std::sqrt(3.0));
         if (crossed > double(budget)) {
-            std::ostringstream msg;
-            msg << "map voxel budget exceeded: max_voxels = " << budget << ", and rays[" << n << "] alone (extent "
-                << rays[n].extent_m << " m) crosses at least " << std::size_t(std::fmin(crossed, 1e18)) << " voxels";
-            throw CapacityError(msg.str());
+            std::ostringstream why;
+            why << "and rays[" << n << "] alone (extent " << rays[n].extent_m << " m) crosses at least "
+                << std::size_t(std::fmin(crossed, 1e18)) << " voxels";
+            impl.budget_exceeded(why.str());
         }
         bound += 3.0 * (rays[n].extent_m * inv + 2.0);
     }
@@ -164,8 +164,7 @@ void check_budget(const detail::MapImpl& impl, const std::vector<RayInput>& rays
         traverse_voxels(r.origin_world, r.direction_world, r.extent_m, impl.options.voxel_size_m, [&](const VoxelIndex& v, double) {
             const openvdb::Coord c(v.i, v.j, v.k);
             if (acc.isValueOn(c) || !fresh.insert(c).second || fresh.size() <= room) return;
-            throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                                std::to_string(have) + " and this call would add more than " + std::to_string(room));
+            impl.budget_exceeded("the map holds " + std::to_string(have) + " and this call would add more than " + std::to_string(room));
         });
     impl.check_room(fresh.size(), "this call");
 }

@@ -343,8 +343,11 @@ Map& Map::operator=(Map&& other) noexcept = default;
 void MapImpl::check_room(std::size_t fresh, const std::string& what) const {
     const std::size_t budget = options.max_voxels;
     if (budget != 0 && size() + fresh > budget)
-        throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(budget) + ", the map holds " +
-                            std::to_string(size()) + " and " + what + " would add " + std::to_string(fresh));
+        budget_exceeded("the map holds " + std::to_string(size()) + " and " + what + " would add " + std::to_string(fresh));
+}
+
+void MapImpl::budget_exceeded(const std::string& why) const {
+    throw CapacityError("map voxel budget exceeded: max_voxels = " + std::to_string(options.max_voxels) + ", " + why);
 }
 
 MapImpl& Map::impl() const {

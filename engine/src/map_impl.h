@@ -205,6 +205,9 @@ struct MapImpl {
     /// Throws CapacityError when `fresh` new voxels would exceed MapOptions::max_voxels (0: no budget);
     /// `what` names what would add them ("this call", "these factors").
     void check_room(std::size_t fresh, const std::string& what) const;
+    /// Throws the CapacityError of an exceeded budget: "map voxel budget exceeded: max_voxels = B, " and
+    /// `why` (what exceeds it).
+    [[noreturn]] void budget_exceeded(const std::string& why) const;
     /// Gives `count` compact voxels (slots[0 .. count)) histogram slots, in that order, without filling
     /// them (the caller writes each one's belief). Returns the first new pool slot.
     std::size_t assign_histograms(const std::int32_t* slots, std::size_t count);

@@ -22,9 +22,9 @@
 #include <atomic>
 #include <cerrno>
 #include <cmath>
-#include <iomanip>
 #include <cstdio>
 #include <cstring>
+#include <iomanip>
 #include <sstream>
 
 #include <tbb/blocked_range.h>

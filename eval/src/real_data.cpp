@@ -236,8 +236,11 @@ void RealDataOptions::validate() const {
     if (data_dir.empty()) throw ConfigError("run_real_data: RealDataOptions.data_dir is empty (the folder holding the data sets)");
     const std::vector<std::string> known = RealDataOptions{}.sets;
     for (const std::string& s : sets)
-        if (std::find(known.begin(), known.end(), s) == known.end())
-            throw ConfigError("run_real_data: unknown data set '" + s + "' (known: tum, middlebury, hku)");
+        if (std::find(known.begin(), known.end(), s) == known.end()) {
+            std::string names;
+            for (const std::string& k : known) names += (names.empty() ? "" : ", ") + k;
+            throw ConfigError("run_real_data: unknown data set '" + s + "' (known: " + names + ")");
+        }
 }
 
 RealDataResult run_real_data(const RealDataOptions& options) {
